@@ -1,0 +1,65 @@
+"""The benchmark harness behind ``terrain-gym bench``.
+
+Every module ``terrain_gym.benchmarks.bench_*`` (the repository's ``benchmarks/`` folder)
+defines ``run(quick: bool) -> dict[str, float | int | str]``; the harness runs each and merges
+their figures, with a description of the machine, into one JSON object.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import pkgutil
+import platform
+import sys
+import time
+from typing import Any, Callable
+
+from terrain_gym.fileio import write_json
+
+
+def discover() -> dict[str, Callable[[bool], dict[str, Any]]]:
+    """Map benchmark module names to their ``run`` functions, sorted by name."""
+    import terrain_gym.benchmarks as package
+
+    found = {}
+    for info in sorted(pkgutil.iter_modules(package.__path__), key=lambda i: i.name):
+        if info.name.startswith("bench_"):
+            module = importlib.import_module(f"{package.__name__}.{info.name}")
+            found[info.name] = module.run
+    return found
+
+
+def machine_info() -> dict[str, Any]:
+    import numpy
+    import pybullet
+
+    return {
+        "machine": platform.machine(),
+        "processor": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "python": sys.version.split()[0],
+        "numpy": numpy.__version__,
+        "pybullet_api": pybullet.getAPIVersion(),
+    }
+
+
+def run_benchmarks(quick: bool = False, only: list[str] | None = None,
+                   log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Run the benchmarks (all, or those whose names contain one of ``only``)."""
+    results: dict[str, Any] = {"quick": quick, "machine_info": machine_info()}
+    for name, run in discover().items():
+        if only and not any(key in name for key in only):
+            continue
+        log(f"[bench] {name} ...")
+        start = time.perf_counter()
+        figures = run(quick)
+        for key, value in figures.items():
+            log(f"[bench]   {key} = {value}")
+        results.update(figures)
+        results[f"{name}_wall_s"] = round(time.perf_counter() - start, 2)
+    return results
+
+
+def write_results(path: str, results: dict[str, Any]) -> None:
+    write_json(path, results)

@@ -1,0 +1,108 @@
+"""The ``terrain-gym`` command line.
+
+Each subcommand is a small function; library errors (``ValueError``, ``OSError``, ...) become
+a one-line ``terrain-gym: error: ...`` message and exit code 2 (bad input) or 1 (other failure).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Callable, Sequence
+
+
+def _cmd_drive(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from terrain_gym.courses import make_course
+    from terrain_gym.drive import drive_course, format_stats_table, terrain_stats
+    from terrain_gym.fileio import write_json
+    from terrain_gym.plots import trajectory_figure
+
+    course = make_course(args.course, seed=args.seed)
+    print(f"course {course.name}: {len(course.patches)} patches, {course.path_length_m:.1f} m; "
+          f"target speed {args.speed} m/s")
+    with tqdm(total=100, desc="driving", unit="%", disable=args.quiet, leave=False) as bar:
+        def progress(fraction: float) -> None:
+            bar.update(int(100 * fraction) - bar.n)
+
+        trace = drive_course(course, args.speed, gui=args.gui, on_progress=progress)
+    stats = terrain_stats(trace)
+    print(format_stats_table(stats))
+    print(f"simulated {trace.time_s[-1]:.1f} s, distance {course.progress(trace.base_position_m[-1, :2]):.1f} m")
+    out = Path(args.out)
+    trajectory_figure(course, trace, out / "trajectory.png")
+    write_json(out / "drive_summary.json", {
+        "course": course.name, "speed_mps": args.speed, "seed": args.seed,
+        "terrains": [s.as_dict() for s in stats],
+    })
+    if args.save_trace:
+        trace.save(out / "trace.npz")
+    print(f"wrote {out / 'trajectory.png'} and {out / 'drive_summary.json'}")
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from terrain_gym.bench import run_benchmarks, write_results
+
+    results = run_benchmarks(quick=args.quick, only=args.only)
+    if args.json:
+        write_results(args.json, results)
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _speed(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"speed must be a number in m/s, got {text!r}") from None
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="terrain-gym",
+        description="Acoustic terrain sensing on a simulated Pioneer P3-DX.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    drive = sub.add_parser("drive", help="drive a course at a constant speed; print per-terrain physics")
+    drive.add_argument("--course", default="all_terrains",
+                       help="named course (all_terrains, campus), 'random', or a .json file of segments")
+    drive.add_argument("--speed", type=_speed, default=0.6, help="target speed, m/s (0 to 1.2)")
+    drive.add_argument("--seed", type=int, default=0, help="seed of the patch parameters and surfaces")
+    drive.add_argument("--out", default="runs/drive", help="folder for the figure and the summary")
+    drive.add_argument("--save-trace", action="store_true", help="also write the contact trace (trace.npz)")
+    drive.add_argument("--gui", action="store_true", help="open the PyBullet GUI")
+    drive.add_argument("--quiet", action="store_true", help="no progress bar")
+    drive.set_defaults(func=_cmd_drive)
+
+    bench = sub.add_parser("bench", help="run the benchmarks under benchmarks/ and report figures")
+    bench.add_argument("--json", metavar="PATH", help="write all figures into this JSON file")
+    bench.add_argument("--quick", action="store_true", help="short runs (for smoke tests)")
+    bench.add_argument("--only", nargs="*", metavar="NAME", help="run only benchmarks whose name contains NAME")
+    bench.set_defaults(func=_cmd_bench)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    func: Callable[[argparse.Namespace], int] = args.func
+    try:
+        return func(args)
+    except (ValueError, KeyError) as err:
+        print(f"terrain-gym: error: {err}", file=sys.stderr)
+        return 2
+    except (OSError, RuntimeError) as err:
+        print(f"terrain-gym: error: {err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("terrain-gym: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,399 @@
+"""Courses: sequences of terrain patches laid along a path, named or seeded-random.
+
+A course is given as a list of :class:`Segment` (terrain, length, turn at its start). It is
+built into axis-aligned rectangular :class:`Patch` objects, each one "location" with its own
+drawn parameters and surface profile, and a centre-line path (polyline) that the controller
+follows. A 90 degree turn gives the previous patch an extra square of side ``width_m`` (the
+corner), and the next patch starts at that square's edge, so patches never overlap or leave gaps.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from terrain_gym.profiles import generate_profile
+from terrain_gym.terrains import (
+    OFF_COURSE,
+    TERRAIN_NAMES,
+    PatchParams,
+    sample_patch_params,
+    terrain_index,
+)
+
+GRID_M = 0.02
+"""Physics heightfield spacing; segment lengths and the width snap to it so patches tile exactly."""
+
+PROFILE_RESOLUTION_M = 0.005
+"""Surface-profile spacing (5 mm): fine enough for plank seams and slab joints in the audio."""
+
+MIN_SEGMENT_M = 0.6
+"""Shortest segment: longer than the robot (0.455 m), so a patch can hold both axles' contacts."""
+
+MAX_SEGMENT_M = 100.0
+
+ALLOWED_TURNS_DEG = (-90.0, 0.0, 90.0)
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One stretch of a course.
+
+    Attributes
+    ----------
+    terrain : class name (see :data:`terrain_gym.terrains.TERRAIN_NAMES`).
+    length_m : length along the path, metres (snapped to :data:`GRID_M`).
+    turn_deg : turn of the path where the segment starts: -90 (right), 0 or +90 (left).
+    """
+
+    terrain: str
+    length_m: float
+    turn_deg: float = 0.0
+
+
+@dataclass(frozen=True)
+class Patch:
+    """One rectangular terrain patch (one "location") of a built course."""
+
+    index: int
+    terrain: str
+    location_id: str
+    x_min: float
+    x_max: float
+    y_min: float
+    y_max: float
+    heading_rad: float
+    params: PatchParams
+    profile_seed: int
+
+    @property
+    def terrain_index(self) -> int:
+        return terrain_index(self.terrain)
+
+    @property
+    def center_xy(self) -> tuple[float, float]:
+        return (0.5 * (self.x_min + self.x_max), 0.5 * (self.y_min + self.y_max))
+
+    @property
+    def size_xy(self) -> tuple[float, float]:
+        return (self.x_max - self.x_min, self.y_max - self.y_min)
+
+
+NAMED_COURSES: Mapping[str, tuple[Segment, ...]] = {
+    # Every class once, in the paper's order, 3 m each.
+    "all_terrains": tuple(Segment(name, 3.0) for name in TERRAIN_NAMES),
+    # A campus walk: road and yard outside, a lawn and a gravel path round the corner, then
+    # into a building (wood, linoleum, carpet) and out again onto paving.
+    "campus": (
+        Segment("asphalt", 4.0),
+        Segment("paving", 3.0),
+        Segment("cobble", 3.0),
+        Segment("mowed_grass", 3.0, turn_deg=90.0),
+        Segment("offroad", 3.0),
+        Segment("grass_medium_high", 2.5),
+        Segment("paving", 2.0, turn_deg=-90.0),
+        Segment("wood", 3.0),
+        Segment("linoleum", 3.0),
+        Segment("carpet", 3.0),
+        Segment("linoleum", 2.0),
+        Segment("asphalt", 3.0, turn_deg=-90.0),
+    ),
+}
+
+
+def _parse_segment(item: Any, position: int) -> Segment:
+    where = f"course segment {position}"
+    if isinstance(item, Segment):
+        raw: Mapping[str, Any] = {"terrain": item.terrain, "length_m": item.length_m, "turn_deg": item.turn_deg}
+    elif isinstance(item, Mapping):
+        raw = item
+    elif isinstance(item, (tuple, list)) and len(item) in (2, 3):
+        raw = dict(zip(("terrain", "length_m", "turn_deg"), item))
+    else:
+        raise ValueError(
+            f"{where}: expected a mapping {{'terrain', 'length_m', 'turn_deg'}} or a "
+            f"(terrain, length_m[, turn_deg]) tuple, got {item!r}"
+        )
+    unknown = set(raw) - {"terrain", "length_m", "turn_deg"}
+    if unknown or "terrain" not in raw or "length_m" not in raw:
+        raise ValueError(
+            f"{where}: needs keys 'terrain' and 'length_m' (optional 'turn_deg'); "
+            f"got keys {sorted(raw)}"
+        )
+    terrain = raw["terrain"]
+    if not isinstance(terrain, str):
+        raise ValueError(f"{where}: terrain must be a string, got {terrain!r}")
+    try:
+        terrain_index(terrain)
+    except ValueError as err:
+        raise ValueError(f"{where}: {err}") from None
+    try:
+        length = float(raw["length_m"])
+        turn = float(raw.get("turn_deg", 0.0))
+    except (TypeError, ValueError):
+        raise ValueError(f"{where}: length_m and turn_deg must be numbers, got {dict(raw)!r}") from None
+    if not math.isfinite(length) or not MIN_SEGMENT_M <= length <= MAX_SEGMENT_M:
+        raise ValueError(
+            f"{where}: length_m={raw['length_m']!r} must be a finite number in "
+            f"[{MIN_SEGMENT_M}, {MAX_SEGMENT_M}] m"
+        )
+    if turn not in ALLOWED_TURNS_DEG:
+        raise ValueError(f"{where}: turn_deg={raw.get('turn_deg')!r} must be one of -90, 0, 90")
+    return Segment(terrain, length, turn)
+
+
+def parse_segments(definition: Iterable[Any]) -> tuple[Segment, ...]:
+    """Validate a course definition (segments, mappings or tuples) and return its segments."""
+    if isinstance(definition, (str, bytes)) or not isinstance(definition, Iterable):
+        raise ValueError(f"a course definition must be a list of segments, got {definition!r}")
+    segments = tuple(_parse_segment(item, i) for i, item in enumerate(definition))
+    if not segments:
+        raise ValueError("a course definition needs at least one segment")
+    if segments[0].turn_deg != 0.0:
+        raise ValueError("course segment 0: the first segment cannot turn (turn_deg must be 0)")
+    return segments
+
+
+def random_segments(
+    rng: np.random.Generator,
+    n_segments: int = 9,
+    length_range_m: tuple[float, float] = (2.0, 5.0),
+    turn_probability: float = 0.0,
+) -> tuple[Segment, ...]:
+    """Draw a random course: classes without immediate repeats, uniform lengths, optional turns.
+
+    Turns alternate left and right so that the course never folds back onto itself.
+    """
+    if n_segments < 1:
+        raise ValueError(f"n_segments must be at least 1, got {n_segments}")
+    lo, hi = length_range_m
+    if not (MIN_SEGMENT_M <= lo <= hi <= MAX_SEGMENT_M):
+        raise ValueError(f"length_range_m {length_range_m} must lie within [{MIN_SEGMENT_M}, {MAX_SEGMENT_M}] m")
+    segments: list[Segment] = []
+    previous = -1
+    next_turn = 90.0
+    for i in range(n_segments):
+        choices = [k for k in range(len(TERRAIN_NAMES)) if k != previous]
+        k = int(rng.choice(choices))
+        length = float(rng.uniform(lo, hi))
+        turn = 0.0
+        if i > 0 and rng.random() < turn_probability:
+            turn, next_turn = next_turn, -next_turn
+        segments.append(Segment(TERRAIN_NAMES[k], length, turn))
+        previous = k
+    return tuple(segments)
+
+
+def course_definition(course: str | Path | Sequence[Any]) -> tuple[str, tuple[Segment, ...]]:
+    """Resolve ``course`` (a named course, a JSON file of segments, or segments) to segments."""
+    if isinstance(course, Path) or (isinstance(course, str) and course.endswith(".json")):
+        path = Path(course)
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise ValueError(f"course file {str(path)!r} does not exist") from None
+        except json.JSONDecodeError as err:
+            raise ValueError(f"course file {str(path)!r} is not valid JSON: {err}") from None
+        if isinstance(data, Mapping):
+            data = data.get("segments", data)
+        return path.stem, parse_segments(data)
+    if isinstance(course, str):
+        if course not in NAMED_COURSES:
+            raise ValueError(
+                f"unknown course {course!r}; choose one of: {', '.join(NAMED_COURSES)}, "
+                "'random', or a .json file of segments"
+            )
+        return course, NAMED_COURSES[course]
+    return "custom", parse_segments(course)
+
+
+def _snap(value: float) -> float:
+    return max(1, round(value / GRID_M)) * GRID_M
+
+
+class Course:
+    """A built course: patches with drawn parameters, a path, and lazily generated profiles.
+
+    Parameters
+    ----------
+    segments : the course definition (validated with :func:`parse_segments`).
+    rng : generator for the per-patch parameters and profile seeds.
+    name : used in location ids (``"{name}/{patch index}"``).
+    width_m : patch width across the path (snapped to :data:`GRID_M`).
+    """
+
+    def __init__(
+        self,
+        segments: Sequence[Any],
+        rng: np.random.Generator,
+        name: str = "custom",
+        width_m: float = 1.6,
+    ) -> None:
+        if not (math.isfinite(width_m) and 0.8 <= width_m <= 20.0):
+            raise ValueError(f"width_m={width_m!r} must be in [0.8, 20] m (the robot is 0.381 m wide)")
+        self.name = name
+        self.segments = parse_segments(segments)
+        self.width_m = _snap(width_m)
+        self._profiles: dict[int, np.ndarray] = {}
+        self.patches, self.path_xy = self._layout(rng)
+        self._check_no_overlap()
+        bounds = np.array([[p.x_min, p.x_max, p.y_min, p.y_max] for p in self.patches])
+        self._bounds = bounds
+
+    # -- construction -------------------------------------------------------------------
+    def _layout(self, rng: np.random.Generator) -> tuple[tuple[Patch, ...], np.ndarray]:
+        half = self.width_m / 2.0
+        cursor = np.zeros(2)
+        heading = 0.0
+        waypoints = [cursor.copy()]
+        rects: list[list[float]] = []  # [start_x, start_y, length, heading]
+        for k, seg in enumerate(self.segments):
+            length = _snap(seg.length_m)
+            if seg.turn_deg != 0.0:
+                d_prev = np.array([math.cos(heading), math.sin(heading)])
+                rects[-1][2] += self.width_m  # the corner square belongs to the previous patch
+                corner = cursor + half * d_prev
+                waypoints.append(corner)
+                heading = (heading + math.radians(seg.turn_deg)) % (2 * math.pi)
+                d_new = np.array([math.cos(heading), math.sin(heading)])
+                cursor = corner + half * d_new
+            d = np.array([math.cos(heading), math.sin(heading)])
+            rects.append([cursor[0], cursor[1], length, heading])
+            cursor = cursor + length * d
+        waypoints.append(cursor.copy())
+
+        patches = []
+        for k, (sx, sy, length, heading) in enumerate(rects):
+            seg = self.segments[k]
+            d = np.array([math.cos(heading), math.sin(heading)])
+            n = np.array([-d[1], d[0]])
+            start = np.array([sx, sy])
+            corners = np.array([start + a * d + b * n for a in (0.0, length) for b in (-half, half)])
+            x_min, y_min = np.round(corners.min(axis=0) / GRID_M) * GRID_M
+            x_max, y_max = np.round(corners.max(axis=0) / GRID_M) * GRID_M
+            params = sample_patch_params(seg.terrain, rng)
+            patches.append(
+                Patch(
+                    index=k,
+                    terrain=seg.terrain,
+                    location_id=f"{self.name}/{k}",
+                    x_min=float(x_min), x_max=float(x_max), y_min=float(y_min), y_max=float(y_max),
+                    heading_rad=float(round(heading / (math.pi / 2)) % 4 * (math.pi / 2)),
+                    params=params,
+                    profile_seed=int(rng.integers(0, 2**63 - 1)),
+                )
+            )
+        return tuple(patches), np.array(waypoints)
+
+    def _check_no_overlap(self) -> None:
+        eps = 1e-6
+        for a in self.patches:
+            for b in self.patches[a.index + 1 :]:
+                if (a.x_min < b.x_max - eps and b.x_min < a.x_max - eps
+                        and a.y_min < b.y_max - eps and b.y_min < a.y_max - eps):
+                    raise ValueError(
+                        f"malformed course: segment {b.index} ({b.terrain}) overlaps segment "
+                        f"{a.index} ({a.terrain}); change the turns or lengths so the path "
+                        "does not cross itself"
+                    )
+
+    # -- queries --------------------------------------------------------------------------
+    @cached_property
+    def path_length_m(self) -> float:
+        return float(np.sum(np.linalg.norm(np.diff(self.path_xy, axis=0), axis=1)))
+
+    def patch_at(self, xy: np.ndarray) -> np.ndarray:
+        """Index of the patch containing each point, ``-1`` outside the course.
+
+        ``xy`` has shape ``(..., 2)``; the result has shape ``(...)``. Points on a shared edge
+        belong to the later patch (the one the robot is entering).
+        """
+        pts = np.asarray(xy, dtype=float)
+        x, y = pts[..., 0, None], pts[..., 1, None]
+        b = self._bounds
+        inside = (x >= b[:, 0]) & (x <= b[:, 1]) & (y >= b[:, 2]) & (y <= b[:, 3])
+        last = inside.shape[-1] - 1 - np.argmax(inside[..., ::-1], axis=-1)
+        return np.where(inside.any(axis=-1), last, -1)
+
+    def terrain_at(self, xy: np.ndarray) -> np.ndarray:
+        """Class index under each point (shape ``(...)``), :data:`OFF_COURSE` outside."""
+        idx = self.patch_at(xy)
+        table = np.array([p.terrain_index for p in self.patches] + [OFF_COURSE])
+        return table[idx]
+
+    def profile(self, patch_index: int) -> np.ndarray:
+        """World-aligned surface heights of a patch, metres, shape ``(n_x, n_y)``.
+
+        Sample ``[i, j]`` lies at ``(x_min + i * PROFILE_RESOLUTION_M, y_min + j * ...)``.
+        Generated from the patch's own seed on first use, then cached.
+        """
+        cached = self._profiles.get(patch_index)
+        if cached is not None:
+            return cached
+        patch = self.patches[patch_index]
+        quarter = int(round(patch.heading_rad / (math.pi / 2))) % 4
+        along, across = (patch.size_xy if quarter % 2 == 0 else patch.size_xy[::-1])
+        local = generate_profile(
+            patch.terrain, patch.params.profile_params, along, across, PROFILE_RESOLUTION_M,
+            np.random.default_rng(patch.profile_seed),
+        )
+        # local[u, v]: u along the heading, v to its left. Rotate into world (x, y) axes.
+        world = np.rot90(local, k=quarter)
+        world = np.ascontiguousarray(world, dtype=np.float32)
+        self._profiles[patch_index] = world
+        return world
+
+    def height_at(self, xy: np.ndarray) -> np.ndarray:
+        """Surface height (m) under each point, bilinear in the patch profile; 0 off the course."""
+        pts = np.atleast_2d(np.asarray(xy, dtype=float))
+        out = np.zeros(len(pts))
+        for i, k in enumerate(self.patch_at(pts)):
+            if k < 0:
+                continue
+            p = self.patches[k]
+            grid = self.profile(int(k))
+            fx = np.clip((pts[i, 0] - p.x_min) / PROFILE_RESOLUTION_M, 0, grid.shape[0] - 1.000001)
+            fy = np.clip((pts[i, 1] - p.y_min) / PROFILE_RESOLUTION_M, 0, grid.shape[1] - 1.000001)
+            ix, iy = int(fx), int(fy)
+            tx, ty = fx - ix, fy - iy
+            g = grid[ix : ix + 2, iy : iy + 2].astype(float)
+            out[i] = (g[0, 0] * (1 - tx) * (1 - ty) + g[1, 0] * tx * (1 - ty)
+                      + g[0, 1] * (1 - tx) * ty + g[1, 1] * tx * ty)
+        return out
+
+    def progress(self, xy: np.ndarray) -> float:
+        """Arc length (m) of the path point nearest to ``xy``."""
+        p = np.asarray(xy, dtype=float)[:2]
+        a, b = self.path_xy[:-1], self.path_xy[1:]
+        ab = b - a
+        seg_len = np.linalg.norm(ab, axis=1)
+        t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(seg_len**2, 1e-12), 0.0, 1.0)
+        nearest = a + t[:, None] * ab
+        k = int(np.argmin(np.linalg.norm(nearest - p, axis=1)))
+        return float(np.sum(seg_len[:k]) + t[k] * seg_len[k])
+
+
+def make_course(
+    course: str | Path | Sequence[Any] = "all_terrains",
+    seed: int | None = 0,
+    width_m: float = 1.6,
+    n_random_segments: int = 9,
+) -> Course:
+    """Build a named course, a JSON-defined one, explicit segments, or ``"random"``.
+
+    The seed draws each patch's parameters and surface, and for ``"random"`` the layout too.
+    """
+    rng = np.random.default_rng(seed)
+    if isinstance(course, str) and course == "random":
+        segments = random_segments(rng, n_segments=n_random_segments)
+        name = f"random-s{seed}"
+    else:
+        name, segments = course_definition(course)
+        name = f"{name}-s{seed}"
+    return Course(segments, rng, name=name, width_m=width_m)

@@ -1,0 +1,64 @@
+"""Figures written by the CLI (matplotlib, headless Agg backend)."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from terrain_gym.courses import Course
+from terrain_gym.fileio import atomic_path
+from terrain_gym.trace import ContactTrace
+
+TERRAIN_COLOURS = (
+    "#404045", "#73bf59", "#408c33", "#b3ad9e", "#8c8073", "#997a52", "#b8854d", "#cccbb3", "#734d80",
+)
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def draw_course(ax, course: Course) -> None:
+    """Draw the course's patches as coloured rectangles with their terrain names."""
+    from matplotlib.patches import Rectangle
+
+    for p in course.patches:
+        w, h = p.size_xy
+        ax.add_patch(Rectangle((p.x_min, p.y_min), w, h, facecolor=TERRAIN_COLOURS[p.terrain_index],
+                               alpha=0.45, edgecolor="white", linewidth=1.0))
+        cx, cy = p.center_xy
+        ax.text(cx, cy + 0.32 * h, p.terrain.replace("_", " "), ha="center", va="center", fontsize=6,
+                rotation=90 if h > w else 0)
+    ax.plot(course.path_xy[:, 0], course.path_xy[:, 1], "--", color="white", linewidth=0.8)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+
+
+def trajectory_figure(course: Course, trace: ContactTrace, path: str | os.PathLike[str], title: str = "") -> None:
+    """Write a PNG: course map with the trajectory coloured by measured speed."""
+    plt = _pyplot()
+    from matplotlib.collections import LineCollection
+
+    fig, ax = plt.subplots(figsize=(10, 4.5), dpi=130)
+    draw_course(ax, course)
+    xy = trace.base_position_m[:, :2]
+    speed = np.linalg.norm(trace.base_linear_velocity_mps[:, :2], axis=1)
+    if len(xy) > 1:
+        segs = np.stack([xy[:-1], xy[1:]], axis=1)
+        lc = LineCollection(segs, cmap="viridis", linewidth=2.5)
+        lc.set_array(speed[1:])
+        ax.add_collection(lc)
+        fig.colorbar(lc, ax=ax, label="speed (m/s)", shrink=0.8)
+    ax.autoscale_view()
+    ax.set_title(title or f"{course.name}: trajectory coloured by speed")
+    fig.tight_layout()
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)

@@ -1,0 +1,483 @@
+"""The simulator object: one PyBullet client, one course, one P3-DX, contact snapshots.
+
+Every PyBullet call of the project goes through :class:`TerrainSimulator`, which holds its own
+``BulletClient``; two simulators in one process never share state.
+
+Per physics step the recipe is: apply the controller's wheel commands and the terrain's rolling
+resistance, ``stepSimulation``, then take one snapshot of contacts, wheel states and the base
+(written into a :class:`~terrain_gym.trace.TraceBuffer`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pybullet
+from pybullet_utils.bullet_client import BulletClient
+
+from terrain_gym.controller import (
+    PursuitConfig,
+    lookahead_point,
+    pursuit_curvature,
+    rate_limit,
+    wheel_speeds,
+)
+from terrain_gym.courses import GRID_M, PROFILE_RESOLUTION_M, Course
+from terrain_gym.resources import asset_file
+from terrain_gym.robot import URDF_PARTS, WHEEL_JOINTS, robot_geometry
+from terrain_gym.terrains import OFF_COURSE
+from terrain_gym.trace import N_WHEELS, ContactTrace, TraceBuffer
+
+GRAVITY_MPS2 = 9.81
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Physics and drive settings.
+
+    Attributes
+    ----------
+    physics_hz : physics rate. 240 Hz is PyBullet's default, for which its solver is tuned; at
+        1.2 m/s the wheel moves 5 mm a step, the audio profile's resolution.
+    solver_iterations : constraint-solver iterations. 20 instead of PyBullet's 50: the same
+        speed tracking and contact forces on our courses (measured), 10 % faster.
+    control_hz : path-following and speed-ramp update rate; 60 Hz is six times the P3-DX
+        firmware's 10 Hz cycle, so the controller never limits tracking.
+    max_wheel_torque_nm : motor torque limit at each wheel. A 9 kg robot on the P3-DX's rated
+        25 % grade needs m g sin(14 deg) r / 2 = 1.05 N m per wheel; doubled for payload.
+    max_speed_mps : the P3-DX's top speed (1.2 m/s, SPEC.md).
+    max_acceleration_mps2 : speed-ramp limit of the controller (ARIA's default translational
+        acceleration is 0.3 m/s^2; 0.5 keeps 200 ms audio clips from being mostly ramps).
+    lookahead and turn limit : see :class:`~terrain_gym.controller.PursuitConfig`.
+    settle_s : time the robot rests after spawning, before recording starts.
+    spawn_clearance_m : gap left under the highest point of the footprint at spawn.
+    speed_deadband_mps : ground speed below which rolling resistance fades out (tanh width),
+        so a resting robot is not pushed back and forth.
+    tyre_stiffness_n_per_m, tyre_damping_n_s_per_m : vertical compliance of the pneumatic
+        tyres, in series with the terrain's own. 5e4 N/m is typical of a small low-pressure
+        tyre (about 0.7 mm deflection under the 34 N one wheel carries); the damping is about
+        half the critical 2*sqrt(k m) for the ~3.4 kg a wheel carries.
+    heightfield_stride : physics heightfield spacing in profile samples (4 x 5 mm = 2 cm).
+        Each physics height is the maximum of the profile samples of its cell, because a wheel
+        rests on the peaks of a texture finer than the grid.
+    """
+
+    physics_hz: float = 240.0
+    solver_iterations: int = 20
+    cone_friction: bool = True
+    control_hz: float = 60.0
+    max_wheel_torque_nm: float = 2.0
+    max_speed_mps: float = 1.2
+    max_acceleration_mps2: float = 0.5
+    pursuit: PursuitConfig = field(default_factory=PursuitConfig)
+    settle_s: float = 0.5
+    spawn_clearance_m: float = 0.01
+    speed_deadband_mps: float = 0.02
+    tyre_stiffness_n_per_m: float = 5.0e4
+    tyre_damping_n_s_per_m: float = 400.0
+    heightfield_stride: int = int(round(GRID_M / PROFILE_RESOLUTION_M))
+
+    @property
+    def dt_s(self) -> float:
+        return 1.0 / self.physics_hz
+
+    @property
+    def control_every(self) -> int:
+        return max(1, int(round(self.physics_hz / self.control_hz)))
+
+
+def _max_pool(heights: np.ndarray, stride: int) -> np.ndarray:
+    """Physics grid from a profile: the maximum over each ``stride`` cell, on grid nodes.
+
+    ``heights`` has shape ``(n_x, n_y)`` with ``(n - 1)`` divisible by ``stride``; node ``k`` of
+    the result takes the maximum of the samples within half a cell of it.
+    """
+    from scipy.ndimage import maximum_filter
+
+    pooled = maximum_filter(heights, size=stride + 1, mode="nearest")
+    return np.ascontiguousarray(pooled[::stride, ::stride])
+
+
+def _yaw(quat_xyzw: tuple[float, float, float, float]) -> float:
+    x, y, z, w = quat_xyzw
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+class TerrainSimulator:
+    """PyBullet world of one course with a P3-DX that follows it at a target speed.
+
+    Parameters
+    ----------
+    course : the built course (see :func:`terrain_gym.courses.make_course`).
+    config : physics and drive settings.
+    gui : open PyBullet's GUI instead of the headless DIRECT mode.
+
+    Use as a context manager, or call :meth:`close` to release the PyBullet client.
+    """
+
+    def __init__(self, course: Course, config: SimConfig | None = None, gui: bool = False) -> None:
+        self.course = course
+        self.config = config or SimConfig()
+        self.geometry = robot_geometry()
+        self._client: BulletClient | None = BulletClient(
+            connection_mode=pybullet.GUI if gui else pybullet.DIRECT
+        )
+        self._buffer = TraceBuffer()
+        cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(course.path_xy, axis=0), axis=1))])
+        self._path_cumulative = cum
+        # Lookup tables indexed by patch index; the last entry (index -1) is off the course.
+        self._terrain_table = [p.terrain_index for p in course.patches] + [OFF_COURSE]
+        self._rolling = [p.params.rolling_resistance for p in course.patches] + [0.012]
+        self._bounds = [(p.x_min, p.x_max, p.y_min, p.y_max) for p in course.patches]
+        self.reset()
+
+    # -- life cycle -------------------------------------------------------------------------
+    @property
+    def client(self) -> BulletClient:
+        if self._client is None:
+            raise RuntimeError("this TerrainSimulator is closed; create a new one")
+        return self._client
+
+    def close(self) -> None:
+        """Disconnect the PyBullet client (idempotent)."""
+        if getattr(self, "_client", None) is not None:
+            try:
+                self._client.disconnect()
+            except pybullet.error:
+                pass
+            self._client = None
+
+    def __enter__(self) -> "TerrainSimulator":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        self.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._client is None
+
+    def reset(self) -> None:
+        """Rebuild the world from scratch, spawn the robot at the start, settle it.
+
+        The world is rebuilt (not only the robot moved back) so that a reset simulator and a
+        new one run bit-identically: PyBullet keeps warm-start contact caches otherwise.
+        """
+        c = self.client
+        c.resetSimulation()
+        cfg = self.config
+        c.setGravity(0.0, 0.0, -GRAVITY_MPS2)
+        c.setPhysicsEngineParameter(
+            fixedTimeStep=cfg.dt_s, numSolverIterations=cfg.solver_iterations, numSubSteps=0,
+            deterministicOverlappingPairs=1, enableConeFriction=int(cfg.cone_friction),
+        )
+        self._build_ground()
+        self._spawn_robot()
+        self._time_s = 0.0
+        self._step_count = 0
+        self._target_speed = 0.0
+        self._command_speed = 0.0
+        self._wheel_targets = (0.0, 0.0)
+        self._last_normal = [0.0] * N_WHEELS
+        self._last_patch = [-1] * N_WHEELS
+        self._last_contact = [(0.0, 0.0, 0.0)] * N_WHEELS
+        self._last_ground_speed = [0.0] * N_WHEELS
+        self._forward = (1.0, 0.0)
+        self._prev_velocity: tuple[float, ...] = (0.0, 0.0, 0.0)
+        for _ in range(int(round(cfg.settle_s * cfg.physics_hz))):
+            self._physics_step(record=False)
+        self._time_s = 0.0
+        self._step_count = 0
+        self._buffer.drain()
+
+    def _build_ground(self) -> None:
+        c = self.client
+        stride = self.config.heightfield_stride
+        spacing = PROFILE_RESOLUTION_M * stride
+        # A plane under the course catches a robot that leaves it (recorded as OFF_COURSE).
+        plane = c.createCollisionShape(pybullet.GEOM_PLANE)
+        self._plane_id = c.createMultiBody(0, plane, basePosition=[0.0, 0.0, -0.03])
+        c.changeDynamics(self._plane_id, -1, lateralFriction=0.8, restitution=0.05)
+        self._patch_body: dict[int, int] = {}
+        for patch in self.course.patches:
+            heights = _max_pool(self.course.profile(patch.index), stride)
+            n_x, n_y = heights.shape
+            shape = c.createCollisionShape(
+                pybullet.GEOM_HEIGHTFIELD,
+                meshScale=[spacing, spacing, 1.0],
+                # PyBullet reads heightfieldData[i + j * rows] with i along x.
+                heightfieldData=heights.T.ravel().tolist(),
+                numHeightfieldRows=n_x,
+                numHeightfieldColumns=n_y,
+            )
+            # A heightfield is centred on its bounding box, heights included.
+            centre_z = 0.5 * (float(heights.min()) + float(heights.max()))
+            body = c.createMultiBody(
+                0, shape,
+                basePosition=[patch.x_min + 0.5 * (n_x - 1) * spacing,
+                              patch.y_min + 0.5 * (n_y - 1) * spacing, centre_z],
+            )
+            prm = patch.params
+            dynamics: dict[str, float] = dict(
+                lateralFriction=prm.lateral_friction,
+                rollingFriction=0.0,  # rolling resistance is applied as a force, see terrains.py
+                spinningFriction=prm.spinning_friction_m,
+                restitution=prm.restitution,
+            )
+            if prm.is_soft:
+                dynamics.update(
+                    contactStiffness=prm.contact_stiffness_n_per_m,
+                    contactDamping=prm.contact_damping_n_s_per_m,
+                )
+            c.changeDynamics(body, -1, **dynamics)
+            self._patch_body[body] = patch.index
+            if c.getConnectionInfo()["connectionMethod"] == pybullet.GUI:
+                c.changeVisualShape(body, -1, rgbaColor=_terrain_colour(patch.terrain_index))
+
+    def _spawn_robot(self) -> None:
+        c = self.client
+        g = self.geometry
+        start, nxt = self.course.path_xy[0], self.course.path_xy[1]
+        heading = np.arctan2(nxt[1] - start[1], nxt[0] - start[0])
+        d = np.array([math.cos(heading), math.sin(heading)])
+        n = np.array([-d[1], d[0]])
+        # Rear of the chassis 0.05 m inside the course.
+        base_xy = start + (0.05 + 0.5 * g.length_m) * d
+        offsets = [(a, b) for a in np.linspace(-0.5, 0.5, 5) * g.length_m
+                   for b in np.linspace(-0.5, 0.5, 5) * (g.track_m + 0.05)]
+        footprint = np.array([base_xy + a * d + b * n for a, b in offsets])
+        ground = float(np.max(self.course.height_at(footprint)))
+        position = [base_xy[0], base_xy[1], ground + g.base_height_m + self.config.spawn_clearance_m]
+        orientation = pybullet.getQuaternionFromEuler([0.0, 0.0, float(heading)])
+        with asset_file(*URDF_PARTS) as urdf:
+            self._robot = c.loadURDF(
+                str(urdf), position, orientation, flags=pybullet.URDF_USE_INERTIA_FROM_FILE
+            )
+        names = {c.getJointInfo(self._robot, j)[1].decode(): j for j in range(c.getNumJoints(self._robot))}
+        self._wheels = [names[name] for name in WHEEL_JOINTS]
+        for link in range(-1, c.getNumJoints(self._robot)):
+            # PyBullet's default 0.04 velocity damping would add a loss the terrain does not cause.
+            c.changeDynamics(self._robot, link, linearDamping=0.0, angularDamping=0.0)
+        for link in self._wheels:
+            c.changeDynamics(self._robot, link, contactStiffness=self.config.tyre_stiffness_n_per_m,
+                             contactDamping=self.config.tyre_damping_n_s_per_m)
+        c.setJointMotorControlArray(
+            self._robot, self._wheels, pybullet.VELOCITY_CONTROL,
+            targetVelocities=[0.0, 0.0], forces=[self.config.max_wheel_torque_nm] * N_WHEELS,
+        )
+
+    # -- commands -------------------------------------------------------------------------------
+    def set_target_speed(self, speed_mps: float) -> None:
+        """Set the forward speed the controller ramps to, m/s, in ``[0, max_speed_mps]``."""
+        try:
+            value = float(speed_mps)
+        except (TypeError, ValueError):
+            raise ValueError(f"speed must be a number in m/s, got {speed_mps!r}") from None
+        if not math.isfinite(value):
+            raise ValueError(f"speed must be finite, got {speed_mps!r}")
+        if not 0.0 <= value <= self.config.max_speed_mps:
+            raise ValueError(
+                f"speed {value} m/s is outside [0, {self.config.max_speed_mps}] m/s "
+                "(the P3-DX's range; reverse driving is not supported)"
+            )
+        self._target_speed = value
+
+    @property
+    def target_speed_mps(self) -> float:
+        return self._target_speed
+
+    # -- stepping ---------------------------------------------------------------------------------
+    def step(self, n_steps: int = 1) -> None:
+        """Advance ``n_steps`` physics steps, recording one snapshot each."""
+        for _ in range(int(n_steps)):
+            if self._step_count % self.config.control_every == 0:
+                self._control()
+            self._physics_step(record=True)
+
+    def run_for(self, seconds: float) -> None:
+        """Advance by ``seconds`` of simulated time (rounded to whole physics steps)."""
+        self.step(int(round(seconds * self.config.physics_hz)))
+
+    def _control(self) -> None:
+        cfg = self.config
+        pos, orn = self.client.getBasePositionAndOrientation(self._robot)
+        xy = np.array(pos[:2])
+        s = self.course.progress(xy)
+        target = lookahead_point(self.course.path_xy, self._path_cumulative, s + cfg.pursuit.lookahead_m)
+        kappa = pursuit_curvature(xy, _yaw(orn), target)
+        dt = cfg.dt_s * cfg.control_every
+        self._command_speed = rate_limit(self._command_speed, self._target_speed, cfg.max_acceleration_mps2, dt)
+        yaw_rate = float(np.clip(self._command_speed * kappa, -cfg.pursuit.max_yaw_rate_radps,
+                                 cfg.pursuit.max_yaw_rate_radps))
+        left, right = wheel_speeds(self._command_speed, yaw_rate, self.geometry.track_m,
+                                   self.geometry.wheel_radius_m)
+        self.client.setJointMotorControlArray(
+            self._robot, self._wheels, pybullet.VELOCITY_CONTROL,
+            targetVelocities=[left, right], forces=[cfg.max_wheel_torque_nm] * N_WHEELS,
+        )
+
+    def _apply_rolling_resistance(self) -> None:
+        # F = c_rr * N against the wheel's ground velocity, at the contact point (the terrain's
+        # rolling resistance, see terrains.py); a tanh fades it out at rest.
+        c = self.client
+        fx, fy = self._forward
+        for w in range(N_WHEELS):
+            normal = self._last_normal[w]
+            if normal <= 0.0:
+                continue
+            magnitude = self._rolling[self._last_patch[w]] * normal * math.tanh(
+                self._last_ground_speed[w] / self.config.speed_deadband_mps
+            )
+            c.applyExternalForce(self._robot, self._wheels[w], (-magnitude * fx, -magnitude * fy, 0.0),
+                                 self._last_contact[w], pybullet.WORLD_FRAME)
+
+    def _physics_step(self, record: bool) -> None:
+        self._apply_rolling_resistance()
+        self.client.stepSimulation()
+        self._time_s += self.config.dt_s
+        self._step_count += 1
+        self._snapshot(record)
+
+    def _patch_of(self, x: float, y: float, hint: int) -> int:
+        # The wheel is almost always on the patch of the previous step: test it first.
+        b = self._bounds
+        if hint >= 0:
+            x0, x1, y0, y1 = b[hint]
+            if x0 <= x <= x1 and y0 <= y <= y1 and not (hint + 1 < len(b) and _inside(b[hint + 1], x, y)):
+                return hint
+        for k in range(len(b) - 1, -1, -1):  # later patch wins on a shared edge
+            if _inside(b[k], x, y):
+                return k
+        return -1
+
+    def _snapshot(self, record: bool) -> None:
+        # Plain floats, not numpy: this runs every physics step and small-array numpy
+        # calls would cost more than the physics itself.
+        c = self.client
+        robot = self._robot
+        r = self.geometry.wheel_radius_m
+        wheels = self._wheels
+        pos, orn = c.getBasePositionAndOrientation(robot)
+        lin, ang = c.getBaseVelocity(robot)
+        joints = c.getJointStates(robot, wheels)
+        links = c.getLinkStates(robot, wheels, computeLinkVelocity=1)
+        contacts = c.getContactPoints(bodyA=robot)
+
+        # Axle direction = the chassis' y axis; the wheel heading is the axle turned -90 deg in
+        # the ground plane.
+        qx, qy, qz, qw = orn
+        ax, ay = 2.0 * (qx * qy - qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz)
+        norm = math.hypot(ax, ay) or 1.0
+        ax, ay = ax / norm, ay / norm
+        fx, fy = ay, -ax
+
+        normal = [0.0, 0.0]
+        wsum = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
+        for cp in contacts:
+            link = cp[3]
+            w = 0 if link == wheels[0] else 1 if link == wheels[1] else -1
+            if w < 0:
+                continue
+            force, p = cp[9], cp[6]
+            normal[w] += force
+            acc = wsum[w]
+            acc[0] += force * p[0]
+            acc[1] += force * p[1]
+            acc[2] += force * p[2]
+        contact = []
+        patch = []
+        ground = []
+        lateral = []
+        for w in range(N_WHEELS):
+            centre, vel = links[w][0], links[w][6]
+            if normal[w] > 0.0:
+                inv = 1.0 / normal[w]
+                point = (wsum[w][0] * inv, wsum[w][1] * inv, wsum[w][2] * inv)
+            else:
+                point = (centre[0], centre[1], centre[2] - r)
+            contact.append(point)
+            patch.append(self._patch_of(point[0], point[1], self._last_patch[w]))
+            ground.append(vel[0] * fx + vel[1] * fy)
+            lateral.append(vel[0] * ax + vel[1] * ay)
+        self._last_normal = normal
+        self._last_patch = patch
+        self._last_contact = contact
+        self._last_ground_speed = ground
+        self._forward = (fx, fy)
+        inv_dt = self.config.physics_hz
+        pv = self._prev_velocity
+        acceleration = ((lin[0] - pv[0]) * inv_dt, (lin[1] - pv[1]) * inv_dt, (lin[2] - pv[2]) * inv_dt)
+        self._prev_velocity = lin
+        if not record:
+            return
+        omega = (joints[0][1], joints[1][1])
+        rolling = (omega[0] * r, omega[1] * r)
+        a = self._buffer.next_row()
+        i = self._buffer.last_row
+        a["time_s"][i] = self._time_s
+        a["commanded_speed_mps"][i] = self._command_speed
+        a["base_position_m"][i] = pos
+        a["base_orientation_xyzw"][i] = orn
+        a["base_linear_velocity_mps"][i] = lin
+        a["base_angular_velocity_radps"][i] = ang
+        a["base_linear_acceleration_mps2"][i] = acceleration
+        a["normal_force_n"][i] = normal
+        a["slip_velocity_mps"][i] = (rolling[0] - ground[0], rolling[1] - ground[1])
+        a["lateral_slip_mps"][i] = lateral
+        a["wheel_angular_speed_radps"][i] = omega
+        a["rolling_speed_mps"][i] = rolling
+        a["ground_speed_mps"][i] = ground
+        a["motor_torque_nm"][i] = (joints[0][3], joints[1][3])
+        a["contact_position_m"][i] = contact
+        a["in_contact"][i] = (normal[0] > 0.0, normal[1] > 0.0)
+        a["terrain_index"][i] = (self._terrain_table[patch[0]], self._terrain_table[patch[1]])
+        a["patch_index"][i] = patch
+
+    # -- observation helpers ---------------------------------------------------------------------
+    def drain_trace(self) -> ContactTrace:
+        """Return the snapshots recorded since the last drain (or reset) and forget them."""
+        return self._buffer.drain()
+
+    def peek_trace(self) -> ContactTrace:
+        """Return the snapshots recorded since the last drain without forgetting them."""
+        return self._buffer.to_trace()
+
+    @property
+    def time_s(self) -> float:
+        return self._time_s
+
+    def base_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """Chassis position (m) and orientation quaternion (x, y, z, w), world frame."""
+        pos, orn = self.client.getBasePositionAndOrientation(self._robot)
+        return np.array(pos), np.array(orn)
+
+    def progress_m(self) -> float:
+        """Distance along the course's path of the point nearest the robot."""
+        return self.course.progress(self.base_pose()[0][:2])
+
+    @property
+    def finished(self) -> bool:
+        """True once the robot's front is within 0.1 m of the path's end."""
+        front = 0.5 * self.geometry.length_m + self.geometry.axle_ahead_m
+        return self.progress_m() >= self.course.path_length_m - front - 0.1
+
+
+def _inside(bounds: tuple[float, float, float, float], x: float, y: float) -> bool:
+    return bounds[0] <= x <= bounds[1] and bounds[2] <= y <= bounds[3]
+
+
+_PALETTE = np.array([
+    [0.25, 0.25, 0.27], [0.45, 0.75, 0.35], [0.25, 0.55, 0.20], [0.70, 0.68, 0.62],
+    [0.55, 0.50, 0.45], [0.60, 0.48, 0.32], [0.72, 0.52, 0.30], [0.80, 0.80, 0.70],
+    [0.45, 0.30, 0.50],
+])
+
+
+def _terrain_colour(index: int) -> list[float]:
+    return [*_PALETTE[index].tolist(), 1.0]

@@ -1,0 +1,165 @@
+"""Per-physics-step contact snapshots and the trace they form (SPEC.md "Physics to audio").
+
+A :class:`ContactTrace` is a struct of arrays, one row per physics step; wheel arrays have a
+second axis of length 2 (left, right). It is what the audio renderer consumes, so it holds
+everything a wheel-terrain sound depends on: normal force, rolling and ground speed, slip, the
+contact point (to sample the surface profile there) and the terrain and patch under it.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from terrain_gym.fileio import atomic_path
+
+N_WHEELS = 2
+WHEEL_NAMES = ("left", "right")
+
+# name -> (per-step shape, dtype); the single place the trace layout is defined.
+TRACE_LAYOUT: dict[str, tuple[tuple[int, ...], Any]] = {
+    "time_s": ((), np.float64),
+    "commanded_speed_mps": ((), np.float64),
+    "base_position_m": ((3,), np.float64),
+    "base_orientation_xyzw": ((4,), np.float64),
+    "base_linear_velocity_mps": ((3,), np.float64),
+    "base_angular_velocity_radps": ((3,), np.float64),
+    "base_linear_acceleration_mps2": ((3,), np.float64),
+    "normal_force_n": ((N_WHEELS,), np.float64),
+    "slip_velocity_mps": ((N_WHEELS,), np.float64),
+    "lateral_slip_mps": ((N_WHEELS,), np.float64),
+    "wheel_angular_speed_radps": ((N_WHEELS,), np.float64),
+    "rolling_speed_mps": ((N_WHEELS,), np.float64),
+    "ground_speed_mps": ((N_WHEELS,), np.float64),
+    "motor_torque_nm": ((N_WHEELS,), np.float64),
+    "contact_position_m": ((N_WHEELS, 3), np.float64),
+    "in_contact": ((N_WHEELS,), np.bool_),
+    "terrain_index": ((N_WHEELS,), np.int16),
+    "patch_index": ((N_WHEELS,), np.int16),
+}
+
+
+@dataclass(frozen=True)
+class ContactTrace:
+    """Snapshots of ``n`` consecutive physics steps.
+
+    Attributes (``n`` rows each; wheel axis 0 = left, 1 = right)
+    ----------
+    time_s : simulated time at the end of the step.
+    commanded_speed_mps : rate-limited speed command in force during the step.
+    base_position_m, base_orientation_xyzw : chassis pose (world frame).
+    base_linear_velocity_mps, base_angular_velocity_radps : chassis twist (world frame).
+    base_linear_acceleration_mps2 : IMU acceleration, the finite difference of the chassis
+        velocity over the step (world frame, gravity excluded).
+    normal_force_n : total contact normal force on the wheel.
+    slip_velocity_mps : longitudinal slip, ``rolling_speed - ground_speed`` (positive: spinning).
+    lateral_slip_mps : wheel-centre velocity along the axle (side slip).
+    wheel_angular_speed_radps : joint speed; positive drives forward.
+    rolling_speed_mps : rim speed ``omega * r``.
+    ground_speed_mps : wheel-centre velocity along the wheel's heading.
+    motor_torque_nm : torque the motor applied at the joint.
+    contact_position_m : force-weighted contact point (the point below the wheel centre when
+        airborne).
+    in_contact : whether the wheel touched the ground during the step.
+    terrain_index : class under the contact point (-1 off the course).
+    patch_index : patch under the contact point (-1 off the course).
+    """
+
+    time_s: np.ndarray
+    commanded_speed_mps: np.ndarray
+    base_position_m: np.ndarray
+    base_orientation_xyzw: np.ndarray
+    base_linear_velocity_mps: np.ndarray
+    base_angular_velocity_radps: np.ndarray
+    base_linear_acceleration_mps2: np.ndarray
+    normal_force_n: np.ndarray
+    slip_velocity_mps: np.ndarray
+    lateral_slip_mps: np.ndarray
+    wheel_angular_speed_radps: np.ndarray
+    rolling_speed_mps: np.ndarray
+    ground_speed_mps: np.ndarray
+    motor_torque_nm: np.ndarray
+    contact_position_m: np.ndarray
+    in_contact: np.ndarray
+    terrain_index: np.ndarray
+    patch_index: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.time_s.shape[0])
+
+    def __getitem__(self, index: slice | np.ndarray) -> "ContactTrace":
+        """Rows ``index`` (a slice or a boolean/integer mask) as a new trace."""
+        return ContactTrace(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
+
+    def as_dict(self) -> dict[str, np.ndarray]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def concatenate(cls, traces: list["ContactTrace"]) -> "ContactTrace":
+        if not traces:
+            return empty_trace()
+        return cls(**{name: np.concatenate([getattr(t, name) for t in traces]) for name in TRACE_LAYOUT})
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write the trace as a compressed ``.npz`` (atomically: temporary file, then rename)."""
+        with atomic_path(path) as tmp, open(tmp, "wb") as handle:
+            np.savez_compressed(handle, **self.as_dict())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> "ContactTrace":
+        """Read a trace written by :meth:`save`; a file of another kind raises ``ValueError``."""
+        try:
+            data = np.load(path)
+        except (OSError, ValueError) as err:
+            raise ValueError(f"{path}: cannot read a contact trace ({err})") from None
+        with data:
+            missing = set(TRACE_LAYOUT) - set(data.files)
+            if missing:
+                raise ValueError(f"{path}: not a contact trace, missing arrays {sorted(missing)}")
+            return cls(**{name: data[name] for name in TRACE_LAYOUT})
+
+
+def empty_trace() -> ContactTrace:
+    return ContactTrace(**{n: np.zeros((0, *s), dtype=d) for n, (s, d) in TRACE_LAYOUT.items()})
+
+
+class TraceBuffer:
+    """Growable preallocated storage the simulator writes one row per step into."""
+
+    def __init__(self, capacity: int = 4096) -> None:
+        self._capacity = max(1, capacity)
+        self._n = 0
+        self._arrays = {n: np.zeros((self._capacity, *s), dtype=d) for n, (s, d) in TRACE_LAYOUT.items()}
+
+    def __len__(self) -> int:
+        return self._n
+
+    def next_row(self) -> dict[str, np.ndarray]:
+        """Reserve the next row; returns the backing arrays and advances the row counter.
+
+        Write the row with ``arrays[name][row] = value`` using :attr:`last_row`.
+        """
+        if self._n == self._capacity:
+            self._capacity *= 2
+            for name, arr in self._arrays.items():
+                grown = np.zeros((self._capacity, *arr.shape[1:]), dtype=arr.dtype)
+                grown[: self._n] = arr[: self._n]
+                self._arrays[name] = grown
+        self._n += 1
+        return self._arrays
+
+    @property
+    def last_row(self) -> int:
+        return self._n - 1
+
+    def to_trace(self) -> ContactTrace:
+        return ContactTrace(**{n: a[: self._n].copy() for n, a in self._arrays.items()})
+
+    def drain(self) -> ContactTrace:
+        """Return the rows written so far and empty the buffer."""
+        trace = self.to_trace()
+        self._n = 0
+        return trace
