@@ -29,16 +29,56 @@ class PursuitConfig:
     max_yaw_rate_radps: float = 2.0
 
 
-def lookahead_point(path_xy: np.ndarray, cumulative_m: np.ndarray, s_m: float) -> np.ndarray:
-    """Point at arc length ``s_m`` on the polyline (clamped to its ends). Shape ``(2,)``."""
-    s = float(np.clip(s_m, 0.0, cumulative_m[-1]))
-    k = int(np.clip(np.searchsorted(cumulative_m, s, side="right") - 1, 0, len(path_xy) - 2))
-    seg = cumulative_m[k + 1] - cumulative_m[k]
-    t = 0.0 if seg <= 0 else (s - cumulative_m[k]) / seg
-    return path_xy[k] + t * (path_xy[k + 1] - path_xy[k])
+class Polyline:
+    """A path as plain-float waypoints, for per-step queries cheaper than small numpy calls.
+
+    Parameters
+    ----------
+    points : waypoints, shape ``(k, 2)``, metres; ``k >= 2``.
+    """
+
+    def __init__(self, points: np.ndarray) -> None:
+        pts = np.asarray(points, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2:
+            raise ValueError(f"a path needs at least two (x, y) waypoints, got shape {pts.shape}")
+        self.points = [tuple(map(float, p)) for p in pts]
+        self.cumulative = [0.0]
+        for (x0, y0), (x1, y1) in zip(self.points[:-1], self.points[1:]):
+            self.cumulative.append(self.cumulative[-1] + math.hypot(x1 - x0, y1 - y0))
+
+    @property
+    def length_m(self) -> float:
+        return self.cumulative[-1]
+
+    def project(self, x: float, y: float) -> float:
+        """Arc length (m) of the path point nearest to ``(x, y)``."""
+        best_d, best_s = math.inf, 0.0
+        for k in range(len(self.points) - 1):
+            (x0, y0), (x1, y1) = self.points[k], self.points[k + 1]
+            dx, dy = x1 - x0, y1 - y0
+            seg_sq = dx * dx + dy * dy
+            t = 0.0 if seg_sq <= 0.0 else min(1.0, max(0.0, ((x - x0) * dx + (y - y0) * dy) / seg_sq))
+            px, py = x0 + t * dx - x, y0 + t * dy - y
+            d = px * px + py * py
+            if d < best_d:
+                best_d, best_s = d, self.cumulative[k] + t * math.sqrt(seg_sq)
+        return best_s
+
+    def point_at(self, s_m: float) -> tuple[float, float]:
+        """Point at arc length ``s_m`` (clamped to the path's ends)."""
+        s = min(max(s_m, 0.0), self.length_m)
+        k = 0
+        while k < len(self.points) - 2 and self.cumulative[k + 1] < s:
+            k += 1
+        seg = self.cumulative[k + 1] - self.cumulative[k]
+        t = 0.0 if seg <= 0.0 else (s - self.cumulative[k]) / seg
+        (x0, y0), (x1, y1) = self.points[k], self.points[k + 1]
+        return (x0 + t * (x1 - x0), y0 + t * (y1 - y0))
 
 
-def pursuit_curvature(position_xy: np.ndarray, yaw_rad: float, target_xy: np.ndarray) -> float:
+def pursuit_curvature(
+    position_xy: tuple[float, float], yaw_rad: float, target_xy: tuple[float, float]
+) -> float:
     """Curvature (1/m) of the arc from the robot pose through ``target_xy`` (pure pursuit)."""
     dx, dy = target_xy[0] - position_xy[0], target_xy[1] - position_xy[1]
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)
@@ -52,7 +92,7 @@ def pursuit_curvature(position_xy: np.ndarray, yaw_rad: float, target_xy: np.nda
 def rate_limit(current: float, target: float, max_rate: float, dt: float) -> float:
     """Move ``current`` towards ``target`` by at most ``max_rate * dt``."""
     step = max_rate * dt
-    return current + float(np.clip(target - current, -step, step))
+    return current + min(step, max(-step, target - current))
 
 
 def wheel_speeds(

@@ -18,6 +18,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from terrain_gym.controller import Polyline
 from terrain_gym.profiles import generate_profile
 from terrain_gym.terrains import (
     OFF_COURSE,
@@ -305,8 +306,12 @@ class Course:
 
     # -- queries --------------------------------------------------------------------------
     @cached_property
+    def polyline(self) -> Polyline:
+        return Polyline(self.path_xy)
+
+    @property
     def path_length_m(self) -> float:
-        return float(np.sum(np.linalg.norm(np.diff(self.path_xy, axis=0), axis=1)))
+        return self.polyline.length_m
 
     def patch_at(self, xy: np.ndarray) -> np.ndarray:
         """Index of the patch containing each point, ``-1`` outside the course.
@@ -369,14 +374,7 @@ class Course:
 
     def progress(self, xy: np.ndarray) -> float:
         """Arc length (m) of the path point nearest to ``xy``."""
-        p = np.asarray(xy, dtype=float)[:2]
-        a, b = self.path_xy[:-1], self.path_xy[1:]
-        ab = b - a
-        seg_len = np.linalg.norm(ab, axis=1)
-        t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(seg_len**2, 1e-12), 0.0, 1.0)
-        nearest = a + t[:, None] * ab
-        k = int(np.argmin(np.linalg.norm(nearest - p, axis=1)))
-        return float(np.sum(seg_len[:k]) + t[k] * seg_len[k])
+        return self.polyline.project(float(xy[0]), float(xy[1]))
 
 
 def make_course(

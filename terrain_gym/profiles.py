@@ -25,8 +25,9 @@ Design
   the widths/depths of :data:`PROFILE_PARAM_RANGES`; a groove narrower than the grid step is
   widened to one grid step so that point sampling never skips it (at 5 mm this only touches
   wood and linoleum seams, whose depth - what the wheel feels - is kept). The ranges keep
-  every vertical step below ~2 cm and every hole shallower than 2 cm, under the P3-DX's
-  2.5 cm traversable step (wheel radius 0.0975 m, width ~0.047 m). As a last safeguard all
+  every vertical step below the P3-DX's 2.5 cm traversable step (wheel radius 0.0975 m,
+  width ~0.047 m) and every groove shallower than 2 cm below its edges; grooves are at most
+  2 cm wide, so the wheel sinks < 1 mm into them. As a last safeguard all
   heights pass a smooth limiter onto ``(-0.025, 0.03)`` m; with the documented ranges it only
   acts on offroad and grass_medium_high, where undulation extremes and stones or tufts
   coincide (typically none, below 1 % of the samples even at the ranges' extreme corners).
@@ -198,10 +199,11 @@ PROFILE_PARAM_RANGES: Mapping[str, Mapping[str, ParamRange]] = MappingProxyType(
             "gravel_size_m": _R(
                 0.005, 0.020, "fine to medium gravel grains (ISO 14688-1 gravel: 2-63 mm)"),
             "gravel_rms_m": _R(
-                0.001, 0.002, "packed gravel shows a fraction of its grain size as relief"),
+                0.002, 0.004, "loose track gravel shows about a fifth of its grain size as relief"),
             "stone_size_m": _R(
                 0.03, 0.08, "coarse gravel and small cobbles of 3-8 cm scattered on the track"),
-            "stone_density_per_m2": _R(1.0, 8.0, "sparse: a few larger stones per square metre"),
+            "stone_density_per_m2": _R(
+                6.0, 16.0, "a worn track: a stone every 25-40 cm along each wheel path"),
             "stone_protrusion": _R(
                 0.10, 0.25, "partly embedded: <= 25 % of 8 cm = 2 cm, under the P3-DX 2.5 cm step"),
         },
@@ -394,11 +396,12 @@ def _paving(grid: _Grid, p: Mapping[str, float], rng: np.random.Generator) -> np
     tilt_v = rng.uniform(-lip / 6.0, lip / 6.0, (n_rows, n_cols))
 
     uu = grid.u - u0 + slab_l  # >= 0 everywhere, row index starts at 0
-    row = np.floor(uu / slab_l).astype(np.intp)  # (n_u,)
+    # Indices are clipped: the last sample may lie up to half a step beyond length_m.
+    row = np.minimum(np.floor(uu / slab_l).astype(np.intp), n_rows - 1)  # (n_u,)
     du = uu - row * slab_l
     shift = v0 + np.mod(row * p["bond_offset"], 1.0) * slab_w  # (n_u,), in [0, 2 slab_w)
     vv = grid.v[None, :] - shift[:, None] + 2.0 * slab_w  # >= 0
-    col = np.floor(vv / slab_w).astype(np.intp)  # (n_u, n_v)
+    col = np.minimum(np.floor(vv / slab_w).astype(np.intp), n_cols - 1)  # (n_u, n_v)
     dv = vv - col * slab_w
 
     r2 = np.broadcast_to(row[:, None], col.shape)
@@ -424,7 +427,7 @@ def _voronoi_edges(
     ``size``: row ``r`` at ``u0 + (r - 1) * size``, column ``c`` at
     ``v0 + (c - 2 + (r % 2) / 2) * size``, each jittered by at most a quarter pitch. The nearest
     centre and its Voronoi neighbours are then among the 3 x 3 grid slots around a sample
-    (checked exactly against a k-d tree search), so two passes over those 9 candidates give the
+    (verified against an exhaustive k-d tree search), so two passes over those 9 candidates give the
     owner and the exact distance to the cell edge (the nearest perpendicular bisector). The
     loops keep every temporary at one plane of ``grid.shape`` (cache-friendly: ~3x faster
     than one (n_u, n_v, 9) block). Coordinates are float32 (um accuracy over metres).
@@ -500,7 +503,7 @@ def _cobble(grid: _Grid, p: Mapping[str, float], rng: np.random.Generator) -> np
 def _offroad(grid: _Grid, p: Mapping[str, float], rng: np.random.Generator) -> np.ndarray:
     """Undulating gravel track with sparse, partly embedded larger stones.
 
-    Gravel is a half-wave-rectified, tanh-saturated band-limited texture (rounded grain tops,
+    Gravel is a rectified (``|n|``), tanh-saturated band-limited texture (rounded grain tops,
     sharp valleys; std ``gravel_rms``). Stones (Poisson count, diameters ``stone_size`` x
     U(0.75, 1.25) clipped to the documented 3-8 cm) are ellipsoidal caps protruding
     ``stone_protrusion`` x diameter above the gravel mean; the surface is the higher of the
@@ -542,14 +545,14 @@ def _wood(grid: _Grid, p: Mapping[str, float], rng: np.random.Generator) -> np.n
 
     Per-plank heights are uniform in ``+-plank_offset / 2`` (neighbours differ by less than
     ``plank_offset``); seams are grooves ``seam_width`` wide and ``seam_depth`` below 0; the
-    grain is a faint texture elongated along the planks (0.5 mm across, 2 cm along).
+    grain is a faint texture elongated along the planks (bumps ~2 mm across, ~8 cm along).
     """
     w = p["plank_width_m"]
     u0 = rng.uniform(0.0, w)
     n_planks = int(math.ceil(grid.length / w)) + 2
     offset = rng.uniform(-0.5, 0.5, n_planks) * p["plank_offset_m"]
     uu = grid.u - u0 + w
-    k = np.floor(uu / w).astype(np.intp)
+    k = np.minimum(np.floor(uu / w).astype(np.intp), n_planks - 1)  # see _paving
     du = uu - k * w
     seam = _groove_mask(np.minimum(du, w - du), p["seam_width_m"], grid.res)
     h_row = np.where(seam, -p["seam_depth_m"], offset[k])
@@ -582,7 +585,8 @@ _GENERATORS: dict[str, _Generator] = {
     "linoleum": _linoleum,
     "carpet": _carpet,
 }
-assert tuple(_GENERATORS) == tuple(PROFILE_PARAM_RANGES)
+if tuple(_GENERATORS) != tuple(PROFILE_PARAM_RANGES):  # pragma: no cover - import-time guard
+    raise RuntimeError("profile generator registry and PROFILE_PARAM_RANGES disagree")
 
 
 # --------------------------------------------------------------------------------------------
@@ -675,9 +679,13 @@ def generate_profile(
         Unknown terrain (the message lists the allowed names); missing, unknown or out-of-range
         parameters (named in the message); non-positive or non-finite sizes; a resolution
         coarser than the patch or a grid of more than 2e7 samples.
+    TypeError
+        If ``rng`` is not a :class:`numpy.random.Generator`.
     """
     checked = _check_params(terrain, params)  # also rejects an unknown terrain
     generator = _GENERATORS[terrain]
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
     length = _positive("length_m", length_m)
     width = _positive("width_m", width_m)
     res = _positive("resolution_m", resolution_m)

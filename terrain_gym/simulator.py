@@ -20,7 +20,6 @@ from pybullet_utils.bullet_client import BulletClient
 
 from terrain_gym.controller import (
     PursuitConfig,
-    lookahead_point,
     pursuit_curvature,
     rate_limit,
     wheel_speeds,
@@ -126,8 +125,6 @@ class TerrainSimulator:
             connection_mode=pybullet.GUI if gui else pybullet.DIRECT
         )
         self._buffer = TraceBuffer()
-        cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(course.path_xy, axis=0), axis=1))])
-        self._path_cumulative = cum
         # Lookup tables indexed by patch index; the last entry (index -1) is off the course.
         self._terrain_table = [p.terrain_index for p in course.patches] + [OFF_COURSE]
         self._rolling = [p.params.rolling_resistance for p in course.patches] + [0.012]
@@ -307,14 +304,13 @@ class TerrainSimulator:
     def _control(self) -> None:
         cfg = self.config
         pos, orn = self.client.getBasePositionAndOrientation(self._robot)
-        xy = np.array(pos[:2])
-        s = self.course.progress(xy)
-        target = lookahead_point(self.course.path_xy, self._path_cumulative, s + cfg.pursuit.lookahead_m)
-        kappa = pursuit_curvature(xy, _yaw(orn), target)
+        path = self.course.polyline
+        target = path.point_at(path.project(pos[0], pos[1]) + cfg.pursuit.lookahead_m)
+        kappa = pursuit_curvature(pos, _yaw(orn), target)
         dt = cfg.dt_s * cfg.control_every
         self._command_speed = rate_limit(self._command_speed, self._target_speed, cfg.max_acceleration_mps2, dt)
-        yaw_rate = float(np.clip(self._command_speed * kappa, -cfg.pursuit.max_yaw_rate_radps,
-                                 cfg.pursuit.max_yaw_rate_radps))
+        limit = cfg.pursuit.max_yaw_rate_radps
+        yaw_rate = min(limit, max(-limit, self._command_speed * kappa))
         left, right = wheel_speeds(self._command_speed, yaw_rate, self.geometry.track_m,
                                    self.geometry.wheel_radius_m)
         self.client.setJointMotorControlArray(
@@ -416,28 +412,17 @@ class TerrainSimulator:
         self._prev_velocity = lin
         if not record:
             return
-        omega = (joints[0][1], joints[1][1])
-        rolling = (omega[0] * r, omega[1] * r)
-        a = self._buffer.next_row()
-        i = self._buffer.last_row
-        a["time_s"][i] = self._time_s
-        a["commanded_speed_mps"][i] = self._command_speed
-        a["base_position_m"][i] = pos
-        a["base_orientation_xyzw"][i] = orn
-        a["base_linear_velocity_mps"][i] = lin
-        a["base_angular_velocity_radps"][i] = ang
-        a["base_linear_acceleration_mps2"][i] = acceleration
-        a["normal_force_n"][i] = normal
-        a["slip_velocity_mps"][i] = (rolling[0] - ground[0], rolling[1] - ground[1])
-        a["lateral_slip_mps"][i] = lateral
-        a["wheel_angular_speed_radps"][i] = omega
-        a["rolling_speed_mps"][i] = rolling
-        a["ground_speed_mps"][i] = ground
-        a["motor_torque_nm"][i] = (joints[0][3], joints[1][3])
-        a["contact_position_m"][i] = contact
-        a["in_contact"][i] = (normal[0] > 0.0, normal[1] > 0.0)
-        a["terrain_index"][i] = (self._terrain_table[patch[0]], self._terrain_table[patch[1]])
-        a["patch_index"][i] = patch
+        w0, w1 = joints[0][1], joints[1][1]
+        r0, r1 = w0 * r, w1 * r
+        n0, n1 = normal
+        p0, p1 = patch
+        # One flat row in TRACE_LAYOUT order (see trace.py).
+        self._buffer.append((
+            self._time_s, self._command_speed, *pos, *orn, *lin, *ang, *acceleration,
+            n0, n1, r0 - ground[0], r1 - ground[1], *lateral, w0, w1, r0, r1, *ground,
+            joints[0][3], joints[1][3], *contact[0], *contact[1], n0 > 0.0, n1 > 0.0,
+            self._terrain_table[p0], self._terrain_table[p1], p0, p1,
+        ))
 
     # -- observation helpers ---------------------------------------------------------------------
     def drain_trace(self) -> ContactTrace:

@@ -126,40 +126,50 @@ def empty_trace() -> ContactTrace:
     return ContactTrace(**{n: np.zeros((0, *s), dtype=d) for n, (s, d) in TRACE_LAYOUT.items()})
 
 
-class TraceBuffer:
-    """Growable preallocated storage the simulator writes one row per step into."""
+def _column_slices() -> dict[str, tuple[slice, tuple[int, ...], Any]]:
+    out, offset = {}, 0
+    for name, (shape, dtype) in TRACE_LAYOUT.items():
+        width = int(np.prod(shape)) if shape else 1
+        out[name] = (slice(offset, offset + width), shape, dtype)
+        offset += width
+    return out
 
-    def __init__(self, capacity: int = 4096) -> None:
-        self._capacity = max(1, capacity)
-        self._n = 0
-        self._arrays = {n: np.zeros((self._capacity, *s), dtype=d) for n, (s, d) in TRACE_LAYOUT.items()}
+
+COLUMNS = _column_slices()
+ROW_WIDTH = sum(s.stop - s.start for s, _, _ in COLUMNS.values())
+"""A snapshot row is a flat tuple of ``ROW_WIDTH`` numbers, fields in ``TRACE_LAYOUT`` order."""
+
+
+class TraceBuffer:
+    """Row storage the simulator appends one flat tuple per physics step to.
+
+    Appending a tuple costs a fraction of a microsecond; the conversion into arrays happens
+    once per :meth:`drain`, not once per step.
+    """
+
+    def __init__(self) -> None:
+        self._rows: list[tuple[float, ...]] = []
 
     def __len__(self) -> int:
-        return self._n
+        return len(self._rows)
 
-    def next_row(self) -> dict[str, np.ndarray]:
-        """Reserve the next row; returns the backing arrays and advances the row counter.
-
-        Write the row with ``arrays[name][row] = value`` using :attr:`last_row`.
-        """
-        if self._n == self._capacity:
-            self._capacity *= 2
-            for name, arr in self._arrays.items():
-                grown = np.zeros((self._capacity, *arr.shape[1:]), dtype=arr.dtype)
-                grown[: self._n] = arr[: self._n]
-                self._arrays[name] = grown
-        self._n += 1
-        return self._arrays
-
-    @property
-    def last_row(self) -> int:
-        return self._n - 1
+    def append(self, row: tuple[float, ...]) -> None:
+        self._rows.append(row)
 
     def to_trace(self) -> ContactTrace:
-        return ContactTrace(**{n: a[: self._n].copy() for n, a in self._arrays.items()})
+        if not self._rows:
+            return empty_trace()
+        table = np.array(self._rows, dtype=np.float64)
+        if table.shape[1] != ROW_WIDTH:
+            raise AssertionError(f"snapshot rows have {table.shape[1]} values, expected {ROW_WIDTH}")
+        n = table.shape[0]
+        return ContactTrace(**{
+            name: table[:, cols].reshape(n, *shape).astype(dtype, copy=True)
+            for name, (cols, shape, dtype) in COLUMNS.items()
+        })
 
     def drain(self) -> ContactTrace:
         """Return the rows written so far and empty the buffer."""
         trace = self.to_trace()
-        self._n = 0
+        self._rows = []
         return trace

@@ -67,7 +67,7 @@ def test_terrains_in_canonical_order_with_documented_ranges() -> None:
 
 def test_ranges_are_read_only() -> None:
     with pytest.raises(TypeError):
-        PROFILE_PARAM_RANGES["asphalt"]["texture_depth_m"] = ParamRange(0, 1, "x")  # type: ignore[index]
+        PROFILE_PARAM_RANGES["asphalt"]["x_m"] = ParamRange(0, 1, "x")  # type: ignore[index]
 
 
 def test_hard_pair_shares_undulation() -> None:
@@ -253,9 +253,9 @@ def test_missing_and_unknown_params_are_named() -> None:
     params = sample_profile_params("paving", np.random.default_rng(0))
     rng = np.random.default_rng(0)
     missing = {k: v for k, v in params.items() if k != "joint_depth_m"}
-    with pytest.raises(ValueError, match="joint_depth_m"):
+    with pytest.raises(ValueError, match=r"missing \['joint_depth_m'\]"):
         generate_profile("paving", missing, 1.0, 1.0, RES, rng)
-    with pytest.raises(ValueError, match="moss_m"):
+    with pytest.raises(ValueError, match=r"unknown \['moss_m'\]"):
         generate_profile("paving", params | {"moss_m": 0.001}, 1.0, 1.0, RES, rng)
     with pytest.raises(ValueError, match="lip_m"):
         generate_profile("paving", params | {"lip_m": 0.05}, 1.0, 1.0, RES, rng)
@@ -270,6 +270,12 @@ def test_bad_sizes_raise(which: str, bad: float) -> None:
     params = sample_profile_params("wood", np.random.default_rng(0))
     with pytest.raises(ValueError, match=which):
         generate_profile("wood", params, rng=np.random.default_rng(0), **sizes)
+
+
+def test_rng_must_be_a_generator() -> None:
+    params = sample_profile_params("wood", np.random.default_rng(0))
+    with pytest.raises(TypeError):
+        generate_profile("wood", params, 1.0, 0.5, RES, 0)  # type: ignore[arg-type]
 
 
 def test_resolution_coarser_than_patch_raises() -> None:

@@ -1,0 +1,185 @@
+"""Behaviour of the PyBullet simulator: tracking, contact labels, terrain physics, isolation."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pybullet
+import pytest
+
+from terrain_gym.courses import make_course
+from terrain_gym.drive import terrain_stats
+from terrain_gym.simulator import SimConfig, TerrainSimulator
+from terrain_gym.terrains import TERRAIN_NAMES, terrain_index
+from terrain_gym.trace import TRACE_LAYOUT
+
+from conftest import single_patch
+
+
+def _stats(trace):
+    return {s.terrain: s for s in terrain_stats(trace)}
+
+
+def test_speed_tracking_on_asphalt_within_5_percent():
+    with TerrainSimulator(single_patch("asphalt", 8.0)) as sim:
+        sim.set_target_speed(0.5)
+        sim.run_for(2.5)  # 1 s ramp at 0.5 m/s^2, then settling
+        sim.drain_trace()
+        sim.run_for(3.0)
+        trace = sim.drain_trace()
+    speed = np.linalg.norm(trace.base_linear_velocity_mps[:, :2], axis=1)
+    window = int(0.25 * sim.config.physics_hz)
+    means = speed[: len(speed) // window * window].reshape(-1, window).mean(axis=1)
+    assert np.all(np.abs(means - 0.5) <= 0.025), means
+
+
+def test_recorded_terrain_matches_layout(all_terrains_drive):
+    course, trace = all_terrains_drive
+    touching = trace.in_contact
+    x = trace.contact_position_m[..., 0]
+    # all_terrains: class k spans x in [3k, 3k + 3) m; computed here from the layout alone.
+    expected = np.clip(np.floor(x / 3.0), 0, 8).astype(int)
+    inner = touching & (np.abs(x / 3.0 - np.round(x / 3.0)) > 0.01)
+    assert inner.sum() > 0.9 * touching.size
+    assert np.array_equal(trace.terrain_index[inner], expected[inner])
+    # Every class is visited, in order; a label only steps back where the contact point
+    # itself moves back across a boundary (within 3 cm of it).
+    labels = trace.terrain_index[:, 0]
+    first_visits = list(dict.fromkeys(labels.tolist()))
+    assert first_visits == list(range(9))
+    back = np.flatnonzero(np.diff(labels) < 0) + 1
+    assert np.all(np.abs(x[back, 0] / 3.0 - np.round(x[back, 0] / 3.0)) * 3.0 < 0.03)
+
+
+def test_wheels_on_different_patches_at_a_turn(campus_drive):
+    course, trace = campus_drive
+    left, right = trace.patch_index[:, 0], trace.patch_index[:, 1]
+    split = (left != right) & (left >= 0) & (right >= 0) & trace.in_contact.all(axis=1)
+    assert split.sum() > 10, "the turn should put the wheels on different patches for a while"
+    for w in range(2):
+        xy = trace.contact_position_m[split, w, :2]
+        for (x, y), k in zip(xy, trace.patch_index[split, w]):
+            p = course.patches[k]
+            assert p.x_min <= x <= p.x_max and p.y_min <= y <= p.y_max
+            assert trace.terrain_index[split, w][0] >= 0
+    # The contact points sit where the wheels are: about half a track either side of the axle.
+    centre = trace.contact_position_m[:, :, :2].mean(axis=1)
+    spread = np.linalg.norm(trace.contact_position_m[:, 0, :2] - trace.contact_position_m[:, 1, :2], axis=1)
+    both = trace.in_contact.all(axis=1)
+    # A sphere wheel on a lateral slope touches off-centre (R sin(slope): 1.7 cm at 10 deg).
+    assert abs(np.median(spread[both]) - 0.33) < 0.01
+    assert np.quantile(np.abs(spread[both] - 0.33), 0.99) < 0.05
+    assert np.all(np.linalg.norm(centre[both] - trace.base_position_m[both, :2], axis=1) < 0.1)
+
+
+def test_rough_terrains_shake_more_than_asphalt(all_terrains_drive):
+    stats = _stats(all_terrains_drive[1])
+    asphalt = stats["asphalt"].vertical_acc_rms_mps2
+    assert stats["cobble"].vertical_acc_rms_mps2 > 1.5 * asphalt
+    assert stats["offroad"].vertical_acc_rms_mps2 > 1.5 * asphalt
+
+
+def test_soft_terrains_need_more_motor_effort_than_linoleum(all_terrains_drive):
+    stats = _stats(all_terrains_drive[1])
+    lino = stats["linoleum"].motor_effort_nm
+    for name in ("mowed_grass", "grass_medium_high", "carpet"):
+        assert stats[name].motor_effort_nm > 2.0 * lino, name
+
+
+def _launch_slip(terrain: str) -> float:
+    config = SimConfig(max_acceleration_mps2=20.0)  # a hard launch: the ramp no longer limits
+    with TerrainSimulator(single_patch(terrain, 6.0), config) as sim:
+        sim.set_target_speed(1.2)
+        sim.run_for(1.0)
+        trace = sim.drain_trace()
+    return float(np.abs(trace.slip_velocity_mps).mean())
+
+
+def test_linoleum_slips_more_than_asphalt_under_hard_acceleration():
+    assert _launch_slip("linoleum") > 2.0 * _launch_slip("asphalt")
+
+
+def _run(course_name: str, seed: int, steps: int = 600, speed: float = 0.7):
+    with TerrainSimulator(make_course(course_name, seed=seed)) as sim:
+        sim.set_target_speed(speed)
+        sim.step(steps)
+        return sim.drain_trace()
+
+
+def _identical(a, b) -> bool:
+    return all(np.array_equal(getattr(a, name), getattr(b, name)) for name in TRACE_LAYOUT)
+
+
+def test_same_seed_bit_identical_other_seed_differs():
+    a, b = _run("all_terrains", 3), _run("all_terrains", 3)
+    assert _identical(a, b)
+    assert not np.array_equal(a.base_position_m, _run("all_terrains", 4).base_position_m)
+
+
+def test_reset_reproduces_a_fresh_run():
+    fresh = _run("all_terrains", 5, steps=300)
+    with TerrainSimulator(make_course("all_terrains", seed=5)) as sim:
+        sim.set_target_speed(0.3)
+        sim.step(200)
+        sim.reset()
+        sim.set_target_speed(0.7)
+        sim.step(300)
+        again = sim.drain_trace()
+    assert _identical(fresh, again)
+
+
+def test_two_simulators_do_not_interfere_and_close_releases_client():
+    alone = _run("all_terrains", 7, steps=400)
+    a = TerrainSimulator(make_course("all_terrains", seed=7))
+    b = TerrainSimulator(make_course("campus", seed=8))
+    a.set_target_speed(0.7)
+    b.set_target_speed(1.1)
+    for _ in range(8):
+        a.step(50)
+        b.step(37)
+    assert _identical(alone, a.drain_trace())
+    client_id = a.client._client
+    a.close()
+    assert not pybullet.isConnected(physicsClientId=client_id)
+    with pytest.raises(RuntimeError, match="closed"):
+        a.step(1)
+    b.step(10)  # the other simulator still runs
+    assert len(b.drain_trace()) > 0
+    b.close()
+    a.close()  # idempotent
+
+
+@pytest.mark.parametrize("terrain", TERRAIN_NAMES)
+def test_never_falls_through_or_sticks(terrain):
+    course = single_patch(terrain, 6.0, seed=11)
+    with TerrainSimulator(course) as sim:
+        sim.set_target_speed(0.8)
+        sim.step(1000)
+        trace = sim.drain_trace()
+        chassis_contacts = [cp for cp in sim.client.getContactPoints(bodyA=sim._robot) if cp[3] == -1]
+    z = trace.base_position_m[:, 2]
+    ground = course.height_at(trace.base_position_m[:, :2])
+    clearance = z - ground
+    # The chassis centre stays near its 0.1535 m ride height: neither sunk nor launched.
+    assert np.all(clearance > 0.12) and np.all(clearance < 0.19), (clearance.min(), clearance.max())
+    assert trace.in_contact.mean() > 0.9
+    assert not chassis_contacts
+    moved = course.progress(trace.base_position_m[-1, :2]) - course.progress(trace.base_position_m[0, :2])
+    assert moved > 2.0, f"robot stuck on {terrain}: moved {moved:.2f} m in 1000 steps"
+    assert np.all(trace.terrain_index[trace.in_contact] == terrain_index(terrain))
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -0.1, 1.5, "fast", None])
+def test_bad_speed_raises_clear_error(bad):
+    with TerrainSimulator(single_patch("asphalt", 2.0)) as sim:
+        with pytest.raises(ValueError, match="speed"):
+            sim.set_target_speed(bad)
+
+
+def test_config_rates_are_consistent():
+    cfg = SimConfig()
+    assert cfg.control_every * cfg.control_hz == pytest.approx(cfg.physics_hz)
+    faster = dataclasses.replace(cfg, physics_hz=480.0)
+    assert faster.dt_s == pytest.approx(cfg.dt_s / 2)
