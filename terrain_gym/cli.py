@@ -20,6 +20,9 @@ def _cmd_drive(args: argparse.Namespace) -> int:
     from terrain_gym.fileio import write_json
     from terrain_gym.plots import trajectory_figure
 
+    from terrain_gym.simulator import SimConfig, check_speed
+
+    check_speed(args.speed, SimConfig().max_speed_mps)
     course = make_course(args.course, seed=args.seed)
     print(f"course {course.name}: {len(course.patches)} patches, {course.path_length_m:.1f} m; "
           f"target speed {args.speed} m/s")

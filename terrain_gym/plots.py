@@ -50,6 +50,9 @@ def trajectory_figure(course: Course, trace: ContactTrace, path: str | os.PathLi
     draw_course(ax, course)
     xy = trace.base_position_m[:, :2]
     speed = np.linalg.norm(trace.base_linear_velocity_mps[:, :2], axis=1)
+    # Colour by speed averaged over ~0.1 s: the per-step velocity carries contact jitter.
+    k = max(1, min(len(speed), 24))
+    speed = np.convolve(speed, np.ones(k) / k, mode="same")
     if len(xy) > 1:
         segs = np.stack([xy[:-1], xy[1:]], axis=1)
         lc = LineCollection(segs, cmap="viridis", linewidth=2.5)

@@ -88,6 +88,22 @@ class SimConfig:
         return max(1, int(round(self.physics_hz / self.control_hz)))
 
 
+def check_speed(speed_mps: object, max_speed_mps: float) -> float:
+    """Return ``speed_mps`` as a float, or raise ``ValueError`` saying what a speed must be."""
+    try:
+        value = float(speed_mps)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ValueError(f"speed must be a number in m/s, got {speed_mps!r}") from None
+    if not math.isfinite(value):
+        raise ValueError(f"speed must be finite, got {speed_mps!r}")
+    if not 0.0 <= value <= max_speed_mps:
+        raise ValueError(
+            f"speed {value} m/s is outside [0, {max_speed_mps}] m/s "
+            "(the P3-DX's range; reverse driving is not supported)"
+        )
+    return value
+
+
 def _max_pool(heights: np.ndarray, stride: int) -> np.ndarray:
     """Physics grid from a profile: the maximum over each ``stride`` cell, on grid nodes.
 
@@ -272,18 +288,7 @@ class TerrainSimulator:
     # -- commands -------------------------------------------------------------------------------
     def set_target_speed(self, speed_mps: float) -> None:
         """Set the forward speed the controller ramps to, m/s, in ``[0, max_speed_mps]``."""
-        try:
-            value = float(speed_mps)
-        except (TypeError, ValueError):
-            raise ValueError(f"speed must be a number in m/s, got {speed_mps!r}") from None
-        if not math.isfinite(value):
-            raise ValueError(f"speed must be finite, got {speed_mps!r}")
-        if not 0.0 <= value <= self.config.max_speed_mps:
-            raise ValueError(
-                f"speed {value} m/s is outside [0, {self.config.max_speed_mps}] m/s "
-                "(the P3-DX's range; reverse driving is not supported)"
-            )
-        self._target_speed = value
+        self._target_speed = check_speed(speed_mps, self.config.max_speed_mps)
 
     @property
     def target_speed_mps(self) -> float:

@@ -1,0 +1,150 @@
+"""Courses and the terrain catalogue: layout, validation, per-patch variation."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from terrain_gym.courses import GRID_M, NAMED_COURSES, Course, make_course, parse_segments, random_segments
+from terrain_gym.terrains import (
+    PHYSICS_PARAMS,
+    TERRAIN_NAMES,
+    TERRAINS,
+    sample_patch_params,
+    terrain_index,
+)
+
+
+def test_catalogue_order_and_documented_ranges():
+    assert TERRAIN_NAMES == ("asphalt", "mowed_grass", "grass_medium_high", "paving", "cobble",
+                             "offroad", "wood", "linoleum", "carpet")
+    for name, spec in TERRAINS.items():
+        assert spec.index == TERRAIN_NAMES.index(name)
+        assert set(spec.physics) == set(PHYSICS_PARAMS)
+        for key, rng in {**spec.physics, **spec.profile}.items():
+            assert rng.low <= rng.high and rng.reason.strip(), (name, key)
+    assert [TERRAINS[n].indoor for n in TERRAIN_NAMES] == [False] * 6 + [True] * 3
+
+
+def test_catalogue_orders_physics_as_the_terrains_do():
+    mid = {n: {k: 0.5 * (r.low + r.high) for k, r in TERRAINS[n].physics.items()} for n in TERRAIN_NAMES}
+    assert mid["linoleum"]["lateral_friction"] == min(m["lateral_friction"] for m in mid.values())
+    assert mid["carpet"]["rolling_resistance"] > 4 * mid["linoleum"]["rolling_resistance"]
+    assert mid["grass_medium_high"]["rolling_resistance"] > mid["mowed_grass"]["rolling_resistance"]
+    assert mid["wood"]["restitution"] > mid["carpet"]["restitution"]
+
+
+def test_patch_parameters_vary_within_ranges():
+    rng = np.random.default_rng(0)
+    draws = [sample_patch_params("cobble", rng) for _ in range(50)]
+    spec = TERRAINS["cobble"]
+    for key in PHYSICS_PARAMS:
+        values = np.array([getattr(d, key) for d in draws])
+        r = spec.physics[key]
+        assert np.all((values >= r.low) & (values <= r.high))
+        if r.high > r.low:
+            assert values.std() > 0.1 * (r.high - r.low)
+
+
+def test_unknown_terrain_is_named_with_the_choices():
+    with pytest.raises(ValueError, match=r"unknown terrain 'lava'.*asphalt.*carpet"):
+        terrain_index("lava")
+    with pytest.raises(ValueError, match="segment 1: unknown terrain 'lava'"):
+        Course([("asphalt", 2.0), ("lava", 2.0)], np.random.default_rng(0))
+
+
+@pytest.mark.parametrize(
+    "definition, message",
+    [
+        ([], "at least one segment"),
+        ("asphalt", "list of segments"),
+        ([("asphalt",)], "expected a mapping"),
+        ([{"terrain": "asphalt"}], "needs keys"),
+        ([{"terrain": "asphalt", "length_m": 3, "colour": "red"}], "needs keys"),
+        ([("asphalt", -2.0)], "length_m"),
+        ([("asphalt", math.nan)], "length_m"),
+        ([("asphalt", "long")], "must be numbers"),
+        ([("asphalt", 3.0), ("wood", 3.0, 45)], "turn_deg"),
+        ([("asphalt", 3.0, 90)], "first segment cannot turn"),
+        ([(3, 3.0)], "terrain must be a string"),
+    ],
+)
+def test_malformed_course_definitions_raise_clear_errors(definition, message):
+    with pytest.raises(ValueError, match=message):
+        parse_segments(definition)
+
+
+def test_self_overlapping_course_is_refused():
+    loop = [("asphalt", 2.0), ("wood", 2.0, 90), ("paving", 1.0, 90), ("carpet", 3.0, 90)]
+    with pytest.raises(ValueError, match="overlaps"):
+        Course(loop, np.random.default_rng(0))
+
+
+def test_unknown_course_name_and_bad_json(tmp_path):
+    with pytest.raises(ValueError, match="unknown course 'moon'.*all_terrains.*campus"):
+        make_course("moon")
+    with pytest.raises(ValueError, match="does not exist"):
+        make_course(str(tmp_path / "missing.json"))
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        make_course(str(bad))
+    good = tmp_path / "mine.json"
+    good.write_text(json.dumps({"segments": [{"terrain": "wood", "length_m": 2.0}]}))
+    assert [p.terrain for p in make_course(str(good)).patches] == ["wood"]
+
+
+def test_patches_tile_the_course_without_gaps_or_overlaps():
+    course = make_course("campus", seed=0)
+    # Sample the region around the path densely: every point within 0.7 m of the centre line
+    # lies in exactly one patch (patch_at is not -1) and the patches' areas add up.
+    s = np.linspace(0.0, course.path_length_m, 400)
+    pts = np.array([course.polyline.point_at(v) for v in s])
+    assert np.all(course.patch_at(pts) >= 0)
+    area = sum(p.size_xy[0] * p.size_xy[1] for p in course.patches)
+    assert area == pytest.approx(course.width_m * course.path_length_m, rel=0.1)
+    for p in course.patches:
+        for value in (p.x_min, p.x_max, p.y_min, p.y_max):
+            assert abs(value / GRID_M - round(value / GRID_M)) < 1e-6
+
+
+def test_named_courses():
+    all_t = make_course("all_terrains")
+    assert [p.terrain for p in all_t.patches] == list(TERRAIN_NAMES)
+    campus = make_course("campus")
+    kinds = {TERRAINS[p.terrain].indoor for p in campus.patches}
+    assert kinds == {True, False}
+    assert len({p.location_id for p in campus.patches}) == len(campus.patches)
+    assert set(NAMED_COURSES) == {"all_terrains", "campus"}
+
+
+def test_random_courses_are_seeded():
+    a = random_segments(np.random.default_rng(3))
+    assert a == random_segments(np.random.default_rng(3))
+    assert a != random_segments(np.random.default_rng(4))
+    assert all(x.terrain != y.terrain for x, y in zip(a[:-1], a[1:]))
+    assert make_course("random", seed=3).name == "random-s3"
+
+
+def test_same_seed_same_surfaces_other_seed_differs():
+    a, b, c = (make_course("all_terrains", seed=s) for s in (1, 1, 2))
+    assert np.array_equal(a.profile(4), b.profile(4))
+    assert a.patches[4].params == b.patches[4].params
+    assert not np.array_equal(a.profile(4), c.profile(4))
+
+
+def test_profiles_are_rotated_into_world_axes():
+    course = make_course("campus", seed=0)
+    for p in course.patches:
+        grid = course.profile(p.index)
+        assert grid.shape == (round(p.size_xy[0] / 0.005) + 1, round(p.size_xy[1] / 0.005) + 1)
+    # Wood seams run across the direction of travel: on a +y heading patch they are lines of
+    # constant y, so height varies much more along y than along x.
+    turned = [p for p in course.patches if abs(p.heading_rad - math.pi / 2) < 1e-9]
+    assert turned
+    wood = Course([("asphalt", 1.0), ("wood", 3.0, 90)], np.random.default_rng(0))
+    g = wood.profile(1)
+    assert np.abs(np.diff(g, axis=1)).mean() > 3 * np.abs(np.diff(g, axis=0)).mean()

@@ -1,0 +1,118 @@
+"""Contact traces, drive statistics, the CLI, the benchmark harness and the package data."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from terrain_gym import assets_path
+from terrain_gym.cli import main
+from terrain_gym.drive import steady_mask, terrain_stats
+from terrain_gym.robot import robot_geometry
+from terrain_gym.trace import TRACE_LAYOUT, ContactTrace
+
+
+def test_trace_round_trip_slice_and_concatenate(all_terrains_drive, tmp_path):
+    _, trace = all_terrains_drive
+    path = tmp_path / "t.npz"
+    trace.save(path)
+    loaded = ContactTrace.load(path)
+    for name, (shape, dtype) in TRACE_LAYOUT.items():
+        assert np.array_equal(getattr(loaded, name), getattr(trace, name))
+        assert getattr(loaded, name).dtype == dtype and getattr(loaded, name).shape[1:] == shape
+    halves = ContactTrace.concatenate([trace[:100], trace[100:]])
+    assert np.array_equal(halves.base_position_m, trace.base_position_m)
+    assert not list(tmp_path.glob("*.tmp"))  # atomic write leaves no temporary file
+
+
+def test_load_refuses_a_foreign_file(tmp_path):
+    other = tmp_path / "other.npz"
+    np.savez(other, x=np.zeros(3))
+    with pytest.raises(ValueError, match="missing arrays"):
+        ContactTrace.load(other)
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="cannot read"):
+        ContactTrace.load(junk)
+
+
+def test_trace_fields_are_physically_consistent(all_terrains_drive):
+    _, trace = all_terrains_drive
+    r = robot_geometry().wheel_radius_m
+    assert np.allclose(trace.rolling_speed_mps, trace.wheel_angular_speed_radps * r)
+    assert np.allclose(trace.slip_velocity_mps, trace.rolling_speed_mps - trace.ground_speed_mps)
+    assert np.all(np.diff(trace.time_s) > 0)
+    # The wheels carry most of the 88 N weight (the caster about a quarter of it).
+    weight = robot_geometry().total_mass_kg * 9.81
+    share = trace.normal_force_n.sum(axis=1).mean() / weight
+    assert 0.65 < share < 0.85
+    # The IMU acceleration integrates back to the velocity.
+    dt = np.diff(trace.time_s)
+    integrated = trace.base_linear_velocity_mps[0] + np.cumsum(trace.base_linear_acceleration_mps2[1:] * dt[:, None], axis=0)
+    assert np.allclose(integrated, trace.base_linear_velocity_mps[1:], atol=1e-6)
+
+
+def test_steady_mask_skips_ramp_and_entry(all_terrains_drive):
+    _, trace = all_terrains_drive
+    m = steady_mask(trace, 0)
+    assert m.any()
+    first = np.flatnonzero(m)[0]
+    ramp_end = np.flatnonzero(np.diff(trace.commanded_speed_mps) != 0).max() + 1
+    assert trace.time_s[first] >= trace.time_s[ramp_end] + 0.5 - 1e-9
+    assert {s.terrain for s in terrain_stats(trace)} == set(
+        ["asphalt", "mowed_grass", "grass_medium_high", "paving", "cobble", "offroad", "wood", "linoleum", "carpet"])
+
+
+def test_cli_drive_writes_figure_and_summary(tmp_path, capsys):
+    out = tmp_path / "drive"
+    assert main(["drive", "--course", "all_terrains", "--speed", "0.9", "--out", str(out), "--quiet",
+                 "--save-trace"]) == 0
+    printed = capsys.readouterr().out
+    for name in ("asphalt", "carpet", "acc_z RMS", "effort Nm"):
+        assert name in printed
+    png = (out / "trajectory.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    summary = json.loads((out / "drive_summary.json").read_text())
+    assert len(summary["terrains"]) == 9
+    assert ContactTrace.load(out / "trace.npz").time_s.size > 0
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["drive", "--speed", "nan"], "speed must be finite"),
+        (["drive", "--speed", "-1"], "outside"),
+        (["drive", "--course", "moon"], "unknown course 'moon'"),
+    ],
+)
+def test_cli_errors_are_one_line_with_nonzero_exit(argv, message, capsys, tmp_path):
+    assert main([*argv, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("terrain-gym: error:") and message in err and "\n" not in err
+
+
+def test_cli_unwritable_output_folder(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    code = main(["drive", "--course", "all_terrains", "--speed", "1.2", "--out", str(blocker / "sub"), "--quiet"])
+    assert code == 1
+    assert "cannot write to folder" in capsys.readouterr().err
+
+
+def test_bench_quick_writes_json(tmp_path):
+    path = tmp_path / "bench.json"
+    assert main(["bench", "--quick", "--only", "physics", "--json", str(path)]) == 0
+    result = json.loads(path.read_text())
+    assert result["physics_steps_per_s"] > 0 and result["physics_realtime_factor"] > 0
+    assert result["physics_hz"] == 240.0 and result["machine_info"]["cpu_count"] >= 1
+
+
+def test_assets_ship_in_the_package():
+    urdf = assets_path("robots", "p3dx.urdf")
+    assert "pioneer_p3dx" in urdf.read_text()
+    with pytest.raises(FileNotFoundError, match="reinstall"):
+        assets_path("robots", "missing.urdf")
+    g = robot_geometry()
+    assert (g.wheel_radius_m, g.track_m, g.total_mass_kg) == (0.0975, 0.33, 9.0)
