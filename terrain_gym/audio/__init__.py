@@ -1,0 +1,12 @@
+"""The acoustic terrain model: wheel-terrain audio rendered from contact traces.
+
+Modules: :mod:`~terrain_gym.audio.wavio` (reading and writing WAV files),
+:mod:`~terrain_gym.audio.noise` (ambient noise, SNR mixing, the noise-aware sampler),
+:mod:`~terrain_gym.audio.samplebank` (sample-based synthesis), :mod:`~terrain_gym.audio.procedural`
+(contact-driven procedural synthesis), :mod:`~terrain_gym.audio.microphones` and
+:mod:`~terrain_gym.audio.renderer` (the trace-to-clip pipeline shared by the environment and the
+dataset generator).
+"""
+
+SAMPLE_RATE = 44_100
+"""Audio sample rate in Hz (SPEC.md: 44.1 kHz mono)."""

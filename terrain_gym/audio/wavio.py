@@ -1,0 +1,63 @@
+"""Reading any WAV into 44.1 kHz mono float32, and writing 16-bit WAV files atomically."""
+
+from __future__ import annotations
+
+import os
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+import soundfile as sf
+from scipy.signal import resample_poly
+
+from terrain_gym.audio import SAMPLE_RATE
+from terrain_gym.fileio import atomic_path
+
+SILENCE_RMS = 1e-6
+"""A file whose RMS is below this (about -120 dBFS) is refused as silent."""
+
+
+def resample(x: np.ndarray, from_rate: int, to_rate: int = SAMPLE_RATE) -> np.ndarray:
+    """Polyphase resampling of ``x`` (shape ``(n,)``) from ``from_rate`` to ``to_rate`` Hz."""
+    if from_rate == to_rate:
+        return x
+    ratio = Fraction(int(to_rate), int(from_rate)).limit_denominator(10_000)
+    return resample_poly(x, ratio.numerator, ratio.denominator).astype(np.float32)
+
+
+def read_audio(path: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
+               allow_silent: bool = False) -> np.ndarray:
+    """Read a sound file of any rate, bit depth and channel count as mono float32 at ``sample_rate``.
+
+    Channels are averaged; the result has shape ``(n,)`` with values in [-1, 1].
+
+    Raises
+    ------
+    ValueError
+        Naming the file, when it cannot be decoded, holds no samples, or is silent
+        (RMS below :data:`SILENCE_RMS`) and ``allow_silent`` is false.
+    """
+    p = Path(path)
+    try:
+        data, rate = sf.read(str(p), dtype="float32", always_2d=True)
+    except (sf.LibsndfileError, RuntimeError, TypeError) as err:
+        raise ValueError(f"{p}: not a readable sound file ({err}); re-export it as WAV") from None
+    if data.size == 0:
+        raise ValueError(f"{p}: the file holds no samples")
+    mono = data.mean(axis=1, dtype=np.float32)
+    if not np.all(np.isfinite(mono)):
+        raise ValueError(f"{p}: the file contains NaN or infinite samples")
+    if not allow_silent and float(np.sqrt(np.mean(mono.astype(np.float64) ** 2))) < SILENCE_RMS:
+        raise ValueError(f"{p}: the file is silent (RMS below -120 dBFS)")
+    return resample(mono, int(rate), sample_rate)
+
+
+def write_wav(path: str | os.PathLike[str], audio: np.ndarray, sample_rate: int = SAMPLE_RATE) -> None:
+    """Write mono ``audio`` (float, [-1, 1]; clipped beyond) as 16-bit PCM WAV, atomically."""
+    x = np.asarray(audio, dtype=np.float32)
+    if x.ndim != 1:
+        raise ValueError(f"write_wav expects mono audio of shape (n,), got {x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise ValueError("audio contains NaN or infinite samples; refusing to write it")
+    with atomic_path(path, suffix=".wav") as tmp:
+        sf.write(str(tmp), np.clip(x, -1.0, 1.0), int(sample_rate), subtype="PCM_16", format="WAV")
