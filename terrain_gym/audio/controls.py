@@ -1,0 +1,185 @@
+"""From a contact trace (one row per physics step) to audio-rate control points, chunk-exactly.
+
+Audio sample ``n`` lies at time ``n / SAMPLE_RATE`` on the trace's clock (the first physics
+step after reset ends at ``dt``). Control points sit every :data:`CONTROL_HOP` samples; point
+``j`` (time ``j * HOP / fs``) takes the physics values linearly interpolated between the two
+trace rows around it, and the row-valued labels (terrain, patch, contact) of the later one.
+Samples ``[j * HOP, (j + 1) * HOP)`` are rendered from points ``j`` and ``j + 1``, so a sample
+is rendered only once the trace reaches the point after it.
+
+Because every control value depends only on the two trace rows around it, and the wheel's
+travelled distance is accumulated point by point with a carried total, feeding a trace in one
+piece or in consecutive chunks gives bit-identical control points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from terrain_gym.audio import SAMPLE_RATE
+from terrain_gym.trace import N_WHEELS, ContactTrace
+
+CONTROL_HOP = 21
+"""Samples between control points (2.1 kHz control rate, 0.48 ms). 21 divides 441, so every
+clip length of whole 10 ms (200 ms = 8,820 samples) ends on a control point."""
+
+# Per-wheel physics values interpolated at control points: field name in the trace -> name here.
+_WHEEL_FIELDS = {
+    "ground_speed_mps": "speed_mps",
+    "normal_force_n": "force_n",
+    "wheel_angular_speed_radps": "omega_radps",
+    "motor_torque_nm": "torque_nm",
+}
+
+
+@dataclass(frozen=True)
+class ControlBlock:
+    """Control points ``first_point .. first_point + n_points - 1`` (inclusive).
+
+    The block renders samples ``[first_point * HOP, (first_point + n_points - 1) * HOP)``; its last
+    point is the first point of the next block. Wheel arrays have shape ``(n_points, 2)``.
+
+    Attributes
+    ----------
+    speed_mps : ground speed of each wheel (signed; positive forward).
+    force_n : contact normal force (0 when airborne).
+    omega_radps : wheel angular speed.
+    torque_nm : motor torque.
+    distance_m : distance each wheel has rolled since reset (integral of ``|speed|``).
+    x_m, y_m : contact point.
+    patch_index, terrain_index : patch and class under the contact (-1 off the course).
+    """
+
+    first_point: int
+    speed_mps: np.ndarray
+    force_n: np.ndarray
+    omega_radps: np.ndarray
+    torque_nm: np.ndarray
+    distance_m: np.ndarray
+    x_m: np.ndarray
+    y_m: np.ndarray
+    patch_index: np.ndarray
+    terrain_index: np.ndarray
+
+    @property
+    def n_points(self) -> int:
+        return int(self.speed_mps.shape[0])
+
+    @property
+    def n_samples(self) -> int:
+        return (self.n_points - 1) * CONTROL_HOP
+
+    @property
+    def first_sample(self) -> int:
+        return self.first_point * CONTROL_HOP
+
+
+def upsample(points: np.ndarray) -> np.ndarray:
+    """Linear interpolation of control-point values to samples.
+
+    ``points`` has shape ``(m, ...)``; the result has shape ``((m - 1) * HOP, ...)``, sample
+    ``i * HOP + k`` being ``points[i] + (points[i + 1] - points[i]) * k / HOP``.
+    """
+    frac = (np.arange(CONTROL_HOP, dtype=np.float64) / CONTROL_HOP).reshape(
+        (1, CONTROL_HOP) + (1,) * (points.ndim - 1)
+    )
+    start = points[:-1, None]
+    out = start + (points[1:, None] - start) * frac
+    return out.reshape((-1,) + points.shape[1:])
+
+
+def hold(points: np.ndarray) -> np.ndarray:
+    """Sample-and-hold of control-point values: sample ``i * HOP + k`` takes ``points[i]``."""
+    return np.repeat(points[:-1], CONTROL_HOP, axis=0)
+
+
+class ControlStream:
+    """Turns consecutive trace chunks into consecutive :class:`ControlBlock` objects."""
+
+    def __init__(self, physics_hz: float = 240.0, sample_rate: int = SAMPLE_RATE) -> None:
+        rate = int(round(physics_hz))
+        if abs(rate - physics_hz) > 1e-9 or rate <= 0:
+            raise ValueError(f"physics_hz must be a positive whole number of Hz, got {physics_hz}")
+        self.physics_hz = rate
+        self.sample_rate = sample_rate
+        self.reset()
+
+    def reset(self) -> None:
+        self._last_row: dict[str, np.ndarray] | None = None
+        self._last_point: dict[str, np.ndarray] | None = None
+        self._next_point = 0
+
+    @property
+    def next_sample(self) -> int:
+        """Absolute index of the first sample the next block will render."""
+        return max(self._next_point - 1, 0) * CONTROL_HOP
+
+    def push(self, trace: ContactTrace) -> ControlBlock | None:
+        """Add trace rows; return the control points they complete (``None`` if none yet)."""
+        if len(trace) == 0:
+            return None
+        steps = trace.time_s * self.physics_hz
+        step_index = np.round(steps).astype(np.int64)
+        if np.any(np.abs(steps - step_index) > 1e-3):
+            raise ValueError(
+                f"trace times are not multiples of 1/{self.physics_hz} s; pass the simulator's "
+                "physics_hz to the renderer"
+            )
+        rows = {
+            "time": step_index,
+            **{name: getattr(trace, field) for field, name in _WHEEL_FIELDS.items()},
+            "x_m": trace.contact_position_m[:, :, 0],
+            "y_m": trace.contact_position_m[:, :, 1],
+            "patch_index": trace.patch_index.astype(np.int64),
+            "terrain_index": trace.terrain_index.astype(np.int64),
+        }
+        if self._last_row is not None:
+            if rows["time"][0] <= self._last_row["time"][0]:
+                raise ValueError("trace chunks must follow each other in time; call reset() first")
+            rows = {k: np.concatenate([self._last_row[k], v]) for k, v in rows.items()}
+        # Times in exact integer units of 1 / (physics_hz * sample_rate) s: a point's time is
+        # j * HOP * physics_hz and a row's k * sample_rate, so comparisons never round.
+        times = rows["time"] * self.sample_rate
+        point_units = CONTROL_HOP * self.physics_hz
+        hop_s = CONTROL_HOP / self.sample_rate
+        last = int(times[-1] // point_units)  # last point the trace has reached
+        first_new = self._next_point
+        self._last_row = {k: v[-1:] for k, v in rows.items()}
+        if last < first_new:
+            return None
+        t = np.arange(first_new, last + 1, dtype=np.int64) * point_units
+        # Interpolate by hand: np.interp's rounding depends on its inputs' lengths, and the
+        # values must not depend on how the trace was chunked.
+        later = np.minimum(np.searchsorted(times, t, side="left"), len(times) - 1)
+        earlier = np.maximum(later - 1, 0)
+        span = times[later] - times[earlier]
+        weight = np.where(span > 0, (t - times[earlier]) / np.where(span > 0, span, 1), 1.0)
+        weight = np.clip(weight, 0.0, 1.0)[:, None]
+        new = {}
+        for name in ("speed_mps", "force_n", "omega_radps", "torque_nm", "x_m", "y_m"):
+            values = rows[name]
+            new[name] = values[earlier] + (values[later] - values[earlier]) * weight
+        new["patch_index"] = rows["patch_index"][later]
+        new["terrain_index"] = rows["terrain_index"][later]
+        # Travelled distance: trapezoid over the points, accumulated with the carried total.
+        prev = self._last_point
+        speeds = np.abs(new["speed_mps"])
+        if prev is None:
+            increments = np.concatenate([np.zeros((1, N_WHEELS)), 0.5 * (speeds[1:] + speeds[:-1]) * hop_s])
+            new["distance_m"] = np.cumsum(increments, axis=0)
+        else:
+            before = np.concatenate([np.abs(prev["speed_mps"]), speeds])
+            increments = 0.5 * (before[1:] + before[:-1]) * hop_s
+            new["distance_m"] = np.cumsum(np.concatenate([prev["distance_m"], increments]), axis=0)[1:]
+        if prev is not None:  # the previous block's last point opens this block, unchanged
+            points = {k: np.concatenate([prev[k], new[k]]) for k in new}
+            first = first_new - 1
+        else:
+            points, first = new, first_new
+        self._last_point = {k: v[-1:] for k, v in points.items()}
+        self._next_point = last + 1
+        if len(points["speed_mps"]) < 2:
+            return None
+        return ControlBlock(first_point=first, **points)

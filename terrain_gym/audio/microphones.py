@@ -1,0 +1,150 @@
+"""Microphones: where they sit, what they pick up, and their transfer chains.
+
+Two documented microphones (the paper recorded with a shotgun microphone near the wheel, and a
+second data set with a phone):
+
+``shotgun``
+    Directional microphone on a bracket 0.15 m from the left wheel's contact, aimed at it.
+    Picks the left wheel up on axis, the right wheel (0.40 m) 6 dB off axis, ambient sound
+    10 dB down (a supercardioid's random-energy efficiency is about -10 dB). Chain: 40 Hz
+    high-pass (rumble filter), 18 kHz low-pass, 16-bit quantisation noise.
+``phone``
+    Omnidirectional phone microphone on the top plate, 0.35 m from both contacts and near the
+    motors; picks ambient sound up fully. Chain: 100 Hz - 7 kHz band-pass (phone capsule and
+    voice-band processing), automatic gain control towards -20 dBFS (50 ms attack, 0.5 s
+    release), and mild soft clipping (tanh).
+
+Distances give a 1/r level and a d/c delay per wheel (c = 343 m/s), relative to 0.15 m.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import butter, sosfilt
+
+from terrain_gym.audio import SAMPLE_RATE
+from terrain_gym.audio.tables import NoiseTable
+
+SPEED_OF_SOUND_MPS = 343.0
+REFERENCE_DISTANCE_M = 0.15
+
+
+@dataclass(frozen=True)
+class MicrophoneSpec:
+    """A microphone's placement and transfer chain (see the module docstring)."""
+
+    name: str
+    wheel_distance_m: tuple[float, float]
+    wheel_axis_gain_db: tuple[float, float]
+    motor_distance_m: float
+    ambient_gain_db: float
+    highpass_hz: float
+    lowpass_hz: float
+    agc: bool = False
+    agc_target_dbfs: float = -20.0
+    agc_attack_s: float = 0.05
+    agc_release_s: float = 0.5
+    agc_max_gain_db: float = 30.0
+    clip_drive: float = 0.0
+    self_noise_dbfs: float = -96.0
+
+    def wheel_gain(self, wheel: int) -> float:
+        return (REFERENCE_DISTANCE_M / self.wheel_distance_m[wheel]) * 10 ** (self.wheel_axis_gain_db[wheel] / 20)
+
+    def wheel_delay_samples(self, wheel: int) -> int:
+        return int(round(self.wheel_distance_m[wheel] / SPEED_OF_SOUND_MPS * SAMPLE_RATE))
+
+    @property
+    def motor_gain(self) -> float:
+        return REFERENCE_DISTANCE_M / self.motor_distance_m
+
+    @property
+    def ambient_gain(self) -> float:
+        return 10 ** (self.ambient_gain_db / 20)
+
+
+MICROPHONES: dict[str, MicrophoneSpec] = {
+    "shotgun": MicrophoneSpec(
+        name="shotgun", wheel_distance_m=(0.15, 0.40), wheel_axis_gain_db=(0.0, -6.0),
+        motor_distance_m=0.30, ambient_gain_db=-10.0, highpass_hz=40.0, lowpass_hz=18_000.0,
+    ),
+    "phone": MicrophoneSpec(
+        name="phone", wheel_distance_m=(0.35, 0.35), wheel_axis_gain_db=(0.0, 0.0),
+        motor_distance_m=0.15, ambient_gain_db=0.0, highpass_hz=100.0, lowpass_hz=7_000.0,
+        agc=True, clip_drive=1.5, self_noise_dbfs=-80.0,
+    ),
+}
+
+
+def microphone_spec(name: str) -> MicrophoneSpec:
+    """Look up a microphone by name; unknown names raise ``ValueError`` listing the choices."""
+    try:
+        return MICROPHONES[name]
+    except KeyError:
+        raise ValueError(f"unknown microphone {name!r}; choose one of: {', '.join(MICROPHONES)}") from None
+
+
+class MicrophoneChain:
+    """The stateful transfer chain of a microphone (filters, AGC, clipping, self-noise).
+
+    ``process`` may be called on consecutive chunks; state carries over, so chunked and
+    one-piece processing agree (bit for bit for the linear parts; the AGC updates its gain
+    every 441 samples at absolute positions).
+    """
+
+    AGC_BLOCK = 441  # 10 ms
+
+    def __init__(self, spec: MicrophoneSpec, seed: int = 0) -> None:
+        self.spec = spec
+        nyquist = SAMPLE_RATE / 2
+        self._sos = np.concatenate([
+            butter(2, spec.highpass_hz / nyquist, btype="highpass", output="sos"),
+            butter(2, min(spec.lowpass_hz / nyquist, 0.99), btype="lowpass", output="sos"),
+        ])
+        self._noise = NoiseTable(seed + 7919)
+        self.reset()
+
+    def reset(self) -> None:
+        self._zi = np.zeros((self._sos.shape[0], 2))
+        self._gain_db = 0.0
+        self._position = 0
+        self._pending = np.zeros(0)
+
+    def process(self, x: np.ndarray) -> np.ndarray:
+        """Run ``x`` (shape ``(n,)``) through the chain; returns float32 of the same shape."""
+        y, self._zi = sosfilt(self._sos, np.asarray(x, dtype=np.float64), zi=self._zi)
+        spec = self.spec
+        if spec.agc:
+            y = self._agc(y)
+        if spec.clip_drive > 0:
+            y = np.tanh(spec.clip_drive * y) / spec.clip_drive
+        y = y + 10 ** (spec.self_noise_dbfs / 20) * self._noise.normal(0, self._position, len(y))
+        self._position += len(y)
+        return y.astype(np.float32)
+
+    def _agc(self, y: np.ndarray) -> np.ndarray:
+        spec = self.spec
+        out = np.empty_like(y)
+        block = self.AGC_BLOCK
+        attack = 1.0 - math.exp(-block / (spec.agc_attack_s * SAMPLE_RATE))
+        release = 1.0 - math.exp(-block / (spec.agc_release_s * SAMPLE_RATE))
+        start = 0
+        pos = self._position
+        while start < len(y):
+            stop = min(len(y), start + block - (pos + start) % block)
+            seg = y[start:stop]
+            out[start:stop] = seg * 10 ** (self._gain_db / 20)
+            if (pos + stop) % block == 0:  # update at absolute block ends only
+                self._pending = np.concatenate([self._pending, seg])
+                level = 10 * math.log10(float(np.mean(self._pending**2)) + 1e-12)
+                wanted = min(spec.agc_target_dbfs - level, spec.agc_max_gain_db)
+                rate = attack if wanted < self._gain_db else release
+                self._gain_db += rate * (wanted - self._gain_db)
+                self._pending = np.zeros(0)
+            else:
+                self._pending = np.concatenate([self._pending, seg])
+            start = stop
+        return out

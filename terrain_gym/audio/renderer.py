@@ -1,0 +1,147 @@
+"""The trace-to-sound pipeline shared by the environment and the dataset generator.
+
+``trace -> control points -> per-wheel voices (procedural or sample bank) + motors -> the
+microphone capsule (distance gains and delays) -> [ambient noise] -> microphone chain``.
+
+:class:`AcousticRenderer` is stateful and chunk-exact: rendering a trace in one piece or in
+consecutive chunks gives the same samples. The output lags the trace by less than one control
+hop (0.48 ms): samples are emitted up to the last control point the trace has reached.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from terrain_gym.audio import SAMPLE_RATE
+from terrain_gym.audio.acoustics import RobotAcoustics
+from terrain_gym.audio.controls import ControlBlock, ControlStream, hold, upsample
+from terrain_gym.audio.microphones import MicrophoneChain, MicrophoneSpec, microphone_spec
+from terrain_gym.audio.procedural import MotorVoice, WheelVoice
+from terrain_gym.courses import Course
+from terrain_gym.trace import N_WHEELS, ContactTrace
+
+
+class _Voice(Protocol):
+    def render(self, block: ControlBlock) -> np.ndarray: ...
+
+    def reset(self) -> None: ...
+
+
+class _BankVoice:
+    """Adapts a sample-bank granular player to control blocks."""
+
+    def __init__(self, bank: object, wheel: int, seed: int) -> None:
+        from terrain_gym.audio.samplebank import GranularPlayer
+
+        self.wheel = wheel
+        self.player = GranularPlayer(bank, seed=seed * 2 + wheel)  # type: ignore[arg-type]
+
+    def reset(self) -> None:
+        self.player.reset()
+
+    def render(self, block: ControlBlock) -> np.ndarray:
+        w = self.wheel
+        return self.player.render(
+            block.first_sample,
+            upsample(np.abs(block.speed_mps[:, w])),
+            upsample(np.maximum(block.force_n[:, w], 0.0)),
+            hold(block.terrain_index[:, w]),
+        )
+
+
+class _Delay:
+    """An integer-sample delay line that carries its tail across calls."""
+
+    def __init__(self, samples: int) -> None:
+        self.samples = samples
+        self.tail = np.zeros(samples, dtype=np.float32)
+
+    def run(self, x: np.ndarray) -> np.ndarray:
+        if self.samples == 0:
+            return x
+        joined = np.concatenate([self.tail, x])
+        self.tail = joined[len(joined) - self.samples :]
+        return joined[: len(x)]
+
+
+class AcousticRenderer:
+    """Render a robot's contact trace as the sound a microphone records.
+
+    Parameters
+    ----------
+    course : the course the trace comes from (profiles and per-patch acoustics).
+    microphone : ``"shotgun"`` or ``"phone"`` (see :mod:`terrain_gym.audio.microphones`), or a spec.
+    seed : seed of every random part of the sound (voices, wheel wear, self-noise).
+    bank : a :class:`~terrain_gym.audio.samplebank.SampleBank` to render from recordings
+        instead of the procedural model (the motors stay procedural).
+    wheel_wear : tyre wear in [0, 1]; by default drawn from the seed in [0, 0.6].
+    robot : the robot's acoustics (resonances, motors, gain law).
+    physics_hz : the simulator's physics rate (trace times are multiples of its step).
+    """
+
+    def __init__(
+        self,
+        course: Course,
+        microphone: str | MicrophoneSpec = "shotgun",
+        seed: int = 0,
+        bank: object | None = None,
+        wheel_wear: float | None = None,
+        robot: RobotAcoustics | None = None,
+        physics_hz: float = 240.0,
+    ) -> None:
+        self.course = course
+        self.spec = microphone if isinstance(microphone, MicrophoneSpec) else microphone_spec(microphone)
+        self.seed = int(seed)
+        self.robot = robot or RobotAcoustics()
+        if wheel_wear is None:
+            wheel_wear = float(np.random.default_rng([self.seed, 0xEA7]).uniform(0.0, 0.6))
+        self.wheel_wear = wheel_wear
+        self.voices: list[_Voice] = [
+            WheelVoice(course, w, self.seed, wheel_wear, self.robot) if bank is None else _BankVoice(bank, w, self.seed)
+            for w in range(N_WHEELS)
+        ]
+        self.motors = [MotorVoice(w, self.seed, self.robot) for w in range(N_WHEELS)]
+        self.chain = MicrophoneChain(self.spec, seed=self.seed)
+        self._controls = ControlStream(physics_hz=physics_hz)
+        self._delays = [_Delay(self.spec.wheel_delay_samples(w)) for w in range(N_WHEELS)]
+        self._motor_delay = _Delay(int(round(self.spec.motor_distance_m / 343.0 * SAMPLE_RATE)))
+
+    @property
+    def sample_rate(self) -> int:
+        return SAMPLE_RATE
+
+    def reset(self) -> None:
+        """Start again at sample 0 (for a new episode)."""
+        self._controls.reset()
+        for part in (*self.voices, *self.motors):
+            part.reset()
+        self.chain.reset()
+        self._delays = [_Delay(d.samples) for d in self._delays]
+        self._motor_delay = _Delay(self._motor_delay.samples)
+
+    def render_capsule(self, trace: ContactTrace) -> np.ndarray:
+        """The robot's sound at the microphone capsule for the new trace rows (float32, ``(n,)``).
+
+        Wheels are scaled by 1/r and delayed by r/c for their distance; motors likewise.
+        """
+        block = self._controls.push(trace)
+        if block is None:
+            return np.zeros(0, dtype=np.float32)
+        out = np.zeros(block.n_samples, dtype=np.float32)
+        for w, voice in enumerate(self.voices):
+            out += self.spec.wheel_gain(w) * self._delays[w].run(voice.render(block))
+        motors = self.motors[0].render(block) + self.motors[1].render(block)
+        out += self.spec.motor_gain * self._motor_delay.run(motors)
+        return out
+
+    def microphone(self, capsule: np.ndarray, ambient: np.ndarray | None = None) -> np.ndarray:
+        """Record ``capsule`` (plus ``ambient`` noise at the capsule, scaled by the mic's
+        ambient pickup) through the microphone chain."""
+        x = capsule if ambient is None else capsule + self.spec.ambient_gain * ambient
+        return self.chain.process(x)
+
+    def render(self, trace: ContactTrace) -> np.ndarray:
+        """Capsule sound through the microphone chain, without ambient noise."""
+        return self.microphone(self.render_capsule(trace))
