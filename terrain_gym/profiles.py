@@ -820,8 +820,7 @@ def sample_along(
     i0, fu = _index(u, n_u)
     j0, fv = _index(v, n_v)
     i1, j1 = np.minimum(i0 + 1, n_u - 1), np.minimum(j0 + 1, n_v - 1)
-    g = grid.astype(np.float64, copy=False)
-    return (
-        (g[i0, j0] * (1.0 - fv) + g[i0, j1] * fv) * (1.0 - fu)
-        + (g[i1, j0] * (1.0 - fv) + g[i1, j1] * fv) * fu
-    )
+    # Gather first, then widen: casting the whole grid per call would copy it.
+    g00, g01 = grid[i0, j0].astype(np.float64), grid[i0, j1].astype(np.float64)
+    g10, g11 = grid[i1, j0].astype(np.float64), grid[i1, j1].astype(np.float64)
+    return (g00 * (1.0 - fv) + g01 * fv) * (1.0 - fu) + (g10 * (1.0 - fv) + g11 * fv) * fu

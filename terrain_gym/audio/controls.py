@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from terrain_gym.audio import SAMPLE_RATE
+from terrain_gym.robot import robot_geometry
 from terrain_gym.trace import N_WHEELS, ContactTrace
 
 CONTROL_HOP = 21
@@ -48,7 +49,7 @@ class ControlBlock:
     omega_radps : wheel angular speed.
     torque_nm : motor torque.
     distance_m : distance each wheel has rolled since reset (integral of ``|speed|``).
-    x_m, y_m : contact point.
+    x_m, y_m : wheel centre in the ground plane (where the profile is sampled).
     patch_index, terrain_index : patch and class under the contact (-1 off the course).
     """
 
@@ -80,9 +81,10 @@ def upsample(points: np.ndarray) -> np.ndarray:
     """Linear interpolation of control-point values to samples.
 
     ``points`` has shape ``(m, ...)``; the result has shape ``((m - 1) * HOP, ...)``, sample
-    ``i * HOP + k`` being ``points[i] + (points[i + 1] - points[i]) * k / HOP``.
+    ``i * HOP + k`` being ``points[i] + (points[i + 1] - points[i]) * k / HOP``, in the
+    dtype of ``points`` (pass float32 where float32 precision suffices: it is twice as fast).
     """
-    frac = (np.arange(CONTROL_HOP, dtype=np.float64) / CONTROL_HOP).reshape(
+    frac = (np.arange(CONTROL_HOP, dtype=points.dtype) / CONTROL_HOP).reshape(
         (1, CONTROL_HOP) + (1,) * (points.ndim - 1)
     )
     start = points[:-1, None]
@@ -93,6 +95,25 @@ def upsample(points: np.ndarray) -> np.ndarray:
 def hold(points: np.ndarray) -> np.ndarray:
     """Sample-and-hold of control-point values: sample ``i * HOP + k`` takes ``points[i]``."""
     return np.repeat(points[:-1], CONTROL_HOP, axis=0)
+
+
+def _wheel_centres(trace: ContactTrace) -> dict[str, np.ndarray]:
+    """Ground-plane position of each wheel centre, from the chassis pose, shape ``(n, 2)``.
+
+    The profile is sampled under the wheel centres rather than at the solver's contact
+    points: those jitter by millimetres from step to step, which would read as false edges.
+    """
+    geometry = robot_geometry()
+    x, y, z, w = (trace.base_orientation_xyzw[:, i] for i in range(4))
+    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    c, s = np.cos(yaw), np.sin(yaw)
+    ahead = geometry.axle_ahead_m
+    side = np.array([0.5, -0.5]) * geometry.track_m  # left, right
+    base = trace.base_position_m
+    return {
+        "x_m": base[:, 0, None] + c[:, None] * ahead - s[:, None] * side,
+        "y_m": base[:, 1, None] + s[:, None] * ahead + c[:, None] * side,
+    }
 
 
 class ControlStream:
@@ -130,8 +151,7 @@ class ControlStream:
         rows = {
             "time": step_index,
             **{name: getattr(trace, field) for field, name in _WHEEL_FIELDS.items()},
-            "x_m": trace.contact_position_m[:, :, 0],
-            "y_m": trace.contact_position_m[:, :, 1],
+            **_wheel_centres(trace),
             "patch_index": trace.patch_index.astype(np.int64),
             "terrain_index": trace.terrain_index.astype(np.int64),
         }

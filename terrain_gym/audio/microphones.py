@@ -12,7 +12,8 @@ second data set with a phone):
     Omnidirectional phone microphone on the top plate, 0.35 m from both contacts and near the
     motors; picks ambient sound up fully. Chain: 100 Hz - 7 kHz band-pass (phone capsule and
     voice-band processing), automatic gain control towards -20 dBFS (50 ms attack, 0.5 s
-    release), and mild soft clipping (tanh).
+    release), and mild soft clipping (tanh). The band-pass is 2nd order at 100 Hz and 4th order at
+    7 kHz (the codec's anti-aliasing is steep).
 
 Distances give a 1/r level and a d/c delay per wheel (c = 343 m/s), relative to 0.15 m.
 """
@@ -43,6 +44,7 @@ class MicrophoneSpec:
     ambient_gain_db: float
     highpass_hz: float
     lowpass_hz: float
+    lowpass_order: int = 2
     agc: bool = False
     agc_target_dbfs: float = -20.0
     agc_attack_s: float = 0.05
@@ -73,7 +75,7 @@ MICROPHONES: dict[str, MicrophoneSpec] = {
     ),
     "phone": MicrophoneSpec(
         name="phone", wheel_distance_m=(0.35, 0.35), wheel_axis_gain_db=(0.0, 0.0),
-        motor_distance_m=0.15, ambient_gain_db=0.0, highpass_hz=100.0, lowpass_hz=7_000.0,
+        motor_distance_m=0.15, ambient_gain_db=0.0, highpass_hz=100.0, lowpass_hz=7_000.0, lowpass_order=4,
         agc=True, clip_drive=1.5, self_noise_dbfs=-80.0,
     ),
 }
@@ -102,7 +104,7 @@ class MicrophoneChain:
         nyquist = SAMPLE_RATE / 2
         self._sos = np.concatenate([
             butter(2, spec.highpass_hz / nyquist, btype="highpass", output="sos"),
-            butter(2, min(spec.lowpass_hz / nyquist, 0.99), btype="lowpass", output="sos"),
+            butter(spec.lowpass_order, min(spec.lowpass_hz / nyquist, 0.99), btype="lowpass", output="sos"),
         ])
         self._noise = NoiseTable(seed + 7919)
         self.reset()

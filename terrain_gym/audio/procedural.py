@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.signal import lfilter
+from scipy.signal import sosfilt, zpk2sos
 
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.acoustics import AcousticPatchParams, RobotAcoustics, sample_acoustic_params
@@ -46,7 +46,8 @@ TEXTURE_TABLE_LEN = 1 << 16
 """Texture table length (3.3 m of texture before it repeats)."""
 
 def texture_table(params: AcousticPatchParams, seed: int, brightness: float = 1.0) -> np.ndarray:
-    """A periodic micro-texture signal over distance, unit RMS, shape ``(TEXTURE_TABLE_LEN,)``.
+    """A periodic micro-texture signal over distance, unit RMS, shape ``(TEXTURE_TABLE_LEN + 1,)``
+    (the last sample repeats the first, so linear interpolation never wraps).
 
     Its spatial spectrum is a log-Gaussian band around ``texture_wavenumber_per_m * brightness``
     (cycles per metre) with ``texture_bandwidth_octaves`` of width (two standard deviations).
@@ -60,7 +61,8 @@ def texture_table(params: AcousticPatchParams, seed: int, brightness: float = 1.
         octaves = np.where(k > 0, np.log2(np.maximum(k, 1e-9) / centre), -np.inf)
     signal = np.fft.irfft(spectrum * np.exp(-0.5 * (octaves / sigma) ** 2), n=TEXTURE_TABLE_LEN)
     rms = float(np.sqrt(np.mean(signal**2)))
-    return (signal / max(rms, 1e-12)).astype(np.float32)
+    signal = (signal / max(rms, 1e-12)).astype(np.float32)
+    return np.concatenate([signal, signal[:1]])  # one extra sample: read [i] and [i + 1] unwrapped
 
 
 def resonator(freq_hz: float, q: float, sample_rate: int = SAMPLE_RATE) -> tuple[np.ndarray, np.ndarray]:
@@ -112,15 +114,35 @@ def edge_impacts(
     return onsets, slope, (float(h[-1]), float(s[-1]), bool(on_edge[-1]))
 
 
-class _Biquad:
-    """A two-pole filter whose state survives coefficient changes and chunk boundaries."""
+def parallel_sos(sections: list[tuple[np.ndarray, np.ndarray, float]]) -> np.ndarray:
+    """One cascade (second-order sections) equal to a parallel bank of weighted two-pole filters.
 
-    def __init__(self) -> None:
-        self.zi = np.zeros(2)
+    A bank of ``k`` resonators summed costs ``k`` filter passes; its single rational equivalent
+    in second-order sections costs one ``sosfilt`` pass (about ``k`` times faster). The
+    response matches the parallel sum to about 1e-3 relative (checked in the tests).
+    """
+    num, den = np.zeros(1), np.ones(1)
+    poles = []
+    for b, a, gain in sections:
+        num = np.polyadd(np.polymul(num, a), np.polymul(gain * b, den))
+        den = np.polymul(den, a)
+        poles.append(np.roots(a))
+    zeros = np.roots(num)
+    return zpk2sos(zeros, np.concatenate(poles), num[0])
 
-    def run(self, b: np.ndarray, a: np.ndarray, x: np.ndarray) -> np.ndarray:
-        y, self.zi = lfilter(b, a, x, zi=self.zi)
+
+class _Filter:
+    """A filter whose state survives chunk boundaries; coefficients may change between runs."""
+
+    def __init__(self, sections: int) -> None:
+        self.zi = np.zeros((sections, 2))
+
+    def run(self, sos: np.ndarray, x: np.ndarray) -> np.ndarray:
+        y, self.zi = sosfilt(sos, x, zi=self.zi)
         return y
+
+    def clear(self) -> None:
+        self.zi[:] = 0.0
 
 
 class WheelVoice:
@@ -135,6 +157,11 @@ class WheelVoice:
         flat spot thumps once per revolution.
     robot : the robot's shared acoustics.
     """
+
+    TEXTURE_GAIN = 0.05
+    MODAL_GAIN = 3.0
+    GRAIN_GAIN = 0.6
+    PROFILE_DRIVE = 0.02  # share of the profile's vertical velocity in the modal excitation
 
     def __init__(
         self, course: Course, wheel: int, seed: int, wheel_wear: float = 0.0,
@@ -151,31 +178,62 @@ class WheelVoice:
         self.robot = robot or RobotAcoustics()
         self.noise = NoiseTable(seed * 2 + wheel)
         self.patch_params = [sample_acoustic_params(p.terrain, p.profile_seed) for p in course.patches]
+        # Per-patch lookup tables; the extra last entry (index -1) is "off the course".
+        self._impact_gain = np.array([p.impact_gain for p in self.patch_params] + [0.0])
+        self._grain_density = np.array([p.grain_density_per_m for p in self.patch_params] + [0.0])
+        self._grain_level = np.array([p.grain_level for p in self.patch_params] + [0.0], dtype=np.float32)
+        self._texture_level = np.array([p.texture_level for p in self.patch_params] + [0.0], dtype=np.float32)
         self._tables: dict[int, np.ndarray] = {}
+        self._modal_sos: dict[int, np.ndarray] = {}
+        self._grain_sos: dict[int, np.ndarray] = {}
         self._radius = 0.0975
         self.reset()
 
     def reset(self) -> None:
-        n_modes = len(self.robot.modes_hz)
-        self._modes = [_Biquad() for _ in range(n_modes)]
-        self._floor = _Biquad()
-        self._grain = _Biquad()
+        self._modal = _Filter(len(self.robot.modes_hz) + 1)
+        self._grain = _Filter(1)
         self._edge_state: tuple[float, float, bool] = (0.0, 0.0, False)
         self._height_started = False
         self._last_vz = 0.0
         self._next_sample = 0
+        self.impact_count = 0
+        """Edge impacts sounded since reset (a diagnostic: rate = count / duration)."""
 
     # -- per-patch data ----------------------------------------------------------------------
     def _table(self, patch: int) -> np.ndarray:
         table = self._tables.get(patch)
         if table is None:
             if patch < 0:
-                table = np.zeros(TEXTURE_TABLE_LEN, dtype=np.float32)
+                table = np.zeros(TEXTURE_TABLE_LEN + 1, dtype=np.float32)
             else:
                 table = texture_table(self.patch_params[patch], self.course.patches[patch].profile_seed,
                                       brightness=1.0 + 0.3 * self.wear)
             self._tables[patch] = table
         return table
+
+    def _modal_filter(self, patch: int) -> np.ndarray:
+        sos = self._modal_sos.get(patch)
+        if sos is None:
+            robot = self.robot
+            prm = self.patch_params[patch] if patch >= 0 else None
+            damping = prm.modal_damping_scale if prm else 1.0
+            sections = [(*resonator(f, q * damping), self.MODAL_GAIN * g)
+                        for f, q, g in zip(robot.modes_hz, robot.modes_q, robot.modes_gain)]
+            # The floor mode (always present as a section, silent off suspended floors).
+            floor_level = prm.floor_mode_level if prm else 0.0
+            floor_hz = prm.floor_mode_hz if prm else 150.0
+            sections.append((*resonator(floor_hz, 12.0), self.MODAL_GAIN * max(floor_level, 1e-4)))
+            sos = parallel_sos(sections)
+            self._modal_sos[patch] = sos
+        return sos
+
+    def _grain_filter(self, patch: int) -> np.ndarray:
+        sos = self._grain_sos.get(patch)
+        if sos is None:
+            b, a = resonator(self.patch_params[patch].grain_frequency_hz, 2.5)
+            sos = np.concatenate([b, a])[None, :]
+            self._grain_sos[patch] = sos
+        return sos
 
     def _heights(self, patch: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         h = np.zeros(len(patch))
@@ -188,10 +246,6 @@ class WheelVoice:
                                   x[sel] - p.x_min, y[sel] - p.y_min)
         return h
 
-    def _param_per_point(self, patch: np.ndarray, name: str) -> np.ndarray:
-        table = np.array([getattr(p, name) for p in self.patch_params] + [0.0])
-        return table[patch]
-
     # -- rendering ----------------------------------------------------------------------------
     def render(self, block: ControlBlock) -> np.ndarray:
         """Render the samples of ``block`` for this wheel; shape ``(block.n_samples,)`` float32."""
@@ -202,88 +256,97 @@ class WheelVoice:
             )
         w = self.wheel
         robot = self.robot
-        n = block.n_samples
-        n0 = block.first_sample
+        hop = CONTROL_HOP
+        n, n0 = block.n_samples, block.first_sample
         v, force = block.speed_mps[:, w], block.force_n[:, w]
+        speed = np.abs(v)
         dist = block.distance_m[:, w]
         patch_pts = block.patch_index[:, w]
-        # Samples of block j belong to the patch of point j (the later trace row's label).
-        patch = hold(patch_pts)
         gain_pts = rolling_gain(v, force, robot)
-        gain = upsample(gain_pts)
+        rolling = gain_pts > 0
+        gain = upsample(gain_pts.astype(np.float32))
+        # Runs of constant patch, in control blocks (block j belongs to point j's patch).
+        starts = np.flatnonzero(np.diff(patch_pts[:-1])) + 1
+        run_start = np.concatenate([[0], starts])
+        run_stop = np.concatenate([starts, [len(patch_pts) - 1]])
 
-        # Rolling texture read at the rolled distance.
-        s = upsample(dist) + 0.37 * w  # the wheels' texture paths differ
-        pos = s / TEXTURE_STEP_M
-        i0 = np.floor(pos).astype(np.int64)
+        # Rolling texture read at the rolled distance (float64 positions, float32 values).
+        pos = (upsample(dist) + 0.37 * w) / TEXTURE_STEP_M  # the wheels' texture paths differ
+        i0 = pos.astype(np.int64)
         frac = (pos - i0).astype(np.float32)
         i0 %= TEXTURE_TABLE_LEN
-        i1 = (i0 + 1) % TEXTURE_TABLE_LEN
-        texture = np.zeros(n, dtype=np.float32)
-        for k in np.unique(patch):
-            sel = patch == k
-            table = self._table(int(k))
-            level = self.patch_params[k].texture_level if k >= 0 else 0.0
-            texture[sel] = level * (table[i0[sel]] * (1 - frac[sel]) + table[i1[sel]] * frac[sel])
-        out = 0.05 * texture * gain
+        texture = np.empty(n, dtype=np.float32)
+        for a, b in zip(run_start, run_stop):
+            k = int(patch_pts[a])
+            sl = slice(a * hop, b * hop)
+            table = self._table(k)
+            idx = i0[sl]
+            t0 = table[idx]
+            t1 = table[idx + 1]
+            texture[sl] = self._texture_level[k] * (t0 + (t1 - t0) * frac[sl])
+        out = self.TEXTURE_GAIN * texture * gain
 
         # Profile under the contact: vertical velocity and edges.
-        heights = self._heights(patch_pts[1:], block.x_m[1:, w], block.y_m[1:, w])
         if not self._height_started:
             first = self._heights(patch_pts[:1], block.x_m[:1, w], block.y_m[:1, w])[0]
             self._edge_state = (float(first), float(dist[0]), False)
             self._height_started = True
+        heights = self._heights(patch_pts[1:], block.x_m[1:, w], block.y_m[1:, w])
         onsets, slope, self._edge_state = edge_impacts(heights, dist[1:], self._edge_state, robot.edge_slope)
-        # Impact at point j+1 (the point where the edge was met), jittered within its hop.
         impact_amp = (
-            self._param_per_point(patch_pts[1:], "impact_gain") * np.sqrt(np.maximum(force[1:], 0.0) / robot.reference_force_n)
-            * np.abs(v[1:]) / robot.reference_speed_mps * np.minimum(np.abs(slope), 1.5)
-            * (gain_pts[1:] > 0)
+            self._impact_gain[patch_pts[1:]] * np.sqrt(np.maximum(force[1:], 0.0) / robot.reference_force_n)
+            * speed[1:] / robot.reference_speed_mps * np.minimum(np.abs(slope), 1.5) * rolling[1:]
         )
         # Wheel wear: a flat spot thumps once a revolution.
-        circumference = 2.0 * math.pi * self._radius
-        revs = np.floor(np.concatenate([[dist[0]], dist[1:]]) / circumference)
-        thump = (np.diff(revs) > 0) & (gain_pts[1:] > 0)
-        excitation = np.zeros(n, dtype=np.float64)
+        revs = np.floor(dist / (2.0 * math.pi * self._radius))
+        thump = (np.diff(revs) > 0) & rolling[1:]
+        excitation = np.zeros(n)
+        self.impact_count += int(np.count_nonzero(onsets & (impact_amp > 0)))
         hits = np.flatnonzero(onsets | thump)
         if hits.size:
-            jitter = (self.noise.uniform01(7, n0, n)[hits * CONTROL_HOP] * (CONTROL_HOP - 1)).astype(np.int64)
-            where = np.minimum(hits * CONTROL_HOP + jitter, n - 1)
-            amp = impact_amp[hits] + thump[hits] * 0.4 * self.wear * np.abs(v[1:][hits]) / robot.reference_speed_mps
-            np.add.at(excitation, where, amp)
-        # The profile's vertical velocity (m/s) drives the resonances at low frequency.
-        vz = np.concatenate([[self._last_vz], slope * np.abs(v[1:])])
+            # Impact met at point j + 1 sounds within control block j, at a seeded offset.
+            jitter = (self.noise.uniform01(7, n0, n)[hits * hop] * (hop - 1)).astype(np.int64)
+            amp = impact_amp[hits] + thump[hits] * 0.4 * self.wear * speed[1:][hits] / robot.reference_speed_mps
+            np.add.at(excitation, hits * hop + jitter, amp)
+        vz = np.concatenate([[self._last_vz], slope * speed[1:]])
         self._last_vz = float(vz[-1])
-        excitation += 0.02 * upsample(vz) * (gain > 0)
+        excitation += upsample((self.PROFILE_DRIVE * vz * rolling).astype(np.float32))
 
-        # Grains: Poisson rustle/crackle, rate = density per metre x speed.
-        rate = self._param_per_point(patch_pts, "grain_density_per_m") * np.abs(v) * (gain_pts > 0)
-        p_grain = upsample(rate) / SAMPLE_RATE
-        grains = (self.noise.uniform01(11, n0, n) < p_grain) * np.abs(self.noise.normal(13, n0, n))
-        grains = grains * gain * self._param_per_point(patch, "grain_level")
-
-        # Resonances: per run of constant patch, with carried filter states.
-        modal = np.zeros(n)
+        # Grains: Poisson rustle or crackle, rate = density per metre x speed.
+        rate = self._grain_density[patch_pts] * speed * rolling
         grain_out = np.zeros(n)
-        change = np.flatnonzero(np.diff(patch)) + 1
-        for a, b in zip(np.concatenate([[0], change]), np.concatenate([change, [n]])):
-            k = int(patch[a])
-            prm = self.patch_params[k] if k >= 0 else None
-            damping = prm.modal_damping_scale if prm else 1.0
-            seg = excitation[a:b]
-            for m, (f, q, g) in enumerate(zip(robot.modes_hz, robot.modes_q, robot.modes_gain)):
-                bb, aa = resonator(f, q * damping)
-                modal[a:b] += g * self._modes[m].run(bb, aa, seg)
-            floor_level = prm.floor_mode_level if prm else 0.0
-            floor_hz = prm.floor_mode_hz if prm else 150.0
-            bb, aa = resonator(floor_hz, 12.0)
-            modal[a:b] += floor_level * self._floor.run(bb, aa, seg)
-            grain_hz = prm.grain_frequency_hz if prm else 2000.0
-            bb, aa = resonator(grain_hz, 2.5)
-            grain_out[a:b] = self._grain.run(bb, aa, grains[a:b])
-        out = out + (3.0 * modal + 0.6 * grain_out).astype(np.float32)
+        grainy = self._grain_level[patch_pts[:-1]] > 0
+        if grainy.any():
+            p_grain = upsample((rate / SAMPLE_RATE).astype(np.float32))
+            grains = (self.noise.uniform01(11, n0, n) < p_grain) * np.abs(self.noise.normal(13, n0, n))
+            grains *= gain
+        modal = np.empty(n)
+        for a, b in zip(run_start, run_stop):
+            k = int(patch_pts[a])
+            sl = slice(a * hop, b * hop)
+            modal[sl] = self._modal.run(self._modal_filter(k), excitation[sl])
+            if self._grain_level[k] > 0:
+                grain_out[sl] = self._grain_level[k] * self._grain.run(self._grain_filter(k), grains[sl])
+            else:
+                self._grain.clear()  # nothing rustles off grainy ground
+        out += (modal + self.GRAIN_GAIN * grain_out).astype(np.float32)
         self._next_sample = n0 + n
-        return out.astype(np.float32)
+        return out
+
+
+MOTOR_TABLE_LEN = 4096
+
+
+def motor_wavetables(robot: RobotAcoustics) -> tuple[np.ndarray, np.ndarray]:
+    """One shaft revolution of the motor's tonal sound and of its brush-noise envelope.
+
+    Tone: shaft rate and second harmonic plus the gear mesh (``gear_teeth`` times the shaft
+    rate); envelope: brush noise pulsing ``commutator_segments`` times a revolution.
+    """
+    phase = np.arange(MOTOR_TABLE_LEN) * (2.0 * math.pi / MOTOR_TABLE_LEN)
+    tone = 0.5 * np.sin(phase) + 0.3 * np.sin(2.0 * phase) + 0.4 * np.sin(robot.gear_teeth * phase)
+    envelope = 0.25 * (0.5 + 0.5 * np.cos(robot.commutator_segments * phase))
+    return tone.astype(np.float32), envelope.astype(np.float32)
 
 
 class MotorVoice:
@@ -291,7 +354,8 @@ class MotorVoice:
 
     Sound: shaft rate ``f = |omega| G / (2 pi)`` and its second harmonic, the first gear
     stage's mesh at ``f * teeth`` (the whine), brush noise pulsing at ``f * segments``, all
-    growing with load (torque); plus the motor driver's hiss, present even at rest.
+    growing with load (torque); plus the motor driver's hiss, present even at rest. The tones
+    are read from one-revolution wavetables at the accumulated shaft phase.
     """
 
     def __init__(self, wheel: int, seed: int, robot: RobotAcoustics | None = None,
@@ -300,13 +364,15 @@ class MotorVoice:
         self.robot = robot or RobotAcoustics()
         self.noise = NoiseTable(seed * 2 + wheel + 1000)
         self.max_torque_nm = max_torque_nm
+        self._tone, self._brush = motor_wavetables(self.robot)
         self.reset()
 
     def reset(self) -> None:
-        self._phase = 0.0
+        self._turns = 0.0
         self._next_sample = 0
 
     def render(self, block: ControlBlock) -> np.ndarray:
+        """Render the samples of ``block``; shape ``(block.n_samples,)`` float32."""
         if block.first_sample != self._next_sample:
             raise ValueError(f"control blocks must be contiguous: expected sample {self._next_sample}")
         w = self.wheel
@@ -315,17 +381,13 @@ class MotorVoice:
         shaft_hz = np.abs(block.omega_radps[:, w]) * robot.gear_ratio / (2.0 * math.pi)
         load = 0.35 + 0.65 * np.minimum(np.abs(block.torque_nm[:, w]) / self.max_torque_nm, 1.0)
         spin = np.minimum(shaft_hz / 5.0, 1.0)  # fades in over the first 5 Hz of shaft rate
-        amp = upsample(robot.motor_level * load * spin)
-        incr = upsample(shaft_hz) * (2.0 * math.pi / SAMPLE_RATE)
-        phase = np.cumsum(np.concatenate([[self._phase], incr]))
-        self._phase = float(phase[-1])
-        phase = phase[:-1]
-        p1 = np.mod(phase, 2.0 * math.pi).astype(np.float32)
-        s1 = np.sin(p1)
-        c1 = np.cos(p1)
-        mesh = np.sin(np.mod(phase * robot.gear_teeth, 2.0 * math.pi).astype(np.float32))
-        brush = np.cos(np.mod(phase * robot.commutator_segments, 2.0 * math.pi).astype(np.float32))
+        amp = upsample((robot.motor_level * load * spin).astype(np.float32))
+        # Shaft revolutions, accumulated with the carried total (exact across chunks).
+        turns = np.cumsum(np.concatenate([[self._turns], upsample(shaft_hz) / SAMPLE_RATE]))
+        self._turns = float(turns[-1])
+        index = (turns[:-1] * MOTOR_TABLE_LEN).astype(np.int64) % MOTOR_TABLE_LEN
         hiss = self.noise.normal(3, n0, n)
-        tone = 0.5 * s1 + 0.3 * (2.0 * s1 * c1) + 0.4 * mesh + 0.25 * hiss * (0.5 + 0.5 * brush)
+        out = amp * (self._tone[index] + self._brush[index] * hiss)
+        out += robot.electronics_hiss_level * hiss
         self._next_sample = n0 + n
-        return (amp * tone + robot.electronics_hiss_level * hiss).astype(np.float32)
+        return out

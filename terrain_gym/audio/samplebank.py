@@ -35,7 +35,7 @@ Granular synthesis
 :class:`GranularPlayer` turns per-sample wheel controls (ground speed, normal force, terrain
 index) into audio by Hann-windowed overlap-add of grains cut from the bank's recordings:
 grain ``k`` starts at absolute sample ``k * hop`` (``hop = grain / 2``, 50 % overlap, so the
-windows sum to exactly one) and takes every parameter from the controls at its start sample:
+windows sum to one) and takes every parameter from the controls at its start sample:
 
 - recording: one of the terrain's recordings, drawn when the terrain under the wheel changes
   and kept while it stays the same, so consecutive grains continue one texture;
@@ -45,9 +45,11 @@ windows sum to exactly one) and takes every parameter from the controls at its s
 - gain ``sqrt((F / F_rec) * (|v| / v_rec))`` (the rolling gain law: acoustic power proportional
   to the mechanical power ``F v`` fed into the contact), zero below ``min_speed_mps`` and for
   terrain ``-1`` (off the course / no contact);
-- read position: the travelled distance ``sum(|v|) / sample_rate`` (integrated per sample)
-  converted to recording samples (``/ v_rec``), plus a per-recording random offset and a small
-  per-grain jitter, wrapped at the end of the recording.
+- read position: the travelled distance ``sum(|v|) / sample_rate`` up to the grain start
+  (integrated per sample, in fixed point so that the sum is exact in any chunking) converted to
+  recording samples (``/ v_rec``), plus a per-recording random offset and a small per-grain
+  jitter, wrapped at the end of the recording. At a steady speed consecutive grains therefore
+  read the same source samples where they overlap and the recording is played continuously.
 
 Randomness comes from a counter-based hash of ``(seed, grain index)`` (and of ``(seed,
 recording)`` for the offsets), never from the order or size of the render calls.
@@ -78,11 +80,12 @@ from terrain_gym.fileio import write_json
 from terrain_gym.terrains import OFF_COURSE, TERRAIN_NAMES, terrain_index
 
 DEFAULT_SPEED_MPS = 0.5
-"""Recording speed assumed when ``bank.json`` gives none (m/s; mid-range of the paper's 0.1-1.0)."""
+"""Recording speed assumed when ``bank.json`` gives none (m/s; mid-range of the paper's
+0.1-1.0 m/s)."""
 
 DEFAULT_NORMAL_FORCE_N = 34.0
-"""Recording normal force assumed when ``bank.json`` gives none (N): about 9 kg * 9.81 / 2.6,
-the share of the robot's weight on one drive wheel (the caster carries the rest)."""
+"""Recording normal force assumed when ``bank.json`` gives none (N): the load on one P3-DX drive
+wheel, about 38 % of the 9 kg robot's 88 N weight (the rear caster carries the other 23 %)."""
 
 BANK_JSON = "bank.json"
 """Name of the optional metadata file at the top of a bank folder."""
@@ -94,7 +97,8 @@ _DIST_QUANTUM = 2.0 ** -20
 """Speed quantum of the fixed-point distance integral (m/s; about 1e-6 m/s)."""
 _MAX_SPEED_MPS = 1e4
 """Largest accepted |speed| (m/s): far beyond any wheel, small enough for int64 distance sums."""
-_INV_2_32 = 2.0 ** -32
+_INV_2_53 = 2.0 ** -53
+_STREAM_JITTER, _STREAM_RECORDING, _STREAM_OFFSET = 0, 1, 2  # independent random streams
 
 
 @dataclass(frozen=True, eq=False)
@@ -365,48 +369,31 @@ class SampleBank:
 
 # ---------------------------------------------------------------------- counter-based random
 
-
-def _mix64(z: np.ndarray) -> np.ndarray:
-    """SplitMix64 finaliser on a uint64 array (a bijective, well-mixing hash)."""
-    z = z ^ (z >> np.uint64(30))
-    z = z * np.uint64(0xBF58476D1CE4E5B9)
-    z = z ^ (z >> np.uint64(27))
-    z = z * np.uint64(0x94D049BB133111EB)
-    return z ^ (z >> np.uint64(31))
+_GOLDEN = 0x9E3779B97F4A7C15  # SplitMix64's increment (2**64 / golden ratio)
 
 
-def _uniform(key: int, counters: np.ndarray, stream: int) -> np.ndarray:
-    """Uniform floats in [0, 1) that depend only on ``(key, counter, stream)``.
-
-    Parameters
-    ----------
-    key : int
-        A 64-bit key (the hashed seed).
-    counters : np.ndarray
-        Non-negative integers, shape ``(m,)`` (grain or recording indices).
-    stream : int
-        Which independent stream (jitter, recording choice, offsets).
-
-    Returns
-    -------
-    np.ndarray
-        float64, shape ``(m,)``.
-    """
-    z = _hash(key, counters, stream)
-    return (z >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)  # 2**53
-
-
-def _hash(key: int, counters: np.ndarray, stream: int) -> np.ndarray:
-    """64 random bits per counter, depending only on ``(key, counter, stream)``; uint64 ``(m,)``."""
-    base = np.uint64((key + stream * 0xD1B54A32D192ED03) & _MASK64)
-    return _mix64(np.asarray(counters, dtype=np.uint64) * np.uint64(0x9E3779B97F4A7C15) ^ base)
+def _mix64(z: int) -> int:
+    """SplitMix64 finaliser: a bijective, well-mixing hash of a 64-bit integer."""
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _MASK64
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _MASK64
+    return z ^ (z >> 31)
 
 
 def _seed_key(seed: int) -> int:
-    """Hash an arbitrary Python int seed to a 64-bit key."""
-    z = np.array([int(seed) & _MASK64], dtype=np.uint64)
-    hi = np.array([(int(seed) >> 64) & _MASK64], dtype=np.uint64)  # big seeds still differ
-    return int(_mix64(_mix64(z) ^ hi)[0])
+    """Hash an arbitrary Python int seed (any size or sign) to a 64-bit key."""
+    seed = int(seed)
+    z = _mix64(seed & _MASK64)
+    rest = seed >> 64
+    while rest not in (0, -1):  # fold in the high words of big seeds
+        z = _mix64(z ^ (rest & _MASK64))
+        rest >>= 64
+    return _mix64(z ^ (_GOLDEN if seed < 0 else 0))
+
+
+def _uniform(key: int, counter: int, stream: int) -> float:
+    """A uniform float in [0, 1) that depends only on ``(key, counter, stream)``."""
+    z = _mix64((key ^ _mix64((counter * _GOLDEN + stream) & _MASK64)) & _MASK64)
+    return (z >> 11) * _INV_2_53
 
 
 # ---------------------------------------------------------------------- the granular player
@@ -448,10 +435,9 @@ class GranularPlayer:
         if not bank.terrains:
             raise ValueError("the sample bank is empty; load a bank with at least one terrain")
         sr = bank.sample_rate
-        hop = int(round(float(grain_s) * sr / 2.0))
-        if not math.isfinite(grain_s) or hop < 2:
-            raise ValueError(f"grain_s={grain_s!r} gives a hop of {hop} samples at {sr} Hz; "
-                             f"use a grain of at least {4 / sr:.2e} s")
+        if not math.isfinite(grain_s) or int(round(float(grain_s) * sr / 2.0)) < 2:
+            raise ValueError(f"grain_s={grain_s!r} is too short at {sr} Hz; use a grain of at "
+                             f"least {4 / sr:.2e} s")
         if not (math.isfinite(min_rate) and math.isfinite(max_rate) and 0 < min_rate <= max_rate):
             raise ValueError(f"need 0 < min_rate <= max_rate, got {min_rate!r}, {max_rate!r}")
         if not (math.isfinite(jitter_s) and jitter_s >= 0):
@@ -462,50 +448,43 @@ class GranularPlayer:
         self._seed = int(seed)
         self._key = _seed_key(self._seed)
         self._sr = sr
-        self._hop = hop
-        self._len = 2 * hop
+        self._hop = int(round(float(grain_s) * sr / 2.0))
+        self._len = 2 * self._hop
         self._min_rate = float(min_rate)
         self._max_rate = float(max_rate)
         self._jitter = float(jitter_s) * sr  # in samples
         self._min_speed = float(min_speed_mps)
-        # Periodic Hann: w[j] + w[j + hop] == 1 exactly in exact arithmetic (50 % overlap-add).
+        # Periodic Hann: w[j] + w[j + hop] == 1 (50 % overlap-add reconstructs a steady source).
         j = np.arange(self._len, dtype=np.float64)
         self._window = (0.5 - 0.5 * np.cos(2.0 * np.pi * j / self._len)).astype(np.float32)
-        self._jj = np.arange(self._len, dtype=np.float32)
+        self._ramp = np.arange(self._len, dtype=np.float32)
         # All recordings in one flat array, each followed by a cyclic copy of its start long
         # enough for the farthest read of one grain (+4: interpolation partner and rounding).
         pad = int(math.ceil(self._max_rate * (self._len - 1))) + 4
-        chunks, base, length, v_rec, f_rec = [], [], [], [], []
-        first = np.zeros(len(TERRAIN_NAMES) + 1, dtype=np.int64)  # index 0 is terrain -1
-        count = np.ones(len(TERRAIN_NAMES) + 1, dtype=np.int64)
-        self._has = np.zeros(len(TERRAIN_NAMES) + 1, dtype=bool)
-        offset = 0
+        chunks: list[np.ndarray] = []
+        self._recs: list[tuple[int, int, float, float, float]] = []  # base, len, v, F, offset
+        self._terrain_recs: dict[int, tuple[int, int]] = {}  # class -> (first, count)
+        base = 0
         for t, name in enumerate(TERRAIN_NAMES):
             if name not in bank:
                 continue
             recs = bank.recordings(name)
-            first[t + 1], count[t + 1] = len(base), len(recs)
-            self._has[t + 1] = True
+            self._terrain_recs[t] = (len(self._recs), len(recs))
             for rec in recs:
                 n = rec.audio.size
                 chunks.append(np.resize(rec.audio, n + pad))  # np.resize repeats cyclically
-                base.append(offset)
-                length.append(n)
-                v_rec.append(rec.speed_mps)
-                f_rec.append(rec.normal_force_n)
-                offset += n + pad
-        self._flat = np.concatenate(chunks).astype(np.float32)
-        self._diff = np.empty_like(self._flat)  # flat[i + 1] - flat[i], for interpolation
-        self._diff[:-1] = self._flat[1:] - self._flat[:-1]
-        self._diff[-1] = 0.0
-        self._base = np.asarray(base, dtype=np.int64)
-        self._rec_len = np.asarray(length, dtype=np.float64)
-        self._v_rec = np.asarray(v_rec, dtype=np.float64)
-        self._f_rec = np.asarray(f_rec, dtype=np.float64)
-        self._first = first
-        self._count = count
-        # A random start per recording, so different seeds read different parts.
-        self._rec_offset = _uniform(self._key, np.arange(len(base)), 2) * self._rec_len
+                # A random start per recording, so different seeds read different parts.
+                offset = _uniform(self._key, len(self._recs), _STREAM_OFFSET) * n
+                self._recs.append((base, n, rec.speed_mps, rec.normal_force_n, offset))
+                base += n + pad
+        flat = np.concatenate(chunks).astype(np.float32)
+        # Interleave each sample with its forward difference: one complex64 gather fetches both
+        # ends of a linear interpolation.
+        self._table = np.empty(flat.size, dtype=np.complex64)
+        self._table.real = flat
+        self._table.imag[:-1] = flat[1:] - flat[:-1]
+        self._table.imag[-1] = 0.0
+        self._index_dtype = np.int32 if flat.size < 2**31 - 1 else np.int64
         self.reset()
 
     # -------------------------------------------------------------------------- properties
@@ -540,8 +519,8 @@ class GranularPlayer:
         self._next = 0
         self._tail = np.zeros(self._len, dtype=np.float32)  # overlap-add of [next, next + len)
         self._dist = 0  # sum of |v| over samples < next (_DIST_QUANTUM m/s * samples)
-        self._prev_terrain = -2  # terrain of the last scheduled grain (-2: none yet)
-        self._prev_rec = 0  # global recording index of the last scheduled grain
+        self._prev_terrain: int | None = None  # terrain of the last scheduled grain
+        self._prev_rec = 0  # recording of the last scheduled grain
 
     # ------------------------------------------------------------------------------ render
 
@@ -571,9 +550,9 @@ class GranularPlayer:
         ------
         ValueError
             When the call is not contiguous, the arrays differ in length or are not 1-D,
-            ``terrain_index`` is not integer, speed or force is not finite, a terrain index is
-            out of range, or the bank lacks a terrain that a grain starts on. The player's
-            state is unchanged when it raises.
+            ``terrain_index`` is not integer, a speed is not finite (or above 1e4 m/s), a force
+            is not finite, a terrain index is out of range, or the bank lacks a terrain that a
+            grain starts on. The player's state is unchanged when it raises.
 
         Notes
         -----
@@ -595,7 +574,7 @@ class GranularPlayer:
             raise ValueError(f"speed_mps, normal_force_n and terrain_index must be 1-D arrays of "
                              f"one length, got shapes {speed.shape}, {force.shape}, "
                              f"{terrain.shape}")
-        if n and not np.issubdtype(terrain.dtype, np.integer):
+        if n and terrain.dtype.kind not in "iu":
             raise ValueError(f"terrain_index must be an integer array, got dtype {terrain.dtype}")
         if n == 0:
             return np.zeros(0, dtype=np.float32)
@@ -611,119 +590,134 @@ class GranularPlayer:
         vabs *= 1.0 / _DIST_QUANTUM
         quanta = vabs.astype(np.int64)  # truncation: a bias below 1e-6 m/s
 
-        hop, glen = self._hop, self._len
+        hop = self._hop
         k0 = -(-start // hop)  # first grain starting in [start, start + n)
-        k1 = -(-(start + n) // hop)
-        g = k1 - k0
-        if g:
-            ks = np.arange(k0, k1, dtype=np.int64)
-            local = ks * hop - start  # grain starts relative to this call
-            tk = terrain[local].astype(np.int64)
-            bad = (tk < OFF_COURSE) | (tk >= len(TERRAIN_NAMES))
-            if bad.any():
-                raise ValueError(f"terrain_index must lie in [-1, {len(TERRAIN_NAMES) - 1}], got "
-                                 f"{int(tk[bad][0])} at sample {start + int(local[bad][0])}")
-            lacking = ~self._has[tk + 1] & (tk >= 0)
-            if lacking.any():
-                raise ValueError(self._bank._missing_message(TERRAIN_NAMES[int(tk[lacking][0])]))
-            fk = force[local].astype(np.float64)
-            if not np.all(np.isfinite(fk)):
-                raise ValueError("normal_force_n contains NaN or infinite values")
-            vk = np.abs(speed[local].astype(np.float64))
-
-            # Distance before each grain start: segment sums between grain starts.
-            lead = int(local[0] > 0)
-            bounds = np.concatenate(([0], local)) if lead else local
-            seg = np.add.reduceat(quanta, bounds)
-            before = np.cumsum(seg) - seg + self._dist  # before[j]: up to bounds[j]
-            dist_end = int(before[-1] + seg[-1])
-            dk = before[lead:].astype(np.float64) * _DIST_QUANTUM
-
-            # One hash per grain: high 32 bits -> jitter, low 32 bits -> recording choice.
-            z = _hash(self._key, ks, 0)
-            u_jit = (z >> np.uint64(32)).astype(np.float64) * _INV_2_32
-            u_rec = (z & np.uint64(0xFFFFFFFF)).astype(np.float64) * _INV_2_32
-
-            # Recording: drawn at the first grain of each run of one terrain, then kept.
-            prev = np.empty(g, dtype=np.int64)
-            prev[0] = self._prev_terrain
-            prev[1:] = tk[:-1]
-            run_start = tk != prev
-            rec = np.full(g, self._prev_rec, dtype=np.int64)
-            if run_start.any():
-                pick = self._first[tk + 1] + (u_rec * self._count[tk + 1]).astype(np.int64)
-                src = np.maximum.accumulate(np.where(run_start, np.arange(g), -1))
-                rec = np.where(src >= 0, pick[np.maximum(src, 0)], rec)
-
-            v_rec = self._v_rec[rec]
-            ratio = vk / v_rec
-            rate = np.clip(ratio, self._min_rate, self._max_rate)
-            gain = np.sqrt(np.maximum(fk, 0.0) / self._f_rec[rec] * ratio)
-            active = (tk >= 0) & (vk >= self._min_speed) & (gain > 0.0)
-            jitter = (2.0 * u_jit - 1.0) * self._jitter
-            pos = np.mod(self._rec_offset[rec] + dk / v_rec + jitter, self._rec_len[rec])
+        g = -(-(start + n) // hop) - k0
+        acc = np.zeros(n + self._len, dtype=np.float32)
+        if g == 0:
+            dist = self._dist + int(quanta.sum())
+            params: list[tuple[float, float, float, int]] = []
         else:
-            dist_end = self._dist + int(quanta.sum())
-
+            first = k0 * hop - start  # first grain start relative to this call
+            local = slice(first, n, hop)
+            # Sums of |v| between grain starts (a leading segment when the first grain starts
+            # after sample 0): the distance before each grain, exactly.
+            bounds = np.arange(first - hop if first else 0, n, hop)
+            bounds[0] = 0
+            seg = np.add.reduceat(quanta, bounds).tolist()
+            params, dist, prev_terrain, prev_rec = self._schedule(
+                k0, first, seg, speed[local].tolist(), force[local].tolist(),
+                terrain[local].tolist())
         # Nothing is mutated above this line, so a raising call leaves the state as it was.
-        acc = np.zeros(n + glen, dtype=np.float32)
-        acc[:glen] += self._tail
-        if g and active.any():
-            if active.all():
-                grains = self._grains(pos, rate, gain, rec)
-            else:
-                idx = np.flatnonzero(active)
-                grains = np.zeros((g, glen), dtype=np.float32)
-                grains[idx] = self._grains(pos[idx], rate[idx], gain[idx], rec[idx])
-            # Overlap-add: hop-long segment i of the output gets the first half of grain i and
-            # the second half of grain i - 1 -- at most two addends per sample, added onto a
-            # zero-initialised buffer, so the float32 sum is the same in every chunking.
-            lo = int(local[0])
-            segments = acc[lo:lo + (g + 1) * hop].reshape(g + 1, hop)
-            segments[:g] += grains[:, :hop]
-            segments[1:] += grains[:, hop:]
+        acc[:self._len] += self._tail
+        if params:
+            active = [i for i, p in enumerate(params) if p[2] > 0.0]
+            if active:
+                grains = self._grains([params[i] for i in active])
+                if len(active) < g:
+                    full = np.zeros((g, self._len), dtype=np.float32)
+                    full[active] = grains
+                    grains = full
+                # Overlap-add: hop-long segment i of the output gets the first half of grain
+                # i and the second half of grain i - 1 -- at most two addends per sample onto
+                # a zero-initialised buffer, so the float32 sums agree in every chunking.
+                segments = acc[first:first + (g + 1) * hop].reshape(g + 1, hop)
+                segments[:g] += grains[:, :hop]
+                segments[1:] += grains[:, hop:]
         self._tail = acc[n:].copy()
-        self._dist = dist_end
+        self._dist = dist
         if g:
-            self._prev_terrain = int(tk[-1])
-            self._prev_rec = int(rec[-1])
+            self._prev_terrain, self._prev_rec = prev_terrain, prev_rec
         self._next = start + n
         return acc[:n]
 
-    def _grains(self, pos: np.ndarray, rate: np.ndarray, gain: np.ndarray,
-                rec: np.ndarray) -> np.ndarray:
+    def _schedule(self, k0: int, first: int, seg: list[int], speeds: list[float],
+                  forces: list[float], terrains: list[int]
+                  ) -> tuple[list[tuple[float, float, float, int]], int, int | None, int]:
+        """Parameters of the grains that start in this call, without touching the state.
+
+        Parameters
+        ----------
+        k0 : int
+            Absolute index of the first grain.
+        first : int
+            Its start relative to the call (samples).
+        seg : list[int]
+            Sums of the speed quanta between consecutive grain starts (a leading segment
+            before the first grain when ``first > 0``).
+        speeds, forces, terrains : list
+            The controls at the grain starts (m/s, N, class index).
+
+        Returns
+        -------
+        params : list[tuple[float, float, float, int]]
+            Per grain ``(fraction of the read position, playback rate, gain, index of the read
+            position's sample in the flat table)``; gain 0 for a silent grain.
+        dist : int
+            The distance sum at the end of the call.
+        prev_terrain, prev_rec : int
+            Terrain and recording of the last grain (None and 0 before the first grain).
+        """
+        lead = 1 if first else 0
+        dist = self._dist + (seg[0] if lead else 0)
+        prev_t, rec = self._prev_terrain, self._prev_rec
+        key, min_speed, lo, hi = self._key, self._min_speed, self._min_rate, self._max_rate
+        params: list[tuple[float, float, float, int]] = []
+        for j, (v, f, t) in enumerate(zip(speeds, forces, terrains)):
+            k = k0 + j
+            if t != prev_t:  # a new run of one terrain: draw its recording
+                if t != OFF_COURSE:
+                    if t not in self._terrain_recs:
+                        if 0 <= t < len(TERRAIN_NAMES):
+                            raise ValueError(self._bank._missing_message(TERRAIN_NAMES[t]))
+                        raise ValueError(f"terrain_index must lie in [-1, "
+                                         f"{len(TERRAIN_NAMES) - 1}], got {t} at sample "
+                                         f"{k * self._hop}")
+                    first_rec, count = self._terrain_recs[t]
+                    rec = first_rec + int(_uniform(key, k, _STREAM_RECORDING) * count)
+                prev_t = t
+            if not math.isfinite(f):
+                raise ValueError(f"normal_force_n is {f!r} at sample {k * self._hop}; forces "
+                                 f"must be finite")
+            v = abs(v)
+            if t != OFF_COURSE and v >= min_speed and f > 0.0:
+                base, length, v_rec, f_rec, offset = self._recs[rec]
+                ratio = v / v_rec
+                jitter = (2.0 * _uniform(key, k, _STREAM_JITTER) - 1.0) * self._jitter
+                pos = (offset + dist * _DIST_QUANTUM / v_rec + jitter) % length
+                whole = math.floor(pos)
+                params.append((pos - whole, min(max(ratio, lo), hi),
+                               math.sqrt(f / f_rec * ratio), base + whole))
+            else:
+                params.append((0.0, 0.0, 0.0, 0))
+            dist += seg[j + lead]
+        return params, dist, prev_t, rec
+
+    def _grains(self, params: list[tuple[float, float, float, int]]) -> np.ndarray:
         """Windowed, resampled, scaled grains.
 
         Parameters
         ----------
-        pos : np.ndarray
-            Read position of each grain's first sample in its recording (samples, float64,
-            in ``[0, length)``), shape ``(m,)``.
-        rate : np.ndarray
-            Playback rate (source samples per output sample), shape ``(m,)``.
-        gain : np.ndarray
-            Linear gain, shape ``(m,)``.
-        rec : np.ndarray
-            Global recording index, shape ``(m,)``.
+        params : list[tuple[float, float, float, int]]
+            ``m`` grains as returned by :meth:`_schedule`.
 
         Returns
         -------
         np.ndarray
             float32, shape ``(m, grain_samples)``.
         """
-        ipos = np.floor(pos)
-        y = rate.astype(np.float32)[:, None] * self._jj[None, :]
-        y += (pos - ipos).astype(np.float32)[:, None]  # read offset from ipos, >= 0
+        p = np.array(params, dtype=np.float64)  # start indices < 2**53 are exact
+        y = p[:, 1].astype(np.float32)[:, None] * self._ramp[None, :]
+        y += p[:, 0].astype(np.float32)[:, None]  # read offset from the start index, >= 0
         whole = np.floor(y)
         y -= whole  # now the interpolation fraction in [0, 1)
-        index = whole.astype(np.int64)
-        index += (self._base[rec] + ipos.astype(np.int64))[:, None]
-        out = self._flat[index]
-        y *= self._diff[index]
-        out += y  # linear interpolation a + frac * (b - a)
-        out *= self._window[None, :]
-        out *= gain.astype(np.float32)[:, None]
-        return out
+        index = whole.astype(self._index_dtype)
+        index += p[:, 3].astype(self._index_dtype)[:, None]
+        ends = np.take(self._table, index)  # sample (real) and forward difference (imag)
+        y *= ends.imag
+        y += ends.real  # linear interpolation a + frac * (b - a)
+        y *= self._window[None, :] * p[:, 2].astype(np.float32)[:, None]
+        return y
 
 
 # ---------------------------------------------------------------------- benchmark helper
@@ -745,8 +739,8 @@ def benchmark_realtime_factor(seconds: float = 5.0, chunk_s: float = 0.2, seed: 
 
     Builds an in-memory bank (nine terrains, two 2 s band-limited noise recordings each) and
     renders ``seconds`` of audio for two wheels (two players) from varying controls (speed
-    0.2-1.2 m/s, force around 34 N, terrain changing every 0.5 s, off the course 5 % of the time), in chunks
-    of ``chunk_s`` seconds (0.2 s: one classifier clip). Setup is not timed.
+    0.2-1.2 m/s, force around 34 N, terrain changing every 0.5 s, off the course 5 % of the
+    time), in chunks of ``chunk_s`` seconds (0.2 s: one classifier clip). Setup is not timed.
 
     Parameters
     ----------

@@ -1,0 +1,197 @@
+"""The procedural acoustic model: physics must show in the sound; rendering is exact."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.signal import welch
+
+from terrain_gym.audio import SAMPLE_RATE
+from terrain_gym.audio.clips import record_terrain
+from terrain_gym.audio.controls import CONTROL_HOP
+from terrain_gym.audio.procedural import MotorVoice, WheelVoice, parallel_sos, resonator
+from terrain_gym.audio.renderer import AcousticRenderer
+from terrain_gym.courses import make_course
+from terrain_gym.simulator import TerrainSimulator
+from terrain_gym.terrains import TERRAIN_NAMES
+
+
+def _centroid(x: np.ndarray) -> float:
+    f, p = welch(x, fs=SAMPLE_RATE, nperseg=2048)
+    return float((f * p).sum() / p.sum())
+
+
+def _rms_db(x: np.ndarray) -> float:
+    return 10 * np.log10(np.mean(np.asarray(x, dtype=np.float64) ** 2) + 1e-20)
+
+
+@pytest.fixture(scope="module")
+def speed_sweep():
+    """Clips at three speeds on the rough terrains (seed fixed: same locations)."""
+    out = {}
+    for terrain in ("paving", "cobble", "offroad", "asphalt"):
+        for speed in (0.3, 0.6, 1.0):
+            out[terrain, speed] = record_terrain(terrain, speed, 2.0, seed=5)
+    return out
+
+
+def _impact_rate(terrain: str, speed: float) -> float:
+    course = make_course([(terrain, speed * 6.5 + 3.0)], seed=5)
+    renderer = AcousticRenderer(course, seed=5)
+    with TerrainSimulator(course) as sim:
+        sim.set_target_speed(speed)
+        sim.run_for(speed / sim.config.max_acceleration_mps2 + 1.0)
+        renderer.render(sim.drain_trace())
+        before = sum(v.impact_count for v in renderer.voices)
+        sim.run_for(5.0)
+        renderer.render(sim.drain_trace())
+    return (sum(v.impact_count for v in renderer.voices) - before) / 5.0
+
+
+@pytest.mark.parametrize("terrain", ["paving", "cobble"])
+def test_impact_rate_grows_in_proportion_to_speed(terrain):
+    slow, fast = _impact_rate(terrain, 0.4), _impact_rate(terrain, 0.8)
+    assert slow > 2.0, "edges (joints, gaps) must sound as impacts"
+    assert fast / slow == pytest.approx(2.0, rel=0.25)
+
+
+@pytest.mark.parametrize("terrain", ["paving", "cobble", "offroad", "asphalt"])
+def test_centroid_and_level_grow_with_speed(speed_sweep, terrain):
+    clips = [speed_sweep[terrain, v] for v in (0.3, 0.6, 1.0)]
+    wheels = [c.capsule for c in clips]
+    levels = [_rms_db(w) for w in wheels]
+    centroids = [_centroid(w) for w in wheels]
+    assert levels[0] < levels[1] < levels[2]
+    assert levels[2] - levels[0] > 3.0
+    assert centroids[2] > 1.2 * centroids[0]
+
+
+def test_rolling_is_silent_below_threshold_but_motors_remain():
+    course = make_course([("cobble", 3.0)], seed=2)
+    with TerrainSimulator(course) as sim:
+        sim.set_target_speed(0.08)
+        sim.run_for(2.5)
+        trace = sim.drain_trace()
+    from terrain_gym.audio.controls import ControlStream
+
+    block = ControlStream().push(trace)
+    wheel = WheelVoice(course, 0, seed=1).render(block)
+    motor = MotorVoice(0, seed=1).render(block)
+    assert np.all(wheel == 0.0)
+    assert np.sqrt(np.mean(motor**2)) > 1e-3
+    # ... and at 0.3 m/s the wheel is heard.
+    assert np.abs(record_terrain("cobble", 0.3, 1.0, seed=2).capsule).max() > 0.01
+
+
+@pytest.fixture(scope="module")
+def campus_trace():
+    course = make_course("campus", seed=4)
+    with TerrainSimulator(course) as sim:
+        sim.set_target_speed(1.0)
+        sim.run_for(12.0)  # asphalt, paving, cobble and the first turn
+        return course, sim.drain_trace()
+
+
+@pytest.mark.parametrize("microphone", ["shotgun", "phone"])
+def test_chunked_rendering_equals_one_piece(campus_trace, microphone):
+    course, trace = campus_trace
+    whole = AcousticRenderer(course, microphone, seed=3).render(trace)
+    renderer = AcousticRenderer(course, microphone, seed=3)
+    rng = np.random.default_rng(0)
+    parts, i = [], 0
+    while i < len(trace):
+        k = int(rng.choice([1, 2, 7, 48, 113]))
+        parts.append(renderer.render(trace[i : i + k]))
+        i += k
+    chunked = np.concatenate(parts)
+    assert chunked.dtype == np.float32 and len(chunked) == len(whole)
+    assert np.array_equal(whole, chunked)
+    # The output covers the trace up to its last whole control point.
+    assert len(whole) == int(trace.time_s[-1] * SAMPLE_RATE + 1e-6) // CONTROL_HOP * CONTROL_HOP
+
+
+def test_same_seed_same_waveform_other_seed_differs(campus_trace):
+    course, trace = campus_trace
+    a = AcousticRenderer(course, seed=8).render(trace)
+    b = AcousticRenderer(course, seed=8).render(trace)
+    c = AcousticRenderer(course, seed=9).render(trace)
+    assert np.array_equal(a, b)
+    assert not np.allclose(a, c)
+    renderer = AcousticRenderer(course, seed=8)
+    renderer.render(trace[:500])
+    renderer.reset()
+    assert np.array_equal(renderer.render(trace), a)
+
+
+def _mean_log_spectrum(terrain: str, seed: int) -> np.ndarray:
+    x = record_terrain(terrain, 0.6, 1.5, seed=seed).capsule
+    f, p = welch(x, fs=SAMPLE_RATE, nperseg=2048)
+    band = (f >= 50) & (f <= 11000)
+    spec = 10 * np.log10(p[band] + 1e-20)
+    return spec - spec.mean()  # shape only: a gain must not tell the classes apart
+
+
+@pytest.fixture(scope="module")
+def spectra():
+    return {t: np.mean([_mean_log_spectrum(t, s) for s in (1, 2)], axis=0) for t in TERRAIN_NAMES}
+
+
+@pytest.mark.parametrize(
+    "a, b", [("paving", "offroad"), ("wood", "linoleum"), ("offroad", "grass_medium_high"), ("cobble", "offroad")]
+)
+def test_paper_hard_pairs_stay_acoustically_close(spectra, a, b):
+    names = list(spectra)
+    dist = {(x, y): float(np.sqrt(np.mean((spectra[x] - spectra[y]) ** 2)))
+            for i, x in enumerate(names) for y in names[i + 1 :]}
+    pair = dist.get((a, b), dist.get((b, a)))
+    assert pair < np.median(list(dist.values())), (pair, sorted(dist.values()))
+
+
+def test_no_class_is_identified_by_its_level():
+    levels = {t: [_rms_db(record_terrain(t, 0.6, 1.0, seed=s).capsule) for s in (1, 2, 3)]
+              for t in ("asphalt", "paving", "cobble", "offroad", "wood", "linoleum")}
+    spans = {t: (min(v), max(v)) for t, v in levels.items()}
+    for t, (lo, hi) in spans.items():
+        overlaps = [u for u, (lo2, hi2) in spans.items() if u != t and lo2 <= hi + 1.0 and lo <= hi2 + 1.0]
+        assert overlaps, f"{t}'s level range {lo:.1f}..{hi:.1f} dB overlaps no other class"
+
+
+def test_parallel_bank_as_one_cascade_matches_the_sum():
+    from scipy.signal import lfilter, sosfilt
+
+    sections = [(*resonator(f, q), g) for f, q, g in ((90, 12, 0.5), (185, 9, 1.0), (980, 18, 0.6), (2350, 22, 0.35))]
+    x = np.zeros(20000)
+    x[[0, 7000]] = [1.0, -0.5]
+    reference = sum(g * lfilter(b, a, x) for b, a, g in sections)
+    assert np.abs(sosfilt(parallel_sos(sections), x) - reference).max() < 1e-3 * np.abs(reference).max()
+
+
+def test_microphones_differ_as_documented():
+    shotgun = record_terrain("asphalt", 0.6, 1.5, microphone="shotgun", seed=3)
+    phone = record_terrain("asphalt", 0.6, 1.5, microphone="phone", seed=3)
+    f, ps = welch(shotgun.audio, fs=SAMPLE_RATE, nperseg=4096)
+    _, pp = welch(phone.audio, fs=SAMPLE_RATE, nperseg=4096)
+    high, mid = (f > 10000) & (f < 16000), (f > 1000) & (f < 4000)
+    # The phone is band-limited to 7 kHz; the shotgun is not (at least 10 dB less treble).
+    assert pp[high].sum() / pp[mid].sum() < 0.1 * ps[high].sum() / ps[mid].sum()
+    # The phone's AGC brings the level towards -20 dBFS.
+    assert abs(_rms_db(phone.audio[SAMPLE_RATE // 2 :]) + 20.0) < 6.0
+    # Ambient pickup: the shotgun rejects 10 dB.
+    quiet = np.zeros(4410, dtype=np.float32)
+    noise = np.random.default_rng(0).standard_normal(4410).astype(np.float32) * 0.01
+    r_s = AcousticRenderer(shotgun.course, "shotgun")
+    r_p = AcousticRenderer(shotgun.course, "phone")
+    assert _rms_db(r_s.microphone(quiet, noise)) < _rms_db(noise) - 8.0
+    assert r_p.spec.ambient_gain == 1.0 and r_s.spec.ambient_gain == pytest.approx(10 ** -0.5)
+
+
+def test_unknown_microphone_and_bad_clip_requests():
+    course = make_course([("wood", 3.0)])
+    with pytest.raises(ValueError, match="unknown microphone 'lapel'.*shotgun.*phone"):
+        AcousticRenderer(course, "lapel")
+    with pytest.raises(ValueError, match="unknown terrain"):
+        record_terrain("lava", 0.5, 1.0)
+    with pytest.raises(ValueError, match="speed"):
+        record_terrain("wood", float("nan"), 1.0)
+    with pytest.raises(ValueError, match="snr"):
+        record_terrain("wood", 0.5, 1.0, noise="street")

@@ -1,0 +1,383 @@
+"""Tests of the sample bank (loading, validation, saving) and the chunk-exact granular player."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import soundfile as sf
+
+from terrain_gym.audio import SAMPLE_RATE
+from terrain_gym.audio.samplebank import (
+    DEFAULT_NORMAL_FORCE_N,
+    DEFAULT_SPEED_MPS,
+    GranularPlayer,
+    Recording,
+    SampleBank,
+    benchmark_realtime_factor,
+)
+
+SR = SAMPLE_RATE
+
+
+def band_noise(seconds: float, lo_hz: float, hi_hz: float, seed: int = 0,
+               rate: int = SR, rms: float = 0.1) -> np.ndarray:
+    """Band-limited Gaussian noise, float32 ``(n,)``."""
+    n = int(round(seconds * rate))
+    spec = np.fft.rfft(np.random.default_rng(seed).standard_normal(n))
+    f = np.fft.rfftfreq(n, 1.0 / rate)
+    spec[(f < lo_hz) | (f > hi_hz)] = 0.0
+    x = np.fft.irfft(spec, n)
+    return (rms * x / np.sqrt(np.mean(x ** 2))).astype(np.float32)
+
+
+def memory_bank(terrains: tuple[str, ...] = ("cobble", "carpet", "wood"), seconds: float = 0.5,
+                speed: float = 0.5, force: float = 34.0) -> SampleBank:
+    recs = {name: [Recording(Path(f"{name}_{i}.wav"),
+                             band_noise(seconds, 200 + 300 * t, 4000 + 1000 * t, seed=10 * t + i),
+                             speed, force) for i in range(2)]
+            for t, name in enumerate(terrains)}
+    return SampleBank(recs, SR)
+
+
+def write(path: Path, data: np.ndarray, rate: int = SR, subtype: str = "PCM_16") -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    sf.write(str(path), data, rate, subtype=subtype, format="WAV")
+    return path
+
+
+def rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.asarray(x, dtype=np.float64) ** 2)))
+
+
+def centroid(x: np.ndarray) -> float:
+    mag = np.abs(np.fft.rfft(x.astype(np.float64)))
+    f = np.fft.rfftfreq(x.size, 1.0 / SR)
+    return float(np.sum(f * mag) / np.sum(mag))
+
+
+def controls(n: int, speed: float = 0.5, force: float = 34.0, terrain: int = 4
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return np.full(n, speed), np.full(n, force), np.full(n, terrain, dtype=np.int64)
+
+
+def varied_controls(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Speed sweeping 0-1.3 m/s (below the silence threshold at times), varying force, and
+    terrain changing every 0.15 s among cobble (4), wood (6), carpet (8) and off-course (-1)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / SR
+    speed = 0.65 + 0.65 * np.sin(2 * np.pi * 0.9 * t)
+    speed[(t > 0.3) & (t < 0.36)] *= -1.0  # reversing: the sign is ignored
+    force = 34.0 + 8.0 * np.sin(2 * np.pi * 3.1 * t) + rng.normal(0, 1, n)
+    choices = np.array([4, 6, 8, -1, 4, 4, 8])
+    terrain = choices[(t / 0.15).astype(int) % choices.size].astype(np.int64)
+    return speed, force, terrain
+
+
+def render_chunks(player: GranularPlayer, sizes: list[int], speed: np.ndarray,
+                  force: np.ndarray, terrain: np.ndarray) -> np.ndarray:
+    player.reset()
+    out, start = [], 0
+    for size in sizes:
+        stop = min(start + size, speed.size)
+        out.append(player.render(start, speed[start:stop], force[start:stop],
+                                 terrain[start:stop]))
+        start = stop
+    assert start == speed.size
+    return np.concatenate(out)
+
+
+# ------------------------------------------------------------------------------ loading
+
+
+def test_load_any_rate_depth_and_channels(tmp_path: Path) -> None:
+    stereo = band_noise(0.5, 100, 6000, seed=1, rate=48_000)
+    write(tmp_path / "cobble" / "stereo48k.wav", np.stack([stereo, 0.5 * stereo], axis=1), 48_000)
+    write(tmp_path / "wood" / "u8.wav", band_noise(0.5, 100, 6000, seed=2, rms=0.3), SR, "PCM_U8")
+    mono16 = band_noise(0.5, 100, 6000, seed=3, rate=16_000)
+    write(tmp_path / "carpet" / "mono16k.wav", mono16, 16_000)
+    (tmp_path / "carpet" / "notes.txt").write_text("ignored")
+
+    bank = SampleBank.load(tmp_path)
+    assert bank.sample_rate == SR
+    assert bank.terrains == ("cobble", "wood", "carpet")  # TERRAIN_NAMES order
+    for terrain in bank.terrains:
+        (rec,) = bank.recordings(terrain)
+        assert rec.audio.dtype == np.float32 and rec.audio.ndim == 1
+        assert rec.audio.size == SR // 2  # 0.5 s at 44.1 kHz, whatever the source rate
+        assert rec.speed_mps == DEFAULT_SPEED_MPS == 0.5
+        assert rec.normal_force_n == DEFAULT_NORMAL_FORCE_N == 34.0
+    # Stereo is downmixed: the mean of x and 0.5 x has 0.75 of x's RMS.
+    assert rms(bank.recordings("cobble")[0].audio) == pytest.approx(0.75 * rms(stereo), rel=0.03)
+    assert rms(bank.recordings("carpet")[0].audio) == pytest.approx(rms(mono16), rel=0.03)
+    assert rms(bank.recordings("wood")[0].audio) == pytest.approx(0.3, rel=0.05)
+
+
+def test_bank_json_metadata_and_defaults(tmp_path: Path) -> None:
+    write(tmp_path / "cobble" / "a.wav", band_noise(0.2, 100, 5000))
+    write(tmp_path / "cobble" / "b.wav", band_noise(0.2, 100, 5000, seed=1))
+    write(tmp_path / "offroad" / "c.wav", band_noise(0.2, 100, 5000, seed=2))
+    (tmp_path / "bank.json").write_text(json.dumps({
+        "files": {"cobble/a.wav": {"speed_mps": 0.8, "normal_force_n": 40.0},
+                  "offroad/c.wav": {"speed_mps": 1.1}},
+        "default_speed_mps": 0.3, "default_normal_force_n": 30.0}))
+    bank = SampleBank.load(tmp_path)
+    a, b = bank.recordings("cobble")
+    (c,) = bank.recordings("offroad")
+    assert (a.path.name, a.speed_mps, a.normal_force_n) == ("a.wav", 0.8, 40.0)
+    assert (b.speed_mps, b.normal_force_n) == (0.3, 30.0)
+    assert (c.speed_mps, c.normal_force_n) == (1.1, 30.0)
+
+
+def _bad_json(text: str):
+    def make(root: Path) -> str:
+        write(root / "cobble" / "a.wav", band_noise(0.1, 100, 5000))
+        (root / "bank.json").write_text(text)
+        return "bank.json"
+    return make
+
+
+def _make_empty(root: Path) -> str:
+    root.mkdir(exist_ok=True)
+    return str(root)
+
+
+def _make_unknown_terrain(root: Path) -> str:
+    write(root / "cobble" / "a.wav", band_noise(0.1, 100, 5000))
+    write(root / "gravel" / "a.wav", band_noise(0.1, 100, 5000))
+    return "gravel"
+
+
+def _make_no_wavs(root: Path) -> str:
+    write(root / "cobble" / "a.wav", band_noise(0.1, 100, 5000))
+    (root / "wood").mkdir()
+    (root / "wood" / "readme.txt").write_text("no audio here")
+    return "wood"
+
+
+def _make_corrupt(root: Path) -> str:
+    (root / "cobble").mkdir(parents=True)
+    (root / "cobble" / "broken.wav").write_bytes(b"RIFF\x00\x00garbage-not-a-wave-file" * 8)
+    return "broken.wav"
+
+
+def _make_silent(root: Path) -> str:
+    write(root / "cobble" / "a.wav", band_noise(0.1, 100, 5000))
+    write(root / "cobble" / "quiet.wav", np.zeros(4410, dtype=np.float32))
+    return "quiet.wav"
+
+
+def _make_missing(root: Path) -> str:
+    return str(root)  # never created
+
+
+@pytest.mark.parametrize("make, extra", [
+    (_make_missing, "does not exist"),
+    (_make_empty, "no terrain subfolders"),
+    (_make_unknown_terrain, "mowed_grass"),  # the valid names are listed
+    (_make_no_wavs, "no .wav files"),
+    (_make_corrupt, "not a readable sound file"),
+    (_make_silent, "silent"),
+    (_bad_json("{not json"), "not valid JSON"),
+    (_bad_json('{"default_speed_mps": -0.5}'), "> 0"),
+    (_bad_json('{"default_normal_force_n": 0}'), "> 0"),
+    (_bad_json('{"default_speed_mps": NaN}'), "finite"),
+    (_bad_json('{"files": {"cobble/a.wav": {"speed_mps": "fast"}}}'), "must be a number"),
+    (_bad_json('{"files": {"cobble/a.wav": {"normal_force_n": Infinity}}}'), "finite"),
+    (_bad_json('{"files": {"cobble/zzz.wav": {"speed_mps": 0.5}}}'), "cobble/zzz.wav"),
+    (_bad_json('{"files": {"cobble/a.wav": {"speed": 0.5}}}'), "unknown keys"),
+    (_bad_json('{"default_speed": 0.5}'), "unknown keys"),
+    (_bad_json('[1, 2]'), "JSON object"),
+], ids=["missing", "empty", "unknown-terrain", "no-wavs", "corrupt", "silent", "json-syntax",
+        "json-neg-speed", "json-zero-force", "json-nan", "json-string", "json-inf",
+        "json-no-such-file", "json-bad-entry-key", "json-bad-top-key", "json-not-object"])
+def test_bad_banks_fail_naming_the_culprit(tmp_path: Path, make, extra: str) -> None:
+    root = tmp_path / "bank"
+    culprit = make(root)
+    with pytest.raises(ValueError) as info:
+        SampleBank.load(root)
+    message = str(info.value)
+    assert culprit in message and extra in message
+
+
+def test_bank_constructor_validates() -> None:
+    audio = band_noise(0.1, 100, 5000)
+    with pytest.raises(ValueError, match="unknown terrain 'gravel'"):
+        SampleBank({"gravel": [Recording(Path("a.wav"), audio, 0.5, 34.0)]})
+    with pytest.raises(ValueError, match="no recordings"):
+        SampleBank({"cobble": []})
+    with pytest.raises(ValueError, match="speed_mps"):
+        SampleBank({"cobble": [Recording(Path("a.wav"), audio, 0.0, 34.0)]})
+    with pytest.raises(ValueError, match="NaN"):
+        SampleBank({"cobble": [Recording(Path("a.wav"), audio * np.nan, 0.5, 34.0)]})
+
+
+# ------------------------------------------------------------------------------ saving
+
+
+def test_save_load_round_trip(tmp_path: Path) -> None:
+    bank = SampleBank({
+        "cobble": [Recording(Path("x.wav"), band_noise(0.3, 100, 5000, seed=1), 0.7, 30.0),
+                   Recording(Path("x.wav"), band_noise(0.2, 100, 5000, seed=2), 0.4, 36.0)],
+        "carpet": [Recording(Path("/elsewhere/soft.wav"), band_noise(0.25, 100, 9000), 0.5, 34.0)],
+    })
+    bank.save(tmp_path / "out")
+    again = SampleBank.load(tmp_path / "out")
+    assert again.terrains == bank.terrains
+    for terrain in bank.terrains:
+        before, after = bank.recordings(terrain), again.recordings(terrain)
+        assert len(before) == len(after)
+        for a, b in zip(before, after):
+            assert (a.speed_mps, a.normal_force_n) == (b.speed_mps, b.normal_force_n)
+            assert a.audio.shape == b.audio.shape
+            np.testing.assert_allclose(a.audio, b.audio, atol=1.0 / 32768 + 1e-7)  # 16-bit
+    assert sorted(p.name for p in (tmp_path / "out" / "cobble").iterdir()) == ["x.wav", "x_1.wav"]
+
+    with pytest.raises(ValueError, match="not empty"):
+        bank.save(tmp_path / "out")
+    smaller = SampleBank({"wood": [Recording(Path("w.wav"), band_noise(0.1, 100, 5000), 0.5, 34)]})
+    smaller.save(tmp_path / "out", overwrite=True)
+    assert SampleBank.load(tmp_path / "out").terrains == ("wood",)
+
+
+# ------------------------------------------------------------------------------ player
+
+
+def test_missing_terrain_raises_and_leaves_state() -> None:
+    bank = memory_bank(("cobble",))
+    with pytest.raises(ValueError, match="no recordings of terrain 'wood'; it has: cobble"):
+        bank.recordings("wood")
+    with pytest.raises(ValueError, match="choose one of: asphalt"):
+        bank.recordings("gravel")
+    player = GranularPlayer(bank, seed=0)
+    speed, force, _ = controls(4000)
+    terrain = np.full(4000, 4, dtype=np.int64)
+    terrain[2000:] = 6  # wood
+    with pytest.raises(ValueError, match="'wood'; it has: cobble"):
+        player.render(0, speed, force, terrain)
+    assert player.position == 0  # a failed call changes nothing
+    ok = player.render(0, speed, force, np.full(4000, 4, dtype=np.int64))
+    assert ok.shape == (4000,) and rms(ok) > 0
+    with pytest.raises(ValueError, match="terrain_index must lie in"):
+        player.render(4000, speed, force, np.full(4000, 9, dtype=np.int64))
+    player.reset()
+    with pytest.raises(ValueError, match="terrain_index must lie in"):
+        player.render(0, speed, force, np.full(4000, -2, dtype=np.int64))
+
+
+def test_bad_controls_raise() -> None:
+    player = GranularPlayer(memory_bank(), seed=0)
+    speed, force, terrain = controls(2000)
+    with pytest.raises(ValueError, match="contiguous: expected start_sample=0"):
+        player.render(5, speed, force, terrain)
+    with pytest.raises(ValueError, match="one length"):
+        player.render(0, speed[:-1], force, terrain)
+    with pytest.raises(ValueError, match="integer"):
+        player.render(0, speed, force, terrain.astype(float))
+    bad = speed.copy()
+    bad[1500] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        player.render(0, bad, force, terrain)
+    bad_force = force.copy()
+    bad_force[0] = np.inf
+    with pytest.raises(ValueError, match="finite"):
+        player.render(0, speed, bad_force, terrain)
+    player.render(0, speed, force, terrain)
+    with pytest.raises(ValueError, match="expected start_sample=2000"):
+        player.render(0, speed, force, terrain)
+    assert player.render(2000, speed[:0], force[:0], terrain[:0]).shape == (0,)
+
+
+def test_seed_determinism() -> None:
+    bank = memory_bank()
+    speed, force, terrain = varied_controls(SR // 2)
+    a = GranularPlayer(bank, seed=7).render(0, speed, force, terrain)
+    b = GranularPlayer(bank, seed=7).render(0, speed, force, terrain)
+    c = GranularPlayer(bank, seed=8).render(0, speed, force, terrain)
+    assert a.dtype == np.float32 and a.shape == speed.shape
+    assert np.array_equal(a.view(np.uint32), b.view(np.uint32))
+    assert not np.allclose(a, c)
+    player = GranularPlayer(bank, seed=7)
+    player.render(0, speed[:1000], force[:1000], terrain[:1000])
+    player.reset()
+    again = player.render(0, speed, force, terrain)
+    assert np.array_equal(again.view(np.uint32), a.view(np.uint32))
+
+
+def test_chunked_rendering_is_bit_exact() -> None:
+    bank = memory_bank()
+    n = int(0.8 * SR)
+    speed, force, terrain = varied_controls(n, seed=3)
+    player = GranularPlayer(bank, seed=11)
+    hop = player.hop_samples
+    whole = render_chunks(player, [n], speed, force, terrain)
+    assert rms(whole) > 0.01 and np.any(whole == 0.0)  # sound and silent stretches
+    rng = np.random.default_rng(0)
+    chunkings = {
+        "ones-then-rest": [1] * 1500 + [n],
+        "prime-7": [7] * (n // 7 + 1),
+        "hop": [hop] * (n // hop + 1),
+        "hop+1": [hop + 1] * (n // hop + 1),
+        "mid-grain": [hop // 2 + 3, 1, 2 * hop - 1] * (n // hop + 1),
+        "clips": [int(0.2 * SR)] * 5,
+        "random": list(rng.integers(1, 3 * hop, size=n)),
+        "random-small": list(rng.integers(1, 200, size=n)),
+    }
+    for name, sizes in chunkings.items():
+        got = render_chunks(player, sizes, speed, force, terrain)
+        assert np.array_equal(got.view(np.uint32), whole.view(np.uint32)), name
+
+
+def test_grains_continue_the_texture() -> None:
+    """With no jitter and a constant speed, overlapping grains read the same source positions,
+    so a steady sine recording comes out as a steady sine (no restarts, no hop-rate ripple),
+    at the recording's pitch times speed / recording speed."""
+    n_rec = SR // 2
+    sine = (0.5 * np.sin(2 * np.pi * 441.0 * np.arange(n_rec) / SR)).astype(np.float32)
+    bank = SampleBank({"wood": [Recording(Path("sine.wav"), sine, 0.5, 34.0)]})
+    for speed, pitch in ((0.5, 441.0), (1.0, 882.0), (0.25, 220.5)):
+        player = GranularPlayer(bank, seed=1, jitter_s=0.0)
+        out = player.render(0, *controls(SR, speed=speed, terrain=6))
+        steady = out[player.hop_samples:]
+        gain = np.sqrt(speed / 0.5)
+        peaks = np.abs(steady[: steady.size // 441 * 441]).reshape(-1, 441).max(axis=1)
+        np.testing.assert_allclose(peaks, 0.5 * gain, rtol=0.01)
+        spec = np.abs(np.fft.rfft(steady * np.hanning(steady.size)))
+        assert np.fft.rfftfreq(steady.size, 1 / SR)[np.argmax(spec)] == pytest.approx(pitch, abs=3)
+
+
+def test_playback_rate_follows_speed() -> None:
+    bank = SampleBank({"cobble": [Recording(Path("n.wav"), band_noise(1.0, 800, 2500), 0.5, 34)]})
+    fast = GranularPlayer(bank, seed=2).render(0, *controls(SR, speed=1.0))
+    slow = GranularPlayer(bank, seed=2).render(0, *controls(SR, speed=0.25))
+    same = GranularPlayer(bank, seed=2).render(0, *controls(SR, speed=0.5))
+    assert centroid(fast) > 2.5 * centroid(slow)  # 4x in theory
+    assert centroid(same) == pytest.approx(centroid(band_noise(1.0, 800, 2500)), rel=0.1)
+
+
+def test_gain_follows_force_and_speed() -> None:
+    bank = SampleBank({"cobble": [Recording(Path("n.wav"), band_noise(1.0, 300, 3000), 0.5, 34)]})
+    n = SR
+
+    def play(speed: float, force: float, terrain: int = 4) -> np.ndarray:
+        return GranularPlayer(bank, seed=5).render(0, *controls(n, speed, force, terrain))
+
+    base = play(0.5, 34.0)
+    heavy = play(0.5, 136.0)
+    np.testing.assert_allclose(heavy, 2.0 * base, rtol=1e-5, atol=1e-7)  # sqrt(136 / 34)
+    light = play(0.5, 8.5)
+    assert rms(light) / rms(base) == pytest.approx(0.5, rel=1e-4)
+    fast, slow = play(1.0, 34.0), play(0.25, 34.0)
+    assert rms(fast) / rms(slow) == pytest.approx(2.0, rel=0.1)  # sqrt(1.0 / 0.25)
+    assert rms(fast) / rms(base) == pytest.approx(np.sqrt(2.0), rel=0.1)
+    assert not np.any(play(0.099, 34.0))  # below 0.1 m/s: silent
+    assert not np.any(play(0.5, 34.0, terrain=-1))  # off the course
+    assert not np.any(play(0.5, 0.0))  # no contact force
+    assert np.any(play(0.1, 34.0))
+
+
+def test_benchmark_helper_runs() -> None:
+    factor = benchmark_realtime_factor(seconds=0.2)
+    assert np.isfinite(factor) and factor > 0
