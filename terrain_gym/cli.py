@@ -11,6 +11,8 @@ import sys
 from pathlib import Path
 from typing import Callable, Sequence
 
+import numpy as np
+
 
 def _cmd_drive(args: argparse.Namespace) -> int:
     from tqdm import tqdm
@@ -56,6 +58,56 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_audio(args: argparse.Namespace) -> int:
+    from terrain_gym.audio.bankgen import load_bank
+    from terrain_gym.audio.clips import record_terrain
+    from terrain_gym.audio.wavio import write_wav
+
+    bank = load_bank(args.bank) if args.bank else None
+    clip = record_terrain(args.terrain, args.speed, args.seconds, microphone=args.mic, seed=args.seed,
+                          bank=bank, noise=None if args.noise == "none" else args.noise, snr_db=args.snr)
+    peak = float(np.abs(clip.audio).max())
+    write_wav(args.out, clip.audio)
+    source = f"sample bank {args.bank}" if args.bank else "procedural model"
+    noise = "clean" if args.noise == "none" else f"{args.noise} noise at {args.snr} dB SNR"
+    print(f"wrote {args.out}: {len(clip.audio) / 44100:.2f} s of {args.terrain} at {args.speed} m/s, "
+          f"{args.mic} microphone, {noise}, {source}; peak {20 * np.log10(max(peak, 1e-9)):.1f} dBFS")
+    return 0
+
+
+def _cmd_figures(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from terrain_gym.audio import SAMPLE_RATE
+    from terrain_gym.audio.clips import record_terrain
+    from terrain_gym.plots import spectrogram_figure
+    from terrain_gym.terrains import TERRAIN_NAMES
+
+    out = Path(args.out)
+    if args.kind == "spectrograms":
+        clips = {}
+        for name in tqdm(TERRAIN_NAMES, desc="rendering", disable=args.quiet, leave=False):
+            clips[name] = record_terrain(name, args.speed, args.seconds, microphone=args.mic, seed=args.seed).audio
+        path = out / "spectrograms.png"
+        spectrogram_figure(clips, path, SAMPLE_RATE,
+                           title=f"{args.mic} microphone, {args.speed} m/s (Hamming 2048, 50 % overlap, lower 512 bins)")
+        print(f"wrote {path}")
+    return 0
+
+
+def _cmd_make_bank(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from terrain_gym.audio.bankgen import render_bank
+    from terrain_gym.terrains import TERRAIN_NAMES
+
+    with tqdm(total=len(TERRAIN_NAMES) * args.locations, desc="rendering", disable=args.quiet, leave=False) as bar:
+        bank = render_bank(seconds=args.seconds, locations=args.locations, seed=args.seed, on_progress=bar.update)
+    bank.save(args.out, overwrite=args.overwrite)
+    print(f"wrote {bank!r} to {args.out}")
+    return 0
+
+
 def _speed(text: str) -> float:
     try:
         value = float(text)
@@ -81,6 +133,38 @@ def build_parser() -> argparse.ArgumentParser:
     drive.add_argument("--gui", action="store_true", help="open the PyBullet GUI")
     drive.add_argument("--quiet", action="store_true", help="no progress bar")
     drive.set_defaults(func=_cmd_drive)
+
+    audio = sub.add_parser("audio", help="record a clip of one terrain as a WAV file")
+    audio.add_argument("--terrain", required=True, help="terrain class, e.g. cobble")
+    audio.add_argument("--speed", type=_speed, default=0.6, help="speed, m/s (0 to 1.2)")
+    audio.add_argument("--seconds", type=float, default=5.0, help="clip length, s")
+    audio.add_argument("--mic", default="shotgun", help="microphone: shotgun or phone")
+    audio.add_argument("--noise", default="none",
+                       help="ambient noise: none, white, domestic, nature, office, public, street, transportation")
+    audio.add_argument("--snr", type=float, default=None, help="signal-to-noise ratio in dB (with --noise)")
+    audio.add_argument("--bank", default=None, help="render from this sample-bank folder instead of the procedural model")
+    audio.add_argument("--seed", type=int, default=0, help="seed of the location and the sound")
+    audio.add_argument("--out", default="clip.wav", help="output WAV (16-bit, 44.1 kHz)")
+    audio.set_defaults(func=_cmd_audio)
+
+    figures = sub.add_parser("figures", help="draw figures")
+    figures.add_argument("kind", choices=["spectrograms"], help="spectrograms: one per terrain (paper fig. 5)")
+    figures.add_argument("--out", default="runs/figures", help="output folder")
+    figures.add_argument("--speed", type=_speed, default=0.6, help="speed, m/s")
+    figures.add_argument("--seconds", type=float, default=3.0, help="clip length per terrain, s")
+    figures.add_argument("--mic", default="shotgun", help="microphone: shotgun or phone")
+    figures.add_argument("--seed", type=int, default=0, help="seed")
+    figures.add_argument("--quiet", action="store_true", help="no progress bar")
+    figures.set_defaults(func=_cmd_figures)
+
+    bank = sub.add_parser("make-bank", help="render a sample bank offline with the procedural model")
+    bank.add_argument("--out", required=True, help="bank folder to write")
+    bank.add_argument("--seconds", type=float, default=1.5, help="length of each recording, s")
+    bank.add_argument("--locations", type=int, default=2, help="recordings per terrain")
+    bank.add_argument("--seed", type=int, default=0, help="seed")
+    bank.add_argument("--overwrite", action="store_true", help="replace the WAV files of an existing bank")
+    bank.add_argument("--quiet", action="store_true", help="no progress bar")
+    bank.set_defaults(func=_cmd_make_bank)
 
     bench = sub.add_parser("bench", help="run the benchmarks under benchmarks/ and report figures")
     bench.add_argument("--json", metavar="PATH", help="write all figures into this JSON file")

@@ -65,3 +65,36 @@ def trajectory_figure(course: Course, trace: ContactTrace, path: str | os.PathLi
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, format="png")
     plt.close(fig)
+
+
+def spectrogram_figure(clips: dict[str, np.ndarray], path: str | os.PathLike[str], sample_rate: int,
+                       title: str = "") -> None:
+    """Write a PNG grid of log spectrograms, one panel per named clip (like the paper's fig. 5).
+
+    Front end as in the paper (section 3.1): Hamming window of 2048 samples, 50 % overlap,
+    ``20 log10 |X|``, the lower 512 of 1024 bins (0 to 11 kHz at 44.1 kHz).
+    """
+    from scipy.signal import stft
+
+    plt = _pyplot()
+    names = list(clips)
+    cols = 3
+    rows = int(np.ceil(len(names) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 2.8 * rows), dpi=110, squeeze=False)
+    for ax, name in zip(axes.ravel(), names):
+        f, t, z = stft(clips[name], fs=sample_rate, window="hamming", nperseg=2048, noverlap=1024,
+                       boundary=None, padded=False)
+        db = 20 * np.log10(np.abs(z[:512]) + 1e-9)
+        ax.pcolormesh(t, f[:512] / 1000, db, shading="auto", cmap="magma", vmin=db.max() - 80, vmax=db.max())
+        ax.set_title(name.replace("_", " "), fontsize=9)
+        ax.set_xlabel("time (s)", fontsize=8)
+        ax.set_ylabel("frequency (kHz)", fontsize=8)
+        ax.tick_params(labelsize=7)
+    for ax in axes.ravel()[len(names):]:
+        ax.axis("off")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)

@@ -786,10 +786,14 @@ def _check_count(n: object, what: str = "n_samples") -> int:
 
 
 def _check_rate(sample_rate: object) -> int:
-    if isinstance(sample_rate, bool) or not isinstance(sample_rate, (int, np.integer)) \
-            or int(sample_rate) < _MIN_SAMPLE_RATE:
-        raise ValueError(f"sample_rate must be an integer >= {_MIN_SAMPLE_RATE} Hz, got {sample_rate!r}")
-    return int(sample_rate)
+    ok = (not isinstance(sample_rate, bool)
+          and isinstance(sample_rate, (int, float, np.integer, np.floating))
+          and math.isfinite(float(sample_rate)) and float(sample_rate).is_integer()
+          and float(sample_rate) >= _MIN_SAMPLE_RATE)
+    if not ok:
+        raise ValueError(f"sample_rate must be a whole number of Hz >= {_MIN_SAMPLE_RATE}, "
+                         f"got {sample_rate!r}")
+    return int(float(sample_rate))  # type: ignore[arg-type]
 
 
 def synthesize(category: str, n_samples: int, rng: np.random.Generator,

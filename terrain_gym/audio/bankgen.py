@@ -1,0 +1,68 @@
+"""The default sample bank, rendered offline by the project's own procedural model.
+
+``terrain-gym make-bank --out DIR`` drives the robot at 0.5 m/s over two locations of every
+terrain and records the left wheel's dry sound (no motor, no microphone chain, no noise) with
+the procedural wheel model; the bank shipped in ``assets/banks/default`` was made this way.
+Real recordings replace it with ``--bank DIR`` wherever a bank is accepted.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from terrain_gym.audio.controls import ControlStream
+from terrain_gym.audio.procedural import WheelVoice
+from terrain_gym.audio.samplebank import Recording, SampleBank
+from terrain_gym.courses import Course
+from terrain_gym.resources import assets_path
+from terrain_gym.simulator import SimConfig, TerrainSimulator
+from terrain_gym.terrains import TERRAIN_NAMES
+
+DEFAULT_BANK_PARTS = ("banks", "default")
+BANK_SPEED_MPS = 0.5
+
+
+def render_bank(seconds: float = 1.5, locations: int = 2, seed: int = 0,
+                on_progress=None) -> SampleBank:
+    """Render a bank: ``locations`` recordings of ``seconds`` per terrain at 0.5 m/s."""
+    cfg = SimConfig()
+    recordings: dict[str, list[Recording]] = {}
+    for t_index, terrain in enumerate(TERRAIN_NAMES):
+        recs = []
+        for loc in range(locations):
+            loc_seed = seed * 1000 + t_index * 10 + loc
+            lead = BANK_SPEED_MPS / cfg.max_acceleration_mps2 + 1.0
+            course = Course([(terrain, BANK_SPEED_MPS * (lead + seconds) + 2.0)],
+                            np.random.default_rng(loc_seed), name=f"bank-{terrain}-{loc}")
+            controls = ControlStream(cfg.physics_hz)
+            voice = WheelVoice(course, 0, seed=loc_seed, wheel_wear=0.2)
+            with TerrainSimulator(course, cfg) as sim:
+                sim.set_target_speed(BANK_SPEED_MPS)
+                sim.run_for(lead)
+                voice.render(controls.push(sim.drain_trace()))
+                sim.run_for(seconds)
+                trace = sim.drain_trace()
+            audio = voice.render(controls.push(trace))
+            force = float(np.mean(trace.normal_force_n[:, 0]))
+            recs.append(Recording(Path(f"{terrain}/location{loc}.wav"), audio, BANK_SPEED_MPS, force))
+            if on_progress is not None:
+                on_progress()
+        recordings[terrain] = recs
+    # One gain for the whole bank: the terrains keep their relative levels.
+    peak = max(float(np.abs(r.audio).max()) for recs in recordings.values() for r in recs)
+    scale = 0.5 / max(peak, 1e-9)
+    return SampleBank({t: [Recording(r.path, r.audio * scale, r.speed_mps, r.normal_force_n) for r in recs]
+                       for t, recs in recordings.items()})
+
+
+def load_bank(folder: str | os.PathLike[str] | None = None) -> SampleBank:
+    """Load a bank folder, or the shipped default bank when ``folder`` is None."""
+    if folder is not None:
+        return SampleBank.load(folder)
+    from importlib.resources import as_file
+
+    with as_file(assets_path(*DEFAULT_BANK_PARTS)) as path:
+        return SampleBank.load(path)
