@@ -76,7 +76,7 @@ def test_rolling_is_silent_below_threshold_but_motors_remain():
 
     block = ControlStream().push(trace)
     wheel = WheelVoice(course, 0, seed=1).render(block)
-    motor = MotorVoice(0, seed=1).render(block)
+    motor = MotorVoice(seed=1).render(block)
     assert np.all(wheel == 0.0)
     assert np.sqrt(np.mean(motor**2)) > 1e-3
     # ... and at 0.3 m/s the wheel is heard.

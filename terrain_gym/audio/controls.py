@@ -26,13 +26,9 @@ CONTROL_HOP = 21
 """Samples between control points (2.1 kHz control rate, 0.48 ms). 21 divides 441, so every
 clip length of whole 10 ms (200 ms = 8,820 samples) ends on a control point."""
 
-# Per-wheel physics values interpolated at control points: field name in the trace -> name here.
-_WHEEL_FIELDS = {
-    "ground_speed_mps": "speed_mps",
-    "normal_force_n": "force_n",
-    "wheel_angular_speed_radps": "omega_radps",
-    "motor_torque_nm": "torque_nm",
-}
+# Columns of the row matrix in ControlStream.push: time, then per wheel (left, right) speed,
+# force, omega, torque, x, y (interpolated), then patch and terrain (held). Points add distance.
+_LABELS = 13
 
 
 @dataclass(frozen=True)
@@ -128,8 +124,8 @@ class ControlStream:
         self.reset()
 
     def reset(self) -> None:
-        self._last_row: dict[str, np.ndarray] | None = None
-        self._last_point: dict[str, np.ndarray] | None = None
+        self._last_row: np.ndarray | None = None
+        self._last_point: np.ndarray | None = None
         self._next_point = 0
 
     @property
@@ -142,31 +138,30 @@ class ControlStream:
         if len(trace) == 0:
             return None
         steps = trace.time_s * self.physics_hz
-        step_index = np.round(steps).astype(np.int64)
+        step_index = np.round(steps)
         if np.any(np.abs(steps - step_index) > 1e-3):
             raise ValueError(
                 f"trace times are not multiples of 1/{self.physics_hz} s; pass the simulator's "
                 "physics_hz to the renderer"
             )
-        rows = {
-            "time": step_index,
-            **{name: getattr(trace, field) for field, name in _WHEEL_FIELDS.items()},
-            **_wheel_centres(trace),
-            "patch_index": trace.patch_index.astype(np.int64),
-            "terrain_index": trace.terrain_index.astype(np.int64),
-        }
+        # One matrix of row values (columns: see _COLUMNS), so each step below is one numpy call.
+        centres = _wheel_centres(trace)
+        rows = np.concatenate([
+            step_index[:, None], trace.ground_speed_mps, trace.normal_force_n,
+            trace.wheel_angular_speed_radps, trace.motor_torque_nm, centres["x_m"], centres["y_m"],
+            trace.patch_index, trace.terrain_index,
+        ], axis=1)
         if self._last_row is not None:
-            if rows["time"][0] <= self._last_row["time"][0]:
+            if rows[0, 0] <= self._last_row[0, 0]:
                 raise ValueError("trace chunks must follow each other in time; call reset() first")
-            rows = {k: np.concatenate([self._last_row[k], v]) for k, v in rows.items()}
+            rows = np.concatenate([self._last_row, rows])
+        self._last_row = rows[-1:]
         # Times in exact integer units of 1 / (physics_hz * sample_rate) s: a point's time is
         # j * HOP * physics_hz and a row's k * sample_rate, so comparisons never round.
-        times = rows["time"] * self.sample_rate
+        times = rows[:, 0].astype(np.int64) * self.sample_rate
         point_units = CONTROL_HOP * self.physics_hz
-        hop_s = CONTROL_HOP / self.sample_rate
         last = int(times[-1] // point_units)  # last point the trace has reached
         first_new = self._next_point
-        self._last_row = {k: v[-1:] for k, v in rows.items()}
         if last < first_new:
             return None
         t = np.arange(first_new, last + 1, dtype=np.int64) * point_units
@@ -177,29 +172,34 @@ class ControlStream:
         span = times[later] - times[earlier]
         weight = np.where(span > 0, (t - times[earlier]) / np.where(span > 0, span, 1), 1.0)
         weight = np.clip(weight, 0.0, 1.0)[:, None]
-        new = {}
-        for name in ("speed_mps", "force_n", "omega_radps", "torque_nm", "x_m", "y_m"):
-            values = rows[name]
-            new[name] = values[earlier] + (values[later] - values[earlier]) * weight
-        new["patch_index"] = rows["patch_index"][later]
-        new["terrain_index"] = rows["terrain_index"][later]
+        lo, hi = rows[earlier, 1:_LABELS], rows[later, 1:_LABELS]
+        physics = lo + (hi - lo) * weight
+        labels = rows[later, _LABELS:]
         # Travelled distance: trapezoid over the points, accumulated with the carried total.
+        hop_s = CONTROL_HOP / self.sample_rate
+        speeds = np.abs(physics[:, 0:2])
         prev = self._last_point
-        speeds = np.abs(new["speed_mps"])
         if prev is None:
             increments = np.concatenate([np.zeros((1, N_WHEELS)), 0.5 * (speeds[1:] + speeds[:-1]) * hop_s])
-            new["distance_m"] = np.cumsum(increments, axis=0)
+            distance = np.cumsum(increments, axis=0)
         else:
-            before = np.concatenate([np.abs(prev["speed_mps"]), speeds])
+            before = np.concatenate([np.abs(prev[:, 0:2]), speeds])
             increments = 0.5 * (before[1:] + before[:-1]) * hop_s
-            new["distance_m"] = np.cumsum(np.concatenate([prev["distance_m"], increments]), axis=0)[1:]
+            distance = np.cumsum(np.concatenate([prev[:, -2:], increments]), axis=0)[1:]
+        points = np.concatenate([physics, labels, distance], axis=1)
+        first = first_new
         if prev is not None:  # the previous block's last point opens this block, unchanged
-            points = {k: np.concatenate([prev[k], new[k]]) for k in new}
-            first = first_new - 1
-        else:
-            points, first = new, first_new
-        self._last_point = {k: v[-1:] for k, v in points.items()}
+            points = np.concatenate([prev, points])
+            first -= 1
+        self._last_point = points[-1:]
         self._next_point = last + 1
-        if len(points["speed_mps"]) < 2:
+        if len(points) < 2:
             return None
-        return ControlBlock(first_point=first, **points)
+        labels_int = points[:, 12:16].astype(np.int64)
+        return ControlBlock(
+            first_point=first,
+            speed_mps=points[:, 0:2], force_n=points[:, 2:4], omega_radps=points[:, 4:6],
+            torque_nm=points[:, 6:8], x_m=points[:, 8:10], y_m=points[:, 10:12],
+            patch_index=labels_int[:, 0:2], terrain_index=labels_int[:, 2:4],
+            distance_m=points[:, 16:18],
+        )

@@ -209,7 +209,8 @@ def modulation_index(x: np.ndarray, sample_rate: float = SAMPLE_RATE,
     Parameters
     ----------
     x : np.ndarray, shape (n,)
-        Audio of at least 2 s (10 frames per period of the lowest modulation frequency).
+        Audio lasting at least two periods of ``band_hz[1]``; modulation slower than
+        ``1 / duration`` is not resolved.
     sample_rate : float
         Hz.
     band_hz : (float, float)
@@ -225,9 +226,12 @@ def modulation_index(x: np.ndarray, sample_rate: float = SAMPLE_RATE,
     a = _as_audio(x)
     frame = max(1, int(round(frame_s * sample_rate)))
     n_frames = a.size // frame
-    if n_frames * frame_s < 2.0 / band_hz[0]:
-        raise ValueError(f"x is too short for {band_hz[0]:g} Hz modulation: pass at least "
-                         f"{2.0 / band_hz[0]:.2f} s")
+    if not 0.0 < band_hz[0] < band_hz[1] <= 0.5 / frame_s:
+        raise ValueError(f"band_hz must satisfy 0 < lo < hi <= {0.5 / frame_s:g} Hz (half the "
+                         f"envelope rate), got {band_hz}")
+    if n_frames * frame_s < 2.0 / band_hz[1]:
+        raise ValueError(f"x is too short for {band_hz[1]:g} Hz modulation: pass at least "
+                         f"{2.0 / band_hz[1]:.2f} s")
     env = np.sqrt(np.mean(a[: n_frames * frame].reshape(n_frames, frame) ** 2, axis=1))
     mean = float(np.mean(env))
     if mean <= 0.0:
@@ -619,8 +623,9 @@ def _transportation(n: int, rng: np.random.Generator, fs: float) -> np.ndarray:
     road *= _upsample(np.exp(0.2 * _slow_noise(m, rng, crate, 0.05, 0.5)[0]), D, n)
     # Engine: firing frequency of a 4-stroke 4-cylinder = 2 x rpm / 60, i.e. 30-120 Hz for
     # 900-3600 rpm; it wanders slowly (throttle, gear changes) within that band.
-    f0_start = rng.uniform(35.0, 90.0)
-    f0 = np.clip(f0_start * np.exp(0.3 * _slow_noise(m, rng, crate, 0.02, 0.2)[0]), 30.0, 120.0)
+    f0_start = rng.uniform(40.0, 100.0)
+    # +-12 % (1 sd) over tens of seconds: steady cruising with throttle changes
+    f0 = np.clip(f0_start * np.exp(0.12 * _slow_noise(m, rng, crate, 0.01, 0.1)[0]), 30.0, 120.0)
     phase = _phase_from_freq(f0[None, :], D, n, fs)[0] + rng.uniform(0, 2 * np.pi)
     engine = _unit(_harmonic_sum(phase, (1.0, 0.6, 0.45, 0.3, 0.2, 0.12, 0.08, 0.05)))
     engine += 0.3 * _unit(np.sin(0.5 * phase))  # half-order: cylinder-to-cylinder imbalance
@@ -630,7 +635,7 @@ def _transportation(n: int, rng: np.random.Generator, fs: float) -> np.ndarray:
     bump = rng.random(m) < 0.004 * (1.0 + np.exp(_slow_noise(m, rng, crate, 0.2, 2.0)[0]))
     starts = (np.flatnonzero(bump) * D + rng.integers(0, D, int(bump.sum()))).astype(np.int64)
     rattle = _place(n, starts, _bursts(rng, starts.size, fs, 0.012, (1500.0, 5000.0), 0.003))
-    return road + 0.6 * engine + 0.06 * hiss + 0.12 * rattle
+    return road + engine + 0.06 * hiss + 0.12 * rattle
 
 
 def _public(n: int, rng: np.random.Generator, fs: float) -> np.ndarray:

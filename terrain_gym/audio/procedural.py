@@ -350,44 +350,43 @@ def motor_wavetables(robot: RobotAcoustics) -> tuple[np.ndarray, np.ndarray]:
 
 
 class MotorVoice:
-    """A drive motor and its gearbox: harmonics follow the wheel's angular speed.
+    """The two drive motors and gearboxes: harmonics follow each wheel's angular speed.
 
-    Sound: shaft rate ``f = |omega| G / (2 pi)`` and its second harmonic, the first gear
-    stage's mesh at ``f * teeth`` (the whine), brush noise pulsing at ``f * segments``, all
-    growing with load (torque); plus the motor driver's hiss, present even at rest. The tones
-    are read from one-revolution wavetables at the accumulated shaft phase.
+    Sound per motor: shaft rate ``f = |omega| G / (2 pi)`` and its second harmonic, the first
+    gear stage's mesh at ``f * teeth`` (the whine), brush noise pulsing at ``f * segments``,
+    all growing with load (torque); plus the motor driver's hiss, present even at rest. The
+    tones are read from one-revolution wavetables at the accumulated shaft phase. Both motors
+    are rendered in one pass; :meth:`render` returns their sum.
     """
 
-    def __init__(self, wheel: int, seed: int, robot: RobotAcoustics | None = None,
-                 max_torque_nm: float = 2.0) -> None:
-        self.wheel = wheel
+    def __init__(self, seed: int, robot: RobotAcoustics | None = None, max_torque_nm: float = 2.0) -> None:
         self.robot = robot or RobotAcoustics()
-        self.noise = NoiseTable(seed * 2 + wheel + 1000)
+        self.noise = NoiseTable(seed * 2 + 1000)
         self.max_torque_nm = max_torque_nm
         self._tone, self._brush = motor_wavetables(self.robot)
         self.reset()
 
     def reset(self) -> None:
-        self._turns = 0.0
+        self._turns = np.zeros((1, 2))
         self._next_sample = 0
 
     def render(self, block: ControlBlock) -> np.ndarray:
         """Render the samples of ``block``; shape ``(block.n_samples,)`` float32."""
         if block.first_sample != self._next_sample:
             raise ValueError(f"control blocks must be contiguous: expected sample {self._next_sample}")
-        w = self.wheel
         robot = self.robot
         n, n0 = block.n_samples, block.first_sample
-        shaft_hz = np.abs(block.omega_radps[:, w]) * robot.gear_ratio / (2.0 * math.pi)
-        load = 0.35 + 0.65 * np.minimum(np.abs(block.torque_nm[:, w]) / self.max_torque_nm, 1.0)
+        shaft_hz = np.abs(block.omega_radps) * robot.gear_ratio / (2.0 * math.pi)  # (m, 2)
+        load = 0.35 + 0.65 * np.minimum(np.abs(block.torque_nm) / self.max_torque_nm, 1.0)
         spin = np.minimum(shaft_hz / 5.0, 1.0)  # fades in over the first 5 Hz of shaft rate
-        amp = upsample((robot.motor_level * load * spin).astype(np.float32))
-        # Shaft revolutions, accumulated with the carried total (exact across chunks).
-        turns = np.cumsum(np.concatenate([[self._turns], upsample(shaft_hz) / SAMPLE_RATE]))
-        self._turns = float(turns[-1])
+        amp = upsample((robot.motor_level * load * spin).astype(np.float32))  # (n, 2)
+        # Shaft revolutions, accumulated with the carried totals (exact across chunks).
+        turns = np.cumsum(np.concatenate([self._turns, upsample(shaft_hz) / SAMPLE_RATE]), axis=0)
+        self._turns = turns[-1:]
         index = (turns[:-1] * MOTOR_TABLE_LEN).astype(np.int64) % MOTOR_TABLE_LEN
         hiss = self.noise.normal(3, n0, n)
-        out = amp * (self._tone[index] + self._brush[index] * hiss)
-        out += robot.electronics_hiss_level * hiss
+        hiss2 = self.noise.normal(4, n0, n)
+        left = amp[:, 0] * (self._tone[index[:, 0]] + self._brush[index[:, 0]] * hiss)
+        right = amp[:, 1] * (self._tone[index[:, 1]] + self._brush[index[:, 1]] * hiss2)
         self._next_sample = n0 + n
-        return out
+        return left + right + robot.electronics_hiss_level * hiss

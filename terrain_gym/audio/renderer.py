@@ -102,7 +102,7 @@ class AcousticRenderer:
             WheelVoice(course, w, self.seed, wheel_wear, self.robot) if bank is None else _BankVoice(bank, w, self.seed)
             for w in range(N_WHEELS)
         ]
-        self.motors = [MotorVoice(w, self.seed, self.robot) for w in range(N_WHEELS)]
+        self.motors = MotorVoice(self.seed, self.robot)
         self.chain = MicrophoneChain(self.spec, seed=self.seed)
         self._controls = ControlStream(physics_hz=physics_hz)
         self._delays = [_Delay(self.spec.wheel_delay_samples(w)) for w in range(N_WHEELS)]
@@ -115,7 +115,7 @@ class AcousticRenderer:
     def reset(self) -> None:
         """Start again at sample 0 (for a new episode)."""
         self._controls.reset()
-        for part in (*self.voices, *self.motors):
+        for part in (*self.voices, self.motors):
             part.reset()
         self.chain.reset()
         self._delays = [_Delay(d.samples) for d in self._delays]
@@ -132,8 +132,7 @@ class AcousticRenderer:
         out = np.zeros(block.n_samples, dtype=np.float32)
         for w, voice in enumerate(self.voices):
             out += self.spec.wheel_gain(w) * self._delays[w].run(voice.render(block))
-        motors = self.motors[0].render(block) + self.motors[1].render(block)
-        out += self.spec.motor_gain * self._motor_delay.run(motors)
+        out += self.spec.motor_gain * self._motor_delay.run(self.motors.render(block))
         return out
 
     def microphone(self, capsule: np.ndarray, ambient: np.ndarray | None = None) -> np.ndarray:

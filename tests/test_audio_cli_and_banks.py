@@ -1,0 +1,87 @@
+"""Audio through the CLI, the shipped sample bank, and the renderer with a bank."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import soundfile as sf
+
+from terrain_gym.audio.bankgen import load_bank
+from terrain_gym.audio.renderer import AcousticRenderer
+from terrain_gym.cli import main
+from terrain_gym.courses import make_course
+from terrain_gym.simulator import TerrainSimulator
+from terrain_gym.terrains import TERRAIN_NAMES
+
+
+def test_shipped_default_bank_loads_from_the_package():
+    bank = load_bank()
+    assert set(bank.terrains) == set(TERRAIN_NAMES)
+    for terrain in TERRAIN_NAMES:
+        recs = bank.recordings(terrain)
+        assert len(recs) == 2 and all(r.speed_mps == 0.5 for r in recs)
+        assert all(len(r.audio) == int(1.5 * 44100) for r in recs)
+
+
+def test_renderer_with_bank_is_chunk_exact_and_follows_the_course():
+    course = make_course([("carpet", 2.0), ("cobble", 3.0)], seed=1)
+    with TerrainSimulator(course) as sim:
+        sim.set_target_speed(0.8)
+        sim.run_for(5.0)
+        trace = sim.drain_trace()
+    bank = load_bank()
+    whole = AcousticRenderer(course, seed=2, bank=bank).render(trace)
+    renderer = AcousticRenderer(course, seed=2, bank=bank)
+    chunked = np.concatenate([renderer.render(trace[i : i + 37]) for i in range(0, len(trace), 37)])
+    assert np.array_equal(whole, chunked)
+    on_cobble = np.flatnonzero(trace.terrain_index[:, 0] == TERRAIN_NAMES.index("cobble"))
+    on_carpet = np.flatnonzero(trace.terrain_index[:, 0] == TERRAIN_NAMES.index("carpet"))
+    assert on_cobble.size and on_carpet.size
+    # The bank's cobble recordings are louder than its carpet ones; so is the render.
+    def level(rows):
+        samples = (trace.time_s[rows] * 44100).astype(int)
+        samples = samples[samples < len(whole)]
+        return float(np.sqrt(np.mean(whole[samples[len(samples) // 4 :]] ** 2)))
+    assert level(on_cobble) > level(on_carpet)
+
+
+def test_cli_audio_writes_a_16_bit_clip(tmp_path, capsys):
+    out = tmp_path / "clip.wav"
+    assert main(["audio", "--terrain", "cobble", "--speed", "0.6", "--seconds", "1", "--mic", "phone",
+                 "--out", str(out), "--seed", "3"]) == 0
+    info = sf.info(str(out))
+    assert (info.samplerate, info.channels, info.subtype) == (44100, 1, "PCM_16")
+    assert info.frames == 44100
+    assert "phone microphone" in capsys.readouterr().out
+    again = tmp_path / "again.wav"
+    assert main(["audio", "--terrain", "cobble", "--speed", "0.6", "--seconds", "1", "--mic", "phone",
+                 "--out", str(again), "--seed", "3"]) == 0
+    assert out.read_bytes() == again.read_bytes()
+
+
+def test_cli_audio_from_a_bank_folder(tmp_path):
+    bank_dir = tmp_path / "bank"
+    load_bank().save(bank_dir)
+    out = tmp_path / "b.wav"
+    assert main(["audio", "--terrain", "wood", "--seconds", "0.5", "--bank", str(bank_dir), "--out", str(out)]) == 0
+    assert sf.info(str(out)).frames == 22050
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["audio", "--terrain", "lava"], "unknown terrain 'lava'"),
+        (["audio", "--terrain", "wood", "--mic", "lapel"], "unknown microphone"),
+        (["audio", "--terrain", "wood", "--bank", "/nonexistent/bank"], "/nonexistent/bank"),
+    ],
+)
+def test_cli_audio_bad_input(argv, message, capsys, tmp_path):
+    assert main([*argv, "--seconds", "0.5", "--out", str(tmp_path / "x.wav")]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+
+
+def test_cli_spectrogram_figure(tmp_path):
+    assert main(["figures", "spectrograms", "--out", str(tmp_path), "--seconds", "0.5", "--quiet"]) == 0
+    png = (tmp_path / "spectrograms.png").read_bytes()
+    assert png[:4] == b"\x89PNG" and len(png) > 50_000
