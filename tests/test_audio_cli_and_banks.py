@@ -85,3 +85,25 @@ def test_cli_spectrogram_figure(tmp_path):
     assert main(["figures", "spectrograms", "--out", str(tmp_path), "--seconds", "0.5", "--quiet"]) == 0
     png = (tmp_path / "spectrograms.png").read_bytes()
     assert png[:4] == b"\x89PNG" and len(png) > 50_000
+
+
+@pytest.mark.parametrize("category", ["street", "nature", "white"])
+def test_clip_with_ambient_noise_has_the_requested_snr(category):
+    from terrain_gym.audio.clips import record_terrain
+    from terrain_gym.audio.noise import measure_snr_db
+
+    clip = record_terrain("paving", 0.6, 1.0, microphone="phone", seed=1, noise=category, snr_db=5.0)
+    assert measure_snr_db(clip.capsule, clip.ambient) == pytest.approx(5.0, abs=0.1)
+    clean = record_terrain("paving", 0.6, 1.0, microphone="phone", seed=1)
+    assert np.array_equal(clean.capsule, clip.capsule)
+    assert not np.array_equal(clean.audio, clip.audio)
+
+
+def test_cli_audio_with_noise_and_unknown_category(tmp_path, capsys):
+    out = tmp_path / "n.wav"
+    assert main(["audio", "--terrain", "cobble", "--seconds", "0.5", "--noise", "street", "--snr", "10",
+                 "--out", str(out)]) == 0
+    assert "street noise at 10.0 dB SNR" in capsys.readouterr().out
+    assert main(["audio", "--terrain", "cobble", "--seconds", "0.5", "--noise", "jazz", "--snr", "10",
+                 "--out", str(out)]) == 2
+    assert "unknown noise category 'jazz'" in capsys.readouterr().err

@@ -190,7 +190,7 @@ def test_synthesize_odd_lengths_rates_and_bad_inputs() -> None:
         synthesize("jungle", 100, rng)
     with pytest.raises(ValueError, match="positive integer"):
         synthesize("white", 0, rng)
-    with pytest.raises(ValueError, match="numpy.random.Generator"):
+    with pytest.raises(ValueError, match=r"numpy\.random\.Generator"):
         synthesize("white", 100, 42)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="sample_rate"):
         synthesize("white", 100, rng, sample_rate=4000)
@@ -311,7 +311,8 @@ def test_bank_errors_and_laziness() -> None:
 # DEMAND loading
 # ------------------------------------------------------------------------------------------
 
-def write(path: Path, seconds: float, rate: int, channels: int, amp: float, freq: float = 440.0) -> None:
+def write(path: Path, seconds: float, rate: int, channels: int, amp: float,
+          freq: float = 440.0) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     t = np.arange(int(seconds * rate)) / rate
     x = amp * np.sin(2 * np.pi * freq * t)
@@ -414,7 +415,8 @@ def test_sampler_frequencies_and_snr_statistics() -> None:
 
 def test_sampler_defaults_subset_and_corrupt(short_bank: NoiseBank) -> None:
     default = NoiseAwareSampler()
-    assert default.alpha == (1.0,) * 7 and default.snr_mean_db == 10.0 and default.snr_std_db == 10.0
+    assert default.alpha == (1.0,) * 7
+    assert default.snr_mean_db == 10.0 and default.snr_std_db == 10.0
     sub = NoiseAwareSampler(alpha=(1.0, 3.0), categories=("street", "nature"), snr_std_db=0.0)
     cats, snr = sub.sample_many(2000, np.random.default_rng(2))
     assert set(cats) == {"street", "nature"}
@@ -427,7 +429,7 @@ def test_sampler_defaults_subset_and_corrupt(short_bank: NoiseBank) -> None:
         assert mixture.shape == clip.shape and mixture.dtype == np.float32
         residual = mixture.astype(np.float64) - clip
         assert abs(measure_snr_db(clip, residual) - draw.snr_db) < 0.1
-    with pytest.raises(ValueError, match="lacks categories.*white"):
+    with pytest.raises(ValueError, match=r"lacks categories.*white"):
         default.corrupt(clip, NoiseBank({"street": [np.ones(100)]}), rng)
 
 

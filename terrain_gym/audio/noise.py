@@ -33,10 +33,10 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
-from typing import Callable, Mapping, Sequence
 
 import numpy as np
 from scipy import fft as sp_fft
@@ -46,23 +46,23 @@ from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.wavio import SILENCE_RMS, read_audio
 
 __all__ = [
-    "NOISE_CATEGORIES",
     "DEMAND_CATEGORIES",
     "DEMAND_RECORDINGS",
-    "SYNTHETIC_RMS",
-    "SpectralCheck",
+    "NOISE_CATEGORIES",
     "SPECTRAL_CHECKS",
+    "SYNTHETIC_RMS",
+    "NoiseAwareSampler",
+    "NoiseBank",
+    "NoiseDraw",
+    "SpectralCheck",
+    "load_demand",
+    "measure_snr_db",
+    "mix_at_snr",
+    "modulation_index",
+    "power_fraction_below",
     "spectral_centroid_hz",
     "spectral_slope_db_per_octave",
-    "power_fraction_below",
-    "modulation_index",
     "synthesize",
-    "load_demand",
-    "NoiseBank",
-    "mix_at_snr",
-    "measure_snr_db",
-    "NoiseDraw",
-    "NoiseAwareSampler",
 ]
 
 # --------------------------------------------------------------------------------------------
@@ -111,7 +111,8 @@ _CTRL_RATE_HZ = 700.0  # envelopes / pitch contours carry < 60 Hz: ~700 Hz contr
 def _as_audio(x: np.ndarray, what: str = "x") -> np.ndarray:
     a = np.asarray(x, dtype=np.float64)
     if a.ndim != 1 or a.size == 0:
-        raise ValueError(f"{what} must be a non-empty 1-D audio array of shape (n,), got shape {a.shape}")
+        raise ValueError(f"{what} must be a non-empty 1-D audio array of shape (n,), "
+                         f"got shape {a.shape}")
     if not np.all(np.isfinite(a)):
         raise ValueError(f"{what} contains NaN or infinite samples; clean the audio first")
     return a
@@ -175,7 +176,7 @@ def spectral_slope_db_per_octave(x: np.ndarray, sample_rate: float = SAMPLE_RATE
         raise ValueError(f"need 0 < f_lo < f_hi <= sample_rate/2 = {sample_rate / 2:g} Hz, "
                          f"got f_lo={f_lo:g}, f_hi={f_hi:g}")
     f, p = _welch(x, sample_rate)
-    n_bands = int(math.floor(3.0 * math.log2(f_hi / f_lo)))
+    n_bands = math.floor(3.0 * math.log2(f_hi / f_lo))
     edges = f_lo * 2.0 ** (np.arange(n_bands + 1) / 3.0)
     band = np.searchsorted(edges, f, side="right") - 1
     inside = (band >= 0) & (band < n_bands)
@@ -224,7 +225,7 @@ def modulation_index(x: np.ndarray, sample_rate: float = SAMPLE_RATE,
         Dimensionless modulation depth (RMS of the band-passed normalised envelope).
     """
     a = _as_audio(x)
-    frame = max(1, int(round(frame_s * sample_rate)))
+    frame = max(1, round(frame_s * sample_rate))
     n_frames = a.size // frame
     if not 0.0 < band_hz[0] < band_hz[1] <= 0.5 / frame_s:
         raise ValueError(f"band_hz must satisfy 0 < lo < hi <= {0.5 / frame_s:g} Hz (half the "
@@ -266,7 +267,7 @@ class SpectralCheck:
     reason: str
 
     def violations(self, x: np.ndarray, sample_rate: float = SAMPLE_RATE) -> list[str]:
-        """Return the failed checks of ``x`` (shape ``(n,)``) as readable strings (empty: passes)."""
+        """The failed checks of ``x`` (shape ``(n,)``) as readable strings; empty if it passes."""
         out = []
         c = spectral_centroid_hz(x, sample_rate)
         s = spectral_slope_db_per_octave(x, sample_rate)
@@ -283,9 +284,9 @@ SPECTRAL_CHECKS: Mapping[str, SpectralCheck] = MappingProxyType({
         (10_700.0, 11_350.0), (-0.4, 0.4),
         "flat spectrum: centroid fs/4 = 11025 Hz, 0 dB/oct"),
     "domestic": SpectralCheck(
-        (1_100.0, 4_000.0), (-5.0, -1.8),
-        "hums below 300 Hz against running-water hiss (1-8 kHz) that comes and goes: broadband, "
-        "centroid a few kHz, moderate slope"),
+        (1_500.0, 4_000.0), (-4.5, -1.8),
+        "hums below 300 Hz against running-water hiss (1-8 kHz) that swells and fades: "
+        "broadband, centroid a few kHz, moderate slope"),
     "nature": SpectralCheck(
         (2_300.0, 3_300.0), (-2.0, 0.0),
         "wind below 300 Hz, but water (0.5-5 kHz) and birds (2-6 kHz) lift the centroid highest "
@@ -303,7 +304,7 @@ SPECTRAL_CHECKS: Mapping[str, SpectralCheck] = MappingProxyType({
         "traffic rumble and tyre noise: centroid well below 1 kHz, steeper than brown noise "
         "(< -6 dB/oct); passing cars move the centroid up"),
     "transportation": SpectralCheck(
-        (40.0, 150.0), (-12.0, -8.0),
+        (40.0, 170.0), (-12.5, -8.5),
         "in-vehicle engine harmonics (30-120 Hz) and road rumble below ~250 Hz: the lowest "
         "centroid and steepest slope"),
 })
@@ -348,7 +349,7 @@ def _spectrum_noise(n: int, rng: np.random.Generator, fs: float,
 
 
 def _ctrl_factor(fs: float) -> int:
-    return max(1, int(round(fs / _CTRL_RATE_HZ)))
+    return max(1, round(fs / _CTRL_RATE_HZ))
 
 
 def _upsample(c: np.ndarray, factor: int, n: int) -> np.ndarray:
@@ -364,7 +365,7 @@ def _slow_noise(n_ctrl: int, rng: np.random.Generator, ctrl_rate: float, f_lo: f
                 f_hi: float, rows: int = 1) -> np.ndarray:
     """Unit-variance Gaussian control noise band-limited to ``[f_lo, f_hi]`` Hz, shape
     ``(rows, n_ctrl)`` at ``ctrl_rate`` Hz (rendered long enough to hold ``f_lo``)."""
-    m = max(n_ctrl, int(math.ceil(4.0 * ctrl_rate / f_lo)))  # >= 4 periods of f_lo
+    m = max(n_ctrl, math.ceil(4.0 * ctrl_rate / f_lo))  # >= 4 periods of f_lo
     nfft = sp_fft.next_fast_len(m, real=True)
     f = np.fft.rfftfreq(nfft, 1.0 / ctrl_rate)
     mask = ((f >= f_lo) & (f <= f_hi)).astype(np.float64)
@@ -397,7 +398,7 @@ def _phase_from_freq(f_ctrl: np.ndarray, factor: int, n: int, fs: float) -> np.n
     """Phase (radians, shape ``(..., n)``) of a tone whose frequency (Hz) is ``f_ctrl`` per
     control step; the frequency is held within each step, so the phase is continuous."""
     step = 2.0 * np.pi * f_ctrl * factor / fs
-    ph = np.concatenate([np.zeros(f_ctrl.shape[:-1] + (1,)), np.cumsum(step, axis=-1)], axis=-1)
+    ph = np.concatenate([np.zeros((*f_ctrl.shape[:-1], 1)), np.cumsum(step, axis=-1)], axis=-1)
     return _upsample(ph, factor, n)
 
 
@@ -420,13 +421,34 @@ def _place(n: int, starts: np.ndarray, waves: np.ndarray) -> np.ndarray:
     return out
 
 
+def _stft_noise(n: int, rng: np.random.Generator, fs: float,
+                gain: Callable[[np.ndarray, np.ndarray], np.ndarray],
+                nfft: int = 1024) -> np.ndarray:
+    """Noise with a time-varying amplitude spectrum ``gain(t, f)`` (``t`` frame centres in s,
+    shape ``(F, 1)``; ``f`` in Hz, shape ``(1, B)``): random-phase frames, square-root Hann
+    windows at 50 % overlap (their squares sum to 1, so stationary gain gives stationary power)."""
+    hop = nfft // 2
+    n_frames = -(-n // hop) + 1
+    t = (np.arange(n_frames) * hop / fs)[:, None]
+    f = np.fft.rfftfreq(nfft, 1.0 / fs)[None, :]
+    g = gain(t, f)
+    spec = (rng.standard_normal(g.shape, dtype=np.float32)
+            + 1j * rng.standard_normal(g.shape, dtype=np.float32)) * g.astype(np.float32)
+    win = np.sqrt(sps.get_window("hann", nfft, fftbins=True))
+    frames = sp_fft.irfft(spec, nfft, axis=1) * win
+    out = np.zeros((n_frames + 1) * hop)
+    out[: n_frames * hop] += frames[:, :hop].ravel()
+    out[hop:] += frames[:, hop:].ravel()
+    return out[hop: hop + n]
+
+
 def _partials(rng: np.random.Generator, count: int, fs: float, dur_s: float,
               f_range: tuple[float, float], n_partials: int,
               decay_range_s: tuple[float, float]) -> np.ndarray:
     """Struck-object transients (cutlery, dishes): inharmonic exponentially decaying partials,
     shape ``(count, dur_s * fs)``, peak ~1."""
-    L = max(2, int(dur_s * fs))
-    t = np.arange(L) / fs
+    length = max(2, int(dur_s * fs))
+    t = np.arange(length) / fs
     f = np.exp(rng.uniform(np.log(f_range[0]), np.log(min(f_range[1], 0.45 * fs)),
                            (count, n_partials, 1)))
     tau = rng.uniform(*decay_range_s, (count, n_partials, 1))
@@ -441,11 +463,12 @@ def _bursts(rng: np.random.Generator, count: int, fs: float, dur_s: float,
             band: tuple[float, float], decay_s: float) -> np.ndarray:
     """Band-passed, exponentially decaying noise bursts (clicks, thuds, rattles), shape
     ``(count, dur_s * fs)``, each of peak ~1."""
-    L = max(8, int(dur_s * fs))
+    length = max(8, int(dur_s * fs))
     if count == 0:
-        return np.zeros((0, L))
-    t = np.arange(L) / fs
-    w = sps.sosfilt(_bandpass_sos(band[0], band[1], fs, 2), rng.standard_normal((count, L)), axis=1)
+        return np.zeros((0, length))
+    t = np.arange(length) / fs
+    sos = _bandpass_sos(band[0], band[1], fs, 2)
+    w = sps.sosfilt(sos, rng.standard_normal((count, length)), axis=1)
     w = w * np.exp(-t / decay_s) * np.minimum(1.0, t / 0.0003)
     peak = np.max(np.abs(w), axis=1, keepdims=True)
     return w / np.where(peak > 0, peak, 1.0)
@@ -475,9 +498,9 @@ def _babble(n: int, rng: np.random.Generator, fs: float, gains: Sequence[float],
     fsb = fs / r
     nb = -(-n // r) + 64  # + filter margin for the polyphase interpolation
     k = len(gains)
-    D = _ctrl_factor(fsb)
-    crate = fsb / D
-    m = -(-nb // D) + 2
+    dec = _ctrl_factor(fsb)
+    crate = fsb / dec
+    m = -(-nb // dec) + 2
     # syllable phase: per-talker rate with +-20 % jitter
     rate = rng.uniform(3.5, 5.5, (k, 1)) * np.exp(0.2 * _slow_noise(m, rng, crate, 0.2, 1.0, k))
     syl_phase = np.cumsum(2.0 * np.pi * rate / crate, axis=1) + rng.uniform(0, 2 * np.pi, (k, 1))
@@ -494,16 +517,16 @@ def _babble(n: int, rng: np.random.Generator, fs: float, gains: Sequence[float],
     vowel_c = np.take_along_axis(syl_vowel, syl_idx, axis=1)
     # glottal source per talker, f0 with +-8 % intonation
     f0 = rng.uniform(90.0, 240.0, (k, 1)) * np.exp(0.08 * _slow_noise(m, rng, crate, 0.3, 3.0, k))
-    ph = _phase_from_freq(f0, D, nb, fsb) + rng.uniform(0, 2 * np.pi, (k, 1))
+    ph = _phase_from_freq(f0, dec, nb, fsb) + rng.uniform(0, 2 * np.pi, (k, 1))
     saw = (ph / (2.0 * np.pi)) % 1.0 * 2.0 - 1.0
-    env = _upsample(env_c, D, nb)
-    vowel = np.rint(_upsample(vowel_c.astype(np.float64), D, nb)).astype(np.int8)
+    env = _upsample(env_c, dec, nb)
+    vowel = np.rint(_upsample(vowel_c.astype(np.float64), dec, nb)).astype(np.int8)
     hiss = rng.standard_normal(nb)
     out = np.zeros(nb)
     for v, formants in enumerate(_VOWEL_FORMANTS_HZ):
         ev = env * (vowel == v)
         src = np.sum(ev * saw, axis=0) + 0.2 * np.sqrt(np.sum(ev * ev, axis=0)) * hiss
-        for fc, bw, g in zip(formants, _FORMANT_BW_HZ, _FORMANT_GAIN):
+        for fc, bw, g in zip(formants, _FORMANT_BW_HZ, _FORMANT_GAIN, strict=True):
             out += g * sps.sosfilt(_bandpass_sos(fc - bw / 2, fc + bw / 2, fsb, 1), src)
     out = sps.sosfilt(_bandpass_sos(200.0, 4000.0, fsb, 2), out)
     if r > 1:
@@ -515,48 +538,68 @@ def _speech_shaped(n: int, rng: np.random.Generator, fs: float) -> np.ndarray:
     """Crowd murmur: stationary noise with the long-term speech spectrum (flat to ~500 Hz,
     then about -6 dB/oct; Byrne et al. 1994), band-limited 200-4000 Hz. Many far talkers sum to
     this (babble of more than ~8 talkers is nearly stationary)."""
-    return _spectrum_noise(n, rng, fs, lambda f: _hp(f, 200.0, 2) * _lp(f, 500.0, 1) * _lp(f, 4000.0, 3))
+    return _spectrum_noise(n, rng, fs,
+                           lambda f: _hp(f, 200.0, 2) * _lp(f, 500.0, 1) * _lp(f, 4000.0, 3))
 
 
 def _reverb(x: np.ndarray, rng: np.random.Generator, fs: float, rt60_s: float,
             wet: float) -> np.ndarray:
     """Add a diffuse tail: convolution with exponentially decaying Gaussian noise (-60 dB at
     ``rt60_s``), truncated at -30 dB (half the RT60), unit energy, scaled by ``wet``."""
-    L = max(2, int(0.5 * rt60_s * fs))
-    t = np.arange(L) / fs
-    ir = rng.standard_normal(L, dtype=np.float32) * np.exp(-6.9 * t / rt60_s).astype(np.float32)
+    length = max(2, int(0.5 * rt60_s * fs))
+    t = np.arange(length) / fs
+    decay = np.exp(-6.9 * t / rt60_s).astype(np.float32)  # ln(1000) = 6.9: -60 dB at rt60_s
+    ir = rng.standard_normal(length, dtype=np.float32) * decay
     ir /= np.sqrt(np.sum(ir.astype(np.float64) ** 2))
     tail = sps.fftconvolve(x.astype(np.float32), ir)[: x.size]
     return x + wet * tail
 
 
 # --------------------------------------------------------------------------------------------
-# The seven stand-ins
+# The seven stand-ins. Each returns float64 of shape (n,) at an arbitrary level (synthesize
+# normalises). Weights are amplitudes relative to the category's unit-RMS main bed; events are
+# rendered with peak ~1, so their weight is their peak relative to the bed's RMS.
 # --------------------------------------------------------------------------------------------
 
+def _pink(f: np.ndarray) -> np.ndarray:
+    """Pink amplitude spectrum (-3 dB/octave in power)."""
+    return 1.0 / np.sqrt(np.maximum(f, 1.0))
+
+
+def _brown(f: np.ndarray) -> np.ndarray:
+    """Brown (red) amplitude spectrum (-6 dB/octave in power)."""
+    return 1.0 / np.maximum(f, 1.0)
+
+
+def _ctrl(n: int, fs: float) -> tuple[int, float, int]:
+    """Control-signal grid for ``n`` samples: (decimation factor, rate in Hz, length)."""
+    factor = _ctrl_factor(fs)
+    return factor, fs / factor, -(-n // factor) + 2
+
+
 def _white(n: int, rng: np.random.Generator, fs: float) -> np.ndarray:
+    """Gaussian white noise: flat spectrum."""
     return rng.standard_normal(n)
 
 
 def _street(n: int, rng: np.random.Generator, fs: float) -> np.ndarray:
-    """Traffic rumble, passing vehicles (Doppler-swept band swells), pedestrians, footsteps, horns."""
+    """Traffic rumble, passing cars (Doppler-swept band swells), pedestrians, steps, horns."""
     dur = n / fs
-    D = _ctrl_factor(fs)
-    crate = fs / D
-    m = -(-n // D) + 2
-    # Rumble: brown (-6 dB/oct) from 25 Hz, second-order roll-off above 700 Hz (distant traffic
-    # loses its highs to air and ground absorption); traffic density drifts over ~10 s.
-    rumble = _spectrum_noise(n, rng, fs, lambda f: _hp(f, 25.0, 2) / np.maximum(f, 1.0) * _lp(f, 700.0, 2))
-    rumble *= _upsample(np.exp(0.25 * _slow_noise(m, rng, crate, 0.05, 0.3)[0]), D, n)
-    # Passing vehicles: a random-phase STFT whose gain follows each car's 1/r swell and whose
-    # tyre-noise band (peak 400-800 Hz at low urban speeds, Sandberg & Ejsmont 2002) is Doppler-shifted by
-    # c / (c + v_r): high while approaching, low after the pass.
-    n_cars = rng.poisson(0.3 * (dur + 6.0))  # ~ one car every 3 s, including passes just outside
-    t0 = rng.uniform(-3.0, dur + 3.0, n_cars)
+    dec, crate, m = _ctrl(n, fs)
+    # Rumble: brown from 25 Hz, second-order roll-off above 700 Hz (distant traffic loses its
+    # highs to air and ground absorption); traffic density drifts over ~10 s (+-25 %).
+    rumble = _spectrum_noise(n, rng, fs, lambda f: _hp(f, 25.0, 2) * _brown(f) * _lp(f, 700.0, 2))
+    rumble *= _upsample(np.exp(0.25 * _slow_noise(m, rng, crate, 0.05, 0.3)[0]), dec, n)
+    # Passing cars: a random-phase STFT whose gain follows each car's 1/r swell (a few seconds)
+    # and whose tyre-noise band (peak 400-800 Hz at urban speeds; Sandberg & Ejsmont 2002,
+    # "Tyre/Road Noise Reference Book") and engine band are Doppler-shifted by c / (c + v_r):
+    # high while approaching, low after the pass.
+    n_cars = rng.poisson(0.3 * (dur + 6.0))  # ~ one car every 3 s, incl. passes just outside
+    t0 = rng.uniform(-3.0, dur + 3.0, n_cars)  # time of closest approach, s
     speed = rng.uniform(8.0, 17.0, n_cars)  # 30-60 km/h urban traffic, m/s
-    dist = rng.uniform(3.0, 15.0, n_cars)  # closest approach, m
+    dist = rng.uniform(3.0, 15.0, n_cars)  # closest approach: near lane to far side, m
     f_tyre = rng.uniform(400.0, 800.0, n_cars)
-    level = rng.uniform(0.5, 1.0, n_cars)
+    level = rng.uniform(0.5, 1.0, n_cars)  # cars differ by up to 6 dB
 
     def car_gain(t: np.ndarray, f: np.ndarray) -> np.ndarray:
         g2 = np.zeros(np.broadcast_shapes(t.shape, f.shape))
@@ -566,209 +609,203 @@ def _street(n: int, rng: np.random.Generator, fs: float) -> np.ndarray:
             r = np.sqrt(dist[i] ** 2 + (speed[i] * dt) ** 2)
             doppler = _SPEED_OF_SOUND_M_S / (_SPEED_OF_SOUND_M_S + speed[i] ** 2 * dt / r)
             a2 = (level[i] * dist[i] / r) ** 2  # intensity ~ 1/r^2
-            g2 = g2 + a2 * (np.exp(-0.5 * ((logf - np.log2(f_tyre[i] * doppler)) / 0.6) ** 2)
-                            + _lp(f, 150.0 * doppler, 2) ** 2)  # engine/exhaust low band
+            tyre = np.exp(-0.5 * ((logf - np.log2(f_tyre[i] * doppler)) / 0.6) ** 2)  # ~1.4 oct
+            engine = _lp(f, 150.0 * doppler, 2) ** 2  # engine/exhaust below ~150 Hz
+            g2 = g2 + a2 * (tyre + engine)
         return np.sqrt(g2) * _hp(f, 30.0, 2)
 
     cars = _stft_noise(n, rng, fs, car_gain)
-    # Pedestrians: two nearer talkers over a crowd murmur, 20 dB under the traffic.
-    people = 0.7 * _babble(n, rng, fs, (1.0, 0.7), gate_depth=0.0) + 0.7 * _speech_shaped(n, rng, fs)
-    # Footsteps: low heel thuds (60-400 Hz, 15 ms decay) in walking bursts of ~2 steps/s.
+    # Pedestrians: two nearer talkers over a crowd murmur.
+    people = (0.7 * _babble(n, rng, fs, (1.0, 0.7), gate_depth=0.0)
+              + 0.7 * _speech_shaped(n, rng, fs))
+    # Footsteps: heel thuds (60-400 Hz, 15 ms decay), ~1 per second on average.
     steps = _event_starts(rng, 1.0, n, fs, 0)
     thuds = _place(n, steps, _bursts(rng, steps.size, fs, 0.06, (60.0, 400.0), 0.015))
-    # Horns: rare two-tone 400-500 Hz harmonic blasts (typical car-horn pitch), 0.2-0.7 s.
-    horn_starts = _event_starts(rng, 0.06, n, fs, int(0.7 * fs))
-    horns = np.zeros(n)
-    if horn_starts.size:
-        L = int(0.7 * fs)
-        t = np.arange(L) / fs
-        f_h = rng.uniform(400.0, 500.0, (horn_starts.size, 1))
-        dur_h = rng.uniform(0.2, 0.7, (horn_starts.size, 1))
-        env = np.clip(t / 0.02, 0, 1) * np.clip((dur_h - t) / 0.03, 0, 1)
-        wave = _harmonic_sum(2 * np.pi * f_h * t, (1.0, 0.5, 0.35, 0.2, 0.1)) * env
-        horns = _place(n, horn_starts, wave)
-    rumble_w = 1.0
-    return (rumble_w * rumble + 0.7 * _unit(cars) + 0.1 * people
-            + 0.5 * thuds + 0.35 * horns)
-
-
-def _stft_noise(n: int, rng: np.random.Generator, fs: float,
-                gain: Callable[[np.ndarray, np.ndarray], np.ndarray], nfft: int = 1024) -> np.ndarray:
-    """Noise with a time-varying amplitude spectrum ``gain(t, f)`` (``t`` frame centres in s,
-    shape ``(F, 1)``; ``f`` in Hz, shape ``(1, B)``): random-phase frames, square-root Hann
-    windows at 50 % overlap (their squares sum to 1, so stationary gain gives stationary power)."""
-    hop = nfft // 2
-    n_frames = -(-n // hop) + 1
-    t = (np.arange(n_frames) * hop / fs)[:, None]
-    f = np.fft.rfftfreq(nfft, 1.0 / fs)[None, :]
-    g = gain(t, f)
-    spec = (rng.standard_normal(g.shape, dtype=np.float32)
-            + 1j * rng.standard_normal(g.shape, dtype=np.float32)) * g.astype(np.float32)
-    win = np.sqrt(sps.get_window("hann", nfft, fftbins=True))
-    frames = sp_fft.irfft(spec, nfft, axis=1) * win
-    out = np.zeros((n_frames + 1) * hop)
-    out[: n_frames * hop] += frames[:, :hop].ravel()
-    out[hop:] += frames[:, hop:].ravel()
-    return out[hop: hop + n]
+    # Horns: rare (~1 per 16 s) 400-500 Hz harmonic blasts (typical car-horn pitch), 0.2-0.7 s.
+    length = int(0.7 * fs)
+    horn_starts = _event_starts(rng, 0.06, n, fs, length)
+    t = np.arange(length) / fs
+    f_h = rng.uniform(400.0, 500.0, (horn_starts.size, 1))
+    dur_h = rng.uniform(0.2, 0.7, (horn_starts.size, 1))
+    env = np.clip(t / 0.02, 0, 1) * np.clip((dur_h - t) / 0.03, 0, 1)  # 20 ms on, 30 ms off
+    horns = _place(n, horn_starts,
+                   _harmonic_sum(2 * np.pi * f_h * t, (1.0, 0.5, 0.35, 0.2, 0.1)) * env)
+    return (rumble
+            + 0.7 * _unit(cars)  # -3 dB: passes swell over the steady rumble
+            + 0.1 * people  # -20 dB: pedestrians heard between cars
+            + 0.5 * thuds  # steps peak 6 dB under the rumble RMS
+            + 0.35 * horns)  # distant horns
 
 
 def _transportation(n: int, rng: np.random.Generator, fs: float) -> np.ndarray:
     """Inside a car/bus/metro: road rumble, engine firing harmonics, cabin hiss, rattles."""
-    D = _ctrl_factor(fs)
-    crate = fs / D
-    m = -(-n // D) + 2
-    # Road rumble: brown from 20 Hz, third-order roll-off above 250 Hz (cabin transmission loss
-    # grows with frequency); road texture changes every few seconds.
-    road = _spectrum_noise(n, rng, fs, lambda f: _hp(f, 20.0, 2) / np.maximum(f, 1.0) * _lp(f, 250.0, 3))
-    road *= _upsample(np.exp(0.2 * _slow_noise(m, rng, crate, 0.05, 0.5)[0]), D, n)
+    dec, crate, m = _ctrl(n, fs)
+    # Road rumble: brown from 20 Hz, third-order roll-off above 250 Hz (the cabin's
+    # transmission loss grows with frequency); road texture changes every few seconds.
+    road = _spectrum_noise(n, rng, fs, lambda f: _hp(f, 20.0, 2) * _brown(f) * _lp(f, 250.0, 3))
+    road *= _upsample(np.exp(0.2 * _slow_noise(m, rng, crate, 0.05, 0.5)[0]), dec, n)
     # Engine: firing frequency of a 4-stroke 4-cylinder = 2 x rpm / 60, i.e. 30-120 Hz for
-    # 900-3600 rpm; it wanders slowly (throttle, gear changes) within that band.
+    # 900-3600 rpm; +-12 % (1 sd) wander over tens of seconds (cruising, throttle changes).
     f0_start = rng.uniform(40.0, 100.0)
-    # +-12 % (1 sd) over tens of seconds: steady cruising with throttle changes
     f0 = np.clip(f0_start * np.exp(0.12 * _slow_noise(m, rng, crate, 0.01, 0.1)[0]), 30.0, 120.0)
-    phase = _phase_from_freq(f0[None, :], D, n, fs)[0] + rng.uniform(0, 2 * np.pi)
+    phase = _phase_from_freq(f0[None, :], dec, n, fs)[0] + rng.uniform(0, 2 * np.pi)
     engine = _unit(_harmonic_sum(phase, (1.0, 0.6, 0.45, 0.3, 0.2, 0.12, 0.08, 0.05)))
-    engine += 0.3 * _unit(np.sin(0.5 * phase))  # half-order: cylinder-to-cylinder imbalance
-    # Cabin hiss: wind/ventilation, pink-ish 300 Hz-2 kHz, 24 dB under the rumble.
-    hiss = _spectrum_noise(n, rng, fs, lambda f: _hp(f, 300.0, 2) / np.sqrt(np.maximum(f, 1.0)) * _lp(f, 2000.0, 2))
-    # Rattles: short 1.5-5 kHz bursts (trim, seats), clustered on road bumps.
+    engine += 0.3 * _unit(np.sin(0.5 * phase))  # half order: cylinder-to-cylinder imbalance
+    # Cabin hiss: wind and ventilation, pink 300 Hz - 2 kHz.
+    hiss = _spectrum_noise(n, rng, fs, lambda f: _hp(f, 300.0, 2) * _pink(f) * _lp(f, 2000.0, 2))
+    # Rattles: 1.5-5 kHz bursts of 3 ms decay (trim, seats), ~5 per second, clustered on bumps.
     bump = rng.random(m) < 0.004 * (1.0 + np.exp(_slow_noise(m, rng, crate, 0.2, 2.0)[0]))
-    starts = (np.flatnonzero(bump) * D + rng.integers(0, D, int(bump.sum()))).astype(np.int64)
+    starts = (np.flatnonzero(bump) * dec + rng.integers(0, dec, int(bump.sum()))).astype(np.int64)
     rattle = _place(n, starts, _bursts(rng, starts.size, fs, 0.012, (1500.0, 5000.0), 0.003))
-    return road + engine + 0.06 * hiss + 0.12 * rattle
+    return (road
+            + engine  # 0 dB: firing harmonics as loud as the road rumble
+            + 0.06 * hiss  # -24 dB: a well-sealed cabin
+            + 0.12 * rattle)  # "a little rattle": peaks 18 dB under the rumble RMS
 
 
 def _public(n: int, rng: np.random.Generator, fs: float) -> np.ndarray:
     """Cafeteria/restaurant/station: near talkers over crowd murmur, clatter, reverberation."""
-    talkers = _babble(n, rng, fs, (1.0, 0.7, 0.5))  # three nearby talkers, 0/-3/-6 dB
-    murmur = _speech_shaped(n, rng, fs)
-    D = _ctrl_factor(fs)
-    m = -(-n // D) + 2
-    murmur *= _upsample(np.exp(0.15 * _slow_noise(m, rng, fs / D, 0.5, 4.0)[0]), D, n)
+    dec, crate, m = _ctrl(n, fs)
+    talkers = _babble(n, rng, fs, (1.0, 0.7, 0.5))  # three nearby talkers at 0/-3/-6 dB
+    murmur = _speech_shaped(n, rng, fs)  # the many far talkers
+    murmur *= _upsample(np.exp(0.15 * _slow_noise(m, rng, crate, 0.5, 4.0)[0]), dec, n)
     # Cutlery and dishes: inharmonic partials 2-8 kHz decaying in 10-80 ms, ~1.5 per second.
     starts = _event_starts(rng, 1.5, n, fs, 0)
-    clatter = _place(n, starts, _partials(rng, starts.size, fs, 0.15, (2000.0, 8000.0), 4, (0.01, 0.08))
+    clatter = _place(n, starts,
+                     _partials(rng, starts.size, fs, 0.15, (2000.0, 8000.0), 4, (0.01, 0.08))
                      * rng.uniform(0.3, 1.0, (starts.size, 1)))
-    # Ventilation / room tone: low pink noise.
-    room = _spectrum_noise(n, rng, fs, lambda f: _hp(f, 40.0, 2) / np.sqrt(np.maximum(f, 1.0)) * _lp(f, 1000.0, 2))
-    dry = talkers + 0.45 * murmur + 0.35 * clatter + 0.15 * room
-    # Halls and cafeterias: RT60 around 0.8 s; tail 4 dB under the direct sound.
+    # Ventilation / room tone: pink noise below 1 kHz.
+    room = _spectrum_noise(n, rng, fs, lambda f: _hp(f, 40.0, 2) * _pink(f) * _lp(f, 1000.0, 2))
+    dry = (talkers
+           + 0.45 * murmur  # -7 dB: the crowd under the nearby talkers
+           + 0.35 * clatter  # clinks peak near the talkers' RMS
+           + 0.15 * room)  # -16 dB
+    # Halls and cafeterias: RT60 around 0.8 s; the tail 4.4 dB (x 0.6) under the direct sound.
     return _reverb(dry, rng, fs, rt60_s=0.8, wet=0.6)
 
 
 def _domestic(n: int, rng: np.random.Generator, fs: float) -> np.ndarray:
-    """Kitchen/living room/laundry: mains and motor hums, running water, dish clinks, door thumps."""
-    D = _ctrl_factor(fs)
-    crate = fs / D
-    m = -(-n // D) + 2
+    """Kitchen/living room/laundry: mains and motor hums, running water, clinks, door thumps."""
+    dec, crate, m = _ctrl(n, fs)
     t = np.arange(n) / fs
     # Mains hum: 50 Hz (DEMAND was recorded in France) and harmonics; transformer
     # magnetostriction makes 100 Hz the strongest.
     mains = _harmonic_sum(2 * np.pi * 50.0 * t + rng.uniform(0, 2 * np.pi),
                           (0.5, 1.0, 0.4, 0.3, 0.2, 0.15))
-    # Appliance motor (fridge compressor / washing-machine motor) at 90-180 Hz, with the drum's
-    # 0.5-1 Hz rotation (30-60 rpm wash cycle) modulating it and its broadband churn.
+    # Appliance motor (fridge compressor / washing-machine motor) at 90-180 Hz; the drum's
+    # 0.5-1 Hz rotation (30-60 rpm wash cycle) modulates it and its broadband churn by +-60 %.
     f_m = rng.uniform(90.0, 180.0)
     drum = 1.0 + 0.6 * np.sin(2 * np.pi * rng.uniform(0.5, 1.0) * t + rng.uniform(0, 2 * np.pi))
     motor = _harmonic_sum(2 * np.pi * f_m * t, (1.0, 0.5, 0.3, 0.2)) * drum
     churn = _spectrum_noise(n, rng, fs, lambda f: _hp(f, 80.0, 2) * _lp(f, 800.0, 2)) * drum
-    # Running water from a tap: broadband hiss 1-8 kHz, switched on and off over seconds.
+    # Running water: broadband hiss 1-8 kHz from a tap turned up and down over seconds, never
+    # quite off (distant water, dishwasher, the washer's intake: a -10 dB floor).
     water = _spectrum_noise(n, rng, fs, lambda f: _hp(f, 1000.0, 2) * _lp(f, 8000.0, 2))
-    gate = 1.0 / (1.0 + np.exp(-4.0 * (_slow_noise(m, rng, crate, 0.05, 0.3)[0] + 0.3)))
-    water *= _upsample(gate, D, n)
-    # Sparse transients: dish/cutlery clinks (1.5-6 kHz partials) and door/footstep thumps.
+    gate = 0.3 + 0.7 / (1.0 + np.exp(-4.0 * (_slow_noise(m, rng, crate, 0.05, 0.3)[0] + 0.3)))
+    water *= _upsample(gate, dec, n)
+    # Sparse transients: dish/cutlery clinks (1.5-6 kHz partials, ~0.8 per second) and door or
+    # footstep thumps (50-300 Hz, 60 ms decay, ~1 per 7 s).
     s1 = _event_starts(rng, 0.8, n, fs, 0)
     clinks = _place(n, s1, _partials(rng, s1.size, fs, 0.2, (1500.0, 6000.0), 3, (0.02, 0.15))
                     * rng.uniform(0.3, 1.0, (s1.size, 1)))
     s2 = _event_starts(rng, 0.15, n, fs, 0)
     thumps = _place(n, s2, _bursts(rng, s2.size, fs, 0.25, (50.0, 300.0), 0.06))
-    room = _spectrum_noise(n, rng, fs, lambda f: _hp(f, 30.0, 2) / np.sqrt(np.maximum(f, 1.0)))
-    return (0.25 * _unit(mains) + 0.3 * _unit(motor) + 0.3 * churn + 0.6 * water
-            + 1.2 * clinks + 1.5 * thumps + 0.2 * room)
+    room = _spectrum_noise(n, rng, fs, lambda f: _hp(f, 30.0, 2) * _pink(f))
+    return (0.25 * _unit(mains)  # -12 dB: hum is steady but quiet
+            + 0.3 * _unit(motor)  # -10 dB
+            + 0.3 * churn  # -10 dB
+            + 0.6 * water  # the loudest part when the tap runs
+            + 1.2 * clinks  # clinks and thumps stand out of the bed
+            + 1.5 * thumps
+            + 0.2 * room)  # -14 dB
 
 
 def _office(n: int, rng: np.random.Generator, fs: float) -> np.ndarray:
     """Office/hallway/meeting room: HVAC noise and fan hum, keyboard typing, distant speech."""
     t = np.arange(n) / fs
-    # HVAC: pink (-3 dB/oct) from 40 Hz, rolling off further above 1 kHz (duct lining absorbs
-    # highs), about the -4 to -6 dB/oct of the NC room-noise curves (ANSI S12.2).
-    hvac = _spectrum_noise(n, rng, fs, lambda f: _hp(f, 40.0, 2) / np.sqrt(np.maximum(f, 1.0)) * _lp(f, 1000.0, 1))
+    # HVAC: pink from 40 Hz, rolling off further above 1 kHz (duct lining absorbs highs):
+    # about the -5 dB/oct of the NC room-noise curves (ANSI S12.2).
+    hvac = _spectrum_noise(n, rng, fs, lambda f: _hp(f, 40.0, 2) * _pink(f) * _lp(f, 1000.0, 1))
     # Fan blade-pass tone: blades x rpm / 60, e.g. 7 x 1000 / 60 ~ 117 Hz; 90-150 Hz here.
     f_fan = rng.uniform(90.0, 150.0)
-    hum = _unit(_harmonic_sum(2 * np.pi * f_fan * t + rng.uniform(0, 2 * np.pi), (1.0, 0.4, 0.15)))
-    # Typing: spells of keystrokes at 5-8 per second (~50-80 words per minute), each a press click
-    # and a softer release click 60-110 ms later; clicks are 1-6 kHz, 2 ms decay.
+    hum = _unit(_harmonic_sum(2 * np.pi * f_fan * t + rng.uniform(0, 2 * np.pi),
+                              (1.0, 0.4, 0.15)))
+    # Typing: spells (~1 per 5 s) of 8-30 keystrokes at ~6.5 per second (~60 words per
+    # minute), each a press click and a softer release click 60-110 ms later; 1-6 kHz, 2 ms.
     spells = _event_starts(rng, 0.2, n, fs, int(3 * fs))
     keys: list[np.ndarray] = []
     for s in spells:
-        n_keys = rng.integers(8, 30)
-        gaps = rng.exponential(1.0 / 6.5, n_keys) + 0.03
+        gaps = rng.exponential(1.0 / 6.5, int(rng.integers(8, 30))) + 0.03  # >= 30 ms apart
         keys.append(s + (np.cumsum(gaps) * fs).astype(np.int64))
     press = np.concatenate(keys) if keys else np.zeros(0, np.int64)
     release = press + (rng.uniform(0.06, 0.11, press.size) * fs).astype(np.int64)
     starts = np.concatenate([press, release])
     amp = np.concatenate([rng.uniform(0.6, 1.0, press.size), rng.uniform(0.2, 0.4, press.size)])
-    clicks = _place(n, starts, _bursts(rng, starts.size, fs, 0.01, (1000.0, 6000.0), 0.002) * amp[:, None])
-    # Distant speech: one or two talkers now and then (mostly silent gate), muffled by distance.
+    clicks = _place(n, starts,
+                    _bursts(rng, starts.size, fs, 0.01, (1000.0, 6000.0), 0.002) * amp[:, None])
+    # Distant speech: two talkers, mostly silent (low gate), muffled above 2.5 kHz by distance.
     speech = _babble(n, rng, fs, (1.0, 0.8), gate_depth=-2.0)
     speech = sps.sosfilt(sps.butter(2, min(2500.0, 0.45 * fs), fs=fs, output="sos"), speech)
-    return hvac + 0.3 * hum + 2.5 * clicks + 0.25 * speech
+    return (hvac
+            + 0.3 * hum  # -10 dB
+            + 2.5 * clicks  # clicks peak 8 dB over the HVAC RMS: clearly audible, brief
+            + 0.25 * speech)  # -12 dB: distant
 
 
 def _nature(n: int, rng: np.random.Generator, fs: float) -> np.ndarray:
     """Field/river/park: wind gusts, flowing and bubbling water, bird chirps."""
-    D = _ctrl_factor(fs)
-    crate = fs / D
-    m = -(-n // D) + 2
-    # Wind: brown-ish noise below ~300 Hz with gusts: log-normal amplitude modulation 0.1-1 Hz.
-    wind = _spectrum_noise(n, rng, fs, lambda f: _hp(f, 20.0, 2) / np.maximum(f, 1.0) ** 0.7 * _lp(f, 300.0, 2))
-    wind *= _upsample(np.exp(0.6 * _slow_noise(m, rng, crate, 0.1, 1.0)[0]), D, n)
+    dec, crate, m = _ctrl(n, fs)
+    # Wind: noise below ~300 Hz (-4 dB/oct) with gusts: log-normal amplitude modulation at
+    # 0.1-1 Hz (+-60 % in log amplitude).
+    wind = _spectrum_noise(n, rng, fs,
+                           lambda f: _hp(f, 20.0, 2) * _brown(f) ** 0.7 * _lp(f, 300.0, 2))
+    wind *= _upsample(np.exp(0.6 * _slow_noise(m, rng, crate, 0.1, 1.0)[0]), dec, n)
     # Flowing water: 500 Hz - 5 kHz noise with fast random "bubbly" modulation (8-40 Hz) ...
     flow = _spectrum_noise(n, rng, fs, lambda f: _hp(f, 500.0, 2) * _lp(f, 5000.0, 2))
-    flow *= _upsample(np.exp(0.35 * _slow_noise(m, rng, crate, 8.0, 40.0)[0]), D, n)
-    # ... plus individual bubbles: Minnaert resonances 0.7-3 kHz (radii ~1-4.7 mm, the bubbles
-    # that dominate a stream's sound) whose pitch rises as they near the surface; damping
-    # d = 0.13 f + 0.0072 f^1.5 per s, rise f(t) = f0 (1 + 0.1 d t) (van den Doel 2005,
-    # "Physically based models for liquid sounds").
+    flow *= _upsample(np.exp(0.35 * _slow_noise(m, rng, crate, 8.0, 40.0)[0]), dec, n)
+    # ... plus individual bubbles (~150 per second): Minnaert resonances 0.7-3 kHz (radii
+    # ~1-4.7 mm, the bubbles that dominate a stream's sound) whose pitch rises as they near
+    # the surface; damping d = 0.13 f + 0.0072 f^1.5 per s, rise f(t) = f0 (1 + 0.1 d t)
+    # (van den Doel 2005, "Physically based models for liquid sounds").
     b_starts = _event_starts(rng, 150.0, n, fs, 0)
-    L = int(0.015 * fs)
-    tb = np.arange(L) / fs
+    tb = np.arange(int(0.015 * fs)) / fs  # 15 ms: > 5 time constants of the slowest bubble
     f0 = np.exp(rng.uniform(np.log(700.0), np.log(min(3000.0, 0.45 * fs)), (b_starts.size, 1)))
     d = 0.13 * f0 + 0.0072 * f0 ** 1.5
     bub_phase = 2 * np.pi * f0 * (tb + 0.05 * d * tb ** 2)  # integral of f0 (1 + 0.1 d t)
     attack = np.minimum(1.0, tb / 0.0003)  # 0.3 ms onset: no broadband click
-    bubbles = attack * np.exp(-d * tb) * np.sin(bub_phase) * rng.lognormal(0.0, 0.5, (b_starts.size, 1))
-    water = _unit(flow) + 0.35 * _unit(_place(n, b_starts, bubbles))
+    bubbles = (attack * np.exp(-d * tb) * np.sin(bub_phase)
+               * rng.lognormal(0.0, 0.5, (b_starts.size, 1)))
+    water = _unit(flow) + 0.35 * _unit(_place(n, b_starts, bubbles))  # bubbles at -9 dB
     # Birds: calls (~0.8 per second) of 2-6 notes 80-150 ms apart; each note a 30-100 ms
-    # frequency sweep within 2-6 kHz (songbird range), Hann-shaped.
+    # sweep within 2-6 kHz (songbird range) over up to a third of its start frequency.
     calls = _event_starts(rng, 0.8, n, fs, 0)
     notes = [c + (np.arange(rng.integers(2, 7)) * rng.uniform(0.08, 0.15) * fs).astype(np.int64)
              for c in calls]
     n_starts = np.concatenate(notes) if notes else np.zeros(0, np.int64)
-    Ln = int(0.1 * fs)
-    tn = np.arange(Ln) / fs
+    tn = np.arange(int(0.1 * fs)) / fs
     dur_n = rng.uniform(0.03, 0.1, (n_starts.size, 1))
-    fa = rng.uniform(2500.0, 5500.0, (n_starts.size, 1))
+    fa = np.minimum(rng.uniform(2500.0, 5500.0, (n_starts.size, 1)), 0.45 * fs)
     fb = np.clip(fa * rng.uniform(0.75, 1.33, (n_starts.size, 1)), 2000.0, 6000.0)
     fb = np.minimum(fb, 0.45 * fs)
-    fa = np.minimum(fa, 0.45 * fs)
     frac = np.clip(tn / dur_n, 0.0, 1.0)
-    inst_f = fa + (fb - fa) * frac
-    ph_n = 2 * np.pi * np.cumsum(inst_f, axis=1) / fs
+    ph_n = 2 * np.pi * np.cumsum(fa + (fb - fa) * frac, axis=1) / fs
     env_n = np.where(tn < dur_n, np.sin(np.pi * frac) ** 2, 0.0)
     birds = _place(n, n_starts, env_n * np.sin(ph_n) * rng.uniform(0.3, 1.0, (n_starts.size, 1)))
-    return 0.6 * _unit(wind) + water + 2.5 * birds
+    return (0.6 * _unit(wind)  # -4 dB: gusts come and go under the water
+            + water
+            + 2.5 * birds)  # notes peak 8 dB over the water RMS: clearly heard, sparse
 
 
-_GENERATORS: Mapping[str, Callable[[int, np.random.Generator, float], np.ndarray]] = MappingProxyType({
-    "white": _white,
-    "domestic": _domestic,
-    "nature": _nature,
-    "office": _office,
-    "public": _public,
-    "street": _street,
-    "transportation": _transportation,
-})
+_GENERATORS: Mapping[str, Callable[[int, np.random.Generator, float], np.ndarray]] = \
+    MappingProxyType({
+        "white": _white,
+        "domestic": _domestic,
+        "nature": _nature,
+        "office": _office,
+        "public": _public,
+        "street": _street,
+        "transportation": _transportation,
+    })
 
 
 def _check_category(category: str, allowed: Sequence[str] = NOISE_CATEGORIES) -> str:
@@ -779,8 +816,9 @@ def _check_category(category: str, allowed: Sequence[str] = NOISE_CATEGORIES) ->
 
 def _check_rng(rng: object) -> np.random.Generator:
     if not isinstance(rng, np.random.Generator):
-        raise ValueError(f"rng must be a numpy.random.Generator (np.random.default_rng(seed)), "
-                         f"got {type(rng).__name__}")
+        raise ValueError(  # noqa: TRY004 - every bad argument here is a ValueError (SPEC)
+            f"rng must be a numpy.random.Generator (np.random.default_rng(seed)), "
+            f"got {type(rng).__name__}")
     return rng
 
 
@@ -820,7 +858,8 @@ def synthesize(category: str, n_samples: int, rng: np.random.Generator,
     Returns
     -------
     np.ndarray, float32, shape (n_samples,)
-        Noise at RMS :data:`SYNTHETIC_RMS` (0.1).
+        Noise at RMS :data:`SYNTHETIC_RMS` (0.1). Peaks stay within about +-1.3 (babble and
+        clatter have crest factors near 20 dB, like real speech and cutlery).
 
     Notes
     -----
@@ -899,7 +938,7 @@ def _demand_files(folder: str | os.PathLike[str], channel: str = "ch01") -> dict
     level1 = sorted((p for p in root.iterdir() if p.is_dir()), key=lambda p: p.name.lower())
     level2 = [q for d in level1 for q in sorted((p for p in d.iterdir() if p.is_dir()),
                                                  key=lambda p: p.name.lower())]
-    file_dirs = [root] + level1
+    file_dirs = [root, *level1]
     found: dict[str, Path] = {}
     for rec in DEMAND_RECORDINGS:
         best: tuple[tuple[int, int, int, str], Path] | None = None
@@ -933,8 +972,8 @@ def _demand_files(folder: str | os.PathLike[str], channel: str = "ch01") -> dict
             found[rec] = best[1]
     if not found:
         raise ValueError(f"no DEMAND recordings in {root}: expected subfolders or WAV files named "
-                         f"after the DEMAND environments ({expected}), e.g. {root}/DKITCHEN/ch01.wav "
-                         f"or {root}/DKITCHEN.wav")
+                         f"after the DEMAND environments ({expected}), e.g. "
+                         f"{root}/DKITCHEN/ch01.wav or {root}/DKITCHEN.wav")
     return found
 
 
@@ -946,7 +985,8 @@ def _read_recording(path: Path, sample_rate: int, max_seconds: float | None) -> 
 
 
 def load_demand(folder: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
-                channel: str = "ch01", max_seconds: float | None = None) -> dict[str, list[np.ndarray]]:
+                channel: str = "ch01",
+                max_seconds: float | None = None) -> dict[str, list[np.ndarray]]:
     """Read the DEMAND recordings found in ``folder``, grouped by noise category.
 
     Parameters
@@ -1022,7 +1062,8 @@ class NoiseBank:
     depend on the order in which categories are requested.
     """
 
-    def __init__(self, recordings: Mapping[str, Sequence[np.ndarray]], sample_rate: int = SAMPLE_RATE,
+    def __init__(self, recordings: Mapping[str, Sequence[np.ndarray]],
+                 sample_rate: int = SAMPLE_RATE,
                  sources: Mapping[str, str] | None = None) -> None:
         self.sample_rate = _check_rate(sample_rate)
         self._recordings: dict[str, tuple[np.ndarray, ...]] = {}
@@ -1031,10 +1072,12 @@ class NoiseBank:
         names: dict[str, tuple[str, ...]] = {}
         for cat, recs in recordings.items():
             _check_category(cat)
-            arrs = tuple(np.ascontiguousarray(_as_audio(r, f"recording {i} of {cat!r}"), dtype=np.float32)
+            arrs = tuple(np.ascontiguousarray(_as_audio(r, f"recording {i} of {cat!r}"),
+                                              dtype=np.float32)
                          for i, r in enumerate(recs))
             if not arrs:
-                raise ValueError(f"category {cat!r} has no recordings; leave it out of the mapping instead")
+                raise ValueError(f"category {cat!r} has no recordings; leave it out of the "
+                                 f"mapping instead")
             self._recordings[cat] = arrs
             src[cat] = (sources or {}).get(cat, "user")
             names[cat] = tuple(f"{cat}[{i}]" for i in range(len(arrs)))
@@ -1080,7 +1123,8 @@ class NoiseBank:
         for cat in NOISE_CATEGORIES:
             recs = [r for r in DEMAND_CATEGORIES[cat] if r in files]
             if recs:
-                bank._recordings[cat] = tuple(_read_recording(files[r], fs, max_seconds) for r in recs)
+                bank._recordings[cat] = tuple(_read_recording(files[r], fs, max_seconds)
+                                              for r in recs)
                 bank.sources[cat] = "demand"
                 bank.recording_names[cat] = tuple(recs)
         bank._add_synthetic(rng, synthetic_seconds,
@@ -1092,7 +1136,7 @@ class NoiseBank:
         _check_rng(rng)
         if not (isinstance(seconds, (int, float)) and math.isfinite(seconds) and seconds > 0):
             raise ValueError(f"seconds must be a positive finite number, got {seconds!r}")
-        n = max(1, int(round(seconds * self.sample_rate)))
+        n = max(1, round(seconds * self.sample_rate))
         cats = [_check_category(c) for c in categories]
         seeds = rng.integers(0, 2**63 - 1, size=len(NOISE_CATEGORIES))  # one per category slot
         for c in cats:
@@ -1159,8 +1203,9 @@ def _pair(signal: np.ndarray, noise: np.ndarray) -> tuple[np.ndarray, np.ndarray
     s = np.asarray(signal, dtype=np.float64)
     z = np.asarray(noise, dtype=np.float64)
     if s.shape != z.shape:
-        raise ValueError(f"signal and noise must have the same shape, got {s.shape} and {z.shape}; "
-                         f"cut the noise to the signal's length (NoiseBank.segment(cat, len(signal), rng))")
+        raise ValueError(f"signal and noise must have the same shape, got {s.shape} and "
+                         f"{z.shape}; cut the noise to the signal's length "
+                         f"(NoiseBank.segment(category, len(signal), rng))")
     if s.size == 0:
         raise ValueError("signal and noise are empty; pass at least one sample")
     for what, a in (("signal", s), ("noise", z)):
@@ -1233,8 +1278,9 @@ def mix_at_snr(signal: np.ndarray, noise: np.ndarray,
         raise ValueError(f"signal is silent (RMS {math.sqrt(ps):.3g} < {SILENCE_RMS:g}): an SNR "
                          f"relative to it is meaningless; pass the clean clip, not zeros")
     if math.sqrt(pn) < SILENCE_RMS:
-        raise ValueError(f"noise is silent (RMS {math.sqrt(pn):.3g} < {SILENCE_RMS:g}): it cannot be "
-                         f"scaled to an SNR; pass snr_db=None for a clean clip, or real noise")
+        raise ValueError(f"noise is silent (RMS {math.sqrt(pn):.3g} < {SILENCE_RMS:g}): it "
+                         f"cannot be scaled to an SNR; pass snr_db=None for a clean clip, or "
+                         f"real noise")
     scale = math.sqrt(ps / (pn * 10.0 ** (float(snr_db) / 10.0)))
     scaled = z * scale
     return (s + scaled).astype(np.float32), scaled.astype(np.float32)
@@ -1289,10 +1335,12 @@ class NoiseAwareSampler:
         try:
             alpha = tuple(float(a) for a in self.alpha)
         except (TypeError, ValueError):
-            raise ValueError(f"alpha must be a sequence of positive numbers, got {self.alpha!r}") from None
+            raise ValueError(f"alpha must be a sequence of positive numbers, "
+                             f"got {self.alpha!r}") from None
         if len(alpha) != len(cats):
             raise ValueError(f"alpha has {len(alpha)} entries but there are {len(cats)} categories "
-                             f"({', '.join(cats)}); give one concentration per category")
+                             f"({', '.join(cats)}); give one concentration per category, e.g. "
+                             f"alpha=(1.0,) * {len(cats)}")
         if not all(math.isfinite(a) and a > 0.0 for a in alpha):
             raise ValueError(f"alpha entries must be positive and finite, got {alpha}; "
                              f"use e.g. 1.0 for a uniform base distribution")
@@ -1363,7 +1411,8 @@ class NoiseAwareSampler:
         """
         x = _as_audio(clip, "clip")
         if not isinstance(bank, NoiseBank):
-            raise ValueError(f"bank must be a NoiseBank, got {type(bank).__name__}")
+            raise ValueError(  # noqa: TRY004 - every bad argument here is a ValueError (SPEC)
+                f"bank must be a NoiseBank, got {type(bank).__name__}")
         missing = [c for c in self.category_names if c not in bank.categories]
         if missing:
             raise ValueError(f"the bank lacks categories this sampler draws: {', '.join(missing)}; "

@@ -45,6 +45,9 @@ sample lasts 1.8 audio samples, so the texture never aliases."""
 TEXTURE_TABLE_LEN = 1 << 16
 """Texture table length (3.3 m of texture before it repeats)."""
 
+MODAL_DECIMATION = 3
+"""The resonator bank runs at 44.1 kHz / 3 = 14.7 kHz: its modes lie below 2.5 kHz."""
+
 def texture_table(params: AcousticPatchParams, seed: int, brightness: float = 1.0) -> np.ndarray:
     """A periodic micro-texture signal over distance, unit RMS, shape ``(TEXTURE_TABLE_LEN + 1,)``
     (the last sample repeats the first, so linear interpolation never wraps).
@@ -195,6 +198,7 @@ class WheelVoice:
         self._edge_state: tuple[float, float, bool] = (0.0, 0.0, False)
         self._height_started = False
         self._last_vz = 0.0
+        self._last_modal = 0.0
         self._next_sample = 0
         self.impact_count = 0
         """Edge impacts sounded since reset (a diagnostic: rate = count / duration)."""
@@ -217,12 +221,13 @@ class WheelVoice:
             robot = self.robot
             prm = self.patch_params[patch] if patch >= 0 else None
             damping = prm.modal_damping_scale if prm else 1.0
-            sections = [(*resonator(f, q * damping), self.MODAL_GAIN * g)
+            rate = SAMPLE_RATE // MODAL_DECIMATION
+            sections = [(*resonator(f, q * damping, rate), self.MODAL_GAIN * g)
                         for f, q, g in zip(robot.modes_hz, robot.modes_q, robot.modes_gain)]
             # The floor mode (always present as a section, silent off suspended floors).
             floor_level = prm.floor_mode_level if prm else 0.0
             floor_hz = prm.floor_mode_hz if prm else 150.0
-            sections.append((*resonator(floor_hz, 12.0), self.MODAL_GAIN * max(floor_level, 1e-4)))
+            sections.append((*resonator(floor_hz, 12.0, rate), self.MODAL_GAIN * max(floor_level, 1e-4)))
             sos = parallel_sos(sections)
             self._modal_sos[patch] = sos
         return sos
@@ -320,11 +325,22 @@ class WheelVoice:
             p_grain = upsample((rate / SAMPLE_RATE).astype(np.float32))
             grains = (self.noise.uniform01(11, n0, n) < p_grain) * np.abs(self.noise.normal(13, n0, n))
             grains *= gain
-        modal = np.empty(n)
+        # The resonances (all below 2.5 kHz) run at a third of the rate on the summed excitation,
+        # then are interpolated back: a third of the filtering cost.
+        decimated = excitation.reshape(-1, MODAL_DECIMATION).sum(axis=1)
+        modal_low = np.empty(len(decimated))
+        step = hop // MODAL_DECIMATION
+        for a, b in zip(run_start, run_stop):
+            k = int(patch_pts[a])
+            sl = slice(a * step, b * step)
+            modal_low[sl] = self._modal.run(self._modal_filter(k), decimated[sl])
+        joined = np.concatenate([[self._last_modal], modal_low])
+        self._last_modal = float(joined[-1])
+        frac = np.arange(1, MODAL_DECIMATION + 1) / MODAL_DECIMATION
+        modal = (joined[:-1, None] + (joined[1:, None] - joined[:-1, None]) * frac).ravel()
         for a, b in zip(run_start, run_stop):
             k = int(patch_pts[a])
             sl = slice(a * hop, b * hop)
-            modal[sl] = self._modal.run(self._modal_filter(k), excitation[sl])
             if self._grain_level[k] > 0:
                 grain_out[sl] = self._grain_level[k] * self._grain.run(self._grain_filter(k), grains[sl])
             else:
@@ -380,10 +396,13 @@ class MotorVoice:
         load = 0.35 + 0.65 * np.minimum(np.abs(block.torque_nm) / self.max_torque_nm, 1.0)
         spin = np.minimum(shaft_hz / 5.0, 1.0)  # fades in over the first 5 Hz of shaft rate
         amp = upsample((robot.motor_level * load * spin).astype(np.float32))  # (n, 2)
-        # Shaft revolutions, accumulated with the carried totals (exact across chunks).
-        turns = np.cumsum(np.concatenate([self._turns, upsample(shaft_hz) / SAMPLE_RATE]), axis=0)
+        # Shaft revolutions at the control points (trapezoid, carried total: exact across
+        # chunks), interpolated linearly in between (the rate is constant within a 0.48 ms hop).
+        hop_s = CONTROL_HOP / SAMPLE_RATE
+        increments = 0.5 * (shaft_hz[1:] + shaft_hz[:-1]) * hop_s
+        turns = np.cumsum(np.concatenate([self._turns, increments]), axis=0)
         self._turns = turns[-1:]
-        index = (turns[:-1] * MOTOR_TABLE_LEN).astype(np.int64) % MOTOR_TABLE_LEN
+        index = (upsample(turns) * MOTOR_TABLE_LEN).astype(np.int64) % MOTOR_TABLE_LEN
         hiss = self.noise.normal(3, n0, n)
         hiss2 = self.noise.normal(4, n0, n)
         left = amp[:, 0] * (self._tone[index[:, 0]] + self._brush[index[:, 0]] * hiss)
