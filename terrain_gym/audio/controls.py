@@ -80,12 +80,14 @@ def upsample(points: np.ndarray) -> np.ndarray:
     ``i * HOP + k`` being ``points[i] + (points[i + 1] - points[i]) * k / HOP``, in the
     dtype of ``points`` (pass float32 where float32 precision suffices: it is twice as fast).
     """
-    frac = (np.arange(CONTROL_HOP, dtype=points.dtype) / CONTROL_HOP).reshape(
-        (1, CONTROL_HOP) + (1,) * (points.ndim - 1)
-    )
+    if points.ndim > 1:  # column by column: broadcasting over a short last axis is slow
+        flat = points.reshape(len(points), -1)
+        cols = [upsample(np.ascontiguousarray(flat[:, i])) for i in range(flat.shape[1])]
+        return np.stack(cols, axis=1).reshape((-1,) + points.shape[1:])
+    frac = np.arange(CONTROL_HOP, dtype=points.dtype) / points.dtype.type(CONTROL_HOP)
     start = points[:-1, None]
     out = start + (points[1:, None] - start) * frac
-    return out.reshape((-1,) + points.shape[1:])
+    return out.reshape(-1)
 
 
 def hold(points: np.ndarray) -> np.ndarray:

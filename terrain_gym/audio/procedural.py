@@ -46,7 +46,12 @@ TEXTURE_TABLE_LEN = 1 << 16
 """Texture table length (3.3 m of texture before it repeats)."""
 
 MODAL_DECIMATION = 3
-"""The resonator bank runs at 44.1 kHz / 3 = 14.7 kHz: its modes lie below 2.5 kHz."""
+"""The resonator bank runs at 44.1 kHz / 3 = 14.7 kHz: its modes and contact band lie below
+the 7.35 kHz Nyquist frequency there."""
+
+GRAIN_EXCITATION = 0.2
+"""Grain impulses relative to impacts in the shared excitation (a blade or pebble is a small
+fraction of an edge impact)."""
 
 def texture_table(params: AcousticPatchParams, seed: int, brightness: float = 1.0) -> np.ndarray:
     """A periodic micro-texture signal over distance, unit RMS, shape ``(TEXTURE_TABLE_LEN + 1,)``
@@ -188,13 +193,11 @@ class WheelVoice:
         self._texture_level = np.array([p.texture_level for p in self.patch_params] + [0.0], dtype=np.float32)
         self._tables: dict[int, np.ndarray] = {}
         self._modal_sos: dict[int, np.ndarray] = {}
-        self._grain_sos: dict[int, np.ndarray] = {}
         self._radius = 0.0975
         self.reset()
 
     def reset(self) -> None:
-        self._modal = _Filter(len(self.robot.modes_hz) + 1)
-        self._grain = _Filter(1)
+        self._modal = _Filter(len(self.robot.modes_hz) + 2)
         self._edge_state: tuple[float, float, bool] = (0.0, 0.0, False)
         self._height_started = False
         self._last_vz = 0.0
@@ -228,27 +231,31 @@ class WheelVoice:
             floor_level = prm.floor_mode_level if prm else 0.0
             floor_hz = prm.floor_mode_hz if prm else 150.0
             sections.append((*resonator(floor_hz, 12.0, rate), self.MODAL_GAIN * max(floor_level, 1e-4)))
+            # The contact band: blades and pebbles (and impacts) ring in a broad band.
+            grain_level = prm.grain_level if prm else 0.0
+            grain_hz = prm.grain_frequency_hz if prm else 2000.0
+            sections.append((*resonator(grain_hz, 2.5, rate), self.GRAIN_GAIN * max(grain_level, 1e-4)))
             sos = parallel_sos(sections)
             self._modal_sos[patch] = sos
         return sos
 
-    def _grain_filter(self, patch: int) -> np.ndarray:
-        sos = self._grain_sos.get(patch)
-        if sos is None:
-            b, a = resonator(self.patch_params[patch].grain_frequency_hz, 2.5)
-            sos = np.concatenate([b, a])[None, :]
-            self._grain_sos[patch] = sos
-        return sos
-
     def _heights(self, patch: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Profile height under each point (bilinear on the 5 mm world grid; 0 off the course)."""
         h = np.zeros(len(patch))
+        res = PROFILE_RESOLUTION_M
         for k in np.unique(patch):
             if k < 0:
                 continue
             sel = patch == k
             p = self.course.patches[int(k)]
-            h[sel] = sample_along(self.course.profile(int(k)), PROFILE_RESOLUTION_M,
-                                  x[sel] - p.x_min, y[sel] - p.y_min)
+            grid = self.course.profile(int(k))
+            fx = np.clip((x[sel] - p.x_min) / res, 0.0, grid.shape[0] - 1.000001)
+            fy = np.clip((y[sel] - p.y_min) / res, 0.0, grid.shape[1] - 1.000001)
+            ix, iy = fx.astype(np.intp), fy.astype(np.intp)
+            tx, ty = fx - ix, fy - iy
+            h00, h01 = grid[ix, iy], grid[ix, iy + 1]
+            h10, h11 = grid[ix + 1, iy], grid[ix + 1, iy + 1]
+            h[sel] = (h00 + (h01 - h00) * ty) * (1.0 - tx) + (h10 + (h11 - h10) * ty) * tx
         return h
 
     # -- rendering ----------------------------------------------------------------------------
@@ -317,16 +324,15 @@ class WheelVoice:
         self._last_vz = float(vz[-1])
         excitation += upsample((self.PROFILE_DRIVE * vz * rolling).astype(np.float32))
 
-        # Grains: Poisson rustle or crackle, rate = density per metre x speed.
+        # Grains: Poisson rustle or crackle, rate = density per metre x speed; they excite the
+        # same bank as the impacts (its contact band makes them rustle).
         rate = self._grain_density[patch_pts] * speed * rolling
-        grain_out = np.zeros(n)
-        grainy = self._grain_level[patch_pts[:-1]] > 0
-        if grainy.any():
+        if np.any(self._grain_density[patch_pts[:-1]] > 0):
             p_grain = upsample((rate / SAMPLE_RATE).astype(np.float32))
             grains = (self.noise.uniform01(11, n0, n) < p_grain) * np.abs(self.noise.normal(13, n0, n))
-            grains *= gain
-        # The resonances (all below 2.5 kHz) run at a third of the rate on the summed excitation,
-        # then are interpolated back: a third of the filtering cost.
+            excitation += GRAIN_EXCITATION * grains * gain
+        # The bank (all below 7 kHz) runs at a third of the rate on the summed excitation,
+        # then is interpolated back: a third of the filtering cost.
         decimated = excitation.reshape(-1, MODAL_DECIMATION).sum(axis=1)
         modal_low = np.empty(len(decimated))
         step = hop // MODAL_DECIMATION
@@ -338,14 +344,7 @@ class WheelVoice:
         self._last_modal = float(joined[-1])
         frac = np.arange(1, MODAL_DECIMATION + 1) / MODAL_DECIMATION
         modal = (joined[:-1, None] + (joined[1:, None] - joined[:-1, None]) * frac).ravel()
-        for a, b in zip(run_start, run_stop):
-            k = int(patch_pts[a])
-            sl = slice(a * hop, b * hop)
-            if self._grain_level[k] > 0:
-                grain_out[sl] = self._grain_level[k] * self._grain.run(self._grain_filter(k), grains[sl])
-            else:
-                self._grain.clear()  # nothing rustles off grainy ground
-        out += (modal + self.GRAIN_GAIN * grain_out).astype(np.float32)
+        out += modal.astype(np.float32)
         self._next_sample = n0 + n
         return out
 
