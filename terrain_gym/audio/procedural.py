@@ -49,6 +49,8 @@ MODAL_DECIMATION = 3
 """The resonator bank runs at 44.1 kHz / 3 = 14.7 kHz: its modes and contact band lie below
 the 7.35 kHz Nyquist frequency there."""
 
+_LOW_FRAC = (np.arange(CONTROL_HOP // MODAL_DECIMATION) / (CONTROL_HOP // MODAL_DECIMATION)).astype(np.float32)
+
 GRAIN_EXCITATION = 0.2
 """Grain impulses relative to impacts in the shared excitation (a blade or pebble is a small
 fraction of an edge impact)."""
@@ -243,10 +245,11 @@ class WheelVoice:
         """Profile height under each point (bilinear on the 5 mm world grid; 0 off the course)."""
         h = np.zeros(len(patch))
         res = PROFILE_RESOLUTION_M
-        for k in np.unique(patch):
+        uniform = bool((patch == patch[0]).all())  # usually a block lies on one patch
+        for k in ([patch[0]] if uniform else np.unique(patch)):
             if k < 0:
                 continue
-            sel = patch == k
+            sel = slice(None) if uniform else patch == k
             p = self.course.patches[int(k)]
             grid = self.course.profile(int(k))
             fx = np.clip((x[sel] - p.x_min) / res, 0.0, grid.shape[0] - 1.000001)
@@ -312,37 +315,40 @@ class WheelVoice:
         # Wheel wear: a flat spot thumps once a revolution.
         revs = np.floor(dist / (2.0 * math.pi * self._radius))
         thump = (np.diff(revs) > 0) & rolling[1:]
-        excitation = np.zeros(n)
+        # The excitation is built at a third of the rate, where the resonator bank runs (its
+        # modes and contact band lie below 7 kHz); the bank's output is interpolated back.
+        d = MODAL_DECIMATION
+        step = hop // d
+        n_low = n // d
+        decimated = np.zeros(n_low)
         self.impact_count += int(np.count_nonzero(onsets & (impact_amp > 0)))
         hits = np.flatnonzero(onsets | thump)
         if hits.size:
             # Impact met at point j + 1 sounds within control block j, at a seeded offset.
-            jitter = (self.noise.uniform01(7, n0, n)[hits * hop] * (hop - 1)).astype(np.int64)
+            jitter = (self.noise.uniform01(7, n0, n)[hits * hop] * (step - 1)).astype(np.int64)
             amp = impact_amp[hits] + thump[hits] * 0.4 * self.wear * speed[1:][hits] / robot.reference_speed_mps
-            np.add.at(excitation, hits * hop + jitter, amp)
+            np.add.at(decimated, hits * step + jitter, amp)
         vz = np.concatenate([[self._last_vz], slope * speed[1:]])
         self._last_vz = float(vz[-1])
-        excitation += upsample((self.PROFILE_DRIVE * vz * rolling).astype(np.float32))
+        drive = (d * self.PROFILE_DRIVE * vz * rolling).astype(np.float32)
+        decimated += (drive[:-1, None] + (drive[1:, None] - drive[:-1, None]) * _LOW_FRAC).ravel()
 
         # Grains: Poisson rustle or crackle, rate = density per metre x speed; they excite the
         # same bank as the impacts (its contact band makes them rustle).
-        rate = self._grain_density[patch_pts] * speed * rolling
         if np.any(self._grain_density[patch_pts[:-1]] > 0):
-            p_grain = upsample((rate / SAMPLE_RATE).astype(np.float32))
-            grains = (self.noise.uniform01(11, n0, n) < p_grain) * np.abs(self.noise.normal(13, n0, n))
-            excitation += GRAIN_EXCITATION * grains * gain
-        # The bank (all below 7 kHz) runs at a third of the rate on the summed excitation,
-        # then is interpolated back: a third of the filtering cost.
-        decimated = excitation.reshape(-1, MODAL_DECIMATION).sum(axis=1)
-        modal_low = np.empty(len(decimated))
-        step = hop // MODAL_DECIMATION
+            p_grain = (self._grain_density[patch_pts] * speed * rolling * (d / SAMPLE_RATE)).astype(np.float32)
+            chance = (p_grain[:-1, None] + (p_grain[1:, None] - p_grain[:-1, None]) * _LOW_FRAC).ravel()
+            hit = self.noise.uniform01(11, n0 // d, n_low) < chance
+            size = np.abs(self.noise.normal(13, n0 // d, n_low)) * gain[::d]
+            decimated += GRAIN_EXCITATION * hit * size
+        modal_low = np.empty(n_low)
         for a, b in zip(run_start, run_stop):
             k = int(patch_pts[a])
             sl = slice(a * step, b * step)
             modal_low[sl] = self._modal.run(self._modal_filter(k), decimated[sl])
         joined = np.concatenate([[self._last_modal], modal_low])
         self._last_modal = float(joined[-1])
-        frac = np.arange(1, MODAL_DECIMATION + 1) / MODAL_DECIMATION
+        frac = np.arange(1, d + 1) / d
         modal = (joined[:-1, None] + (joined[1:, None] - joined[:-1, None]) * frac).ravel()
         out += modal.astype(np.float32)
         self._next_sample = n0 + n
