@@ -116,3 +116,16 @@ def test_assets_ship_in_the_package():
         assets_path("robots", "missing.urdf")
     g = robot_geometry()
     assert (g.wheel_radius_m, g.track_m, g.total_mass_kg) == (0.0975, 0.33, 9.0)
+
+
+def test_every_source_package_is_listed_for_the_wheel():
+    """pyproject.toml lists packages explicitly (assets/ and benchmarks/ are mapped in), so a
+    new sub-package must be added there or a non-editable install silently lacks it."""
+    import tomllib
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    listed = set(tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {".".join(p.parent.relative_to(root).parts) for p in root.glob("terrain_gym/**/__init__.py")}
+    found |= {"classifiers", "agents"} | {f"terrain_gym.{n}" for n in ("assets", "benchmarks")}
+    assert found <= listed, f"add to pyproject.toml [tool.setuptools] packages: {sorted(found - listed)}"
