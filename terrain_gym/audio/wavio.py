@@ -61,3 +61,20 @@ def write_wav(path: str | os.PathLike[str], audio: np.ndarray, sample_rate: int 
         raise ValueError("audio contains NaN or infinite samples; refusing to write it")
     with atomic_path(path, suffix=".wav") as tmp:
         sf.write(str(tmp), np.clip(x, -1.0, 1.0), int(sample_rate), subtype="PCM_16", format="WAV")
+
+
+def quantize_int16(audio: np.ndarray) -> np.ndarray:
+    """Float audio in [-1, 1] to int16 (``round(x * 32767)``, clipped): what a 16-bit WAV holds."""
+    x = np.asarray(audio, dtype=np.float64)
+    if not np.all(np.isfinite(x)):
+        raise ValueError("audio contains NaN or infinite samples")
+    return np.clip(np.round(x * 32767.0), -32768, 32767).astype(np.int16)
+
+
+def write_wav_int16(path: str | os.PathLike[str], samples: np.ndarray, sample_rate: int = SAMPLE_RATE) -> None:
+    """Write int16 mono ``samples`` as a 16-bit PCM WAV exactly as given, atomically."""
+    x = np.asarray(samples)
+    if x.dtype != np.int16 or x.ndim != 1:
+        raise ValueError(f"write_wav_int16 expects int16 mono samples of shape (n,), got {x.dtype} {x.shape}")
+    with atomic_path(path, suffix=".wav") as tmp:
+        sf.write(str(tmp), x, int(sample_rate), subtype="PCM_16", format="WAV")

@@ -1,0 +1,1 @@
+"""Synthetic labelled terrain audio: the dataset generator, its shard format and loaders."""

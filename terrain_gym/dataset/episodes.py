@@ -1,0 +1,83 @@
+"""Planning one generator episode: a class-balanced random course and its speed profile.
+
+Every episode drives each of the nine classes once, in a seeded random order, for about the
+same time: a segment's length is its cruising speed times the per-class time, so slow and
+fast segments hold the same number of clips and the classes stay balanced. Speeds are drawn
+from 0.1-1.2 m/s per segment (the robot accelerates and brakes between them at the
+controller's ramp), and some segments hold a stop in the middle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from terrain_gym.courses import MIN_SEGMENT_M, Segment
+from terrain_gym.terrains import TERRAIN_NAMES
+
+SPEED_RANGE_MPS = (0.1, 1.2)
+STOP_PROBABILITY = 0.25
+"""Share of segments with a stop (the paper's recordings include the robot starting and stopping)."""
+STOP_RANGE_S = (0.5, 2.0)
+
+
+@dataclass(frozen=True)
+class EpisodePlan:
+    """What one episode drives.
+
+    Attributes
+    ----------
+    index : episode number in the dataset.
+    seed : seed of the course (patch parameters, surfaces) and of the sound.
+    segments : the course, one segment per class.
+    speeds_mps : cruising speed on each segment.
+    stops_s : length of the stop in the middle of each segment (0: no stop).
+    """
+
+    index: int
+    seed: int
+    segments: tuple[Segment, ...]
+    speeds_mps: tuple[float, ...]
+    stops_s: tuple[float, ...]
+
+    @property
+    def nominal_s(self) -> float:
+        return float(sum(s.length_m / v for s, v in zip(self.segments, self.speeds_mps)) + sum(self.stops_s))
+
+
+def plan_episode(seed: int, index: int, seconds_per_class: float = 6.0) -> EpisodePlan:
+    """The plan of episode ``index`` of a dataset generated with ``seed`` (pure function)."""
+    rng = np.random.default_rng([seed, index, 0xDA7A])
+    order = rng.permutation(len(TERRAIN_NAMES))
+    speeds = rng.uniform(*SPEED_RANGE_MPS, size=len(order))
+    stops = np.where(rng.random(len(order)) < STOP_PROBABILITY, rng.uniform(*STOP_RANGE_S, size=len(order)), 0.0)
+    segments = tuple(
+        Segment(TERRAIN_NAMES[k], float(max(MIN_SEGMENT_M, round(v * seconds_per_class, 2))))
+        for k, v in zip(order, speeds)
+    )
+    return EpisodePlan(
+        index=index,
+        seed=int(rng.integers(0, 2**31 - 1)),
+        segments=segments,
+        speeds_mps=tuple(float(v) for v in speeds),
+        stops_s=tuple(float(s) for s in stops),
+    )
+
+
+def assign_splits(n_episodes: int, seed: int, fractions: tuple[float, float, float] = (0.8, 0.1, 0.1)) -> list[str]:
+    """Split of each episode: a seeded permutation, val and test at least one episode each
+    once there are three episodes. Episodes are the split unit, and every episode's patches
+    are its own locations, so no location is ever shared between splits (the paper's rule)."""
+    if n_episodes < 1:
+        raise ValueError("a dataset needs at least one episode")
+    order = np.random.default_rng([seed, 0x5B17]).permutation(n_episodes)
+    n_test = max(1, int(round(fractions[2] * n_episodes))) if n_episodes >= 3 else 0
+    n_val = max(1, int(round(fractions[1] * n_episodes))) if n_episodes >= 3 else 0
+    splits = ["train"] * n_episodes
+    for rank, episode in enumerate(order):
+        if rank < n_test:
+            splits[episode] = "test"
+        elif rank < n_test + n_val:
+            splits[episode] = "val"
+    return splits

@@ -1,0 +1,410 @@
+"""The dataset generator: drive, render, label and shard synthetic terrain audio.
+
+``terrain-gym generate`` plans ``ceil(hours * 3600 / episode length)`` episodes (see
+:mod:`.episodes`), runs each one (physics, then audio, then files) in worker processes, and
+writes the files described in :mod:`.shards`. An episode is a pure function of the dataset
+seed and its index, so the output is byte-identical whatever the worker count or backend;
+every file is written atomically and an episode's record is written last, so an interrupted
+run resumes where it stopped: finished episodes are verified and skipped, and the manifest is
+rebuilt from the records and verified.
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+import math
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+import numpy as np
+
+from terrain_gym import __version__
+from terrain_gym.audio import SAMPLE_RATE
+from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, mix_at_snr
+from terrain_gym.audio.renderer import AcousticRenderer
+from terrain_gym.audio.wavio import quantize_int16, write_wav_int16
+from terrain_gym.courses import Course, Segment
+from terrain_gym.dataset.episodes import EpisodePlan, assign_splits, plan_episode
+from terrain_gym.dataset.shards import (
+    FORMAT,
+    LABEL_FIELDS,
+    SHARD_FIELDS,
+    SPLITS,
+    DatasetError,
+    sha256_of,
+    verify_dataset,
+    write_npz,
+)
+from terrain_gym.fileio import atomic_path, write_json
+from terrain_gym.simulator import SimConfig, TerrainSimulator
+from terrain_gym.terrains import TERRAIN_NAMES
+from terrain_gym.trace import ContactTrace
+
+LABEL_FRAME_S = 0.01
+"""Label-track frame: 10 ms (the paper labels whole recordings; 10 ms resolves boundaries)."""
+
+LOCATIONS_PER_EPISODE = 1000
+"""Global location index = episode * 1000 + patch index (an episode has 9 patches)."""
+
+RENDER_CHUNK_STEPS = 240  # 1 s: long chunks render fastest (see benchmarks/bench_audio.py)
+
+
+@dataclass(frozen=True)
+class GenerateParams:
+    """Everything that determines a generated dataset (stored in its manifest).
+
+    Attributes
+    ----------
+    hours : total audio to generate, hours.
+    clip_ms : clip length of the shards, ms (a multiple of 10 ms).
+    seed : dataset seed.
+    mic : ``shotgun`` or ``phone``.
+    noise : ``none``, ``aware`` (the paper's noise-aware sampler per clip) or a category.
+    snr_db : SNR for a fixed category; the sampler's mean SNR with ``aware``.
+    snr_std_db : the sampler's SNR standard deviation with ``aware``.
+    seconds_per_class : driving time per class and episode (the episode is nine of these).
+    bank : sample-bank folder, or ``None`` for the procedural model.
+    """
+
+    hours: float
+    clip_ms: int = 200
+    seed: int = 0
+    mic: str = "shotgun"
+    noise: str = "none"
+    snr_db: float | None = None
+    snr_std_db: float = 10.0
+    seconds_per_class: float = 6.0
+    bank: str | None = None
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.hours) and self.hours > 0):
+            raise ValueError(f"--hours must be a positive number, got {self.hours}")
+        if self.clip_ms <= 0 or self.clip_ms % 10:
+            raise ValueError(f"--clip-ms must be a positive multiple of 10 ms, got {self.clip_ms}")
+        allowed = ("none", "aware", *NOISE_CATEGORIES)
+        if self.noise not in allowed:
+            raise ValueError(f"unknown --noise {self.noise!r}; choose one of: {', '.join(allowed)}")
+        if self.noise not in ("none", "aware") and (self.snr_db is None or not math.isfinite(self.snr_db)):
+            raise ValueError(f"--noise {self.noise} needs a finite --snr in dB")
+        if not 1.0 <= self.seconds_per_class <= 600.0:
+            raise ValueError(f"seconds_per_class must be in [1, 600], got {self.seconds_per_class}")
+
+    @property
+    def clip_samples(self) -> int:
+        return self.clip_ms * SAMPLE_RATE // 1000
+
+    @property
+    def n_episodes(self) -> int:
+        return max(1, math.ceil(self.hours * 3600.0 / (len(TERRAIN_NAMES) * self.seconds_per_class)))
+
+    def as_dict(self) -> dict[str, Any]:
+        return {**asdict(self), "sample_rate": SAMPLE_RATE, "physics_hz": SimConfig().physics_hz,
+                "generator_version": __version__}
+
+
+def episode_name(index: int) -> str:
+    return f"episode_{index:05d}"
+
+
+# -- physics -------------------------------------------------------------------------------------
+def drive_episode(plan: EpisodePlan, config: SimConfig | None = None) -> tuple[Course, ContactTrace]:
+    """Drive the planned course: each segment at its speed, with its stop; return the trace."""
+    course = Course(plan.segments, np.random.default_rng(plan.seed), name=episode_name(plan.index))
+    starts = np.array([p.x_min for p in course.patches])
+    ends = np.array([p.x_max for p in course.patches])
+    limit = 1.5 * plan.nominal_s + 15.0
+    pieces = []
+    with TerrainSimulator(course, config) as sim:
+        decide = max(1, int(round(0.05 * sim.config.physics_hz)))  # speed decisions every 50 ms
+        stop_left = [s for s in plan.stops_s]
+        stopping_since: float | None = None
+        while not sim.finished and sim.time_s < limit:
+            x = sim.base_pose()[0][0] + sim.geometry.axle_ahead_m
+            k = int(np.clip(np.searchsorted(starts, x, side="right") - 1, 0, len(starts) - 1))
+            target = plan.speeds_mps[k]
+            middle = 0.5 * (starts[k] + ends[k])
+            if stop_left[k] > 0 and x >= middle:
+                stopping_since = sim.time_s if stopping_since is None else stopping_since
+                target = 0.0
+                if sim.time_s - stopping_since >= stop_left[k] + plan.speeds_mps[k] / sim.config.max_acceleration_mps2:
+                    stop_left[k], stopping_since = 0.0, None  # braking time + the stop itself
+            sim.set_target_speed(target)
+            sim.step(decide)
+            if len(sim._buffer) >= 2400:  # noqa: SLF001 - drain in 10 s pieces
+                pieces.append(sim.drain_trace())
+        pieces.append(sim.drain_trace())
+    return course, ContactTrace.concatenate(pieces)
+
+
+# -- audio and labels ------------------------------------------------------------------------------
+def _noise_per_clip(params: GenerateParams, n_clips: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Noise category index (-1 clean) and SNR (inf clean) of every clip."""
+    if params.noise == "none":
+        return np.full(n_clips, -1), np.full(n_clips, np.inf)
+    if params.noise == "aware":
+        sampler = NoiseAwareSampler(snr_mean_db=params.snr_db if params.snr_db is not None else 10.0,
+                                    snr_std_db=params.snr_std_db)
+        names, snrs = sampler.sample_many(n_clips, rng)
+        return np.array([NOISE_CATEGORIES.index(n) for n in names]), np.asarray(snrs, dtype=float)
+    return np.full(n_clips, NOISE_CATEGORIES.index(params.noise)), np.full(n_clips, float(params.snr_db))
+
+
+def label_track(trace: ContactTrace, episode: int, n_samples: int) -> dict[str, np.ndarray]:
+    """Per 10 ms frame of the recording: what is under each wheel then (the trace row at or
+    just after the frame's centre, on the audio's clock: sample n is at n / 44,100 s)."""
+    n_frames = int(n_samples / SAMPLE_RATE / LABEL_FRAME_S)
+    centres = (np.arange(n_frames) + 0.5) * LABEL_FRAME_S
+    rows = np.minimum(np.searchsorted(trace.time_s, centres - 1e-9, side="left"), len(trace) - 1)
+    patch = trace.patch_index[rows].astype(np.int32)
+    return {
+        "time_s": centres,
+        "terrain": trace.terrain_index[rows],
+        "speed_mps": trace.ground_speed_mps[rows],
+        "force_n": trace.normal_force_n[rows],
+        "location": np.where(patch >= 0, episode * LOCATIONS_PER_EPISODE + patch, -1),
+        "noise": np.full(n_frames, -1),
+        "snr_db": np.full(n_frames, np.inf),
+    }
+
+
+def clip_labels(labels: dict[str, np.ndarray], clip_samples: int, n_clips: int) -> dict[str, np.ndarray]:
+    """Per clip: majority class and location under the wheels, purity, mean speed and force."""
+    frames = int(round(clip_samples / SAMPLE_RATE / LABEL_FRAME_S))
+    def per_clip(a: np.ndarray) -> np.ndarray:
+        return a[: n_clips * frames].reshape(n_clips, frames, *a.shape[1:])
+    terrain = per_clip(labels["terrain"]).reshape(n_clips, -1)
+    location = per_clip(labels["location"]).reshape(n_clips, -1)
+    majority = np.array([np.bincount(t[t >= 0], minlength=len(TERRAIN_NAMES)).argmax() if (t >= 0).any() else -1
+                         for t in terrain])
+    loc_major = np.array([np.bincount(l[l >= 0]).argmax() if (l >= 0).any() else -1 for l in location])
+    return {
+        "terrain": majority,
+        "pure": np.all(terrain == majority[:, None], axis=1) & (majority >= 0),
+        "speed_mps": per_clip(labels["speed_mps"]).mean(axis=(1, 2)),
+        "force_n": per_clip(labels["force_n"]).mean(axis=(1, 2)),
+        "location": loc_major,
+    }
+
+
+def render_episode(
+    course: Course, trace: ContactTrace, params: GenerateParams, episode: int, seed: int, bank: object | None,
+) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Render an episode's recording (int16) with its label track and clip table."""
+    renderer = AcousticRenderer(course, params.mic, seed=seed, bank=bank)
+    capsule = np.concatenate([renderer.render_capsule(trace[i : i + RENDER_CHUNK_STEPS])
+                              for i in range(0, len(trace), RENDER_CHUNK_STEPS)])
+    clip = params.clip_samples
+    n_clips = len(capsule) // clip
+    rng = np.random.default_rng([seed, 0x4015E])
+    noise_idx, snr = _noise_per_clip(params, n_clips, rng)
+    ambient = np.zeros_like(capsule)
+    if params.noise != "none":
+        bank_ = NoiseBank.synthetic(rng, seconds=30.0)
+        for c in range(n_clips):
+            sl = slice(c * clip, (c + 1) * clip)
+            segment = bank_.segment(NOISE_CATEGORIES[noise_idx[c]], clip, rng)
+            _, ambient[sl] = mix_at_snr(capsule[sl], segment, float(snr[c]))
+    audio = np.concatenate([renderer.microphone(capsule[i : i + SAMPLE_RATE], ambient[i : i + SAMPLE_RATE])
+                            for i in range(0, len(capsule), SAMPLE_RATE)])
+    samples = quantize_int16(audio)
+    labels = label_track(trace, episode, len(samples))
+    frames_per_clip = int(round(clip / SAMPLE_RATE / LABEL_FRAME_S))
+    for c in range(n_clips):
+        labels["noise"][c * frames_per_clip : (c + 1) * frames_per_clip] = noise_idx[c]
+        labels["snr_db"][c * frames_per_clip : (c + 1) * frames_per_clip] = snr[c]
+    table = clip_labels(labels, clip, n_clips)
+    table.update(
+        audio=samples[: n_clips * clip].reshape(n_clips, clip),
+        noise=noise_idx, snr_db=snr, episode=np.full(n_clips, episode),
+        start_s=np.arange(n_clips) * clip / SAMPLE_RATE,
+    )
+    return samples, labels, table
+
+
+def _write_episode(root: Path, name: str, samples: np.ndarray, labels: dict, table: dict, trace: ContactTrace,
+                   record: dict[str, Any]) -> dict[str, Any]:
+    files = {
+        "shard": f"shards/{name}.npz",
+        "recording": f"recordings/{name}.wav",
+        "labels": f"recordings/{name}.labels.npz",
+        "trace": f"traces/{name}.trace.npz",
+    }
+    write_npz(root / files["shard"], table, SHARD_FIELDS)
+    write_wav_int16(root / files["recording"], samples)
+    write_npz(root / files["labels"], labels, LABEL_FIELDS)
+    if not (root / files["trace"]).exists() or record.get("copy_trace", True):
+        trace.save(root / files["trace"])
+    record = {k: v for k, v in record.items() if k != "copy_trace"}
+    record.update({k: v for k, v in files.items()})
+    record["files"] = {rel: {"sha256": sha256_of(root / rel), "bytes": (root / rel).stat().st_size}
+                       for rel in files.values()}
+    record["n_clips"] = int(len(table["terrain"]))
+    record["n_pure_clips"] = int(np.count_nonzero(table["pure"]))
+    record["duration_s"] = len(samples) / SAMPLE_RATE
+    record["class_clips"] = {TERRAIN_NAMES[k]: int(np.count_nonzero(table["pure"] & (table["terrain"] == k)))
+                             for k in range(len(TERRAIN_NAMES))}
+    write_json(root / "episodes" / f"{name}.json", record)
+    return record
+
+
+def run_episode(root: str, params: GenerateParams, index: int, split: str) -> dict[str, Any]:
+    """Generate episode ``index`` into ``root`` (physics, audio, files); returns its record."""
+    plan = plan_episode(params.seed, index, params.seconds_per_class)
+    course, trace = drive_episode(plan)
+    bank = _load_bank(params.bank)
+    samples, labels, table = render_episode(course, trace, params, index, plan.seed, bank)
+    table["split"] = np.full(len(table["terrain"]), SPLITS.index(split))
+    record = {
+        "id": index, "name": episode_name(index), "split": split, "seed": plan.seed,
+        "segments": [asdict(s) for s in plan.segments], "speeds_mps": list(plan.speeds_mps),
+        "stops_s": list(plan.stops_s),
+        "locations": [index * LOCATIONS_PER_EPISODE + p.index for p in course.patches],
+    }
+    return _write_episode(Path(root), episode_name(index), samples, labels, table, trace, record)
+
+
+def _load_bank(path: str | None) -> object | None:
+    if path is None:
+        return None
+    from terrain_gym.audio.bankgen import load_bank
+
+    return load_bank(path)
+
+
+# -- the whole dataset -------------------------------------------------------------------------------
+def _episode_done(root: Path, index: int) -> dict[str, Any] | None:
+    """The record of a finished episode whose files are intact, else None."""
+    path = root / "episodes" / f"{episode_name(index)}.json"
+    if not path.is_file():
+        return None
+    try:
+        record = json.loads(path.read_text())
+        for rel, info in record["files"].items():
+            f = root / rel
+            if not f.is_file() or f.stat().st_size != info["bytes"] or sha256_of(f) != info["sha256"]:
+                return None
+    except (OSError, ValueError, KeyError):
+        return None
+    return record
+
+
+def _check_parameters(root: Path, params: dict[str, Any]) -> None:
+    path = root / "parameters.json"
+    if path.is_file():
+        stored = json.loads(path.read_text())
+        diff = sorted(k for k in set(stored) | set(params) if stored.get(k) != params.get(k))
+        if diff:
+            raise ValueError(
+                f"{root} holds a dataset generated with other parameters ({', '.join(diff)} differ); "
+                "use another --out folder or the same parameters to resume"
+            )
+    else:
+        write_json(path, params)
+
+
+def _check_writable(root: Path) -> None:
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        with atomic_path(root / ".write-test"):
+            pass
+        (root / ".write-test").unlink(missing_ok=True)
+    except OSError as err:
+        raise OSError(f"cannot write to output folder {str(root)!r}: {err.strerror or err}; "
+                      "choose a writable --out") from None
+
+
+def build_manifest(root: Path, params: GenerateParams | dict[str, Any], records: list[dict[str, Any]]) -> dict[str, Any]:
+    """The manifest from the episode records (deterministic: no times, sorted keys)."""
+    p = params.as_dict() if isinstance(params, GenerateParams) else params
+    records = sorted(records, key=lambda r: r["id"])
+    files: dict[str, Any] = {}
+    for r in records:
+        files.update(r["files"])
+    counts = {s: {c: 0 for c in TERRAIN_NAMES} for s in SPLITS}
+    seconds = {s: 0.0 for s in SPLITS}
+    for r in records:
+        for c, n in r["class_clips"].items():
+            counts[r["split"]][c] += n
+        seconds[r["split"]] += r["duration_s"]
+    return {
+        "format": FORMAT,
+        "generator_version": __version__,
+        "parameters": p,
+        "classes": list(TERRAIN_NAMES),
+        "noise_categories": list(NOISE_CATEGORIES),
+        "episodes": [{k: v for k, v in r.items() if k != "files"} for r in records],
+        "splits": {s: [r["id"] for r in records if r["split"] == s] for s in SPLITS},
+        "files": files,
+        "class_clips": counts,
+        "duration_s": {**seconds, "total": sum(seconds.values())},
+        "clip_samples": int(p["clip_ms"]) * SAMPLE_RATE // 1000,
+    }
+
+
+def _disk_full_message(err: OSError, root: Path, done: int) -> OSError:
+    if err.errno == errno.ENOSPC:
+        return OSError(f"disk full while writing to {root}: free some space and rerun the same command; "
+                       f"the {done} finished episodes are kept and will be skipped")
+    return err
+
+
+def generate(
+    root: str | os.PathLike[str],
+    params: GenerateParams,
+    workers: int = 1,
+    backend: str = "local",
+    on_progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
+    """Generate (or resume) a dataset in ``root``; return its verified manifest."""
+    out = Path(root)
+    if workers < 1:
+        raise ValueError(f"--workers must be at least 1, got {workers}")
+    if backend not in ("local", "ray"):
+        raise ValueError(f"unknown --backend {backend!r}; choose local or ray")
+    _check_writable(out)
+    _check_parameters(out, params.as_dict())
+    _load_bank(params.bank)  # a bad bank fails now, not in a worker
+    n = params.n_episodes
+    splits = assign_splits(n, params.seed)
+    records: dict[int, dict[str, Any]] = {}
+    for i in range(n):
+        done = _episode_done(out, i)
+        if done is not None:
+            records[i] = done
+    pending = [i for i in range(n) if i not in records]
+    if on_progress:
+        on_progress(len(records), n)
+    try:
+        for record in _execute(str(out), params, pending, splits, workers, backend):
+            records[record["id"]] = record
+            if on_progress:
+                on_progress(len(records), n)
+    except OSError as err:
+        raise _disk_full_message(err, out, len(records)) from None
+    manifest = build_manifest(out, params, list(records.values()))
+    write_json(out / "manifest.json", manifest)
+    return verify_dataset(out)
+
+
+def _execute(root: str, params: GenerateParams, pending: list[int], splits: list[str], workers: int,
+             backend: str) -> Iterable[dict[str, Any]]:
+    if not pending:
+        return
+    if backend == "ray":
+        from terrain_gym.dataset.ray_backend import run_on_ray
+
+        yield from run_on_ray(root, params, pending, splits, workers)
+    elif workers == 1:
+        for i in pending:
+            yield run_episode(root, params, i, splits[i])
+    else:
+        # spawn: no PyBullet or BLAS state is inherited from the parent process.
+        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+            futures = [pool.submit(run_episode, root, params, i, splits[i]) for i in pending]
+            for future in as_completed(futures):
+                yield future.result()

@@ -1,0 +1,145 @@
+"""The on-disk format of generated datasets: shards of fixed-length clips and a manifest.
+
+Layout of a dataset folder::
+
+    manifest.json                   format, parameters, episodes, splits, checksums, counts
+    shards/episode_00012.npz        the clips of one episode (uncompressed, see SHARD_FIELDS)
+    recordings/episode_00012.wav    the episode's whole recording, 16-bit 44.1 kHz mono
+    recordings/episode_00012.labels.npz   its time-aligned label track (LABEL_FIELDS)
+    traces/episode_00012.trace.npz  the contact trace it was rendered from
+    episodes/episode_00012.json     the episode's record (written last: "this episode is done")
+
+Every file is written atomically (temporary file, then rename), so a file that exists is
+complete; the manifest's SHA-256 checksums detect later corruption.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from terrain_gym.fileio import atomic_path
+
+FORMAT = "terrain-gym-dataset/1"
+SPLITS = ("train", "val", "test")
+
+SHARD_FIELDS: Mapping[str, Any] = {
+    "audio": np.int16,          # (n_clips, clip_samples): the microphone signal, full scale 32768
+    "terrain": np.int16,        # (n_clips,): class under both wheels for most of the clip
+    "pure": np.bool_,           # (n_clips,): both wheels on that one class for the whole clip
+    "speed_mps": np.float32,    # (n_clips,): mean ground speed of the two wheels
+    "force_n": np.float32,      # (n_clips,): mean normal force per wheel
+    "noise": np.int16,          # (n_clips,): ambient noise category index, -1 when clean
+    "snr_db": np.float32,       # (n_clips,): SNR of the added noise, +inf when clean
+    "location": np.int32,       # (n_clips,): global location (patch) index, see manifest
+    "episode": np.int32,        # (n_clips,): episode index
+    "split": np.int8,           # (n_clips,): 0 train, 1 val, 2 test (the episode's split)
+    "start_s": np.float64,      # (n_clips,): clip start in the episode's recording
+}
+"""Arrays of a shard and their dtypes (one row per clip)."""
+
+LABEL_FIELDS: Mapping[str, Any] = {
+    "time_s": np.float64,        # (n,): frame centre, 10 ms frames
+    "terrain": np.int16,         # (n, 2): class under each wheel (left, right); -1 off course
+    "speed_mps": np.float32,     # (n, 2): wheel ground speed
+    "force_n": np.float32,       # (n, 2): wheel normal force
+    "location": np.int32,        # (n, 2): global location index under each wheel; -1 off course
+    "noise": np.int16,           # (n,): noise category index, -1 clean
+    "snr_db": np.float32,        # (n,): SNR of the added noise, +inf clean
+}
+"""Arrays of an episode's label track (one row per 10 ms frame)."""
+
+
+class DatasetError(ValueError):
+    """A dataset folder is missing files, corrupt, or of another format."""
+
+
+def sha256_of(path: str | os.PathLike[str]) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def write_npz(path: str | os.PathLike[str], arrays: Mapping[str, np.ndarray], fields: Mapping[str, Any]) -> None:
+    """Write ``arrays`` (exactly the keys of ``fields``, cast to their dtypes) atomically."""
+    missing, extra = set(fields) - set(arrays), set(arrays) - set(fields)
+    if missing or extra:
+        raise ValueError(f"{path}: arrays missing {sorted(missing)}, unexpected {sorted(extra)}")
+    typed = {k: np.asarray(arrays[k], dtype=fields[k]) for k in fields}
+    with atomic_path(path, suffix=".npz") as tmp, open(tmp, "wb") as handle:
+        np.savez(handle, **typed)
+
+
+def read_shard(path: str | os.PathLike[str], expected_sha256: str | None = None) -> dict[str, np.ndarray]:
+    """Read one shard; with ``expected_sha256``, refuse a file whose checksum differs.
+
+    Raises
+    ------
+    DatasetError
+        Naming the shard, when it is unreadable, lacks fields, or fails its checksum.
+    """
+    p = Path(path)
+    if expected_sha256 is not None:
+        actual = sha256_of(p)
+        if actual != expected_sha256:
+            raise DatasetError(
+                f"{p}: checksum mismatch (expected {expected_sha256[:12]}..., got {actual[:12]}...): "
+                "the shard is corrupt; regenerate it with the same command (completed shards are kept)"
+            )
+    try:
+        with np.load(p) as data:
+            arrays = {k: data[k] for k in data.files}
+    except (OSError, ValueError) as err:
+        raise DatasetError(f"{p}: not a readable shard ({err}); regenerate it") from None
+    missing = set(SHARD_FIELDS) - set(arrays)
+    if missing:
+        raise DatasetError(f"{p}: not a terrain-gym shard, missing {sorted(missing)}")
+    return arrays
+
+
+def read_manifest(root: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read and check a dataset's ``manifest.json``."""
+    path = Path(root) / "manifest.json"
+    if not path.is_file():
+        raise DatasetError(f"{path} does not exist: {root} is not a generated dataset "
+                           "(make one with `terrain-gym generate --out DIR`)")
+    try:
+        manifest = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise DatasetError(f"{path}: not valid JSON ({err})") from None
+    if manifest.get("format") != FORMAT:
+        raise DatasetError(f"{path}: format {manifest.get('format')!r}, expected {FORMAT!r}")
+    return manifest
+
+
+def verify_dataset(root: str | os.PathLike[str]) -> dict[str, Any]:
+    """Recompute every checksum listed in the manifest; raise naming the first bad file."""
+    manifest = read_manifest(root)
+    for rel, info in sorted(manifest["files"].items()):
+        path = Path(root) / rel
+        if not path.is_file():
+            raise DatasetError(f"{path}: listed in the manifest but missing; rerun the generator to restore it")
+        if sha256_of(path) != info["sha256"]:
+            raise DatasetError(f"{path}: checksum mismatch: the file is corrupt; delete it and rerun the "
+                               "generator with the same command to restore it")
+    return manifest
+
+
+def shard_paths(root: str | os.PathLike[str], split: str | None = None) -> list[tuple[Path, str]]:
+    """``(path, sha256)`` of the shards of ``split`` (all when None), in episode order."""
+    manifest = read_manifest(root)
+    if split is not None and split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; choose one of: {', '.join(SPLITS)}")
+    out = []
+    for episode in manifest["episodes"]:
+        if split is None or episode["split"] == split:
+            rel = episode["shard"]
+            out.append((Path(root) / rel, manifest["files"][rel]["sha256"]))
+    return out
