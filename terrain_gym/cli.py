@@ -108,6 +108,59 @@ def _cmd_make_bank(args: argparse.Namespace) -> int:
     return 0
 
 
+def _dataset_progress(desc: str, quiet: bool):
+    from tqdm import tqdm
+
+    bar = tqdm(desc=desc, unit="episode", disable=quiet)
+
+    def update(done: int, total: int) -> None:
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    return bar, update
+
+
+def _summarise_dataset(manifest: dict) -> str:
+    counts = manifest["class_clips"]
+    lines = [f"{'split':<6} {'episodes':>8} {'hours':>7} " + " ".join(f"{c[:8]:>8}" for c in manifest["classes"])]
+    for split in ("train", "val", "test"):
+        n_ep = len(manifest["splits"][split])
+        hours = manifest["duration_s"][split] / 3600
+        lines.append(f"{split:<6} {n_ep:>8} {hours:7.3f} " + " ".join(f"{counts[split][c]:>8}" for c in manifest["classes"]))
+    return "\n".join(lines)
+
+
+def _cmd_generate(args: argparse.Namespace) -> int:
+    from terrain_gym.dataset.generator import GenerateParams, generate
+
+    params = GenerateParams(hours=args.hours, clip_ms=args.clip_ms, seed=args.seed, mic=args.mic, noise=args.noise,
+                            snr_db=args.snr, snr_std_db=args.snr_std, seconds_per_class=args.seconds_per_class,
+                            bank=args.bank)
+    from terrain_gym.audio.microphones import microphone_spec
+
+    microphone_spec(args.mic)
+    bar, update = _dataset_progress("generating", args.quiet)
+    with bar:
+        manifest = generate(args.out, params, workers=args.workers, backend=args.backend, on_progress=update)
+    print(_summarise_dataset(manifest))
+    print(f"wrote {args.out}: {manifest['duration_s']['total'] / 3600:.3f} h in {len(manifest['episodes'])} episodes "
+          f"(pure clips per class and split above); manifest verified")
+    return 0
+
+
+def _cmd_render_traces(args: argparse.Namespace) -> int:
+    from terrain_gym.dataset.generator import render_traces
+
+    bar, update = _dataset_progress("rendering", args.quiet)
+    with bar:
+        manifest = render_traces(args.data, args.out, mic=args.mic, noise=args.noise, snr_db=args.snr, bank=args.bank,
+                                 workers=args.workers, backend=args.backend, on_progress=update)
+    print(_summarise_dataset(manifest))
+    print(f"wrote {args.out}: re-rendered {len(manifest['episodes'])} episodes from {args.data}; manifest verified")
+    return 0
+
+
 def _speed(text: str) -> float:
     try:
         value = float(text)
@@ -165,6 +218,34 @@ def build_parser() -> argparse.ArgumentParser:
     bank.add_argument("--overwrite", action="store_true", help="replace the WAV files of an existing bank")
     bank.add_argument("--quiet", action="store_true", help="no progress bar")
     bank.set_defaults(func=_cmd_make_bank)
+
+    gen = sub.add_parser("generate", help="generate a labelled synthetic terrain-audio dataset")
+    gen.add_argument("--out", required=True, help="dataset folder (resumed if it holds an unfinished run)")
+    gen.add_argument("--hours", type=float, required=True, help="hours of audio to generate")
+    gen.add_argument("--clip-ms", type=int, default=200, help="clip length of the shards, ms")
+    gen.add_argument("--seed", type=int, default=0, help="dataset seed")
+    gen.add_argument("--mic", default="shotgun", help="microphone: shotgun or phone")
+    gen.add_argument("--noise", default="none", help="none, aware (the paper's noise-aware sampler) or a category")
+    gen.add_argument("--snr", type=float, default=None, help="SNR in dB (fixed category), or the sampler's mean (aware)")
+    gen.add_argument("--snr-std", type=float, default=10.0, help="the sampler's SNR standard deviation, dB (aware)")
+    gen.add_argument("--seconds-per-class", type=float, default=6.0, help="driving time per class and episode, s")
+    gen.add_argument("--bank", default=None, help="render from this sample bank instead of the procedural model")
+    gen.add_argument("--workers", type=int, default=1, help="worker processes")
+    gen.add_argument("--backend", default="local", choices=["local", "ray"], help="local processes or a Ray cluster")
+    gen.add_argument("--quiet", action="store_true", help="no progress bar")
+    gen.set_defaults(func=_cmd_generate)
+
+    rt = sub.add_parser("render-traces", help="re-render a dataset's saved traces with another mic, noise or bank")
+    rt.add_argument("--data", required=True, help="the generated dataset to re-render")
+    rt.add_argument("--out", required=True, help="folder of the new dataset")
+    rt.add_argument("--mic", default=None, help="microphone (default: the dataset's)")
+    rt.add_argument("--noise", default=None, help="noise: none, aware or a category (default: the dataset's)")
+    rt.add_argument("--snr", type=float, default=None, help="SNR in dB")
+    rt.add_argument("--bank", default=None, help="sample-bank folder")
+    rt.add_argument("--workers", type=int, default=1, help="worker processes")
+    rt.add_argument("--backend", default="local", choices=["local", "ray"], help="local processes or a Ray cluster")
+    rt.add_argument("--quiet", action="store_true", help="no progress bar")
+    rt.set_defaults(func=_cmd_render_traces)
 
     bench = sub.add_parser("bench", help="run the benchmarks under benchmarks/ and report figures")
     bench.add_argument("--json", metavar="PATH", help="write all figures into this JSON file")

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from terrain_gym.courses import MIN_SEGMENT_M, Segment
+from terrain_gym.robot import robot_geometry
 from terrain_gym.terrains import TERRAIN_NAMES
 
 SPEED_RANGE_MPS = (0.1, 1.2)
@@ -46,16 +47,22 @@ class EpisodePlan:
         return float(sum(s.length_m / v for s, v in zip(self.segments, self.speeds_mps)) + sum(self.stops_s))
 
 
+def spawn_offset_m() -> float:
+    """Distance from the course start to the drive axle when the robot spawns (see
+    :meth:`TerrainSimulator._spawn_robot`: chassis rear 0.05 m inside the course)."""
+    g = robot_geometry()
+    return 0.05 + 0.5 * g.length_m + g.axle_ahead_m
+
+
 def plan_episode(seed: int, index: int, seconds_per_class: float = 6.0) -> EpisodePlan:
     """The plan of episode ``index`` of a dataset generated with ``seed`` (pure function)."""
     rng = np.random.default_rng([seed, index, 0xDA7A])
     order = rng.permutation(len(TERRAIN_NAMES))
     speeds = rng.uniform(*SPEED_RANGE_MPS, size=len(order))
     stops = np.where(rng.random(len(order)) < STOP_PROBABILITY, rng.uniform(*STOP_RANGE_S, size=len(order)), 0.0)
-    segments = tuple(
-        Segment(TERRAIN_NAMES[k], float(max(MIN_SEGMENT_M, round(v * seconds_per_class, 2))))
-        for k, v in zip(order, speeds)
-    )
+    lengths = [max(MIN_SEGMENT_M, v * seconds_per_class) for v in speeds]
+    lengths[0] += spawn_offset_m()  # the robot starts with its axle this far into the course
+    segments = tuple(Segment(TERRAIN_NAMES[k], float(round(length, 2))) for k, length in zip(order, lengths))
     return EpisodePlan(
         index=index,
         seed=int(rng.integers(0, 2**31 - 1)),

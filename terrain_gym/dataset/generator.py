@@ -123,8 +123,13 @@ def drive_episode(plan: EpisodePlan, config: SimConfig | None = None) -> tuple[C
         decide = max(1, int(round(0.05 * sim.config.physics_hz)))  # speed decisions every 50 ms
         stop_left = [s for s in plan.stops_s]
         stopping_since: float | None = None
-        while not sim.finished and sim.time_s < limit:
+        # The episode ends when the drive axle reaches the end of the course, so the last
+        # segment is driven in full (the chassis front overhangs the end).
+        end = float(ends[-1]) - 0.02
+        while sim.time_s < limit:
             x = sim.base_pose()[0][0] + sim.geometry.axle_ahead_m
+            if x >= end:
+                break
             k = int(np.clip(np.searchsorted(starts, x, side="right") - 1, 0, len(starts) - 1))
             target = plan.speeds_mps[k]
             middle = 0.5 * (starts[k] + ends[k])
@@ -237,9 +242,7 @@ def _write_episode(root: Path, name: str, samples: np.ndarray, labels: dict, tab
     write_npz(root / files["shard"], table, SHARD_FIELDS)
     write_wav_int16(root / files["recording"], samples)
     write_npz(root / files["labels"], labels, LABEL_FIELDS)
-    if not (root / files["trace"]).exists() or record.get("copy_trace", True):
-        trace.save(root / files["trace"])
-    record = {k: v for k, v in record.items() if k != "copy_trace"}
+    trace.save(root / files["trace"])
     record.update({k: v for k, v in files.items()})
     record["files"] = {rel: {"sha256": sha256_of(root / rel), "bytes": (root / rel).stat().st_size}
                        for rel in files.values()}
@@ -380,7 +383,8 @@ def generate(
     if on_progress:
         on_progress(len(records), n)
     try:
-        for record in _execute(str(out), params, pending, splits, workers, backend):
+        jobs = [(str(out), params, i, splits[i]) for i in pending]
+        for record in _execute(run_episode, jobs, workers, backend):
             records[record["id"]] = record
             if on_progress:
                 on_progress(len(records), n)
@@ -391,20 +395,80 @@ def generate(
     return verify_dataset(out)
 
 
-def _execute(root: str, params: GenerateParams, pending: list[int], splits: list[str], workers: int,
+def _execute(function: Callable[..., dict[str, Any]], jobs: list[tuple[Any, ...]], workers: int,
              backend: str) -> Iterable[dict[str, Any]]:
-    if not pending:
+    """Run ``function(*job)`` for each job in this process, local worker processes, or Ray."""
+    if not jobs:
         return
     if backend == "ray":
         from terrain_gym.dataset.ray_backend import run_on_ray
 
-        yield from run_on_ray(root, params, pending, splits, workers)
+        yield from run_on_ray(function, jobs, workers)
     elif workers == 1:
-        for i in pending:
-            yield run_episode(root, params, i, splits[i])
+        for job in jobs:
+            yield function(*job)
     else:
         # spawn: no PyBullet or BLAS state is inherited from the parent process.
         with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-            futures = [pool.submit(run_episode, root, params, i, splits[i]) for i in pending]
+            futures = [pool.submit(function, *job) for job in jobs]
             for future in as_completed(futures):
                 yield future.result()
+
+
+def rerender_episode(source: str, root: str, params: GenerateParams, record: dict[str, Any]) -> dict[str, Any]:
+    """Render a saved episode's trace again with ``params`` (microphone, noise, bank): no physics."""
+    name = record["name"]
+    trace = ContactTrace.load(Path(source) / record["trace"])
+    segments = [Segment(**s) for s in record["segments"]]
+    course = Course(segments, np.random.default_rng(record["seed"]), name=name)
+    samples, labels, table = render_episode(course, trace, params, record["id"], record["seed"], _load_bank(params.bank))
+    table["split"] = np.full(len(table["terrain"]), SPLITS.index(record["split"]))
+    keep = {k: record[k] for k in ("id", "name", "split", "seed", "segments", "speeds_mps", "stops_s", "locations")}
+    return _write_episode(Path(root), name, samples, labels, table, trace, keep)
+
+
+def render_traces(
+    source: str | os.PathLike[str],
+    root: str | os.PathLike[str],
+    mic: str | None = None,
+    noise: str | None = None,
+    snr_db: float | None = None,
+    bank: str | None = None,
+    workers: int = 1,
+    backend: str = "local",
+    on_progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
+    """Re-render every episode of the dataset in ``source`` into ``root`` from its saved contact
+    traces, with another microphone, noise or sample bank; returns the new verified manifest."""
+    src = Path(source)
+    manifest = verify_dataset(src)
+    old = manifest["parameters"]
+    if Path(root).resolve() == src.resolve():
+        raise ValueError("render-traces writes a new dataset: give an --out folder other than --data")
+    keys = ("hours", "clip_ms", "seed", "mic", "noise", "snr_db", "snr_std_db", "seconds_per_class", "bank")
+    merged = {k: old[k] for k in keys}
+    merged.update({k: v for k, v in (("mic", mic), ("noise", noise), ("snr_db", snr_db), ("bank", bank)) if v is not None})
+    params = GenerateParams(**merged)
+    out = Path(root)
+    _check_writable(out)
+    _check_parameters(out, {**params.as_dict(), "rendered_from": str(src.resolve())})
+    _load_bank(params.bank)
+    records: dict[int, dict[str, Any]] = {}
+    for episode in manifest["episodes"]:
+        done = _episode_done(out, episode["id"])
+        if done is not None:
+            records[episode["id"]] = done
+    jobs = [(str(src), str(out), params, e) for e in manifest["episodes"] if e["id"] not in records]
+    total = len(manifest["episodes"])
+    if on_progress:
+        on_progress(len(records), total)
+    try:
+        for record in _execute(rerender_episode, jobs, workers, backend):
+            records[record["id"]] = record
+            if on_progress:
+                on_progress(len(records), total)
+    except OSError as err:
+        raise _disk_full_message(err, out, len(records)) from None
+    new = build_manifest(out, {**params.as_dict(), "rendered_from": str(src.resolve())}, list(records.values()))
+    write_json(out / "manifest.json", new)
+    return verify_dataset(out)

@@ -1,0 +1,31 @@
+"""Running generator episodes on a Ray cluster (the optional ``ray`` extra).
+
+``ray.init()`` joins the cluster named by ``RAY_ADDRESS`` if set, else starts a local one with
+``workers`` CPUs. The output folder must be reachable at the same path from every node (a
+shared file system): workers write their episode's files there directly, atomically, exactly
+as local workers do, so the output is byte-identical to the local backend's.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Iterable
+
+
+def run_on_ray(function: Callable[..., dict[str, Any]], jobs: list[tuple[Any, ...]], workers: int) -> Iterable[dict[str, Any]]:
+    """Run ``function(*job)`` for every job as Ray tasks; yield results as they finish."""
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError("--backend ray needs Ray: pip install 'terrain-gym[ray]'") from None
+    started_here = not ray.is_initialized()
+    if started_here:
+        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
+    try:
+        remote = ray.remote(num_cpus=1)(function)
+        pending = [remote.remote(*job) for job in jobs]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(done[0])
+    finally:
+        if started_here:
+            ray.shutdown()

@@ -1,0 +1,199 @@
+"""The dataset generator: alignment, determinism, resumption, splits, checksums, re-rendering."""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from terrain_gym.cli import main
+from terrain_gym.dataset.episodes import assign_splits, plan_episode
+from terrain_gym.dataset.generator import GenerateParams, generate, render_traces
+from terrain_gym.dataset.shards import DatasetError, read_manifest, read_shard, verify_dataset
+from terrain_gym.terrains import TERRAIN_NAMES
+from terrain_gym.trace import ContactTrace
+
+# Three short episodes (9 classes x 1.5 s): one each for train, val and test.
+PARAMS = GenerateParams(hours=0.011, seed=7, seconds_per_class=1.5)
+
+
+def _files(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("ds") / "one_worker"
+    generate(root, PARAMS, workers=1)
+    return root
+
+
+def test_layout_and_manifest(dataset):
+    manifest = verify_dataset(dataset)
+    assert len(manifest["episodes"]) == PARAMS.n_episodes == 3
+    assert sorted(manifest["splits"]) == ["test", "train", "val"]
+    assert all(len(v) == 1 for v in manifest["splits"].values())
+    for episode in manifest["episodes"]:
+        for key in ("shard", "recording", "labels", "trace"):
+            assert (dataset / episode[key]).is_file()
+    assert manifest["parameters"]["clip_ms"] == 200 and manifest["clip_samples"] == 8820
+    assert manifest["generator_version"]
+
+
+def test_labels_align_with_audio_and_the_course(dataset):
+    manifest = read_manifest(dataset)
+    episode = manifest["episodes"][0]
+    import soundfile as sf
+
+    audio, rate = sf.read(str(dataset / episode["recording"]), dtype="int16")
+    assert rate == 44100
+    with np.load(dataset / episode["labels"]) as labels:
+        t, terrain = labels["time_s"], labels["terrain"]
+    trace = ContactTrace.load(dataset / episode["trace"])
+    assert len(t) == len(audio) // 441
+    # The label at time t is the terrain under the wheel at time t (the trace row of t).
+    rows = np.searchsorted(trace.time_s, t - 1e-9)
+    assert np.array_equal(terrain, trace.terrain_index[rows])
+    # ... and that is the class laid at the wheel's position on the course.
+    order = [s["terrain"] for s in episode["segments"]]
+    contact_x = trace.contact_position_m[rows, 0, 0]
+    starts = np.cumsum([0.0] + [round(s["length_m"] / 0.02) * 0.02 for s in episode["segments"]])
+    inside = np.abs(contact_x[:, None] - starts[None, :]).min(axis=1) > 0.02
+    expected = np.array([TERRAIN_NAMES.index(order[min(k, 8)]) for k in np.searchsorted(starts, contact_x) - 1])
+    assert np.mean(terrain[inside, 0] == expected[inside]) > 0.99
+    # Shard clips are the recording cut into 200 ms pieces, with the label track's majority.
+    shard = read_shard(dataset / episode["shard"])
+    assert np.array_equal(shard["audio"].ravel(), audio[: shard["audio"].size])
+    frames = terrain[: len(shard["terrain"]) * 20].reshape(-1, 20 * 2)
+    pure = np.all(frames == frames[:, :1], axis=1)
+    assert np.array_equal(shard["pure"], pure & (frames[:, 0] >= 0))
+    assert np.array_equal(shard["terrain"][pure], frames[pure, 0])
+
+
+def test_same_bytes_with_two_workers(dataset, tmp_path):
+    other = tmp_path / "two_workers"
+    generate(other, PARAMS, workers=2)
+    assert _files(other) == _files(dataset)
+
+
+def test_killed_run_resumes_to_the_same_result(dataset, tmp_path):
+    root = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "terrain_gym.cli", "generate", "--out", str(root), "--hours", str(PARAMS.hours),
+           "--seed", str(PARAMS.seed), "--seconds-per-class", str(PARAMS.seconds_per_class), "--quiet"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while not (root / "episodes" / "episode_00000.json").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (root / "manifest.json").exists(), "killed before the end: no manifest yet"
+    assert main(["generate", "--out", str(root), "--hours", str(PARAMS.hours), "--seed", str(PARAMS.seed),
+                 "--seconds-per-class", str(PARAMS.seconds_per_class), "--quiet"]) == 0
+    produced = {k: v for k, v in _files(root).items() if not k.startswith(".")}
+    assert produced == _files(dataset)
+
+
+def test_locations_never_cross_splits(dataset):
+    manifest = read_manifest(dataset)
+    by_split: dict[str, set[int]] = {}
+    for episode in manifest["episodes"]:
+        shard = read_shard(dataset / episode["shard"])
+        locations = set(shard["location"][shard["location"] >= 0].tolist())
+        assert locations <= set(episode["locations"])
+        by_split.setdefault(episode["split"], set()).update(locations)
+    splits = list(by_split.values())
+    assert all(not (a & b) for i, a in enumerate(splits) for b in splits[i + 1 :])
+    assert assign_splits(50, 0).count("test") == 5 and assign_splits(50, 0).count("val") == 5
+
+
+def test_classes_are_balanced(dataset):
+    # By construction: every class once per episode, for the same planned time.
+    planned = {name: 0.0 for name in TERRAIN_NAMES}
+    for i in range(300):
+        plan = plan_episode(0, i)
+        for seg, v, stop in zip(plan.segments, plan.speeds_mps, plan.stops_s):
+            planned[seg.terrain] += seg.length_m / v + stop
+    shares = np.array(list(planned.values())) / np.mean(list(planned.values()))
+    assert np.all(np.abs(shares - 1.0) < 0.05), shares  # documented tolerance: 5 % of the mean
+    # Realised: every class is in every split of even a three-episode dataset.
+    counts = read_manifest(dataset)["class_clips"]
+    assert all(counts[s][c] > 0 for s in counts for c in TERRAIN_NAMES)
+
+
+def test_corrupted_shard_is_detected_and_named(dataset, tmp_path):
+    import shutil
+
+    copy = tmp_path / "corrupt"
+    shutil.copytree(dataset, copy)
+    shard = copy / read_manifest(copy)["episodes"][1]["shard"]
+    data = bytearray(shard.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    shard.write_bytes(bytes(data))
+    with pytest.raises(DatasetError, match=shard.name):
+        verify_dataset(copy)
+    # Rerunning the generator notices, redoes that episode only, and restores the same bytes.
+    generate(copy, PARAMS)
+    assert _files(copy) == _files(dataset)
+
+
+def test_render_traces_reproduces_and_changes_only_the_sound(dataset, tmp_path):
+    same = tmp_path / "same"
+    render_traces(dataset, same)
+    assert _files(same).keys() == _files(dataset).keys()
+    for rel, content in _files(dataset).items():
+        if rel.startswith(("shards", "recordings", "traces", "episodes")):
+            assert _files(same)[rel] == content, rel
+    phone = tmp_path / "phone"
+    manifest = render_traces(dataset, phone, mic="phone", noise="street", snr_db=0.0)
+    assert manifest["parameters"]["mic"] == "phone"
+    episode = manifest["episodes"][0]
+    assert (phone / episode["trace"]).read_bytes() == (dataset / episode["trace"]).read_bytes()
+    a, b = read_shard(phone / episode["shard"]), read_shard(dataset / episode["shard"])
+    assert np.array_equal(a["terrain"], b["terrain"]) and not np.array_equal(a["audio"], b["audio"])
+    assert np.all(a["snr_db"] == 0.0) and np.all(a["noise"] == 5)
+
+
+def test_noise_aware_generation_labels_every_clip(tmp_path):
+    root = tmp_path / "aware"
+    generate(root, GenerateParams(hours=0.004, seed=3, seconds_per_class=1.5, noise="aware", snr_db=5.0))
+    shard = read_shard(root / read_manifest(root)["episodes"][0]["shard"])
+    assert np.all(shard["noise"] >= 0) and len(set(shard["noise"].tolist())) > 2
+    assert 0.0 < np.mean(shard["snr_db"]) < 12.0 and np.std(shard["snr_db"]) > 4.0
+
+
+def test_bad_requests_fail_clearly(dataset, tmp_path, monkeypatch):
+    with pytest.raises(ValueError, match="other parameters"):
+        generate(dataset, GenerateParams(hours=0.011, seed=8, seconds_per_class=1.5))
+    with pytest.raises(ValueError, match="--noise street needs a finite --snr"):
+        GenerateParams(hours=1, noise="street")
+    with pytest.raises(ValueError, match="multiple of 10"):
+        GenerateParams(hours=1, clip_ms=205)
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(OSError, match="cannot write to output folder"):
+        generate(blocker / "sub", PARAMS)
+    import terrain_gym.dataset.generator as gen
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(gen, "write_npz", full)
+    with pytest.raises(OSError, match="disk full.*rerun the same command"):
+        generate(tmp_path / "full", PARAMS)
+    with pytest.raises(DatasetError, match="not a generated dataset"):
+        render_traces(tmp_path, tmp_path / "x")
+
+
+def test_ray_backend_gives_the_same_bytes(dataset, tmp_path):
+    pytest.importorskip("ray", reason="the ray extra is not installed (CI installs it)")
+    root = tmp_path / "ray"
+    generate(root, PARAMS, workers=2, backend="ray")
+    assert _files(root) == _files(dataset)

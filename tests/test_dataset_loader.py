@@ -1,0 +1,329 @@
+"""Streaming loader over dataset shards: coverage, shapes, seeding, streaming, errors, weights."""
+
+from __future__ import annotations
+
+import ast
+import json
+import weakref
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+
+from terrain_gym.dataset import loader as loader_mod
+from terrain_gym.dataset.loader import ClipShardDataset, class_weights, make_loader
+from terrain_gym.dataset.shards import FORMAT, SHARD_FIELDS, DatasetError, sha256_of, write_npz
+from terrain_gym.terrains import TERRAIN_NAMES
+
+CLIP_SAMPLES = 8820  # 200 ms at 44.1 kHz
+SPLIT_INDEX = {"train": 0, "val": 1, "test": 2}
+
+
+def clip_id(episode: int, clip: int) -> int:
+    return episode * 1000 + clip
+
+
+def make_dataset(root: Path, episodes: list[dict[str, Any]], seed: int = 0) -> Path:
+    """Write shards and a manifest; each episode dict has split, terrain (list), pure (list).
+
+    Each clip's ``location`` is a unique id (``clip_id``) so tests can track clips.
+    """
+    rng = np.random.default_rng(seed)
+    manifest_eps, files = [], {}
+    for ep, spec in enumerate(episodes):
+        terrain = np.asarray(spec["terrain"], dtype=np.int16)
+        n = len(terrain)
+        pure = np.asarray(spec.get("pure", [True] * n), dtype=bool)
+        audio = rng.integers(-32768, 32768, size=(n, CLIP_SAMPLES), dtype=np.int16)
+        if n:
+            audio[0, :2] = (-32768, 32767)
+        arrays = {
+            "audio": audio,
+            "terrain": terrain,
+            "pure": pure,
+            "speed_mps": rng.uniform(0.1, 1.0, n),
+            "force_n": rng.uniform(40, 50, n),
+            "noise": np.full(n, -1),
+            "snr_db": np.full(n, np.inf),
+            "location": [clip_id(ep, i) for i in range(n)],
+            "episode": np.full(n, ep),
+            "split": np.full(n, SPLIT_INDEX[spec["split"]]),
+            "start_s": np.arange(n) * 0.2,
+        }
+        rel = f"shards/episode_{ep:05d}.npz"
+        write_npz(root / rel, arrays, SHARD_FIELDS)
+        files[rel] = {"sha256": sha256_of(root / rel), "bytes": (root / rel).stat().st_size}
+        manifest_eps.append({"id": ep, "shard": rel, "split": spec["split"], "n_clips": n})
+    manifest = {
+        "format": FORMAT,
+        "parameters": {"clip_ms": 200, "sample_rate": 44100},
+        "classes": list(TERRAIN_NAMES),
+        "episodes": manifest_eps,
+        "files": files,
+    }
+    (root / "manifest.json").write_text(json.dumps(manifest))
+    return root
+
+
+# train: 6 episodes, 5 clips each, with impure clips in some; val: 1 episode; test: none.
+TRAIN_PURE = [
+    [True] * 5,
+    [True, False, True, True, False],
+    [True] * 5,
+    [False, True, True, True, True],
+    [True] * 5,
+    [True, True, False, True, True],
+]
+
+
+@pytest.fixture(scope="module")
+def dataset_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("ds")
+    episodes = [{"split": "train", "terrain": [(ep + i) % 9 for i in range(5)], "pure": pure}
+                for ep, pure in enumerate(TRAIN_PURE)]
+    episodes.insert(2, {"split": "val", "terrain": [0, 1, 2]})
+    return make_dataset(root, episodes)
+
+
+def expected_ids(root: Path, split: str, pure_only: bool) -> list[int]:
+    manifest = json.loads((root / "manifest.json").read_text())
+    ids = []
+    for ep_index, ep in enumerate(manifest["episodes"]):
+        if ep["split"] != split:
+            continue
+        with np.load(root / ep["shard"]) as data:
+            for loc, pure in zip(data["location"], data["pure"]):
+                if pure or not pure_only:
+                    ids.append(int(loc))
+    return ids
+
+
+def ids_of(dataset: Any) -> list[int]:
+    return [int(s["location"]) for s in dataset]
+
+
+# -- coverage -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("shuffle", [False, True])
+def test_every_pure_clip_exactly_once(dataset_root: Path, shuffle: bool) -> None:
+    ds = ClipShardDataset(dataset_root, "train", shuffle=shuffle, shuffle_buffer_shards=2)
+    want = expected_ids(dataset_root, "train", pure_only=True)
+    got = ids_of(ds)
+    assert sorted(got) == sorted(want) and len(got) == len(set(got)) == 26
+    assert ds.count() == len(want)
+    if not shuffle:
+        assert got == want  # episode order, then clip order
+    ds.set_epoch(3)
+    assert sorted(ids_of(ds)) == sorted(want)
+
+
+def test_pure_only_false_keeps_impure_clips(dataset_root: Path) -> None:
+    ds = ClipShardDataset(dataset_root, "train", pure_only=False, shuffle=True)
+    got = ids_of(ds)
+    assert sorted(got) == sorted(expected_ids(dataset_root, "train", pure_only=False))
+    assert len(got) == ds.count() == 30
+    assert sum(1 for s in ClipShardDataset(dataset_root, "train", pure_only=False, shuffle=False)
+               if not bool(s["pure"])) == 4
+
+
+def test_two_workers_see_disjoint_shards_once(dataset_root: Path) -> None:
+    loader = make_loader(dataset_root, "train", batch_size=4, num_workers=2, seed=5)
+    got = torch.cat([b["location"] for b in loader]).tolist()
+    assert sorted(got) == sorted(expected_ids(dataset_root, "train", pure_only=True))
+    assert len(got) == len(set(got))
+
+
+def test_worker_shard_partition_is_disjoint_and_complete(dataset_root: Path) -> None:
+    ds = ClipShardDataset(dataset_root, "train")
+    parts = [ds.worker_shards(w, 4) for w in range(4)]
+    flat = [p for part in parts for p in part]
+    assert sorted(flat) == sorted(ds.shards) and len(flat) == len(set(flat))
+
+
+# -- batches --------------------------------------------------------------------------------
+
+
+def test_batches_shapes_dtypes_and_exact_audio(dataset_root: Path) -> None:
+    loader = make_loader(dataset_root, "train", batch_size=8, shuffle=True, pure_only=False)
+    batches = list(loader)
+    assert [len(b["terrain"]) for b in batches] == [8, 8, 8, 6]  # drop_last=False
+    b = batches[0]
+    assert b["audio"].shape == (8, CLIP_SAMPLES) and b["audio"].dtype == torch.float32
+    assert b["terrain"].shape == (8,) and b["terrain"].dtype == torch.int64
+    for name, dtype in [("speed_mps", torch.float32), ("force_n", torch.float32),
+                        ("noise", torch.int64), ("snr_db", torch.float32),
+                        ("location", torch.int64), ("episode", torch.int64)]:
+        assert b[name].shape == (8,) and b[name].dtype == dtype, name
+    # Audio equals the stored int16 / 32768 exactly, row by row (looked up by clip id).
+    stored: dict[int, tuple[np.ndarray, int]] = {}
+    for rel in sorted((dataset_root / "shards").glob("*.npz")):
+        with np.load(rel) as data:
+            for i, loc in enumerate(data["location"]):
+                stored[int(loc)] = (data["audio"][i], int(data["terrain"][i]))
+    lo, hi = 1.0, -1.0
+    for batch in batches:
+        for audio, loc, terrain in zip(batch["audio"], batch["location"], batch["terrain"]):
+            raw, label = stored[int(loc)]
+            np.testing.assert_array_equal(audio.numpy(), raw.astype(np.float64) / 32768.0)
+            assert int(terrain) == label
+            lo, hi = min(lo, float(audio.min())), max(hi, float(audio.max()))
+    assert lo == -1.0 and hi == 32767 / 32768  # the full int16 range maps into [-1, 1)
+
+
+def test_transform_is_applied(dataset_root: Path) -> None:
+    ds = ClipShardDataset(dataset_root, "val", transform=lambda s: {"rms": s["audio"].pow(2).mean()})
+    out = list(ds)
+    assert len(out) == 3 and set(out[0]) == {"rms"}
+
+
+# -- seeding --------------------------------------------------------------------------------
+
+
+def test_shuffle_is_seeded_per_epoch(dataset_root: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    a = ClipShardDataset(dataset_root, "train", seed=7)
+    b = ClipShardDataset(dataset_root, "train", seed=7)
+    first = ids_of(a)
+    np.random.seed(123)  # global RNG must not matter
+    torch.manual_seed(123)
+    assert ids_of(b) == first
+    assert ids_of(a) == first  # same epoch again -> same order
+    a.set_epoch(1)
+    second = ids_of(a)
+    assert second != first and sorted(second) == sorted(first)
+    b.set_epoch(1)
+    assert ids_of(b) == second
+    assert ids_of(ClipShardDataset(dataset_root, "train", seed=8)) != first
+    assert first != expected_ids(dataset_root, "train", pure_only=True)  # actually shuffled
+
+
+def test_shuffle_mixes_clips_across_buffered_shards(dataset_root: Path) -> None:
+    ds = ClipShardDataset(dataset_root, "train", shuffle_buffer_shards=3, pure_only=False)
+    episodes = [int(s["episode"]) for s in ds][:10]
+    assert len(set(episodes)) >= 2
+
+
+# -- streaming ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("shuffle,buffer", [(True, 2), (True, 3), (False, 4)])
+def test_at_most_buffer_shards_held(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                    shuffle: bool, buffer: int) -> None:
+    """Count live shards by weak references to their audio arrays, and by clips consumed."""
+    root = make_dataset(tmp_path, [{"split": "train", "terrain": [ep % 9] * 3} for ep in range(8)])
+    live: set[int] = set()
+    peak = [0]
+    loads: list[int] = []
+    consumed: dict[int, int] = {}
+    real = loader_mod.read_shard
+
+    def counting_read_shard(path: Any, expected: Any = None) -> dict[str, np.ndarray]:
+        arrays = real(path, expected)
+        key = len(loads)
+        # finished shards = episodes all of whose 3 clips the consumer has already taken
+        finished = sum(1 for n in consumed.values() if n == 3)
+        assert len(loads) - finished <= buffer - 1, "a shard was read before one was released"
+        loads.append(key)
+        live.add(key)
+        weakref.finalize(arrays["audio"], live.discard, key)
+        peak[0] = max(peak[0], len(live))
+        return arrays
+
+    monkeypatch.setattr(loader_mod, "read_shard", counting_read_shard)
+    ds = ClipShardDataset(root, "train", shuffle=shuffle, shuffle_buffer_shards=buffer)
+    for sample in ds:
+        ep = int(sample["episode"])
+        consumed[ep] = consumed.get(ep, 0) + 1
+    assert len(loads) == 8 and sum(consumed.values()) == 24
+    assert peak[0] <= (buffer if shuffle else 1)
+    if shuffle:
+        assert peak[0] == buffer  # the buffer is actually used
+
+
+# -- errors ---------------------------------------------------------------------------------
+
+
+def test_corrupted_shard_raises_naming_it(tmp_path: Path) -> None:
+    root = make_dataset(tmp_path, [{"split": "train", "terrain": [1, 2, 3]} for _ in range(3)])
+    bad = root / "shards" / "episode_00001.npz"
+    raw = bytearray(bad.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF  # inside the audio array: the npz still parses
+    bad.write_bytes(bytes(raw))
+    with pytest.raises(DatasetError, match=r"episode_00001\.npz.*checksum"):
+        list(ClipShardDataset(root, "train", shuffle=False))
+    # Without verification the zip CRC still catches it, also as a DatasetError naming it.
+    with pytest.raises(DatasetError, match=r"episode_00001\.npz"):
+        list(ClipShardDataset(root, "train", shuffle=False, verify_checksums=False))
+
+
+def test_unknown_split(dataset_root: Path) -> None:
+    with pytest.raises(ValueError, match=r"unknown split 'tran'.*train, val, test"):
+        ClipShardDataset(dataset_root, "tran")
+
+
+def test_empty_split(dataset_root: Path) -> None:
+    with pytest.raises(DatasetError, match=r"split 'test' has no episodes.*train: 6, val: 1"):
+        ClipShardDataset(dataset_root, "test")
+    with pytest.raises(DatasetError, match="no episodes"):
+        class_weights(dataset_root, "test")
+
+
+def test_not_a_dataset(tmp_path: Path) -> None:
+    with pytest.raises(DatasetError, match=r"manifest\.json does not exist.*terrain-gym generate"):
+        ClipShardDataset(tmp_path)
+    with pytest.raises(DatasetError, match=r"no such folder.*terrain-gym generate"):
+        make_loader(tmp_path / "nowhere")
+    (tmp_path / "manifest.json").write_text(json.dumps({"format": "something-else"}))
+    with pytest.raises(DatasetError, match="format"):
+        ClipShardDataset(tmp_path)
+
+
+def test_missing_shard_named(tmp_path: Path) -> None:
+    root = make_dataset(tmp_path, [{"split": "train", "terrain": [1]} for _ in range(2)])
+    (root / "shards" / "episode_00000.npz").unlink()
+    with pytest.raises(DatasetError, match=r"episode_00000\.npz.*missing"):
+        ClipShardDataset(root)
+
+
+def test_wrong_clip_length_named(tmp_path: Path) -> None:
+    root = make_dataset(tmp_path, [{"split": "train", "terrain": [1, 2]}])
+    manifest = json.loads((root / "manifest.json").read_text())
+    manifest["parameters"]["clip_ms"] = 300
+    (root / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(DatasetError, match=r"episode_00000\.npz.*13230"):
+        list(ClipShardDataset(root))
+
+
+# -- class weights --------------------------------------------------------------------------
+
+
+def test_class_weights_inverse_frequency(tmp_path: Path) -> None:
+    # pure clips: class 0 x6, class 1 x3, class 3 x1; impure clips of class 5 are ignored.
+    root = make_dataset(tmp_path, [
+        {"split": "train", "terrain": [0, 0, 0, 0, 1, 5], "pure": [True] * 5 + [False]},
+        {"split": "train", "terrain": [0, 0, 1, 1, 3, 5], "pure": [True] * 5 + [False]},
+        {"split": "val", "terrain": [8, 8]},
+    ])
+    w = class_weights(root, "train")
+    assert w.shape == (9,) and w.dtype == torch.float32
+    expected = np.zeros(9)
+    expected[[0, 1, 3]] = [10 / (3 * 6), 10 / (3 * 3), 10 / (3 * 1)]
+    np.testing.assert_allclose(w.numpy(), expected, rtol=1e-6)
+    # mean weight over the clips is 1
+    assert float(6 * w[0] + 3 * w[1] + w[3]) == pytest.approx(10.0)
+    w_all = class_weights(root, "train", pure_only=False)
+    assert float(w_all[5]) == pytest.approx(12 / (4 * 2))
+    np.testing.assert_array_equal(ClipShardDataset(root, "train").class_counts(),
+                                  [6, 3, 0, 1, 0, 0, 0, 0, 0])
+
+
+# -- layering -------------------------------------------------------------------------------
+
+
+def test_loader_imports_no_upper_layers() -> None:
+    tree = ast.parse(Path(loader_mod.__file__).read_text())
+    names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+    names += [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
+    assert not [m for m in names if m.split(".")[0] in {"classifiers", "agents"}]
