@@ -128,25 +128,40 @@ class MicrophoneChain:
         return y.astype(np.float32)
 
     def _agc(self, y: np.ndarray) -> np.ndarray:
+        """Automatic gain: each absolute 441-sample block is scaled by the current gain, which
+        then moves towards the target for that block's level (attack or release rate)."""
         spec = self.spec
-        out = np.empty_like(y)
         block = self.AGC_BLOCK
         attack = 1.0 - math.exp(-block / (spec.agc_attack_s * SAMPLE_RATE))
         release = 1.0 - math.exp(-block / (spec.agc_release_s * SAMPLE_RATE))
-        start = 0
-        pos = self._position
-        while start < len(y):
-            stop = min(len(y), start + block - (pos + start) % block)
-            seg = y[start:stop]
-            out[start:stop] = seg * 10 ** (self._gain_db / 20)
-            if (pos + stop) % block == 0:  # update at absolute block ends only
-                self._pending = np.concatenate([self._pending, seg])
-                level = 10 * math.log10(float(np.mean(self._pending**2)) + 1e-12)
-                wanted = min(spec.agc_target_dbfs - level, spec.agc_max_gain_db)
-                rate = attack if wanted < self._gain_db else release
-                self._gain_db += rate * (wanted - self._gain_db)
+        out = np.empty_like(y)
+
+        def update(level_db: float) -> None:
+            wanted = min(spec.agc_target_dbfs - level_db, spec.agc_max_gain_db)
+            rate = attack if wanted < self._gain_db else release
+            self._gain_db += rate * (wanted - self._gain_db)
+
+        # 1. finish the block begun in an earlier call
+        head = min(len(y), (block - self._position % block) % block)
+        if head:
+            out[:head] = y[:head] * 10 ** (self._gain_db / 20)
+            self._pending = np.concatenate([self._pending, y[:head]])
+            if len(self._pending) == block:
+                update(10 * math.log10(float(np.mean(self._pending**2)) + 1e-12))
                 self._pending = np.zeros(0)
-            else:
-                self._pending = np.concatenate([self._pending, seg])
-            start = stop
+        # 2. whole blocks, levels at once; the gain recursion is a short scalar loop
+        m = (len(y) - head) // block
+        if m:
+            blocks = y[head : head + m * block].reshape(m, block)
+            levels = 10 * np.log10(np.mean(blocks**2, axis=1) + 1e-12)
+            gains = np.empty(m)
+            for j in range(m):
+                gains[j] = self._gain_db
+                update(float(levels[j]))
+            out[head : head + m * block] = (blocks * 10 ** (gains / 20)[:, None]).ravel()
+        # 3. the start of a block that a later call finishes
+        tail = head + m * block
+        if tail < len(y):
+            out[tail:] = y[tail:] * 10 ** (self._gain_db / 20)
+            self._pending = y[tail:].copy()
         return out

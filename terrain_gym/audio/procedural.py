@@ -155,61 +155,31 @@ class _Filter:
         self.zi[:] = 0.0
 
 
-class WheelVoice:
-    """The sound of one wheel on a course (stateful; see the module docstring).
+class CourseAcoustics:
+    """Per-patch acoustic data of a course, shared by both wheel voices and built lazily:
+    drawn parameters, micro-texture tables, resonator banks and profile look-ups.
 
     Parameters
     ----------
-    course : the course the trace was recorded on (for profiles and patch parameters).
-    wheel : 0 (left) or 1 (right).
-    seed : seed of the voice's random numbers.
-    wheel_wear : 0 (new tyre) to 1 (worn): a worn, hardened tread sounds brighter and its
-        flat spot thumps once per revolution.
-    robot : the robot's shared acoustics.
+    course : the course.
+    wheel_wear : tyre wear in [0, 1] (brightens the texture).
+    robot : the robot's acoustics (resonances).
     """
 
-    TEXTURE_GAIN = 0.05
-    MODAL_GAIN = 3.0
-    GRAIN_GAIN = 0.6
-    PROFILE_DRIVE = 0.02  # share of the profile's vertical velocity in the modal excitation
-
-    def __init__(
-        self, course: Course, wheel: int, seed: int, wheel_wear: float = 0.0,
-        robot: RobotAcoustics | None = None, sample_rate: int = SAMPLE_RATE,
-    ) -> None:
-        if sample_rate != SAMPLE_RATE:
-            raise ValueError(f"the procedural model renders at {SAMPLE_RATE} Hz, got {sample_rate}")
-        if not 0.0 <= wheel_wear <= 1.0:
-            raise ValueError(f"wheel_wear must be in [0, 1], got {wheel_wear}")
+    def __init__(self, course: Course, wheel_wear: float = 0.0, robot: RobotAcoustics | None = None) -> None:
         self.course = course
-        self.wheel = wheel
-        self.seed = seed
         self.wear = wheel_wear
         self.robot = robot or RobotAcoustics()
-        self.noise = NoiseTable(seed * 2 + wheel)
         self.patch_params = [sample_acoustic_params(p.terrain, p.profile_seed) for p in course.patches]
         # Per-patch lookup tables; the extra last entry (index -1) is "off the course".
-        self._impact_gain = np.array([p.impact_gain for p in self.patch_params] + [0.0])
-        self._grain_density = np.array([p.grain_density_per_m for p in self.patch_params] + [0.0])
-        self._grain_level = np.array([p.grain_level for p in self.patch_params] + [0.0], dtype=np.float32)
-        self._texture_level = np.array([p.texture_level for p in self.patch_params] + [0.0], dtype=np.float32)
+        self.impact_gain = np.array([p.impact_gain for p in self.patch_params] + [0.0])
+        self.grain_density = np.array([p.grain_density_per_m for p in self.patch_params] + [0.0])
+        self.grain_level = np.array([p.grain_level for p in self.patch_params] + [0.0], dtype=np.float32)
+        self.texture_level = np.array([p.texture_level for p in self.patch_params] + [0.0], dtype=np.float32)
         self._tables: dict[int, np.ndarray] = {}
         self._modal_sos: dict[int, np.ndarray] = {}
-        self._radius = 0.0975
-        self.reset()
 
-    def reset(self) -> None:
-        self._modal = _Filter(len(self.robot.modes_hz) + 2)
-        self._edge_state: tuple[float, float, bool] = (0.0, 0.0, False)
-        self._height_started = False
-        self._last_vz = 0.0
-        self._last_modal = 0.0
-        self._next_sample = 0
-        self.impact_count = 0
-        """Edge impacts sounded since reset (a diagnostic: rate = count / duration)."""
-
-    # -- per-patch data ----------------------------------------------------------------------
-    def _table(self, patch: int) -> np.ndarray:
+    def table(self, patch: int) -> np.ndarray:
         table = self._tables.get(patch)
         if table is None:
             if patch < 0:
@@ -220,28 +190,28 @@ class WheelVoice:
             self._tables[patch] = table
         return table
 
-    def _modal_filter(self, patch: int) -> np.ndarray:
+    def modal_filter(self, patch: int) -> np.ndarray:
         sos = self._modal_sos.get(patch)
         if sos is None:
             robot = self.robot
             prm = self.patch_params[patch] if patch >= 0 else None
             damping = prm.modal_damping_scale if prm else 1.0
             rate = SAMPLE_RATE // MODAL_DECIMATION
-            sections = [(*resonator(f, q * damping, rate), self.MODAL_GAIN * g)
+            sections = [(*resonator(f, q * damping, rate), WheelVoice.MODAL_GAIN * g)
                         for f, q, g in zip(robot.modes_hz, robot.modes_q, robot.modes_gain)]
             # The floor mode (always present as a section, silent off suspended floors).
             floor_level = prm.floor_mode_level if prm else 0.0
             floor_hz = prm.floor_mode_hz if prm else 150.0
-            sections.append((*resonator(floor_hz, 12.0, rate), self.MODAL_GAIN * max(floor_level, 1e-4)))
+            sections.append((*resonator(floor_hz, 12.0, rate), WheelVoice.MODAL_GAIN * max(floor_level, 1e-4)))
             # The contact band: blades and pebbles (and impacts) ring in a broad band.
             grain_level = prm.grain_level if prm else 0.0
             grain_hz = prm.grain_frequency_hz if prm else 2000.0
-            sections.append((*resonator(grain_hz, 2.5, rate), self.GRAIN_GAIN * max(grain_level, 1e-4)))
+            sections.append((*resonator(grain_hz, 2.5, rate), WheelVoice.GRAIN_GAIN * max(grain_level, 1e-4)))
             sos = parallel_sos(sections)
             self._modal_sos[patch] = sos
         return sos
 
-    def _heights(self, patch: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    def heights(self, patch: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Profile height under each point (bilinear on the 5 mm world grid; 0 off the course)."""
         h = np.zeros(len(patch))
         res = PROFILE_RESOLUTION_M
@@ -260,6 +230,55 @@ class WheelVoice:
             h10, h11 = grid[ix + 1, iy], grid[ix + 1, iy + 1]
             h[sel] = (h00 + (h01 - h00) * ty) * (1.0 - tx) + (h10 + (h11 - h10) * ty) * tx
         return h
+
+
+class WheelVoice:
+    """The sound of one wheel on a course (stateful; see the module docstring).
+
+    Parameters
+    ----------
+    course : the course the trace was recorded on (for profiles and patch parameters).
+    wheel : 0 (left) or 1 (right).
+    seed : seed of the voice's random numbers.
+    wheel_wear : 0 (new tyre) to 1 (worn): a worn, hardened tread sounds brighter and its
+        flat spot thumps once per revolution.
+    robot : the robot's shared acoustics.
+    acoustics : per-patch tables shared with the other wheel (built here if not given).
+    """
+
+    TEXTURE_GAIN = 0.05
+    MODAL_GAIN = 3.0
+    GRAIN_GAIN = 0.6
+    PROFILE_DRIVE = 0.02  # share of the profile's vertical velocity in the modal excitation
+
+    def __init__(
+        self, course: Course, wheel: int, seed: int, wheel_wear: float = 0.0,
+        robot: RobotAcoustics | None = None, sample_rate: int = SAMPLE_RATE,
+        acoustics: "CourseAcoustics | None" = None,
+    ) -> None:
+        if sample_rate != SAMPLE_RATE:
+            raise ValueError(f"the procedural model renders at {SAMPLE_RATE} Hz, got {sample_rate}")
+        if not 0.0 <= wheel_wear <= 1.0:
+            raise ValueError(f"wheel_wear must be in [0, 1], got {wheel_wear}")
+        self.course = course
+        self.wheel = wheel
+        self.seed = seed
+        self.wear = wheel_wear
+        self.robot = robot or RobotAcoustics()
+        self.noise = NoiseTable(seed * 2 + wheel)
+        self.acoustics = acoustics if acoustics is not None else CourseAcoustics(course, wheel_wear, self.robot)
+        self._radius = 0.0975
+        self.reset()
+
+    def reset(self) -> None:
+        self._modal = _Filter(len(self.robot.modes_hz) + 2)
+        self._edge_state: tuple[float, float, bool] = (0.0, 0.0, False)
+        self._height_started = False
+        self._last_vz = 0.0
+        self._last_modal = 0.0
+        self._next_sample = 0
+        self.impact_count = 0
+        """Edge impacts sounded since reset (a diagnostic: rate = count / duration)."""
 
     # -- rendering ----------------------------------------------------------------------------
     def render(self, block: ControlBlock) -> np.ndarray:
@@ -294,22 +313,22 @@ class WheelVoice:
         for a, b in zip(run_start, run_stop):
             k = int(patch_pts[a])
             sl = slice(a * hop, b * hop)
-            table = self._table(k)
+            table = self.acoustics.table(k)
             idx = i0[sl]
             t0 = table[idx]
             t1 = table[idx + 1]
-            texture[sl] = self._texture_level[k] * (t0 + (t1 - t0) * frac[sl])
+            texture[sl] = self.acoustics.texture_level[k] * (t0 + (t1 - t0) * frac[sl])
         out = self.TEXTURE_GAIN * texture * gain
 
         # Profile under the contact: vertical velocity and edges.
         if not self._height_started:
-            first = self._heights(patch_pts[:1], block.x_m[:1, w], block.y_m[:1, w])[0]
+            first = self.acoustics.heights(patch_pts[:1], block.x_m[:1, w], block.y_m[:1, w])[0]
             self._edge_state = (float(first), float(dist[0]), False)
             self._height_started = True
-        heights = self._heights(patch_pts[1:], block.x_m[1:, w], block.y_m[1:, w])
+        heights = self.acoustics.heights(patch_pts[1:], block.x_m[1:, w], block.y_m[1:, w])
         onsets, slope, self._edge_state = edge_impacts(heights, dist[1:], self._edge_state, robot.edge_slope)
         impact_amp = (
-            self._impact_gain[patch_pts[1:]] * np.sqrt(np.maximum(force[1:], 0.0) / robot.reference_force_n)
+            self.acoustics.impact_gain[patch_pts[1:]] * np.sqrt(np.maximum(force[1:], 0.0) / robot.reference_force_n)
             * speed[1:] / robot.reference_speed_mps * np.minimum(np.abs(slope), 1.5) * rolling[1:]
         )
         # Wheel wear: a flat spot thumps once a revolution.
@@ -335,8 +354,8 @@ class WheelVoice:
 
         # Grains: Poisson rustle or crackle, rate = density per metre x speed; they excite the
         # same bank as the impacts (its contact band makes them rustle).
-        if np.any(self._grain_density[patch_pts[:-1]] > 0):
-            p_grain = (self._grain_density[patch_pts] * speed * rolling * (d / SAMPLE_RATE)).astype(np.float32)
+        if np.any(self.acoustics.grain_density[patch_pts[:-1]] > 0):
+            p_grain = (self.acoustics.grain_density[patch_pts] * speed * rolling * (d / SAMPLE_RATE)).astype(np.float32)
             chance = (p_grain[:-1, None] + (p_grain[1:, None] - p_grain[:-1, None]) * _LOW_FRAC).ravel()
             hit = self.noise.uniform01(11, n0 // d, n_low) < chance
             size = np.abs(self.noise.normal(13, n0 // d, n_low)) * gain[::d]
@@ -345,7 +364,7 @@ class WheelVoice:
         for a, b in zip(run_start, run_stop):
             k = int(patch_pts[a])
             sl = slice(a * step, b * step)
-            modal_low[sl] = self._modal.run(self._modal_filter(k), decimated[sl])
+            modal_low[sl] = self._modal.run(self.acoustics.modal_filter(k), decimated[sl])
         joined = np.concatenate([[self._last_modal], modal_low])
         self._last_modal = float(joined[-1])
         frac = np.arange(1, d + 1) / d

@@ -18,7 +18,7 @@ from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.acoustics import RobotAcoustics
 from terrain_gym.audio.controls import ControlBlock, ControlStream, hold, upsample
 from terrain_gym.audio.microphones import MicrophoneChain, MicrophoneSpec, microphone_spec
-from terrain_gym.audio.procedural import MotorVoice, WheelVoice
+from terrain_gym.audio.procedural import CourseAcoustics, MotorVoice, WheelVoice
 from terrain_gym.courses import Course
 from terrain_gym.trace import N_WHEELS, ContactTrace
 
@@ -98,8 +98,10 @@ class AcousticRenderer:
         if wheel_wear is None:
             wheel_wear = float(np.random.default_rng([self.seed, 0xEA7]).uniform(0.0, 0.6))
         self.wheel_wear = wheel_wear
+        acoustics = CourseAcoustics(course, wheel_wear, self.robot)  # shared by both wheels
         self.voices: list[_Voice] = [
-            WheelVoice(course, w, self.seed, wheel_wear, self.robot) if bank is None else _BankVoice(bank, w, self.seed)
+            WheelVoice(course, w, self.seed, wheel_wear, self.robot, acoustics=acoustics)
+            if bank is None else _BankVoice(bank, w, self.seed)
             for w in range(N_WHEELS)
         ]
         self.motors = MotorVoice(self.seed, self.robot)

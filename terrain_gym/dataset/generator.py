@@ -15,6 +15,7 @@ import errno
 import json
 import math
 import os
+import shutil
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
@@ -231,8 +232,12 @@ def render_episode(
     return samples, labels, table
 
 
-def _write_episode(root: Path, name: str, samples: np.ndarray, labels: dict, table: dict, trace: ContactTrace,
-                   record: dict[str, Any]) -> dict[str, Any]:
+def _write_episode(root: Path, name: str, samples: np.ndarray, labels: dict, table: dict,
+                   trace: ContactTrace | Path, record: dict[str, Any]) -> dict[str, Any]:
+    """Write an episode's files, then its record (last: the record says "done").
+
+    ``trace`` is the contact trace, or the path of a saved one to copy (re-rendering).
+    """
     files = {
         "shard": f"shards/{name}.npz",
         "recording": f"recordings/{name}.wav",
@@ -242,7 +247,11 @@ def _write_episode(root: Path, name: str, samples: np.ndarray, labels: dict, tab
     write_npz(root / files["shard"], table, SHARD_FIELDS)
     write_wav_int16(root / files["recording"], samples)
     write_npz(root / files["labels"], labels, LABEL_FIELDS)
-    trace.save(root / files["trace"])
+    if isinstance(trace, Path):
+        with atomic_path(root / files["trace"], suffix=".npz") as tmp:
+            shutil.copyfile(trace, tmp)
+    else:
+        trace.save(root / files["trace"])
     record.update({k: v for k, v in files.items()})
     record["files"] = {rel: {"sha256": sha256_of(root / rel), "bytes": (root / rel).stat().st_size}
                        for rel in files.values()}
@@ -424,7 +433,7 @@ def rerender_episode(source: str, root: str, params: GenerateParams, record: dic
     samples, labels, table = render_episode(course, trace, params, record["id"], record["seed"], _load_bank(params.bank))
     table["split"] = np.full(len(table["terrain"]), SPLITS.index(record["split"]))
     keep = {k: record[k] for k in ("id", "name", "split", "seed", "segments", "speeds_mps", "stops_s", "locations")}
-    return _write_episode(Path(root), name, samples, labels, table, trace, keep)
+    return _write_episode(Path(root), name, samples, labels, table, Path(source) / record["trace"], keep)
 
 
 def render_traces(

@@ -27,9 +27,10 @@ from __future__ import annotations
 
 import os
 import zipfile
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -199,7 +200,7 @@ class ClipShardDataset(IterableDataset):
         params = manifest.get("parameters", {})
         self.clip_samples: int | None = None
         if "clip_ms" in params and "sample_rate" in params:
-            self.clip_samples = int(round(params["clip_ms"] * params["sample_rate"] / 1000.0))
+            self.clip_samples = round(params["clip_ms"] * params["sample_rate"] / 1000.0)
         self._epoch = 0
         self._count: int | None = None
         self._class_counts: np.ndarray | None = None
@@ -320,7 +321,8 @@ class ClipShardDataset(IterableDataset):
         while True:
             # Fill the buffer; a shard is read only when another has been released.
             while len(buffer) < self.shuffle_buffer_shards and pending:
-                loaded = self._load(*pending.pop(), rng)
+                path, sha = pending.pop()
+                loaded = self._load(path, sha, rng)
                 if loaded.remaining:
                     buffer.append(loaded)
                 del loaded
