@@ -10,7 +10,9 @@ resistance, ``stepSimulation``, then take one snapshot of contacts, wheel states
 
 from __future__ import annotations
 
+import functools
 import math
+import types
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -183,6 +185,7 @@ class TerrainSimulator:
         new one run bit-identically: PyBullet keeps warm-start contact caches otherwise.
         """
         c = self.client
+        self._bind_hot_calls()
         c.resetSimulation()
         cfg = self.config
         c.setGravity(0.0, 0.0, -GRAVITY_MPS2)
@@ -297,6 +300,7 @@ class TerrainSimulator:
     # -- stepping ---------------------------------------------------------------------------------
     def step(self, n_steps: int = 1) -> None:
         """Advance ``n_steps`` physics steps, recording one snapshot each."""
+        self.client  # raises if closed: the bound calls below would fail less clearly
         for _ in range(int(n_steps)):
             if self._step_count % self.config.control_every == 0:
                 self._control()
@@ -308,7 +312,7 @@ class TerrainSimulator:
 
     def _control(self) -> None:
         cfg = self.config
-        pos, orn = self.client.getBasePositionAndOrientation(self._robot)
+        pos, orn = self._hot.getBasePositionAndOrientation(self._robot)
         path = self.course.polyline
         target = path.point_at(path.project(pos[0], pos[1]) + cfg.pursuit.lookahead_m)
         kappa = pursuit_curvature(pos, _yaw(orn), target)
@@ -318,15 +322,26 @@ class TerrainSimulator:
         yaw_rate = min(limit, max(-limit, self._command_speed * kappa))
         left, right = wheel_speeds(self._command_speed, yaw_rate, self.geometry.track_m,
                                    self.geometry.wheel_radius_m)
-        self.client.setJointMotorControlArray(
+        self._hot.setJointMotorControlArray(
             self._robot, self._wheels, pybullet.VELOCITY_CONTROL,
             targetVelocities=[left, right], forces=[cfg.max_wheel_torque_nm] * N_WHEELS,
         )
 
+    def _bind_hot_calls(self) -> None:
+        # The per-step calls, bound to this client once: BulletClient's attribute lookup costs
+        # about 1.5 us a call, 8 % of a physics step.
+        cid = self.client._client
+        def bind(name: str):  # noqa: ANN202
+            return functools.partial(getattr(pybullet, name), physicsClientId=cid)
+        self._hot = types.SimpleNamespace(**{name: bind(name) for name in (
+            "stepSimulation", "applyExternalForce", "getBasePositionAndOrientation", "getBaseVelocity",
+            "getJointStates", "getLinkStates", "getContactPoints", "setJointMotorControlArray",
+        )})
+
     def _apply_rolling_resistance(self) -> None:
         # F = c_rr * N against the wheel's ground velocity, at the contact point (the terrain's
         # rolling resistance, see terrains.py); a tanh fades it out at rest.
-        c = self.client
+        c = self._hot
         fx, fy = self._forward
         for w in range(N_WHEELS):
             normal = self._last_normal[w]
@@ -340,7 +355,7 @@ class TerrainSimulator:
 
     def _physics_step(self, record: bool) -> None:
         self._apply_rolling_resistance()
-        self.client.stepSimulation()
+        self._hot.stepSimulation()
         self._time_s += self.config.dt_s
         self._step_count += 1
         self._snapshot(record)
@@ -360,7 +375,7 @@ class TerrainSimulator:
     def _snapshot(self, record: bool) -> None:
         # Plain floats, not numpy: this runs every physics step and small-array numpy
         # calls would cost more than the physics itself.
-        c = self.client
+        c = self._hot
         robot = self._robot
         r = self.geometry.wheel_radius_m
         wheels = self._wheels

@@ -65,10 +65,13 @@ def write_wav(path: str | os.PathLike[str], audio: np.ndarray, sample_rate: int 
 
 def quantize_int16(audio: np.ndarray) -> np.ndarray:
     """Float audio in [-1, 1] to int16 (``round(x * 32767)``, clipped): what a 16-bit WAV holds."""
-    x = np.asarray(audio, dtype=np.float64)
-    if not np.all(np.isfinite(x)):
+    x = np.asarray(audio, dtype=np.float32)
+    if not np.isfinite(np.sum(x, dtype=np.float64)):  # one pass; any NaN or inf shows in the sum
         raise ValueError("audio contains NaN or infinite samples")
-    return np.clip(np.round(x * 32767.0), -32768, 32767).astype(np.int16)
+    y = x * np.float32(32767.0)
+    np.rint(y, out=y)
+    np.clip(y, -32768, 32767, out=y)
+    return y.astype(np.int16)
 
 
 def write_wav_int16(path: str | os.PathLike[str], samples: np.ndarray, sample_rate: int = SAMPLE_RATE) -> None:
