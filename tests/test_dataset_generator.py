@@ -192,8 +192,11 @@ def test_bad_requests_fail_clearly(dataset, tmp_path, monkeypatch):
         render_traces(tmp_path, tmp_path / "x")
 
 
-def test_ray_backend_gives_the_same_bytes(dataset, tmp_path):
+def test_ray_backend_gives_the_same_bytes(dataset, tmp_path, monkeypatch):
     pytest.importorskip("ray", reason="the ray extra is not installed (CI installs it)")
+    # Ray puts the driver's working directory on its workers' sys.path; from a source checkout
+    # with a non-editable install that would shadow the installed package (README, Ray).
+    monkeypatch.chdir(tmp_path)
     root = tmp_path / "ray"
     generate(root, PARAMS, workers=2, backend="ray")
     assert _files(root) == _files(dataset)
