@@ -1,0 +1,96 @@
+"""Classifier checkpoints: one file with everything needed to use or resume a model.
+
+A checkpoint holds the weights, the model and front-end configurations, the class names, the
+dataset mean spectrum (in the front end's state), the training data's manifest id, the code
+version and optional training state. It is written atomically and loaded with
+``torch.load(weights_only=True)``; loading checks the format and refuses a file for other
+classes or another sample rate, or a truncated one, saying what differs.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import torch
+
+from classifiers.dcnn import DCNN, DCNNConfig
+from classifiers.frontend import FrontEnd, FrontEndConfig
+from terrain_gym import __version__
+from terrain_gym.fileio import atomic_path
+from terrain_gym.terrains import TERRAIN_NAMES
+
+FORMAT = "terrain-gym-dcnn/1"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used here; the message says what differs."""
+
+
+class Loaded(NamedTuple):
+    model: DCNN
+    frontend: FrontEnd
+    meta: dict[str, Any]
+
+
+def save_checkpoint(
+    path: str | os.PathLike[str], model: DCNN, frontend: FrontEnd, *,
+    classes: tuple[str, ...] = TERRAIN_NAMES, data_manifest_id: str = "", extra: dict[str, Any] | None = None,
+) -> None:
+    """Write a checkpoint atomically (``extra``: training state, metrics; plain types and tensors)."""
+    payload = {
+        "format": FORMAT,
+        "code_version": __version__,
+        "classes": list(classes),
+        "model_config": model.config.as_dict(),
+        "frontend_config": frontend.config.as_dict(),
+        "model_state": model.state_dict(),
+        "frontend_state": frontend.state_dict(),
+        "data_manifest_id": data_manifest_id,
+        "extra": extra or {},
+    }
+    with atomic_path(path, suffix=".pt") as tmp:
+        torch.save(payload, tmp)
+
+
+def load_checkpoint(
+    path: str | os.PathLike[str], classes: tuple[str, ...] | None = TERRAIN_NAMES, sample_rate: int | None = 44_100,
+) -> Loaded:
+    """Load a checkpoint; ``classes`` / ``sample_rate`` (None: accept any) must match it.
+
+    Raises
+    ------
+    CheckpointError
+        For a missing, truncated or foreign file, or a class list or sample rate that differs.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise CheckpointError(f"checkpoint {str(p)!r} does not exist")
+    try:
+        payload = torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises several types for damaged files
+        raise CheckpointError(f"{p}: truncated or corrupt checkpoint ({type(err).__name__}: {err}); "
+                              "retrain or copy it again") from None
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+        raise CheckpointError(f"{p}: not a terrain-gym DCNN checkpoint (format {found!r}, expected {FORMAT!r})")
+    stored = tuple(payload["classes"])
+    if classes is not None and stored != tuple(classes):
+        raise CheckpointError(
+            f"{p}: the checkpoint is for classes {list(stored)}, but {list(classes)} are expected; "
+            "use a checkpoint trained on these classes"
+        )
+    fe_config = FrontEndConfig(**payload["frontend_config"])
+    if sample_rate is not None and fe_config.sample_rate != sample_rate:
+        raise CheckpointError(f"{p}: the checkpoint expects {fe_config.sample_rate} Hz audio, not {sample_rate} Hz")
+    try:
+        model = DCNN(DCNNConfig(**payload["model_config"]))
+        model.load_state_dict(payload["model_state"])
+        frontend = FrontEnd(fe_config)
+        frontend.load_state_dict(payload["frontend_state"])
+    except (TypeError, RuntimeError, KeyError) as err:
+        raise CheckpointError(f"{p}: the weights do not fit the stored configuration ({err})") from None
+    meta = {k: payload[k] for k in ("code_version", "classes", "model_config", "frontend_config",
+                                     "data_manifest_id", "extra")}
+    return Loaded(model.eval(), frontend.eval(), meta)

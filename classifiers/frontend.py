@@ -1,0 +1,110 @@
+"""The paper's spectrogram front end (Valada & Burgard 2017, section 3.1), in torch.
+
+``log_spectrogram`` is a pure, batched function: Hamming window of ``N_f = 2048`` samples
+(``w[n] = 0.54 - 0.46 cos(2 pi n / (M - 1))``, the symmetric window), 50 % overlap, no padding,
+``S_log = 20 log10 |X|``, and the lower 512 of the 1024 Fourier coefficients (0 to 11 kHz at
+44.1 kHz). :class:`FrontEnd` adds the two normalisations: division by the clip's maximum and
+subtraction of the dataset's mean spectrum, stored as a buffer with the model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Iterable
+
+import torch
+from torch import nn
+
+LOG_FLOOR = 1e-10
+"""Added to |X| before the logarithm (-200 dB): a digital-silence bin would otherwise be -inf."""
+
+
+@dataclass(frozen=True)
+class FrontEndConfig:
+    """Spectrogram settings (defaults: the paper's, for 200 ms clips at 44.1 kHz)."""
+
+    sample_rate: int = 44_100
+    clip_samples: int = 8_820
+    n_fft: int = 2_048
+    hop: int = 1_024
+    n_bins: int = 512
+
+    def __post_init__(self) -> None:
+        if self.clip_samples < self.n_fft:
+            raise ValueError(f"a clip of {self.clip_samples} samples is shorter than the {self.n_fft}-point window")
+        if not 0 < self.n_bins <= self.n_fft // 2:
+            raise ValueError(f"n_bins must be in [1, {self.n_fft // 2}], got {self.n_bins}")
+
+    @property
+    def n_frames(self) -> int:
+        return 1 + (self.clip_samples - self.n_fft) // self.hop
+
+    @property
+    def clip_ms(self) -> float:
+        return 1000.0 * self.clip_samples / self.sample_rate
+
+    def as_dict(self) -> dict[str, int]:
+        return asdict(self)
+
+
+def log_spectrogram(audio: torch.Tensor, config: FrontEndConfig = FrontEndConfig()) -> torch.Tensor:
+    """``20 log10 |STFT|`` of clips, lower ``n_bins`` coefficients.
+
+    Parameters
+    ----------
+    audio : ``(..., clip_samples)`` float tensor.
+
+    Returns
+    -------
+    ``(..., n_bins, n_frames)`` tensor (frequency bins as rows, frames as columns).
+    """
+    if audio.shape[-1] != config.clip_samples:
+        raise ValueError(f"expected clips of {config.clip_samples} samples, got {audio.shape[-1]}")
+    window = torch.hamming_window(config.n_fft, periodic=False, dtype=audio.dtype, device=audio.device)
+    frames = audio.unfold(-1, config.n_fft, config.hop)  # (..., n_frames, n_fft)
+    spectrum = torch.fft.rfft(frames * window, dim=-1)[..., : config.n_bins]
+    return (20.0 * torch.log10(spectrum.abs() + LOG_FLOOR)).transpose(-1, -2)
+
+
+def normalise_by_max(spectrogram: torch.Tensor) -> torch.Tensor:
+    """``S / max S`` per clip (over bins and frames), as the paper writes it.
+
+    The maximum is taken in magnitude and floored at 1e-6 so that a near-silent clip, whose
+    log spectrum is all negative, is scaled rather than flipped or divided by zero.
+    """
+    peak = spectrogram.amax(dim=(-2, -1), keepdim=True).abs().clamp_min(1e-6)
+    return spectrogram / peak
+
+
+class FrontEnd(nn.Module):
+    """Spectrogram, max normalisation and mean-spectrum subtraction.
+
+    ``forward`` maps ``(..., clip_samples)`` audio to ``(..., n_bins, n_frames)`` features; the
+    dataset mean spectrum (``(n_bins,)``, a buffer saved with the model) is set by
+    :meth:`fit_mean`.
+    """
+
+    def __init__(self, config: FrontEndConfig = FrontEndConfig()) -> None:
+        super().__init__()
+        self.config = config
+        self.register_buffer("mean_spectrum", torch.zeros(config.n_bins))
+
+    def normalised(self, audio: torch.Tensor) -> torch.Tensor:
+        return normalise_by_max(log_spectrogram(audio, self.config))
+
+    def forward(self, audio: torch.Tensor) -> torch.Tensor:
+        return self.normalised(audio) - self.mean_spectrum[:, None]
+
+    @torch.no_grad()
+    def fit_mean(self, batches: Iterable[torch.Tensor]) -> torch.Tensor:
+        """Set the mean spectrum to the average normalised spectrum over ``batches`` of audio."""
+        total = torch.zeros(self.config.n_bins, dtype=torch.float64)
+        count = 0
+        for audio in batches:
+            s = self.normalised(audio.to(torch.float32)).to(torch.float64)  # (B, bins, frames)
+            total += s.sum(dim=(0, 2))
+            count += s.shape[0] * s.shape[2]
+        if count == 0:
+            raise ValueError("fit_mean needs at least one clip")
+        self.mean_spectrum.copy_((total / count).to(self.mean_spectrum.dtype))
+        return self.mean_spectrum

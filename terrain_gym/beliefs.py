@@ -1,0 +1,41 @@
+"""The belief interface: how terrain beliefs enter the simulator's environments.
+
+A belief source turns each new audio clip into a probability vector over the nine classes
+(SPEC.md, "Audio to beliefs"). ``terrain_gym`` only knows this protocol; ``classifiers``
+implements it (``classifiers.streaming.StreamingClassifier``), and any callable with the same
+shape works, so environments never import a classifier.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from terrain_gym.terrains import TERRAIN_NAMES
+
+
+@runtime_checkable
+class BeliefSource(Protocol):
+    """Streaming terrain beliefs from audio clips.
+
+    ``classes`` names the classes of the returned vectors; ``reset()`` starts a new episode
+    (forgets earlier clips); calling with one clip (float32 ``(n_samples,)`` at 44.1 kHz)
+    returns probabilities of shape ``(len(classes),)`` that sum to 1.
+    """
+
+    classes: tuple[str, ...]
+
+    def reset(self) -> None: ...
+
+    def __call__(self, clip: np.ndarray) -> np.ndarray: ...
+
+
+def check_belief(belief: np.ndarray, classes: tuple[str, ...] = TERRAIN_NAMES) -> np.ndarray:
+    """Return ``belief`` as float64 after checking it is a probability vector over ``classes``."""
+    b = np.asarray(belief, dtype=np.float64)
+    if b.shape != (len(classes),):
+        raise ValueError(f"a belief must have shape ({len(classes)},), got {b.shape}")
+    if not np.all(np.isfinite(b)) or np.any(b < -1e-9) or abs(b.sum() - 1.0) > 1e-5:
+        raise ValueError(f"a belief must be finite, non-negative and sum to 1, got {b}")
+    return b

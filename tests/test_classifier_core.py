@@ -1,0 +1,134 @@
+"""DCNN-ST core: the paper's front end, the four variants, streaming beliefs, checkpoints."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from classifiers.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from classifiers.dcnn import DCNN, VARIANTS, DCNNConfig
+from classifiers.frontend import FrontEnd, FrontEndConfig, log_spectrogram, normalise_by_max
+from classifiers.streaming import StreamingClassifier, batch_beliefs
+from terrain_gym.beliefs import BeliefSource, check_belief
+from terrain_gym.terrains import TERRAIN_NAMES
+
+
+def _numpy_spectrogram(x: np.ndarray) -> np.ndarray:
+    """The paper's formula, written directly: Hamming M = 2048, hop 1024, 20 log10 |X|, 512 bins."""
+    m = 2048
+    n = np.arange(m)
+    w = 0.54 - 0.46 * np.cos(2 * np.pi * n / (m - 1))
+    frames = [x[s : s + m] * w for s in range(0, len(x) - m + 1, m // 2)]
+    k = np.arange(512)
+    dft = np.exp(-2j * np.pi * np.outer(k, n) / m)  # X(k) = sum_n x[n] w[n] e^{-2 pi i k n / N}
+    return np.stack([20 * np.log10(np.abs(dft @ f) + 1e-10) for f in frames], axis=1)
+
+
+def test_front_end_matches_the_paper_formula():
+    rng = np.random.default_rng(0)
+    x = (0.1 * rng.standard_normal(8820) + 0.3 * np.sin(np.arange(8820) * 0.07)).astype(np.float64)
+    ours = log_spectrogram(torch.from_numpy(x)).numpy()
+    assert ours.shape == (512, 7)
+    assert np.allclose(ours, _numpy_spectrogram(x), atol=1e-6)
+    norm = normalise_by_max(torch.from_numpy(ours)).numpy()
+    assert np.allclose(norm, ours / ours.max())
+
+
+def test_front_end_batch_equals_single_and_subtracts_the_mean():
+    fe = FrontEnd()
+    audio = torch.randn(6, 8820) * 0.1
+    fe.fit_mean([audio[:3], audio[3:]])
+    assert fe.mean_spectrum.abs().sum() > 0
+    batch = fe(audio)
+    single = torch.stack([fe(a) for a in audio])
+    assert torch.allclose(batch, single, atol=1e-5)
+    centred = fe(audio).double().mean(dim=(0, 2))
+    assert torch.allclose(centred, torch.zeros(512, dtype=torch.float64), atol=1e-4)
+    with pytest.raises(ValueError, match="8820 samples"):
+        fe(torch.zeros(2, 4410))
+    assert FrontEndConfig(clip_samples=13230).n_frames == 11
+
+
+@pytest.mark.parametrize("name", list(VARIANTS))
+def test_variants_share_one_implementation(name):
+    cfg = DCNNConfig.variant(name)
+    model = DCNN(cfg)
+    assert cfg.name == name
+    assert hasattr(model, "gsp_combine") == cfg.gsp and hasattr(model, "lstm") == cfg.lstm
+    out = model(torch.randn(3, 5, 512, 7))
+    assert out.logits.shape == (3, 9) and out.features.shape == (3, 5, 256)
+    conv = model.convolutions[0]
+    bound = (3.0 / (512 * 3)) ** 0.5  # Xavier filler of the paper: U(-sqrt(3/n_in), +...)
+    assert conv.weight.abs().max() <= bound and conv.weight.abs().max() > 0.9 * bound
+    with pytest.raises(ValueError, match="unknown model 'm5'"):
+        DCNNConfig.variant("m5")
+
+
+def test_lstm_variants_use_the_window_and_m2_does_not():
+    torch.manual_seed(0)
+    spec = torch.randn(2, 5, 512, 7)
+    m4 = DCNN(DCNNConfig.variant("m4")).eval()
+    m2 = DCNN(DCNNConfig.variant("m2")).eval()
+    changed = spec.clone()
+    changed[:, 0] += 1.0  # only the oldest clip of the window differs
+    assert not torch.allclose(m4(spec).logits, m4(changed).logits)
+    assert torch.allclose(m2(spec).logits, m2(changed).logits)
+
+
+@pytest.fixture
+def model_and_frontend():
+    torch.manual_seed(1)
+    fe = FrontEnd()
+    fe.fit_mean([torch.randn(4, 8820) * 0.1])
+    return DCNN(DCNNConfig.variant("m4")), fe
+
+
+def test_streaming_agrees_with_batch_and_resets(model_and_frontend):
+    model, fe = model_and_frontend
+    clips = (np.random.default_rng(2).standard_normal((11, 8820)) * 0.05).astype(np.float32)
+    batch = batch_beliefs(model, fe, clips)
+    stream = StreamingClassifier(model, fe)
+    assert isinstance(stream, BeliefSource)
+    streamed = np.stack([check_belief(stream(c)) for c in clips])
+    assert np.abs(batch - streamed).max() < 1e-5
+    # After reset the LSTM window starts again: the first belief equals the first of a fresh run.
+    stream.reset()
+    assert np.abs(stream(clips[5]) - batch_beliefs(model, fe, clips[5:6])[0]).max() < 1e-5
+    with pytest.raises(ValueError, match="shape"):
+        stream(np.zeros(100, dtype=np.float32))
+    with pytest.raises(ValueError, match="NaN"):
+        stream(np.full(8820, np.nan, dtype=np.float32))
+
+
+def test_checkpoint_round_trip_is_exact(model_and_frontend, tmp_path):
+    model, fe = model_and_frontend
+    path = tmp_path / "m.pt"
+    save_checkpoint(path, model, fe, data_manifest_id="abc", extra={"epoch": 3})
+    loaded = load_checkpoint(path)
+    for a, b in zip(model.state_dict().values(), loaded.model.state_dict().values()):
+        assert torch.equal(a, b)
+    assert torch.equal(loaded.frontend.mean_spectrum, fe.mean_spectrum)
+    assert loaded.meta["data_manifest_id"] == "abc" and loaded.meta["extra"]["epoch"] == 3
+    clips = np.random.default_rng(3).standard_normal((3, 8820)).astype(np.float32) * 0.1
+    assert np.array_equal(batch_beliefs(model, fe, clips), batch_beliefs(loaded.model, loaded.frontend, clips))
+
+
+def test_checkpoint_mismatches_are_refused(model_and_frontend, tmp_path):
+    model, fe = model_and_frontend
+    path = tmp_path / "m.pt"
+    save_checkpoint(path, model, fe)
+    with pytest.raises(CheckpointError, match="for classes"):
+        load_checkpoint(path, classes=tuple(reversed(TERRAIN_NAMES)))
+    with pytest.raises(CheckpointError, match="44100 Hz audio, not 16000 Hz"):
+        load_checkpoint(path, sample_rate=16000)
+    truncated = tmp_path / "cut.pt"
+    truncated.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    with pytest.raises(CheckpointError, match="truncated or corrupt"):
+        load_checkpoint(truncated)
+    foreign = tmp_path / "other.pt"
+    torch.save({"weights": torch.zeros(3)}, foreign)
+    with pytest.raises(CheckpointError, match="not a terrain-gym DCNN checkpoint"):
+        load_checkpoint(foreign)
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_checkpoint(tmp_path / "missing.pt")
