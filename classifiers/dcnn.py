@@ -75,10 +75,16 @@ class DCNNOutput(NamedTuple):
     features: torch.Tensor  # (batch, window, fc_units): per-clip features (fc12)
 
 
+XAVIER_GAIN = math.sqrt(2.0)
+"""The paper's Xavier filler, U(-a, a) with a = sqrt(3 / n_in), scaled by the ReLU gain sqrt(2)
+(He et al. 2015): unscaled, the signal shrinks to 1/150 of its size over the twelve ReLU
+layers and SGD at lr 0.01 did not leave chance level on our data (measured)."""
+
+
 def _xavier_uniform_fan_in(layer: nn.Conv1d) -> None:
-    # The paper's Xavier filler: U(-a, a), a = sqrt(3 / n_in), n_in = in_channels * kernel.
+    # U(-a, a), a = gain * sqrt(3 / n_in), n_in = in_channels * kernel (Caffe's Xavier filler).
     n_in = layer.in_channels * layer.kernel_size[0]
-    a = math.sqrt(3.0 / n_in)
+    a = XAVIER_GAIN * math.sqrt(3.0 / n_in)
     nn.init.uniform_(layer.weight, -a, a)
     nn.init.zeros_(layer.bias)
 

@@ -10,7 +10,7 @@ subtraction of the dataset's mean spectrum, stored as a buffer with the model.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import Iterable
+from typing import Callable, Iterable
 
 import torch
 from torch import nn
@@ -89,11 +89,15 @@ class FrontEnd(nn.Module):
         self.config = config
         self.register_buffer("mean_spectrum", torch.zeros(config.n_bins))
 
-    def normalised(self, audio: torch.Tensor) -> torch.Tensor:
-        return normalise_by_max(log_spectrogram(audio, self.config))
+    def normalised(self, audio: torch.Tensor, augment: Callable[[torch.Tensor], torch.Tensor] | None = None) -> torch.Tensor:
+        """Max-normalised log spectrogram; ``augment`` (training) acts on the dB values first."""
+        spec = log_spectrogram(audio, self.config)
+        if augment is not None:
+            spec = augment(spec.reshape(-1, *spec.shape[-2:])).reshape(spec.shape)
+        return normalise_by_max(spec)
 
-    def forward(self, audio: torch.Tensor) -> torch.Tensor:
-        return self.normalised(audio) - self.mean_spectrum[:, None]
+    def forward(self, audio: torch.Tensor, augment: Callable[[torch.Tensor], torch.Tensor] | None = None) -> torch.Tensor:
+        return self.normalised(audio, augment) - self.mean_spectrum[:, None]
 
     @torch.no_grad()
     def fit_mean(self, batches: Iterable[torch.Tensor]) -> torch.Tensor:

@@ -161,6 +161,48 @@ def _cmd_render_traces(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train_classifier(args: argparse.Namespace) -> int:
+    from classifiers.train import TrainConfig, train
+    from terrain_gym.dataset.shards import read_manifest
+
+    manifest = read_manifest(args.data)
+    if int(manifest["parameters"]["clip_ms"]) != args.clip_ms:
+        raise ValueError(f"--clip-ms {args.clip_ms} does not match the dataset's {manifest['parameters']['clip_ms']} ms clips")
+    cfg = TrainConfig(data=args.data, out=args.out, model=args.model, window=args.window, epochs=args.epochs,
+                      patience=args.patience, noise_aware=args.noise_aware, init=args.init, seed=args.seed,
+                      max_windows=args.max_windows, augment=not args.no_augment, batch_size=args.batch_size,
+                      lr=args.lr)
+    result = train(cfg, resume=args.resume, progress=not args.quiet)
+    print(f"wrote {args.out}: best validation accuracy {100 * result['best_val_accuracy']:.2f} % after "
+          f"{result['epochs']} epochs ({result['train_windows']} training windows)")
+    return 0
+
+
+def _cmd_evaluate_classifier(args: argparse.Namespace) -> int:
+    from classifiers.evaluate import evaluate_checkpoint, write_figures
+    from terrain_gym.fileio import write_json
+
+    checkpoint = args.checkpoint
+    if checkpoint is None:
+        from classifiers.shipped import shipped_checkpoint
+
+        checkpoint = shipped_checkpoint("clean")
+    result = evaluate_checkpoint(checkpoint, args.data, snr_grid=args.snr_grid, seed=args.seed)
+    print(f"accuracy {100 * result['accuracy']:.2f} %, macro precision {100 * result['macro_precision']:.2f} %, "
+          f"macro recall {100 * result['macro_recall']:.2f} % on {result['n']} clips ({result['split']})")
+    for name, recall in result["per_class_recall"].items():
+        print(f"  {name:<18} recall {'-' if recall is None else f'{100 * recall:.1f} %'}")
+    if "snr_mean" in result:
+        print("mean accuracy over categories: " + ", ".join(f"{k} dB {100 * v:.1f} %" for k, v in result["snr_mean"].items()))
+    if args.json:
+        write_json(args.json, result)
+        print(f"wrote {args.json}")
+    if args.figures:
+        for path in write_figures(result, args.figures):
+            print(f"wrote {path}")
+    return 0
+
+
 def _speed(text: str) -> float:
     try:
         value = float(text)
@@ -246,6 +288,34 @@ def build_parser() -> argparse.ArgumentParser:
     rt.add_argument("--backend", default="local", choices=["local", "ray"], help="local processes or a Ray cluster")
     rt.add_argument("--quiet", action="store_true", help="no progress bar")
     rt.set_defaults(func=_cmd_render_traces)
+
+    tc = sub.add_parser("train-classifier", help="train DCNN-ST (or M1-M3) on a generated dataset")
+    tc.add_argument("--data", required=True, help="generated dataset folder")
+    tc.add_argument("--model", default="m4", choices=["m1", "m2", "m3", "m4"], help="m4 = DCNN-ST")
+    tc.add_argument("--clip-ms", type=int, default=200, help="clip length (must match the dataset)")
+    tc.add_argument("--window", type=int, default=5, help="LSTM window W in clips (m3, m4)")
+    tc.add_argument("--out", required=True, help="checkpoint to write (best validation accuracy)")
+    tc.add_argument("--epochs", type=int, default=30, help="at most this many epochs")
+    tc.add_argument("--patience", type=int, default=5, help="early stopping: epochs without a better val accuracy")
+    tc.add_argument("--batch-size", type=int, default=256, help="minibatch size (the paper's 256)")
+    tc.add_argument("--lr", type=float, default=0.01, help="initial learning rate (poly policy)")
+    tc.add_argument("--noise-aware", action="store_true", help="noise-aware fine-tuning of --init at lr/10")
+    tc.add_argument("--init", default=None, help="checkpoint to start from (the clean model for --noise-aware)")
+    tc.add_argument("--resume", action="store_true", help="continue an interrupted run from OUT.last.pt")
+    tc.add_argument("--max-windows", type=int, default=None, help="training windows per epoch (quick runs)")
+    tc.add_argument("--no-augment", action="store_true", help="train without the spectrogram augmentations")
+    tc.add_argument("--seed", type=int, default=0, help="seed")
+    tc.add_argument("--quiet", action="store_true", help="no progress bars")
+    tc.set_defaults(func=_cmd_train_classifier)
+
+    ec = sub.add_parser("evaluate-classifier", help="evaluate a classifier on a generated dataset's test split")
+    ec.add_argument("--checkpoint", default=None, help="checkpoint (default: the shipped clean DCNN-ST)")
+    ec.add_argument("--data", required=True, help="generated dataset folder")
+    ec.add_argument("--json", default=None, help="write the metrics here")
+    ec.add_argument("--figures", default=None, help="write confusion matrix, recall and SNR curves here")
+    ec.add_argument("--snr-grid", action="store_true", help="also evaluate 7 noise categories x 30..-10 dB")
+    ec.add_argument("--seed", type=int, default=0, help="seed of the noise")
+    ec.set_defaults(func=_cmd_evaluate_classifier)
 
     bench = sub.add_parser("bench", help="run the benchmarks under benchmarks/ and report figures")
     bench.add_argument("--json", metavar="PATH", help="write all figures into this JSON file")

@@ -59,7 +59,7 @@ def test_variants_share_one_implementation(name):
     out = model(torch.randn(3, 5, 512, 7))
     assert out.logits.shape == (3, 9) and out.features.shape == (3, 5, 256)
     conv = model.convolutions[0]
-    bound = (3.0 / (512 * 3)) ** 0.5  # Xavier filler of the paper: U(-sqrt(3/n_in), +...)
+    bound = 2**0.5 * (3.0 / (512 * 3)) ** 0.5  # the paper's Xavier filler with the ReLU gain
     assert conv.weight.abs().max() <= bound and conv.weight.abs().max() > 0.9 * bound
     with pytest.raises(ValueError, match="unknown model 'm5'"):
         DCNNConfig.variant("m5")

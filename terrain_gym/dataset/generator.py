@@ -163,7 +163,7 @@ def _noise_per_clip(params: GenerateParams, n_clips: int, rng: np.random.Generat
 def label_track(trace: ContactTrace, episode: int, n_samples: int) -> dict[str, np.ndarray]:
     """Per 10 ms frame of the recording: what is under each wheel then (the trace row at or
     just after the frame's centre, on the audio's clock: sample n is at n / 44,100 s)."""
-    n_frames = int(n_samples / SAMPLE_RATE / LABEL_FRAME_S)
+    n_frames = n_samples // int(round(LABEL_FRAME_S * SAMPLE_RATE))  # integers: 441 samples a frame
     centres = (np.arange(n_frames) + 0.5) * LABEL_FRAME_S
     rows = np.minimum(np.searchsorted(trace.time_s, centres - 1e-9, side="left"), len(trace) - 1)
     patch = trace.patch_index[rows].astype(np.int32)
@@ -180,7 +180,8 @@ def label_track(trace: ContactTrace, episode: int, n_samples: int) -> dict[str, 
 
 def clip_labels(labels: dict[str, np.ndarray], clip_samples: int, n_clips: int) -> dict[str, np.ndarray]:
     """Per clip: majority class and location under the wheels, purity, mean speed and force."""
-    frames = int(round(clip_samples / SAMPLE_RATE / LABEL_FRAME_S))
+    frames = clip_samples // int(round(LABEL_FRAME_S * SAMPLE_RATE))
+
     def per_clip(a: np.ndarray) -> np.ndarray:
         return a[: n_clips * frames].reshape(n_clips, frames, *a.shape[1:])
     terrain = per_clip(labels["terrain"]).reshape(n_clips, -1)

@@ -1,0 +1,51 @@
+"""The paper's training augmentations (section 3.1), on log spectrograms, seeded.
+
+Applied to ``S_log`` (dB) before the max normalisation: random volume gain (a constant dB
+offset), random equalisation (a smooth random curve over frequency), frequency offsets (a
+shift of a few bins), time offsets (a shift of one frame) and time stretching (resampling the
+time axis by 0.9-1.1, which also covers tempo changes).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    """Ranges of the augmentations (each drawn uniformly per clip)."""
+
+    gain_db: float = 6.0          # volume gain within +-6 dB
+    eq_db: float = 3.0            # equalisation curve within +-3 dB (4 control points)
+    freq_shift_bins: int = 4      # +-4 bins = +-86 Hz at 21.5 Hz a bin
+    time_shift_frames: int = 1    # +-1 frame = +-23 ms
+    stretch: float = 0.1          # time stretch factor within 1 +- 0.1
+
+
+def augment_log_spectrogram(spec: torch.Tensor, generator: torch.Generator,
+                            config: AugmentConfig = AugmentConfig()) -> torch.Tensor:
+    """Augment a batch of log spectrograms ``(B, bins, frames)`` (dB); returns the same shape."""
+    b, bins, frames = spec.shape
+    u = lambda *shape: torch.rand(*shape, generator=generator) * 2 - 1  # noqa: E731  U(-1, 1)
+    out = spec + config.gain_db * u(b, 1, 1)
+    knots = config.eq_db * u(b, 1, 4)
+    curve = F.interpolate(knots, size=bins, mode="linear", align_corners=True)  # (B, 1, bins)
+    out = out + curve.transpose(1, 2)
+    shifts = torch.round(u(b) * config.freq_shift_bins).long()
+    tshifts = torch.round(u(b) * config.time_shift_frames).long()
+    stretch = 1.0 + config.stretch * u(b)
+    result = torch.empty_like(out)
+    base = torch.arange(frames, dtype=torch.float32)
+    for i in range(b):
+        x = torch.roll(out[i], shifts=(int(shifts[i]), int(tshifts[i])), dims=(0, 1))
+        # Stretch: read the frames at t / factor (linear interpolation, clamped at the ends).
+        t = (base - (frames - 1) / 2) / float(stretch[i]) + (frames - 1) / 2
+        t = t.clamp(0, frames - 1)
+        lo = t.floor().long()
+        hi = (lo + 1).clamp(max=frames - 1)
+        w = (t - lo.float())[None, :]
+        result[i] = x[:, lo] * (1 - w) + x[:, hi] * w
+    return result

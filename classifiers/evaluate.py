@@ -1,0 +1,137 @@
+"""Evaluating a classifier checkpoint on a generated dataset, clean and over the SNR grid.
+
+The test split is used (the whole dataset when it has none); clips are classified from their
+windows as in training. ``snr_grid`` corrupts the clips with each noise category at each SNR
+of the paper's evaluation grid (tables 5 and 6: clean, 30, 20, 10, 0, -10 dB), mixing
+digitally as the paper did.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from classifiers.checkpoint import load_checkpoint
+from classifiers.train import WindowSet, metrics_from_confusion
+from terrain_gym.dataset.shards import read_manifest
+from terrain_gym.terrains import TERRAIN_NAMES
+
+SNR_GRID_DB: tuple[float, ...] = (30.0, 20.0, 10.0, 0.0, -10.0)
+"""The paper's SNRs (tables 5 and 6), evaluated beside the clean condition."""
+
+
+@torch.no_grad()
+def _confusion(model, frontend, data: WindowSet, corrupt=None, batch_size: int = 256) -> np.ndarray:
+    n = len(TERRAIN_NAMES)
+    confusion = np.zeros((n, n), dtype=np.int64)
+    for start in range(0, len(data), batch_size):
+        audio, labels = data.batch(np.arange(start, min(start + batch_size, len(data))))
+        if corrupt is not None:
+            audio = corrupt(audio)
+        logits = model(frontend(audio)).logits
+        np.add.at(confusion, (labels.numpy(), logits.argmax(-1).numpy()), 1)
+    return confusion
+
+
+def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool = False,
+                        categories: tuple[str, ...] | None = None, seed: int = 0) -> dict[str, Any]:
+    """Metrics of ``checkpoint`` on the test split of ``data`` (all of it if no test split)."""
+    loaded = load_checkpoint(checkpoint)
+    manifest = read_manifest(data)
+    if int(manifest["clip_samples"]) != loaded.frontend.config.clip_samples:
+        raise ValueError(f"{checkpoint} classifies {loaded.frontend.config.clip_samples}-sample clips; "
+                         f"{data} holds {manifest['clip_samples']}-sample clips")
+    split = "test" if manifest["splits"].get("test") else None
+    window = loaded.model.config.window if loaded.model.config.lstm else 1
+    test = WindowSet(data, split, window) if split else WindowSet(data, None, window)  # type: ignore[arg-type]
+    result: dict[str, Any] = {"checkpoint": str(checkpoint), "data": str(data), "split": split or "all",
+                              **metrics_from_confusion(_confusion(loaded.model, loaded.frontend, test))}
+    if snr_grid:
+        from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseBank, mix_at_snr
+
+        cats = categories or NOISE_CATEGORIES
+        bank = NoiseBank.synthetic(np.random.default_rng([seed, 0xE7A1]), seconds=30.0)
+        grid: dict[str, dict[str, float]] = {}
+        for cat in cats:
+            grid[cat] = {}
+            for snr in SNR_GRID_DB:
+                rng = np.random.default_rng([seed, NOISE_CATEGORIES.index(cat), int(snr) + 100])
+
+                def corrupt(audio: torch.Tensor, cat: str = cat, snr: float = snr, rng=rng) -> torch.Tensor:
+                    flat = audio.reshape(-1, audio.shape[-1]).numpy()
+                    mixed = np.stack([mix_at_snr(c, bank.segment(cat, len(c), rng), snr)[0] for c in flat])
+                    return torch.from_numpy(mixed.astype(np.float32)).reshape(audio.shape)
+
+                conf = _confusion(loaded.model, loaded.frontend, test, corrupt)
+                grid[cat][f"{snr:g}"] = metrics_from_confusion(conf)["accuracy"]
+            grid[cat]["clean"] = result["accuracy"]
+        result["snr_grid"] = grid
+        result["snr_mean"] = {f"{snr:g}": float(np.mean([grid[c][f"{snr:g}"] for c in cats])) for snr in SNR_GRID_DB}
+    return result
+
+
+def write_figures(result: dict[str, Any], folder: str | Path) -> list[Path]:
+    """Confusion matrix, per-class recall and (with an SNR grid) accuracy-vs-SNR curves as PNGs."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from terrain_gym.fileio import atomic_path
+
+    out = Path(folder)
+    written = []
+    names = [n.replace("_", " ") for n in TERRAIN_NAMES]
+    conf = np.array(result["confusion"], dtype=float)
+    norm = conf / np.maximum(conf.sum(axis=1, keepdims=True), 1)
+    fig, ax = plt.subplots(figsize=(7, 6), dpi=120)
+    im = ax.imshow(norm, cmap="Blues", vmin=0, vmax=1)
+    for i in range(len(names)):
+        for j in range(len(names)):
+            if conf[i, j]:
+                ax.text(j, i, f"{100 * norm[i, j]:.0f}", ha="center", va="center", fontsize=7,
+                        color="white" if norm[i, j] > 0.5 else "black")
+    ax.set_xticks(range(len(names)), names, rotation=45, ha="right", fontsize=8)
+    ax.set_yticks(range(len(names)), names, fontsize=8)
+    ax.set_xlabel("predicted")
+    ax.set_ylabel("true")
+    ax.set_title(f"confusion (% of true class), accuracy {100 * result['accuracy']:.2f} %")
+    fig.colorbar(im, ax=ax, shrink=0.8)
+    fig.tight_layout()
+    written.append(out / "confusion_matrix.png")
+    with atomic_path(written[-1], suffix=".png") as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
+
+    recall = [result["per_class_recall"][n] or 0.0 for n in TERRAIN_NAMES]
+    fig, ax = plt.subplots(figsize=(7, 3.5), dpi=120)
+    ax.bar(names, [100 * r for r in recall], color="#4477aa")
+    ax.set_ylabel("recall (%)")
+    ax.set_ylim(0, 100)
+    ax.tick_params(axis="x", rotation=45, labelsize=8)
+    ax.set_title("per-class recall")
+    fig.tight_layout()
+    written.append(out / "per_class_recall.png")
+    with atomic_path(written[-1], suffix=".png") as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
+
+    if "snr_grid" in result:
+        fig, ax = plt.subplots(figsize=(7, 4), dpi=120)
+        xs = ["clean"] + [f"{s:g}" for s in SNR_GRID_DB]
+        for cat, row in result["snr_grid"].items():
+            ax.plot(range(len(xs)), [100 * row[x] for x in xs], marker="o", label=cat)
+        ax.set_xticks(range(len(xs)), [x if x == "clean" else f"{x} dB" for x in xs])
+        ax.set_ylabel("accuracy (%)")
+        ax.set_ylim(0, 100)
+        ax.legend(fontsize=7, ncol=2)
+        ax.set_title("accuracy against SNR per noise category")
+        fig.tight_layout()
+        written.append(out / "snr_curves.png")
+        with atomic_path(written[-1], suffix=".png") as tmp:
+            fig.savefig(tmp, format="png")
+        plt.close(fig)
+    return written

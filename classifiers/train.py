@@ -1,0 +1,272 @@
+"""Training DCNN-ST (and M1-M3) on a generated dataset, as in the paper (section 3.2).
+
+Minibatch SGD with momentum, batch 256, initial learning rate 0.01 with the poly policy
+``lr_n = lr_0 (1 - n / n_max)^c``; validation on the held-out locations of the ``val`` split
+after every epoch, early stopping on validation accuracy, the best model written atomically,
+and a ``.last.pt`` file beside it from which an interrupted run resumes. Noise-aware
+fine-tuning (section 3.3) starts from clean weights at a tenth of the learning rate and
+corrupts every training window with the paper's sampler (category ~ Multinomial(mu), mu ~
+Dirichlet(alpha), SNR ~ Normal).
+
+Training samples are windows of ``W`` consecutive clips of one episode whose last clip is
+pure (both wheels on one class); the label is that clip's class.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+from torch import nn
+
+from classifiers.augment import AugmentConfig, augment_log_spectrogram
+from classifiers.checkpoint import load_checkpoint, save_checkpoint
+from classifiers.dcnn import DCNN, DCNNConfig
+from classifiers.frontend import FrontEnd, FrontEndConfig
+from terrain_gym.dataset.shards import DatasetError, read_manifest, read_shard, shard_paths
+from terrain_gym.terrains import TERRAIN_NAMES
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Settings of ``terrain-gym train-classifier`` (the paper's values where it gives them).
+
+    Attributes
+    ----------
+    data, out : dataset folder and checkpoint path.
+    model : m1, m2, m3 or m4 (DCNN-ST).
+    window : LSTM window W (clips); 1 for M1 and M2.
+    batch_size, lr, momentum : the paper's 256, 0.01 and SGD with momentum (0.9, Caffe's usual).
+    poly_power : c of the poly policy (Caffe's common 0.9; the paper tuned it, value unpublished).
+    weight_decay : L2 regularisation (Caffe's usual 5e-4).
+    epochs, patience : at most ``epochs`` passes; stop after ``patience`` without a better val accuracy.
+    augment : the paper's spectrogram augmentations on training windows.
+    noise_aware, init : noise-aware fine-tuning from the clean checkpoint ``init`` at lr / 10.
+    snr_mean_db, snr_std_db : the noise-aware sampler's SNR distribution.
+    max_windows : cap on training windows per epoch (quick runs; None: all).
+    channels, fc_units, lstm_units : layer widths (see :class:`~classifiers.dcnn.DCNNConfig`).
+    seed : seeds weights, sampling, augmentation and noise.
+    """
+
+    data: str
+    out: str
+    model: str = "m4"
+    window: int = 5
+    batch_size: int = 256
+    lr: float = 0.01
+    momentum: float = 0.9
+    poly_power: float = 0.9
+    weight_decay: float = 5e-4
+    epochs: int = 30
+    patience: int = 5
+    augment: bool = True
+    noise_aware: bool = False
+    init: str | None = None
+    snr_mean_db: float = 10.0
+    snr_std_db: float = 10.0
+    max_windows: int | None = None
+    channels: int = 128
+    fc_units: int = 256
+    lstm_units: int = 128
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.noise_aware and not self.init:
+            raise ValueError("--noise-aware fine-tunes a clean model: give it with --init CHECKPOINT")
+        if self.window < 1:
+            raise ValueError(f"--window must be at least 1, got {self.window}")
+        if self.batch_size < 1 or self.epochs < 1:
+            raise ValueError("--batch-size and --epochs must be positive")
+
+
+class WindowSet:
+    """Clips of one split held as int16 audio per episode, and the windows that end in a pure clip."""
+
+    def __init__(self, root: str | Path, split: str | None, window: int) -> None:
+        self.window = window
+        self.audio: list[np.ndarray] = []
+        self.labels: list[np.ndarray] = []
+        index = []
+        for e, (path, sha) in enumerate(shard_paths(root, split)):
+            shard = read_shard(path, sha)
+            self.audio.append(shard["audio"])
+            self.labels.append(shard["terrain"].astype(np.int64))
+            ends = np.flatnonzero(shard["pure"])
+            index += [(e, int(i)) for i in ends]
+        if not index:
+            raise DatasetError(f"{root}: split {split!r} holds no pure clips; generate more data")
+        self.index = np.array(index)
+        self.clip_samples = self.audio[0].shape[1]
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def batch(self, rows: np.ndarray, full_windows: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+        """Audio ``(B, W, samples)`` float32 and labels ``(B,)``; windows that would start before
+        the episode repeat its first clip (only at the very start of an episode)."""
+        out = np.empty((len(rows), self.window, self.clip_samples), dtype=np.float32)
+        labels = np.empty(len(rows), dtype=np.int64)
+        for j, r in enumerate(rows):
+            e, i = self.index[r]
+            clips = np.clip(np.arange(i - self.window + 1, i + 1), 0, None)
+            out[j] = self.audio[e][clips] / 32768.0
+            labels[j] = self.labels[e][i]
+        return torch.from_numpy(out), torch.from_numpy(labels)
+
+    def class_counts(self) -> np.ndarray:
+        return np.bincount(np.array([self.labels[e][i] for e, i in self.index]), minlength=len(TERRAIN_NAMES))
+
+
+def poly_lr(lr0: float, iteration: int, max_iterations: int, power: float) -> float:
+    """The paper's poly policy ``lr0 (1 - n / n_max)^c``."""
+    return lr0 * max(0.0, 1.0 - iteration / max(max_iterations, 1)) ** power
+
+
+def manifest_id(root: str | Path) -> str:
+    """A short id of a dataset: the SHA-256 of its manifest file."""
+    return hashlib.sha256((Path(root) / "manifest.json").read_bytes()).hexdigest()[:16]
+
+
+def _corrupt(audio: torch.Tensor, rng: np.random.Generator, cfg: TrainConfig, bank: Any) -> torch.Tensor:
+    """Noise-aware corruption of every clip of a batch of windows ``(B, W, samples)``."""
+    from terrain_gym.audio.noise import NoiseAwareSampler, mix_at_snr
+
+    sampler = NoiseAwareSampler(snr_mean_db=cfg.snr_mean_db, snr_std_db=cfg.snr_std_db)
+    flat = audio.reshape(-1, audio.shape[-1]).numpy()
+    out = np.empty_like(flat)
+    for k, clip in enumerate(flat):
+        draw = sampler.sample(rng)
+        noise = bank.segment(draw.category, len(clip), rng)
+        out[k] = mix_at_snr(clip, noise, draw.snr_db)[0] if np.any(clip) else clip
+    return torch.from_numpy(out).reshape(audio.shape)
+
+
+@torch.no_grad()
+def evaluate(model: DCNN, frontend: FrontEnd, data: WindowSet, batch_size: int = 256) -> dict[str, Any]:
+    """Accuracy, macro precision and recall, per-class recall and the confusion matrix."""
+    model.eval()
+    n = len(TERRAIN_NAMES)
+    confusion = np.zeros((n, n), dtype=np.int64)
+    for start in range(0, len(data), batch_size):
+        audio, labels = data.batch(np.arange(start, min(start + batch_size, len(data))))
+        logits = model(frontend(audio)).logits
+        np.add.at(confusion, (labels.numpy(), logits.argmax(-1).numpy()), 1)
+    return metrics_from_confusion(confusion)
+
+
+def metrics_from_confusion(confusion: np.ndarray) -> dict[str, Any]:
+    true = confusion.sum(axis=1)
+    predicted = confusion.sum(axis=0)
+    diag = np.diag(confusion)
+    recall = np.where(true > 0, diag / np.maximum(true, 1), np.nan)
+    precision = np.where(predicted > 0, diag / np.maximum(predicted, 1), np.nan)
+    present = true > 0
+    return {
+        "accuracy": float(diag.sum() / max(confusion.sum(), 1)),
+        "macro_precision": float(np.nanmean(np.where(present, np.nan_to_num(precision), np.nan))),
+        "macro_recall": float(np.nanmean(recall)),
+        "per_class_recall": {TERRAIN_NAMES[k]: (None if np.isnan(recall[k]) else float(recall[k])) for k in range(len(recall))},
+        "confusion": confusion.tolist(),
+        "n": int(confusion.sum()),
+    }
+
+
+def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = print,
+          progress: bool = True) -> dict[str, Any]:
+    """Train (or fine-tune, or resume) a model; returns the best validation metrics and history."""
+    from tqdm import tqdm
+
+    manifest = read_manifest(cfg.data)
+    clip_samples = int(manifest["clip_samples"])
+    window = cfg.window if cfg.model in ("m3", "m4") else 1
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng([cfg.seed, 0x7A1])
+    generator = torch.Generator().manual_seed(cfg.seed)
+    train_set = WindowSet(cfg.data, "train", window)
+    val_set = WindowSet(cfg.data, "val", window)
+    fe_config = FrontEndConfig(clip_samples=clip_samples)
+    lr0 = cfg.lr
+    if cfg.init:
+        start = load_checkpoint(cfg.init)
+        model, frontend = start.model, start.frontend
+        if frontend.config != fe_config:
+            raise ValueError(f"--init {cfg.init} was trained on {frontend.config.clip_ms:.0f} ms clips, the data has "
+                             f"{fe_config.clip_ms:.0f} ms")
+        if cfg.noise_aware:
+            lr0 = cfg.lr / 10.0  # paper 3.3: fine-tuning from the clean weights at a tenth of the rate
+    else:
+        model = DCNN(DCNNConfig.variant(cfg.model, n_frames=fe_config.n_frames, window=max(window, 1),
+                                        channels=cfg.channels, fc_units=cfg.fc_units, lstm_units=cfg.lstm_units))
+        frontend = FrontEnd(fe_config)
+        # The dataset mean spectrum, from the training clips (last clip of each window).
+        frontend.fit_mean(train_set.batch(np.arange(s, min(s + 512, len(train_set))))[0][:, -1]
+                          for s in range(0, len(train_set), 512))
+    optimizer = torch.optim.SGD(model.parameters(), lr=lr0, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
+    per_epoch = min(len(train_set), cfg.max_windows or len(train_set))
+    iters_per_epoch = math.ceil(per_epoch / cfg.batch_size)
+    max_iters = cfg.epochs * iters_per_epoch
+    state = {"epoch": 0, "iteration": 0, "best_accuracy": -1.0, "stale": 0, "history": []}
+    last_path = Path(cfg.out).with_suffix(".last.pt")
+    if resume and last_path.is_file():
+        previous = load_checkpoint(last_path)
+        if previous.meta["extra"].get("train_config") != asdict(cfg):
+            raise ValueError(f"{last_path} was written by a run with other settings; rerun those or drop --resume")
+        model.load_state_dict(previous.model.state_dict())
+        frontend.load_state_dict(previous.frontend.state_dict())
+        optimizer.load_state_dict(previous.meta["extra"]["optimizer"])
+        state = previous.meta["extra"]["state"]
+        rng = np.random.default_rng([cfg.seed, 0x7A1, state["epoch"]])
+        generator.manual_seed(cfg.seed + 1000 * state["epoch"])
+        log(f"resuming after epoch {state['epoch']} (best val accuracy {state['best_accuracy']:.4f})")
+    noise_bank = None
+    if cfg.noise_aware:
+        from terrain_gym.audio.noise import NoiseBank
+
+        noise_bank = NoiseBank.synthetic(np.random.default_rng([cfg.seed, 0xB4]), seconds=30.0)
+    augment = (lambda s: augment_log_spectrogram(s, generator, AugmentConfig())) if cfg.augment else None
+    loss_fn = nn.CrossEntropyLoss()
+    data_id = manifest_id(cfg.data)
+    while state["epoch"] < cfg.epochs and state["stale"] < cfg.patience:
+        model.train()
+        order = rng.permutation(len(train_set))[:per_epoch]
+        started = time.perf_counter()
+        total_loss = 0.0
+        bar = tqdm(range(iters_per_epoch), desc=f"epoch {state['epoch'] + 1}/{cfg.epochs}", disable=not progress, leave=False)
+        for b in bar:
+            audio, labels = train_set.batch(order[b * cfg.batch_size : (b + 1) * cfg.batch_size])
+            if noise_bank is not None:
+                audio = _corrupt(audio, rng, cfg, noise_bank)
+            for group in optimizer.param_groups:
+                group["lr"] = poly_lr(lr0, state["iteration"], max_iters, cfg.poly_power)
+            logits = model(frontend(audio, augment)).logits
+            loss = loss_fn(logits, labels)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            state["iteration"] += 1
+            total_loss += loss.item()
+            bar.set_postfix(loss=f"{loss.item():.3f}")
+        val = evaluate(model, frontend, val_set)
+        state["epoch"] += 1
+        entry = {"epoch": state["epoch"], "loss": total_loss / iters_per_epoch, "val_accuracy": val["accuracy"],
+                 "seconds": round(time.perf_counter() - started, 1)}
+        state["history"].append(entry)
+        log(f"epoch {entry['epoch']}: loss {entry['loss']:.4f}, val accuracy {val['accuracy']:.4f} ({entry['seconds']} s)")
+        extra = {"train_config": asdict(cfg), "val": val, "history": state["history"]}
+        if val["accuracy"] > state["best_accuracy"]:
+            state["best_accuracy"], state["stale"] = val["accuracy"], 0
+            save_checkpoint(cfg.out, model, frontend, data_manifest_id=data_id, extra=extra)
+        else:
+            state["stale"] += 1
+        save_checkpoint(last_path, model, frontend, data_manifest_id=data_id,
+                        extra={**extra, "optimizer": optimizer.state_dict(), "state": state})
+    best = load_checkpoint(cfg.out)
+    return {"best_val_accuracy": state["best_accuracy"], "epochs": state["epoch"], "history": state["history"],
+            "val": best.meta["extra"]["val"], "train_windows": len(train_set), "val_windows": len(val_set),
+            "train_class_counts": train_set.class_counts().tolist()}

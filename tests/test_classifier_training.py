@@ -1,0 +1,89 @@
+"""Training and evaluating DCNN-ST on a small generated dataset (fast enough for CI)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from classifiers.checkpoint import load_checkpoint
+from classifiers.evaluate import evaluate_checkpoint, write_figures
+from classifiers.train import TrainConfig, poly_lr, train
+from terrain_gym.cli import main
+from terrain_gym.dataset.generator import GenerateParams, generate
+
+SMALL = dict(channels=32, fc_units=64, lstm_units=32)  # narrow layers: seconds on two CPU cores
+
+
+@pytest.fixture(scope="module")
+def small_dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cls") / "data"
+    generate(root, GenerateParams(hours=0.03, seed=11, seconds_per_class=1.5))  # 8 episodes
+    return root
+
+
+def test_poly_learning_rate():
+    assert poly_lr(0.01, 0, 100, 0.9) == 0.01
+    assert poly_lr(0.01, 100, 100, 0.9) == 0.0
+    assert poly_lr(0.01, 50, 100, 1.0) == pytest.approx(0.005)
+
+
+@pytest.fixture(scope="module")
+def trained(small_dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("model") / "m2.pt"
+    cfg = TrainConfig(data=str(small_dataset), out=str(out), model="m2", epochs=25, patience=25, batch_size=64,
+                      lr=0.01, seed=0, **SMALL)
+    return out, train(cfg, progress=False, log=lambda s: None)
+
+
+def test_tiny_training_run_learns_well_above_chance(trained, small_dataset):
+    out, result = trained
+    assert result["best_val_accuracy"] > 0.3  # chance: 1/9 = 0.11
+    test = evaluate_checkpoint(out, small_dataset)
+    assert test["split"] == "test" and test["accuracy"] > 0.3
+    assert np.array(test["confusion"]).sum() == test["n"]
+    meta = load_checkpoint(out).meta
+    assert meta["data_manifest_id"] and meta["extra"]["train_config"]["model"] == "m2"
+
+
+def test_resume_continues_and_refuses_other_settings(small_dataset, tmp_path):
+    out = tmp_path / "m.pt"
+    base = dict(data=str(small_dataset), out=str(out), model="m4", batch_size=64, seed=1, max_windows=128, **SMALL)
+    train(TrainConfig(epochs=1, **base), progress=False, log=lambda s: None)
+    # The interrupted run had a 1-epoch budget; a resumed run with the same settings is a no-op...
+    again = train(TrainConfig(epochs=1, **base), resume=True, progress=False, log=lambda s: None)
+    assert again["epochs"] == 1
+    with pytest.raises(ValueError, match="other settings"):
+        train(TrainConfig(epochs=2, **base), resume=True, progress=False, log=lambda s: None)
+
+
+def test_noise_aware_fine_tuning_needs_clean_weights(trained, small_dataset, tmp_path):
+    with pytest.raises(ValueError, match="--init"):
+        TrainConfig(data=str(small_dataset), out="x.pt", noise_aware=True)
+    out = tmp_path / "aware.pt"
+    clean, _ = trained
+    result = train(TrainConfig(data=str(small_dataset), out=str(out), model="m2", noise_aware=True, init=str(clean),
+                               epochs=1, batch_size=64, max_windows=64, **SMALL), progress=False, log=lambda s: None)
+    assert result["epochs"] == 1
+    assert load_checkpoint(out).meta["extra"]["train_config"]["noise_aware"] is True
+
+
+def test_cli_evaluate_writes_json_figures_and_snr_grid(trained, small_dataset, tmp_path, capsys):
+    out, _ = trained
+    report = tmp_path / "eval.json"
+    assert main(["evaluate-classifier", "--checkpoint", str(out), "--data", str(small_dataset), "--json", str(report),
+                 "--figures", str(tmp_path / "fig"), "--snr-grid"]) == 0
+    result = json.loads(report.read_text())
+    assert 0 <= result["accuracy"] <= 1 and set(result["snr_grid"]) == {
+        "white", "domestic", "nature", "office", "public", "street", "transportation"}
+    assert set(result["snr_grid"]["street"]) == {"clean", "30", "20", "10", "0", "-10"}
+    for name in ("confusion_matrix.png", "per_class_recall.png", "snr_curves.png"):
+        assert (tmp_path / "fig" / name).read_bytes()[:4] == b"\x89PNG"
+    assert "accuracy" in capsys.readouterr().out
+
+
+def test_cli_train_rejects_a_clip_length_mismatch(small_dataset, tmp_path, capsys):
+    assert main(["train-classifier", "--data", str(small_dataset), "--clip-ms", "300", "--out",
+                 str(tmp_path / "m.pt")]) == 2
+    assert "does not match" in capsys.readouterr().err
