@@ -203,6 +203,19 @@ def _cmd_evaluate_classifier(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_baselines(args: argparse.Namespace) -> int:
+    from classifiers.baselines import run_baselines
+    from terrain_gym.fileio import write_json
+
+    table = run_baselines(args.data, feature_sets=args.features, classifiers=args.classifiers,
+                          max_clips_per_split=args.max_clips, seed=args.seed, progress=not args.quiet)
+    print(table.format())
+    if args.json:
+        write_json(args.json, table.as_rows())
+        print(f"wrote {args.json}")
+    return 0
+
+
 def _speed(text: str) -> float:
     try:
         value = float(text)
@@ -316,6 +329,16 @@ def build_parser() -> argparse.ArgumentParser:
     ec.add_argument("--snr-grid", action="store_true", help="also evaluate 7 noise categories x 30..-10 dB")
     ec.add_argument("--seed", type=int, default=0, help="seed of the noise")
     ec.set_defaults(func=_cmd_evaluate_classifier)
+
+    bl = sub.add_parser("baselines", help="hand-crafted features + SVM/kNN baselines (the paper's table 1)")
+    bl.add_argument("--data", required=True, help="generated dataset folder")
+    bl.add_argument("--features", nargs="*", default=None, help="feature sets (default: all)")
+    bl.add_argument("--classifiers", nargs="*", default=None, help="classifiers (default: all)")
+    bl.add_argument("--max-clips", type=int, default=None, help="clips per split (class-balanced subset)")
+    bl.add_argument("--json", default=None, help="write the table here")
+    bl.add_argument("--seed", type=int, default=0, help="seed")
+    bl.add_argument("--quiet", action="store_true", help="no progress bars")
+    bl.set_defaults(func=_cmd_baselines)
 
     bench = sub.add_parser("bench", help="run the benchmarks under benchmarks/ and report figures")
     bench.add_argument("--json", metavar="PATH", help="write all figures into this JSON file")
