@@ -19,7 +19,7 @@ SMALL = dict(channels=32, fc_units=64, lstm_units=32)  # narrow layers: seconds 
 @pytest.fixture(scope="module")
 def small_dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("cls") / "data"
-    generate(root, GenerateParams(hours=0.03, seed=11, seconds_per_class=1.5))  # 8 episodes
+    generate(root, GenerateParams(hours=0.05, seed=11, seconds_per_class=1.5))  # 14 episodes, 12 for training
     return root
 
 
@@ -32,8 +32,9 @@ def test_poly_learning_rate():
 @pytest.fixture(scope="module")
 def trained(small_dataset, tmp_path_factory):
     out = tmp_path_factory.mktemp("model") / "m2.pt"
-    cfg = TrainConfig(data=str(small_dataset), out=str(out), model="m2", epochs=25, patience=25, batch_size=64,
-                      lr=0.01, seed=0, **SMALL)
+    # M2 at the paper's learning rate; small batches give enough SGD steps in seconds.
+    cfg = TrainConfig(data=str(small_dataset), out=str(out), model="m2", epochs=40, patience=40, batch_size=32,
+                      lr=0.01, augment=False, seed=0)
     return out, train(cfg, progress=False, log=lambda s: None)
 
 
