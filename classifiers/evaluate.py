@@ -83,7 +83,14 @@ def write_figures(result: dict[str, Any], folder: str | Path) -> list[Path]:
     from terrain_gym.fileio import atomic_path
 
     out = Path(folder)
-    written = []
+    written: list[Path] = []
+
+    def save(fig, name: str) -> None:  # noqa: ANN001
+        fig.tight_layout()
+        written.append(out / name)
+        with atomic_path(written[-1], suffix=".png") as tmp:
+            fig.savefig(tmp, format="png")
+        plt.close(fig)
     names = [n.replace("_", " ") for n in TERRAIN_NAMES]
     conf = np.array(result["confusion"], dtype=float)
     norm = conf / np.maximum(conf.sum(axis=1, keepdims=True), 1)
@@ -100,11 +107,7 @@ def write_figures(result: dict[str, Any], folder: str | Path) -> list[Path]:
     ax.set_ylabel("true")
     ax.set_title(f"confusion (% of true class), accuracy {100 * result['accuracy']:.2f} %")
     fig.colorbar(im, ax=ax, shrink=0.8)
-    fig.tight_layout()
-    written.append(out / "confusion_matrix.png")
-    with atomic_path(written[-1], suffix=".png") as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
+    save(fig, "confusion_matrix.png")
 
     recall = [result["per_class_recall"][n] or 0.0 for n in TERRAIN_NAMES]
     fig, ax = plt.subplots(figsize=(7, 3.5), dpi=120)
@@ -113,11 +116,7 @@ def write_figures(result: dict[str, Any], folder: str | Path) -> list[Path]:
     ax.set_ylim(0, 100)
     ax.tick_params(axis="x", rotation=45, labelsize=8)
     ax.set_title("per-class recall")
-    fig.tight_layout()
-    written.append(out / "per_class_recall.png")
-    with atomic_path(written[-1], suffix=".png") as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
+    save(fig, "per_class_recall.png")
 
     if "snr_grid" in result:
         fig, ax = plt.subplots(figsize=(7, 4), dpi=120)
@@ -129,9 +128,5 @@ def write_figures(result: dict[str, Any], folder: str | Path) -> list[Path]:
         ax.set_ylim(0, 100)
         ax.legend(fontsize=7, ncol=2)
         ax.set_title("accuracy against SNR per noise category")
-        fig.tight_layout()
-        written.append(out / "snr_curves.png")
-        with atomic_path(written[-1], suffix=".png") as tmp:
-            fig.savefig(tmp, format="png")
-        plt.close(fig)
+        save(fig, "snr_curves.png")
     return written

@@ -384,24 +384,28 @@ def generate(
     _load_bank(params.bank)  # a bad bank fails now, not in a worker
     n = params.n_episodes
     splits = assign_splits(n, params.seed)
-    records: dict[int, dict[str, Any]] = {}
-    for i in range(n):
-        done = _episode_done(out, i)
-        if done is not None:
-            records[i] = done
-    pending = [i for i in range(n) if i not in records]
+    jobs = {i: (str(out), params, i, splits[i]) for i in range(n)}
+    return _run_episodes(out, params.as_dict(), run_episode, jobs, workers, backend, on_progress)
+
+
+def _run_episodes(
+    out: Path, parameters: dict[str, Any], function: Callable[..., dict[str, Any]],
+    jobs: dict[int, tuple[Any, ...]], workers: int, backend: str, on_progress: Callable[[int, int], None] | None,
+) -> dict[str, Any]:
+    """Skip the episodes already finished intact, run the others' jobs, then write and verify
+    the manifest (the resume logic shared by ``generate`` and ``render_traces``)."""
+    records = {i: r for i in jobs if (r := _episode_done(out, i)) is not None}
     if on_progress:
-        on_progress(len(records), n)
+        on_progress(len(records), len(jobs))
     try:
-        jobs = [(str(out), params, i, splits[i]) for i in pending]
-        for record in _execute(run_episode, jobs, workers, backend):
+        pending = [job for i, job in jobs.items() if i not in records]
+        for record in _execute(function, pending, workers, backend):
             records[record["id"]] = record
             if on_progress:
-                on_progress(len(records), n)
+                on_progress(len(records), len(jobs))
     except OSError as err:
         raise _disk_full_message(err, out, len(records)) from None
-    manifest = build_manifest(out, params, list(records.values()))
-    write_json(out / "manifest.json", manifest)
+    write_json(out / "manifest.json", build_manifest(out, parameters, list(records.values())))
     return verify_dataset(out)
 
 
@@ -461,24 +465,8 @@ def render_traces(
     params = GenerateParams(**merged)
     out = Path(root)
     _check_writable(out)
-    _check_parameters(out, {**params.as_dict(), "rendered_from": str(src.resolve())})
+    parameters = {**params.as_dict(), "rendered_from": str(src.resolve())}
+    _check_parameters(out, parameters)
     _load_bank(params.bank)
-    records: dict[int, dict[str, Any]] = {}
-    for episode in manifest["episodes"]:
-        done = _episode_done(out, episode["id"])
-        if done is not None:
-            records[episode["id"]] = done
-    jobs = [(str(src), str(out), params, e) for e in manifest["episodes"] if e["id"] not in records]
-    total = len(manifest["episodes"])
-    if on_progress:
-        on_progress(len(records), total)
-    try:
-        for record in _execute(rerender_episode, jobs, workers, backend):
-            records[record["id"]] = record
-            if on_progress:
-                on_progress(len(records), total)
-    except OSError as err:
-        raise _disk_full_message(err, out, len(records)) from None
-    new = build_manifest(out, {**params.as_dict(), "rendered_from": str(src.resolve())}, list(records.values()))
-    write_json(out / "manifest.json", new)
-    return verify_dataset(out)
+    jobs = {e["id"]: (str(src), str(out), params, e) for e in manifest["episodes"]}
+    return _run_episodes(out, parameters, rerender_episode, jobs, workers, backend, on_progress)
