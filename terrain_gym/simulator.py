@@ -449,6 +449,11 @@ class TerrainSimulator:
         """Return the snapshots recorded since the last drain (or reset) and forget them."""
         return self._buffer.drain()
 
+    @property
+    def pending_steps(self) -> int:
+        """Snapshots recorded since the last drain."""
+        return len(self._buffer)
+
     def peek_trace(self) -> ContactTrace:
         """Return the snapshots recorded since the last drain without forgetting them."""
         return self._buffer.to_trace()

@@ -129,3 +129,21 @@ def test_every_source_package_is_listed_for_the_wheel():
     found = {".".join(p.parent.relative_to(root).parts) for p in root.glob("terrain_gym/**/__init__.py")}
     found |= {"classifiers", "agents"} | {f"terrain_gym.{n}" for n in ("assets", "benchmarks")}
     assert found <= listed, f"add to pyproject.toml [tool.setuptools] packages: {sorted(found - listed)}"
+
+
+def test_terrain_gym_imports_no_classifier_or_agent_at_module_level():
+    """Layering: beliefs enter terrain_gym through terrain_gym.beliefs, never by import."""
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "terrain_gym"
+    for path in root.rglob("*.py"):
+        tree = ast.parse(path.read_text())
+        for node in tree.body:  # module level only; imports inside functions are lazy
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            for name in names:
+                assert name.split(".")[0] not in ("classifiers", "agents"), f"{path}: imports {name}"

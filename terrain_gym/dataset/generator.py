@@ -141,7 +141,7 @@ def drive_episode(plan: EpisodePlan, config: SimConfig | None = None) -> tuple[C
                     stop_left[k], stopping_since = 0.0, None  # braking time + the stop itself
             sim.set_target_speed(target)
             sim.step(decide)
-            if len(sim._buffer) >= 2400:  # noqa: SLF001 - drain in 10 s pieces
+            if sim.pending_steps >= 2400:  # drain in 10 s pieces
                 pieces.append(sim.drain_trace())
         pieces.append(sim.drain_trace())
     return course, ContactTrace.concatenate(pieces)
