@@ -224,6 +224,13 @@ def _speed(text: str) -> float:
     return value
 
 
+def _add_worker_options(parser: argparse.ArgumentParser) -> None:
+    """Options shared by the dataset commands: parallelism and the progress bar."""
+    parser.add_argument("--workers", type=int, default=1, help="worker processes")
+    parser.add_argument("--backend", default="local", choices=["local", "ray"], help="local processes or a Ray cluster")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="terrain-gym",
@@ -285,9 +292,7 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--snr-std", type=float, default=10.0, help="the sampler's SNR standard deviation, dB (aware)")
     gen.add_argument("--seconds-per-class", type=float, default=6.0, help="driving time per class and episode, s")
     gen.add_argument("--bank", default=None, help="render from this sample bank instead of the procedural model")
-    gen.add_argument("--workers", type=int, default=1, help="worker processes")
-    gen.add_argument("--backend", default="local", choices=["local", "ray"], help="local processes or a Ray cluster")
-    gen.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_worker_options(gen)
     gen.set_defaults(func=_cmd_generate)
 
     rt = sub.add_parser("render-traces", help="re-render a dataset's saved traces with another mic, noise or bank")
@@ -297,9 +302,7 @@ def build_parser() -> argparse.ArgumentParser:
     rt.add_argument("--noise", default=None, help="noise: none, aware or a category (default: the dataset's)")
     rt.add_argument("--snr", type=float, default=None, help="SNR in dB")
     rt.add_argument("--bank", default=None, help="sample-bank folder")
-    rt.add_argument("--workers", type=int, default=1, help="worker processes")
-    rt.add_argument("--backend", default="local", choices=["local", "ray"], help="local processes or a Ray cluster")
-    rt.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_worker_options(rt)
     rt.set_defaults(func=_cmd_render_traces)
 
     tc = sub.add_parser("train-classifier", help="train DCNN-ST (or M1-M3) on a generated dataset")

@@ -355,22 +355,32 @@ class Course:
         return world
 
     def height_at(self, xy: np.ndarray) -> np.ndarray:
-        """Surface height (m) under each point, bilinear in the patch profile; 0 off the course."""
+        """Surface height (m) under each point ``(n, 2)``, bilinear in the patch profile; 0 off the course."""
         pts = np.atleast_2d(np.asarray(xy, dtype=float))
-        out = np.zeros(len(pts))
-        for i, k in enumerate(self.patch_at(pts)):
+        return self.heights_on(self.patch_at(pts), pts[:, 0], pts[:, 1])
+
+    def heights_on(self, patch: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Surface height (m) at points ``(x, y)`` known to lie on patches ``patch`` (-1: off the
+        course, height 0): bilinear on the 5 mm world grid. Shapes ``(n,)``."""
+        h = np.zeros(len(patch))
+        if len(patch) == 0:
+            return h
+        res = PROFILE_RESOLUTION_M
+        uniform = bool((patch == patch[0]).all())  # usually all points lie on one patch
+        for k in ([patch[0]] if uniform else np.unique(patch)):
             if k < 0:
                 continue
-            p = self.patches[k]
+            sel = slice(None) if uniform else patch == k
+            p = self.patches[int(k)]
             grid = self.profile(int(k))
-            fx = np.clip((pts[i, 0] - p.x_min) / PROFILE_RESOLUTION_M, 0, grid.shape[0] - 1.000001)
-            fy = np.clip((pts[i, 1] - p.y_min) / PROFILE_RESOLUTION_M, 0, grid.shape[1] - 1.000001)
-            ix, iy = int(fx), int(fy)
+            fx = np.clip((x[sel] - p.x_min) / res, 0.0, grid.shape[0] - 1.000001)
+            fy = np.clip((y[sel] - p.y_min) / res, 0.0, grid.shape[1] - 1.000001)
+            ix, iy = fx.astype(np.intp), fy.astype(np.intp)
             tx, ty = fx - ix, fy - iy
-            g = grid[ix : ix + 2, iy : iy + 2].astype(float)
-            out[i] = (g[0, 0] * (1 - tx) * (1 - ty) + g[1, 0] * tx * (1 - ty)
-                      + g[0, 1] * (1 - tx) * ty + g[1, 1] * tx * ty)
-        return out
+            h00, h01 = grid[ix, iy], grid[ix, iy + 1]
+            h10, h11 = grid[ix + 1, iy], grid[ix + 1, iy + 1]
+            h[sel] = (h00 + (h01 - h00) * ty) * (1.0 - tx) + (h10 + (h11 - h10) * ty) * tx
+        return h
 
     def progress(self, xy: np.ndarray) -> float:
         """Arc length (m) of the path point nearest to ``xy``."""

@@ -8,11 +8,9 @@ import numpy as np
 
 from terrain_gym.courses import Course
 from terrain_gym.fileio import atomic_path
+from terrain_gym.terrains import TERRAIN_COLOURS
 from terrain_gym.trace import ContactTrace
 
-TERRAIN_COLOURS = (
-    "#404045", "#73bf59", "#408c33", "#b3ad9e", "#8c8073", "#997a52", "#b8854d", "#cccbb3", "#734d80",
-)
 
 
 def _pyplot():

@@ -29,7 +29,7 @@ from terrain_gym.controller import (
 from terrain_gym.courses import GRID_M, PROFILE_RESOLUTION_M, Course
 from terrain_gym.resources import asset_file
 from terrain_gym.robot import URDF_PARTS, WHEEL_JOINTS, robot_geometry
-from terrain_gym.terrains import OFF_COURSE
+from terrain_gym.terrains import OFF_COURSE, TERRAIN_COLOURS
 from terrain_gym.trace import N_WHEELS, ContactTrace, TraceBuffer
 
 GRAVITY_MPS2 = 9.81
@@ -482,12 +482,6 @@ def _inside(bounds: tuple[float, float, float, float], x: float, y: float) -> bo
     return bounds[0] <= x <= bounds[1] and bounds[2] <= y <= bounds[3]
 
 
-_PALETTE = np.array([
-    [0.25, 0.25, 0.27], [0.45, 0.75, 0.35], [0.25, 0.55, 0.20], [0.70, 0.68, 0.62],
-    [0.55, 0.50, 0.45], [0.60, 0.48, 0.32], [0.72, 0.52, 0.30], [0.80, 0.80, 0.70],
-    [0.45, 0.30, 0.50],
-])
-
-
 def _terrain_colour(index: int) -> list[float]:
-    return [*_PALETTE[index].tolist(), 1.0]
+    hex_colour = TERRAIN_COLOURS[index].lstrip("#")
+    return [int(hex_colour[i : i + 2], 16) / 255.0 for i in (0, 2, 4)] + [1.0]

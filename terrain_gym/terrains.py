@@ -36,6 +36,11 @@ TERRAIN_NAMES: tuple[str, ...] = (
 )
 """The nine classes in the paper's order; a class's index is its position here."""
 
+TERRAIN_COLOURS: tuple[str, ...] = (
+    "#404045", "#73bf59", "#408c33", "#b3ad9e", "#8c8073", "#997a52", "#b8854d", "#cccbb3", "#734d80",
+)
+"""Display colour of each class (figures and the PyBullet GUI)."""
+
 OFF_COURSE = -1
 """Terrain index recorded for a point outside every patch."""
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from classifiers.checkpoint import load_checkpoint
-from classifiers.evaluate import evaluate_checkpoint, write_figures
+from classifiers.evaluate import evaluate_checkpoint
 from classifiers.train import TrainConfig, poly_lr, train
 from terrain_gym.cli import main
 from terrain_gym.dataset.generator import GenerateParams, generate

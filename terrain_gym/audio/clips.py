@@ -11,7 +11,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.renderer import AcousticRenderer
 from terrain_gym.courses import Course
 from terrain_gym.simulator import SimConfig, TerrainSimulator, check_speed
@@ -86,7 +85,3 @@ def record_terrain(
         _, ambient = mix_at_snr(capsule, segment, float(snr_db))  # type: ignore[arg-type]
     audio = renderer.microphone(capsule, ambient)
     return TerrainClip(audio=audio, capsule=capsule, ambient=ambient, trace=trace, course=course)
-
-
-def clip_seconds(clip: TerrainClip) -> float:
-    return len(clip.audio) / SAMPLE_RATE

@@ -59,6 +59,9 @@ class MicrophoneSpec:
     def wheel_delay_samples(self, wheel: int) -> int:
         return int(round(self.wheel_distance_m[wheel] / SPEED_OF_SOUND_MPS * SAMPLE_RATE))
 
+    def motor_delay_samples(self) -> int:
+        return int(round(self.motor_distance_m / SPEED_OF_SOUND_MPS * SAMPLE_RATE))
+
     @property
     def motor_gain(self) -> float:
         return REFERENCE_DISTANCE_M / self.motor_distance_m

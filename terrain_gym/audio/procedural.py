@@ -33,10 +33,9 @@ from scipy.signal import sosfilt, zpk2sos
 
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.acoustics import AcousticPatchParams, RobotAcoustics, sample_acoustic_params
-from terrain_gym.audio.controls import CONTROL_HOP, ControlBlock, hold, upsample
+from terrain_gym.audio.controls import CONTROL_HOP, ControlBlock, upsample
 from terrain_gym.audio.tables import NoiseTable
-from terrain_gym.courses import PROFILE_RESOLUTION_M, Course
-from terrain_gym.profiles import sample_along
+from terrain_gym.courses import Course
 
 TEXTURE_STEP_M = 5e-5
 """Spatial step of the micro-texture tables (0.05 mm): at the top speed of 1.2 m/s a table
@@ -211,27 +210,6 @@ class CourseAcoustics:
             self._modal_sos[patch] = sos
         return sos
 
-    def heights(self, patch: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Profile height under each point (bilinear on the 5 mm world grid; 0 off the course)."""
-        h = np.zeros(len(patch))
-        res = PROFILE_RESOLUTION_M
-        uniform = bool((patch == patch[0]).all())  # usually a block lies on one patch
-        for k in ([patch[0]] if uniform else np.unique(patch)):
-            if k < 0:
-                continue
-            sel = slice(None) if uniform else patch == k
-            p = self.course.patches[int(k)]
-            grid = self.course.profile(int(k))
-            fx = np.clip((x[sel] - p.x_min) / res, 0.0, grid.shape[0] - 1.000001)
-            fy = np.clip((y[sel] - p.y_min) / res, 0.0, grid.shape[1] - 1.000001)
-            ix, iy = fx.astype(np.intp), fy.astype(np.intp)
-            tx, ty = fx - ix, fy - iy
-            h00, h01 = grid[ix, iy], grid[ix, iy + 1]
-            h10, h11 = grid[ix + 1, iy], grid[ix + 1, iy + 1]
-            h[sel] = (h00 + (h01 - h00) * ty) * (1.0 - tx) + (h10 + (h11 - h10) * ty) * tx
-        return h
-
-
 class WheelVoice:
     """The sound of one wheel on a course (stateful; see the module docstring).
 
@@ -322,10 +300,10 @@ class WheelVoice:
 
         # Profile under the contact: vertical velocity and edges.
         if not self._height_started:
-            first = self.acoustics.heights(patch_pts[:1], block.x_m[:1, w], block.y_m[:1, w])[0]
+            first = self.course.heights_on(patch_pts[:1], block.x_m[:1, w], block.y_m[:1, w])[0]
             self._edge_state = (float(first), float(dist[0]), False)
             self._height_started = True
-        heights = self.acoustics.heights(patch_pts[1:], block.x_m[1:, w], block.y_m[1:, w])
+        heights = self.course.heights_on(patch_pts[1:], block.x_m[1:, w], block.y_m[1:, w])
         onsets, slope, self._edge_state = edge_impacts(heights, dist[1:], self._edge_state, robot.edge_slope)
         impact_amp = (
             self.acoustics.impact_gain[patch_pts[1:]] * np.sqrt(np.maximum(force[1:], 0.0) / robot.reference_force_n)

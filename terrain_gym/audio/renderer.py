@@ -108,7 +108,7 @@ class AcousticRenderer:
         self.chain = MicrophoneChain(self.spec, seed=self.seed)
         self._controls = ControlStream(physics_hz=physics_hz)
         self._delays = [_Delay(self.spec.wheel_delay_samples(w)) for w in range(N_WHEELS)]
-        self._motor_delay = _Delay(int(round(self.spec.motor_distance_m / 343.0 * SAMPLE_RATE)))
+        self._motor_delay = _Delay(self.spec.motor_delay_samples())
 
     @property
     def sample_rate(self) -> int:

@@ -17,7 +17,7 @@ import math
 import os
 import shutil
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any, Callable, Iterable
@@ -36,7 +36,6 @@ from terrain_gym.dataset.shards import (
     LABEL_FIELDS,
     SHARD_FIELDS,
     SPLITS,
-    DatasetError,
     sha256_of,
     verify_dataset,
     write_npz,
