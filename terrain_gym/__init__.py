@@ -9,6 +9,7 @@ Layers, bottom up: :mod:`terrain_gym.terrains` (the nine classes and their param
 
 from __future__ import annotations
 
+import terrain_gym.envs  # noqa: F401  (registers the Gymnasium environments)
 from terrain_gym.resources import assets_path
 from terrain_gym.terrains import TERRAIN_NAMES, terrain_index
 

@@ -171,7 +171,8 @@ def _cmd_train_classifier(args: argparse.Namespace) -> int:
     cfg = TrainConfig(data=args.data, out=args.out, model=args.model, window=args.window, epochs=args.epochs,
                       patience=args.patience, noise_aware=args.noise_aware, init=args.init, seed=args.seed,
                       max_windows=args.max_windows, augment=not args.no_augment, batch_size=args.batch_size,
-                      lr=args.lr)
+                      lr=args.lr, min_speed_mps=args.min_speed, clip_grad_norm=args.clip_grad_norm,
+                      warmup_iters=args.warmup, normalisation=args.normalisation)
     result = train(cfg, resume=args.resume, progress=not args.quiet)
     print(f"wrote {args.out}: best validation accuracy {100 * result['best_val_accuracy']:.2f} % after "
           f"{result['epochs']} epochs ({result['train_windows']} training windows)")
@@ -187,7 +188,8 @@ def _cmd_evaluate_classifier(args: argparse.Namespace) -> int:
         from classifiers.shipped import shipped_checkpoint
 
         checkpoint = shipped_checkpoint("clean")
-    result = evaluate_checkpoint(checkpoint, args.data, snr_grid=args.snr_grid, seed=args.seed)
+    result = evaluate_checkpoint(checkpoint, args.data, snr_grid=args.snr_grid, seed=args.seed,
+                                 min_speed_mps=args.min_speed)
     print(f"accuracy {100 * result['accuracy']:.2f} %, macro precision {100 * result['macro_precision']:.2f} %, "
           f"macro recall {100 * result['macro_recall']:.2f} % on {result['n']} clips ({result['split']})")
     for name, recall in result["per_class_recall"].items():
@@ -321,6 +323,12 @@ def build_parser() -> argparse.ArgumentParser:
     tc.add_argument("--max-windows", type=int, default=None, help="training windows per epoch (quick runs)")
     tc.add_argument("--no-augment", action="store_true", help="train without the spectrogram augmentations")
     tc.add_argument("--seed", type=int, default=0, help="seed")
+    tc.add_argument("--min-speed", type=float, default=0.1,
+                    help="leave out clips slower than this, m/s (the acoustic model's rolling threshold: silent)")
+    tc.add_argument("--clip-grad-norm", type=float, default=None, help="clip the gradient's L2 norm (stabiliser)")
+    tc.add_argument("--warmup", type=int, default=0, help="linear learning-rate warmup, iterations")
+    tc.add_argument("--normalisation", default="peak_db", choices=["peak_db", "ratio"],
+                    help="max normalisation: |X|/max|X| in dB (default) or the literal S_log/max S_log")
     tc.add_argument("--quiet", action="store_true", help="no progress bars")
     tc.set_defaults(func=_cmd_train_classifier)
 
@@ -331,6 +339,8 @@ def build_parser() -> argparse.ArgumentParser:
     ec.add_argument("--figures", default=None, help="write confusion matrix, recall and SNR curves here")
     ec.add_argument("--snr-grid", action="store_true", help="also evaluate 7 noise categories x 30..-10 dB")
     ec.add_argument("--seed", type=int, default=0, help="seed of the noise")
+    ec.add_argument("--min-speed", type=float, default=0.1,
+                    help="leave out clips slower than this, m/s (silent in the acoustic model; 0: keep all)")
     ec.set_defaults(func=_cmd_evaluate_classifier)
 
     bl = sub.add_parser("baselines", help="hand-crafted features + SVM/kNN baselines (the paper's table 1)")
@@ -342,6 +352,10 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--seed", type=int, default=0, help="seed")
     bl.add_argument("--quiet", action="store_true", help="no progress bars")
     bl.set_defaults(func=_cmd_baselines)
+
+    from terrain_gym.envs.commands import add_env_commands
+
+    add_env_commands(sub)
 
     bench = sub.add_parser("bench", help="run the benchmarks under benchmarks/ and report figures")
     bench.add_argument("--json", metavar="PATH", help="write all figures into this JSON file")

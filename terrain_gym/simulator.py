@@ -29,10 +29,13 @@ from terrain_gym.controller import (
 from terrain_gym.courses import GRID_M, PROFILE_RESOLUTION_M, Course
 from terrain_gym.resources import asset_file
 from terrain_gym.robot import URDF_PARTS, WHEEL_JOINTS, robot_geometry
-from terrain_gym.terrains import OFF_COURSE, TERRAIN_COLOURS
+from terrain_gym.terrains import OFF_COURSE, SINKAGE, TERRAIN_COLOURS
 from terrain_gym.trace import N_WHEELS, ContactTrace, TraceBuffer
 
 GRAVITY_MPS2 = 9.81
+RUT_RESISTANCE = 2.0  # c_rr added per unit rut depth / wheel radius (see terrains.Sinkage)
+DIG_SPEED_MPS = 0.6  # rim speed at which Sinkage.dig_rate applies as stated
+SLIP_TIME_CONSTANT_S = 1.0  # slip low-pass for sinkage: sustained slip digs, a bump at a patch edge does not
 
 
 @dataclass(frozen=True)
@@ -64,6 +67,9 @@ class SimConfig:
     heightfield_stride : physics heightfield spacing in profile samples (4 x 5 mm = 2 cm).
         Each physics height is the maximum of the profile samples of its cell, because a wheel
         rests on the peaks of a texture finer than the grid.
+    slip_sinkage : let soft terrains bog the robot down (:class:`~terrain_gym.terrains.Sinkage`).
+        Off by default so that the dataset generator's recordings stay those of firm driving;
+        the environments switch it on.
     """
 
     physics_hz: float = 240.0
@@ -80,6 +86,7 @@ class SimConfig:
     tyre_stiffness_n_per_m: float = 5.0e4
     tyre_damping_n_s_per_m: float = 400.0
     heightfield_stride: int = int(round(GRID_M / PROFILE_RESOLUTION_M))
+    slip_sinkage: bool = False
 
     @property
     def dt_s(self) -> float:
@@ -146,6 +153,7 @@ class TerrainSimulator:
         # Lookup tables indexed by patch index; the last entry (index -1) is off the course.
         self._terrain_table = [p.terrain_index for p in course.patches] + [OFF_COURSE]
         self._rolling = [p.params.rolling_resistance for p in course.patches] + [0.012]
+        self._sinkage = [SINKAGE.get(p.terrain) for p in course.patches] + [None]
         self._bounds = [(p.x_min, p.x_max, p.y_min, p.y_max) for p in course.patches]
         self.reset()
 
@@ -204,6 +212,8 @@ class TerrainSimulator:
         self._last_patch = [-1] * N_WHEELS
         self._last_contact = [(0.0, 0.0, 0.0)] * N_WHEELS
         self._last_ground_speed = [0.0] * N_WHEELS
+        self._rut_m = [0.0] * N_WHEELS
+        self._slip_lp = [0.0] * N_WHEELS
         self._forward = (1.0, 0.0)
         self._prev_velocity: tuple[float, ...] = (0.0, 0.0, 0.0)
         for _ in range(int(round(cfg.settle_s * cfg.physics_hz))):
@@ -347,7 +357,10 @@ class TerrainSimulator:
             normal = self._last_normal[w]
             if normal <= 0.0:
                 continue
-            magnitude = self._rolling[self._last_patch[w]] * normal * math.tanh(
+            c_rr = self._rolling[self._last_patch[w]]
+            if self._rut_m[w] > 0.0:
+                c_rr += RUT_RESISTANCE * self._rut_m[w] / self.geometry.wheel_radius_m
+            magnitude = c_rr * normal * math.tanh(
                 self._last_ground_speed[w] / self.config.speed_deadband_mps
             )
             c.applyExternalForce(self._robot, self._wheels[w], (-magnitude * fx, -magnitude * fy, 0.0),
@@ -426,6 +439,8 @@ class TerrainSimulator:
         self._last_contact = contact
         self._last_ground_speed = ground
         self._forward = (fx, fy)
+        if self.config.slip_sinkage:
+            self._dig(patch, ground, joints)
         inv_dt = self.config.physics_hz
         pv = self._prev_velocity
         acceleration = ((lin[0] - pv[0]) * inv_dt, (lin[1] - pv[1]) * inv_dt, (lin[2] - pv[2]) * inv_dt)
@@ -443,6 +458,29 @@ class TerrainSimulator:
             joints[0][3], joints[1][3], *contact[0], *contact[1], n0 > 0.0, n1 > 0.0,
             self._terrain_table[p0], self._terrain_table[p1], p0, p1,
         ))
+
+    def _dig(self, patch: list[int], ground: list[float], joints: Any) -> None:
+        # Slip sinkage (terrains.Sinkage): the rut deepens with excess slip, relaxes with rolling.
+        r = self.geometry.wheel_radius_m
+        dt = self.config.dt_s
+        for w in range(N_WHEELS):
+            soil = self._sinkage[patch[w]]
+            if soil is None:
+                self._rut_m[w] = 0.0  # firm ground: the wheel is out of any rut
+                continue
+            rolling = joints[w][1] * r
+            slip = (rolling - ground[w]) / max(abs(rolling), 0.05)
+            # The soil responds to the sustained slip, not to the solver's step-to-step jitter.
+            self._slip_lp[w] += (slip - self._slip_lp[w]) * dt / SLIP_TIME_CONSTANT_S
+            # A fast-spinning tyre throws soil out of its rut: digging grows with the rim speed.
+            dig = soil.dig_rate * max(0.0, self._slip_lp[w] - soil.critical_slip) * rolling * rolling / DIG_SPEED_MPS
+            relax = self._rut_m[w] * abs(ground[w]) / soil.relax_m
+            self._rut_m[w] = min(0.5 * r, max(0.0, self._rut_m[w] + (dig - relax) * dt))
+
+    @property
+    def rut_depth_m(self) -> tuple[float, float]:
+        """Current slip-sinkage rut depth under each wheel (0 unless ``slip_sinkage``)."""
+        return (self._rut_m[0], self._rut_m[1])
 
     # -- observation helpers ---------------------------------------------------------------------
     def drain_trace(self) -> ContactTrace:
@@ -470,6 +508,18 @@ class TerrainSimulator:
     def progress_m(self) -> float:
         """Distance along the course's path of the point nearest the robot."""
         return self.course.progress(self.base_pose()[0][:2])
+
+    def camera_image(self, width: int = 320, height: int = 240) -> np.ndarray:
+        """An RGB frame (``(height, width, 3)`` uint8) from a camera behind and above the robot,
+        drawn by PyBullet's software renderer (no display needed)."""
+        c = self.client
+        pos, orn = c.getBasePositionAndOrientation(self._robot)
+        yaw = math.degrees(_yaw(orn))
+        view = c.computeViewMatrixFromYawPitchRoll(cameraTargetPosition=pos, distance=1.6, yaw=yaw - 90.0,
+                                                   pitch=-30.0, roll=0.0, upAxisIndex=2)
+        projection = c.computeProjectionMatrixFOV(fov=60.0, aspect=width / height, nearVal=0.05, farVal=30.0)
+        _, _, rgba, _, _ = c.getCameraImage(width, height, view, projection, renderer=pybullet.ER_TINY_RENDERER)
+        return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3].copy()
 
     @property
     def finished(self) -> bool:

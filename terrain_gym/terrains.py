@@ -237,3 +237,34 @@ def nominal_patch_params(terrain: str) -> PatchParams:
     physics = {key: 0.5 * (spec.physics[key].low + spec.physics[key].high) for key in PHYSICS_PARAMS}
     profile = {k: 0.5 * (r.low + r.high) for k, r in sorted(spec.profile.items())}
     return PatchParams(terrain=terrain, profile=tuple(profile.items()), **physics)
+
+
+@dataclass(frozen=True)
+class Sinkage:
+    """Slip sinkage of a soft terrain: a spinning wheel digs a rut it must then climb out of.
+
+    Slip sinkage is the terramechanics effect that a wheel's sinkage grows with its slip ratio
+    (Ding et al. 2011, "Slip-sinkage model for lunar/planetary rovers"; Wong, *Theory of Ground
+    Vehicles*, ch. 2). Here, while the slip ratio exceeds ``critical_slip`` the rut deepens by
+    ``dig_rate`` metres per metre rolled and per unit of excess slip at a 0.6 m/s rim speed, in
+    proportion to the rim speed (a fast-spinning tyre throws the soil out); rolling without slip the
+    wheel climbs out of it over ``relax_m``. A rut of depth ``z`` adds ``2 z / r`` to the
+    rolling-resistance coefficient (wheel radius ``r``): high slip feeds more resistance and more
+    slip, and the robot bogs down. Linear, not the rut wall's exact slope ``sqrt(2 z / r)``,
+    whose infinite gain at ``z = 0`` bogged the robot on any slip spike (measured).
+    """
+
+    critical_slip: float
+    dig_rate: float
+    relax_m: float = 0.2  # about a third of the 0.61 m wheel circumference
+
+
+SINKAGE: Mapping[str, Sinkage] = MappingProxyType({
+    # Critical slip ratios: above the 2-6 % these soils show at a steady walking pace (measured
+    # with `terrain-gym drive --course all_terrains`), so a robot that spins its wheels digs in.
+    "mowed_grass": Sinkage(critical_slip=0.08, dig_rate=0.15),  # short turf on firm soil: slow to dig
+    "grass_medium_high": Sinkage(critical_slip=0.15, dig_rate=0.2),  # long grass over soft soil
+    "offroad": Sinkage(critical_slip=0.06, dig_rate=0.25),  # loose gravel and sand
+})
+"""Terrains with slip sinkage (the hard surfaces have none), outside the per-patch draws so
+existing seeds draw the same patches."""

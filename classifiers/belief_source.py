@@ -1,0 +1,30 @@
+"""Belief sources for the environments: a shipped or saved DCNN-ST as a streaming classifier."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from classifiers.checkpoint import load_checkpoint
+from classifiers.shipped import SHIPPED, shipped_checkpoint
+from classifiers.streaming import StreamingClassifier
+from terrain_gym.terrains import TERRAIN_NAMES
+
+
+def load_belief_source(spec: str | os.PathLike[str] = "clean",
+                       classes: tuple[str, ...] = TERRAIN_NAMES) -> StreamingClassifier:
+    """``"clean"`` or ``"noise-aware"`` (the shipped DCNN-ST models) or a checkpoint path.
+
+    Raises ``CheckpointError`` (a ``ValueError``) for a checkpoint of other classes, and
+    ``FileNotFoundError`` for a missing file.
+    """
+    if isinstance(spec, str) and spec in SHIPPED:
+        path = shipped_checkpoint(spec)
+    else:
+        path = Path(spec)
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"classifier checkpoint {str(path)!r} does not exist; use 'clean', 'noise-aware' "
+                "(the shipped models) or the path of a `terrain-gym train-classifier` checkpoint")
+    loaded = load_checkpoint(path, classes=classes)
+    return StreamingClassifier(loaded.model, loaded.frontend, classes=classes)

@@ -1,0 +1,94 @@
+"""``terrain-gym calibrate`` and ``terrain-gym record``: the environment's subcommands."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from terrain_gym.envs.costs import calibrate
+
+    speeds = [float(v) for v in args.speeds.split(",")]
+    with tqdm(total=1, desc="calibrating", unit="run", disable=args.quiet) as bar:
+        def progress(done: int, total: int) -> None:
+            bar.total = total
+            bar.update(done - bar.n)
+
+        table = calibrate(speeds, seeds=range(args.seeds), length_m=args.length, on_progress=progress)
+    print(f"{'terrain':18s} safe m/s  vibration at " + " ".join(f"{v:5.2f}" for v in table.speeds_mps))
+    for k, name in enumerate(table.classes):
+        print(f"{name:18s} {table.safe_speed_mps[k]:8.2f}  {'':13s}"
+              + " ".join(f"{v:5.2f}" for v in table.vibration_mps2[k])
+              + ("  stuck at " + ", ".join(f"{v:.1f}" for v, s in zip(table.speeds_mps, table.stuck_rate[k]) if s > 0)
+                 if table.stuck_rate[k].any() else ""))
+    table.save(args.out)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _cmd_record(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from terrain_gym.audio.wavio import write_wav
+    from terrain_gym.envs.figures import belief_timeline, trajectory_map
+    from terrain_gym.envs.rollout import constant_speed, run_episode
+    from terrain_gym.envs.speed_adapt import SpeedAdaptEnv
+    from terrain_gym.fileio import atomic_path, write_json
+
+    env = SpeedAdaptEnv(course=args.course, course_seed=args.course_seed, belief_source=args.belief_source,
+                        noise=args.noise, snr_db=args.snr, microphone=args.mic, return_audio=True,
+                        render_mode="rgb_array" if args.frame_every > 0 else None)
+    try:
+        with tqdm(desc="recording", unit="step", disable=args.quiet, leave=False) as bar:
+            log = run_episode(env, constant_speed(args.speed, env.max_speed_mps), seed=args.seed, keep_audio=True,
+                              frame_every=args.frame_every, on_step=lambda n: bar.update(1))
+    finally:
+        env.close()
+    out = Path(args.out)
+    write_wav(out / "episode.wav", np.concatenate(log.audio))
+    trajectory_map(log, out / "trajectory.png")
+    belief_timeline(log, out / "belief_timeline.png")
+    if log.frames:
+        import matplotlib.image
+
+        (out / "frames").mkdir(parents=True, exist_ok=True)
+        for i, frame in enumerate(log.frames):
+            with atomic_path(out / "frames" / f"frame_{i:04d}.png", suffix=".png") as tmp:
+                matplotlib.image.imsave(tmp, frame, format="png")
+    write_json(out / "episode.json", {"course": log.course.name, "speed_mps": args.speed, "seed": args.seed,
+                                      "steps": log.n_steps, **log.metrics()})
+    print(f"{log.n_steps} steps, return {log.reward.sum():.2f}, belief accuracy {100 * log.metrics()['belief_accuracy']:.1f} %")
+    print(f"wrote {out / 'episode.wav'}, trajectory.png, belief_timeline.png, episode.json"
+          + (f" and {len(log.frames)} frames" if log.frames else ""))
+    return 0
+
+
+def add_env_commands(sub) -> None:
+    """Add ``calibrate`` and ``record`` to the CLI's subparsers."""
+    cal = sub.add_parser("calibrate", help="measure each terrain's vibration, slip and safe speed (the cost table)")
+    cal.add_argument("--out", default="cost_table.json", help="cost table to write (JSON)")
+    cal.add_argument("--speeds", default="0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9,1.0,1.1,1.2", help="comma-separated m/s")
+    cal.add_argument("--seeds", type=int, default=3, help="patches per terrain and speed")
+    cal.add_argument("--length", type=float, default=5.0, help="metres of each patch")
+    cal.add_argument("--quiet", action="store_true", help="no progress bar")
+    cal.set_defaults(func=_cmd_calibrate)
+
+    rec = sub.add_parser("record", help="drive one environment episode at a constant speed; write WAV and frames")
+    rec.add_argument("--course", default="campus", help="named course, 'random' or a JSON file")
+    rec.add_argument("--course-seed", type=int, default=0, help="seed of the course's patches")
+    rec.add_argument("--speed", type=float, default=0.6, help="target speed, m/s")
+    rec.add_argument("--seed", type=int, default=0, help="episode seed")
+    rec.add_argument("--belief-source", default="clean", help="clean, noise-aware, oracle or a checkpoint path")
+    rec.add_argument("--noise", default="none", help="none, aware or a noise category")
+    rec.add_argument("--snr", type=float, default=None, help="SNR in dB for a noise category")
+    rec.add_argument("--mic", default="shotgun", help="shotgun or phone")
+    rec.add_argument("--frame-every", type=int, default=5, help="keep a camera frame every N steps (0: none)")
+    rec.add_argument("--out", default="runs/record", help="output folder")
+    rec.add_argument("--quiet", action="store_true", help="no progress bar")
+    rec.set_defaults(func=_cmd_record)
+

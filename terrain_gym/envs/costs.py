@@ -1,0 +1,221 @@
+"""Reward weights, each terrain's cost of a speed, and ``terrain-gym calibrate`` that measures it.
+
+The ``belief`` and ``oracle`` reward modes cannot read the physics of the step: they look up
+what a speed costs on a terrain in a :class:`CostTable`, measured in the simulator by
+:func:`calibrate` with the very sensors the ``physics`` mode reads (:mod:`.measure`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from terrain_gym.courses import Segment, make_course
+from terrain_gym.envs.measure import VibrationSensor, measure_step
+from terrain_gym.fileio import write_json
+from terrain_gym.resources import assets_path
+from terrain_gym.simulator import SimConfig, TerrainSimulator
+from terrain_gym.terrains import TERRAIN_NAMES
+
+STEP_S = 0.2
+"""Length of one environment step (one 200 ms clip, the paper's DCNN-ST clip)."""
+
+STUCK_SPEED_MPS = 0.05
+STUCK_AFTER_S = 2.0
+"""A robot commanded to move that stays below 5 cm/s for 2 s is stuck (ends the episode)."""
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Weights of the reward terms (per step: ``reward = sum of the info["reward_terms"]``).
+
+    progress : per metre gained along the path.
+    time : per second elapsed. With ``progress`` it makes a course's return ``L - time * T``:
+        0.5 per s makes 0.5 m/s the break-even speed, so driving slowly costs.
+    vibration_limit_mps2 : IMU RMS the robot tolerates. 2 m/s^2 is about the ISO 2631-1
+        "uncomfortable" band (1.25-2.5 m/s^2) and what our robot reaches on asphalt near 0.8 m/s.
+    vibration : per (m/s^2 over the limit) per second. Above 1 per m/s^2 the cost of speed grows
+        faster than the progress it buys on every terrain, so the best speed is the safe speed.
+    slip : per (m/s of mean longitudinal slip) per second: spinning wheels wear tyres and dig.
+    energy : per joule of motor work (0.01: a few percent of the progress term at 1 m/s).
+    stuck : one-off penalty when the robot bogs down (about 20 m of progress).
+    """
+
+    progress: float = 1.0
+    time: float = 0.5
+    vibration_limit_mps2: float = 2.0
+    vibration: float = 1.0
+    slip: float = 5.0
+    energy: float = 0.01
+    stuck: float = 20.0
+
+
+@dataclass(frozen=True)
+class CostTable:
+    """Per-terrain physics measured at a grid of constant speeds (``terrain-gym calibrate``).
+
+    ``vibration_mps2[k, j]``, ``slip_mps[k, j]``, ``stuck_rate[k, j]``: terrain ``k`` at
+    ``speeds_mps[j]``; ``safe_speed_mps[k]``: the highest grid speed whose vibration stays under
+    the limit and that never got stuck.
+    """
+
+    speeds_mps: np.ndarray
+    vibration_mps2: np.ndarray
+    slip_mps: np.ndarray
+    stuck_rate: np.ndarray
+    safe_speed_mps: np.ndarray
+    classes: tuple[str, ...] = TERRAIN_NAMES
+    vibration_limit_mps2: float = RewardWeights.vibration_limit_mps2
+    meta: tuple[tuple[str, object], ...] = ()
+
+    def __post_init__(self) -> None:
+        n, m = len(self.classes), len(self.speeds_mps)
+        for name in ("vibration_mps2", "slip_mps", "stuck_rate"):
+            if np.shape(getattr(self, name)) != (n, m):
+                raise ValueError(f"cost table {name} must have shape ({n}, {m}), got {np.shape(getattr(self, name))}")
+        if np.any(np.diff(self.speeds_mps) <= 0):
+            raise ValueError("cost table speeds must increase")
+
+    def _interp(self, table: np.ndarray, speed_mps: float) -> np.ndarray:
+        return np.array([np.interp(speed_mps, self.speeds_mps, row) for row in table])
+
+    def expected(self, speed_mps: float) -> tuple[np.ndarray, np.ndarray]:
+        """Vibration RMS and slip of every terrain at ``speed_mps`` (linear interpolation)."""
+        return self._interp(self.vibration_mps2, speed_mps), self._interp(self.slip_mps, speed_mps)
+
+    # -- files -----------------------------------------------------------------------------
+    def to_json(self) -> dict:
+        return {
+            "format": "terrain-gym cost table v1",
+            "classes": list(self.classes),
+            "speeds_mps": [float(v) for v in self.speeds_mps],
+            "vibration_limit_mps2": self.vibration_limit_mps2,
+            "terrains": {
+                name: {
+                    "vibration_mps2": [round(float(v), 5) for v in self.vibration_mps2[k]],
+                    "slip_mps": [round(float(v), 5) for v in self.slip_mps[k]],
+                    "stuck_rate": [round(float(v), 5) for v in self.stuck_rate[k]],
+                    "safe_speed_mps": float(self.safe_speed_mps[k]),
+                }
+                for k, name in enumerate(self.classes)
+            },
+            "meta": dict(self.meta),
+        }
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        write_json(path, self.to_json())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str] | None = None) -> "CostTable":
+        """Load a table written by :meth:`save`; ``None``: the shipped calibration."""
+        if path is None:
+            text = assets_path("calibration", "cost_table.json").read_text()
+            where = "the shipped cost table"
+        else:
+            try:
+                text = Path(path).read_text()
+            except FileNotFoundError:
+                raise FileNotFoundError(f"cost table {path} does not exist; write one with "
+                                        "`terrain-gym calibrate --out PATH`") from None
+            where = str(path)
+        try:
+            data = json.loads(text)
+            if data.get("format") != "terrain-gym cost table v1":
+                raise ValueError("not a terrain-gym cost table")
+            classes = tuple(data["classes"])
+            rows = [data["terrains"][name] for name in classes]
+            table = cls(
+                speeds_mps=np.asarray(data["speeds_mps"], dtype=float),
+                vibration_mps2=np.array([r["vibration_mps2"] for r in rows], dtype=float),
+                slip_mps=np.array([r["slip_mps"] for r in rows], dtype=float),
+                stuck_rate=np.array([r["stuck_rate"] for r in rows], dtype=float),
+                safe_speed_mps=np.array([r["safe_speed_mps"] for r in rows], dtype=float),
+                classes=classes,
+                vibration_limit_mps2=float(data["vibration_limit_mps2"]),
+                meta=tuple(sorted(data.get("meta", {}).items())),
+            )
+        except (ValueError, KeyError, TypeError) as exc:
+            raise ValueError(f"{where} is not a valid cost table ({exc}); "
+                             "write one with `terrain-gym calibrate --out PATH`") from None
+        if classes != TERRAIN_NAMES:
+            raise ValueError(f"{where} is calibrated for classes {classes}, not {TERRAIN_NAMES}")
+        return table
+
+
+def _drive_once(terrain: str, speed: float, seed: int, config: SimConfig,
+                length_m: float) -> tuple[list[float], list[float], bool]:
+    """Constant-speed run over ``length_m`` of ``terrain``: per-step vibration and slip on it."""
+    course = make_course([Segment("asphalt", 1.0), Segment(terrain, length_m)], seed=seed)
+    k = TERRAIN_NAMES.index(terrain)
+    sensor = VibrationSensor(config.physics_hz)
+    steps = int(round(STEP_S * config.physics_hz))
+    vib, slip, slow_s = [], [], 0.0
+    with TerrainSimulator(course, config) as sim:
+        sim.set_target_speed(speed)
+        limit_s = 1.0 / speed + length_m / speed * 3.0 + 5.0
+        entered_s = None
+        while sim.time_s < limit_s and not sim.finished:
+            sim.step(steps)
+            m = measure_step(sim.drain_trace(), sensor, config.dt_s)
+            slow_s = slow_s + STEP_S if m.speed_mps < STUCK_SPEED_MPS and sim.time_s > 2.0 else 0.0
+            if slow_s >= STUCK_AFTER_S:
+                return vib, slip, True
+            if m.terrain == k and all(w == k for w in m.terrain_per_wheel):
+                entered_s = sim.time_s if entered_s is None else entered_s
+                if sim.time_s - entered_s >= 0.6:  # after the entry bump and the speed ramp
+                    vib.append(m.vibration_mps2)
+                    slip.append(m.slip_mps)
+    return vib, slip, False
+
+
+def calibrate(
+    speeds_mps: Sequence[float] = tuple(np.round(np.arange(0.2, 1.21, 0.1), 2)),
+    seeds: Sequence[int] = (0, 1, 2),
+    length_m: float = 5.0,
+    config: SimConfig | None = None,
+    weights: RewardWeights = RewardWeights(),
+    on_progress: Callable[[int, int], None] | None = None,
+) -> CostTable:
+    """Measure every terrain at every speed on ``len(seeds)`` patches (``length_m`` each)."""
+    from terrain_gym.envs.speed_adapt import ENV_SIM_CONFIG  # the environment's physics
+
+    config = config or ENV_SIM_CONFIG
+    speeds = np.asarray(sorted(float(v) for v in speeds_mps))
+    if speeds.size < 2 or speeds[0] <= 0 or speeds[-1] > config.max_speed_mps:
+        raise ValueError(f"calibrate needs at least two speeds in (0, {config.max_speed_mps}] m/s, got {speeds_mps}")
+    if not seeds:
+        raise ValueError("calibrate needs at least one seed")
+    shape = (len(TERRAIN_NAMES), len(speeds))
+    vib, slip, stuck = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+    total, done = shape[0] * shape[1] * len(seeds), 0
+    for k, terrain in enumerate(TERRAIN_NAMES):
+        for j, v in enumerate(speeds):
+            v_all, s_all, n_stuck = [], [], 0
+            for seed in seeds:
+                a, b, was_stuck = _drive_once(terrain, float(v), int(seed), config, length_m)
+                v_all += a
+                s_all += b
+                n_stuck += was_stuck
+                done += 1
+                if on_progress is not None:
+                    on_progress(done, total)
+            vib[k, j] = float(np.mean(v_all)) if v_all else math.nan
+            slip[k, j] = float(np.mean(s_all)) if s_all else math.nan
+            stuck[k, j] = n_stuck / len(seeds)
+    for table in (vib, slip):  # a terrain that bogged at every try: carry the last measurement on
+        for row in table:
+            for j in range(len(row)):
+                if math.isnan(row[j]):
+                    row[j] = row[j - 1] if j > 0 and not math.isnan(row[j - 1]) else 0.0
+    ok = (vib <= weights.vibration_limit_mps2) & (stuck == 0)
+    safe = np.array([speeds[np.flatnonzero(r)[-1]] if r.any() else speeds[0] for r in ok])
+    meta = (("config", {k: v for k, v in asdict(config).items() if k != "pursuit"}),
+            ("length_m", length_m), ("seeds", [int(s) for s in seeds]))
+    return CostTable(speeds, vib, slip, stuck, safe, vibration_limit_mps2=weights.vibration_limit_mps2,
+                     meta=meta)

@@ -1,0 +1,70 @@
+"""Episode figures: trajectory maps by speed and belief correctness, the belief timeline."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from terrain_gym.envs.rollout import EpisodeLog
+from terrain_gym.fileio import atomic_path
+from terrain_gym.plots import _pyplot, draw_course
+from terrain_gym.terrains import TERRAIN_COLOURS, TERRAIN_NAMES
+
+
+def _save(fig, path: str | os.PathLike[str]) -> None:
+    plt = _pyplot()
+    fig.tight_layout()
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
+
+
+def trajectory_map(log: EpisodeLog, path: str | os.PathLike[str], title: str = "") -> None:
+    """Course map twice: the path coloured by speed, and by belief correctness (paper fig. 14)."""
+    plt = _pyplot()
+    from matplotlib.collections import LineCollection
+    from matplotlib.colors import ListedColormap
+
+    fig, axes = plt.subplots(2, 1, figsize=(10, 8), dpi=120)
+    xy = log.position_m
+    segs = np.stack([xy[:-1], xy[1:]], axis=1) if len(xy) > 1 else np.zeros((0, 2, 2))
+    for ax, values, cmap, label in (
+        (axes[0], log.speed_mps[1:], "viridis", "speed (m/s)"),
+        (axes[1], log.belief_correct[1:].astype(float), ListedColormap(["#d62728", "#2ca02c"]), "belief correct"),
+    ):
+        draw_course(ax, log.course)
+        lc = LineCollection(segs, cmap=cmap, linewidth=3.0)
+        lc.set_array(values)
+        if label == "belief correct":
+            lc.set_clim(0.0, 1.0)
+        ax.add_collection(lc)
+        fig.colorbar(lc, ax=ax, label=label, shrink=0.8)
+        ax.autoscale_view()
+    axes[0].set_title(title or f"{log.course.name}: speed")
+    acc = log.metrics()["belief_accuracy"]
+    axes[1].set_title(f"belief arg-max correct (green) on {100 * acc:.1f} % of steps")
+    _save(fig, path)
+
+
+def belief_timeline(log: EpisodeLog, path: str | os.PathLike[str], title: str = "") -> None:
+    """Belief over time (stacked probabilities) above the true terrain, with speed."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(3, 1, figsize=(11, 6), dpi=120, sharex=True,
+                             gridspec_kw={"height_ratios": [3, 0.6, 1.5]})
+    t = log.time_s
+    axes[0].stackplot(t, log.belief.T, colors=TERRAIN_COLOURS, labels=[n.replace("_", " ") for n in TERRAIN_NAMES])
+    axes[0].set_ylabel("belief")
+    axes[0].set_ylim(0, 1)
+    axes[0].legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=7)
+    truth_colours = np.array([TERRAIN_COLOURS[i] if i >= 0 else "#ffffff" for i in log.terrain_index])
+    axes[1].bar(t, np.ones_like(t), width=np.gradient(t) if t.size > 1 else 0.2, color=truth_colours, align="center")
+    axes[1].set_yticks([])
+    axes[1].set_ylabel("true")
+    axes[2].plot(t, log.speed_mps, label="measured")
+    axes[2].plot(t, log.command_mps, "--", label="commanded")
+    axes[2].set_ylabel("speed (m/s)")
+    axes[2].set_xlabel("time (s)")
+    axes[2].legend(fontsize=7)
+    axes[0].set_title(title or "belief timeline against the true terrain")
+    _save(fig, path)

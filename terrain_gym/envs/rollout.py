@@ -1,0 +1,120 @@
+"""Run one episode of a speed policy and keep what the figures and metrics need."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from terrain_gym.terrains import TERRAIN_NAMES
+
+Policy = Callable[[np.ndarray, dict[str, Any]], np.ndarray]
+"""A speed policy: ``(observation, last info) -> action``; the info is ``{}`` at the first step."""
+
+
+@dataclass
+class EpisodeLog:
+    """Per-step record of one episode (arrays of one row per step)."""
+
+    course: Any
+    position_m: np.ndarray
+    speed_mps: np.ndarray
+    command_mps: np.ndarray
+    terrain_index: np.ndarray
+    belief: np.ndarray
+    reward: np.ndarray
+    reward_terms: dict[str, np.ndarray]
+    vibration_mps2: np.ndarray
+    vibration_over_limit: np.ndarray
+    slip_mps: np.ndarray
+    time_s: np.ndarray
+    finished: bool
+    stuck: bool
+    off_course: bool
+    truncated: bool
+    audio: list[np.ndarray] = field(default_factory=list)
+    frames: list[np.ndarray] = field(default_factory=list)
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.reward.size)
+
+    @property
+    def belief_correct(self) -> np.ndarray:
+        on = self.terrain_index >= 0
+        return on & (np.argmax(self.belief, axis=1) == self.terrain_index)
+
+    def metrics(self) -> dict[str, float]:
+        """The episode's figures (the columns of ``terrain-gym evaluate-agent``)."""
+        on = self.terrain_index >= 0
+        return {
+            "return": float(self.reward.sum()),
+            "completion_time_s": float(self.time_s[-1]) if self.finished else float("nan"),
+            "completed": float(self.finished),
+            "mean_speed_mps": float(self.speed_mps.mean()),
+            "vibration_over_limit": float(self.vibration_over_limit.mean()),
+            "mean_slip_mps": float(self.slip_mps.mean()),
+            "stuck": float(self.stuck),
+            "belief_accuracy": float(self.belief_correct[on].mean()) if on.any() else float("nan"),
+        }
+
+
+def run_episode(env, policy: Policy, seed: int | None = None, keep_audio: bool = False,
+                frame_every: int = 0, on_step: Callable[[int], None] | None = None) -> EpisodeLog:
+    """Run ``policy`` in ``env`` (a Gymnasium env, wrapped or not) until the episode ends.
+
+    ``keep_audio`` keeps ``info["audio"]`` (the env needs ``return_audio=True``);
+    ``frame_every`` > 0 keeps ``env.render()`` every that many steps (``render_mode="rgb_array"``).
+    """
+    obs, info = env.reset(seed=seed)
+    course = env.unwrapped.course
+    rows: list[dict[str, Any]] = []
+    audio, frames = [], []
+    info = {}
+    terminated = truncated = False
+    step = 0
+    while not (terminated or truncated):
+        action = policy(obs, info)
+        obs, reward, terminated, truncated, info = env.step(action)
+        info = dict(info, reward=reward)
+        rows.append(info)
+        if keep_audio and info.get("audio") is not None:
+            audio.append(info["audio"])
+        if frame_every and step % frame_every == 0:
+            frame = env.render()
+            if frame is not None:
+                frames.append(frame)
+        step += 1
+        if on_step is not None:
+            on_step(step)
+    last = rows[-1]
+    col = lambda key, dtype=float: np.array([r[key] for r in rows], dtype=dtype)  # noqa: E731
+    return EpisodeLog(
+        course=course,
+        position_m=np.array([r["position_m"] for r in rows]),
+        speed_mps=col("speed_mps"),
+        command_mps=col("command_mps"),
+        terrain_index=col("terrain_index", int),
+        belief=np.array([r["belief"] for r in rows]).reshape(len(rows), len(TERRAIN_NAMES)),
+        reward=col("reward"),
+        reward_terms={k: np.array([r["reward_terms"][k] for r in rows]) for k in last["reward_terms"]},
+        vibration_mps2=col("vibration_mps2"),
+        vibration_over_limit=col("vibration_over_limit", bool),
+        slip_mps=col("slip_mps"),
+        time_s=col("time_s"),
+        finished=bool(last["finished"]),
+        stuck=bool(last["stuck"]),
+        off_course=bool(last["off_course"]),
+        truncated=bool(truncated),
+        audio=audio,
+        frames=frames,
+    )
+
+
+def constant_speed(speed_mps: float, max_speed_mps: float = 1.2) -> Policy:
+    """The policy that always asks for ``speed_mps``."""
+    if not 0.0 <= speed_mps <= max_speed_mps:
+        raise ValueError(f"speed {speed_mps} m/s is outside [0, {max_speed_mps}] m/s")
+    action = np.array([2.0 * speed_mps / max_speed_mps - 1.0], dtype=np.float32)
+    return lambda obs, info: action

@@ -1,0 +1,422 @@
+"""``TerrainGym/SpeedAdapt-v0``: choose the robot's speed from what it hears."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, mix_at_snr
+from terrain_gym.audio.renderer import AcousticRenderer
+from terrain_gym.beliefs import check_belief
+from terrain_gym.courses import NAMED_COURSES, Course, make_course
+from terrain_gym.envs.costs import STEP_S, STUCK_AFTER_S, STUCK_SPEED_MPS, CostTable, RewardWeights
+from terrain_gym.envs.measure import StepMeasurement, VibrationSensor, measure_step
+from terrain_gym.envs.spectra import BANDS, log_spectrogram, n_frames
+from terrain_gym.simulator import SimConfig, TerrainSimulator
+from terrain_gym.terrains import TERRAIN_NAMES
+
+ENV_SIM_CONFIG = SimConfig(slip_sinkage=True, max_acceleration_mps2=3.0)
+"""The environment's physics: soft soils bog (slip sinkage), and the speed ramp allows 3 m/s^2,
+a hard start the motors can deliver (about 4.5 m/s^2 at their torque limit) but linoleum's
+grip (mu about 0.3, about 2.5 m/s^2 on the drive wheels) cannot: it slips."""
+
+OBS_MODES = ("belief", "oracle", "blind", "audio")
+REWARD_MODES = ("physics", "belief", "oracle")
+SCALARS = ("speed_mps", "command_mps", "vibration_mps2", "slip_mps", "progress")
+NOISE_MODES = ("none", "aware", *NOISE_CATEGORIES)
+MICROPHONES = ("shotgun", "phone")
+SAMPLE_RATE = 44_100
+OFF_COURSE_LIMIT_S = 1.0  # a robot with a wheel off the course for 1 s has left it
+
+BeliefSpec = str | Path | Callable[[np.ndarray], np.ndarray] | None
+
+
+class SpeedAdaptEnv(gym.Env):
+    """Speed adaptation for a Pioneer P3-DX from acoustic terrain beliefs.
+
+    ## Description
+
+    The robot follows a course of terrain patches (asphalt, grass, cobble, ... the nine classes
+    of Valada and Burgard 2017) with a pure-pursuit controller. Every step the agent picks a
+    target speed; PyBullet runs the physics for one audio clip (200 ms); the wheel-terrain
+    contacts are rendered as the sound a microphone on the robot records (with optional ambient
+    noise); a belief source (by default the shipped DCNN-ST classifier) turns the clip into a
+    probability vector over the nine classes. Rough terrains shake the robot more the faster it
+    goes, soft ones (grass, offroad) bog it down when the wheels spin, and linoleum slips under
+    hard acceleration, so the best speed depends on the terrain, which the agent only hears.
+
+    ## Action space
+
+    ``Box(-1, 1, (1,), float32)``: the target speed, mapped linearly onto ``[0, 1.2]`` m/s
+    (``speed = (a + 1) / 2 * 1.2``). Actions outside the box are clipped; a non-finite action
+    raises ``ValueError``. The controller ramps to the target at up to 3 m/s^2.
+
+    ## Observation space
+
+    A flat ``Box`` (float32), so SB3's ``MlpPolicy`` works. ``env.unwrapped.observation_layout``
+    gives the slice of every part:
+
+    - ``belief`` (9, in [0, 1]; modes ``belief`` and ``oracle``): the belief source's
+      probabilities (``belief``) or the true terrain one-hot (``oracle``); absent in ``blind``;
+    - ``audio`` (mode ``audio`` only, ``n_audio_clips x 7 x 32`` in [-1, 0]): log band energies
+      of the last clips, newest last (dB below each clip's peak / 80);
+    - ``speed_mps``: measured forward speed, m/s; ``command_mps``: last target speed, m/s;
+      ``vibration_mps2``: RMS vertical acceleration from the IMU (44 Hz low-pass), m/s^2;
+      ``slip_mps``: mean absolute wheel slip, m/s; ``progress``: fraction of the path done.
+
+    ## Rewards
+
+    ``reward = progress + time + vibration + slip + energy + stuck`` (each term in
+    ``info["reward_terms"]``; weights in :class:`~terrain_gym.envs.costs.RewardWeights`):
+    ``+1`` per metre along the path, ``-0.5`` per second, ``-1`` per (m/s^2 of vibration over
+    2 m/s^2) per second, ``-5`` per (m/s of slip) per second, ``-0.01`` per joule of motor work,
+    and ``-20`` once if the robot gets stuck. ``reward_mode`` chooses where vibration and slip
+    come from: ``physics`` (measured this step), ``belief`` (each terrain's calibrated cost at the
+    commanded speed, weighted by the belief) or ``oracle`` (the true terrain's calibrated cost);
+    the calibration is ``terrain-gym calibrate``'s cost table.
+
+    ## Starting state
+
+    The robot rests at the start of the course, settled on its wheels, at 0 m/s. With
+    ``course="random"`` every reset lays out a new seeded random course; with a named course
+    and ``course_seed=None`` every reset draws new patches (new locations) on the same layout.
+
+    ## Episode end
+
+    Terminated when the robot reaches the end of the path, gets stuck (commanded to move but
+    slower than 5 cm/s for 2 s) or leaves the course for 1 s; truncated by the
+    ``max_episode_steps`` of the registration (1500 steps, 300 s).
+
+    ## Arguments
+
+    ``gymnasium.make("TerrainGym/SpeedAdapt-v0", course="random", course_seed=None,
+    obs_mode="belief", reward_mode="physics", belief_source="clean", noise="none",
+    snr_db=None, microphone="shotgun", return_audio=False, render_mode=None, n_audio_clips=3,
+    weights=None, cost_table=None)``
+
+    - ``course``: ``random``, a named course (``all_terrains``, ``campus``, ...), a JSON file,
+      or a list of :class:`~terrain_gym.courses.Segment`.
+    - ``obs_mode``: ``belief`` | ``oracle`` | ``blind`` | ``audio``.
+    - ``reward_mode``: ``physics`` | ``belief`` | ``oracle``.
+    - ``belief_source``: ``clean`` / ``noise-aware`` (the shipped DCNN-ST), a checkpoint path,
+      ``oracle`` (the true terrain; no audio is rendered unless needed), or any callable that
+      maps a clip (float32, 8820 samples at 44.1 kHz) to nine probabilities (a
+      :class:`terrain_gym.beliefs.BeliefSource`; its ``reset()`` is called every episode).
+    - ``noise``: ``none``, ``aware`` (the paper's noise-aware distribution per clip) or one of
+      the seven categories (then ``snr_db`` is required); ``microphone``: ``shotgun`` | ``phone``.
+    - ``return_audio``: put the clip in ``info["audio"]``.
+    - ``render_mode``: ``rgb_array`` (PyBullet's software camera, no display) or ``human``
+      (PyBullet's GUI).
+
+    ## Version history
+
+    - v0: first release.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": int(round(1.0 / STEP_S))}
+
+    def __init__(
+        self,
+        course: str | Path | Sequence[Any] = "random",
+        course_seed: int | None = None,
+        obs_mode: str = "belief",
+        reward_mode: str = "physics",
+        belief_source: BeliefSpec = "clean",
+        noise: str = "none",
+        snr_db: float | None = None,
+        microphone: str = "shotgun",
+        return_audio: bool = False,
+        render_mode: str | None = None,
+        n_audio_clips: int = 3,
+        weights: RewardWeights | None = None,
+        cost_table: CostTable | str | Path | None = None,
+        sim_config: SimConfig | None = None,
+    ) -> None:
+        self._init_args = dict(
+            course=course, course_seed=course_seed, obs_mode=obs_mode, reward_mode=reward_mode,
+            belief_source=belief_source, noise=noise, snr_db=snr_db, microphone=microphone,
+            return_audio=return_audio, render_mode=render_mode, n_audio_clips=n_audio_clips,
+            weights=weights, cost_table=cost_table, sim_config=sim_config,
+        )
+        _check_choice("obs_mode", obs_mode, OBS_MODES)
+        _check_choice("reward_mode", reward_mode, REWARD_MODES)
+        _check_choice("noise", noise, NOISE_MODES)
+        _check_choice("microphone", microphone, MICROPHONES)
+        if render_mode is not None:
+            _check_choice("render_mode", render_mode, tuple(self.metadata["render_modes"]))
+        if noise not in ("none", "aware") and (snr_db is None or not math.isfinite(float(snr_db))):
+            raise ValueError(f"noise={noise!r} needs a finite snr_db (in dB), e.g. snr_db=10")
+        if isinstance(course, str) and course != "random" and course not in NAMED_COURSES and not Path(course).is_file():
+            raise ValueError(f"unknown course {course!r}; choose 'random', one of: {', '.join(NAMED_COURSES)}, "
+                             "or the path of a JSON course file")
+        self.course_spec = course
+        self.course_seed = course_seed
+        self.obs_mode = obs_mode
+        self.reward_mode = reward_mode
+        self.noise = noise
+        self.snr_db = None if snr_db is None else float(snr_db)
+        self.microphone = microphone
+        self.return_audio = bool(return_audio)
+        self.render_mode = render_mode
+        self.n_audio_clips = int(n_audio_clips)
+        self.weights = weights or RewardWeights()
+        self.sim_config = sim_config or ENV_SIM_CONFIG
+        self.cost_table = cost_table if isinstance(cost_table, CostTable) else CostTable.load(cost_table)
+        self.belief_source = _make_belief_source(belief_source)
+        self._oracle_beliefs = belief_source == "oracle"
+        self.needs_audio = (not self._oracle_beliefs) or obs_mode == "audio" or self.return_audio
+        self.max_speed_mps = self.sim_config.max_speed_mps
+        self._steps_per_clip = int(round(STEP_S * self.sim_config.physics_hz))
+        self._clip_samples = int(round(STEP_S * SAMPLE_RATE))
+        self.observation_layout = self._layout()
+        size = max(s.stop for s in self.observation_layout.values())
+        low = np.full(size, -np.inf, dtype=np.float32)
+        high = np.full(size, np.inf, dtype=np.float32)
+        for name, sl in self.observation_layout.items():
+            low[sl], high[sl] = {"belief": (0.0, 1.0), "audio": (-1.0, 0.0), "progress": (0.0, 1.0),
+                                 "vibration_mps2": (0.0, np.inf), "slip_mps": (0.0, np.inf),
+                                 "command_mps": (0.0, self.max_speed_mps)}.get(name, (-np.inf, np.inf))
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self._sim: TerrainSimulator | None = None
+        self._course: Course | None = None
+        self._noise_bank: NoiseBank | None = None
+
+    # -- spaces ---------------------------------------------------------------------------------
+    def _layout(self) -> dict[str, slice]:
+        layout, at = {}, 0
+        if self.obs_mode in ("belief", "oracle"):
+            layout["belief"] = slice(0, len(TERRAIN_NAMES))
+            at = len(TERRAIN_NAMES)
+        if self.obs_mode == "audio":
+            n = self.n_audio_clips * n_frames(int(round(STEP_S * SAMPLE_RATE))) * BANDS
+            layout["audio"] = slice(0, n)
+            at = n
+        for name in SCALARS:
+            layout[name] = slice(at, at + 1)
+            at += 1
+        return layout
+
+    def action_to_speed(self, action: np.ndarray) -> float:
+        """Target speed (m/s) of an action; raises ``ValueError`` for non-finite input."""
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.shape != (1,):
+            raise ValueError(f"the action must hold one number (the target speed in [-1, 1]), got shape {a.shape}")
+        if not np.isfinite(a[0]):
+            raise ValueError(f"the action must be finite, got {a[0]}; the policy produced NaN or inf")
+        return float((np.clip(a[0], -1.0, 1.0) + 1.0) * 0.5 * self.max_speed_mps)
+
+    # -- episode ----------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        rng = self.np_random
+        course_seed = self.course_seed if self.course_seed is not None else int(rng.integers(2**31))
+        audio_seed = int(rng.integers(2**31))
+        self._episode_rng = np.random.default_rng(int(rng.integers(2**31)))
+        if self._course is None or self._course_key != (course_seed,) or self._sim is None:
+            self._close_sim()
+            self._course = make_course(self.course_spec, seed=course_seed)
+            self._course_key = (course_seed,)
+            self._sim = TerrainSimulator(self._course, self.sim_config, gui=self.render_mode == "human")
+        else:
+            self._sim.reset()
+        self._renderer = (AcousticRenderer(self._course, self.microphone, seed=audio_seed,
+                                           physics_hz=self.sim_config.physics_hz)
+                          if self.needs_audio else None)
+        if self.noise != "none" and self._noise_bank is None:
+            # One bank per environment, from a fixed seed: episodes differ by the segments drawn.
+            self._noise_bank = NoiseBank.synthetic(np.random.default_rng(0x5EED), seconds=10.0)
+        if self.belief_source is not None and hasattr(self.belief_source, "reset"):
+            self.belief_source.reset()
+        self._vibration = VibrationSensor(self.sim_config.physics_hz)
+        self._command = 0.0
+        self._progress_m = self._sim.progress_m()
+        self._slow_s = 0.0
+        self._off_s = 0.0
+        self._belief = np.full(len(TERRAIN_NAMES), 1.0 / len(TERRAIN_NAMES))
+        self._spectra = np.zeros((self.n_audio_clips, n_frames(self._clip_samples), BANDS), dtype=np.float32) - 1.0
+        self._last = StepMeasurement(0.0, 0.0, 0.0, 0.0, -1, (-1, -1), 0.0)
+        self._elapsed_steps = 0
+        info = {"course": self._course.name, "course_seed": course_seed, "path_length_m": self._course.path_length_m}
+        return self._observation(), info
+
+    def step(self, action: np.ndarray):
+        if self._sim is None:
+            raise RuntimeError("call reset() before step()")
+        speed = self.action_to_speed(action)
+        sim = self._sim
+        sim.set_target_speed(speed)
+        sim.step(self._steps_per_clip)
+        trace = sim.drain_trace()
+        m = measure_step(trace, self._vibration, self.sim_config.dt_s)
+        clip, noise_info = self._render_clip(trace) if self.needs_audio else (None, {})
+        truth = m.terrain
+        if self._oracle_beliefs:
+            if truth >= 0:
+                self._belief = np.eye(len(TERRAIN_NAMES))[truth]
+        else:
+            self._belief = check_belief(self.belief_source(clip))
+        if clip is not None and self.obs_mode == "audio":
+            self._spectra = np.concatenate([self._spectra[1:], log_spectrogram(clip)[None]])
+        self._command = speed
+        self._last = m
+        self._elapsed_steps += 1
+
+        progress_m = sim.progress_m()
+        gained = progress_m - self._progress_m
+        self._progress_m = progress_m
+        self._slow_s = self._slow_s + STEP_S if (m.speed_mps < STUCK_SPEED_MPS and speed >= 0.1) else 0.0
+        self._off_s = self._off_s + STEP_S if m.off_course > 0.5 else 0.0
+        stuck = self._slow_s >= STUCK_AFTER_S - 1e-9
+        off_course = self._off_s >= OFF_COURSE_LIMIT_S - 1e-9
+        finished = sim.finished
+        terms = self._reward_terms(m, gained, speed, truth, stuck)
+        reward = float(sum(terms.values()))
+        terminated = bool(finished or stuck or off_course)
+        pos = sim.base_pose()[0]
+        info: dict[str, Any] = {
+            "reward_terms": terms,
+            "terrain": TERRAIN_NAMES[truth] if truth >= 0 else "off_course",
+            "terrain_index": truth,
+            "terrain_per_wheel": tuple(TERRAIN_NAMES[t] if t >= 0 else "off_course" for t in m.terrain_per_wheel),
+            "belief": self._belief.copy(),
+            "belief_correct": bool(truth >= 0 and int(np.argmax(self._belief)) == truth),
+            "speed_mps": m.speed_mps,
+            "command_mps": speed,
+            "vibration_mps2": m.vibration_mps2,
+            "vibration_over_limit": m.vibration_mps2 > self.weights.vibration_limit_mps2,
+            "slip_mps": m.slip_mps,
+            "energy_j": m.energy_j,
+            "rut_depth_m": max(sim.rut_depth_m),
+            "contact": {"normal_force_n": trace.normal_force_n.mean(axis=0).tolist(),
+                        "in_contact": trace.in_contact.mean(axis=0).tolist()},
+            "position_m": (float(pos[0]), float(pos[1])),
+            "progress_m": progress_m,
+            "time_s": sim.time_s,
+            "finished": bool(finished),
+            "stuck": bool(stuck),
+            "off_course": bool(off_course),
+            **noise_info,
+        }
+        if self.return_audio:
+            info["audio"] = clip
+        return self._observation(), reward, terminated, False, info
+
+    def _render_clip(self, trace) -> tuple[np.ndarray, dict[str, Any]]:
+        capsule = self._renderer.render_capsule(trace)
+        n = self._clip_samples
+        if capsule.size != n:  # the renderer emits whole control hops; pad or cut to one clip
+            capsule = np.pad(capsule, (n - capsule.size, 0))[-n:] if capsule.size < n else capsule[-n:]
+        ambient, info = None, {"noise": "none", "snr_db": math.inf}
+        if self.noise != "none":
+            rng = self._episode_rng
+            if self.noise == "aware":
+                draw = NoiseAwareSampler().sample(rng)
+                category, snr = draw.category, draw.snr_db
+            else:
+                category, snr = self.noise, self.snr_db
+            segment = self._noise_bank.segment(category, n, rng)
+            if float(np.sqrt(np.mean(capsule.astype(np.float64) ** 2))) >= 1e-6:  # SNR of a silent robot is undefined
+                _, ambient = mix_at_snr(capsule, segment, snr)
+            info = {"noise": category, "snr_db": float(snr)}
+        return self._renderer.microphone(capsule, ambient).astype(np.float32), info
+
+    def _reward_terms(self, m: StepMeasurement, gained_m: float, speed: float, truth: int,
+                      stuck: bool) -> dict[str, float]:
+        w = self.weights
+        if self.reward_mode == "physics":
+            vibration, slip = m.vibration_mps2, m.slip_mps
+        else:
+            vib_k, slip_k = self.cost_table.expected(speed)
+            if self.reward_mode == "belief":
+                weights = self._belief
+            else:
+                weights = np.eye(len(TERRAIN_NAMES))[truth] if truth >= 0 else self._belief
+            # Each terrain's cost is its own excess over the limit; the belief weights the costs.
+            excess = float(weights @ np.maximum(0.0, vib_k - w.vibration_limit_mps2))
+            return self._terms(gained_m, excess, float(weights @ slip_k), m.energy_j, stuck)
+        return self._terms(gained_m, max(0.0, vibration - w.vibration_limit_mps2), slip, m.energy_j, stuck)
+
+    def _terms(self, gained_m: float, vib_excess: float, slip: float, energy_j: float,
+               stuck: bool) -> dict[str, float]:
+        w = self.weights
+        return {
+            "progress": w.progress * gained_m,
+            "time": -w.time * STEP_S,
+            "vibration": -w.vibration * vib_excess * STEP_S,
+            "slip": -w.slip * slip * STEP_S,
+            "energy": -w.energy * energy_j,
+            "stuck": -w.stuck if stuck else 0.0,
+        }
+
+    def _observation(self) -> np.ndarray:
+        obs = np.zeros(self.observation_space.shape, dtype=np.float32)
+        lay = self.observation_layout
+        if "belief" in lay:
+            if self.obs_mode == "oracle":
+                t = self._last.terrain
+                obs[lay["belief"]] = np.eye(len(TERRAIN_NAMES))[t] if t >= 0 else 1.0 / len(TERRAIN_NAMES)
+            else:
+                obs[lay["belief"]] = self._belief
+        if "audio" in lay:
+            obs[lay["audio"]] = self._spectra.ravel()
+        m = self._last
+        length = self._course.path_length_m
+        values = {"speed_mps": m.speed_mps, "command_mps": self._command, "vibration_mps2": m.vibration_mps2,
+                  "slip_mps": m.slip_mps, "progress": min(1.0, max(0.0, self._progress_m / length))}
+        for name in SCALARS:
+            obs[lay[name]] = values[name]
+        return obs
+
+    # -- rendering and life cycle -----------------------------------------------------------------
+    def render(self) -> np.ndarray | None:
+        if self.render_mode != "rgb_array" or self._sim is None:
+            return None
+        return self._sim.camera_image()
+
+    def _close_sim(self) -> None:
+        if self._sim is not None:
+            self._sim.close()
+            self._sim = None
+
+    def close(self) -> None:
+        self._close_sim()
+        super().close()
+
+    def __getstate__(self) -> dict[str, Any]:
+        # A PyBullet world does not pickle: a pickled environment is a new one with the same
+        # arguments (and needs a reset), which is what vector environments and SB3 expect.
+        return {"init_args": self._init_args}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__init__(**state["init_args"])
+
+    @property
+    def course(self) -> Course | None:
+        """The current episode's course (``None`` before the first reset)."""
+        return self._course
+
+
+def _check_choice(name: str, value: object, allowed: Sequence[str]) -> None:
+    if value not in allowed:
+        raise ValueError(f"unknown {name} {value!r}; choose one of: {', '.join(allowed)}")
+
+
+def _make_belief_source(spec: BeliefSpec):
+    if spec == "oracle":
+        return None
+    if spec is None:
+        raise ValueError("belief_source is None; use 'clean', 'noise-aware', 'oracle', a checkpoint path or a callable")
+    if callable(spec) and not isinstance(spec, (str, Path)):
+        classes = getattr(spec, "classes", TERRAIN_NAMES)
+        if tuple(classes) != TERRAIN_NAMES:
+            raise ValueError(f"the belief source is for classes {tuple(classes)}, but the environment uses {TERRAIN_NAMES}")
+        return spec
+    from classifiers.belief_source import load_belief_source  # lazy: terrain_gym does not need classifiers
+
+    return load_belief_source(spec)

@@ -1,0 +1,262 @@
+"""The Gymnasium environment: API checkers, determinism, rewards, terrain consequences, life cycle."""
+
+from __future__ import annotations
+
+import os
+import pickle
+
+import gymnasium as gym
+import numpy as np
+import pybullet
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import terrain_gym  # noqa: F401  (registers the environments)
+from terrain_gym.courses import Segment
+from terrain_gym.envs import ENV_IDS
+from terrain_gym.envs.rollout import constant_speed, run_episode
+from terrain_gym.envs.speed_adapt import OBS_MODES, REWARD_MODES, SpeedAdaptEnv
+from terrain_gym.terrains import TERRAIN_NAMES
+
+SHORT = [Segment("asphalt", 1.5), Segment("cobble", 1.5), Segment("mowed_grass", 1.5)]
+
+
+class EnergyBelief:
+    """A cheap, deterministic stand-in classifier: the belief follows the clip's loudness."""
+
+    classes = TERRAIN_NAMES
+
+    def __init__(self) -> None:
+        self.resets = 0
+
+    def reset(self) -> None:
+        self.resets += 1
+
+    def __call__(self, clip: np.ndarray) -> np.ndarray:
+        level = float(np.sqrt(np.mean(np.square(clip, dtype=np.float64))))
+        logits = -np.abs(np.log10(level + 1e-9) + np.linspace(0.5, 3.0, len(TERRAIN_NAMES)))
+        p = np.exp(logits - logits.max())
+        return p / p.sum()
+
+
+def speed_action(v: float) -> np.ndarray:
+    return np.array([2.0 * v / 1.2 - 1.0], dtype=np.float32)
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("obs_mode", OBS_MODES)
+def test_both_checkers_pass(env_id, obs_mode):
+    env = gym.make(env_id, obs_mode=obs_mode, belief_source=EnergyBelief(), course=SHORT)
+    try:
+        gym_check_env(env.unwrapped, skip_render_check=True)
+        sb3_check_env(env.unwrapped, warn=True)
+    finally:
+        env.close()
+
+
+def test_registered_defaults_and_spaces():
+    spec = gym.spec(ENV_IDS[0])
+    assert spec.max_episode_steps == 1500 and isinstance(spec.entry_point, str)
+    env = SpeedAdaptEnv(course=SHORT, belief_source="oracle")
+    assert env.observation_space.shape == (9 + 5,)
+    assert SpeedAdaptEnv(course=SHORT, obs_mode="blind", belief_source="oracle").observation_space.shape == (5,)
+    audio = SpeedAdaptEnv(course=SHORT, obs_mode="audio", belief_source="oracle")
+    assert audio.observation_space.shape == (3 * 7 * 32 + 5,)
+    assert env.action_to_speed(np.array([-1.0])) == 0.0 and env.action_to_speed(np.array([1.0])) == 1.2
+    assert env.action_to_speed(np.array([7.0])) == 1.2  # clipped to the Box, as documented
+
+
+def _rollout(seed, n=12, **kw):
+    env = SpeedAdaptEnv(course="random", return_audio=True, belief_source=EnergyBelief(), noise="aware", **kw)
+    obs, _ = env.reset(seed=seed)
+    out = [obs]
+    rng = np.random.default_rng(5)
+    for _ in range(n):
+        obs, r, term, trunc, info = env.step(rng.uniform(-1, 1, 1).astype(np.float32))
+        out.append((obs, r, term, trunc, {k: v for k, v in info.items()}))
+    env.close()
+    return out
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (tuple, list)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, np.ndarray):
+        return np.array_equal(a, b)
+    return a == b or (isinstance(a, float) and np.isnan(a) and np.isnan(b))
+
+
+def test_same_seed_same_everything_other_seed_differs():
+    a, b, c = _rollout(3), _rollout(3), _rollout(4)
+    assert _same(a, b)
+    assert all(len(step[4]["audio"]) == 8820 for step in a[1:])
+    assert not np.array_equal(a[-1][4]["audio"], c[-1][4]["audio"])
+
+
+@pytest.mark.parametrize("reward_mode", REWARD_MODES)
+def test_reward_is_the_sum_of_its_terms(reward_mode):
+    env = SpeedAdaptEnv(course=SHORT, reward_mode=reward_mode, belief_source=EnergyBelief())
+    env.reset(seed=0)
+    for v in (1.2, 0.3, 0.9, 1.2, 0.1, 0.6):
+        _, reward, _, _, info = env.step(speed_action(v))
+        assert set(info["reward_terms"]) == {"progress", "time", "vibration", "slip", "energy", "stuck"}
+        assert reward == pytest.approx(sum(info["reward_terms"].values()), abs=1e-12)
+    env.close()
+
+
+def test_oracle_belief_equals_true_terrain():
+    env = SpeedAdaptEnv(course=SHORT, course_seed=0, obs_mode="oracle", belief_source="oracle")
+    obs, _ = env.reset(seed=0)
+    for _ in range(20):
+        obs, _, term, _, info = env.step(speed_action(0.6))
+        truth = info["terrain_index"]
+        assert truth >= 0 and info["belief"][truth] == 1.0 and info["belief_correct"]
+        assert np.array_equal(obs[env.observation_layout["belief"]], np.eye(9)[truth])
+        if term:
+            break
+    env.close()
+
+
+def _vibration(terrain: str, speed: float) -> tuple[float, float]:
+    env = SpeedAdaptEnv(course=[Segment(terrain, 8.0)], course_seed=1, belief_source="oracle")
+    env.reset(seed=0)
+    values = []
+    for step in range(40):
+        _, _, term, _, info = env.step(speed_action(speed))
+        if step >= 8:  # after the speed ramp
+            values.append((info["vibration_mps2"], -info["reward_terms"]["vibration"]))
+        if term:
+            break
+    env.close()
+    rms, cost = np.mean(values, axis=0)
+    return float(rms), float(cost)
+
+
+def test_fast_over_cobble_costs_more_vibration_than_slow():
+    fast, slow = _vibration("cobble", 1.1), _vibration("cobble", 0.3)
+    assert fast[0] > 2.0 * slow[0]
+    assert fast[1] > slow[1] + 0.1
+
+
+def _stuck_count(speed: float, seeds) -> int:
+    stuck = 0
+    for seed in seeds:
+        env = SpeedAdaptEnv(course=[Segment("asphalt", 1.0), Segment("grass_medium_high", 10.0)],
+                            course_seed=seed, belief_source="oracle")
+        log = run_episode(env, constant_speed(speed), seed=0)
+        stuck += log.stuck
+        env.close()
+    return stuck
+
+
+def test_fast_on_long_grass_gets_stuck_more_often_than_slow():
+    seeds = range(8)
+    assert _stuck_count(1.2, seeds) > _stuck_count(0.4, seeds)
+
+
+def test_bad_input_is_refused_clearly(tmp_path):
+    env = SpeedAdaptEnv(course=SHORT, belief_source="oracle")
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(speed_action(0.5))
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.array([np.nan], dtype=np.float32))
+    with pytest.raises(ValueError, match="one number"):
+        env.step(np.zeros(2, dtype=np.float32))
+    env.close()
+    for kwargs, message in (
+        ({"obs_mode": "pixels"}, "obs_mode 'pixels'; choose one of: belief, oracle, blind, audio"),
+        ({"reward_mode": "fun"}, "reward_mode 'fun'; choose one of: physics, belief, oracle"),
+        ({"noise": "rain"}, "noise 'rain'; choose one of: none, aware, white"),
+        ({"noise": "street"}, "needs a finite snr_db"),
+        ({"course": "moon"}, "unknown course 'moon'; choose 'random', one of: all_terrains"),
+        ({"microphone": "lavalier"}, "choose one of: shotgun, phone"),
+    ):
+        with pytest.raises(ValueError, match=message.replace("(", r"\(")):
+            SpeedAdaptEnv(**{"belief_source": "oracle", **kwargs})
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        SpeedAdaptEnv(belief_source=str(tmp_path / "missing.pt"))
+
+
+def test_a_checkpoint_for_other_classes_is_refused(tmp_path):
+    torch = pytest.importorskip("torch")
+    from classifiers.checkpoint import CheckpointError, save_checkpoint
+    from classifiers.dcnn import DCNN, DCNNConfig
+    from classifiers.frontend import FrontEnd
+
+    torch.manual_seed(0)
+    fe = FrontEnd()
+    fe.fit_mean([torch.randn(2, 8820) * 0.1])
+    other = tuple(f"class_{i}" for i in range(9))
+    save_checkpoint(tmp_path / "other.pt", DCNN(DCNNConfig.variant("m4")), fe, classes=other)
+    with pytest.raises(CheckpointError, match="for classes"):
+        SpeedAdaptEnv(belief_source=tmp_path / "other.pt")
+
+
+def test_rgb_render_pickle_and_info():
+    env = SpeedAdaptEnv(course=SHORT, belief_source="oracle", render_mode="rgb_array", return_audio=True)
+    env.reset(seed=1)
+    _, _, _, _, info = env.step(speed_action(0.5))
+    frame = env.render()
+    assert frame.shape == (240, 320, 3) and frame.dtype == np.uint8 and frame.std() > 0
+    assert info["audio"].shape == (8820,) and info["audio"].dtype == np.float32
+    assert info["terrain_per_wheel"] == ("asphalt", "asphalt") and len(info["contact"]["normal_force_n"]) == 2
+    clone = pickle.loads(pickle.dumps(env))
+    obs, _ = clone.reset(seed=1)
+    assert clone.observation_space.contains(obs)
+    env.close()
+    clone.close()
+
+
+def _connected_clients() -> int:
+    return sum(pybullet.isConnected(i) for i in range(512))
+
+
+def test_make_step_close_cycles_leak_nothing():
+    before_clients = _connected_clients()
+    before_fds = len(os.listdir("/proc/self/fd"))
+    for i in range(100):
+        env = gym.make(ENV_IDS[0], course=[Segment("asphalt", 0.8)], belief_source="oracle")
+        env.reset(seed=i)
+        env.step(env.action_space.sample())
+        env.close()
+    assert _connected_clients() == before_clients
+    assert len(os.listdir("/proc/self/fd")) <= before_fds + 2
+
+
+def _make(seed):
+    def thunk():
+        import terrain_gym  # noqa: F401
+
+        return gym.make(ENV_IDS[0], course=SHORT, belief_source="oracle")
+    return thunk
+
+
+@pytest.mark.parametrize("method", ["spawn", "forkserver"])
+def test_async_vector_env(method):
+    envs = gym.vector.AsyncVectorEnv([_make(0), _make(1)], context=method)
+    try:
+        obs, _ = envs.reset(seed=0)
+        assert obs.shape == (2, 14)
+        obs, rewards, *_ = envs.step(np.zeros((2, 1), dtype=np.float32))
+        assert np.all(np.isfinite(rewards))
+    finally:
+        envs.close()
+
+
+@pytest.mark.parametrize("method", ["spawn", "forkserver"])
+def test_sb3_subproc_vec_env(method):
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    envs = SubprocVecEnv([_make(0), _make(1)], start_method=method)
+    try:
+        envs.seed(0)
+        obs = envs.reset()
+        assert obs.shape == (2, 14)
+        obs, rewards, dones, infos = envs.step(np.zeros((2, 1), dtype=np.float32))
+        assert np.all(np.isfinite(rewards)) and "reward_terms" in infos[0]
+    finally:
+        envs.close()
