@@ -172,7 +172,7 @@ def _cmd_train_classifier(args: argparse.Namespace) -> int:
                       patience=args.patience, noise_aware=args.noise_aware, init=args.init, seed=args.seed,
                       max_windows=args.max_windows, augment=not args.no_augment, batch_size=args.batch_size,
                       lr=args.lr, min_speed_mps=args.min_speed, clip_grad_norm=args.clip_grad_norm,
-                      warmup_iters=args.warmup, normalisation=args.normalisation)
+                      warmup_iters=args.warmup, normalisation=args.normalisation, threads=args.threads)
     result = train(cfg, resume=args.resume, progress=not args.quiet)
     print(f"wrote {args.out}: best validation accuracy {100 * result['best_val_accuracy']:.2f} % after "
           f"{result['epochs']} epochs ({result['train_windows']} training windows)")
@@ -329,6 +329,7 @@ def build_parser() -> argparse.ArgumentParser:
     tc.add_argument("--warmup", type=int, default=0, help="linear learning-rate warmup, iterations")
     tc.add_argument("--normalisation", default="peak_db", choices=["peak_db", "ratio"],
                     help="max normalisation: |X|/max|X| in dB (default) or the literal S_log/max S_log")
+    tc.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     tc.add_argument("--quiet", action="store_true", help="no progress bars")
     tc.set_defaults(func=_cmd_train_classifier)
 
@@ -356,6 +357,9 @@ def build_parser() -> argparse.ArgumentParser:
     from terrain_gym.envs.commands import add_env_commands
 
     add_env_commands(sub)
+    from agents.commands import add_agent_commands  # parser only: the handlers import lazily
+
+    add_agent_commands(sub)
 
     bench = sub.add_parser("bench", help="run the benchmarks under benchmarks/ and report figures")
     bench.add_argument("--json", metavar="PATH", help="write all figures into this JSON file")

@@ -31,6 +31,9 @@ SCALARS = ("speed_mps", "command_mps", "vibration_mps2", "slip_mps", "progress")
 NOISE_MODES = ("none", "aware", *NOISE_CATEGORIES)
 MICROPHONES = ("shotgun", "phone")
 SAMPLE_RATE = 44_100
+# Finite bounds well beyond what the robot reaches (observations are clipped into them).
+OBS_BOUNDS = {"belief": (0.0, 1.0), "audio": (-1.0, 0.0), "progress": (0.0, 1.0), "speed_mps": (-2.0, 2.0),
+              "vibration_mps2": (0.0, 50.0), "slip_mps": (0.0, 10.0)}
 OFF_COURSE_LIMIT_S = 1.0  # a robot with a wheel off the course for 1 s has left it
 
 BeliefSpec = str | Path | Callable[[np.ndarray], np.ndarray] | None
@@ -175,12 +178,10 @@ class SpeedAdaptEnv(gym.Env):
         self._clip_samples = int(round(STEP_S * SAMPLE_RATE))
         self.observation_layout = self._layout()
         size = max(s.stop for s in self.observation_layout.values())
-        low = np.full(size, -np.inf, dtype=np.float32)
-        high = np.full(size, np.inf, dtype=np.float32)
+        low = np.zeros(size, dtype=np.float32)
+        high = np.zeros(size, dtype=np.float32)
         for name, sl in self.observation_layout.items():
-            low[sl], high[sl] = {"belief": (0.0, 1.0), "audio": (-1.0, 0.0), "progress": (0.0, 1.0),
-                                 "vibration_mps2": (0.0, np.inf), "slip_mps": (0.0, np.inf),
-                                 "command_mps": (0.0, self.max_speed_mps)}.get(name, (-np.inf, np.inf))
+            low[sl], high[sl] = OBS_BOUNDS.get(name, (0.0, self.max_speed_mps))
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self._sim: TerrainSimulator | None = None
@@ -371,7 +372,7 @@ class SpeedAdaptEnv(gym.Env):
                   "slip_mps": m.slip_mps, "progress": min(1.0, max(0.0, self._progress_m / length))}
         for name in SCALARS:
             obs[lay[name]] = values[name]
-        return obs
+        return np.clip(obs, self.observation_space.low, self.observation_space.high)
 
     # -- rendering and life cycle -----------------------------------------------------------------
     def render(self) -> np.ndarray | None:

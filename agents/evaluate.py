@@ -1,0 +1,148 @@
+"""``terrain-gym evaluate-agent``: closed-loop evaluation over noise, microphone and classifier."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from terrain_gym.audio.noise import NOISE_CATEGORIES
+from terrain_gym.envs.rollout import EpisodeLog, run_episode
+
+SNRS_DB = (20.0, 10.0, 0.0, -10.0)
+CLASSIFIERS = ("clean", "noise-aware")
+EVAL_SEED = 100_000  # evaluation courses come from seeds no training run draws (held-out courses)
+
+
+@dataclass(frozen=True)
+class Condition:
+    """One closed-loop condition: ambient noise, microphone and classifier."""
+
+    classifier: str = "clean"
+    noise: str = "none"
+    snr_db: float | None = None
+    microphone: str = "shotgun"
+
+    @property
+    def name(self) -> str:
+        what = "clean" if self.noise == "none" else f"{self.noise}@{self.snr_db:g}dB"
+        mic = "" if self.microphone == "shotgun" else f"/{self.microphone}"
+        return f"{self.classifier}/{what}{mic}"
+
+
+def condition_grid(grid: str = "full") -> list[Condition]:
+    """``full``: clean, 7 categories x 20/10/0/-10 dB, the phone mic, for both classifiers;
+    ``quick``: clean, street at 0 dB and the phone mic for both; ``clean``: the clean condition."""
+    if grid == "clean":
+        return [Condition()]
+    conds = []
+    for clf in CLASSIFIERS:
+        conds.append(Condition(clf))
+        if grid == "full":
+            conds += [Condition(clf, cat, snr) for cat in NOISE_CATEGORIES for snr in SNRS_DB]
+        elif grid == "quick":
+            conds.append(Condition(clf, "street", 0.0))
+        else:
+            raise ValueError(f"unknown --grid {grid!r}; choose full, quick or clean")
+        conds.append(Condition(clf, microphone="phone"))
+    return conds
+
+
+def _mean(values: list[float]) -> float:
+    finite = [v for v in values if not math.isnan(v)]
+    return float(np.mean(finite)) if finite else float("nan")
+
+
+def evaluate_agent(
+    policy_spec: str,
+    episodes: int = 5,
+    seed: int = EVAL_SEED,
+    grid: str = "full",
+    course: str = "random",
+    on_episode: Callable[[], None] | None = None,
+) -> tuple[dict[str, Any], dict[str, EpisodeLog]]:
+    """Evaluate a policy over the condition grid; return the JSON-ready table and, per condition,
+    the log of its first episode (for the figures)."""
+    from agents.policies import load_policy
+    from terrain_gym.envs.speed_adapt import SpeedAdaptEnv
+
+    if episodes < 1:
+        raise ValueError("--episodes must be at least 1")
+    policy, obs_mode = load_policy(policy_spec)
+    table: dict[str, Any] = {}
+    first: dict[str, EpisodeLog] = {}
+    for cond in condition_grid(grid):
+        env = SpeedAdaptEnv(course=course, obs_mode=obs_mode, belief_source=cond.classifier, noise=cond.noise,
+                            snr_db=cond.snr_db, microphone=cond.microphone)
+        try:
+            metrics = []
+            for e in range(episodes):
+                log = run_episode(env, policy, seed=seed + e)
+                metrics.append(log.metrics())
+                first.setdefault(cond.name, log)
+                if on_episode is not None:
+                    on_episode()
+        finally:
+            env.close()
+        row = {key: _mean([m[key] for m in metrics]) for key in metrics[0]}
+        row.update(classifier=cond.classifier, noise=cond.noise, snr_db=cond.snr_db, microphone=cond.microphone,
+                   returns=[m["return"] for m in metrics])
+        table[cond.name] = row
+    clean = table[condition_grid(grid)[0].name]
+    result = {"policy": policy_spec, "obs_mode": obs_mode, "episodes": episodes, "seed": seed, "grid": grid,
+              "course": course, "mean_return": clean["return"], "conditions": table}
+    return result, first
+
+
+def format_table(result: dict[str, Any]) -> str:
+    cols = ("return", "completion_time_s", "mean_speed_mps", "vibration_over_limit", "mean_slip_mps", "stuck",
+            "belief_accuracy")
+    head = f"{'condition':34s}" + "".join(f"{c[:14]:>15s}" for c in cols)
+    lines = [head, "-" * len(head)]
+    for name, row in result["conditions"].items():
+        lines.append(f"{name:34s}" + "".join(f"{row[c]:15.3f}" for c in cols))
+    return "\n".join(lines)
+
+
+def robustness_figure(result: dict[str, Any], path: str | Path) -> None:
+    """Return and belief accuracy against SNR, one line per noise category and classifier."""
+    from terrain_gym.envs.figures import _save
+    from terrain_gym.plots import _pyplot
+
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), dpi=120)
+    rows = result["conditions"]
+    for clf, style in zip(CLASSIFIERS, ("-", "--")):
+        clean = rows.get(f"{clf}/clean")
+        for k, cat in enumerate(NOISE_CATEGORIES):
+            pts = [(snr, rows[f"{clf}/{cat}@{snr:g}dB"]) for snr in SNRS_DB if f"{clf}/{cat}@{snr:g}dB" in rows]
+            if not pts:
+                continue
+            xs = [p[0] for p in pts] + ([30.0] if clean else [])
+            for ax, key in zip(axes, ("return", "belief_accuracy")):
+                ys = [p[1][key] for p in pts] + ([clean[key]] if clean else [])
+                ax.plot(xs, ys, style, color=f"C{k}", marker="o", markersize=3,
+                        label=f"{cat} ({clf})" if ax is axes[0] else None)
+    for ax, label in zip(axes, ("mean return", "belief accuracy")):
+        ax.set_xlabel("SNR (dB; 30 = clean)")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=6, ncol=2)
+    fig.suptitle(f"closed-loop robustness of {result['policy']} (solid: clean classifier, dashed: noise-aware)")
+    _save(fig, path)
+
+
+def write_agent_figures(result: dict[str, Any], logs: dict[str, EpisodeLog], folder: str | Path) -> list[Path]:
+    from terrain_gym.envs.figures import belief_timeline, trajectory_map
+
+    out = Path(folder)
+    first_name = next(iter(result["conditions"]))
+    log = logs[first_name]
+    paths = [out / "trajectory.png", out / "belief_timeline.png", out / "robustness.png"]
+    trajectory_map(log, paths[0], title=f"{result['policy']} on {log.course.name} ({first_name})")
+    belief_timeline(log, paths[1], title=f"{result['policy']}: belief against the true terrain ({first_name})")
+    robustness_figure(result, paths[2])
+    return paths

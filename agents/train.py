@@ -1,0 +1,154 @@
+"""``terrain-gym train-agent``: PPO or SAC speed policies with stable-baselines3."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from terrain_gym.fileio import write_json
+
+ALGOS = ("ppo", "sac")
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """Settings of ``terrain-gym train-agent``.
+
+    env_kwargs : arguments of ``TerrainGym/SpeedAdapt-v0`` (course, belief source, noise, ...).
+    n_steps : PPO rollout length per environment; 256 steps are 51 s of driving, about one
+        random course, so each update sees whole episodes.
+    eval_every, eval_episodes : evaluation callback period (total steps) and episodes, on
+        held-out seeds of the same environment.
+    checkpoint_every : total steps between checkpoints (``DIR/checkpoints``, for ``--resume``).
+    """
+
+    algo: str = "ppo"
+    obs_mode: str = "belief"
+    timesteps: int = 50_000
+    n_envs: int = 2
+    seed: int = 0
+    out: str = "runs/agent"
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    n_steps: int = 256
+    eval_every: int = 5_000
+    eval_episodes: int = 3
+    checkpoint_every: int = 5_000
+    vec_env: str = "subproc"  # subproc (one process per env) or dummy (in-process)
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGOS:
+            raise ValueError(f"unknown --algo {self.algo!r}; choose one of: {', '.join(ALGOS)}")
+        if self.timesteps < 1 or self.n_envs < 1:
+            raise ValueError("--timesteps and --envs must be positive")
+        if self.vec_env not in ("subproc", "dummy"):
+            raise ValueError(f"unknown vec_env {self.vec_env!r}; choose subproc or dummy")
+
+
+def make_env_fn(obs_mode: str, env_kwargs: dict[str, Any], rank: int, seed: int):
+    """A picklable environment constructor (for SubprocVecEnv and Ray)."""
+    def thunk():
+        import gymnasium as gym
+        from stable_baselines3.common.monitor import Monitor
+
+        import terrain_gym  # noqa: F401  (registers the environments)
+
+        env = gym.make("TerrainGym/SpeedAdapt-v0", obs_mode=obs_mode, **env_kwargs)
+        env.reset(seed=seed + rank)
+        return Monitor(env)
+    return thunk
+
+
+def _vec_env(cfg: AgentConfig, n: int, seed: int):
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    fns = [make_env_fn(cfg.obs_mode, cfg.env_kwargs, i, seed) for i in range(n)]
+    if cfg.vec_env == "subproc" and n > 1:
+        return SubprocVecEnv(fns, start_method="forkserver")
+    return DummyVecEnv(fns)
+
+
+def _progress_callback(total: int, done: int, enabled: bool):
+    """A tqdm bar over environment steps (SB3's own bar needs ``rich``)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+    from tqdm import tqdm
+
+    class Progress(BaseCallback):
+        def _on_training_start(self) -> None:
+            self.bar = tqdm(total=total, initial=done, desc="training", unit="step", disable=not enabled)
+
+        def _on_step(self) -> bool:
+            self.bar.update(self.model.num_timesteps - self.bar.n)
+            return True
+
+        def _on_training_end(self) -> None:
+            self.bar.close()
+    return Progress()
+
+
+def _latest_checkpoint(folder: Path) -> Path | None:
+    found = sorted(folder.glob("model_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1]))
+    return found[-1] if found else None
+
+
+def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -> Path:
+    """Train and write ``DIR/model.zip`` with its card ``DIR/model.json``; returns the model path.
+
+    With ``resume`` the newest ``DIR/checkpoints/model_N_steps.zip`` is loaded and training
+    continues to ``timesteps`` in total (a run stopped at any point loses at most one period).
+    """
+    import torch
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
+
+    out = Path(cfg.out)
+    ckpt_dir = out / "checkpoints"
+    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    if not os.access(out, os.W_OK):
+        raise OSError(f"cannot write to {out}; choose another --out")
+    torch.set_num_threads(1)  # the environments use the other cores
+    envs = _vec_env(cfg, cfg.n_envs, cfg.seed)
+    eval_env = _vec_env(AgentConfig(**{**asdict(cfg), "vec_env": "dummy"}), 1, cfg.seed + 10_000)
+    algo = {"ppo": PPO, "sac": SAC}[cfg.algo]
+    latest = _latest_checkpoint(ckpt_dir) if resume else None
+    if resume and latest is None:
+        raise FileNotFoundError(f"--resume: no checkpoint in {ckpt_dir}; start without --resume")
+    if latest is not None:
+        model = algo.load(latest, env=envs, device="cpu", tensorboard_log=str(out / "tb"))
+        print(f"resuming from {latest} ({model.num_timesteps} steps done)")
+    else:
+        kwargs: dict[str, Any] = dict(seed=cfg.seed, device="cpu", verbose=0, tensorboard_log=str(out / "tb"))
+        if cfg.algo == "ppo":
+            # Batch 64 and 10 epochs (SB3's defaults) over 2 x 256 steps; gamma 0.99 (a 100-step,
+            # 20 s horizon: about the distance to the next patch boundary and beyond).
+            kwargs.update(n_steps=cfg.n_steps, batch_size=64, gamma=0.99, ent_coef=0.0)
+        model = algo("MlpPolicy", envs, **kwargs)
+    period = max(1, cfg.checkpoint_every // cfg.n_envs)
+    callbacks = CallbackList([
+        _progress_callback(cfg.timesteps, model.num_timesteps, enabled=progress),
+        CheckpointCallback(save_freq=period, save_path=str(ckpt_dir), name_prefix="model"),
+        EvalCallback(eval_env, n_eval_episodes=cfg.eval_episodes, eval_freq=max(1, cfg.eval_every // cfg.n_envs),
+                     best_model_save_path=str(out / "best"), log_path=str(out / "eval"), deterministic=True),
+    ])
+    remaining = cfg.timesteps - model.num_timesteps
+    start = time.perf_counter()
+    try:
+        if remaining > 0:
+            model.learn(total_timesteps=remaining, callback=callbacks,
+                        reset_num_timesteps=latest is None, tb_log_name=cfg.algo)
+    finally:
+        envs.close()
+        eval_env.close()
+    path = out / "model.zip"
+    tmp = out / "model.tmp.zip"
+    model.save(tmp)
+    os.replace(tmp, path)
+    write_json(out / "model.json", {
+        "algo": cfg.algo, "obs_mode": cfg.obs_mode, "timesteps": int(model.num_timesteps), "seed": cfg.seed,
+        "n_envs": cfg.n_envs, "env_kwargs": {k: str(v) for k, v in cfg.env_kwargs.items()},
+        "train_seconds_this_run": round(time.perf_counter() - start, 1), "config": json.loads(json.dumps(asdict(cfg), default=str)),
+    })
+    return path

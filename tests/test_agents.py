@@ -1,0 +1,86 @@
+"""Agents: baselines through evaluate-agent, deterministic evaluation, a tiny PPO run, the demo."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from agents.evaluate import condition_grid, evaluate_agent
+from agents.policies import BASELINES, best_blind_speed, load_policy
+from terrain_gym.cli import main
+from terrain_gym.envs.costs import CostTable
+from terrain_gym.envs.rollout import run_episode
+from terrain_gym.envs.speed_adapt import SpeedAdaptEnv
+
+
+@pytest.fixture
+def short_course(tmp_path):
+    path = tmp_path / "short.json"
+    path.write_text(json.dumps([["asphalt", 2.0], ["cobble", 2.0], ["grass_medium_high", 2.0]]))
+    return str(path)
+
+
+def test_condition_grid_covers_the_issue():
+    full = condition_grid("full")
+    assert len(full) == 2 * (1 + 7 * 4 + 1)
+    assert {c.microphone for c in full} == {"shotgun", "phone"} and {c.classifier for c in full} == {"clean", "noise-aware"}
+    with pytest.raises(ValueError, match="choose full, quick or clean"):
+        condition_grid("huge")
+
+
+def test_rules_follow_the_cost_table():
+    table = CostTable.load()
+    policy, _ = load_policy("oracle_rule", table)
+    k = int(np.argmin(table.safe_speed_mps))
+    action = policy(np.zeros(14), {"terrain_index": k})
+    assert (action[0] + 1) / 2 * 1.2 == pytest.approx(table.safe_speed_mps[k], abs=1e-6)
+    belief = np.full(9, 1 / 9)
+    action = load_policy("belief_rule", table)[0](np.zeros(14), {"belief": belief})
+    assert (action[0] + 1) / 2 * 1.2 == pytest.approx(table.safe_speed_mps.mean(), abs=1e-6)
+    assert table.speeds_mps[0] <= best_blind_speed(table) <= table.speeds_mps[-1]
+    with pytest.raises(ValueError, match="unknown policy 'zoom'"):
+        load_policy("zoom")
+
+
+@pytest.mark.parametrize("baseline", BASELINES)
+def test_each_baseline_runs_through_evaluate_agent(baseline, short_course, tmp_path):
+    out = tmp_path / baseline
+    code = main(["evaluate-agent", "--policy", baseline, "--episodes", "1", "--grid", "clean", "--course",
+                 short_course, "--json", str(out / "eval.json"), "--figures", str(out), "--quiet"])
+    assert code == 0
+    result = json.loads((out / "eval.json").read_text())
+    row = result["conditions"]["clean/clean"]
+    for key in ("return", "completion_time_s", "mean_speed_mps", "vibration_over_limit", "mean_slip_mps",
+                "stuck", "belief_accuracy"):
+        assert key in row
+    assert result["mean_return"] == row["return"]
+    for name in ("trajectory.png", "belief_timeline.png", "robustness.png"):
+        assert (out / name).stat().st_size > 1000
+
+
+def test_evaluation_is_deterministic(short_course):
+    a, _ = evaluate_agent("belief_rule", episodes=1, grid="clean", course=short_course, seed=7)
+    b, _ = evaluate_agent("belief_rule", episodes=1, grid="clean", course=short_course, seed=7)
+    assert a == b
+
+
+@pytest.mark.slow
+def test_tiny_ppo_beats_constant_slow(tmp_path):
+    from agents.train import AgentConfig, train_agent
+
+    easy = [["asphalt", 3.0], ["linoleum", 3.0]]
+    env_kwargs = {"course": easy, "belief_source": "oracle"}
+    cfg = AgentConfig(obs_mode="oracle", timesteps=1024, n_envs=1, out=str(tmp_path / "ppo"), env_kwargs=env_kwargs,
+                      n_steps=256, eval_every=10**9, checkpoint_every=512, vec_env="dummy")
+    path = train_agent(cfg, progress=False)
+    ppo, _ = load_policy(str(path))
+    slow, _ = load_policy("slow")
+    returns = {}
+    for name, pol in (("ppo", ppo), ("slow", slow)):
+        env = SpeedAdaptEnv(obs_mode="oracle", **env_kwargs)
+        returns[name] = run_episode(env, pol, seed=3).reward.sum()
+        env.close()
+    assert returns["ppo"] > returns["slow"]
+    assert (tmp_path / "ppo" / "checkpoints").is_dir() and list((tmp_path / "ppo" / "tb").rglob("events*"))
