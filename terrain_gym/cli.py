@@ -191,11 +191,15 @@ def _cmd_evaluate_classifier(args: argparse.Namespace) -> int:
     result = evaluate_checkpoint(checkpoint, args.data, snr_grid=args.snr_grid, seed=args.seed,
                                  min_speed_mps=args.min_speed)
     print(f"accuracy {100 * result['accuracy']:.2f} %, macro precision {100 * result['macro_precision']:.2f} %, "
-          f"macro recall {100 * result['macro_recall']:.2f} % on {result['n']} clips ({result['split']})")
+          f"macro recall {100 * result['macro_recall']:.2f} % on {result['n']} clips ({result['split']}; "
+          f"{result['excluded_slow']} slower than {result['min_speed_mps']:g} m/s left out)")
     for name, recall in result["per_class_recall"].items():
         print(f"  {name:<18} recall {'-' if recall is None else f'{100 * recall:.1f} %'}")
     if "snr_mean" in result:
+        from classifiers.evaluate import snr_table_markdown
+
         print("mean accuracy over categories: " + ", ".join(f"{k} dB {100 * v:.1f} %" for k, v in result["snr_mean"].items()))
+        print(snr_table_markdown(result))
     if args.json:
         write_json(args.json, result)
         print(f"wrote {args.json}")

@@ -34,7 +34,7 @@ from terrain_gym.trace import N_WHEELS, ContactTrace, TraceBuffer
 
 GRAVITY_MPS2 = 9.81
 RUT_RESISTANCE = 2.0  # c_rr added per unit rut depth / wheel radius (see terrains.Sinkage)
-DIG_SPEED_MPS = 0.6  # rim speed at which Sinkage.dig_rate applies as stated
+DIG_SPEED_MPS = 0.5  # rim speed below which a slipping tyre does not dig (see terrains.Sinkage)
 SLIP_TIME_CONSTANT_S = 1.0  # slip low-pass for sinkage: sustained slip digs, a bump at a patch edge does not
 
 
@@ -472,8 +472,8 @@ class TerrainSimulator:
             slip = (rolling - ground[w]) / max(abs(rolling), 0.05)
             # The soil responds to the sustained slip, not to the solver's step-to-step jitter.
             self._slip_lp[w] += (slip - self._slip_lp[w]) * dt / SLIP_TIME_CONSTANT_S
-            # A fast-spinning tyre throws soil out of its rut: digging grows with the rim speed.
-            dig = soil.dig_rate * max(0.0, self._slip_lp[w] - soil.critical_slip) * rolling * rolling / DIG_SPEED_MPS
+            # Only a fast-spinning tyre throws soil out of its rut; a slow one compacts it.
+            dig = soil.dig_rate * max(0.0, self._slip_lp[w] - soil.critical_slip) * max(0.0, abs(rolling) - DIG_SPEED_MPS)
             relax = self._rut_m[w] * abs(ground[w]) / soil.relax_m
             self._rut_m[w] = min(0.5 * r, max(0.0, self._rut_m[w] + (dig - relax) * dt))
 

@@ -246,8 +246,8 @@ class Sinkage:
     Slip sinkage is the terramechanics effect that a wheel's sinkage grows with its slip ratio
     (Ding et al. 2011, "Slip-sinkage model for lunar/planetary rovers"; Wong, *Theory of Ground
     Vehicles*, ch. 2). Here, while the slip ratio exceeds ``critical_slip`` the rut deepens by
-    ``dig_rate`` metres per metre rolled and per unit of excess slip at a 0.6 m/s rim speed, in
-    proportion to the rim speed (a fast-spinning tyre throws the soil out); rolling without slip the
+    ``dig_rate`` metres per metre of rim travel above a 0.5 m/s rim speed and per unit of excess
+    slip (a fast-spinning tyre throws the soil out; a slow one compacts it and keeps its grip); rolling without slip the
     wheel climbs out of it over ``relax_m``. A rut of depth ``z`` adds ``2 z / r`` to the
     rolling-resistance coefficient (wheel radius ``r``): high slip feeds more resistance and more
     slip, and the robot bogs down. Linear, not the rut wall's exact slope ``sqrt(2 z / r)``,
@@ -262,9 +262,9 @@ class Sinkage:
 SINKAGE: Mapping[str, Sinkage] = MappingProxyType({
     # Critical slip ratios: above the 2-6 % these soils show at a steady walking pace (measured
     # with `terrain-gym drive --course all_terrains`), so a robot that spins its wheels digs in.
-    "mowed_grass": Sinkage(critical_slip=0.08, dig_rate=0.15),  # short turf on firm soil: slow to dig
+    "mowed_grass": Sinkage(critical_slip=0.08, dig_rate=0.6),  # short turf on firm soil: slow to dig
     "grass_medium_high": Sinkage(critical_slip=0.15, dig_rate=0.2),  # long grass over soft soil
-    "offroad": Sinkage(critical_slip=0.06, dig_rate=0.25),  # loose gravel and sand
+    "offroad": Sinkage(critical_slip=0.06, dig_rate=0.8),  # loose gravel and sand
 })
 """Terrains with slip sinkage (the hard surfaces have none), outside the per-patch draws so
 existing seeds draw the same patches."""

@@ -68,9 +68,10 @@ class SpeedAdaptEnv(gym.Env):
       probabilities (``belief``) or the true terrain one-hot (``oracle``); absent in ``blind``;
     - ``audio`` (mode ``audio`` only, ``n_audio_clips x 7 x 32`` in [-1, 0]): log band energies
       of the last clips, newest last (dB below each clip's peak / 80);
-    - ``speed_mps``: measured forward speed, m/s; ``command_mps``: last target speed, m/s;
-      ``vibration_mps2``: RMS vertical acceleration from the IMU (44 Hz low-pass), m/s^2;
-      ``slip_mps``: mean absolute wheel slip, m/s; ``progress``: fraction of the path done.
+    - ``speed_mps`` (in [-2, 2]): measured forward speed, m/s; ``command_mps`` ([0, 1.2]): last
+      target speed, m/s; ``vibration_mps2`` ([0, 50]): RMS vertical acceleration from the IMU
+      (44 Hz low-pass) over the step, m/s^2; ``slip_mps`` ([0, 10]): mean absolute wheel slip,
+      m/s; ``progress`` ([0, 1]): fraction of the path done. Values are clipped into the bounds.
 
     ## Rewards
 

@@ -1,0 +1,16 @@
+"""Ray RLlib through the same environment creator: a tiny PPO run on a local Ray instance."""
+
+from __future__ import annotations
+
+import pytest
+
+pytest.importorskip("ray.rllib", reason="the ray extra (ray[rllib]) is not installed")
+
+
+def test_tiny_rllib_ppo_run_completes_and_improves():
+    from agents.rllib_backend import train_rllib
+
+    easy = {"course": [["asphalt", 3.0], ["linoleum", 3.0]], "belief_source": "oracle", "obs_mode": "oracle"}
+    returns = train_rllib(iterations=6, env_config=easy, seed=0)
+    assert len(returns) == 6
+    assert returns[-1] > returns[0]  # faster is better on hard floors: PPO speeds up

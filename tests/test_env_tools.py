@@ -1,0 +1,82 @@
+"""The environment's tools: slip sinkage, calibrate and the cost table, record, episode figures."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import soundfile
+
+from terrain_gym.cli import main
+from terrain_gym.courses import Segment, make_course
+from terrain_gym.envs.costs import CostTable, calibrate
+from terrain_gym.envs.speed_adapt import ENV_SIM_CONFIG
+from terrain_gym.simulator import SimConfig, TerrainSimulator
+from terrain_gym.terrains import SINKAGE, TERRAIN_NAMES
+
+
+def _rut_after(terrain: str, speed: float, config: SimConfig, seconds: float = 8.0) -> float:
+    course = make_course([Segment("asphalt", 1.0), Segment(terrain, 10.0)], seed=2)
+    with TerrainSimulator(course, config) as sim:
+        sim.set_target_speed(speed)
+        deepest = 0.0
+        while sim.time_s < seconds and not sim.finished:
+            sim.step(48)
+            deepest = max(deepest, *sim.rut_depth_m)
+    return deepest
+
+
+def test_sinkage_only_on_soft_soils_and_only_when_enabled():
+    assert set(SINKAGE) == {"mowed_grass", "grass_medium_high", "offroad"}
+    assert _rut_after("grass_medium_high", 1.2, SimConfig()) == 0.0  # off by default (the generator)
+    assert _rut_after("asphalt", 1.2, ENV_SIM_CONFIG) == 0.0
+    assert _rut_after("grass_medium_high", 1.2, ENV_SIM_CONFIG) > 10 * _rut_after("grass_medium_high", 0.4, ENV_SIM_CONFIG)
+
+
+def test_calibrate_measures_speed_dependent_costs(tmp_path):
+    table = calibrate(speeds_mps=(0.3, 1.1), seeds=(0,), length_m=2.0)
+    k = TERRAIN_NAMES.index("cobble")
+    assert table.vibration_mps2[k, 1] > 2 * table.vibration_mps2[k, 0]
+    assert table.safe_speed_mps.shape == (9,) and np.all(table.safe_speed_mps >= 0.3)
+    table.save(tmp_path / "t.json")
+    again = CostTable.load(tmp_path / "t.json")
+    np.testing.assert_allclose(again.vibration_mps2, table.vibration_mps2, atol=1e-5)
+    vib, slip = again.expected(0.7)
+    assert vib[k] == pytest.approx(np.interp(0.7, (0.3, 1.1), again.vibration_mps2[k]))
+    with pytest.raises(ValueError, match="at least two speeds"):
+        calibrate(speeds_mps=(0.5,))
+
+
+def test_shipped_cost_table_and_bad_tables(tmp_path):
+    table = CostTable.load()
+    assert table.classes == TERRAIN_NAMES and table.speeds_mps[0] < table.speeds_mps[-1]
+    k = TERRAIN_NAMES.index
+    assert table.safe_speed_mps[k("cobble")] < table.safe_speed_mps[k("linoleum")]
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(ValueError, match="not a valid cost table"):
+        CostTable.load(bad)
+    other = table.to_json()
+    other["classes"] = list(reversed(other["classes"]))
+    (tmp_path / "other.json").write_text(json.dumps(other))
+    with pytest.raises(ValueError, match="calibrated for classes"):
+        CostTable.load(tmp_path / "other.json")
+    with pytest.raises(FileNotFoundError, match="terrain-gym calibrate"):
+        CostTable.load(tmp_path / "missing.json")
+
+
+def test_record_writes_audio_frames_and_figures(tmp_path):
+    course = tmp_path / "c.json"
+    course.write_text(json.dumps([["asphalt", 1.5], ["cobble", 1.5]]))
+    out = tmp_path / "rec"
+    assert main(["record", "--course", str(course), "--speed", "0.8", "--belief-source", "oracle",
+                 "--frame-every", "4", "--out", str(out), "--quiet"]) == 0
+    audio, rate = soundfile.read(out / "episode.wav")
+    summary = json.loads((out / "episode.json").read_text())
+    assert rate == 44_100 and len(audio) == summary["steps"] * 8820
+    assert summary["completed"] == 1.0 and summary["belief_accuracy"] == 1.0
+    assert len(list((out / "frames").glob("frame_*.png"))) == (summary["steps"] + 3) // 4
+    for name in ("trajectory.png", "belief_timeline.png"):
+        assert (out / name).stat().st_size > 1000
+    assert main(["record", "--course", "moon", "--out", str(out)]) == 2
