@@ -37,15 +37,16 @@ def augment_log_spectrogram(spec: torch.Tensor, generator: torch.Generator,
     shifts = torch.round(u(b) * config.freq_shift_bins).long()
     tshifts = torch.round(u(b) * config.time_shift_frames).long()
     stretch = 1.0 + config.stretch * u(b)
-    result = torch.empty_like(out)
+    # Circular shifts (torch.roll per clip), as one gather: out[i, f, t] <- out[i, f - s_i, t - r_i].
+    fidx = (torch.arange(bins)[None, :] - shifts[:, None]) % bins  # (B, bins)
+    out = out.gather(1, fidx[:, :, None].expand(b, bins, frames))
+    tidx = (torch.arange(frames)[None, :] - tshifts[:, None]) % frames  # (B, frames)
+    # Stretch: read the frames at t / factor (linear interpolation, clamped at the ends).
     base = torch.arange(frames, dtype=torch.float32)
-    for i in range(b):
-        x = torch.roll(out[i], shifts=(int(shifts[i]), int(tshifts[i])), dims=(0, 1))
-        # Stretch: read the frames at t / factor (linear interpolation, clamped at the ends).
-        t = (base - (frames - 1) / 2) / float(stretch[i]) + (frames - 1) / 2
-        t = t.clamp(0, frames - 1)
-        lo = t.floor().long()
-        hi = (lo + 1).clamp(max=frames - 1)
-        w = (t - lo.float())[None, :]
-        result[i] = x[:, lo] * (1 - w) + x[:, hi] * w
-    return result
+    t = ((base[None, :] - (frames - 1) / 2) / stretch[:, None] + (frames - 1) / 2).clamp(0, frames - 1)
+    lo = t.floor().long()
+    hi = (lo + 1).clamp(max=frames - 1)
+    w = (t - lo.float())[:, None, :]  # (B, 1, frames)
+    lo_src = tidx.gather(1, lo)[:, None, :].expand(b, bins, frames)  # shifted-then-stretched frame index
+    hi_src = tidx.gather(1, hi)[:, None, :].expand(b, bins, frames)
+    return out.gather(2, lo_src) * (1 - w) + out.gather(2, hi_src) * w

@@ -81,7 +81,8 @@ def load_checkpoint(
             f"{p}: the checkpoint is for classes {list(stored)}, but {list(classes)} are expected; "
             "use a checkpoint trained on these classes"
         )
-    fe_config = FrontEndConfig(**payload["frontend_config"])
+    # Checkpoints written before the normalisation option used the literal S / max S.
+    fe_config = FrontEndConfig(**{"normalisation": "ratio", **payload["frontend_config"]})
     if sample_rate is not None and fe_config.sample_rate != sample_rate:
         raise CheckpointError(f"{p}: the checkpoint expects {fe_config.sample_rate} Hz audio, not {sample_rate} Hz")
     try:

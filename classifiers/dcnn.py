@@ -81,10 +81,10 @@ XAVIER_GAIN = math.sqrt(2.0)
 layers and SGD at lr 0.01 did not leave chance level on our data (measured)."""
 
 
-def _xavier_uniform_fan_in(layer: nn.Conv1d) -> None:
+def _xavier_uniform_fan_in(layer: nn.Conv1d | nn.Linear, gain: float = XAVIER_GAIN) -> None:
     # U(-a, a), a = gain * sqrt(3 / n_in), n_in = in_channels * kernel (Caffe's Xavier filler).
-    n_in = layer.in_channels * layer.kernel_size[0]
-    a = XAVIER_GAIN * math.sqrt(3.0 / n_in)
+    n_in = layer.in_channels * layer.kernel_size[0] if isinstance(layer, nn.Conv1d) else layer.in_features
+    a = gain * math.sqrt(3.0 / n_in)
     nn.init.uniform_(layer.weight, -a, a)
     nn.init.zeros_(layer.bias)
 
@@ -129,6 +129,16 @@ class DCNN(nn.Module):
             self.classifier = nn.Linear(config.lstm_units, config.n_classes)
         else:
             self.classifier = nn.Linear(config.fc_units, config.n_classes)
+        # The inner-product layers get the same Xavier filler as the convolutions (the paper
+        # initialises every layer so); torch's default is sqrt(6) times smaller per layer, which
+        # left the initial logits at std 0.04 and training at chance for the first epochs
+        # (measured). ReLU gain where a ReLU follows; gain 1 for the GSP combination (linear
+        # into fc11's input) and the classifier.
+        _xavier_uniform_fan_in(self.fc[0])
+        _xavier_uniform_fan_in(self.fc[3])
+        if config.gsp:
+            _xavier_uniform_fan_in(self.gsp_combine, gain=1.0)
+        _xavier_uniform_fan_in(self.classifier, gain=1.0)
 
     def clip_features(self, spec: torch.Tensor) -> torch.Tensor:
         """Per-clip features (fc12 output): ``(B, bins, frames)`` -> ``(B, fc_units)``."""

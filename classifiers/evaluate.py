@@ -23,22 +23,38 @@ SNR_GRID_DB: tuple[float, ...] = (30.0, 20.0, 10.0, 0.0, -10.0)
 """The paper's SNRs (tables 5 and 6), evaluated beside the clean condition."""
 
 
-@torch.no_grad()
-def _confusion(model, frontend, data: WindowSet, corrupt=None, batch_size: int = 256) -> np.ndarray:
+@torch.inference_mode()
+def _confusion(model, frontend, data: WindowSet, corrupt=None, batch_size: int = 1024) -> np.ndarray:
+    """Confusion matrix over ``data``'s windows. Each clip of an episode is corrupted (if
+    ``corrupt``) and run through the convolutional part once; every window then reuses those
+    features, as the streaming classifier does (the same logits as classifying each window's
+    clips afresh, five times cheaper at W = 5)."""
     n = len(TERRAIN_NAMES)
     confusion = np.zeros((n, n), dtype=np.int64)
-    for start in range(0, len(data), batch_size):
-        audio, labels = data.batch(np.arange(start, min(start + batch_size, len(data))))
+    window = data.window
+    for e, audio in enumerate(data.audio):
+        ends = data.index[data.index[:, 0] == e, 1]
+        if len(ends) == 0:
+            continue
+        clips = torch.from_numpy(audio[: ends.max() + 1] / np.float32(32768.0))
         if corrupt is not None:
-            audio = corrupt(audio)
-        logits = model(frontend(audio)).logits
-        np.add.at(confusion, (labels.numpy(), logits.argmax(-1).numpy()), 1)
+            clips = corrupt(clips)
+        features = torch.cat([model.clip_features(frontend(clips[s : s + batch_size]))
+                              for s in range(0, len(clips), batch_size)])
+        rows = np.clip(ends[:, None] + np.arange(-window + 1, 1)[None, :], 0, None)  # (windows, W)
+        logits = model.head(features[torch.from_numpy(rows)])
+        np.add.at(confusion, (data.labels[e][ends], logits.argmax(-1).numpy()), 1)
     return confusion
 
 
 def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool = False,
-                        categories: tuple[str, ...] | None = None, seed: int = 0) -> dict[str, Any]:
-    """Metrics of ``checkpoint`` on the test split of ``data`` (all of it if no test split)."""
+                        categories: tuple[str, ...] | None = None, seed: int = 0,
+                        min_speed_mps: float = 0.1) -> dict[str, Any]:
+    """Metrics of ``checkpoint`` on the test split of ``data`` (all of it if no test split).
+
+    Clips slower than ``min_speed_mps`` are left out, as in training (silent in the acoustic
+    model, see :class:`~classifiers.train.TrainConfig`); how many is reported.
+    """
     loaded = load_checkpoint(checkpoint)
     manifest = read_manifest(data)
     if int(manifest["clip_samples"]) != loaded.frontend.config.clip_samples:
@@ -46,8 +62,9 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
                          f"{data} holds {manifest['clip_samples']}-sample clips")
     split = "test" if manifest["splits"].get("test") else None
     window = loaded.model.config.window if loaded.model.config.lstm else 1
-    test = WindowSet(data, split, window) if split else WindowSet(data, None, window)  # type: ignore[arg-type]
+    test = WindowSet(data, split, window, min_speed_mps)
     result: dict[str, Any] = {"checkpoint": str(checkpoint), "data": str(data), "split": split or "all",
+                              "min_speed_mps": min_speed_mps, "excluded_slow": test.excluded_slow,
                               **metrics_from_confusion(_confusion(loaded.model, loaded.frontend, test))}
     if snr_grid:
         from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseBank, mix_at_snr
@@ -71,6 +88,18 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
         result["snr_grid"] = grid
         result["snr_mean"] = {f"{snr:g}": float(np.mean([grid[c][f"{snr:g}"] for c in cats])) for snr in SNR_GRID_DB}
     return result
+
+
+def snr_table_markdown(result: dict[str, Any]) -> str:
+    """The SNR grid as a markdown table (accuracy in %, one row per noise category, and the mean)."""
+    cols = ["clean"] + [f"{s:g}" for s in SNR_GRID_DB]
+    lines = ["| noise | " + " | ".join(c if c == "clean" else f"{c} dB" for c in cols) + " |",
+             "|---|" + "---|" * len(cols)]
+    for cat, row in result["snr_grid"].items():
+        lines.append(f"| {cat} | " + " | ".join(f"{100 * row[c]:.1f}" for c in cols) + " |")
+    mean = [100 * result["accuracy"]] + [100 * result["snr_mean"][c] for c in cols[1:]]
+    lines.append("| **mean** | " + " | ".join(f"{m:.1f}" for m in mean) + " |")
+    return "\n".join(lines)
 
 
 def write_figures(result: dict[str, Any], folder: str | Path) -> list[Path]:

@@ -3,8 +3,19 @@
 ``log_spectrogram`` is a pure, batched function: Hamming window of ``N_f = 2048`` samples
 (``w[n] = 0.54 - 0.46 cos(2 pi n / (M - 1))``, the symmetric window), 50 % overlap, no padding,
 ``S_log = 20 log10 |X|``, and the lower 512 of the 1024 Fourier coefficients (0 to 11 kHz at
-44.1 kHz). :class:`FrontEnd` adds the two normalisations: division by the clip's maximum and
+44.1 kHz). :class:`FrontEnd` adds the two normalisations: by the clip's maximum and
 subtraction of the dataset's mean spectrum, stored as a buffer with the model.
+
+"Normalise by the maximum" has two readings, selected by ``FrontEndConfig.normalisation``:
+
+- ``"peak_db"`` (default): ``|X| / max |X|`` before the logarithm, i.e. ``S_log - max S_log``,
+  scaled by :data:`PEAK_DB_SCALE`. A pure shift in dB, so the features do not depend on the
+  recording level.
+- ``"ratio"``: ``S_log / max S_log`` literally, on dB values. Measured on our 1 h dataset
+  this is ill-conditioned: clip peaks lie between -17 and +49 dB, so the divisor passes
+  near 0 dB (1 % of the training clips reach normalised values below -7, the worst -316) and
+  the scale of the features changes with the level; DCNN-ST trained on it reached 62 % val.
+  Kept for checkpoints written before the option existed.
 """
 
 from __future__ import annotations
@@ -18,6 +29,16 @@ from torch import nn
 LOG_FLOOR = 1e-10
 """Added to |X| before the logarithm (-200 dB): a digital-silence bin would otherwise be -inf."""
 
+PEAK_DB_SCALE = 10.0
+"""dB per unit of the ``peak_db`` features: after the mean subtraction they have a standard
+deviation of about 0.8 on our data (measured), O(1) as the Xavier initialisation assumes."""
+
+PEAK_DB_FLOOR = -120.0
+"""``peak_db`` values are clamped here (dB under the clip's peak): below 16-bit quantisation
+noise, so only digital silence (-200 dB bins) is affected, and it cannot dominate a batch."""
+
+NORMALISATIONS = ("peak_db", "ratio")
+
 
 @dataclass(frozen=True)
 class FrontEndConfig:
@@ -28,8 +49,11 @@ class FrontEndConfig:
     n_fft: int = 2_048
     hop: int = 1_024
     n_bins: int = 512
+    normalisation: str = "peak_db"  # see the module docstring
 
     def __post_init__(self) -> None:
+        if self.normalisation not in NORMALISATIONS:
+            raise ValueError(f"normalisation must be one of {NORMALISATIONS}, got {self.normalisation!r}")
         if self.clip_samples < self.n_fft:
             raise ValueError(f"a clip of {self.clip_samples} samples is shorter than the {self.n_fft}-point window")
         if not 0 < self.n_bins <= self.n_fft // 2:
@@ -43,11 +67,12 @@ class FrontEndConfig:
     def clip_ms(self) -> float:
         return 1000.0 * self.clip_samples / self.sample_rate
 
-    def as_dict(self) -> dict[str, int]:
+    def as_dict(self) -> dict[str, int | str]:
         return asdict(self)
 
 
-def log_spectrogram(audio: torch.Tensor, config: FrontEndConfig = FrontEndConfig()) -> torch.Tensor:
+def log_spectrogram(audio: torch.Tensor, config: FrontEndConfig = FrontEndConfig(),
+                    window: torch.Tensor | None = None) -> torch.Tensor:
     """``20 log10 |STFT|`` of clips, lower ``n_bins`` coefficients.
 
     Parameters
@@ -57,10 +82,14 @@ def log_spectrogram(audio: torch.Tensor, config: FrontEndConfig = FrontEndConfig
     Returns
     -------
     ``(..., n_bins, n_frames)`` tensor (frequency bins as rows, frames as columns).
+
+    ``window`` may pass a precomputed Hamming window (the front end keeps one: streaming
+    classification calls this once per 200 ms clip).
     """
     if audio.shape[-1] != config.clip_samples:
         raise ValueError(f"expected clips of {config.clip_samples} samples, got {audio.shape[-1]}")
-    window = torch.hamming_window(config.n_fft, periodic=False, dtype=audio.dtype, device=audio.device)
+    if window is None or window.dtype != audio.dtype or window.device != audio.device:
+        window = torch.hamming_window(config.n_fft, periodic=False, dtype=audio.dtype, device=audio.device)
     frames = audio.unfold(-1, config.n_fft, config.hop)  # (..., n_frames, n_fft)
     spectrum = torch.fft.rfft(frames * window, dim=-1)[..., : config.n_bins]
     return (20.0 * torch.log10(spectrum.abs() + LOG_FLOOR)).transpose(-1, -2)
@@ -76,6 +105,13 @@ def normalise_by_max(spectrogram: torch.Tensor) -> torch.Tensor:
     return spectrogram / peak
 
 
+def normalise_to_peak_db(spectrogram: torch.Tensor) -> torch.Tensor:
+    """``(S_log - max S_log) / PEAK_DB_SCALE`` per clip, floored at ``PEAK_DB_FLOOR``: the log of
+    ``|X| / max |X|`` (the ``peak_db`` reading of the paper's max normalisation)."""
+    rel = spectrogram - spectrogram.amax(dim=(-2, -1), keepdim=True)
+    return rel.clamp_min(PEAK_DB_FLOOR) / PEAK_DB_SCALE
+
+
 class FrontEnd(nn.Module):
     """Spectrogram, max normalisation and mean-spectrum subtraction.
 
@@ -88,13 +124,24 @@ class FrontEnd(nn.Module):
         super().__init__()
         self.config = config
         self.register_buffer("mean_spectrum", torch.zeros(config.n_bins))
+        # Not saved with the model: it follows from the configuration.
+        self.register_buffer("window", torch.hamming_window(config.n_fft, periodic=False), persistent=False)
 
     def normalised(self, audio: torch.Tensor, augment: Callable[[torch.Tensor], torch.Tensor] | None = None) -> torch.Tensor:
         """Max-normalised log spectrogram; ``augment`` (training) acts on the dB values first."""
-        spec = log_spectrogram(audio, self.config)
+        return self.normalise_log(log_spectrogram(audio, self.config, self.window), augment)
+
+    def from_log_spectrogram(self, spec: torch.Tensor,
+                             augment: Callable[[torch.Tensor], torch.Tensor] | None = None) -> torch.Tensor:
+        """The model's input from precomputed :func:`log_spectrogram` output (training caches it)."""
+        return self.normalise_log(spec, augment) - self.mean_spectrum[:, None]
+
+    def normalise_log(self, spec: torch.Tensor, augment: Callable[[torch.Tensor], torch.Tensor] | None = None) -> torch.Tensor:
         if augment is not None:
             spec = augment(spec.reshape(-1, *spec.shape[-2:])).reshape(spec.shape)
-        return normalise_by_max(spec)
+        if self.config.normalisation == "ratio":
+            return normalise_by_max(spec)
+        return normalise_to_peak_db(spec)
 
     def forward(self, audio: torch.Tensor, augment: Callable[[torch.Tensor], torch.Tensor] | None = None) -> torch.Tensor:
         return self.normalised(audio, augment) - self.mean_spectrum[:, None]

@@ -43,7 +43,7 @@ class StreamingClassifier:
         """Forget earlier clips (a new episode)."""
         self._features.clear()
 
-    @torch.no_grad()
+    @torch.inference_mode()  # no autograd bookkeeping: a batch-1 call is dominated by overheads
     def __call__(self, clip: np.ndarray) -> np.ndarray:
         audio = torch.as_tensor(np.asarray(clip, dtype=np.float32))
         if audio.shape != (self.clip_samples,):
@@ -56,7 +56,7 @@ class StreamingClassifier:
         return torch.softmax(logits, dim=-1)[0].double().numpy()
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def batch_beliefs(model: DCNN, frontend: FrontEnd, clips: np.ndarray) -> np.ndarray:
     """Beliefs for consecutive clips of one recording, shape ``(n, n_classes)``.
 
@@ -68,7 +68,10 @@ def batch_beliefs(model: DCNN, frontend: FrontEnd, clips: np.ndarray) -> np.ndar
     audio = torch.as_tensor(np.asarray(clips, dtype=np.float32))
     features = model.clip_features(frontend(audio))  # (n, fc_units)
     window = model.config.window if model.config.lstm else 1
-    out = []
-    for i in range(len(features)):
-        out.append(model.head(features[max(0, i - window + 1) : i + 1][None]))
+    first = min(window - 1, len(features))
+    out = [model.head(features[: i + 1][None]) for i in range(first)]  # shorter windows at the start
+    if len(features) > first:
+        # Every later clip has a full window: all of them in one LSTM call.
+        full = features.unfold(0, window, 1).transpose(1, 2)  # (n - W + 1, W, fc_units)
+        out.append(model.head(full))
     return torch.softmax(torch.cat(out), dim=-1).double().numpy()

@@ -9,7 +9,8 @@ corrupts every training window with the paper's sampler (category ~ Multinomial(
 Dirichlet(alpha), SNR ~ Normal).
 
 Training samples are windows of ``W`` consecutive clips of one episode whose last clip is
-pure (both wheels on one class); the label is that clip's class.
+pure (both wheels on one class) and rolling (mean ground speed at least ``min_speed_mps``);
+the label is that clip's class.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from torch import nn
 from classifiers.augment import AugmentConfig, augment_log_spectrogram
 from classifiers.checkpoint import load_checkpoint, save_checkpoint
 from classifiers.dcnn import DCNN, DCNNConfig
-from classifiers.frontend import FrontEnd, FrontEndConfig
+from classifiers.frontend import FrontEnd, FrontEndConfig, log_spectrogram
 from terrain_gym.dataset.shards import DatasetError, read_manifest, read_shard, shard_paths
 from terrain_gym.terrains import TERRAIN_NAMES
 
@@ -52,6 +53,19 @@ class TrainConfig:
     max_windows : cap on training windows per epoch (quick runs; None: all).
     channels, fc_units, lstm_units : layer widths (see :class:`~classifiers.dcnn.DCNNConfig`).
     seed : seeds weights, sampling, augmentation and noise.
+    min_speed_mps : windows whose last clip is slower are left out (training, validation and
+        test alike). The acoustic model's rolling part is silent below 0.1 m/s
+        (``RobotAcoustics.rolling_threshold_mps``), so such clips hold only motor hum and are
+        the same for every class: 7-9 % of the 1 h dataset's pure clips, at about -54 dB
+        against -31 dB for rolling ones (measured). The paper drove 0.1 to 1.0 m/s.
+    clip_grad_norm : rescale the gradient to at most this L2 norm (None: off). A documented
+        stabiliser, not in the paper; see ``warmup_iters``.
+    warmup_iters : the learning rate ramps linearly from 0 over this many iterations before
+        the poly policy takes over (0: off).
+    normalisation : the front end's reading of "normalise by the maximum" (see
+        :mod:`classifiers.frontend`).
+    threads : torch threads (0: torch's default). On a 2-core machine shared with another
+        job, 1 thread trained 3-4x faster than 2 (measured: 2 threads spin against the other job).
     """
 
     data: str
@@ -75,6 +89,11 @@ class TrainConfig:
     fc_units: int = 256
     lstm_units: int = 128
     seed: int = 0
+    min_speed_mps: float = 0.1
+    clip_grad_norm: float | None = None
+    warmup_iters: int = 0
+    normalisation: str = "peak_db"
+    threads: int = 0
 
     def __post_init__(self) -> None:
         if self.noise_aware and not self.init:
@@ -88,8 +107,9 @@ class TrainConfig:
 class WindowSet:
     """Clips of one split held as int16 audio per episode, and the windows that end in a pure clip."""
 
-    def __init__(self, root: str | Path, split: str | None, window: int) -> None:
+    def __init__(self, root: str | Path, split: str | None, window: int, min_speed_mps: float = 0.0) -> None:
         self.window = window
+        self.excluded_slow = 0  # pure clips left out for moving slower than min_speed_mps
         self.audio: list[np.ndarray] = []
         self.labels: list[np.ndarray] = []
         index = []
@@ -97,11 +117,14 @@ class WindowSet:
             shard = read_shard(path, sha)
             self.audio.append(shard["audio"])
             self.labels.append(shard["terrain"].astype(np.int64))
-            ends = np.flatnonzero(shard["pure"])
+            moving = shard["speed_mps"] >= min_speed_mps
+            self.excluded_slow += int(np.sum(shard["pure"] & ~moving))
+            ends = np.flatnonzero(shard["pure"] & moving)
             index += [(e, int(i)) for i in ends]
         if not index:
             raise DatasetError(f"{root}: split {split!r} holds no pure clips; generate more data")
         self.index = np.array(index)
+        self.log_specs: list[torch.Tensor] | None = None  # see cache_log_spectrograms
         self.clip_samples = self.audio[0].shape[1]
 
     def __len__(self) -> int:
@@ -119,12 +142,29 @@ class WindowSet:
             labels[j] = self.labels[e][i]
         return torch.from_numpy(out), torch.from_numpy(labels)
 
+    def cache_log_spectrograms(self, config: FrontEndConfig) -> None:
+        """Compute every clip's log spectrogram once (clean training: the STFT is deterministic
+        and the augmentations act on its dB values, so each epoch need not repeat it)."""
+        window = torch.hamming_window(config.n_fft, periodic=False)
+        self.log_specs = [torch.cat([log_spectrogram(torch.from_numpy(a[s : s + 1024] / np.float32(32768.0)), config, window)
+                                     for s in range(0, len(a), 1024)]) for a in self.audio]
+
+    def batch_log_spectrograms(self, rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """Like :meth:`batch` from the cache: log spectrograms ``(B, W, bins, frames)`` and labels."""
+        e, i = self.index[rows, 0], self.index[rows, 1]
+        clips = np.clip(i[:, None] + np.arange(-self.window + 1, 1)[None, :], 0, None)  # (B, W)
+        out = torch.stack([self.log_specs[ek][torch.from_numpy(ck)] for ek, ck in zip(e, clips)])
+        labels = torch.from_numpy(np.array([self.labels[ek][ik] for ek, ik in zip(e, i)], dtype=np.int64))
+        return out, labels
+
     def class_counts(self) -> np.ndarray:
         return np.bincount(np.array([self.labels[e][i] for e, i in self.index]), minlength=len(TERRAIN_NAMES))
 
 
-def poly_lr(lr0: float, iteration: int, max_iterations: int, power: float) -> float:
-    """The paper's poly policy ``lr0 (1 - n / n_max)^c``."""
+def poly_lr(lr0: float, iteration: int, max_iterations: int, power: float, warmup: int = 0) -> float:
+    """The paper's poly policy ``lr0 (1 - n / n_max)^c``, after an optional linear warmup."""
+    if iteration < warmup:
+        return lr0 * (iteration + 1) / warmup
     return lr0 * max(0.0, 1.0 - iteration / max(max_iterations, 1)) ** power
 
 
@@ -153,9 +193,15 @@ def evaluate(model: DCNN, frontend: FrontEnd, data: WindowSet, batch_size: int =
     model.eval()
     n = len(TERRAIN_NAMES)
     confusion = np.zeros((n, n), dtype=np.int64)
+    cached = getattr(data, "log_specs", None) is not None
     for start in range(0, len(data), batch_size):
-        audio, labels = data.batch(np.arange(start, min(start + batch_size, len(data))))
-        logits = model(frontend(audio)).logits
+        rows = np.arange(start, min(start + batch_size, len(data)))
+        if cached:
+            specs, labels = data.batch_log_spectrograms(rows)
+            logits = model(frontend.from_log_spectrogram(specs)).logits
+        else:
+            audio, labels = data.batch(rows)
+            logits = model(frontend(audio)).logits
         np.add.at(confusion, (labels.numpy(), logits.argmax(-1).numpy()), 1)
     return metrics_from_confusion(confusion)
 
@@ -185,17 +231,19 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
     manifest = read_manifest(cfg.data)
     clip_samples = int(manifest["clip_samples"])
     window = cfg.window if cfg.model in ("m3", "m4") else 1
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng([cfg.seed, 0x7A1])
     generator = torch.Generator().manual_seed(cfg.seed)
-    train_set = WindowSet(cfg.data, "train", window)
-    val_set = WindowSet(cfg.data, "val", window)
-    fe_config = FrontEndConfig(clip_samples=clip_samples)
+    train_set = WindowSet(cfg.data, "train", window, cfg.min_speed_mps)
+    val_set = WindowSet(cfg.data, "val", window, cfg.min_speed_mps)
+    fe_config = FrontEndConfig(clip_samples=clip_samples, normalisation=cfg.normalisation)
     lr0 = cfg.lr
     if cfg.init:
         start = load_checkpoint(cfg.init)
         model, frontend = start.model, start.frontend
-        if frontend.config != fe_config:
+        if frontend.config.clip_samples != fe_config.clip_samples:
             raise ValueError(f"--init {cfg.init} was trained on {frontend.config.clip_ms:.0f} ms clips, the data has "
                              f"{fe_config.clip_ms:.0f} ms")
         if cfg.noise_aware:
@@ -224,6 +272,9 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
         rng = np.random.default_rng([cfg.seed, 0x7A1, state["epoch"]])
         generator.manual_seed(cfg.seed + 1000 * state["epoch"])
         log(f"resuming after epoch {state['epoch']} (best val accuracy {state['best_accuracy']:.4f})")
+    if not cfg.noise_aware:
+        train_set.cache_log_spectrograms(frontend.config)
+    val_set.cache_log_spectrograms(frontend.config)
     noise_bank = None
     if cfg.noise_aware:
         from terrain_gym.audio.noise import NoiseBank
@@ -239,15 +290,22 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
         total_loss = 0.0
         bar = tqdm(range(iters_per_epoch), desc=f"epoch {state['epoch'] + 1}/{cfg.epochs}", disable=not progress, leave=False)
         for b in bar:
-            audio, labels = train_set.batch(order[b * cfg.batch_size : (b + 1) * cfg.batch_size])
-            if noise_bank is not None:
-                audio = _corrupt(audio, rng, cfg, noise_bank)
+            rows = order[b * cfg.batch_size : (b + 1) * cfg.batch_size]
+            if noise_bank is not None:  # noise is mixed into the audio: no spectrogram cache
+                audio, labels = train_set.batch(rows)
+                features = frontend(_corrupt(audio, rng, cfg, noise_bank), augment)
+            else:
+                specs, labels = train_set.batch_log_spectrograms(rows)
+                features = frontend.from_log_spectrogram(specs, augment)
             for group in optimizer.param_groups:
-                group["lr"] = poly_lr(lr0, state["iteration"], max_iters, cfg.poly_power)
-            logits = model(frontend(audio, augment)).logits
+                group["lr"] = poly_lr(lr0, state["iteration"], max_iters, cfg.poly_power, cfg.warmup_iters)
+            logits = model(features).logits
             loss = loss_fn(logits, labels)
             optimizer.zero_grad()
             loss.backward()
+            if cfg.clip_grad_norm:
+                grad_norm = float(nn.utils.clip_grad_norm_(model.parameters(), cfg.clip_grad_norm))
+                state["max_grad_norm"] = max(state.get("max_grad_norm", 0.0), grad_norm)
             optimizer.step()
             state["iteration"] += 1
             total_loss += loss.item()
@@ -269,4 +327,4 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
     best = load_checkpoint(cfg.out)
     return {"best_val_accuracy": state["best_accuracy"], "epochs": state["epoch"], "history": state["history"],
             "val": best.meta["extra"]["val"], "train_windows": len(train_set), "val_windows": len(val_set),
-            "train_class_counts": train_set.class_counts().tolist()}
+            "train_class_counts": train_set.class_counts().tolist(), "excluded_slow": train_set.excluded_slow}

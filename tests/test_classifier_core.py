@@ -8,7 +8,8 @@ import torch
 
 from classifiers.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from classifiers.dcnn import DCNN, VARIANTS, DCNNConfig
-from classifiers.frontend import FrontEnd, FrontEndConfig, log_spectrogram, normalise_by_max
+from classifiers.frontend import (PEAK_DB_SCALE, FrontEnd, FrontEndConfig, log_spectrogram, normalise_by_max,
+                                 normalise_to_peak_db)
 from classifiers.streaming import StreamingClassifier, batch_beliefs
 from terrain_gym.beliefs import BeliefSource, check_belief
 from terrain_gym.terrains import TERRAIN_NAMES
@@ -33,6 +34,16 @@ def test_front_end_matches_the_paper_formula():
     assert np.allclose(ours, _numpy_spectrogram(x), atol=1e-6)
     norm = normalise_by_max(torch.from_numpy(ours)).numpy()
     assert np.allclose(norm, ours / ours.max())
+    # The default reading: |X| / max |X| before the logarithm, in units of PEAK_DB_SCALE dB.
+    peak = normalise_to_peak_db(torch.from_numpy(ours)).numpy()
+    assert np.allclose(peak * PEAK_DB_SCALE, ours - ours.max())
+    fe = FrontEnd()
+    assert fe.config.normalisation == "peak_db"
+    x32 = torch.from_numpy(x.astype(np.float32))
+    assert torch.allclose(fe(x32), fe(4.0 * x32), atol=1e-4)  # independent of the recording level
+    assert torch.allclose(FrontEnd(FrontEndConfig(normalisation="ratio"))(x32), normalise_by_max(log_spectrogram(x32)))
+    with pytest.raises(ValueError, match="normalisation"):
+        FrontEndConfig(normalisation="other")
 
 
 def test_front_end_batch_equals_single_and_subtracts_the_mean():
