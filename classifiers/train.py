@@ -187,6 +187,16 @@ def _corrupt(audio: torch.Tensor, rng: np.random.Generator, cfg: TrainConfig, ba
     return torch.from_numpy(out).reshape(audio.shape)
 
 
+def _noisy_validation(model: DCNN, frontend: FrontEnd, data: WindowSet, cfg: TrainConfig, bank: Any) -> dict[str, Any]:
+    """Noise-aware runs select and stop on validation clips corrupted by the same sampler (the
+    same draws every epoch): on clean validation the least adapted epoch would win."""
+    from classifiers.evaluate import _confusion
+
+    rng = np.random.default_rng([cfg.seed, 0x5A1])
+    model.eval()
+    return metrics_from_confusion(_confusion(model, frontend, data, lambda a: _corrupt(a, rng, cfg, bank)))
+
+
 @torch.no_grad()
 def evaluate(model: DCNN, frontend: FrontEnd, data: WindowSet, batch_size: int = 256) -> dict[str, Any]:
     """Accuracy, macro precision and recall, per-class recall and the confusion matrix."""
@@ -310,7 +320,10 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
             state["iteration"] += 1
             total_loss += loss.item()
             bar.set_postfix(loss=f"{loss.item():.3f}")
-        val = evaluate(model, frontend, val_set)
+        if noise_bank is not None:
+            val = _noisy_validation(model, frontend, val_set, cfg, noise_bank)
+        else:
+            val = evaluate(model, frontend, val_set)
         state["epoch"] += 1
         entry = {"epoch": state["epoch"], "loss": total_loss / iters_per_epoch, "val_accuracy": val["accuracy"],
                  "seconds": round(time.perf_counter() - started, 1)}
