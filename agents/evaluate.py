@@ -66,8 +66,10 @@ def evaluate_agent(
 ) -> tuple[dict[str, Any], dict[str, EpisodeLog]]:
     """Evaluate a policy over the condition grid; return the JSON-ready table and, per condition,
     the log of its first episode (for the figures)."""
+    import gymnasium as gym
+
     from agents.policies import load_policy
-    from terrain_gym.envs.speed_adapt import SpeedAdaptEnv
+    from terrain_gym.envs import ENV_IDS
 
     if episodes < 1:
         raise ValueError("--episodes must be at least 1")
@@ -75,7 +77,7 @@ def evaluate_agent(
     table: dict[str, Any] = {}
     first: dict[str, EpisodeLog] = {}
     for cond in condition_grid(grid):
-        env = SpeedAdaptEnv(course=course, obs_mode=obs_mode, belief_source=cond.classifier, noise=cond.noise,
+        env = gym.make(ENV_IDS[0], course=course, obs_mode=obs_mode, belief_source=cond.classifier, noise=cond.noise,
                             snr_db=cond.snr_db, microphone=cond.microphone)
         try:
             metrics = []

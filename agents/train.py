@@ -124,7 +124,10 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
         if cfg.algo == "ppo":
             # Batch 64 and 10 epochs (SB3's defaults) over 2 x 256 steps; gamma 0.99 (a 100-step,
             # 20 s horizon: about the distance to the next patch boundary and beyond).
-            kwargs.update(n_steps=cfg.n_steps, batch_size=64, gamma=0.99, ent_coef=0.0)
+            kwargs.update(n_steps=cfg.n_steps, batch_size=64, gamma=0.99, ent_coef=0.0,
+                          # Exploration std 0.6 (action units): every speed gets tried, but a 200 ms
+                          # step rarely jumps from a crawl to top speed (hard starts slip and dig).
+                          policy_kwargs=dict(log_std_init=-0.5))
         model = algo("MlpPolicy", envs, **kwargs)
     period = max(1, cfg.checkpoint_every // cfg.n_envs)
     callbacks = CallbackList([

@@ -34,7 +34,7 @@ from terrain_gym.trace import N_WHEELS, ContactTrace, TraceBuffer
 
 GRAVITY_MPS2 = 9.81
 RUT_RESISTANCE = 2.0  # c_rr added per unit rut depth / wheel radius (see terrains.Sinkage)
-DIG_SPEED_MPS = 0.5  # rim speed below which a slipping tyre does not dig (see terrains.Sinkage)
+DIG_SPEED_MPS = 0.7  # rim speed below which a slipping tyre does not dig (see terrains.Sinkage)
 SLIP_TIME_CONSTANT_S = 1.0  # slip low-pass for sinkage: sustained slip digs, a bump at a patch edge does not
 
 

@@ -246,7 +246,7 @@ class Sinkage:
     Slip sinkage is the terramechanics effect that a wheel's sinkage grows with its slip ratio
     (Ding et al. 2011, "Slip-sinkage model for lunar/planetary rovers"; Wong, *Theory of Ground
     Vehicles*, ch. 2). Here, while the slip ratio exceeds ``critical_slip`` the rut deepens by
-    ``dig_rate`` metres per metre of rim travel above a 0.5 m/s rim speed and per unit of excess
+    ``dig_rate`` metres per metre of rim travel above a 0.7 m/s rim speed and per unit of excess
     slip (a fast-spinning tyre throws the soil out; a slow one compacts it and keeps its grip); rolling without slip the
     wheel climbs out of it over ``relax_m``. A rut of depth ``z`` adds ``2 z / r`` to the
     rolling-resistance coefficient (wheel radius ``r``): high slip feeds more resistance and more

@@ -37,15 +37,17 @@ def _cmd_record(args: argparse.Namespace) -> int:
     from terrain_gym.audio.wavio import write_wav
     from terrain_gym.envs.figures import belief_timeline, trajectory_map
     from terrain_gym.envs.rollout import constant_speed, run_episode
-    from terrain_gym.envs.speed_adapt import SpeedAdaptEnv
+    import gymnasium as gym
+
+    from terrain_gym.envs import ENV_IDS
     from terrain_gym.fileio import atomic_path, write_json
 
-    env = SpeedAdaptEnv(course=args.course, course_seed=args.course_seed, belief_source=args.belief_source,
+    env = gym.make(ENV_IDS[0], course=args.course, course_seed=args.course_seed, belief_source=args.belief_source,
                         noise=args.noise, snr_db=args.snr, microphone=args.mic, return_audio=True,
                         render_mode="rgb_array" if args.frame_every > 0 else None)
     try:
         with tqdm(desc="recording", unit="step", disable=args.quiet, leave=False) as bar:
-            log = run_episode(env, constant_speed(args.speed, env.max_speed_mps), seed=args.seed, keep_audio=True,
+            log = run_episode(env, constant_speed(args.speed, env.unwrapped.max_speed_mps), seed=args.seed, keep_audio=True,
                               frame_every=args.frame_every, on_step=lambda n: bar.update(1))
     finally:
         env.close()

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections import deque
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable, Sequence
@@ -26,9 +27,31 @@ from terrain_gym.terrains import TERRAIN_NAMES
 STEP_S = 0.2
 """Length of one environment step (one 200 ms clip, the paper's DCNN-ST clip)."""
 
-STUCK_SPEED_MPS = 0.05
-STUCK_AFTER_S = 2.0
-"""A robot commanded to move that stays below 5 cm/s for 2 s is stuck (ends the episode)."""
+STUCK_WINDOW_S = 3.0
+STUCK_FRACTION = 0.5
+MOVING_MPS = 0.1
+
+
+class StuckDetector:
+    """Bogged down: over the last 3 s the robot was asked to move (mean command >= 0.1 m/s) but
+    made less than half the commanded speed. A window, not a threshold on one step, because a
+    bogging robot lurches (it climbs out of its rut and digs in again) rather than stopping."""
+
+    def __init__(self) -> None:
+        self._n = int(round(STUCK_WINDOW_S / STEP_S))
+        self.reset()
+
+    def reset(self) -> None:
+        self._speeds: deque[float] = deque(maxlen=self._n)
+        self._commands: deque[float] = deque(maxlen=self._n)
+
+    def update(self, speed_mps: float, command_mps: float) -> bool:
+        self._speeds.append(speed_mps)
+        self._commands.append(command_mps)
+        if len(self._speeds) < self._n:
+            return False
+        command = sum(self._commands) / self._n
+        return command >= MOVING_MPS and sum(self._speeds) / self._n < STUCK_FRACTION * command
 
 
 @dataclass(frozen=True)
@@ -37,7 +60,7 @@ class RewardWeights:
 
     progress : per metre gained along the path.
     time : per second elapsed. With ``progress`` it makes a course's return ``L - time * T``:
-        0.5 per s makes 0.5 m/s the break-even speed, so driving slowly costs.
+        0.3 per s makes 0.3 m/s (a cautious walk) the break-even speed, so dawdling costs.
     vibration_limit_mps2 : IMU RMS the robot tolerates. 2 m/s^2 is about the ISO 2631-1
         "uncomfortable" band (1.25-2.5 m/s^2) and what our robot reaches on asphalt near 0.8 m/s.
     vibration : per (m/s^2 over the limit) per second. Above 1 per m/s^2 the cost of speed grows
@@ -48,7 +71,7 @@ class RewardWeights:
     """
 
     progress: float = 1.0
-    time: float = 0.5
+    time: float = 0.3
     vibration_limit_mps2: float = 2.0
     vibration: float = 1.0
     slip: float = 5.0
@@ -60,9 +83,11 @@ class RewardWeights:
 class CostTable:
     """Per-terrain physics measured at a grid of constant speeds (``terrain-gym calibrate``).
 
-    ``vibration_mps2[k, j]``, ``slip_mps[k, j]``, ``stuck_rate[k, j]``: terrain ``k`` at
+    ``vibration_mps2[k, j]`` (mean of the per-step RMS), ``vibration_std_mps2[k, j]`` (its
+    step-to-step spread), ``slip_mps[k, j]``, ``stuck_rate[k, j]``: terrain ``k`` at
     ``speeds_mps[j]``; ``safe_speed_mps[k]``: the highest grid speed whose vibration stays under
-    the limit and that never got stuck.
+    the limit by one spread (mean + std <= limit: a speed whose mean sits at the limit exceeds
+    it on half the steps) and that never got stuck.
     """
 
     speeds_mps: np.ndarray
@@ -70,13 +95,14 @@ class CostTable:
     slip_mps: np.ndarray
     stuck_rate: np.ndarray
     safe_speed_mps: np.ndarray
+    vibration_std_mps2: np.ndarray
     classes: tuple[str, ...] = TERRAIN_NAMES
     vibration_limit_mps2: float = RewardWeights.vibration_limit_mps2
     meta: tuple[tuple[str, object], ...] = ()
 
     def __post_init__(self) -> None:
         n, m = len(self.classes), len(self.speeds_mps)
-        for name in ("vibration_mps2", "slip_mps", "stuck_rate"):
+        for name in ("vibration_mps2", "vibration_std_mps2", "slip_mps", "stuck_rate"):
             if np.shape(getattr(self, name)) != (n, m):
                 raise ValueError(f"cost table {name} must have shape ({n}, {m}), got {np.shape(getattr(self, name))}")
         if np.any(np.diff(self.speeds_mps) <= 0):
@@ -99,6 +125,7 @@ class CostTable:
             "terrains": {
                 name: {
                     "vibration_mps2": [round(float(v), 5) for v in self.vibration_mps2[k]],
+                    "vibration_std_mps2": [round(float(v), 5) for v in self.vibration_std_mps2[k]],
                     "slip_mps": [round(float(v), 5) for v in self.slip_mps[k]],
                     "stuck_rate": [round(float(v), 5) for v in self.stuck_rate[k]],
                     "safe_speed_mps": float(self.safe_speed_mps[k]),
@@ -136,6 +163,7 @@ class CostTable:
                 slip_mps=np.array([r["slip_mps"] for r in rows], dtype=float),
                 stuck_rate=np.array([r["stuck_rate"] for r in rows], dtype=float),
                 safe_speed_mps=np.array([r["safe_speed_mps"] for r in rows], dtype=float),
+                vibration_std_mps2=np.array([r["vibration_std_mps2"] for r in rows], dtype=float),
                 classes=classes,
                 vibration_limit_mps2=float(data["vibration_limit_mps2"]),
                 meta=tuple(sorted(data.get("meta", {}).items())),
@@ -155,7 +183,8 @@ def _drive_once(terrain: str, speed: float, seed: int, config: SimConfig,
     k = TERRAIN_NAMES.index(terrain)
     sensor = VibrationSensor(config.physics_hz)
     steps = int(round(STEP_S * config.physics_hz))
-    vib, slip, slow_s = [], [], 0.0
+    vib, slip = [], []
+    stuck = StuckDetector()
     with TerrainSimulator(course, config) as sim:
         sim.set_target_speed(speed)
         limit_s = 1.0 / speed + length_m / speed * 3.0 + 5.0
@@ -163,8 +192,7 @@ def _drive_once(terrain: str, speed: float, seed: int, config: SimConfig,
         while sim.time_s < limit_s and not sim.finished:
             sim.step(steps)
             m = measure_step(sim.drain_trace(), sensor, config.dt_s)
-            slow_s = slow_s + STEP_S if m.speed_mps < STUCK_SPEED_MPS and sim.time_s > 2.0 else 0.0
-            if slow_s >= STUCK_AFTER_S:
+            if stuck.update(m.speed_mps, speed):
                 return vib, slip, True
             if m.terrain == k and all(w == k for w in m.terrain_per_wheel):
                 entered_s = sim.time_s if entered_s is None else entered_s
@@ -192,7 +220,7 @@ def calibrate(
     if not seeds:
         raise ValueError("calibrate needs at least one seed")
     shape = (len(TERRAIN_NAMES), len(speeds))
-    vib, slip, stuck = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+    vib, vib_std, slip, stuck = np.zeros(shape), np.zeros(shape), np.zeros(shape), np.zeros(shape)
     total, done = shape[0] * shape[1] * len(seeds), 0
     for k, terrain in enumerate(TERRAIN_NAMES):
         for j, v in enumerate(speeds):
@@ -206,16 +234,17 @@ def calibrate(
                 if on_progress is not None:
                     on_progress(done, total)
             vib[k, j] = float(np.mean(v_all)) if v_all else math.nan
+            vib_std[k, j] = float(np.std(v_all)) if v_all else math.nan
             slip[k, j] = float(np.mean(s_all)) if s_all else math.nan
             stuck[k, j] = n_stuck / len(seeds)
-    for table in (vib, slip):  # a terrain that bogged at every try: carry the last measurement on
+    for table in (vib, vib_std, slip):  # a terrain that bogged at every try: carry the last measurement on
         for row in table:
             for j in range(len(row)):
                 if math.isnan(row[j]):
                     row[j] = row[j - 1] if j > 0 and not math.isnan(row[j - 1]) else 0.0
-    ok = (vib <= weights.vibration_limit_mps2) & (stuck == 0)
+    ok = (vib + vib_std <= weights.vibration_limit_mps2) & (stuck == 0)
     safe = np.array([speeds[np.flatnonzero(r)[-1]] if r.any() else speeds[0] for r in ok])
     meta = (("config", {k: v for k, v in asdict(config).items() if k != "pursuit"}),
             ("length_m", length_m), ("seeds", [int(s) for s in seeds]))
-    return CostTable(speeds, vib, slip, stuck, safe, vibration_limit_mps2=weights.vibration_limit_mps2,
+    return CostTable(speeds, vib, slip, stuck, safe, vib_std, vibration_limit_mps2=weights.vibration_limit_mps2,
                      meta=meta)

@@ -14,7 +14,7 @@ from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBa
 from terrain_gym.audio.renderer import AcousticRenderer
 from terrain_gym.beliefs import check_belief
 from terrain_gym.courses import NAMED_COURSES, Course, make_course
-from terrain_gym.envs.costs import STEP_S, STUCK_AFTER_S, STUCK_SPEED_MPS, CostTable, RewardWeights
+from terrain_gym.envs.costs import STEP_S, CostTable, RewardWeights, StuckDetector
 from terrain_gym.envs.measure import StepMeasurement, VibrationSensor, measure_step
 from terrain_gym.envs.spectra import BANDS, log_spectrogram, n_frames
 from terrain_gym.simulator import SimConfig, TerrainSimulator
@@ -77,7 +77,7 @@ class SpeedAdaptEnv(gym.Env):
 
     ``reward = progress + time + vibration + slip + energy + stuck`` (each term in
     ``info["reward_terms"]``; weights in :class:`~terrain_gym.envs.costs.RewardWeights`):
-    ``+1`` per metre along the path, ``-0.5`` per second, ``-1`` per (m/s^2 of vibration over
+    ``+1`` per metre along the path, ``-0.3`` per second, ``-1`` per (m/s^2 of vibration over
     2 m/s^2) per second, ``-5`` per (m/s of slip) per second, ``-0.01`` per joule of motor work,
     and ``-20`` once if the robot gets stuck. ``reward_mode`` chooses where vibration and slip
     come from: ``physics`` (measured this step), ``belief`` (each terrain's calibrated cost at the
@@ -92,8 +92,8 @@ class SpeedAdaptEnv(gym.Env):
 
     ## Episode end
 
-    Terminated when the robot reaches the end of the path, gets stuck (commanded to move but
-    slower than 5 cm/s for 2 s) or leaves the course for 1 s; truncated by the
+    Terminated when the robot reaches the end of the path, gets stuck (over 3 s, asked for at
+    least 0.1 m/s but slower than half the commanded speed) or leaves the course for 1 s; truncated by the
     ``max_episode_steps`` of the registration (1500 steps, 300 s).
 
     ## Arguments
@@ -170,7 +170,9 @@ class SpeedAdaptEnv(gym.Env):
         self.n_audio_clips = int(n_audio_clips)
         self.weights = weights or RewardWeights()
         self.sim_config = sim_config or ENV_SIM_CONFIG
-        self.cost_table = cost_table if isinstance(cost_table, CostTable) else CostTable.load(cost_table)
+        self._cost_table = cost_table
+        if reward_mode != "physics":
+            self.cost_table  # load now: a bad table fails at construction, not at the first step
         self.belief_source = _make_belief_source(belief_source)
         self._oracle_beliefs = belief_source == "oracle"
         self.needs_audio = (not self._oracle_beliefs) or obs_mode == "audio" or self.return_audio
@@ -238,7 +240,7 @@ class SpeedAdaptEnv(gym.Env):
         self._vibration = VibrationSensor(self.sim_config.physics_hz)
         self._command = 0.0
         self._progress_m = self._sim.progress_m()
-        self._slow_s = 0.0
+        self._stuck = StuckDetector()
         self._off_s = 0.0
         self._belief = np.full(len(TERRAIN_NAMES), 1.0 / len(TERRAIN_NAMES))
         self._spectra = np.zeros((self.n_audio_clips, n_frames(self._clip_samples), BANDS), dtype=np.float32) - 1.0
@@ -272,9 +274,8 @@ class SpeedAdaptEnv(gym.Env):
         progress_m = sim.progress_m()
         gained = progress_m - self._progress_m
         self._progress_m = progress_m
-        self._slow_s = self._slow_s + STEP_S if (m.speed_mps < STUCK_SPEED_MPS and speed >= 0.1) else 0.0
         self._off_s = self._off_s + STEP_S if m.off_course > 0.5 else 0.0
-        stuck = self._slow_s >= STUCK_AFTER_S - 1e-9
+        stuck = self._stuck.update(m.speed_mps, speed)
         off_course = self._off_s >= OFF_COURSE_LIMIT_S - 1e-9
         finished = sim.finished
         terms = self._reward_terms(m, gained, speed, truth, stuck)
@@ -397,6 +398,13 @@ class SpeedAdaptEnv(gym.Env):
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__init__(**state["init_args"])
+
+    @property
+    def cost_table(self) -> CostTable:
+        """The calibration the ``belief`` and ``oracle`` reward modes read (loaded on first use)."""
+        if not isinstance(self._cost_table, CostTable):
+            self._cost_table = CostTable.load(self._cost_table)
+        return self._cost_table
 
     @property
     def course(self) -> Course | None:
