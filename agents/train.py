@@ -52,7 +52,10 @@ def make_env_fn(obs_mode: str, env_kwargs: dict[str, Any], rank: int, seed: int)
     """A picklable environment constructor (for SubprocVecEnv and Ray)."""
     def thunk():
         import gymnasium as gym
+        import torch
         from stable_baselines3.common.monitor import Monitor
+
+        torch.set_num_threads(1)  # one core per environment process: the classifier must not oversubscribe
 
         import terrain_gym  # noqa: F401  (registers the environments)
 
