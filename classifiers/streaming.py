@@ -12,10 +12,61 @@ from collections import deque
 
 import numpy as np
 import torch
+from torch import nn
 
 from classifiers.dcnn import DCNN
 from classifiers.frontend import FrontEnd
 from terrain_gym.terrains import TERRAIN_NAMES
+
+
+class FastClipFeatures:
+    """:meth:`DCNN.clip_features <classifiers.dcnn.DCNN.clip_features>` for inference, as plain
+    matrix products in a time-major layout.
+
+    At batch 1 a 7-frame clip makes every ``Conv1d`` call tiny and torch's per-call overhead
+    dominates (1.4 ms for the twelve convolutions, measured); here each kernel-3 convolution is
+    one ``addmm`` over the three time-shifted copies of the input ``(T, 3 C)`` against weights
+    rearranged once at construction, and each CCCP one ``addmm``. Same results as the model
+    (to float rounding; the streaming tests compare against batch inference at 1e-5). Eval mode
+    only (no dropout); rebuild it after changing the model's weights.
+    """
+
+    def __init__(self, model: DCNN) -> None:
+        self.model = model
+        self.blocks: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, bool]] = []
+        layers = list(model.convolutions)  # [conv, ReLU, cccp, ReLU, (MaxPool1d)] per block
+        i = 0
+        while i < len(layers):
+            conv, cccp = layers[i], layers[i + 2]
+            pool = i + 4 < len(layers) and isinstance(layers[i + 4], nn.MaxPool1d)
+            w3 = conv.weight.detach().permute(2, 1, 0).reshape(-1, conv.out_channels).contiguous()  # (3 C_in, C_out)
+            w1 = cccp.weight.detach()[..., 0].t().contiguous()  # (C, C)
+            self.blocks.append((w3, conv.bias.detach(), w1, cccp.bias.detach(), pool))
+            i += 5 if pool else 4
+
+    @torch.inference_mode()
+    def __call__(self, spec: torch.Tensor) -> torch.Tensor:
+        """``(B, bins, frames)`` -> ``(B, fc_units)``."""
+        b = spec.shape[0]
+        x = spec.transpose(1, 2)  # (B, T, C): time-major
+        for w3, b3, w1, b1, pool in self.blocks:
+            t = x.shape[1]
+            xp = torch.nn.functional.pad(x, (0, 0, 1, 1))  # zero padding 1 in time, as Conv1d(padding=1)
+            u = torch.cat([xp[:, :-2], xp[:, 1:-1], xp[:, 2:]], dim=-1).reshape(b * t, -1)
+            y = torch.relu_(torch.addmm(b3, u, w3))
+            y = torch.relu_(torch.addmm(b1, y, w1)).reshape(b, t, -1)
+            if pool:
+                if t % 2:  # ceil mode: the last frame pools with itself
+                    y = torch.cat([y, y[:, -1:]], dim=1)
+                y = y.reshape(b, -1, 2, y.shape[-1]).amax(dim=2)
+            x = y
+        m = self.model
+        if m.config.gsp:
+            pooled = torch.cat([x.amax(dim=1), x.pow(2).sum(dim=1).sqrt(), x.mean(dim=1)], dim=-1)
+            x = m.gsp_combine(pooled)
+        else:
+            x = x.transpose(1, 2).flatten(1)  # the model flattens (C, T)
+        return m.fc(x)
 
 
 class StreamingClassifier:
@@ -34,6 +85,7 @@ class StreamingClassifier:
         self.frontend = frontend.eval()
         self.classes = tuple(classes)
         self._features: deque[torch.Tensor] = deque(maxlen=model.config.window if model.config.lstm else 1)
+        self._clip_features = FastClipFeatures(self.model)
 
     @property
     def clip_samples(self) -> int:
@@ -50,7 +102,7 @@ class StreamingClassifier:
             raise ValueError(f"expected one clip of shape ({self.clip_samples},), got {tuple(audio.shape)}")
         if not torch.isfinite(audio).all():
             raise ValueError("the clip contains NaN or infinite samples")
-        feature = self.model.clip_features(self.frontend(audio[None]))  # (1, fc_units)
+        feature = self._clip_features(self.frontend(audio[None]))  # (1, fc_units)
         self._features.append(feature)
         logits = self.model.head(torch.stack(list(self._features), dim=1))  # (1, n_classes)
         return torch.softmax(logits, dim=-1)[0].double().numpy()
