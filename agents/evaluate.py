@@ -132,7 +132,12 @@ def robustness_figure(result: dict[str, Any], path: str | Path) -> None:
         ax.set_xlabel("SNR (dB; 30 = clean)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=6, ncol=2)
+    if axes[0].get_legend_handles_labels()[0]:
+        axes[0].legend(fontsize=6, ncol=2)
+    else:
+        for ax in axes:
+            ax.text(0.5, 0.5, "no noise conditions in this grid\n(use --grid quick or full)", ha="center",
+                    va="center", transform=ax.transAxes)
     fig.suptitle(f"closed-loop robustness of {result['policy']} (solid: clean classifier, dashed: noise-aware)")
     _save(fig, path)
 

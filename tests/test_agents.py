@@ -84,3 +84,19 @@ def test_tiny_ppo_beats_constant_slow(tmp_path):
         env.close()
     assert returns["ppo"] > returns["slow"]
     assert (tmp_path / "ppo" / "checkpoints").is_dir() and list((tmp_path / "ppo" / "tb").rglob("events*"))
+
+
+def test_demo_runs_from_the_installed_package_and_writes_every_file(tmp_path):
+    import terrain_gym
+    from agents.policies import shipped_policy_path
+
+    assert shipped_policy_path().is_file()  # through importlib.resources, like every asset
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["policy"] == "ppo" and summary["course"].startswith("campus")
+    for name in summary["files"]:
+        assert (out / name).stat().st_size > 1000, name
+    audio, rate = __import__("soundfile").read(out / "demo.wav")
+    assert rate == 44_100 and len(audio) == summary["steps"] * 8820
+    assert terrain_gym.__file__  # the package under test (site-packages in CI: a non-editable install)

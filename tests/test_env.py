@@ -260,3 +260,22 @@ def test_sb3_subproc_vec_env(method):
         assert np.all(np.isfinite(rewards)) and "reward_terms" in infos[0]
     finally:
         envs.close()
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_checkers_pass_on_the_registered_defaults(env_id):
+    env = gym.make(env_id)  # the shipped clean DCNN-ST, the registered course
+    try:
+        gym_check_env(env.unwrapped, skip_render_check=True)
+        sb3_check_env(env.unwrapped, warn=True)
+    finally:
+        env.close()
+
+
+def test_shipped_classifier_beliefs_track_the_true_terrain():
+    env = gym.make(ENV_IDS[1])  # campus, the shipped clean DCNN-ST, no noise
+    log = run_episode(env, constant_speed(0.6), seed=0)
+    env.close()
+    on = log.terrain_index >= 0
+    assert log.finished and on.mean() > 0.95
+    assert log.belief_correct[on].mean() > 0.5
