@@ -13,7 +13,7 @@ def _cmd_train_agent(args: argparse.Namespace) -> int:
     env_kwargs = json.loads(args.env_kwargs) if args.env_kwargs else {}
     cfg = AgentConfig(algo=args.algo, obs_mode=args.obs_mode, timesteps=args.timesteps, n_envs=args.envs,
                       seed=args.seed, out=args.out, env_kwargs=env_kwargs, eval_every=args.eval_every,
-                      checkpoint_every=args.checkpoint_every)
+                      checkpoint_every=args.checkpoint_every, gamma=args.gamma)
     path = train_agent(cfg, resume=args.resume, progress=not args.quiet)
     print(f"wrote {path} and {path.with_suffix('.json')}; TensorBoard logs in {Path(args.out) / 'tb'}")
     return 0
@@ -58,6 +58,7 @@ def add_agent_commands(sub) -> None:
     tr.add_argument("--seed", type=int, default=0, help="seed of the policy and the training courses")
     tr.add_argument("--out", default="runs/agent", help="folder for model.zip, checkpoints, TensorBoard logs")
     tr.add_argument("--env-kwargs", default=None, help='JSON of environment arguments, e.g. \'{"belief_source": "oracle"}\'')
+    tr.add_argument("--gamma", type=float, default=0.95, help="discount factor")
     tr.add_argument("--eval-every", type=int, default=5_000, help="steps between evaluations")
     tr.add_argument("--checkpoint-every", type=int, default=5_000, help="steps between checkpoints")
     tr.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")

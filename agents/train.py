@@ -21,6 +21,8 @@ class AgentConfig:
     env_kwargs : arguments of ``TerrainGym/SpeedAdapt-v0`` (course, belief source, noise, ...).
     n_steps : PPO rollout length per environment; 256 steps are 51 s of driving, about one
         random course, so each update sees whole episodes.
+    gamma : discount. 0.95 (a 20-step, 4 s horizon): a speed's costs (vibration, slip, a rut
+        that bogs the robot within about 3 s) all arrive within seconds.
     eval_every, eval_episodes : evaluation callback period (total steps) and episodes, on
         held-out seeds of the same environment.
     checkpoint_every : total steps between checkpoints (``DIR/checkpoints``, for ``--resume``).
@@ -34,6 +36,7 @@ class AgentConfig:
     out: str = "runs/agent"
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     n_steps: int = 256
+    gamma: float = 0.95
     eval_every: int = 5_000
     eval_episodes: int = 3
     checkpoint_every: int = 5_000
@@ -125,12 +128,13 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
     else:
         kwargs: dict[str, Any] = dict(seed=cfg.seed, device="cpu", verbose=0, tensorboard_log=str(out / "tb"))
         if cfg.algo == "ppo":
-            # Batch 64 and 10 epochs (SB3's defaults) over 2 x 256 steps; gamma 0.99 (a 100-step,
-            # 20 s horizon: about the distance to the next patch boundary and beyond).
-            kwargs.update(n_steps=cfg.n_steps, batch_size=64, gamma=0.99, ent_coef=0.0,
+            # Batch 64 and 10 epochs (SB3's defaults) over 2 x 256 steps.
+            kwargs.update(n_steps=cfg.n_steps, batch_size=64, gamma=cfg.gamma, ent_coef=0.0,
                           # Exploration std 0.6 (action units): every speed gets tried, but a 200 ms
                           # step rarely jumps from a crawl to top speed (hard starts slip and dig).
                           policy_kwargs=dict(log_std_init=-0.5))
+        if cfg.algo == "sac":
+            kwargs.update(gamma=cfg.gamma)
         model = algo("MlpPolicy", envs, **kwargs)
     period = max(1, cfg.checkpoint_every // cfg.n_envs)
     callbacks = CallbackList([

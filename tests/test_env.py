@@ -47,7 +47,10 @@ def speed_action(v: float) -> np.ndarray:
 @pytest.mark.parametrize("env_id", ENV_IDS)
 @pytest.mark.parametrize("obs_mode", OBS_MODES)
 def test_both_checkers_pass(env_id, obs_mode):
-    env = gym.make(env_id, obs_mode=obs_mode, belief_source=EnergyBelief(), course=SHORT)
+    _check_both(gym.make(env_id, obs_mode=obs_mode, belief_source=EnergyBelief(), course=SHORT))
+
+
+def _check_both(env) -> None:
     try:
         gym_check_env(env.unwrapped, skip_render_check=True)
         sb3_check_env(env.unwrapped, warn=True)
@@ -264,12 +267,7 @@ def test_sb3_subproc_vec_env(method):
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_checkers_pass_on_the_registered_defaults(env_id):
-    env = gym.make(env_id)  # the shipped clean DCNN-ST, the registered course
-    try:
-        gym_check_env(env.unwrapped, skip_render_check=True)
-        sb3_check_env(env.unwrapped, warn=True)
-    finally:
-        env.close()
+    _check_both(gym.make(env_id))  # the shipped clean DCNN-ST, the registered course
 
 
 def test_shipped_classifier_beliefs_track_the_true_terrain():
