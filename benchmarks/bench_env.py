@@ -4,7 +4,8 @@ Figures: ``env_steps_per_s`` (steps per wall-clock second with the shipped clean
 step is 200 ms, so 50 steps/s is 10x real time; target >= 50), ``env_realtime_factor``, and
 ``env_overhead_ratio``: the full step time over the same environment's step time with audio
 and classifier switched off (``belief_source="oracle"``; target <= 1.5). Both drive the
-all-terrain course at 0.8 m/s after one untimed reset.
+all-terrain course at 0.8 m/s after one untimed reset, the two environments stepped in
+alternation (the same machine load for both).
 """
 
 from __future__ import annotations
@@ -14,30 +15,36 @@ import time
 import numpy as np
 
 
-def _steps_per_s(belief_source, n_steps: int) -> float:
+def _paired_step_seconds(full_source, n_steps: int) -> tuple[float, float]:
+    """Wall time of ``n_steps`` steps of the full environment and of the bare one (oracle beliefs,
+    no audio), stepped in alternation with the same actions, so that a busy machine slows both
+    alike and the ratio stays meaningful."""
     from terrain_gym.envs.speed_adapt import SpeedAdaptEnv
 
-    env = SpeedAdaptEnv(course="all_terrains", course_seed=0, belief_source=belief_source)
+    envs = [SpeedAdaptEnv(course="all_terrains", course_seed=0, belief_source=src) for src in (full_source, "oracle")]
     action = np.array([2.0 * 0.8 / 1.2 - 1.0], dtype=np.float32)
-    env.reset(seed=0)
-    done, steps, wall = False, 0, 0.0
-    while steps < n_steps:
-        if done:
-            env.reset(seed=steps)
-        start = time.perf_counter()
-        _, _, terminated, truncated, _ = env.step(action)
-        wall += time.perf_counter() - start
-        done = terminated or truncated
-        steps += 1
-    env.close()
-    return steps / wall
+    wall = [0.0, 0.0]
+    try:
+        for env in envs:
+            env.reset(seed=0)
+        for step in range(n_steps):
+            for i, env in enumerate(envs):
+                start = time.perf_counter()
+                _, _, terminated, truncated, _ = env.step(action)
+                wall[i] += time.perf_counter() - start
+                if terminated or truncated:
+                    env.reset(seed=step + 1)
+    finally:
+        for env in envs:
+            env.close()
+    return wall[0], wall[1]
 
 
 def run(quick: bool) -> dict[str, float | int | str]:
     import torch
 
     torch.set_num_threads(1)  # one core for the whole loop
-    n = 20 if quick else 150
+    n = 20 if quick else 400
     from classifiers.shipped import shipped_checkpoint
 
     try:
@@ -51,8 +58,8 @@ def run(quick: bool) -> dict[str, float | int | str]:
         frontend = FrontEnd()
         frontend.fit_mean([torch.zeros(1, 8820)])
         source, which = StreamingClassifier(DCNN(DCNNConfig.variant("m4")), frontend), "untrained DCNN-ST"
-    full = _steps_per_s(source, n)
-    bare = _steps_per_s("oracle", n)
+    full_s, bare_s = _paired_step_seconds(source, n)
+    full, bare = n / full_s, n / bare_s
     return {
         "env_steps_per_s": round(full, 1),
         "env_realtime_factor": round(full * 0.2, 2),
