@@ -22,13 +22,14 @@ def _cmd_train_agent(args: argparse.Namespace) -> int:
 def _cmd_evaluate_agent(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from agents.evaluate import condition_grid, evaluate_agent, format_table, write_agent_figures
+    from agents.evaluate import evaluate_agent, format_table, select_conditions, write_agent_figures
     from terrain_gym.fileio import write_json
 
-    total = len(condition_grid(args.grid)) * args.episodes
+    names = [n.strip() for n in args.conditions.split(",") if n.strip()] if args.conditions else None
+    total = len(select_conditions(args.grid, names)) * args.episodes
     with tqdm(total=total, desc="evaluating", unit="episode", disable=args.quiet) as bar:
         result, logs = evaluate_agent(args.policy, episodes=args.episodes, seed=args.seed, grid=args.grid,
-                                      course=args.course, on_episode=lambda: bar.update(1))
+                                      course=args.course, on_episode=lambda: bar.update(1), conditions=names)
     print(format_table(result))
     if args.json:
         write_json(args.json, result)
@@ -72,6 +73,8 @@ def add_agent_commands(sub) -> None:
     ev.add_argument("--seed", type=int, default=100_000, help="seed of the first evaluation course")
     ev.add_argument("--grid", default="full", help="full, quick or clean")
     ev.add_argument("--course", default="random", help="'random' (held-out random courses) or a named course")
+    ev.add_argument("--conditions", default=None,
+                    help="comma-separated condition names of the grid to keep, e.g. 'noise-aware/clean,noise-aware/street@0dB'")
     ev.add_argument("--json", default=None, help="write the table here")
     ev.add_argument("--figures", default=None, help="folder for the trajectory map, belief timeline, robustness curves")
     ev.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -51,6 +51,19 @@ def condition_grid(grid: str = "full") -> list[Condition]:
     return conds
 
 
+def select_conditions(grid: str, names: Sequence[str] | None = None) -> list[Condition]:
+    """The grid's conditions, or only those named (in the grid's order)."""
+    conds = condition_grid(grid)
+    if not names:
+        return conds
+    known = {c.name for c in conds}
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise ValueError(f"unknown condition(s) {', '.join(unknown)} in --grid {grid}; choose from: "
+                         f"{', '.join(c.name for c in conds)}")
+    return [c for c in conds if c.name in set(names)]
+
+
 def _mean(values: list[float]) -> float:
     finite = [v for v in values if not math.isnan(v)]
     return float(np.mean(finite)) if finite else float("nan")
@@ -63,9 +76,11 @@ def evaluate_agent(
     grid: str = "full",
     course: str = "random",
     on_episode: Callable[[], None] | None = None,
+    conditions: Sequence[str] | None = None,
 ) -> tuple[dict[str, Any], dict[str, EpisodeLog]]:
     """Evaluate a policy over the condition grid; return the JSON-ready table and, per condition,
-    the log of its first episode (for the figures)."""
+    the log of its first episode (for the figures). ``conditions`` keeps only the grid's
+    conditions of those names (e.g. ``noise-aware/street@0dB``)."""
     import gymnasium as gym
 
     from agents.policies import load_policy
@@ -73,10 +88,11 @@ def evaluate_agent(
 
     if episodes < 1:
         raise ValueError("--episodes must be at least 1")
+    selected = select_conditions(grid, conditions)
     policy, obs_mode = load_policy(policy_spec)
     table: dict[str, Any] = {}
     first: dict[str, EpisodeLog] = {}
-    for cond in condition_grid(grid):
+    for cond in selected:
         env = gym.make(ENV_IDS[0], course=course, obs_mode=obs_mode, belief_source=cond.classifier, noise=cond.noise,
                             snr_db=cond.snr_db, microphone=cond.microphone)
         try:
@@ -93,9 +109,10 @@ def evaluate_agent(
         row.update(classifier=cond.classifier, noise=cond.noise, snr_db=cond.snr_db, microphone=cond.microphone,
                    returns=[m["return"] for m in metrics])
         table[cond.name] = row
-    clean = table[condition_grid(grid)[0].name]
+    headline = selected[0].name  # the grid's clean condition, unless --conditions left it out
     result = {"policy": policy_spec, "obs_mode": obs_mode, "episodes": episodes, "seed": seed, "grid": grid,
-              "course": course, "mean_return": clean["return"], "conditions": table}
+              "course": course, "mean_return": table[headline]["return"], "mean_return_condition": headline,
+              "conditions": table}
     return result, first
 
 

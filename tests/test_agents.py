@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from agents.evaluate import condition_grid, evaluate_agent
+from agents.evaluate import condition_grid, evaluate_agent, select_conditions
 from agents.policies import BASELINES, best_blind_speed, load_policy
 from terrain_gym.cli import main
 from terrain_gym.envs.costs import CostTable
@@ -28,6 +28,17 @@ def test_condition_grid_covers_the_issue():
     assert {c.microphone for c in full} == {"shotgun", "phone"} and {c.classifier for c in full} == {"clean", "noise-aware"}
     with pytest.raises(ValueError, match="choose full, quick or clean"):
         condition_grid("huge")
+
+
+def test_conditions_select_part_of_a_grid(short_course):
+    names = ["noise-aware/street@0dB", "clean/clean"]
+    assert [c.name for c in select_conditions("quick", names)] == ["clean/clean", "noise-aware/street@0dB"]
+    with pytest.raises(ValueError, match="unknown condition.*choose from: clean/clean"):
+        select_conditions("quick", ["clean/street@5dB"])
+    result, _ = evaluate_agent("slow", episodes=1, grid="quick", course=short_course, conditions=["clean/street@0dB"])
+    assert list(result["conditions"]) == ["clean/street@0dB"]
+    assert result["mean_return_condition"] == "clean/street@0dB"
+    assert result["mean_return"] == result["conditions"]["clean/street@0dB"]["return"]
 
 
 def test_rules_follow_the_cost_table():
