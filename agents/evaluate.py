@@ -56,12 +56,12 @@ def select_conditions(grid: str, names: Sequence[str] | None = None) -> list[Con
     conds = condition_grid(grid)
     if not names:
         return conds
-    known = {c.name for c in conds}
-    unknown = [n for n in names if n not in known]
+    wanted = set(names)
+    unknown = sorted(wanted - {c.name for c in conds})
     if unknown:
         raise ValueError(f"unknown condition(s) {', '.join(unknown)} in --grid {grid}; choose from: "
                          f"{', '.join(c.name for c in conds)}")
-    return [c for c in conds if c.name in set(names)]
+    return [c for c in conds if c.name in wanted]
 
 
 def _mean(values: list[float]) -> float:
