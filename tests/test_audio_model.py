@@ -156,6 +156,32 @@ def test_no_class_is_identified_by_its_level():
         assert overlaps, f"{t}'s level range {lo:.1f}..{hi:.1f} dB overlaps no other class"
 
 
+def _floor_band_db(clip) -> float:
+    """Level (dB) within -20 % / +25 % of the recorded patch's floor-mode frequency."""
+    from terrain_gym.audio.acoustics import sample_acoustic_params
+
+    patch = clip.course.patches[0]
+    mode_hz = sample_acoustic_params(patch.terrain, patch.profile_seed).floor_mode_hz
+    f, p = welch(clip.capsule, fs=SAMPLE_RATE, nperseg=8192)
+    return float(10 * np.log10(p[(f >= 0.8 * mode_hz) & (f < 1.25 * mode_hz)].sum()))
+
+
+def test_suspended_floor_booms_under_rolling(monkeypatch):
+    """Wood's floor mode is driven by the rolling load, not only at its seams."""
+    import terrain_gym.audio.procedural as procedural
+
+    wood = _floor_band_db(record_terrain("wood", 0.5, 1.5, seed=4))
+    monkeypatch.setattr(procedural, "FLOOR_ROLL_DRIVE", 0.0)
+    seams_only = _floor_band_db(record_terrain("wood", 0.5, 1.5, seed=4))
+    lino_seams_only = _floor_band_db(record_terrain("linoleum", 0.5, 1.5, seed=4))
+    monkeypatch.undo()
+    lino = _floor_band_db(record_terrain("linoleum", 0.5, 1.5, seed=4))
+    # The rolling drive lifts wood's floor band by more than 6 dB, linoleum's (a slab floor
+    # that hardly resonates) by much less.
+    assert wood - seams_only > 6.0
+    assert wood - seams_only > (lino - lino_seams_only) + 3.0
+
+
 def test_parallel_bank_as_one_cascade_matches_the_sum():
     from scipy.signal import lfilter, sosfilt
 

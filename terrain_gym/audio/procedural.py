@@ -54,6 +54,11 @@ GRAIN_EXCITATION = 0.2
 """Grain impulses relative to impacts in the shared excitation (a blade or pebble is a small
 fraction of an edge impact)."""
 
+FLOOR_ROLL_DRIVE = 0.03
+"""Broadband drive of the resonator bank per unit floor-mode level and rolling gain: a wheel
+rolling over a suspended floor deflects the boards continuously, so wood booms under rolling,
+not only at its seams (a 1 mm seam is below the edge slope and never sounds as an impact)."""
+
 def texture_table(params: AcousticPatchParams, seed: int, brightness: float = 1.0) -> np.ndarray:
     """A periodic micro-texture signal over distance, unit RMS, shape ``(TEXTURE_TABLE_LEN + 1,)``
     (the last sample repeats the first, so linear interpolation never wraps).
@@ -175,6 +180,7 @@ class CourseAcoustics:
         self.grain_density = np.array([p.grain_density_per_m for p in self.patch_params] + [0.0])
         self.grain_level = np.array([p.grain_level for p in self.patch_params] + [0.0], dtype=np.float32)
         self.texture_level = np.array([p.texture_level for p in self.patch_params] + [0.0], dtype=np.float32)
+        self.floor_level = np.array([p.floor_mode_level for p in self.patch_params] + [0.0], dtype=np.float32)
         self._tables: dict[int, np.ndarray] = {}
         self._modal_sos: dict[int, np.ndarray] = {}
 
@@ -338,6 +344,11 @@ class WheelVoice:
             hit = self.noise.uniform01(11, n0 // d, n_low) < chance
             size = np.abs(self.noise.normal(13, n0 // d, n_low)) * gain[::d]
             decimated += GRAIN_EXCITATION * hit * size
+        # Suspended floors: the rolling load drives the boards (and through them the chassis).
+        floor = self.acoustics.floor_level[patch_pts[:-1]]
+        if np.any(floor > 0):
+            rumble = np.repeat(floor, step) * gain[::d] * self.noise.normal(17, n0 // d, n_low)
+            decimated += FLOOR_ROLL_DRIVE * rumble
         modal_low = np.empty(n_low)
         for a, b in zip(run_start, run_stop):
             k = int(patch_pts[a])
