@@ -1,17 +1,19 @@
 """Streaming terrain beliefs: the classifier side of :class:`terrain_gym.beliefs.BeliefSource`.
 
-:class:`StreamingClassifier` keeps the per-clip features of the last ``window`` clips; each new
-clip costs one pass of the convolutional part and one LSTM pass over the window (the paper's
-windowed LSTM starts from a zero state at each window). :func:`batch_beliefs` computes the
+:class:`StreamingClassifier` keeps the last ``window`` clips' LSTM input projections; each new
+clip costs one pass of the convolutional part and one LSTM recurrence over the window (the
+paper's windowed LSTM starts from a zero state at each window). :func:`batch_beliefs` computes the
 same beliefs for a whole recording at once; the two agree (tested to 1e-5).
 """
 
 from __future__ import annotations
 
 from collections import deque
+from typing import Sequence
 
 import numpy as np
 import torch
+from scipy.special import expit
 from torch import nn
 
 from classifiers.dcnn import DCNN
@@ -69,6 +71,49 @@ class FastClipFeatures:
         return m.fc(x)
 
 
+class FastWindowHead:
+    """:meth:`DCNN.head <classifiers.dcnn.DCNN.head>` for one window at a time, in numpy.
+
+    At batch 1 ``nn.LSTM`` over five clips costs about 0.3 ms in per-call overheads; here each
+    clip's LSTM input projection ``x W_ih + b_ih + b_hh`` is computed once, when the clip
+    arrives (:meth:`project`), and a window costs only the recurrence (:meth:`logits`, about
+    0.09 ms at W = 5). Gate order and equations are torch's (i, f, g, o). Rebuild it after
+    changing the model's weights.
+    """
+
+    def __init__(self, model: DCNN) -> None:
+        def array(t: torch.Tensor) -> np.ndarray:
+            return t.detach().cpu().numpy().astype(np.float32)
+
+        self.lstm = model.config.lstm
+        self.w_out = array(model.classifier.weight).T.copy()
+        self.b_out = array(model.classifier.bias)
+        if self.lstm:
+            lstm = model.lstm
+            self.w_ih = array(lstm.weight_ih_l0).T.copy()  # (fc_units, 4 H)
+            self.w_hh = array(lstm.weight_hh_l0).T.copy()  # (H, 4 H)
+            self.bias = array(lstm.bias_ih_l0 + lstm.bias_hh_l0)
+            self.hidden = self.w_hh.shape[0]
+
+    def project(self, feature: np.ndarray) -> np.ndarray:
+        """What the window keeps of a clip: its LSTM input projection (its features without an LSTM)."""
+        return feature @ self.w_ih + self.bias if self.lstm else feature
+
+    def logits(self, window: Sequence[np.ndarray]) -> np.ndarray:
+        """Logits of the window's last clip from the projections of its clips, oldest first."""
+        if not self.lstm:
+            return window[-1] @ self.w_out + self.b_out
+        n = self.hidden
+        h = np.zeros(n, dtype=np.float32)
+        c = np.zeros(n, dtype=np.float32)
+        for projected in window:  # the state starts at zero for each window, as in DCNN.head
+            z = projected + h @ self.w_hh
+            i, f, o = expit(z[:n]), expit(z[n : 2 * n]), expit(z[3 * n :])
+            c = f * c + i * np.tanh(z[2 * n : 3 * n])
+            h = o * np.tanh(c)
+        return h @ self.w_out + self.b_out
+
+
 class StreamingClassifier:
     """Beliefs over terrain classes, one probability vector per new clip.
 
@@ -84,8 +129,9 @@ class StreamingClassifier:
         self.model = model.eval()
         self.frontend = frontend.eval()
         self.classes = tuple(classes)
-        self._features: deque[torch.Tensor] = deque(maxlen=model.config.window if model.config.lstm else 1)
+        self._window: deque[np.ndarray] = deque(maxlen=model.config.window if model.config.lstm else 1)
         self._clip_features = FastClipFeatures(self.model)
+        self._head = FastWindowHead(self.model)
 
     @property
     def clip_samples(self) -> int:
@@ -93,7 +139,7 @@ class StreamingClassifier:
 
     def reset(self) -> None:
         """Forget earlier clips (a new episode)."""
-        self._features.clear()
+        self._window.clear()
 
     @torch.inference_mode()  # no autograd bookkeeping: a batch-1 call is dominated by overheads
     def __call__(self, clip: np.ndarray) -> np.ndarray:
@@ -102,10 +148,11 @@ class StreamingClassifier:
             raise ValueError(f"expected one clip of shape ({self.clip_samples},), got {tuple(audio.shape)}")
         if not torch.isfinite(audio).all():
             raise ValueError("the clip contains NaN or infinite samples")
-        feature = self._clip_features(self.frontend(audio[None]))  # (1, fc_units)
-        self._features.append(feature)
-        logits = self.model.head(torch.stack(list(self._features), dim=1))  # (1, n_classes)
-        return torch.softmax(logits, dim=-1)[0].double().numpy()
+        feature = self._clip_features(self.frontend(audio[None]))[0].numpy()  # (fc_units,)
+        self._window.append(self._head.project(feature))
+        logits = self._head.logits(self._window).astype(np.float64)
+        p = np.exp(logits - logits.max())
+        return p / p.sum()
 
 
 @torch.inference_mode()
