@@ -52,14 +52,6 @@ def fresh_clips():
     return {name: [record_terrain(name, SPEED_MPS, SECONDS, seed=s).audio for s in SEEDS] for name in TERRAIN_NAMES}
 
 
-# Measured on fresh locations at 0.5-0.6 m/s (seeds 10-21, record_terrain): the shipped clean
-# model calls linoleum "wood" on 16 of 24 (wood/linoleum is one of the paper's hard pairs; the
-# validation split shows the same, 50 % linoleum recall at 0.4-0.65 m/s) and recognises it on
-# 12 of 12 at 0.7 m/s. Below the target, so recorded here as a known failure; strict:
-# a better model makes these cases pass and the marks must then go.
-BELOW_TARGET = {("clean", "linoleum"), ("noise-aware", "linoleum")}
-
-
 @pytest.fixture(scope="module")
 def streams():
     out = {}
@@ -69,10 +61,7 @@ def streams():
     return out
 
 
-@pytest.mark.parametrize("kind,name", [
-    pytest.param(k, n, marks=pytest.mark.xfail(strict=True, reason="wood/linoleum hard pair: see BELOW_TARGET"))
-    if (k, n) in BELOW_TARGET else (k, n)
-    for k in sorted(SHIPPED) for n in TERRAIN_NAMES])
+@pytest.mark.parametrize("kind,name", [(k, n) for k in sorted(SHIPPED) for n in TERRAIN_NAMES])
 def test_shipped_model_classifies_a_fresh_clip_of_every_class(kind, name, fresh_clips, streams):
     stream = streams[kind]
     n = stream.clip_samples
