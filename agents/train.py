@@ -58,7 +58,10 @@ def make_env_fn(obs_mode: str, env_kwargs: dict[str, Any], rank: int, seed: int)
         import torch
         from stable_baselines3.common.monitor import Monitor
 
+        from threadpoolctl import threadpool_limits
+
         torch.set_num_threads(1)  # one core per environment process: the classifier must not oversubscribe
+        threadpool_limits(1)  # numpy's BLAS too (the streaming classifier's products)
 
         import terrain_gym  # noqa: F401  (registers the environments)
 

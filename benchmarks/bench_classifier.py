@@ -35,6 +35,7 @@ def _model():
 
 def run(quick: bool) -> dict[str, float | str]:
     import torch
+    from threadpoolctl import threadpool_limits
 
     from classifiers.streaming import StreamingClassifier, batch_beliefs
 
@@ -45,14 +46,15 @@ def run(quick: bool) -> dict[str, float | str]:
     try:
         torch.set_num_threads(1)
         stream = StreamingClassifier(model, frontend)
-        for clip in clips[:20]:  # warm-up
-            stream(clip)
-        stream.reset()
-        times = []
-        for clip in clips:
-            start = time.perf_counter()
-            stream(clip)
-            times.append(time.perf_counter() - start)
+        with threadpool_limits(1):  # one thread: numpy's BLAS too
+            for clip in clips[:20]:  # warm-up
+                stream(clip)
+            stream.reset()
+            times = []
+            for clip in clips:
+                start = time.perf_counter()
+                stream(clip)
+                times.append(time.perf_counter() - start)
         torch.set_num_threads(2)
         batch_beliefs(model, frontend, clips[:50])  # warm-up
         best = float("inf")

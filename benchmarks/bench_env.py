@@ -58,7 +58,10 @@ def run(quick: bool) -> dict[str, float | int | str]:
         frontend = FrontEnd()
         frontend.fit_mean([torch.zeros(1, 8820)])
         source, which = StreamingClassifier(DCNN(DCNNConfig.variant("m4")), frontend), "untrained DCNN-ST"
-    full_s, bare_s = _paired_step_seconds(source, n)
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1):  # numpy's BLAS on one core too (the classifier's products)
+        full_s, bare_s = _paired_step_seconds(source, n)
     full, bare = n / full_s, n / bare_s
     return {
         "env_steps_per_s": round(full, 1),

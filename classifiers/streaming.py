@@ -17,58 +17,101 @@ from scipy.special import expit
 from torch import nn
 
 from classifiers.dcnn import DCNN
-from classifiers.frontend import FrontEnd
+from classifiers.frontend import LOG_FLOOR, PEAK_DB_FLOOR, PEAK_DB_SCALE, FrontEnd
 from terrain_gym.terrains import TERRAIN_NAMES
 
 
+def _array(t: torch.Tensor) -> np.ndarray:
+    return t.detach().cpu().numpy().astype(np.float32)
+
+
+class FastFrontEnd:
+    """:class:`~classifiers.frontend.FrontEnd` for one clip, in numpy (for the streaming
+    classifier: the same reason as :class:`FastClipFeatures`; 0.1 ms instead of 0.4 ms per clip
+    in the environment's loop, measured). Same values to float rounding."""
+
+    def __init__(self, frontend: FrontEnd) -> None:
+        self.config = frontend.config
+        self.window = _array(frontend.window)
+        self.mean = _array(frontend.mean_spectrum)[:, None]
+
+    def __call__(self, audio: np.ndarray) -> np.ndarray:
+        """``(clip_samples,)`` float32 -> ``(n_bins, n_frames)``."""
+        c = self.config
+        frames = np.lib.stride_tricks.sliding_window_view(audio, c.n_fft)[:: c.hop]  # (n_frames, n_fft)
+        spectrum = np.fft.rfft(frames * self.window, axis=-1)[:, : c.n_bins]
+        spec = (np.float32(20.0) * np.log10(np.abs(spectrum) + np.float32(LOG_FLOOR))).T
+        if c.normalisation == "ratio":
+            spec = spec / max(abs(float(spec.max())), 1e-6)
+        else:
+            spec = np.maximum(spec - spec.max(), np.float32(PEAK_DB_FLOOR)) / np.float32(PEAK_DB_SCALE)
+        return spec - self.mean
+
+
 class FastClipFeatures:
-    """:meth:`DCNN.clip_features <classifiers.dcnn.DCNN.clip_features>` for inference, as plain
-    matrix products in a time-major layout.
+    """:meth:`DCNN.clip_features <classifiers.dcnn.DCNN.clip_features>` of one clip, in numpy,
+    as plain matrix products in a time-major layout.
 
     At batch 1 a 7-frame clip makes every ``Conv1d`` call tiny and torch's per-call overhead
     dominates (1.4 ms for the twelve convolutions, measured); here each kernel-3 convolution is
-    one ``addmm`` over the three time-shifted copies of the input ``(T, 3 C)`` against weights
-    rearranged once at construction, and each CCCP one ``addmm``. Same results as the model
-    (to float rounding; the streaming tests compare against batch inference at 1e-5). Eval mode
-    only (no dropout); rebuild it after changing the model's weights.
+    one matrix product of the three time-shifted copies of the input ``(T, 3 C)`` with weights
+    rearranged once at construction, and each CCCP one product. numpy rather than torch: in the
+    environment, between physics and audio, torch's per-operation dispatch ran 2.5 times slower
+    than in a tight loop (cold caches), numpy's far less (0.5 ms against 1.2 ms per clip there,
+    measured). The products go through numpy's BLAS, which may use several threads for the
+    larger ones: where several environments share the cores, limit it to one per process
+    (``threadpoolctl.threadpool_limits(1)``, as ``train-agent``'s environment workers and the
+    benchmarks do). Same results as the model (to float rounding; the streaming tests compare
+    against batch inference at 1e-5). Eval mode only (no dropout); rebuild it after changing
+    the model's weights.
     """
 
     def __init__(self, model: DCNN) -> None:
-        self.model = model
-        self.blocks: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, bool]] = []
+        self.blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]] = []
         layers = list(model.convolutions)  # [conv, ReLU, cccp, ReLU, (MaxPool1d)] per block
         i = 0
         while i < len(layers):
             conv, cccp = layers[i], layers[i + 2]
             pool = i + 4 < len(layers) and isinstance(layers[i + 4], nn.MaxPool1d)
-            w3 = conv.weight.detach().permute(2, 1, 0).reshape(-1, conv.out_channels).contiguous()  # (3 C_in, C_out)
-            w1 = cccp.weight.detach()[..., 0].t().contiguous()  # (C, C)
-            self.blocks.append((w3, conv.bias.detach(), w1, cccp.bias.detach(), pool))
+            w3 = _array(conv.weight.permute(2, 1, 0).reshape(-1, conv.out_channels))  # (3 C_in, C_out)
+            w1 = _array(cccp.weight[..., 0].t())  # (C, C)
+            self.blocks.append((w3, _array(conv.bias), w1, _array(cccp.bias), pool))
             i += 5 if pool else 4
+        self.gsp = model.config.gsp
+        if self.gsp:
+            self.w_gsp, self.b_gsp = _array(model.gsp_combine.weight).T.copy(), _array(model.gsp_combine.bias)
+        fc11, fc12 = model.fc[0], model.fc[3]
+        self.w_fc = [(_array(fc.weight).T.copy(), _array(fc.bias)) for fc in (fc11, fc12)]
 
-    @torch.inference_mode()
-    def __call__(self, spec: torch.Tensor) -> torch.Tensor:
-        """``(B, bins, frames)`` -> ``(B, fc_units)``."""
-        b = spec.shape[0]
-        x = spec.transpose(1, 2)  # (B, T, C): time-major
+    def __call__(self, spec: np.ndarray) -> np.ndarray:
+        """``(bins, frames)`` float32 -> ``(fc_units,)``."""
+        x = np.ascontiguousarray(spec.T)  # (T, C): time-major
         for w3, b3, w1, b1, pool in self.blocks:
-            t = x.shape[1]
-            xp = torch.nn.functional.pad(x, (0, 0, 1, 1))  # zero padding 1 in time, as Conv1d(padding=1)
-            u = torch.cat([xp[:, :-2], xp[:, 1:-1], xp[:, 2:]], dim=-1).reshape(b * t, -1)
-            y = torch.relu_(torch.addmm(b3, u, w3))
-            y = torch.relu_(torch.addmm(b1, y, w1)).reshape(b, t, -1)
+            t, c = x.shape
+            u = np.zeros((t, 3 * c), dtype=np.float32)  # zero padding 1 in time, as Conv1d(padding=1)
+            u[1:, :c] = x[:-1]
+            u[:, c : 2 * c] = x
+            u[:-1, 2 * c :] = x[1:]
+            y = u @ w3
+            y += b3
+            np.maximum(y, 0.0, out=y)
+            y = y @ w1
+            y += b1
+            np.maximum(y, 0.0, out=y)
             if pool:
                 if t % 2:  # ceil mode: the last frame pools with itself
-                    y = torch.cat([y, y[:, -1:]], dim=1)
-                y = y.reshape(b, -1, 2, y.shape[-1]).amax(dim=2)
+                    y = np.concatenate([y, y[-1:]])
+                y = y.reshape(-1, 2, y.shape[1]).max(axis=1)
             x = y
-        m = self.model
-        if m.config.gsp:
-            pooled = torch.cat([x.amax(dim=1), x.pow(2).sum(dim=1).sqrt(), x.mean(dim=1)], dim=-1)
-            x = m.gsp_combine(pooled)
+        if self.gsp:
+            pooled = np.concatenate([x.max(axis=0), np.sqrt((x * x).sum(axis=0)), x.mean(axis=0)])
+            x = pooled @ self.w_gsp + self.b_gsp
         else:
-            x = x.transpose(1, 2).flatten(1)  # the model flattens (C, T)
-        return m.fc(x)
+            x = x.T.ravel()  # the model flattens (C, T)
+        for w, b in self.w_fc:
+            x = x @ w + b
+            np.maximum(x, 0.0, out=x)
+        return x
 
 
 class FastWindowHead:
@@ -82,9 +125,7 @@ class FastWindowHead:
     """
 
     def __init__(self, model: DCNN) -> None:
-        def array(t: torch.Tensor) -> np.ndarray:
-            return t.detach().cpu().numpy().astype(np.float32)
-
+        array = _array
         self.lstm = model.config.lstm
         self.w_out = array(model.classifier.weight).T.copy()
         self.b_out = array(model.classifier.bias)
@@ -130,6 +171,7 @@ class StreamingClassifier:
         self.frontend = frontend.eval()
         self.classes = tuple(classes)
         self._window: deque[np.ndarray] = deque(maxlen=model.config.window if model.config.lstm else 1)
+        self._frontend = FastFrontEnd(self.frontend)
         self._clip_features = FastClipFeatures(self.model)
         self._head = FastWindowHead(self.model)
 
@@ -141,15 +183,14 @@ class StreamingClassifier:
         """Forget earlier clips (a new episode)."""
         self._window.clear()
 
-    @torch.inference_mode()  # no autograd bookkeeping: a batch-1 call is dominated by overheads
     def __call__(self, clip: np.ndarray) -> np.ndarray:
-        audio = torch.as_tensor(np.asarray(clip, dtype=np.float32))
+        audio = np.asarray(clip, dtype=np.float32)
         if audio.shape != (self.clip_samples,):
             raise ValueError(f"expected one clip of shape ({self.clip_samples},), got {tuple(audio.shape)}")
-        if not torch.isfinite(audio).all():
+        if not np.isfinite(audio).all():
             raise ValueError("the clip contains NaN or infinite samples")
-        feature = self._clip_features(self.frontend(audio[None]))[0].numpy()  # (fc_units,)
-        self._window.append(self._head.project(feature))
+        spec = self._frontend(audio)  # (bins, frames)
+        self._window.append(self._head.project(self._clip_features(spec)))
         logits = self._head.logits(self._window).astype(np.float64)
         p = np.exp(logits - logits.max())
         return p / p.sum()

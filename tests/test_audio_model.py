@@ -182,6 +182,18 @@ def test_suspended_floor_booms_under_rolling(monkeypatch):
     assert wood - seams_only > (lino - lino_seams_only) + 3.0
 
 
+def test_noise_table_reads_by_index_as_by_range():
+    from terrain_gym.audio.tables import NOISE_BLOCK, NoiseTable
+
+    table = NoiseTable(12)
+    start, n = 3 * NOISE_BLOCK - 100, 2 * NOISE_BLOCK + 300  # spans block boundaries
+    picks = np.array([0, 99, 100, 101, n - 1, 5000])
+    assert np.array_equal(table.uniform01_at(7, start + picks), table.uniform01(7, start, n)[picks])
+    assert not np.array_equal(table.uniform01_at(8, start + picks), table.uniform01_at(7, start + picks))
+    with pytest.raises(ValueError, match="non-negative"):
+        table.uniform01_at(7, np.array([-1]))
+
+
 def test_parallel_bank_as_one_cascade_matches_the_sum():
     from scipy.signal import lfilter, sosfilt
 

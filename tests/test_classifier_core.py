@@ -95,9 +95,11 @@ def model_and_frontend():
     return DCNN(DCNNConfig.variant("m4")), fe
 
 
-@pytest.mark.parametrize("variant", ["m4", "m2"])  # with and without the LSTM window
-def test_streaming_agrees_with_batch_and_resets(model_and_frontend, variant):
-    _, fe = model_and_frontend
+@pytest.mark.parametrize("variant,normalisation", [("m4", "peak_db"), ("m2", "peak_db"), ("m4", "ratio")])
+def test_streaming_agrees_with_batch_and_resets(variant, normalisation):
+    torch.manual_seed(1)
+    fe = FrontEnd(FrontEndConfig(normalisation=normalisation))
+    fe.fit_mean([torch.randn(4, 8820) * 0.1])
     model = DCNN(DCNNConfig.variant(variant)).eval()
     clips = (np.random.default_rng(2).standard_normal((11, 8820)) * 0.05).astype(np.float32)
     batch = batch_beliefs(model, fe, clips)

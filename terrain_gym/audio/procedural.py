@@ -292,7 +292,7 @@ class WheelVoice:
         pos = (upsample(dist) + 0.37 * w) / TEXTURE_STEP_M  # the wheels' texture paths differ
         i0 = pos.astype(np.int64)
         frac = (pos - i0).astype(np.float32)
-        i0 %= TEXTURE_TABLE_LEN
+        i0 &= TEXTURE_TABLE_LEN - 1  # the length is a power of two: the same as % (also below 0), faster
         texture = np.empty(n, dtype=np.float32)
         for a, b in zip(run_start, run_stop):
             k = int(patch_pts[a])
@@ -328,7 +328,7 @@ class WheelVoice:
         hits = np.flatnonzero(onsets | thump)
         if hits.size:
             # Impact met at point j + 1 sounds within control block j, at a seeded offset.
-            jitter = (self.noise.uniform01(7, n0, n)[hits * hop] * (step - 1)).astype(np.int64)
+            jitter = (self.noise.uniform01_at(7, n0 + hits * hop) * (step - 1)).astype(np.int64)
             amp = impact_amp[hits] + thump[hits] * 0.4 * self.wear * speed[1:][hits] / robot.reference_speed_mps
             np.add.at(decimated, hits * step + jitter, amp)
         vz = np.concatenate([[self._last_vz], slope * speed[1:]])
@@ -415,7 +415,7 @@ class MotorVoice:
         increments = 0.5 * (shaft_hz[1:] + shaft_hz[:-1]) * hop_s
         turns = np.cumsum(np.concatenate([self._turns, increments]), axis=0)
         self._turns = turns[-1:]
-        index = (upsample(turns) * MOTOR_TABLE_LEN).astype(np.int64) % MOTOR_TABLE_LEN
+        index = (upsample(turns) * MOTOR_TABLE_LEN).astype(np.int64) & (MOTOR_TABLE_LEN - 1)  # = % (power of two)
         hiss = self.noise.normal(3, n0, n)
         hiss2 = self.noise.normal(4, n0, n)
         left = amp[:, 0] * (self._tone[index[:, 0]] + self._brush[index[:, 0]] * hiss)

@@ -43,6 +43,16 @@ class NoiseTable:
             pos += take
         return np.concatenate(pieces) if pieces else np.zeros(0, dtype=np.float32)
 
+    def uniform01_at(self, stream: int, samples: np.ndarray) -> np.ndarray:
+        """The uniform [0, 1) values of ``stream`` at the given absolute sample indices (the
+        same numbers :meth:`uniform01` returns for them, without reading the samples between)."""
+        samples = np.asarray(samples, dtype=np.int64)
+        if samples.size and samples.min() < 0:
+            raise ValueError("sample indices must be non-negative")
+        block, inside = np.divmod(samples, NOISE_BLOCK)
+        mixed = (block * 0x9E3779B1 + stream * 0x85EBCA77 + self._key) % 2_147_483_647
+        return self._uniform[(mixed * 48271) % NOISE_TABLE_LEN + inside]
+
     def normal(self, stream: int, n0: int, n: int) -> np.ndarray:
         """Standard-normal float32 values of samples ``n0 .. n0 + n - 1`` of ``stream``."""
         return self._read(self._gaussian, stream, n0, n)
