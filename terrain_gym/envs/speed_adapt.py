@@ -119,7 +119,9 @@ class SpeedAdaptEnv(gym.Env):
 
     ## Version history
 
-    - v0: first release.
+    - v0: first release (terrain-gym 0.1.0).
+    - v0, terrain-gym 0.2.0: acoustic model 0.2 and the retrained shipped classifiers change the
+      audio and the beliefs (so belief-based returns); physics, rewards and spaces are unchanged.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": int(round(1.0 / STEP_S))}
