@@ -27,7 +27,7 @@ def _array(t: torch.Tensor) -> np.ndarray:
 
 class FastFrontEnd:
     """:class:`~classifiers.frontend.FrontEnd` for one clip, in numpy (for the streaming
-    classifier: the same reason as :class:`FastClipFeatures`; 0.1 ms instead of 0.4 ms per clip
+    classifier: the same reason as :class:`FastClipFeatures`; 0.2 ms instead of 0.4 ms per clip
     in the environment's loop, measured). Same values to float rounding."""
 
     def __init__(self, frontend: FrontEnd) -> None:
@@ -125,15 +125,14 @@ class FastWindowHead:
     """
 
     def __init__(self, model: DCNN) -> None:
-        array = _array
         self.lstm = model.config.lstm
-        self.w_out = array(model.classifier.weight).T.copy()
-        self.b_out = array(model.classifier.bias)
+        self.w_out = _array(model.classifier.weight).T.copy()
+        self.b_out = _array(model.classifier.bias)
         if self.lstm:
             lstm = model.lstm
-            self.w_ih = array(lstm.weight_ih_l0).T.copy()  # (fc_units, 4 H)
-            self.w_hh = array(lstm.weight_hh_l0).T.copy()  # (H, 4 H)
-            self.bias = array(lstm.bias_ih_l0 + lstm.bias_hh_l0)
+            self.w_ih = _array(lstm.weight_ih_l0).T.copy()  # (fc_units, 4 H)
+            self.w_hh = _array(lstm.weight_hh_l0).T.copy()  # (H, 4 H)
+            self.bias = _array(lstm.bias_ih_l0 + lstm.bias_hh_l0)
             self.hidden = self.w_hh.shape[0]
 
     def project(self, feature: np.ndarray) -> np.ndarray:

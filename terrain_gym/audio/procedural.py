@@ -13,7 +13,7 @@ driven by the physics:
   metre times the speed;
 * **modal response**: impacts and the profile's vertical velocity excite the robot's shared
   resonances (wheel, tyre cavity, chassis), damped by the terrain, and a floor mode on
-  suspended floors;
+  suspended floors, which the rolling load also drives (boards boom between their seams);
 * **gain law** ``sqrt(F v)`` on all rolling parts, which fall silent below 0.1 m/s;
 * **motor and gearbox**: shaft harmonics, gear mesh and brush noise following the wheel's
   angular speed and load, and an always-on electronics hiss.
