@@ -42,6 +42,7 @@ def _paired_step_seconds(full_source, n_steps: int) -> tuple[float, float]:
 
 def run(quick: bool) -> dict[str, float | int | str]:
     import torch
+    from threadpoolctl import threadpool_limits
 
     torch.set_num_threads(1)  # one core for the whole loop
     n = 20 if quick else 400
@@ -58,8 +59,6 @@ def run(quick: bool) -> dict[str, float | int | str]:
         frontend = FrontEnd()
         frontend.fit_mean([torch.zeros(1, 8820)])
         source, which = StreamingClassifier(DCNN(DCNNConfig.variant("m4")), frontend), "untrained DCNN-ST"
-    from threadpoolctl import threadpool_limits
-
     with threadpool_limits(1):  # numpy's BLAS on one core too (the classifier's products)
         full_s, bare_s = _paired_step_seconds(source, n)
     full, bare = n / full_s, n / bare_s

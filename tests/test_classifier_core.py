@@ -87,19 +87,22 @@ def test_lstm_variants_use_the_window_and_m2_does_not():
     assert torch.allclose(m2(spec).logits, m2(changed).logits)
 
 
+def _fitted_frontend(config: FrontEndConfig = FrontEndConfig()) -> FrontEnd:
+    torch.manual_seed(1)
+    fe = FrontEnd(config)
+    fe.fit_mean([torch.randn(4, 8820) * 0.1])
+    return fe
+
+
 @pytest.fixture
 def model_and_frontend():
-    torch.manual_seed(1)
-    fe = FrontEnd()
-    fe.fit_mean([torch.randn(4, 8820) * 0.1])
+    fe = _fitted_frontend()
     return DCNN(DCNNConfig.variant("m4")), fe
 
 
 @pytest.mark.parametrize("variant,normalisation", [("m4", "peak_db"), ("m2", "peak_db"), ("m4", "ratio")])
 def test_streaming_agrees_with_batch_and_resets(variant, normalisation):
-    torch.manual_seed(1)
-    fe = FrontEnd(FrontEndConfig(normalisation=normalisation))
-    fe.fit_mean([torch.randn(4, 8820) * 0.1])
+    fe = _fitted_frontend(FrontEndConfig(normalisation=normalisation))
     model = DCNN(DCNNConfig.variant(variant)).eval()
     clips = (np.random.default_rng(2).standard_normal((11, 8820)) * 0.05).astype(np.float32)
     batch = batch_beliefs(model, fe, clips)

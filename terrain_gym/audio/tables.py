@@ -26,7 +26,7 @@ class NoiseTable:
         self._uniform = np.concatenate([uniform, uniform[:NOISE_BLOCK]])
         self._key = int(rng.integers(1, 2**31))
 
-    def _offset(self, stream: int, block: int) -> int:
+    def _offset(self, stream: int, block):  # block: an int or an int64 array
         mixed = (block * 0x9E3779B1 + stream * 0x85EBCA77 + self._key) % 2_147_483_647
         return (mixed * 48271) % NOISE_TABLE_LEN
 
@@ -50,8 +50,7 @@ class NoiseTable:
         if samples.size and samples.min() < 0:
             raise ValueError("sample indices must be non-negative")
         block, inside = np.divmod(samples, NOISE_BLOCK)
-        mixed = (block * 0x9E3779B1 + stream * 0x85EBCA77 + self._key) % 2_147_483_647
-        return self._uniform[(mixed * 48271) % NOISE_TABLE_LEN + inside]
+        return self._uniform[self._offset(stream, block) + inside]  # int64 is exact below 2**31 blocks (years)
 
     def normal(self, stream: int, n0: int, n: int) -> np.ndarray:
         """Standard-normal float32 values of samples ``n0 .. n0 + n - 1`` of ``stream``."""
