@@ -117,8 +117,8 @@ def evaluate_agent(
 
 
 def format_table(result: dict[str, Any]) -> str:
-    cols = ("return", "completion_time_s", "mean_speed_mps", "vibration_over_limit", "mean_slip_mps", "stuck",
-            "belief_accuracy")
+    cols = ("return", "completion_time_s", "mean_speed_mps", "vibration_over_limit", "over_speed_limit",
+            "mean_slip_mps", "stuck", "belief_accuracy")
     head = f"{'condition':34s}" + "".join(f"{c[:14]:>15s}" for c in cols)
     lines = [head, "-" * len(head)]
     for name, row in result["conditions"].items():

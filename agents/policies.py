@@ -26,43 +26,52 @@ def _action(speed_mps: float) -> np.ndarray:
     return np.array([2.0 * speed_mps / MAX_SPEED_MPS - 1.0], dtype=np.float32)
 
 
-def oracle_rule(table: CostTable) -> Policy:
-    """Drive at the true terrain's safe speed (the terrain under the robot in the last step)."""
-    start = float(np.min(table.safe_speed_mps))
+def target_speeds(table: CostTable, weights: RewardWeights = RewardWeights()) -> np.ndarray:
+    """Each terrain's speed for the rules: its calibrated safe speed, capped by its speed zone."""
+    return np.minimum(table.safe_speed_mps, weights.speed_limit_per_class(table.classes))
+
+
+def oracle_rule(table: CostTable, weights: RewardWeights = RewardWeights()) -> Policy:
+    """Drive at the true terrain's target speed (the terrain under the robot in the last step)."""
+    speeds = target_speeds(table, weights)
+    start = float(np.min(speeds))
 
     def policy(obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         k = info.get("terrain_index", -1)
-        return _action(float(table.safe_speed_mps[k]) if k >= 0 else start)
+        return _action(float(speeds[k]) if k >= 0 else start)
     return policy
 
 
-def belief_rule(table: CostTable) -> Policy:
-    """Drive at the belief-weighted safe speed ``sum_k b_k * safe_k``."""
-    start = float(np.min(table.safe_speed_mps))
+def belief_rule(table: CostTable, weights: RewardWeights = RewardWeights()) -> Policy:
+    """Drive at the belief-weighted target speed ``sum_k b_k * target_k``."""
+    speeds = target_speeds(table, weights)
+    start = float(np.min(speeds))
 
     def policy(obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         belief = info.get("belief")
-        return _action(float(np.dot(belief, table.safe_speed_mps)) if belief is not None else start)
+        return _action(float(np.dot(belief, speeds)) if belief is not None else start)
     return policy
 
 
 def best_blind_speed(table: CostTable, weights: RewardWeights = RewardWeights()) -> float:
     """The one speed for all terrains with the lowest expected cost per metre (terrains equally
-    likely, as on the environment's random courses): time, vibration over the limit and slip."""
+    likely, as on the environment's random courses): time, vibration over the limit, slip and
+    speed over the zone limits."""
     grid = np.linspace(table.speeds_mps[0], table.speeds_mps[-1], 101)
+    limits = weights.speed_limit_per_class(table.classes)
     costs = []
     for v in grid:
         vib, slip = table.expected(float(v))
         per_second = weights.time + weights.vibration * np.maximum(0.0, vib - weights.vibration_limit_mps2) \
-            + weights.slip * slip
+            + weights.slip * slip + weights.zone * np.maximum(0.0, v - limits)
         stuck = np.array([np.interp(v, table.speeds_mps, r) for r in table.stuck_rate])
         costs.append(float(np.mean(per_second / v + stuck * weights.stuck / 10.0)))  # a stuck run ~ every 10 m
     return float(grid[int(np.argmin(costs))])
 
 
-def blind_rule(table: CostTable) -> Policy:
+def blind_rule(table: CostTable, weights: RewardWeights = RewardWeights()) -> Policy:
     """The best single speed for all terrains (:func:`best_blind_speed`)."""
-    return constant_speed(best_blind_speed(table), MAX_SPEED_MPS)
+    return constant_speed(best_blind_speed(table, weights), MAX_SPEED_MPS)
 
 
 def sb3_policy(path: str | os.PathLike[str]) -> Policy:
@@ -104,15 +113,17 @@ def shipped_policy_path() -> Path:
         return Path(path)
 
 
-def load_policy(spec: str, table: CostTable | None = None) -> tuple[Policy, str]:
-    """A policy and the observation mode it needs, from a baseline name, ``ppo`` or a model path."""
+def load_policy(spec: str, table: CostTable | None = None,
+                weights: RewardWeights = RewardWeights()) -> tuple[Policy, str]:
+    """A policy and the observation mode it needs, from a baseline name, ``ppo`` or a model path;
+    the rules aim at the reward ``weights`` (their speed zones)."""
     table = table or CostTable.load()
     makers: dict[str, Callable[[], Policy]] = {
         "slow": lambda: constant_speed(SLOW_MPS),
         "fast": lambda: constant_speed(FAST_MPS),
-        "oracle_rule": lambda: oracle_rule(table),
-        "belief_rule": lambda: belief_rule(table),
-        "blind_rule": lambda: blind_rule(table),
+        "oracle_rule": lambda: oracle_rule(table, weights),
+        "belief_rule": lambda: belief_rule(table, weights),
+        "blind_rule": lambda: blind_rule(table, weights),
     }
     if spec in makers:
         return makers[spec](), "belief"
@@ -136,4 +147,5 @@ def _obs_mode_of(path: Path, model) -> str:
     return {14: "belief", 5: "blind"}.get(size, "audio")
 
 
-__all__ = ["BASELINES", "STEP_S", "belief_rule", "best_blind_speed", "blind_rule", "load_policy", "oracle_rule"]
+__all__ = ["BASELINES", "STEP_S", "belief_rule", "best_blind_speed", "blind_rule", "load_policy", "oracle_rule",
+           "target_speeds"]

@@ -1,6 +1,6 @@
 """Ray RLlib training with the same environment creator (the ``ray`` extra: ``ray[rllib]``).
 
-``register()`` makes ``TerrainGym/SpeedAdapt-v0`` known to Tune and RLlib through
+``register()`` makes ``TerrainGym/SpeedAdapt-v1`` known to Tune and RLlib through
 ``tune.register_env``; RLlib's env runners then build it from the same entry point as
 ``gymnasium.make``. ``train_rllib`` runs PPO on a local Ray instance (or the cluster that
 ``ray.init`` connects to) and reports each iteration's mean episode return.
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
-RLLIB_ENV = "TerrainGym/SpeedAdapt-v0"
+RLLIB_ENV = "TerrainGym/SpeedAdapt-v1"
 
 
 def env_creator(env_config: dict[str, Any]):

@@ -9,6 +9,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from terrain_gym.envs import ENV_IDS
 from terrain_gym.fileio import write_json
 
 ALGOS = ("ppo", "sac")
@@ -18,7 +19,7 @@ ALGOS = ("ppo", "sac")
 class AgentConfig:
     """Settings of ``terrain-gym train-agent``.
 
-    env_kwargs : arguments of ``TerrainGym/SpeedAdapt-v0`` (course, belief source, noise, ...).
+    env_kwargs : arguments of ``TerrainGym/SpeedAdapt-v1`` (course, belief source, noise, ...).
     n_steps : PPO rollout length per environment; 256 steps are 51 s of driving, about one
         random course, so each update sees whole episodes.
     gamma : discount. 0.95 (a 20-step, 4 s horizon): a speed's costs (vibration, slip, a rut
@@ -65,7 +66,7 @@ def make_env_fn(obs_mode: str, env_kwargs: dict[str, Any], rank: int, seed: int)
 
         import terrain_gym  # noqa: F401  (registers the environments)
 
-        env = gym.make("TerrainGym/SpeedAdapt-v0", obs_mode=obs_mode, **env_kwargs)
+        env = gym.make(ENV_IDS[0], obs_mode=obs_mode, **env_kwargs)
         env.reset(seed=seed + rank)
         return Monitor(env)
     return thunk

@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 
 from agents.evaluate import condition_grid, evaluate_agent, select_conditions
-from agents.policies import BASELINES, best_blind_speed, load_policy
+from agents.policies import BASELINES, best_blind_speed, load_policy, target_speeds
 from terrain_gym.cli import main
-from terrain_gym.envs.costs import CostTable
+from terrain_gym.envs.costs import PHYSICS_ONLY_WEIGHTS, CostTable
 from terrain_gym.envs.rollout import run_episode
 from terrain_gym.envs.speed_adapt import SpeedAdaptEnv
+from terrain_gym.terrains import TERRAIN_NAMES
 
 
 @pytest.fixture
@@ -41,16 +42,26 @@ def test_conditions_select_part_of_a_grid(short_course):
     assert result["mean_return"] == result["conditions"]["clean/street@0dB"]["return"]
 
 
-def test_rules_follow_the_cost_table():
+def test_rules_follow_the_cost_table_and_the_speed_zones():
     table = CostTable.load()
     policy, _ = load_policy("oracle_rule", table)
     k = int(np.argmin(table.safe_speed_mps))
     action = policy(np.zeros(14), {"terrain_index": k})
     assert (action[0] + 1) / 2 * 1.2 == pytest.approx(table.safe_speed_mps[k], abs=1e-6)
+    # Linoleum is safe at 1.0 m/s for vibration, but it is an indoor floor: the zone caps it.
+    lino = TERRAIN_NAMES.index("linoleum")
+    assert table.safe_speed_mps[lino] > 0.5
+    action = policy(np.zeros(14), {"terrain_index": lino})
+    assert (action[0] + 1) / 2 * 1.2 == pytest.approx(0.5, abs=1e-6)
+    physics_only, _ = load_policy("oracle_rule", table, PHYSICS_ONLY_WEIGHTS)
+    action = physics_only(np.zeros(14), {"terrain_index": lino})
+    assert (action[0] + 1) / 2 * 1.2 == pytest.approx(table.safe_speed_mps[lino], abs=1e-6)
     belief = np.full(9, 1 / 9)
     action = load_policy("belief_rule", table)[0](np.zeros(14), {"belief": belief})
-    assert (action[0] + 1) / 2 * 1.2 == pytest.approx(table.safe_speed_mps.mean(), abs=1e-6)
+    assert (action[0] + 1) / 2 * 1.2 == pytest.approx(target_speeds(table).mean(), abs=1e-6)
     assert table.speeds_mps[0] <= best_blind_speed(table) <= table.speeds_mps[-1]
+    # Zones make every fast speed dearer, so the best blind speed does not rise.
+    assert best_blind_speed(table) <= best_blind_speed(table, PHYSICS_ONLY_WEIGHTS)
     with pytest.raises(ValueError, match="unknown policy 'zoom'"):
         load_policy("zoom")
 

@@ -14,7 +14,8 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import terrain_gym  # noqa: F401  (registers the environments)
 from terrain_gym.courses import Segment
-from terrain_gym.envs import ENV_IDS
+from terrain_gym.envs import ENV_IDS, LEGACY_ENV_IDS
+from terrain_gym.envs.costs import RewardWeights
 from terrain_gym.envs.rollout import constant_speed, run_episode
 from terrain_gym.envs.speed_adapt import OBS_MODES, REWARD_MODES, SpeedAdaptEnv
 from terrain_gym.terrains import TERRAIN_NAMES
@@ -105,9 +106,41 @@ def test_reward_is_the_sum_of_its_terms(reward_mode):
     env.reset(seed=0)
     for v in (1.2, 0.3, 0.9, 1.2, 0.1, 0.6):
         _, reward, _, _, info = env.step(speed_action(v))
-        assert set(info["reward_terms"]) == {"progress", "time", "vibration", "slip", "energy", "stuck"}
+        assert set(info["reward_terms"]) == {"progress", "time", "vibration", "slip", "energy", "stuck", "zone"}
         assert reward == pytest.approx(sum(info["reward_terms"].values()), abs=1e-12)
     env.close()
+
+
+@pytest.mark.parametrize("reward_mode", REWARD_MODES)
+def test_speed_zone_charges_speed_over_the_indoor_limit(reward_mode):
+    def zone_cost(env_id: str, speed: float) -> tuple[float, bool]:
+        env = gym.make(env_id, course=[Segment("linoleum", 6.0)], course_seed=0, belief_source="oracle",
+                       reward_mode=reward_mode)
+        env.reset(seed=0)
+        costs, over = [], False
+        for step in range(20):
+            _, _, term, _, info = env.step(speed_action(speed))
+            if step >= 5 and info["terrain"] == "linoleum":  # after the speed ramp, on the floor
+                costs.append(-info["reward_terms"]["zone"])
+                over |= info["over_speed_limit"]
+                assert info["speed_limit_mps"] == (0.5 if env_id == ENV_IDS[0] else np.inf)
+            if term:
+                break
+        env.close()
+        return float(np.mean(costs)), over
+
+    cost, over = zone_cost(ENV_IDS[0], 1.0)
+    assert over and cost == pytest.approx(2.0 * 0.5 * 0.2, rel=0.1)  # zone weight x 0.5 m/s over x 200 ms
+    assert zone_cost(ENV_IDS[0], 0.45) == (0.0, False)
+    assert zone_cost(LEGACY_ENV_IDS[0], 1.0)[0] == 0.0  # -v0: physics costs only
+
+
+def test_reward_weights_refuse_a_bad_speed_zone():
+    with pytest.raises(ValueError, match="terrains from asphalt"):
+        RewardWeights(speed_limits_mps=(("kitchen", 0.5),))
+    with pytest.raises(ValueError, match="positive number of m/s"):
+        RewardWeights(speed_limits_mps=(("wood", -1.0),))
+    assert np.isinf(RewardWeights().speed_limit_per_class()).sum() == 6
 
 
 def test_oracle_belief_equals_true_terrain():

@@ -68,6 +68,15 @@ class RewardWeights:
     slip : per (m/s of mean longitudinal slip) per second: spinning wheels wear tyres and dig.
     energy : per joule of motor work (0.01: a few percent of the progress term at 1 m/s).
     stuck : one-off penalty when the robot bogs down (about 20 m of progress).
+    speed_limits_mps : the site's speed zones, ``(terrain, m/s)`` pairs: a rule, not physics.
+        Indoor floors (wood, linoleum, carpet) are where people walk, so robots keep to 0.5 m/s
+        there, a slow walk (buildings set such zones for robots among people). The IMU cannot
+        tell wood and linoleum from outdoor paving (the same vibration at every speed, see the
+        cost table), so only a robot that hears the terrain can keep the limit indoors and
+        still drive paving at its safe 1.0 m/s. ``()``: no zones (the physics-only task of ``-v0``).
+    zone : per (m/s of measured speed over the zone's limit) per second. Exceeding a limit
+        saves ``time * dv / v`` per metre and costs ``zone * dv / v``: above 0.3 it never pays;
+        2 makes a breach cost about as much as the vibration of a rough patch.
     """
 
     progress: float = 1.0
@@ -77,6 +86,25 @@ class RewardWeights:
     slip: float = 5.0
     energy: float = 0.01
     stuck: float = 20.0
+    speed_limits_mps: tuple[tuple[str, float], ...] = (("wood", 0.5), ("linoleum", 0.5), ("carpet", 0.5))
+    zone: float = 2.0
+
+    def __post_init__(self) -> None:
+        for item in self.speed_limits_mps:
+            if len(item) != 2 or item[0] not in TERRAIN_NAMES:
+                raise ValueError(f"speed_limits_mps holds (terrain, m/s) pairs with terrains from "
+                                 f"{', '.join(TERRAIN_NAMES)}; got {item!r}")
+            if not (math.isfinite(float(item[1])) and float(item[1]) > 0.0):
+                raise ValueError(f"the speed limit on {item[0]} must be a positive number of m/s, got {item[1]!r}")
+
+    def speed_limit_per_class(self, classes: Sequence[str] = TERRAIN_NAMES) -> np.ndarray:
+        """Each class's zone speed limit, m/s (``inf`` where there is none)."""
+        limits = dict(self.speed_limits_mps)
+        return np.array([float(limits.get(name, math.inf)) for name in classes])
+
+
+PHYSICS_ONLY_WEIGHTS = RewardWeights(speed_limits_mps=())
+"""The reward of ``TerrainGym/SpeedAdapt-v0``: physics costs only, no speed zones."""
 
 
 @dataclass(frozen=True)

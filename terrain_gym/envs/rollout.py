@@ -27,6 +27,7 @@ class EpisodeLog:
     reward_terms: dict[str, np.ndarray]
     vibration_mps2: np.ndarray
     vibration_over_limit: np.ndarray
+    over_speed_limit: np.ndarray
     slip_mps: np.ndarray
     time_s: np.ndarray
     finished: bool
@@ -54,6 +55,7 @@ class EpisodeLog:
             "completed": float(self.finished),
             "mean_speed_mps": float(self.speed_mps.mean()),
             "vibration_over_limit": float(self.vibration_over_limit.mean()),
+            "over_speed_limit": float(self.over_speed_limit.mean()),
             "mean_slip_mps": float(self.slip_mps.mean()),
             "stuck": float(self.stuck),
             "belief_accuracy": float(self.belief_correct[on].mean()) if on.any() else float("nan"),
@@ -101,6 +103,7 @@ def run_episode(env, policy: Policy, seed: int | None = None, keep_audio: bool =
         reward_terms={k: np.array([r["reward_terms"][k] for r in rows]) for k in last["reward_terms"]},
         vibration_mps2=col("vibration_mps2"),
         vibration_over_limit=col("vibration_over_limit", bool),
+        over_speed_limit=col("over_speed_limit", bool),
         slip_mps=col("slip_mps"),
         time_s=col("time_s"),
         finished=bool(last["finished"]),

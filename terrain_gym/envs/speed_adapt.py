@@ -1,4 +1,4 @@
-"""``TerrainGym/SpeedAdapt-v0``: choose the robot's speed from what it hears."""
+"""``TerrainGym/SpeedAdapt-v1``: choose the robot's speed from what it hears."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBa
 from terrain_gym.audio.renderer import AcousticRenderer
 from terrain_gym.beliefs import check_belief
 from terrain_gym.courses import NAMED_COURSES, Course, make_course
-from terrain_gym.envs.costs import STEP_S, CostTable, RewardWeights, StuckDetector
+from terrain_gym.envs.costs import PHYSICS_ONLY_WEIGHTS, STEP_S, CostTable, RewardWeights, StuckDetector
 from terrain_gym.envs.measure import StepMeasurement, VibrationSensor, measure_step
 from terrain_gym.envs.spectra import BANDS, log_spectrogram, n_frames
 from terrain_gym.simulator import SimConfig, TerrainSimulator
@@ -98,7 +98,7 @@ class SpeedAdaptEnv(gym.Env):
 
     ## Arguments
 
-    ``gymnasium.make("TerrainGym/SpeedAdapt-v0", course="random", course_seed=None,
+    ``gymnasium.make("TerrainGym/SpeedAdapt-v1", course="random", course_seed=None,
     obs_mode="belief", reward_mode="physics", belief_source="clean", noise="none",
     snr_db=None, microphone="shotgun", return_audio=False, render_mode=None, n_audio_clips=3,
     weights=None, cost_table=None)``
@@ -171,6 +171,7 @@ class SpeedAdaptEnv(gym.Env):
         self.render_mode = render_mode
         self.n_audio_clips = int(n_audio_clips)
         self.weights = weights or RewardWeights()
+        self._speed_limits = self.weights.speed_limit_per_class()
         self.sim_config = sim_config or ENV_SIM_CONFIG
         self._cost_table = cost_table
         if reward_mode != "physics":
@@ -296,6 +297,8 @@ class SpeedAdaptEnv(gym.Env):
             "vibration_mps2": m.vibration_mps2,
             "vibration_over_limit": m.vibration_mps2 > self.weights.vibration_limit_mps2,
             "slip_mps": m.slip_mps,
+            "speed_limit_mps": float(self._speed_limits[truth]) if truth >= 0 else math.inf,
+            "over_speed_limit": truth >= 0 and m.speed_mps > self._speed_limits[truth],
             "energy_j": m.energy_j,
             "rut_depth_m": max(sim.rut_depth_m),
             "contact": {"normal_force_n": trace.normal_force_n.mean(axis=0).tolist(),
@@ -344,11 +347,13 @@ class SpeedAdaptEnv(gym.Env):
                 weights = np.eye(len(TERRAIN_NAMES))[truth] if truth >= 0 else self._belief
             # Each terrain's cost is its own excess over the limit; the belief weights the costs.
             excess = float(weights @ np.maximum(0.0, vib_k - w.vibration_limit_mps2))
-            return self._terms(gained_m, excess, float(weights @ slip_k), m.energy_j, stuck)
-        return self._terms(gained_m, max(0.0, vibration - w.vibration_limit_mps2), slip, m.energy_j, stuck)
+            over = float(weights @ np.maximum(0.0, speed - self._speed_limits))
+            return self._terms(gained_m, excess, float(weights @ slip_k), m.energy_j, stuck, over)
+        over = max(0.0, m.speed_mps - float(self._speed_limits[truth])) if truth >= 0 else 0.0
+        return self._terms(gained_m, max(0.0, vibration - w.vibration_limit_mps2), slip, m.energy_j, stuck, over)
 
     def _terms(self, gained_m: float, vib_excess: float, slip: float, energy_j: float,
-               stuck: bool) -> dict[str, float]:
+               stuck: bool, over_limit_mps: float) -> dict[str, float]:
         w = self.weights
         return {
             "progress": w.progress * gained_m,
@@ -357,6 +362,7 @@ class SpeedAdaptEnv(gym.Env):
             "slip": -w.slip * slip * STEP_S,
             "energy": -w.energy * energy_j,
             "stuck": -w.stuck if stuck else 0.0,
+            "zone": -w.zone * over_limit_mps * STEP_S,
         }
 
     def _observation(self) -> np.ndarray:
@@ -412,6 +418,12 @@ class SpeedAdaptEnv(gym.Env):
     def course(self) -> Course | None:
         """The current episode's course (``None`` before the first reset)."""
         return self._course
+
+
+def speed_adapt_v0(**kwargs: Any) -> SpeedAdaptEnv:
+    """``TerrainGym/SpeedAdapt-v0``: the environment with the physics-only reward (no speed zones)."""
+    kwargs.setdefault("weights", PHYSICS_ONLY_WEIGHTS)
+    return SpeedAdaptEnv(**kwargs)
 
 
 def _check_choice(name: str, value: object, allowed: Sequence[str]) -> None:
