@@ -20,6 +20,7 @@ def per_terrain_summary(log) -> list[dict[str, Any]]:
             "terrain": name, "steps": int(on.sum()), "mean_speed_mps": float(log.speed_mps[on].mean()),
             "belief_accuracy": float(log.belief_correct[on].mean()),
             "vibration_mps2": float(log.vibration_mps2[on].mean()), "slip_mps": float(log.slip_mps[on].mean()),
+            "over_speed_limit": float(log.over_speed_limit[on].mean()),
         })
     return rows
 
@@ -34,12 +35,13 @@ def run_demo(out: str | Path = "runs/demo", policy: str = "ppo", classifier: str
     import terrain_gym  # noqa: F401  (registers the environments)
     from agents.policies import load_policy
     from terrain_gym.audio.wavio import write_wav
+    from terrain_gym.envs import ENV_IDS
     from terrain_gym.envs.figures import belief_timeline, trajectory_map
     from terrain_gym.envs.rollout import run_episode
     from terrain_gym.fileio import write_json
 
     pol, obs_mode = load_policy(policy)
-    env = gym.make("TerrainGym/SpeedAdaptCampus-v0", obs_mode=obs_mode, belief_source=classifier, return_audio=True)
+    env = gym.make(ENV_IDS[1], obs_mode=obs_mode, belief_source=classifier, return_audio=True)
     try:
         with tqdm(desc="demo", unit="step", disable=not progress, leave=False) as bar:
             log = run_episode(env, pol, seed=seed, keep_audio=True, on_step=lambda n: bar.update(1))
@@ -57,10 +59,11 @@ def run_demo(out: str | Path = "runs/demo", policy: str = "ppo", classifier: str
 
 
 def format_summary(summary: dict[str, Any]) -> str:
-    lines = [f"{'terrain':18s} {'steps':>6s} {'speed m/s':>10s} {'belief ok':>10s} {'vib m/s2':>9s} {'slip m/s':>9s}"]
+    lines = [f"{'terrain':18s} {'steps':>6s} {'speed m/s':>10s} {'belief ok':>10s} {'vib m/s2':>9s} {'slip m/s':>9s} "
+             f"{'over zone':>10s}"]
     for r in summary["terrains"]:
         lines.append(f"{r['terrain']:18s} {r['steps']:6d} {r['mean_speed_mps']:10.2f} {100 * r['belief_accuracy']:9.1f}% "
-                     f"{r['vibration_mps2']:9.2f} {r['slip_mps']:9.3f}")
+                     f"{r['vibration_mps2']:9.2f} {r['slip_mps']:9.3f} {100 * r['over_speed_limit']:9.1f}%")
     done = "finished" if summary["completed"] else ("stuck" if summary["stuck"] else "did not finish")
     lines.append(f"{summary['course']}: {done} in {summary['steps'] * 0.2:.1f} s, return {summary['return']:.2f}, "
                  f"mean speed {summary['mean_speed_mps']:.2f} m/s, belief accuracy {100 * summary['belief_accuracy']:.1f} %")

@@ -74,8 +74,8 @@ def test_each_baseline_runs_through_evaluate_agent(baseline, short_course, tmp_p
     assert code == 0
     result = json.loads((out / "eval.json").read_text())
     row = result["conditions"]["clean/clean"]
-    for key in ("return", "completion_time_s", "mean_speed_mps", "vibration_over_limit", "mean_slip_mps",
-                "stuck", "belief_accuracy"):
+    for key in ("return", "completion_time_s", "mean_speed_mps", "vibration_over_limit", "over_speed_limit",
+                "mean_slip_mps", "stuck", "belief_accuracy"):
         assert key in row
     assert result["mean_return"] == row["return"]
     for name in ("trajectory.png", "belief_timeline.png", "robustness.png"):

@@ -75,14 +75,18 @@ class SpeedAdaptEnv(gym.Env):
 
     ## Rewards
 
-    ``reward = progress + time + vibration + slip + energy + stuck`` (each term in
+    ``reward = progress + time + vibration + slip + energy + stuck + zone`` (each term in
     ``info["reward_terms"]``; weights in :class:`~terrain_gym.envs.costs.RewardWeights`):
     ``+1`` per metre along the path, ``-0.3`` per second, ``-1`` per (m/s^2 of vibration over
     2 m/s^2) per second, ``-5`` per (m/s of slip) per second, ``-0.01`` per joule of motor work,
-    and ``-20`` once if the robot gets stuck. ``reward_mode`` chooses where vibration and slip
-    come from: ``physics`` (measured this step), ``belief`` (each terrain's calibrated cost at the
-    commanded speed, weighted by the belief) or ``oracle`` (the true terrain's calibrated cost);
-    the calibration is ``terrain-gym calibrate``'s cost table.
+    ``-20`` once if the robot gets stuck, and ``-2`` per (m/s over the speed zone's limit) per
+    second: the indoor floors (wood, linoleum, carpet) are 0.5 m/s zones, a site rule that the
+    IMU cannot sense (wood and linoleum shake the robot as paving does), so keeping it while
+    driving paving at full speed needs hearing. ``reward_mode`` chooses where vibration, slip
+    and the zone come from: ``physics`` (measured this step; the zone of the true terrain),
+    ``belief`` (each terrain's calibrated cost at the commanded speed, weighted by the belief)
+    or ``oracle`` (the true terrain's calibrated cost); the calibration is ``terrain-gym
+    calibrate``'s cost table. ``info`` reports ``speed_limit_mps`` and ``over_speed_limit``.
 
     ## Starting state
 
@@ -122,6 +126,9 @@ class SpeedAdaptEnv(gym.Env):
     - v0: first release (terrain-gym 0.1.0).
     - v0, terrain-gym 0.2.0: acoustic model 0.2 and the retrained shipped classifiers change the
       audio and the beliefs (so belief-based returns); physics, rewards and spaces are unchanged.
+    - v1, terrain-gym 0.3.0: the speed-zone reward term (``zone``). Physics, audio and spaces are
+      those of v0, which stays registered with the physics-only reward (``weights=
+      PHYSICS_ONLY_WEIGHTS``); returns of v0 and v1 are not comparable.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": int(round(1.0 / STEP_S))}
