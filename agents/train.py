@@ -9,6 +9,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from terrain_gym import __version__
 from terrain_gym.envs import ENV_IDS
 from terrain_gym.fileio import write_json
 
@@ -161,7 +162,8 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
     model.save(tmp)
     os.replace(tmp, path)
     write_json(out / "model.json", {
-        "algo": cfg.algo, "obs_mode": cfg.obs_mode, "timesteps": int(model.num_timesteps), "seed": cfg.seed,
+        "algo": cfg.algo, "env_id": ENV_IDS[0], "terrain_gym_version": __version__,
+        "obs_mode": cfg.obs_mode, "timesteps": int(model.num_timesteps), "seed": cfg.seed,
         "n_envs": cfg.n_envs, "env_kwargs": {k: str(v) for k, v in cfg.env_kwargs.items()},
         "train_seconds_this_run": round(time.perf_counter() - start, 1), "config": json.loads(json.dumps(asdict(cfg), default=str)),
     })

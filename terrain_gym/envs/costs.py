@@ -75,8 +75,8 @@ class RewardWeights:
         cost table), so only a robot that hears the terrain can keep the limit indoors and
         still drive paving at its safe 1.0 m/s. ``()``: no zones (the physics-only task of ``-v0``).
     zone : per (m/s of measured speed over the zone's limit) per second. Exceeding a limit
-        saves ``time * dv / v`` per metre and costs ``zone * dv / v``: above 0.3 it never pays;
-        2 makes a breach cost about as much as the vibration of a rough patch.
+        ``v`` by ``dv`` saves ``time * dv / v^2`` per metre and costs ``zone * dv / v``: above
+        0.6 (at 0.5 m/s) it never pays; 2 makes it clearly not pay.
     """
 
     progress: float = 1.0

@@ -305,7 +305,7 @@ class SpeedAdaptEnv(gym.Env):
             "vibration_over_limit": m.vibration_mps2 > self.weights.vibration_limit_mps2,
             "slip_mps": m.slip_mps,
             "speed_limit_mps": float(self._speed_limits[truth]) if truth >= 0 else math.inf,
-            "over_speed_limit": truth >= 0 and m.speed_mps > self._speed_limits[truth],
+            "over_speed_limit": bool(truth >= 0 and m.speed_mps > self._speed_limits[truth]),
             "energy_j": m.energy_j,
             "rut_depth_m": max(sim.rut_depth_m),
             "contact": {"normal_force_n": trace.normal_force_n.mean(axis=0).tolist(),
