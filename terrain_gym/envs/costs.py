@@ -69,8 +69,8 @@ class RewardWeights:
     energy : per joule of motor work (0.01: a few percent of the progress term at 1 m/s).
     stuck : one-off penalty when the robot bogs down (about 20 m of progress).
     speed_limits_mps : the site's speed zones, ``(terrain, m/s)`` pairs: a rule, not physics.
-        Indoor floors (wood, linoleum, carpet) are where people walk, so robots keep to 0.5 m/s
-        there, a slow walk (buildings set such zones for robots among people). The IMU cannot
+        Indoor floors (wood, linoleum, carpet) are where people walk, so robots keep to a slow
+        walk there (the kind of zone buildings set for robots; 0.5 m/s is our choice). The IMU cannot
         tell wood and linoleum from outdoor paving (the same vibration at every speed, see the
         cost table), so only a robot that hears the terrain can keep the limit indoors and
         still drive paving at its safe 1.0 m/s. ``()``: no zones (the physics-only task of ``-v0``).
