@@ -288,7 +288,8 @@ class SpeedAdaptEnv(gym.Env):
         stuck = self._stuck.update(m.speed_mps, speed)
         off_course = self._off_s >= OFF_COURSE_LIMIT_S - 1e-9
         finished = sim.finished
-        terms = self._reward_terms(m, gained, speed, truth, stuck)
+        limit = float(self._speed_limits[truth]) if truth >= 0 else math.inf  # the zone under the robot
+        terms = self._reward_terms(m, gained, speed, truth, stuck, limit)
         reward = float(sum(terms.values()))
         terminated = bool(finished or stuck or off_course)
         pos = sim.base_pose()[0]
@@ -304,8 +305,8 @@ class SpeedAdaptEnv(gym.Env):
             "vibration_mps2": m.vibration_mps2,
             "vibration_over_limit": m.vibration_mps2 > self.weights.vibration_limit_mps2,
             "slip_mps": m.slip_mps,
-            "speed_limit_mps": float(self._speed_limits[truth]) if truth >= 0 else math.inf,
-            "over_speed_limit": bool(truth >= 0 and m.speed_mps > self._speed_limits[truth]),
+            "speed_limit_mps": limit,
+            "over_speed_limit": m.speed_mps > limit,
             "energy_j": m.energy_j,
             "rut_depth_m": max(sim.rut_depth_m),
             "contact": {"normal_force_n": trace.normal_force_n.mean(axis=0).tolist(),
@@ -342,7 +343,7 @@ class SpeedAdaptEnv(gym.Env):
         return self._renderer.microphone(capsule, ambient).astype(np.float32), info
 
     def _reward_terms(self, m: StepMeasurement, gained_m: float, speed: float, truth: int,
-                      stuck: bool) -> dict[str, float]:
+                      stuck: bool, limit_mps: float) -> dict[str, float]:
         w = self.weights
         if self.reward_mode == "physics":
             vibration, slip = m.vibration_mps2, m.slip_mps
@@ -356,7 +357,7 @@ class SpeedAdaptEnv(gym.Env):
             excess = float(weights @ np.maximum(0.0, vib_k - w.vibration_limit_mps2))
             over = float(weights @ np.maximum(0.0, speed - self._speed_limits))
             return self._terms(gained_m, excess, float(weights @ slip_k), m.energy_j, stuck, over)
-        over = max(0.0, m.speed_mps - float(self._speed_limits[truth])) if truth >= 0 else 0.0
+        over = max(0.0, m.speed_mps - limit_mps)  # 0 where there is no zone (limit inf)
         return self._terms(gained_m, max(0.0, vibration - w.vibration_limit_mps2), slip, m.energy_j, stuck, over)
 
     def _terms(self, gained_m: float, vib_excess: float, slip: float, energy_j: float,
