@@ -70,6 +70,17 @@ def test_noise_aware_fine_tuning_needs_clean_weights(trained, small_dataset, tmp
     assert load_checkpoint(out).meta["extra"]["train_config"]["noise_aware"] is True
 
 
+def test_noise_aware_snr_distribution_is_checked_before_training(small_dataset, capsys):
+    with pytest.raises(ValueError, match="snr_std_db must be >= 0"):
+        TrainConfig(data=str(small_dataset), out="x.pt", noise_aware=True, init="clean.pt", snr_std_db=-1.0)
+    with pytest.raises(ValueError, match="snr_mean_db must be a finite number"):
+        TrainConfig(data=str(small_dataset), out="x.pt", noise_aware=True, init="clean.pt", snr_mean_db=float("nan"))
+    # The CLI passes --snr-mean / --snr-std through to the sampler's settings.
+    assert main(["train-classifier", "--data", str(small_dataset), "--out", "x.pt", "--noise-aware", "--init", "clean.pt",
+                 "--snr-mean", "0", "--snr-std", "-3"]) == 2
+    assert "snr_std_db must be >= 0 dB, got -3.0" in capsys.readouterr().err
+
+
 def test_cli_evaluate_writes_json_figures_and_snr_grid(trained, small_dataset, tmp_path, capsys):
     out, _ = trained
     report = tmp_path / "eval.json"
