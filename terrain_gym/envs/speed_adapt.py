@@ -129,6 +129,8 @@ class SpeedAdaptEnv(gym.Env):
     - v1, terrain-gym 0.3.0: the speed-zone reward term (``zone``). Physics, audio and spaces are
       those of v0, which stays registered with the physics-only reward (``weights=
       PHYSICS_ONLY_WEIGHTS``); returns of v0 and v1 are not comparable.
+    - v1, terrain-gym 0.4.0: the shipped classifiers, retrained on 4.9 h of audio, change the
+      beliefs (so belief-based returns); physics, audio, rewards and spaces are unchanged.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": int(round(1.0 / STEP_S))}
