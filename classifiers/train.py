@@ -96,11 +96,12 @@ class TrainConfig:
     threads: int = 0
 
     def __post_init__(self) -> None:
-        if self.noise_aware and not self.init:
-            raise ValueError("--noise-aware fine-tunes a clean model: give it with --init CHECKPOINT")
-        if self.noise_aware:  # a bad SNR distribution fails here, not after the data are loaded
+        if self.noise_aware:
+            if not self.init:
+                raise ValueError("--noise-aware fine-tunes a clean model: give it with --init CHECKPOINT")
             from terrain_gym.audio.noise import NoiseAwareSampler
 
+            # A bad SNR distribution fails here, not after the data are loaded.
             NoiseAwareSampler(snr_mean_db=self.snr_mean_db, snr_std_db=self.snr_std_db)
         if self.window < 1:
             raise ValueError(f"--window must be at least 1, got {self.window}")
