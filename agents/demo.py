@@ -35,13 +35,13 @@ def run_demo(out: str | Path = "runs/demo", policy: str = "ppo", classifier: str
     import terrain_gym  # noqa: F401  (registers the environments)
     from agents.policies import load_policy
     from terrain_gym.audio.wavio import write_wav
-    from terrain_gym.envs import ENV_IDS
+    from terrain_gym.envs import CAMPUS_ENV_ID
     from terrain_gym.envs.figures import belief_timeline, trajectory_map
     from terrain_gym.envs.rollout import run_episode
     from terrain_gym.fileio import write_json
 
     pol, obs_mode = load_policy(policy)
-    env = gym.make(ENV_IDS[1], obs_mode=obs_mode, belief_source=classifier, return_audio=True)
+    env = gym.make(CAMPUS_ENV_ID, obs_mode=obs_mode, belief_source=classifier, return_audio=True)
     try:
         with tqdm(desc="demo", unit="step", disable=not progress, leave=False) as bar:
             log = run_episode(env, pol, seed=seed, keep_audio=True, on_step=lambda n: bar.update(1))

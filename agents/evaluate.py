@@ -84,7 +84,7 @@ def evaluate_agent(
     import gymnasium as gym
 
     from agents.policies import load_policy
-    from terrain_gym.envs import ENV_IDS
+    from terrain_gym.envs import SPEED_ADAPT_ENV_ID
 
     if episodes < 1:
         raise ValueError("--episodes must be at least 1")
@@ -93,7 +93,7 @@ def evaluate_agent(
     table: dict[str, Any] = {}
     first: dict[str, EpisodeLog] = {}
     for cond in selected:
-        env = gym.make(ENV_IDS[0], course=course, obs_mode=obs_mode, belief_source=cond.classifier, noise=cond.noise,
+        env = gym.make(SPEED_ADAPT_ENV_ID, course=course, obs_mode=obs_mode, belief_source=cond.classifier, noise=cond.noise,
                             snr_db=cond.snr_db, microphone=cond.microphone)
         try:
             metrics = []

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from terrain_gym import __version__
-from terrain_gym.envs import ENV_IDS
+from terrain_gym.envs import SPEED_ADAPT_ENV_ID
 from terrain_gym.fileio import write_json
 
 ALGOS = ("ppo", "sac")
@@ -67,7 +67,7 @@ def make_env_fn(obs_mode: str, env_kwargs: dict[str, Any], rank: int, seed: int)
 
         import terrain_gym  # noqa: F401  (registers the environments)
 
-        env = gym.make(ENV_IDS[0], obs_mode=obs_mode, **env_kwargs)
+        env = gym.make(SPEED_ADAPT_ENV_ID, obs_mode=obs_mode, **env_kwargs)
         env.reset(seed=seed + rank)
         return Monitor(env)
     return thunk
@@ -162,7 +162,7 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
     model.save(tmp)
     os.replace(tmp, path)
     write_json(out / "model.json", {
-        "algo": cfg.algo, "env_id": ENV_IDS[0], "terrain_gym_version": __version__,
+        "algo": cfg.algo, "env_id": SPEED_ADAPT_ENV_ID, "terrain_gym_version": __version__,
         "obs_mode": cfg.obs_mode, "timesteps": int(model.num_timesteps), "seed": cfg.seed,
         "n_envs": cfg.n_envs, "env_kwargs": {k: str(v) for k, v in cfg.env_kwargs.items()},
         "train_seconds_this_run": round(time.perf_counter() - start, 1), "config": json.loads(json.dumps(asdict(cfg), default=str)),

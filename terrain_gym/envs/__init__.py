@@ -13,6 +13,7 @@ from __future__ import annotations
 import gymnasium
 
 ENV_IDS = ("TerrainGym/SpeedAdapt-v1", "TerrainGym/SpeedAdaptCampus-v1")
+SPEED_ADAPT_ENV_ID, CAMPUS_ENV_ID = ENV_IDS  # random courses (training, evaluation); the demo's campus
 LEGACY_ENV_IDS = ("TerrainGym/SpeedAdapt-v0", "TerrainGym/SpeedAdaptCampus-v0")
 MAX_EPISODE_STEPS = 1500  # 300 s of 200 ms steps: a 40 m course at 0.15 m/s
 

@@ -39,10 +39,10 @@ def _cmd_record(args: argparse.Namespace) -> int:
     from terrain_gym.envs.rollout import constant_speed, run_episode
     import gymnasium as gym
 
-    from terrain_gym.envs import ENV_IDS
+    from terrain_gym.envs import SPEED_ADAPT_ENV_ID
     from terrain_gym.fileio import atomic_path, write_json
 
-    env = gym.make(ENV_IDS[0], course=args.course, course_seed=args.course_seed, belief_source=args.belief_source,
+    env = gym.make(SPEED_ADAPT_ENV_ID, course=args.course, course_seed=args.course_seed, belief_source=args.belief_source,
                         noise=args.noise, snr_db=args.snr, microphone=args.mic, return_audio=True,
                         render_mode="rgb_array" if args.frame_every > 0 else None)
     try:
