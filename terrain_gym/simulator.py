@@ -117,12 +117,13 @@ def _max_pool(heights: np.ndarray, stride: int) -> np.ndarray:
     """Physics grid from a profile: the maximum over each ``stride`` cell, on grid nodes.
 
     ``heights`` has shape ``(n_x, n_y)`` with ``(n - 1)`` divisible by ``stride``; node ``k`` of
-    the result takes the maximum of the samples within half a cell of it.
+    the result takes the maximum of the samples within half a cell of it (edge samples repeated
+    beyond the border). Only the nodes' windows are evaluated, not a full-resolution filter.
     """
-    from scipy.ndimage import maximum_filter
-
-    pooled = maximum_filter(heights, size=stride + 1, mode="nearest")
-    return np.ascontiguousarray(pooled[::stride, ::stride])
+    padded = np.pad(heights, stride // 2, mode="edge")
+    n_x, n_y = ((n - 1) // stride + 1 for n in heights.shape)
+    rows = np.maximum.reduce([padded[j : j + (n_x - 1) * stride + 1 : stride] for j in range(stride + 1)])
+    return np.maximum.reduce([rows[:, j : j + (n_y - 1) * stride + 1 : stride] for j in range(stride + 1)])
 
 
 def _yaw(quat_xyzw: tuple[float, float, float, float]) -> float:
@@ -138,17 +139,27 @@ class TerrainSimulator:
     course : the built course (see :func:`terrain_gym.courses.make_course`).
     config : physics and drive settings.
     gui : open PyBullet's GUI instead of the headless DIRECT mode.
+    camera : keep PyBullet's software renderer for :meth:`camera_image`. Without it, building
+        the ground is faster (the renderer meshes every heightfield for display: about 0.1 s a
+        course); physics is the same. The dataset generator and the environments without
+        ``rgb_array`` rendering switch it off.
 
     Use as a context manager, or call :meth:`close` to release the PyBullet client.
     """
 
-    def __init__(self, course: Course, config: SimConfig | None = None, gui: bool = False) -> None:
+    def __init__(self, course: Course, config: SimConfig | None = None, gui: bool = False,
+                 camera: bool = True) -> None:
         self.course = course
         self.config = config or SimConfig()
         self.geometry = robot_geometry()
         self._client: BulletClient | None = BulletClient(
             connection_mode=pybullet.GUI if gui else pybullet.DIRECT
         )
+        self.camera = camera or gui
+        if not self.camera:
+            # The software renderer is a statically linked plugin; unloading it stops PyBullet
+            # from building a display mesh for each body (the bodies and contacts are unchanged).
+            self._client.unloadPlugin(self._client.loadPlugin("tinyRendererPlugin"))
         self._buffer = TraceBuffer()
         # Lookup tables indexed by patch index; the last entry (index -1) is off the course.
         self._terrain_table = [p.terrain_index for p in course.patches] + [OFF_COURSE]
@@ -512,6 +523,9 @@ class TerrainSimulator:
     def camera_image(self, width: int = 320, height: int = 240) -> np.ndarray:
         """An RGB frame (``(height, width, 3)`` uint8) from a camera behind and above the robot,
         drawn by PyBullet's software renderer (no display needed)."""
+        if not self.camera:
+            raise RuntimeError("this TerrainSimulator was created with camera=False; "
+                               "create it with camera=True to take camera images")
         c = self.client
         pos, orn = c.getBasePositionAndOrientation(self._robot)
         yaw = math.degrees(_yaw(orn))

@@ -104,9 +104,13 @@ class ContactTrace:
         return cls(**{name: np.concatenate([getattr(t, name) for t in traces]) for name in TRACE_LAYOUT})
 
     def save(self, path: str | os.PathLike[str]) -> None:
-        """Write the trace as a compressed ``.npz`` (atomically: temporary file, then rename)."""
+        """Write the trace as an ``.npz`` (atomically: temporary file, then rename).
+
+        Uncompressed: physics doubles compress by only a sixth, and deflating them took a
+        twentieth of the dataset generator's time.
+        """
         with atomic_path(path) as tmp, open(tmp, "wb") as handle:
-            np.savez_compressed(handle, **self.as_dict())
+            np.savez(handle, **self.as_dict())
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> "ContactTrace":

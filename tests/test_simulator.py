@@ -101,8 +101,8 @@ def test_linoleum_slips_more_than_asphalt_under_hard_acceleration():
     assert _launch_slip("linoleum") > 2.0 * _launch_slip("asphalt")
 
 
-def _run(course_name: str, seed: int, steps: int = 600, speed: float = 0.7):
-    with TerrainSimulator(make_course(course_name, seed=seed)) as sim:
+def _run(course_name: str, seed: int, steps: int = 600, speed: float = 0.7, camera: bool = True):
+    with TerrainSimulator(make_course(course_name, seed=seed), camera=camera) as sim:
         sim.set_target_speed(speed)
         sim.step(steps)
         return sim.drain_trace()
@@ -116,6 +116,27 @@ def test_same_seed_bit_identical_other_seed_differs():
     a, b = _run("all_terrains", 3), _run("all_terrains", 3)
     assert _identical(a, b)
     assert not np.array_equal(a.base_position_m, _run("all_terrains", 4).base_position_m)
+
+
+def test_without_camera_same_physics_and_camera_image_refused():
+    # camera=False only unloads the software renderer: the contacts must not change.
+    assert _identical(_run("all_terrains", 3, steps=300), _run("all_terrains", 3, steps=300, camera=False))
+    with TerrainSimulator(make_course("all_terrains", seed=3), camera=False) as sim:
+        with pytest.raises(RuntimeError, match="camera=True"):
+            sim.camera_image()
+    with TerrainSimulator(make_course("all_terrains", seed=3)) as sim:
+        assert sim.camera_image(32, 24).shape == (24, 32, 3)
+
+
+def test_physics_grid_is_the_max_of_each_cell():
+    # The physics heightfield node k takes the maximum of profile samples within half a cell.
+    from scipy.ndimage import maximum_filter
+
+    from terrain_gym.simulator import _max_pool
+
+    heights = np.random.default_rng(0).normal(size=(4 * 9 + 1, 4 * 5 + 1))
+    expected = maximum_filter(heights, size=5, mode="nearest")[::4, ::4]
+    assert np.array_equal(_max_pool(heights, 4), expected)
 
 
 def test_reset_reproduces_a_fresh_run():

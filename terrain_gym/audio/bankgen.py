@@ -39,7 +39,7 @@ def render_bank(seconds: float = 1.5, locations: int = 2, seed: int = 0,
                             np.random.default_rng(loc_seed), name=f"bank-{terrain}-{loc}")
             controls = ControlStream(cfg.physics_hz)
             voice = WheelVoice(course, 0, seed=loc_seed, wheel_wear=0.2)
-            with TerrainSimulator(course, cfg) as sim:
+            with TerrainSimulator(course, cfg, camera=False) as sim:
                 sim.set_target_speed(BANK_SPEED_MPS)
                 sim.run_for(lead)
                 voice.render(controls.push(sim.drain_trace()))

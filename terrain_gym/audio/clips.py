@@ -68,7 +68,7 @@ def record_terrain(
     length = max(3.0, speed * (seconds + lead_s) + 1.5)
     course = Course([(terrain, length)], np.random.default_rng(seed), name=f"{terrain}-clip")
     renderer = AcousticRenderer(course, microphone, seed=seed, bank=bank, physics_hz=cfg.physics_hz)
-    with TerrainSimulator(course, cfg) as sim:
+    with TerrainSimulator(course, cfg, camera=False) as sim:
         sim.set_target_speed(speed)
         sim.run_for(lead_s)
         renderer.render(sim.drain_trace())  # ramp and settling: rendered to keep state, dropped

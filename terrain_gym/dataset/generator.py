@@ -119,7 +119,7 @@ def drive_episode(plan: EpisodePlan, config: SimConfig | None = None) -> tuple[C
     ends = np.array([p.x_max for p in course.patches])
     limit = 1.5 * plan.nominal_s + 15.0
     pieces = []
-    with TerrainSimulator(course, config) as sim:
+    with TerrainSimulator(course, config, camera=False) as sim:
         decide = max(1, int(round(0.05 * sim.config.physics_hz)))  # speed decisions every 50 ms
         stop_left = [s for s in plan.stops_s]
         stopping_since: float | None = None

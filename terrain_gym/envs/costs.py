@@ -213,7 +213,7 @@ def _drive_once(terrain: str, speed: float, seed: int, config: SimConfig,
     steps = int(round(STEP_S * config.physics_hz))
     vib, slip = [], []
     stuck = StuckDetector()
-    with TerrainSimulator(course, config) as sim:
+    with TerrainSimulator(course, config, camera=False) as sim:
         sim.set_target_speed(speed)
         limit_s = 1.0 / speed + length_m / speed * 3.0 + 5.0
         entered_s = None

@@ -238,7 +238,8 @@ class SpeedAdaptEnv(gym.Env):
             self._close_sim()
             self._course = make_course(self.course_spec, seed=course_seed)
             self._course_key = (course_seed,)
-            self._sim = TerrainSimulator(self._course, self.sim_config, gui=self.render_mode == "human")
+            self._sim = TerrainSimulator(self._course, self.sim_config, gui=self.render_mode == "human",
+                                         camera=self.render_mode == "rgb_array")
         else:
             self._sim.reset()
         self._renderer = (AcousticRenderer(self._course, self.microphone, seed=audio_seed,
