@@ -137,9 +137,6 @@ def _cmd_generate(args: argparse.Namespace) -> int:
     params = GenerateParams(hours=args.hours, clip_ms=args.clip_ms, seed=args.seed, mic=args.mic, noise=args.noise,
                             snr_db=args.snr, snr_std_db=args.snr_std, seconds_per_class=args.seconds_per_class,
                             bank=args.bank)
-    from terrain_gym.audio.microphones import microphone_spec
-
-    microphone_spec(args.mic)
     bar, update = _dataset_progress("generating", args.quiet)
     with bar:
         manifest = generate(args.out, params, workers=args.workers, backend=args.backend, on_progress=update)
@@ -293,7 +290,8 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--hours", type=float, required=True, help="hours of audio to generate")
     gen.add_argument("--clip-ms", type=int, default=200, help="clip length of the shards, ms")
     gen.add_argument("--seed", type=int, default=0, help="dataset seed")
-    gen.add_argument("--mic", default="shotgun", help="microphone: shotgun or phone")
+    gen.add_argument("--mic", default="shotgun",
+                     help="microphone: shotgun, phone, or random (a new placement and chain per episode)")
     gen.add_argument("--noise", default="none", help="none, aware (the paper's noise-aware sampler) or a category")
     gen.add_argument("--snr", type=float, default=None, help="SNR in dB (fixed category), or the sampler's mean (aware)")
     gen.add_argument("--snr-std", type=float, default=10.0, help="the sampler's SNR standard deviation, dB (aware)")
@@ -305,7 +303,7 @@ def build_parser() -> argparse.ArgumentParser:
     rt = sub.add_parser("render-traces", help="re-render a dataset's saved traces with another mic, noise or bank")
     rt.add_argument("--data", required=True, help="the generated dataset to re-render")
     rt.add_argument("--out", required=True, help="folder of the new dataset")
-    rt.add_argument("--mic", default=None, help="microphone (default: the dataset's)")
+    rt.add_argument("--mic", default=None, help="microphone: shotgun, phone or random (default: the dataset's)")
     rt.add_argument("--noise", default=None, help="noise: none, aware or a category (default: the dataset's)")
     rt.add_argument("--snr", type=float, default=None, help="SNR in dB")
     rt.add_argument("--bank", default=None, help="sample-bank folder")

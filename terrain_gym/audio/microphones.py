@@ -16,6 +16,10 @@ second data set with a phone):
     7 kHz (the codec's anti-aliasing is steep).
 
 Distances give a 1/r level and a d/c delay per wheel (c = 343 m/s), relative to 0.15 m.
+
+``random`` (datasets only) draws a new placement and chain for every episode from ranges that
+hold both documented microphones (:func:`random_microphone`): domain randomisation for
+classifiers that must work with microphones they were not trained on.
 """
 
 from __future__ import annotations
@@ -82,6 +86,34 @@ MICROPHONES: dict[str, MicrophoneSpec] = {
         agc=True, clip_drive=1.5, self_noise_dbfs=-80.0,
     ),
 }
+
+
+RANDOM_MICROPHONE = "random"
+"""The name that asks the dataset generator for :func:`random_microphone` per episode."""
+
+
+def random_microphone(rng: np.random.Generator) -> MicrophoneSpec:
+    """A microphone drawn from ranges that contain the shotgun and the phone (domain randomisation).
+
+    Each range spans the two documented microphones, with a margin on both sides.
+    """
+    def log_uniform(lo: float, hi: float) -> float:
+        return float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
+
+    return MicrophoneSpec(
+        name=RANDOM_MICROPHONE,
+        # nearer than the shotgun's bracket (0.15 m) to beyond its far wheel (0.40 m)
+        wheel_distance_m=(float(rng.uniform(0.10, 0.50)), float(rng.uniform(0.10, 0.50))),
+        wheel_axis_gain_db=(float(rng.uniform(-8.0, 0.0)), float(rng.uniform(-8.0, 0.0))),  # on axis to a shotgun's side
+        motor_distance_m=float(rng.uniform(0.10, 0.50)),
+        ambient_gain_db=float(rng.uniform(-12.0, 0.0)),  # omni (0 dB) to supercardioid (-10 dB)
+        highpass_hz=log_uniform(20.0, 200.0),  # rumble filter to a phone capsule's roll-off
+        lowpass_hz=log_uniform(5_000.0, 18_000.0),  # voice-band codec to a studio microphone
+        lowpass_order=int(rng.choice([2, 4])),
+        agc=bool(rng.random() < 0.5),  # phones and cheap recorders level their input
+        clip_drive=float(rng.uniform(0.5, 2.0)) if rng.random() < 0.5 else 0.0,
+        self_noise_dbfs=float(rng.uniform(-96.0, -70.0)),
+    )
 
 
 def microphone_spec(name: str) -> MicrophoneSpec:

@@ -27,6 +27,13 @@ import numpy as np
 from terrain_gym import __version__
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, mix_at_snr
+from terrain_gym.audio.microphones import (
+    MICROPHONES,
+    RANDOM_MICROPHONE,
+    MicrophoneSpec,
+    microphone_spec,
+    random_microphone,
+)
 from terrain_gym.audio.renderer import AcousticRenderer
 from terrain_gym.audio.wavio import quantize_int16, write_wav_int16
 from terrain_gym.courses import Course, Segment
@@ -63,7 +70,8 @@ class GenerateParams:
     hours : total audio to generate, hours.
     clip_ms : clip length of the shards, ms (a multiple of 10 ms).
     seed : dataset seed.
-    mic : ``shotgun`` or ``phone``.
+    mic : ``shotgun``, ``phone`` or ``random`` (a new placement and chain for every episode,
+        drawn from its seed by :func:`~terrain_gym.audio.microphones.random_microphone`).
     noise : ``none``, ``aware`` (the paper's noise-aware sampler per clip) or a category.
     snr_db : SNR for a fixed category; the sampler's mean SNR with ``aware``.
     snr_std_db : the sampler's SNR standard deviation with ``aware``.
@@ -91,6 +99,9 @@ class GenerateParams:
             raise ValueError(f"unknown --noise {self.noise!r}; choose one of: {', '.join(allowed)}")
         if self.noise not in ("none", "aware") and (self.snr_db is None or not math.isfinite(self.snr_db)):
             raise ValueError(f"--noise {self.noise} needs a finite --snr in dB")
+        mics = (*MICROPHONES, RANDOM_MICROPHONE)
+        if self.mic not in mics:
+            raise ValueError(f"unknown --mic {self.mic!r}; choose one of: {', '.join(mics)}")
         if not 1.0 <= self.seconds_per_class <= 600.0:
             raise ValueError(f"seconds_per_class must be in [1, 600], got {self.seconds_per_class}")
 
@@ -197,11 +208,18 @@ def clip_labels(labels: dict[str, np.ndarray], clip_samples: int, n_clips: int) 
     }
 
 
+def episode_microphone(params: GenerateParams, seed: int) -> MicrophoneSpec:
+    """The microphone of the episode with ``seed``: the named one, or drawn from the seed."""
+    if params.mic == RANDOM_MICROPHONE:
+        return random_microphone(np.random.default_rng([seed, 0x41C]))
+    return microphone_spec(params.mic)
+
+
 def render_episode(
     course: Course, trace: ContactTrace, params: GenerateParams, episode: int, seed: int, bank: object | None,
 ) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray]]:
     """Render an episode's recording (int16) with its label track and clip table."""
-    renderer = AcousticRenderer(course, params.mic, seed=seed, bank=bank)
+    renderer = AcousticRenderer(course, episode_microphone(params, seed), seed=seed, bank=bank)
     capsule = np.concatenate([renderer.render_capsule(trace[i : i + RENDER_CHUNK_STEPS])
                               for i in range(0, len(trace), RENDER_CHUNK_STEPS)])
     clip = params.clip_samples
@@ -276,8 +294,14 @@ def run_episode(root: str, params: GenerateParams, index: int, split: str) -> di
         "segments": [asdict(s) for s in plan.segments], "speeds_mps": list(plan.speeds_mps),
         "stops_s": list(plan.stops_s),
         "locations": [index * LOCATIONS_PER_EPISODE + p.index for p in course.patches],
+        **_microphone_record(params, plan.seed),
     }
     return _write_episode(Path(root), episode_name(index), samples, labels, table, trace, record)
+
+
+def _microphone_record(params: GenerateParams, seed: int) -> dict[str, Any]:
+    """For a random microphone, the episode's drawn spec (named microphones are in the parameters)."""
+    return {"microphone": asdict(episode_microphone(params, seed))} if params.mic == RANDOM_MICROPHONE else {}
 
 
 def _load_bank(path: str | None) -> object | None:
@@ -437,6 +461,7 @@ def rerender_episode(source: str, root: str, params: GenerateParams, record: dic
     samples, labels, table = render_episode(course, trace, params, record["id"], record["seed"], _load_bank(params.bank))
     table["split"] = np.full(len(table["terrain"]), SPLITS.index(record["split"]))
     keep = {k: record[k] for k in ("id", "name", "split", "seed", "segments", "speeds_mps", "stops_s", "locations")}
+    keep.update(_microphone_record(params, record["seed"]))
     return _write_episode(Path(root), name, samples, labels, table, Path(source) / record["trace"], keep)
 
 
