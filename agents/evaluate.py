@@ -9,11 +9,12 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from classifiers.shipped import SHIPPED
 from terrain_gym.audio.noise import NOISE_CATEGORIES
 from terrain_gym.envs.rollout import EpisodeLog, run_episode
 
 SNRS_DB = (20.0, 10.0, 0.0, -10.0)
-CLASSIFIERS = ("clean", "noise-aware")
+CLASSIFIERS = tuple(SHIPPED)  # clean, noise-aware, mic-robust
 EVAL_SEED = 100_000  # evaluation courses come from seeds no training run draws (held-out courses)
 
 
@@ -34,8 +35,8 @@ class Condition:
 
 
 def condition_grid(grid: str = "full") -> list[Condition]:
-    """``full``: clean, 7 categories x 20/10/0/-10 dB, the phone mic, for both classifiers;
-    ``quick``: clean, street at 0 dB and the phone mic for both; ``clean``: the clean condition."""
+    """``full``: clean, 7 categories x 20/10/0/-10 dB, the phone mic, for each shipped classifier;
+    ``quick``: clean, street at 0 dB and the phone mic for each; ``clean``: the clean condition."""
     if grid == "clean":
         return [Condition()]
     conds = []

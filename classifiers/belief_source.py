@@ -13,7 +13,7 @@ from terrain_gym.terrains import TERRAIN_NAMES
 
 def load_belief_source(spec: str | os.PathLike[str] = "clean",
                        classes: tuple[str, ...] = TERRAIN_NAMES) -> StreamingClassifier:
-    """``"clean"`` or ``"noise-aware"`` (the shipped DCNN-ST models) or a checkpoint path.
+    """``"clean"``, ``"noise-aware"`` or ``"mic-robust"`` (the shipped DCNN-ST models) or a checkpoint path.
 
     Raises ``CheckpointError`` (a ``ValueError``) for a checkpoint of other classes, and
     ``FileNotFoundError`` for a missing file.
@@ -24,7 +24,8 @@ def load_belief_source(spec: str | os.PathLike[str] = "clean",
         path = Path(spec)
         if not path.is_file():
             raise FileNotFoundError(
-                f"classifier checkpoint {str(path)!r} does not exist; use 'clean', 'noise-aware' "
-                "(the shipped models) or the path of a `terrain-gym train-classifier` checkpoint")
+                f"classifier checkpoint {str(path)!r} does not exist; use 'clean', 'noise-aware', "
+                "'mic-robust' (the shipped models) or the path of a `terrain-gym train-classifier` "
+                "checkpoint")
     loaded = load_checkpoint(path, classes=classes)
     return StreamingClassifier(loaded.model, loaded.frontend, classes=classes)

@@ -7,11 +7,15 @@ from pathlib import Path
 
 from terrain_gym.resources import assets_path
 
-SHIPPED = {"clean": "dcnn_st_clean.pt", "noise-aware": "dcnn_st_noise_aware.pt"}
+SHIPPED = {
+    "clean": "dcnn_st_clean.pt",
+    "noise-aware": "dcnn_st_noise_aware.pt",
+    "mic-robust": "dcnn_st_mic_robust.pt",  # fine-tuned on random microphones (MODEL_CARD.md)
+}
 
 
 def shipped_checkpoint(kind: str = "clean") -> Path:
-    """Filesystem path of a shipped checkpoint (``clean`` or ``noise-aware``)."""
+    """Filesystem path of a shipped checkpoint (``clean``, ``noise-aware`` or ``mic-robust``)."""
     if kind not in SHIPPED:
         raise ValueError(f"unknown shipped model {kind!r}; choose one of: {', '.join(SHIPPED)}")
     try:

@@ -25,8 +25,9 @@ def short_course(tmp_path):
 
 def test_condition_grid_covers_the_issue():
     full = condition_grid("full")
-    assert len(full) == 2 * (1 + 7 * 4 + 1)
-    assert {c.microphone for c in full} == {"shotgun", "phone"} and {c.classifier for c in full} == {"clean", "noise-aware"}
+    assert len(full) == 3 * (1 + 7 * 4 + 1)
+    assert {c.microphone for c in full} == {"shotgun", "phone"}
+    assert {c.classifier for c in full} == {"clean", "noise-aware", "mic-robust"}
     with pytest.raises(ValueError, match="choose full, quick or clean"):
         condition_grid("huge")
 

@@ -223,6 +223,27 @@ def test_microphones_differ_as_documented():
     assert r_p.spec.ambient_gain == 1.0 and r_s.spec.ambient_gain == pytest.approx(10 ** -0.5)
 
 
+def test_random_microphones_span_both_documented_ones():
+    # Every numeric setting of the shotgun and the phone lies inside the range of the draws
+    # (within 2 % of its width: an end of a uniform range, such as on axis, is never drawn exactly).
+    import dataclasses
+
+    from terrain_gym.audio.microphones import MICROPHONES, random_microphone
+
+    rng = np.random.default_rng(0)
+    draws = [random_microphone(rng) for _ in range(400)]
+    assert random_microphone(np.random.default_rng(1)) == random_microphone(np.random.default_rng(1))
+    for field in dataclasses.fields(draws[0]):
+        if field.name == "name":
+            continue
+        values = np.array([np.ravel(getattr(d, field.name)) for d in draws], dtype=float)
+        for spec in MICROPHONES.values():
+            documented = np.ravel(getattr(spec, field.name)).astype(float)
+            lo, hi = values.min(axis=0), values.max(axis=0)
+            margin = 0.02 * (hi - lo)
+            assert np.all(lo - margin <= documented) and np.all(documented <= hi + margin), field.name
+
+
 def test_unknown_microphone_and_bad_clip_requests():
     course = make_course([("wood", 3.0)])
     with pytest.raises(ValueError, match="unknown microphone 'lapel'.*shotgun.*phone"):

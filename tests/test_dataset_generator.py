@@ -159,6 +159,23 @@ def test_render_traces_reproduces_and_changes_only_the_sound(dataset, tmp_path):
     assert np.all(a["snr_db"] == 0.0) and np.all(a["noise"] == 5)
 
 
+def test_random_microphone_per_episode_is_recorded_and_reproduced(dataset, tmp_path):
+    # Re-rendering a random-microphone dataset with --mic random draws the same microphones
+    # (they come from the episode seeds) and so the same bytes; episodes differ in microphone.
+    first = render_traces(dataset, tmp_path / "random", mic="random")
+    again = render_traces(tmp_path / "random", tmp_path / "again", mic="random")
+    mics = [e["microphone"] for e in first["episodes"]]
+    assert [e["microphone"] for e in again["episodes"]] == mics
+    assert len({m["motor_distance_m"] for m in mics}) == len(mics)
+    for episode in first["episodes"]:
+        assert (tmp_path / "random" / episode["shard"]).read_bytes() == (tmp_path / "again" / episode["shard"]).read_bytes()
+        shotgun = read_shard(dataset / episode["shard"])["audio"]
+        assert not np.array_equal(read_shard(tmp_path / "random" / episode["shard"])["audio"], shotgun)
+    assert "microphone" not in read_manifest(dataset)["episodes"][0]  # named microphones: in the parameters
+    with pytest.raises(ValueError, match="unknown --mic 'lapel'; choose one of: shotgun, phone, random"):
+        GenerateParams(hours=1, mic="lapel")
+
+
 def test_noise_aware_generation_labels_every_clip(tmp_path):
     root = tmp_path / "aware"
     generate(root, GenerateParams(hours=0.004, seed=3, seconds_per_class=1.5, noise="aware", snr_db=5.0))

@@ -111,8 +111,8 @@ class SpeedAdaptEnv(gym.Env):
       or a list of :class:`~terrain_gym.courses.Segment`.
     - ``obs_mode``: ``belief`` | ``oracle`` | ``blind`` | ``audio``.
     - ``reward_mode``: ``physics`` | ``belief`` | ``oracle``.
-    - ``belief_source``: ``clean`` / ``noise-aware`` (the shipped DCNN-ST), a checkpoint path,
-      ``oracle`` (the true terrain; no audio is rendered unless needed), or any callable that
+    - ``belief_source``: ``clean`` / ``noise-aware`` / ``mic-robust`` (the shipped DCNN-ST), a
+      checkpoint path, ``oracle`` (the true terrain; no audio is rendered unless needed), or any callable that
       maps a clip (float32, 8820 samples at 44.1 kHz) to nine probabilities (a
       :class:`terrain_gym.beliefs.BeliefSource`; its ``reset()`` is called every episode).
     - ``noise``: ``none``, ``aware`` (the paper's noise-aware distribution per clip) or one of
@@ -131,6 +131,8 @@ class SpeedAdaptEnv(gym.Env):
       PHYSICS_ONLY_WEIGHTS``); returns of v0 and v1 are not comparable.
     - v1, terrain-gym 0.4.0: the shipped classifiers, retrained on 4.9 h of audio, change the
       beliefs (so belief-based returns); physics, audio, rewards and spaces are unchanged.
+    - v1, terrain-gym 0.5.0: a third belief source, ``mic-robust``; the default beliefs, physics,
+      audio, rewards and spaces are unchanged.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": int(round(1.0 / STEP_S))}
@@ -446,7 +448,8 @@ def _make_belief_source(spec: BeliefSpec):
     if spec == "oracle":
         return None
     if spec is None:
-        raise ValueError("belief_source is None; use 'clean', 'noise-aware', 'oracle', a checkpoint path or a callable")
+        raise ValueError("belief_source is None; use 'clean', 'noise-aware', 'mic-robust', 'oracle', "
+                         "a checkpoint path or a callable")
     if callable(spec) and not isinstance(spec, (str, Path)):
         classes = getattr(spec, "classes", TERRAIN_NAMES)
         if tuple(classes) != TERRAIN_NAMES:
