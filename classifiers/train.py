@@ -66,6 +66,12 @@ class TrainConfig:
         :mod:`classifiers.frontend`).
     threads : torch threads (0: torch's default). On a 2-core machine shared with another
         job, 1 thread trained 3-4x faster than 2 (measured: 2 threads spin against the other job).
+    run_length : batches are made of runs of this many consecutive windows (in shuffled order),
+        and each clip's convolutional features are computed once per batch and shared by the
+        windows that hold it. 1 (the default, the paper's sampling): independent windows, each
+        clip computed afresh in every window. At W = 5 a run of 16 computes 20 clips for 16
+        windows instead of 80, so an epoch takes about half the time (measured); the windows
+        of a batch are then correlated and share each clip's augmentation.
     """
 
     data: str
@@ -94,6 +100,7 @@ class TrainConfig:
     warmup_iters: int = 0
     normalisation: str = "peak_db"
     threads: int = 0
+    run_length: int = 1
 
     def __post_init__(self) -> None:
         if self.noise_aware:
@@ -107,6 +114,8 @@ class TrainConfig:
             raise ValueError(f"--window must be at least 1, got {self.window}")
         if self.batch_size < 1 or self.epochs < 1:
             raise ValueError("--batch-size and --epochs must be positive")
+        if not 1 <= self.run_length <= self.batch_size:
+            raise ValueError(f"--run-length must be in [1, --batch-size {self.batch_size}], got {self.run_length}")
 
 
 class WindowSet:
@@ -162,8 +171,35 @@ class WindowSet:
         labels = torch.from_numpy(np.array([self.labels[ek][ik] for ek, ik in zip(e, i)], dtype=np.int64))
         return out, labels
 
+    def shared_clips(self, rows: np.ndarray) -> tuple[np.ndarray, torch.Tensor, torch.Tensor]:
+        """The distinct clips of windows ``rows``: their ``(episode, clip)`` keys ``(U, 2)``, each
+        window's clips as indices into them ``(B, W)``, and the labels ``(B,)``."""
+        e, i = self.index[rows, 0], self.index[rows, 1]
+        clips = np.clip(i[:, None] + np.arange(-self.window + 1, 1)[None, :], 0, None)  # (B, W)
+        episodes = np.broadcast_to(e[:, None], clips.shape)
+        keys, inverse = np.unique(np.stack([episodes.ravel(), clips.ravel()], axis=1), axis=0, return_inverse=True)
+        labels = np.array([self.labels[ek][ik] for ek, ik in zip(e, i)], dtype=np.int64)
+        return keys, torch.from_numpy(inverse.reshape(clips.shape)), torch.from_numpy(labels)
+
+    def clip_audio(self, keys: np.ndarray) -> torch.Tensor:
+        """Audio ``(U, samples)`` float32 of the clips ``keys`` (see :meth:`shared_clips`)."""
+        return torch.from_numpy(np.stack([self.audio[e][c] for e, c in keys]) / np.float32(32768.0))
+
+    def clip_log_spectrograms(self, keys: np.ndarray) -> torch.Tensor:
+        """Cached log spectrograms ``(U, bins, frames)`` of the clips ``keys``."""
+        return torch.stack([self.log_specs[e][c] for e, c in keys])
+
     def class_counts(self) -> np.ndarray:
         return np.bincount(np.array([self.labels[e][i] for e, i in self.index]), minlength=len(TERRAIN_NAMES))
+
+
+def epoch_order(n_windows: int, run_length: int, rng: np.random.Generator) -> np.ndarray:
+    """A shuffled order of the windows: runs of ``run_length`` consecutive ones (the windows are
+    stored episode by episode in time order), the runs in random order."""
+    if run_length == 1:
+        return rng.permutation(n_windows)
+    runs = np.arange(0, n_windows, run_length)
+    return np.concatenate([np.arange(r, min(r + run_length, n_windows)) for r in rng.permutation(runs)])
 
 
 def poly_lr(lr0: float, iteration: int, max_iterations: int, power: float, warmup: int = 0) -> float:
@@ -179,7 +215,8 @@ def manifest_id(root: str | Path) -> str:
 
 
 def _corrupt(audio: torch.Tensor, rng: np.random.Generator, cfg: TrainConfig, bank: Any) -> torch.Tensor:
-    """Noise-aware corruption of every clip of a batch of windows ``(B, W, samples)``."""
+    """Noise-aware corruption of every clip of a batch of windows ``(B, W, samples)`` (or of
+    clips ``(U, samples)``)."""
     from terrain_gym.audio.noise import NoiseAwareSampler, mix_at_snr
 
     sampler = NoiseAwareSampler(snr_mean_db=cfg.snr_mean_db, snr_std_db=cfg.snr_std_db)
@@ -300,13 +337,20 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
     data_id = manifest_id(cfg.data)
     while state["epoch"] < cfg.epochs and state["stale"] < cfg.patience:
         model.train()
-        order = rng.permutation(len(train_set))[:per_epoch]
+        order = epoch_order(len(train_set), cfg.run_length, rng)[:per_epoch]
         started = time.perf_counter()
         total_loss = 0.0
         bar = tqdm(range(iters_per_epoch), desc=f"epoch {state['epoch'] + 1}/{cfg.epochs}", disable=not progress, leave=False)
         for b in bar:
             rows = order[b * cfg.batch_size : (b + 1) * cfg.batch_size]
-            if noise_bank is not None:  # noise is mixed into the audio: no spectrogram cache
+            shared = None
+            if cfg.run_length > 1:  # each distinct clip once, its features shared by its windows
+                keys, shared, labels = train_set.shared_clips(rows)
+                if noise_bank is not None:
+                    features = frontend(_corrupt(train_set.clip_audio(keys), rng, cfg, noise_bank), augment)
+                else:
+                    features = frontend.from_log_spectrogram(train_set.clip_log_spectrograms(keys), augment)
+            elif noise_bank is not None:  # noise is mixed into the audio: no spectrogram cache
                 audio, labels = train_set.batch(rows)
                 features = frontend(_corrupt(audio, rng, cfg, noise_bank), augment)
             else:
@@ -314,7 +358,7 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
                 features = frontend.from_log_spectrogram(specs, augment)
             for group in optimizer.param_groups:
                 group["lr"] = poly_lr(lr0, state["iteration"], max_iters, cfg.poly_power, cfg.warmup_iters)
-            logits = model(features).logits
+            logits = model(features).logits if shared is None else model.head(model.clip_features(features)[shared])
             loss = loss_fn(logits, labels)
             optimizer.zero_grad()
             loss.backward()

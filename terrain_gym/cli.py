@@ -170,7 +170,7 @@ def _cmd_train_classifier(args: argparse.Namespace) -> int:
                       max_windows=args.max_windows, augment=not args.no_augment, batch_size=args.batch_size,
                       lr=args.lr, min_speed_mps=args.min_speed, clip_grad_norm=args.clip_grad_norm,
                       warmup_iters=args.warmup, normalisation=args.normalisation, threads=args.threads,
-                      snr_mean_db=args.snr_mean, snr_std_db=args.snr_std)
+                      snr_mean_db=args.snr_mean, snr_std_db=args.snr_std, run_length=args.run_length)
     result = train(cfg, resume=args.resume, progress=not args.quiet)
     print(f"wrote {args.out}: best validation accuracy {100 * result['best_val_accuracy']:.2f} % after "
           f"{result['epochs']} epochs ({result['train_windows']} training windows)")
@@ -332,6 +332,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="leave out clips slower than this, m/s (the acoustic model's rolling threshold: silent)")
     tc.add_argument("--clip-grad-norm", type=float, default=None, help="clip the gradient's L2 norm (stabiliser)")
     tc.add_argument("--warmup", type=int, default=0, help="linear learning-rate warmup, iterations")
+    tc.add_argument("--run-length", type=int, default=1,
+                    help="batches of runs of this many consecutive windows sharing clip features (1: independent)")
     tc.add_argument("--normalisation", default="peak_db", choices=["peak_db", "ratio"],
                     help="max normalisation: |X|/max|X| in dB (default) or the literal S_log/max S_log")
     tc.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")

@@ -9,7 +9,7 @@ import pytest
 
 from classifiers.checkpoint import load_checkpoint
 from classifiers.evaluate import evaluate_checkpoint
-from classifiers.train import TrainConfig, poly_lr, train
+from classifiers.train import TrainConfig, WindowSet, epoch_order, poly_lr, train
 from terrain_gym.cli import main
 from terrain_gym.dataset.generator import GenerateParams, generate
 
@@ -46,6 +46,40 @@ def test_tiny_training_run_learns_well_above_chance(trained, small_dataset):
     assert np.array(test["confusion"]).sum() == test["n"]
     meta = load_checkpoint(out).meta
     assert meta["data_manifest_id"] and meta["extra"]["train_config"]["model"] == "m2"
+
+
+def test_runs_of_windows_share_clip_features_exactly(small_dataset):
+    import torch
+
+    from classifiers.dcnn import DCNN, DCNNConfig
+    from classifiers.frontend import FrontEnd, FrontEndConfig
+
+    order = epoch_order(100, 8, np.random.default_rng(0))
+    assert sorted(order) == list(range(100)) and all(np.diff(order[:8]) == 1) and order[0] % 8 == 0
+    data = WindowSet(small_dataset, "train", 5, 0.1)
+    frontend = FrontEnd(FrontEndConfig())
+    data.cache_log_spectrograms(frontend.config)
+    model = DCNN(DCNNConfig.variant("m4", window=5, **SMALL)).eval()
+    rows = epoch_order(len(data), 16, np.random.default_rng(1))[:64]
+    keys, shared, labels = data.shared_clips(rows)
+    assert len(keys) < 2 * len(rows)  # runs of 16 windows need 20 clips, not 80
+    with torch.no_grad():
+        specs, expected_labels = data.batch_log_spectrograms(rows)
+        expected = model(frontend.from_log_spectrogram(specs)).logits
+        got = model.head(model.clip_features(frontend.from_log_spectrogram(data.clip_log_spectrograms(keys)))[shared])
+    assert torch.equal(labels, expected_labels) and torch.allclose(got, expected, atol=1e-5)
+    with pytest.raises(ValueError, match="--run-length must be in"):
+        TrainConfig(data="d", out="x.pt", run_length=0)
+
+
+def test_training_on_runs_learns_and_fine_tunes_with_noise(trained, small_dataset, tmp_path):
+    base = dict(data=str(small_dataset), model="m4", batch_size=32, run_length=8, seed=0, **SMALL)
+    result = train(TrainConfig(out=str(tmp_path / "runs.pt"), epochs=25, patience=25, augment=False, **base),
+                   progress=False, log=lambda s: None)
+    assert result["best_val_accuracy"] > 0.3  # chance: 1/9
+    aware = train(TrainConfig(out=str(tmp_path / "aware.pt"), noise_aware=True, init=str(tmp_path / "runs.pt"),
+                              epochs=1, max_windows=64, **base), progress=False, log=lambda s: None)
+    assert aware["epochs"] == 1
 
 
 def test_resume_continues_and_refuses_other_settings(small_dataset, tmp_path):

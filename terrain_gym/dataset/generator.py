@@ -26,7 +26,6 @@ import numpy as np
 
 from terrain_gym import __version__
 from terrain_gym.audio import SAMPLE_RATE
-from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, mix_at_snr
 from terrain_gym.audio.microphones import (
     MICROPHONES,
     RANDOM_MICROPHONE,
@@ -34,6 +33,7 @@ from terrain_gym.audio.microphones import (
     microphone_spec,
     random_microphone,
 )
+from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, mix_at_snr
 from terrain_gym.audio.renderer import AcousticRenderer
 from terrain_gym.audio.wavio import quantize_int16, write_wav_int16
 from terrain_gym.courses import Course, Segment
