@@ -70,8 +70,9 @@ class TrainConfig:
         and each clip's convolutional features are computed once per batch and shared by the
         windows that hold it. 1 (the default, the paper's sampling): independent windows, each
         clip computed afresh in every window. At W = 5 a run of 16 computes 20 clips for 16
-        windows instead of 80, so an epoch takes about half the time (measured); the windows
-        of a batch are then correlated and share each clip's augmentation.
+        windows instead of 80: an epoch of the 4.9 h data took 19.5 s instead of 50 s
+        (measured). The windows of a batch are then correlated and share each clip's
+        augmentation, so more epochs are needed (40 instead of 20 for the same accuracy).
     """
 
     data: str
@@ -229,6 +230,26 @@ def _corrupt(audio: torch.Tensor, rng: np.random.Generator, cfg: TrainConfig, ba
     return torch.from_numpy(out).reshape(audio.shape)
 
 
+def _training_logits(model: DCNN, frontend: FrontEnd, data: WindowSet, rows: np.ndarray, cfg: TrainConfig,
+                     augment: Callable[[torch.Tensor], torch.Tensor] | None, rng: np.random.Generator,
+                     noise_bank: Any) -> tuple[torch.Tensor, torch.Tensor]:
+    """Logits and labels of the training windows ``rows`` (noise mixed in when ``noise_bank``)."""
+    if cfg.run_length > 1:  # each distinct clip once, its features shared by its windows
+        keys, shared, labels = data.shared_clips(rows)
+        if noise_bank is not None:
+            features = frontend(_corrupt(data.clip_audio(keys), rng, cfg, noise_bank), augment)
+        else:
+            features = frontend.from_log_spectrogram(data.clip_log_spectrograms(keys), augment)
+        return model.head(model.clip_features(features)[shared]), labels
+    if noise_bank is not None:  # noise is mixed into the audio: no spectrogram cache
+        audio, labels = data.batch(rows)
+        features = frontend(_corrupt(audio, rng, cfg, noise_bank), augment)
+    else:
+        specs, labels = data.batch_log_spectrograms(rows)
+        features = frontend.from_log_spectrogram(specs, augment)
+    return model(features).logits, labels
+
+
 def _noisy_validation(model: DCNN, frontend: FrontEnd, data: WindowSet, cfg: TrainConfig, bank: Any) -> dict[str, Any]:
     """Noise-aware runs select and stop on validation clips corrupted by the same sampler (the
     same draws every epoch): on clean validation the least adapted epoch would win."""
@@ -343,22 +364,9 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
         bar = tqdm(range(iters_per_epoch), desc=f"epoch {state['epoch'] + 1}/{cfg.epochs}", disable=not progress, leave=False)
         for b in bar:
             rows = order[b * cfg.batch_size : (b + 1) * cfg.batch_size]
-            shared = None
-            if cfg.run_length > 1:  # each distinct clip once, its features shared by its windows
-                keys, shared, labels = train_set.shared_clips(rows)
-                if noise_bank is not None:
-                    features = frontend(_corrupt(train_set.clip_audio(keys), rng, cfg, noise_bank), augment)
-                else:
-                    features = frontend.from_log_spectrogram(train_set.clip_log_spectrograms(keys), augment)
-            elif noise_bank is not None:  # noise is mixed into the audio: no spectrogram cache
-                audio, labels = train_set.batch(rows)
-                features = frontend(_corrupt(audio, rng, cfg, noise_bank), augment)
-            else:
-                specs, labels = train_set.batch_log_spectrograms(rows)
-                features = frontend.from_log_spectrogram(specs, augment)
             for group in optimizer.param_groups:
                 group["lr"] = poly_lr(lr0, state["iteration"], max_iters, cfg.poly_power, cfg.warmup_iters)
-            logits = model(features).logits if shared is None else model.head(model.clip_features(features)[shared])
+            logits, labels = _training_logits(model, frontend, train_set, rows, cfg, augment, rng, noise_bank)
             loss = loss_fn(logits, labels)
             optimizer.zero_grad()
             loss.backward()
