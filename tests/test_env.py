@@ -209,12 +209,29 @@ def test_bad_input_is_refused_clearly(tmp_path):
         ({"noise": "rain"}, "noise 'rain'; choose one of: none, aware, white"),
         ({"noise": "street"}, "needs a finite snr_db"),
         ({"course": "moon"}, "unknown course 'moon'; choose 'random', one of: all_terrains"),
-        ({"microphone": "lavalier"}, "choose one of: shotgun, phone"),
+        ({"microphone": "lavalier"}, "choose one of: shotgun, phone, random"),
     ):
         with pytest.raises(ValueError, match=message.replace("(", r"\(")):
             SpeedAdaptEnv(**{"belief_source": "oracle", **kwargs})
     with pytest.raises(FileNotFoundError, match="does not exist"):
         SpeedAdaptEnv(belief_source=str(tmp_path / "missing.pt"))
+
+
+def test_random_microphone_is_drawn_per_episode_from_its_seed():
+    def first_clip(env, seed):
+        env.reset(seed=seed)
+        return env.episode_microphone, env.step(speed_action(0.5))[4]["audio"]
+
+    env = SpeedAdaptEnv(course=SHORT, belief_source="oracle", return_audio=True, microphone="random")
+    mic_a, audio_a = first_clip(env, 3)
+    mic_b, _ = first_clip(env, 4)
+    again, audio_again = first_clip(env, 3)
+    env.close()
+    assert mic_a.name == "random" and mic_a != mic_b and again == mic_a and np.array_equal(audio_a, audio_again)
+    shotgun = SpeedAdaptEnv(course=SHORT, belief_source="oracle", return_audio=True)
+    mic_s, audio_s = first_clip(shotgun, 3)
+    shotgun.close()
+    assert mic_s.name == "shotgun" and not np.array_equal(audio_a, audio_s)
 
 
 def test_a_checkpoint_for_other_classes_is_refused(tmp_path):

@@ -17,9 +17,9 @@ second data set with a phone):
 
 Distances give a 1/r level and a d/c delay per wheel (c = 343 m/s), relative to 0.15 m.
 
-``random`` (datasets only) draws a new placement and chain for every episode from ranges that
-hold both documented microphones (:func:`random_microphone`): domain randomisation for
-classifiers that must work with microphones they were not trained on.
+``random`` (datasets and the environment) draws a new placement and chain for every episode,
+from ranges that hold both documented microphones (:func:`random_microphone`): domain
+randomisation for classifiers that must work with microphones they were not trained on.
 """
 
 from __future__ import annotations
@@ -114,6 +114,14 @@ def random_microphone(rng: np.random.Generator) -> MicrophoneSpec:
         clip_drive=float(rng.uniform(0.5, 2.0)) if rng.random() < 0.5 else 0.0,
         self_noise_dbfs=float(rng.uniform(-96.0, -70.0)),
     )
+
+
+def seeded_microphone(name: str, seed: int) -> MicrophoneSpec:
+    """The microphone ``name``; for ``random``, the one :func:`random_microphone` draws from ``seed``
+    (a dataset episode's or an environment episode's audio seed)."""
+    if name == RANDOM_MICROPHONE:
+        return random_microphone(np.random.default_rng([seed, 0x41C]))
+    return microphone_spec(name)
 
 
 def microphone_spec(name: str) -> MicrophoneSpec:

@@ -26,13 +26,7 @@ import numpy as np
 
 from terrain_gym import __version__
 from terrain_gym.audio import SAMPLE_RATE
-from terrain_gym.audio.microphones import (
-    MICROPHONES,
-    RANDOM_MICROPHONE,
-    MicrophoneSpec,
-    microphone_spec,
-    random_microphone,
-)
+from terrain_gym.audio.microphones import MICROPHONES, RANDOM_MICROPHONE, MicrophoneSpec, seeded_microphone
 from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, mix_at_snr
 from terrain_gym.audio.renderer import AcousticRenderer
 from terrain_gym.audio.wavio import quantize_int16, write_wav_int16
@@ -210,9 +204,7 @@ def clip_labels(labels: dict[str, np.ndarray], clip_samples: int, n_clips: int) 
 
 def episode_microphone(params: GenerateParams, seed: int) -> MicrophoneSpec:
     """The microphone of the episode with ``seed``: the named one, or drawn from the seed."""
-    if params.mic == RANDOM_MICROPHONE:
-        return random_microphone(np.random.default_rng([seed, 0x41C]))
-    return microphone_spec(params.mic)
+    return seeded_microphone(params.mic, seed)
 
 
 def render_episode(

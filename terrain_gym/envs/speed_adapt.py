@@ -10,6 +10,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from terrain_gym.audio.microphones import MICROPHONES as MICROPHONE_SPECS
+from terrain_gym.audio.microphones import RANDOM_MICROPHONE, MicrophoneSpec, seeded_microphone
 from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, mix_at_snr
 from terrain_gym.audio.renderer import AcousticRenderer
 from terrain_gym.beliefs import check_belief
@@ -29,7 +31,7 @@ OBS_MODES = ("belief", "oracle", "blind", "audio")
 REWARD_MODES = ("physics", "belief", "oracle")
 SCALARS = ("speed_mps", "command_mps", "vibration_mps2", "slip_mps", "progress")
 NOISE_MODES = ("none", "aware", *NOISE_CATEGORIES)
-MICROPHONES = ("shotgun", "phone")
+MICROPHONES = (*MICROPHONE_SPECS, RANDOM_MICROPHONE)  # shotgun, phone, random (one per episode)
 SAMPLE_RATE = 44_100
 # Finite bounds well beyond what the robot reaches (observations are clipped into them).
 OBS_BOUNDS = {"belief": (0.0, 1.0), "audio": (-1.0, 0.0), "progress": (0.0, 1.0), "speed_mps": (-2.0, 2.0),
@@ -116,7 +118,9 @@ class SpeedAdaptEnv(gym.Env):
       maps a clip (float32, 8820 samples at 44.1 kHz) to nine probabilities (a
       :class:`terrain_gym.beliefs.BeliefSource`; its ``reset()`` is called every episode).
     - ``noise``: ``none``, ``aware`` (the paper's noise-aware distribution per clip) or one of
-      the seven categories (then ``snr_db`` is required); ``microphone``: ``shotgun`` | ``phone``.
+      the seven categories (then ``snr_db`` is required); ``microphone``: ``shotgun`` | ``phone`` |
+      ``random`` (a new placement and chain every episode, drawn from its audio seed; the
+      episode's microphone is ``episode_microphone``).
     - ``return_audio``: put the clip in ``info["audio"]``.
     - ``render_mode``: ``rgb_array`` (PyBullet's software camera, no display) or ``human``
       (PyBullet's GUI).
@@ -131,8 +135,8 @@ class SpeedAdaptEnv(gym.Env):
       PHYSICS_ONLY_WEIGHTS``); returns of v0 and v1 are not comparable.
     - v1, terrain-gym 0.4.0: the shipped classifiers, retrained on 4.9 h of audio, change the
       beliefs (so belief-based returns); physics, audio, rewards and spaces are unchanged.
-    - v1, terrain-gym 0.5.0: a third belief source, ``mic-robust``; the default beliefs, physics,
-      audio, rewards and spaces are unchanged.
+    - v1, terrain-gym 0.5.0: a third belief source, ``mic-robust``, and ``microphone="random"``;
+      the default beliefs, physics, audio, rewards and spaces are unchanged.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": int(round(1.0 / STEP_S))}
@@ -178,6 +182,7 @@ class SpeedAdaptEnv(gym.Env):
         self.noise = noise
         self.snr_db = None if snr_db is None else float(snr_db)
         self.microphone = microphone
+        self.episode_microphone: MicrophoneSpec | None = None  # the drawn one with "random"; set by reset()
         self.return_audio = bool(return_audio)
         self.render_mode = render_mode
         self.n_audio_clips = int(n_audio_clips)
@@ -244,7 +249,8 @@ class SpeedAdaptEnv(gym.Env):
                                          camera=self.render_mode == "rgb_array")
         else:
             self._sim.reset()
-        self._renderer = (AcousticRenderer(self._course, self.microphone, seed=audio_seed,
+        self.episode_microphone = seeded_microphone(self.microphone, audio_seed)
+        self._renderer = (AcousticRenderer(self._course, self.episode_microphone, seed=audio_seed,
                                            physics_hz=self.sim_config.physics_hz)
                           if self.needs_audio else None)
         if self.noise != "none" and self._noise_bank is None:
