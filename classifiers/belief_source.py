@@ -24,8 +24,8 @@ def load_belief_source(spec: str | os.PathLike[str] = "clean",
         path = Path(spec)
         if not path.is_file():
             raise FileNotFoundError(
-                f"classifier checkpoint {str(path)!r} does not exist; use 'clean', 'noise-aware', "
-                "'mic-robust' (the shipped models) or the path of a `terrain-gym train-classifier` "
-                "checkpoint")
+                f"classifier checkpoint {str(path)!r} does not exist; use "
+                f"{', '.join(repr(k) for k in SHIPPED)} (the shipped models) or the path of a "
+                "`terrain-gym train-classifier` checkpoint")
     loaded = load_checkpoint(path, classes=classes)
     return StreamingClassifier(loaded.model, loaded.frontend, classes=classes)

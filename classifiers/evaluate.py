@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from classifiers.checkpoint import load_checkpoint
-from classifiers.train import WindowSet, metrics_from_confusion
+from classifiers.train import WindowSet, metrics_from_confusion, window_clips
 from terrain_gym.dataset.shards import read_manifest
 from terrain_gym.terrains import TERRAIN_NAMES
 
@@ -41,7 +41,7 @@ def _confusion(model, frontend, data: WindowSet, corrupt=None, batch_size: int =
             clips = corrupt(clips)
         features = torch.cat([model.clip_features(frontend(clips[s : s + batch_size]))
                               for s in range(0, len(clips), batch_size)])
-        rows = np.clip(ends[:, None] + np.arange(-window + 1, 1)[None, :], 0, None)  # (windows, W)
+        rows = window_clips(ends, window)  # (windows, W)
         logits = model.head(features[torch.from_numpy(rows)])
         np.add.at(confusion, (data.labels[e][ends], logits.argmax(-1).numpy()), 1)
     return confusion

@@ -119,6 +119,12 @@ class TrainConfig:
             raise ValueError(f"--run-length must be in [1, --batch-size {self.batch_size}], got {self.run_length}")
 
 
+def window_clips(ends: np.ndarray, window: int) -> np.ndarray:
+    """The clips ``(n, window)`` of the windows ending at clips ``ends``; a window that would start
+    before its episode repeats the first clip."""
+    return np.clip(ends[:, None] + np.arange(-window + 1, 1)[None, :], 0, None)
+
+
 class WindowSet:
     """Clips of one split held as int16 audio per episode, and the windows that end in a pure clip."""
 
@@ -164,23 +170,24 @@ class WindowSet:
         self.log_specs = [torch.cat([log_spectrogram(torch.from_numpy(a[s : s + 1024] / np.float32(32768.0)), config, window)
                                      for s in range(0, len(a), 1024)]) for a in self.audio]
 
+    def _windows(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, torch.Tensor]:
+        """Episode ``(B,)`` and clips ``(B, W)`` of windows ``rows``, and their labels ``(B,)``."""
+        e, i = self.index[rows, 0], self.index[rows, 1]
+        labels = torch.from_numpy(np.array([self.labels[ek][ik] for ek, ik in zip(e, i)], dtype=np.int64))
+        return e, window_clips(i, self.window), labels
+
     def batch_log_spectrograms(self, rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """Like :meth:`batch` from the cache: log spectrograms ``(B, W, bins, frames)`` and labels."""
-        e, i = self.index[rows, 0], self.index[rows, 1]
-        clips = np.clip(i[:, None] + np.arange(-self.window + 1, 1)[None, :], 0, None)  # (B, W)
-        out = torch.stack([self.log_specs[ek][torch.from_numpy(ck)] for ek, ck in zip(e, clips)])
-        labels = torch.from_numpy(np.array([self.labels[ek][ik] for ek, ik in zip(e, i)], dtype=np.int64))
-        return out, labels
+        e, clips, labels = self._windows(rows)
+        return torch.stack([self.log_specs[ek][torch.from_numpy(ck)] for ek, ck in zip(e, clips)]), labels
 
     def shared_clips(self, rows: np.ndarray) -> tuple[np.ndarray, torch.Tensor, torch.Tensor]:
         """The distinct clips of windows ``rows``: their ``(episode, clip)`` keys ``(U, 2)``, each
         window's clips as indices into them ``(B, W)``, and the labels ``(B,)``."""
-        e, i = self.index[rows, 0], self.index[rows, 1]
-        clips = np.clip(i[:, None] + np.arange(-self.window + 1, 1)[None, :], 0, None)  # (B, W)
+        e, clips, labels = self._windows(rows)
         episodes = np.broadcast_to(e[:, None], clips.shape)
         keys, inverse = np.unique(np.stack([episodes.ravel(), clips.ravel()], axis=1), axis=0, return_inverse=True)
-        labels = np.array([self.labels[ek][ik] for ek, ik in zip(e, i)], dtype=np.int64)
-        return keys, torch.from_numpy(inverse.reshape(clips.shape)), torch.from_numpy(labels)
+        return keys, torch.from_numpy(inverse.reshape(clips.shape)), labels
 
     def clip_audio(self, keys: np.ndarray) -> torch.Tensor:
         """Audio ``(U, samples)`` float32 of the clips ``keys`` (see :meth:`shared_clips`)."""

@@ -89,7 +89,9 @@ MICROPHONES: dict[str, MicrophoneSpec] = {
 
 
 RANDOM_MICROPHONE = "random"
-"""The name that asks the dataset generator for :func:`random_microphone` per episode."""
+"""The name that asks for :func:`random_microphone` per episode (datasets and the environment)."""
+MICROPHONE_CHOICES = (*MICROPHONES, RANDOM_MICROPHONE)
+"""Every name :func:`seeded_microphone` takes."""
 
 
 def random_microphone(rng: np.random.Generator) -> MicrophoneSpec:

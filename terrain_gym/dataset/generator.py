@@ -26,7 +26,7 @@ import numpy as np
 
 from terrain_gym import __version__
 from terrain_gym.audio import SAMPLE_RATE
-from terrain_gym.audio.microphones import MICROPHONES, RANDOM_MICROPHONE, MicrophoneSpec, seeded_microphone
+from terrain_gym.audio.microphones import MICROPHONE_CHOICES, RANDOM_MICROPHONE, seeded_microphone
 from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, mix_at_snr
 from terrain_gym.audio.renderer import AcousticRenderer
 from terrain_gym.audio.wavio import quantize_int16, write_wav_int16
@@ -93,9 +93,8 @@ class GenerateParams:
             raise ValueError(f"unknown --noise {self.noise!r}; choose one of: {', '.join(allowed)}")
         if self.noise not in ("none", "aware") and (self.snr_db is None or not math.isfinite(self.snr_db)):
             raise ValueError(f"--noise {self.noise} needs a finite --snr in dB")
-        mics = (*MICROPHONES, RANDOM_MICROPHONE)
-        if self.mic not in mics:
-            raise ValueError(f"unknown --mic {self.mic!r}; choose one of: {', '.join(mics)}")
+        if self.mic not in MICROPHONE_CHOICES:
+            raise ValueError(f"unknown --mic {self.mic!r}; choose one of: {', '.join(MICROPHONE_CHOICES)}")
         if not 1.0 <= self.seconds_per_class <= 600.0:
             raise ValueError(f"seconds_per_class must be in [1, 600], got {self.seconds_per_class}")
 
@@ -202,16 +201,11 @@ def clip_labels(labels: dict[str, np.ndarray], clip_samples: int, n_clips: int) 
     }
 
 
-def episode_microphone(params: GenerateParams, seed: int) -> MicrophoneSpec:
-    """The microphone of the episode with ``seed``: the named one, or drawn from the seed."""
-    return seeded_microphone(params.mic, seed)
-
-
 def render_episode(
     course: Course, trace: ContactTrace, params: GenerateParams, episode: int, seed: int, bank: object | None,
 ) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray]]:
     """Render an episode's recording (int16) with its label track and clip table."""
-    renderer = AcousticRenderer(course, episode_microphone(params, seed), seed=seed, bank=bank)
+    renderer = AcousticRenderer(course, seeded_microphone(params.mic, seed), seed=seed, bank=bank)
     capsule = np.concatenate([renderer.render_capsule(trace[i : i + RENDER_CHUNK_STEPS])
                               for i in range(0, len(trace), RENDER_CHUNK_STEPS)])
     clip = params.clip_samples
@@ -293,7 +287,7 @@ def run_episode(root: str, params: GenerateParams, index: int, split: str) -> di
 
 def _microphone_record(params: GenerateParams, seed: int) -> dict[str, Any]:
     """For a random microphone, the episode's drawn spec (named microphones are in the parameters)."""
-    return {"microphone": asdict(episode_microphone(params, seed))} if params.mic == RANDOM_MICROPHONE else {}
+    return {"microphone": asdict(seeded_microphone(params.mic, seed))} if params.mic == RANDOM_MICROPHONE else {}
 
 
 def _load_bank(path: str | None) -> object | None:

@@ -10,8 +10,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from terrain_gym.audio.microphones import MICROPHONES as MICROPHONE_SPECS
-from terrain_gym.audio.microphones import RANDOM_MICROPHONE, MicrophoneSpec, seeded_microphone
+from terrain_gym.audio.microphones import MICROPHONE_CHOICES, MicrophoneSpec, seeded_microphone
 from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, mix_at_snr
 from terrain_gym.audio.renderer import AcousticRenderer
 from terrain_gym.beliefs import check_belief
@@ -31,7 +30,6 @@ OBS_MODES = ("belief", "oracle", "blind", "audio")
 REWARD_MODES = ("physics", "belief", "oracle")
 SCALARS = ("speed_mps", "command_mps", "vibration_mps2", "slip_mps", "progress")
 NOISE_MODES = ("none", "aware", *NOISE_CATEGORIES)
-MICROPHONES = (*MICROPHONE_SPECS, RANDOM_MICROPHONE)  # shotgun, phone, random (one per episode)
 SAMPLE_RATE = 44_100
 # Finite bounds well beyond what the robot reaches (observations are clipped into them).
 OBS_BOUNDS = {"belief": (0.0, 1.0), "audio": (-1.0, 0.0), "progress": (0.0, 1.0), "speed_mps": (-2.0, 2.0),
@@ -167,7 +165,7 @@ class SpeedAdaptEnv(gym.Env):
         _check_choice("obs_mode", obs_mode, OBS_MODES)
         _check_choice("reward_mode", reward_mode, REWARD_MODES)
         _check_choice("noise", noise, NOISE_MODES)
-        _check_choice("microphone", microphone, MICROPHONES)
+        _check_choice("microphone", microphone, MICROPHONE_CHOICES)
         if render_mode is not None:
             _check_choice("render_mode", render_mode, tuple(self.metadata["render_modes"]))
         if noise not in ("none", "aware") and (snr_db is None or not math.isfinite(float(snr_db))):
