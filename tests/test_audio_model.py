@@ -8,7 +8,7 @@ from scipy.signal import welch
 
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.clips import record_terrain
-from terrain_gym.audio.controls import CONTROL_HOP
+from terrain_gym.audio.controls import CONTROL_HOP, path_heights
 from terrain_gym.audio.procedural import MotorVoice, WheelVoice, parallel_sos, resonator
 from terrain_gym.audio.renderer import AcousticRenderer
 from terrain_gym.courses import make_course
@@ -108,6 +108,26 @@ def test_chunked_rendering_equals_one_piece(campus_trace, microphone):
     assert np.array_equal(whole, chunked)
     # The output covers the trace up to its last whole control point.
     assert len(whole) == int(trace.time_s[-1] * SAMPLE_RATE + 1e-6) // CONTROL_HOP * CONTROL_HOP
+
+
+def test_saved_path_heights_render_the_same_samples_without_profiles(campus_trace):
+    course, trace = campus_trace
+    heights = path_heights(course, trace)
+    assert heights.shape == (len(trace) * SAMPLE_RATE // 240 // CONTROL_HOP + 1, 2)
+    keeping = AcousticRenderer(course, seed=3, keep_path_heights=True)
+    for i in range(0, len(trace), 100):  # kept while rendering, chunk by chunk: the same values
+        keeping.render(trace[i : i + 100])
+    assert np.array_equal(keeping.kept_path_heights(), heights)
+    keeping.reset()
+    assert keeping.kept_path_heights().shape == (0, 2)
+    fresh = make_course("campus", seed=4)  # the same course, no profile generated yet
+    from_heights = AcousticRenderer(fresh, "phone", seed=3, path_heights=heights).render(trace)
+    assert np.array_equal(from_heights, AcousticRenderer(course, "phone", seed=3).render(trace))
+    assert not fresh._profiles, "with saved heights the profiles are never generated"
+    with pytest.raises(ValueError, match="belong to another trace"):
+        AcousticRenderer(fresh, seed=3, path_heights=heights[:100]).render(trace)
+    with pytest.raises(ValueError, match=r"shape \(n_points, 2\)"):
+        AcousticRenderer(fresh, seed=3, path_heights=heights[:, 0])
 
 
 def test_same_seed_same_waveform_other_seed_differs(campus_trace):

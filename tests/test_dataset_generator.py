@@ -3,19 +3,26 @@
 from __future__ import annotations
 
 import errno
+import json
+import shutil
 import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
+from importlib.resources import as_file
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from terrain_gym.audio.bankgen import DEFAULT_BANK_PARTS
 from terrain_gym.cli import main
 from terrain_gym.dataset.episodes import assign_splits, plan_episode
-from terrain_gym.dataset.generator import GenerateParams, generate, render_traces
+from terrain_gym.dataset.generator import GenerateParams, build_manifest, generate, render_traces
 from terrain_gym.dataset.shards import DatasetError, read_manifest, read_shard, verify_dataset
+from terrain_gym.fileio import write_json
+from terrain_gym.resources import assets_path
 from terrain_gym.terrains import TERRAIN_NAMES
 from terrain_gym.trace import ContactTrace
 
@@ -40,7 +47,7 @@ def test_layout_and_manifest(dataset):
     assert sorted(manifest["splits"]) == ["test", "train", "val"]
     assert all(len(v) == 1 for v in manifest["splits"].values())
     for episode in manifest["episodes"]:
-        for key in ("shard", "recording", "labels", "trace"):
+        for key in ("shard", "recording", "labels", "trace", "heights"):
             assert (dataset / episode[key]).is_file()
     assert manifest["parameters"]["clip_ms"] == 200 and manifest["clip_samples"] == 8820
     assert manifest["generator_version"]
@@ -157,6 +164,36 @@ def test_render_traces_reproduces_and_changes_only_the_sound(dataset, tmp_path):
     a, b = read_shard(phone / episode["shard"]), read_shard(dataset / episode["shard"])
     assert np.array_equal(a["terrain"], b["terrain"]) and not np.array_equal(a["audio"], b["audio"])
     assert np.all(a["snr_db"] == 0.0) and np.all(a["noise"] == 5)
+
+
+def test_render_traces_of_a_dataset_without_path_heights(dataset, tmp_path):
+    # terrain-gym 0.5.0 saved no path heights: re-rendering then generates the profiles, gives
+    # the same audio, and writes the heights into the new dataset.
+    old = tmp_path / "old"
+    shutil.copytree(dataset, old)
+    records = []
+    for path in sorted((old / "episodes").glob("*.json")):
+        record = json.loads(path.read_text())
+        (old / record.pop("heights")).unlink()
+        record["files"] = {k: v for k, v in record["files"].items() if not k.endswith(".heights.npz")}
+        path.write_text(json.dumps(record))
+        records.append(record)
+    manifest = read_manifest(old)
+    write_json(old / "manifest.json", build_manifest(old, manifest["parameters"], records))
+    verify_dataset(old)
+    render_traces(old, tmp_path / "again")
+    for rel, content in _files(dataset).items():
+        if rel.startswith(("shards", "recordings", "traces")):
+            assert (tmp_path / "again" / rel).read_bytes() == content, rel
+
+
+def test_sample_bank_datasets_save_the_same_path_heights(dataset, tmp_path):
+    # Sample-bank wheels read no profile, so the generator looks the heights up itself.
+    with as_file(assets_path(*DEFAULT_BANK_PARTS)) as bank:
+        manifest = generate(tmp_path / "bank", replace(PARAMS, bank=str(bank)))
+    for episode in manifest["episodes"]:
+        assert (tmp_path / "bank" / episode["heights"]).read_bytes() == (dataset / episode["heights"]).read_bytes()
+        assert (tmp_path / "bank" / episode["shard"]).read_bytes() != (dataset / episode["shard"]).read_bytes()
 
 
 def test_random_microphone_per_episode_is_recorded_and_reproduced(dataset, tmp_path):

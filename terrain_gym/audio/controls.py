@@ -15,12 +15,16 @@ piece or in consecutive chunks gives bit-identical control points.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.robot import robot_geometry
 from terrain_gym.trace import N_WHEELS, ContactTrace
+
+if TYPE_CHECKING:
+    from terrain_gym.courses import Course
 
 CONTROL_HOP = 21
 """Samples between control points (2.1 kHz control rate, 0.48 ms). 21 divides 441, so every
@@ -205,3 +209,18 @@ class ControlStream:
             patch_index=labels_int[:, 0:2], terrain_index=labels_int[:, 2:4],
             distance_m=points[:, 16:18],
         )
+
+
+def path_heights(course: Course, trace: ContactTrace, physics_hz: float = 240.0) -> np.ndarray:
+    """Surface height (m) under each wheel centre at every control point of ``trace``, shape
+    ``(n_points, 2)``: what the procedural wheels read from the course's 5 mm profiles.
+
+    Saved beside a generated episode's trace, it lets the trace be re-rendered without
+    generating the profiles again (a third of the re-rendering time); the values are those
+    the renderer would look up itself, so the audio is bit-identical either way.
+    """
+    block = ControlStream(physics_hz=physics_hz).push(trace)
+    if block is None:
+        return np.zeros((0, N_WHEELS))
+    return np.stack([course.heights_on(block.patch_index[:, w], block.x_m[:, w], block.y_m[:, w])
+                     for w in range(N_WHEELS)], axis=1)

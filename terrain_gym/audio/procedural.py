@@ -168,10 +168,19 @@ class CourseAcoustics:
     course : the course.
     wheel_wear : tyre wear in [0, 1] (brightens the texture).
     robot : the robot's acoustics (resonances).
+    path_heights : the trace's saved :func:`~terrain_gym.audio.controls.path_heights`, shape
+        ``(n_points, 2)``; the wheels then read the profile heights from it instead of the
+        course's profiles (which are then never generated).
     """
 
-    def __init__(self, course: Course, wheel_wear: float = 0.0, robot: RobotAcoustics | None = None) -> None:
+    def __init__(self, course: Course, wheel_wear: float = 0.0, robot: RobotAcoustics | None = None,
+                 path_heights: np.ndarray | None = None) -> None:
         self.course = course
+        if path_heights is not None:
+            path_heights = np.asarray(path_heights, dtype=np.float64)
+            if path_heights.ndim != 2 or path_heights.shape[1] != 2:
+                raise ValueError(f"path_heights must have shape (n_points, 2), got {path_heights.shape}")
+        self.path_heights = path_heights
         self.wear = wheel_wear
         self.robot = robot or RobotAcoustics()
         self.patch_params = [sample_acoustic_params(p.terrain, p.profile_seed) for p in course.patches]
@@ -194,6 +203,20 @@ class CourseAcoustics:
                                       brightness=1.0 + 0.3 * self.wear)
             self._tables[patch] = table
         return table
+
+    def heights(self, wheel: int, first_point: int, patch: np.ndarray, x_m: np.ndarray, y_m: np.ndarray) -> np.ndarray:
+        """Profile height under ``wheel`` at control points ``first_point ...`` (on ``patch``,
+        at ``x_m, y_m``): from the saved path heights when given, else from the course."""
+        stored = self.path_heights
+        if stored is None:
+            return self.course.heights_on(patch, x_m, y_m)
+        stop = first_point + len(patch)
+        if stop > len(stored):
+            raise ValueError(
+                f"the saved path heights cover {len(stored)} control points but the trace reaches "
+                f"point {stop - 1}: they belong to another trace; render without them"
+            )
+        return stored[first_point:stop, wheel]
 
     def modal_filter(self, patch: int) -> np.ndarray:
         sos = self._modal_sos.get(patch)
@@ -228,6 +251,8 @@ class WheelVoice:
         flat spot thumps once per revolution.
     robot : the robot's shared acoustics.
     acoustics : per-patch tables shared with the other wheel (built here if not given).
+    keep_heights : keep the profile heights read under the wheel since the last reset
+        (:attr:`kept_heights`; the dataset generator saves them beside the trace).
     """
 
     TEXTURE_GAIN = 0.05
@@ -238,7 +263,7 @@ class WheelVoice:
     def __init__(
         self, course: Course, wheel: int, seed: int, wheel_wear: float = 0.0,
         robot: RobotAcoustics | None = None, sample_rate: int = SAMPLE_RATE,
-        acoustics: "CourseAcoustics | None" = None,
+        acoustics: "CourseAcoustics | None" = None, keep_heights: bool = False,
     ) -> None:
         if sample_rate != SAMPLE_RATE:
             raise ValueError(f"the procedural model renders at {SAMPLE_RATE} Hz, got {sample_rate}")
@@ -252,17 +277,26 @@ class WheelVoice:
         self.noise = NoiseTable(seed * 2 + wheel)
         self.acoustics = acoustics if acoustics is not None else CourseAcoustics(course, wheel_wear, self.robot)
         self._radius = 0.0975
+        self.keep_heights = keep_heights
         self.reset()
 
     def reset(self) -> None:
         self._modal = _Filter(len(self.robot.modes_hz) + 2)
         self._edge_state: tuple[float, float, bool] = (0.0, 0.0, False)
         self._height_started = False
+        self._kept: list[np.ndarray] = []
         self._last_vz = 0.0
         self._last_modal = 0.0
         self._next_sample = 0
         self.impact_count = 0
         """Edge impacts sounded since reset (a diagnostic: rate = count / duration)."""
+
+    @property
+    def kept_heights(self) -> np.ndarray:
+        """Profile heights under the wheel at the control points rendered since the last reset
+        (with ``keep_heights``): this wheel's column of
+        :func:`~terrain_gym.audio.controls.path_heights`."""
+        return np.concatenate(self._kept) if self._kept else np.zeros(0)
 
     # -- rendering ----------------------------------------------------------------------------
     def render(self, block: ControlBlock) -> np.ndarray:
@@ -305,11 +339,16 @@ class WheelVoice:
         out = self.TEXTURE_GAIN * texture * gain
 
         # Profile under the contact: vertical velocity and edges.
+        p0 = block.first_point
         if not self._height_started:
-            first = self.course.heights_on(patch_pts[:1], block.x_m[:1, w], block.y_m[:1, w])[0]
+            first = self.acoustics.heights(w, p0, patch_pts[:1], block.x_m[:1, w], block.y_m[:1, w])[0]
             self._edge_state = (float(first), float(dist[0]), False)
             self._height_started = True
-        heights = self.course.heights_on(patch_pts[1:], block.x_m[1:, w], block.y_m[1:, w])
+            if self.keep_heights:
+                self._kept.append(np.array([first]))
+        heights = self.acoustics.heights(w, p0 + 1, patch_pts[1:], block.x_m[1:, w], block.y_m[1:, w])
+        if self.keep_heights:
+            self._kept.append(heights)
         onsets, slope, self._edge_state = edge_impacts(heights, dist[1:], self._edge_state, robot.edge_slope)
         impact_amp = (
             self.acoustics.impact_gain[patch_pts[1:]] * np.sqrt(np.maximum(force[1:], 0.0) / robot.reference_force_n)
@@ -408,17 +447,20 @@ class MotorVoice:
         shaft_hz = np.abs(block.omega_radps) * robot.gear_ratio / (2.0 * math.pi)  # (m, 2)
         load = 0.35 + 0.65 * np.minimum(np.abs(block.torque_nm) / self.max_torque_nm, 1.0)
         spin = np.minimum(shaft_hz / 5.0, 1.0)  # fades in over the first 5 Hz of shaft rate
-        amp = upsample((robot.motor_level * load * spin).astype(np.float32))  # (n, 2)
+        levels = (robot.motor_level * load * spin).astype(np.float32)  # (m, 2)
         # Shaft revolutions at the control points (trapezoid, carried total: exact across
         # chunks), interpolated linearly in between (the rate is constant within a 0.48 ms hop).
         hop_s = CONTROL_HOP / SAMPLE_RATE
         increments = 0.5 * (shaft_hz[1:] + shaft_hz[:-1]) * hop_s
         turns = np.cumsum(np.concatenate([self._turns, increments]), axis=0)
         self._turns = turns[-1:]
-        index = (upsample(turns) * MOTOR_TABLE_LEN).astype(np.int64) & (MOTOR_TABLE_LEN - 1)  # = % (power of two)
         hiss = self.noise.normal(3, n0, n)
-        hiss2 = self.noise.normal(4, n0, n)
-        left = amp[:, 0] * (self._tone[index[:, 0]] + self._brush[index[:, 0]] * hiss)
-        right = amp[:, 1] * (self._tone[index[:, 1]] + self._brush[index[:, 1]] * hiss2)
+        motors = []
+        for m, brush_noise in enumerate((hiss, self.noise.normal(4, n0, n))):  # left, right
+            # Contiguous columns: upsampling the (m, 2) arrays at once would interleave them.
+            amp = upsample(np.ascontiguousarray(levels[:, m]))
+            index = (upsample(np.ascontiguousarray(turns[:, m])) * MOTOR_TABLE_LEN).astype(np.int64)
+            index &= MOTOR_TABLE_LEN - 1  # = % (a power of two)
+            motors.append(amp * (self._tone[index] + self._brush[index] * brush_noise))
         self._next_sample = n0 + n
-        return left + right + robot.electronics_hiss_level * hiss
+        return motors[0] + motors[1] + robot.electronics_hiss_level * hiss

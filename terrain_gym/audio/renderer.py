@@ -79,6 +79,10 @@ class AcousticRenderer:
     wheel_wear : tyre wear in [0, 1]; by default drawn from the seed in [0, 0.6].
     robot : the robot's acoustics (resonances, motors, gain law).
     physics_hz : the simulator's physics rate (trace times are multiples of its step).
+    path_heights : the trace's saved profile heights under the wheels
+        (:func:`~terrain_gym.audio.controls.path_heights`): re-rendering with them needs no
+        profiles and gives the same samples.
+    keep_path_heights : keep the heights the procedural wheels read, for :meth:`kept_path_heights`.
     """
 
     def __init__(
@@ -90,6 +94,8 @@ class AcousticRenderer:
         wheel_wear: float | None = None,
         robot: RobotAcoustics | None = None,
         physics_hz: float = 240.0,
+        path_heights: np.ndarray | None = None,
+        keep_path_heights: bool = False,
     ) -> None:
         self.course = course
         self.spec = microphone if isinstance(microphone, MicrophoneSpec) else microphone_spec(microphone)
@@ -98,9 +104,10 @@ class AcousticRenderer:
         if wheel_wear is None:
             wheel_wear = float(np.random.default_rng([self.seed, 0xEA7]).uniform(0.0, 0.6))
         self.wheel_wear = wheel_wear
-        acoustics = CourseAcoustics(course, wheel_wear, self.robot)  # shared by both wheels
+        acoustics = CourseAcoustics(course, wheel_wear, self.robot, path_heights)  # shared by both wheels
         self.voices: list[_Voice] = [
-            WheelVoice(course, w, self.seed, wheel_wear, self.robot, acoustics=acoustics)
+            WheelVoice(course, w, self.seed, wheel_wear, self.robot, acoustics=acoustics,
+                       keep_heights=keep_path_heights)
             if bank is None else _BankVoice(bank, w, self.seed)
             for w in range(N_WHEELS)
         ]
@@ -136,6 +143,14 @@ class AcousticRenderer:
             out += self.spec.wheel_gain(w) * self._delays[w].run(voice.render(block))
         out += self.spec.motor_gain * self._motor_delay.run(self.motors.render(block))
         return out
+
+    def kept_path_heights(self) -> np.ndarray | None:
+        """With ``keep_path_heights``, the profile heights the wheels read since the last reset,
+        ``(n_points, 2)``: :func:`~terrain_gym.audio.controls.path_heights` of the trace rendered
+        so far, at no extra cost. None for sample-bank wheels (they read no profile)."""
+        if not all(isinstance(v, WheelVoice) and v.keep_heights for v in self.voices):
+            return None
+        return np.stack([v.kept_heights for v in self.voices], axis=1)
 
     def microphone(self, capsule: np.ndarray, ambient: np.ndarray | None = None) -> np.ndarray:
         """Record ``capsule`` (plus ``ambient`` noise at the capsule, scaled by the mic's

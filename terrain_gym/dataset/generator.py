@@ -26,6 +26,7 @@ import numpy as np
 
 from terrain_gym import __version__
 from terrain_gym.audio import SAMPLE_RATE
+from terrain_gym.audio.controls import path_heights
 from terrain_gym.audio.microphones import MICROPHONE_CHOICES, RANDOM_MICROPHONE, seeded_microphone
 from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, mix_at_snr
 from terrain_gym.audio.renderer import AcousticRenderer
@@ -35,6 +36,7 @@ from terrain_gym.dataset.episodes import EpisodePlan, assign_splits, plan_episod
 from terrain_gym.dataset.shards import (
     FORMAT,
     LABEL_FIELDS,
+    PATH_FIELDS,
     SHARD_FIELDS,
     SPLITS,
     sha256_of,
@@ -203,11 +205,17 @@ def clip_labels(labels: dict[str, np.ndarray], clip_samples: int, n_clips: int) 
 
 def render_episode(
     course: Course, trace: ContactTrace, params: GenerateParams, episode: int, seed: int, bank: object | None,
-) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """Render an episode's recording (int16) with its label track and clip table."""
-    renderer = AcousticRenderer(course, seeded_microphone(params.mic, seed), seed=seed, bank=bank)
+    heights: np.ndarray | None = None,
+) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray], np.ndarray]:
+    """Render an episode's recording (int16) with its label track, clip table and the trace's
+    path heights (``heights``, when known, spares generating the profiles)."""
+    renderer = AcousticRenderer(course, seeded_microphone(params.mic, seed), seed=seed, bank=bank,
+                                path_heights=heights, keep_path_heights=heights is None)
     capsule = np.concatenate([renderer.render_capsule(trace[i : i + RENDER_CHUNK_STEPS])
                               for i in range(0, len(trace), RENDER_CHUNK_STEPS)])
+    if heights is None:  # read by the procedural wheels as they rendered; sample banks read none
+        heights = renderer.kept_path_heights()
+        heights = path_heights(course, trace) if heights is None else heights
     clip = params.clip_samples
     n_clips = len(capsule) // clip
     rng = np.random.default_rng([seed, 0x4015E])
@@ -233,31 +241,39 @@ def render_episode(
         noise=noise_idx, snr_db=snr, episode=np.full(n_clips, episode),
         start_s=np.arange(n_clips) * clip / SAMPLE_RATE,
     )
-    return samples, labels, table
+    return samples, labels, table, heights
 
 
 def _write_episode(root: Path, name: str, samples: np.ndarray, labels: dict, table: dict,
-                   trace: ContactTrace | Path, record: dict[str, Any]) -> dict[str, Any]:
+                   trace: ContactTrace | tuple[Path, dict], heights: np.ndarray | tuple[Path, dict],
+                   record: dict[str, Any]) -> dict[str, Any]:
     """Write an episode's files, then its record (last: the record says "done").
 
-    ``trace`` is the contact trace, or the path of a saved one to copy (re-rendering).
+    ``trace`` and ``heights`` are the contact trace and its path heights, or (re-rendering) the
+    path and the verified ``{"sha256", "bytes"}`` entry of a saved one to copy.
     """
     files = {
         "shard": f"shards/{name}.npz",
         "recording": f"recordings/{name}.wav",
         "labels": f"recordings/{name}.labels.npz",
         "trace": f"traces/{name}.trace.npz",
+        "heights": f"traces/{name}.heights.npz",
     }
     write_npz(root / files["shard"], table, SHARD_FIELDS)
     write_wav_int16(root / files["recording"], samples)
     write_npz(root / files["labels"], labels, LABEL_FIELDS)
-    if isinstance(trace, Path):
-        with atomic_path(root / files["trace"], suffix=".npz") as tmp:
-            shutil.copyfile(trace, tmp)
-    else:
-        trace.save(root / files["trace"])
+    known_files = {}  # copies of verified files keep their checksums
+    for key, item in (("trace", trace), ("heights", heights)):
+        if isinstance(item, tuple):
+            with atomic_path(root / files[key], suffix=".npz") as tmp:
+                shutil.copyfile(item[0], tmp)
+            known_files[files[key]] = item[1]
+        elif key == "trace":
+            item.save(root / files[key])
+        else:
+            write_npz(root / files[key], {"height_m": item}, PATH_FIELDS)
     record.update({k: v for k, v in files.items()})
-    record["files"] = {rel: {"sha256": sha256_of(root / rel), "bytes": (root / rel).stat().st_size}
+    record["files"] = {rel: known_files.get(rel) or {"sha256": sha256_of(root / rel), "bytes": (root / rel).stat().st_size}
                        for rel in files.values()}
     record["n_clips"] = int(len(table["terrain"]))
     record["n_pure_clips"] = int(np.count_nonzero(table["pure"]))
@@ -273,7 +289,7 @@ def run_episode(root: str, params: GenerateParams, index: int, split: str) -> di
     plan = plan_episode(params.seed, index, params.seconds_per_class)
     course, trace = drive_episode(plan)
     bank = _load_bank(params.bank)
-    samples, labels, table = render_episode(course, trace, params, index, plan.seed, bank)
+    samples, labels, table, heights = render_episode(course, trace, params, index, plan.seed, bank)
     table["split"] = np.full(len(table["terrain"]), SPLITS.index(split))
     record = {
         "id": index, "name": episode_name(index), "split": split, "seed": plan.seed,
@@ -282,7 +298,7 @@ def run_episode(root: str, params: GenerateParams, index: int, split: str) -> di
         "locations": [index * LOCATIONS_PER_EPISODE + p.index for p in course.patches],
         **_microphone_record(params, plan.seed),
     }
-    return _write_episode(Path(root), episode_name(index), samples, labels, table, trace, record)
+    return _write_episode(Path(root), episode_name(index), samples, labels, table, trace, heights, record)
 
 
 def _microphone_record(params: GenerateParams, seed: int) -> dict[str, Any]:
@@ -439,16 +455,31 @@ def _execute(function: Callable[..., dict[str, Any]], jobs: list[tuple[Any, ...]
 
 
 def rerender_episode(source: str, root: str, params: GenerateParams, record: dict[str, Any]) -> dict[str, Any]:
-    """Render a saved episode's trace again with ``params`` (microphone, noise, bank): no physics."""
+    """Render a saved episode's trace again with ``params`` (microphone, noise, bank): no physics.
+
+    ``record`` is the episode's entry in the verified source manifest, with the manifest's
+    ``files`` entries of its trace and path heights.
+    """
     name = record["name"]
-    trace = ContactTrace.load(Path(source) / record["trace"])
+    src = Path(source)
+    trace_file = src / record["trace"]
+    trace = ContactTrace.load(trace_file)
     segments = [Segment(**s) for s in record["segments"]]
     course = Course(segments, np.random.default_rng(record["seed"]), name=name)
-    samples, labels, table = render_episode(course, trace, params, record["id"], record["seed"], _load_bank(params.bank))
+    stored = None  # datasets of terrain-gym 0.5.0 and earlier saved no path heights
+    if "heights" in record:
+        with np.load(src / record["heights"]) as saved:
+            stored = saved["height_m"]
+    samples, labels, table, heights = render_episode(course, trace, params, record["id"], record["seed"],
+                                                     _load_bank(params.bank), stored)
+    kept: np.ndarray | tuple[Path, dict] = heights
+    if stored is not None:  # copy the saved file
+        kept = (src / record["heights"], record["files"][record["heights"]])
     table["split"] = np.full(len(table["terrain"]), SPLITS.index(record["split"]))
     keep = {k: record[k] for k in ("id", "name", "split", "seed", "segments", "speeds_mps", "stops_s", "locations")}
     keep.update(_microphone_record(params, record["seed"]))
-    return _write_episode(Path(root), name, samples, labels, table, Path(source) / record["trace"], keep)
+    return _write_episode(Path(root), name, samples, labels, table, (trace_file, record["files"][record["trace"]]),
+                          kept, keep)
 
 
 def render_traces(
@@ -465,7 +496,7 @@ def render_traces(
     """Re-render every episode of the dataset in ``source`` into ``root`` from its saved contact
     traces, with another microphone, noise or sample bank; returns the new verified manifest."""
     src = Path(source)
-    manifest = verify_dataset(src)
+    manifest = verify_dataset(src, folders=("traces",))  # the only files re-rendering reads
     old = manifest["parameters"]
     if Path(root).resolve() == src.resolve():
         raise ValueError("render-traces writes a new dataset: give an --out folder other than --data")
@@ -478,5 +509,7 @@ def render_traces(
     parameters = {**params.as_dict(), "rendered_from": str(src.resolve())}
     _check_parameters(out, parameters)
     _load_bank(params.bank)
-    jobs = {e["id"]: (str(src), str(out), params, e) for e in manifest["episodes"]}
+    jobs = {e["id"]: (str(src), str(out), params, {**e, "files": {rel: manifest["files"][rel] for rel in
+                                                          (e["trace"], e.get("heights")) if rel}})
+            for e in manifest["episodes"]}
     return _run_episodes(out, parameters, rerender_episode, jobs, workers, backend, on_progress)

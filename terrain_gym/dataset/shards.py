@@ -7,6 +7,7 @@ Layout of a dataset folder::
     recordings/episode_00012.wav    the episode's whole recording, 16-bit 44.1 kHz mono
     recordings/episode_00012.labels.npz   its time-aligned label track (LABEL_FIELDS)
     traces/episode_00012.trace.npz  the contact trace it was rendered from
+    traces/episode_00012.heights.npz  the profile heights under its wheels (PATH_FIELDS)
     episodes/episode_00012.json     the episode's record (written last: "this episode is done")
 
 Every file is written atomically (temporary file, then rename), so a file that exists is
@@ -53,6 +54,12 @@ LABEL_FIELDS: Mapping[str, Any] = {
     "snr_db": np.float32,        # (n,): SNR of the added noise, +inf clean
 }
 """Arrays of an episode's label track (one row per 10 ms frame)."""
+
+PATH_FIELDS: Mapping[str, Any] = {
+    "height_m": np.float64,      # (n_points, 2): profile height under each wheel centre at every
+                                 # 2.1 kHz control point (terrain_gym.audio.controls.path_heights)
+}
+"""Arrays of an episode's wheel-path heights: re-rendering reads them instead of the profiles."""
 
 
 class DatasetError(ValueError):
@@ -119,10 +126,13 @@ def read_manifest(root: str | os.PathLike[str]) -> dict[str, Any]:
     return manifest
 
 
-def verify_dataset(root: str | os.PathLike[str]) -> dict[str, Any]:
-    """Recompute every checksum listed in the manifest; raise naming the first bad file."""
+def verify_dataset(root: str | os.PathLike[str], folders: tuple[str, ...] | None = None) -> dict[str, Any]:
+    """Recompute every checksum listed in the manifest (only of the files in ``folders``, e.g.
+    ``("traces",)``, when given); raise naming the first bad file."""
     manifest = read_manifest(root)
     for rel, info in sorted(manifest["files"].items()):
+        if folders is not None and rel.split("/", 1)[0] not in folders:
+            continue
         path = Path(root) / rel
         if not path.is_file():
             raise DatasetError(f"{path}: listed in the manifest but missing; rerun the generator to restore it")
