@@ -24,16 +24,20 @@ SNR_GRID_DB: tuple[float, ...] = (30.0, 20.0, 10.0, 0.0, -10.0)
 
 
 @torch.inference_mode()
-def _confusion(model, frontend, data: WindowSet, corrupt=None, batch_size: int = 1024) -> np.ndarray:
-    """Confusion matrix over ``data``'s windows. Each clip of an episode is corrupted (if
-    ``corrupt``) and run through the convolutional part once; every window then reuses those
-    features, as the streaming classifier does (the same logits as classifying each window's
-    clips afresh, five times cheaper at W = 5)."""
+def _confusion(model, frontend, data: WindowSet, corrupt=None, batch_size: int = 1024,
+               within_terrain: bool = False) -> np.ndarray:
+    """Confusion matrix over ``data``'s windows (``within_terrain``: over the windows of one
+    terrain only, see :class:`~classifiers.train.WindowSet`; with it the result has a leading
+    axis: all windows, then those). Each clip of an episode is corrupted (if ``corrupt``) and
+    run through the convolutional part once; every window then reuses those features, as the
+    streaming classifier does (the same logits as classifying each window's clips afresh, five
+    times cheaper at W = 5)."""
     n = len(TERRAIN_NAMES)
-    confusion = np.zeros((n, n), dtype=np.int64)
+    confusion = np.zeros((2, n, n), dtype=np.int64)
     window = data.window
     for e, audio in enumerate(data.audio):
-        ends = data.index[data.index[:, 0] == e, 1]
+        mine = data.index[:, 0] == e
+        ends = data.index[mine, 1]
         if len(ends) == 0:
             continue
         clips = torch.from_numpy(audio[: ends.max() + 1] / np.float32(32768.0))
@@ -43,8 +47,11 @@ def _confusion(model, frontend, data: WindowSet, corrupt=None, batch_size: int =
                               for s in range(0, len(clips), batch_size)])
         rows = window_clips(ends, window)  # (windows, W)
         logits = model.head(features[torch.from_numpy(rows)])
-        np.add.at(confusion, (data.labels[e][ends], logits.argmax(-1).numpy()), 1)
-    return confusion
+        truth, predicted = data.labels[e][ends], logits.argmax(-1).numpy()
+        np.add.at(confusion[0], (truth, predicted), 1)
+        inside = data.within_terrain[mine]
+        np.add.at(confusion[1], (truth[inside], predicted[inside]), 1)
+    return confusion if within_terrain else confusion[0]
 
 
 def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool = False,
@@ -63,17 +70,22 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
     split = "test" if manifest["splits"].get("test") else None
     window = loaded.model.config.window if loaded.model.config.lstm else 1
     test = WindowSet(data, split, window, min_speed_mps)
+    every, inside = _confusion(loaded.model, loaded.frontend, test, within_terrain=True)
     result: dict[str, Any] = {"checkpoint": str(checkpoint), "data": str(data), "split": split or "all",
                               "min_speed_mps": min_speed_mps, "excluded_slow": test.excluded_slow,
-                              **metrics_from_confusion(_confusion(loaded.model, loaded.frontend, test))}
+                              **metrics_from_confusion(every),
+                              # The paper's recordings were each made on one terrain: its windows never
+                              # cross a boundary. These are the test windows that do not either.
+                              "within_terrain": metrics_from_confusion(inside)}
     if snr_grid:
         from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseBank, mix_at_snr
 
         cats = categories or NOISE_CATEGORIES
         bank = NoiseBank.synthetic(np.random.default_rng([seed, 0xE7A1]), seconds=30.0)
         grid: dict[str, dict[str, float]] = {}
+        grid_within: dict[str, dict[str, float]] = {}
         for cat in cats:
-            grid[cat] = {}
+            grid[cat], grid_within[cat] = {}, {}
             for snr in SNR_GRID_DB:
                 rng = np.random.default_rng([seed, NOISE_CATEGORIES.index(cat), int(snr) + 100])
 
@@ -82,22 +94,28 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
                     mixed = np.stack([mix_at_snr(c, bank.segment(cat, len(c), rng), snr)[0] for c in flat])
                     return torch.from_numpy(mixed.astype(np.float32)).reshape(audio.shape)
 
-                conf = _confusion(loaded.model, loaded.frontend, test, corrupt)
-                grid[cat][f"{snr:g}"] = metrics_from_confusion(conf)["accuracy"]
+                conf = _confusion(loaded.model, loaded.frontend, test, corrupt, within_terrain=True)
+                grid[cat][f"{snr:g}"], grid_within[cat][f"{snr:g}"] = (metrics_from_confusion(c)["accuracy"] for c in conf)
             grid[cat]["clean"] = result["accuracy"]
-        result["snr_grid"] = grid
-        result["snr_mean"] = {f"{snr:g}": float(np.mean([grid[c][f"{snr:g}"] for c in cats])) for snr in SNR_GRID_DB}
+            grid_within[cat]["clean"] = result["within_terrain"]["accuracy"]
+        for key, table in (("snr_grid", grid), ("snr_grid_within_terrain", grid_within)):
+            result[key] = table
+            result[key.replace("grid", "mean")] = {f"{snr:g}": float(np.mean([table[c][f"{snr:g}"] for c in cats]))
+                                                   for snr in SNR_GRID_DB}
     return result
 
 
-def snr_table_markdown(result: dict[str, Any]) -> str:
-    """The SNR grid as a markdown table (accuracy in %, one row per noise category, and the mean)."""
+def snr_table_markdown(result: dict[str, Any], within_terrain: bool = False) -> str:
+    """The SNR grid as a markdown table (accuracy in %, one row per noise category, and the
+    mean), over all test windows or (``within_terrain``) those of one terrain."""
+    suffix = "_within_terrain" if within_terrain else ""
+    clean = result["within_terrain"]["accuracy"] if within_terrain else result["accuracy"]
     cols = ["clean"] + [f"{s:g}" for s in SNR_GRID_DB]
     lines = ["| noise | " + " | ".join(c if c == "clean" else f"{c} dB" for c in cols) + " |",
              "|---|" + "---|" * len(cols)]
-    for cat, row in result["snr_grid"].items():
+    for cat, row in result["snr_grid" + suffix].items():
         lines.append(f"| {cat} | " + " | ".join(f"{100 * row[c]:.1f}" for c in cols) + " |")
-    mean = [100 * result["accuracy"]] + [100 * result["snr_mean"][c] for c in cols[1:]]
+    mean = [100 * clean] + [100 * result["snr_mean" + suffix][c] for c in cols[1:]]
     lines.append("| **mean** | " + " | ".join(f"{m:.1f}" for m in mean) + " |")
     return "\n".join(lines)
 

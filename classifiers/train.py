@@ -126,14 +126,20 @@ def window_clips(ends: np.ndarray, window: int) -> np.ndarray:
 
 
 class WindowSet:
-    """Clips of one split held as int16 audio per episode, and the windows that end in a pure clip."""
+    """Clips of one split held as int16 audio per episode, and the windows that end in a pure clip.
+
+    ``within_terrain[r]`` marks the windows all of whose clips are pure, of one class and at
+    least ``min_speed_mps``: the windows of the paper's recordings, each made on one terrain.
+    The others (about a sixth of a generated dataset's) cross a patch boundary or a slow or
+    mixed clip; a window's label is its last clip's class.
+    """
 
     def __init__(self, root: str | Path, split: str | None, window: int, min_speed_mps: float = 0.0) -> None:
         self.window = window
         self.excluded_slow = 0  # pure clips left out for moving slower than min_speed_mps
         self.audio: list[np.ndarray] = []
         self.labels: list[np.ndarray] = []
-        index = []
+        index, within = [], []
         for e, (path, sha) in enumerate(shard_paths(root, split)):
             shard = read_shard(path, sha)
             self.audio.append(shard["audio"])
@@ -142,9 +148,13 @@ class WindowSet:
             self.excluded_slow += int(np.sum(shard["pure"] & ~moving))
             ends = np.flatnonzero(shard["pure"] & moving)
             index += [(e, int(i)) for i in ends]
+            clips = window_clips(ends, window)
+            terrain = self.labels[e]
+            within.append(((shard["pure"] & moving)[clips] & (terrain[clips] == terrain[ends, None])).all(axis=1))
         if not index:
             raise DatasetError(f"{root}: split {split!r} holds no pure clips; generate more data")
         self.index = np.array(index)
+        self.within_terrain = np.concatenate(within)
         self.log_specs: list[torch.Tensor] | None = None  # see cache_log_spectrograms
         self.clip_samples = self.audio[0].shape[1]
 

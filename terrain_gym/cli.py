@@ -191,6 +191,9 @@ def _cmd_evaluate_classifier(args: argparse.Namespace) -> int:
     print(f"accuracy {100 * result['accuracy']:.2f} %, macro precision {100 * result['macro_precision']:.2f} %, "
           f"macro recall {100 * result['macro_recall']:.2f} % on {result['n']} clips ({result['split']}; "
           f"{result['excluded_slow']} slower than {result['min_speed_mps']:g} m/s left out)")
+    inside = result["within_terrain"]
+    print(f"accuracy {100 * inside['accuracy']:.2f} % on the {inside['n']} windows within one terrain (the paper's "
+          "recordings: no boundary or slow clip inside the window)")
     for name, recall in result["per_class_recall"].items():
         print(f"  {name:<18} recall {'-' if recall is None else f'{100 * recall:.1f} %'}")
     if "snr_mean" in result:
@@ -198,6 +201,8 @@ def _cmd_evaluate_classifier(args: argparse.Namespace) -> int:
 
         print("mean accuracy over categories: " + ", ".join(f"{k} dB {100 * v:.1f} %" for k, v in result["snr_mean"].items()))
         print(snr_table_markdown(result))
+        print("windows within one terrain:")
+        print(snr_table_markdown(result, within_terrain=True))
     if args.json:
         write_json(args.json, result)
         print(f"wrote {args.json}")

@@ -44,8 +44,24 @@ def test_tiny_training_run_learns_well_above_chance(trained, small_dataset):
     test = evaluate_checkpoint(out, small_dataset)
     assert test["split"] == "test" and test["accuracy"] > 0.3
     assert np.array(test["confusion"]).sum() == test["n"]
+    inside = test["within_terrain"]
+    assert 0 < inside["n"] <= test["n"] and np.array(inside["confusion"]).sum() == inside["n"]
     meta = load_checkpoint(out).meta
     assert meta["data_manifest_id"] and meta["extra"]["train_config"]["model"] == "m2"
+
+
+def test_windows_within_one_terrain_are_those_of_pure_moving_clips_of_one_class(small_dataset):
+    from terrain_gym.dataset.shards import read_shard, shard_paths
+
+    data = WindowSet(small_dataset, "test", 5, 0.1)
+    shard = read_shard(shard_paths(small_dataset, "test")[0][0])
+    ok = shard["pure"] & (shard["speed_mps"] >= 0.1)
+    for r in np.flatnonzero(data.index[:, 0] == 0):
+        i = data.index[r, 1]
+        clips = range(max(i - 4, 0), i + 1)
+        expected = all(ok[c] and shard["terrain"][c] == shard["terrain"][i] for c in clips)
+        assert data.within_terrain[r] == expected
+    assert data.within_terrain.any() and not data.within_terrain.all()  # the course has boundaries
 
 
 def test_runs_of_windows_share_clip_features_exactly(small_dataset):
@@ -124,6 +140,8 @@ def test_cli_evaluate_writes_json_figures_and_snr_grid(trained, small_dataset, t
     assert 0 <= result["accuracy"] <= 1 and set(result["snr_grid"]) == {
         "white", "domestic", "nature", "office", "public", "street", "transportation"}
     assert set(result["snr_grid"]["street"]) == {"clean", "30", "20", "10", "0", "-10"}
+    assert result["snr_grid_within_terrain"]["street"]["clean"] == result["within_terrain"]["accuracy"]
+    assert set(result["snr_mean_within_terrain"]) == {"30", "20", "10", "0", "-10"}
     for name in ("confusion_matrix.png", "per_class_recall.png", "snr_curves.png"):
         assert (tmp_path / "fig" / name).read_bytes()[:4] == b"\x89PNG"
     assert "accuracy" in capsys.readouterr().out
