@@ -71,8 +71,14 @@ def _cmd_audio(args: argparse.Namespace) -> int:
     source = f"sample bank {args.bank}" if args.bank else "procedural model"
     noise = "clean" if args.noise == "none" else f"{args.noise} noise at {args.snr} dB SNR"
     print(f"wrote {args.out}: {len(clip.audio) / 44100:.2f} s of {args.terrain} at {args.speed} m/s, "
-          f"{args.mic} microphone, {noise}, {source}; peak {20 * np.log10(max(peak, 1e-9)):.1f} dBFS")
+          f"{noise}, {source}; peak {20 * np.log10(max(peak, 1e-9)):.1f} dBFS; {_microphone_line(args)}")
     return 0
+
+
+def _microphone_line(args: argparse.Namespace) -> str:
+    from terrain_gym.audio.microphones import seeded_microphone
+
+    return seeded_microphone(args.mic, args.seed).summary()
 
 
 def _cmd_figures(args: argparse.Namespace) -> int:
@@ -90,7 +96,7 @@ def _cmd_figures(args: argparse.Namespace) -> int:
             clips[name] = record_terrain(name, args.speed, args.seconds, microphone=args.mic, seed=args.seed).audio
         path = out / "spectrograms.png"
         spectrogram_figure(clips, path, SAMPLE_RATE,
-                           title=f"{args.mic} microphone, {args.speed} m/s (Hamming 2048, 50 % overlap, lower 512 bins)")
+                           title=f"{_microphone_line(args)}; {args.speed} m/s (Hamming 2048, 50 % overlap, lower 512 bins)")
         print(f"wrote {path}")
     return 0
 
@@ -262,7 +268,7 @@ def build_parser() -> argparse.ArgumentParser:
     audio.add_argument("--terrain", required=True, help="terrain class, e.g. cobble")
     audio.add_argument("--speed", type=_speed, default=0.6, help="speed, m/s (0 to 1.2)")
     audio.add_argument("--seconds", type=float, default=5.0, help="clip length, s")
-    audio.add_argument("--mic", default="shotgun", help="microphone: shotgun or phone")
+    audio.add_argument("--mic", default="shotgun", help="microphone: shotgun, phone or random (drawn from --seed)")
     audio.add_argument("--noise", default="none",
                        help="ambient noise: none, white, domestic, nature, office, public, street, transportation")
     audio.add_argument("--snr", type=float, default=None, help="signal-to-noise ratio in dB (with --noise)")
@@ -276,7 +282,8 @@ def build_parser() -> argparse.ArgumentParser:
     figures.add_argument("--out", default="runs/figures", help="output folder")
     figures.add_argument("--speed", type=_speed, default=0.6, help="speed, m/s")
     figures.add_argument("--seconds", type=float, default=3.0, help="clip length per terrain, s")
-    figures.add_argument("--mic", default="shotgun", help="microphone: shotgun or phone")
+    figures.add_argument("--mic", default="shotgun",
+                         help="microphone: shotgun, phone or random (drawn from --seed, the same for every terrain)")
     figures.add_argument("--seed", type=int, default=0, help="seed")
     figures.add_argument("--quiet", action="store_true", help="no progress bar")
     figures.set_defaults(func=_cmd_figures)

@@ -59,6 +59,18 @@ def test_cli_audio_writes_a_16_bit_clip(tmp_path, capsys):
     assert out.read_bytes() == again.read_bytes()
 
 
+def test_cli_audio_with_a_random_microphone_drawn_from_the_seed(tmp_path, capsys):
+    paths = [tmp_path / f"{k}.wav" for k in range(3)]
+    for path, seed in zip(paths, (4, 4, 5)):
+        assert main(["audio", "--terrain", "wood", "--seconds", "0.5", "--mic", "random", "--seed", str(seed),
+                     "--out", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert out.count("random microphone: wheels") == 3
+    lines = out.strip().splitlines()
+    assert lines[0].split("; ")[-1] == lines[1].split("; ")[-1] != lines[2].split("; ")[-1]
+    assert paths[0].read_bytes() == paths[1].read_bytes() != paths[2].read_bytes()
+
+
 def test_cli_audio_from_a_bank_folder(tmp_path):
     bank_dir = tmp_path / "bank"
     load_bank().save(bank_dir)
@@ -71,7 +83,7 @@ def test_cli_audio_from_a_bank_folder(tmp_path):
     "argv, message",
     [
         (["audio", "--terrain", "lava"], "unknown terrain 'lava'"),
-        (["audio", "--terrain", "wood", "--mic", "lapel"], "unknown microphone"),
+        (["audio", "--terrain", "wood", "--mic", "lapel"], "unknown microphone 'lapel'; choose one of: shotgun, phone, random"),
         (["audio", "--terrain", "wood", "--bank", "/nonexistent/bank"], "/nonexistent/bank"),
     ],
 )

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from terrain_gym.audio.microphones import MicrophoneSpec, seeded_microphone
 from terrain_gym.audio.renderer import AcousticRenderer
 from terrain_gym.courses import Course
 from terrain_gym.simulator import SimConfig, TerrainSimulator, check_speed
@@ -42,7 +43,7 @@ def record_terrain(
     terrain: str,
     speed_mps: float,
     seconds: float,
-    microphone: str = "shotgun",
+    microphone: str | MicrophoneSpec = "shotgun",
     seed: int = 0,
     bank: object | None = None,
     noise: str | None = None,
@@ -55,7 +56,8 @@ def record_terrain(
     The robot first ramps up to speed and settles (not recorded). With ``noise`` (a category
     of :mod:`terrain_gym.audio.noise`), ambient noise is added at the capsule at ``snr_db``
     relative to the robot's sound, then picked up as the microphone does (the shotgun rejects
-    10 dB of it), before the microphone chain.
+    10 dB of it), before the microphone chain. ``microphone`` is a spec or a name of
+    :data:`~terrain_gym.audio.microphones.MICROPHONE_CHOICES` (``random``: drawn from ``seed``).
     """
     terrain_index(terrain)
     cfg = config or SimConfig()
@@ -67,6 +69,8 @@ def record_terrain(
     lead_s = speed / cfg.max_acceleration_mps2 + 1.0
     length = max(3.0, speed * (seconds + lead_s) + 1.5)
     course = Course([(terrain, length)], np.random.default_rng(seed), name=f"{terrain}-clip")
+    if isinstance(microphone, str):
+        microphone = seeded_microphone(microphone, seed)
     renderer = AcousticRenderer(course, microphone, seed=seed, bank=bank, physics_hz=cfg.physics_hz)
     with TerrainSimulator(course, cfg, camera=False) as sim:
         sim.set_target_speed(speed)

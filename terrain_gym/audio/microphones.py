@@ -66,6 +66,14 @@ class MicrophoneSpec:
     def motor_delay_samples(self) -> int:
         return int(round(self.motor_distance_m / SPEED_OF_SOUND_MPS * SAMPLE_RATE))
 
+    def summary(self) -> str:
+        """One line: placement and chain (for printouts and figure titles)."""
+        extras = [part for part, on in (("AGC", self.agc), (f"clipping (drive {self.clip_drive:.1f})", self.clip_drive > 0))
+                  if on]
+        return (f"{self.name} microphone: wheels {self.wheel_distance_m[0]:.2f} / {self.wheel_distance_m[1]:.2f} m, "
+                f"motors {self.motor_distance_m:.2f} m, {self.highpass_hz:.0f} Hz - {self.lowpass_hz / 1000:.1f} kHz"
+                + "".join(f", {e}" for e in extras))
+
     @property
     def motor_gain(self) -> float:
         return REFERENCE_DISTANCE_M / self.motor_distance_m
@@ -123,6 +131,8 @@ def seeded_microphone(name: str, seed: int) -> MicrophoneSpec:
     (a dataset episode's or an environment episode's audio seed)."""
     if name == RANDOM_MICROPHONE:
         return random_microphone(np.random.default_rng([seed, 0x41C]))
+    if name not in MICROPHONES:
+        raise ValueError(f"unknown microphone {name!r}; choose one of: {', '.join(MICROPHONE_CHOICES)}")
     return microphone_spec(name)
 
 
