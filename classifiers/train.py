@@ -18,7 +18,7 @@ from __future__ import annotations
 import hashlib
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
 from typing import Any, Callable
 
@@ -220,6 +220,16 @@ def epoch_order(n_windows: int, run_length: int, rng: np.random.Generator) -> np
     return np.concatenate([np.arange(r, min(r + run_length, n_windows)) for r in rng.permutation(runs)])
 
 
+def settings_differ(saved: dict[str, Any], cfg: TrainConfig) -> list[str]:
+    """The settings in which ``cfg`` differs from a run's saved configuration, as text. A setting
+    added to :class:`TrainConfig` since that run was saved counts at its default, which keeps the
+    earlier behaviour (so an interrupted run of an older version resumes)."""
+    defaults = {f.name: f.default for f in fields(TrainConfig) if f.default is not MISSING}
+    saved = {**defaults, **saved}
+    return [f"{name}: that run {saved.get(name)!r}, this one {value!r}"
+            for name, value in asdict(cfg).items() if saved.get(name) != value]
+
+
 def poly_lr(lr0: float, iteration: int, max_iterations: int, power: float, warmup: int = 0) -> float:
     """The paper's poly policy ``lr0 (1 - n / n_max)^c``, after an optional linear warmup."""
     if iteration < warmup:
@@ -353,8 +363,10 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
     last_path = Path(cfg.out).with_suffix(".last.pt")
     if resume and last_path.is_file():
         previous = load_checkpoint(last_path)
-        if previous.meta["extra"].get("train_config") != asdict(cfg):
-            raise ValueError(f"{last_path} was written by a run with other settings; rerun those or drop --resume")
+        differ = settings_differ(previous.meta["extra"].get("train_config") or {}, cfg)
+        if differ:
+            raise ValueError(f"{last_path} was written by a run with other settings ({'; '.join(differ)}); "
+                             "rerun with those or drop --resume")
         model.load_state_dict(previous.model.state_dict())
         frontend.load_state_dict(previous.frontend.state_dict())
         optimizer.load_state_dict(previous.meta["extra"]["optimizer"])

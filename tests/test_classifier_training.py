@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import json
+from dataclasses import asdict
 
 import numpy as np
 import pytest
 
 from classifiers.checkpoint import load_checkpoint
 from classifiers.evaluate import evaluate_checkpoint
-from classifiers.train import TrainConfig, WindowSet, epoch_order, poly_lr, train
+from classifiers.train import TrainConfig, WindowSet, epoch_order, poly_lr, settings_differ, train
 from terrain_gym.cli import main
 from terrain_gym.dataset.generator import GenerateParams, generate
 
@@ -105,8 +106,13 @@ def test_resume_continues_and_refuses_other_settings(small_dataset, tmp_path):
     # The interrupted run had a 1-epoch budget; a resumed run with the same settings is a no-op...
     again = train(TrainConfig(epochs=1, **base), resume=True, progress=False, log=lambda s: None)
     assert again["epochs"] == 1
-    with pytest.raises(ValueError, match="other settings"):
+    with pytest.raises(ValueError, match=r"other settings \(epochs: that run 1, this one 2\)"):
         train(TrainConfig(epochs=2, **base), resume=True, progress=False, log=lambda s: None)
+    # A run saved before a setting existed resumes: the new setting counts at its default.
+    saved = asdict(TrainConfig(epochs=1, **base))
+    del saved["run_length"]
+    assert settings_differ(saved, TrainConfig(epochs=1, **base)) == []
+    assert settings_differ(saved, TrainConfig(epochs=1, run_length=4, **base)) == ["run_length: that run 1, this one 4"]
 
 
 def test_noise_aware_fine_tuning_needs_clean_weights(trained, small_dataset, tmp_path):
