@@ -263,15 +263,17 @@ def _write_episode(root: Path, name: str, samples: np.ndarray, labels: dict, tab
     write_wav_int16(root / files["recording"], samples)
     write_npz(root / files["labels"], labels, LABEL_FIELDS)
     known_files = {}  # copies of verified files keep their checksums
-    for key, item in (("trace", trace), ("heights", heights)):
-        if isinstance(item, tuple):
+
+    def put(key: str, item: Any, save: Callable[[Path], None]) -> None:
+        if isinstance(item, tuple):  # (a saved file, its verified entry): copy it
             with atomic_path(root / files[key], suffix=".npz") as tmp:
                 shutil.copyfile(item[0], tmp)
             known_files[files[key]] = item[1]
-        elif key == "trace":
-            item.save(root / files[key])
         else:
-            write_npz(root / files[key], {"height_m": item}, PATH_FIELDS)
+            save(root / files[key])
+
+    put("trace", trace, lambda path: trace.save(path))
+    put("heights", heights, lambda path: write_npz(path, {"height_m": heights}, PATH_FIELDS))
     record.update({k: v for k, v in files.items()})
     record["files"] = {rel: known_files.get(rel) or {"sha256": sha256_of(root / rel), "bytes": (root / rel).stat().st_size}
                        for rel in files.values()}
@@ -472,14 +474,14 @@ def rerender_episode(source: str, root: str, params: GenerateParams, record: dic
             stored = saved["height_m"]
     samples, labels, table, heights = render_episode(course, trace, params, record["id"], record["seed"],
                                                      _load_bank(params.bank), stored)
-    kept: np.ndarray | tuple[Path, dict] = heights
+    heights_out: np.ndarray | tuple[Path, dict] = heights
     if stored is not None:  # copy the saved file
-        kept = (src / record["heights"], record["files"][record["heights"]])
+        heights_out = (src / record["heights"], record["files"][record["heights"]])
     table["split"] = np.full(len(table["terrain"]), SPLITS.index(record["split"]))
     keep = {k: record[k] for k in ("id", "name", "split", "seed", "segments", "speeds_mps", "stops_s", "locations")}
     keep.update(_microphone_record(params, record["seed"]))
     return _write_episode(Path(root), name, samples, labels, table, (trace_file, record["files"][record["trace"]]),
-                          kept, keep)
+                          heights_out, keep)
 
 
 def render_traces(
