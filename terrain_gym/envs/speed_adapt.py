@@ -135,6 +135,8 @@ class SpeedAdaptEnv(gym.Env):
       beliefs (so belief-based returns); physics, audio, rewards and spaces are unchanged.
     - v1, terrain-gym 0.5.0: a third belief source, ``mic-robust``, and ``microphone="random"``;
       the default beliefs, physics, audio, rewards and spaces are unchanged.
+    - v1, terrain-gym 0.6.0: the ``noise-aware`` belief source is retrained (longer, 78.9 % instead
+      of 75.5 % at 0 dB), which changes its beliefs; everything else is unchanged.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": int(round(1.0 / STEP_S))}
