@@ -144,9 +144,15 @@ def test_corrupted_shard_is_detected_and_named(dataset, tmp_path):
     shard.write_bytes(bytes(data))
     with pytest.raises(DatasetError, match=shard.name):
         verify_dataset(copy)
+    verify_dataset(copy, folders=("traces",))  # the traces are intact
     # Rerunning the generator notices, redoes that episode only, and restores the same bytes.
     generate(copy, PARAMS)
     assert _files(copy) == _files(dataset)
+    # render-traces checks the files it reads: a corrupt path-heights file is named.
+    heights = copy / read_manifest(copy)["episodes"][0]["heights"]
+    heights.write_bytes(heights.read_bytes()[:-8])
+    with pytest.raises(DatasetError, match=heights.name):
+        render_traces(copy, tmp_path / "out")
 
 
 def test_render_traces_reproduces_and_changes_only_the_sound(dataset, tmp_path):
