@@ -216,7 +216,7 @@ def path_heights(course: Course, trace: ContactTrace, physics_hz: float = 240.0)
     ``(n_points, 2)``: what the procedural wheels read from the course's 5 mm profiles.
 
     Saved beside a generated episode's trace, it lets the trace be re-rendered without
-    generating the profiles again (a third of the re-rendering time); the values are those
+    generating the profiles again (a quarter of the re-rendering time); the values are those
     the renderer would look up itself, so the audio is bit-identical either way.
     """
     block = ControlStream(physics_hz=physics_hz).push(trace)

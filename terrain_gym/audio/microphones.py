@@ -68,8 +68,7 @@ class MicrophoneSpec:
 
     def summary(self) -> str:
         """One line: placement and chain (for printouts and figure titles)."""
-        extras = [part for part, on in (("AGC", self.agc), (f"clipping (drive {self.clip_drive:.1f})", self.clip_drive > 0))
-                  if on]
+        extras = (["AGC"] if self.agc else []) + ([f"clipping (drive {self.clip_drive:.1f})"] if self.clip_drive > 0 else [])
         return (f"{self.name} microphone: wheels {self.wheel_distance_m[0]:.2f} / {self.wheel_distance_m[1]:.2f} m, "
                 f"motors {self.motor_distance_m:.2f} m, {self.highpass_hz:.0f} Hz - {self.lowpass_hz / 1000:.1f} kHz"
                 + "".join(f", {e}" for e in extras))

@@ -456,10 +456,10 @@ class MotorVoice:
         self._turns = turns[-1:]
         hiss = self.noise.normal(3, n0, n)
         motors = []
-        for m, brush_noise in enumerate((hiss, self.noise.normal(4, n0, n))):  # left, right
-            # Contiguous columns: upsampling the (m, 2) arrays at once would interleave them.
-            amp = upsample(np.ascontiguousarray(levels[:, m]))
-            index = (upsample(np.ascontiguousarray(turns[:, m])) * MOTOR_TABLE_LEN).astype(np.int64)
+        for side, brush_noise in enumerate((hiss, self.noise.normal(4, n0, n))):  # left, right
+            # One motor at a time: no (n, 2) stack to build and then read back with a stride.
+            amp = upsample(np.ascontiguousarray(levels[:, side]))
+            index = (upsample(np.ascontiguousarray(turns[:, side])) * MOTOR_TABLE_LEN).astype(np.int64)
             index &= MOTOR_TABLE_LEN - 1  # = % (a power of two)
             motors.append(amp * (self._tone[index] + self._brush[index] * brush_noise))
         self._next_sample = n0 + n
