@@ -24,14 +24,12 @@ SNR_GRID_DB: tuple[float, ...] = (30.0, 20.0, 10.0, 0.0, -10.0)
 
 
 @torch.inference_mode()
-def _confusion(model, frontend, data: WindowSet, corrupt=None, batch_size: int = 1024,
-               within_terrain: bool = False) -> np.ndarray:
-    """Confusion matrix over ``data``'s windows (``within_terrain``: over the windows of one
-    terrain only, see :class:`~classifiers.train.WindowSet`; with it the result has a leading
-    axis: all windows, then those). Each clip of an episode is corrupted (if ``corrupt``) and
-    run through the convolutional part once; every window then reuses those features, as the
-    streaming classifier does (the same logits as classifying each window's clips afresh, five
-    times cheaper at W = 5)."""
+def _confusion(model, frontend, data: WindowSet, corrupt=None, batch_size: int = 1024) -> np.ndarray:
+    """Confusion matrices ``(2, classes, classes)``: over all of ``data``'s windows, then over its
+    windows within one terrain (see :class:`~classifiers.train.WindowSet`). Each clip of an
+    episode is corrupted (if ``corrupt``) and run through the convolutional part once; every
+    window then reuses those features, as the streaming classifier does (the same logits as
+    classifying each window's clips afresh, five times cheaper at W = 5)."""
     n = len(TERRAIN_NAMES)
     confusion = np.zeros((2, n, n), dtype=np.int64)
     window = data.window
@@ -51,7 +49,7 @@ def _confusion(model, frontend, data: WindowSet, corrupt=None, batch_size: int =
         np.add.at(confusion[0], (truth, predicted), 1)
         inside = data.within_terrain[mine]
         np.add.at(confusion[1], (truth[inside], predicted[inside]), 1)
-    return confusion if within_terrain else confusion[0]
+    return confusion
 
 
 def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool = False,
@@ -70,7 +68,7 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
     split = "test" if manifest["splits"].get("test") else None
     window = loaded.model.config.window if loaded.model.config.lstm else 1
     test = WindowSet(data, split, window, min_speed_mps)
-    every, inside = _confusion(loaded.model, loaded.frontend, test, within_terrain=True)
+    every, inside = _confusion(loaded.model, loaded.frontend, test)
     result: dict[str, Any] = {"checkpoint": str(checkpoint), "data": str(data), "split": split or "all",
                               "min_speed_mps": min_speed_mps, "excluded_slow": test.excluded_slow,
                               **metrics_from_confusion(every),
@@ -94,14 +92,14 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
                     mixed = np.stack([mix_at_snr(c, bank.segment(cat, len(c), rng), snr)[0] for c in flat])
                     return torch.from_numpy(mixed.astype(np.float32)).reshape(audio.shape)
 
-                conf = _confusion(loaded.model, loaded.frontend, test, corrupt, within_terrain=True)
+                conf = _confusion(loaded.model, loaded.frontend, test, corrupt)
                 grid[cat][f"{snr:g}"], grid_within[cat][f"{snr:g}"] = (metrics_from_confusion(c)["accuracy"] for c in conf)
             grid[cat]["clean"] = result["accuracy"]
             grid_within[cat]["clean"] = result["within_terrain"]["accuracy"]
-        for key, table in (("snr_grid", grid), ("snr_grid_within_terrain", grid_within)):
-            result[key] = table
-            result[key.replace("grid", "mean")] = {f"{snr:g}": float(np.mean([table[c][f"{snr:g}"] for c in cats]))
-                                                   for snr in SNR_GRID_DB}
+        for suffix, table in (("", grid), ("_within_terrain", grid_within)):
+            result["snr_grid" + suffix] = table
+            result["snr_mean" + suffix] = {f"{snr:g}": float(np.mean([table[c][f"{snr:g}"] for c in cats]))
+                                           for snr in SNR_GRID_DB}
     return result
 
 

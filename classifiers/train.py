@@ -146,11 +146,11 @@ class WindowSet:
             self.labels.append(shard["terrain"].astype(np.int64))
             moving = shard["speed_mps"] >= min_speed_mps
             self.excluded_slow += int(np.sum(shard["pure"] & ~moving))
-            ends = np.flatnonzero(shard["pure"] & moving)
+            usable = shard["pure"] & moving
+            ends = np.flatnonzero(usable)
             index += [(e, int(i)) for i in ends]
-            clips = window_clips(ends, window)
-            terrain = self.labels[e]
-            within.append(((shard["pure"] & moving)[clips] & (terrain[clips] == terrain[ends, None])).all(axis=1))
+            clips, terrain = window_clips(ends, window), self.labels[e]
+            within.append((usable[clips] & (terrain[clips] == terrain[ends, None])).all(axis=1))
         if not index:
             raise DatasetError(f"{root}: split {split!r} holds no pure clips; generate more data")
         self.index = np.array(index)
@@ -284,7 +284,7 @@ def _noisy_validation(model: DCNN, frontend: FrontEnd, data: WindowSet, cfg: Tra
 
     rng = np.random.default_rng([cfg.seed, 0x5A1])
     model.eval()
-    return metrics_from_confusion(_confusion(model, frontend, data, lambda a: _corrupt(a, rng, cfg, bank)))
+    return metrics_from_confusion(_confusion(model, frontend, data, lambda a: _corrupt(a, rng, cfg, bank))[0])
 
 
 @torch.no_grad()

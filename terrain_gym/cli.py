@@ -71,14 +71,8 @@ def _cmd_audio(args: argparse.Namespace) -> int:
     source = f"sample bank {args.bank}" if args.bank else "procedural model"
     noise = "clean" if args.noise == "none" else f"{args.noise} noise at {args.snr} dB SNR"
     print(f"wrote {args.out}: {len(clip.audio) / 44100:.2f} s of {args.terrain} at {args.speed} m/s, "
-          f"{noise}, {source}; peak {20 * np.log10(max(peak, 1e-9)):.1f} dBFS; {_microphone_line(args)}")
+          f"{noise}, {source}; peak {20 * np.log10(max(peak, 1e-9)):.1f} dBFS; {clip.microphone.summary()}")
     return 0
-
-
-def _microphone_line(args: argparse.Namespace) -> str:
-    from terrain_gym.audio.microphones import seeded_microphone
-
-    return seeded_microphone(args.mic, args.seed).summary()
 
 
 def _cmd_figures(args: argparse.Namespace) -> int:
@@ -93,10 +87,12 @@ def _cmd_figures(args: argparse.Namespace) -> int:
     if args.kind == "spectrograms":
         clips = {}
         for name in tqdm(TERRAIN_NAMES, desc="rendering", disable=args.quiet, leave=False):
-            clips[name] = record_terrain(name, args.speed, args.seconds, microphone=args.mic, seed=args.seed).audio
+            clip = record_terrain(name, args.speed, args.seconds, microphone=args.mic, seed=args.seed)
+            clips[name] = clip.audio
         path = out / "spectrograms.png"
+        # One seed for every terrain: one microphone (also when drawn at random).
         spectrogram_figure(clips, path, SAMPLE_RATE,
-                           title=f"{_microphone_line(args)}; {args.speed} m/s (Hamming 2048, 50 % overlap, lower 512 bins)")
+                           title=f"{clip.microphone.summary()}; {args.speed} m/s (Hamming 2048, 50 % overlap, lower 512 bins)")
         print(f"wrote {path}")
     return 0
 

@@ -30,6 +30,7 @@ class TerrainClip:
     ambient : the scaled ambient noise at the capsule (zeros when clean).
     trace : the contact trace of the recorded part.
     course : the single-terrain course driven.
+    microphone : the microphone it was recorded with (for ``random``, the one drawn from the seed).
     """
 
     audio: np.ndarray
@@ -37,6 +38,7 @@ class TerrainClip:
     ambient: np.ndarray
     trace: ContactTrace
     course: Course
+    microphone: MicrophoneSpec
 
 
 def record_terrain(
@@ -88,4 +90,5 @@ def record_terrain(
         segment = bank_.segment(noise, len(capsule), rng)  # type: ignore[attr-defined]
         _, ambient = mix_at_snr(capsule, segment, float(snr_db))  # type: ignore[arg-type]
     audio = renderer.microphone(capsule, ambient)
-    return TerrainClip(audio=audio, capsule=capsule, ambient=ambient, trace=trace, course=course)
+    return TerrainClip(audio=audio, capsule=capsule, ambient=ambient, trace=trace, course=course,
+                       microphone=microphone)

@@ -130,9 +130,10 @@ def seeded_microphone(name: str, seed: int) -> MicrophoneSpec:
     (a dataset episode's or an environment episode's audio seed)."""
     if name == RANDOM_MICROPHONE:
         return random_microphone(np.random.default_rng([seed, 0x41C]))
-    if name not in MICROPHONES:
+    spec = MICROPHONES.get(name)
+    if spec is None:
         raise ValueError(f"unknown microphone {name!r}; choose one of: {', '.join(MICROPHONE_CHOICES)}")
-    return microphone_spec(name)
+    return spec
 
 
 def microphone_spec(name: str) -> MicrophoneSpec:

@@ -474,9 +474,8 @@ def rerender_episode(source: str, root: str, params: GenerateParams, record: dic
             stored = saved["height_m"]
     samples, labels, table, heights = render_episode(course, trace, params, record["id"], record["seed"],
                                                      _load_bank(params.bank), stored)
-    heights_out: np.ndarray | tuple[Path, dict] = heights
-    if stored is not None:  # copy the saved file
-        heights_out = (src / record["heights"], record["files"][record["heights"]])
+    # A saved heights file is copied; heights looked up now (an older dataset) are written.
+    heights_out = heights if stored is None else (src / record["heights"], record["files"][record["heights"]])
     table["split"] = np.full(len(table["terrain"]), SPLITS.index(record["split"]))
     keep = {k: record[k] for k in ("id", "name", "split", "seed", "segments", "speeds_mps", "stops_s", "locations")}
     keep.update(_microphone_record(params, record["seed"]))
