@@ -69,7 +69,7 @@ def test_centroid_and_level_grow_with_speed(speed_sweep, terrain):
 def test_rolling_is_silent_below_threshold_but_motors_remain():
     course = make_course([("cobble", 3.0)], seed=2)
     with TerrainSimulator(course) as sim:
-        sim.set_target_speed(0.08)
+        sim.set_target_speed(0.04)  # below RobotAcoustics.rolling_threshold_mps (0.05)
         sim.run_for(2.5)
         trace = sim.drain_trace()
     from terrain_gym.audio.controls import ControlStream
@@ -81,6 +81,19 @@ def test_rolling_is_silent_below_threshold_but_motors_remain():
     assert np.sqrt(np.mean(motor**2)) > 1e-3
     # ... and at 0.3 m/s the wheel is heard.
     assert np.abs(record_terrain("cobble", 0.3, 1.0, seed=2).capsule).max() > 0.01
+
+
+def test_rolling_is_at_full_level_from_the_slowest_labelled_speed():
+    # Clips count as rolling from 0.1 m/s (min_speed_mps): the fade must be over by then.
+    from terrain_gym.audio.acoustics import RobotAcoustics
+    from terrain_gym.audio.procedural import rolling_gain
+
+    robot = RobotAcoustics()
+    speed = np.array([0.04, 0.05, 0.075, 0.10, 0.4])
+    force = np.full(5, robot.reference_force_n)
+    law = np.sqrt(speed / robot.reference_speed_mps)
+    np.testing.assert_allclose(rolling_gain(speed, force, robot), law * [0.0, 0.0, 0.5, 1.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(rolling_gain(-speed, force, robot), rolling_gain(speed, force, robot))
 
 
 @pytest.fixture(scope="module")

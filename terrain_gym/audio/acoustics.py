@@ -202,7 +202,9 @@ class RobotAcoustics:
     motor_level, electronics_hiss_level : levels of the motors (at full torque) and of the
         always-on electronics hiss, relative to rolling noise at 0.5 m/s and 34 N.
     reference_speed_mps, reference_force_n : where the gain law ``sqrt(F v)`` equals 1.
-    rolling_threshold_mps : below this ground speed the rolling part is silent.
+    rolling_threshold_mps : below this ground speed the rolling part is silent; it fades in over
+        the next 0.05 m/s, so it is at full level from 0.10 m/s, the slowest speed the paper drove
+        (section 4) and the slowest that datasets and classifiers count as rolling (``min_speed_mps``).
     edge_slope : profile slope above which the wheel meets an "edge" and an impact sounds.
     """
 
@@ -216,5 +218,5 @@ class RobotAcoustics:
     electronics_hiss_level: float = 0.004
     reference_speed_mps: float = 0.5
     reference_force_n: float = 34.0
-    rolling_threshold_mps: float = 0.1
+    rolling_threshold_mps: float = 0.05  # acoustic model 0.3; 0.1 before (fade ended at 0.15 m/s)
     edge_slope: float = 0.25

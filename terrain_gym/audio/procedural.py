@@ -14,7 +14,7 @@ driven by the physics:
 * **modal response**: impacts and the profile's vertical velocity excite the robot's shared
   resonances (wheel, tyre cavity, chassis), damped by the terrain, and a floor mode on
   suspended floors, which the rolling load also drives (boards boom between their seams);
-* **gain law** ``sqrt(F v)`` on all rolling parts, which fall silent below 0.1 m/s;
+* **gain law** ``sqrt(F v)`` on all rolling parts, which fade out between 0.10 and 0.05 m/s;
 * **motor and gearbox**: shaft harmonics, gear mesh and brush noise following the wheel's
   angular speed and load, and an always-on electronics hiss.
 
@@ -92,7 +92,8 @@ def resonator(freq_hz: float, q: float, sample_rate: int = SAMPLE_RATE) -> tuple
 def rolling_gain(speed_mps: np.ndarray, force_n: np.ndarray, robot: RobotAcoustics) -> np.ndarray:
     """Gain of the rolling parts: ``sqrt(F/F0 * v/v0)``, zero below the threshold speed.
 
-    A 0.05 m/s fade above ``rolling_threshold_mps`` keeps the onset click-free.
+    A 0.05 m/s fade above ``rolling_threshold_mps`` keeps the onset click-free; it ends at
+    0.10 m/s, where clips start to count as rolling.
     """
     v = np.abs(speed_mps)
     gate = np.clip((v - robot.rolling_threshold_mps) / 0.05, 0.0, 1.0)
