@@ -57,7 +57,7 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
                         min_speed_mps: float = 0.1) -> dict[str, Any]:
     """Metrics of ``checkpoint`` on the test split of ``data`` (all of it if no test split).
 
-    Clips slower than ``min_speed_mps`` are left out, as in training (silent in the acoustic
+    Clips slower than ``min_speed_mps`` are left out, as in training (faded out in the acoustic
     model, see :class:`~classifiers.train.TrainConfig`); how many is reported.
     """
     loaded = load_checkpoint(checkpoint)

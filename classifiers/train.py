@@ -54,10 +54,11 @@ class TrainConfig:
     channels, fc_units, lstm_units : layer widths (see :class:`~classifiers.dcnn.DCNNConfig`).
     seed : seeds weights, sampling, augmentation and noise.
     min_speed_mps : windows whose last clip is slower are left out (training, validation and
-        test alike). The acoustic model's rolling part is silent below 0.1 m/s
-        (``RobotAcoustics.rolling_threshold_mps``), so such clips hold only motor hum and are
-        the same for every class: 7-9 % of the 1 h dataset's pure clips, at about -54 dB
-        against -31 dB for rolling ones (measured). The paper drove 0.1 to 1.0 m/s.
+        test alike). The acoustic model's rolling part fades out below 0.1 m/s and is silent
+        under 0.05 m/s (``RobotAcoustics.rolling_threshold_mps``), so such clips hold mostly
+        motor hum, much the same for every class: 7-9 % of the 1 h dataset's pure clips, at
+        about -54 dB against -31 dB for rolling ones (measured, acoustic model 0.2). The paper
+        drove 0.1 to 1.0 m/s.
     clip_grad_norm : rescale the gradient to at most this L2 norm (None: off). A documented
         stabiliser, not in the paper; see ``warmup_iters``.
     warmup_iters : the learning rate ramps linearly from 0 over this many iterations before
