@@ -23,33 +23,67 @@ SNR_GRID_DB: tuple[float, ...] = (30.0, 20.0, 10.0, 0.0, -10.0)
 """The paper's SNRs (tables 5 and 6), evaluated beside the clean condition."""
 
 
+SPEED_BINS_MPS: tuple[float, ...] = (0.0, 0.1, 0.15, 0.3)
+"""Lower edges of the ``by_speed`` groups, by the slowest clip of a window (m/s): under the
+rolling speed (only windows that are not within one terrain), the fade-in of acoustic model
+0.2 (0.10-0.15 m/s, silent wheels then), slow, and the rest."""
+
+
 @torch.inference_mode()
-def _confusion(model, frontend, data: WindowSet, corrupt=None, batch_size: int = 1024) -> np.ndarray:
-    """Confusion matrices ``(2, classes, classes)``: over all of ``data``'s windows, then over its
-    windows within one terrain (see :class:`~classifiers.train.WindowSet`). Each clip of an
+def _predictions(model, frontend, data: WindowSet, corrupt=None, batch_size: int = 1024) -> tuple[np.ndarray, np.ndarray]:
+    """True and predicted classes of ``data``'s windows, in ``data.index`` order. Each clip of an
     episode is corrupted (if ``corrupt``) and run through the convolutional part once; every
     window then reuses those features, as the streaming classifier does (the same logits as
     classifying each window's clips afresh, five times cheaper at W = 5)."""
-    n = len(TERRAIN_NAMES)
-    confusion = np.zeros((2, n, n), dtype=np.int64)
+    truth = np.empty(len(data), dtype=np.int64)
+    predicted = np.empty(len(data), dtype=np.int64)
     window = data.window
     for e, audio in enumerate(data.audio):
-        mine = data.index[:, 0] == e
-        ends = data.index[mine, 1]
-        if len(ends) == 0:
+        mine = np.flatnonzero(data.index[:, 0] == e)
+        if len(mine) == 0:
             continue
+        ends = data.index[mine, 1]
         clips = torch.from_numpy(audio[: ends.max() + 1] / np.float32(32768.0))
         if corrupt is not None:
             clips = corrupt(clips)
         features = torch.cat([model.clip_features(frontend(clips[s : s + batch_size]))
                               for s in range(0, len(clips), batch_size)])
         rows = window_clips(ends, window)  # (windows, W)
-        logits = model.head(features[torch.from_numpy(rows)])
-        truth, predicted = data.labels[e][ends], logits.argmax(-1).numpy()
-        np.add.at(confusion[0], (truth, predicted), 1)
-        inside = data.within_terrain[mine]
-        np.add.at(confusion[1], (truth[inside], predicted[inside]), 1)
+        truth[mine] = data.labels[e][ends]
+        predicted[mine] = model.head(features[torch.from_numpy(rows)]).argmax(-1).numpy()
+    return truth, predicted
+
+
+def _confusion_of(truth: np.ndarray, predicted: np.ndarray) -> np.ndarray:
+    n = len(TERRAIN_NAMES)
+    confusion = np.zeros((n, n), dtype=np.int64)
+    np.add.at(confusion, (truth, predicted), 1)
     return confusion
+
+
+def _confusion(model, frontend, data: WindowSet, corrupt=None) -> np.ndarray:
+    """Confusion matrices ``(2, classes, classes)``: over all of ``data``'s windows, then over its
+    windows within one terrain (see :class:`~classifiers.train.WindowSet`)."""
+    truth, predicted = _predictions(model, frontend, data, corrupt)
+    inside = data.within_terrain
+    return np.stack([_confusion_of(truth, predicted), _confusion_of(truth[inside], predicted[inside])])
+
+
+def accuracy_by_speed(data: WindowSet, truth: np.ndarray, predicted: np.ndarray) -> dict[str, dict[str, Any]]:
+    """Accuracy of the windows grouped by their slowest clip (:data:`SPEED_BINS_MPS`), over all
+    windows and over those within one terrain: ``{"0.1-0.15": {"n", "accuracy",
+    "within_terrain_n", "within_terrain_accuracy"}, ...}`` (accuracy None for an empty group)."""
+    right = truth == predicted
+    edges = (*SPEED_BINS_MPS, np.inf)
+    out: dict[str, dict[str, Any]] = {}
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        group = (data.slowest_mps >= lo) & (data.slowest_mps < hi)
+        row: dict[str, Any] = {}
+        for prefix, mask in (("", group), ("within_terrain_", group & data.within_terrain)):
+            row[prefix + "n"] = int(mask.sum())
+            row[prefix + "accuracy"] = float(right[mask].mean()) if mask.any() else None
+        out[f"{lo:g}-{hi:g}"] = row
+    return out
 
 
 def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool = False,
@@ -68,13 +102,16 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
     split = "test" if manifest["splits"].get("test") else None
     window = loaded.model.config.window if loaded.model.config.lstm else 1
     test = WindowSet(data, split, window, min_speed_mps)
-    every, inside = _confusion(loaded.model, loaded.frontend, test)
+    truth, predicted = _predictions(loaded.model, loaded.frontend, test)
+    every = _confusion_of(truth, predicted)
+    inside = _confusion_of(truth[test.within_terrain], predicted[test.within_terrain])
     result: dict[str, Any] = {"checkpoint": str(checkpoint), "data": str(data), "split": split or "all",
                               "min_speed_mps": min_speed_mps, "excluded_slow": test.excluded_slow,
                               **metrics_from_confusion(every),
                               # The paper's recordings were each made on one terrain: its windows never
                               # cross a boundary. These are the test windows that do not either.
-                              "within_terrain": metrics_from_confusion(inside)}
+                              "within_terrain": metrics_from_confusion(inside),
+                              "by_speed": accuracy_by_speed(test, truth, predicted)}
     if snr_grid:
         from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseBank, mix_at_snr
 

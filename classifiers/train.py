@@ -132,7 +132,8 @@ class WindowSet:
     ``within_terrain[r]`` marks the windows all of whose clips are pure, of one class and at
     least ``min_speed_mps``: the windows of the paper's recordings, each made on one terrain.
     The others (about a sixth of a generated dataset's) cross a patch boundary or a slow or
-    mixed clip; a window's label is its last clip's class.
+    mixed clip; a window's label is its last clip's class. ``slowest_mps[r]`` is the lowest
+    mean ground speed of window ``r``'s clips.
     """
 
     def __init__(self, root: str | Path, split: str | None, window: int, min_speed_mps: float = 0.0) -> None:
@@ -140,7 +141,7 @@ class WindowSet:
         self.excluded_slow = 0  # pure clips left out for moving slower than min_speed_mps
         self.audio: list[np.ndarray] = []
         self.labels: list[np.ndarray] = []
-        index, within = [], []
+        index, within, slowest = [], [], []
         for e, (path, sha) in enumerate(shard_paths(root, split)):
             shard = read_shard(path, sha)
             self.audio.append(shard["audio"])
@@ -152,10 +153,12 @@ class WindowSet:
             index += [(e, int(i)) for i in ends]
             clips, terrain = window_clips(ends, window), self.labels[e]
             within.append((usable[clips] & (terrain[clips] == terrain[ends, None])).all(axis=1))
+            slowest.append(shard["speed_mps"][clips].min(axis=1))
         if not index:
             raise DatasetError(f"{root}: split {split!r} holds no pure clips; generate more data")
         self.index = np.array(index)
         self.within_terrain = np.concatenate(within)
+        self.slowest_mps = np.concatenate(slowest)
         self.log_specs: list[torch.Tensor] | None = None  # see cache_log_spectrograms
         self.clip_samples = self.audio[0].shape[1]
 

@@ -47,6 +47,13 @@ def test_tiny_training_run_learns_well_above_chance(trained, small_dataset):
     assert np.array(test["confusion"]).sum() == test["n"]
     inside = test["within_terrain"]
     assert 0 < inside["n"] <= test["n"] and np.array(inside["confusion"]).sum() == inside["n"]
+    # The speed groups partition the windows, and their hits add up to the overall accuracy.
+    groups = test["by_speed"].values()
+    for prefix, whole in (("", test), ("within_terrain_", inside)):
+        assert sum(g[prefix + "n"] for g in groups) == whole["n"]
+        hits = sum(g[prefix + "n"] * g[prefix + "accuracy"] for g in groups if g[prefix + "n"])
+        assert hits == pytest.approx(whole["accuracy"] * whole["n"])
+    assert test["by_speed"]["0-0.1"]["within_terrain_n"] == 0  # a clip under 0.1 m/s is not "within"
     meta = load_checkpoint(out).meta
     assert meta["data_manifest_id"] and meta["extra"]["train_config"]["model"] == "m2"
 
@@ -62,6 +69,7 @@ def test_windows_within_one_terrain_are_those_of_pure_moving_clips_of_one_class(
         clips = range(max(i - 4, 0), i + 1)
         expected = all(ok[c] and shard["terrain"][c] == shard["terrain"][i] for c in clips)
         assert data.within_terrain[r] == expected
+        assert data.slowest_mps[r] == shard["speed_mps"][list(clips)].min()
     assert data.within_terrain.any() and not data.within_terrain.all()  # the course has boundaries
 
 
