@@ -61,12 +61,11 @@ def _confusion_of(truth: np.ndarray, predicted: np.ndarray) -> np.ndarray:
     return confusion
 
 
-def _confusion(model, frontend, data: WindowSet, corrupt=None) -> np.ndarray:
-    """Confusion matrices ``(2, classes, classes)``: over all of ``data``'s windows, then over its
-    windows within one terrain (see :class:`~classifiers.train.WindowSet`)."""
-    truth, predicted = _predictions(model, frontend, data, corrupt)
+def _confusions(truth: np.ndarray, predicted: np.ndarray, data: WindowSet) -> tuple[np.ndarray, np.ndarray]:
+    """Confusion matrices over all of ``data``'s windows and over its windows within one terrain
+    (see :class:`~classifiers.train.WindowSet`)."""
     inside = data.within_terrain
-    return np.stack([_confusion_of(truth, predicted), _confusion_of(truth[inside], predicted[inside])])
+    return _confusion_of(truth, predicted), _confusion_of(truth[inside], predicted[inside])
 
 
 def accuracy_by_speed(data: WindowSet, truth: np.ndarray, predicted: np.ndarray) -> dict[str, dict[str, Any]]:
@@ -103,8 +102,7 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
     window = loaded.model.config.window if loaded.model.config.lstm else 1
     test = WindowSet(data, split, window, min_speed_mps)
     truth, predicted = _predictions(loaded.model, loaded.frontend, test)
-    every = _confusion_of(truth, predicted)
-    inside = _confusion_of(truth[test.within_terrain], predicted[test.within_terrain])
+    every, inside = _confusions(truth, predicted, test)
     result: dict[str, Any] = {"checkpoint": str(checkpoint), "data": str(data), "split": split or "all",
                               "min_speed_mps": min_speed_mps, "excluded_slow": test.excluded_slow,
                               **metrics_from_confusion(every),
@@ -129,7 +127,7 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
                     mixed = np.stack([mix_at_snr(c, bank.segment(cat, len(c), rng), snr)[0] for c in flat])
                     return torch.from_numpy(mixed.astype(np.float32)).reshape(audio.shape)
 
-                conf = _confusion(loaded.model, loaded.frontend, test, corrupt)
+                conf = _confusions(*_predictions(loaded.model, loaded.frontend, test, corrupt), test)
                 grid[cat][f"{snr:g}"], grid_within[cat][f"{snr:g}"] = (metrics_from_confusion(c)["accuracy"] for c in conf)
             grid[cat]["clean"] = result["accuracy"]
             grid_within[cat]["clean"] = result["within_terrain"]["accuracy"]

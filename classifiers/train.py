@@ -284,11 +284,12 @@ def _training_logits(model: DCNN, frontend: FrontEnd, data: WindowSet, rows: np.
 def _noisy_validation(model: DCNN, frontend: FrontEnd, data: WindowSet, cfg: TrainConfig, bank: Any) -> dict[str, Any]:
     """Noise-aware runs select and stop on validation clips corrupted by the same sampler (the
     same draws every epoch): on clean validation the least adapted epoch would win."""
-    from classifiers.evaluate import _confusion
+    from classifiers.evaluate import _confusion_of, _predictions
 
     rng = np.random.default_rng([cfg.seed, 0x5A1])
     model.eval()
-    return metrics_from_confusion(_confusion(model, frontend, data, lambda a: _corrupt(a, rng, cfg, bank))[0])
+    truth, predicted = _predictions(model, frontend, data, lambda a: _corrupt(a, rng, cfg, bank))
+    return metrics_from_confusion(_confusion_of(truth, predicted))
 
 
 @torch.no_grad()
