@@ -30,7 +30,8 @@ rolling speed (only windows that are not within one terrain), the fade-in of aco
 
 
 @torch.inference_mode()
-def _predictions(model, frontend, data: WindowSet, corrupt=None, batch_size: int = 1024) -> tuple[np.ndarray, np.ndarray]:
+def _predictions(model, frontend, data: WindowSet, corrupt=None,
+                 batch_size: int = 1024) -> tuple[np.ndarray, np.ndarray]:
     """True and predicted classes of ``data``'s windows, in ``data.index`` order. Each clip of an
     episode is corrupted (if ``corrupt``) and run through the convolutional part once; every
     window then reuses those features, as the streaming classifier does (the same logits as

@@ -200,7 +200,8 @@ def _cmd_evaluate_classifier(args: argparse.Namespace) -> int:
         print(f"  {name:<18} recall {'-' if recall is None else f'{100 * recall:.1f} %'}")
     print("by the slowest clip of the window (m/s): all windows / within one terrain")
     for group, row in result["by_speed"].items():
-        cells = [f"{row[p + 'n']:>5} windows, " + ("-" if row[p + "accuracy"] is None else f"{100 * row[p + 'accuracy']:.1f} %")
+        cells = [f"{row[p + 'n']:>5} windows, "
+                 + ("-" if row[p + "accuracy"] is None else f"{100 * row[p + 'accuracy']:.1f} %")
                  for p in ("", "within_terrain_")]
         print(f"  {group:<10} {cells[0]:<24} {cells[1]}")
     if "snr_mean" in result:
