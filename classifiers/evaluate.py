@@ -25,18 +25,16 @@ SNR_GRID_DB: tuple[float, ...] = (30.0, 20.0, 10.0, 0.0, -10.0)
 
 SPEED_BINS_MPS: tuple[float, ...] = (0.0, 0.1, 0.15, 0.3)
 """Lower edges of the ``by_speed`` groups, by the slowest clip of a window (m/s): under the
-rolling speed (only windows that are not within one terrain), the fade-in of acoustic model
-0.2 (0.10-0.15 m/s, silent wheels then), slow, and the rest."""
+rolling speed (only windows that are not within one terrain), where acoustic model 0.2 faded
+the wheels in (0.10-0.15 m/s), slow, and the rest."""
 
 
 @torch.inference_mode()
-def _predictions(model, frontend, data: WindowSet, corrupt=None,
-                 batch_size: int = 1024) -> tuple[np.ndarray, np.ndarray]:
-    """True and predicted classes of ``data``'s windows, in ``data.index`` order. Each clip of an
+def _predictions(model, frontend, data: WindowSet, corrupt=None, batch_size: int = 1024) -> np.ndarray:
+    """Predicted classes of ``data``'s windows, in ``data.index`` order. Each clip of an
     episode is corrupted (if ``corrupt``) and run through the convolutional part once; every
     window then reuses those features, as the streaming classifier does (the same logits as
     classifying each window's clips afresh, five times cheaper at W = 5)."""
-    truth = np.empty(len(data), dtype=np.int64)
     predicted = np.empty(len(data), dtype=np.int64)
     window = data.window
     for e, audio in enumerate(data.audio):
@@ -50,9 +48,8 @@ def _predictions(model, frontend, data: WindowSet, corrupt=None,
         features = torch.cat([model.clip_features(frontend(clips[s : s + batch_size]))
                               for s in range(0, len(clips), batch_size)])
         rows = window_clips(ends, window)  # (windows, W)
-        truth[mine] = data.labels[e][ends]
         predicted[mine] = model.head(features[torch.from_numpy(rows)]).argmax(-1).numpy()
-    return truth, predicted
+    return predicted
 
 
 def _confusion_of(truth: np.ndarray, predicted: np.ndarray) -> np.ndarray:
@@ -62,18 +59,18 @@ def _confusion_of(truth: np.ndarray, predicted: np.ndarray) -> np.ndarray:
     return confusion
 
 
-def _confusions(truth: np.ndarray, predicted: np.ndarray, data: WindowSet) -> tuple[np.ndarray, np.ndarray]:
+def _confusions(data: WindowSet, predicted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Confusion matrices over all of ``data``'s windows and over its windows within one terrain
     (see :class:`~classifiers.train.WindowSet`)."""
-    inside = data.within_terrain
+    truth, inside = data.window_labels, data.within_terrain
     return _confusion_of(truth, predicted), _confusion_of(truth[inside], predicted[inside])
 
 
-def accuracy_by_speed(data: WindowSet, truth: np.ndarray, predicted: np.ndarray) -> dict[str, dict[str, Any]]:
+def accuracy_by_speed(data: WindowSet, predicted: np.ndarray) -> dict[str, dict[str, Any]]:
     """Accuracy of the windows grouped by their slowest clip (:data:`SPEED_BINS_MPS`), over all
     windows and over those within one terrain: ``{"0.1-0.15": {"n", "accuracy",
     "within_terrain_n", "within_terrain_accuracy"}, ...}`` (accuracy None for an empty group)."""
-    right = truth == predicted
+    right = data.window_labels == predicted
     edges = (*SPEED_BINS_MPS, np.inf)
     out: dict[str, dict[str, Any]] = {}
     for lo, hi in zip(edges[:-1], edges[1:]):
@@ -102,15 +99,15 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
     split = "test" if manifest["splits"].get("test") else None
     window = loaded.model.config.window if loaded.model.config.lstm else 1
     test = WindowSet(data, split, window, min_speed_mps)
-    truth, predicted = _predictions(loaded.model, loaded.frontend, test)
-    every, inside = _confusions(truth, predicted, test)
+    predicted = _predictions(loaded.model, loaded.frontend, test)
+    every, inside = _confusions(test, predicted)
     result: dict[str, Any] = {"checkpoint": str(checkpoint), "data": str(data), "split": split or "all",
                               "min_speed_mps": min_speed_mps, "excluded_slow": test.excluded_slow,
                               **metrics_from_confusion(every),
                               # The paper's recordings were each made on one terrain: its windows never
                               # cross a boundary. These are the test windows that do not either.
                               "within_terrain": metrics_from_confusion(inside),
-                              "by_speed": accuracy_by_speed(test, truth, predicted)}
+                              "by_speed": accuracy_by_speed(test, predicted)}
     if snr_grid:
         from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseBank, mix_at_snr
 
@@ -128,7 +125,7 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
                     mixed = np.stack([mix_at_snr(c, bank.segment(cat, len(c), rng), snr)[0] for c in flat])
                     return torch.from_numpy(mixed.astype(np.float32)).reshape(audio.shape)
 
-                conf = _confusions(*_predictions(loaded.model, loaded.frontend, test, corrupt), test)
+                conf = _confusions(test, _predictions(loaded.model, loaded.frontend, test, corrupt))
                 grid[cat][f"{snr:g}"], grid_within[cat][f"{snr:g}"] = (metrics_from_confusion(c)["accuracy"] for c in conf)
             grid[cat]["clean"] = result["accuracy"]
             grid_within[cat]["clean"] = result["within_terrain"]["accuracy"]

@@ -132,33 +132,33 @@ class WindowSet:
     ``within_terrain[r]`` marks the windows all of whose clips are pure, of one class and at
     least ``min_speed_mps``: the windows of the paper's recordings, each made on one terrain.
     The others (about a sixth of a generated dataset's) cross a patch boundary or a slow or
-    mixed clip; a window's label is its last clip's class. ``slowest_mps[r]`` is the lowest
-    mean ground speed of window ``r``'s clips.
+    mixed clip; a window's label ``window_labels[r]`` is its last clip's class.
+    ``slowest_mps[r]`` is the lowest mean ground speed of window ``r``'s clips.
     """
 
     def __init__(self, root: str | Path, split: str | None, window: int, min_speed_mps: float = 0.0) -> None:
         self.window = window
         self.excluded_slow = 0  # pure clips left out for moving slower than min_speed_mps
         self.audio: list[np.ndarray] = []
-        self.labels: list[np.ndarray] = []
-        index, within, slowest = [], [], []
+        index, within, slowest, window_labels = [], [], [], []
         for e, (path, sha) in enumerate(shard_paths(root, split)):
             shard = read_shard(path, sha)
             self.audio.append(shard["audio"])
-            self.labels.append(shard["terrain"].astype(np.int64))
             moving = shard["speed_mps"] >= min_speed_mps
             self.excluded_slow += int(np.sum(shard["pure"] & ~moving))
             usable = shard["pure"] & moving
             ends = np.flatnonzero(usable)
             index += [(e, int(i)) for i in ends]
-            clips, terrain = window_clips(ends, window), self.labels[e]
+            clips, terrain = window_clips(ends, window), shard["terrain"].astype(np.int64)
             within.append((usable[clips] & (terrain[clips] == terrain[ends, None])).all(axis=1))
+            window_labels.append(terrain[ends])
             slowest.append(shard["speed_mps"][clips].min(axis=1))
         if not index:
             raise DatasetError(f"{root}: split {split!r} holds no pure clips; generate more data")
         self.index = np.array(index)
         self.within_terrain = np.concatenate(within)
         self.slowest_mps = np.concatenate(slowest)
+        self.window_labels = np.concatenate(window_labels)
         self.log_specs: list[torch.Tensor] | None = None  # see cache_log_spectrograms
         self.clip_samples = self.audio[0].shape[1]
 
@@ -169,13 +169,11 @@ class WindowSet:
         """Audio ``(B, W, samples)`` float32 and labels ``(B,)``; windows that would start before
         the episode repeat its first clip (only at the very start of an episode)."""
         out = np.empty((len(rows), self.window, self.clip_samples), dtype=np.float32)
-        labels = np.empty(len(rows), dtype=np.int64)
         for j, r in enumerate(rows):
             e, i = self.index[r]
             clips = np.clip(np.arange(i - self.window + 1, i + 1), 0, None)
             out[j] = self.audio[e][clips] / 32768.0
-            labels[j] = self.labels[e][i]
-        return torch.from_numpy(out), torch.from_numpy(labels)
+        return torch.from_numpy(out), torch.from_numpy(self.window_labels[rows])
 
     def cache_log_spectrograms(self, config: FrontEndConfig) -> None:
         """Compute every clip's log spectrogram once (clean training: the STFT is deterministic
@@ -187,8 +185,7 @@ class WindowSet:
     def _windows(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, torch.Tensor]:
         """Episode ``(B,)`` and clips ``(B, W)`` of windows ``rows``, and their labels ``(B,)``."""
         e, i = self.index[rows, 0], self.index[rows, 1]
-        labels = torch.from_numpy(np.array([self.labels[ek][ik] for ek, ik in zip(e, i)], dtype=np.int64))
-        return e, window_clips(i, self.window), labels
+        return e, window_clips(i, self.window), torch.from_numpy(self.window_labels[rows])
 
     def batch_log_spectrograms(self, rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """Like :meth:`batch` from the cache: log spectrograms ``(B, W, bins, frames)`` and labels."""
@@ -212,7 +209,7 @@ class WindowSet:
         return torch.stack([self.log_specs[e][c] for e, c in keys])
 
     def class_counts(self) -> np.ndarray:
-        return np.bincount(np.array([self.labels[e][i] for e, i in self.index]), minlength=len(TERRAIN_NAMES))
+        return np.bincount(self.window_labels, minlength=len(TERRAIN_NAMES))
 
 
 def epoch_order(n_windows: int, run_length: int, rng: np.random.Generator) -> np.ndarray:
@@ -288,8 +285,8 @@ def _noisy_validation(model: DCNN, frontend: FrontEnd, data: WindowSet, cfg: Tra
 
     rng = np.random.default_rng([cfg.seed, 0x5A1])
     model.eval()
-    truth, predicted = _predictions(model, frontend, data, lambda a: _corrupt(a, rng, cfg, bank))
-    return metrics_from_confusion(_confusion_of(truth, predicted))
+    predicted = _predictions(model, frontend, data, lambda a: _corrupt(a, rng, cfg, bank))
+    return metrics_from_confusion(_confusion_of(data.window_labels, predicted))
 
 
 @torch.no_grad()
