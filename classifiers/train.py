@@ -34,6 +34,17 @@ from terrain_gym.dataset.shards import DatasetError, read_manifest, read_shard, 
 from terrain_gym.terrains import TERRAIN_NAMES
 
 
+NOISE_SCENES: tuple[str, ...] = ("window", "clip")
+"""Values of :attr:`TrainConfig.noise_scene`."""
+
+VALIDATION_SCENE_CLIPS = 20
+"""Noisy validation draws a category and an SNR per this many consecutive clips (4 s at 200 ms):
+a condition that holds over windows, as in evaluation, with hundreds of draws over the split."""
+
+_SAVED_BEFORE_FIELD: dict[str, Any] = {"noise_scene": "clip"}
+"""Settings added with a new default behaviour: the value that a run saved without them used."""
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Settings of ``terrain-gym train-classifier`` (the paper's values where it gives them).
@@ -50,6 +61,13 @@ class TrainConfig:
     augment : the paper's spectrogram augmentations on training windows.
     noise_aware, init : noise-aware fine-tuning from the clean checkpoint ``init`` at lr / 10.
     snr_mean_db, snr_std_db : the noise-aware sampler's SNR distribution.
+    noise_scene : how much audio one draw of the sampler covers. ``"window"`` (0.8.0): one
+        category, one SNR and one contiguous noise segment for all the clips of a training
+        window (with ``run_length``, of a run of consecutive windows), since ambient noise holds
+        over seconds, as over an episode in the evaluation grid and the environment.
+        ``"clip"`` (0.7.0 and earlier): a new draw for every clip, so that a window mixes
+        conditions and the LSTM learns to lean on its cleanest clip, which the evaluation never
+        offers. Validation draws once per :data:`VALIDATION_SCENE_CLIPS` consecutive clips.
     max_windows : cap on training windows per epoch (quick runs; None: all).
     channels, fc_units, lstm_units : layer widths (see :class:`~classifiers.dcnn.DCNNConfig`).
     seed : seeds weights, sampling, augmentation and noise.
@@ -92,6 +110,7 @@ class TrainConfig:
     init: str | None = None
     snr_mean_db: float = 10.0
     snr_std_db: float = 10.0
+    noise_scene: str = "window"
     max_windows: int | None = None
     channels: int = 128
     fc_units: int = 256
@@ -112,6 +131,8 @@ class TrainConfig:
 
             # A bad SNR distribution fails here, not after the data are loaded.
             NoiseAwareSampler(snr_mean_db=self.snr_mean_db, snr_std_db=self.snr_std_db)
+        if self.noise_scene not in NOISE_SCENES:
+            raise ValueError(f"--noise-scene must be one of {', '.join(NOISE_SCENES)}, got {self.noise_scene!r}")
         if self.window < 1:
             raise ValueError(f"--window must be at least 1, got {self.window}")
         if self.batch_size < 1 or self.epochs < 1:
@@ -226,7 +247,7 @@ def settings_differ(saved: dict[str, Any], cfg: TrainConfig) -> list[str]:
     added to :class:`TrainConfig` since that run was saved counts at its default, which keeps the
     earlier behaviour (so an interrupted run of an older version resumes)."""
     defaults = {f.name: f.default for f in fields(TrainConfig) if f.default is not MISSING}
-    saved = {**defaults, **saved}
+    saved = {**defaults, **_SAVED_BEFORE_FIELD, **saved}
     return [f"{name}: that run {saved.get(name)!r}, this one {value!r}"
             for name, value in asdict(cfg).items() if saved.get(name) != value]
 
@@ -243,19 +264,36 @@ def manifest_id(root: str | Path) -> str:
     return hashlib.sha256((Path(root) / "manifest.json").read_bytes()).hexdigest()[:16]
 
 
-def _corrupt(audio: torch.Tensor, rng: np.random.Generator, cfg: TrainConfig, bank: Any) -> torch.Tensor:
-    """Noise-aware corruption of every clip of a batch of windows ``(B, W, samples)`` (or of
-    clips ``(U, samples)``)."""
+def _corrupt(audio: torch.Tensor, rng: np.random.Generator, cfg: TrainConfig, bank: Any,
+             scenes: np.ndarray | None = None) -> torch.Tensor:
+    """Noise-aware corruption of the clips of ``audio`` (``(..., samples)``). ``scenes`` gives
+    each clip (in ``audio.reshape(-1, samples)`` order) a scene number: the clips of a scene
+    share one draw of the sampler and a contiguous noise segment, each clip mixed at the drawn
+    SNR as the evaluation does. None: every clip its own scene (``noise_scene="clip"``); all-zero
+    clips stay silent."""
     from terrain_gym.audio.noise import NoiseAwareSampler, mix_at_snr
 
     sampler = NoiseAwareSampler(snr_mean_db=cfg.snr_mean_db, snr_std_db=cfg.snr_std_db)
     flat = audio.reshape(-1, audio.shape[-1]).numpy()
+    n_samples = flat.shape[1]
+    if scenes is None:
+        scenes = np.arange(len(flat))
     out = np.empty_like(flat)
-    for k, clip in enumerate(flat):
+    starts = np.flatnonzero(np.r_[True, scenes[1:] != scenes[:-1]])
+    for first, stop in zip(starts, np.r_[starts[1:], len(flat)]):
         draw = sampler.sample(rng)
-        noise = bank.segment(draw.category, len(clip), rng)
-        out[k] = mix_at_snr(clip, noise, draw.snr_db)[0] if np.any(clip) else clip
+        noise = bank.segment(draw.category, (stop - first) * n_samples, rng).reshape(-1, n_samples)
+        for k in range(first, stop):
+            out[k] = mix_at_snr(flat[k], noise[k - first], draw.snr_db)[0] if np.any(flat[k]) else flat[k]
     return torch.from_numpy(out).reshape(audio.shape)
+
+
+def _run_scenes(keys: np.ndarray) -> np.ndarray:
+    """Scene numbers of the distinct clips ``keys`` (``(U, 2)`` sorted (episode, clip) pairs):
+    a new scene wherever the episode changes or clips stop being consecutive, so each run of
+    consecutive windows hears one noise condition."""
+    breaks = (np.diff(keys[:, 0]) != 0) | (np.diff(keys[:, 1]) > 1)
+    return np.cumsum(np.r_[False, breaks])
 
 
 def _training_logits(model: DCNN, frontend: FrontEnd, data: WindowSet, rows: np.ndarray, cfg: TrainConfig,
@@ -265,13 +303,15 @@ def _training_logits(model: DCNN, frontend: FrontEnd, data: WindowSet, rows: np.
     if cfg.run_length > 1:  # each distinct clip once, its features shared by its windows
         keys, shared, labels = data.shared_clips(rows)
         if noise_bank is not None:
-            features = frontend(_corrupt(data.clip_audio(keys), rng, cfg, noise_bank), augment)
+            scenes = _run_scenes(keys) if cfg.noise_scene == "window" else None
+            features = frontend(_corrupt(data.clip_audio(keys), rng, cfg, noise_bank, scenes), augment)
         else:
             features = frontend.from_log_spectrogram(data.clip_log_spectrograms(keys), augment)
         return model.head(model.clip_features(features)[shared]), labels
     if noise_bank is not None:  # noise is mixed into the audio: no spectrogram cache
         audio, labels = data.batch(rows)
-        features = frontend(_corrupt(audio, rng, cfg, noise_bank), augment)
+        scenes = np.repeat(np.arange(len(rows)), data.window) if cfg.noise_scene == "window" else None
+        features = frontend(_corrupt(audio, rng, cfg, noise_bank, scenes), augment)
     else:
         specs, labels = data.batch_log_spectrograms(rows)
         features = frontend.from_log_spectrogram(specs, augment)
@@ -285,7 +325,12 @@ def _noisy_validation(model: DCNN, frontend: FrontEnd, data: WindowSet, cfg: Tra
 
     rng = np.random.default_rng([cfg.seed, 0x5A1])
     model.eval()
-    predicted = _predictions(model, frontend, data, lambda a: _corrupt(a, rng, cfg, bank))
+
+    def corrupt(clips: torch.Tensor) -> torch.Tensor:  # one episode's clips
+        scenes = np.arange(len(clips)) // VALIDATION_SCENE_CLIPS if cfg.noise_scene == "window" else None
+        return _corrupt(clips, rng, cfg, bank, scenes)
+
+    predicted = _predictions(model, frontend, data, corrupt)
     return metrics_from_confusion(_confusion_of(data.window_labels, predicted))
 
 

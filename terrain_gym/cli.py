@@ -172,7 +172,8 @@ def _cmd_train_classifier(args: argparse.Namespace) -> int:
                       max_windows=args.max_windows, augment=not args.no_augment, batch_size=args.batch_size,
                       lr=args.lr, min_speed_mps=args.min_speed, clip_grad_norm=args.clip_grad_norm,
                       warmup_iters=args.warmup, normalisation=args.normalisation, threads=args.threads,
-                      snr_mean_db=args.snr_mean, snr_std_db=args.snr_std, run_length=args.run_length)
+                      snr_mean_db=args.snr_mean, snr_std_db=args.snr_std, run_length=args.run_length,
+                      noise_scene=args.noise_scene)
     result = train(cfg, resume=args.resume, progress=not args.quiet)
     print(f"wrote {args.out}: best validation accuracy {100 * result['best_val_accuracy']:.2f} % after "
           f"{result['epochs']} epochs ({result['train_windows']} training windows)")
@@ -338,6 +339,8 @@ def build_parser() -> argparse.ArgumentParser:
     tc.add_argument("--init", default=None, help="checkpoint to start from (the clean model for --noise-aware)")
     tc.add_argument("--snr-mean", type=float, default=10.0, help="noise-aware sampler: mean SNR, dB")
     tc.add_argument("--snr-std", type=float, default=10.0, help="noise-aware sampler: SNR standard deviation, dB")
+    tc.add_argument("--noise-scene", default="window", choices=["window", "clip"],
+                    help="noise-aware sampler: one draw per window or run of windows (default), or per clip (0.7.0)")
     tc.add_argument("--resume", action="store_true", help="continue an interrupted run from OUT.last.pt")
     tc.add_argument("--max-windows", type=int, default=None, help="training windows per epoch (quick runs)")
     tc.add_argument("--no-augment", action="store_true", help="train without the spectrogram augmentations")

@@ -7,11 +7,14 @@ from dataclasses import asdict
 
 import numpy as np
 import pytest
+import torch
 
 from classifiers.checkpoint import load_checkpoint
 from classifiers.evaluate import evaluate_checkpoint
-from classifiers.train import TrainConfig, WindowSet, epoch_order, poly_lr, settings_differ, train
+from classifiers.train import (TrainConfig, WindowSet, _corrupt, _run_scenes, epoch_order, poly_lr, settings_differ,
+                               train)
 from terrain_gym.cli import main
+from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, measure_snr_db, mix_at_snr
 from terrain_gym.dataset.generator import GenerateParams, generate
 
 SMALL = dict(channels=32, fc_units=64, lstm_units=32)  # narrow layers: seconds on two CPU cores
@@ -165,3 +168,56 @@ def test_cli_train_rejects_a_clip_length_mismatch(small_dataset, tmp_path, capsy
     assert main(["train-classifier", "--data", str(small_dataset), "--clip-ms", "300", "--out",
                  str(tmp_path / "m.pt")]) == 2
     assert "does not match" in capsys.readouterr().err
+
+
+NOISY = dict(data="d", out="x.pt", noise_aware=True, init="clean.pt", snr_mean_db=0.0, snr_std_db=10.0)
+
+
+@pytest.fixture(scope="module")
+def one_second_bank() -> NoiseBank:
+    return NoiseBank.synthetic(np.random.default_rng(3), seconds=1.0)
+
+
+def test_a_noise_scene_shares_one_draw_and_one_contiguous_segment():
+    n = 441
+    ramp = np.arange(1.0, 40 * n + 1.0, dtype=np.float32)  # sample i of every "recording" is i + 1
+    bank = NoiseBank({c: [ramp] for c in NOISE_CATEGORIES})
+    clips = np.random.default_rng(0).normal(0.0, 0.1, (3, 4, n)).astype(np.float32)  # 3 windows of 4 clips
+    clips[2, 1] = 0.0  # a silent clip stays silent
+    scenes = np.repeat(np.arange(3), 4)
+    mixed = _corrupt(torch.from_numpy(clips), np.random.default_rng(1), TrainConfig(**NOISY), bank, scenes)
+    assert mixed.shape == clips.shape and not mixed[2, 1].any()
+    noise = mixed.numpy().astype(np.float64) - clips
+    snr = np.array([[measure_snr_db(c, z) if c.any() else np.nan for c, z in zip(cw, zw)] for cw, zw in zip(clips, noise)])
+    assert np.nanmax(np.ptp(snr[:2], axis=1)) < 0.01  # one SNR per scene, every clip mixed at it ...
+    assert np.ptp(np.nanmean(snr, axis=1)) > 0.1  # ... and a new draw for the next scene
+    # Each clip's noise is g * (start + j) for its own gain g: the scene's clips follow each other.
+    fits = [np.polyfit(np.arange(n), z, 1) for z in noise[:2].reshape(-1, n)]  # slope g, intercept g * start
+    start = np.array([b / a for a, b in fits]).reshape(2, 4)
+    assert np.allclose(np.diff(start, axis=1), n, atol=1.0)
+
+
+def test_noise_scene_clip_draws_per_clip_as_0_7_0_did(one_second_bank):
+    clips = np.random.default_rng(0).normal(0.0, 0.1, (2, 3, 441)).astype(np.float32)
+    mixed = _corrupt(torch.from_numpy(clips), np.random.default_rng(1), TrainConfig(**NOISY), one_second_bank)
+    # 0.7.0's procedure, written out: a draw and a noise segment for every clip in turn.
+    rng, sampler = np.random.default_rng(1), NoiseAwareSampler(snr_mean_db=0.0, snr_std_db=10.0)
+    expected = []
+    for clip in clips.reshape(-1, 441):
+        draw = sampler.sample(rng)
+        expected.append(mix_at_snr(clip, one_second_bank.segment(draw.category, 441, rng), draw.snr_db)[0])
+    assert np.array_equal(mixed.numpy().reshape(-1, 441), np.stack(expected))
+
+
+def test_runs_of_consecutive_clips_are_one_scene_each():
+    keys = np.array([[0, 3], [0, 4], [0, 5], [0, 9], [0, 10], [1, 0], [1, 1], [2, 7]])
+    assert _run_scenes(keys).tolist() == [0, 0, 0, 1, 1, 2, 2, 3]
+
+
+def test_noise_scene_is_checked_and_older_runs_resume_with_per_clip_draws():
+    with pytest.raises(ValueError, match="--noise-scene must be one of window, clip, got 'episode'"):
+        TrainConfig(**{**NOISY, "noise_scene": "episode"})
+    saved = asdict(TrainConfig(**NOISY))
+    del saved["noise_scene"]  # a run of 0.7.0 or earlier drew noise per clip
+    assert settings_differ(saved, TrainConfig(**{**NOISY, "noise_scene": "clip"})) == []
+    assert settings_differ(saved, TrainConfig(**NOISY)) == ["noise_scene: that run 'clip', this one 'window'"]
