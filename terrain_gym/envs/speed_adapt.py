@@ -140,6 +140,9 @@ class SpeedAdaptEnv(gym.Env):
     - v1, terrain-gym 0.7.0: acoustic model 0.3 (the rolling sound is at full level from 0.10 m/s,
       not 0.15 m/s) and the shipped classifiers retrained on it change the audio below 0.15 m/s
       and the beliefs (so belief-based returns); physics, rewards and spaces are unchanged.
+    - v1, terrain-gym 0.8.0: the ``noise-aware`` belief source is retrained with one noise
+      condition per training window (85.4 % instead of 78.6 % at 0 dB), which changes its
+      beliefs; everything else is unchanged.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": int(round(1.0 / STEP_S))}
