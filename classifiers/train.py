@@ -269,14 +269,14 @@ def _corrupt(audio: torch.Tensor, rng: np.random.Generator, cfg: TrainConfig, ba
     """Noise-aware corruption of the clips of ``audio`` (``(..., samples)``). ``scenes`` gives
     each clip (in ``audio.reshape(-1, samples)`` order) a scene number: the clips of a scene
     share one draw of the sampler and a contiguous noise segment, each clip mixed at the drawn
-    SNR as the evaluation does. None: every clip its own scene (``noise_scene="clip"``); all-zero
-    clips stay silent."""
+    SNR as the evaluation does. With ``cfg.noise_scene == "clip"`` or no ``scenes`` every clip is
+    its own scene. All-zero clips stay silent."""
     from terrain_gym.audio.noise import NoiseAwareSampler, mix_at_snr
 
     sampler = NoiseAwareSampler(snr_mean_db=cfg.snr_mean_db, snr_std_db=cfg.snr_std_db)
     flat = audio.reshape(-1, audio.shape[-1]).numpy()
     n_samples = flat.shape[1]
-    if scenes is None:
+    if scenes is None or cfg.noise_scene == "clip":
         scenes = np.arange(len(flat))
     out = np.empty_like(flat)
     starts = np.flatnonzero(np.r_[True, scenes[1:] != scenes[:-1]])
@@ -303,14 +303,13 @@ def _training_logits(model: DCNN, frontend: FrontEnd, data: WindowSet, rows: np.
     if cfg.run_length > 1:  # each distinct clip once, its features shared by its windows
         keys, shared, labels = data.shared_clips(rows)
         if noise_bank is not None:
-            scenes = _run_scenes(keys) if cfg.noise_scene == "window" else None
-            features = frontend(_corrupt(data.clip_audio(keys), rng, cfg, noise_bank, scenes), augment)
+            features = frontend(_corrupt(data.clip_audio(keys), rng, cfg, noise_bank, _run_scenes(keys)), augment)
         else:
             features = frontend.from_log_spectrogram(data.clip_log_spectrograms(keys), augment)
         return model.head(model.clip_features(features)[shared]), labels
     if noise_bank is not None:  # noise is mixed into the audio: no spectrogram cache
         audio, labels = data.batch(rows)
-        scenes = np.repeat(np.arange(len(rows)), data.window) if cfg.noise_scene == "window" else None
+        scenes = np.repeat(np.arange(len(rows)), data.window)  # one per window
         features = frontend(_corrupt(audio, rng, cfg, noise_bank, scenes), augment)
     else:
         specs, labels = data.batch_log_spectrograms(rows)
@@ -325,12 +324,8 @@ def _noisy_validation(model: DCNN, frontend: FrontEnd, data: WindowSet, cfg: Tra
 
     rng = np.random.default_rng([cfg.seed, 0x5A1])
     model.eval()
-
-    def corrupt(clips: torch.Tensor) -> torch.Tensor:  # one episode's clips
-        scenes = np.arange(len(clips)) // VALIDATION_SCENE_CLIPS if cfg.noise_scene == "window" else None
-        return _corrupt(clips, rng, cfg, bank, scenes)
-
-    predicted = _predictions(model, frontend, data, corrupt)
+    predicted = _predictions(model, frontend, data,  # each call: one episode's clips
+                             lambda a: _corrupt(a, rng, cfg, bank, np.arange(len(a)) // VALIDATION_SCENE_CLIPS))
     return metrics_from_confusion(_confusion_of(data.window_labels, predicted))
 
 

@@ -199,7 +199,8 @@ def test_a_noise_scene_shares_one_draw_and_one_contiguous_segment():
 
 def test_noise_scene_clip_draws_per_clip_as_0_7_0_did(one_second_bank):
     clips = np.random.default_rng(0).normal(0.0, 0.1, (2, 3, 441)).astype(np.float32)
-    mixed = _corrupt(torch.from_numpy(clips), np.random.default_rng(1), TrainConfig(**NOISY), one_second_bank)
+    per_clip = TrainConfig(**{**NOISY, "noise_scene": "clip"})  # --noise-scene clip ignores the windows
+    mixed = _corrupt(torch.from_numpy(clips), np.random.default_rng(1), per_clip, one_second_bank, np.repeat([0, 1], 3))
     # 0.7.0's procedure, written out: a draw and a noise segment for every clip in turn.
     rng, sampler = np.random.default_rng(1), NoiseAwareSampler(snr_mean_db=0.0, snr_std_db=10.0)
     expected = []
