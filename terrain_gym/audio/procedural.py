@@ -49,6 +49,7 @@ MODAL_DECIMATION = 3
 the 7.35 kHz Nyquist frequency there."""
 
 _LOW_FRAC = (np.arange(CONTROL_HOP // MODAL_DECIMATION) / (CONTROL_HOP // MODAL_DECIMATION)).astype(np.float32)
+_MODAL_FRAC = np.arange(1, MODAL_DECIMATION + 1) / MODAL_DECIMATION  # the bank's output, back to full rate
 
 GRAIN_EXCITATION = 0.2
 """Grain impulses relative to impacts in the shared excitation (a blade or pebble is a small
@@ -144,6 +145,20 @@ def parallel_sos(sections: list[tuple[np.ndarray, np.ndarray, float]]) -> np.nda
         poles.append(np.roots(a))
     zeros = np.roots(num)
     return zpk2sos(zeros, np.concatenate(poles), num[0])
+
+
+def _lerp(points: np.ndarray, frac: np.ndarray, dtype: type | None = None) -> np.ndarray:
+    """Values between consecutive ``points``: element ``i * len(frac) + k`` is
+    ``points[i] + (points[i + 1] - points[i]) * frac[k]``, computed in the inputs' precision and
+    stored as ``dtype`` (default: the inputs'). One fraction at a time, because numpy's
+    broadcasting over a short last axis (3 or 7 here) is six times slower; the values are
+    bit for bit those of the broadcast expression."""
+    start = points[:-1]
+    step = points[1:] - start
+    out = np.empty((len(start), len(frac)), dtype=dtype or np.result_type(points, frac))
+    for k, f in enumerate(frac):
+        np.add(start, step * f, out=out[:, k])
+    return out.reshape(-1)
 
 
 class _Filter:
@@ -324,7 +339,9 @@ class WheelVoice:
         run_stop = np.concatenate([starts, [len(patch_pts) - 1]])
 
         # Rolling texture read at the rolled distance (float64 positions, float32 values).
-        pos = (upsample(dist) + 0.37 * w) / TEXTURE_STEP_M  # the wheels' texture paths differ
+        pos = upsample(dist)
+        pos += 0.37 * w  # the wheels' texture paths differ
+        pos /= TEXTURE_STEP_M
         i0 = pos.astype(np.int64)
         frac = (pos - i0).astype(np.float32)
         i0 &= TEXTURE_TABLE_LEN - 1  # the length is a power of two: the same as % (also below 0), faster
@@ -335,7 +352,7 @@ class WheelVoice:
             table = self.acoustics.table(k)
             idx = i0[sl]
             t0 = table[idx]
-            t1 = table[idx + 1]
+            t1 = table[1:][idx]  # table[idx + 1] without building idx + 1
             texture[sl] = self.acoustics.texture_level[k] * (t0 + (t1 - t0) * frac[sl])
         out = self.TEXTURE_GAIN * texture * gain
 
@@ -374,13 +391,13 @@ class WheelVoice:
         vz = np.concatenate([[self._last_vz], slope * speed[1:]])
         self._last_vz = float(vz[-1])
         drive = (d * self.PROFILE_DRIVE * vz * rolling).astype(np.float32)
-        decimated += (drive[:-1, None] + (drive[1:, None] - drive[:-1, None]) * _LOW_FRAC).ravel()
+        decimated += _lerp(drive, _LOW_FRAC)
 
         # Grains: Poisson rustle or crackle, rate = density per metre x speed; they excite the
         # same bank as the impacts (its contact band makes them rustle).
         if np.any(self.acoustics.grain_density[patch_pts[:-1]] > 0):
             p_grain = (self.acoustics.grain_density[patch_pts] * speed * rolling * (d / SAMPLE_RATE)).astype(np.float32)
-            chance = (p_grain[:-1, None] + (p_grain[1:, None] - p_grain[:-1, None]) * _LOW_FRAC).ravel()
+            chance = _lerp(p_grain, _LOW_FRAC)
             hit = self.noise.uniform01(11, n0 // d, n_low) < chance
             size = np.abs(self.noise.normal(13, n0 // d, n_low)) * gain[::d]
             decimated += GRAIN_EXCITATION * hit * size
@@ -396,9 +413,7 @@ class WheelVoice:
             modal_low[sl] = self._modal.run(self.acoustics.modal_filter(k), decimated[sl])
         joined = np.concatenate([[self._last_modal], modal_low])
         self._last_modal = float(joined[-1])
-        frac = np.arange(1, d + 1) / d
-        modal = (joined[:-1, None] + (joined[1:, None] - joined[:-1, None]) * frac).ravel()
-        out += modal.astype(np.float32)
+        out += _lerp(joined, _MODAL_FRAC, dtype=np.float32)
         self._next_sample = n0 + n
         return out
 
