@@ -55,6 +55,11 @@ GRAIN_EXCITATION = 0.2
 """Grain impulses relative to impacts in the shared excitation (a blade or pebble is a small
 fraction of an edge impact)."""
 
+ROLLING_FADE_MPS = 0.05
+"""Width of the rolling sound's fade-in above ``RobotAcoustics.rolling_threshold_mps``: long
+enough that the onset is click-free, short enough that the sound is at full level from
+0.10 m/s (with the 0.05 m/s threshold), the slowest speed the paper drove."""
+
 FLOOR_ROLL_DRIVE = 0.03
 """Broadband drive of the resonator bank per unit floor-mode level and rolling gain: a wheel
 rolling over a suspended floor deflects the boards continuously, so wood booms under rolling,
@@ -93,11 +98,11 @@ def resonator(freq_hz: float, q: float, sample_rate: int = SAMPLE_RATE) -> tuple
 def rolling_gain(speed_mps: np.ndarray, force_n: np.ndarray, robot: RobotAcoustics) -> np.ndarray:
     """Gain of the rolling parts: ``sqrt(F/F0 * v/v0)``, zero below the threshold speed.
 
-    A 0.05 m/s fade above ``rolling_threshold_mps`` keeps the onset click-free; it ends at
-    0.10 m/s, where clips start to count as rolling.
+    A :data:`ROLLING_FADE_MPS` (0.05 m/s) fade above ``rolling_threshold_mps`` keeps the onset
+    click-free; it ends at 0.10 m/s, where clips start to count as rolling.
     """
     v = np.abs(speed_mps)
-    gate = np.clip((v - robot.rolling_threshold_mps) / 0.05, 0.0, 1.0)
+    gate = np.clip((v - robot.rolling_threshold_mps) / ROLLING_FADE_MPS, 0.0, 1.0)
     load = np.maximum(force_n, 0.0) / robot.reference_force_n
     return np.sqrt(load * v / robot.reference_speed_mps) * gate
 
