@@ -143,6 +143,9 @@ class SpeedAdaptEnv(gym.Env):
     - v1, terrain-gym 0.8.0: the ``noise-aware`` belief source is retrained with one noise
       condition per training window (85.4 % instead of 78.6 % at 0 dB), which changes its
       beliefs; everything else is unchanged.
+    - v1, terrain-gym 0.9.0: the ``noise-aware`` belief source is fine-tuned for 50 epochs
+      instead of 20 (87.4 % instead of 85.4 % at 0 dB), which changes its beliefs; everything
+      else is unchanged.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": int(round(1.0 / STEP_S))}
