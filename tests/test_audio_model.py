@@ -8,8 +8,8 @@ from scipy.signal import welch
 
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.clips import record_terrain
-from terrain_gym.audio.controls import CONTROL_HOP, path_heights
-from terrain_gym.audio.procedural import MotorVoice, WheelVoice, _lerp, parallel_sos, resonator
+from terrain_gym.audio.controls import CONTROL_HOP, lerp, path_heights
+from terrain_gym.audio.procedural import MotorVoice, WheelVoice, parallel_sos, resonator
 from terrain_gym.audio.renderer import AcousticRenderer
 from terrain_gym.courses import make_course
 from terrain_gym.simulator import TerrainSimulator
@@ -291,12 +291,12 @@ def test_unknown_microphone_and_bad_clip_requests():
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_lerp_is_bit_for_bit_the_broadcast_interpolation(dtype):
-    # The wheel voice interpolates with _lerp instead of the broadcast expression that earlier
+    # The wheel voice interpolates with lerp instead of the broadcast expression that earlier
     # releases used; the datasets they generated must re-render to the same bytes.
     rng = np.random.default_rng(3)
     points = rng.standard_normal(500).astype(dtype)
     for frac in (np.arange(7, dtype=dtype) / dtype(7), np.arange(1, 4) / 3):
         expected = (points[:-1, None] + (points[1:, None] - points[:-1, None]) * frac).ravel()
-        got = _lerp(points, frac)
+        got = lerp(points, frac)
         assert got.dtype == expected.dtype and np.array_equal(got, expected)
-        assert np.array_equal(_lerp(points, frac, dtype=np.float32), expected.astype(np.float32))
+        assert np.array_equal(lerp(points, frac, dtype=np.float32), expected.astype(np.float32))

@@ -94,6 +94,24 @@ def upsample(points: np.ndarray) -> np.ndarray:
     return out.reshape(-1)
 
 
+
+def lerp(points: np.ndarray, frac: np.ndarray, dtype: type | None = None) -> np.ndarray:
+    """Values between consecutive ``points`` (shape ``(m,)``) at fractions ``frac``: element
+    ``i * len(frac) + k`` is ``points[i] + (points[i + 1] - points[i]) * frac[k]``, computed in
+    the inputs' precision and stored as ``dtype`` (default: the inputs').
+
+    For short ``frac`` (the wheel voice's 3 and 7 steps between its decimated points): one
+    fraction at a time, because numpy's broadcasting over a last axis that short is about six
+    times slower; the values are bit for bit those of the broadcast expression (tested).
+    :func:`upsample` (21 steps) broadcasts, which is faster there.
+    """
+    start = points[:-1]
+    step = points[1:] - start
+    out = np.empty((len(start), len(frac)), dtype=dtype or np.result_type(points, frac))
+    for k, f in enumerate(frac):
+        np.add(start, step * f, out=out[:, k])
+    return out.reshape(-1)
+
 def hold(points: np.ndarray) -> np.ndarray:
     """Sample-and-hold of control-point values: sample ``i * HOP + k`` takes ``points[i]``."""
     return np.repeat(points[:-1], CONTROL_HOP, axis=0)

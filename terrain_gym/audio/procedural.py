@@ -33,7 +33,7 @@ from scipy.signal import sosfilt, zpk2sos
 
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.acoustics import AcousticPatchParams, RobotAcoustics, sample_acoustic_params
-from terrain_gym.audio.controls import CONTROL_HOP, ControlBlock, upsample
+from terrain_gym.audio.controls import CONTROL_HOP, ControlBlock, lerp, upsample
 from terrain_gym.audio.tables import NoiseTable
 from terrain_gym.courses import Course
 
@@ -150,20 +150,6 @@ def parallel_sos(sections: list[tuple[np.ndarray, np.ndarray, float]]) -> np.nda
         poles.append(np.roots(a))
     zeros = np.roots(num)
     return zpk2sos(zeros, np.concatenate(poles), num[0])
-
-
-def _lerp(points: np.ndarray, frac: np.ndarray, dtype: type | None = None) -> np.ndarray:
-    """Values between consecutive ``points``: element ``i * len(frac) + k`` is
-    ``points[i] + (points[i + 1] - points[i]) * frac[k]``, computed in the inputs' precision and
-    stored as ``dtype`` (default: the inputs'). One fraction at a time, because numpy's
-    broadcasting over a short last axis (3 or 7 here) is six times slower; the values are
-    bit for bit those of the broadcast expression."""
-    start = points[:-1]
-    step = points[1:] - start
-    out = np.empty((len(start), len(frac)), dtype=dtype or np.result_type(points, frac))
-    for k, f in enumerate(frac):
-        np.add(start, step * f, out=out[:, k])
-    return out.reshape(-1)
 
 
 class _Filter:
@@ -396,13 +382,13 @@ class WheelVoice:
         vz = np.concatenate([[self._last_vz], slope * speed[1:]])
         self._last_vz = float(vz[-1])
         drive = (d * self.PROFILE_DRIVE * vz * rolling).astype(np.float32)
-        decimated += _lerp(drive, _LOW_FRAC)
+        decimated += lerp(drive, _LOW_FRAC)
 
         # Grains: Poisson rustle or crackle, rate = density per metre x speed; they excite the
         # same bank as the impacts (its contact band makes them rustle).
         if np.any(self.acoustics.grain_density[patch_pts[:-1]] > 0):
             p_grain = (self.acoustics.grain_density[patch_pts] * speed * rolling * (d / SAMPLE_RATE)).astype(np.float32)
-            chance = _lerp(p_grain, _LOW_FRAC)
+            chance = lerp(p_grain, _LOW_FRAC)
             hit = self.noise.uniform01(11, n0 // d, n_low) < chance
             size = np.abs(self.noise.normal(13, n0 // d, n_low)) * gain[::d]
             decimated += GRAIN_EXCITATION * hit * size
@@ -418,7 +404,7 @@ class WheelVoice:
             modal_low[sl] = self._modal.run(self.acoustics.modal_filter(k), decimated[sl])
         joined = np.concatenate([[self._last_modal], modal_low])
         self._last_modal = float(joined[-1])
-        out += _lerp(joined, _MODAL_FRAC, dtype=np.float32)
+        out += lerp(joined, _MODAL_FRAC, dtype=np.float32)
         self._next_sample = n0 + n
         return out
 
