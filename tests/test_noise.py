@@ -117,20 +117,32 @@ def test_stand_in_meets_its_spectral_check(category: str, stand_ins) -> None:
 
 
 def test_spectral_checks_separate_the_categories(stand_ins) -> None:
-    """The ranges mean something: each white-noise clip fails every coloured check, and the
-    low-frequency categories fail the nature check."""
+    """The ranges mean something: each white-noise clip fails every coloured check, every
+    other category fails the nature check, and wind and engine are told apart by their slope."""
     white = stand_ins[("white", 0)]
     for cat in NOISE_CATEGORIES[1:]:
         assert SPECTRAL_CHECKS[cat].violations(white, FS), cat
-    for cat in ("street", "transportation", "office", "public"):
-        assert SPECTRAL_CHECKS["nature"].violations(stand_ins[(cat, 0)], FS), cat
+    for cat in NOISE_CATEGORIES:
+        if cat != "nature":
+            assert SPECTRAL_CHECKS["nature"].violations(stand_ins[(cat, 0)], FS), cat
     assert SPECTRAL_CHECKS["transportation"].violations(stand_ins[("public", 0)], FS)
+    assert SPECTRAL_CHECKS["transportation"].violations(stand_ins[("nature", 0)], FS)
 
 
 @pytest.mark.parametrize("category", ["street", "transportation"])
 def test_rumble_categories_are_mostly_below_1khz(category: str, stand_ins) -> None:
     for seed in SEEDS:
         assert power_fraction_below(stand_ins[(category, seed)], FS, 1000.0) > 0.7
+
+
+def test_nature_power_is_wind_with_quiet_water_and_birds_above_it(stand_ins) -> None:
+    """The paper's least damaging category lies mostly in the low frequencies (section 5.4);
+    the stream and the birds are still there, 20-35 dB down, in the wheels' band."""
+    for seed in SEEDS:
+        x = stand_ins[("nature", seed)]
+        assert power_fraction_below(x, FS, 500.0) > 0.99
+        above_1k = 1.0 - power_fraction_below(x, FS, 1000.0)
+        assert 10 ** -3.5 < above_1k < 10 ** -2.0, above_1k
 
 
 def test_public_babble_is_modulated_at_syllable_rate(stand_ins) -> None:

@@ -288,9 +288,10 @@ SPECTRAL_CHECKS: Mapping[str, SpectralCheck] = MappingProxyType({
         "hums below 300 Hz against running-water hiss (1-8 kHz) that swells and fades: "
         "broadband, centroid a few kHz, moderate slope"),
     "nature": SpectralCheck(
-        (2_300.0, 3_300.0), (-2.0, 0.0),
-        "wind below 300 Hz, but water (0.5-5 kHz) and birds (2-6 kHz) lift the centroid highest "
-        "after white; nearly flat over 100 Hz-8 kHz"),
+        (50.0, 85.0), (-8.5, -6.3),
+        "wind on the microphone below ~150 Hz carries over 99 % of the power (the paper: nature "
+        "noise lies mostly in the low frequencies); quiet water and birds keep the slope "
+        "shallower than the engine's"),
     "office": SpectralCheck(
         (350.0, 650.0), (-7.0, -4.5),
         "HVAC noise (pink, rolled off above 1 kHz) and fan hum dominate; like NC room curves, "
@@ -305,8 +306,8 @@ SPECTRAL_CHECKS: Mapping[str, SpectralCheck] = MappingProxyType({
         "(< -6 dB/oct); passing cars move the centroid up"),
     "transportation": SpectralCheck(
         (40.0, 170.0), (-12.5, -8.5),
-        "in-vehicle engine harmonics (30-120 Hz) and road rumble below ~250 Hz: the lowest "
-        "centroid and steepest slope"),
+        "in-vehicle engine harmonics (30-120 Hz) and road rumble below ~250 Hz: a centroid "
+        "below 200 Hz and the steepest slope"),
 })
 """Category -> :class:`SpectralCheck` each stand-in of :func:`synthesize` meets over seeds."""
 
@@ -753,12 +754,18 @@ def _office(n: int, rng: np.random.Generator, fs: float) -> np.ndarray:
 
 
 def _nature(n: int, rng: np.random.Generator, fs: float) -> np.ndarray:
-    """Field/river/park: wind gusts, flowing and bubbling water, bird chirps."""
+    """Field/river/park: wind gusts carry the power; a distant stream and bird calls on top.
+
+    The paper (section 5.4, table 5) finds nature noise the least damaging, "due to their
+    presence mostly only in the low frequencies": so wind dominates and the water and birds
+    that lie in the wheels' 0.5-6 kHz band are quiet (up to 0.9.0 the water was as loud as
+    the wind, and nature was among the most damaging categories).
+    """
     dec, crate, m = _ctrl(n, fs)
-    # Wind: noise below ~300 Hz (-4 dB/oct) with gusts: log-normal amplitude modulation at
-    # 0.1-1 Hz (+-60 % in log amplitude).
+    # Wind on the microphone: noise below ~150 Hz (-4 dB/oct, 2nd-order roll-off above) with
+    # gusts: log-normal amplitude modulation at 0.1-1 Hz (+-60 % in log amplitude).
     wind = _spectrum_noise(n, rng, fs,
-                           lambda f: _hp(f, 20.0, 2) * _brown(f) ** 0.7 * _lp(f, 300.0, 2))
+                           lambda f: _hp(f, 20.0, 2) * _brown(f) ** 0.7 * _lp(f, 150.0, 2))
     wind *= _upsample(np.exp(0.6 * _slow_noise(m, rng, crate, 0.1, 1.0)[0]), dec, n)
     # Flowing water: 500 Hz - 5 kHz noise with fast random "bubbly" modulation (8-40 Hz) ...
     flow = _spectrum_noise(n, rng, fs, lambda f: _hp(f, 500.0, 2) * _lp(f, 5000.0, 2))
@@ -791,9 +798,9 @@ def _nature(n: int, rng: np.random.Generator, fs: float) -> np.ndarray:
     ph_n = 2 * np.pi * np.cumsum(fa + (fb - fa) * frac, axis=1) / fs
     env_n = np.where(tn < dur_n, np.sin(np.pi * frac) ** 2, 0.0)
     birds = _place(n, n_starts, env_n * np.sin(ph_n) * rng.uniform(0.3, 1.0, (n_starts.size, 1)))
-    return (0.6 * _unit(wind)  # -4 dB: gusts come and go under the water
-            + water
-            + 2.5 * birds)  # notes peak 8 dB over the water RMS: clearly heard, sparse
+    return (_unit(wind)
+            + 0.04 * water  # -28 dB: a stream some way off, audible above the wind's band
+            + 0.15 * birds)  # notes peak 16 dB under the wind's RMS: distant, sparse
 
 
 _GENERATORS: Mapping[str, Callable[[int, np.random.Generator, float], np.ndarray]] = \
@@ -876,8 +883,8 @@ def synthesize(category: str, n_samples: int, rng: np.random.Generator,
       water hiss switched on and off, dish clinks, door thumps.
     - office: HVAC pink noise below 1 kHz, fan blade-pass hum, keyboard typing spells,
       occasional distant speech.
-    - nature: wind gusts (0.1-1 Hz modulation) below 300 Hz, water (0.5-5 kHz flow and
-      Minnaert bubbles), bird chirps sweeping within 2-6 kHz.
+    - nature: wind gusts (0.1-1 Hz modulation) below 150 Hz carry the power; quiet water
+      (0.5-5 kHz flow and Minnaert bubbles, -28 dB) and bird chirps sweeping within 2-6 kHz.
     """
     _check_category(category)
     n = _check_count(n_samples)
