@@ -29,7 +29,8 @@ def _cmd_evaluate_agent(args: argparse.Namespace) -> int:
     total = len(select_conditions(args.grid, names)) * args.episodes
     with tqdm(total=total, desc="evaluating", unit="episode", disable=args.quiet) as bar:
         result, logs = evaluate_agent(args.policy, episodes=args.episodes, seed=args.seed, grid=args.grid,
-                                      course=args.course, on_episode=lambda: bar.update(1), conditions=names)
+                                      course=args.course, on_episode=lambda: bar.update(1), conditions=names,
+                                      demand=args.demand)
     print(format_table(result))
     if args.json:
         write_json(args.json, result)
@@ -75,6 +76,8 @@ def add_agent_commands(sub) -> None:
     ev.add_argument("--course", default="random", help="'random' (held-out random courses) or a named course")
     ev.add_argument("--conditions", default=None,
                     help="comma-separated condition names of the grid to keep, e.g. 'noise-aware/clean,noise-aware/street@0dB'")
+    ev.add_argument("--demand", default=None, metavar="FOLDER",
+                    help="a DEMAND folder: the noisy conditions mix its recordings, not the synthetic stand-ins")
     ev.add_argument("--json", default=None, help="write the table here")
     ev.add_argument("--figures", default=None, help="folder for the trajectory map, belief timeline, robustness curves")
     ev.add_argument("--quiet", action="store_true", help="no progress bar")

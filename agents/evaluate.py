@@ -78,10 +78,12 @@ def evaluate_agent(
     course: str = "random",
     on_episode: Callable[[], None] | None = None,
     conditions: Sequence[str] | None = None,
+    demand: str | Path | None = None,
 ) -> tuple[dict[str, Any], dict[str, EpisodeLog]]:
     """Evaluate a policy over the condition grid; return the JSON-ready table and, per condition,
     the log of its first episode (for the figures). ``conditions`` keeps only the grid's
-    conditions of those names (e.g. ``noise-aware/street@0dB``)."""
+    conditions of those names (e.g. ``noise-aware/street@0dB``); ``demand``, a DEMAND folder,
+    gives the noisy conditions its recordings instead of the synthetic stand-ins."""
     import gymnasium as gym
 
     from agents.policies import load_policy
@@ -95,7 +97,8 @@ def evaluate_agent(
     first: dict[str, EpisodeLog] = {}
     for cond in selected:
         env = gym.make(SPEED_ADAPT_ENV_ID, course=course, obs_mode=obs_mode, belief_source=cond.classifier, noise=cond.noise,
-                            snr_db=cond.snr_db, microphone=cond.microphone)
+                       snr_db=cond.snr_db, microphone=cond.microphone,
+                       demand=None if cond.noise == "none" else demand)
         try:
             metrics = []
             for e in range(episodes):
@@ -112,8 +115,8 @@ def evaluate_agent(
         table[cond.name] = row
     headline = selected[0].name  # the grid's clean condition, unless --conditions left it out
     result = {"policy": policy_spec, "obs_mode": obs_mode, "episodes": episodes, "seed": seed, "grid": grid,
-              "course": course, "mean_return": table[headline]["return"], "mean_return_condition": headline,
-              "conditions": table}
+              "course": course, "demand": None if demand is None else str(demand),
+              "mean_return": table[headline]["return"], "mean_return_condition": headline, "conditions": table}
     return result, first
 
 

@@ -85,8 +85,11 @@ def accuracy_by_speed(data: WindowSet, predicted: np.ndarray) -> dict[str, dict[
 
 def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool = False,
                         categories: tuple[str, ...] | None = None, seed: int = 0,
-                        min_speed_mps: float = 0.1) -> dict[str, Any]:
+                        min_speed_mps: float = 0.1, demand: str | Path | None = None) -> dict[str, Any]:
     """Metrics of ``checkpoint`` on the test split of ``data`` (all of it if no test split).
+
+    The SNR grid mixes in the synthetic stand-ins, or the recordings of the DEMAND folder
+    ``demand`` for the categories it holds (``noise_sources`` in the result says which).
 
     Clips slower than ``min_speed_mps`` are left out, as in training (faded out in the acoustic
     model, see :class:`~classifiers.train.TrainConfig`); how many is reported.
@@ -112,7 +115,8 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
         from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseBank, mix_at_snr
 
         cats = categories or NOISE_CATEGORIES
-        bank = NoiseBank.synthetic(np.random.default_rng([seed, 0xE7A1]), seconds=30.0)
+        bank = NoiseBank.create(np.random.default_rng([seed, 0xE7A1]), 30.0, demand)
+        result["noise_sources"] = {c: bank.sources[c] for c in cats}
         grid: dict[str, dict[str, float]] = {}
         grid_within: dict[str, dict[str, float]] = {}
         for cat in cats:

@@ -61,6 +61,9 @@ class TrainConfig:
     augment : the paper's spectrogram augmentations on training windows.
     noise_aware, init : noise-aware fine-tuning from the clean checkpoint ``init`` at lr / 10.
     snr_mean_db, snr_std_db : the noise-aware sampler's SNR distribution.
+    demand : a DEMAND folder whose recordings the noise-aware sampler uses instead of the
+        synthetic stand-ins (white, and any category the folder lacks, stay synthetic); None:
+        the stand-ins.
     noise_scene : how much audio one draw of the sampler covers. ``"window"`` (0.8.0): one
         category, one SNR and one contiguous noise segment for all the clips of a training
         window (with ``run_length``, of a run of consecutive windows), since ambient noise holds
@@ -110,6 +113,7 @@ class TrainConfig:
     init: str | None = None
     snr_mean_db: float = 10.0
     snr_std_db: float = 10.0
+    demand: str | None = None
     noise_scene: str = "window"
     max_windows: int | None = None
     channels: int = 128
@@ -131,6 +135,9 @@ class TrainConfig:
 
             # A bad SNR distribution fails here, not after the data are loaded.
             NoiseAwareSampler(snr_mean_db=self.snr_mean_db, snr_std_db=self.snr_std_db)
+        elif self.demand is not None:
+            raise ValueError("--demand gives the noise of noise-aware training: add --noise-aware "
+                             "(and --init CHECKPOINT), or drop --demand")
         if self.noise_scene not in NOISE_SCENES:
             raise ValueError(f"--noise-scene must be one of {', '.join(NOISE_SCENES)}, got {self.noise_scene!r}")
         if self.window < 1:
@@ -423,7 +430,8 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
     if cfg.noise_aware:
         from terrain_gym.audio.noise import NoiseBank
 
-        noise_bank = NoiseBank.synthetic(np.random.default_rng([cfg.seed, 0xB4]), seconds=30.0)
+        noise_bank = NoiseBank.create(np.random.default_rng([cfg.seed, 0xB4]), 30.0, cfg.demand)
+        log(f"training noise: {noise_bank.describe()}")
     augment = (lambda s: augment_log_spectrogram(s, generator, AugmentConfig())) if cfg.augment else None
     loss_fn = nn.CrossEntropyLoss()
     data_id = manifest_id(cfg.data)

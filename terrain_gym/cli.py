@@ -13,6 +13,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+DEMAND_HELP = "a DEMAND folder (any layout): its recordings replace the synthetic stand-ins; white stays synthetic"
+
 
 def _cmd_drive(args: argparse.Namespace) -> int:
     from tqdm import tqdm
@@ -173,7 +175,7 @@ def _cmd_train_classifier(args: argparse.Namespace) -> int:
                       lr=args.lr, min_speed_mps=args.min_speed, clip_grad_norm=args.clip_grad_norm,
                       warmup_iters=args.warmup, normalisation=args.normalisation, threads=args.threads,
                       snr_mean_db=args.snr_mean, snr_std_db=args.snr_std, run_length=args.run_length,
-                      noise_scene=args.noise_scene)
+                      noise_scene=args.noise_scene, demand=args.demand)
     result = train(cfg, resume=args.resume, progress=not args.quiet)
     print(f"wrote {args.out}: best validation accuracy {100 * result['best_val_accuracy']:.2f} % after "
           f"{result['epochs']} epochs ({result['train_windows']} training windows)")
@@ -189,8 +191,10 @@ def _cmd_evaluate_classifier(args: argparse.Namespace) -> int:
         from classifiers.shipped import shipped_checkpoint
 
         checkpoint = shipped_checkpoint("clean")
+    if args.demand is not None and not args.snr_grid:
+        raise ValueError("--demand gives the noise of the SNR grid: add --snr-grid, or drop --demand")
     result = evaluate_checkpoint(checkpoint, args.data, snr_grid=args.snr_grid, seed=args.seed,
-                                 min_speed_mps=args.min_speed)
+                                 min_speed_mps=args.min_speed, demand=args.demand)
     print(f"accuracy {100 * result['accuracy']:.2f} %, macro precision {100 * result['macro_precision']:.2f} %, "
           f"macro recall {100 * result['macro_recall']:.2f} % on {result['n']} clips ({result['split']}; "
           f"{result['excluded_slow']} slower than {result['min_speed_mps']:g} m/s left out)")
@@ -341,6 +345,7 @@ def build_parser() -> argparse.ArgumentParser:
     tc.add_argument("--snr-std", type=float, default=10.0, help="noise-aware sampler: SNR standard deviation, dB")
     tc.add_argument("--noise-scene", default="window", choices=["window", "clip"],
                     help="noise-aware sampler: one draw per window or run of windows (default), or per clip (0.7.0)")
+    tc.add_argument("--demand", default=None, metavar="FOLDER", help=DEMAND_HELP)
     tc.add_argument("--resume", action="store_true", help="continue an interrupted run from OUT.last.pt")
     tc.add_argument("--max-windows", type=int, default=None, help="training windows per epoch (quick runs)")
     tc.add_argument("--no-augment", action="store_true", help="train without the spectrogram augmentations")
@@ -364,6 +369,7 @@ def build_parser() -> argparse.ArgumentParser:
     ec.add_argument("--figures", default=None, help="write confusion matrix, recall and SNR curves here")
     ec.add_argument("--snr-grid", action="store_true", help="also evaluate 7 noise categories x 30..-10 dB")
     ec.add_argument("--seed", type=int, default=0, help="seed of the noise")
+    ec.add_argument("--demand", default=None, metavar="FOLDER", help=DEMAND_HELP)
     ec.add_argument("--min-speed", type=float, default=0.1,
                     help="leave out clips slower than this, m/s (silent in the acoustic model; 0: keep all)")
     ec.set_defaults(func=_cmd_evaluate_classifier)

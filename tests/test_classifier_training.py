@@ -137,6 +137,41 @@ def test_noise_aware_fine_tuning_needs_clean_weights(trained, small_dataset, tmp
     assert load_checkpoint(out).meta["extra"]["train_config"]["noise_aware"] is True
 
 
+@pytest.fixture(scope="module")
+def demand_folder(tmp_path_factory):
+    """A DEMAND folder holding one recording, STRAFFIC (a 300 Hz hum, 1 s at 16 kHz)."""
+    import soundfile as sf
+
+    root = tmp_path_factory.mktemp("demand")
+    (root / "STRAFFIC").mkdir()
+    t = np.arange(16_000) / 16_000
+    sf.write(str(root / "STRAFFIC" / "ch01.wav"), 0.3 * np.sin(2 * np.pi * 300.0 * t), 16_000, subtype="PCM_16")
+    return root
+
+
+def test_noise_aware_fine_tuning_on_a_demand_folder(trained, small_dataset, demand_folder, tmp_path):
+    with pytest.raises(ValueError, match="--demand gives the noise of noise-aware training: add --noise-aware"):
+        TrainConfig(data=str(small_dataset), out="x.pt", demand=str(demand_folder))
+    out, lines = tmp_path / "aware.pt", []
+    clean, _ = trained
+    train(TrainConfig(data=str(small_dataset), out=str(out), model="m2", noise_aware=True, init=str(clean),
+                      demand=str(demand_folder), epochs=1, batch_size=64, max_windows=64, **SMALL),
+          progress=False, log=lines.append)
+    assert any("street demand (STRAFFIC)" in line and "nature synthetic" in line for line in lines), lines
+    assert load_checkpoint(out).meta["extra"]["train_config"]["demand"] == str(demand_folder)
+
+
+def test_cli_evaluate_on_a_demand_folder(trained, small_dataset, demand_folder, tmp_path, capsys):
+    out, _ = trained
+    args = ["evaluate-classifier", "--checkpoint", str(out), "--data", str(small_dataset), "--demand", str(demand_folder)]
+    assert main(args) == 2
+    assert "add --snr-grid" in capsys.readouterr().err
+    report = tmp_path / "eval.json"
+    assert main([*args, "--snr-grid", "--json", str(report)]) == 0
+    sources = json.loads(report.read_text())["noise_sources"]
+    assert sources["street"] == "demand" and sources["white"] == sources["nature"] == "synthetic"
+
+
 def test_noise_aware_snr_distribution_is_checked_before_training(small_dataset, capsys):
     with pytest.raises(ValueError, match="snr_std_db must be >= 0"):
         TrainConfig(data=str(small_dataset), out="x.pt", noise_aware=True, init="clean.pt", snr_std_db=-1.0)
@@ -159,6 +194,7 @@ def test_cli_evaluate_writes_json_figures_and_snr_grid(trained, small_dataset, t
     assert set(result["snr_grid"]["street"]) == {"clean", "30", "20", "10", "0", "-10"}
     assert result["snr_grid_within_terrain"]["street"]["clean"] == result["within_terrain"]["accuracy"]
     assert set(result["snr_mean_within_terrain"]) == {"30", "20", "10", "0", "-10"}
+    assert set(result["noise_sources"].values()) == {"synthetic"}
     for name in ("confusion_matrix.png", "per_class_recall.png", "snr_curves.png"):
         assert (tmp_path / "fig" / name).read_bytes()[:4] == b"\x89PNG"
     assert "accuracy" in capsys.readouterr().out

@@ -327,3 +327,35 @@ def test_shipped_classifier_beliefs_track_the_true_terrain():
     on = log.terrain_index >= 0
     assert log.finished and on.mean() > 0.95
     assert log.belief_correct[on].mean() > 0.5
+
+
+def test_ambient_noise_from_a_demand_folder(tmp_path):
+    """A DEMAND folder replaces the stand-in of the category it holds: here STRAFFIC, a 300 Hz
+    hum, dominates the clip at -10 dB; without the folder the street stand-in does not."""
+    import soundfile as sf
+
+    (tmp_path / "d" / "STRAFFIC").mkdir(parents=True)
+    t = np.arange(16_000) / 16_000
+    sf.write(str(tmp_path / "d" / "STRAFFIC" / "ch01.wav"), 0.3 * np.sin(2 * np.pi * 300.0 * t), 16_000,
+             subtype="PCM_16")
+
+    def hum_share(**kw) -> float:
+        env = SpeedAdaptEnv(course=SHORT, belief_source=EnergyBelief(), noise="street", snr_db=-10.0,
+                            return_audio=True, **kw)
+        env.reset(seed=0)
+        shares = []
+        for _ in range(3):
+            *_, info = env.step(np.array([0.0], np.float32))
+            assert info["noise"] == "street"
+            power = np.abs(np.fft.rfft(info["audio"].astype(np.float64))) ** 2
+            f = np.fft.rfftfreq(len(info["audio"]), 1 / 44_100)
+            shares.append(power[(f > 280) & (f < 320)].sum() / power.sum())
+        env.close()
+        return float(np.mean(shares))
+
+    assert hum_share(demand=tmp_path / "d") > 0.5
+    assert hum_share() < 0.2
+    with pytest.raises(ValueError, match="demand= gives the ambient noise"):
+        SpeedAdaptEnv(course=SHORT, belief_source="oracle", demand=tmp_path / "d")
+    with pytest.raises(ValueError, match="no DEMAND recordings"):
+        SpeedAdaptEnv(course=SHORT, belief_source="oracle", noise="aware", demand=tmp_path / "d" / "STRAFFIC")

@@ -401,6 +401,20 @@ def test_bank_from_demand_falls_back_to_synthetic(tmp_path: Path) -> None:
     assert bank.segment("white", 100, np.random.default_rng(1)).shape == (100,)
 
 
+def test_bank_create_is_synthetic_or_demand_and_says_which(tmp_path: Path) -> None:
+    plain = NoiseBank.create(np.random.default_rng(0), 0.5)
+    assert plain.describe() == ", ".join(f"{c} synthetic" for c in NOISE_CATEGORIES)
+    write(tmp_path / "d" / "OOFFICE" / "ch01.wav", 0.3, 16_000, 1, 0.5)
+    write(tmp_path / "d" / "OMEETING.wav", 0.3, 48_000, 2, 0.2)
+    bank = NoiseBank.create(np.random.default_rng(0), 0.5, tmp_path / "d")
+    assert bank.sources["office"] == "demand" and bank.sources["white"] == "synthetic"
+    assert "office demand (OOFFICE, OMEETING)" in bank.describe()
+    assert "white synthetic" in bank.describe()
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="no DEMAND recordings"):
+        NoiseBank.create(np.random.default_rng(0), 0.5, tmp_path / "empty")
+
+
 # ------------------------------------------------------------------------------------------
 # Noise-aware sampler
 # ------------------------------------------------------------------------------------------

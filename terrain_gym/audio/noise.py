@@ -1138,6 +1138,15 @@ class NoiseBank:
                             [c for c in NOISE_CATEGORIES if c not in bank._recordings])
         return bank
 
+    @classmethod
+    def create(cls, rng: np.random.Generator, seconds: float,
+               demand: str | os.PathLike[str] | None = None) -> NoiseBank:
+        """The bank a command line uses: :meth:`from_demand` when ``demand`` names a DEMAND
+        folder (``seconds`` then sizes the synthetic fallbacks), else :meth:`synthetic`."""
+        if demand is None:
+            return cls.synthetic(rng, seconds=seconds)
+        return cls.from_demand(demand, rng, synthetic_seconds=seconds)
+
     def _add_synthetic(self, rng: np.random.Generator, seconds: float,
                        categories: Sequence[str]) -> None:
         _check_rng(rng)
@@ -1157,6 +1166,14 @@ class NoiseBank:
     def categories(self) -> tuple[str, ...]:
         """Categories this bank holds, in :data:`NOISE_CATEGORIES` order."""
         return tuple(c for c in NOISE_CATEGORIES if c in self._recordings or c in self._pending)
+
+    def describe(self) -> str:
+        """Where each category comes from, e.g. ``"white synthetic, domestic demand (DKITCHEN,
+        DLIVING), ..."`` (the names of real recordings in brackets)."""
+        return ", ".join(
+            f"{c} {self.sources[c]}" + (f" ({', '.join(self.recording_names[c])})"
+                                        if self.sources[c] == "demand" else "")
+            for c in self.categories)
 
     def recordings(self, category: str) -> tuple[np.ndarray, ...]:
         """The recordings of ``category`` (float32, shape ``(n_i,)``), synthesising if pending."""

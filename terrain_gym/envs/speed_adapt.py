@@ -105,7 +105,7 @@ class SpeedAdaptEnv(gym.Env):
     ``gymnasium.make("TerrainGym/SpeedAdapt-v1", course="random", course_seed=None,
     obs_mode="belief", reward_mode="physics", belief_source="clean", noise="none",
     snr_db=None, microphone="shotgun", return_audio=False, render_mode=None, n_audio_clips=3,
-    weights=None, cost_table=None)``
+    weights=None, cost_table=None, demand=None)``
 
     - ``course``: ``random``, a named course (``all_terrains``, ``campus``, ...), a JSON file,
       or a list of :class:`~terrain_gym.courses.Segment`.
@@ -116,7 +116,9 @@ class SpeedAdaptEnv(gym.Env):
       maps a clip (float32, 8820 samples at 44.1 kHz) to nine probabilities (a
       :class:`terrain_gym.beliefs.BeliefSource`; its ``reset()`` is called every episode).
     - ``noise``: ``none``, ``aware`` (the paper's noise-aware distribution per clip) or one of
-      the seven categories (then ``snr_db`` is required); ``microphone``: ``shotgun`` | ``phone`` |
+      the seven categories (then ``snr_db`` is required); ``demand``: a DEMAND folder whose
+      recordings replace the synthetic stand-ins of the categories it holds (read once, when
+      the environment is made; white stays synthetic); ``microphone``: ``shotgun`` | ``phone`` |
       ``random`` (a new placement and chain every episode, drawn from its audio seed; the
       episode's microphone is ``episode_microphone``).
     - ``return_audio``: put the clip in ``info["audio"]``.
@@ -146,6 +148,10 @@ class SpeedAdaptEnv(gym.Env):
     - v1, terrain-gym 0.9.0: the ``noise-aware`` belief source is fine-tuned for 50 epochs
       instead of 20 (87.4 % instead of 85.4 % at 0 dB), which changes its beliefs; everything
       else is unchanged.
+    - v1, terrain-gym 0.10.0: the nature stand-in is mostly wind below 150 Hz (the paper's least
+      damaging category), which changes the audio of ``noise="nature"`` and of the nature draws
+      of ``noise="aware"``; the new ``demand`` argument mixes real DEMAND recordings instead.
+      Physics, the other noises, the classifiers, rewards and spaces are unchanged.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": int(round(1.0 / STEP_S))}
@@ -166,12 +172,13 @@ class SpeedAdaptEnv(gym.Env):
         weights: RewardWeights | None = None,
         cost_table: CostTable | str | Path | None = None,
         sim_config: SimConfig | None = None,
+        demand: str | Path | None = None,
     ) -> None:
         self._init_args = dict(
             course=course, course_seed=course_seed, obs_mode=obs_mode, reward_mode=reward_mode,
             belief_source=belief_source, noise=noise, snr_db=snr_db, microphone=microphone,
             return_audio=return_audio, render_mode=render_mode, n_audio_clips=n_audio_clips,
-            weights=weights, cost_table=cost_table, sim_config=sim_config,
+            weights=weights, cost_table=cost_table, sim_config=sim_config, demand=demand,
         )
         _check_choice("obs_mode", obs_mode, OBS_MODES)
         _check_choice("reward_mode", reward_mode, REWARD_MODES)
@@ -181,6 +188,8 @@ class SpeedAdaptEnv(gym.Env):
             _check_choice("render_mode", render_mode, tuple(self.metadata["render_modes"]))
         if noise not in ("none", "aware") and (snr_db is None or not math.isfinite(float(snr_db))):
             raise ValueError(f"noise={noise!r} needs a finite snr_db (in dB), e.g. snr_db=10")
+        if demand is not None and noise == "none":
+            raise ValueError("demand= gives the ambient noise: set noise to a category or 'aware', or drop demand")
         if isinstance(course, str) and course != "random" and course not in NAMED_COURSES and not Path(course).is_file():
             raise ValueError(f"unknown course {course!r}; choose 'random', one of: {', '.join(NAMED_COURSES)}, "
                              "or the path of a JSON course file")
@@ -217,7 +226,10 @@ class SpeedAdaptEnv(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self._sim: TerrainSimulator | None = None
         self._course: Course | None = None
-        self._noise_bank: NoiseBank | None = None
+        # One bank per environment, from a fixed seed: episodes differ by the segments drawn. A
+        # DEMAND folder is read now, so that a bad one fails here; the stand-ins wait for reset().
+        self._noise_bank: NoiseBank | None = (None if demand is None
+                                              else NoiseBank.create(np.random.default_rng(0x5EED), 10.0, demand))
 
     # -- spaces ---------------------------------------------------------------------------------
     def _layout(self) -> dict[str, slice]:
@@ -263,8 +275,7 @@ class SpeedAdaptEnv(gym.Env):
                                            physics_hz=self.sim_config.physics_hz)
                           if self.needs_audio else None)
         if self.noise != "none" and self._noise_bank is None:
-            # One bank per environment, from a fixed seed: episodes differ by the segments drawn.
-            self._noise_bank = NoiseBank.synthetic(np.random.default_rng(0x5EED), seconds=10.0)
+            self._noise_bank = NoiseBank.create(np.random.default_rng(0x5EED), 10.0)
         if self.belief_source is not None and hasattr(self.belief_source, "reset"):
             self.belief_source.reset()
         self._vibration = VibrationSensor(self.sim_config.physics_hz)
