@@ -43,15 +43,11 @@ def test_conditions_select_part_of_a_grid(short_course):
     assert result["mean_return"] == result["conditions"]["clean/street@0dB"]["return"]
 
 
-def test_evaluate_agent_mixes_a_demand_folder_into_the_noisy_conditions(short_course, tmp_path):
-    import soundfile as sf
-
-    (tmp_path / "d").mkdir()
-    sf.write(str(tmp_path / "d" / "SPSQUARE.wav"), np.full(16_000, 0.1) * np.sign(np.sin(np.arange(16_000))), 16_000)
+def test_evaluate_agent_mixes_a_demand_folder_into_the_noisy_conditions(short_course, street_hum_demand, tmp_path):
     names = ["clean/clean", "clean/street@0dB"]
     result, _ = evaluate_agent("slow", episodes=1, grid="quick", course=short_course, conditions=names,
-                               demand=tmp_path / "d")
-    assert result["demand"] == str(tmp_path / "d") and list(result["conditions"]) == names
+                               demand=street_hum_demand)
+    assert result["demand"] == str(street_hum_demand) and list(result["conditions"]) == names
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="no DEMAND recordings"):
         evaluate_agent("slow", episodes=1, grid="quick", course=short_course, conditions=names,

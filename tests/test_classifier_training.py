@@ -137,33 +137,21 @@ def test_noise_aware_fine_tuning_needs_clean_weights(trained, small_dataset, tmp
     assert load_checkpoint(out).meta["extra"]["train_config"]["noise_aware"] is True
 
 
-@pytest.fixture(scope="module")
-def demand_folder(tmp_path_factory):
-    """A DEMAND folder holding one recording, STRAFFIC (a 300 Hz hum, 1 s at 16 kHz)."""
-    import soundfile as sf
-
-    root = tmp_path_factory.mktemp("demand")
-    (root / "STRAFFIC").mkdir()
-    t = np.arange(16_000) / 16_000
-    sf.write(str(root / "STRAFFIC" / "ch01.wav"), 0.3 * np.sin(2 * np.pi * 300.0 * t), 16_000, subtype="PCM_16")
-    return root
-
-
-def test_noise_aware_fine_tuning_on_a_demand_folder(trained, small_dataset, demand_folder, tmp_path):
+def test_noise_aware_fine_tuning_on_a_demand_folder(trained, small_dataset, street_hum_demand, tmp_path):
     with pytest.raises(ValueError, match="--demand gives the noise of noise-aware training: add --noise-aware"):
-        TrainConfig(data=str(small_dataset), out="x.pt", demand=str(demand_folder))
+        TrainConfig(data=str(small_dataset), out="x.pt", demand=str(street_hum_demand))
     out, lines = tmp_path / "aware.pt", []
     clean, _ = trained
     train(TrainConfig(data=str(small_dataset), out=str(out), model="m2", noise_aware=True, init=str(clean),
-                      demand=str(demand_folder), epochs=1, batch_size=64, max_windows=64, **SMALL),
+                      demand=str(street_hum_demand), epochs=1, batch_size=64, max_windows=64, **SMALL),
           progress=False, log=lines.append)
     assert any("street demand (STRAFFIC)" in line and "nature synthetic" in line for line in lines), lines
-    assert load_checkpoint(out).meta["extra"]["train_config"]["demand"] == str(demand_folder)
+    assert load_checkpoint(out).meta["extra"]["train_config"]["demand"] == str(street_hum_demand)
 
 
-def test_cli_evaluate_on_a_demand_folder(trained, small_dataset, demand_folder, tmp_path, capsys):
+def test_cli_evaluate_on_a_demand_folder(trained, small_dataset, street_hum_demand, tmp_path, capsys):
     out, _ = trained
-    args = ["evaluate-classifier", "--checkpoint", str(out), "--data", str(small_dataset), "--demand", str(demand_folder)]
+    args = ["evaluate-classifier", "--checkpoint", str(out), "--data", str(small_dataset), "--demand", str(street_hum_demand)]
     assert main(args) == 2
     assert "add --snr-grid" in capsys.readouterr().err
     report = tmp_path / "eval.json"

@@ -329,15 +329,9 @@ def test_shipped_classifier_beliefs_track_the_true_terrain():
     assert log.belief_correct[on].mean() > 0.5
 
 
-def test_ambient_noise_from_a_demand_folder(tmp_path):
+def test_ambient_noise_from_a_demand_folder(street_hum_demand):
     """A DEMAND folder replaces the stand-in of the category it holds: here STRAFFIC, a 300 Hz
     hum, dominates the clip at -10 dB; without the folder the street stand-in does not."""
-    import soundfile as sf
-
-    (tmp_path / "d" / "STRAFFIC").mkdir(parents=True)
-    t = np.arange(16_000) / 16_000
-    sf.write(str(tmp_path / "d" / "STRAFFIC" / "ch01.wav"), 0.3 * np.sin(2 * np.pi * 300.0 * t), 16_000,
-             subtype="PCM_16")
 
     def hum_share(**kw) -> float:
         env = SpeedAdaptEnv(course=SHORT, belief_source=EnergyBelief(), noise="street", snr_db=-10.0,
@@ -353,9 +347,9 @@ def test_ambient_noise_from_a_demand_folder(tmp_path):
         env.close()
         return float(np.mean(shares))
 
-    assert hum_share(demand=tmp_path / "d") > 0.5
+    assert hum_share(demand=street_hum_demand) > 0.5
     assert hum_share() < 0.2
     with pytest.raises(ValueError, match="demand= gives the ambient noise"):
-        SpeedAdaptEnv(course=SHORT, belief_source="oracle", demand=tmp_path / "d")
+        SpeedAdaptEnv(course=SHORT, belief_source="oracle", demand=street_hum_demand)
     with pytest.raises(ValueError, match="no DEMAND recordings"):
-        SpeedAdaptEnv(course=SHORT, belief_source="oracle", noise="aware", demand=tmp_path / "d" / "STRAFFIC")
+        SpeedAdaptEnv(course=SHORT, belief_source="oracle", noise="aware", demand=street_hum_demand / "STRAFFIC")
