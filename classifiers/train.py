@@ -44,6 +44,10 @@ a condition that holds over windows, as in evaluation, with hundreds of draws ov
 _SAVED_BEFORE_FIELD: dict[str, Any] = {"noise_scene": "clip"}
 """Settings added with a new default behaviour: the value that a run saved without them used."""
 
+CHANGEABLE_ON_RESUME = frozenset({"patience"})
+"""Settings a resumed run may change: they decide when training stops, not what it learns
+(``--resume --patience 50`` lets a run that early stopping ended finish its schedule)."""
+
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -250,13 +254,14 @@ def epoch_order(n_windows: int, run_length: int, rng: np.random.Generator) -> np
 
 
 def settings_differ(saved: dict[str, Any], cfg: TrainConfig) -> list[str]:
-    """The settings in which ``cfg`` differs from a run's saved configuration, as text. A setting
-    added to :class:`TrainConfig` since that run was saved counts at its default, which keeps the
-    earlier behaviour (so an interrupted run of an older version resumes)."""
+    """The settings in which ``cfg`` differs from a run's saved configuration, as text, leaving out
+    :data:`CHANGEABLE_ON_RESUME`. A setting added to :class:`TrainConfig` since that run was saved
+    counts at its default, which keeps the earlier behaviour (so an interrupted run of an older
+    version resumes)."""
     defaults = {f.name: f.default for f in fields(TrainConfig) if f.default is not MISSING}
     saved = {**defaults, **_SAVED_BEFORE_FIELD, **saved}
     return [f"{name}: that run {saved.get(name)!r}, this one {value!r}"
-            for name, value in asdict(cfg).items() if saved.get(name) != value]
+            for name, value in asdict(cfg).items() if saved.get(name) != value and name not in CHANGEABLE_ON_RESUME]
 
 
 def poly_lr(lr0: float, iteration: int, max_iterations: int, power: float, warmup: int = 0) -> float:

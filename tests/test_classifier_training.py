@@ -124,6 +124,8 @@ def test_resume_continues_and_refuses_other_settings(small_dataset, tmp_path):
     del saved["run_length"]
     assert settings_differ(saved, TrainConfig(epochs=1, **base)) == []
     assert settings_differ(saved, TrainConfig(epochs=1, run_length=4, **base)) == ["run_length: that run 1, this one 4"]
+    # Patience decides only when to stop: a run that early stopping ended may resume with more.
+    assert settings_differ(saved, TrainConfig(epochs=1, patience=50, **base)) == []
 
 
 def test_noise_aware_fine_tuning_needs_clean_weights(trained, small_dataset, tmp_path):
