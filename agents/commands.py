@@ -52,6 +52,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def add_agent_commands(sub) -> None:
+    from terrain_gym.cli import DEMAND_HELP  # the parser's module: loaded by the time it calls this
+
     tr = sub.add_parser("train-agent", help="train a PPO or SAC speed policy (stable-baselines3)")
     tr.add_argument("--algo", default="ppo", help="ppo or sac")
     tr.add_argument("--obs-mode", default="belief", help="belief, oracle, blind or audio")
@@ -76,8 +78,7 @@ def add_agent_commands(sub) -> None:
     ev.add_argument("--course", default="random", help="'random' (held-out random courses) or a named course")
     ev.add_argument("--conditions", default=None,
                     help="comma-separated condition names of the grid to keep, e.g. 'noise-aware/clean,noise-aware/street@0dB'")
-    ev.add_argument("--demand", default=None, metavar="FOLDER",
-                    help="a DEMAND folder: the noisy conditions mix its recordings, not the synthetic stand-ins")
+    ev.add_argument("--demand", default=None, metavar="FOLDER", help=DEMAND_HELP)
     ev.add_argument("--json", default=None, help="write the table here")
     ev.add_argument("--figures", default=None, help="folder for the trajectory map, belief timeline, robustness curves")
     ev.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -94,6 +94,8 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
     Clips slower than ``min_speed_mps`` are left out, as in training (faded out in the acoustic
     model, see :class:`~classifiers.train.TrainConfig`); how many is reported.
     """
+    if demand is not None and not snr_grid:
+        raise ValueError("--demand gives the noise of the SNR grid: add --snr-grid, or drop --demand")
     loaded = load_checkpoint(checkpoint)
     manifest = read_manifest(data)
     if int(manifest["clip_samples"]) != loaded.frontend.config.clip_samples:

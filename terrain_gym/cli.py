@@ -191,8 +191,6 @@ def _cmd_evaluate_classifier(args: argparse.Namespace) -> int:
         from classifiers.shipped import shipped_checkpoint
 
         checkpoint = shipped_checkpoint("clean")
-    if args.demand is not None and not args.snr_grid:
-        raise ValueError("--demand gives the noise of the SNR grid: add --snr-grid, or drop --demand")
     result = evaluate_checkpoint(checkpoint, args.data, snr_grid=args.snr_grid, seed=args.seed,
                                  min_speed_mps=args.min_speed, demand=args.demand)
     print(f"accuracy {100 * result['accuracy']:.2f} %, macro precision {100 * result['macro_precision']:.2f} %, "

@@ -94,7 +94,6 @@ def upsample(points: np.ndarray) -> np.ndarray:
     return out.reshape(-1)
 
 
-
 def lerp(points: np.ndarray, frac: np.ndarray, dtype: type | None = None) -> np.ndarray:
     """Values between consecutive ``points`` (shape ``(m,)``) at fractions ``frac``: element
     ``i * len(frac) + k`` is ``points[i] + (points[i + 1] - points[i]) * frac[k]``, computed in
@@ -111,6 +110,7 @@ def lerp(points: np.ndarray, frac: np.ndarray, dtype: type | None = None) -> np.
     for k, f in enumerate(frac):
         np.add(start, step * f, out=out[:, k])
     return out.reshape(-1)
+
 
 def hold(points: np.ndarray) -> np.ndarray:
     """Sample-and-hold of control-point values: sample ``i * HOP + k`` takes ``points[i]``."""

@@ -227,8 +227,8 @@ class SpeedAdaptEnv(gym.Env):
         self._sim: TerrainSimulator | None = None
         self._course: Course | None = None
         # One bank per environment, from a fixed seed: episodes differ by the segments drawn. A
-        # DEMAND folder is read now, so that a bad one fails here; the stand-ins wait for reset().
-        self._noise_bank: NoiseBank | None = (None if demand is None
+        # DEMAND folder is read now, so that a bad one fails here; stand-ins are synthesised lazily.
+        self._noise_bank: NoiseBank | None = (None if noise == "none"
                                               else NoiseBank.create(np.random.default_rng(0x5EED), 10.0, demand))
 
     # -- spaces ---------------------------------------------------------------------------------
@@ -274,8 +274,6 @@ class SpeedAdaptEnv(gym.Env):
         self._renderer = (AcousticRenderer(self._course, self.episode_microphone, seed=audio_seed,
                                            physics_hz=self.sim_config.physics_hz)
                           if self.needs_audio else None)
-        if self.noise != "none" and self._noise_bank is None:
-            self._noise_bank = NoiseBank.create(np.random.default_rng(0x5EED), 10.0)
         if self.belief_source is not None and hasattr(self.belief_source, "reset"):
             self.belief_source.reset()
         self._vibration = VibrationSensor(self.sim_config.physics_hz)
