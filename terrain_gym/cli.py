@@ -67,11 +67,13 @@ def _cmd_audio(args: argparse.Namespace) -> int:
 
     bank = load_bank(args.bank) if args.bank else None
     clip = record_terrain(args.terrain, args.speed, args.seconds, microphone=args.mic, seed=args.seed,
-                          bank=bank, noise=None if args.noise == "none" else args.noise, snr_db=args.snr)
+                          bank=bank, noise=None if args.noise == "none" else args.noise, snr_db=args.snr,
+                          demand=args.demand)
     peak = float(np.abs(clip.audio).max())
     write_wav(args.out, clip.audio)
     source = f"sample bank {args.bank}" if args.bank else "procedural model"
     noise = "clean" if args.noise == "none" else f"{args.noise} noise at {args.snr} dB SNR"
+    noise += f" (DEMAND folder {args.demand})" if args.demand else ""
     print(f"wrote {args.out}: {len(clip.audio) / 44100:.2f} s of {args.terrain} at {args.speed} m/s, "
           f"{noise}, {source}; peak {20 * np.log10(max(peak, 1e-9)):.1f} dBFS; {clip.microphone.summary()}")
     return 0
@@ -140,7 +142,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 
     params = GenerateParams(hours=args.hours, clip_ms=args.clip_ms, seed=args.seed, mic=args.mic, noise=args.noise,
                             snr_db=args.snr, snr_std_db=args.snr_std, seconds_per_class=args.seconds_per_class,
-                            bank=args.bank)
+                            bank=args.bank, demand=args.demand)
     bar, update = _dataset_progress("generating", args.quiet)
     with bar:
         manifest = generate(args.out, params, workers=args.workers, backend=args.backend, on_progress=update)
@@ -156,7 +158,7 @@ def _cmd_render_traces(args: argparse.Namespace) -> int:
     bar, update = _dataset_progress("rendering", args.quiet)
     with bar:
         manifest = render_traces(args.data, args.out, mic=args.mic, noise=args.noise, snr_db=args.snr, bank=args.bank,
-                                 workers=args.workers, backend=args.backend, on_progress=update)
+                                 workers=args.workers, backend=args.backend, on_progress=update, demand=args.demand)
     print(_summarise_dataset(manifest))
     print(f"wrote {args.out}: re-rendered {len(manifest['episodes'])} episodes from {args.data}; manifest verified")
     return 0
@@ -278,6 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="ambient noise: none, white, domestic, nature, office, public, street, transportation")
     audio.add_argument("--snr", type=float, default=None, help="signal-to-noise ratio in dB (with --noise)")
     audio.add_argument("--bank", default=None, help="render from this sample-bank folder instead of the procedural model")
+    audio.add_argument("--demand", default=None, metavar="FOLDER", help=DEMAND_HELP + " (needs --noise)")
     audio.add_argument("--seed", type=int, default=0, help="seed of the location and the sound")
     audio.add_argument("--out", default="clip.wav", help="output WAV (16-bit, 44.1 kHz)")
     audio.set_defaults(func=_cmd_audio)
@@ -314,6 +317,7 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--snr-std", type=float, default=10.0, help="the sampler's SNR standard deviation, dB (aware)")
     gen.add_argument("--seconds-per-class", type=float, default=6.0, help="driving time per class and episode, s")
     gen.add_argument("--bank", default=None, help="render from this sample bank instead of the procedural model")
+    gen.add_argument("--demand", default=None, metavar="FOLDER", help=DEMAND_HELP + " (needs --noise)")
     _add_worker_options(gen)
     gen.set_defaults(func=_cmd_generate)
 
@@ -324,6 +328,7 @@ def build_parser() -> argparse.ArgumentParser:
     rt.add_argument("--noise", default=None, help="noise: none, aware or a category (default: the dataset's)")
     rt.add_argument("--snr", type=float, default=None, help="SNR in dB")
     rt.add_argument("--bank", default=None, help="sample-bank folder")
+    rt.add_argument("--demand", default=None, metavar="FOLDER", help=DEMAND_HELP + " (default: the dataset's)")
     _add_worker_options(rt)
     rt.set_defaults(func=_cmd_render_traces)
 

@@ -85,6 +85,8 @@ def test_cli_audio_from_a_bank_folder(tmp_path):
         (["audio", "--terrain", "lava"], "unknown terrain 'lava'"),
         (["audio", "--terrain", "wood", "--mic", "lapel"], "unknown microphone 'lapel'; choose one of: shotgun, phone, random"),
         (["audio", "--terrain", "wood", "--bank", "/nonexistent/bank"], "/nonexistent/bank"),
+        (["audio", "--terrain", "wood", "--demand", "/some/DEMAND"], "--demand needs --noise"),
+        (["audio", "--terrain", "wood", "--noise", "street", "--snr", "0", "--demand", "/no/DEMAND"], "/no/DEMAND"),
     ],
 )
 def test_cli_audio_bad_input(argv, message, capsys, tmp_path):
@@ -119,3 +121,16 @@ def test_cli_audio_with_noise_and_unknown_category(tmp_path, capsys):
     assert main(["audio", "--terrain", "cobble", "--seconds", "0.5", "--noise", "jazz", "--snr", "10",
                  "--out", str(out)]) == 2
     assert "unknown noise category 'jazz'" in capsys.readouterr().err
+
+
+def test_cli_audio_mixes_a_demand_recording(tmp_path, capsys, street_hum_demand):
+    from terrain_gym.audio.clips import record_terrain
+
+    out = tmp_path / "d.wav"
+    assert main(["audio", "--terrain", "cobble", "--seconds", "0.5", "--noise", "street", "--snr", "0",
+                 "--demand", str(street_hum_demand), "--out", str(out)]) == 0
+    assert f"(DEMAND folder {street_hum_demand})" in capsys.readouterr().out
+    clip = record_terrain("cobble", 0.6, 0.5, noise="street", snr_db=0.0, demand=street_hum_demand)
+    spectrum = np.abs(np.fft.rfft(clip.ambient))
+    assert np.fft.rfftfreq(len(clip.ambient), 1 / 44100)[spectrum.argmax()] == pytest.approx(300.0, abs=3.0)
+    assert sf.read(str(out))[0] == pytest.approx(clip.audio, abs=1 / 32768)

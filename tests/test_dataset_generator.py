@@ -21,7 +21,7 @@ from terrain_gym.cli import main
 from terrain_gym.dataset.episodes import assign_splits, plan_episode
 from terrain_gym.dataset.generator import GenerateParams, build_manifest, generate, render_traces
 from terrain_gym.dataset.shards import DatasetError, read_manifest, read_shard, verify_dataset
-from terrain_gym.fileio import write_json
+from terrain_gym.fileio import sha256_of, write_json
 from terrain_gym.resources import assets_path
 from terrain_gym.terrains import TERRAIN_NAMES
 from terrain_gym.trace import ContactTrace
@@ -258,3 +258,54 @@ def test_ray_backend_gives_the_same_bytes(dataset, tmp_path, monkeypatch):
     root = tmp_path / "ray"
     generate(root, PARAMS, workers=2, backend="ray")
     assert _files(root) == _files(dataset)
+
+
+def _hum_fraction(wav: Path) -> float:
+    """Share of a recording's power within 10 Hz of 300 Hz (the street_hum_demand fixture)."""
+    import soundfile as sf
+
+    x, fs = sf.read(str(wav))
+    power = np.abs(np.fft.rfft(x)) ** 2
+    f = np.fft.rfftfreq(len(x), 1 / fs)
+    return float(power[np.abs(f - 300.0) < 10.0].sum() / power.sum())
+
+
+def test_demand_noise_in_generated_and_re_rendered_datasets(dataset, tmp_path, street_hum_demand):
+    params = replace(PARAMS, noise="street", snr_db=0.0, demand=str(street_hum_demand))
+    manifest = generate(tmp_path / "demand", params)
+    checksum = {"STRAFFIC": sha256_of(street_hum_demand / "STRAFFIC" / "ch01.wav")}
+    assert manifest["parameters"]["demand_sha256"] == checksum
+    synthetic = render_traces(dataset, tmp_path / "synthetic", noise="street", snr_db=0.0)
+    assert "demand_sha256" not in synthetic["parameters"]
+    episode = manifest["episodes"][0]
+    shard = read_shard(tmp_path / "demand" / episode["shard"])
+    assert np.all(shard["noise"] == 5) and np.all(shard["snr_db"] == 0.0)
+    # At 0 dB the hum matches the wheels at the capsule; the shotgun rejects 10 dB of ambient
+    # noise, so about a tenth of the recording is hum. The synthetic street holds no such line.
+    assert _hum_fraction(tmp_path / "demand" / episode["recording"]) > 0.06
+    assert _hum_fraction(tmp_path / "synthetic" / episode["recording"]) < 0.01
+    # Re-rendering the clean dataset's traces with the folder gives the same bytes as generating.
+    assert main(["render-traces", "--data", str(dataset), "--out", str(tmp_path / "again"), "--noise", "street",
+                 "--snr", "0", "--demand", str(street_hum_demand), "--quiet"]) == 0
+    assert read_manifest(tmp_path / "again")["parameters"]["demand_sha256"] == checksum
+    for e in manifest["episodes"]:
+        assert (tmp_path / "again" / e["shard"]).read_bytes() == (tmp_path / "demand" / e["shard"]).read_bytes()
+    # --noise none drops the source's folder and gives back the clean audio.
+    clean = render_traces(tmp_path / "demand", tmp_path / "clean", noise="none")
+    assert clean["parameters"]["demand"] is None
+    assert (tmp_path / "clean" / episode["shard"]).read_bytes() == (dataset / episode["shard"]).read_bytes()
+
+
+def test_demand_mistakes_fail_clearly(tmp_path, street_hum_demand):
+    with pytest.raises(ValueError, match="--demand needs --noise aware or a category"):
+        GenerateParams(hours=1, demand=str(street_hum_demand))
+    with pytest.raises(ValueError, match="no DEMAND recordings in"):
+        generate(tmp_path / "out", replace(PARAMS, noise="aware", demand=str(tmp_path)))
+    # Other recordings in the folder than the interrupted run used: refused on resume.
+    folder = tmp_path / "demand"
+    shutil.copytree(street_hum_demand, folder)
+    params = replace(PARAMS, hours=0.004, noise="street", snr_db=0.0, demand=str(folder))
+    generate(tmp_path / "ds", params)
+    (folder / "STRAFFIC" / "ch01.wav").write_bytes((folder / "STRAFFIC" / "ch01.wav").read_bytes()[:-2000])
+    with pytest.raises(ValueError, match="demand_sha256 differ"):
+        generate(tmp_path / "ds", params)

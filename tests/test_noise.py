@@ -22,6 +22,7 @@ from terrain_gym.audio.noise import (
     NoiseBank,
     NoiseDraw,
     SpectralCheck,
+    demand_checksums,
     load_demand,
     measure_snr_db,
     mix_at_snr,
@@ -31,6 +32,7 @@ from terrain_gym.audio.noise import (
     spectral_slope_db_per_octave,
     synthesize,
 )
+from terrain_gym.fileio import sha256_of
 
 FS = SAMPLE_RATE
 CHECK_SECONDS = 4.0  # SPECTRAL_CHECKS are documented for clips of >= 4 s
@@ -413,6 +415,18 @@ def test_bank_create_is_synthetic_or_demand_and_says_which(tmp_path: Path) -> No
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="no DEMAND recordings"):
         NoiseBank.create(np.random.default_rng(0), 0.5, tmp_path / "empty")
+
+
+def test_cached_demand_banks_share_read_only_recordings(tmp_path: Path) -> None:
+    write(tmp_path / "d" / "OOFFICE" / "ch01.wav", 0.3, 16_000, 1, 0.5)
+    first, second = (NoiseBank.create(np.random.default_rng(k), 0.5, tmp_path / "d", cache=True) for k in (0, 1))
+    plain = NoiseBank.create(np.random.default_rng(0), 0.5, tmp_path / "d")
+    assert first.recordings("office")[0] is second.recordings("office")[0]  # read once
+    assert np.array_equal(first.recordings("office")[0], plain.recordings("office")[0])
+    assert not first.recordings("office")[0].flags.writeable
+    assert np.array_equal(first.segment("white", 64, np.random.default_rng(2)),
+                          plain.segment("white", 64, np.random.default_rng(2)))  # same fallbacks
+    assert demand_checksums(tmp_path / "d") == {"OOFFICE": sha256_of(tmp_path / "d" / "OOFFICE" / "ch01.wav")}
 
 
 # ------------------------------------------------------------------------------------------

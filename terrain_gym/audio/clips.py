@@ -7,6 +7,7 @@ and the dataset generator use :class:`~terrain_gym.audio.renderer.AcousticRender
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,6 +53,7 @@ def record_terrain(
     snr_db: float | None = None,
     noise_bank: object | None = None,
     config: SimConfig | None = None,
+    demand: str | os.PathLike[str] | None = None,
 ) -> TerrainClip:
     """Drive a straight patch of ``terrain`` at ``speed_mps`` and record ``seconds`` of sound.
 
@@ -60,6 +62,8 @@ def record_terrain(
     relative to the robot's sound, then picked up as the microphone does (the shotgun rejects
     10 dB of it), before the microphone chain. ``microphone`` is a spec or a name of
     :data:`~terrain_gym.audio.microphones.MICROPHONE_CHOICES` (``random``: drawn from ``seed``).
+    The noise comes from ``noise_bank``, else from the DEMAND folder ``demand`` (categories it
+    lacks, and white, synthetic), else from the synthetic stand-ins.
     """
     terrain_index(terrain)
     cfg = config or SimConfig()
@@ -68,6 +72,8 @@ def record_terrain(
         raise ValueError(f"seconds must be in (0, 600], got {seconds}")
     if noise is not None and (snr_db is None or not math.isfinite(snr_db)):
         raise ValueError("--noise needs a finite --snr in dB")
+    if demand is not None and noise is None:
+        raise ValueError("--demand needs --noise: name the category to mix in")
     lead_s = speed / cfg.max_acceleration_mps2 + 1.0
     length = max(3.0, speed * (seconds + lead_s) + 1.5)
     course = Course([(terrain, length)], np.random.default_rng(seed), name=f"{terrain}-clip")
@@ -86,7 +92,7 @@ def record_terrain(
         from terrain_gym.audio.noise import NoiseBank, mix_at_snr
 
         rng = np.random.default_rng([seed, 0xA3B])
-        bank_ = noise_bank if noise_bank is not None else NoiseBank.synthetic(rng, seconds=max(10.0, seconds))
+        bank_ = noise_bank if noise_bank is not None else NoiseBank.create(rng, max(10.0, seconds), demand=demand)
         segment = bank_.segment(noise, len(capsule), rng)  # type: ignore[attr-defined]
         _, ambient = mix_at_snr(capsule, segment, float(snr_db))  # type: ignore[arg-type]
     audio = renderer.microphone(capsule, ambient)

@@ -31,6 +31,7 @@ nominal); sample rates are in Hz.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from collections.abc import Callable, Mapping, Sequence
@@ -44,6 +45,7 @@ from scipy import signal as sps
 
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.wavio import SILENCE_RMS, read_audio
+from terrain_gym.fileio import sha256_of
 
 __all__ = [
     "DEMAND_CATEGORIES",
@@ -991,6 +993,30 @@ def _read_recording(path: Path, sample_rate: int, max_seconds: float | None) -> 
     return np.ascontiguousarray(x, dtype=np.float32)
 
 
+def demand_checksums(folder: str | os.PathLike[str], channel: str = "ch01") -> dict[str, str]:
+    """The SHA-256 of each DEMAND recording found in ``folder`` (the files :func:`load_demand`
+    reads): recording name -> hex digest. A dataset stores them, so a resumed run or a
+    re-rendering with other recordings is noticed."""
+    return {rec: sha256_of(path) for rec, path in _demand_files(folder, channel).items()}
+
+
+def _read_demand(folder: str | os.PathLike[str], sample_rate: int, channel: str,
+                 max_seconds: float | None) -> dict[str, np.ndarray]:
+    """Every DEMAND recording found in ``folder``: recording name -> samples."""
+    return {rec: _read_recording(path, sample_rate, max_seconds)
+            for rec, path in _demand_files(folder, channel).items()}
+
+
+@functools.lru_cache(maxsize=1)
+def _read_demand_cached(folder: str, sample_rate: int, channel: str,
+                        max_seconds: float | None) -> dict[str, np.ndarray]:
+    """:func:`_read_demand`, once per process and folder (read-only arrays: banks share them)."""
+    recordings = _read_demand(folder, sample_rate, channel, max_seconds)
+    for x in recordings.values():
+        x.flags.writeable = False
+    return recordings
+
+
 def load_demand(folder: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
                 channel: str = "ch01",
                 max_seconds: float | None = None) -> dict[str, list[np.ndarray]]:
@@ -1024,11 +1050,10 @@ def load_demand(folder: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
         and lists the expected names), or a file is corrupt, empty or silent (the message from
         :func:`~terrain_gym.audio.wavio.read_audio` names the file).
     """
-    files = _demand_files(folder, channel)
+    arrays = _read_demand(folder, sample_rate, channel, max_seconds)
     out: dict[str, list[np.ndarray]] = {}
     for cat in NOISE_CATEGORIES:
-        recs = [_read_recording(files[r], sample_rate, max_seconds)
-                for r in DEMAND_CATEGORIES[cat] if r in files]
+        recs = [arrays[r] for r in DEMAND_CATEGORIES[cat] if r in arrays]
         if recs:
             out[cat] = recs
     return out
@@ -1117,21 +1142,25 @@ class NoiseBank:
     @classmethod
     def from_demand(cls, folder: str | os.PathLike[str], rng: np.random.Generator, *,
                     sample_rate: int = SAMPLE_RATE, channel: str = "ch01",
-                    synthetic_seconds: float = 10.0, max_seconds: float | None = None) -> NoiseBank:
+                    synthetic_seconds: float = 10.0, max_seconds: float | None = None,
+                    cache: bool = False) -> NoiseBank:
         """Real DEMAND recordings from ``folder``, synthetic stand-ins for the other categories.
 
         White has no DEMAND recording and is always synthetic; so is any category the folder
         lacks. :attr:`sources` says which is which. Arguments as in :func:`load_demand`;
-        ``rng`` seeds the fallbacks, ``synthetic_seconds`` sets their length.
+        ``rng`` seeds the fallbacks, ``synthetic_seconds`` sets their length. With ``cache``
+        the recordings are read once per process and shared by every bank made from the same
+        folder (the generator makes one bank per episode; all 18 recordings of 5 min take about
+        1 GB as float32 at 44.1 kHz).
         """
         fs = _check_rate(sample_rate)
-        files = _demand_files(folder, channel)
+        read = _read_demand_cached if cache else _read_demand
+        arrays = read(str(Path(folder).resolve()), fs, channel, max_seconds)
         bank = cls({}, fs)
         for cat in NOISE_CATEGORIES:
-            recs = [r for r in DEMAND_CATEGORIES[cat] if r in files]
+            recs = [r for r in DEMAND_CATEGORIES[cat] if r in arrays]
             if recs:
-                bank._recordings[cat] = tuple(_read_recording(files[r], fs, max_seconds)
-                                              for r in recs)
+                bank._recordings[cat] = tuple(arrays[r] for r in recs)
                 bank.sources[cat] = "demand"
                 bank.recording_names[cat] = tuple(recs)
         bank._add_synthetic(rng, synthetic_seconds,
@@ -1140,12 +1169,13 @@ class NoiseBank:
 
     @classmethod
     def create(cls, rng: np.random.Generator, seconds: float,
-               demand: str | os.PathLike[str] | None = None) -> NoiseBank:
+               demand: str | os.PathLike[str] | None = None, cache: bool = False) -> NoiseBank:
         """The bank a command line uses: :meth:`from_demand` when ``demand`` names a DEMAND
-        folder (``seconds`` then sizes the synthetic fallbacks), else :meth:`synthetic`."""
+        folder (``seconds`` then sizes the synthetic fallbacks; ``cache`` as there), else
+        :meth:`synthetic`."""
         if demand is None:
             return cls.synthetic(rng, seconds=seconds)
-        return cls.from_demand(demand, rng, synthetic_seconds=seconds)
+        return cls.from_demand(demand, rng, synthetic_seconds=seconds, cache=cache)
 
     def _add_synthetic(self, rng: np.random.Generator, seconds: float,
                        categories: Sequence[str]) -> None:

@@ -28,7 +28,7 @@ from terrain_gym import __version__
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.controls import path_heights
 from terrain_gym.audio.microphones import MICROPHONE_CHOICES, RANDOM_MICROPHONE, seeded_microphone
-from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, mix_at_snr
+from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, demand_checksums, mix_at_snr
 from terrain_gym.audio.renderer import AcousticRenderer
 from terrain_gym.audio.wavio import quantize_int16, write_wav_int16
 from terrain_gym.courses import Course, Segment
@@ -39,11 +39,10 @@ from terrain_gym.dataset.shards import (
     PATH_FIELDS,
     SHARD_FIELDS,
     SPLITS,
-    sha256_of,
     verify_dataset,
     write_npz,
 )
-from terrain_gym.fileio import atomic_path, write_json
+from terrain_gym.fileio import atomic_path, sha256_of, write_json
 from terrain_gym.simulator import SimConfig, TerrainSimulator
 from terrain_gym.terrains import TERRAIN_NAMES
 from terrain_gym.trace import ContactTrace
@@ -73,6 +72,9 @@ class GenerateParams:
     snr_std_db : the sampler's SNR standard deviation with ``aware``.
     seconds_per_class : driving time per class and episode (the episode is nine of these).
     bank : sample-bank folder, or ``None`` for the procedural model.
+    demand : a DEMAND folder whose recordings replace the synthetic noise stand-ins (white
+        stays synthetic), or ``None``; needs ``noise`` other than ``none``. The manifest's
+        parameters hold the checksums of the recordings it found (``demand_sha256``).
     """
 
     hours: float
@@ -84,6 +86,7 @@ class GenerateParams:
     snr_std_db: float = 10.0
     seconds_per_class: float = 6.0
     bank: str | None = None
+    demand: str | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.hours) and self.hours > 0):
@@ -95,6 +98,8 @@ class GenerateParams:
             raise ValueError(f"unknown --noise {self.noise!r}; choose one of: {', '.join(allowed)}")
         if self.noise not in ("none", "aware") and (self.snr_db is None or not math.isfinite(self.snr_db)):
             raise ValueError(f"--noise {self.noise} needs a finite --snr in dB")
+        if self.demand is not None and self.noise == "none":
+            raise ValueError("--demand needs --noise aware or a category: with --noise none no noise is mixed in")
         if self.mic not in MICROPHONE_CHOICES:
             raise ValueError(f"unknown --mic {self.mic!r}; choose one of: {', '.join(MICROPHONE_CHOICES)}")
         if not 1.0 <= self.seconds_per_class <= 600.0:
@@ -109,7 +114,9 @@ class GenerateParams:
         return max(1, math.ceil(self.hours * 3600.0 / (len(TERRAIN_NAMES) * self.seconds_per_class)))
 
     def as_dict(self) -> dict[str, Any]:
-        return {**asdict(self), "sample_rate": SAMPLE_RATE, "physics_hz": SimConfig().physics_hz,
+        """The manifest's parameters; with ``demand``, the checksums of its recordings too."""
+        extra = {"demand_sha256": demand_checksums(self.demand)} if self.demand is not None else {}
+        return {**asdict(self), **extra, "sample_rate": SAMPLE_RATE, "physics_hz": SimConfig().physics_hz,
                 "generator_version": __version__}
 
 
@@ -222,7 +229,7 @@ def render_episode(
     noise_idx, snr = _noise_per_clip(params, n_clips, rng)
     ambient = np.zeros_like(capsule)
     if params.noise != "none":
-        bank_ = NoiseBank.synthetic(rng, seconds=30.0)
+        bank_ = NoiseBank.create(rng, 30.0, demand=params.demand, cache=True)  # DEMAND: read once per worker
         for c in range(n_clips):
             sl = slice(c * clip, (c + 1) * clip)
             segment = bank_.segment(NOISE_CATEGORIES[noise_idx[c]], clip, rng)
@@ -407,12 +414,13 @@ def generate(
     if backend not in ("local", "ray"):
         raise ValueError(f"unknown --backend {backend!r}; choose local or ray")
     _check_writable(out)
-    _check_parameters(out, params.as_dict())
+    parameters = params.as_dict()  # a missing DEMAND folder fails here
+    _check_parameters(out, parameters)
     _load_bank(params.bank)  # a bad bank fails now, not in a worker
     n = params.n_episodes
     splits = assign_splits(n, params.seed)
     jobs = {i: (str(out), params, i, splits[i]) for i in range(n)}
-    return _run_episodes(out, params.as_dict(), run_episode, jobs, workers, backend, on_progress)
+    return _run_episodes(out, parameters, run_episode, jobs, workers, backend, on_progress)
 
 
 def _run_episodes(
@@ -493,17 +501,23 @@ def render_traces(
     workers: int = 1,
     backend: str = "local",
     on_progress: Callable[[int, int], None] | None = None,
+    demand: str | None = None,
 ) -> dict[str, Any]:
     """Re-render every episode of the dataset in ``source`` into ``root`` from its saved contact
-    traces, with another microphone, noise or sample bank; returns the new verified manifest."""
+    traces, with another microphone, noise, sample bank or DEMAND folder; returns the new
+    verified manifest. Unset arguments keep the source's settings (``noise="none"`` also drops
+    its DEMAND folder)."""
     src = Path(source)
     manifest = verify_dataset(src, folders=("traces",))  # the only files re-rendering reads
     old = manifest["parameters"]
     if Path(root).resolve() == src.resolve():
         raise ValueError("render-traces writes a new dataset: give an --out folder other than --data")
-    keys = ("hours", "clip_ms", "seed", "mic", "noise", "snr_db", "snr_std_db", "seconds_per_class", "bank")
-    merged = {k: old[k] for k in keys}
-    merged.update({k: v for k, v in (("mic", mic), ("noise", noise), ("snr_db", snr_db), ("bank", bank)) if v is not None})
+    keys = ("hours", "clip_ms", "seed", "mic", "noise", "snr_db", "snr_std_db", "seconds_per_class", "bank", "demand")
+    merged = {k: old[k] for k in keys if k in old}  # datasets before 0.11.0 have no "demand"
+    changes = (("mic", mic), ("noise", noise), ("snr_db", snr_db), ("bank", bank), ("demand", demand))
+    merged.update({k: v for k, v in changes if v is not None})
+    if merged["noise"] == "none" and demand is None:
+        merged["demand"] = None  # clean audio mixes no noise, real or synthetic
     params = GenerateParams(**merged)
     out = Path(root)
     _check_writable(out)

@@ -16,7 +16,6 @@ complete; the manifest's SHA-256 checksums detect later corruption.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from pathlib import Path
@@ -24,7 +23,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from terrain_gym.fileio import atomic_path
+from terrain_gym.fileio import atomic_path, sha256_of
 
 FORMAT = "terrain-gym-dataset/1"
 SPLITS = ("train", "val", "test")
@@ -64,14 +63,6 @@ PATH_FIELDS: Mapping[str, Any] = {
 
 class DatasetError(ValueError):
     """A dataset folder is missing files, corrupt, or of another format."""
-
-
-def sha256_of(path: str | os.PathLike[str]) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def write_npz(path: str | os.PathLike[str], arrays: Mapping[str, np.ndarray], fields: Mapping[str, Any]) -> None:
