@@ -152,6 +152,9 @@ class SpeedAdaptEnv(gym.Env):
       damaging category), which changes the audio of ``noise="nature"`` and of the nature draws
       of ``noise="aware"``; the new ``demand`` argument mixes real DEMAND recordings instead.
       Physics, the other noises, the classifiers, rewards and spaces are unchanged.
+    - v1, terrain-gym 0.11.0: the ``noise-aware`` belief source is the same recipe fine-tuned
+      with 0.10.0's noise stand-ins (90.3 % instead of 89.4 % at 0 dB on 0.10.0's grid), which
+      changes its beliefs; everything else is unchanged.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": int(round(1.0 / STEP_S))}
