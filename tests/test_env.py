@@ -349,6 +349,10 @@ def test_ambient_noise_from_a_demand_folder(street_hum_demand):
 
     assert hum_share(demand=street_hum_demand) > 0.5
     assert hum_share() < 0.2
+    # Environments made in one process (evaluate-agent's conditions) read the folder once.
+    first, second = (SpeedAdaptEnv(course=SHORT, belief_source="oracle", noise="street", snr_db=0.0,
+                                   demand=street_hum_demand) for _ in range(2))
+    assert first._noise_bank.recordings("street")[0] is second._noise_bank.recordings("street")[0]
     with pytest.raises(ValueError, match="demand= gives the ambient noise"):
         SpeedAdaptEnv(course=SHORT, belief_source="oracle", demand=street_hum_demand)
     with pytest.raises(ValueError, match="no DEMAND recordings"):

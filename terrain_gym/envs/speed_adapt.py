@@ -232,7 +232,8 @@ class SpeedAdaptEnv(gym.Env):
         # One bank per environment, from a fixed seed: episodes differ by the segments drawn. A
         # DEMAND folder is read now, so that a bad one fails here; stand-ins are synthesised lazily.
         self._noise_bank: NoiseBank | None = (None if noise == "none"
-                                              else NoiseBank.create(np.random.default_rng(0x5EED), 10.0, demand))
+                                              else NoiseBank.create(np.random.default_rng(0x5EED), 10.0, demand,
+                                                                    cache=True))  # DEMAND read once per process
 
     # -- spaces ---------------------------------------------------------------------------------
     def _layout(self) -> dict[str, slice]:
