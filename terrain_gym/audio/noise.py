@@ -1017,6 +1017,13 @@ def _read_demand_cached(folder: str, sample_rate: int, channel: str,
     return recordings
 
 
+def _by_category(recordings: Mapping[str, np.ndarray]) -> dict[str, list[str]]:
+    """Category -> names of the DEMAND recordings found, in :data:`NOISE_CATEGORIES` order;
+    categories with none are absent."""
+    names = {cat: [r for r in DEMAND_CATEGORIES[cat] if r in recordings] for cat in NOISE_CATEGORIES}
+    return {cat: recs for cat, recs in names.items() if recs}
+
+
 def load_demand(folder: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
                 channel: str = "ch01",
                 max_seconds: float | None = None) -> dict[str, list[np.ndarray]]:
@@ -1051,12 +1058,7 @@ def load_demand(folder: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
         :func:`~terrain_gym.audio.wavio.read_audio` names the file).
     """
     arrays = _read_demand(folder, sample_rate, channel, max_seconds)
-    out: dict[str, list[np.ndarray]] = {}
-    for cat in NOISE_CATEGORIES:
-        recs = [arrays[r] for r in DEMAND_CATEGORIES[cat] if r in arrays]
-        if recs:
-            out[cat] = recs
-    return out
+    return {cat: [arrays[r] for r in recs] for cat, recs in _by_category(arrays).items()}
 
 
 # --------------------------------------------------------------------------------------------
@@ -1154,15 +1156,13 @@ class NoiseBank:
         1 GB as float32 at 44.1 kHz).
         """
         fs = _check_rate(sample_rate)
-        read = _read_demand_cached if cache else _read_demand
-        arrays = read(str(Path(folder).resolve()), fs, channel, max_seconds)
+        arrays = (_read_demand_cached(str(Path(folder).resolve()), fs, channel, max_seconds) if cache
+                  else _read_demand(folder, fs, channel, max_seconds))
         bank = cls({}, fs)
-        for cat in NOISE_CATEGORIES:
-            recs = [r for r in DEMAND_CATEGORIES[cat] if r in arrays]
-            if recs:
-                bank._recordings[cat] = tuple(arrays[r] for r in recs)
-                bank.sources[cat] = "demand"
-                bank.recording_names[cat] = tuple(recs)
+        for cat, recs in _by_category(arrays).items():
+            bank._recordings[cat] = tuple(arrays[r] for r in recs)
+            bank.sources[cat] = "demand"
+            bank.recording_names[cat] = tuple(recs)
         bank._add_synthetic(rng, synthetic_seconds,
                             [c for c in NOISE_CATEGORIES if c not in bank._recordings])
         return bank
