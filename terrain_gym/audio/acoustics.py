@@ -92,9 +92,9 @@ ACOUSTIC_RANGES: Mapping[str, Mapping[str, ParamRange]] = MappingProxyType({
         **_NO_FLOOR,
     ),
     "paving": _ranges(
-        texture_level=_R(0.45, 0.7, "slab faces are smoother than asphalt (texture RMS 0.1-0.3 mm): quieter rolling"),
-        texture_wavenumber_per_m=_R(1500.0, 2800.0, "the slab face's fine-aggregate wear pattern"),
-        texture_bandwidth_octaves=_R(1.5, 2.5, "smoother face, narrower noise than asphalt"),
+        texture_level=_R(0.45, 0.62, "slab faces are smoother than asphalt (texture RMS 0.1-0.3 mm): quieter rolling"),
+        texture_wavenumber_per_m=_R(1500.0, 2500.0, "the slab face's fine-aggregate wear pattern"),
+        texture_bandwidth_octaves=_R(1.5, 2.2, "smoother face, narrower noise than asphalt"),
         impact_gain=_R(0.8, 1.3, "joints and lips knock; overlaps offroad (hard pair)"),
         grain_density_per_m=_R(0.0, 40.0, "occasional sand and grit on the slabs"),
         grain_frequency_hz=_R(1500.0, 3500.0, "grit crunch, as gravel"),
@@ -136,7 +136,7 @@ ACOUSTIC_RANGES: Mapping[str, Mapping[str, ParamRange]] = MappingProxyType({
     ),
     "linoleum": _ranges(
         texture_level=_R(0.25, 0.45, "calendered sheet (RMS 10-50 um): quiet rolling; overlaps wood (hard pair)"),
-        texture_wavenumber_per_m=_R(4000.0, 7000.0, "very fine texture"),
+        texture_wavenumber_per_m=_R(4800.0, 7000.0, "very fine texture, above asphalt's"),
         texture_bandwidth_octaves=_R(1.5, 2.5, "narrower noise"),
         impact_gain=_R(0.2, 0.5, "rare sheet seams"),
         modal_damping_scale=_R(1.0, 1.3, "hard floor on screed"),
