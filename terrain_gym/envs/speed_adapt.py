@@ -155,6 +155,10 @@ class SpeedAdaptEnv(gym.Env):
     - v1, terrain-gym 0.11.0: the ``noise-aware`` belief source is the same recipe fine-tuned
       with 0.10.0's noise stand-ins (90.3 % instead of 89.4 % at 0 dB on 0.10.0's grid), which
       changes its beliefs; everything else is unchanged.
+    - v1, terrain-gym 0.12.0: acoustic model 0.4 (paving's rolling texture and linoleum's
+      texture wavenumber drawn clear of asphalt's) and the three shipped classifiers retrained
+      on it change the audio of paving and linoleum and all beliefs (so belief-based returns);
+      physics, rewards and spaces are unchanged.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": int(round(1.0 / STEP_S))}
