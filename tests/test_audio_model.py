@@ -180,6 +180,17 @@ def test_paper_hard_pairs_stay_acoustically_close(spectra, a, b):
     assert pair < np.median(list(dist.values())), (pair, sorted(dist.values()))
 
 
+def test_asphalt_texture_is_drawn_clear_of_paving_and_linoleum():
+    # Acoustic model 0.4: the 0.3 models' errors sat at patches whose texture lay where these
+    # ranges overlapped (model card); the paper's hard pairs keep theirs (test above).
+    from terrain_gym.audio.acoustics import ACOUSTIC_RANGES
+
+    asphalt, paving, linoleum = (ACOUSTIC_RANGES[t] for t in ("asphalt", "paving", "linoleum"))
+    for key in ("texture_level", "texture_wavenumber_per_m", "texture_bandwidth_octaves"):
+        assert paving[key].high < asphalt[key].low, key
+    assert linoleum["texture_wavenumber_per_m"].low > asphalt["texture_wavenumber_per_m"].high
+
+
 def test_no_class_is_identified_by_its_level():
     levels = {t: [_rms_db(record_terrain(t, 0.6, 1.0, seed=s).capsule) for s in (1, 2, 3)]
               for t in ("asphalt", "paving", "cobble", "offroad", "wood", "linoleum")}
