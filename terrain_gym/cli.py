@@ -158,7 +158,8 @@ def _cmd_render_traces(args: argparse.Namespace) -> int:
     bar, update = _dataset_progress("rendering", args.quiet)
     with bar:
         manifest = render_traces(args.data, args.out, mic=args.mic, noise=args.noise, snr_db=args.snr, bank=args.bank,
-                                 workers=args.workers, backend=args.backend, on_progress=update, demand=args.demand)
+                                 workers=args.workers, backend=args.backend, on_progress=update, demand=args.demand,
+                                 hard_link=not args.copy_traces)
     print(_summarise_dataset(manifest))
     print(f"wrote {args.out}: re-rendered {len(manifest['episodes'])} episodes from {args.data}; manifest verified")
     return 0
@@ -329,6 +330,9 @@ def build_parser() -> argparse.ArgumentParser:
     rt.add_argument("--snr", type=float, default=None, help="SNR in dB")
     rt.add_argument("--bank", default=None, help="sample-bank folder")
     rt.add_argument("--demand", default=None, metavar="FOLDER", help=DEMAND_HELP + " (default: the dataset's)")
+    rt.add_argument("--copy-traces", action="store_true",
+                    help="copy the saved traces instead of hard-linking them (the default, where the file system "
+                         "allows: no space taken; a dataset's files are only ever replaced, never changed in place)")
     _add_worker_options(rt)
     rt.set_defaults(func=_cmd_render_traces)
 

@@ -6,6 +6,7 @@ import contextlib
 import hashlib
 import json
 import os
+import shutil
 import tempfile
 from pathlib import Path
 from typing import Any, Iterator
@@ -51,6 +52,33 @@ def write_json(path: str | os.PathLike[str], data: Any) -> None:
     """Write ``data`` as indented JSON, atomically."""
     with atomic_path(path) as tmp:
         tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+
+
+def copy_file(source: str | os.PathLike[str], target: str | os.PathLike[str], hard_link: bool = True) -> bool:
+    """Put ``source``'s bytes at ``target`` atomically; returns whether it hard-linked them.
+
+    With ``hard_link``, a hard link where the file system allows one: no bytes copied, no space
+    taken, and safe as long as neither file is changed in place (every file here is written
+    through :func:`atomic_path`, which replaces a file and never changes one). Else a copy.
+    """
+    target = Path(target)
+    if hard_link:
+        tmp = target.with_name(f".{target.name}.{os.getpid()}.{os.urandom(4).hex()}.link.tmp")
+        try:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            os.link(source, tmp)
+        except OSError:  # another file system, or one without hard links: copy
+            pass
+        else:
+            try:
+                os.replace(tmp, target)
+            except BaseException:
+                tmp.unlink(missing_ok=True)
+                raise
+            return True
+    with atomic_path(target, suffix=".copy") as copy:
+        shutil.copyfile(source, copy)
+    return False
 
 
 def sha256_of(path: str | os.PathLike[str]) -> str:

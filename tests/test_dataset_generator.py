@@ -162,11 +162,16 @@ def test_render_traces_reproduces_and_changes_only_the_sound(dataset, tmp_path):
     for rel, content in _files(dataset).items():
         if rel.startswith(("shards", "recordings", "traces", "episodes")):
             assert _files(same)[rel] == content, rel
+    # The saved traces and path heights are hard links to the source's, not copies.
+    for e in read_manifest(same)["episodes"]:
+        for rel in (e["trace"], e["heights"]):
+            assert (same / rel).stat().st_ino == (dataset / rel).stat().st_ino, rel
     phone = tmp_path / "phone"
-    manifest = render_traces(dataset, phone, mic="phone", noise="street", snr_db=0.0)
+    manifest = render_traces(dataset, phone, mic="phone", noise="street", snr_db=0.0, hard_link=False)
     assert manifest["parameters"]["mic"] == "phone"
     episode = manifest["episodes"][0]
     assert (phone / episode["trace"]).read_bytes() == (dataset / episode["trace"]).read_bytes()
+    assert (phone / episode["trace"]).stat().st_ino != (dataset / episode["trace"]).stat().st_ino  # copied
     a, b = read_shard(phone / episode["shard"]), read_shard(dataset / episode["shard"])
     assert np.array_equal(a["terrain"], b["terrain"]) and not np.array_equal(a["audio"], b["audio"])
     assert np.all(a["snr_db"] == 0.0) and np.all(a["noise"] == 5)
@@ -286,8 +291,10 @@ def test_demand_noise_in_generated_and_re_rendered_datasets(dataset, tmp_path, s
     assert _hum_fraction(tmp_path / "synthetic" / episode["recording"]) < 0.01
     # Re-rendering the clean dataset's traces with the folder gives the same bytes as generating.
     assert main(["render-traces", "--data", str(dataset), "--out", str(tmp_path / "again"), "--noise", "street",
-                 "--snr", "0", "--demand", str(street_hum_demand), "--quiet"]) == 0
+                 "--snr", "0", "--demand", str(street_hum_demand), "--copy-traces", "--quiet"]) == 0
     assert read_manifest(tmp_path / "again")["parameters"]["demand_sha256"] == checksum
+    trace = episode["trace"]
+    assert (tmp_path / "again" / trace).stat().st_ino != (dataset / trace).stat().st_ino  # --copy-traces
     for e in manifest["episodes"]:
         assert (tmp_path / "again" / e["shard"]).read_bytes() == (tmp_path / "demand" / e["shard"]).read_bytes()
     # --noise none drops the source's folder and gives back the clean audio.

@@ -1,11 +1,12 @@
-"""Atomic writes: the result has ordinary permissions, a failure leaves the old file."""
+"""Atomic writes: the result has ordinary permissions, a failure leaves the old file; copies
+are hard links where they can be."""
 
 import os
 import stat
 
 import pytest
 
-from terrain_gym.fileio import atomic_path, write_json
+from terrain_gym.fileio import atomic_path, copy_file, write_json
 
 
 def test_atomic_file_gets_the_umask_permissions(tmp_path):
@@ -26,3 +27,29 @@ def test_failed_write_leaves_the_old_file(tmp_path):
             raise RuntimeError("interrupted")
     assert target.read_text().strip().startswith("{") and '"x": 1' in target.read_text()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["b.json"]
+
+
+def test_copy_file_hard_links_and_the_link_outlives_a_rewritten_source(tmp_path):
+    source, target = tmp_path / "a.json", tmp_path / "sub" / "b.json"
+    write_json(source, {"x": 1})
+    assert copy_file(source, target)
+    assert target.stat().st_ino == source.stat().st_ino and target.read_text() == source.read_text()
+    write_json(source, {"x": 2})  # an atomic write replaces the source and leaves the link alone
+    assert '"x": 1' in target.read_text() and '"x": 2' in source.read_text()
+    assert sorted(p.name for p in target.parent.iterdir()) == ["b.json"]  # no temporary left
+
+
+def test_copy_file_copies_when_asked_or_when_links_fail(tmp_path, monkeypatch):
+    source = tmp_path / "a.json"
+    write_json(source, {"x": 1})
+    assert not copy_file(source, tmp_path / "b.json", hard_link=False)
+
+    def no_links(*args):
+        raise OSError(18, "Invalid cross-device link")
+
+    monkeypatch.setattr(os, "link", no_links)
+    assert not copy_file(source, tmp_path / "c.json")
+    for name in ("b.json", "c.json"):
+        copy = tmp_path / name
+        assert copy.read_bytes() == source.read_bytes() and copy.stat().st_ino != source.stat().st_ino
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json", "b.json", "c.json"]

@@ -15,7 +15,6 @@ import errno
 import json
 import math
 import os
-import shutil
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from multiprocessing import get_context
@@ -42,7 +41,7 @@ from terrain_gym.dataset.shards import (
     verify_dataset,
     write_npz,
 )
-from terrain_gym.fileio import atomic_path, sha256_of, write_json
+from terrain_gym.fileio import atomic_path, copy_file, sha256_of, write_json
 from terrain_gym.simulator import SimConfig, TerrainSimulator
 from terrain_gym.terrains import TERRAIN_NAMES
 from terrain_gym.trace import ContactTrace
@@ -227,14 +226,16 @@ def render_episode(
     n_clips = len(capsule) // clip
     rng = np.random.default_rng([seed, 0x4015E])
     noise_idx, snr = _noise_per_clip(params, n_clips, rng)
-    ambient = np.zeros_like(capsule)
+    ambient = None  # no noise: the microphone hears the capsule alone (no zeros to add)
     if params.noise != "none":
+        ambient = np.zeros_like(capsule)
         bank_ = NoiseBank.create(rng, 30.0, demand=params.demand, cache=True)  # DEMAND: read once per worker
         for c in range(n_clips):
             sl = slice(c * clip, (c + 1) * clip)
             segment = bank_.segment(NOISE_CATEGORIES[noise_idx[c]], clip, rng)
             _, ambient[sl] = mix_at_snr(capsule[sl], segment, float(snr[c]))
-    audio = np.concatenate([renderer.microphone(capsule[i : i + SAMPLE_RATE], ambient[i : i + SAMPLE_RATE])
+    audio = np.concatenate([renderer.microphone(capsule[i : i + SAMPLE_RATE],
+                                                None if ambient is None else ambient[i : i + SAMPLE_RATE])
                             for i in range(0, len(capsule), SAMPLE_RATE)])
     samples = quantize_int16(audio)
     labels = label_track(trace, episode, len(samples))
@@ -253,11 +254,12 @@ def render_episode(
 
 def _write_episode(root: Path, name: str, samples: np.ndarray, labels: dict, table: dict,
                    trace: ContactTrace | tuple[Path, dict], heights: np.ndarray | tuple[Path, dict],
-                   record: dict[str, Any]) -> dict[str, Any]:
+                   record: dict[str, Any], hard_link: bool = True) -> dict[str, Any]:
     """Write an episode's files, then its record (last: the record says "done").
 
     ``trace`` and ``heights`` are the contact trace and its path heights, or (re-rendering) the
-    path and the verified ``{"sha256", "bytes"}`` entry of a saved one to copy.
+    path and the verified ``{"sha256", "bytes"}`` entry of a saved one to hard-link (with
+    ``hard_link``, where the file system allows) or copy.
     """
     files = {
         "shard": f"shards/{name}.npz",
@@ -272,9 +274,8 @@ def _write_episode(root: Path, name: str, samples: np.ndarray, labels: dict, tab
     known_files = {}  # copies of verified files keep their checksums
 
     def put(key: str, item: Any, save: Callable[[Path], None]) -> None:
-        if isinstance(item, tuple):  # (a saved file, its verified entry): copy it
-            with atomic_path(root / files[key], suffix=".npz") as tmp:
-                shutil.copyfile(item[0], tmp)
+        if isinstance(item, tuple):  # (a saved file, its verified entry): link or copy it
+            copy_file(item[0], root / files[key], hard_link=hard_link)
             known_files[files[key]] = item[1]
         else:
             save(root / files[key])
@@ -464,11 +465,13 @@ def _execute(function: Callable[..., dict[str, Any]], jobs: list[tuple[Any, ...]
                 yield future.result()
 
 
-def rerender_episode(source: str, root: str, params: GenerateParams, record: dict[str, Any]) -> dict[str, Any]:
+def rerender_episode(source: str, root: str, params: GenerateParams, record: dict[str, Any],
+                     hard_link: bool = True) -> dict[str, Any]:
     """Render a saved episode's trace again with ``params`` (microphone, noise, bank): no physics.
 
     ``record`` is the episode's entry in the verified source manifest, with the manifest's
-    ``files`` entries of its trace and path heights.
+    ``files`` entries of its trace and path heights, which are hard-linked (``hard_link``, where
+    the file system allows) or copied.
     """
     name = record["name"]
     src = Path(source)
@@ -482,13 +485,13 @@ def rerender_episode(source: str, root: str, params: GenerateParams, record: dic
             stored = saved["height_m"]
     samples, labels, table, heights = render_episode(course, trace, params, record["id"], record["seed"],
                                                      _load_bank(params.bank), stored)
-    # A saved heights file is copied; heights looked up now (an older dataset) are written.
+    # A saved heights file is linked or copied; heights looked up now (an older dataset) are written.
     heights_out = heights if stored is None else (src / record["heights"], record["files"][record["heights"]])
     table["split"] = np.full(len(table["terrain"]), SPLITS.index(record["split"]))
     keep = {k: record[k] for k in ("id", "name", "split", "seed", "segments", "speeds_mps", "stops_s", "locations")}
     keep.update(_microphone_record(params, record["seed"]))
     return _write_episode(Path(root), name, samples, labels, table, (trace_file, record["files"][record["trace"]]),
-                          heights_out, keep)
+                          heights_out, keep, hard_link)
 
 
 def render_traces(
@@ -502,11 +505,17 @@ def render_traces(
     backend: str = "local",
     on_progress: Callable[[int, int], None] | None = None,
     demand: str | None = None,
+    hard_link: bool = True,
 ) -> dict[str, Any]:
     """Re-render every episode of the dataset in ``source`` into ``root`` from its saved contact
     traces, with another microphone, noise, sample bank or DEMAND folder; returns the new
     verified manifest. Unset arguments keep the source's settings (``noise="none"`` also drops
-    its DEMAND folder)."""
+    its DEMAND folder).
+
+    The saved traces and path heights, unchanged, are hard links to the source's where the file
+    system allows (``hard_link``; they are over a third of a dataset's bytes), else copies.
+    Nothing here changes a dataset's file in place, so the two datasets stay independent unless
+    a file is edited in place by other means; ``hard_link=False`` copies."""
     src = Path(source)
     manifest = verify_dataset(src, folders=("traces",))  # the only files re-rendering reads
     old = manifest["parameters"]
@@ -525,6 +534,6 @@ def render_traces(
     _check_parameters(out, parameters)
     _load_bank(params.bank)
     jobs = {e["id"]: (str(src), str(out), params, {**e, "files": {rel: manifest["files"][rel] for rel in
-                                                          (e["trace"], e.get("heights")) if rel}})
+                                                          (e["trace"], e.get("heights")) if rel}}, hard_link)
             for e in manifest["episodes"]}
     return _run_episodes(out, parameters, rerender_episode, jobs, workers, backend, on_progress)
