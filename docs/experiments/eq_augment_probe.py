@@ -21,16 +21,17 @@ import torch.nn.functional as F
 
 import classifiers.train as training
 from classifiers.augment import augment_log_spectrogram
-from terrain_gym.audio import SAMPLE_RATE
+from classifiers.frontend import FrontEndConfig
 
-N_FFT = 2048
-LOW_HZ, HIGH_HZ = 20.0, SAMPLE_RATE / 4  # the front end keeps the lower 512 bins: up to 11 kHz
+FRONT_END = FrontEndConfig()
+LOW_HZ = 20.0
+HIGH_HZ = FRONT_END.n_bins * FRONT_END.sample_rate / FRONT_END.n_fft  # the top of the bins kept: 11 kHz
 
 
 def log_frequency_eq(spec: torch.Tensor, generator: torch.Generator, eq_db: float, knots: int) -> torch.Tensor:
     """Add to each log spectrogram ``(B, bins, frames)`` (dB) a random curve, linear in log f."""
     b, bins, _ = spec.shape
-    hz = (torch.arange(bins) + 0.5) * SAMPLE_RATE / N_FFT
+    hz = (torch.arange(bins) + 0.5) * FRONT_END.sample_rate / FRONT_END.n_fft
     position = (torch.log(hz.clamp(min=LOW_HZ) / LOW_HZ) / torch.log(torch.tensor(HIGH_HZ / LOW_HZ))).clamp(0, 1)
     gains = (torch.rand(b, 1, knots, generator=generator) * 2 - 1) * eq_db
     grid = F.interpolate(gains, size=bins, mode="linear", align_corners=True)[:, 0]  # (B, bins) on log f

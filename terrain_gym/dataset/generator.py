@@ -271,7 +271,7 @@ def _write_episode(root: Path, name: str, samples: np.ndarray, labels: dict, tab
     write_npz(root / files["shard"], table, SHARD_FIELDS)
     write_wav_int16(root / files["recording"], samples)
     write_npz(root / files["labels"], labels, LABEL_FIELDS)
-    known_files = {}  # copies of verified files keep their checksums
+    known_files = {}  # links or copies of verified files keep their checksums
 
     def put(key: str, item: Any, save: Callable[[Path], None]) -> None:
         if isinstance(item, tuple):  # (a saved file, its verified entry): link or copy it
