@@ -3,7 +3,10 @@
 Applied to ``S_log`` (dB) before the max normalisation: random volume gain (a constant dB
 offset), random equalisation (a smooth random curve over frequency), frequency offsets (a
 shift of a few bins), time offsets (a shift of one frame) and time stretching (resampling the
-time axis by 0.9-1.1, which also covers tempo changes).
+time axis by 0.9-1.1, which also covers tempo changes). Optionally a random treble roll-off
+(``rolloff_probability``): a Butterworth low-pass's response, the equalisation of a duller
+microphone chain (a phone's capsule and anti-aliasing filter), which the +-3 dB curve cannot
+reach.
 """
 
 from __future__ import annotations
@@ -23,6 +26,10 @@ class AugmentConfig:
     freq_shift_bins: int = 4      # +-4 bins = +-86 Hz at 21.5 Hz a bin
     time_shift_frames: int = 1    # +-1 frame = +-23 ms
     stretch: float = 0.1          # time stretch factor within 1 +- 0.1
+    rolloff_probability: float = 0.0  # share of clips given a treble roll-off (0: off, the paper's set)
+    rolloff_hz: tuple[float, float] = (4000.0, 16000.0)  # its corner, log-uniform: phone capsules to studio mics
+    rolloff_order: tuple[float, float] = (1.0, 4.0)  # its order, uniform: 6 to 24 dB an octave
+    bin_hz: float = 44100 / 2048  # the spectrogram's bin spacing (the paper's front end)
 
 
 def augment_log_spectrogram(spec: torch.Tensor, generator: torch.Generator,
@@ -49,4 +56,19 @@ def augment_log_spectrogram(spec: torch.Tensor, generator: torch.Generator,
     w = (t - lo.float())[:, None, :]  # (B, 1, frames)
     lo_src = tidx.gather(1, lo)[:, None, :].expand(b, bins, frames)  # shifted-then-stretched frame index
     hi_src = tidx.gather(1, hi)[:, None, :].expand(b, bins, frames)
-    return out.gather(2, lo_src) * (1 - w) + out.gather(2, hi_src) * w
+    out = out.gather(2, lo_src) * (1 - w) + out.gather(2, hi_src) * w
+    if config.rolloff_probability > 0:  # drawn only when on: the paper's set keeps its random stream
+        out = out + treble_rolloff_db(b, bins, generator, config)[:, :, None]
+    return out
+
+
+def treble_rolloff_db(n: int, bins: int, generator: torch.Generator, config: AugmentConfig) -> torch.Tensor:
+    """Random treble roll-offs ``(n, bins)`` in dB: ``-10 log10(1 + (f / f_c)^(2 k))``, the gain of
+    a Butterworth low-pass of order ``k`` and corner ``f_c``, on ``rolloff_probability`` of the
+    rows (0 dB on the others)."""
+    lo, hi = config.rolloff_hz
+    corner = lo * (hi / lo) ** torch.rand(n, 1, generator=generator)
+    order = config.rolloff_order[0] + (config.rolloff_order[1] - config.rolloff_order[0]) * torch.rand(n, 1, generator=generator)
+    on = (torch.rand(n, 1, generator=generator) < config.rolloff_probability).float()
+    hz = torch.arange(bins) * config.bin_hz  # bin k lies at k f_s / N_f
+    return on * -10.0 * torch.log10(1.0 + (hz[None, :] / corner) ** (2.0 * order))

@@ -29,6 +29,7 @@ from torch import nn
 from classifiers.augment import AugmentConfig, augment_log_spectrogram
 from classifiers.checkpoint import load_checkpoint, save_checkpoint
 from classifiers.dcnn import DCNN, DCNNConfig
+from classifiers.ego_noise import EgoNoise
 from classifiers.frontend import FrontEnd, FrontEndConfig, log_spectrogram
 from terrain_gym.dataset.shards import DatasetError, read_manifest, read_shard, shard_paths
 from terrain_gym.terrains import TERRAIN_NAMES
@@ -102,6 +103,12 @@ class TrainConfig:
     boundary_weight : loss weight of the training windows that are not within one terrain
         (they cross a patch boundary or hold a slow or mixed clip; ``WindowSet.within_terrain``)
         against 1 for the others; 1 (the default): every window alike, as in the paper.
+    treble_rolloff : share of the training clips given a random treble roll-off
+        (:func:`~classifiers.augment.treble_rolloff_db`); 0 (the default): the paper's set.
+    ego_noise, ego_noise_db : a ``motors`` stem of ``data`` (``render-traces --sources
+        motors``) and the range of levels, dB, at which the motors are mixed back in
+        (:mod:`classifiers.ego_noise`); None (the default): off. Either way each clip's
+        spectrogram is computed afresh every epoch, as in noise-aware training.
     """
 
     data: str
@@ -134,6 +141,9 @@ class TrainConfig:
     threads: int = 0
     run_length: int = 1
     boundary_weight: float = 1.0
+    treble_rolloff: float = 0.0
+    ego_noise: str | None = None
+    ego_noise_db: tuple[float, float] = (-6.0, 16.0)
 
     def __post_init__(self) -> None:
         if self.noise_aware:
@@ -154,6 +164,10 @@ class TrainConfig:
             raise ValueError("--batch-size and --epochs must be positive")
         if not (math.isfinite(self.boundary_weight) and self.boundary_weight > 0):
             raise ValueError(f"--boundary-weight must be a positive number, got {self.boundary_weight}")
+        if not 0.0 <= self.treble_rolloff <= 1.0:
+            raise ValueError(f"--treble-rolloff is a share of the clips, in [0, 1], got {self.treble_rolloff}")
+        if self.treble_rolloff and not self.augment:
+            raise ValueError("--treble-rolloff is one of the augmentations: drop --no-augment, or drop --treble-rolloff")
         if not 1 <= self.run_length <= self.batch_size:
             raise ValueError(f"--run-length must be in [1, --batch-size {self.batch_size}], got {self.run_length}")
 
@@ -329,19 +343,31 @@ def window_loss(logits: torch.Tensor, labels: torch.Tensor, weight: torch.Tensor
 
 def _training_logits(model: DCNN, frontend: FrontEnd, data: WindowSet, rows: np.ndarray, cfg: TrainConfig,
                      augment: Callable[[torch.Tensor], torch.Tensor] | None, rng: np.random.Generator,
-                     noise_bank: Any) -> tuple[torch.Tensor, torch.Tensor]:
-    """Logits and labels of the training windows ``rows`` (noise mixed in when ``noise_bank``)."""
+                     noise_bank: Any, ego: EgoNoise | None = None,
+                     generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Logits and labels of the training windows ``rows`` (the motors re-levelled when ``ego``,
+    noise mixed in when ``noise_bank``: then from the audio, else from the cached spectrograms)."""
+    from_audio = noise_bank is not None or ego is not None
+
+    def features_of(audio: torch.Tensor, keys: np.ndarray, scenes: np.ndarray) -> torch.Tensor:
+        if ego is not None:
+            audio = ego.mix(audio.reshape(len(keys), -1), keys, generator).reshape(audio.shape)
+        if noise_bank is not None:
+            audio = _corrupt(audio, rng, cfg, noise_bank, scenes)
+        return frontend(audio, augment)
+
     if cfg.run_length > 1:  # each distinct clip once, its features shared by its windows
         keys, shared, labels = data.shared_clips(rows)
-        if noise_bank is not None:
-            features = frontend(_corrupt(data.clip_audio(keys), rng, cfg, noise_bank, _run_scenes(keys)), augment)
+        if from_audio:
+            features = features_of(data.clip_audio(keys), keys, _run_scenes(keys))
         else:
             features = frontend.from_log_spectrogram(data.clip_log_spectrograms(keys), augment)
         return model.head(model.clip_features(features)[shared]), labels
-    if noise_bank is not None:  # noise is mixed into the audio: no spectrogram cache
-        audio, labels = data.batch(rows)
-        scenes = np.repeat(np.arange(len(rows)), data.window)  # one per window
-        features = frontend(_corrupt(audio, rng, cfg, noise_bank, scenes), augment)
+    if from_audio:
+        audio, labels = data.batch(rows)  # (B, W, samples)
+        e, clips, _ = data._windows(rows)
+        keys = np.stack([np.repeat(e, data.window), clips.ravel()], axis=1)  # each clip, window by window
+        features = features_of(audio, keys, np.repeat(np.arange(len(rows)), data.window))  # a scene per window
     else:
         specs, labels = data.batch_log_spectrograms(rows)
         features = frontend.from_log_spectrogram(specs, augment)
@@ -402,6 +428,7 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
     from tqdm import tqdm
 
     manifest = read_manifest(cfg.data)
+    ego = EgoNoise(cfg.data, cfg.ego_noise, "train", cfg.ego_noise_db) if cfg.ego_noise else None  # a bad stem fails first
     clip_samples = int(manifest["clip_samples"])
     window = cfg.window if cfg.model in ("m3", "m4") else 1
     if cfg.threads:
@@ -447,7 +474,7 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
         rng = np.random.default_rng([cfg.seed, 0x7A1, state["epoch"]])
         generator.manual_seed(cfg.seed + 1000 * state["epoch"])
         log(f"resuming after epoch {state['epoch']} (best val accuracy {state['best_accuracy']:.4f})")
-    if not cfg.noise_aware:
+    if not cfg.noise_aware and ego is None:
         train_set.cache_log_spectrograms(frontend.config)
     val_set.cache_log_spectrograms(frontend.config)
     noise_bank = None
@@ -456,7 +483,9 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
 
         noise_bank = NoiseBank.create(np.random.default_rng([cfg.seed, 0xB4]), 30.0, cfg.demand)
         log(f"training noise: {noise_bank.describe()}")
-    augment = (lambda s: augment_log_spectrogram(s, generator, AugmentConfig())) if cfg.augment else None
+    augment_config = AugmentConfig(rolloff_probability=cfg.treble_rolloff,
+                                   bin_hz=frontend.config.sample_rate / frontend.config.n_fft)
+    augment = (lambda s: augment_log_spectrogram(s, generator, augment_config)) if cfg.augment else None
     window_weight = (None if cfg.boundary_weight == 1.0 else  # 1: the plain mean, as in the paper
                      torch.from_numpy(np.where(train_set.within_terrain, 1.0, cfg.boundary_weight).astype(np.float32)))
     data_id = manifest_id(cfg.data)
@@ -470,7 +499,8 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
             rows = order[b * cfg.batch_size : (b + 1) * cfg.batch_size]
             for group in optimizer.param_groups:
                 group["lr"] = poly_lr(lr0, state["iteration"], max_iters, cfg.poly_power, cfg.warmup_iters)
-            logits, labels = _training_logits(model, frontend, train_set, rows, cfg, augment, rng, noise_bank)
+            logits, labels = _training_logits(model, frontend, train_set, rows, cfg, augment, rng, noise_bank,
+                                              ego, generator)
             loss = window_loss(logits, labels, None if window_weight is None else window_weight[torch.from_numpy(rows)])
             optimizer.zero_grad()
             loss.backward()

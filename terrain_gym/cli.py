@@ -16,6 +16,10 @@ import numpy as np
 if TYPE_CHECKING:  # the commands import their modules lazily, so that --help stays fast
     from terrain_gym.audio.clips import TerrainClip
 
+from terrain_gym.audio import SOURCES
+
+SOURCES_HELP = ("the sound sources: all, or the wheels or the motors alone (a stem of the same drives, clip for clip; "
+                "train-classifier --ego-noise takes a motors stem)")
 DEMAND_HELP = "a DEMAND folder (any layout): its recordings replace the synthetic stand-ins; white stays synthetic"
 
 
@@ -184,7 +188,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 
     params = GenerateParams(hours=args.hours, clip_ms=args.clip_ms, seed=args.seed, mic=args.mic, noise=args.noise,
                             snr_db=args.snr, snr_std_db=args.snr_std, seconds_per_class=args.seconds_per_class,
-                            bank=args.bank, demand=args.demand)
+                            bank=args.bank, demand=args.demand, sources=args.sources)
     bar, update = _dataset_progress("generating", args.quiet)
     with bar:
         manifest = generate(args.out, params, workers=args.workers, backend=args.backend, on_progress=update)
@@ -201,7 +205,7 @@ def _cmd_render_traces(args: argparse.Namespace) -> int:
     with bar:
         manifest = render_traces(args.data, args.out, mic=args.mic, noise=args.noise, snr_db=args.snr, bank=args.bank,
                                  workers=args.workers, backend=args.backend, on_progress=update, demand=args.demand,
-                                 hard_link=not args.copy_traces)
+                                 hard_link=not args.copy_traces, sources=args.sources)
     print(_summarise_dataset(manifest))
     print(f"wrote {args.out}: re-rendered {len(manifest['episodes'])} episodes from {args.data}; manifest verified")
     return 0
@@ -220,7 +224,8 @@ def _cmd_train_classifier(args: argparse.Namespace) -> int:
                       lr=args.lr, min_speed_mps=args.min_speed, clip_grad_norm=args.clip_grad_norm,
                       warmup_iters=args.warmup, normalisation=args.normalisation, threads=args.threads,
                       snr_mean_db=args.snr_mean, snr_std_db=args.snr_std, run_length=args.run_length,
-                      noise_scene=args.noise_scene, demand=args.demand, boundary_weight=args.boundary_weight)
+                      noise_scene=args.noise_scene, demand=args.demand, boundary_weight=args.boundary_weight,
+                      treble_rolloff=args.treble_rolloff, ego_noise=args.ego_noise, ego_noise_db=tuple(args.ego_noise_db))
     result = train(cfg, resume=args.resume, progress=not args.quiet)
     print(f"wrote {args.out}: best validation accuracy {100 * result['best_val_accuracy']:.2f} % after "
           f"{result['epochs']} epochs ({result['train_windows']} training windows)")
@@ -368,6 +373,7 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--seconds-per-class", type=float, default=6.0, help="driving time per class and episode, s")
     gen.add_argument("--bank", default=None, help="render from this sample bank instead of the procedural model")
     gen.add_argument("--demand", default=None, metavar="FOLDER", help=DEMAND_HELP + " (needs --noise)")
+    gen.add_argument("--sources", default="all", choices=SOURCES, help=SOURCES_HELP)
     _add_worker_options(gen)
     gen.set_defaults(func=_cmd_generate)
 
@@ -379,6 +385,7 @@ def build_parser() -> argparse.ArgumentParser:
     rt.add_argument("--snr", type=float, default=None, help="SNR in dB")
     rt.add_argument("--bank", default=None, help="sample-bank folder")
     rt.add_argument("--demand", default=None, metavar="FOLDER", help=DEMAND_HELP + " (default: the dataset's)")
+    rt.add_argument("--sources", default=None, choices=SOURCES, help=SOURCES_HELP + " (default: the dataset's)")
     rt.add_argument("--copy-traces", action="store_true",
                     help="copy the saved traces instead of hard-linking them (the default, where the file system "
                          "allows: no space taken; a dataset's files are only ever replaced, never changed in place)")
@@ -414,6 +421,13 @@ def build_parser() -> argparse.ArgumentParser:
                     help="batches of runs of this many consecutive windows sharing clip features (1: independent)")
     tc.add_argument("--boundary-weight", type=float, default=1.0,
                     help="loss weight of windows not within one terrain (patch boundaries, slow clips); 1: all alike")
+    tc.add_argument("--treble-rolloff", type=float, default=0.0, metavar="SHARE",
+                    help="give this share of the training clips a random treble roll-off (a duller microphone; 0: off)")
+    tc.add_argument("--ego-noise", default=None, metavar="STEM",
+                    help="a motors stem of --data (render-traces --sources motors): mix the motors back in, "
+                         "louder or quieter (for other microphone placements)")
+    tc.add_argument("--ego-noise-db", type=float, nargs=2, default=(-6.0, 16.0), metavar=("LO", "HI"),
+                    help="with --ego-noise: the motors' new level against their recorded one, dB (default -6 16)")
     tc.add_argument("--normalisation", default="peak_db", choices=["peak_db", "ratio"],
                     help="max normalisation: |X|/max|X| in dB (default) or the literal S_log/max S_log")
     tc.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")

@@ -143,6 +143,19 @@ def test_saved_path_heights_render_the_same_samples_without_profiles(campus_trac
         AcousticRenderer(fresh, seed=3, path_heights=heights[:, 0])
 
 
+def test_the_wheels_and_the_motors_stems_sum_to_the_full_capsule(campus_trace):
+    course, trace = campus_trace
+    full, wheels, motors = (AcousticRenderer(course, "phone", seed=3, sources=s).render_capsule(trace)
+                            for s in ("all", "wheels", "motors"))
+    assert np.array_equal(full, wheels + motors)  # the same float32 sums, in the same order
+    assert np.sqrt(np.mean(motors**2)) > 0.05 * np.sqrt(np.mean(wheels**2)) > 0  # both heard
+    alone = AcousticRenderer(course, seed=3, sources="motors", keep_path_heights=True)
+    alone.render(trace)
+    assert alone.kept_path_heights() is None  # the wheels were not rendered
+    with pytest.raises(ValueError, match="unknown sources 'motor'; choose one of: all, wheels, motors"):
+        AcousticRenderer(course, sources="motor")
+
+
 def test_same_seed_same_waveform_other_seed_differs(campus_trace):
     course, trace = campus_trace
     a = AcousticRenderer(course, seed=8).render(trace)

@@ -282,3 +282,78 @@ def test_noise_scene_is_checked_and_older_runs_resume_with_per_clip_draws():
     del saved["noise_scene"]  # a run of 0.7.0 or earlier drew noise per clip
     assert settings_differ(saved, TrainConfig(**{**NOISY, "noise_scene": "clip"})) == []
     assert settings_differ(saved, TrainConfig(**NOISY)) == ["noise_scene: that run 'clip', this one 'window'"]
+
+
+def test_treble_rolloff_is_a_butterworth_gain_drawn_after_the_papers_augmentations():
+    from classifiers.augment import AugmentConfig, augment_log_spectrogram, treble_rolloff_db
+
+    spec = torch.randn(64, 512, 8, generator=torch.Generator().manual_seed(0)) * 10 - 40
+    plain = augment_log_spectrogram(spec, torch.Generator().manual_seed(5))
+    off = augment_log_spectrogram(spec, torch.Generator().manual_seed(5), AugmentConfig(rolloff_probability=0.0))
+    assert torch.equal(plain, off)
+    on = augment_log_spectrogram(spec, torch.Generator().manual_seed(5), AugmentConfig(rolloff_probability=1.0))
+    curve = on - plain  # the paper's draws come first, so only the roll-off differs
+    assert torch.allclose(curve, curve[:, :, :1].expand_as(curve), atol=1e-4)  # one curve per clip
+    curve = curve[:, :, 0]
+    assert curve[:, 0].abs().max() < 1e-4 and (curve <= 1e-4).all()  # 0 dB at DC, a cut elsewhere
+    assert (curve.diff(dim=1) <= 1e-4).all()  # falling with frequency
+    hz = torch.arange(512) * 44100 / 2048
+    above = (curve > -3.0103).sum(dim=1)  # bins above the -3 dB point of each clip's low-pass
+    first_cut = hz[above[above < 512]]  # the first bin past each corner below the top bin
+    assert 4000 <= first_cut.min() < 4500 and 0 < int((above == 512).sum()) < 32  # corners 4-16 kHz, log-uniform
+    rows = treble_rolloff_db(4000, 512, torch.Generator().manual_seed(1), AugmentConfig(rolloff_probability=0.3))
+    assert 0.27 < float((rows.min(dim=1).values < 0).float().mean()) < 0.33
+    with pytest.raises(ValueError, match=r"--treble-rolloff is a share of the clips, in \[0, 1\]"):
+        TrainConfig(data="d", out="x.pt", treble_rolloff=1.5)
+
+
+def test_ego_noise_mixes_the_motors_stem_back_in_and_refuses_other_stems(small_dataset, tmp_path, capsys):
+    from classifiers.ego_noise import EGO_NOISE_PROBABILITY, EgoNoise
+    from terrain_gym.dataset.generator import render_traces
+    from terrain_gym.dataset.shards import DatasetError
+
+    stem = tmp_path / "motors"
+    assert render_traces(small_dataset, stem, sources="motors")["parameters"]["sources"] == "motors"
+    with pytest.raises(ValueError, match="--sources motors renders a stem for re-mixing"):
+        GenerateParams(hours=0.01, sources="motors", noise="aware")
+    # Doubling the motors' amplitude (+6.02 dB) adds the stem once, on a share of the clips.
+    ego = EgoNoise(small_dataset, stem, "train", (20 * np.log10(2.0),) * 2)
+    train_set = WindowSet(small_dataset, "train", 5)
+    keys = np.array([(e, c) for e in range(len(train_set.audio)) for c in range(0, 40, 4)])
+    audio = train_set.clip_audio(keys)
+    mixed = ego.mix(audio, keys, torch.Generator().manual_seed(0))
+    stems = torch.from_numpy(np.stack([ego.audio[e][c] for e, c in keys]) / np.float32(32768.0))
+    doubled = torch.isclose(mixed, audio + stems, atol=1e-6).all(dim=1)
+    assert torch.equal(doubled, ~torch.isclose(mixed, audio).all(dim=1) | (stems == 0).all(dim=1))
+    assert abs(float(doubled.float().mean()) - EGO_NOISE_PROBABILITY) < 0.15
+    # The dataset itself, a stem of other drives and a backwards range are refused.
+    with pytest.raises(DatasetError, match="is not a motors stem"):
+        EgoNoise(small_dataset, small_dataset, "train", (-6.0, 16.0))
+    other = tmp_path / "other"
+    other.mkdir()
+    manifest = json.loads((stem / "manifest.json").read_text())
+    manifest["episodes"] = manifest["episodes"][1:]
+    (other / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(DatasetError, match="holds other drives than"):
+        EgoNoise(small_dataset, other, "train", (-6.0, 16.0))
+    phone_data, phone_stem = tmp_path / "phone_data", tmp_path / "phone_stem"
+    for folder, source in ((phone_data, small_dataset), (phone_stem, stem)):
+        folder.mkdir()
+        manifest = json.loads((source / "manifest.json").read_text())
+        manifest["parameters"]["mic"] = "phone"
+        (folder / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(DatasetError, match="phone microphone, whose chain may level or clip its input"):
+        EgoNoise(phone_data, phone_stem, "train", (-6.0, 16.0))
+    with pytest.raises(ValueError, match="--ego-noise-db must be two finite numbers LO <= HI"):
+        EgoNoise(small_dataset, stem, "train", (6.0, -6.0))
+    # Training mixes it in on both paths (runs of windows, independent windows) with the roll-off.
+    for run_length in (8, 1):
+        out = tmp_path / f"ego{run_length}.pt"
+        train(TrainConfig(data=str(small_dataset), out=str(out), model="m4", epochs=1, patience=1, batch_size=32,
+                          run_length=run_length, max_windows=64, seed=0, ego_noise=str(stem), treble_rolloff=0.5,
+                          **SMALL), progress=False, log=lambda s: None)
+        saved = load_checkpoint(out).meta["extra"]["train_config"]
+        assert saved["ego_noise"] == str(stem) and saved["treble_rolloff"] == 0.5
+    assert main(["train-classifier", "--data", str(small_dataset), "--out", str(tmp_path / "m.pt"),
+                 "--ego-noise", str(small_dataset)]) == 2
+    assert "is not a motors stem" in capsys.readouterr().err

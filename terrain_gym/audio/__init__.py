@@ -10,3 +10,6 @@ dataset generator).
 
 SAMPLE_RATE = 44_100
 """Audio sample rate in Hz (SPEC.md: 44.1 kHz mono)."""
+
+SOURCES: tuple[str, ...] = ("all", "wheels", "motors")
+"""What a renderer renders: every sound source, or one alone (a stem, for re-mixing augmentations)."""

@@ -24,7 +24,7 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from terrain_gym import __version__
-from terrain_gym.audio import SAMPLE_RATE
+from terrain_gym.audio import SAMPLE_RATE, SOURCES
 from terrain_gym.audio.controls import path_heights
 from terrain_gym.audio.microphones import MICROPHONE_CHOICES, RANDOM_MICROPHONE, seeded_microphone
 from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, demand_checksums, mix_at_snr
@@ -74,6 +74,9 @@ class GenerateParams:
     demand : a DEMAND folder whose recordings replace the synthetic noise stand-ins (white
         stays synthetic), or ``None``; needs ``noise`` other than ``none``. The manifest's
         parameters hold the checksums of the recordings it found (``demand_sha256``).
+    sources : ``all``, or ``wheels`` or ``motors`` alone: a stem of the same drives, clip for
+        clip, for re-mixing augmentations (``train-classifier --ego-noise`` takes a ``motors``
+        stem of its training data); needs ``noise`` ``none``.
     """
 
     hours: float
@@ -86,6 +89,7 @@ class GenerateParams:
     seconds_per_class: float = 6.0
     bank: str | None = None
     demand: str | None = None
+    sources: str = "all"
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.hours) and self.hours > 0):
@@ -101,6 +105,11 @@ class GenerateParams:
             raise ValueError("--demand needs --noise aware or a category: with --noise none no noise is mixed in")
         if self.mic not in MICROPHONE_CHOICES:
             raise ValueError(f"unknown --mic {self.mic!r}; choose one of: {', '.join(MICROPHONE_CHOICES)}")
+        if self.sources not in SOURCES:
+            raise ValueError(f"unknown --sources {self.sources!r}; choose one of: {', '.join(SOURCES)}")
+        if self.sources != "all" and self.noise != "none":
+            raise ValueError(f"--sources {self.sources} renders a stem for re-mixing, whose SNR would mean "
+                             "nothing: use --noise none")
         if not 1.0 <= self.seconds_per_class <= 600.0:
             raise ValueError(f"seconds_per_class must be in [1, 600], got {self.seconds_per_class}")
 
@@ -216,7 +225,7 @@ def render_episode(
     """Render an episode's recording (int16) with its label track, clip table and the trace's
     path heights (``heights``, when known, spares generating the profiles)."""
     renderer = AcousticRenderer(course, seeded_microphone(params.mic, seed), seed=seed, bank=bank,
-                                path_heights=heights, keep_path_heights=heights is None)
+                                path_heights=heights, keep_path_heights=heights is None, sources=params.sources)
     capsule = np.concatenate([renderer.render_capsule(trace[i : i + RENDER_CHUNK_STEPS])
                               for i in range(0, len(trace), RENDER_CHUNK_STEPS)])
     if heights is None:  # read by the procedural wheels as they rendered; sample banks read none
@@ -506,9 +515,10 @@ def render_traces(
     on_progress: Callable[[int, int], None] | None = None,
     demand: str | None = None,
     hard_link: bool = True,
+    sources: str | None = None,
 ) -> dict[str, Any]:
     """Re-render every episode of the dataset in ``source`` into ``root`` from its saved contact
-    traces, with another microphone, noise, sample bank or DEMAND folder; returns the new
+    traces, with another microphone, noise, sample bank, DEMAND folder or sources; returns the new
     verified manifest. Unset arguments keep the source's settings (``noise="none"`` also drops
     its DEMAND folder).
 
@@ -521,9 +531,11 @@ def render_traces(
     old = manifest["parameters"]
     if Path(root).resolve() == src.resolve():
         raise ValueError("render-traces writes a new dataset: give an --out folder other than --data")
-    keys = ("hours", "clip_ms", "seed", "mic", "noise", "snr_db", "snr_std_db", "seconds_per_class", "bank", "demand")
-    merged = {k: old[k] for k in keys if k in old}  # datasets before 0.11.0 have no "demand"
-    changes = (("mic", mic), ("noise", noise), ("snr_db", snr_db), ("bank", bank), ("demand", demand))
+    keys = ("hours", "clip_ms", "seed", "mic", "noise", "snr_db", "snr_std_db", "seconds_per_class", "bank", "demand",
+            "sources")
+    merged = {k: old[k] for k in keys if k in old}  # datasets before 0.11.0 have no "demand", 0.14.0 no "sources"
+    changes = (("mic", mic), ("noise", noise), ("snr_db", snr_db), ("bank", bank), ("demand", demand),
+               ("sources", sources))
     merged.update({k: v for k, v in changes if v is not None})
     if merged["noise"] == "none" and demand is None:
         merged["demand"] = None  # clean audio mixes no noise, real or synthetic

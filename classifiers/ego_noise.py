@@ -1,0 +1,79 @@
+"""Ego-noise augmentation: the robot's motors mixed back in, louder or quieter.
+
+A microphone placed elsewhere on the robot hears the motors at another level against the
+wheels (the phone on the top plate, 0.15 m from the motors and 0.35 m from the contacts,
+hears them about 10 dB louder than the shotgun at the wheel). A model trained on one placement
+leans on that balance. This augmentation teaches it not to: the ``motors`` stem of the training
+data (``terrain-gym render-traces --sources motors``: the same drives through the same
+microphone with the wheels silent, as if the motors were recorded alone) is added to each clip
+scaled so that the motors come out ``U(lo, hi)`` dB louder, on a share of the clips. The chain
+of the shotgun is linear, so clip + (g - 1) stem is the clip with motors g times louder, up to
+the 16-bit rounding.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from terrain_gym.audio.microphones import RANDOM_MICROPHONE, microphone_spec
+from terrain_gym.dataset.shards import DatasetError, read_manifest, read_shard, shard_paths
+
+EGO_NOISE_PROBABILITY = 0.8
+"""Share of the training clips whose motors are re-levelled (session 16's probe: 0.8 beat 0.5)."""
+
+
+def check_stem(data: str | Path, stem: str | Path) -> None:
+    """Refuse a stem that is not the ``motors`` stem of ``data`` (same drives, clips and microphone)."""
+    dm, sm = read_manifest(data), read_manifest(stem)
+    dp, sp = dm["parameters"], sm["parameters"]
+    if sp.get("sources", "all") != "motors":
+        raise DatasetError(f"{stem} is not a motors stem (its sources: {sp.get('sources', 'all')}); make one with "
+                           f"`terrain-gym render-traces --data {data} --out STEM --sources motors`")
+    if dp.get("sources", "all") != "all":
+        raise DatasetError(f"{data} is itself a {dp['sources']} stem; train on a full rendering")
+    for key in ("mic", "clip_ms", "seed", "bank"):
+        if dp.get(key) != sp.get(key):
+            raise DatasetError(f"{stem} was rendered with {key} {sp.get(key)!r}, {data} with {dp.get(key)!r}: "
+                               f"render the stem from {data}")
+    mic = dp.get("mic")
+    if mic == RANDOM_MICROPHONE or microphone_spec(mic).agc or microphone_spec(mic).clip_drive > 0:
+        raise DatasetError(f"{data} was recorded with the {mic} microphone, whose chain may level or clip its input "
+                           "(AGC, soft clipping): a stem added to its clips would not be its motors made louder; "
+                           "use a dataset of a linear microphone (the shotgun)")
+    traces = lambda m: [(e["name"], e["split"], e["n_clips"], m["files"][e["trace"]]["sha256"])  # noqa: E731
+                        for e in m["episodes"]]
+    if traces(dm) != traces(sm):
+        raise DatasetError(f"{stem} holds other drives than {data} (episodes, clips or traces differ): "
+                           f"render the stem from {data}")
+
+
+class EgoNoise:
+    """The motors stem of one split, and its mixing into clips (see the module docstring).
+
+    Parameters
+    ----------
+    data, stem : the training dataset and its motors stem (checked by :func:`check_stem`).
+    split : the split whose clips are mixed (the stem's shards are read in the same episode order).
+    level_db : ``(lo, hi)``, the range of the motors' new level against their recorded one.
+    """
+
+    def __init__(self, data: str | Path, stem: str | Path, split: str, level_db: tuple[float, float]) -> None:
+        lo, hi = level_db
+        if not (np.isfinite(lo) and np.isfinite(hi) and lo <= hi):
+            raise ValueError(f"--ego-noise-db must be two finite numbers LO <= HI, got {lo} {hi}")
+        check_stem(data, stem)
+        self.level_db = (float(lo), float(hi))
+        self.audio = [read_shard(path, sha)["audio"] for path, sha in shard_paths(stem, split)]
+
+    def mix(self, audio: torch.Tensor, keys: np.ndarray, generator: torch.Generator) -> torch.Tensor:
+        """``audio`` ``(U, samples)`` float32 of the clips ``keys`` ``(U, 2)`` (episode, clip), with
+        the motors re-levelled on :data:`EGO_NOISE_PROBABILITY` of them."""
+        n = len(keys)
+        lo, hi = self.level_db
+        level = lo + (hi - lo) * torch.rand(n, 1, generator=generator)
+        on = (torch.rand(n, 1, generator=generator) < EGO_NOISE_PROBABILITY).float()
+        stem = torch.from_numpy(np.stack([self.audio[e][c] for e, c in keys]) / np.float32(32768.0))
+        return audio + on * (10.0 ** (level / 20.0) - 1.0) * stem
