@@ -47,6 +47,7 @@ VARIANTS: dict[str, microphones.MicrophoneSpec] = {
     "phone chain, shotgun placement": dataclasses.replace(PHONE, **{k: getattr(SHOTGUN, k) for k in PLACEMENT}),
     "shotgun chain, phone placement": dataclasses.replace(SHOTGUN, **{k: getattr(PHONE, k) for k in PLACEMENT}),
     "phone, full band (15 kHz, 2nd order)": dataclasses.replace(PHONE, lowpass_hz=15_000.0, lowpass_order=2),
+    "phone, the shotgun's high-pass (40 Hz)": dataclasses.replace(PHONE, highpass_hz=SHOTGUN.highpass_hz),
 }
 
 
