@@ -22,7 +22,8 @@ from terrain_gym.audio.microphones import RANDOM_MICROPHONE, microphone_spec
 from terrain_gym.dataset.shards import DatasetError, read_manifest, read_shard, shard_paths
 
 EGO_NOISE_PROBABILITY = 0.8
-"""Share of the training clips whose motors are re-levelled (session 16's probe: 0.8 beat 0.5)."""
+"""Share of the training clips whose motors are re-levelled: that of session 16's best probe (0.5
+for 8 epochs gave 65.1 % on the phone, 0.8 for 16 epochs 72.3 %; share and epochs not separated)."""
 
 
 def check_stem(data: str | Path, stem: str | Path) -> None:

@@ -51,7 +51,7 @@ VARIANTS: dict[str, microphones.MicrophoneSpec] = {
 }
 
 
-def test_subset(data: Path, folder: Path) -> Path:
+def subset_of_test_split(data: Path, folder: Path) -> Path:
     """A dataset folder holding only the test episodes' traces (hard links) and manifest."""
     manifest = read_manifest(data)
     episodes = [e for e in manifest["episodes"] if e["split"] == "test"]
@@ -77,7 +77,7 @@ def main() -> None:
     args = parser.parse_args()
     chosen = {k: v for k, v in VARIANTS.items() if not args.only or any(o in k for o in args.only)}
     with tempfile.TemporaryDirectory() as tmp:
-        source = test_subset(args.data, Path(tmp) / "source")
+        source = subset_of_test_split(args.data, Path(tmp) / "source")
         print(f"{'microphone':48s} {'all windows':>12s} {'within one terrain':>19s}")
         for name, spec in chosen.items():
             microphones.MICROPHONES["phone"] = spec  # render-traces' "phone" is this variant, for this run only
