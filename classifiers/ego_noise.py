@@ -8,7 +8,7 @@ data (``terrain-gym render-traces --sources motors``: the same drives through th
 microphone with the wheels silent, as if the motors were recorded alone) is added to each clip
 scaled so that the motors come out ``U(lo, hi)`` dB louder, on a share of the clips. The chain
 of the shotgun is linear, so clip + (g - 1) stem is the clip with motors g times louder, up to
-the 16-bit rounding.
+the 16-bit rounding and the shotgun's self-noise (-96 dBFS).
 """
 
 from __future__ import annotations

@@ -13,10 +13,10 @@ from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 
+from terrain_gym.audio import SOURCES  # a constant of the light package module, not the audio code
+
 if TYPE_CHECKING:  # the commands import their modules lazily, so that --help stays fast
     from terrain_gym.audio.clips import TerrainClip
-
-from terrain_gym.audio import SOURCES
 
 SOURCES_HELP = ("the sound sources: all, or the wheels or the motors alone (a stem of the same drives, clip for clip; "
                 "train-classifier --ego-noise takes a motors stem)")

@@ -86,7 +86,7 @@ class AcousticRenderer:
     sources : ``"all"``, or ``"wheels"`` or ``"motors"`` alone (the other source is silent and
         not rendered). A stem sums with the other source's to the full capsule, and through a
         linear chain (the shotgun's, without ambient noise) to the full recording up to the
-        16-bit rounding: the "motors" stem is the robot's ego-noise recorded alone.
+        16-bit rounding and the chain's self-noise (-96 dBFS): the "motors" stem is the robot's ego-noise recorded alone.
     """
 
     def __init__(
