@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from terrain_gym.audio.microphones import RANDOM_MICROPHONE, microphone_spec
-from terrain_gym.dataset.shards import DatasetError, read_manifest, read_shard, shard_paths
+from terrain_gym.dataset.shards import DatasetError, read_manifest, read_shard, shard_paths, stack_clips
 
 EGO_NOISE_PROBABILITY = 0.8
 """Share of the training clips whose motors are re-levelled: that of session 16's best probe (0.5
@@ -40,7 +40,8 @@ def check_stem(data: str | Path, stem: str | Path) -> None:
             raise DatasetError(f"{stem} was rendered with {key} {sp.get(key)!r}, {data} with {dp.get(key)!r}: "
                                f"render the stem from {data}")
     mic = dp.get("mic")
-    if mic == RANDOM_MICROPHONE or microphone_spec(mic).agc or microphone_spec(mic).clip_drive > 0:
+    spec = None if mic == RANDOM_MICROPHONE else microphone_spec(mic)
+    if spec is None or spec.agc or spec.clip_drive > 0:
         raise DatasetError(f"{data} was recorded with the {mic} microphone, whose chain may level or clip its input "
                            "(AGC, soft clipping): a stem added to its clips would not be its motors made louder; "
                            "use a dataset of a linear microphone (the shotgun)")
@@ -76,5 +77,5 @@ class EgoNoise:
         lo, hi = self.level_db
         level = lo + (hi - lo) * torch.rand(n, 1, generator=generator)
         on = (torch.rand(n, 1, generator=generator) < EGO_NOISE_PROBABILITY).float()
-        stem = torch.from_numpy(np.stack([self.audio[e][c] for e, c in keys]) / np.float32(32768.0))
+        stem = torch.from_numpy(stack_clips(self.audio, keys))
         return audio + on * (10.0 ** (level / 20.0) - 1.0) * stem

@@ -31,7 +31,7 @@ from classifiers.checkpoint import load_checkpoint, save_checkpoint
 from classifiers.dcnn import DCNN, DCNNConfig
 from classifiers.ego_noise import EgoNoise
 from classifiers.frontend import FrontEnd, FrontEndConfig, log_spectrogram
-from terrain_gym.dataset.shards import DatasetError, read_manifest, read_shard, shard_paths
+from terrain_gym.dataset.shards import DatasetError, read_manifest, read_shard, shard_paths, stack_clips
 from terrain_gym.terrains import TERRAIN_NAMES
 
 
@@ -259,7 +259,7 @@ class WindowSet:
 
     def clip_audio(self, keys: np.ndarray) -> torch.Tensor:
         """Audio ``(U, samples)`` float32 of the clips ``keys`` (see :meth:`shared_clips`)."""
-        return torch.from_numpy(np.stack([self.audio[e][c] for e, c in keys]) / np.float32(32768.0))
+        return torch.from_numpy(stack_clips(self.audio, keys))
 
     def clip_log_spectrograms(self, keys: np.ndarray) -> torch.Tensor:
         """Cached log spectrograms ``(U, bins, frames)`` of the clips ``keys``."""
@@ -349,7 +349,7 @@ def _training_logits(model: DCNN, frontend: FrontEnd, data: WindowSet, rows: np.
     noise mixed in when ``noise_bank``: then from the audio, else from the cached spectrograms)."""
     from_audio = noise_bank is not None or ego is not None
 
-    def features_of(audio: torch.Tensor, keys: np.ndarray, scenes: np.ndarray) -> torch.Tensor:
+    def features_of(audio: torch.Tensor, keys: np.ndarray | None, scenes: np.ndarray) -> torch.Tensor:
         if ego is not None:
             audio = ego.mix(audio.reshape(len(keys), -1), keys, generator).reshape(audio.shape)
         if noise_bank is not None:
@@ -365,8 +365,10 @@ def _training_logits(model: DCNN, frontend: FrontEnd, data: WindowSet, rows: np.
         return model.head(model.clip_features(features)[shared]), labels
     if from_audio:
         audio, labels = data.batch(rows)  # (B, W, samples)
-        e, clips, _ = data._windows(rows)
-        keys = np.stack([np.repeat(e, data.window), clips.ravel()], axis=1)  # each clip, window by window
+        keys = None  # each clip's (episode, clip), window by window: only the ego-noise needs them
+        if ego is not None:
+            e, clips, _ = data._windows(rows)
+            keys = np.stack([np.repeat(e, data.window), clips.ravel()], axis=1)
         features = features_of(audio, keys, np.repeat(np.arange(len(rows)), data.window))  # a scene per window
     else:
         specs, labels = data.batch_log_spectrograms(rows)

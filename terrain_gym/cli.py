@@ -118,7 +118,8 @@ def _terrain_clips(args: argparse.Namespace) -> dict[str, TerrainClip]:
 def _noise_spectra(args: argparse.Namespace, clips: list[np.ndarray], out: Path) -> None:
     """``figures noise-spectra``: each noise stand-in against the robot's sound (``clips``, one per
     terrain), and the SNR in each band when it is mixed in at 0 dB over the whole spectrum."""
-    from terrain_gym.audio.noise import NOISE_BANDS_HZ, NOISE_CATEGORIES, NoiseBank, band_snr_db, normalised_psd_db
+    from terrain_gym.audio.noise import (NOISE_BANDS_HZ, NOISE_CATEGORIES, NoiseBank, band_power_fractions,
+                                         band_snr_from_fractions, normalised_psd_db)
     from terrain_gym.fileio import write_json
     from terrain_gym.plots import noise_spectra_figure
 
@@ -128,8 +129,11 @@ def _noise_spectra(args: argparse.Namespace, clips: list[np.ndarray], out: Path)
     spectra = [normalised_psd_db(c) for c in clips]
     freq = spectra[0][0]
     robot_db = 10.0 * np.log10(np.mean([10.0 ** (db / 10.0) for _, db in spectra], axis=0))
-    # The mean over the terrains of each terrain's band SNR (dB), as the grid mixes per clip.
-    band_snr = {cat: [float(v) for v in np.mean([band_snr_db(c, z[: len(c)]) for c in clips], axis=0)]
+    # The mean over the terrains of each terrain's band SNR (dB), as the grid mixes per clip; each
+    # clip's and each noise's band shares computed once (the clips are of one length).
+    clip_fractions = [band_power_fractions(c) for c in clips]
+    band_snr = {cat: [float(v) for v in np.mean([band_snr_from_fractions(c, band_power_fractions(z))
+                                                 for c in clip_fractions], axis=0)]
                 for cat, z in noises.items()}
     noise_db = {cat: normalised_psd_db(z)[1] for cat, z in noises.items()}
     names = [f"{lo / 1000:.3g}-{hi / 1000:.3g} kHz" for lo, hi in NOISE_BANDS_HZ]

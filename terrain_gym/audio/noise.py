@@ -58,7 +58,9 @@ __all__ = [
     "NoiseBank",
     "NoiseDraw",
     "SpectralCheck",
+    "band_power_fractions",
     "band_snr_db",
+    "band_snr_from_fractions",
     "load_demand",
     "measure_snr_db",
     "mix_at_snr",
@@ -1363,6 +1365,19 @@ noise hurts the shipped classifiers most (model card, band probe); the rest of t
 0-11 kHz; and above it, which the SNR counts but the front end (the lower 512 bins) never sees."""
 
 
+def band_power_fractions(x: np.ndarray, bands: Sequence[tuple[float, float]] = NOISE_BANDS_HZ,
+                         sample_rate: float = SAMPLE_RATE) -> list[float]:
+    """Each band's share (0 to 1) of the Welch PSD power of ``x`` (shape ``(n,)``)."""
+    f, p = _welch(x, sample_rate)
+    total = np.sum(p)
+    out = []
+    for lo, hi in bands:
+        if not 0.0 <= lo < hi:
+            raise ValueError(f"a band must be (low, high) Hz with 0 <= low < high, got ({lo}, {hi})")
+        out.append(float(np.sum(p[(f >= lo) & (f < hi)]) / total))
+    return out
+
+
 def band_snr_db(signal: np.ndarray, noise: np.ndarray, snr_db: float = 0.0,
                 bands: Sequence[tuple[float, float]] = NOISE_BANDS_HZ,
                 sample_rate: float = SAMPLE_RATE) -> list[float]:
@@ -1371,16 +1386,15 @@ def band_snr_db(signal: np.ndarray, noise: np.ndarray, snr_db: float = 0.0,
     10 log10(N_band / N)`` from the Welch PSDs (``S``, ``N``: total powers). A band where the
     noise is weaker than average gets a better SNR than ``snr_db``, one where it is stronger a
     worse one."""
-    f_s, p_s = _welch(signal, sample_rate)
-    f_n, p_n = _welch(noise, sample_rate)
-    out = []
-    for lo, hi in bands:
-        if not 0.0 <= lo < hi:
-            raise ValueError(f"a band must be (low, high) Hz with 0 <= low < high, got ({lo}, {hi})")
-        s_frac = np.sum(p_s[(f_s >= lo) & (f_s < hi)]) / np.sum(p_s)
-        n_frac = np.sum(p_n[(f_n >= lo) & (f_n < hi)]) / np.sum(p_n)
-        out.append(float(snr_db + 10.0 * np.log10(max(s_frac, 1e-30)) - 10.0 * np.log10(max(n_frac, 1e-30))))
-    return out
+    return band_snr_from_fractions(band_power_fractions(signal, bands, sample_rate),
+                                   band_power_fractions(noise, bands, sample_rate), snr_db)
+
+
+def band_snr_from_fractions(signal: Sequence[float], noise: Sequence[float], snr_db: float = 0.0) -> list[float]:
+    """:func:`band_snr_db` from the bands' power shares of the signal and the noise
+    (:func:`band_power_fractions`), for many pairs without a PSD each time."""
+    return [float(snr_db + 10.0 * np.log10(max(s, 1e-30)) - 10.0 * np.log10(max(n, 1e-30)))
+            for s, n in zip(signal, noise)]
 
 
 # --------------------------------------------------------------------------------------------

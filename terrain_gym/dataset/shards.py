@@ -102,6 +102,11 @@ def read_shard(path: str | os.PathLike[str], expected_sha256: str | None = None)
     return arrays
 
 
+def stack_clips(audio: list[np.ndarray], keys: np.ndarray) -> np.ndarray:
+    """The int16 clips ``audio[episode][clip]`` of ``keys`` ``(U, 2)`` as float32 in [-1, 1), ``(U, samples)``."""
+    return np.stack([audio[e][c] for e, c in keys]) / np.float32(32768.0)
+
+
 def read_manifest(root: str | os.PathLike[str]) -> dict[str, Any]:
     """Read and check a dataset's ``manifest.json``."""
     path = Path(root) / "manifest.json"
