@@ -20,7 +20,7 @@ import math
 import time
 from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import torch
@@ -29,7 +29,7 @@ from torch import nn
 from classifiers.augment import AugmentConfig, augment_log_spectrogram
 from classifiers.checkpoint import load_checkpoint, save_checkpoint
 from classifiers.dcnn import DCNN, DCNNConfig
-from classifiers.ego_noise import EgoNoise
+from classifiers.stem_mix import StemMix
 from classifiers.frontend import FrontEnd, FrontEndConfig, log_spectrogram
 from terrain_gym.dataset.shards import DatasetError, read_manifest, read_shard, shard_paths, stack_clips
 from terrain_gym.terrains import TERRAIN_NAMES
@@ -107,7 +107,9 @@ class TrainConfig:
         (:func:`~classifiers.augment.treble_rolloff_db`); 0 (the default): the paper's set.
     ego_noise, ego_noise_db : a ``motors`` stem of ``data`` (``render-traces --sources
         motors``) and the range of levels, dB, at which the motors are mixed back in
-        (:mod:`classifiers.ego_noise`); None (the default): off. Either way each clip's
+        (:mod:`classifiers.stem_mix`); None (the default): off.
+    wheel_balance, wheel_balance_db : likewise a ``left-wheel`` or ``right-wheel`` stem, and the
+        range of that wheel's new level; None (the default): off. With either stem each clip's
         spectrogram is computed afresh every epoch, as in noise-aware training.
     """
 
@@ -144,6 +146,8 @@ class TrainConfig:
     treble_rolloff: float = 0.0
     ego_noise: str | None = None
     ego_noise_db: tuple[float, float] = (-6.0, 16.0)
+    wheel_balance: str | None = None
+    wheel_balance_db: tuple[float, float] = (-6.0, 16.0)
 
     def __post_init__(self) -> None:
         if self.noise_aware:
@@ -343,15 +347,16 @@ def window_loss(logits: torch.Tensor, labels: torch.Tensor, weight: torch.Tensor
 
 def _training_logits(model: DCNN, frontend: FrontEnd, data: WindowSet, rows: np.ndarray, cfg: TrainConfig,
                      augment: Callable[[torch.Tensor], torch.Tensor] | None, rng: np.random.Generator,
-                     noise_bank: Any, ego: EgoNoise | None = None,
+                     noise_bank: Any, stems: Sequence[StemMix] = (),
                      generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Logits and labels of the training windows ``rows`` (the motors re-levelled when ``ego``,
-    noise mixed in when ``noise_bank``: then from the audio, else from the cached spectrograms)."""
-    from_audio = noise_bank is not None or ego is not None
+    """Logits and labels of the training windows ``rows`` (sources re-levelled by ``stems``, in
+    order, noise mixed in when ``noise_bank``: then from the audio, else from the cached
+    spectrograms)."""
+    from_audio = noise_bank is not None or bool(stems)
 
     def features_of(audio: torch.Tensor, keys: np.ndarray | None, scenes: np.ndarray) -> torch.Tensor:
-        if ego is not None:
-            audio = ego.mix(audio.reshape(len(keys), -1), keys, generator).reshape(audio.shape)
+        for stem in stems:
+            audio = stem.mix(audio.reshape(len(keys), -1), keys, generator).reshape(audio.shape)
         if noise_bank is not None:
             audio = _corrupt(audio, rng, cfg, noise_bank, scenes)
         return frontend(audio, augment)
@@ -365,8 +370,8 @@ def _training_logits(model: DCNN, frontend: FrontEnd, data: WindowSet, rows: np.
         return model.head(model.clip_features(features)[shared]), labels
     if from_audio:
         audio, labels = data.batch(rows)  # (B, W, samples)
-        keys = None  # each clip's (episode, clip), window by window: only the ego-noise needs them
-        if ego is not None:
+        keys = None  # each clip's (episode, clip), window by window: only the stems need them
+        if stems:
             e, clips, _ = data._windows(rows)
             keys = np.stack([np.repeat(e, data.window), clips.ravel()], axis=1)
         features = features_of(audio, keys, np.repeat(np.arange(len(rows)), data.window))  # a scene per window
@@ -430,7 +435,9 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
     from tqdm import tqdm
 
     manifest = read_manifest(cfg.data)
-    ego = EgoNoise(cfg.data, cfg.ego_noise, "train", cfg.ego_noise_db) if cfg.ego_noise else None  # a bad stem fails first
+    stems = [StemMix(cfg.data, stem, "train", level_db, option)  # a bad stem fails first
+             for option, stem, level_db in (("--ego-noise", cfg.ego_noise, cfg.ego_noise_db),
+                                            ("--wheel-balance", cfg.wheel_balance, cfg.wheel_balance_db)) if stem]
     clip_samples = int(manifest["clip_samples"])
     window = cfg.window if cfg.model in ("m3", "m4") else 1
     if cfg.threads:
@@ -476,7 +483,7 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
         rng = np.random.default_rng([cfg.seed, 0x7A1, state["epoch"]])
         generator.manual_seed(cfg.seed + 1000 * state["epoch"])
         log(f"resuming after epoch {state['epoch']} (best val accuracy {state['best_accuracy']:.4f})")
-    if not cfg.noise_aware and ego is None:
+    if not cfg.noise_aware and not stems:
         train_set.cache_log_spectrograms(frontend.config)
     val_set.cache_log_spectrograms(frontend.config)
     noise_bank = None
@@ -502,7 +509,7 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
             for group in optimizer.param_groups:
                 group["lr"] = poly_lr(lr0, state["iteration"], max_iters, cfg.poly_power, cfg.warmup_iters)
             logits, labels = _training_logits(model, frontend, train_set, rows, cfg, augment, rng, noise_bank,
-                                              ego, generator)
+                                              stems, generator)
             loss = window_loss(logits, labels, None if window_weight is None else window_weight[torch.from_numpy(rows)])
             optimizer.zero_grad()
             loss.backward()

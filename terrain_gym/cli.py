@@ -18,8 +18,8 @@ from terrain_gym.audio import SOURCES  # a constant of the light package module,
 if TYPE_CHECKING:  # the commands import their modules lazily, so that --help stays fast
     from terrain_gym.audio.clips import TerrainClip
 
-SOURCES_HELP = ("the sound sources: all, or the wheels or the motors alone (a stem of the same drives, clip for clip; "
-                "train-classifier --ego-noise takes a motors stem)")
+SOURCES_HELP = ("the sound sources: all, or the wheels, the motors or one wheel alone (a stem of the same drives, clip "
+                "for clip; train-classifier --ego-noise takes a motors stem, --wheel-balance a left- or right-wheel one)")
 DEMAND_HELP = "a DEMAND folder (any layout): its recordings replace the synthetic stand-ins; white stays synthetic"
 
 
@@ -229,7 +229,8 @@ def _cmd_train_classifier(args: argparse.Namespace) -> int:
                       warmup_iters=args.warmup, normalisation=args.normalisation, threads=args.threads,
                       snr_mean_db=args.snr_mean, snr_std_db=args.snr_std, run_length=args.run_length,
                       noise_scene=args.noise_scene, demand=args.demand, boundary_weight=args.boundary_weight,
-                      treble_rolloff=args.treble_rolloff, ego_noise=args.ego_noise, ego_noise_db=tuple(args.ego_noise_db))
+                      treble_rolloff=args.treble_rolloff, ego_noise=args.ego_noise, ego_noise_db=tuple(args.ego_noise_db),
+                      wheel_balance=args.wheel_balance, wheel_balance_db=tuple(args.wheel_balance_db))
     result = train(cfg, resume=args.resume, progress=not args.quiet)
     print(f"wrote {args.out}: best validation accuracy {100 * result['best_val_accuracy']:.2f} % after "
           f"{result['epochs']} epochs ({result['train_windows']} training windows)")
@@ -432,6 +433,11 @@ def build_parser() -> argparse.ArgumentParser:
                          "louder or quieter (for other microphone placements)")
     tc.add_argument("--ego-noise-db", type=float, nargs=2, default=(-6.0, 16.0), metavar=("LO", "HI"),
                     help="with --ego-noise: the motors' new level against their recorded one, dB (default -6 16)")
+    tc.add_argument("--wheel-balance", default=None, metavar="STEM",
+                    help="a left- or right-wheel stem of --data (render-traces --sources right-wheel): mix that wheel "
+                         "back in, louder or quieter (for microphones that hear the two wheels in another balance)")
+    tc.add_argument("--wheel-balance-db", type=float, nargs=2, default=(-6.0, 16.0), metavar=("LO", "HI"),
+                    help="with --wheel-balance: the wheel's new level against its recorded one, dB (default -6 16)")
     tc.add_argument("--normalisation", default="peak_db", choices=["peak_db", "ratio"],
                     help="max normalisation: |X|/max|X| in dB (default) or the literal S_log/max S_log")
     tc.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")

@@ -152,8 +152,20 @@ def test_the_wheels_and_the_motors_stems_sum_to_the_full_capsule(campus_trace):
     alone = AcousticRenderer(course, seed=3, sources="motors", keep_path_heights=True)
     alone.render(trace)
     assert alone.kept_path_heights() is None  # the wheels were not rendered
-    with pytest.raises(ValueError, match="unknown sources 'motor'; choose one of: all, wheels, motors"):
+    with pytest.raises(ValueError, match="unknown sources 'motor'; choose one of: all, wheels, motors, left-wheel"):
         AcousticRenderer(course, sources="motor")
+
+
+def test_the_one_wheel_stems_sum_to_the_wheels_stem(campus_trace):
+    course, trace = campus_trace
+    wheels, left, right = (AcousticRenderer(course, "shotgun", seed=3, sources=s).render_capsule(trace)
+                           for s in ("wheels", "left-wheel", "right-wheel"))
+    assert np.array_equal(wheels, left + right)
+    # The shotgun is aimed at the left wheel from 0.15 m and hears the right one from 0.40 m, off axis.
+    assert np.sqrt(np.mean(left**2)) > 3 * np.sqrt(np.mean(right**2)) > 0
+    alone = AcousticRenderer(course, seed=3, sources="right-wheel", keep_path_heights=True)
+    alone.render(trace)
+    assert alone.kept_path_heights() is None  # the left wheel read no heights
 
 
 def test_same_seed_same_waveform_other_seed_differs(campus_trace):

@@ -307,8 +307,8 @@ def test_treble_rolloff_is_a_butterworth_gain_drawn_after_the_papers_augmentatio
         TrainConfig(data="d", out="x.pt", treble_rolloff=1.5)
 
 
-def test_ego_noise_mixes_the_motors_stem_back_in_and_refuses_other_stems(small_dataset, tmp_path, capsys):
-    from classifiers.ego_noise import EGO_NOISE_PROBABILITY, EgoNoise
+def test_stem_mixes_put_the_motors_or_a_wheel_back_in_and_refuse_other_stems(small_dataset, tmp_path, capsys):
+    from classifiers.stem_mix import STEM_MIX_PROBABILITY, StemMix
     from terrain_gym.dataset.generator import render_traces
     from terrain_gym.dataset.shards import DatasetError
 
@@ -317,7 +317,7 @@ def test_ego_noise_mixes_the_motors_stem_back_in_and_refuses_other_stems(small_d
     with pytest.raises(ValueError, match="--sources motors renders a stem for re-mixing"):
         GenerateParams(hours=0.01, sources="motors", noise="aware")
     # Doubling the motors' amplitude (+6.02 dB) adds the stem once, on a share of the clips.
-    ego = EgoNoise(small_dataset, stem, "train", (20 * np.log10(2.0),) * 2)
+    ego = StemMix(small_dataset, stem, "train", (20 * np.log10(2.0),) * 2)
     train_set = WindowSet(small_dataset, "train", 5)
     keys = np.array([(e, c) for e in range(len(train_set.audio)) for c in range(0, 40, 4)])
     audio = train_set.clip_audio(keys)
@@ -325,17 +325,17 @@ def test_ego_noise_mixes_the_motors_stem_back_in_and_refuses_other_stems(small_d
     stems = torch.from_numpy(np.stack([ego.audio[e][c] for e, c in keys]) / np.float32(32768.0))
     doubled = torch.isclose(mixed, audio + stems, atol=1e-6).all(dim=1)
     assert torch.equal(doubled, ~torch.isclose(mixed, audio).all(dim=1) | (stems == 0).all(dim=1))
-    assert abs(float(doubled.float().mean()) - EGO_NOISE_PROBABILITY) < 0.15
+    assert abs(float(doubled.float().mean()) - STEM_MIX_PROBABILITY) < 0.15
     # The dataset itself, a stem of other drives and a backwards range are refused.
     with pytest.raises(DatasetError, match="is not a motors stem"):
-        EgoNoise(small_dataset, small_dataset, "train", (-6.0, 16.0))
+        StemMix(small_dataset, small_dataset, "train", (-6.0, 16.0))
     other = tmp_path / "other"
     other.mkdir()
     manifest = json.loads((stem / "manifest.json").read_text())
     manifest["episodes"] = manifest["episodes"][1:]
     (other / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(DatasetError, match="holds other drives than"):
-        EgoNoise(small_dataset, other, "train", (-6.0, 16.0))
+        StemMix(small_dataset, other, "train", (-6.0, 16.0))
     phone_data, phone_stem = tmp_path / "phone_data", tmp_path / "phone_stem"
     for folder, source in ((phone_data, small_dataset), (phone_stem, stem)):
         folder.mkdir()
@@ -343,17 +343,36 @@ def test_ego_noise_mixes_the_motors_stem_back_in_and_refuses_other_stems(small_d
         manifest["parameters"]["mic"] = "phone"
         (folder / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(DatasetError, match="phone microphone, whose chain may level or clip its input"):
-        EgoNoise(phone_data, phone_stem, "train", (-6.0, 16.0))
+        StemMix(phone_data, phone_stem, "train", (-6.0, 16.0))
     with pytest.raises(ValueError, match="--ego-noise-db must be two finite numbers LO <= HI"):
-        EgoNoise(small_dataset, stem, "train", (6.0, -6.0))
-    # Training mixes it in on both paths (runs of windows, independent windows) with the roll-off.
+        StemMix(small_dataset, stem, "train", (6.0, -6.0))
+    # --wheel-balance takes a one-wheel stem, and refuses the motors one (and --ego-noise a wheel's).
+    wheel = tmp_path / "right"
+    render_traces(small_dataset, wheel, sources="right-wheel")
+    with pytest.raises(DatasetError, match="is not a left-wheel or right-wheel stem .* which --wheel-balance takes"):
+        StemMix(small_dataset, stem, "train", (-6.0, 16.0), "--wheel-balance")
+    with pytest.raises(DatasetError, match="is not a motors stem"):
+        StemMix(small_dataset, wheel, "train", (-6.0, 16.0), "--ego-noise")
+    with pytest.raises(ValueError, match="--wheel-balance-db must be two finite numbers LO <= HI"):
+        StemMix(small_dataset, wheel, "train", (6.0, -6.0), "--wheel-balance")
+    balance = StemMix(small_dataset, wheel, "train", (20 * np.log10(2.0),) * 2, "--wheel-balance")
+    right = torch.from_numpy(np.stack([balance.audio[e][c] for e, c in keys]) / np.float32(32768.0))
+    assert (right != stems).any()  # another source than the motors
+    doubled = torch.isclose(balance.mix(audio, keys, torch.Generator().manual_seed(0)), audio + right, atol=1e-6).all(dim=1)
+    assert 0.5 < float(doubled.float().mean()) < 1.0
+    # Training mixes them in on both paths (runs of windows, independent windows) with the roll-off.
     for run_length in (8, 1):
         out = tmp_path / f"ego{run_length}.pt"
         train(TrainConfig(data=str(small_dataset), out=str(out), model="m4", epochs=1, patience=1, batch_size=32,
                           run_length=run_length, max_windows=64, seed=0, ego_noise=str(stem), treble_rolloff=0.5,
-                          **SMALL), progress=False, log=lambda s: None)
+                          wheel_balance=str(wheel) if run_length == 8 else None, **SMALL),
+              progress=False, log=lambda s: None)
         saved = load_checkpoint(out).meta["extra"]["train_config"]
         assert saved["ego_noise"] == str(stem) and saved["treble_rolloff"] == 0.5
+        assert saved["wheel_balance"] == (str(wheel) if run_length == 8 else None)
     assert main(["train-classifier", "--data", str(small_dataset), "--out", str(tmp_path / "m.pt"),
                  "--ego-noise", str(small_dataset)]) == 2
     assert "is not a motors stem" in capsys.readouterr().err
+    assert main(["train-classifier", "--data", str(small_dataset), "--out", str(tmp_path / "m.pt"),
+                 "--wheel-balance", str(stem)]) == 2
+    assert "is not a left-wheel or right-wheel stem" in capsys.readouterr().err

@@ -48,6 +48,9 @@ VARIANTS: dict[str, microphones.MicrophoneSpec] = {
     "shotgun chain, phone placement": dataclasses.replace(SHOTGUN, **{k: getattr(PHONE, k) for k in PLACEMENT}),
     "phone, full band (15 kHz, 2nd order)": dataclasses.replace(PHONE, lowpass_hz=15_000.0, lowpass_order=2),
     "phone, the shotgun's high-pass (40 Hz)": dataclasses.replace(PHONE, highpass_hz=SHOTGUN.highpass_hz),
+    "phone, the shotgun's wheel distances": dataclasses.replace(
+        PHONE, wheel_distance_m=SHOTGUN.wheel_distance_m, wheel_axis_gain_db=SHOTGUN.wheel_axis_gain_db),
+    "phone, the shotgun's motor distance (0.30 m)": dataclasses.replace(PHONE, motor_distance_m=SHOTGUN.motor_distance_m),
 }
 
 

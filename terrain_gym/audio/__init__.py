@@ -11,5 +11,10 @@ dataset generator).
 SAMPLE_RATE = 44_100
 """Audio sample rate in Hz (SPEC.md: 44.1 kHz mono)."""
 
-SOURCES: tuple[str, ...] = ("all", "wheels", "motors")
-"""What a renderer renders: every sound source, or one alone (a stem, for re-mixing augmentations)."""
+SOURCES: tuple[str, ...] = ("all", "wheels", "motors", "left-wheel", "right-wheel")
+"""What a renderer renders: every sound source, or one alone (a stem, for re-mixing augmentations):
+both wheels, the motors, or one wheel (its terrain sound, without the other wheel's)."""
+
+WHEEL_SOURCES: dict[str, tuple[int, ...]] = {"all": (0, 1), "wheels": (0, 1), "left-wheel": (0,), "right-wheel": (1,),
+                                             "motors": ()}
+"""The wheels (0 left, 1 right, as ``robot.WHEEL_JOINTS``) each ``SOURCES`` entry renders."""

@@ -14,7 +14,7 @@ from typing import Protocol
 
 import numpy as np
 
-from terrain_gym.audio import SAMPLE_RATE, SOURCES
+from terrain_gym.audio import SAMPLE_RATE, SOURCES, WHEEL_SOURCES
 from terrain_gym.audio.acoustics import RobotAcoustics
 from terrain_gym.audio.controls import ControlBlock, ControlStream, hold, upsample
 from terrain_gym.audio.microphones import MicrophoneChain, MicrophoneSpec, microphone_spec
@@ -83,8 +83,9 @@ class AcousticRenderer:
         (:func:`~terrain_gym.audio.controls.path_heights`): re-rendering with them needs no
         profiles and gives the same samples.
     keep_path_heights : keep the heights the procedural wheels read, for :meth:`kept_path_heights`.
-    sources : ``"all"``, or ``"wheels"`` or ``"motors"`` alone (the other source is silent and
-        not rendered). A stem sums with the other source's to the full capsule, and through a
+    sources : ``"all"``, or ``"wheels"``, ``"motors"``, ``"left-wheel"`` or ``"right-wheel"``
+        alone (the other sources are silent and not rendered). The stems of a partition (wheels
+        and motors; left wheel, right wheel and motors) sum to the full capsule, and through a
         linear chain (the shotgun's, without ambient noise) to the full recording up to the
         16-bit rounding and the chain's self-noise (-96 dBFS): the "motors" stem is the robot's ego-noise recorded alone.
     """
@@ -147,19 +148,18 @@ class AcousticRenderer:
         if block is None:
             return np.zeros(0, dtype=np.float32)
         out = np.zeros(block.n_samples, dtype=np.float32)
-        if self.sources != "motors":
-            for w, voice in enumerate(self.voices):
-                out += self.spec.wheel_gain(w) * self._delays[w].run(voice.render(block))
-        if self.sources != "wheels":
+        for w in WHEEL_SOURCES[self.sources]:
+            out += self.spec.wheel_gain(w) * self._delays[w].run(self.voices[w].render(block))
+        if self.sources in ("all", "motors"):
             out += self.spec.motor_gain * self._motor_delay.run(self.motors.render(block))
         return out
 
     def kept_path_heights(self) -> np.ndarray | None:
         """With ``keep_path_heights``, the profile heights the wheels read since the last reset,
         ``(n_points, 2)``: :func:`~terrain_gym.audio.controls.path_heights` of the trace rendered
-        so far, at no extra cost. None for sample-bank wheels (they read no profile) and for the
-        motors alone (the wheels are not rendered)."""
-        if self.sources == "motors" or not all(isinstance(v, WheelVoice) and v.keep_heights for v in self.voices):
+        so far, at no extra cost. None for sample-bank wheels (they read no profile) and for a
+        stem without both wheels (a silent wheel reads none)."""
+        if len(WHEEL_SOURCES[self.sources]) < 2 or not all(isinstance(v, WheelVoice) and v.keep_heights for v in self.voices):
             return None
         return np.stack([v.kept_heights for v in self.voices], axis=1)
 

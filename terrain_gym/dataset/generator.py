@@ -74,9 +74,10 @@ class GenerateParams:
     demand : a DEMAND folder whose recordings replace the synthetic noise stand-ins (white
         stays synthetic), or ``None``; needs ``noise`` other than ``none``. The manifest's
         parameters hold the checksums of the recordings it found (``demand_sha256``).
-    sources : ``all``, or ``wheels`` or ``motors`` alone: a stem of the same drives, clip for
-        clip, for re-mixing augmentations (``train-classifier --ego-noise`` takes a ``motors``
-        stem of its training data); needs ``noise`` ``none``.
+    sources : ``all``, or ``wheels``, ``motors``, ``left-wheel`` or ``right-wheel`` alone: a stem
+        of the same drives, clip for clip, for re-mixing augmentations (``train-classifier
+        --ego-noise`` takes a ``motors`` stem of its training data, ``--wheel-balance`` a one-wheel
+        stem); needs ``noise`` ``none``.
     """
 
     hours: float
