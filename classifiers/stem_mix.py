@@ -28,9 +28,10 @@ from terrain_gym.audio.microphones import RANDOM_MICROPHONE, microphone_spec
 from terrain_gym.dataset.shards import DatasetError, read_manifest, read_shard, shard_paths, stack_clips
 
 STEM_MIX_PROBABILITY = 0.8
-"""Share of the training clips whose source is re-levelled, per stem: that of session 16's best
-ego-noise probe (0.5 for 8 epochs gave 65.1 % on the phone, 0.8 for 16 epochs 72.3 %; share and
-epochs not separated)."""
+"""Default share of the training clips whose source is re-levelled, per stem (``--stem-share``):
+that of session 16's best ego-noise probe (0.5 for 8 epochs gave 65.1 % on the phone, 0.8 for 16
+epochs 72.3 %; share and epochs not separated). Session 17: 1.0, with ``--treble-rolloff 1``, is
+better on the phone (85.6 % against 78.2 % at 0.8, from scratch with both stems)."""
 
 STEM_OPTIONS: dict[str, tuple[str, ...]] = {"--ego-noise": ("motors",), "--wheel-balance": ("left-wheel", "right-wheel")}
 """The training option that mixes a stem back in, and the stems it takes."""
@@ -74,23 +75,27 @@ class StemMix:
     split : the split whose clips are mixed (the stem's shards are read in the same episode order).
     level_db : ``(lo, hi)``, the range of the source's new level against its recorded one.
     option : the training option it serves (:data:`STEM_OPTIONS`), for the checks and messages.
+    share : the share of the clips it is mixed into.
     """
 
     def __init__(self, data: str | Path, stem: str | Path, split: str, level_db: tuple[float, float],
-                 option: str = "--ego-noise") -> None:
+                 option: str = "--ego-noise", share: float = STEM_MIX_PROBABILITY) -> None:
         lo, hi = level_db
         if not (np.isfinite(lo) and np.isfinite(hi) and lo <= hi):
             raise ValueError(f"{option}-db must be two finite numbers LO <= HI, got {lo} {hi}")
+        if not 0.0 <= share <= 1.0:
+            raise ValueError(f"--stem-share is a share of the clips, in [0, 1], got {share}")
         check_stem(data, stem, option)
         self.level_db = (float(lo), float(hi))
+        self.share = float(share)
         self.audio = [read_shard(path, sha)["audio"] for path, sha in shard_paths(stem, split)]
 
     def mix(self, audio: torch.Tensor, keys: np.ndarray, generator: torch.Generator) -> torch.Tensor:
         """``audio`` ``(U, samples)`` float32 of the clips ``keys`` ``(U, 2)`` (episode, clip), with
-        the stem's source re-levelled on :data:`STEM_MIX_PROBABILITY` of them."""
+        the stem's source re-levelled on a ``share`` of them."""
         n = len(keys)
         lo, hi = self.level_db
         level = lo + (hi - lo) * torch.rand(n, 1, generator=generator)
-        on = (torch.rand(n, 1, generator=generator) < STEM_MIX_PROBABILITY).float()
+        on = (torch.rand(n, 1, generator=generator) < self.share).float()
         stem = torch.from_numpy(stack_clips(self.audio, keys))
         return audio + on * (10.0 ** (level / 20.0) - 1.0) * stem

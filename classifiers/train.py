@@ -29,8 +29,8 @@ from torch import nn
 from classifiers.augment import AugmentConfig, augment_log_spectrogram
 from classifiers.checkpoint import load_checkpoint, save_checkpoint
 from classifiers.dcnn import DCNN, DCNNConfig
-from classifiers.stem_mix import StemMix
 from classifiers.frontend import FrontEnd, FrontEndConfig, log_spectrogram
+from classifiers.stem_mix import STEM_MIX_PROBABILITY, StemMix
 from terrain_gym.dataset.shards import DatasetError, read_manifest, read_shard, shard_paths, stack_clips
 from terrain_gym.terrains import TERRAIN_NAMES
 
@@ -111,6 +111,7 @@ class TrainConfig:
     wheel_balance, wheel_balance_db : likewise a ``left-wheel`` or ``right-wheel`` stem, and the
         range of that wheel's new level; None (the default): off. With either stem each clip's
         spectrogram is computed afresh every epoch, as in noise-aware training.
+    stem_share : the share of the training clips each stem is mixed into.
     """
 
     data: str
@@ -148,6 +149,7 @@ class TrainConfig:
     ego_noise_db: tuple[float, float] = (-6.0, 16.0)
     wheel_balance: str | None = None
     wheel_balance_db: tuple[float, float] = (-6.0, 16.0)
+    stem_share: float = STEM_MIX_PROBABILITY
 
     def __post_init__(self) -> None:
         if self.noise_aware:
@@ -170,6 +172,8 @@ class TrainConfig:
             raise ValueError(f"--boundary-weight must be a positive number, got {self.boundary_weight}")
         if not 0.0 <= self.treble_rolloff <= 1.0:
             raise ValueError(f"--treble-rolloff is a share of the clips, in [0, 1], got {self.treble_rolloff}")
+        if not 0.0 <= self.stem_share <= 1.0:
+            raise ValueError(f"--stem-share is a share of the clips, in [0, 1], got {self.stem_share}")
         if self.treble_rolloff and not self.augment:
             raise ValueError("--treble-rolloff is one of the augmentations: drop --no-augment, or drop --treble-rolloff")
         if not 1 <= self.run_length <= self.batch_size:
@@ -435,7 +439,7 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
     from tqdm import tqdm
 
     manifest = read_manifest(cfg.data)
-    stems = [StemMix(cfg.data, stem, "train", level_db, option)  # a bad stem fails first
+    stems = [StemMix(cfg.data, stem, "train", level_db, option, cfg.stem_share)  # a bad stem fails first
              for option, stem, level_db in (("--ego-noise", cfg.ego_noise, cfg.ego_noise_db),
                                             ("--wheel-balance", cfg.wheel_balance, cfg.wheel_balance_db)) if stem]
     clip_samples = int(manifest["clip_samples"])

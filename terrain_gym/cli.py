@@ -230,7 +230,8 @@ def _cmd_train_classifier(args: argparse.Namespace) -> int:
                       snr_mean_db=args.snr_mean, snr_std_db=args.snr_std, run_length=args.run_length,
                       noise_scene=args.noise_scene, demand=args.demand, boundary_weight=args.boundary_weight,
                       treble_rolloff=args.treble_rolloff, ego_noise=args.ego_noise, ego_noise_db=tuple(args.ego_noise_db),
-                      wheel_balance=args.wheel_balance, wheel_balance_db=tuple(args.wheel_balance_db))
+                      wheel_balance=args.wheel_balance, wheel_balance_db=tuple(args.wheel_balance_db),
+                      stem_share=args.stem_share)
     result = train(cfg, resume=args.resume, progress=not args.quiet)
     print(f"wrote {args.out}: best validation accuracy {100 * result['best_val_accuracy']:.2f} % after "
           f"{result['epochs']} epochs ({result['train_windows']} training windows)")
@@ -438,6 +439,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "back in, louder or quieter (for microphones that hear the two wheels in another balance)")
     tc.add_argument("--wheel-balance-db", type=float, nargs=2, default=(-6.0, 16.0), metavar=("LO", "HI"),
                     help="with --wheel-balance: the wheel's new level against its recorded one, dB (default -6 16)")
+    tc.add_argument("--stem-share", type=float, default=0.8, metavar="SHARE",
+                    help="with --ego-noise or --wheel-balance: the share of the training clips each stem is mixed into "
+                         "(default 0.8)")
     tc.add_argument("--normalisation", default="peak_db", choices=["peak_db", "ratio"],
                     help="max normalisation: |X|/max|X| in dB (default) or the literal S_log/max S_log")
     tc.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")

@@ -360,6 +360,12 @@ def test_stem_mixes_put_the_motors_or_a_wheel_back_in_and_refuse_other_stems(sma
     assert (right != stems).any()  # another source than the motors
     doubled = torch.isclose(balance.mix(audio, keys, torch.Generator().manual_seed(0)), audio + right, atol=1e-6).all(dim=1)
     assert 0.5 < float(doubled.float().mean()) < 1.0
+    for share in (0.0, 1.0):  # --stem-share: none of the clips, every one
+        every = StemMix(small_dataset, wheel, "train", (20 * np.log10(2.0),) * 2, "--wheel-balance", share)
+        mixed = every.mix(audio, keys, torch.Generator().manual_seed(0))
+        assert torch.allclose(mixed, audio + share * right, atol=1e-6)
+    with pytest.raises(ValueError, match=r"--stem-share is a share of the clips, in \[0, 1\], got 1.5"):
+        TrainConfig(data="d", out="x.pt", stem_share=1.5)
     # Training mixes them in on both paths (runs of windows, independent windows) with the roll-off.
     for run_length in (8, 1):
         out = tmp_path / f"ego{run_length}.pt"

@@ -44,10 +44,14 @@ VARIANTS: dict[str, microphones.MicrophoneSpec] = {
     "shotgun + phone motor distance (0.15 m)": dataclasses.replace(SHOTGUN, motor_distance_m=PHONE.motor_distance_m),
     "shotgun + phone wheel distances (0.35 m, omni)": dataclasses.replace(
         SHOTGUN, wheel_distance_m=PHONE.wheel_distance_m, wheel_axis_gain_db=PHONE.wheel_axis_gain_db),
+    "shotgun, the right wheel as loud as the left": dataclasses.replace(
+        SHOTGUN, wheel_distance_m=(SHOTGUN.wheel_distance_m[0],) * 2, wheel_axis_gain_db=(0.0, 0.0)),
     "phone chain, shotgun placement": dataclasses.replace(PHONE, **{k: getattr(SHOTGUN, k) for k in PLACEMENT}),
     "shotgun chain, phone placement": dataclasses.replace(SHOTGUN, **{k: getattr(PHONE, k) for k in PLACEMENT}),
     "phone, full band (15 kHz, 2nd order)": dataclasses.replace(PHONE, lowpass_hz=15_000.0, lowpass_order=2),
     "phone, the shotgun's high-pass (40 Hz)": dataclasses.replace(PHONE, highpass_hz=SHOTGUN.highpass_hz),
+    "phone without its soft clipping": dataclasses.replace(PHONE, clip_drive=0.0),
+    "phone without its AGC and clipping": dataclasses.replace(PHONE, agc=False, clip_drive=0.0),
     "phone, the shotgun's wheel distances": dataclasses.replace(
         PHONE, wheel_distance_m=SHOTGUN.wheel_distance_m, wheel_axis_gain_db=SHOTGUN.wheel_axis_gain_db),
     "phone, the shotgun's motor distance (0.30 m)": dataclasses.replace(PHONE, motor_distance_m=SHOTGUN.motor_distance_m),
