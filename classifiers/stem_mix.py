@@ -30,8 +30,9 @@ from terrain_gym.dataset.shards import DatasetError, read_manifest, read_shard, 
 STEM_MIX_PROBABILITY = 0.8
 """Default share of the training clips whose source is re-levelled, per stem (``--stem-share``):
 that of session 16's best ego-noise probe (0.5 for 8 epochs gave 65.1 % on the phone, 0.8 for 16
-epochs 72.3 %; share and epochs not separated). Session 17: 1.0, with ``--treble-rolloff 1``, is
-better on the phone (85.6 % against 78.2 % at 0.8, from scratch with both stems)."""
+epochs 72.3 %; share and epochs not separated). Session 17, from scratch: 1.0 with
+``--treble-rolloff 1`` is better on the phone, 86.3 % against 82.1 % at 0.8 with roll-off 0.8
+(the motors' stem alone; with the right wheel's too, 85.6 % against 78.2 %)."""
 
 STEM_OPTIONS: dict[str, tuple[str, ...]] = {"--ego-noise": ("motors",), "--wheel-balance": ("left-wheel", "right-wheel")}
 """The training option that mixes a stem back in, and the stems it takes."""
