@@ -30,6 +30,39 @@ def discover() -> dict[str, Callable[[bool], dict[str, Any]]]:
     return found
 
 
+def cpu_model() -> str:
+    """The CPU's model name (Linux: ``/proc/cpuinfo``), else what :mod:`platform` knows."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as handle:
+            for line in handle:
+                if line.lower().startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def python_speed_mops(seconds: float = 0.2, repeats: int = 3) -> float:
+    """Millions of pure-Python loop iterations (one integer add each) per second, best of
+    ``repeats`` runs of about ``seconds``: a yardstick for comparing figures measured on
+    different machines or days, since much of the timed code (the physics snapshot, the
+    controller) is interpreter-bound."""
+    chunk = 100_000
+    best = 0.0
+    for _ in range(repeats):
+        loops, start = 0, time.perf_counter()
+        while True:
+            total = 0
+            for i in range(chunk):
+                total += i
+            loops += chunk
+            elapsed = time.perf_counter() - start
+            if elapsed >= seconds:
+                break
+        best = max(best, loops / elapsed / 1e6)
+    return round(best, 1)
+
+
 def machine_info() -> dict[str, Any]:
     import numpy
     import pybullet
@@ -37,6 +70,7 @@ def machine_info() -> dict[str, Any]:
     return {
         "machine": platform.machine(),
         "processor": platform.processor() or platform.machine(),
+        "cpu_model": cpu_model(),
         "cpu_count": os.cpu_count(),
         "python": sys.version.split()[0],
         "numpy": numpy.__version__,
@@ -48,6 +82,9 @@ def run_benchmarks(quick: bool = False, only: list[str] | None = None,
                    log: Callable[[str], None] = print) -> dict[str, Any]:
     """Run the benchmarks (all, or those whose names contain one of ``only``)."""
     results: dict[str, Any] = {"quick": quick, "machine_info": machine_info()}
+    results["machine_python_mops"] = python_speed_mops()
+    log(f"[bench] machine: {results['machine_info']['cpu_model']}, "
+        f"{results['machine_python_mops']} M Python loop iterations/s (the day's yardstick)")
     for name, run in discover().items():
         if only and not any(key in name for key in only):
             continue

@@ -15,9 +15,23 @@ def assets_path(*parts: str) -> Traversable:
     Raises
     ------
     FileNotFoundError
-        If the file is not part of the installed package.
+        If the file is not part of the installed package, or the package was imported from a
+        source checkout without its assets.
     """
-    node = resources.files("terrain_gym.assets")
+    try:
+        node = resources.files("terrain_gym.assets")
+    except ModuleNotFoundError:
+        # The assets/ folder is mapped in as terrain_gym.assets by the installation; a source
+        # checkout's terrain_gym/ imported directly (python -m from the checkout) has no such
+        # sub-package.
+        import terrain_gym
+
+        raise FileNotFoundError(
+            f"terrain_gym was imported from {Path(terrain_gym.__file__).parent}, which has no assets "
+            "(the checkout's folder shadows the installed package when Python runs from the checkout's "
+            "root); use the terrain-gym command, or run Python from another folder, to load the installed "
+            "package (pip install . or pip install -e . installs it)"
+        ) from None
     for part in parts:
         node = node.joinpath(part)
     if not node.is_file() and not node.is_dir():

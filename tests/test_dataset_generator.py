@@ -93,15 +93,24 @@ def test_killed_run_resumes_to_the_same_result(dataset, tmp_path):
     root = tmp_path / "killed"
     cmd = [sys.executable, "-m", "terrain_gym.cli", "generate", "--out", str(root), "--hours", str(PARAMS.hours),
            "--seed", str(PARAMS.seed), "--seconds-per-class", str(PARAMS.seconds_per_class), "--quiet"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 120
-    while not (root / "episodes" / "episode_00000.json").exists() and time.monotonic() < deadline:
+    # From tmp_path, not the checkout: `python -m` puts the working folder first on sys.path, and
+    # a checkout's terrain_gym/ lacks the assets that the installed package maps in.
+    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    first = root / "episodes" / "episode_00000.json"
+    deadline = time.monotonic() + 300
+    while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
+    running = proc.poll() is None
     proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    _, err = proc.communicate()
+    # The kill must land mid-run: after the first episode, before the manifest.
+    assert running, f"the generator ended before it was killed: {err.decode()[-2000:]}"
+    assert first.exists(), "no episode finished within 300 s"
     assert not (root / "manifest.json").exists(), "killed before the end: no manifest yet"
+    finished = first.stat().st_mtime_ns
     assert main(["generate", "--out", str(root), "--hours", str(PARAMS.hours), "--seed", str(PARAMS.seed),
                  "--seconds-per-class", str(PARAMS.seconds_per_class), "--quiet"]) == 0
+    assert first.stat().st_mtime_ns == finished, "the finished episode was redone, not skipped"
     produced = {k: v for k, v in _files(root).items() if not k.startswith(".")}
     assert produced == _files(dataset)
 

@@ -107,6 +107,21 @@ def test_bench_quick_writes_json(tmp_path):
     result = json.loads(path.read_text())
     assert result["physics_steps_per_s"] > 0 and result["physics_realtime_factor"] > 0
     assert result["physics_hz"] == 240.0 and result["machine_info"]["cpu_count"] >= 1
+    # The yardstick that makes figures of different days comparable: the CPU and its speed.
+    assert result["machine_info"]["cpu_model"] and result["machine_python_mops"] > 0
+
+
+def test_a_checkout_without_its_assets_says_how_to_load_the_installed_package(monkeypatch):
+    # `python -m terrain_gym.cli` from a checkout's root imports the bare terrain_gym/ folder,
+    # where no terrain_gym.assets exists: the error names the cause and the fix.
+    import terrain_gym.resources as resources_module
+
+    def missing(name):
+        raise ModuleNotFoundError(f"No module named {name!r}")
+
+    monkeypatch.setattr(resources_module.resources, "files", missing)
+    with pytest.raises(FileNotFoundError, match="shadows the installed package.*terrain-gym command"):
+        assets_path("robots", "p3dx.urdf")
 
 
 def test_assets_ship_in_the_package():
