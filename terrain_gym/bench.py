@@ -95,6 +95,9 @@ def run_benchmarks(quick: bool = False, only: list[str] | None = None,
             log(f"[bench]   {key} = {value}")
         results.update(figures)
         results[f"{name}_wall_s"] = round(time.perf_counter() - start, 2)
+    # Measured again at the end: a shared or throttled machine drifts within one run.
+    results["machine_python_mops_end"] = python_speed_mops()
+    log(f"[bench] machine at the end: {results['machine_python_mops_end']} M Python loop iterations/s")
     return results
 
 

@@ -109,6 +109,7 @@ def test_bench_quick_writes_json(tmp_path):
     assert result["physics_hz"] == 240.0 and result["machine_info"]["cpu_count"] >= 1
     # The yardstick that makes figures of different days comparable: the CPU and its speed.
     assert result["machine_info"]["cpu_model"] and result["machine_python_mops"] > 0
+    assert result["machine_python_mops_end"] > 0
 
 
 def test_a_checkout_without_its_assets_says_how_to_load_the_installed_package(monkeypatch):
