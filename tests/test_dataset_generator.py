@@ -125,6 +125,12 @@ def test_locations_never_cross_splits(dataset):
         by_split.setdefault(episode["split"], set()).update(locations)
     splits = list(by_split.values())
     assert all(not (a & b) for i, a in enumerate(splits) for b in splits[i + 1 :])
+    # The ids above are distinct by construction (episode * 1000 + patch); what would leak a
+    # location is two episodes drawing the same surfaces, i.e. the same course seed.
+    seeds = [episode["seed"] for episode in manifest["episodes"]]
+    assert len(set(seeds)) == len(seeds)
+    planned = [plan_episode(0, i).seed for i in range(2000)]  # 2000 episodes: about 100 hours
+    assert len(set(planned)) == len(planned)
     assert assign_splits(50, 0).count("test") == 5 and assign_splits(50, 0).count("val") == 5
 
 

@@ -200,9 +200,18 @@ def test_shuffle_is_seeded_per_epoch(dataset_root: Path, monkeypatch: pytest.Mon
 
 
 def test_shuffle_mixes_clips_across_buffered_shards(dataset_root: Path) -> None:
-    ds = ClipShardDataset(dataset_root, "train", shuffle_buffer_shards=3, pure_only=False)
-    episodes = [int(s["episode"]) for s in ds][:10]
-    assert len(set(episodes)) >= 2
+    def switches(buffer: int) -> tuple[int, int]:
+        """Episode changes along the stream, and the number of shards streamed."""
+        ds = ClipShardDataset(dataset_root, "train", shuffle_buffer_shards=buffer, pure_only=False)
+        episodes = [int(s["episode"]) for s in ds]
+        return sum(a != b for a, b in zip(episodes, episodes[1:])), len(set(episodes))
+
+    # One shard at a time: shuffled within each shard only, so the episode changes once per
+    # shard boundary. Three buffered shards interleave their clips: it changes more often.
+    changes, shards = switches(1)
+    assert shards >= 3 and changes == shards - 1
+    changes, _ = switches(3)
+    assert changes > shards - 1
 
 
 # -- streaming ------------------------------------------------------------------------------
@@ -254,7 +263,7 @@ def test_corrupted_shard_raises_naming_it(tmp_path: Path) -> None:
     with pytest.raises(DatasetError, match=r"episode_00001\.npz.*checksum"):
         list(ClipShardDataset(root, "train", shuffle=False))
     # Without verification the zip CRC still catches it, also as a DatasetError naming it.
-    with pytest.raises(DatasetError, match=r"episode_00001\.npz"):
+    with pytest.raises(DatasetError, match=r"episode_00001\.npz.*not a readable shard"):
         list(ClipShardDataset(root, "train", shuffle=False, verify_checksums=False))
 
 

@@ -101,13 +101,47 @@ def test_same_seed_same_everything_other_seed_differs():
 
 
 @pytest.mark.parametrize("reward_mode", REWARD_MODES)
-def test_reward_is_the_sum_of_its_terms(reward_mode):
+def test_reward_terms_follow_their_definitions(reward_mode):
+    # Each term recomputed from the step's info: physics mode charges the measured vibration and
+    # slip, belief mode the cost table's expected costs at the commanded speed weighted by the
+    # belief, oracle mode the same weighted by the true terrain.
     env = SpeedAdaptEnv(course=SHORT, reward_mode=reward_mode, belief_source=EnergyBelief())
-    env.reset(seed=0)
+    _, info = env.reset(seed=0)
+    w = env.weights
+    limits = np.full(len(TERRAIN_NAMES), np.inf)
+    for name, limit in w.speed_limits_mps:
+        limits[TERRAIN_NAMES.index(name)] = limit
+    progress, belief_differs = info["progress_m"], False
     for v in (1.2, 0.3, 0.9, 1.2, 0.1, 0.6):
         _, reward, _, _, info = env.step(speed_action(v))
-        assert set(info["reward_terms"]) == {"progress", "time", "vibration", "slip", "energy", "stuck", "zone"}
-        assert reward == pytest.approx(sum(info["reward_terms"].values()), abs=1e-12)
+        terms = info["reward_terms"]
+        assert set(terms) == {"progress", "time", "vibration", "slip", "energy", "stuck", "zone"}
+        assert reward == pytest.approx(sum(terms.values()), abs=1e-12)
+        truth = info["terrain_index"]
+        if reward_mode == "physics":
+            vibration = max(0.0, info["vibration_mps2"] - w.vibration_limit_mps2)
+            slip = info["slip_mps"]
+            over = max(0.0, info["speed_mps"] - info["speed_limit_mps"])
+        else:
+            weights = info["belief"] if reward_mode == "belief" else np.eye(len(TERRAIN_NAMES))[truth]
+            belief_differs |= not np.allclose(info["belief"], np.eye(len(TERRAIN_NAMES))[truth], atol=0.05)
+            vib_k, slip_k = env.cost_table.expected(info["command_mps"])
+            vibration = float(weights @ np.maximum(0.0, vib_k - w.vibration_limit_mps2))
+            slip = float(weights @ slip_k)
+            over = float(weights @ np.maximum(0.0, info["command_mps"] - limits))
+        expected = {
+            "progress": w.progress * (info["progress_m"] - progress),
+            "time": -w.time * 0.2,
+            "vibration": -w.vibration * vibration * 0.2,
+            "slip": -w.slip * slip * 0.2,
+            "energy": -w.energy * info["energy_j"],
+            "stuck": -w.stuck if info["stuck"] else 0.0,
+            "zone": -w.zone * over * 0.2,
+        }
+        assert terms == pytest.approx(expected, rel=1e-9, abs=1e-12)
+        progress = info["progress_m"]
+    if reward_mode != "physics":
+        assert belief_differs  # the stand-in's beliefs are not the truth, so the modes differ
     env.close()
 
 

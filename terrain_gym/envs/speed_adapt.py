@@ -296,7 +296,8 @@ class SpeedAdaptEnv(gym.Env):
         self._spectra = np.zeros((self.n_audio_clips, n_frames(self._clip_samples), BANDS), dtype=np.float32) - 1.0
         self._last = StepMeasurement(0.0, 0.0, 0.0, 0.0, -1, (-1, -1), 0.0)
         self._elapsed_steps = 0
-        info = {"course": self._course.name, "course_seed": course_seed, "path_length_m": self._course.path_length_m}
+        info = {"course": self._course.name, "course_seed": course_seed, "path_length_m": self._course.path_length_m,
+                "progress_m": self._progress_m}  # where the robot starts along the path (step infos go on from it)
         return self._observation(), info
 
     def step(self, action: np.ndarray):
