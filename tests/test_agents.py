@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -133,4 +134,9 @@ def test_demo_runs_from_the_installed_package_and_writes_every_file(tmp_path):
         assert (out / name).stat().st_size > 1000, name
     audio, rate = __import__("soundfile").read(out / "demo.wav")
     assert rate == 44_100 and len(audio) == summary["steps"] * 8820
-    assert terrain_gym.__file__  # the package under test (site-packages in CI: a non-editable install)
+    # Installed without -e (as CI installs it), the package lives outside the checkout, and the
+    # policy the demo drove came from the installed package, not from the checkout's assets/.
+    package = Path(terrain_gym.__file__).resolve().parent
+    checkout = Path(__file__).resolve().parents[1]
+    if package.parent != checkout:
+        assert package in shipped_policy_path().resolve().parents

@@ -147,12 +147,26 @@ def test_training_on_runs_learns_and_fine_tunes_with_noise(trained, small_datase
 def test_resume_continues_and_refuses_other_settings(small_dataset, tmp_path):
     out = tmp_path / "m.pt"
     base = dict(data=str(small_dataset), out=str(out), model="m4", batch_size=64, seed=1, max_windows=128, **SMALL)
-    train(TrainConfig(epochs=1, **base), progress=False, log=lambda s: None)
-    # The interrupted run had a 1-epoch budget; a resumed run with the same settings is a no-op...
-    again = train(TrainConfig(epochs=1, **base), resume=True, progress=False, log=lambda s: None)
-    assert again["epochs"] == 1
-    with pytest.raises(ValueError, match=r"other settings \(epochs: that run 1, this one 2\)"):
-        train(TrainConfig(epochs=2, **base), resume=True, progress=False, log=lambda s: None)
+
+    def interrupted(line: str) -> None:
+        if line.startswith("epoch 2:"):  # epoch 1 is saved, epoch 2 is not
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(TrainConfig(epochs=2, **base), progress=False, log=interrupted)
+    saved = load_checkpoint(out.with_suffix(".last.pt")).meta["extra"]["state"]["history"]
+    assert [entry["epoch"] for entry in saved] == [1]
+    lines: list[str] = []
+    resumed = train(TrainConfig(epochs=2, **base), resume=True, progress=False, log=lines.append)
+    assert lines[0].startswith("resuming after epoch 1")
+    assert [line.split(":")[0] for line in lines if line.startswith("epoch")] == ["epoch 2"]  # epoch 1 not redone
+    assert resumed["epochs"] == 2 and resumed["history"][0] == saved[0]
+    # A finished run resumed with the same settings is a no-op...
+    lines.clear()
+    assert train(TrainConfig(epochs=2, **base), resume=True, progress=False, log=lines.append)["epochs"] == 2
+    assert not [line for line in lines if line.startswith("epoch")]
+    with pytest.raises(ValueError, match=r"other settings \(epochs: that run 2, this one 3\)"):
+        train(TrainConfig(epochs=3, **base), resume=True, progress=False, log=lambda s: None)
     # A run saved before a setting existed resumes: the new setting counts at its default.
     saved = asdict(TrainConfig(epochs=1, **base))
     del saved["run_length"]

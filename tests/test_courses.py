@@ -99,13 +99,24 @@ def test_unknown_course_name_and_bad_json(tmp_path):
 
 def test_patches_tile_the_course_without_gaps_or_overlaps():
     course = make_course("campus", seed=0)
-    # Sample the region around the path densely: every point within 0.7 m of the centre line
-    # lies in exactly one patch (patch_at is not -1) and the patches' areas add up.
-    s = np.linspace(0.0, course.path_length_m, 400)
-    pts = np.array([course.polyline.point_at(v) for v in s])
-    assert np.all(course.patch_at(pts) >= 0)
+    # Random points of the strip within 0.7 m of the centre line (the course is 1.6 m wide), turns
+    # included: each lies inside exactly one patch, and the patches' areas add up to the strip's.
+    rng = np.random.default_rng(0)
+    s = rng.uniform(0.0, course.path_length_m, 4000)
+    offsets = rng.uniform(-0.7, 0.7, 4000)
+    pts = []
+    for v, off in zip(s, offsets):
+        a, b = (np.asarray(course.polyline.point_at(min(max(u, 0.0), course.path_length_m))) for u in (v - 0.01, v + 0.01))
+        d = (b - a) / np.linalg.norm(b - a)  # the path's direction here (either leg at a corner)
+        pts.append(np.asarray(course.polyline.point_at(v)) + off * np.array([-d[1], d[0]]))
+    pts = np.array(pts)
+    bounds = np.array([[p.x_min, p.x_max, p.y_min, p.y_max] for p in course.patches])
+    inside = ((pts[:, 0, None] > bounds[:, 0]) & (pts[:, 0, None] < bounds[:, 1])
+              & (pts[:, 1, None] > bounds[:, 2]) & (pts[:, 1, None] < bounds[:, 3]))
+    assert np.all(inside.sum(axis=1) == 1)
+    assert np.array_equal(course.patch_at(pts), np.argmax(inside, axis=1))
     area = sum(p.size_xy[0] * p.size_xy[1] for p in course.patches)
-    assert area == pytest.approx(course.width_m * course.path_length_m, rel=0.1)
+    assert area == pytest.approx(course.width_m * course.path_length_m, rel=1e-9)  # the corners' squares included
     for p in course.patches:
         for value in (p.x_min, p.x_max, p.y_min, p.y_max):
             assert abs(value / GRID_M - round(value / GRID_M)) < 1e-6

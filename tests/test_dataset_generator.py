@@ -161,8 +161,11 @@ def test_corrupted_shard_is_detected_and_named(dataset, tmp_path):
         verify_dataset(copy)
     verify_dataset(copy, folders=("traces",))  # the traces are intact
     # Rerunning the generator notices, redoes that episode only, and restores the same bytes.
+    records = {i: copy / "episodes" / f"episode_{i:05d}.json" for i in range(3)}
+    before = {i: path.stat().st_mtime_ns for i, path in records.items()}
     generate(copy, PARAMS)
     assert _files(copy) == _files(dataset)
+    assert [records[i].stat().st_mtime_ns == before[i] for i in range(3)] == [True, False, True]
     # render-traces checks the files it reads: a corrupt path-heights file is named.
     heights = copy / read_manifest(copy)["episodes"][0]["heights"]
     heights.write_bytes(heights.read_bytes()[:-8])

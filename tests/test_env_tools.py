@@ -38,7 +38,12 @@ def test_calibrate_measures_speed_dependent_costs(tmp_path):
     table = calibrate(speeds_mps=(0.3, 1.1), seeds=(0,), length_m=2.0)
     k = TERRAIN_NAMES.index("cobble")
     assert table.vibration_mps2[k, 1] > 2 * table.vibration_mps2[k, 0]
-    assert table.safe_speed_mps.shape == (9,) and np.all(table.safe_speed_mps >= 0.3)
+    assert table.safe_speed_mps.shape == (9,) and set(table.safe_speed_mps) <= {0.3, 1.1}
+    # A terrain's safe speed is the fastest whose vibration (mean + std) keeps to the limit with no
+    # stuck try, else the slowest; cobble shakes harder than the smooth floor.
+    within = (table.vibration_mps2 + table.vibration_std_mps2 <= table.vibration_limit_mps2) & (table.stuck_rate == 0)
+    assert np.array_equal(table.safe_speed_mps, np.where(within[:, 1], 1.1, 0.3))
+    assert table.vibration_mps2[k, 1] > 1.5 * table.vibration_mps2[TERRAIN_NAMES.index("linoleum"), 1]
     table.save(tmp_path / "t.json")
     again = CostTable.load(tmp_path / "t.json")
     np.testing.assert_allclose(again.vibration_mps2, table.vibration_mps2, atol=1e-5)

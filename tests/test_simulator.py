@@ -63,7 +63,10 @@ def test_wheels_on_different_patches_at_a_turn(campus_drive):
         for (x, y), k in zip(xy, trace.patch_index[split, w]):
             p = course.patches[k]
             assert p.x_min <= x <= p.x_max and p.y_min <= y <= p.y_max
-            assert trace.terrain_index[split, w][0] >= 0
+        terrain = trace.terrain_index[split, w]
+        assert np.array_equal(terrain, [course.patches[k].terrain_index for k in trace.patch_index[split, w]])
+    # Different patches under the two wheels: different terrains at least some of the time.
+    assert np.any(trace.terrain_index[split, 0] != trace.terrain_index[split, 1])
     # The contact points sit where the wheels are: about half a track either side of the axle.
     centre = trace.contact_position_m[:, :, :2].mean(axis=1)
     spread = np.linalg.norm(trace.contact_position_m[:, 0, :2] - trace.contact_position_m[:, 1, :2], axis=1)
