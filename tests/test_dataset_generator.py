@@ -18,7 +18,7 @@ import pytest
 
 from terrain_gym.audio.bankgen import DEFAULT_BANK_PARTS
 from terrain_gym.cli import main
-from terrain_gym.dataset.episodes import assign_splits, plan_episode
+from terrain_gym.dataset.episodes import assign_splits, check_distinct_courses, plan_episode
 from terrain_gym.dataset.generator import GenerateParams, build_manifest, generate, render_traces
 from terrain_gym.dataset.shards import DatasetError, read_manifest, read_shard, verify_dataset
 from terrain_gym.fileio import sha256_of, write_json
@@ -129,8 +129,22 @@ def test_locations_never_cross_splits(dataset):
     # location is two episodes drawing the same surfaces, i.e. the same course seed.
     seeds = [episode["seed"] for episode in manifest["episodes"]]
     assert len(set(seeds)) == len(seeds)
-    planned = [plan_episode(0, i).seed for i in range(2000)]  # 2000 episodes: about 100 hours
-    assert len(set(planned)) == len(planned)
+    check_distinct_courses(0, 2000)  # the shipped data's seed, 2000 episodes: about 100 hours
+
+
+def test_two_episodes_with_one_course_seed_are_refused(tmp_path, monkeypatch):
+    import terrain_gym.dataset.episodes as episodes
+
+    real = episodes.plan_episode
+
+    def colliding(seed, index, seconds_per_class=6.0):
+        plan = real(seed, index, seconds_per_class)
+        return replace(plan, seed=real(seed, 0).seed) if index == 2 else plan
+
+    monkeypatch.setattr(episodes, "plan_episode", colliding)
+    with pytest.raises(ValueError, match=r"episodes 0 and 2 of --seed 7 draw the same course seed.*choose another --seed"):
+        generate(tmp_path / "x", PARAMS)
+    assert not (tmp_path / "x" / "episodes").exists()  # refused before any episode ran
     assert assign_splits(50, 0).count("test") == 5 and assign_splits(50, 0).count("val") == 5
 
 

@@ -72,6 +72,26 @@ def plan_episode(seed: int, index: int, seconds_per_class: float = 6.0) -> Episo
     )
 
 
+def check_distinct_courses(seed: int, n_episodes: int) -> None:
+    """Raise ``ValueError`` if two of the dataset's episodes draw the same course seed.
+
+    An episode's surfaces (every patch's parameters and profile) follow from its 31-bit course
+    seed, so two episodes with one seed would drive the same locations, perhaps in two splits.
+    Among n episodes that happens with probability about n^2 / 2^32: one in 1,000 for 2,000
+    episodes (about 100 hours), one in eleven for 20,000; the generator then refuses the seed.
+    """
+    first: dict[int, int] = {}
+    for index in range(n_episodes):
+        course_seed = plan_episode(seed, index).seed
+        if course_seed in first:
+            raise ValueError(
+                f"episodes {first[course_seed]} and {index} of --seed {seed} draw the same course seed "
+                f"({course_seed}), so they would drive the same surfaces (one location in two episodes, "
+                "perhaps in two splits); choose another --seed"
+            )
+        first[course_seed] = index
+
+
 def assign_splits(n_episodes: int, seed: int, fractions: tuple[float, float, float] = (0.8, 0.1, 0.1)) -> list[str]:
     """Split of each episode: a seeded permutation, val and test at least one episode each
     once there are three episodes. Episodes are the split unit, and every episode's patches

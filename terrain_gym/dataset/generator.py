@@ -31,7 +31,7 @@ from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBa
 from terrain_gym.audio.renderer import AcousticRenderer
 from terrain_gym.audio.wavio import quantize_int16, write_wav_int16
 from terrain_gym.courses import Course, Segment
-from terrain_gym.dataset.episodes import EpisodePlan, assign_splits, plan_episode
+from terrain_gym.dataset.episodes import EpisodePlan, assign_splits, check_distinct_courses, plan_episode
 from terrain_gym.dataset.shards import (
     FORMAT,
     LABEL_FIELDS,
@@ -429,6 +429,7 @@ def generate(
     _check_parameters(out, parameters)
     _load_bank(params.bank)  # a bad bank fails now, not in a worker
     n = params.n_episodes
+    check_distinct_courses(params.seed, n)  # no location shared between episodes, so none between splits
     splits = assign_splits(n, params.seed)
     jobs = {i: (str(out), params, i, splits[i]) for i in range(n)}
     return _run_episodes(out, parameters, run_episode, jobs, workers, backend, on_progress)
