@@ -23,8 +23,12 @@ def _cmd_evaluate_agent(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from agents.evaluate import evaluate_agent, format_table, select_conditions, write_agent_figures
-    from terrain_gym.fileio import write_json
+    from terrain_gym.fileio import check_writable_file, check_writable_folder, write_json
 
+    if args.json:
+        check_writable_file(args.json, "--json")
+    if args.figures:
+        check_writable_folder(args.figures, "--figures")
     names = [n.strip() for n in args.conditions.split(",") if n.strip()] if args.conditions else None
     total = len(select_conditions(args.grid, names)) * args.episodes
     with tqdm(total=total, desc="evaluating", unit="episode", disable=args.quiet) as bar:

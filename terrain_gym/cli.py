@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Callable, Sequence
 import numpy as np
 
 from terrain_gym.audio import SOURCES  # a constant of the light package module, not the audio code
+from terrain_gym.fileio import check_writable_file, check_writable_folder
 
 if TYPE_CHECKING:  # the commands import their modules lazily, so that --help stays fast
     from terrain_gym.audio.clips import TerrainClip
@@ -72,6 +73,7 @@ def _cmd_audio(args: argparse.Namespace) -> int:
     from terrain_gym.audio.clips import record_terrain
     from terrain_gym.audio.wavio import write_wav
 
+    check_writable_file(args.out, "--out")
     bank = load_bank(args.bank) if args.bank else None
     clip = record_terrain(args.terrain, args.speed, args.seconds, microphone=args.mic, seed=args.seed,
                           bank=bank, noise=None if args.noise == "none" else args.noise, snr_db=args.snr,
@@ -242,6 +244,10 @@ def _cmd_evaluate_classifier(args: argparse.Namespace) -> int:
     from classifiers.evaluate import evaluate_checkpoint, write_figures
     from terrain_gym.fileio import write_json
 
+    if args.json:
+        check_writable_file(args.json, "--json")
+    if args.figures:
+        check_writable_folder(args.figures, "--figures")
     checkpoint = args.checkpoint
     if checkpoint is None:
         from classifiers.shipped import shipped_checkpoint
@@ -287,6 +293,8 @@ def _cmd_baselines(args: argparse.Namespace) -> int:
     from classifiers.baselines import run_baselines
     from terrain_gym.fileio import write_json
 
+    if args.json:
+        check_writable_file(args.json, "--json")
     table = run_baselines(args.data, feature_sets=args.features, classifiers=args.classifiers,
                           max_clips_per_split=args.max_clips, seed=args.seed, progress=not args.quiet)
     print(table.format())

@@ -42,6 +42,35 @@ def atomic_path(path: str | os.PathLike[str], suffix: str = "") -> Iterator[Path
         raise
 
 
+def check_writable_file(path: str | os.PathLike[str], option: str) -> None:
+    """Raise ``OSError`` naming ``option`` now if ``path`` could not be written later: a folder
+    in its place, or a folder for it that cannot be created or written. Commands call it before
+    their work, so that a long evaluation is not lost to a bad output path."""
+    target = Path(path)
+    if target.is_dir():
+        raise OSError(f"{option} {str(target)!r} is a folder; give the path of a file (inside it, if you like)")
+    _check_folder(target.parent if str(target.parent) else Path("."), option)
+
+
+def check_writable_folder(path: str | os.PathLike[str], option: str) -> None:
+    """Like :func:`check_writable_file` for an output folder (created if missing)."""
+    target = Path(path)
+    if target.exists() and not target.is_dir():
+        raise OSError(f"{option} {str(target)!r} is a file; give a folder")
+    _check_folder(target, option)
+
+
+def _check_folder(folder: Path, option: str) -> None:
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=".write-test.")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as err:
+        raise OSError(f"{option}: cannot write to folder {str(folder)!r} ({err.strerror or err}); "
+                      "choose a writable path") from None
+
+
 def _umask() -> int:
     mask = os.umask(0o022)  # reading the umask means setting it; put it straight back
     os.umask(mask)

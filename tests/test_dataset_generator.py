@@ -287,6 +287,36 @@ def test_bad_requests_fail_clearly(dataset, tmp_path, monkeypatch):
         render_traces(tmp_path, tmp_path / "x")
 
 
+def test_a_bad_input_leaves_no_folder_behind_and_no_file_is_overwritten(dataset, tmp_path, street_hum_demand):
+    # Every input is checked before the output folder is made: after the mistake, the corrected
+    # command runs (a parameters.json of the failed run would lock the folder to the bad values).
+    out = tmp_path / "out"
+    for bad, message in (
+        (dict(noise="white", snr_db=1e6), r"--snr must be a number of dB in \[-40, 60\]"),
+        (dict(noise="aware", snr_std_db=-3.0), r"--snr-std must be"),
+        (dict(seed=-1), r"--seed must be a whole number >= 0"),
+        (dict(noise="none", snr_db=float("nan")), r"--snr must be"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            generate(out, replace(PARAMS, **bad))
+    with pytest.raises(ValueError, match="holds no domestic recording .*synthetic stand-in"):
+        generate(out, replace(PARAMS, noise="domestic", snr_db=0.0, demand=str(street_hum_demand)))
+    with pytest.raises(ValueError, match="--workers must be at least 1"):
+        generate(out, PARAMS, workers=0)
+    with pytest.raises(ValueError, match="--workers must be at least 1"):
+        render_traces(dataset, out, mic="phone", workers=0)
+    assert not out.exists()
+    # A folder of the user's is not written into; a finished dataset names the way out.
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "manifest.json").write_text("my notes")
+    with pytest.raises(ValueError, match=r"is not empty \(manifest.json\) and holds no dataset run"):
+        generate(mine, PARAMS)
+    assert (mine / "manifest.json").read_text() == "my notes" and sorted(p.name for p in mine.iterdir()) == ["manifest.json"]
+    with pytest.raises(ValueError, match="delete the folder to start afresh"):
+        generate(dataset, replace(PARAMS, seed=8))
+
+
 def test_ray_backend_gives_the_same_bytes(dataset, tmp_path, monkeypatch):
     pytest.importorskip("ray", reason="the ray extra is not installed (CI installs it)")
     # Ray puts the driver's working directory on its workers' sys.path; from a source checkout

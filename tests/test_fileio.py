@@ -53,3 +53,25 @@ def test_copy_file_copies_when_asked_or_when_links_fail(tmp_path, monkeypatch):
         copy = tmp_path / name
         assert copy.read_bytes() == source.read_bytes() and copy.stat().st_ino != source.stat().st_ino
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json", "b.json", "c.json"]
+
+
+def test_output_paths_are_checked_before_the_work(tmp_path, capsys):
+    from terrain_gym.cli import main
+    from terrain_gym.fileio import check_writable_file, check_writable_folder
+
+    folder, afile = tmp_path / "folder", tmp_path / "afile"
+    folder.mkdir()
+    afile.write_text("x")
+    with pytest.raises(OSError, match="--json '.*folder' is a folder; give the path of a file"):
+        check_writable_file(folder, "--json")
+    with pytest.raises(OSError, match="--figures '.*afile' is a file; give a folder"):
+        check_writable_folder(afile, "--figures")
+    with pytest.raises(OSError, match="--out: cannot write to folder '.*afile"):
+        check_writable_file(afile / "x.json", "--out")  # its folder would be a file
+    check_writable_file(tmp_path / "new" / "r.json", "--json")  # a missing folder is made
+    check_writable_folder(tmp_path / "figs", "--figures")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "figs", "folder", "new"]
+    assert not list((tmp_path / "new").iterdir())  # the probe file is gone
+    # The command fails at once, before it evaluates anything (no data is even read).
+    assert main(["evaluate-classifier", "--data", str(tmp_path / "nothing"), "--json", str(folder)]) == 1
+    assert "is a folder" in capsys.readouterr().err

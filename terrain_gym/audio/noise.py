@@ -50,6 +50,8 @@ from terrain_gym.fileio import sha256_of
 __all__ = [
     "DEMAND_CATEGORIES",
     "DEMAND_RECORDINGS",
+    "SNR_RANGE_DB",
+    "check_snr_db",
     "NOISE_BANDS_HZ",
     "NOISE_CATEGORIES",
     "SPECTRAL_CHECKS",
@@ -1308,6 +1310,24 @@ def measure_snr_db(signal: np.ndarray, noise: np.ndarray) -> float:
     if ps == 0.0:
         return -math.inf
     return 10.0 * math.log10(ps / pn)
+
+
+SNR_RANGE_DB = (-40.0, 60.0)
+"""SNRs a user may ask for, dB: -40 is noise 10,000 times the robot's power (the paper's grid
+stops at -10), +60 noise below the 16-bit floor of a quiet robot; beyond them a mix is all noise
+(it clips at full scale) or all robot, and far beyond them the scaling overflows."""
+
+
+def check_snr_db(value: object, what: str = "--snr") -> float:
+    """Return a requested SNR as a float, or raise ``ValueError`` naming ``what`` and the range."""
+    try:
+        snr = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        snr = math.nan
+    if not (math.isfinite(snr) and SNR_RANGE_DB[0] <= snr <= SNR_RANGE_DB[1]):
+        raise ValueError(f"{what} must be a number of dB in [{SNR_RANGE_DB[0]:g}, {SNR_RANGE_DB[1]:g}], "
+                         f"got {value!r}")
+    return snr
 
 
 def mix_at_snr(signal: np.ndarray, noise: np.ndarray,

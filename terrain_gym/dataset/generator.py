@@ -27,7 +27,16 @@ from terrain_gym import __version__
 from terrain_gym.audio import SAMPLE_RATE, SOURCES
 from terrain_gym.audio.controls import path_heights
 from terrain_gym.audio.microphones import MICROPHONE_CHOICES, RANDOM_MICROPHONE, seeded_microphone
-from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, demand_checksums, mix_at_snr
+from terrain_gym.audio.noise import (
+    DEMAND_CATEGORIES,
+    NOISE_CATEGORIES,
+    NoiseAwareSampler,
+    NoiseBank,
+    check_snr_db,
+    demand_checksums,
+    load_demand,
+    mix_at_snr,
+)
 from terrain_gym.audio.renderer import AcousticRenderer
 from terrain_gym.audio.wavio import quantize_int16, write_wav_int16
 from terrain_gym.courses import Course, Segment
@@ -102,6 +111,12 @@ class GenerateParams:
             raise ValueError(f"unknown --noise {self.noise!r}; choose one of: {', '.join(allowed)}")
         if self.noise not in ("none", "aware") and (self.snr_db is None or not math.isfinite(self.snr_db)):
             raise ValueError(f"--noise {self.noise} needs a finite --snr in dB")
+        if self.snr_db is not None:
+            check_snr_db(self.snr_db)
+        if not (math.isfinite(self.snr_std_db) and 0.0 <= self.snr_std_db <= 40.0):
+            raise ValueError(f"--snr-std must be a number of dB in [0, 40], got {self.snr_std_db}")
+        if not (isinstance(self.seed, (int, np.integer)) and 0 <= self.seed < 2**63):
+            raise ValueError(f"--seed must be a whole number >= 0, got {self.seed}")
         if self.demand is not None and self.noise == "none":
             raise ValueError("--demand needs --noise aware or a category: with --noise none no noise is mixed in")
         if self.mic not in MICROPHONE_CHOICES:
@@ -112,7 +127,7 @@ class GenerateParams:
             raise ValueError(f"--sources {self.sources} renders a stem for re-mixing, whose SNR would mean "
                              "nothing: use --noise none")
         if not 1.0 <= self.seconds_per_class <= 600.0:
-            raise ValueError(f"seconds_per_class must be in [1, 600], got {self.seconds_per_class}")
+            raise ValueError(f"--seconds-per-class must be in [1, 600], got {self.seconds_per_class}")
 
     @property
     def clip_samples(self) -> int:
@@ -351,6 +366,26 @@ def _episode_done(root: Path, index: int) -> dict[str, Any] | None:
     return record
 
 
+def _check_inputs(params: GenerateParams, workers: int, backend: str) -> dict[str, Any]:
+    """Check what a run reads (workers, backend, DEMAND folder, sample bank) before it writes;
+    return the parameters to store."""
+    if not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ValueError(f"--workers must be at least 1, got {workers}")
+    if backend not in ("local", "ray"):
+        raise ValueError(f"unknown --backend {backend!r}; choose local or ray")
+    parameters = params.as_dict()  # a missing DEMAND folder fails here
+    if params.demand is not None:
+        found = load_demand(params.demand, max_seconds=0.05)  # a corrupt recording fails now, not in a worker
+        if params.noise in NOISE_CATEGORIES and DEMAND_CATEGORIES[params.noise] and params.noise not in found:
+            raise ValueError(
+                f"--demand {params.demand} holds no {params.noise} recording "
+                f"({', '.join(DEMAND_CATEGORIES[params.noise])}), so its noise would be the synthetic "
+                f"stand-in; add one, or drop --demand to use the stand-in knowingly"
+            )
+    _load_bank(params.bank)  # a bad bank fails now, not in a worker
+    return parameters
+
+
 def _check_parameters(root: Path, params: dict[str, Any]) -> None:
     path = root / "parameters.json"
     if path.is_file():
@@ -359,9 +394,14 @@ def _check_parameters(root: Path, params: dict[str, Any]) -> None:
         if diff:
             raise ValueError(
                 f"{root} holds a dataset generated with other parameters ({', '.join(diff)} differ); "
-                "use another --out folder or the same parameters to resume"
+                "use another --out folder, the same parameters to resume, or delete the folder to start afresh"
             )
     else:
+        foreign = sorted(p.name for p in root.iterdir() if p.name != ".write-test")
+        if foreign:
+            shown = ", ".join(foreign[:5]) + (", ..." if len(foreign) > 5 else "")
+            raise ValueError(f"{root} is not empty ({shown}) and holds no dataset run; give a new or empty --out "
+                             "folder, so that no file of yours is overwritten")
         write_json(path, params)
 
 
@@ -420,16 +460,12 @@ def generate(
 ) -> dict[str, Any]:
     """Generate (or resume) a dataset in ``root``; return its verified manifest."""
     out = Path(root)
-    if workers < 1:
-        raise ValueError(f"--workers must be at least 1, got {workers}")
-    if backend not in ("local", "ray"):
-        raise ValueError(f"unknown --backend {backend!r}; choose local or ray")
-    _check_writable(out)
-    parameters = params.as_dict()  # a missing DEMAND folder fails here
-    _check_parameters(out, parameters)
-    _load_bank(params.bank)  # a bad bank fails now, not in a worker
+    # Every input is checked before the folder is touched: a mistake leaves nothing behind.
+    parameters = _check_inputs(params, workers, backend)
     n = params.n_episodes
     check_distinct_courses(params.seed, n)  # no location shared between episodes, so none between splits
+    _check_writable(out)
+    _check_parameters(out, parameters)
     splits = assign_splits(n, params.seed)
     jobs = {i: (str(out), params, i, splits[i]) for i in range(n)}
     return _run_episodes(out, parameters, run_episode, jobs, workers, backend, on_progress)
@@ -543,10 +579,9 @@ def render_traces(
         merged["demand"] = None  # clean audio mixes no noise, real or synthetic
     params = GenerateParams(**merged)
     out = Path(root)
+    parameters = {**_check_inputs(params, workers, backend), "rendered_from": str(src.resolve())}
     _check_writable(out)
-    parameters = {**params.as_dict(), "rendered_from": str(src.resolve())}
     _check_parameters(out, parameters)
-    _load_bank(params.bank)
     jobs = {e["id"]: (str(src), str(out), params, {**e, "files": {rel: manifest["files"][rel] for rel in
                                                           (e["trace"], e.get("heights")) if rel}}, hard_link)
             for e in manifest["episodes"]}

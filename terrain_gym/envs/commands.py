@@ -7,13 +7,19 @@ from pathlib import Path
 
 import numpy as np
 
+from terrain_gym.fileio import check_writable_file
+
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from terrain_gym.envs.costs import calibrate
 
-    speeds = [float(v) for v in args.speeds.split(",")]
+    try:
+        speeds = [float(v) for v in args.speeds.split(",")]
+    except ValueError:
+        raise ValueError(f"--speeds must be comma-separated numbers of m/s, e.g. 0.3,0.6,0.9; got {args.speeds!r}") from None
+    check_writable_file(args.out, "--out")
     with tqdm(total=1, desc="calibrating", unit="run", disable=args.quiet) as bar:
         def progress(done: int, total: int) -> None:
             bar.total = total

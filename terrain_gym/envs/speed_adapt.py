@@ -11,7 +11,7 @@ import numpy as np
 from gymnasium import spaces
 
 from terrain_gym.audio.microphones import MICROPHONE_CHOICES, MicrophoneSpec, seeded_microphone
-from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, mix_at_snr
+from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, check_snr_db, mix_at_snr
 from terrain_gym.audio.renderer import AcousticRenderer
 from terrain_gym.beliefs import check_belief
 from terrain_gym.courses import NAMED_COURSES, Course, make_course
@@ -208,7 +208,7 @@ class SpeedAdaptEnv(gym.Env):
         self.obs_mode = obs_mode
         self.reward_mode = reward_mode
         self.noise = noise
-        self.snr_db = None if snr_db is None else float(snr_db)
+        self.snr_db = None if snr_db is None else check_snr_db(snr_db, "snr_db")
         self.microphone = microphone
         self.episode_microphone: MicrophoneSpec | None = None  # the drawn one with "random"; set by reset()
         self.return_audio = bool(return_audio)
