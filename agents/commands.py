@@ -10,7 +10,11 @@ from pathlib import Path
 def _cmd_train_agent(args: argparse.Namespace) -> int:
     from agents.train import AgentConfig, train_agent
 
-    env_kwargs = json.loads(args.env_kwargs) if args.env_kwargs else {}
+    try:
+        env_kwargs = json.loads(args.env_kwargs) if args.env_kwargs else {}
+    except json.JSONDecodeError as err:
+        raise ValueError(f"--env-kwargs is not valid JSON ({err}); give an object, e.g. "
+                         '\'{"noise": "street", "snr_db": 0}\'') from None
     cfg = AgentConfig(algo=args.algo, obs_mode=args.obs_mode, timesteps=args.timesteps, n_envs=args.envs,
                       seed=args.seed, out=args.out, env_kwargs=env_kwargs, eval_every=args.eval_every,
                       checkpoint_every=args.checkpoint_every, gamma=args.gamma)

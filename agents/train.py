@@ -51,6 +51,27 @@ class AgentConfig:
             raise ValueError("--timesteps and --envs must be positive")
         if self.vec_env not in ("subproc", "dummy"):
             raise ValueError(f"unknown vec_env {self.vec_env!r}; choose subproc or dummy")
+        if not (isinstance(self.gamma, (int, float)) and 0.0 < self.gamma <= 1.0):
+            raise ValueError(f"--gamma must be a discount in (0, 1], got {self.gamma}")
+        check_env_kwargs(self.env_kwargs)
+
+
+def check_env_kwargs(env_kwargs: object) -> None:
+    """Refuse environment arguments that ``SpeedAdaptEnv`` does not take, here rather than in
+    the worker processes (where the error would come back as a broken pipe)."""
+    import inspect
+
+    from terrain_gym.envs.speed_adapt import SpeedAdaptEnv
+
+    if not isinstance(env_kwargs, dict):
+        raise ValueError(f"--env-kwargs must be a JSON object of environment arguments, e.g. "
+                         f'\'{{"noise": "street", "snr_db": 0}}\', got {env_kwargs!r}')
+    allowed = set(inspect.signature(SpeedAdaptEnv.__init__).parameters) - {"self", "obs_mode"}
+    allowed |= {"max_episode_steps", "disable_env_checker"}  # gym.make's own
+    unknown = sorted(set(env_kwargs) - allowed)
+    if unknown:
+        raise ValueError(f"--env-kwargs: SpeedAdapt-v1 takes no argument {', '.join(map(repr, unknown))}"
+                         f"{' (obs_mode is --obs-mode)' if 'obs_mode' in unknown else ''}; it takes: {', '.join(sorted(allowed))}")
 
 
 def make_env_fn(obs_mode: str, env_kwargs: dict[str, Any], rank: int, seed: int):

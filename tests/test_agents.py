@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -140,3 +141,18 @@ def test_demo_runs_from_the_installed_package_and_writes_every_file(tmp_path):
     checkout = Path(__file__).resolve().parents[1]
     if package.parent != checkout:
         assert package in shipped_policy_path().resolve().parents
+
+
+def test_train_agent_refuses_bad_settings_before_it_starts(tmp_path, capsys):
+    from terrain_gym.cli import main
+
+    out = tmp_path / "agent"
+    for extra, message in (
+        (["--gamma", "2"], r"--gamma must be a discount in \(0, 1\]"),
+        (["--env-kwargs", "[1]"], "--env-kwargs must be a JSON object"),
+        (["--env-kwargs", "{bad"], "--env-kwargs is not valid JSON"),
+        (["--env-kwargs", '{"bogus": 1}'], "takes no argument 'bogus'; it takes: belief_source"),
+    ):
+        assert main(["train-agent", "--timesteps", "10", "--out", str(out), *extra]) == 2
+        assert re.search(message, capsys.readouterr().err), extra
+    assert not out.exists()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -163,3 +164,24 @@ def test_terrain_gym_imports_no_classifier_or_agent_at_module_level():
                 names = [node.module]
             for name in names:
                 assert name.split(".")[0] not in ("classifiers", "agents"), f"{path}: imports {name}"
+
+
+def test_cli_refuses_numbers_that_would_hang_crash_or_do_nothing(tmp_path, capsys):
+    for argv, message in (
+        (["drive", "--speed", "0", "--out", str(tmp_path / "d")], "needs at least 0.05 m/s"),
+        (["bench", "--only", "nosuch"], "--only nosuch matches no benchmark; choose from: audio"),
+        (["make-bank", "--out", str(tmp_path / "b"), "--seconds", "0"], r"--seconds must be a number of seconds in \[0.2, 60\]"),
+        (["make-bank", "--out", str(tmp_path / "b"), "--locations", "0"], "--locations must be at least 1"),
+        (["audio", "--terrain", "cobble", "--noise", "white", "--snr", "1e6", "--out", str(tmp_path / "a.wav")],
+         r"--snr must be a number of dB in \[-40, 60\]"),
+        (["calibrate", "--speeds", "abc", "--out", str(tmp_path / "c.json")], "--speeds must be comma-separated numbers"),
+    ):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert re.search(message, err), (argv, err)
+    assert not list(tmp_path.iterdir())  # nothing was written
+    full = tmp_path / "full"
+    full.mkdir()
+    (full / "mine.wav").write_bytes(b"x")
+    assert main(["make-bank", "--out", str(full)]) == 2
+    assert "is not empty; pass --overwrite" in capsys.readouterr().err
