@@ -65,16 +65,26 @@ def load_checkpoint(
         For a missing, truncated or foreign file, or a class list or sample rate that differs.
     """
     p = Path(path)
+    if p.is_dir():
+        raise CheckpointError(f"checkpoint {str(p)!r} is a folder; give the .pt file (e.g. one written by "
+                              "train-classifier --out)")
     if not p.is_file():
-        raise CheckpointError(f"checkpoint {str(p)!r} does not exist")
+        raise CheckpointError(f"checkpoint {str(p)!r} does not exist; give the path of a .pt file written by "
+                              "train-classifier, or leave the option out for the shipped model")
     try:
         payload = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises several types for damaged files
-        raise CheckpointError(f"{p}: truncated or corrupt checkpoint ({type(err).__name__}: {err}); "
-                              "retrain or copy it again") from None
+        # The error's type only: torch's text advises weights_only=False, which does not apply here.
+        raise CheckpointError(f"{p}: not a readable checkpoint, truncated, corrupt or another kind of file "
+                              f"({type(err).__name__}); retrain or copy it again") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
         raise CheckpointError(f"{p}: not a terrain-gym DCNN checkpoint (format {found!r}, expected {FORMAT!r})")
+    missing = [k for k in ("classes", "frontend_config", "model_config", "model_state", "frontend_state")
+               if not isinstance(payload.get(k), (dict, list, tuple))]
+    if missing:
+        raise CheckpointError(f"{p}: a damaged checkpoint: {', '.join(missing)} missing or not readable; "
+                              "retrain or copy it again")
     stored = tuple(payload["classes"])
     if classes is not None and stored != tuple(classes):
         raise CheckpointError(
@@ -82,7 +92,11 @@ def load_checkpoint(
             "use a checkpoint trained on these classes"
         )
     # Checkpoints written before the normalisation option used the literal S / max S.
-    fe_config = FrontEndConfig(**{"normalisation": "ratio", **payload["frontend_config"]})
+    try:
+        fe_config = FrontEndConfig(**{"normalisation": "ratio", **payload["frontend_config"]})
+    except (TypeError, ValueError) as err:
+        raise CheckpointError(f"{p}: a damaged checkpoint: its front-end settings do not load ({err}); "
+                              "retrain or copy it again") from None
     if sample_rate is not None and fe_config.sample_rate != sample_rate:
         raise CheckpointError(f"{p}: the checkpoint expects {fe_config.sample_rate} Hz audio, not {sample_rate} Hz")
     try:

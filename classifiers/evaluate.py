@@ -8,6 +8,8 @@ digitally as the paper did.
 
 from __future__ import annotations
 
+import math
+
 from pathlib import Path
 from typing import Any, Callable
 
@@ -125,6 +127,8 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
     """
     if demand is not None and not snr_grid:
         raise ValueError("--demand gives the noise of the SNR grid: add --snr-grid, or drop --demand")
+    if not (isinstance(min_speed_mps, (int, float)) and math.isfinite(min_speed_mps) and min_speed_mps >= 0):
+        raise ValueError(f"--min-speed must be a speed in m/s, 0 or more, got {min_speed_mps}")
     loaded = load_checkpoint(checkpoint)
     manifest = read_manifest(data)
     if int(manifest["clip_samples"]) != loaded.frontend.config.clip_samples:
@@ -136,6 +140,8 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
     predicted = _predictions(loaded.model, loaded.frontend, test)
     every, inside = _confusions(test, predicted)
     result: dict[str, Any] = {"checkpoint": str(checkpoint), "data": str(data), "split": split or "all",
+                              # with no test split, every split's clips are evaluated: which ones
+                              "splits_evaluated": ["test"] if split else sorted(k for k, v in manifest["splits"].items() if v),
                               "min_speed_mps": min_speed_mps, "excluded_slow": test.excluded_slow,
                               **metrics_from_confusion(every),
                               # The paper's recordings were each made on one terrain: its windows never

@@ -152,6 +152,10 @@ class TrainConfig:
     stem_share: float = STEM_MIX_PROBABILITY
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.lr) and self.lr > 0):
+            raise ValueError(f"--lr must be a positive learning rate, got {self.lr}")
+        if self.patience < 1:
+            raise ValueError(f"--patience must be at least 1 epoch, got {self.patience}")
         if self.noise_aware:
             if not self.init:
                 raise ValueError("--noise-aware fine-tunes a clean model: give it with --init CHECKPOINT")

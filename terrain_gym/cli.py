@@ -205,6 +205,9 @@ def _summarise_dataset(manifest: dict) -> str:
         n_ep = len(manifest["splits"][split])
         hours = manifest["duration_s"][split] / 3600
         lines.append(f"{split:<6} {n_ep:>8} {hours:7.3f} " + " ".join(f"{counts[split][c]:>8}" for c in manifest["classes"]))
+    if not (manifest["splits"]["val"] and manifest["splits"]["test"]):
+        lines.append("note: no validation or test episode (the splits need three episodes or more): "
+                     "train-classifier cannot validate on this data; generate more --hours")
     return "\n".join(lines)
 
 
@@ -277,6 +280,10 @@ def _cmd_evaluate_classifier(args: argparse.Namespace) -> int:
     print(f"accuracy {100 * result['accuracy']:.2f} %, macro precision {100 * result['macro_precision']:.2f} %, "
           f"macro recall {100 * result['macro_recall']:.2f} % on {result['n']} clips ({result['split']}; "
           f"{result['excluded_slow']} slower than {result['min_speed_mps']:g} m/s left out)")
+    if result["split"] == "all" and set(result["splits_evaluated"]) & {"train", "val"}:
+        print(f"note: {args.data} has no test split, so all its clips were evaluated, those of its "
+              f"{' and '.join(s for s in result['splits_evaluated'] if s != 'test')} split too: not held-out "
+              "locations for a model trained on this data")
     inside = result["within_terrain"]
     print(f"accuracy {100 * inside['accuracy']:.2f} % on the {inside['n']} windows within one terrain (the paper's "
           "recordings: no boundary or slow clip inside the window)")

@@ -142,11 +142,27 @@ def test_checkpoint_mismatches_are_refused(model_and_frontend, tmp_path):
         load_checkpoint(path, sample_rate=16000)
     truncated = tmp_path / "cut.pt"
     truncated.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
-    with pytest.raises(CheckpointError, match="truncated or corrupt"):
+    with pytest.raises(CheckpointError, match=r"not a readable checkpoint, truncated, corrupt .*\); retrain"):
         load_checkpoint(truncated)
+    text = tmp_path / "notes.pt"
+    text.write_text("hello")
+    with pytest.raises(CheckpointError, match="not a readable checkpoint") as caught:
+        load_checkpoint(text)
+    assert "weights_only" not in str(caught.value)  # torch's advice would mislead here
+    # The right format tag, damaged content: refused by name, not a TypeError from deep inside.
+    payload = torch.load(path, weights_only=True)
+    for key, value in (("frontend_config", None), ("model_state", "x")):
+        torch.save({**payload, key: value}, tmp_path / "damaged.pt")
+        with pytest.raises(CheckpointError, match=f"a damaged checkpoint: {key} missing"):
+            load_checkpoint(tmp_path / "damaged.pt")
+    torch.save({**payload, "frontend_config": {**payload["frontend_config"], "bogus": 1}}, tmp_path / "damaged.pt")
+    with pytest.raises(CheckpointError, match="its front-end settings do not load"):
+        load_checkpoint(tmp_path / "damaged.pt")
+    with pytest.raises(CheckpointError, match="is a folder; give the .pt file"):
+        load_checkpoint(tmp_path)
     foreign = tmp_path / "other.pt"
     torch.save({"weights": torch.zeros(3)}, foreign)
     with pytest.raises(CheckpointError, match="not a terrain-gym DCNN checkpoint"):
         load_checkpoint(foreign)
-    with pytest.raises(CheckpointError, match="does not exist"):
+    with pytest.raises(CheckpointError, match="does not exist; give the path of a .pt file"):
         load_checkpoint(tmp_path / "missing.pt")

@@ -13,6 +13,7 @@ from classifiers.checkpoint import load_checkpoint
 from classifiers.evaluate import evaluate_checkpoint
 from classifiers.train import (TrainConfig, WindowSet, _corrupt, _run_scenes, epoch_order, poly_lr, settings_differ,
                                train)
+from classifiers.shipped import shipped_checkpoint
 from terrain_gym.cli import main
 from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, measure_snr_db, mix_at_snr
 from terrain_gym.dataset.generator import GenerateParams, generate
@@ -396,3 +397,18 @@ def test_stem_mixes_put_the_motors_or_a_wheel_back_in_and_refuse_other_stems(sma
     assert main(["train-classifier", "--data", str(small_dataset), "--out", str(tmp_path / "m.pt"),
                  "--wheel-balance", str(stem)]) == 2
     assert "is not a left-wheel or right-wheel stem" in capsys.readouterr().err
+
+
+def test_bad_numbers_and_a_dataset_without_test_split_are_told(small_dataset, tmp_path, capsys):
+    for bad, message in ((dict(lr=float("nan")), "--lr must be a positive"), (dict(lr=0.0), "--lr must be"),
+                         (dict(patience=-1), "--patience must be at least 1")):
+        with pytest.raises(ValueError, match=message):
+            TrainConfig(data=str(small_dataset), out=str(tmp_path / "m.pt"), **bad)
+    with pytest.raises(ValueError, match="--min-speed must be a speed"):
+        evaluate_checkpoint(shipped_checkpoint("clean"), small_dataset, min_speed_mps=float("nan"))
+    # One episode: all train. The generator says the splits are empty; evaluating says it scored training clips.
+    one = tmp_path / "one"
+    assert main(["generate", "--out", str(one), "--hours", "0.003", "--seconds-per-class", "1", "--quiet"]) == 0
+    assert "no validation or test episode" in capsys.readouterr().out
+    assert main(["evaluate-classifier", "--data", str(one)]) == 0
+    assert "has no test split, so all its clips were evaluated, those of its train split too" in capsys.readouterr().out
