@@ -97,6 +97,10 @@ def _cmd_audio(args: argparse.Namespace) -> int:
     noise += f" (DEMAND folder {args.demand})" if args.demand else ""
     print(f"wrote {args.out}: {len(clip.audio) / 44100:.2f} s of {args.terrain} at {args.speed} m/s, "
           f"{noise}, {source}; peak {20 * np.log10(max(peak, 1e-9)):.1f} dBFS; {clip.microphone.summary()}")
+    clipped = int(np.count_nonzero(np.abs(clip.audio) > 1.0))
+    if clipped:
+        print(f"note: {clipped} samples ({100 * clipped / clip.audio.size:.2g} %) were over full scale and are "
+              "clipped in the WAV; a higher --snr (or a quieter sample bank) keeps the sound undistorted")
     return 0
 
 

@@ -185,3 +185,7 @@ def test_cli_refuses_numbers_that_would_hang_crash_or_do_nothing(tmp_path, capsy
     (full / "mine.wav").write_bytes(b"x")
     assert main(["make-bank", "--out", str(full)]) == 2
     assert "is not empty; pass --overwrite" in capsys.readouterr().err
+    # Noise 10,000 times the robot's power overloads the WAV: said, not silently clipped.
+    assert main(["audio", "--terrain", "cobble", "--seconds", "0.5", "--noise", "white", "--snr", "-40",
+                 "--out", str(tmp_path / "loud.wav")]) == 0
+    assert "over full scale and are clipped in the WAV" in capsys.readouterr().out
