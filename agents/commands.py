@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from terrain_gym.arguments import seed_arg
+
 
 def _cmd_train_agent(args: argparse.Namespace) -> int:
     from agents.train import AgentConfig, train_agent
@@ -67,7 +69,7 @@ def add_agent_commands(sub) -> None:
     tr.add_argument("--obs-mode", default="belief", help="belief, oracle, blind or audio")
     tr.add_argument("--timesteps", type=int, default=50_000, help="environment steps in total")
     tr.add_argument("--envs", type=int, default=2, help="environments in parallel (subprocesses)")
-    tr.add_argument("--seed", type=int, default=0, help="seed of the policy and the training courses")
+    tr.add_argument("--seed", type=seed_arg, default=0, help="seed of the policy and the training courses")
     tr.add_argument("--out", default="runs/agent", help="folder for model.zip, checkpoints, TensorBoard logs")
     tr.add_argument("--env-kwargs", default=None, help='JSON of environment arguments, e.g. \'{"belief_source": "oracle"}\'')
     tr.add_argument("--gamma", type=float, default=0.95, help="discount factor")
@@ -81,7 +83,7 @@ def add_agent_commands(sub) -> None:
     ev.add_argument("--policy", required=True,
                     help="slow, fast, oracle_rule, belief_rule, blind_rule, ppo (shipped) or a model .zip")
     ev.add_argument("--episodes", type=int, default=5, help="episodes per condition")
-    ev.add_argument("--seed", type=int, default=100_000, help="seed of the first evaluation course")
+    ev.add_argument("--seed", type=seed_arg, default=100_000, help="seed of the first evaluation course")
     ev.add_argument("--grid", default="full", help="full, quick or clean")
     ev.add_argument("--course", default="random", help="'random' (held-out random courses) or a named course")
     ev.add_argument("--conditions", default=None,
@@ -96,6 +98,6 @@ def add_agent_commands(sub) -> None:
     demo.add_argument("--out", default="runs/demo", help="output folder")
     demo.add_argument("--policy", default="ppo", help="ppo (shipped), a baseline name or a model .zip")
     demo.add_argument("--classifier", default="clean", help="clean, noise-aware, oracle or a checkpoint path")
-    demo.add_argument("--seed", type=int, default=0, help="episode seed")
+    demo.add_argument("--seed", type=seed_arg, default=0, help="episode seed")
     demo.add_argument("--quiet", action="store_true", help="no progress bar")
     demo.set_defaults(func=_cmd_demo)

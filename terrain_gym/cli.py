@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Callable, Sequence
 import numpy as np
 
 from terrain_gym.audio import SOURCES  # a constant of the light package module, not the audio code
+from terrain_gym.arguments import seed_arg
 from terrain_gym.fileio import check_writable_file, check_writable_folder
 
 if TYPE_CHECKING:  # the commands import their modules lazily, so that --help stays fast
@@ -360,7 +361,7 @@ def build_parser() -> argparse.ArgumentParser:
     drive.add_argument("--course", default="all_terrains",
                        help="named course (all_terrains, campus), 'random', or a .json file of segments")
     drive.add_argument("--speed", type=_speed, default=0.6, help="target speed, m/s (0 to 1.2)")
-    drive.add_argument("--seed", type=int, default=0, help="seed of the patch parameters and surfaces")
+    drive.add_argument("--seed", type=seed_arg, default=0, help="seed of the patch parameters and surfaces")
     drive.add_argument("--out", default="runs/drive", help="folder for the figure and the summary")
     drive.add_argument("--save-trace", action="store_true", help="also write the contact trace (trace.npz)")
     drive.add_argument("--gui", action="store_true", help="open the PyBullet GUI")
@@ -377,7 +378,7 @@ def build_parser() -> argparse.ArgumentParser:
     audio.add_argument("--snr", type=float, default=None, help="signal-to-noise ratio in dB (with --noise)")
     audio.add_argument("--bank", default=None, help="render from this sample-bank folder instead of the procedural model")
     audio.add_argument("--demand", default=None, metavar="FOLDER", help=DEMAND_HELP + " (needs --noise)")
-    audio.add_argument("--seed", type=int, default=0, help="seed of the location and the sound")
+    audio.add_argument("--seed", type=seed_arg, default=0, help="seed of the location and the sound")
     audio.add_argument("--out", default="clip.wav", help="output WAV (16-bit, 44.1 kHz)")
     audio.set_defaults(func=_cmd_audio)
 
@@ -390,7 +391,7 @@ def build_parser() -> argparse.ArgumentParser:
     figures.add_argument("--seconds", type=float, default=3.0, help="clip length per terrain, s")
     figures.add_argument("--mic", default="shotgun",
                          help="microphone: shotgun, phone or random (drawn from --seed, the same for every terrain)")
-    figures.add_argument("--seed", type=int, default=0, help="seed")
+    figures.add_argument("--seed", type=seed_arg, default=0, help="seed")
     figures.add_argument("--demand", default=None, metavar="FOLDER", help=DEMAND_HELP + " (noise-spectra)")
     figures.add_argument("--quiet", action="store_true", help="no progress bar")
     figures.set_defaults(func=_cmd_figures)
@@ -399,7 +400,7 @@ def build_parser() -> argparse.ArgumentParser:
     bank.add_argument("--out", required=True, help="bank folder to write")
     bank.add_argument("--seconds", type=float, default=1.5, help="length of each recording, s")
     bank.add_argument("--locations", type=int, default=2, help="recordings per terrain")
-    bank.add_argument("--seed", type=int, default=0, help="seed")
+    bank.add_argument("--seed", type=seed_arg, default=0, help="seed")
     bank.add_argument("--overwrite", action="store_true", help="replace the WAV files of an existing bank")
     bank.add_argument("--quiet", action="store_true", help="no progress bar")
     bank.set_defaults(func=_cmd_make_bank)
@@ -408,7 +409,7 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--out", required=True, help="dataset folder (resumed if it holds an unfinished run)")
     gen.add_argument("--hours", type=float, required=True, help="hours of audio to generate")
     gen.add_argument("--clip-ms", type=int, default=200, help="clip length of the shards, ms")
-    gen.add_argument("--seed", type=int, default=0, help="dataset seed")
+    gen.add_argument("--seed", type=seed_arg, default=0, help="dataset seed")
     gen.add_argument("--mic", default="shotgun",
                      help="microphone: shotgun, phone, or random (a new placement and chain per episode)")
     gen.add_argument("--noise", default="none", help="none, aware (the paper's noise-aware sampler) or a category")
@@ -456,7 +457,7 @@ def build_parser() -> argparse.ArgumentParser:
     tc.add_argument("--resume", action="store_true", help="continue an interrupted run from OUT.last.pt")
     tc.add_argument("--max-windows", type=int, default=None, help="training windows per epoch (quick runs)")
     tc.add_argument("--no-augment", action="store_true", help="train without the spectrogram augmentations")
-    tc.add_argument("--seed", type=int, default=0, help="seed")
+    tc.add_argument("--seed", type=seed_arg, default=0, help="seed")
     tc.add_argument("--min-speed", type=float, default=0.1,
                     help="leave out clips slower than this, m/s (the acoustic model's rolling threshold: silent)")
     tc.add_argument("--clip-grad-norm", type=float, default=None, help="clip the gradient's L2 norm (stabiliser)")
@@ -492,7 +493,7 @@ def build_parser() -> argparse.ArgumentParser:
     ec.add_argument("--json", default=None, help="write the metrics here")
     ec.add_argument("--figures", default=None, help="write confusion matrix, recall and SNR curves here")
     ec.add_argument("--snr-grid", action="store_true", help="also evaluate 7 noise categories x 30..-10 dB")
-    ec.add_argument("--seed", type=int, default=0, help="seed of the noise")
+    ec.add_argument("--seed", type=seed_arg, default=0, help="seed of the noise")
     ec.add_argument("--demand", default=None, metavar="FOLDER", help=DEMAND_HELP)
     ec.add_argument("--min-speed", type=float, default=0.1,
                     help="leave out clips slower than this, m/s (silent in the acoustic model; 0: keep all)")
@@ -504,7 +505,7 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--classifiers", nargs="*", default=None, help="classifiers (default: all)")
     bl.add_argument("--max-clips", type=int, default=None, help="clips per split (class-balanced subset)")
     bl.add_argument("--json", default=None, help="write the table here")
-    bl.add_argument("--seed", type=int, default=0, help="seed")
+    bl.add_argument("--seed", type=seed_arg, default=0, help="seed")
     bl.add_argument("--quiet", action="store_true", help="no progress bars")
     bl.set_defaults(func=_cmd_baselines)
 

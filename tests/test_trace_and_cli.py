@@ -166,6 +166,18 @@ def test_terrain_gym_imports_no_classifier_or_agent_at_module_level():
                 assert name.split(".")[0] not in ("classifiers", "agents"), f"{path}: imports {name}"
 
 
+def test_cli_refuses_a_negative_seed_and_a_demand_folder_without_the_category(tmp_path, capsys, street_hum_demand):
+    for argv in (["audio", "--seed", "-1"], ["drive", "--seed", "x"], ["record", "--course-seed", "-2"],
+                 ["evaluate-agent", "--seed", "-1"]):
+        with pytest.raises(SystemExit) as caught:
+            main(argv)
+        assert caught.value.code == 2 and "must be a whole number >= 0" in capsys.readouterr().err
+    out = tmp_path / "x.wav"
+    assert main(["audio", "--terrain", "cobble", "--noise", "domestic", "--snr", "0", "--demand", str(street_hum_demand),
+                 "--out", str(out)]) == 2
+    assert "holds no domestic recording" in capsys.readouterr().err and not out.exists()
+
+
 def test_cli_refuses_numbers_that_would_hang_crash_or_do_nothing(tmp_path, capsys):
     for argv, message in (
         (["drive", "--speed", "0", "--out", str(tmp_path / "d")], "needs at least 0.05 m/s"),

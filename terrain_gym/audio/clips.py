@@ -73,9 +73,11 @@ def record_terrain(
     if noise is not None and (snr_db is None or not math.isfinite(snr_db)):
         raise ValueError("--noise needs a finite --snr in dB")
     if noise is not None:
-        from terrain_gym.audio.noise import check_snr_db
+        from terrain_gym.audio.noise import check_demand_covers, check_snr_db
 
         check_snr_db(snr_db)
+        if demand is not None:
+            check_demand_covers(demand, noise)
     if demand is not None and noise is None:
         raise ValueError("--demand needs --noise: name the category to mix in")
     lead_s = speed / cfg.max_acceleration_mps2 + 1.0

@@ -51,6 +51,7 @@ __all__ = [
     "DEMAND_CATEGORIES",
     "DEMAND_RECORDINGS",
     "SNR_RANGE_DB",
+    "check_demand_covers",
     "check_snr_db",
     "NOISE_BANDS_HZ",
     "NOISE_CATEGORIES",
@@ -1005,6 +1006,18 @@ def _read_recording(path: Path, sample_rate: int, max_seconds: float | None) -> 
     if max_seconds is not None:
         x = x[: max(1, int(max_seconds * sample_rate))]
     return np.ascontiguousarray(x, dtype=np.float32)
+
+
+def check_demand_covers(folder: str | os.PathLike[str], category: str) -> None:
+    """Raise ``ValueError`` if the DEMAND ``folder`` holds no recording of ``category`` (one that
+    DEMAND has: white has none), instead of letting the synthetic stand-in take its place
+    silently; reading the recordings' first 50 ms also refuses a corrupt one now."""
+    found = load_demand(folder, max_seconds=0.05)
+    if DEMAND_CATEGORIES[_check_category(category)] and category not in found:
+        raise ValueError(
+            f"--demand {folder} holds no {category} recording ({', '.join(DEMAND_CATEGORIES[category])}), so its "
+            "noise would be the synthetic stand-in; add one, or drop --demand to use the stand-in knowingly"
+        )
 
 
 def demand_checksums(folder: str | os.PathLike[str], channel: str = "ch01") -> dict[str, str]:

@@ -28,10 +28,10 @@ from terrain_gym.audio import SAMPLE_RATE, SOURCES
 from terrain_gym.audio.controls import path_heights
 from terrain_gym.audio.microphones import MICROPHONE_CHOICES, RANDOM_MICROPHONE, seeded_microphone
 from terrain_gym.audio.noise import (
-    DEMAND_CATEGORIES,
     NOISE_CATEGORIES,
     NoiseAwareSampler,
     NoiseBank,
+    check_demand_covers,
     check_snr_db,
     demand_checksums,
     load_demand,
@@ -374,14 +374,11 @@ def _check_inputs(params: GenerateParams, workers: int, backend: str) -> dict[st
     if backend not in ("local", "ray"):
         raise ValueError(f"unknown --backend {backend!r}; choose local or ray")
     parameters = params.as_dict()  # a missing DEMAND folder fails here
-    if params.demand is not None:
-        found = load_demand(params.demand, max_seconds=0.05)  # a corrupt recording fails now, not in a worker
-        if params.noise in NOISE_CATEGORIES and DEMAND_CATEGORIES[params.noise] and params.noise not in found:
-            raise ValueError(
-                f"--demand {params.demand} holds no {params.noise} recording "
-                f"({', '.join(DEMAND_CATEGORIES[params.noise])}), so its noise would be the synthetic "
-                f"stand-in; add one, or drop --demand to use the stand-in knowingly"
-            )
+    if params.demand is not None:  # a corrupt recording fails now, not in a worker
+        if params.noise in NOISE_CATEGORIES:
+            check_demand_covers(params.demand, params.noise)
+        else:
+            load_demand(params.demand, max_seconds=0.05)
     _load_bank(params.bank)  # a bad bank fails now, not in a worker
     return parameters
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from terrain_gym.arguments import seed_arg
 from terrain_gym.fileio import check_writable_file
 
 
@@ -88,9 +89,9 @@ def add_env_commands(sub) -> None:
 
     rec = sub.add_parser("record", help="drive one environment episode at a constant speed; write WAV and frames")
     rec.add_argument("--course", default="campus", help="named course, 'random' or a JSON file")
-    rec.add_argument("--course-seed", type=int, default=0, help="seed of the course's patches")
+    rec.add_argument("--course-seed", type=seed_arg, default=0, help="seed of the course's patches")
     rec.add_argument("--speed", type=float, default=0.6, help="target speed, m/s")
-    rec.add_argument("--seed", type=int, default=0, help="episode seed")
+    rec.add_argument("--seed", type=seed_arg, default=0, help="episode seed")
     rec.add_argument("--belief-source", default="clean", help="clean, noise-aware, oracle or a checkpoint path")
     rec.add_argument("--noise", default="none", help="none, aware or a noise category")
     rec.add_argument("--snr", type=float, default=None, help="SNR in dB for a noise category")
