@@ -394,7 +394,7 @@ def _check_parameters(root: Path, params: dict[str, Any]) -> None:
                 "use another --out folder, the same parameters to resume, or delete the folder to start afresh"
             )
     else:
-        foreign = sorted(p.name for p in root.iterdir() if p.name != ".write-test")
+        foreign = sorted(p.name for p in root.iterdir() if not p.name.startswith("."))  # a .gitkeep is no clash
         if foreign:
             shown = ", ".join(foreign[:5]) + (", ..." if len(foreign) > 5 else "")
             raise ValueError(f"{root} is not empty ({shown}) and holds no dataset run; give a new or empty --out "
