@@ -157,5 +157,7 @@ class FrontEnd(nn.Module):
             count += s.shape[0] * s.shape[2]
         if count == 0:
             raise ValueError("fit_mean needs at least one clip")
+        if not torch.all(torch.isfinite(total)):  # the mean is saved with the model: keep NaN out of it
+            raise ValueError("fit_mean: the clips contain NaN or infinite samples; check the training audio")
         self.mean_spectrum.copy_((total / count).to(self.mean_spectrum.dtype))
         return self.mean_spectrum

@@ -202,9 +202,15 @@ def batch_beliefs(model: DCNN, frontend: FrontEnd, clips: np.ndarray) -> np.ndar
     Clip ``i`` is classified from clips ``max(0, i - W + 1) .. i``, as the streaming classifier
     does after a reset.
     """
+    n_samples = frontend.config.clip_samples
+    array = np.asarray(clips, dtype=np.float32)
+    if array.ndim != 2 or array.shape[0] < 1 or array.shape[1] != n_samples:
+        raise ValueError(f"expected consecutive clips of shape (n >= 1, {n_samples}), got {tuple(array.shape)}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError("the clips contain NaN or infinite samples")
     model.eval()
     frontend.eval()
-    audio = torch.as_tensor(np.asarray(clips, dtype=np.float32))
+    audio = torch.as_tensor(array)
     features = model.clip_features(frontend(audio))  # (n, fc_units)
     window = model.config.window if model.config.lstm else 1
     first = min(window - 1, len(features))

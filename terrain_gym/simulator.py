@@ -88,6 +88,22 @@ class SimConfig:
     heightfield_stride: int = int(round(GRID_M / PROFILE_RESOLUTION_M))
     slip_sinkage: bool = False
 
+    def __post_init__(self) -> None:
+        positive = {"physics_hz": self.physics_hz, "control_hz": self.control_hz,
+                    "max_wheel_torque_nm": self.max_wheel_torque_nm, "max_speed_mps": self.max_speed_mps,
+                    "max_acceleration_mps2": self.max_acceleration_mps2, "speed_deadband_mps": self.speed_deadband_mps,
+                    "tyre_stiffness_n_per_m": self.tyre_stiffness_n_per_m}
+        for name, value in positive.items():
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"SimConfig.{name} must be a positive finite number, got {value!r}")
+        for name, value in (("settle_s", self.settle_s), ("spawn_clearance_m", self.spawn_clearance_m),
+                            ("tyre_damping_n_s_per_m", self.tyre_damping_n_s_per_m)):
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"SimConfig.{name} must be a finite number >= 0, got {value!r}")
+        for name, value in (("solver_iterations", self.solver_iterations), ("heightfield_stride", self.heightfield_stride)):
+            if not (isinstance(value, int) and value >= 1):
+                raise ValueError(f"SimConfig.{name} must be a whole number >= 1, got {value!r}")
+
     @property
     def dt_s(self) -> float:
         return 1.0 / self.physics_hz
@@ -312,6 +328,7 @@ class TerrainSimulator:
     # -- commands -------------------------------------------------------------------------------
     def set_target_speed(self, speed_mps: float) -> None:
         """Set the forward speed the controller ramps to, m/s, in ``[0, max_speed_mps]``."""
+        self.client  # raises if closed
         self._target_speed = check_speed(speed_mps, self.config.max_speed_mps)
 
     @property
@@ -322,6 +339,8 @@ class TerrainSimulator:
     def step(self, n_steps: int = 1) -> None:
         """Advance ``n_steps`` physics steps, recording one snapshot each."""
         self.client  # raises if closed: the bound calls below would fail less clearly
+        if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 0:
+            raise ValueError(f"n_steps must be a whole number of physics steps >= 0, got {n_steps!r}")
         for _ in range(int(n_steps)):
             if self._step_count % self.config.control_every == 0:
                 self._control()
@@ -329,6 +348,8 @@ class TerrainSimulator:
 
     def run_for(self, seconds: float) -> None:
         """Advance by ``seconds`` of simulated time (rounded to whole physics steps)."""
+        if not (isinstance(seconds, (int, float, np.floating)) and math.isfinite(seconds) and seconds >= 0):
+            raise ValueError(f"seconds must be a finite time >= 0, got {seconds!r}")
         self.step(int(round(seconds * self.config.physics_hz)))
 
     def _control(self) -> None:

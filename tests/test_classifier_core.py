@@ -166,3 +166,16 @@ def test_checkpoint_mismatches_are_refused(model_and_frontend, tmp_path):
         load_checkpoint(foreign)
     with pytest.raises(CheckpointError, match="does not exist; give the path of a .pt file"):
         load_checkpoint(tmp_path / "missing.pt")
+
+
+def test_batch_inference_and_the_mean_refuse_bad_audio(model_and_frontend):
+    model, fe = model_and_frontend
+    n = fe.config.clip_samples
+    for clips, message in ((np.zeros((0, n)), r"shape \(n >= 1"), (np.zeros(n), r"shape \(n >= 1"),
+                           (np.zeros((2, n + 1)), r"shape \(n >= 1"), (np.full((3, n), np.nan), "NaN or infinite")):
+        with pytest.raises(ValueError, match=message):
+            batch_beliefs(model, fe, clips)
+    before = fe.mean_spectrum.clone()
+    with pytest.raises(ValueError, match="fit_mean: the clips contain NaN"):
+        fe.fit_mean([torch.full((2, n), float("nan"))])
+    assert torch.equal(fe.mean_spectrum, before)  # the saved mean is untouched

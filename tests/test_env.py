@@ -391,3 +391,29 @@ def test_ambient_noise_from_a_demand_folder(street_hum_demand):
         SpeedAdaptEnv(course=SHORT, belief_source="oracle", demand=street_hum_demand)
     with pytest.raises(ValueError, match="no DEMAND recordings"):
         SpeedAdaptEnv(course=SHORT, belief_source="oracle", noise="aware", demand=street_hum_demand / "STRAFFIC")
+
+
+def test_a_bad_belief_ends_the_episode_until_reset():
+    class Flaky(EnergyBelief):
+        bad = False
+
+        def __call__(self, clip):
+            return np.full(len(TERRAIN_NAMES), np.nan) if self.bad else super().__call__(clip)
+
+    source = Flaky()
+    env = SpeedAdaptEnv(course=SHORT, belief_source=source)
+    env.reset(seed=0)
+    env.step(speed_action(0.6))
+    source.bad = True
+    with pytest.raises(ValueError, match="belief_source .* returned a bad belief: a belief must be finite.*call reset"):
+        env.step(speed_action(0.6))
+    source.bad = False
+    # The failed step had run its physics: the episode is half-stepped, so it refuses to go on.
+    with pytest.raises(RuntimeError, match="the last step failed halfway .*call reset"):
+        env.step(speed_action(0.6))
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(speed_action(0.6))
+    assert info["reward_terms"]["progress"] < 0.3  # one 200 ms step's worth, not the lost steps'
+    env.close()
+    with pytest.raises(ValueError, match=r"n_audio_clips must be a whole number of clips in \[1, 50\]"):
+        SpeedAdaptEnv(obs_mode="audio", n_audio_clips=0, belief_source="oracle")

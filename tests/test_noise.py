@@ -288,6 +288,8 @@ def test_mix_clean_and_measure_edge_cases() -> None:
     (np.ones(100), np.zeros(100), 0.0, "noise is silent.*snr_db=None"),
     (np.full(100, np.nan), np.ones(100), 0.0, "NaN"),
     (np.ones(0), np.ones(0), 0.0, "empty"),
+    (np.ones(100), np.ones(100), 1e6, r"beyond \+-200 dB"),  # it overflowed
+    (np.ones(100), np.ones(100), -500.0, r"beyond \+-200 dB"),  # a mix of pure noise, 10^25 times louder
 ])
 def test_mix_at_snr_rejects_bad_inputs(signal, noise, snr, message) -> None:
     with pytest.raises(ValueError, match=message):

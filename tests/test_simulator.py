@@ -207,3 +207,21 @@ def test_config_rates_are_consistent():
     assert cfg.control_every * cfg.control_hz == pytest.approx(cfg.physics_hz)
     faster = dataclasses.replace(cfg, physics_hz=480.0)
     assert faster.dt_s == pytest.approx(cfg.dt_s / 2)
+
+
+def test_bad_settings_and_step_counts_are_refused():
+    for bad in (dict(solver_iterations=0), dict(physics_hz=-1.0), dict(control_hz=0.0),
+                dict(max_wheel_torque_nm=math.nan), dict(heightfield_stride=0), dict(settle_s=-1.0)):
+        with pytest.raises(ValueError, match=f"SimConfig.{next(iter(bad))} must be"):
+            SimConfig(**bad)
+    sim = TerrainSimulator(single_patch("asphalt", 2.0), camera=False)
+    for n in (-1, 2.7, math.nan, True):
+        with pytest.raises(ValueError, match="n_steps must be a whole number of physics steps >= 0"):
+            sim.step(n)
+    for seconds in (-1.0, math.inf, math.nan):
+        with pytest.raises(ValueError, match="seconds must be a finite time >= 0"):
+            sim.run_for(seconds)
+    assert sim.pending_steps == 0  # nothing ran
+    sim.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        sim.set_target_speed(0.3)

@@ -1378,6 +1378,9 @@ def mix_at_snr(signal: np.ndarray, noise: np.ndarray,
             or not math.isfinite(float(snr_db)):
         raise ValueError(f"snr_db must be a finite number of dB (or None / math.inf for clean), "
                          f"got {snr_db!r}")
+    if abs(float(snr_db)) > 200.0:  # 10^20 in power: beyond it the scaling overflows or the mix is one source
+        raise ValueError(f"snr_db {snr_db!r} is beyond +-200 dB: the mix would be all noise or all signal; "
+                         f"requests take [{SNR_RANGE_DB[0]:g}, {SNR_RANGE_DB[1]:g}] dB (check_snr_db)")
     ps, pn = float(np.mean(s * s)), float(np.mean(z * z))
     if math.sqrt(ps) < SILENCE_RMS:
         raise ValueError(f"signal is silent (RMS {math.sqrt(ps):.3g} < {SILENCE_RMS:g}): an SNR "

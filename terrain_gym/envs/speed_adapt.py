@@ -213,6 +213,8 @@ class SpeedAdaptEnv(gym.Env):
         self.episode_microphone: MicrophoneSpec | None = None  # the drawn one with "random"; set by reset()
         self.return_audio = bool(return_audio)
         self.render_mode = render_mode
+        if not (isinstance(n_audio_clips, (int, np.integer)) and 1 <= n_audio_clips <= 50):
+            raise ValueError(f"n_audio_clips must be a whole number of clips in [1, 50], got {n_audio_clips!r}")
         self.n_audio_clips = int(n_audio_clips)
         self.weights = weights or RewardWeights()
         self._speed_limits = self.weights.speed_limit_per_class()
@@ -235,6 +237,7 @@ class SpeedAdaptEnv(gym.Env):
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self._sim: TerrainSimulator | None = None
+        self._failed_step: str | None = None  # what broke a step halfway; reset() clears it
         self._course: Course | None = None
         # One bank per environment, from a fixed seed: episodes differ by the segments drawn. A
         # DEMAND folder is read now, so that a bad one fails here; stand-ins are synthesised lazily.
@@ -269,6 +272,7 @@ class SpeedAdaptEnv(gym.Env):
     # -- episode ----------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
+        self._failed_step = None
         rng = self.np_random
         course_seed = self.course_seed if self.course_seed is not None else int(rng.integers(2**31))
         audio_seed = int(rng.integers(2**31))
@@ -303,6 +307,9 @@ class SpeedAdaptEnv(gym.Env):
     def step(self, action: np.ndarray):
         if self._sim is None:
             raise RuntimeError("call reset() before step()")
+        if self._failed_step:
+            raise RuntimeError(f"the last step failed halfway ({self._failed_step}), so this episode cannot go on; "
+                               "call reset() before step()")
         speed = self.action_to_speed(action)
         sim = self._sim
         sim.set_target_speed(speed)
@@ -315,7 +322,14 @@ class SpeedAdaptEnv(gym.Env):
             if truth >= 0:
                 self._belief = np.eye(len(TERRAIN_NAMES))[truth]
         else:
-            self._belief = check_belief(self.belief_source(clip))
+            try:  # past the physics: a failure here leaves the episode half-stepped
+                self._belief = check_belief(self.belief_source(clip))
+            except Exception as err:
+                self._failed_step = f"the belief source: {type(err).__name__}"
+                if isinstance(err, ValueError):
+                    raise ValueError(f"belief_source {self.belief_source!r} returned a bad belief: {err}; "
+                                     "call reset() before the next step") from None
+                raise
         if clip is not None and self.obs_mode == "audio":
             self._spectra = np.concatenate([self._spectra[1:], log_spectrogram(clip)[None]])
         self._command = speed
