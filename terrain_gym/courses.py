@@ -238,6 +238,9 @@ class Course:
     ) -> None:
         if not (math.isfinite(width_m) and 0.8 <= width_m <= 20.0):
             raise ValueError(f"width_m={width_m!r} must be in [0.8, 20] m (the robot is 0.381 m wide)")
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng must be a numpy Generator, e.g. np.random.default_rng(0), got {type(rng).__name__}; "
+                            "or use make_course(..., seed=0)")
         self.name = name
         self.segments = parse_segments(segments)
         self.width_m = _snap(width_m)
@@ -341,6 +344,8 @@ class Course:
         cached = self._profiles.get(patch_index)
         if cached is not None:
             return cached
+        if not (isinstance(patch_index, (int, np.integer)) and 0 <= patch_index < len(self.patches)):
+            raise IndexError(f"patch_index must be 0 to {len(self.patches) - 1} (the course's patches), got {patch_index!r}")
         patch = self.patches[patch_index]
         quarter = int(round(patch.heading_rad / (math.pi / 2))) % 4
         along, across = (patch.size_xy if quarter % 2 == 0 else patch.size_xy[::-1])
@@ -397,6 +402,8 @@ def make_course(
 
     The seed draws each patch's parameters and surface, and for ``"random"`` the layout too.
     """
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+        raise ValueError(f"seed must be a whole number >= 0 (or None for a fresh draw), got {seed!r}")
     rng = np.random.default_rng(seed)
     if isinstance(course, str) and course == "random":
         segments = random_segments(rng, n_segments=n_random_segments)

@@ -159,3 +159,14 @@ def test_profiles_are_rotated_into_world_axes():
     wood = Course([("asphalt", 1.0), ("wood", 3.0, 90)], np.random.default_rng(0))
     g = wood.profile(1)
     assert np.abs(np.diff(g, axis=1)).mean() > 3 * np.abs(np.diff(g, axis=0)).mean()
+
+
+def test_bad_seeds_generators_and_patch_indices_are_named():
+    with pytest.raises(ValueError, match="seed must be a whole number >= 0"):
+        make_course("campus", seed=-1)
+    with pytest.raises(TypeError, match="rng must be a numpy Generator"):
+        Course([("wood", 3.0)], 0)
+    course = make_course("campus", seed=0)
+    for index in (-1, len(course.patches)):  # -1 gave the last patch's profile silently
+        with pytest.raises(IndexError, match="patch_index must be 0 to 11"):
+            course.profile(index)

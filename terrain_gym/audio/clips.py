@@ -71,7 +71,7 @@ def record_terrain(
     if not (math.isfinite(seconds) and 0.0 < seconds <= 600.0):
         raise ValueError(f"seconds must be in (0, 600], got {seconds}")
     if noise is not None and (snr_db is None or not math.isfinite(snr_db)):
-        raise ValueError("--noise needs a finite --snr in dB")
+        raise ValueError("a noise (--noise, noise=) needs a finite SNR in dB (--snr, snr_db=)")
     if noise is not None:
         from terrain_gym.audio.noise import check_demand_covers, check_snr_db
 
