@@ -9,7 +9,6 @@ digitally as the paper did.
 from __future__ import annotations
 
 import math
-
 from pathlib import Path
 from typing import Any, Callable
 

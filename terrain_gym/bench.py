@@ -80,12 +80,18 @@ def machine_info() -> dict[str, Any]:
 
 def run_benchmarks(quick: bool = False, only: list[str] | None = None,
                    log: Callable[[str], None] = print) -> dict[str, Any]:
-    """Run the benchmarks (all, or those whose names contain one of ``only``)."""
+    """Run the benchmarks (all, or those whose names contain one of ``only``; a key that matches
+    none raises ``ValueError``)."""
+    benchmarks = discover()
+    unknown = [key for key in only or () if not any(key in name for name in benchmarks)]
+    if unknown:
+        raise ValueError(f"--only {' '.join(unknown)} matches no benchmark; choose from: "
+                         + ", ".join(n.removeprefix("bench_") for n in benchmarks))
     results: dict[str, Any] = {"quick": quick, "machine_info": machine_info()}
     results["machine_python_mops"] = python_speed_mops()
     log(f"[bench] machine: {results['machine_info']['cpu_model']}, "
         f"{results['machine_python_mops']} M Python loop iterations/s (the day's yardstick)")
-    for name, run in discover().items():
+    for name, run in benchmarks.items():
         if only and not any(key in name for key in only):
             continue
         log(f"[bench] {name} ...")

@@ -66,14 +66,6 @@ def _cmd_drive(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     from terrain_gym.bench import run_benchmarks, write_results
 
-    if args.only:
-        from terrain_gym.bench import discover
-
-        names = list(discover())
-        unknown = [key for key in args.only if not any(key in name for name in names)]
-        if unknown:
-            raise ValueError(f"--only {' '.join(unknown)} matches no benchmark; choose from: "
-                             + ", ".join(n.removeprefix("bench_") for n in names))
     results = run_benchmarks(quick=args.quick, only=args.only)
     if args.json:
         write_results(args.json, results)
@@ -174,15 +166,14 @@ def _cmd_make_bank(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from terrain_gym.audio.bankgen import render_bank
+    from terrain_gym.audio.samplebank import check_bank_folder
     from terrain_gym.terrains import TERRAIN_NAMES
 
     if not (math.isfinite(args.seconds) and 0.2 <= args.seconds <= 60.0):
         raise ValueError(f"--seconds must be a number of seconds in [0.2, 60] per recording, got {args.seconds}")
     if args.locations < 1:
         raise ValueError(f"--locations must be at least 1 recording per terrain, got {args.locations}")
-    out = Path(args.out)
-    if out.is_dir() and any(out.iterdir()) and not args.overwrite:
-        raise ValueError(f"{out} is not empty; pass --overwrite to replace its bank, or give a new --out folder")
+    check_bank_folder(args.out, args.overwrite, "--overwrite")  # before the rendering, not after it
     with tqdm(total=len(TERRAIN_NAMES) * args.locations, desc="rendering", disable=args.quiet, leave=False) as bar:
         bank = render_bank(seconds=args.seconds, locations=args.locations, seed=args.seed, on_progress=bar.update)
     bank.save(args.out, overwrite=args.overwrite)

@@ -18,6 +18,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from terrain_gym.arguments import check_seed
 from terrain_gym.controller import Polyline
 from terrain_gym.profiles import generate_profile
 from terrain_gym.terrains import (
@@ -402,8 +403,8 @@ def make_course(
 
     The seed draws each patch's parameters and surface, and for ``"random"`` the layout too.
     """
-    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
-        raise ValueError(f"seed must be a whole number >= 0 (or None for a fresh draw), got {seed!r}")
+    if seed is not None:
+        check_seed(seed)
     rng = np.random.default_rng(seed)
     if isinstance(course, str) and course == "random":
         segments = random_segments(rng, n_segments=n_random_segments)

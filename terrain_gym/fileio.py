@@ -52,23 +52,24 @@ def check_writable_file(path: str | os.PathLike[str], option: str) -> None:
     _check_folder(target.parent if str(target.parent) else Path("."), option)
 
 
-def check_writable_folder(path: str | os.PathLike[str], option: str) -> None:
-    """Like :func:`check_writable_file` for an output folder (created if missing)."""
+def check_writable_folder(path: str | os.PathLike[str], option: str, what: str = "folder") -> None:
+    """Like :func:`check_writable_file` for an output folder (created if missing); ``what``
+    names it in the message."""
     target = Path(path)
     if target.exists() and not target.is_dir():
         raise OSError(f"{option} {str(target)!r} is a file; give a folder")
-    _check_folder(target, option)
+    _check_folder(target, option, what)
 
 
-def _check_folder(folder: Path, option: str) -> None:
+def _check_folder(folder: Path, option: str, what: str = "folder") -> None:
     try:
         folder.mkdir(parents=True, exist_ok=True)
         fd, probe = tempfile.mkstemp(dir=folder, prefix=".write-test.")
         os.close(fd)
         os.unlink(probe)
     except OSError as err:
-        raise OSError(f"{option}: cannot write to folder {str(folder)!r} ({err.strerror or err}); "
-                      "choose a writable path") from None
+        raise OSError(f"{option}: cannot write to {what} {str(folder)!r} ({err.strerror or err}); "
+                      f"choose a writable {option}") from None
 
 
 def _umask() -> int:

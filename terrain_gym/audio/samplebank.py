@@ -133,6 +133,16 @@ def _positive(value: Any, what: str, where: str) -> float:
     return out
 
 
+
+def check_bank_folder(folder: str | os.PathLike[str], overwrite: bool, flag: str = "overwrite=True") -> None:
+    """Raise ``ValueError`` if a bank cannot be saved to ``folder``: a file there, or a folder
+    that holds anything while ``overwrite`` is false (``flag`` names the option in the message)."""
+    root = Path(folder)
+    if root.exists() and not root.is_dir():
+        raise ValueError(f"{root}: exists and is not a folder; choose another target")
+    if root.is_dir() and any(root.iterdir()) and not overwrite:
+        raise ValueError(f"{root}: folder is not empty; pass {flag} to replace its bank, or choose an empty folder")
+
 class SampleBank:
     """Recordings of wheel audio per terrain class, at one sample rate.
 
@@ -335,12 +345,8 @@ class SampleBank:
             When ``folder`` is a file, or is not empty and ``overwrite`` is false.
         """
         root = Path(folder)
-        if root.exists() and not root.is_dir():
-            raise ValueError(f"{root}: exists and is not a folder; choose another target")
+        check_bank_folder(root, overwrite)
         if root.is_dir() and any(root.iterdir()):
-            if not overwrite:
-                raise ValueError(f"{root}: folder is not empty; choose an empty folder or pass "
-                                 f"overwrite=True to replace its bank")
             for name in TERRAIN_NAMES:
                 sub = root / name
                 if sub.is_dir():

@@ -24,6 +24,7 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from terrain_gym import __version__
+from terrain_gym.arguments import check_seed
 from terrain_gym.audio import SAMPLE_RATE, SOURCES
 from terrain_gym.audio.controls import path_heights
 from terrain_gym.audio.microphones import MICROPHONE_CHOICES, RANDOM_MICROPHONE, seeded_microphone
@@ -50,7 +51,7 @@ from terrain_gym.dataset.shards import (
     verify_dataset,
     write_npz,
 )
-from terrain_gym.fileio import atomic_path, copy_file, sha256_of, write_json
+from terrain_gym.fileio import check_writable_folder, copy_file, sha256_of, write_json
 from terrain_gym.simulator import SimConfig, TerrainSimulator
 from terrain_gym.terrains import TERRAIN_NAMES
 from terrain_gym.trace import ContactTrace
@@ -115,8 +116,7 @@ class GenerateParams:
             check_snr_db(self.snr_db)
         if not (math.isfinite(self.snr_std_db) and 0.0 <= self.snr_std_db <= 40.0):
             raise ValueError(f"--snr-std must be a number of dB in [0, 40], got {self.snr_std_db}")
-        if not (isinstance(self.seed, (int, np.integer)) and 0 <= self.seed < 2**63):
-            raise ValueError(f"--seed must be a whole number >= 0, got {self.seed}")
+        check_seed(self.seed, "--seed")
         if self.demand is not None and self.noise == "none":
             raise ValueError("--demand needs --noise aware or a category: with --noise none no noise is mixed in")
         if self.mic not in MICROPHONE_CHOICES:
@@ -402,17 +402,6 @@ def _check_parameters(root: Path, params: dict[str, Any]) -> None:
         write_json(path, params)
 
 
-def _check_writable(root: Path) -> None:
-    try:
-        root.mkdir(parents=True, exist_ok=True)
-        with atomic_path(root / ".write-test"):
-            pass
-        (root / ".write-test").unlink(missing_ok=True)
-    except OSError as err:
-        raise OSError(f"cannot write to output folder {str(root)!r}: {err.strerror or err}; "
-                      "choose a writable --out") from None
-
-
 def build_manifest(root: Path, params: GenerateParams | dict[str, Any], records: list[dict[str, Any]]) -> dict[str, Any]:
     """The manifest from the episode records (deterministic: no times, sorted keys)."""
     p = params.as_dict() if isinstance(params, GenerateParams) else params
@@ -461,7 +450,7 @@ def generate(
     parameters = _check_inputs(params, workers, backend)
     n = params.n_episodes
     check_distinct_courses(params.seed, n)  # no location shared between episodes, so none between splits
-    _check_writable(out)
+    check_writable_folder(out, "--out", "output folder")
     _check_parameters(out, parameters)
     splits = assign_splits(n, params.seed)
     jobs = {i: (str(out), params, i, splits[i]) for i in range(n)}
@@ -577,7 +566,7 @@ def render_traces(
     params = GenerateParams(**merged)
     out = Path(root)
     parameters = {**_check_inputs(params, workers, backend), "rendered_from": str(src.resolve())}
-    _check_writable(out)
+    check_writable_folder(out, "--out", "output folder")
     _check_parameters(out, parameters)
     jobs = {e["id"]: (str(src), str(out), params, {**e, "files": {rel: manifest["files"][rel] for rel in
                                                           (e["trace"], e.get("heights")) if rel}}, hard_link)
