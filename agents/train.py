@@ -49,6 +49,10 @@ class AgentConfig:
             raise ValueError(f"unknown --algo {self.algo!r}; choose one of: {', '.join(ALGOS)}")
         if self.timesteps < 1 or self.n_envs < 1:
             raise ValueError("--timesteps and --envs must be positive")
+        for flag, value in (("--eval-every", self.eval_every), ("--checkpoint-every", self.checkpoint_every),
+                            ("eval_episodes", self.eval_episodes)):
+            if value < 1:  # 0 would evaluate (or save) at every step
+                raise ValueError(f"{flag} must be at least 1, got {value}")
         if self.vec_env not in ("subproc", "dummy"):
             raise ValueError(f"unknown vec_env {self.vec_env!r}; choose subproc or dummy")
         if not (isinstance(self.gamma, (int, float)) and 0.0 < self.gamma <= 1.0):

@@ -129,6 +129,12 @@ class FrontEnd(nn.Module):
 
     def normalised(self, audio: torch.Tensor, augment: Callable[[torch.Tensor], torch.Tensor] | None = None) -> torch.Tensor:
         """Max-normalised log spectrogram; ``augment`` (training) acts on the dB values first."""
+        if not (isinstance(audio, torch.Tensor) and audio.is_floating_point()):
+            kind = (f"a {audio.dtype} tensor" if isinstance(audio, torch.Tensor)
+                    else f"{type(audio).__module__}.{type(audio).__name__}")
+            raise TypeError(f"FrontEnd takes a floating-point torch.Tensor of audio in [-1, 1], shape "
+                            f"(..., clip_samples), got {kind}; convert it, e.g. torch.from_numpy(x).float() "
+                            "(16-bit samples: divide by 32768)")
         return self.normalise_log(log_spectrogram(audio, self.config, self.window), augment)
 
     def from_log_spectrogram(self, spec: torch.Tensor,

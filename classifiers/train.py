@@ -172,6 +172,12 @@ class TrainConfig:
             raise ValueError(f"--window must be at least 1, got {self.window}")
         if self.batch_size < 1 or self.epochs < 1:
             raise ValueError("--batch-size and --epochs must be positive")
+        if self.max_windows is not None and self.max_windows < 1:
+            raise ValueError(f"--max-windows must be at least 1 (leave it out for all windows), got {self.max_windows}")
+        if self.warmup_iters < 0:
+            raise ValueError(f"--warmup must be a number of iterations >= 0, got {self.warmup_iters}")
+        if self.threads < 0:
+            raise ValueError(f"--threads must be a number of torch threads >= 0 (0: torch's default), got {self.threads}")
         if not (math.isfinite(self.boundary_weight) and self.boundary_weight > 0):
             raise ValueError(f"--boundary-weight must be a positive number, got {self.boundary_weight}")
         if not 0.0 <= self.treble_rolloff <= 1.0:

@@ -1,7 +1,8 @@
 """The ``terrain-gym`` command line.
 
 Each subcommand is a small function; library errors (``ValueError``, ``OSError``, ...) become
-a one-line ``terrain-gym: error: ...`` message and exit code 2 (bad input) or 1 (other failure).
+a one-line ``terrain-gym: error: ...`` message and exit code 2 (bad input, a missing input file
+included) or 1 (other failure: an unwritable output, a full disk).
 """
 
 from __future__ import annotations
@@ -521,7 +522,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     func: Callable[[argparse.Namespace], int] = args.func
     try:
         return func(args)
-    except (ValueError, KeyError) as err:
+    except (ValueError, KeyError, FileNotFoundError) as err:  # bad input: a missing file is one too
         print(f"terrain-gym: error: {err}", file=sys.stderr)
         return 2
     except (OSError, RuntimeError) as err:

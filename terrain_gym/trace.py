@@ -94,6 +94,19 @@ class ContactTrace:
         """Rows ``index`` (a slice or a boolean/integer mask) as a new trace."""
         return ContactTrace(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
 
+    def check_finite(self) -> None:
+        """Raise ``ValueError`` naming the first field and row that holds NaN or infinity (a
+        hand-made or damaged trace; physics gives finite values): the renderer would turn it
+        into NaN audio."""
+        for name, (_, dtype) in TRACE_LAYOUT.items():
+            if dtype is np.float64:
+                values = getattr(self, name)
+                bad = ~np.isfinite(values)
+                if bad.any():
+                    row = int(np.argwhere(bad)[0][0])
+                    raise ValueError(f"trace field {name!r} is not finite at row {row} (t = {float(self.time_s[row]):.4f} s): "
+                                     f"{values[row].tolist()}; a trace must hold finite numbers")
+
     def as_dict(self) -> dict[str, np.ndarray]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 

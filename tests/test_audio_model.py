@@ -123,6 +123,21 @@ def test_chunked_rendering_equals_one_piece(campus_trace, microphone):
     assert len(whole) == int(trace.time_s[-1] * SAMPLE_RATE + 1e-6) // CONTROL_HOP * CONTROL_HOP
 
 
+def test_a_trace_with_nan_is_refused_before_it_reaches_the_audio(campus_trace):
+    course, trace = campus_trace
+    fields = trace.as_dict()
+    fields["normal_force_n"] = fields["normal_force_n"].copy()
+    fields["normal_force_n"][40, 1] = np.nan
+    bad = type(trace)(**fields)
+    renderer = AcousticRenderer(course, seed=3)
+    first = renderer.render(trace[:30])
+    with pytest.raises(ValueError, match=r"trace field 'normal_force_n' is not finite at row 10 .*must hold finite"):
+        renderer.render(bad[30:60])
+    # The refused chunk changed nothing: the renderer goes on as if it had never been given.
+    rest = renderer.render(trace[30:])
+    assert np.array_equal(np.concatenate([first, rest]), AcousticRenderer(course, seed=3).render(trace))
+
+
 def test_saved_path_heights_render_the_same_samples_without_profiles(campus_trace):
     course, trace = campus_trace
     heights = path_heights(course, trace)
@@ -317,6 +332,8 @@ def test_unknown_microphone_and_bad_clip_requests():
     course = make_course([("wood", 3.0)])
     with pytest.raises(ValueError, match="unknown microphone 'lapel'.*shotgun.*phone"):
         AcousticRenderer(course, "lapel")
+    with pytest.raises(ValueError, match="the renderer's seed must be a whole number >= 0, got -1"):
+        AcousticRenderer(course, seed=-1)
     with pytest.raises(ValueError, match="unknown terrain"):
         record_terrain("lava", 0.5, 1.0)
     with pytest.raises(ValueError, match="speed"):

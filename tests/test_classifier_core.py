@@ -179,3 +179,7 @@ def test_batch_inference_and_the_mean_refuse_bad_audio(model_and_frontend):
     with pytest.raises(ValueError, match="fit_mean: the clips contain NaN"):
         fe.fit_mean([torch.full((2, n), float("nan"))])
     assert torch.equal(fe.mean_spectrum, before)  # the saved mean is untouched
+    for audio, kind in ((torch.zeros((2, n), dtype=torch.int16), "a torch.int16 tensor"),
+                        (np.zeros((2, n), dtype=np.float32), "numpy.ndarray")):
+        with pytest.raises(TypeError, match=f"FrontEnd takes a floating-point torch.Tensor .*got {kind}; .*from_numpy"):
+            fe(audio)

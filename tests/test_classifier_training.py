@@ -401,7 +401,10 @@ def test_stem_mixes_put_the_motors_or_a_wheel_back_in_and_refuse_other_stems(sma
 
 def test_bad_numbers_and_a_dataset_without_test_split_are_told(small_dataset, tmp_path, capsys):
     for bad, message in ((dict(lr=float("nan")), "--lr must be a positive"), (dict(lr=0.0), "--lr must be"),
-                         (dict(patience=-1), "--patience must be at least 1")):
+                         (dict(patience=-1), "--patience must be at least 1"),
+                         (dict(max_windows=0), "--max-windows must be at least 1"),
+                         (dict(warmup_iters=-1), "--warmup must be a number of iterations >= 0"),
+                         (dict(threads=-1), "--threads must be a number of torch threads >= 0")):
         with pytest.raises(ValueError, match=message):
             TrainConfig(data=str(small_dataset), out=str(tmp_path / "m.pt"), **bad)
     with pytest.raises(ValueError, match="--min-speed must be a speed"):

@@ -236,6 +236,12 @@ def test_bad_input_is_refused_clearly(tmp_path):
         env.step(np.array([np.nan], dtype=np.float32))
     with pytest.raises(ValueError, match="one number"):
         env.step(np.zeros(2, dtype=np.float32))
+    for bad in (None, "0.5", [object()]):  # np.float64 would read None as NaN and "0.5" as 0.5
+        with pytest.raises(ValueError, match=r"the action must be numbers .*got (NoneType|str|list)"):
+            env.step(bad)
+    with pytest.raises(ValueError, match=r"takes no options, got \['course_seed'\].*gym.make"):
+        env.reset(seed=0, options={"course_seed": 5})
+    env.reset(seed=0, options={})  # what vector envs pass when there are none
     env.close()
     for kwargs, message in (
         ({"obs_mode": "pixels"}, "obs_mode 'pixels'; choose one of: belief, oracle, blind, audio"),

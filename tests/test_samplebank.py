@@ -212,6 +212,10 @@ def test_bank_constructor_validates() -> None:
         SampleBank({"cobble": [Recording(Path("a.wav"), audio, 0.0, 34.0)]})
     with pytest.raises(ValueError, match="NaN"):
         SampleBank({"cobble": [Recording(Path("a.wav"), audio * np.nan, 0.5, 34.0)]})
+    # Three samples would loop into a 14.7 kHz tone; 50 ms is the shortest a bank takes.
+    with pytest.raises(ValueError, match=r"a.wav: 3 samples .* too short; a recording must last at least 0.05 s"):
+        SampleBank({"cobble": [Recording(Path("a.wav"), audio[:3], 0.5, 34.0)]})
+    SampleBank({"cobble": [Recording(Path("a.wav"), audio[: int(0.05 * SR)], 0.5, 34.0)]})
 
 
 # ------------------------------------------------------------------------------ saving

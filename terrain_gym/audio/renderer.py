@@ -14,6 +14,7 @@ from typing import Protocol
 
 import numpy as np
 
+from terrain_gym.arguments import check_seed
 from terrain_gym.audio import SAMPLE_RATE, SOURCES, WHEEL_SOURCES
 from terrain_gym.audio.acoustics import RobotAcoustics
 from terrain_gym.audio.controls import ControlBlock, ControlStream, hold, upsample
@@ -108,7 +109,7 @@ class AcousticRenderer:
         self.sources = sources
         self.course = course
         self.spec = microphone if isinstance(microphone, MicrophoneSpec) else microphone_spec(microphone)
-        self.seed = int(seed)
+        self.seed = check_seed(seed, "the renderer's seed")
         self.robot = robot or RobotAcoustics()
         if wheel_wear is None:
             wheel_wear = float(np.random.default_rng([self.seed, 0xEA7]).uniform(0.0, 0.6))
@@ -144,6 +145,7 @@ class AcousticRenderer:
 
         Wheels are scaled by 1/r and delayed by r/c for their distance; motors likewise.
         """
+        trace.check_finite()  # before any state changes: NaN would reach every later sample
         block = self._controls.push(trace)
         if block is None:
             return np.zeros(0, dtype=np.float32)

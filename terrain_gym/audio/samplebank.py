@@ -90,6 +90,10 @@ wheel, about 38 % of the 9 kg robot's 88 N weight (the rear caster carries the o
 BANK_JSON = "bank.json"
 """Name of the optional metadata file at the top of a bank folder."""
 
+# Shortest recording a bank takes: the player loops a recording, and one shorter than its 40 ms
+# grain would repeat within a grain, a tone at sample_rate / n Hz instead of the terrain's texture.
+MIN_RECORDING_S = 0.05
+
 _FILE_KEYS = ("speed_mps", "normal_force_n")
 _TOP_KEYS = ("files", "default_speed_mps", "default_normal_force_n")
 _MASK64 = (1 << 64) - 1
@@ -180,6 +184,11 @@ class SampleBank:
                                      f"(n,), got shape {audio.shape}")
                 if not np.all(np.isfinite(audio)):
                     raise ValueError(f"{where}: audio contains NaN or infinite samples")
+                if audio.size < MIN_RECORDING_S * self._sample_rate:
+                    raise ValueError(f"{where}: {audio.size} samples ({audio.size / self._sample_rate:.3g} s) is "
+                                     f"too short; a recording must last at least {MIN_RECORDING_S:g} s "
+                                     f"({int(math.ceil(MIN_RECORDING_S * self._sample_rate))} samples at "
+                                     f"{self._sample_rate} Hz); record a longer stretch of the terrain")
                 checked.append(Recording(Path(rec.path), audio,
                                          _positive(rec.speed_mps, "speed_mps", where),
                                          _positive(rec.normal_force_n, "normal_force_n", where)))

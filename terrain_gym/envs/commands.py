@@ -49,6 +49,8 @@ def _cmd_record(args: argparse.Namespace) -> int:
     from terrain_gym.envs import SPEED_ADAPT_ENV_ID
     from terrain_gym.fileio import atomic_path, write_json
 
+    if args.frame_every < 0:
+        raise ValueError(f"--frame-every must be a number of steps >= 0 (0: no camera frames), got {args.frame_every}")
     env = gym.make(SPEED_ADAPT_ENV_ID, course=args.course, course_seed=args.course_seed, belief_source=args.belief_source,
                         noise=args.noise, snr_db=args.snr, microphone=args.mic, return_audio=True,
                         render_mode="rgb_array" if args.frame_every > 0 else None)

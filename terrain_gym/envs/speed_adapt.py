@@ -262,7 +262,11 @@ class SpeedAdaptEnv(gym.Env):
 
     def action_to_speed(self, action: np.ndarray) -> float:
         """Target speed (m/s) of an action; raises ``ValueError`` for non-finite input."""
-        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        raw = np.asarray(action)
+        if raw.dtype.kind not in "biuf":  # None, strings, objects: np.float64 would make None a NaN
+            raise ValueError(f"the action must be numbers (an array of shape (1,), the target speed in "
+                             f"[-1, 1]), got {type(action).__name__} {action!r}")
+        a = raw.astype(np.float64).reshape(-1)
         if a.shape != (1,):
             raise ValueError(f"the action must hold one number (the target speed in [-1, 1]), got shape {a.shape}")
         if not np.isfinite(a[0]):
@@ -271,6 +275,10 @@ class SpeedAdaptEnv(gym.Env):
 
     # -- episode ----------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if options:  # a silently ignored option would leave the user believing it took effect
+            raise ValueError(f"SpeedAdaptEnv.reset takes no options, got {sorted(options)}; set the course, "
+                             "its seed, the noise and the microphone when making the environment, e.g. "
+                             "gym.make('TerrainGym/SpeedAdapt-v1', course_seed=5)")
         super().reset(seed=seed)
         self._failed_step = None
         rng = self.np_random
