@@ -337,6 +337,8 @@ def test_bank_errors_and_laziness() -> None:
         bank.segment("forest", 10, np.random.default_rng(0))
     with pytest.raises(ValueError, match="holds no 'street' noise; it holds: office"):
         bank.segment("street", 10, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="holds no 'street' noise; it holds: nothing .*NoiseBank.synthetic"):
+        NoiseBank({}).segment("street", 10, np.random.default_rng(0))
     with pytest.raises(ValueError, match="allowed"):
         NoiseBank({"forest": [np.ones(10)]})
     a = NoiseBank.synthetic(np.random.default_rng(9), seconds=0.5)

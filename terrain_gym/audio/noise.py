@@ -1243,8 +1243,8 @@ class NoiseBank:
         _check_category(category)
         if category not in self._recordings:
             if category not in self._pending:
-                raise ValueError(f"this bank holds no {category!r} noise; it holds: "
-                                 f"{', '.join(self.categories)}")
+                held = ", ".join(self.categories) or "nothing (an empty bank: give it recordings, or use NoiseBank.synthetic)"
+                raise ValueError(f"this bank holds no {category!r} noise; it holds: {held}")
             seed, n = self._pending.pop(category)
             self._recordings[category] = (
                 synthesize(category, n, np.random.default_rng(seed), self.sample_rate),)
