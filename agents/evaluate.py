@@ -27,6 +27,10 @@ class Condition:
     snr_db: float | None = None
     microphone: str = "shotgun"
 
+    def __post_init__(self) -> None:
+        if self.noise != "none" and not (isinstance(self.snr_db, (int, float)) and math.isfinite(self.snr_db)):
+            raise ValueError(f"Condition(noise={self.noise!r}) needs a finite snr_db in dB, got {self.snr_db!r}")
+
     @property
     def name(self) -> str:
         what = "clean" if self.noise == "none" else f"{self.noise}@{self.snr_db:g}dB"
@@ -55,6 +59,8 @@ def condition_grid(grid: str = "full") -> list[Condition]:
 def select_conditions(grid: str, names: Sequence[str] | None = None) -> list[Condition]:
     """The grid's conditions, or only those named (in the grid's order)."""
     conds = condition_grid(grid)
+    if isinstance(names, str):  # one string: comma-separated names, as --conditions takes them
+        names = [n.strip() for n in names.split(",") if n.strip()]
     if not names:
         return conds
     wanted = set(names)
@@ -91,6 +97,9 @@ def evaluate_agent(
 
     if episodes < 1:
         raise ValueError("--episodes must be at least 1")
+    if demand is not None and not Path(demand).is_dir():
+        raise ValueError(f"--demand {str(demand)!r} is not a folder; point it at a DEMAND folder, or leave it out "
+                         "for the synthetic stand-ins")
     selected = select_conditions(grid, conditions)
     policy, obs_mode = load_policy(policy_spec)
     table: dict[str, Any] = {}

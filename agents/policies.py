@@ -13,6 +13,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from terrain_gym.beliefs import check_belief
 from terrain_gym.envs.costs import STEP_S, CostTable, RewardWeights
 from terrain_gym.envs.rollout import Policy, constant_speed
 
@@ -49,7 +50,9 @@ def belief_rule(table: CostTable, weights: RewardWeights = RewardWeights()) -> P
 
     def policy(obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         belief = info.get("belief")
-        return _action(float(np.dot(belief, speeds)) if belief is not None else start)
+        if belief is None:
+            return _action(start)
+        return _action(float(np.dot(check_belief(belief, tuple(table.classes)), speeds)))
     return policy
 
 
@@ -79,6 +82,8 @@ def sb3_policy(path: str | os.PathLike[str]) -> Policy:
     from stable_baselines3 import PPO, SAC
 
     p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"policy {str(p)!r} is a folder; give the model .zip in it (train-agent writes DIR/model.zip)")
     if not p.is_file():
         raise FileNotFoundError(f"policy {str(p)!r} does not exist; give a baseline "
                                 f"({', '.join(BASELINES)}), 'ppo' (the shipped policy) or a saved model .zip")

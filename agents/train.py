@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from terrain_gym import __version__
+from terrain_gym.arguments import check_seed
 from terrain_gym.envs import SPEED_ADAPT_ENV_ID
 from terrain_gym.fileio import write_json
 
@@ -50,9 +51,12 @@ class AgentConfig:
         if self.timesteps < 1 or self.n_envs < 1:
             raise ValueError("--timesteps and --envs must be positive")
         for flag, value in (("--eval-every", self.eval_every), ("--checkpoint-every", self.checkpoint_every),
-                            ("eval_episodes", self.eval_episodes)):
-            if value < 1:  # 0 would evaluate (or save) at every step
-                raise ValueError(f"{flag} must be at least 1, got {value}")
+                            ("eval_episodes", self.eval_episodes), ("--envs", self.n_envs), ("n_steps", self.n_steps)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:  # 0: evaluate or save every step
+                raise ValueError(f"{flag} must be a whole number >= 1, got {value!r}")
+        if self.algo == "ppo" and self.n_steps * self.n_envs < 2:  # PPO's advantage normalisation needs two
+            raise ValueError(f"PPO needs n_steps x --envs >= 2 steps a rollout, got {self.n_steps} x {self.n_envs}")
+        check_seed(self.seed, "--seed")
         if self.vec_env not in ("subproc", "dummy"):
             raise ValueError(f"unknown vec_env {self.vec_env!r}; choose subproc or dummy")
         if not (isinstance(self.gamma, (int, float)) and 0.0 < self.gamma <= 1.0):
@@ -146,8 +150,10 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
     if not os.access(out, os.W_OK):
         raise OSError(f"cannot write to {out}; choose another --out")
     torch.set_num_threads(1)  # the environments use the other cores
-    envs = _vec_env(cfg, cfg.n_envs, cfg.seed)
+    # The evaluation environment first, in this process: a bad --obs-mode or environment argument
+    # raises its own error here, not a broken pipe from the worker processes.
     eval_env = _vec_env(AgentConfig(**{**asdict(cfg), "vec_env": "dummy"}), 1, cfg.seed + 10_000)
+    envs = _vec_env(cfg, cfg.n_envs, cfg.seed)
     algo = {"ppo": PPO, "sac": SAC}[cfg.algo]
     latest = _latest_checkpoint(ckpt_dir) if resume else None
     if resume and latest is None:

@@ -11,6 +11,7 @@ reach.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -31,10 +32,31 @@ class AugmentConfig:
     rolloff_order: tuple[float, float] = (1.0, 4.0)  # its order, uniform: 6 to 24 dB an octave
     bin_hz: float = 44100 / 2048  # the spectrogram's bin spacing (the paper's front end)
 
+    def __post_init__(self) -> None:
+        def number(name: str, value: object, low: float, high: float = math.inf) -> None:
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (low <= value <= high):
+                raise ValueError(f"AugmentConfig.{name} must be a number in [{low:g}, {high:g}], got {value!r}")
+        number("gain_db", self.gain_db, 0.0, 60.0)
+        number("eq_db", self.eq_db, 0.0, 60.0)
+        number("freq_shift_bins", self.freq_shift_bins, 0.0, 1e6)
+        number("time_shift_frames", self.time_shift_frames, 0.0, 1e6)
+        number("stretch", self.stretch, 0.0, 0.9)  # a factor 1 - 1 would divide by zero, below it run backwards
+        number("rolloff_probability", self.rolloff_probability, 0.0, 1.0)
+        number("bin_hz", self.bin_hz, 1e-6, 1e6)
+        for name, (low, high), least in (("rolloff_hz", self.rolloff_hz, 1.0), ("rolloff_order", self.rolloff_order, 0.5)):
+            number(f"{name}[0]", low, least, 1e6)
+            number(f"{name}[1]", high, low, 1e6)
+
 
 def augment_log_spectrogram(spec: torch.Tensor, generator: torch.Generator,
                             config: AugmentConfig = AugmentConfig()) -> torch.Tensor:
     """Augment a batch of log spectrograms ``(B, bins, frames)`` (dB); returns the same shape."""
+    if not isinstance(spec, torch.Tensor) or spec.ndim != 3:
+        raise ValueError(f"expected a batch of log spectrograms, a tensor of shape (batch, bins, frames), got "
+                         f"{tuple(spec.shape) if isinstance(spec, torch.Tensor) else type(spec).__name__}")
+    if not isinstance(generator, torch.Generator):
+        raise TypeError(f"generator must be a torch.Generator (e.g. torch.Generator().manual_seed(0)), "
+                        f"got {type(generator).__name__}")
     b, bins, frames = spec.shape
     u = lambda *shape: torch.rand(*shape, generator=generator) * 2 - 1  # noqa: E731  U(-1, 1)
     out = spec + config.gain_db * u(b, 1, 1)

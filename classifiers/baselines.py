@@ -68,8 +68,10 @@ from typing import Any
 
 import numpy as np
 
+from terrain_gym.arguments import check_seed
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.dataset.shards import SPLITS, read_manifest, read_shard, shard_paths
+from terrain_gym.terrains import TERRAIN_NAMES
 
 __all__ = [
     "CLASSIFIERS",
@@ -214,10 +216,13 @@ class _Analysis:
         if y.shape[1] < FRAME_LENGTH + HOP_LENGTH:
             raise ValueError(f"clips of {y.shape[1]} samples are too short: the features need at least "
                              f"two {FRAME_LENGTH}-sample frames ({FRAME_LENGTH + HOP_LENGTH} samples)")
+        if y.dtype.kind != "f":  # 16-bit samples would give energies 32768^2 times too large
+            raise ValueError(f"audio must be floating point in [-1, 1], got {y.dtype} samples; "
+                             "convert 16-bit samples with x / 32768")
         if not np.all(np.isfinite(y)):
             raise ValueError("audio contains NaN or infinite samples")
-        if sample_rate <= 0:
-            raise ValueError(f"sample_rate must be positive, got {sample_rate}")
+        if isinstance(sample_rate, bool) or not isinstance(sample_rate, (int, np.integer)) or sample_rate < 1000:
+            raise ValueError(f"sample_rate must be a whole number of Hz (>= 1000), got {sample_rate!r}")
         self.y = np.ascontiguousarray(y, dtype=np.float32)
         self.sr = int(sample_rate)
         self.lr = _librosa()
@@ -503,7 +508,8 @@ def _extract(root: str | os.PathLike[str], split: str, names: Sequence[str], max
     if split not in SPLITS:
         raise ValueError(f"unknown split {split!r}; choose one of: {', '.join(SPLITS)}")
     if max_clips is not None and max_clips < 1:
-        raise ValueError(f"max_clips must be a positive integer or None, got {max_clips}")
+        raise ValueError(f"--max-clips must be a positive number of clips (or left out), got {max_clips}")
+    check_seed(seed, "--seed")
     manifest = read_manifest(root)
     sample_rate = int(manifest.get("parameters", {}).get("sample_rate", SAMPLE_RATE))
     shards = shard_paths(root, split)
@@ -658,7 +664,11 @@ class BaselineTable:
 # -- the experiment --------------------------------------------------------------------------------
 def _cv_splitter(y: np.ndarray, groups: np.ndarray, seed: int) -> tuple[Any, str]:
     from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold
-    per_class = [len(np.unique(groups[y == c])) for c in np.unique(y)]
+    classes, clips = np.unique(y, return_counts=True)
+    if clips.min() < 3:  # sklearn's own error names neither the class nor the option
+        raise ValueError(f"the 3-fold grid search needs at least 3 training clips of each class; class "
+                         f"{TERRAIN_NAMES[int(classes[clips.argmin()])]} has {int(clips.min())}: raise --max-clips or generate more data")
+    per_class = [len(np.unique(groups[y == c])) for c in classes]
     if min(per_class) >= 3:
         return (StratifiedGroupKFold(n_splits=3, shuffle=True, random_state=seed),
                 "3-fold grid search grouped by location")

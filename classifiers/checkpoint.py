@@ -13,6 +13,7 @@ import os
 from pathlib import Path
 from typing import Any, NamedTuple
 
+import numpy as np
 import torch
 
 from classifiers.dcnn import DCNN, DCNNConfig
@@ -34,11 +35,44 @@ class Loaded(NamedTuple):
     meta: dict[str, Any]
 
 
+def plain(value: Any, where: str = "extra") -> Any:
+    """``value`` in the types a ``weights_only`` load reads back: paths become strings and numpy
+    numbers Python numbers (either would make the saved file unreadable); dicts, lists, tuples,
+    tensors, strings, numbers and None are kept. Anything else raises ``TypeError`` naming it."""
+    if isinstance(value, np.generic):  # before float: np.float64 is a float subclass, but pickles as numpy
+        return value.item()
+    if value is None or isinstance(value, (bool, int, float, str, torch.Tensor)):
+        return value
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    if isinstance(value, np.ndarray):
+        return torch.from_numpy(np.ascontiguousarray(value))
+    if isinstance(value, dict):
+        return {plain(k, where): plain(v, f"{where}[{k!r}]") for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        items = [plain(v, f"{where}[{i}]") for i, v in enumerate(value)]
+        return items if isinstance(value, list) else tuple(items)
+    raise TypeError(f"checkpoint {where}: a {type(value).__name__} cannot be stored; use numbers, strings, "
+                    "lists, dicts or tensors")
+
+
 def save_checkpoint(
     path: str | os.PathLike[str], model: DCNN, frontend: FrontEnd, *,
     classes: tuple[str, ...] = TERRAIN_NAMES, data_manifest_id: str = "", extra: dict[str, Any] | None = None,
 ) -> None:
-    """Write a checkpoint atomically (``extra``: training state, metrics; plain types and tensors)."""
+    """Write a checkpoint atomically (``extra``: training state, metrics; see :func:`plain`).
+
+    Refuses, before writing, arguments that would make a file that cannot be loaded or used:
+    the model and front end swapped or of other types, class names that are not one string per
+    model output, and ``extra`` values of other types.
+    """
+    if not isinstance(model, DCNN) or not isinstance(frontend, FrontEnd):
+        raise TypeError(f"save_checkpoint(path, model, frontend) takes a DCNN and a FrontEnd, got "
+                        f"{type(model).__name__} and {type(frontend).__name__}")
+    if isinstance(classes, str) or not all(isinstance(c, str) for c in classes) or len(classes) != model.config.n_classes:
+        raise ValueError(f"classes must be {model.config.n_classes} names, one per output of the model, "
+                         f"got {classes!r}")
+    model.config.check_input(frontend.config)
     payload = {
         "format": FORMAT,
         "code_version": __version__,
@@ -47,8 +81,8 @@ def save_checkpoint(
         "frontend_config": frontend.config.as_dict(),
         "model_state": model.state_dict(),
         "frontend_state": frontend.state_dict(),
-        "data_manifest_id": data_manifest_id,
-        "extra": extra or {},
+        "data_manifest_id": str(data_manifest_id),
+        "extra": plain(extra or {}),
     }
     with atomic_path(path, suffix=".pt") as tmp:
         torch.save(payload, tmp)
@@ -98,14 +132,20 @@ def load_checkpoint(
         raise CheckpointError(f"{p}: a damaged checkpoint: its front-end settings do not load ({err}); "
                               "retrain or copy it again") from None
     if sample_rate is not None and fe_config.sample_rate != sample_rate:
-        raise CheckpointError(f"{p}: the checkpoint expects {fe_config.sample_rate} Hz audio, not {sample_rate} Hz")
+        raise CheckpointError(f"{p}: the checkpoint expects {fe_config.sample_rate} Hz audio, not {sample_rate!r} Hz")
     try:
         model = DCNN(DCNNConfig(**payload["model_config"]))
         model.load_state_dict(payload["model_state"])
         frontend = FrontEnd(fe_config)
         frontend.load_state_dict(payload["frontend_state"])
-    except (TypeError, RuntimeError, KeyError) as err:
+        model.config.check_input(fe_config)
+    except (TypeError, ValueError, RuntimeError, KeyError) as err:
         raise CheckpointError(f"{p}: the weights do not fit the stored configuration ({err})") from None
+    for part, module in (("model", model), ("front-end", frontend)):
+        for name, tensor in module.state_dict().items():
+            if tensor.is_floating_point() and not torch.isfinite(tensor).all():  # would give NaN beliefs
+                raise CheckpointError(f"{p}: the {part} weights {name!r} hold NaN or infinite values (a diverged "
+                                      "training run?); retrain, e.g. with a lower --lr or --clip-grad-norm")
     meta = {k: payload[k] for k in ("code_version", "classes", "model_config", "frontend_config",
                                      "data_manifest_id", "extra")}
     return Loaded(model.eval(), frontend.eval(), meta)

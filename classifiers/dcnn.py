@@ -54,12 +54,27 @@ class DCNNConfig:
     window: int = 5
     dropout: float = 0.5
 
+    def __post_init__(self) -> None:
+        least = {"n_classes": 2, "n_bins": 1, "n_frames": 1, "channels": 1, "fc_units": 1, "lstm_units": 1, "window": 1}
+        for name, minimum in least.items():
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+                raise ValueError(f"DCNNConfig.{name} must be a whole number >= {minimum}, got {value!r}")
+        for name in ("gsp", "lstm"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"DCNNConfig.{name} must be True or False, got {getattr(self, name)!r}")
+        if not (isinstance(self.dropout, (int, float)) and 0.0 <= self.dropout < 1.0):
+            raise ValueError(f"DCNNConfig.dropout must be a probability in [0, 1), got {self.dropout!r}")
+
     @classmethod
     def variant(cls, name: str, **overrides: Any) -> "DCNNConfig":
         try:
             flags = VARIANTS[name]
         except KeyError:
             raise ValueError(f"unknown model {name!r}; choose one of: {', '.join(VARIANTS)}") from None
+        if set(overrides) & set(flags):  # the name sets them; an override would be dropped silently
+            raise ValueError(f"model {name!r} sets gsp={flags['gsp']} and lstm={flags['lstm']}; choose the model "
+                             f"with the switches you want ({', '.join(VARIANTS)}) instead of overriding them")
         return replace(cls(**overrides), **flags)
 
     @property
@@ -68,6 +83,16 @@ class DCNNConfig:
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+    def check_input(self, frontend_config: Any) -> None:
+        """Raise ``ValueError`` unless the spectrograms of ``frontend_config`` (a
+        :class:`~classifiers.frontend.FrontEndConfig`) are the size this model was built for:
+        another clip length would classify silently from the wrong number of frames."""
+        given = (frontend_config.n_bins, frontend_config.n_frames)
+        if given != (self.n_bins, self.n_frames):
+            raise ValueError(f"the front end makes {given[0]} x {given[1]} spectrograms (bins x frames; "
+                             f"{frontend_config.clip_samples} samples a clip) but the model takes "
+                             f"{self.n_bins} x {self.n_frames}; use the front end the model was trained with")
 
 
 class DCNNOutput(NamedTuple):

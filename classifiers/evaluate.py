@@ -17,6 +17,7 @@ import torch
 
 from classifiers.checkpoint import load_checkpoint
 from classifiers.train import WindowSet, metrics_from_confusion, window_clips
+from terrain_gym.arguments import check_seed
 from terrain_gym.dataset.shards import read_manifest
 from terrain_gym.terrains import TERRAIN_NAMES
 
@@ -126,6 +127,15 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
     """
     if demand is not None and not snr_grid:
         raise ValueError("--demand gives the noise of the SNR grid: add --snr-grid, or drop --demand")
+    if categories is not None:
+        from terrain_gym.audio.noise import NOISE_CATEGORIES
+
+        if not snr_grid:
+            raise ValueError("categories choose the noises of the SNR grid: pass snr_grid=True, or drop them")
+        if isinstance(categories, str) or not set(categories) <= set(NOISE_CATEGORIES) or not categories:
+            raise ValueError(f"categories must be a non-empty tuple of noise categories from: "
+                             f"{', '.join(NOISE_CATEGORIES)}; got {categories!r}")
+    check_seed(seed, "--seed")
     if not (isinstance(min_speed_mps, (int, float)) and math.isfinite(min_speed_mps) and min_speed_mps >= 0):
         raise ValueError(f"--min-speed must be a speed in m/s, 0 or more, got {min_speed_mps}")
     loaded = load_checkpoint(checkpoint)

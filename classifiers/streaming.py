@@ -166,6 +166,7 @@ class StreamingClassifier:
     def __init__(self, model: DCNN, frontend: FrontEnd, classes: tuple[str, ...] = TERRAIN_NAMES) -> None:
         if model.config.n_classes != len(classes):
             raise ValueError(f"the model has {model.config.n_classes} outputs but {len(classes)} class names")
+        model.config.check_input(frontend.config)
         self.model = model.eval()
         self.frontend = frontend.eval()
         self.classes = tuple(classes)
@@ -202,6 +203,7 @@ def batch_beliefs(model: DCNN, frontend: FrontEnd, clips: np.ndarray) -> np.ndar
     Clip ``i`` is classified from clips ``max(0, i - W + 1) .. i``, as the streaming classifier
     does after a reset.
     """
+    model.config.check_input(frontend.config)
     n_samples = frontend.config.clip_samples
     array = np.asarray(clips, dtype=np.float32)
     if array.ndim != 2 or array.shape[0] < 1 or array.shape[1] != n_samples:

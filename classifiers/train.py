@@ -27,10 +27,11 @@ import torch
 from torch import nn
 
 from classifiers.augment import AugmentConfig, augment_log_spectrogram
-from classifiers.checkpoint import load_checkpoint, save_checkpoint
+from classifiers.checkpoint import load_checkpoint, plain, save_checkpoint
 from classifiers.dcnn import DCNN, DCNNConfig
 from classifiers.frontend import FrontEnd, FrontEndConfig, log_spectrogram
 from classifiers.stem_mix import STEM_MIX_PROBABILITY, StemMix
+from terrain_gym.arguments import check_seed
 from terrain_gym.dataset.shards import DatasetError, read_manifest, read_shard, shard_paths, stack_clips
 from terrain_gym.terrains import TERRAIN_NAMES
 
@@ -154,6 +155,18 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.lr) and self.lr > 0):
             raise ValueError(f"--lr must be a positive learning rate, got {self.lr}")
+        if not (math.isfinite(self.momentum) and 0.0 <= self.momentum < 1.0):
+            raise ValueError(f"momentum must be in [0, 1), got {self.momentum}")
+        if not (math.isfinite(self.poly_power) and self.poly_power >= 0):  # < 0 would make the rate grow
+            raise ValueError(f"poly_power must be a finite number >= 0, got {self.poly_power}")
+        if not (math.isfinite(self.weight_decay) and self.weight_decay >= 0):
+            raise ValueError(f"weight_decay must be a finite number >= 0, got {self.weight_decay}")
+        if self.clip_grad_norm is not None and not (math.isfinite(self.clip_grad_norm) and self.clip_grad_norm > 0):
+            # a negative norm would reverse the gradients; leave the option out to clip nothing
+            raise ValueError(f"--clip-grad-norm must be a positive norm (or left out), got {self.clip_grad_norm}")
+        if not (isinstance(self.min_speed_mps, (int, float)) and math.isfinite(self.min_speed_mps) and self.min_speed_mps >= 0):
+            raise ValueError(f"--min-speed must be a speed in m/s, 0 or more, got {self.min_speed_mps}")
+        check_seed(self.seed, "--seed")
         if self.patience < 1:
             raise ValueError(f"--patience must be at least 1 epoch, got {self.patience}")
         if self.noise_aware:
@@ -209,6 +222,8 @@ class WindowSet:
     """
 
     def __init__(self, root: str | Path, split: str | None, window: int, min_speed_mps: float = 0.0) -> None:
+        if isinstance(window, bool) or not isinstance(window, int) or window < 1:
+            raise ValueError(f"window must be a whole number of clips >= 1, got {window!r}")
         self.window = window
         self.excluded_slow = 0  # pure clips left out for moving slower than min_speed_mps
         self.audio: list[np.ndarray] = []
@@ -228,7 +243,14 @@ class WindowSet:
             window_labels.append(terrain[ends])
             slowest.append(shard["speed_mps"][clips].min(axis=1))
         if not index:
+            if self.excluded_slow:
+                raise DatasetError(f"{root}: split {split!r}: all its {self.excluded_slow} pure clips are slower than "
+                                   f"the minimum speed {min_speed_mps} m/s (--min-speed); lower it")
             raise DatasetError(f"{root}: split {split!r} holds no pure clips; generate more data")
+        longest = max(len(a) for a in self.audio)
+        if window > longest:  # every window would repeat the episode's first clip to fill itself
+            raise ValueError(f"--window {window} is longer than the longest episode of split {split!r} "
+                             f"({longest} clips); use a window of at most {longest} clips")
         self.index = np.array(index)
         self.within_terrain = np.concatenate(within)
         self.slowest_mps = np.concatenate(slowest)
@@ -304,7 +326,7 @@ def settings_differ(saved: dict[str, Any], cfg: TrainConfig) -> list[str]:
     defaults = {f.name: f.default for f in fields(TrainConfig) if f.default is not MISSING}
     saved = {**defaults, **_SAVED_BEFORE_FIELD, **saved}
     return [f"{name}: that run {saved.get(name)!r}, this one {value!r}"
-            for name, value in asdict(cfg).items() if saved.get(name) != value and name not in CHANGEABLE_ON_RESUME]
+            for name, value in plain(asdict(cfg)).items() if saved.get(name) != value and name not in CHANGEABLE_ON_RESUME]
 
 
 def poly_lr(lr0: float, iteration: int, max_iterations: int, power: float, warmup: int = 0) -> float:

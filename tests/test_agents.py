@@ -39,6 +39,9 @@ def test_conditions_select_part_of_a_grid(short_course):
     assert [c.name for c in select_conditions("quick", names)] == ["clean/clean", "noise-aware/street@0dB"]
     with pytest.raises(ValueError, match="unknown condition.*choose from: clean/clean"):
         select_conditions("quick", ["clean/street@5dB"])
+    # One string is the comma-separated list --conditions takes, not its characters.
+    assert [c.name for c in select_conditions("quick", "clean/clean, noise-aware/street@0dB")] == \
+        ["clean/clean", "noise-aware/street@0dB"]
     result, _ = evaluate_agent("slow", episodes=1, grid="quick", course=short_course, conditions=["clean/street@0dB"])
     assert list(result["conditions"]) == ["clean/street@0dB"]
     assert result["mean_return_condition"] == "clean/street@0dB"
@@ -156,3 +159,40 @@ def test_train_agent_refuses_bad_settings_before_it_starts(tmp_path, capsys):
         assert main(["train-agent", "--timesteps", "10", "--out", str(out), *extra]) == 2
         assert re.search(message, capsys.readouterr().err), extra
     assert not out.exists()
+
+
+def test_bad_settings_of_the_agent_api_are_named(tmp_path, short_course):
+    from agents.evaluate import Condition
+    from agents.policies import belief_rule
+    from agents.train import AgentConfig, train_agent
+    from terrain_gym.envs.costs import RewardWeights
+
+    for kwargs, message in ((dict(seed=-1), "--seed must be a whole number >= 0"),
+                            (dict(n_envs=1.5), "--envs must be a whole number >= 1"),
+                            (dict(n_steps=0), "n_steps must be a whole number >= 1"),
+                            (dict(n_steps=1, n_envs=1), "PPO needs n_steps x --envs >= 2")):
+        with pytest.raises(ValueError, match=message):
+            AgentConfig(**kwargs)
+    # A typo in the observation mode is told by the environment, not as a broken pipe from its workers.
+    with pytest.raises(ValueError, match="obs_mode 'beleif'; choose one of: belief"):
+        train_agent(AgentConfig(obs_mode="beleif", timesteps=64, out=str(tmp_path / "a")), progress=False)
+    for weights, message in ((dict(progress=float("nan")), "RewardWeights.progress must be a finite number >= 0"),
+                             (dict(slip="5"), "RewardWeights.slip must be a finite number")):
+        with pytest.raises(ValueError, match=message):
+            RewardWeights(**weights)
+    # --env-kwargs JSON gives the weights as a dict: taken as RewardWeights, unknown fields named.
+    env = SpeedAdaptEnv(course=short_course, belief_source="oracle",
+                        weights={"slip": 2.0, "speed_limits_mps": [["wood", 0.4]]})
+    assert env.weights == RewardWeights(slip=2.0, speed_limits_mps=(("wood", 0.4),))
+    env.close()
+    with pytest.raises(ValueError, match="RewardWeights has no field 'slipp'"):
+        SpeedAdaptEnv(course=short_course, belief_source="oracle", weights={"slipp": 2.0})
+    with pytest.raises(ValueError, match=r"Condition\(noise='street'\) needs a finite snr_db"):
+        Condition(noise="street")
+    with pytest.raises(ValueError, match="--demand '.*nope' is not a folder"):
+        evaluate_agent("slow", episodes=1, grid="clean", course=short_course, demand=tmp_path / "nope")
+    with pytest.raises(ValueError, match="is a folder; give the model .zip"):
+        load_policy(str(tmp_path))
+    rule = belief_rule(CostTable.load())
+    with pytest.raises(ValueError, match="a belief must be finite, non-negative and sum to 1"):
+        rule(None, {"belief": np.full(len(TERRAIN_NAMES), 10 / 9)})  # would ask for 8.8 in [-1, 1] units

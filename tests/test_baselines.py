@@ -185,6 +185,10 @@ def test_bad_audio_is_refused() -> None:
         FEATURE_SETS["ginna"](np.zeros((2, 1000), np.float32), SR)
     with pytest.raises(ValueError, match="n_clips, n_samples"):
         FEATURE_SETS["ginna"](np.zeros((2, 2, N), np.float32), SR)
+    with pytest.raises(ValueError, match=r"floating point in \[-1, 1\], got int16 samples; .* x / 32768"):
+        FEATURE_SETS["ginna"](np.zeros((2, N), np.int16), SR)  # energies would come out 32768^2 too large
+    with pytest.raises(ValueError, match="sample_rate must be a whole number of Hz"):
+        FEATURE_SETS["ginna"](np.zeros((2, N), np.float32), 44.1)
 
 
 # -- on a generated dataset ------------------------------------------------------------------------
@@ -237,3 +241,8 @@ def test_bad_names_and_datasets_raise_clear_errors(dataset: Path, tmp_path: Path
         run_baselines(one_class, feature_sets=["ginna"], classifiers=["knn"], progress=False)
     with pytest.raises(ValueError, match="not a generated dataset"):
         run_baselines(tmp_path / "missing", progress=False)
+    with pytest.raises(ValueError, match=r"needs at least 3 training clips of each class; class \w+ has [12]: raise --max-clips"):
+        run_baselines(dataset, feature_sets=["ginna"], classifiers=["knn"], max_clips_per_split=5, progress=False,
+                      use_val=False)
+    with pytest.raises(ValueError, match="--seed must be a whole number >= 0"):
+        extract_features(dataset, "train", "ginna", max_clips=10, seed=-1)

@@ -183,3 +183,50 @@ def test_batch_inference_and_the_mean_refuse_bad_audio(model_and_frontend):
                         (np.zeros((2, n), dtype=np.float32), "numpy.ndarray")):
         with pytest.raises(TypeError, match=f"FrontEnd takes a floating-point torch.Tensor .*got {kind}; .*from_numpy"):
             fe(audio)
+
+
+def test_checkpoint_extras_of_other_types_are_stored_readably_or_refused(model_and_frontend, tmp_path):
+    from pathlib import Path
+
+    model, fe = model_and_frontend
+    path = tmp_path / "m.pt"
+    # A Path or a numpy number used to make a file that its own load then called corrupt.
+    save_checkpoint(path, model, fe, extra={"data": Path("/d"), "acc": np.float64(0.9), "n": np.int64(3),
+                                            "curve": np.arange(3.0), "pairs": (1, [np.float32(2.0)])})
+    extra = load_checkpoint(path).meta["extra"]
+    assert extra["data"] == "/d" and type(extra["acc"]) is float and extra["acc"] == 0.9 and extra["n"] == 3
+    assert torch.equal(extra["curve"], torch.arange(3.0, dtype=torch.float64)) and extra["pairs"] == (1, [2.0])
+    with pytest.raises(TypeError, match=r"checkpoint extra\['f'\]: a builtin_function_or_method cannot be stored"):
+        save_checkpoint(tmp_path / "f.pt", model, fe, extra={"f": len})
+    with pytest.raises(TypeError, match="takes a DCNN and a FrontEnd, got FrontEnd and DCNN"):
+        save_checkpoint(tmp_path / "s.pt", fe, model)
+    with pytest.raises(ValueError, match="classes must be 9 names"):
+        save_checkpoint(tmp_path / "c.pt", model, fe, classes="asphalt")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.pt"]  # nothing written for the refused ones
+
+
+def test_nan_weights_and_a_front_end_of_another_size_are_refused(model_and_frontend, tmp_path):
+    model, fe = model_and_frontend
+    short = FrontEnd(FrontEndConfig(clip_samples=4410))  # 3 frames, the model takes 7
+    for make in (lambda: StreamingClassifier(model, short), lambda: batch_beliefs(model, short, np.zeros((1, 4410))),
+                 lambda: save_checkpoint(tmp_path / "x.pt", model, short)):
+        with pytest.raises(ValueError, match=r"front end makes 512 x 3 spectrograms .* model takes 512 x 7"):
+            make()
+    path = tmp_path / "nan.pt"
+    fe.mean_spectrum[3] = float("nan")  # e.g. a diverged run's
+    save_checkpoint(path, model, fe)
+    with pytest.raises(CheckpointError, match="front-end weights 'mean_spectrum' hold NaN"):
+        load_checkpoint(path)
+
+
+def test_model_settings_are_checked():
+    for bad, message in ((dict(window=0), "window must be a whole number >= 1"),
+                         (dict(channels=0), "channels must be a whole number >= 1"),
+                         (dict(channels=8.5), "channels must be a whole number"),
+                         (dict(n_classes=1), "n_classes must be a whole number >= 2"),
+                         (dict(gsp="no"), "gsp must be True or False"),
+                         (dict(dropout=1.0), r"dropout must be a probability in \[0, 1\)")):
+        with pytest.raises(ValueError, match=message):
+            DCNNConfig(**bad)
+    with pytest.raises(ValueError, match="model 'm1' sets gsp=False and lstm=False; choose the model"):
+        DCNNConfig.variant("m1", gsp=True)

@@ -404,7 +404,14 @@ def test_bad_numbers_and_a_dataset_without_test_split_are_told(small_dataset, tm
                          (dict(patience=-1), "--patience must be at least 1"),
                          (dict(max_windows=0), "--max-windows must be at least 1"),
                          (dict(warmup_iters=-1), "--warmup must be a number of iterations >= 0"),
-                         (dict(threads=-1), "--threads must be a number of torch threads >= 0")):
+                         (dict(threads=-1), "--threads must be a number of torch threads >= 0"),
+                         (dict(clip_grad_norm=-1.0), "--clip-grad-norm must be a positive norm"),  # reversed gradients
+                         (dict(clip_grad_norm=0.0), "--clip-grad-norm must be a positive norm"),
+                         (dict(poly_power=-2.0), "poly_power must be a finite number >= 0"),  # a growing rate
+                         (dict(momentum=float("nan")), r"momentum must be in \[0, 1\)"),
+                         (dict(weight_decay=-1.0), "weight_decay must be a finite number >= 0"),
+                         (dict(min_speed_mps=float("nan")), "--min-speed must be a speed"),
+                         (dict(seed=-1), "--seed must be a whole number >= 0")):
         with pytest.raises(ValueError, match=message):
             TrainConfig(data=str(small_dataset), out=str(tmp_path / "m.pt"), **bad)
     with pytest.raises(ValueError, match="--min-speed must be a speed"):
@@ -415,3 +422,32 @@ def test_bad_numbers_and_a_dataset_without_test_split_are_told(small_dataset, tm
     assert "no validation or test episode" in capsys.readouterr().out
     assert main(["evaluate-classifier", "--data", str(one)]) == 0
     assert "has no test split, so all its clips were evaluated, those of its train split too" in capsys.readouterr().out
+
+
+def test_paths_in_the_settings_and_windows_that_cannot_be_made(small_dataset, tmp_path):
+    from pathlib import Path
+
+    # Paths in the settings used to make both checkpoints unreadable after a full run.
+    cfg = dict(data=Path(small_dataset), out=tmp_path / "p.pt", model="m4", epochs=1, patience=1, batch_size=32,
+               max_windows=32, seed=0, **SMALL)
+    result = train(TrainConfig(**cfg), progress=False, log=lambda s: None)
+    assert result["epochs"] == 1 and load_checkpoint(tmp_path / "p.pt").meta["extra"]["train_config"]["data"] == str(small_dataset)
+    lines: list[str] = []
+    train(TrainConfig(**cfg), resume=True, progress=False, log=lines.append)  # the same settings: nothing to redo
+    assert not [line for line in lines if line.startswith("epoch")]
+    with pytest.raises(ValueError, match="window must be a whole number of clips >= 1, got 0"):
+        WindowSet(small_dataset, "train", 0)
+    with pytest.raises(ValueError, match=r"--window 1000 is longer than the longest episode of split 'train' \(\d+ clips\)"):
+        WindowSet(small_dataset, "train", 1000)
+    with pytest.raises(ValueError, match=r"all its \d+ pure clips are slower than the minimum speed 100 m/s \(--min-speed\)"):
+        WindowSet(small_dataset, "train", 5, min_speed_mps=100)
+
+
+def test_evaluation_checks_its_noise_categories_and_seed(small_dataset):
+    checkpoint = shipped_checkpoint("clean")
+    for kwargs, message in ((dict(snr_grid=True, categories=("stret",)), "categories must be a non-empty tuple of noise"),
+                            (dict(snr_grid=True, categories="street"), "categories must be a non-empty tuple"),
+                            (dict(categories=("street",)), "categories choose the noises of the SNR grid"),
+                            (dict(seed=-1), "--seed must be a whole number >= 0")):
+        with pytest.raises(ValueError, match=message):
+            evaluate_checkpoint(checkpoint, small_dataset, **kwargs)

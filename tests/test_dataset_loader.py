@@ -270,6 +270,14 @@ def test_corrupted_shard_raises_naming_it(tmp_path: Path) -> None:
 def test_unknown_split(dataset_root: Path) -> None:
     with pytest.raises(ValueError, match=r"unknown split 'tran'.*train, val, test"):
         ClipShardDataset(dataset_root, "tran")
+    for kwargs, message in ((dict(pure_only="no"), "pure_only must be True or False"),  # bool("no") is True
+                            (dict(shuffle="False"), "shuffle must be True or False"),
+                            (dict(shuffle_buffer_shards=1.7), "shuffle_buffer_shards must be a whole number >= 1"),
+                            (dict(seed=1.5), "seed must be a whole number >= 0")):
+        with pytest.raises(ValueError, match=message):
+            ClipShardDataset(dataset_root, **kwargs)
+    with pytest.raises(DatasetError, match="give the dataset's folder, .* not its manifest"):
+        ClipShardDataset(dataset_root / "manifest.json")
 
 
 def test_empty_split(dataset_root: Path) -> None:

@@ -36,6 +36,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
+from terrain_gym.arguments import check_seed
 from terrain_gym.dataset.shards import (
     SPLITS,
     DatasetError,
@@ -158,11 +159,16 @@ class ClipShardDataset(IterableDataset):
         super().__init__()
         if split not in SPLITS:
             raise ValueError(f"unknown split {split!r}; choose one of: {', '.join(SPLITS)}")
-        if int(shuffle_buffer_shards) < 1:
-            raise ValueError(f"shuffle_buffer_shards must be >= 1, got {shuffle_buffer_shards}")
-        if int(seed) < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {seed}")
+        for name, value in (("pure_only", pure_only), ("shuffle", shuffle), ("verify_checksums", verify_checksums)):
+            if not isinstance(value, (bool, np.bool_)):  # bool("no") is True
+                raise ValueError(f"{name} must be True or False, got {value!r}")
+        if isinstance(shuffle_buffer_shards, bool) or not isinstance(shuffle_buffer_shards, (int, np.integer)) \
+                or shuffle_buffer_shards < 1:
+            raise ValueError(f"shuffle_buffer_shards must be a whole number >= 1, got {shuffle_buffer_shards!r}")
+        check_seed(seed)
         self.root = Path(root)
+        if self.root.is_file() and self.root.name == "manifest.json":
+            raise DatasetError(f"{self.root}: give the dataset's folder, {str(self.root.parent)!r}, not its manifest")
         if not self.root.is_dir():
             raise DatasetError(f"{self.root}: no such folder; pass the folder written by "
                                "`terrain-gym generate --out DIR`")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -216,7 +218,7 @@ class SpeedAdaptEnv(gym.Env):
         if not (isinstance(n_audio_clips, (int, np.integer)) and 1 <= n_audio_clips <= 50):
             raise ValueError(f"n_audio_clips must be a whole number of clips in [1, 50], got {n_audio_clips!r}")
         self.n_audio_clips = int(n_audio_clips)
-        self.weights = weights or RewardWeights()
+        self.weights = _reward_weights(weights)
         self._speed_limits = self.weights.speed_limit_per_class()
         self.sim_config = sim_config or ENV_SIM_CONFIG
         self._cost_table = cost_table
@@ -516,3 +518,23 @@ def _make_belief_source(spec: BeliefSpec):
     from classifiers.belief_source import load_belief_source  # lazy: terrain_gym does not need classifiers
 
     return load_belief_source(spec)
+
+
+def _reward_weights(weights: object) -> RewardWeights:
+    """``RewardWeights`` from None (the defaults), an instance, or a dict of its fields (what
+    ``--env-kwargs`` JSON gives)."""
+    if weights is None:
+        return RewardWeights()
+    if isinstance(weights, RewardWeights):
+        return weights
+    if isinstance(weights, dict):
+        names = {f.name for f in dataclasses.fields(RewardWeights)}
+        unknown = sorted(set(weights) - names)
+        if unknown:
+            raise ValueError(f"weights: RewardWeights has no field {', '.join(map(repr, unknown))}; "
+                             f"it has: {', '.join(sorted(names))}")
+        fields = dict(weights)
+        if "speed_limits_mps" in fields:  # JSON gives lists of [terrain, m/s] pairs
+            fields["speed_limits_mps"] = tuple(tuple(pair) for pair in fields["speed_limits_mps"])
+        return RewardWeights(**fields)
+    raise ValueError(f"weights must be a RewardWeights or a dict of its fields, got {type(weights).__name__}")
