@@ -141,8 +141,7 @@ def format_table(result: dict[str, Any]) -> str:
 
 def robustness_figure(result: dict[str, Any], path: str | Path) -> None:
     """Return and belief accuracy against SNR, one line per noise category and classifier."""
-    from terrain_gym.envs.figures import _save
-    from terrain_gym.plots import _pyplot
+    from terrain_gym.plots import _pyplot, save_figure
 
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), dpi=120)
@@ -169,7 +168,7 @@ def robustness_figure(result: dict[str, Any], path: str | Path) -> None:
             ax.text(0.5, 0.5, "no noise conditions in this grid\n(use --grid quick or full)", ha="center",
                     va="center", transform=ax.transAxes)
     fig.suptitle(f"closed-loop robustness of {result['policy']} (solid: clean classifier, dashed: noise-aware)")
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def write_agent_figures(result: dict[str, Any], logs: dict[str, EpisodeLog], folder: str | Path) -> list[Path]:

@@ -203,17 +203,14 @@ def write_figures(result: dict[str, Any], folder: str | Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from terrain_gym.fileio import atomic_path
+    from terrain_gym.plots import save_figure
 
     out = Path(folder)
     written: list[Path] = []
 
     def save(fig, name: str) -> None:  # noqa: ANN001
-        fig.tight_layout()
         written.append(out / name)
-        with atomic_path(written[-1], suffix=".png") as tmp:
-            fig.savefig(tmp, format="png")
-        plt.close(fig)
+        save_figure(fig, written[-1])
     names = [n.replace("_", " ") for n in TERRAIN_NAMES]
     conf = np.array(result["confusion"], dtype=float)
     norm = conf / np.maximum(conf.sum(axis=1, keepdims=True), 1)

@@ -8,7 +8,6 @@ included) or 1 (other failure: an unwritable output, a full disk).
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Sequence
@@ -166,14 +165,11 @@ def _noise_spectra(args: argparse.Namespace, clips: list[np.ndarray], out: Path)
 def _cmd_make_bank(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from terrain_gym.audio.bankgen import render_bank
+    from terrain_gym.audio.bankgen import check_bank_request, render_bank
     from terrain_gym.audio.samplebank import check_bank_folder
     from terrain_gym.terrains import TERRAIN_NAMES
 
-    if not (math.isfinite(args.seconds) and 0.2 <= args.seconds <= 60.0):
-        raise ValueError(f"--seconds must be a number of seconds in [0.2, 60] per recording, got {args.seconds}")
-    if args.locations < 1:
-        raise ValueError(f"--locations must be at least 1 recording per terrain, got {args.locations}")
+    check_bank_request(args.seconds, args.locations, args.seed)
     check_bank_folder(args.out, args.overwrite, "--overwrite")  # before the rendering, not after it
     with tqdm(total=len(TERRAIN_NAMES) * args.locations, desc="rendering", disable=args.quiet, leave=False) as bar:
         bank = render_bank(seconds=args.seconds, locations=args.locations, seed=args.seed, on_progress=bar.update)

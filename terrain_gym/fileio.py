@@ -11,6 +11,8 @@ import tempfile
 from pathlib import Path
 from typing import Any, Iterator
 
+import numpy as np
+
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike[str], suffix: str = "") -> Iterator[Path]:
@@ -81,7 +83,19 @@ def _umask() -> int:
 def write_json(path: str | os.PathLike[str], data: Any) -> None:
     """Write ``data`` as indented JSON, atomically."""
     with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+        tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=_json_default) + "\n")
+
+
+def _json_default(value: Any) -> Any:
+    """numpy numbers and arrays as their Python values (json knows neither); else refuse by type."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    raise TypeError(f"cannot write a {type(value).__name__} as JSON ({value!r:.80}); convert it to numbers, "
+                    "strings, lists or dicts")
 
 
 def copy_file(source: str | os.PathLike[str], target: str | os.PathLike[str], hard_link: bool = True) -> bool:
@@ -102,9 +116,10 @@ def copy_file(source: str | os.PathLike[str], target: str | os.PathLike[str], ha
         else:
             try:
                 os.replace(tmp, target)
-            except BaseException:
+            finally:
+                # Gone after a rename; still there when target already was a link of source,
+                # for which POSIX's rename does nothing (a resumed run re-links its traces).
                 tmp.unlink(missing_ok=True)
-                raise
             return True
     with atomic_path(target, suffix=".copy") as copy:
         shutil.copyfile(source, copy)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import numpy as np
 
@@ -22,21 +23,32 @@ def _pyplot():
     return plt
 
 
-def _save(fig, path: str | os.PathLike[str]) -> None:
-    """Lay ``fig`` out, write it as a PNG atomically and close it."""
-    fig.tight_layout()
-    with atomic_path(path, suffix=".png") as tmp:
-        fig.savefig(tmp, format="png")
-    _pyplot().close(fig)
+def save_figure(fig, path: str | os.PathLike[str]) -> None:
+    """Lay ``fig`` out, write it atomically in the format its suffix names (PNG without one; a
+    ``.pdf`` gets a PDF, not PNG bytes) and close it, also when writing fails."""
+    try:
+        suffix = Path(path).suffix.lower()
+        fmt = suffix[1:] or "png"
+        supported = fig.canvas.get_supported_filetypes()
+        if fmt not in supported:
+            raise ValueError(f"cannot write a figure as {suffix!r} ({path}); use one of: "
+                             f"{', '.join('.' + k for k in sorted(supported))}")
+        fig.tight_layout()
+        with atomic_path(path, suffix=suffix or ".png") as tmp:
+            fig.savefig(tmp, format=fmt)
+    finally:
+        _pyplot().close(fig)
+
+
 
 
 def _save_grid(fig, axes, used: int, title: str, path: str | os.PathLike[str]) -> None:
-    """:func:`_save` for a grid of panels: the panels after the first ``used`` hidden, ``title`` on top."""
+    """:func:`save_figure` for a grid of panels: the panels after the first ``used`` hidden, ``title`` on top."""
     for ax in axes.ravel()[used:]:
         ax.axis("off")
     if title:
         fig.suptitle(title, fontsize=10)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def draw_course(ax, course: Course) -> None:
@@ -76,7 +88,7 @@ def trajectory_figure(course: Course, trace: ContactTrace, path: str | os.PathLi
         fig.colorbar(lc, ax=ax, label="speed (m/s)", shrink=0.8)
     ax.autoscale_view()
     ax.set_title(title or f"{course.name}: trajectory coloured by speed")
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def spectrogram_figure(clips: dict[str, np.ndarray], path: str | os.PathLike[str], sample_rate: int,

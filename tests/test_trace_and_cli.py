@@ -188,8 +188,8 @@ def test_cli_refuses_numbers_that_would_hang_crash_or_do_nothing(tmp_path, capsy
          r"--snr must be a number of dB in \[-40, 60\]"),
         (["calibrate", "--speeds", "abc", "--out", str(tmp_path / "c.json")], "--speeds must be comma-separated numbers"),
         # 0 would evaluate (or save a checkpoint) at every step of the training
-        (["train-agent", "--eval-every", "0", "--out", str(tmp_path / "ta")], "--eval-every must be at least 1"),
-        (["train-agent", "--checkpoint-every", "0", "--out", str(tmp_path / "ta")], "--checkpoint-every must be at least 1"),
+        (["train-agent", "--eval-every", "0", "--out", str(tmp_path / "ta")], "--eval-every must be a whole number >= 1"),
+        (["train-agent", "--checkpoint-every", "0", "--out", str(tmp_path / "ta")], "--checkpoint-every must be a whole number >= 1"),
         (["record", "--frame-every", "-1", "--out", str(tmp_path / "r")], "--frame-every must be a number of steps >= 0"),
         # A missing input file is bad input (2), as in evaluate-classifier, not a failure (1).
         (["record", "--belief-source", str(tmp_path / "no.pt"), "--out", str(tmp_path / "r")],

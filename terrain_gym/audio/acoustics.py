@@ -10,6 +10,8 @@ gains of different classes overlap.
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Mapping
@@ -220,3 +222,27 @@ class RobotAcoustics:
     reference_force_n: float = 34.0
     rolling_threshold_mps: float = 0.05  # acoustic model 0.3; 0.1 before (fade ended at 0.15 m/s)
     edge_slope: float = 0.25
+
+    def __post_init__(self) -> None:
+        modes = (self.modes_hz, self.modes_q, self.modes_gain)
+        if len({len(m) for m in modes}) != 1 or not self.modes_hz:
+            raise ValueError(f"RobotAcoustics: modes_hz, modes_q and modes_gain must have one entry per mode, "
+                             f"got lengths {[len(m) for m in modes]}")
+        if not all(isinstance(f, (int, float)) and 0 < f < 20_000 for f in self.modes_hz):
+            raise ValueError(f"RobotAcoustics.modes_hz must lie in (0, 20000) Hz, got {self.modes_hz}")
+        for name, values in (("modes_q", self.modes_q), ("modes_gain", self.modes_gain)):
+            if not all(isinstance(v, (int, float)) and math.isfinite(v) and v > 0 for v in values):
+                raise ValueError(f"RobotAcoustics.{name} must be positive finite numbers, got {values}")
+        # The gain law divides by the references: 0 or less would make every sample NaN.
+        for name in ("gear_ratio", "reference_speed_mps", "reference_force_n"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"RobotAcoustics.{name} must be a positive finite number, got {value!r}")
+        for name in ("motor_level", "electronics_hiss_level", "rolling_threshold_mps", "edge_slope"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"RobotAcoustics.{name} must be a finite number >= 0, got {value!r}")
+        for name in ("gear_teeth", "commutator_segments"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"RobotAcoustics.{name} must be a whole number >= 1, got {value!r}")

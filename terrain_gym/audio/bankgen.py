@@ -8,11 +8,13 @@ Real recordings replace it with ``--bank DIR`` wherever a bank is accepted.
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 
 import numpy as np
 
+from terrain_gym.arguments import check_seed
 from terrain_gym.audio.controls import ControlStream
 from terrain_gym.audio.procedural import WheelVoice
 from terrain_gym.audio.samplebank import Recording, SampleBank
@@ -25,9 +27,19 @@ DEFAULT_BANK_PARTS = ("banks", "default")
 BANK_SPEED_MPS = 0.5
 
 
+def check_bank_request(seconds: object, locations: object, seed: object) -> None:
+    """Raise ``ValueError`` (naming ``make-bank``'s flag) unless :func:`render_bank` can render it."""
+    if not (isinstance(seconds, (int, float)) and math.isfinite(seconds) and 0.2 <= seconds <= 60.0):
+        raise ValueError(f"--seconds must be a number of seconds in [0.2, 60] per recording, got {seconds}")
+    if isinstance(locations, bool) or not isinstance(locations, int) or locations < 1:
+        raise ValueError(f"--locations must be at least 1 recording per terrain, got {locations}")
+    check_seed(seed, "--seed")
+
+
 def render_bank(seconds: float = 1.5, locations: int = 2, seed: int = 0,
                 on_progress=None) -> SampleBank:
     """Render a bank: ``locations`` recordings of ``seconds`` per terrain at 0.5 m/s."""
+    check_bank_request(seconds, locations, seed)
     cfg = SimConfig()
     recordings: dict[str, list[Recording]] = {}
     for t_index, terrain in enumerate(TERRAIN_NAMES):

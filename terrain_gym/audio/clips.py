@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from terrain_gym.arguments import check_seed
 from terrain_gym.audio.microphones import MicrophoneSpec, seeded_microphone
 from terrain_gym.audio.renderer import AcousticRenderer
 from terrain_gym.courses import Course
@@ -68,8 +69,9 @@ def record_terrain(
     terrain_index(terrain)
     cfg = config or SimConfig()
     speed = check_speed(speed_mps, cfg.max_speed_mps)
-    if not (math.isfinite(seconds) and 0.0 < seconds <= 600.0):
-        raise ValueError(f"seconds must be in (0, 600], got {seconds}")
+    if not (math.isfinite(seconds) and 0.01 <= seconds <= 600.0):  # under 10 ms: not one sample block
+        raise ValueError(f"seconds must be in [0.01, 600], got {seconds}")
+    check_seed(seed)
     if noise is not None and (snr_db is None or not math.isfinite(snr_db)):
         raise ValueError("a noise (--noise, noise=) needs a finite SNR in dB (--snr, snr_db=)")
     if noise is not None:

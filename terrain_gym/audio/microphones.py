@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import butter, sosfilt
 
+from terrain_gym.arguments import check_seed
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.tables import NoiseTable
 
@@ -56,6 +57,31 @@ class MicrophoneSpec:
     agc_max_gain_db: float = 30.0
     clip_drive: float = 0.0
     self_noise_dbfs: float = -96.0
+
+    def __post_init__(self) -> None:
+        def check(name: str, value: object, low: float, high: float, open_low: bool = False) -> None:
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) \
+                and (low < value if open_low else low <= value) and value <= high
+            if not ok:
+                raise ValueError(f"MicrophoneSpec {self.name!r}: {name} must be a number in "
+                                 f"{'(' if open_low else '['}{low:g}, {high:g}], got {value!r}")
+        for w in range(2):  # a 0 m distance divides by zero; beyond 10 m the robot is not what it hears
+            check(f"wheel_distance_m[{w}]", self.wheel_distance_m[w], 0.0, 10.0, open_low=True)
+            check(f"wheel_axis_gain_db[{w}]", self.wheel_axis_gain_db[w], -60.0, 20.0)
+        check("motor_distance_m", self.motor_distance_m, 0.0, 10.0, open_low=True)
+        check("ambient_gain_db", self.ambient_gain_db, -60.0, 20.0)
+        nyquist = SAMPLE_RATE / 2
+        check("highpass_hz", self.highpass_hz, 0.0, nyquist, open_low=True)
+        check("lowpass_hz", self.lowpass_hz, self.highpass_hz, 1e6, open_low=True)  # above the high-pass
+        if isinstance(self.lowpass_order, bool) or not isinstance(self.lowpass_order, int) or not 1 <= self.lowpass_order <= 8:
+            raise ValueError(f"MicrophoneSpec {self.name!r}: lowpass_order must be a whole number in [1, 8], "
+                             f"got {self.lowpass_order!r}")
+        check("agc_attack_s", self.agc_attack_s, 0.0, 60.0, open_low=True)
+        check("agc_release_s", self.agc_release_s, 0.0, 60.0, open_low=True)
+        check("agc_target_dbfs", self.agc_target_dbfs, -120.0, 0.0)
+        check("agc_max_gain_db", self.agc_max_gain_db, 0.0, 80.0)
+        check("clip_drive", self.clip_drive, 0.0, 100.0)
+        check("self_noise_dbfs", self.self_noise_dbfs, -200.0, 0.0)
 
     def wheel_gain(self, wheel: int) -> float:
         return (REFERENCE_DISTANCE_M / self.wheel_distance_m[wheel]) * 10 ** (self.wheel_axis_gain_db[wheel] / 20)
@@ -161,7 +187,7 @@ class MicrophoneChain:
             butter(2, spec.highpass_hz / nyquist, btype="highpass", output="sos"),
             butter(spec.lowpass_order, min(spec.lowpass_hz / nyquist, 0.99), btype="lowpass", output="sos"),
         ])
-        self._noise = NoiseTable(seed + 7919)
+        self._noise = NoiseTable(check_seed(seed, "the microphone chain's seed") + 7919)
         self.reset()
 
     def reset(self) -> None:
@@ -171,7 +197,19 @@ class MicrophoneChain:
         self._pending = np.zeros(0)
 
     def process(self, x: np.ndarray) -> np.ndarray:
-        """Run ``x`` (shape ``(n,)``) through the chain; returns float32 of the same shape."""
+        """Run ``x`` (shape ``(n,)``) through the chain; returns float32 of the same shape.
+
+        Refuses, before the chain's state changes, input that is not a 1-D floating-point
+        array (16-bit samples would pass unscaled) or holds NaN or infinity (which the filters
+        would carry into every later chunk)."""
+        x = np.asarray(x)
+        if x.ndim != 1 or x.dtype.kind != "f":
+            raise ValueError(f"the microphone chain takes a 1-D float array of samples, got shape {x.shape} "
+                             f"of {x.dtype}; convert 16-bit samples with x / 32768")
+        if not np.isfinite(x).all():
+            raise ValueError("the microphone chain was given NaN or infinite samples")
+        if len(x) == 0:
+            return np.zeros(0, dtype=np.float32)
         y, self._zi = sosfilt(self._sos, np.asarray(x, dtype=np.float64), zi=self._zi)
         spec = self.spec
         if spec.agc:

@@ -43,6 +43,7 @@ import numpy as np
 from scipy import fft as sp_fft
 from scipy import signal as sps
 
+from terrain_gym.arguments import check_seed
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.wavio import SILENCE_RMS, read_audio
 from terrain_gym.fileio import sha256_of
@@ -1030,6 +1031,9 @@ def demand_checksums(folder: str | os.PathLike[str], channel: str = "ch01") -> d
 def _read_demand(folder: str | os.PathLike[str], sample_rate: int, channel: str,
                  max_seconds: float | None) -> dict[str, np.ndarray]:
     """Every DEMAND recording found in ``folder``: recording name -> samples."""
+    if max_seconds is not None and not (isinstance(max_seconds, (int, float)) and not isinstance(max_seconds, bool)
+                                        and math.isfinite(max_seconds) and max_seconds > 0):
+        raise ValueError(f"max_seconds must be a positive number of seconds (or None: whole recordings), got {max_seconds!r}")
     return {rec: _read_recording(path, sample_rate, max_seconds)
             for rec, path in _demand_files(folder, channel).items()}
 
@@ -1208,7 +1212,7 @@ class NoiseBank:
     def evaluation(cls, seed: int = 0, demand: str | os.PathLike[str] | None = None) -> NoiseBank:
         """The bank of the classifier's SNR grid (``evaluate-classifier --snr-grid --seed``) and of
         ``figures noise-spectra``: 30 s recordings per category drawn from ``seed``, or ``demand``'s."""
-        return cls.create(np.random.default_rng([seed, 0xE7A1]), 30.0, demand)
+        return cls.create(np.random.default_rng([check_seed(seed), 0xE7A1]), 30.0, demand)
 
     def _add_synthetic(self, rng: np.random.Generator, seconds: float,
                        categories: Sequence[str]) -> None:
@@ -1498,6 +1502,11 @@ class NoiseAwareSampler:
                 raise ValueError(f"{name} must be a finite number of dB, got {v!r}")
         if self.snr_std_db < 0:
             raise ValueError(f"snr_std_db must be >= 0 dB, got {self.snr_std_db}")
+        # As generate's --snr and --snr-std: beyond these a draw would fail mix_at_snr at random.
+        if not SNR_RANGE_DB[0] <= self.snr_mean_db <= SNR_RANGE_DB[1] or self.snr_std_db > 40:
+            raise ValueError(f"the noise-aware sampler's SNR distribution must have its mean in "
+                             f"[{SNR_RANGE_DB[0]:g}, {SNR_RANGE_DB[1]:g}] dB and its spread in [0, 40] dB, got "
+                             f"N({self.snr_mean_db:g}, {self.snr_std_db:g}) dB")
         object.__setattr__(self, "alpha", alpha)
         object.__setattr__(self, "categories", cats if self.categories is not None else None)
         object.__setattr__(self, "snr_mean_db", float(self.snr_mean_db))

@@ -137,14 +137,27 @@ class CostTable:
         for name in ("vibration_mps2", "vibration_std_mps2", "slip_mps", "stuck_rate"):
             if np.shape(getattr(self, name)) != (n, m):
                 raise ValueError(f"cost table {name} must have shape ({n}, {m}), got {np.shape(getattr(self, name))}")
-        if np.any(np.diff(self.speeds_mps) <= 0):
-            raise ValueError("cost table speeds must increase")
+        if np.shape(self.safe_speed_mps) != (n,):
+            raise ValueError(f"cost table safe_speed_mps must have shape ({n},), got {np.shape(self.safe_speed_mps)}")
+        if not np.all(np.isfinite(self.speeds_mps)) or np.any(np.diff(self.speeds_mps) <= 0) or m < 1:
+            raise ValueError("cost table speeds must be finite and increase")
+        for name in ("vibration_mps2", "vibration_std_mps2", "slip_mps", "stuck_rate", "safe_speed_mps"):
+            values = np.asarray(getattr(self, name), dtype=float)
+            if not np.all(np.isfinite(values)) or np.any(values < 0):  # would make every reward NaN or odd
+                raise ValueError(f"cost table {name} must hold finite values >= 0")
+        if np.any(np.asarray(self.stuck_rate) > 1):
+            raise ValueError("cost table stuck_rate is a share of runs, in [0, 1]")
+        if not (math.isfinite(self.vibration_limit_mps2) and self.vibration_limit_mps2 > 0):
+            raise ValueError(f"cost table vibration_limit_mps2 must be positive, got {self.vibration_limit_mps2}")
 
     def _interp(self, table: np.ndarray, speed_mps: float) -> np.ndarray:
         return np.array([np.interp(speed_mps, self.speeds_mps, row) for row in table])
 
     def expected(self, speed_mps: float) -> tuple[np.ndarray, np.ndarray]:
-        """Vibration RMS and slip of every terrain at ``speed_mps`` (linear interpolation)."""
+        """Vibration RMS and slip of every terrain at ``speed_mps`` (linear interpolation; held
+        at the first and last calibrated speed outside them)."""
+        if not (isinstance(speed_mps, (int, float, np.floating, np.integer)) and math.isfinite(speed_mps)):
+            raise ValueError(f"speed_mps must be a finite speed in m/s, got {speed_mps!r}")
         return self._interp(self.vibration_mps2, speed_mps), self._interp(self.slip_mps, speed_mps)
 
     # -- files -----------------------------------------------------------------------------
@@ -182,9 +195,14 @@ class CostTable:
             except FileNotFoundError:
                 raise FileNotFoundError(f"cost table {path} does not exist; write one with "
                                         "`terrain-gym calibrate --out PATH`") from None
+            except (IsADirectoryError, UnicodeDecodeError) as exc:
+                raise ValueError(f"cost table {path} is not a JSON file ({type(exc).__name__}); give the file "
+                                 "`terrain-gym calibrate --out PATH` wrote") from None
             where = str(path)
         try:
             data = json.loads(text)
+            if not isinstance(data, dict) or not isinstance(data.get("meta", {}), dict):
+                raise ValueError("not a JSON object with a 'meta' object")
             if data.get("format") != "terrain-gym cost table v1":
                 raise ValueError("not a terrain-gym cost table")
             classes = tuple(data["classes"])

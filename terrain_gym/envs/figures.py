@@ -7,17 +7,10 @@ import os
 import numpy as np
 
 from terrain_gym.envs.rollout import EpisodeLog
-from terrain_gym.fileio import atomic_path
-from terrain_gym.plots import _pyplot, draw_course
+from terrain_gym.plots import _pyplot, draw_course, save_figure
 from terrain_gym.terrains import TERRAIN_COLOURS, TERRAIN_NAMES
 
 
-def _save(fig, path: str | os.PathLike[str]) -> None:
-    plt = _pyplot()
-    fig.tight_layout()
-    with atomic_path(path, suffix=".png") as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
 
 
 def trajectory_map(log: EpisodeLog, path: str | os.PathLike[str], title: str = "") -> None:
@@ -44,7 +37,7 @@ def trajectory_map(log: EpisodeLog, path: str | os.PathLike[str], title: str = "
     axes[0].set_title(title or f"{log.course.name}: speed")
     acc = log.metrics()["belief_accuracy"]
     axes[1].set_title(f"belief arg-max correct (green) on {100 * acc:.1f} % of steps")
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def belief_timeline(log: EpisodeLog, path: str | os.PathLike[str], title: str = "") -> None:
@@ -67,4 +60,4 @@ def belief_timeline(log: EpisodeLog, path: str | os.PathLike[str], title: str = 
     axes[2].set_xlabel("time (s)")
     axes[2].legend(fontsize=7)
     axes[0].set_title(title or "belief timeline against the true terrain")
-    _save(fig, path)
+    save_figure(fig, path)

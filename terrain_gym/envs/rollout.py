@@ -69,6 +69,10 @@ def run_episode(env, policy: Policy, seed: int | None = None, keep_audio: bool =
     ``keep_audio`` keeps ``info["audio"]`` (the env needs ``return_audio=True``);
     ``frame_every`` > 0 keeps ``env.render()`` every that many steps (``render_mode="rgb_array"``).
     """
+    if keep_audio and not getattr(env.unwrapped, "return_audio", False):  # else no audio, silently
+        raise ValueError("keep_audio needs an environment made with return_audio=True")
+    if frame_every and getattr(env, "render_mode", None) != "rgb_array":
+        raise ValueError("frame_every needs an environment made with render_mode='rgb_array'")
     obs, info = env.reset(seed=seed)
     course = env.unwrapped.course
     rows: list[dict[str, Any]] = []

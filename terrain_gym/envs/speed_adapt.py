@@ -12,6 +12,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from terrain_gym.arguments import check_seed
 from terrain_gym.audio.microphones import MICROPHONE_CHOICES, MicrophoneSpec, seeded_microphone
 from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, check_snr_db, mix_at_snr
 from terrain_gym.audio.renderer import AcousticRenderer
@@ -202,6 +203,17 @@ class SpeedAdaptEnv(gym.Env):
             raise ValueError(f"noise={noise!r} needs a finite snr_db (in dB), e.g. snr_db=10")
         if demand is not None and noise == "none":
             raise ValueError("demand= gives the ambient noise: set noise to a category or 'aware', or drop demand")
+        if snr_db is not None and noise in ("none", "aware"):  # it would be ignored silently
+            raise ValueError(f"snr_db= sets the SNR of one noise category; noise={noise!r} takes none "
+                             "('aware' draws its own SNR per episode): drop snr_db or name a category")
+        if course_seed is not None:
+            check_seed(course_seed, "course_seed")
+        if not isinstance(return_audio, (bool, np.bool_)):  # bool("no") is True
+            raise ValueError(f"return_audio must be True or False, got {return_audio!r}")
+        if sim_config is not None and not isinstance(sim_config, SimConfig):
+            raise ValueError(f"sim_config must be a terrain_gym.simulator.SimConfig, got {type(sim_config).__name__}")
+        if cost_table is not None and not isinstance(cost_table, (CostTable, str, Path)):
+            raise ValueError(f"cost_table must be a CostTable or the path of one, got {type(cost_table).__name__}")
         if isinstance(course, str) and course != "random" and course not in NAMED_COURSES and not Path(course).is_file():
             raise ValueError(f"unknown course {course!r}; choose 'random', one of: {', '.join(NAMED_COURSES)}, "
                              "or the path of a JSON course file")

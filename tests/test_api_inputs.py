@@ -1,0 +1,141 @@
+"""Bad arguments to the audio, file and environment helpers: refused by name, before any state
+changes, instead of NaN audio, a crash deep in scipy or soundfile, or a silent wrong result."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+from terrain_gym.audio.acoustics import RobotAcoustics
+from terrain_gym.audio.clips import record_terrain
+from terrain_gym.audio.microphones import MICROPHONES, MicrophoneChain
+from terrain_gym.audio.noise import NoiseAwareSampler, NoiseBank, load_demand
+from terrain_gym.audio.wavio import quantize_int16, read_audio, write_wav
+from terrain_gym.envs.costs import CostTable
+from terrain_gym.envs.rollout import constant_speed, run_episode
+from terrain_gym.envs.speed_adapt import SpeedAdaptEnv
+from terrain_gym.fileio import copy_file, write_json
+from terrain_gym.plots import _pyplot, save_figure
+
+SHOTGUN = MICROPHONES["shotgun"]
+
+
+def test_copying_a_file_onto_its_own_link_leaves_no_temporary_file(tmp_path):
+    source = tmp_path / "s.npz"
+    source.write_bytes(b"x")
+    for _ in range(3):  # a resumed run links its traces again: rename between two links does nothing
+        assert copy_file(source, tmp_path / "d.npz")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.npz", "s.npz"]
+
+
+def test_json_takes_numpy_values_and_names_what_it_cannot_write(tmp_path):
+    path = tmp_path / "r.json"
+    write_json(path, {"acc": np.float32(1.5), "n": np.int64(3), "ok": np.bool_(True), "xs": np.arange(2)})
+    assert json.loads(path.read_text()) == {"acc": 1.5, "n": 3, "ok": True, "xs": [0, 1]}
+    with pytest.raises(TypeError, match="cannot write a set as JSON"):
+        write_json(tmp_path / "s.json", {"s": {1}})
+    assert not (tmp_path / "s.json").exists() and len(list(tmp_path.iterdir())) == 1
+
+
+def test_robot_and_microphone_settings_are_checked():
+    for bad, message in ((dict(reference_force_n=0.0), "reference_force_n must be a positive"),  # NaN audio before
+                         (dict(reference_speed_mps=-0.5), "reference_speed_mps must be a positive"),
+                         (dict(modes_hz=(100.0, 200.0)), "one entry per mode, got lengths \\[2, 4, 4\\]"),
+                         (dict(modes_hz=(0.0, 1.0, 2.0, 3.0)), "modes_hz must lie in \\(0, 20000\\) Hz")):
+        with pytest.raises(ValueError, match=message):
+            RobotAcoustics(**bad)
+    for bad, message in ((dict(wheel_distance_m=(0.0, 0.4)), r"wheel_distance_m\[0\] must be a number in \(0, 10\]"),
+                         (dict(highpass_hz=25_000.0), r"highpass_hz must be a number in \(0, 22050\]"),
+                         (dict(highpass_hz=15_000.0, lowpass_hz=200.0), "lowpass_hz must be a number in \\(15000"),
+                         (dict(agc_attack_s=0.0), "agc_attack_s"), (dict(ambient_gain_db=200.0), "ambient_gain_db")):
+        with pytest.raises(ValueError, match=f"MicrophoneSpec 'shotgun': {message}"):
+            dataclasses.replace(SHOTGUN, **bad)
+
+
+def test_the_microphone_chain_refuses_bad_chunks_without_losing_its_state():
+    chain, fresh = MicrophoneChain(MICROPHONES["phone"], seed=1), MicrophoneChain(MICROPHONES["phone"], seed=1)
+    x = (np.random.default_rng(0).standard_normal(2000) * 0.05).astype(np.float32)
+    first = chain.process(x[:1000])
+    for bad, message in ((np.r_[np.nan, np.zeros(99)], "NaN or infinite"),  # would poison every later chunk
+                         ((x * 32768).astype(np.int16), "1-D float array .* x / 32768")):
+        with pytest.raises(ValueError, match=message):
+            chain.process(bad)
+    assert chain.process(np.zeros(0, dtype=np.float32)).shape == (0,)
+    assert np.array_equal(np.concatenate([first, chain.process(x[1000:])]), fresh.process(x))
+    with pytest.raises(ValueError, match="the microphone chain's seed must be a whole number >= 0"):
+        MicrophoneChain(SHOTGUN, seed=-1)
+
+
+def test_noise_settings_and_wav_helpers_refuse_nonsense(tmp_path, street_hum_demand):
+    with pytest.raises(ValueError, match=r"mean in \[-40, 60\] dB and its spread in \[0, 40\] dB, got N\(1e\+06, 10\)"):
+        NoiseAwareSampler(snr_mean_db=1e6)
+    with pytest.raises(ValueError, match="max_seconds must be a positive number of seconds"):
+        load_demand(street_hum_demand, max_seconds=0)  # kept one sample a recording: constant "noise"
+    with pytest.raises(ValueError, match="seed must be a whole number >= 0"):
+        NoiseBank.evaluation(-1)
+    with pytest.raises(ValueError, match="write_wav expects float audio .* write_wav_int16"):
+        write_wav(tmp_path / "a.wav", np.zeros(100, dtype=np.int16))  # clipped to a full-scale square wave before
+    with pytest.raises(ValueError, match=r"sample_rate must be a whole number of Hz in \[1000, 768000\], got 0"):
+        write_wav(tmp_path / "a.wav", np.zeros(100, dtype=np.float32), 0)
+    with pytest.raises(ValueError, match="no samples"):
+        write_wav(tmp_path / "a.wav", np.zeros(0, dtype=np.float32))
+    with pytest.raises(ValueError, match="quantize_int16 expects float audio"):
+        quantize_int16(np.array([1000], dtype=np.int16))
+    write_wav(tmp_path / "ok.wav", np.full(100, 0.1, dtype=np.float32))
+    with pytest.raises(ValueError, match="sample_rate must be a whole number of Hz"):
+        read_audio(tmp_path / "ok.wav", sample_rate=0)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ok.wav"]  # nothing half-written
+    for kwargs, message in ((dict(seconds=0.001), r"seconds must be in \[0.01, 600\]"),
+                            (dict(seed=-1), "seed must be a whole number >= 0")):
+        with pytest.raises(ValueError, match=message):
+            record_terrain("wood", 0.5, **{"seconds": 1.0, **kwargs})
+
+
+def test_cost_tables_are_checked_on_loading(tmp_path):
+    with pytest.raises(ValueError, match="is not a JSON file \\(IsADirectoryError\\)"):
+        CostTable.load(tmp_path)
+    (tmp_path / "list.json").write_text("[1, 2]")
+    with pytest.raises(ValueError, match="list.json is not a valid cost table"):
+        CostTable.load(tmp_path / "list.json")
+    data = CostTable.load().to_json()
+    data["terrains"]["cobble"]["vibration_mps2"][0] = math.nan
+    (tmp_path / "nan.json").write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="vibration_mps2 must hold finite values >= 0"):
+        CostTable.load(tmp_path / "nan.json")
+    with pytest.raises(ValueError, match="speed_mps must be a finite speed"):
+        CostTable.load().expected(float("nan"))
+
+
+def test_environment_arguments_that_would_be_ignored_or_fail_later(tmp_path):
+    for kwargs, message in ((dict(snr_db=10.0), "snr_db= sets the SNR of one noise category; noise='none'"),
+                            (dict(noise="aware", snr_db=10.0), "noise='aware' takes none"),
+                            (dict(course_seed=-1), "course_seed must be a whole number >= 0"),
+                            (dict(return_audio="no"), "return_audio must be True or False"),
+                            (dict(sim_config={}), "sim_config must be a terrain_gym.simulator.SimConfig"),
+                            (dict(cost_table={}), "cost_table must be a CostTable or the path of one")):
+        with pytest.raises(ValueError, match=message):
+            SpeedAdaptEnv(belief_source="oracle", **kwargs)
+    env = SpeedAdaptEnv(course=[("asphalt", 2.0)], belief_source="oracle")
+    with pytest.raises(ValueError, match="keep_audio needs an environment made with return_audio=True"):
+        run_episode(env, constant_speed(0.5), seed=0, keep_audio=True)
+    with pytest.raises(ValueError, match="frame_every needs an environment made with render_mode='rgb_array'"):
+        run_episode(env, constant_speed(0.5), seed=0, frame_every=2)
+    env.close()
+
+
+def test_figures_are_written_in_the_format_their_suffix_names_and_closed(tmp_path):
+    plt = _pyplot()
+    open_before = len(plt.get_fignums())
+    fig, ax = plt.subplots()
+    ax.plot([0, 1])
+    save_figure(fig, tmp_path / "f.pdf")
+    assert (tmp_path / "f.pdf").read_bytes()[:4] == b"%PDF"  # PNG bytes before
+    fig, _ = plt.subplots()
+    with pytest.raises(ValueError, match=r"cannot write a figure as '.xyz'.*use one of: .*\.png"):
+        save_figure(fig, tmp_path / "f.xyz")
+    assert len(plt.get_fignums()) == open_before  # both closed, the refused one too
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.pdf"]
