@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import asdict, dataclass
 from typing import Callable
 
@@ -53,6 +55,10 @@ def drive_course(
     Stops when the robot reaches the end or after ``max_time_s`` (default: three times the
     nominal travel time plus 10 s). ``on_progress`` receives the fraction of the path done.
     """
+    if not isinstance(course, Course):
+        raise TypeError(f"drive_course takes a built Course (e.g. make_course({course!r})), got {type(course).__name__}")
+    if max_time_s is not None and not (isinstance(max_time_s, (int, float)) and math.isfinite(max_time_s) and max_time_s > 0):
+        raise ValueError(f"max_time_s must be a positive number of seconds (or None), got {max_time_s!r}")
     with TerrainSimulator(course, config, gui=gui) as sim:
         sim.set_target_speed(speed_mps)
         limit = max_time_s if max_time_s is not None else 3.0 * course.path_length_m / max(speed_mps, 0.05) + 10.0

@@ -139,3 +139,32 @@ def test_figures_are_written_in_the_format_their_suffix_names_and_closed(tmp_pat
         save_figure(fig, tmp_path / "f.xyz")
     assert len(plt.get_fignums()) == open_before  # both closed, the refused one too
     assert sorted(p.name for p in tmp_path.iterdir()) == ["f.pdf"]
+
+
+def test_banks_players_samplers_and_drives_refuse_what_they_cannot_use(tmp_path):
+    from pathlib import Path
+
+    from terrain_gym.audio.samplebank import GranularPlayer, Recording, SampleBank
+    from terrain_gym.courses import make_course
+    from terrain_gym.drive import drive_course
+
+    audio = (np.random.default_rng(0).standard_normal(4410) * 0.1).astype(np.float32)
+    bank = SampleBank({"wood": [Recording(Path(".hidden.wav"), audio, 0.5, 34.0)]})
+    bank.save(tmp_path / "bank")
+    assert SampleBank.load(tmp_path / "bank").terrains == ("wood",)  # not saved as a hidden file load skips
+    with pytest.raises(ValueError, match="overwrite must be True or False"):
+        bank.save(tmp_path / "bank", overwrite="no")  # bool("no") would delete the bank there
+    with pytest.raises(ValueError, match="the bank is empty"):
+        SampleBank({}).save(tmp_path / "empty")
+    with pytest.raises(TypeError, match="bank must be a SampleBank .*got str"):
+        GranularPlayer(str(tmp_path / "bank"), seed=0)
+    for kwargs, message in ((dict(max_rate=1e6), "max_rate <= 64"), (dict(grain_s=1e4), "at most 1 s"),
+                            (dict(seed=-1), "seed must be a whole number >= 0")):
+        with pytest.raises(ValueError, match=message):
+            GranularPlayer(bank, **{"seed": 0, **kwargs})
+    with pytest.raises(ValueError, match=r"categories must be a tuple of category names, e.g. \('street',\)"):
+        NoiseAwareSampler(categories="street", alpha=(1.0,))
+    with pytest.raises(TypeError, match=r"drive_course takes a built Course \(e.g. make_course\('campus'\)\)"):
+        drive_course("campus", 0.8)
+    with pytest.raises(ValueError, match="max_time_s must be a positive number of seconds"):
+        drive_course(make_course([("wood", 2.0)]), 0.8, max_time_s=0)

@@ -1476,6 +1476,9 @@ class NoiseAwareSampler:
     categories: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
+        if isinstance(self.categories, str):  # tuple("street") would be its letters
+            raise ValueError(f"categories must be a tuple of category names, e.g. ({self.categories!r},), "
+                             f"got the string {self.categories!r}")
         cats = NOISE_CATEGORIES if self.categories is None else tuple(self.categories)
         if not cats:
             raise ValueError("categories is empty; pass None for all seven or a non-empty subset")

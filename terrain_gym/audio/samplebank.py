@@ -74,6 +74,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from terrain_gym.arguments import check_seed
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.wavio import read_audio, write_wav
 from terrain_gym.fileio import write_json
@@ -141,6 +142,8 @@ def _positive(value: Any, what: str, where: str) -> float:
 def check_bank_folder(folder: str | os.PathLike[str], overwrite: bool, flag: str = "overwrite=True") -> None:
     """Raise ``ValueError`` if a bank cannot be saved to ``folder``: a file there, or a folder
     that holds anything while ``overwrite`` is false (``flag`` names the option in the message)."""
+    if not isinstance(overwrite, bool):  # bool("no") is True: the bank there would be deleted
+        raise ValueError(f"overwrite must be True or False, got {overwrite!r}")
     root = Path(folder)
     if root.exists() and not root.is_dir():
         raise ValueError(f"{root}: exists and is not a folder; choose another target")
@@ -355,6 +358,8 @@ class SampleBank:
         """
         root = Path(folder)
         check_bank_folder(root, overwrite)
+        if not self._recordings:  # load() would refuse the folder
+            raise ValueError("the bank is empty; add recordings of at least one terrain before saving it")
         if root.is_dir() and any(root.iterdir()):
             for name in TERRAIN_NAMES:
                 sub = root / name
@@ -369,7 +374,7 @@ class SampleBank:
         for terrain, recs in self._recordings.items():
             used: set[str] = set()
             for i, rec in enumerate(recs):
-                stem = Path(rec.path).stem or f"{terrain}_{i}"
+                stem = Path(rec.path).stem.lstrip(".") or f"{terrain}_{i}"  # load() skips hidden files
                 name = f"{stem}.wav"
                 if name.lower() in used:
                     name = f"{stem}_{i}.wav"
@@ -447,14 +452,19 @@ class GranularPlayer:
     def __init__(self, bank: SampleBank, seed: int, grain_s: float = 0.04,
                  jitter_s: float = 0.003, min_rate: float = 0.1, max_rate: float = 4.0,
                  min_speed_mps: float = 0.1) -> None:
+        if not isinstance(bank, SampleBank):
+            raise TypeError(f"bank must be a SampleBank (e.g. SampleBank.load(folder)), got {type(bank).__name__}")
         if not bank.terrains:
             raise ValueError("the sample bank is empty; load a bank with at least one terrain")
         sr = bank.sample_rate
         if not math.isfinite(grain_s) or int(round(float(grain_s) * sr / 2.0)) < 2:
             raise ValueError(f"grain_s={grain_s!r} is too short at {sr} Hz; use a grain of at "
                              f"least {4 / sr:.2e} s")
-        if not (math.isfinite(min_rate) and math.isfinite(max_rate) and 0 < min_rate <= max_rate):
-            raise ValueError(f"need 0 < min_rate <= max_rate, got {min_rate!r}, {max_rate!r}")
+        if grain_s > 1.0:  # each recording is padded by max_rate grains: gigabytes beyond this
+            raise ValueError(f"grain_s={grain_s!r} is too long; use a grain of at most 1 s (default 0.04)")
+        if not (math.isfinite(min_rate) and math.isfinite(max_rate) and 0 < min_rate <= max_rate <= 64):
+            raise ValueError(f"need 0 < min_rate <= max_rate <= 64, got {min_rate!r}, {max_rate!r}")
+        check_seed(seed)
         if not (math.isfinite(jitter_s) and jitter_s >= 0):
             raise ValueError(f"jitter_s must be finite and >= 0, got {jitter_s!r}")
         if not (math.isfinite(min_speed_mps) and min_speed_mps >= 0):
