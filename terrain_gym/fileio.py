@@ -29,7 +29,9 @@ def atomic_path(path: str | os.PathLike[str], suffix: str = "") -> Iterator[Path
     folder = target.parent if str(target.parent) else Path(".")
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{target.name}.", suffix=suffix + ".tmp")
+        # The temporary name adds about 20 characters: a target name near the file system's
+        # 255-byte limit gets a shortened (still recognisable) prefix.
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{target.name[:120]}.", suffix=suffix + ".tmp")
     except OSError as err:
         raise OSError(f"cannot write to folder {str(folder)!r}: {err.strerror or err}") from err
     os.close(fd)
@@ -49,6 +51,9 @@ def check_writable_file(path: str | os.PathLike[str], option: str) -> None:
     in its place, or a folder for it that cannot be created or written. Commands call it before
     their work, so that a long evaluation is not lost to a bad output path."""
     target = Path(path)
+    if len(os.fsencode(target.name)) > 255:  # what most file systems allow for one name
+        raise OSError(f"{option}: the file name {target.name[:40]!r}... is {len(os.fsencode(target.name))} bytes long; "
+                      "most file systems take at most 255, choose a shorter name")
     if target.is_dir():
         raise OSError(f"{option} {str(target)!r} is a folder; give the path of a file (inside it, if you like)")
     _check_folder(target.parent if str(target.parent) else Path("."), option)

@@ -124,6 +124,8 @@ def test_environment_arguments_that_would_be_ignored_or_fail_later(tmp_path):
         run_episode(env, constant_speed(0.5), seed=0, keep_audio=True)
     with pytest.raises(ValueError, match="frame_every needs an environment made with render_mode='rgb_array'"):
         run_episode(env, constant_speed(0.5), seed=0, frame_every=2)
+    with pytest.raises(ValueError, match="max_speed_mps must be positive"):
+        constant_speed(0.0, max_speed_mps=0.0)
     env.close()
 
 
@@ -168,3 +170,14 @@ def test_banks_players_samplers_and_drives_refuse_what_they_cannot_use(tmp_path)
         drive_course("campus", 0.8)
     with pytest.raises(ValueError, match="max_time_s must be a positive number of seconds"):
         drive_course(make_course([("wood", 2.0)]), 0.8, max_time_s=0)
+
+
+def test_long_file_names_are_written_or_refused_up_front(tmp_path):
+    from terrain_gym.fileio import check_writable_file
+
+    long_name = tmp_path / ("n" * 250 + ".json")  # the temporary name used to overflow 255 bytes
+    check_writable_file(long_name, "--json")
+    write_json(long_name, {"a": 1})
+    assert json.loads(long_name.read_text()) == {"a": 1} and len(list(tmp_path.iterdir())) == 1
+    with pytest.raises(OSError, match="--json: the file name .* is 305 bytes long; .* at most 255"):
+        check_writable_file(tmp_path / ("n" * 300 + ".json"), "--json")

@@ -121,6 +121,8 @@ def run_episode(env, policy: Policy, seed: int | None = None, keep_audio: bool =
 
 def constant_speed(speed_mps: float, max_speed_mps: float = 1.2) -> Policy:
     """The policy that always asks for ``speed_mps``."""
+    if not max_speed_mps > 0:  # the action scale divides by it
+        raise ValueError(f"max_speed_mps must be positive, got {max_speed_mps}")
     if not 0.0 <= speed_mps <= max_speed_mps:
         raise ValueError(f"speed {speed_mps} m/s is outside [0, {max_speed_mps}] m/s")
     action = np.array([2.0 * speed_mps / max_speed_mps - 1.0], dtype=np.float32)
