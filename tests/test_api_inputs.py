@@ -181,3 +181,19 @@ def test_long_file_names_are_written_or_refused_up_front(tmp_path):
     assert json.loads(long_name.read_text()) == {"a": 1} and len(list(tmp_path.iterdir())) == 1
     with pytest.raises(OSError, match="--json: the file name .* is 305 bytes long; .* at most 255"):
         check_writable_file(tmp_path / ("n" * 300 + ".json"), "--json")
+
+
+def test_power_shares_of_silence_and_unmatched_bands_are_refused():
+    from terrain_gym.audio.noise import band_power_fractions, band_snr_from_fractions, power_fraction_below
+
+    silence = np.zeros(44100, dtype=np.float32)
+    for measure in (lambda: power_fraction_below(silence), lambda: band_power_fractions(silence)):
+        with pytest.raises(ValueError, match="x is silent: shares of its power are undefined"):  # NaN before
+            measure()
+    tone = np.sin(np.arange(44100) * 0.1).astype(np.float32)
+    with pytest.raises(ValueError, match="f_cut must be a positive frequency"):
+        power_fraction_below(tone, f_cut=float("nan"))
+    with pytest.raises(ValueError, match="sample_rate must be a positive number of Hz"):
+        power_fraction_below(tone, sample_rate=0)
+    with pytest.raises(ValueError, match="need one share per band for both, got 2 .* and 1"):
+        band_snr_from_fractions([0.5, 0.5], [1.0])

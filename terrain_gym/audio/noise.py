@@ -129,13 +129,19 @@ def _as_audio(x: np.ndarray, what: str = "x") -> np.ndarray:
     return a
 
 
-def _welch(x: np.ndarray, sample_rate: float) -> tuple[np.ndarray, np.ndarray]:
+def _welch(x: np.ndarray, sample_rate: float, shares: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Welch PSD of ``x``; with ``shares`` (the caller divides by the total power) silence is
+    refused instead of giving NaN."""
     a = _as_audio(x)
     if a.size < 256:
         raise ValueError(f"need at least 256 samples for a Welch PSD, got {a.size}")
+    if not (isinstance(sample_rate, (int, float)) and math.isfinite(sample_rate) and sample_rate > 0):
+        raise ValueError(f"sample_rate must be a positive number of Hz, got {sample_rate!r}")
     # 8192-point Hann segments: 5.4 Hz resolution at 44.1 kHz, enough for 1/3 octaves at 100 Hz.
     nperseg = min(8192, a.size)
     f, p = sps.welch(a, fs=float(sample_rate), window="hann", nperseg=nperseg)
+    if shares and not np.sum(p) > 0:
+        raise ValueError("x is silent: shares of its power are undefined")
     return f, p
 
 
@@ -205,14 +211,16 @@ def spectral_slope_db_per_octave(x: np.ndarray, sample_rate: float = SAMPLE_RATE
 def normalised_psd_db(x: np.ndarray, sample_rate: float = SAMPLE_RATE) -> tuple[np.ndarray, np.ndarray]:
     """Frequencies (Hz) and the Welch PSD of ``x`` (shape ``(n,)``) scaled to unit total power,
     in dB: two signals mixed at 0 dB SNR (:func:`mix_at_snr`) draw on one scale."""
-    f, p = _welch(x, sample_rate)
+    f, p = _welch(x, sample_rate, shares=True)
     return f, 10.0 * np.log10(np.maximum(p / np.sum(p), 1e-30))
 
 
 def power_fraction_below(x: np.ndarray, sample_rate: float = SAMPLE_RATE,
                          f_cut: float = 1000.0) -> float:
     """Fraction (0 to 1) of the Welch PSD power of ``x`` (shape ``(n,)``) below ``f_cut`` Hz."""
-    f, p = _welch(x, sample_rate)
+    if not (isinstance(f_cut, (int, float)) and f_cut > 0):  # NaN compares false everywhere: 0.0
+        raise ValueError(f"f_cut must be a positive frequency in Hz, got {f_cut!r}")
+    f, p = _welch(x, sample_rate, shares=True)
     return float(np.sum(p[f < f_cut]) / np.sum(p))
 
 
@@ -1408,7 +1416,7 @@ noise hurts the shipped classifiers most (model card, band probe); the rest of t
 def band_power_fractions(x: np.ndarray, bands: Sequence[tuple[float, float]] = NOISE_BANDS_HZ,
                          sample_rate: float = SAMPLE_RATE) -> list[float]:
     """Each band's share (0 to 1) of the Welch PSD power of ``x`` (shape ``(n,)``)."""
-    f, p = _welch(x, sample_rate)
+    f, p = _welch(x, sample_rate, shares=True)
     total = np.sum(p)
     out = []
     for lo, hi in bands:
@@ -1433,6 +1441,8 @@ def band_snr_db(signal: np.ndarray, noise: np.ndarray, snr_db: float = 0.0,
 def band_snr_from_fractions(signal: Sequence[float], noise: Sequence[float], snr_db: float = 0.0) -> list[float]:
     """:func:`band_snr_db` from the bands' power shares of the signal and the noise
     (:func:`band_power_fractions`), for many pairs without a PSD each time."""
+    if len(signal) != len(noise):  # zip would drop the unmatched bands silently
+        raise ValueError(f"need one share per band for both, got {len(signal)} for the signal and {len(noise)} for the noise")
     return [float(snr_db + 10.0 * np.log10(max(s, 1e-30)) - 10.0 * np.log10(max(n, 1e-30)))
             for s, n in zip(signal, noise)]
 
