@@ -29,7 +29,8 @@ def read_audio(path: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
                allow_silent: bool = False) -> np.ndarray:
     """Read a sound file of any rate, bit depth and channel count as mono float32 at ``sample_rate``.
 
-    Channels are averaged; the result has shape ``(n,)`` with values in [-1, 1].
+    Channels are averaged; the result has shape ``(n,)``, with values in [-1, 1] for integer
+    formats (floating-point files are returned as stored, which may exceed 1).
 
     Raises
     ------
