@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from terrain_gym import __version__
-from terrain_gym.arguments import check_seed
+from terrain_gym.arguments import check_seed, check_whole
 from terrain_gym.envs import SPEED_ADAPT_ENV_ID
 from terrain_gym.fileio import write_json
 
@@ -52,8 +52,7 @@ class AgentConfig:
             raise ValueError("--timesteps and --envs must be positive")
         for flag, value in (("--eval-every", self.eval_every), ("--checkpoint-every", self.checkpoint_every),
                             ("eval_episodes", self.eval_episodes), ("--envs", self.n_envs), ("n_steps", self.n_steps)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:  # 0: evaluate or save every step
-                raise ValueError(f"{flag} must be a whole number >= 1, got {value!r}")
+            check_whole(value, flag)  # 0 would evaluate or save at every step
         if self.algo == "ppo" and self.n_steps * self.n_envs < 2:  # PPO's advantage normalisation needs two
             raise ValueError(f"PPO needs n_steps x --envs >= 2 steps a rollout, got {self.n_steps} x {self.n_envs}")
         check_seed(self.seed, "--seed")

@@ -11,11 +11,12 @@ reach.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
+
+from terrain_gym.arguments import check_number
 
 
 @dataclass(frozen=True)
@@ -33,9 +34,8 @@ class AugmentConfig:
     bin_hz: float = 44100 / 2048  # the spectrogram's bin spacing (the paper's front end)
 
     def __post_init__(self) -> None:
-        def number(name: str, value: object, low: float, high: float = math.inf) -> None:
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (low <= value <= high):
-                raise ValueError(f"AugmentConfig.{name} must be a number in [{low:g}, {high:g}], got {value!r}")
+        def number(name: str, value: object, low: float, high: float) -> None:
+            check_number(value, f"AugmentConfig.{name}", low, high)
         number("gain_db", self.gain_db, 0.0, 60.0)
         number("eq_db", self.eq_db, 0.0, 60.0)
         number("freq_shift_bins", self.freq_shift_bins, 0.0, 1e6)

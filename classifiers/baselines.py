@@ -70,6 +70,7 @@ import numpy as np
 
 from terrain_gym.arguments import check_seed
 from terrain_gym.audio import SAMPLE_RATE
+from terrain_gym.audio.wavio import check_sample_rate
 from terrain_gym.dataset.shards import SPLITS, read_manifest, read_shard, shard_paths
 from terrain_gym.terrains import TERRAIN_NAMES
 
@@ -221,8 +222,7 @@ class _Analysis:
                              "convert 16-bit samples with x / 32768")
         if not np.all(np.isfinite(y)):
             raise ValueError("audio contains NaN or infinite samples")
-        if isinstance(sample_rate, bool) or not isinstance(sample_rate, (int, np.integer)) or sample_rate < 1000:
-            raise ValueError(f"sample_rate must be a whole number of Hz (>= 1000), got {sample_rate!r}")
+        check_sample_rate(sample_rate)
         self.y = np.ascontiguousarray(y, dtype=np.float32)
         self.sr = int(sample_rate)
         self.lr = _librosa()

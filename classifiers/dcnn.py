@@ -20,6 +20,8 @@ from typing import Any, NamedTuple
 import torch
 from torch import nn
 
+from terrain_gym.arguments import check_bool, check_whole
+
 VARIANTS: dict[str, dict[str, bool]] = {
     "m1": {"gsp": False, "lstm": False},  # DCNN
     "m2": {"gsp": True, "lstm": False},   # DCNN + GSP
@@ -57,12 +59,9 @@ class DCNNConfig:
     def __post_init__(self) -> None:
         least = {"n_classes": 2, "n_bins": 1, "n_frames": 1, "channels": 1, "fc_units": 1, "lstm_units": 1, "window": 1}
         for name, minimum in least.items():
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-                raise ValueError(f"DCNNConfig.{name} must be a whole number >= {minimum}, got {value!r}")
+            check_whole(getattr(self, name), f"DCNNConfig.{name}", minimum)  # plain ints: saved in checkpoints
         for name in ("gsp", "lstm"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"DCNNConfig.{name} must be True or False, got {getattr(self, name)!r}")
+            check_bool(getattr(self, name), f"DCNNConfig.{name}")
         if not (isinstance(self.dropout, (int, float)) and 0.0 <= self.dropout < 1.0):
             raise ValueError(f"DCNNConfig.dropout must be a probability in [0, 1), got {self.dropout!r}")
 

@@ -8,7 +8,6 @@ digitally as the paper did.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any, Callable
 
@@ -16,7 +15,7 @@ import numpy as np
 import torch
 
 from classifiers.checkpoint import load_checkpoint
-from classifiers.train import WindowSet, metrics_from_confusion, window_clips
+from classifiers.train import WindowSet, check_min_speed, metrics_from_confusion, window_clips
 from terrain_gym.arguments import check_seed
 from terrain_gym.dataset.shards import read_manifest
 from terrain_gym.terrains import TERRAIN_NAMES
@@ -136,8 +135,7 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
             raise ValueError(f"categories must be a non-empty tuple of noise categories from: "
                              f"{', '.join(NOISE_CATEGORIES)}; got {categories!r}")
     check_seed(seed, "--seed")
-    if not (isinstance(min_speed_mps, (int, float)) and math.isfinite(min_speed_mps) and min_speed_mps >= 0):
-        raise ValueError(f"--min-speed must be a speed in m/s, 0 or more, got {min_speed_mps}")
+    check_min_speed(min_speed_mps)
     loaded = load_checkpoint(checkpoint)
     manifest = read_manifest(data)
     if int(manifest["clip_samples"]) != loaded.frontend.config.clip_samples:

@@ -164,8 +164,7 @@ class TrainConfig:
         if self.clip_grad_norm is not None and not (math.isfinite(self.clip_grad_norm) and self.clip_grad_norm > 0):
             # a negative norm would reverse the gradients; leave the option out to clip nothing
             raise ValueError(f"--clip-grad-norm must be a positive norm (or left out), got {self.clip_grad_norm}")
-        if not (isinstance(self.min_speed_mps, (int, float)) and math.isfinite(self.min_speed_mps) and self.min_speed_mps >= 0):
-            raise ValueError(f"--min-speed must be a speed in m/s, 0 or more, got {self.min_speed_mps}")
+        check_min_speed(self.min_speed_mps)
         check_seed(self.seed, "--seed")
         if self.patience < 1:
             raise ValueError(f"--patience must be at least 1 epoch, got {self.patience}")
@@ -201,6 +200,12 @@ class TrainConfig:
             raise ValueError("--treble-rolloff is one of the augmentations: drop --no-augment, or drop --treble-rolloff")
         if not 1 <= self.run_length <= self.batch_size:
             raise ValueError(f"--run-length must be in [1, --batch-size {self.batch_size}], got {self.run_length}")
+
+
+def check_min_speed(min_speed_mps: object) -> None:
+    """Raise ``ValueError`` unless ``min_speed_mps`` (``--min-speed``) is a speed >= 0."""
+    if not (isinstance(min_speed_mps, (int, float)) and math.isfinite(min_speed_mps) and min_speed_mps >= 0):
+        raise ValueError(f"--min-speed must be a speed in m/s, 0 or more, got {min_speed_mps}")
 
 
 def window_clips(ends: np.ndarray, window: int) -> np.ndarray:

@@ -41,6 +41,8 @@ TRACE_LAYOUT: dict[str, tuple[tuple[int, ...], Any]] = {
     "patch_index": ((N_WHEELS,), np.int16),
 }
 
+_FLOAT_FIELDS = tuple(name for name, (_, dtype) in TRACE_LAYOUT.items() if dtype is np.float64)
+
 
 @dataclass(frozen=True)
 class ContactTrace:
@@ -98,14 +100,13 @@ class ContactTrace:
         """Raise ``ValueError`` naming the first field and row that holds NaN or infinity (a
         hand-made or damaged trace; physics gives finite values): the renderer would turn it
         into NaN audio."""
-        for name, (_, dtype) in TRACE_LAYOUT.items():
-            if dtype is np.float64:
-                values = getattr(self, name)
-                bad = ~np.isfinite(values)
-                if bad.any():
-                    row = int(np.argwhere(bad)[0][0])
-                    raise ValueError(f"trace field {name!r} is not finite at row {row} (t = {float(self.time_s[row]):.4f} s): "
-                                     f"{values[row].tolist()}; a trace must hold finite numbers")
+        for name in _FLOAT_FIELDS:
+            values = getattr(self, name)
+            bad = ~np.isfinite(values)
+            if bad.any():
+                row = int(np.argwhere(bad)[0][0])
+                raise ValueError(f"trace field {name!r} is not finite at row {row} (t = {float(self.time_s[row]):.4f} s): "
+                                 f"{values[row].tolist()}; a trace must hold finite numbers")
 
     def as_dict(self) -> dict[str, np.ndarray]:
         return {f.name: getattr(self, f.name) for f in fields(self)}

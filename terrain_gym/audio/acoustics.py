@@ -18,6 +18,7 @@ from typing import Mapping
 
 import numpy as np
 
+from terrain_gym.arguments import check_number, check_whole
 from terrain_gym.profiles import ParamRange
 from terrain_gym.terrains import TERRAIN_NAMES
 
@@ -235,14 +236,8 @@ class RobotAcoustics:
                 raise ValueError(f"RobotAcoustics.{name} must be positive finite numbers, got {values}")
         # The gain law divides by the references: 0 or less would make every sample NaN.
         for name in ("gear_ratio", "reference_speed_mps", "reference_force_n"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"RobotAcoustics.{name} must be a positive finite number, got {value!r}")
+            check_number(getattr(self, name), f"RobotAcoustics.{name}", open_low=True)
         for name in ("motor_level", "electronics_hiss_level", "rolling_threshold_mps", "edge_slope"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ValueError(f"RobotAcoustics.{name} must be a finite number >= 0, got {value!r}")
+            check_number(getattr(self, name), f"RobotAcoustics.{name}")
         for name in ("gear_teeth", "commutator_segments"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"RobotAcoustics.{name} must be a whole number >= 1, got {value!r}")
+            check_whole(getattr(self, name), f"RobotAcoustics.{name}")

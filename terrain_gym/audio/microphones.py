@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import butter, sosfilt
 
-from terrain_gym.arguments import check_seed
+from terrain_gym.arguments import check_number, check_seed
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.tables import NoiseTable
 
@@ -60,11 +60,7 @@ class MicrophoneSpec:
 
     def __post_init__(self) -> None:
         def check(name: str, value: object, low: float, high: float, open_low: bool = False) -> None:
-            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) \
-                and (low < value if open_low else low <= value) and value <= high
-            if not ok:
-                raise ValueError(f"MicrophoneSpec {self.name!r}: {name} must be a number in "
-                                 f"{'(' if open_low else '['}{low:g}, {high:g}], got {value!r}")
+            check_number(value, f"MicrophoneSpec {self.name!r}: {name}", low, high, open_low=open_low)
         for w in range(2):  # a 0 m distance divides by zero; beyond 10 m the robot is not what it hears
             check(f"wheel_distance_m[{w}]", self.wheel_distance_m[w], 0.0, 10.0, open_low=True)
             check(f"wheel_axis_gain_db[{w}]", self.wheel_axis_gain_db[w], -60.0, 20.0)

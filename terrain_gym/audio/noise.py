@@ -52,6 +52,7 @@ __all__ = [
     "DEMAND_CATEGORIES",
     "DEMAND_RECORDINGS",
     "SNR_RANGE_DB",
+    "SNR_STD_MAX_DB",
     "check_demand_covers",
     "check_snr_db",
     "NOISE_BANDS_HZ",
@@ -1342,6 +1343,10 @@ SNR_RANGE_DB = (-40.0, 60.0)
 stops at -10), +60 noise below the 16-bit floor of a quiet robot; beyond them a mix is all noise
 (it clips at full scale) or all robot, and far beyond them the scaling overflows."""
 
+SNR_STD_MAX_DB = 40.0
+"""Widest spread of a requested SNR distribution, dB (generate's ``--snr-std`` and the
+noise-aware sampler): wider ones put draws past mix_at_snr's +-200 dB."""
+
 
 def check_snr_db(value: object, what: str = "--snr") -> float:
     """Return a requested SNR as a float, or raise ``ValueError`` naming ``what`` and the range."""
@@ -1516,9 +1521,9 @@ class NoiseAwareSampler:
         if self.snr_std_db < 0:
             raise ValueError(f"snr_std_db must be >= 0 dB, got {self.snr_std_db}")
         # As generate's --snr and --snr-std: beyond these a draw would fail mix_at_snr at random.
-        if not SNR_RANGE_DB[0] <= self.snr_mean_db <= SNR_RANGE_DB[1] or self.snr_std_db > 40:
+        if not SNR_RANGE_DB[0] <= self.snr_mean_db <= SNR_RANGE_DB[1] or self.snr_std_db > SNR_STD_MAX_DB:
             raise ValueError(f"the noise-aware sampler's SNR distribution must have its mean in "
-                             f"[{SNR_RANGE_DB[0]:g}, {SNR_RANGE_DB[1]:g}] dB and its spread in [0, 40] dB, got "
+                             f"[{SNR_RANGE_DB[0]:g}, {SNR_RANGE_DB[1]:g}] dB and its spread in [0, {SNR_STD_MAX_DB:g}] dB, got "
                              f"N({self.snr_mean_db:g}, {self.snr_std_db:g}) dB")
         object.__setattr__(self, "alpha", alpha)
         object.__setattr__(self, "categories", cats if self.categories is not None else None)

@@ -74,7 +74,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from terrain_gym.arguments import check_seed
+from terrain_gym.arguments import check_bool, check_seed
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.wavio import read_audio, write_wav
 from terrain_gym.fileio import write_json
@@ -142,8 +142,7 @@ def _positive(value: Any, what: str, where: str) -> float:
 def check_bank_folder(folder: str | os.PathLike[str], overwrite: bool, flag: str = "overwrite=True") -> None:
     """Raise ``ValueError`` if a bank cannot be saved to ``folder``: a file there, or a folder
     that holds anything while ``overwrite`` is false (``flag`` names the option in the message)."""
-    if not isinstance(overwrite, bool):  # bool("no") is True: the bank there would be deleted
-        raise ValueError(f"overwrite must be True or False, got {overwrite!r}")
+    check_bool(overwrite, "overwrite")  # bool("no") is True: the bank there would be deleted
     root = Path(folder)
     if root.exists() and not root.is_dir():
         raise ValueError(f"{root}: exists and is not a folder; choose another target")

@@ -38,7 +38,7 @@ def read_audio(path: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
         Naming the file, when it cannot be decoded, holds no samples, or is silent
         (RMS below :data:`SILENCE_RMS`) and ``allow_silent`` is false.
     """
-    _check_rate(sample_rate)
+    check_sample_rate(sample_rate)
     p = Path(path)
     try:
         data, rate = sf.read(str(p), dtype="float32", always_2d=True)
@@ -56,7 +56,7 @@ def read_audio(path: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
 
 def write_wav(path: str | os.PathLike[str], audio: np.ndarray, sample_rate: int = SAMPLE_RATE) -> None:
     """Write mono ``audio`` (float, [-1, 1]; clipped beyond) as 16-bit PCM WAV, atomically."""
-    _check_rate(sample_rate)
+    check_sample_rate(sample_rate)
     raw = np.asarray(audio)
     if raw.dtype.kind != "f":  # 16-bit samples would clip to a full-scale square wave
         raise ValueError(f"write_wav expects float audio in [-1, 1], got {raw.dtype}; write int16 samples "
@@ -90,11 +90,12 @@ def write_wav_int16(path: str | os.PathLike[str], samples: np.ndarray, sample_ra
     x = np.asarray(samples)
     if x.dtype != np.int16 or x.ndim != 1:
         raise ValueError(f"write_wav_int16 expects int16 mono samples of shape (n,), got {x.dtype} {x.shape}")
-    _check_rate(sample_rate)
+    check_sample_rate(sample_rate)
     with atomic_path(path, suffix=".wav") as tmp:
         sf.write(str(tmp), x, int(sample_rate), subtype="PCM_16", format="WAV")
 
 
-def _check_rate(sample_rate: object) -> None:
+def check_sample_rate(sample_rate: object) -> None:
+    """Raise ``ValueError`` unless ``sample_rate`` is a whole number of Hz in [1000, 768000]."""
     if isinstance(sample_rate, bool) or not isinstance(sample_rate, (int, np.integer)) or not 1000 <= sample_rate <= 768_000:
         raise ValueError(f"sample_rate must be a whole number of Hz in [1000, 768000], got {sample_rate!r}")

@@ -30,6 +30,7 @@ from terrain_gym.audio.controls import path_heights
 from terrain_gym.audio.microphones import MICROPHONE_CHOICES, RANDOM_MICROPHONE, seeded_microphone
 from terrain_gym.audio.noise import (
     NOISE_CATEGORIES,
+    SNR_STD_MAX_DB,
     NoiseAwareSampler,
     NoiseBank,
     check_demand_covers,
@@ -114,8 +115,8 @@ class GenerateParams:
             raise ValueError(f"--noise {self.noise} needs a finite --snr in dB")
         if self.snr_db is not None:
             check_snr_db(self.snr_db)
-        if not (math.isfinite(self.snr_std_db) and 0.0 <= self.snr_std_db <= 40.0):
-            raise ValueError(f"--snr-std must be a number of dB in [0, 40], got {self.snr_std_db}")
+        if not (math.isfinite(self.snr_std_db) and 0.0 <= self.snr_std_db <= SNR_STD_MAX_DB):
+            raise ValueError(f"--snr-std must be a number of dB in [0, {SNR_STD_MAX_DB:g}], got {self.snr_std_db}")
         check_seed(self.seed, "--seed")
         if self.demand is not None and self.noise == "none":
             raise ValueError("--demand needs --noise aware or a category: with --noise none no noise is mixed in")

@@ -36,7 +36,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
-from terrain_gym.arguments import check_seed
+from terrain_gym.arguments import check_bool, check_seed, check_whole
 from terrain_gym.dataset.shards import (
     SPLITS,
     DatasetError,
@@ -160,11 +160,8 @@ class ClipShardDataset(IterableDataset):
         if split not in SPLITS:
             raise ValueError(f"unknown split {split!r}; choose one of: {', '.join(SPLITS)}")
         for name, value in (("pure_only", pure_only), ("shuffle", shuffle), ("verify_checksums", verify_checksums)):
-            if not isinstance(value, (bool, np.bool_)):  # bool("no") is True
-                raise ValueError(f"{name} must be True or False, got {value!r}")
-        if isinstance(shuffle_buffer_shards, bool) or not isinstance(shuffle_buffer_shards, (int, np.integer)) \
-                or shuffle_buffer_shards < 1:
-            raise ValueError(f"shuffle_buffer_shards must be a whole number >= 1, got {shuffle_buffer_shards!r}")
+            check_bool(value, name, numpy=True)
+        check_whole(shuffle_buffer_shards, "shuffle_buffer_shards", numpy=True)
         check_seed(seed)
         self.root = Path(root)
         if self.root.is_file() and self.root.name == "manifest.json":

@@ -17,6 +17,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from terrain_gym.arguments import check_number
 from terrain_gym.courses import Segment, make_course
 from terrain_gym.envs.measure import VibrationSensor, measure_step
 from terrain_gym.fileio import write_json
@@ -91,9 +92,8 @@ class RewardWeights:
 
     def __post_init__(self) -> None:
         for name in ("progress", "time", "vibration_limit_mps2", "vibration", "slip", "energy", "stuck", "zone"):
-            value = getattr(self, name)  # a NaN weight makes every reward NaN, a string fails mid-episode
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
-                raise ValueError(f"RewardWeights.{name} must be a finite number >= 0, got {value!r}")
+            # a NaN weight makes every reward NaN, a string fails mid-episode
+            check_number(getattr(self, name), f"RewardWeights.{name}")
         for item in self.speed_limits_mps:
             if len(item) != 2 or item[0] not in TERRAIN_NAMES:
                 raise ValueError(f"speed_limits_mps holds (terrain, m/s) pairs with terrains from "

@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from terrain_gym.arguments import check_seed
+from terrain_gym.arguments import check_bool, check_seed
 from terrain_gym.audio.microphones import MICROPHONE_CHOICES, MicrophoneSpec, seeded_microphone
 from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, check_snr_db, mix_at_snr
 from terrain_gym.audio.renderer import AcousticRenderer
@@ -207,8 +207,7 @@ class SpeedAdaptEnv(gym.Env):
                              "('aware' draws its own SNR per episode): drop snr_db or name a category")
         if course_seed is not None:
             check_seed(course_seed, "course_seed")
-        if not isinstance(return_audio, (bool, np.bool_)):  # bool("no") is True
-            raise ValueError(f"return_audio must be True or False, got {return_audio!r}")
+        check_bool(return_audio, "return_audio", numpy=True)
         if sim_config is not None and not isinstance(sim_config, SimConfig):
             raise ValueError(f"sim_config must be a terrain_gym.simulator.SimConfig, got {type(sim_config).__name__}")
         if cost_table is not None and not isinstance(cost_table, (CostTable, str, Path)):
