@@ -244,9 +244,12 @@ class MicrophoneChain:
             blocks = y[head : head + m * block].reshape(m, block)
             levels = 10 * np.log10(np.mean(blocks**2, axis=1) + 1e-12)
             gains = np.empty(m)
-            for j in range(m):
-                gains[j] = self._gain_db
-                update(float(levels[j]))
+            gain, target, most = self._gain_db, spec.agc_target_dbfs, spec.agc_max_gain_db
+            for j, level_db in enumerate(levels.tolist()):  # update() inlined: the same arithmetic
+                gains[j] = gain
+                wanted = min(target - level_db, most)
+                gain += (attack if wanted < gain else release) * (wanted - gain)
+            self._gain_db = gain
             out[head : head + m * block] = (blocks * 10 ** (gains / 20)[:, None]).ravel()
         # 3. the start of a block that a later call finishes
         tail = head + m * block

@@ -466,7 +466,9 @@ class MotorVoice:
         for side, brush_noise in enumerate((hiss, self.noise.normal(4, n0, n))):  # left, right
             # One motor at a time: no (n, 2) stack to build and then read back with a stride.
             amp = upsample(np.ascontiguousarray(levels[:, side]))
-            index = (upsample(np.ascontiguousarray(turns[:, side])) * MOTOR_TABLE_LEN).astype(np.int64)
+            # Scaled before upsampling: a power of two scales exactly, so these are the same
+            # values as upsampling the turns and scaling the samples, at a pass less.
+            index = upsample(turns[:, side] * MOTOR_TABLE_LEN).astype(np.int64)
             index &= MOTOR_TABLE_LEN - 1  # = % (a power of two)
             motors.append(amp * (self._tone[index] + self._brush[index] * brush_noise))
         self._next_sample = n0 + n
