@@ -97,7 +97,7 @@ def add_agent_commands(sub) -> None:
     demo = sub.add_parser("demo", help="closed-loop demo on the campus course with the shipped classifier and policy")
     demo.add_argument("--out", default="runs/demo", help="output folder")
     demo.add_argument("--policy", default="ppo", help="ppo (shipped), a baseline name or a model .zip")
-    demo.add_argument("--classifier", default="clean", help="clean, noise-aware, oracle or a checkpoint path")
+    demo.add_argument("--classifier", default="clean", help="clean, noise-aware, mic-robust, oracle or a checkpoint path")
     demo.add_argument("--seed", type=seed_arg, default=0, help="episode seed")
     demo.add_argument("--quiet", action="store_true", help="no progress bar")
     demo.set_defaults(func=_cmd_demo)

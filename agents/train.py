@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import time
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -12,7 +13,7 @@ from typing import Any
 from terrain_gym import __version__
 from terrain_gym.arguments import check_seed, check_whole
 from terrain_gym.envs import SPEED_ADAPT_ENV_ID
-from terrain_gym.fileio import write_json
+from terrain_gym.fileio import check_writable_folder, write_json
 
 ALGOS = ("ppo", "sac")
 
@@ -145,18 +146,22 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
 
     out = Path(cfg.out)
     ckpt_dir = out / "checkpoints"
-    ckpt_dir.mkdir(parents=True, exist_ok=True)
-    if not os.access(out, os.W_OK):
-        raise OSError(f"cannot write to {out}; choose another --out")
-    torch.set_num_threads(1)  # the environments use the other cores
-    # The evaluation environment first, in this process: a bad --obs-mode or environment argument
-    # raises its own error here, not a broken pipe from the worker processes.
-    eval_env = _vec_env(AgentConfig(**{**asdict(cfg), "vec_env": "dummy"}), 1, cfg.seed + 10_000)
-    envs = _vec_env(cfg, cfg.n_envs, cfg.seed)
-    algo = {"ppo": PPO, "sac": SAC}[cfg.algo]
     latest = _latest_checkpoint(ckpt_dir) if resume else None
     if resume and latest is None:
         raise FileNotFoundError(f"--resume: no checkpoint in {ckpt_dir}; start without --resume")
+    torch.set_num_threads(1)  # the environments use the other cores
+    # The evaluation environment first, in this process and before anything is written: a bad
+    # --obs-mode or environment argument raises its own error here (not a broken pipe from the
+    # worker processes) and leaves no empty --out folder behind.
+    eval_env = _vec_env(AgentConfig(**{**asdict(cfg), "vec_env": "dummy"}), 1, cfg.seed + 10_000)
+    try:
+        check_writable_folder(out, "--out")
+        ckpt_dir.mkdir(exist_ok=True)
+        envs = _vec_env(cfg, cfg.n_envs, cfg.seed)
+    except BaseException:
+        eval_env.close()
+        raise
+    algo = {"ppo": PPO, "sac": SAC}[cfg.algo]
     if latest is not None:
         model = algo.load(latest, env=envs, device="cpu", tensorboard_log=str(out / "tb"))
         print(f"resuming from {latest} ({model.num_timesteps} steps done)")
@@ -182,8 +187,12 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
     start = time.perf_counter()
     try:
         if remaining > 0:
-            model.learn(total_timesteps=remaining, callback=callbacks,
-                        reset_num_timesteps=latest is None, tb_log_name=cfg.algo)
+            # The evaluation env is a DummyVecEnv on purpose (in-process, see above); the same
+            # environments inside, so SB3's warning about the wrapper types does not apply.
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message="Training and eval env are not of the same type")
+                model.learn(total_timesteps=remaining, callback=callbacks,
+                            reset_num_timesteps=latest is None, tb_log_name=cfg.algo)
     finally:
         envs.close()
         eval_env.close()

@@ -6,7 +6,7 @@ import os
 from pathlib import Path
 
 from classifiers.checkpoint import load_checkpoint
-from classifiers.shipped import SHIPPED, shipped_checkpoint
+from classifiers.shipped import SHIPPED, resolve_checkpoint
 from classifiers.streaming import StreamingClassifier
 from terrain_gym.terrains import TERRAIN_NAMES
 
@@ -18,10 +18,8 @@ def load_belief_source(spec: str | os.PathLike[str] = "clean",
     Raises ``CheckpointError`` (a ``ValueError``) for a checkpoint of other classes, and
     ``FileNotFoundError`` for a missing file.
     """
-    if isinstance(spec, str) and spec in SHIPPED:
-        path = shipped_checkpoint(spec)
-    else:
-        path = Path(spec)
+    path = resolve_checkpoint(spec)
+    if not (isinstance(spec, str) and spec in SHIPPED):
         if not path.is_file():
             raise FileNotFoundError(
                 f"classifier checkpoint {str(path)!r} does not exist; use "

@@ -104,7 +104,7 @@ def load_checkpoint(
                               "train-classifier --out)")
     if not p.is_file():
         raise CheckpointError(f"checkpoint {str(p)!r} does not exist; give the path of a .pt file written by "
-                              "train-classifier, or leave the option out for the shipped model")
+                              "train-classifier, or a shipped model's name: clean, noise-aware or mic-robust")
     try:
         payload = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises several types for damaged files

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from classifiers.checkpoint import load_checkpoint
+from classifiers.shipped import resolve_checkpoint
 from classifiers.train import WindowSet, check_min_speed, metrics_from_confusion, window_clips
 from terrain_gym.arguments import check_seed
 from terrain_gym.dataset.shards import read_manifest
@@ -136,7 +137,7 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
                              f"{', '.join(NOISE_CATEGORIES)}; got {categories!r}")
     check_seed(seed, "--seed")
     check_min_speed(min_speed_mps)
-    loaded = load_checkpoint(checkpoint)
+    loaded = load_checkpoint(resolve_checkpoint(checkpoint))
     manifest = read_manifest(data)
     if int(manifest["clip_samples"]) != loaded.frontend.config.clip_samples:
         raise ValueError(f"{checkpoint} classifies {loaded.frontend.config.clip_samples}-sample clips; "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from importlib.resources import as_file
 from pathlib import Path
 
@@ -27,3 +28,12 @@ def shipped_checkpoint(kind: str = "clean") -> Path:
         ) from None
     with as_file(node) as path:  # a real file inside an installed package
         return Path(path)
+
+
+def resolve_checkpoint(spec: str | os.PathLike[str]) -> Path:
+    """A shipped model's name (``clean``, ``noise-aware``, ``mic-robust``) as its file, any other
+    value as a path (unchecked: :func:`~classifiers.checkpoint.load_checkpoint` says what is wrong
+    with it). A name wins over a file of that name in the working folder: write ``./clean`` for it."""
+    if isinstance(spec, str) and spec in SHIPPED:
+        return shipped_checkpoint(spec)
+    return Path(spec)

@@ -42,12 +42,15 @@ def check_stem(data: str | Path, stem: str | Path, option: str = "--ego-noise") 
     """Refuse a stem that is not a stem of ``data`` (same drives, clips and microphone) that
     ``option`` takes (:data:`STEM_OPTIONS`)."""
     kinds = STEM_OPTIONS[option]
-    dm, sm = read_manifest(data), read_manifest(stem)
+    dm = read_manifest(data)
+    make = f"`terrain-gym render-traces --data {data} --out STEM --sources {kinds[-1]}`"
+    if not (Path(stem) / "manifest.json").is_file():  # read_manifest's advice (generate) would not make a stem
+        raise DatasetError(f"{option} {stem}: not a rendered dataset (no manifest.json); make the stem with {make}")
+    sm = read_manifest(stem)
     dp, sp = dm["parameters"], sm["parameters"]
     if sp.get("sources", "all") not in kinds:
         raise DatasetError(f"{stem} is not a {' or '.join(kinds)} stem (its sources: {sp.get('sources', 'all')}), "
-                           f"which {option} takes; make one with "
-                           f"`terrain-gym render-traces --data {data} --out STEM --sources {kinds[-1]}`")
+                           f"which {option} takes; make one with {make}")
     if dp.get("sources", "all") != "all":
         raise DatasetError(f"{data} is itself a {dp['sources']} stem; train on a full rendering")
     for key in ("mic", "clip_ms", "seed", "bank"):

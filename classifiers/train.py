@@ -28,6 +28,7 @@ from torch import nn
 
 from classifiers.augment import AugmentConfig, augment_log_spectrogram
 from classifiers.checkpoint import load_checkpoint, plain, save_checkpoint
+from classifiers.shipped import resolve_checkpoint
 from classifiers.dcnn import DCNN, DCNNConfig
 from classifiers.frontend import FrontEnd, FrontEndConfig, log_spectrogram
 from classifiers.stem_mix import STEM_MIX_PROBABILITY, StemMix
@@ -475,6 +476,9 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
     """Train (or fine-tune, or resume) a model; returns the best validation metrics and history."""
     from tqdm import tqdm
 
+    last_path = Path(cfg.out).with_suffix(".last.pt")
+    if resume and not last_path.is_file():  # as train-agent: a mistyped --out is not a new run
+        raise FileNotFoundError(f"--resume: no {last_path} to resume from; start without --resume")
     manifest = read_manifest(cfg.data)
     stems = [StemMix(cfg.data, stem, "train", level_db, option, cfg.stem_share)  # a bad stem fails first
              for option, stem, level_db in (("--ego-noise", cfg.ego_noise, cfg.ego_noise_db),
@@ -491,7 +495,7 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
     fe_config = FrontEndConfig(clip_samples=clip_samples, normalisation=cfg.normalisation)
     lr0 = cfg.lr
     if cfg.init:
-        start = load_checkpoint(cfg.init)
+        start = load_checkpoint(resolve_checkpoint(cfg.init))
         model, frontend = start.model, start.frontend
         if frontend.config.clip_samples != fe_config.clip_samples:
             raise ValueError(f"--init {cfg.init} was trained on {frontend.config.clip_ms:.0f} ms clips, the data has "
@@ -510,8 +514,7 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
     iters_per_epoch = math.ceil(per_epoch / cfg.batch_size)
     max_iters = cfg.epochs * iters_per_epoch
     state = {"epoch": 0, "iteration": 0, "best_accuracy": -1.0, "stale": 0, "history": []}
-    last_path = Path(cfg.out).with_suffix(".last.pt")
-    if resume and last_path.is_file():
+    if resume:
         previous = load_checkpoint(last_path)
         differ = settings_differ(previous.meta["extra"].get("train_config") or {}, cfg)
         if differ:

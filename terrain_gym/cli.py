@@ -250,8 +250,10 @@ def _cmd_train_classifier(args: argparse.Namespace) -> int:
                       wheel_balance=args.wheel_balance, wheel_balance_db=tuple(args.wheel_balance_db),
                       stem_share=args.stem_share)
     result = train(cfg, resume=args.resume, progress=not args.quiet)
+    used = result["train_windows"]
+    sampled = f", {args.max_windows} drawn an epoch" if args.max_windows and args.max_windows < used else ""
     print(f"wrote {args.out}: best validation accuracy {100 * result['best_val_accuracy']:.2f} % after "
-          f"{result['epochs']} epochs ({result['train_windows']} training windows)")
+          f"{result['epochs']} epochs ({used} training windows{sampled})")
     return 0
 
 
@@ -263,11 +265,7 @@ def _cmd_evaluate_classifier(args: argparse.Namespace) -> int:
         check_writable_file(args.json, "--json")
     if args.figures:
         check_writable_folder(args.figures, "--figures")
-    checkpoint = args.checkpoint
-    if checkpoint is None:
-        from classifiers.shipped import shipped_checkpoint
-
-        checkpoint = shipped_checkpoint("clean")
+    checkpoint = "clean" if args.checkpoint is None else args.checkpoint  # a shipped name or a path
     result = evaluate_checkpoint(checkpoint, args.data, snr_grid=args.snr_grid, seed=args.seed,
                                  min_speed_mps=args.min_speed, demand=args.demand)
     print(f"accuracy {100 * result['accuracy']:.2f} %, macro precision {100 * result['macro_precision']:.2f} %, "
@@ -364,7 +362,8 @@ def build_parser() -> argparse.ArgumentParser:
     audio.add_argument("--noise", default="none",
                        help="ambient noise: none, white, domestic, nature, office, public, street, transportation")
     audio.add_argument("--snr", type=float, default=None, help="signal-to-noise ratio in dB (with --noise)")
-    audio.add_argument("--bank", default=None, help="render from this sample-bank folder instead of the procedural model")
+    audio.add_argument("--bank", default=None,
+                       help="render from this sample-bank folder instead of the procedural model; \"default\": the shipped bank")
     audio.add_argument("--demand", default=None, metavar="FOLDER", help=DEMAND_HELP + " (needs --noise)")
     audio.add_argument("--seed", type=seed_arg, default=0, help="seed of the location and the sound")
     audio.add_argument("--out", default="clip.wav", help="output WAV (16-bit, 44.1 kHz)")
@@ -404,7 +403,8 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--snr", type=float, default=None, help="SNR in dB (fixed category), or the sampler's mean (aware)")
     gen.add_argument("--snr-std", type=float, default=10.0, help="the sampler's SNR standard deviation, dB (aware)")
     gen.add_argument("--seconds-per-class", type=float, default=6.0, help="driving time per class and episode, s")
-    gen.add_argument("--bank", default=None, help="render from this sample bank instead of the procedural model")
+    gen.add_argument("--bank", default=None,
+                     help="render from this sample-bank folder instead of the procedural model; \"default\": the shipped bank")
     gen.add_argument("--demand", default=None, metavar="FOLDER", help=DEMAND_HELP + " (needs --noise)")
     gen.add_argument("--sources", default="all", choices=SOURCES, help=SOURCES_HELP)
     _add_worker_options(gen)
@@ -416,7 +416,7 @@ def build_parser() -> argparse.ArgumentParser:
     rt.add_argument("--mic", default=None, help="microphone: shotgun, phone or random (default: the dataset's)")
     rt.add_argument("--noise", default=None, help="noise: none, aware or a category (default: the dataset's)")
     rt.add_argument("--snr", type=float, default=None, help="SNR in dB")
-    rt.add_argument("--bank", default=None, help="sample-bank folder")
+    rt.add_argument("--bank", default=None, help="sample-bank folder; \"default\": the shipped bank")
     rt.add_argument("--demand", default=None, metavar="FOLDER", help=DEMAND_HELP + " (default: the dataset's)")
     rt.add_argument("--sources", default=None, choices=SOURCES, help=SOURCES_HELP + " (default: the dataset's)")
     rt.add_argument("--copy-traces", action="store_true",
@@ -436,7 +436,9 @@ def build_parser() -> argparse.ArgumentParser:
     tc.add_argument("--batch-size", type=int, default=256, help="minibatch size (the paper's 256)")
     tc.add_argument("--lr", type=float, default=0.01, help="initial learning rate (poly policy)")
     tc.add_argument("--noise-aware", action="store_true", help="noise-aware fine-tuning of --init at lr/10")
-    tc.add_argument("--init", default=None, help="checkpoint to start from (the clean model for --noise-aware)")
+    tc.add_argument("--init", default=None,
+                    help="checkpoint to start from (the clean model for --noise-aware): a .pt path, or clean, "
+                         "noise-aware or mic-robust for a shipped model")
     tc.add_argument("--snr-mean", type=float, default=10.0, help="noise-aware sampler: mean SNR, dB")
     tc.add_argument("--snr-std", type=float, default=10.0, help="noise-aware sampler: SNR standard deviation, dB")
     tc.add_argument("--noise-scene", default="window", choices=["window", "clip"],
@@ -476,7 +478,8 @@ def build_parser() -> argparse.ArgumentParser:
     tc.set_defaults(func=_cmd_train_classifier)
 
     ec = sub.add_parser("evaluate-classifier", help="evaluate a classifier on a generated dataset's test split")
-    ec.add_argument("--checkpoint", default=None, help="checkpoint (default: the shipped clean DCNN-ST)")
+    ec.add_argument("--checkpoint", default=None,
+                    help="a .pt path, or clean, noise-aware or mic-robust for a shipped model (default: clean)")
     ec.add_argument("--data", required=True, help="generated dataset folder")
     ec.add_argument("--json", default=None, help="write the metrics here")
     ec.add_argument("--figures", default=None, help="write confusion matrix, recall and SNR curves here")

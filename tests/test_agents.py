@@ -176,6 +176,10 @@ def test_bad_settings_of_the_agent_api_are_named(tmp_path, short_course):
     # A typo in the observation mode is told by the environment, not as a broken pipe from its workers.
     with pytest.raises(ValueError, match="obs_mode 'beleif'; choose one of: belief"):
         train_agent(AgentConfig(obs_mode="beleif", timesteps=64, out=str(tmp_path / "a")), progress=False)
+    with pytest.raises(ValueError, match="RewardWeights.slip must be a finite number >= 0"):
+        train_agent(AgentConfig(timesteps=64, out=str(tmp_path / "w"), env_kwargs={"weights": {"slip": -2}}),
+                    progress=False)
+    assert not (tmp_path / "a").exists() and not (tmp_path / "w").exists()  # refused before writing anything
     for weights, message in ((dict(progress=float("nan")), "RewardWeights.progress must be a finite number >= 0"),
                              (dict(slip="5"), "RewardWeights.slip must be a finite number")):
         with pytest.raises(ValueError, match=message):

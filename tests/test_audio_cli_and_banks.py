@@ -23,6 +23,20 @@ def test_shipped_default_bank_loads_from_the_package():
         assert all(len(r.audio) == int(1.5 * 44100) for r in recs)
 
 
+def test_shipped_default_bank_is_what_make_bank_renders_with_its_defaults():
+    # The README says `make-bank --out DIR` makes the shipped bank: it must stay true when the
+    # acoustic model changes (re-render assets/banks/default then). A tolerance, not bytes:
+    # numpy's CPU-specific kernels may move the last bits.
+    from terrain_gym.audio.bankgen import render_bank
+
+    shipped, fresh = load_bank(), render_bank()
+    for terrain in TERRAIN_NAMES:
+        for old, new in zip(shipped.recordings(terrain), fresh.recordings(terrain), strict=True):
+            assert old.path.name == new.path.name
+            assert old.normal_force_n == pytest.approx(new.normal_force_n)
+            assert np.max(np.abs(old.audio - new.audio)) < 1e-3, f"{terrain}/{old.path.name} differs from make-bank's"
+
+
 def test_renderer_with_bank_is_chunk_exact_and_follows_the_course():
     course = make_course([("carpet", 2.0), ("cobble", 3.0)], seed=1)
     with TerrainSimulator(course) as sim:
@@ -76,6 +90,10 @@ def test_cli_audio_from_a_bank_folder(tmp_path):
     load_bank().save(bank_dir)
     out = tmp_path / "b.wav"
     assert main(["audio", "--terrain", "wood", "--seconds", "0.5", "--bank", str(bank_dir), "--out", str(out)]) == 0
+    # "default" names the shipped bank from any working folder: the same sound as its copy.
+    named = tmp_path / "named.wav"
+    assert main(["audio", "--terrain", "wood", "--seconds", "0.5", "--bank", "default", "--out", str(named)]) == 0
+    assert named.read_bytes() == out.read_bytes()
     assert sf.info(str(out)).frames == 22050
 
 

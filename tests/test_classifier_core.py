@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -164,8 +166,18 @@ def test_checkpoint_mismatches_are_refused(model_and_frontend, tmp_path):
     torch.save({"weights": torch.zeros(3)}, foreign)
     with pytest.raises(CheckpointError, match="not a terrain-gym DCNN checkpoint"):
         load_checkpoint(foreign)
-    with pytest.raises(CheckpointError, match="does not exist; give the path of a .pt file"):
+    with pytest.raises(CheckpointError, match="does not exist; give the path of a .pt file .* or a shipped "
+                                              "model's name: clean, noise-aware or mic-robust"):
         load_checkpoint(tmp_path / "missing.pt")
+
+
+def test_shipped_model_names_resolve_to_their_files_and_other_values_to_paths():
+    from classifiers.shipped import SHIPPED, resolve_checkpoint, shipped_checkpoint
+
+    for name in SHIPPED:
+        assert resolve_checkpoint(name) == shipped_checkpoint(name) and resolve_checkpoint(name).is_file()
+    assert resolve_checkpoint("./clean") == Path("clean")  # a file of that name, spelt as a path
+    assert resolve_checkpoint(Path("x/m.pt")) == Path("x/m.pt")
 
 
 def test_batch_inference_and_the_mean_refuse_bad_audio(model_and_frontend):

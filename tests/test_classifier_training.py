@@ -148,6 +148,8 @@ def test_training_on_runs_learns_and_fine_tunes_with_noise(trained, small_datase
 def test_resume_continues_and_refuses_other_settings(small_dataset, tmp_path):
     out = tmp_path / "m.pt"
     base = dict(data=str(small_dataset), out=str(out), model="m4", batch_size=64, seed=1, max_windows=128, **SMALL)
+    with pytest.raises(FileNotFoundError, match=r"--resume: no .*m\.last\.pt to resume from; start without --resume"):
+        train(TrainConfig(epochs=2, **base), resume=True, progress=False, log=lambda s: None)
 
     def interrupted(line: str) -> None:
         if line.startswith("epoch 2:"):  # epoch 1 is saved, epoch 2 is not
@@ -368,6 +370,9 @@ def test_stem_mixes_put_the_motors_or_a_wheel_back_in_and_refuse_other_stems(sma
         StemMix(small_dataset, stem, "train", (-6.0, 16.0), "--wheel-balance")
     with pytest.raises(DatasetError, match="is not a motors stem"):
         StemMix(small_dataset, wheel, "train", (-6.0, 16.0), "--ego-noise")
+    # A folder that is no dataset: the advice is the command that makes a stem, not `generate`.
+    with pytest.raises(DatasetError, match="--ego-noise .*nostem: not a rendered dataset .*render-traces --data .* --sources motors"):
+        StemMix(small_dataset, tmp_path / "nostem", "train", (-6.0, 16.0))
     with pytest.raises(ValueError, match="--wheel-balance-db must be two finite numbers LO <= HI"):
         StemMix(small_dataset, wheel, "train", (6.0, -6.0), "--wheel-balance")
     balance = StemMix(small_dataset, wheel, "train", (20 * np.log10(2.0),) * 2, "--wheel-balance")

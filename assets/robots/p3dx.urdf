@@ -1,6 +1,6 @@
 <?xml version="1.0"?>
 <!--
-  Pioneer P3-DX for terrain-gym, built from the numbers in SPEC.md ("The robot").
+  Pioneer P3-DX for terrain-gym, built from the public specifications below.
 
   Sources and choices (public specs disagree, so each number is recorded here):
   - Drive wheels: 195 mm diameter -> radius 0.0975 m; width 0.047 m

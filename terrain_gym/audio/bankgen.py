@@ -70,9 +70,14 @@ def render_bank(seconds: float = 1.5, locations: int = 2, seed: int = 0,
                        for t, recs in recordings.items()})
 
 
+SHIPPED_BANK = "default"
+"""The name that stands for the shipped bank wherever a bank folder is asked for (``--bank
+default``); a folder of that name in the working folder is ``./default``."""
+
+
 def load_bank(folder: str | os.PathLike[str] | None = None) -> SampleBank:
-    """Load a bank folder, or the shipped default bank when ``folder`` is None."""
-    if folder is not None:
+    """Load a bank folder, or the shipped default bank when ``folder`` is None or ``"default"``."""
+    if folder is not None and folder != SHIPPED_BANK:
         return SampleBank.load(folder)
     from importlib.resources import as_file
 

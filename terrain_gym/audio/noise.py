@@ -101,7 +101,7 @@ DEMAND_CATEGORIES: Mapping[str, tuple[str, ...]] = MappingProxyType({
     "street": ("SPSQUARE", "STRAFFIC", "SCAFE"),
     "transportation": ("TBUS", "TCAR", "TMETRO"),
 })
-"""Category -> the DEMAND recordings in it (SPEC.md; DEMAND names its 18 environments so)."""
+"""Category -> the DEMAND recordings in it (the paper's grouping; DEMAND names its 18 environments so)."""
 
 DEMAND_RECORDINGS: tuple[str, ...] = tuple(
     name for cat in NOISE_CATEGORIES for name in DEMAND_CATEGORIES[cat])

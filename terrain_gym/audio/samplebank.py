@@ -261,7 +261,7 @@ class SampleBank:
         root = Path(folder)
         if not root.exists():
             raise ValueError(f"sample bank folder {str(root)!r} does not exist; pass the folder "
-                             f"that holds one subfolder of WAV files per terrain")
+                             f"that holds one subfolder of WAV files per terrain (--bank default: the shipped bank)")
         if not root.is_dir():
             raise ValueError(f"sample bank {str(root)!r} is not a folder; pass the folder that "
                              f"holds one subfolder of WAV files per terrain")
