@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 from classifiers.checkpoint import load_checkpoint
 from classifiers.shipped import SHIPPED, resolve_checkpoint
@@ -19,11 +18,10 @@ def load_belief_source(spec: str | os.PathLike[str] = "clean",
     ``FileNotFoundError`` for a missing file.
     """
     path = resolve_checkpoint(spec)
-    if not (isinstance(spec, str) and spec in SHIPPED):
-        if not path.is_file():
-            raise FileNotFoundError(
-                f"classifier checkpoint {str(path)!r} does not exist; use "
-                f"{', '.join(repr(k) for k in SHIPPED)} (the shipped models) or the path of a "
-                "`terrain-gym train-classifier` checkpoint")
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"classifier checkpoint {str(path)!r} does not exist; use "
+            f"{', '.join(repr(k) for k in SHIPPED)} (the shipped models) or the path of a "
+            "`terrain-gym train-classifier` checkpoint")
     loaded = load_checkpoint(path, classes=classes)
     return StreamingClassifier(loaded.model, loaded.frontend, classes=classes)

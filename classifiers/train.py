@@ -28,9 +28,9 @@ from torch import nn
 
 from classifiers.augment import AugmentConfig, augment_log_spectrogram
 from classifiers.checkpoint import load_checkpoint, plain, save_checkpoint
-from classifiers.shipped import resolve_checkpoint
 from classifiers.dcnn import DCNN, DCNNConfig
 from classifiers.frontend import FrontEnd, FrontEndConfig, log_spectrogram
+from classifiers.shipped import resolve_checkpoint
 from classifiers.stem_mix import STEM_MIX_PROBABILITY, StemMix
 from terrain_gym.arguments import check_seed
 from terrain_gym.dataset.shards import DatasetError, read_manifest, read_shard, shard_paths, stack_clips
