@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import functools
 import math
+import os
+import sys
 import types
 from dataclasses import dataclass, field
 from typing import Any
@@ -129,6 +131,16 @@ def check_speed(speed_mps: object, max_speed_mps: float) -> float:
     return value
 
 
+def check_display() -> None:
+    """Raise ``RuntimeError`` where PyBullet's GUI cannot open a window: on Linux without an X
+    display, where ``pybullet.connect(pybullet.GUI)`` prints "cannot connect to X server" and
+    then never returns."""
+    if sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
+        raise RuntimeError("PyBullet's GUI (gui=True, render_mode='human') needs a display and DISPLAY is not set; "
+                           "on a headless machine use render_mode='rgb_array' (the software camera) or run "
+                           "under xvfb-run")
+
+
 def _max_pool(heights: np.ndarray, stride: int) -> np.ndarray:
     """Physics grid from a profile: the maximum over each ``stride`` cell, on grid nodes.
 
@@ -165,6 +177,8 @@ class TerrainSimulator:
 
     def __init__(self, course: Course, config: SimConfig | None = None, gui: bool = False,
                  camera: bool = True) -> None:
+        if gui:
+            check_display()
         self.course = course
         self.config = config or SimConfig()
         self.geometry = robot_geometry()

@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import os
 import pickle
+import signal
+import subprocess
+import sys
+import textwrap
 
 import gymnasium as gym
 import numpy as np
@@ -236,8 +240,8 @@ def test_bad_input_is_refused_clearly(tmp_path):
         env.step(np.array([np.nan], dtype=np.float32))
     with pytest.raises(ValueError, match="one number"):
         env.step(np.zeros(2, dtype=np.float32))
-    for bad in (None, "0.5", [object()]):  # np.float64 would read None as NaN and "0.5" as 0.5
-        with pytest.raises(ValueError, match=r"the action must be numbers .*got (NoneType|str|list)"):
+    for bad in (None, "0.5", [object()], True, np.array([True])):  # np.float64: None NaN, "0.5" 0.5, True 1
+        with pytest.raises(ValueError, match=r"the action must be numbers .*got (NoneType|str|list|bool|ndarray)"):
             env.step(bad)
     with pytest.raises(ValueError, match=r"takes no options, got \['course_seed'\].*gym.make"):
         env.reset(seed=0, options={"course_seed": 5})
@@ -302,6 +306,47 @@ def test_rgb_render_pickle_and_info():
     assert clone.observation_space.contains(obs)
     env.close()
     clone.close()
+    made = gym.make(ENV_IDS[0], course=SHORT, belief_source="oracle")  # gym.make's spec survives a copy
+    copied = pickle.loads(pickle.dumps(made))
+    assert copied.spec == made.spec and copied.unwrapped.spec.id == ENV_IDS[0]
+    made.close()
+    copied.close()
+
+
+def test_human_rendering_without_a_display_is_refused_not_a_hang(monkeypatch):
+    # PyBullet's GUI connect prints "cannot connect to X server" and never returns.
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.setattr("sys.platform", "linux")
+    with pytest.raises(RuntimeError, match="needs a display and DISPLAY is not set.*render_mode='rgb_array'"):
+        SpeedAdaptEnv(course=SHORT, belief_source="oracle", render_mode="human")
+
+
+def test_async_vector_env_under_fork_with_the_shipped_classifier(tmp_path):
+    # Fork is AsyncVectorEnv's default on Linux: the parent's own environment (made to read the
+    # spaces) must not leave torch's OpenMP pool behind, or each forked one hangs loading its
+    # classifier. In a subprocess with a deadline, so that a regression fails instead of hanging.
+    script = textwrap.dedent("""
+        import gymnasium as gym, numpy as np, terrain_gym
+        def make():
+            return gym.make("TerrainGym/SpeedAdapt-v1", course=[("asphalt", 1.0)])
+        envs = gym.vector.AsyncVectorEnv([make, make], context="fork")
+        envs.reset(seed=0)
+        _, rewards, *_ = envs.step(np.zeros((2, 1), np.float32))
+        envs.close()
+        print("stepped", np.isfinite(rewards).all())
+    """)
+    # From tmp_path: in a checkout, the working folder's terrain_gym/ would shadow the installed package.
+    # Its own session, so that a hang's forked workers are killed with it.
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=tmp_path, start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=300)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+        pytest.fail("AsyncVectorEnv under fork hung (the forked environments never answered)")
+    assert proc.returncode == 0, err[-2000:]
+    assert "stepped True" in out
 
 
 def _connected_clients() -> int:

@@ -20,7 +20,7 @@ from terrain_gym.courses import NAMED_COURSES, Course, make_course
 from terrain_gym.envs.costs import PHYSICS_ONLY_WEIGHTS, STEP_S, CostTable, RewardWeights, StuckDetector
 from terrain_gym.envs.measure import StepMeasurement, VibrationSensor, measure_step
 from terrain_gym.envs.spectra import BANDS, log_spectrogram, n_frames
-from terrain_gym.simulator import SimConfig, TerrainSimulator
+from terrain_gym.simulator import SimConfig, TerrainSimulator, check_display
 from terrain_gym.terrains import TERRAIN_NAMES
 
 ENV_SIM_CONFIG = SimConfig(slip_sinkage=True, max_acceleration_mps2=3.0)
@@ -198,13 +198,15 @@ class SpeedAdaptEnv(gym.Env):
         _check_choice("microphone", microphone, MICROPHONE_CHOICES)
         if render_mode is not None:
             _check_choice("render_mode", render_mode, tuple(self.metadata["render_modes"]))
+        if render_mode == "human":
+            check_display()  # now, not as a hang in the first reset()
         if noise not in ("none", "aware") and (snr_db is None or not math.isfinite(float(snr_db))):
             raise ValueError(f"noise={noise!r} needs a finite snr_db (in dB), e.g. snr_db=10")
         if demand is not None and noise == "none":
             raise ValueError("demand= gives the ambient noise: set noise to a category or 'aware', or drop demand")
         if snr_db is not None and noise in ("none", "aware"):  # it would be ignored silently
             raise ValueError(f"snr_db= sets the SNR of one noise category; noise={noise!r} takes none "
-                             "('aware' draws its own SNR per episode): drop snr_db or name a category")
+                             "('aware' draws its own SNR for every clip): drop snr_db or name a category")
         if course_seed is not None:
             check_seed(course_seed, "course_seed")
         check_bool(return_audio, "return_audio", numpy=True)
@@ -275,7 +277,7 @@ class SpeedAdaptEnv(gym.Env):
     def action_to_speed(self, action: np.ndarray) -> float:
         """Target speed (m/s) of an action; raises ``ValueError`` for non-finite input."""
         raw = np.asarray(action)
-        if raw.dtype.kind not in "biuf":  # None, strings, objects: np.float64 would make None a NaN
+        if raw.dtype.kind not in "iuf":  # None, strings, objects (NaN as float), bools (True: full speed)
             raise ValueError(f"the action must be numbers (an array of shape (1,), the target speed in "
                              f"[-1, 1]), got {type(action).__name__} {action!r}")
         a = raw.astype(np.float64).reshape(-1)
@@ -485,10 +487,11 @@ class SpeedAdaptEnv(gym.Env):
     def __getstate__(self) -> dict[str, Any]:
         # A PyBullet world does not pickle: a pickled environment is a new one with the same
         # arguments (and needs a reset), which is what vector environments and SB3 expect.
-        return {"init_args": self._init_args}
+        return {"init_args": self._init_args, "spec": self.spec}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__init__(**state["init_args"])
+        self.spec = state.get("spec")  # gym.make's registration (older pickles have none)
 
     @property
     def cost_table(self) -> CostTable:
