@@ -15,9 +15,10 @@ import numpy as np
 import torch
 
 from classifiers.checkpoint import load_checkpoint
-from classifiers.shipped import resolve_checkpoint
+from classifiers.shipped import SHIPPED, SHIPPED_DATA, resolve_checkpoint
 from classifiers.train import WindowSet, check_min_speed, metrics_from_confusion, window_clips
 from terrain_gym.arguments import check_seed
+from terrain_gym.dataset.episodes import assign_splits
 from terrain_gym.dataset.shards import read_manifest
 from terrain_gym.terrains import TERRAIN_NAMES
 
@@ -114,6 +115,22 @@ def snr_grid_corruptor(bank: Any, category: str, snr_db: float, seed: int = 0) -
     return corrupt
 
 
+def _episodes_seen_in_training(extra: dict[str, Any], shipped: bool, manifest: dict[str, Any],
+                                split: str | None) -> list[int]:
+    """The evaluated episodes that were training or validation episodes of the model's data.
+
+    An episode's courses and locations depend only on the dataset's seed and the episode's
+    index, while its split depends on the episode count too: a dataset of another size made with
+    the training data's seed puts some of that data's training episodes in its test split."""
+    info = SHIPPED_DATA if shipped and "data_seed" not in extra else extra
+    seed, count = info.get("data_seed"), info.get("data_episodes")
+    if seed is None or count is None or int(manifest["parameters"]["seed"]) != int(seed):
+        return []
+    held_out = {i for i, s in enumerate(assign_splits(int(count), int(seed))) if s == "test"}
+    evaluated = manifest["splits"][split] if split else [e["id"] for e in manifest["episodes"]]
+    return sorted(int(i) for i in evaluated if int(i) < int(count) and int(i) not in held_out)
+
+
 def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool = False,
                         categories: tuple[str, ...] | None = None, seed: int = 0,
                         min_speed_mps: float = 0.1, demand: str | Path | None = None) -> dict[str, Any]:
@@ -147,7 +164,9 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
     test = WindowSet(data, split, window, min_speed_mps)
     predicted = _predictions(loaded.model, loaded.frontend, test)
     every, inside = _confusions(test, predicted)
+    seen = _episodes_seen_in_training(loaded.meta["extra"], checkpoint in SHIPPED, manifest, split)
     result: dict[str, Any] = {"checkpoint": str(checkpoint), "data": str(data), "split": split or "all",
+                              "episodes_seen_in_training": seen,
                               # with no test split, every split's clips are evaluated: which ones
                               "splits_evaluated": ["test"] if split else sorted(k for k, v in manifest["splits"].items() if v),
                               "min_speed_mps": min_speed_mps, "excluded_slow": test.excluded_slow,

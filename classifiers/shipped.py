@@ -15,6 +15,11 @@ SHIPPED = {
 }
 
 
+SHIPPED_DATA = {"data_seed": 0, "data_episodes": 294}
+"""``generate --seed`` and episode count of the shipped models' training data (MODEL_CARD.md:
+236 / 29 / 29 episodes): their checkpoints predate these entries, so they are recorded here."""
+
+
 def shipped_checkpoint(kind: str = "clean") -> Path:
     """Filesystem path of a shipped checkpoint (``clean``, ``noise-aware`` or ``mic-robust``)."""
     if kind not in SHIPPED:

@@ -573,7 +573,9 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
                  "seconds": round(time.perf_counter() - started, 1)}
         state["history"].append(entry)
         log(f"epoch {entry['epoch']}: loss {entry['loss']:.4f}, val accuracy {val['accuracy']:.4f} ({entry['seconds']} s)")
-        extra = {"train_config": asdict(cfg), "val": val, "history": state["history"]}
+        extra = {"train_config": asdict(cfg), "val": val, "history": state["history"],
+                 # evaluation finds test episodes that were this data's training episodes (same seed)
+                 "data_seed": int(manifest["parameters"]["seed"]), "data_episodes": len(manifest["episodes"])}
         if val["accuracy"] > state["best_accuracy"]:
             state["best_accuracy"], state["stale"] = val["accuracy"], 0
             save_checkpoint(cfg.out, model, frontend, data_manifest_id=data_id, extra=extra)

@@ -271,6 +271,12 @@ def _cmd_evaluate_classifier(args: argparse.Namespace) -> int:
     print(f"accuracy {100 * result['accuracy']:.2f} %, macro precision {100 * result['macro_precision']:.2f} %, "
           f"macro recall {100 * result['macro_recall']:.2f} % on {result['n']} clips ({result['split']}; "
           f"{result['excluded_slow']} slower than {result['min_speed_mps']:g} m/s left out)")
+    if result["episodes_seen_in_training"]:
+        seen = result["episodes_seen_in_training"]
+        print(f"note: {len(seen)} of the evaluated episodes of {args.data} ({', '.join(map(str, seen[:8]))}"
+              f"{', ...' if len(seen) > 8 else ''}) were training or validation episodes of the model's data: the same "
+              "seed makes the same episodes, and their split depends on the episode count. These figures are not on "
+              "held-out locations; generate with another --seed for those")
     if result["split"] == "all" and set(result["splits_evaluated"]) & {"train", "val"}:
         print(f"note: {args.data} has no test split, so all its clips were evaluated, those of its "
               f"{' and '.join(s for s in result['splits_evaluated'] if s != 'test')} split too: not held-out "

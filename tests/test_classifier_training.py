@@ -48,6 +48,7 @@ def test_tiny_training_run_learns_well_above_chance(trained, small_dataset):
     assert result["best_val_accuracy"] > 0.3  # chance: 1/9 = 0.11
     test = evaluate_checkpoint(out, small_dataset)
     assert test["split"] == "test" and test["accuracy"] > 0.3
+    assert test["episodes_seen_in_training"] == []  # its own data's test split: held out
     assert np.array(test["confusion"]).sum() == test["n"]
     inside = test["within_terrain"]
     assert 0 < inside["n"] <= test["n"] and np.array(inside["confusion"]).sum() == inside["n"]
@@ -456,3 +457,24 @@ def test_evaluation_checks_its_noise_categories_and_seed(small_dataset):
                             (dict(seed=-1), "--seed must be a whole number >= 0")):
         with pytest.raises(ValueError, match=message):
             evaluate_checkpoint(checkpoint, small_dataset, **kwargs)
+
+
+def test_evaluation_names_test_episodes_that_the_model_trained_on():
+    # The same seed makes the same episodes; their split depends on the episode count. The
+    # shipped models trained on 294 episodes of seed 0, where episode 0 is a training episode;
+    # a 6-episode dataset of seed 0 puts it in test.
+    from classifiers.evaluate import _episodes_seen_in_training
+    from terrain_gym.dataset.episodes import assign_splits
+
+    def manifest(n, seed):
+        splits = assign_splits(n, seed)
+        return {"parameters": {"seed": seed}, "episodes": [{"id": i} for i in range(n)],
+                "splits": {s: [i for i, x in enumerate(splits) if x == s] for s in ("train", "val", "test")}}
+
+    assert assign_splits(294, 0)[0] == "train" and assign_splits(6, 0)[0] == "test"
+    assert _episodes_seen_in_training({}, True, manifest(6, 0), "test") == [0]
+    assert _episodes_seen_in_training({}, True, manifest(6, 1), "test") == []  # another seed: new episodes
+    assert _episodes_seen_in_training({}, False, manifest(6, 0), "test") == []  # nothing known of its data
+    own = {"data_seed": 0, "data_episodes": 6}
+    assert _episodes_seen_in_training(own, False, manifest(6, 0), "test") == []  # its own test split
+    assert _episodes_seen_in_training(own, False, manifest(6, 0), None) == [1, 2, 3, 4, 5]  # all of it

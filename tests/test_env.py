@@ -325,15 +325,29 @@ def test_async_vector_env_under_fork_with_the_shipped_classifier(tmp_path):
     # Fork is AsyncVectorEnv's default on Linux: the parent's own environment (made to read the
     # spaces) must not leave torch's OpenMP pool behind, or each forked one hangs loading its
     # classifier. In a subprocess with a deadline, so that a regression fails instead of hanging.
+    # Then a user's own torch belief source after multi-threaded torch work in the parent: the
+    # forked environments run torch on one thread (an OpenMP pool does not survive a fork).
     script = textwrap.dedent("""
-        import gymnasium as gym, numpy as np, terrain_gym
-        def make():
-            return gym.make("TerrainGym/SpeedAdapt-v1", course=[("asphalt", 1.0)])
-        envs = gym.vector.AsyncVectorEnv([make, make], context="fork")
-        envs.reset(seed=0)
-        _, rewards, *_ = envs.step(np.zeros((2, 1), np.float32))
-        envs.close()
-        print("stepped", np.isfinite(rewards).all())
+        import gymnasium as gym, numpy as np, torch, terrain_gym
+        class Mine:
+            classes = terrain_gym.TERRAIN_NAMES
+            def reset(self):
+                pass
+            def __call__(self, clip):
+                spectrum = torch.stft(torch.from_numpy(clip), 1024, 512, window=torch.hann_window(1024),
+                                      return_complex=True).abs()
+                return torch.softmax(spectrum.mean(-1)[:9], 0).double().numpy()
+        def run(**kwargs):
+            make = lambda: gym.make("TerrainGym/SpeedAdapt-v1", course=[("asphalt", 1.0)], **kwargs)
+            envs = gym.vector.AsyncVectorEnv([make, make], context="fork")
+            envs.reset(seed=0)
+            _, rewards, *_ = envs.step(np.zeros((2, 1), np.float32))
+            envs.close()
+            return np.isfinite(rewards).all()
+        shipped = run()
+        torch.set_num_threads(2)
+        torch.randn(256, 8820).exp().sum()  # starts the parent's OpenMP pool
+        print("stepped", shipped, run(belief_source=Mine()))
     """)
     # From tmp_path: in a checkout, the working folder's terrain_gym/ would shadow the installed package.
     # Its own session, so that a hang's forked workers are killed with it.
@@ -346,7 +360,7 @@ def test_async_vector_env_under_fork_with_the_shipped_classifier(tmp_path):
         proc.communicate()
         pytest.fail("AsyncVectorEnv under fork hung (the forked environments never answered)")
     assert proc.returncode == 0, err[-2000:]
-    assert "stepped True" in out
+    assert "stepped True True" in out
 
 
 def _connected_clients() -> int:

@@ -184,8 +184,8 @@ class ClipShardDataset(IterableDataset):
             have = ", ".join(f"{s}: {n}" for s, n in present.items())
             raise DatasetError(
                 f"{self.root}: split {split!r} has no episodes (episodes per split: {have}); "
-                "choose a split that has episodes, or regenerate with a non-zero "
-                f"{split} fraction")
+                "choose a split that has episodes, or generate more episodes (a larger --hours: "
+                "val and test take a tenth each, at least one episode each from three episodes on)")
         for path, _ in shards:
             if not path.is_file():
                 raise DatasetError(f"{path}: listed in the manifest but missing; rerun the "

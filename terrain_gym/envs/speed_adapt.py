@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import sys
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -236,6 +238,7 @@ class SpeedAdaptEnv(gym.Env):
         self._cost_table = cost_table
         if reward_mode != "physics":
             self.cost_table  # load now: a bad table fails at construction, not at the first step
+        _single_torch_thread_if_forked()
         self.belief_source = _make_belief_source(belief_source)
         self._oracle_beliefs = belief_source == "oracle"
         self.needs_audio = (not self._oracle_beliefs) or obs_mode == "audio" or self.return_audio
@@ -515,6 +518,18 @@ def speed_adapt_v0(**kwargs: Any) -> SpeedAdaptEnv:
 def _check_choice(name: str, value: object, allowed: Sequence[str]) -> None:
     if value not in allowed:
         raise ValueError(f"unknown {name} {value!r}; choose one of: {', '.join(allowed)}")
+
+
+_IMPORTED_IN_PID = os.getpid()  # a forked process inherits it: then it differs from os.getpid()
+
+
+def _single_torch_thread_if_forked() -> None:
+    """In a forked process (AsyncVectorEnv's default on Linux), run torch on one thread: an
+    OpenMP pool the parent started did not survive the fork, and a torch belief source's first
+    parallel operation would wait on it for ever. Torch is touched only if already imported."""
+    torch = sys.modules.get("torch")
+    if torch is not None and os.getpid() != _IMPORTED_IN_PID:
+        torch.set_num_threads(1)
 
 
 def _make_belief_source(spec: BeliefSpec):
