@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import os
 
-import torch
-
 from classifiers.checkpoint import load_checkpoint
 from classifiers.shipped import SHIPPED, resolve_checkpoint
 from classifiers.streaming import StreamingClassifier
@@ -25,13 +23,5 @@ def load_belief_source(spec: str | os.PathLike[str] = "clean",
             f"classifier checkpoint {str(path)!r} does not exist; use "
             f"{', '.join(repr(k) for k in SHIPPED)} (the shipped models) or the path of a "
             "`terrain-gym train-classifier` checkpoint")
-    # Loaded with one torch thread: an OpenMP thread pool started here would not survive a fork,
-    # and a forked process (AsyncVectorEnv's default on Linux) loading its own copy would hang at
-    # the pool's barrier. Beliefs run in numpy, so the pool is not wanted anyway.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        loaded = load_checkpoint(path, classes=classes)
-        return StreamingClassifier(loaded.model, loaded.frontend, classes=classes)
-    finally:
-        torch.set_num_threads(threads)
+    loaded = load_checkpoint(path, classes=classes)
+    return StreamingClassifier(loaded.model, loaded.frontend, classes=classes)

@@ -514,6 +514,8 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
     iters_per_epoch = math.ceil(per_epoch / cfg.batch_size)
     max_iters = cfg.epochs * iters_per_epoch
     state = {"epoch": 0, "iteration": 0, "best_accuracy": -1.0, "stale": 0, "history": []}
+    # evaluation finds test episodes that were this data's training episodes (same seed)
+    data_info = {"data_seed": int(manifest["parameters"]["seed"]), "data_episodes": len(manifest["episodes"])}
     if resume:
         previous = load_checkpoint(last_path)
         differ = settings_differ(previous.meta["extra"].get("train_config") or {}, cfg)
@@ -573,9 +575,7 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
                  "seconds": round(time.perf_counter() - started, 1)}
         state["history"].append(entry)
         log(f"epoch {entry['epoch']}: loss {entry['loss']:.4f}, val accuracy {val['accuracy']:.4f} ({entry['seconds']} s)")
-        extra = {"train_config": asdict(cfg), "val": val, "history": state["history"],
-                 # evaluation finds test episodes that were this data's training episodes (same seed)
-                 "data_seed": int(manifest["parameters"]["seed"]), "data_episodes": len(manifest["episodes"])}
+        extra = {"train_config": asdict(cfg), "val": val, "history": state["history"], **data_info}
         if val["accuracy"] > state["best_accuracy"]:
             state["best_accuracy"], state["stale"] = val["accuracy"], 0
             save_checkpoint(cfg.out, model, frontend, data_manifest_id=data_id, extra=extra)

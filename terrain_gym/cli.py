@@ -265,8 +265,7 @@ def _cmd_evaluate_classifier(args: argparse.Namespace) -> int:
         check_writable_file(args.json, "--json")
     if args.figures:
         check_writable_folder(args.figures, "--figures")
-    checkpoint = "clean" if args.checkpoint is None else args.checkpoint  # a shipped name or a path
-    result = evaluate_checkpoint(checkpoint, args.data, snr_grid=args.snr_grid, seed=args.seed,
+    result = evaluate_checkpoint(args.checkpoint, args.data, snr_grid=args.snr_grid, seed=args.seed,
                                  min_speed_mps=args.min_speed, demand=args.demand)
     print(f"accuracy {100 * result['accuracy']:.2f} %, macro precision {100 * result['macro_precision']:.2f} %, "
           f"macro recall {100 * result['macro_recall']:.2f} % on {result['n']} clips ({result['split']}; "
@@ -484,7 +483,7 @@ def build_parser() -> argparse.ArgumentParser:
     tc.set_defaults(func=_cmd_train_classifier)
 
     ec = sub.add_parser("evaluate-classifier", help="evaluate a classifier on a generated dataset's test split")
-    ec.add_argument("--checkpoint", default=None,
+    ec.add_argument("--checkpoint", default="clean",
                     help="a .pt path, or clean, noise-aware or mic-robust for a shipped model (default: clean)")
     ec.add_argument("--data", required=True, help="generated dataset folder")
     ec.add_argument("--json", default=None, help="write the metrics here")

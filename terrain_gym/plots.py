@@ -13,7 +13,6 @@ from terrain_gym.terrains import TERRAIN_COLOURS
 from terrain_gym.trace import ContactTrace
 
 
-
 def _pyplot():
     import matplotlib
 
@@ -38,8 +37,6 @@ def save_figure(fig, path: str | os.PathLike[str]) -> None:
             fig.savefig(tmp, format=fmt)
     finally:
         _pyplot().close(fig)
-
-
 
 
 def _save_grid(fig, axes, used: int, title: str, path: str | os.PathLike[str]) -> None:

@@ -74,9 +74,10 @@ def write_wav(path: str | os.PathLike[str], audio: np.ndarray, sample_rate: int 
 
 def quantize_int16(audio: np.ndarray) -> np.ndarray:
     """Float audio in [-1, 1] to int16 (``round(x * 32767)``, clipped): what a 16-bit WAV holds."""
-    if np.asarray(audio).dtype.kind != "f":
-        raise ValueError(f"quantize_int16 expects float audio in [-1, 1], got {np.asarray(audio).dtype} samples")
-    x = np.asarray(audio, dtype=np.float32)
+    raw = np.asarray(audio)
+    if raw.dtype.kind != "f":
+        raise ValueError(f"quantize_int16 expects float audio in [-1, 1], got {raw.dtype} samples")
+    x = raw.astype(np.float32, copy=False)
     if not np.isfinite(np.sum(x, dtype=np.float64)):  # one pass; any NaN or inf shows in the sum
         raise ValueError("audio contains NaN or infinite samples")
     y = x * np.float32(32767.0)

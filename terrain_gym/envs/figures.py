@@ -11,8 +11,6 @@ from terrain_gym.plots import _pyplot, draw_course, save_figure
 from terrain_gym.terrains import TERRAIN_COLOURS, TERRAIN_NAMES
 
 
-
-
 def trajectory_map(log: EpisodeLog, path: str | os.PathLike[str], title: str = "") -> None:
     """Course map twice: the path coloured by speed, and by belief correctness (paper fig. 14)."""
     plt = _pyplot()
