@@ -1,7 +1,7 @@
 """The belief interface: how terrain beliefs enter the simulator's environments.
 
 A belief source turns each new audio clip into a probability vector over the nine classes
-(SPEC.md, "Audio to beliefs"). ``terrain_gym`` only knows this protocol; ``classifiers``
+(non-negative, summing to one). ``terrain_gym`` only knows this protocol; ``classifiers``
 implements it (``classifiers.streaming.StreamingClassifier``), and any callable with the same
 shape works, so environments never import a classifier.
 """

@@ -54,7 +54,7 @@ class SimConfig:
         firmware's 10 Hz cycle, so the controller never limits tracking.
     max_wheel_torque_nm : motor torque limit at each wheel. A 9 kg robot on the P3-DX's rated
         25 % grade needs m g sin(14 deg) r / 2 = 1.05 N m per wheel; doubled for payload.
-    max_speed_mps : the P3-DX's top speed (1.2 m/s, SPEC.md).
+    max_speed_mps : the P3-DX's top speed (1.2 m/s, Pioneer 3 operations manual; the paper drove 0.1 to 1.0 m/s).
     max_acceleration_mps2 : speed-ramp limit of the controller (ARIA's default translational
         acceleration is 0.3 m/s^2; 0.5 keeps 200 ms audio clips from being mostly ramps).
     lookahead and turn limit : see :class:`~terrain_gym.controller.PursuitConfig`.

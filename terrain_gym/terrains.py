@@ -1,6 +1,6 @@
 """The terrain catalogue: the paper's nine classes and their physical parameters.
 
-Order and names follow SPEC.md (paper section 4, figure 5). Each physical parameter is a
+Order and names follow the paper (section 4, figure 5). Each physical parameter is a
 :class:`~terrain_gym.profiles.ParamRange`: the value of one patch ("location") is drawn
 uniformly from it with the course's seeded generator, so two patches of the same class differ
 as two real places do. Surface geometry parameters live in :mod:`terrain_gym.profiles`.

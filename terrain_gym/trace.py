@@ -1,4 +1,4 @@
-"""Per-physics-step contact snapshots and the trace they form (SPEC.md "Physics to audio").
+"""Per-physics-step contact snapshots and the trace they form (the physics-to-audio contract: the renderer reads nothing else).
 
 A :class:`ContactTrace` is a struct of arrays, one row per physics step; wheel arrays have a
 second axis of length 2 (left, right). It is what the audio renderer consumes, so it holds

@@ -9,7 +9,7 @@ dataset generator).
 """
 
 SAMPLE_RATE = 44_100
-"""Audio sample rate in Hz (SPEC.md: 44.1 kHz mono)."""
+"""Audio sample rate in Hz (44.1 kHz mono, the paper's recordings)."""
 
 SOURCES: tuple[str, ...] = ("all", "wheels", "motors", "left-wheel", "right-wheel")
 """What a renderer renders: every sound source, or one alone (a stem, for re-mixing augmentations):

@@ -850,7 +850,7 @@ def _check_category(category: str, allowed: Sequence[str] = NOISE_CATEGORIES) ->
 
 def _check_rng(rng: object) -> np.random.Generator:
     if not isinstance(rng, np.random.Generator):
-        raise ValueError(  # noqa: TRY004 - every bad argument here is a ValueError (SPEC)
+        raise ValueError(  # noqa: TRY004 - every bad argument here is a ValueError (the module's documented contract)
             f"rng must be a numpy.random.Generator (np.random.default_rng(seed)), "
             f"got {type(rng).__name__}")
     return rng
@@ -1585,7 +1585,7 @@ class NoiseAwareSampler:
         """
         x = _as_audio(clip, "clip")
         if not isinstance(bank, NoiseBank):
-            raise ValueError(  # noqa: TRY004 - every bad argument here is a ValueError (SPEC)
+            raise ValueError(  # noqa: TRY004 - every bad argument here is a ValueError (the module's documented contract)
                 f"bank must be a NoiseBank, got {type(bank).__name__}")
         missing = [c for c in self.category_names if c not in bank.categories]
         if missing:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-FRAME = 2048  # the paper's N_f: Hamming window, 50 % overlap, the lower 512 bins (SPEC.md)
+FRAME = 2048  # the paper's N_f: Hamming window, 50 % overlap, the lower 512 bins (paper, section 3.1)
 HOP = FRAME // 2
 BINS = 512
 BANDS = 32  # 512 bins pooled into 32 bands of 690 Hz: an MLP's input stays small (7 x 32 a clip)
