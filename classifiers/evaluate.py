@@ -28,8 +28,9 @@ SNR_GRID_DB: tuple[float, ...] = (30.0, 20.0, 10.0, 0.0, -10.0)
 
 SPEED_BINS_MPS: tuple[float, ...] = (0.0, 0.1, 0.15, 0.3)
 """Lower edges of the ``by_speed`` groups, by the slowest clip of a window (m/s): under the
-rolling speed (only windows that are not within one terrain), where acoustic model 0.2 faded
-the wheels in (0.10-0.15 m/s), slow, and the rest."""
+rolling speed (only windows that are not within one terrain; the first group holds everything
+under 0.1 m/s, the stopped robot's slightly negative mean speeds included), where acoustic
+model 0.2 faded the wheels in (0.10-0.15 m/s), slow, and the rest."""
 
 
 @torch.inference_mode()
@@ -75,9 +76,12 @@ def accuracy_by_speed(data: WindowSet, predicted: np.ndarray) -> dict[str, dict[
     "within_terrain_n", "within_terrain_accuracy"}, ...}`` (accuracy None for an empty group)."""
     right = data.window_labels == predicted
     edges = (*SPEED_BINS_MPS, np.inf)
+    # Group g holds speeds in [edges[g], edges[g + 1]); the first is open below, so the groups
+    # partition every window (a stopped robot's clip can average -0.0003 m/s).
+    which = np.searchsorted(np.asarray(SPEED_BINS_MPS[1:]), data.slowest_mps, side="right")
     out: dict[str, dict[str, Any]] = {}
-    for lo, hi in zip(edges[:-1], edges[1:]):
-        group = (data.slowest_mps >= lo) & (data.slowest_mps < hi)
+    for g, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
+        group = which == g
         row: dict[str, Any] = {}
         for prefix, mask in (("", group), ("within_terrain_", group & data.within_terrain)):
             row[prefix + "n"] = int(mask.sum())

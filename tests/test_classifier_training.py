@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from classifiers.checkpoint import load_checkpoint
-from classifiers.evaluate import evaluate_checkpoint
+from classifiers.evaluate import accuracy_by_speed, evaluate_checkpoint
 from classifiers.train import (TrainConfig, WindowSet, _corrupt, _run_scenes, epoch_order, poly_lr, settings_differ,
                                train)
 from classifiers.shipped import shipped_checkpoint
@@ -65,6 +65,14 @@ def test_tiny_training_run_learns_well_above_chance(trained, small_dataset):
     assert trailing["1"]["accuracy"] == pytest.approx(test["accuracy"])
     meta = load_checkpoint(out).meta
     assert meta["data_manifest_id"] and meta["extra"]["train_config"]["model"] == "m2"
+
+
+def test_speed_groups_hold_a_stopped_robots_slightly_negative_speeds():
+    from types import SimpleNamespace
+    data = SimpleNamespace(slowest_mps=np.array([-0.0003, 0.0, 0.1, 0.12, 0.15, 0.3, 1.2]),
+                           window_labels=np.zeros(7, dtype=np.int64), within_terrain=np.ones(7, dtype=bool))
+    groups = accuracy_by_speed(data, np.zeros(7, dtype=np.int64))
+    assert {k: g["n"] for k, g in groups.items()} == {"0-0.1": 2, "0.1-0.15": 2, "0.15-0.3": 1, "0.3-inf": 2}
 
 
 def test_windows_within_one_terrain_are_those_of_pure_moving_clips_of_one_class(small_dataset):
