@@ -271,6 +271,12 @@ def test_bad_requests_fail_clearly(dataset, tmp_path, monkeypatch):
         GenerateParams(hours=1, noise="street")
     with pytest.raises(ValueError, match="multiple of 10"):
         GenerateParams(hours=1, clip_ms=205)
+    for damage in ('{"seed": ', "[1, 2]"):  # a truncated record of the run's parameters, and a foreign one
+        damaged = tmp_path / "damaged"
+        damaged.mkdir(exist_ok=True)
+        (damaged / "parameters.json").write_text(damage)
+        with pytest.raises(DatasetError, match=r"damaged.*parameters.json is damaged: not .*restore it"):
+            generate(damaged, PARAMS)
     blocker = tmp_path / "file"
     blocker.write_text("x")
     with pytest.raises(OSError, match="cannot write to output folder"):

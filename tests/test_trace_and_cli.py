@@ -191,6 +191,10 @@ def test_cli_refuses_numbers_that_would_hang_crash_or_do_nothing(tmp_path, capsy
         (["train-agent", "--eval-every", "0", "--out", str(tmp_path / "ta")], "--eval-every must be a whole number >= 1"),
         (["train-agent", "--checkpoint-every", "0", "--out", str(tmp_path / "ta")], "--checkpoint-every must be a whole number >= 1"),
         (["record", "--frame-every", "-1", "--out", str(tmp_path / "r")], "--frame-every must be a number of steps >= 0"),
+        # The environment's checks name the command line's flag beside the keyword.
+        (["record", "--noise", "street", "--out", str(tmp_path / "r")], r"needs a finite snr_db in dB \(the CLI's --snr\)"),
+        (["record", "--snr", "5", "--out", str(tmp_path / "r")], r"snr_db= \(the CLI's --snr\) sets the SNR"),
+        (["audio", "--terrain", "cobble", "--snr", "5", "--out", str(tmp_path / "a.wav")], r"an SNR \(--snr, snr_db=\) needs a noise"),
         # A missing input file is bad input (2), as in evaluate-classifier, not a failure (1).
         (["record", "--belief-source", str(tmp_path / "no.pt"), "--out", str(tmp_path / "r")],
          "classifier checkpoint .*no.pt' does not exist"),

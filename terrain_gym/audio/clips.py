@@ -82,6 +82,8 @@ def record_terrain(
             check_demand_covers(demand, noise)
     if demand is not None and noise is None:
         raise ValueError("--demand needs --noise: name the category to mix in")
+    if snr_db is not None and noise is None:  # it would be ignored silently
+        raise ValueError("an SNR (--snr, snr_db=) needs a noise to mix in (--noise, noise=): name a category or drop it")
     lead_s = speed / cfg.max_acceleration_mps2 + 1.0
     length = max(3.0, speed * (seconds + lead_s) + 1.5)
     course = Course([(terrain, length)], np.random.default_rng(seed), name=f"{terrain}-clip")

@@ -45,6 +45,7 @@ from terrain_gym.courses import Course, Segment
 from terrain_gym.dataset.episodes import EpisodePlan, assign_splits, check_distinct_courses, plan_episode
 from terrain_gym.dataset.shards import (
     FORMAT,
+    DatasetError,
     LABEL_FIELDS,
     PATH_FIELDS,
     SHARD_FIELDS,
@@ -387,7 +388,14 @@ def _check_inputs(params: GenerateParams, workers: int, backend: str) -> dict[st
 def _check_parameters(root: Path, params: dict[str, Any]) -> None:
     path = root / "parameters.json"
     if path.is_file():
-        stored = json.loads(path.read_text())
+        try:
+            stored = json.loads(path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as err:
+            stored = err
+        if not isinstance(stored, dict):
+            problem = f"not valid JSON ({stored})" if isinstance(stored, Exception) else "not a JSON object"
+            raise DatasetError(f"{path} is damaged: {problem}; it records the run's parameters, so restore it, "
+                               "or delete the folder and generate afresh")
         diff = sorted(k for k in set(stored) | set(params) if stored.get(k) != params.get(k))
         if diff:
             raise ValueError(

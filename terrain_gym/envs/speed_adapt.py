@@ -203,12 +203,12 @@ class SpeedAdaptEnv(gym.Env):
         if render_mode == "human":
             check_display()  # now, not as a hang in the first reset()
         if noise not in ("none", "aware") and (snr_db is None or not math.isfinite(float(snr_db))):
-            raise ValueError(f"noise={noise!r} needs a finite snr_db (in dB), e.g. snr_db=10")
+            raise ValueError(f"noise={noise!r} needs a finite snr_db in dB (the CLI's --snr), e.g. snr_db=10")
         if demand is not None and noise == "none":
             raise ValueError("demand= gives the ambient noise: set noise to a category or 'aware', or drop demand")
         if snr_db is not None and noise in ("none", "aware"):  # it would be ignored silently
-            raise ValueError(f"snr_db= sets the SNR of one noise category; noise={noise!r} takes none "
-                             "('aware' draws its own SNR for every clip): drop snr_db or name a category")
+            raise ValueError(f"snr_db= (the CLI's --snr) sets the SNR of one noise category; noise={noise!r} takes "
+                             "none ('aware' draws its own SNR for every clip): drop snr_db or name a category")
         if course_seed is not None:
             check_seed(course_seed, "course_seed")
         check_bool(return_audio, "return_audio", numpy=True)
@@ -224,7 +224,7 @@ class SpeedAdaptEnv(gym.Env):
         self.obs_mode = obs_mode
         self.reward_mode = reward_mode
         self.noise = noise
-        self.snr_db = None if snr_db is None else check_snr_db(snr_db, "snr_db")
+        self.snr_db = None if snr_db is None else check_snr_db(snr_db, "snr_db (the CLI's --snr)")
         self.microphone = microphone
         self.episode_microphone: MicrophoneSpec | None = None  # the drawn one with "random"; set by reset()
         self.return_audio = bool(return_audio)
