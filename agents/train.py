@@ -129,9 +129,53 @@ def _progress_callback(total: int, done: int, enabled: bool):
     return Progress()
 
 
-def _latest_checkpoint(folder: Path) -> Path | None:
-    found = sorted(folder.glob("model_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1]))
-    return found[-1] if found else None
+def _atomic_checkpoints(save_freq: int, folder: Path):
+    """SB3's ``CheckpointCallback``, each ``model_N_steps.zip`` written to a temporary file and
+    renamed: a run killed while saving leaves no truncated newest checkpoint for ``--resume``."""
+    from stable_baselines3.common.callbacks import CheckpointCallback
+
+    from terrain_gym.fileio import atomic_path
+
+    class AtomicCheckpoint(CheckpointCallback):
+        def _on_step(self) -> bool:
+            if self.n_calls % self.save_freq == 0:
+                with atomic_path(self._checkpoint_path(extension="zip"), suffix=".zip") as tmp:
+                    self.model.save(tmp)
+            return True
+    return AtomicCheckpoint(save_freq=save_freq, save_path=str(folder), name_prefix="model")
+
+
+def _checkpoint_algo(path: Path) -> str | None:
+    """The algorithm of an SB3 checkpoint by its hyperparameters (PPO clips, SAC has a target
+    network's ``tau``); raises ``ValueError`` if the zip is truncated or corrupt."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as z:
+            bad = z.testzip()  # every member's CRC
+            if bad is not None:
+                raise ValueError(f"member {bad} fails its checksum")
+            data = json.loads(z.read("data"))
+    except (zipfile.BadZipFile, KeyError, OSError, json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ValueError(str(err) or type(err).__name__) from None
+    return "ppo" if "clip_range" in data else "sac" if "tau" in data else None
+
+
+def _latest_checkpoint(folder: Path, algo: str) -> Path | None:
+    """The newest readable ``model_N_steps.zip`` in ``folder`` (a damaged one is named and
+    skipped); raises ``ValueError`` if it holds another algorithm's checkpoints."""
+    found = [p for p in folder.glob("model_*_steps.zip") if p.stem.split("_")[1].isdigit()]
+    for path in sorted(found, key=lambda p: int(p.stem.split("_")[1]), reverse=True):
+        try:
+            theirs = _checkpoint_algo(path)
+        except ValueError as err:
+            print(f"--resume: skipping {path}: truncated or corrupt ({err})")
+            continue
+        if theirs is not None and theirs != algo:
+            raise ValueError(f"--resume: {path} is a {theirs.upper()} checkpoint; resume it with --algo {theirs}, "
+                             f"or train --algo {algo} into another --out folder")
+        return path
+    return None
 
 
 def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -> Path:
@@ -142,13 +186,13 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
     """
     import torch
     from stable_baselines3 import PPO, SAC
-    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
+    from stable_baselines3.common.callbacks import CallbackList, EvalCallback
 
     out = Path(cfg.out)
     ckpt_dir = out / "checkpoints"
-    latest = _latest_checkpoint(ckpt_dir) if resume else None
+    latest = _latest_checkpoint(ckpt_dir, cfg.algo) if resume else None
     if resume and latest is None:
-        raise FileNotFoundError(f"--resume: no checkpoint in {ckpt_dir}; start without --resume")
+        raise FileNotFoundError(f"--resume: no readable checkpoint in {ckpt_dir}; start without --resume")
     torch.set_num_threads(1)  # the environments use the other cores
     # The evaluation environment first, in this process and before anything is written: a bad
     # --obs-mode or environment argument raises its own error here (not a broken pipe from the
@@ -163,7 +207,13 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
         raise
     algo = {"ppo": PPO, "sac": SAC}[cfg.algo]
     if latest is not None:
-        model = algo.load(latest, env=envs, device="cpu", tensorboard_log=str(out / "tb"))
+        try:
+            model = algo.load(latest, env=envs, device="cpu", tensorboard_log=str(out / "tb"))
+        except ValueError as err:  # SB3: "Observation spaces do not match: ..."
+            envs.close()
+            eval_env.close()
+            raise ValueError(f"--resume: {latest} does not fit these environments ({err}); resume with the run's "
+                             "--obs-mode and --env-kwargs (DIR/model.json records them once a run ends)") from None
         print(f"resuming from {latest} ({model.num_timesteps} steps done)")
     else:
         kwargs: dict[str, Any] = dict(seed=cfg.seed, device="cpu", verbose=0, tensorboard_log=str(out / "tb"))
@@ -179,7 +229,7 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
     period = max(1, cfg.checkpoint_every // cfg.n_envs)
     callbacks = CallbackList([
         _progress_callback(cfg.timesteps, model.num_timesteps, enabled=progress),
-        CheckpointCallback(save_freq=period, save_path=str(ckpt_dir), name_prefix="model"),
+        _atomic_checkpoints(period, ckpt_dir),
         EvalCallback(eval_env, n_eval_episodes=cfg.eval_episodes, eval_freq=max(1, cfg.eval_every // cfg.n_envs),
                      best_model_save_path=str(out / "best"), log_path=str(out / "eval"), deterministic=True),
     ])

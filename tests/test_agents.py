@@ -125,6 +125,34 @@ def test_tiny_ppo_beats_constant_slow(tmp_path):
     assert (tmp_path / "ppo" / "checkpoints").is_dir() and list((tmp_path / "ppo" / "tb").rglob("events*"))
 
 
+def test_train_agent_resumes_from_the_newest_readable_checkpoint(tmp_path, short_course, capsys):
+    from agents.train import AgentConfig, train_agent
+
+    out = tmp_path / "ppo"
+    kw = dict(obs_mode="oracle", n_envs=1, out=str(out), env_kwargs={"course": short_course, "belief_source": "oracle"},
+              n_steps=32, eval_every=10**9, checkpoint_every=32, vec_env="dummy")
+    train_agent(AgentConfig(timesteps=96, **kw), progress=False)
+    ckpts = out / "checkpoints"
+    names = ["model_32_steps.zip", "model_64_steps.zip", "model_96_steps.zip"]
+    assert sorted(p.name for p in ckpts.iterdir()) == names  # written atomically: no temporary file left
+    newest = ckpts / names[-1]
+    newest.write_bytes(newest.read_bytes()[:1000])  # what a kill in the middle of a plain save leaves
+    train_agent(AgentConfig(timesteps=128, **kw), resume=True, progress=False)
+    said = capsys.readouterr().out
+    assert re.search(r"skipping .*model_96_steps.zip: truncated or corrupt", said), said
+    assert re.search(r"resuming from .*model_64_steps.zip \(64 steps done\)", said), said
+    assert json.loads((out / "model.json").read_text())["timesteps"] == 128
+    assert sorted(p.name for p in ckpts.iterdir()) == sorted([*names, "model_128_steps.zip"])  # the damaged one rewritten
+    with pytest.raises(ValueError, match=r"model_128_steps.zip is a PPO checkpoint; resume it with --algo ppo"):
+        train_agent(AgentConfig(algo="sac", timesteps=160, **kw), resume=True, progress=False)
+    with pytest.raises(ValueError, match=r"does not fit these environments .*--obs-mode"):
+        train_agent(AgentConfig(timesteps=160, **{**kw, "obs_mode": "blind"}), resume=True, progress=False)
+    for path in ckpts.iterdir():
+        path.write_bytes(b"")
+    with pytest.raises(FileNotFoundError, match="no readable checkpoint in"):
+        train_agent(AgentConfig(timesteps=160, **kw), resume=True, progress=False)
+
+
 def test_demo_runs_from_the_installed_package_and_writes_every_file(tmp_path):
     import terrain_gym
     from agents.policies import shipped_policy_path
