@@ -139,14 +139,16 @@ def format_table(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def robustness_figure(result: dict[str, Any], path: str | Path) -> None:
-    """Return and belief accuracy against SNR, one line per noise category and classifier."""
+def robustness_figure(result: dict[str, Any], path: str | Path) -> int:
+    """Return and belief accuracy against SNR, one line per noise category and classifier;
+    returns the number of lines drawn per panel."""
     from terrain_gym.plots import _pyplot, save_figure
 
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), dpi=120)
     rows = result["conditions"]
-    for clf, style in zip(CLASSIFIERS, ("-", "--")):
+    styles = dict(zip(CLASSIFIERS, (("-", "solid"), ("--", "dashed"), (":", "dotted"))))
+    for clf, (style, _) in styles.items():
         clean = rows.get(f"{clf}/clean")
         for k, cat in enumerate(NOISE_CATEGORIES):
             pts = [(snr, rows[f"{clf}/{cat}@{snr:g}dB"]) for snr in SNRS_DB if f"{clf}/{cat}@{snr:g}dB" in rows]
@@ -165,10 +167,13 @@ def robustness_figure(result: dict[str, Any], path: str | Path) -> None:
         axes[0].legend(fontsize=6, ncol=2)
     else:
         for ax in axes:
-            ax.text(0.5, 0.5, "no noise conditions in this grid\n(use --grid quick or full)", ha="center",
+            ax.text(0.5, 0.5, "no noisy conditions evaluated\n(use --grid quick or full,\nor name noisy --conditions)", ha="center",
                     va="center", transform=ax.transAxes)
-    fig.suptitle(f"closed-loop robustness of {result['policy']} (solid: clean classifier, dashed: noise-aware)")
+    lines = len(axes[0].lines)
+    fig.suptitle(f"closed-loop robustness of {result['policy']} ("
+                 + ", ".join(f"{word}: {clf}" for clf, (_, word) in styles.items()) + " classifier)")
     save_figure(fig, path)
+    return lines
 
 
 def write_agent_figures(result: dict[str, Any], logs: dict[str, EpisodeLog], folder: str | Path) -> list[Path]:

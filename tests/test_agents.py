@@ -99,6 +99,16 @@ def test_each_baseline_runs_through_evaluate_agent(baseline, short_course, tmp_p
         assert (out / name).stat().st_size > 1000
 
 
+def test_robustness_figure_draws_every_shipped_classifier(tmp_path):
+    from agents.evaluate import CLASSIFIERS, robustness_figure
+
+    row = {"return": 1.0, "belief_accuracy": 0.9}
+    conditions = {f"{clf}/{what}": row for clf in CLASSIFIERS for what in ("clean", "street@0dB", "street@-10dB")}
+    assert robustness_figure({"policy": "ppo", "conditions": conditions}, tmp_path / "r.png") == len(CLASSIFIERS) == 3
+    assert robustness_figure({"policy": "ppo", "conditions": {"mic-robust/clean": row}}, tmp_path / "none.png") == 0
+    assert (tmp_path / "r.png").stat().st_size > 1000 and (tmp_path / "none.png").is_file()
+
+
 def test_evaluation_is_deterministic(short_course):
     a, _ = evaluate_agent("belief_rule", episodes=1, grid="clean", course=short_course, seed=7)
     b, _ = evaluate_agent("belief_rule", episodes=1, grid="clean", course=short_course, seed=7)
