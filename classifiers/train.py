@@ -28,7 +28,7 @@ from torch import nn
 
 from classifiers.augment import AugmentConfig, augment_log_spectrogram
 from classifiers.checkpoint import load_checkpoint, plain, save_checkpoint
-from classifiers.dcnn import DCNN, DCNNConfig
+from classifiers.dcnn import DCNN, VARIANTS, DCNNConfig
 from classifiers.frontend import FrontEnd, FrontEndConfig, log_spectrogram
 from classifiers.shipped import resolve_checkpoint
 from classifiers.stem_mix import STEM_MIX_PROBABILITY, StemMix
@@ -471,6 +471,23 @@ def metrics_from_confusion(confusion: np.ndarray) -> dict[str, Any]:
     }
 
 
+def _check_init_architecture(cfg: TrainConfig, theirs: DCNNConfig, window: int) -> None:
+    """Refuse an ``--init`` checkpoint whose architecture is not the one the flags ask for (it
+    would be trained and recorded under settings it does not have), naming what differs."""
+    asked = DCNNConfig.variant(cfg.model, n_frames=theirs.n_frames, window=max(window, 1), channels=cfg.channels,
+                               fc_units=cfg.fc_units, lstm_units=cfg.lstm_units)
+    flags = {"window": "--window", "channels": "channels=", "fc_units": "fc_units=", "lstm_units": "lstm_units="}
+    differ = [f"{flags[k]}{'' if flags[k].endswith('=') else ' '}{getattr(asked, k)} (the checkpoint: {getattr(theirs, k)})"
+              for k in flags
+              if getattr(asked, k) != getattr(theirs, k)]
+    if (asked.gsp, asked.lstm) != (theirs.gsp, theirs.lstm):
+        name = next(n for n, f in VARIANTS.items() if (f["gsp"], f["lstm"]) == (theirs.gsp, theirs.lstm))
+        differ.insert(0, f"--model {cfg.model} (the checkpoint: {name})")
+    if differ:
+        raise ValueError(f"--init {cfg.init} is another architecture than asked: {'; '.join(differ)}; "
+                         "pass the checkpoint's settings, or train from scratch without --init")
+
+
 def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = print,
           progress: bool = True) -> dict[str, Any]:
     """Train (or fine-tune, or resume) a model; returns the best validation metrics and history."""
@@ -500,6 +517,7 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
         if frontend.config.clip_samples != fe_config.clip_samples:
             raise ValueError(f"--init {cfg.init} was trained on {frontend.config.clip_ms:.0f} ms clips, the data has "
                              f"{fe_config.clip_ms:.0f} ms")
+        _check_init_architecture(cfg, model.config, window)
         if cfg.noise_aware:
             lr0 = cfg.lr / 10.0  # paper 3.3: fine-tuning from the clean weights at a tenth of the rate
     else:

@@ -194,9 +194,15 @@ def test_noise_aware_fine_tuning_needs_clean_weights(trained, small_dataset, tmp
     out = tmp_path / "aware.pt"
     clean, _ = trained
     result = train(TrainConfig(data=str(small_dataset), out=str(out), model="m2", noise_aware=True, init=str(clean),
-                               epochs=1, batch_size=64, max_windows=64, **SMALL), progress=False, log=lambda s: None)
+                               epochs=1, batch_size=64, max_windows=64), progress=False, log=lambda s: None)
     assert result["epochs"] == 1
     assert load_checkpoint(out).meta["extra"]["train_config"]["noise_aware"] is True
+    # The flags must ask for the checkpoint's architecture: it would be trained and recorded as another.
+    for kwargs, message in ((dict(model="m4"), r"--model m4 \(the checkpoint: m2\); --window 5 \(the checkpoint: 1\)"),
+                            (SMALL, r"channels=32 \(the checkpoint: 128\); fc_units=64 .*lstm_units=32")):
+        with pytest.raises(ValueError, match=r"--init .*m2.pt is another architecture than asked: " + message):
+            train(TrainConfig(**{"data": str(small_dataset), "out": str(out), "model": "m2", "init": str(clean),
+                                 "epochs": 1, **kwargs}), progress=False, log=lambda s: None)
 
 
 def test_noise_aware_fine_tuning_on_a_demand_folder(trained, small_dataset, street_hum_demand, tmp_path):
@@ -205,7 +211,7 @@ def test_noise_aware_fine_tuning_on_a_demand_folder(trained, small_dataset, stre
     out, lines = tmp_path / "aware.pt", []
     clean, _ = trained
     train(TrainConfig(data=str(small_dataset), out=str(out), model="m2", noise_aware=True, init=str(clean),
-                      demand=str(street_hum_demand), epochs=1, batch_size=64, max_windows=64, **SMALL),
+                      demand=str(street_hum_demand), epochs=1, batch_size=64, max_windows=64),
           progress=False, log=lines.append)
     assert any("street demand (STRAFFIC)" in line and "nature synthetic" in line for line in lines), lines
     assert load_checkpoint(out).meta["extra"]["train_config"]["demand"] == str(street_hum_demand)
