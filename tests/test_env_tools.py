@@ -71,7 +71,7 @@ def test_shipped_cost_table_and_bad_tables(tmp_path):
         CostTable.load(tmp_path / "missing.json")
 
 
-def test_record_writes_audio_frames_and_figures(tmp_path):
+def test_record_writes_audio_frames_and_figures(tmp_path, monkeypatch, capsys):
     course = tmp_path / "c.json"
     course.write_text(json.dumps([["asphalt", 1.5], ["cobble", 1.5]]))
     out = tmp_path / "rec"
@@ -84,4 +84,15 @@ def test_record_writes_audio_frames_and_figures(tmp_path):
     assert len(list((out / "frames").glob("frame_*.png"))) == (summary["steps"] + 3) // 4
     for name in ("trajectory.png", "belief_timeline.png"):
         assert (out / name).stat().st_size > 1000
+    # Again into the same folder with fewer frames: the first run's extra frames are gone.
+    assert main(["record", "--course", str(course), "--speed", "0.8", "--belief-source", "oracle",
+                 "--frame-every", "8", "--out", str(out), "--quiet"]) == 0
+    assert len(list((out / "frames").glob("frame_*.png"))) == (summary["steps"] + 7) // 8
     assert main(["record", "--course", "moon", "--out", str(out)]) == 2
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    import terrain_gym.envs.rollout
+
+    monkeypatch.setattr(terrain_gym.envs.rollout, "run_episode", None)  # refused before the episode, or this fails
+    assert main(["record", "--course", str(course), "--belief-source", "oracle", "--out", str(blocker / "r")]) == 1
+    assert "cannot write to folder" in capsys.readouterr().err

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from terrain_gym.arguments import seed_arg
-from terrain_gym.fileio import check_writable_file
+from terrain_gym.fileio import check_writable_file, check_writable_folder
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
@@ -51,6 +51,7 @@ def _cmd_record(args: argparse.Namespace) -> int:
 
     if args.frame_every < 0:
         raise ValueError(f"--frame-every must be a number of steps >= 0 (0: no camera frames), got {args.frame_every}")
+    check_writable_folder(args.out, "--out")  # now, not after the episode
     env = gym.make(SPEED_ADAPT_ENV_ID, course=args.course, course_seed=args.course_seed, belief_source=args.belief_source,
                         noise=args.noise, snr_db=args.snr, microphone=args.mic, return_audio=True,
                         render_mode="rgb_array" if args.frame_every > 0 else None)
@@ -71,6 +72,9 @@ def _cmd_record(args: argparse.Namespace) -> int:
         for i, frame in enumerate(log.frames):
             with atomic_path(out / "frames" / f"frame_{i:04d}.png", suffix=".png") as tmp:
                 matplotlib.image.imsave(tmp, frame, format="png")
+    # A previous, longer recording's frames into the same --out would mix two episodes.
+    for stale in sorted((out / "frames").glob("frame_*.png"))[len(log.frames):]:
+        stale.unlink()
     write_json(out / "episode.json", {"course": log.course.name, "speed_mps": args.speed, "seed": args.seed,
                                       "steps": log.n_steps, **log.metrics()})
     print(f"{log.n_steps} steps, return {log.reward.sum():.2f}, belief accuracy {100 * log.metrics()['belief_accuracy']:.1f} %")
