@@ -39,3 +39,15 @@ def check_belief(belief: np.ndarray, classes: tuple[str, ...] = TERRAIN_NAMES) -
     if not np.all(np.isfinite(b)) or np.any(b < -1e-9) or abs(b.sum() - 1.0) > 1e-5:
         raise ValueError(f"a belief must be finite, non-negative and sum to 1, got {b}")
     return b
+
+
+def belief_correct(belief: np.ndarray, truth: np.ndarray | int) -> np.ndarray:
+    """Whether each belief (``(..., classes)``) puts the true class (``truth``, ``-1`` off
+    course: never correct) strictly above every other. A tie is not correct: ``argmax`` would
+    credit an uninformative (uniform) belief to the first class, asphalt."""
+    b = np.asarray(belief, dtype=np.float64)
+    t = np.asarray(truth)
+    on = t >= 0
+    mine = np.take_along_axis(b, np.where(on, t, 0)[..., None], axis=-1)[..., 0]
+    others = np.where(np.arange(b.shape[-1]) == np.where(on, t, 0)[..., None], -np.inf, b).max(axis=-1)
+    return on & (mine > others)

@@ -461,8 +461,11 @@ def test_ambient_noise_from_a_demand_folder(street_hum_demand):
 def test_a_bad_belief_ends_the_episode_until_reset():
     class Flaky(EnergyBelief):
         bad = False
+        broken = False
 
         def __call__(self, clip):
+            if self.broken:
+                return 1 / 0
             return np.full(len(TERRAIN_NAMES), np.nan) if self.bad else super().__call__(clip)
 
     source = Flaky()
@@ -479,6 +482,26 @@ def test_a_bad_belief_ends_the_episode_until_reset():
     env.reset(seed=0)
     _, _, _, _, info = env.step(speed_action(0.6))
     assert info["reward_terms"]["progress"] < 0.3  # one 200 ms step's worth, not the lost steps'
+    source.broken = True  # a source that fails is named too, its own error chained
+    with pytest.raises(RuntimeError, match="belief_source .* raised ZeroDivisionError: division by zero; call reset") as err:
+        env.step(speed_action(0.6))
+    assert isinstance(err.value.__cause__, ZeroDivisionError)
+    with pytest.raises(RuntimeError, match="the last step failed halfway"):
+        env.step(speed_action(0.6))
     env.close()
     with pytest.raises(ValueError, match=r"n_audio_clips must be a whole number of clips in \[1, 50\]"):
         SpeedAdaptEnv(obs_mode="audio", n_audio_clips=0, belief_source="oracle")
+
+
+def test_a_tied_belief_is_not_correct():
+    from terrain_gym.beliefs import belief_correct
+
+    uniform = np.full(len(TERRAIN_NAMES), 1.0 / len(TERRAIN_NAMES))
+    assert not belief_correct(uniform, 0)  # argmax would credit it to asphalt
+    sure = np.eye(len(TERRAIN_NAMES))[[0, 3, 3]]
+    assert belief_correct(sure, np.array([0, 3, 2])).tolist() == [True, True, False]
+    assert belief_correct(sure, np.array([-1, -1, -1])).tolist() == [False] * 3  # off course: never correct
+    env = SpeedAdaptEnv(course=SHORT, belief_source=lambda clip: uniform)
+    env.reset(seed=0)
+    assert env.step(speed_action(0.6))[4]["belief_correct"] is False
+    env.close()

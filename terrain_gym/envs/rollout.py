@@ -7,6 +7,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from terrain_gym.beliefs import belief_correct
 from terrain_gym.terrains import TERRAIN_NAMES
 
 Policy = Callable[[np.ndarray, dict[str, Any]], np.ndarray]
@@ -43,8 +44,7 @@ class EpisodeLog:
 
     @property
     def belief_correct(self) -> np.ndarray:
-        on = self.terrain_index >= 0
-        return on & (np.argmax(self.belief, axis=1) == self.terrain_index)
+        return belief_correct(self.belief, self.terrain_index)
 
     def metrics(self) -> dict[str, float]:
         """The episode's figures (the columns of ``terrain-gym evaluate-agent``)."""

@@ -17,7 +17,7 @@ from terrain_gym.arguments import check_bool, check_seed
 from terrain_gym.audio.microphones import MICROPHONE_CHOICES, MicrophoneSpec, seeded_microphone
 from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, check_snr_db, mix_at_snr
 from terrain_gym.audio.renderer import AcousticRenderer
-from terrain_gym.beliefs import check_belief
+from terrain_gym.beliefs import belief_correct, check_belief
 from terrain_gym.courses import NAMED_COURSES, Course, make_course
 from terrain_gym.envs.costs import PHYSICS_ONLY_WEIGHTS, STEP_S, CostTable, RewardWeights, StuckDetector
 from terrain_gym.envs.measure import StepMeasurement, VibrationSensor, measure_step
@@ -348,13 +348,17 @@ class SpeedAdaptEnv(gym.Env):
                 self._belief = np.eye(len(TERRAIN_NAMES))[truth]
         else:
             try:  # past the physics: a failure here leaves the episode half-stepped
-                self._belief = check_belief(self.belief_source(clip))
+                belief = self.belief_source(clip)
             except Exception as err:
                 self._failed_step = f"the belief source: {type(err).__name__}"
-                if isinstance(err, ValueError):
-                    raise ValueError(f"belief_source {self.belief_source!r} returned a bad belief: {err}; "
-                                     "call reset() before the next step") from None
-                raise
+                raise RuntimeError(f"belief_source {self.belief_source!r} raised {type(err).__name__}: {err}; "
+                                   "call reset() before the next step") from err
+            try:
+                self._belief = check_belief(belief)
+            except ValueError as err:
+                self._failed_step = "the belief source: a bad belief"
+                raise ValueError(f"belief_source {self.belief_source!r} returned a bad belief: {err}; "
+                                 "call reset() before the next step") from None
         if clip is not None and self.obs_mode == "audio":
             self._spectra = np.concatenate([self._spectra[1:], log_spectrogram(clip)[None]])
         self._command = speed
@@ -379,7 +383,7 @@ class SpeedAdaptEnv(gym.Env):
             "terrain_index": truth,
             "terrain_per_wheel": tuple(TERRAIN_NAMES[t] if t >= 0 else "off_course" for t in m.terrain_per_wheel),
             "belief": self._belief.copy(),
-            "belief_correct": bool(truth >= 0 and int(np.argmax(self._belief)) == truth),
+            "belief_correct": bool(belief_correct(self._belief, truth)),
             "speed_mps": m.speed_mps,
             "command_mps": speed,
             "vibration_mps2": m.vibration_mps2,
