@@ -9,6 +9,8 @@ classes or another sample rate, or a truncated one, saying what differs.
 
 from __future__ import annotations
 
+import errno
+import io
 import os
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -84,8 +86,16 @@ def save_checkpoint(
         "data_manifest_id": str(data_manifest_id),
         "extra": plain(extra or {}),
     }
-    with atomic_path(path, suffix=".pt") as tmp:
-        torch.save(payload, tmp)
+    encoded = io.BytesIO()  # serialised in memory, written by Python: a full disk is then ENOSPC,
+    torch.save(payload, encoded)  # not torch's "[enforce fail at inline_container.cc] unexpected pos"
+    try:
+        with atomic_path(path, suffix=".pt") as tmp:
+            tmp.write_bytes(encoded.getbuffer())
+    except OSError as err:
+        if err.errno == errno.ENOSPC:
+            raise OSError(errno.ENOSPC, f"disk full while writing checkpoint {str(path)!r}: free some space and "
+                                        "rerun (the file there, if any, is unchanged)") from None
+        raise
 
 
 def load_checkpoint(

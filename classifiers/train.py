@@ -33,6 +33,7 @@ from classifiers.frontend import FrontEnd, FrontEndConfig, log_spectrogram
 from classifiers.shipped import resolve_checkpoint
 from classifiers.stem_mix import STEM_MIX_PROBABILITY, StemMix
 from terrain_gym.arguments import check_seed
+from terrain_gym.fileio import check_writable_file
 from terrain_gym.dataset.shards import DatasetError, read_manifest, read_shard, shard_paths, stack_clips
 from terrain_gym.terrains import TERRAIN_NAMES
 
@@ -175,7 +176,10 @@ class TrainConfig:
             from terrain_gym.audio.noise import NoiseAwareSampler
 
             # A bad SNR distribution fails here, not after the data are loaded.
-            NoiseAwareSampler(snr_mean_db=self.snr_mean_db, snr_std_db=self.snr_std_db)
+            try:
+                NoiseAwareSampler(snr_mean_db=self.snr_mean_db, snr_std_db=self.snr_std_db)
+            except ValueError as err:
+                raise ValueError(f"{err} (snr_mean_db and snr_std_db: the CLI's --snr-mean and --snr-std)") from None
         elif self.demand is not None:
             raise ValueError("--demand gives the noise of noise-aware training: add --noise-aware "
                              "(and --init CHECKPOINT), or drop --demand")
@@ -496,6 +500,7 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
     last_path = Path(cfg.out).with_suffix(".last.pt")
     if resume and not last_path.is_file():  # as train-agent: a mistyped --out is not a new run
         raise FileNotFoundError(f"--resume: no {last_path} to resume from; start without --resume")
+    check_writable_file(cfg.out, "--out")  # now, not after the first epoch
     manifest = read_manifest(cfg.data)
     stems = [StemMix(cfg.data, stem, "train", level_db, option, cfg.stem_share)  # a bad stem fails first
              for option, stem, level_db in (("--ego-noise", cfg.ego_noise, cfg.ego_noise_db),
@@ -540,6 +545,10 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
         if differ:
             raise ValueError(f"{last_path} was written by a run with other settings ({'; '.join(differ)}); "
                              "rerun with those or drop --resume")
+        theirs = previous.meta["data_manifest_id"]
+        if theirs and theirs != manifest_id(cfg.data):  # the same --data path, other data in it
+            raise ValueError(f"{last_path} was trained on another dataset (manifest id {theirs}) than the one now in "
+                             f"{cfg.data} ({manifest_id(cfg.data)}); resume on that dataset, or drop --resume")
         model.load_state_dict(previous.model.state_dict())
         frontend.load_state_dict(previous.frontend.state_dict())
         optimizer.load_state_dict(previous.meta["extra"]["optimizer"])

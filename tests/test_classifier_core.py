@@ -134,6 +134,24 @@ def test_checkpoint_round_trip_is_exact(model_and_frontend, tmp_path):
     assert np.array_equal(batch_beliefs(model, fe, clips), batch_beliefs(loaded.model, loaded.frontend, clips))
 
 
+def test_a_full_disk_while_saving_a_checkpoint_says_so_and_keeps_the_old_file(model_and_frontend, tmp_path, monkeypatch):
+    import errno
+    from pathlib import Path
+
+    model, fe = model_and_frontend
+    path = tmp_path / "m.pt"
+    save_checkpoint(path, model, fe, extra={"epoch": 1})
+
+    def full(self, data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(Path, "write_bytes", full)
+    with pytest.raises(OSError, match=r"disk full while writing checkpoint .*m.pt': free some space"):
+        save_checkpoint(path, model, fe, extra={"epoch": 2})
+    monkeypatch.undo()
+    assert load_checkpoint(path).meta["extra"]["epoch"] == 1 and [p.name for p in tmp_path.iterdir()] == ["m.pt"]
+
+
 def test_checkpoint_mismatches_are_refused(model_and_frontend, tmp_path):
     model, fe = model_and_frontend
     path = tmp_path / "m.pt"

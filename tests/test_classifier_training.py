@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from dataclasses import asdict
 
 import numpy as np
@@ -179,6 +180,18 @@ def test_resume_continues_and_refuses_other_settings(small_dataset, tmp_path):
     assert not [line for line in lines if line.startswith("epoch")]
     with pytest.raises(ValueError, match=r"other settings \(epochs: that run 2, this one 3\)"):
         train(TrainConfig(epochs=3, **base), resume=True, progress=False, log=lambda s: None)
+    # Other data at the same --data path: the checkpoint's manifest id tells.
+    other = tmp_path / "other"
+    shutil.copytree(small_dataset, other)
+    train(TrainConfig(epochs=1, **{**base, "data": str(other)}), progress=False, log=lambda s: None)
+    (other / "manifest.json").write_text((other / "manifest.json").read_text() + "\n")  # as if regenerated
+    with pytest.raises(ValueError, match=r"m.last.pt was trained on another dataset \(manifest id \w+\) than the one now in"):
+        train(TrainConfig(epochs=1, **{**base, "data": str(other)}), resume=True, progress=False, log=lambda s: None)
+    # --out is checked before the data are read (a bad one failed after the first epoch).
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(OSError, match="--out"):
+        train(TrainConfig(epochs=1, **{**base, "data": str(tmp_path / "missing"), "out": str(tmp_path / "file" / "m.pt")}),
+              progress=False, log=lambda s: None)
     # A run saved before a setting existed resumes: the new setting counts at its default.
     saved = asdict(TrainConfig(epochs=1, **base))
     del saved["run_length"]
@@ -236,7 +249,8 @@ def test_noise_aware_snr_distribution_is_checked_before_training(small_dataset, 
     # The CLI passes --snr-mean / --snr-std through to the sampler's settings.
     assert main(["train-classifier", "--data", str(small_dataset), "--out", "x.pt", "--noise-aware", "--init", "clean.pt",
                  "--snr-mean", "0", "--snr-std", "-3"]) == 2
-    assert "snr_std_db must be >= 0 dB, got -3.0" in capsys.readouterr().err
+    assert "snr_std_db must be >= 0 dB, got -3.0 (snr_mean_db and snr_std_db: the CLI's --snr-mean and --snr-std)" \
+        in capsys.readouterr().err
 
 
 def test_cli_evaluate_writes_json_figures_and_snr_grid(trained, small_dataset, tmp_path, capsys):

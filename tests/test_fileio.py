@@ -75,3 +75,22 @@ def test_output_paths_are_checked_before_the_work(tmp_path, capsys):
     # The command fails at once, before it evaluates anything (no data is even read).
     assert main(["evaluate-classifier", "--data", str(tmp_path / "nothing"), "--json", str(folder)]) == 1
     assert "is a folder" in capsys.readouterr().err
+
+
+def test_a_full_disk_while_writing_a_wav_is_an_enospc_oserror(tmp_path, monkeypatch):
+    import errno
+    from pathlib import Path
+
+    import numpy as np
+
+    from terrain_gym.audio.wavio import write_wav, write_wav_int16
+
+    def full(self, data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(Path, "write_bytes", full)  # libsndfile writing itself said only "System error."
+    for write, audio in ((write_wav_int16, np.zeros(100, np.int16)), (write_wav, np.zeros(100, np.float32))):
+        with pytest.raises(OSError) as err:
+            write(tmp_path / "x.wav", audio)
+        assert err.value.errno == errno.ENOSPC
+    assert not list(tmp_path.iterdir())  # no partial or temporary file left

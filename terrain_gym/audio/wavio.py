@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import os
 from fractions import Fraction
 from pathlib import Path
@@ -68,8 +69,7 @@ def write_wav(path: str | os.PathLike[str], audio: np.ndarray, sample_rate: int 
         raise ValueError(f"write_wav expects mono audio of shape (n,), got {x.shape}")
     if not np.all(np.isfinite(x)):
         raise ValueError("audio contains NaN or infinite samples; refusing to write it")
-    with atomic_path(path, suffix=".wav") as tmp:
-        sf.write(str(tmp), np.clip(x, -1.0, 1.0), int(sample_rate), subtype="PCM_16", format="WAV")
+    _write_pcm16(path, np.clip(x, -1.0, 1.0), sample_rate)
 
 
 def quantize_int16(audio: np.ndarray) -> np.ndarray:
@@ -92,8 +92,16 @@ def write_wav_int16(path: str | os.PathLike[str], samples: np.ndarray, sample_ra
     if x.dtype != np.int16 or x.ndim != 1:
         raise ValueError(f"write_wav_int16 expects int16 mono samples of shape (n,), got {x.dtype} {x.shape}")
     check_sample_rate(sample_rate)
+    _write_pcm16(path, x, sample_rate)
+
+
+def _write_pcm16(path: str | os.PathLike[str], x: np.ndarray, sample_rate: int) -> None:
+    """The WAV is encoded in memory and written by Python, atomically: a full disk then raises
+    ``OSError`` (ENOSPC) as every other write does, not libsndfile's bare "System error."."""
+    encoded = io.BytesIO()
+    sf.write(encoded, x, int(sample_rate), subtype="PCM_16", format="WAV")
     with atomic_path(path, suffix=".wav") as tmp:
-        sf.write(str(tmp), x, int(sample_rate), subtype="PCM_16", format="WAV")
+        tmp.write_bytes(encoded.getbuffer())
 
 
 def check_sample_rate(sample_rate: object) -> None:
