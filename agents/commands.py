@@ -67,7 +67,9 @@ def add_agent_commands(sub) -> None:
     tr = sub.add_parser("train-agent", help="train a PPO or SAC speed policy (stable-baselines3)")
     tr.add_argument("--algo", default="ppo", help="ppo or sac")
     tr.add_argument("--obs-mode", default="belief", help="belief, oracle, blind or audio")
-    tr.add_argument("--timesteps", type=int, default=50_000, help="environment steps in total")
+    tr.add_argument("--timesteps", type=int, default=50_000,
+                    help="environment steps in total, rounded up (PPO: to whole rollouts of 256 x --envs steps; "
+                    "SAC: to a multiple of --envs); model.json records the steps done")
     tr.add_argument("--envs", type=int, default=2, help="environments in parallel (subprocesses)")
     tr.add_argument("--seed", type=seed_arg, default=0, help="seed of the policy and the training courses")
     tr.add_argument("--out", default="runs/agent", help="folder for model.zip, checkpoints, TensorBoard logs")

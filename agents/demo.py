@@ -38,16 +38,18 @@ def run_demo(out: str | Path = "runs/demo", policy: str = "ppo", classifier: str
     from terrain_gym.envs import CAMPUS_ENV_ID
     from terrain_gym.envs.figures import belief_timeline, trajectory_map
     from terrain_gym.envs.rollout import run_episode
-    from terrain_gym.fileio import write_json
+    from terrain_gym.fileio import check_writable_folder, write_json
 
+    folder = Path(out)
+    check_writable_folder(folder, "--out")  # now, not after the whole episode
     pol, obs_mode = load_policy(policy)
-    env = gym.make(CAMPUS_ENV_ID, obs_mode=obs_mode, belief_source=classifier, return_audio=True)
+    env = gym.make(CAMPUS_ENV_ID, obs_mode=obs_mode, belief_source=classifier, return_audio=True,
+                   **getattr(pol, "obs_kwargs", {}))  # a saved model's n_audio_clips (its card's)
     try:
         with tqdm(desc="demo", unit="step", disable=not progress, leave=False) as bar:
             log = run_episode(env, pol, seed=seed, keep_audio=True, on_step=lambda n: bar.update(1))
     finally:
         env.close()
-    folder = Path(out)
     write_wav(folder / "demo.wav", np.concatenate(log.audio))
     trajectory_map(log, folder / "trajectory.png", title=f"demo: {policy} policy, {classifier} DCNN-ST on campus")
     belief_timeline(log, folder / "belief_timeline.png")

@@ -102,12 +102,13 @@ def evaluate_agent(
                          "for the synthetic stand-ins")
     selected = select_conditions(grid, conditions)
     policy, obs_mode = load_policy(policy_spec)
+    obs_kwargs = getattr(policy, "obs_kwargs", {})  # a saved model's n_audio_clips (its card's); the rules have none
     table: dict[str, Any] = {}
     first: dict[str, EpisodeLog] = {}
     for cond in selected:
         env = gym.make(SPEED_ADAPT_ENV_ID, course=course, obs_mode=obs_mode, belief_source=cond.classifier, noise=cond.noise,
                        snr_db=cond.snr_db, microphone=cond.microphone,
-                       demand=None if cond.noise == "none" else demand)
+                       demand=None if cond.noise == "none" else demand, **obs_kwargs)
         try:
             metrics = []
             for e in range(episodes):

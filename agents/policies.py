@@ -16,11 +16,17 @@ import numpy as np
 from terrain_gym.beliefs import check_belief
 from terrain_gym.envs.costs import STEP_S, CostTable, RewardWeights
 from terrain_gym.envs.rollout import Policy, constant_speed
+from terrain_gym.envs.spectra import BANDS, n_frames
+from terrain_gym.envs.speed_adapt import OBS_MODES, SAMPLE_RATE, SCALARS
+from terrain_gym.terrains import TERRAIN_NAMES
 
 SLOW_MPS = 0.3  # a cautious walking pace: under the vibration limit on every terrain (cost table)
 FAST_MPS = 1.2  # the P3-DX's top speed
 BASELINES = ("slow", "fast", "oracle_rule", "belief_rule", "blind_rule")
 MAX_SPEED_MPS = 1.2
+# The environment arguments that shape the observation (besides obs_mode): evaluation and the
+# demo build their environments with the policy's (from its card), none of its training noise.
+OBS_KWARGS = ("n_audio_clips",)
 
 
 def _action(speed_mps: float) -> np.ndarray:
@@ -121,7 +127,8 @@ def shipped_policy_path() -> Path:
 def load_policy(spec: str, table: CostTable | None = None,
                 weights: RewardWeights = RewardWeights()) -> tuple[Policy, str]:
     """A policy and the observation mode it needs, from a baseline name, ``ppo`` or a model path;
-    the rules aim at the reward ``weights`` (their speed zones)."""
+    the rules aim at the reward ``weights`` (their speed zones). A saved model's policy has
+    ``obs_kwargs``, the environment arguments its observation needs (e.g. ``n_audio_clips``)."""
     table = table or CostTable.load()
     makers: dict[str, Callable[[], Policy]] = {
         "slow": lambda: constant_speed(SLOW_MPS),
@@ -137,19 +144,49 @@ def load_policy(spec: str, table: CostTable | None = None,
         raise ValueError(f"unknown policy {spec!r}; choose one of: {', '.join(BASELINES)}, ppo, "
                          "or the path of a saved model .zip")
     policy = sb3_policy(path)
-    return policy, _obs_mode_of(path, policy.model)  # type: ignore[attr-defined]
+    obs_mode, policy.obs_kwargs = _obs_settings(path, policy.model)  # type: ignore[attr-defined]
+    return policy, obs_mode
 
 
-def _obs_mode_of(path: Path, model) -> str:
-    """The observation mode a saved model was trained with: ``train-agent`` writes it in the
-    card beside the model (``NAME.json``); without one, guess from the observation size."""
-    card = path.with_suffix(".json")
-    if card.is_file():
-        import json
+def _card_of(path: Path) -> dict[str, Any] | None:
+    """The card of a saved model: ``NAME.json`` beside it (``train-agent``'s ``DIR/model.json``),
+    else, for ``DIR/checkpoints/*.zip`` and ``DIR/best/*.zip``, the run card ``DIR/run.json``
+    that ``train-agent`` writes when training starts."""
+    import json
 
-        return str(json.loads(card.read_text())["obs_mode"])
-    size = int(np.prod(model.observation_space.shape))
-    return {14: "belief", 5: "blind"}.get(size, "audio")
+    candidates = [path.with_suffix(".json")]
+    if path.parent.name in ("checkpoints", "best"):
+        candidates.append(path.parent.parent / "run.json")
+    for card in candidates:
+        if card.is_file():
+            data = json.loads(card.read_text())
+            if not isinstance(data, dict) or data.get("obs_mode") not in OBS_MODES:
+                raise ValueError(f"the card {card} of {path} names no observation mode; write "
+                                 f"'{{\"obs_mode\": \"MODE\"}}' (one of: {', '.join(OBS_MODES)}) into it")
+            return data
+    return None
+
+
+def _obs_settings(path: Path, model) -> tuple[str, dict[str, Any]]:
+    """The observation mode a saved model was trained with and the environment arguments that
+    shaped its observation (``n_audio_clips``), from its card; without a card, from the
+    observation size where that is unambiguous."""
+    card = _card_of(path)
+    size, scalars = int(np.prod(model.observation_space.shape)), len(SCALARS)
+    if card is not None:
+        obs_mode = str(card["obs_mode"])
+        # Older cards have no obs_kwargs: their config holds the run's --env-kwargs.
+        kwargs = card.get("obs_kwargs", card.get("config", {}).get("env_kwargs", {}))
+        obs_kwargs = {k: kwargs[k] for k in OBS_KWARGS if k in kwargs}
+    elif size == len(TERRAIN_NAMES) + scalars:  # belief and oracle observe the same 14 numbers
+        raise ValueError(f"{path} has no card (NAME.json beside it, or DIR/run.json for DIR/checkpoints and "
+                         "DIR/best), and its 14 observations fit --obs-mode belief and oracle alike; write "
+                         f"'{{\"obs_mode\": \"oracle\"}}' (or \"belief\") into {path.with_suffix('.json')}")
+    else:
+        obs_mode, obs_kwargs = ("blind" if size == scalars else "audio"), {}
+    if obs_mode == "audio":  # where no card says, the size tells the clips
+        obs_kwargs.setdefault("n_audio_clips", (size - scalars) // (n_frames(round(STEP_S * SAMPLE_RATE)) * BANDS))
+    return obs_mode, obs_kwargs
 
 
 __all__ = ["BASELINES", "STEP_S", "belief_rule", "best_blind_speed", "blind_rule", "load_policy", "oracle_rule",

@@ -30,6 +30,9 @@ class AgentConfig:
     eval_every, eval_episodes : evaluation callback period (total steps) and episodes, on
         held-out seeds of the same environment.
     checkpoint_every : total steps between checkpoints (``DIR/checkpoints``, for ``--resume``).
+    buffer_size : SAC's replay buffer, in transitions (SB3's default); saved with each checkpoint.
+    timesteps : steps to train, rounded up: PPO ends on a whole rollout of ``n_steps x n_envs``
+        steps, SAC steps all ``n_envs`` environments at once; the card records the steps done.
     """
 
     algo: str = "ppo"
@@ -45,6 +48,7 @@ class AgentConfig:
     eval_episodes: int = 3
     checkpoint_every: int = 5_000
     vec_env: str = "subproc"  # subproc (one process per env) or dummy (in-process)
+    buffer_size: int = 1_000_000
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
@@ -52,7 +56,8 @@ class AgentConfig:
         if self.timesteps < 1 or self.n_envs < 1:
             raise ValueError("--timesteps and --envs must be positive")
         for flag, value in (("--eval-every", self.eval_every), ("--checkpoint-every", self.checkpoint_every),
-                            ("eval_episodes", self.eval_episodes), ("--envs", self.n_envs), ("n_steps", self.n_steps)):
+                            ("eval_episodes", self.eval_episodes), ("--envs", self.n_envs), ("n_steps", self.n_steps),
+                            ("buffer_size", self.buffer_size)):
             check_whole(value, flag)  # 0 would evaluate or save at every step
         if self.algo == "ppo" and self.n_steps * self.n_envs < 2:  # PPO's advantage normalisation needs two
             raise ValueError(f"PPO needs n_steps x --envs >= 2 steps a rollout, got {self.n_steps} x {self.n_envs}")
@@ -129,18 +134,36 @@ def _progress_callback(total: int, done: int, enabled: bool):
     return Progress()
 
 
+def _buffer_path(checkpoint: Path) -> Path:
+    """The replay buffer saved with ``model_N_steps.zip``: ``model_replay_buffer_N_steps.pkl``
+    (SB3's ``CheckpointCallback`` name)."""
+    return checkpoint.with_name(checkpoint.name.replace("model_", "model_replay_buffer_", 1)).with_suffix(".pkl")
+
+
 def _atomic_checkpoints(save_freq: int, folder: Path):
     """SB3's ``CheckpointCallback``, each ``model_N_steps.zip`` written to a temporary file and
-    renamed: a run killed while saving leaves no truncated newest checkpoint for ``--resume``."""
+    renamed: a run killed while saving leaves no truncated newest checkpoint for ``--resume``.
+    An off-policy algorithm's (SAC's) replay buffer is saved beside it the same way, only the
+    newest kept (SAC's default buffer pickles to 100+ MB)."""
     from stable_baselines3.common.callbacks import CheckpointCallback
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
     from terrain_gym.fileio import atomic_path
 
     class AtomicCheckpoint(CheckpointCallback):
         def _on_step(self) -> bool:
             if self.n_calls % self.save_freq == 0:
-                with atomic_path(self._checkpoint_path(extension="zip"), suffix=".zip") as tmp:
+                path = Path(self._checkpoint_path(extension="zip"))
+                off_policy = isinstance(self.model, OffPolicyAlgorithm)
+                if off_policy:  # the buffer first: a kill before the zip leaves the previous pair whole
+                    with atomic_path(_buffer_path(path), suffix=".pkl") as tmp:
+                        self.model.save_replay_buffer(tmp)
+                with atomic_path(path, suffix=".zip") as tmp:
                     self.model.save(tmp)
+                if off_policy:
+                    for old in folder.glob("model_replay_buffer_*_steps.pkl"):
+                        if old != _buffer_path(path):
+                            old.unlink(missing_ok=True)
             return True
     return AtomicCheckpoint(save_freq=save_freq, save_path=str(folder), name_prefix="model")
 
@@ -178,11 +201,51 @@ def _latest_checkpoint(folder: Path, algo: str) -> Path | None:
     return None
 
 
+def _load_replay_buffer(model, checkpoint: Path) -> None:
+    """Give a resumed off-policy model the replay buffer saved with ``checkpoint``, or say that it
+    resumes without one (an empty buffer: SAC would train on its first few new steps)."""
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+
+    if not isinstance(model, OffPolicyAlgorithm):
+        return
+    path = _buffer_path(checkpoint)  # the loaded checkpoint's, by step count (a damaged newest one was skipped)
+    why = f"{path.name} is missing"
+    if path.is_file():
+        empty = model.replay_buffer
+        try:
+            model.load_replay_buffer(path)
+        except Exception as err:  # unpickling raises many types for a damaged file
+            why = f"{path.name} is unreadable ({type(err).__name__})"
+        else:
+            buf = model.replay_buffer
+            if buf.n_envs == model.n_envs:
+                print(f"resuming with its replay buffer {path} ({buf.size() * buf.n_envs} transitions)")
+                return
+            why = f"{path.name} holds {buf.n_envs} environments' steps, this run has --envs {model.n_envs}"
+        model.replay_buffer = empty
+    print(f"--resume: {why}; the run resumes without its replay buffer (it refills from empty)")
+
+
+def _card(cfg: AgentConfig, eval_env) -> dict[str, Any]:
+    """What a saved model needs to be run again: algorithm, observation mode and the environment
+    arguments that shape the observation (``obs_kwargs``, as the environment took them)."""
+    from agents.policies import OBS_KWARGS
+
+    return {
+        "algo": cfg.algo, "env_id": SPEED_ADAPT_ENV_ID, "terrain_gym_version": __version__,
+        "obs_mode": cfg.obs_mode, "obs_kwargs": {k: eval_env.get_attr(k)[0] for k in OBS_KWARGS}, "seed": cfg.seed,
+        "n_envs": cfg.n_envs, "env_kwargs": {k: str(v) for k, v in cfg.env_kwargs.items()},
+        "config": json.loads(json.dumps(asdict(cfg), default=str)),
+    }
+
+
 def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -> Path:
     """Train and write ``DIR/model.zip`` with its card ``DIR/model.json``; returns the model path.
 
-    With ``resume`` the newest ``DIR/checkpoints/model_N_steps.zip`` is loaded and training
-    continues to ``timesteps`` in total (a run stopped at any point loses at most one period).
+    With ``resume`` the newest ``DIR/checkpoints/model_N_steps.zip`` is loaded (SAC's with its
+    replay buffer) and training continues to ``timesteps`` in total (a run stopped at any point
+    loses at most one period). The run card ``DIR/run.json`` is written when training starts,
+    so that checkpoints and ``DIR/best`` have one (``agents.policies.load_policy`` reads it).
     """
     import torch
     from stable_baselines3 import PPO, SAC
@@ -213,8 +276,9 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
             envs.close()
             eval_env.close()
             raise ValueError(f"--resume: {latest} does not fit these environments ({err}); resume with the run's "
-                             "--obs-mode and --env-kwargs (DIR/model.json records them once a run ends)") from None
+                             "--obs-mode and --env-kwargs (DIR/run.json records them)") from None
         print(f"resuming from {latest} ({model.num_timesteps} steps done)")
+        _load_replay_buffer(model, latest)
     else:
         kwargs: dict[str, Any] = dict(seed=cfg.seed, device="cpu", verbose=0, tensorboard_log=str(out / "tb"))
         if cfg.algo == "ppo":
@@ -224,7 +288,7 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
                           # step rarely jumps from a crawl to top speed (hard starts slip and dig).
                           policy_kwargs=dict(log_std_init=-0.5))
         if cfg.algo == "sac":
-            kwargs.update(gamma=cfg.gamma)
+            kwargs.update(gamma=cfg.gamma, buffer_size=cfg.buffer_size)
         model = algo("MlpPolicy", envs, **kwargs)
     period = max(1, cfg.checkpoint_every // cfg.n_envs)
     callbacks = CallbackList([
@@ -236,6 +300,8 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
     remaining = cfg.timesteps - model.num_timesteps
     start = time.perf_counter()
     try:
+        card = _card(cfg, eval_env)
+        write_json(out / "run.json", card)  # now, not at the end: checkpoints and DIR/best need it
         if remaining > 0:
             # The evaluation env is a DummyVecEnv on purpose (in-process, see above); the same
             # environments inside, so SB3's warning about the wrapper types does not apply.
@@ -250,10 +316,6 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
     tmp = out / "model.tmp.zip"
     model.save(tmp)
     os.replace(tmp, path)
-    write_json(out / "model.json", {
-        "algo": cfg.algo, "env_id": SPEED_ADAPT_ENV_ID, "terrain_gym_version": __version__,
-        "obs_mode": cfg.obs_mode, "timesteps": int(model.num_timesteps), "seed": cfg.seed,
-        "n_envs": cfg.n_envs, "env_kwargs": {k: str(v) for k, v in cfg.env_kwargs.items()},
-        "train_seconds_this_run": round(time.perf_counter() - start, 1), "config": json.loads(json.dumps(asdict(cfg), default=str)),
-    })
+    write_json(out / "model.json", {**card, "timesteps": int(model.num_timesteps),  # the steps done (rounded up)
+                                    "train_seconds_this_run": round(time.perf_counter() - start, 1)})
     return path

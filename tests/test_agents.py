@@ -238,3 +238,80 @@ def test_bad_settings_of_the_agent_api_are_named(tmp_path, short_course):
     rule = belief_rule(CostTable.load())
     with pytest.raises(ValueError, match="a belief must be finite, non-negative and sum to 1"):
         rule(None, {"belief": np.full(len(TERRAIN_NAMES), 10 / 9)})  # would ask for 8.8 in [-1, 1] units
+
+
+def test_sac_checkpoints_keep_the_newest_replay_buffer_for_resume(tmp_path, short_course, capsys):
+    from stable_baselines3.common.save_util import load_from_pkl
+
+    from agents.train import AgentConfig, train_agent
+
+    out = tmp_path / "sac"
+    ckpts = out / "checkpoints"
+    kw = dict(algo="sac", obs_mode="oracle", n_envs=1, out=str(out), buffer_size=1000, eval_every=10**9,
+              env_kwargs={"course": short_course, "belief_source": "oracle"}, checkpoint_every=32, vec_env="dummy")
+    train_agent(AgentConfig(timesteps=64, **kw), progress=False)
+    # Only the newest buffer is kept (SAC's default one pickles to 100+ MB), and no temporary file.
+    assert sorted(p.name for p in ckpts.iterdir()) == \
+        ["model_32_steps.zip", "model_64_steps.zip", "model_replay_buffer_64_steps.pkl"]
+    train_agent(AgentConfig(timesteps=96, **kw), resume=True, progress=False)
+    said = capsys.readouterr().out
+    # SB3 calls the callback before it stores the step's transition: the buffer of step 64 holds 63.
+    assert re.search(r"resuming with its replay buffer .*model_replay_buffer_64_steps.pkl \(63 transitions\)", said), said
+    assert load_from_pkl(ckpts / "model_replay_buffer_96_steps.pkl").size() == 63 + 31  # not 31: it was refilled
+    assert sorted(p.name for p in ckpts.glob("*.pkl")) == ["model_replay_buffer_96_steps.pkl"]
+    # A damaged newest checkpoint is skipped; the one loaded (64 steps) has no buffer left, and that is said.
+    (ckpts / "model_96_steps.zip").write_bytes(b"")
+    train_agent(AgentConfig(timesteps=96, **kw), resume=True, progress=False)
+    said = capsys.readouterr().out
+    assert re.search(r"resuming from .*model_64_steps.zip", said), said
+    assert "model_replay_buffer_64_steps.pkl is missing; the run resumes without its replay buffer" in said, said
+
+
+def test_checkpoints_and_the_best_model_find_the_run_card(tmp_path, short_course):
+    from agents.train import AgentConfig, train_agent
+
+    out = tmp_path / "oracle"
+    cfg = AgentConfig(obs_mode="oracle", timesteps=40, n_envs=1, out=str(out), n_steps=32, eval_every=32,
+                      eval_episodes=1, checkpoint_every=32, vec_env="dummy",
+                      env_kwargs={"course": short_course, "belief_source": "oracle"})
+    train_agent(cfg, progress=False)
+    assert json.loads((out / "model.json").read_text())["timesteps"] == 64  # 40 steps: two whole rollouts of 32
+    (out / "model.zip").unlink()
+    (out / "model.json").unlink()  # what a run stopped before its end leaves: the run card only
+    best = out / "best" / "best_model.zip"
+    for path in (out / "checkpoints" / "model_32_steps.zip", best):
+        assert load_policy(str(path))[1] == "oracle"  # the size alike fits belief, the mode it was guessed as
+    (out / "run.json").unlink()
+    with pytest.raises(ValueError, match=r"has no card .* belief and oracle alike; write '\{\"obs_mode\": \"oracle\"\}'"):
+        load_policy(str(best))
+    (out / "best" / "best_model.json").write_text('{"obs_mode": "oracle"}')  # as the message says
+    assert load_policy(str(best))[1] == "oracle"
+
+
+def test_evaluate_agent_observes_as_the_policy_was_trained(tmp_path, short_course):
+    from agents.train import AgentConfig, train_agent
+
+    out = tmp_path / "audio"
+    cfg = AgentConfig(obs_mode="audio", timesteps=32, n_envs=1, out=str(out), n_steps=32, eval_every=10**9,
+                      checkpoint_every=10**9, vec_env="dummy",
+                      env_kwargs={"course": short_course, "belief_source": "oracle", "n_audio_clips": 1})
+    path = train_agent(cfg, progress=False)
+    policy, obs_mode = load_policy(str(path))
+    assert obs_mode == "audio" and policy.obs_kwargs == {"n_audio_clips": 1}
+    # Only what shapes the observation is carried: the condition's classifier and course, not the training's.
+    result, _ = evaluate_agent(str(path), episodes=1, grid="clean", course=short_course)
+    assert result["obs_mode"] == "audio" and list(result["conditions"]) == ["clean/clean"]
+    (out / "model.json").unlink()
+    (out / "run.json").unlink()
+    assert load_policy(str(path))[0].obs_kwargs == {"n_audio_clips": 1}  # no card: an audio size tells the clips
+
+
+def test_demo_checks_its_out_folder_before_the_episode(tmp_path, monkeypatch, capsys):
+    from terrain_gym.envs import rollout
+
+    monkeypatch.setattr(rollout, "run_episode", lambda *a, **k: pytest.fail("the episode ran before --out was checked"))
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    for out, message in ((blocker / "demo", "--out: cannot write to folder"), (blocker, "is a file; give a folder")):
+        assert main(["demo", "--out", str(out), "--quiet"]) == 1
+        assert message in capsys.readouterr().err
