@@ -277,6 +277,17 @@ def test_bad_requests_fail_clearly(dataset, tmp_path, monkeypatch):
         (damaged / "parameters.json").write_text(damage)
         with pytest.raises(DatasetError, match=r"damaged.*parameters.json is damaged: not .*restore it"):
             generate(damaged, PARAMS)
+    with as_file(assets_path(*DEFAULT_BANK_PARTS)) as bank:  # a bank without two terrains
+        partial = tmp_path / "partial_bank"
+        shutil.copytree(bank, partial)
+    meta = json.loads((partial / "bank.json").read_text())
+    for gone in ("linoleum", "wood"):
+        shutil.rmtree(partial / gone)
+        meta["files"] = {k: v for k, v in meta["files"].items() if not k.startswith(gone + "/")}
+    (partial / "bank.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match=r"--bank .*partial_bank has no recordings of wood, linoleum; every episode"):
+        generate(tmp_path / "banked", replace(PARAMS, bank=str(partial)))
+    assert not (tmp_path / "banked").exists()  # refused before the folder was touched
     blocker = tmp_path / "file"
     blocker.write_text("x")
     with pytest.raises(OSError, match="cannot write to output folder"):

@@ -381,7 +381,11 @@ def _check_inputs(params: GenerateParams, workers: int, backend: str) -> dict[st
             check_demand_covers(params.demand, params.noise)
         else:
             load_demand(params.demand, max_seconds=0.05)
-    _load_bank(params.bank)  # a bad bank fails now, not in a worker
+    bank = _load_bank(params.bank)  # a bad bank fails now, not in a worker
+    missing = [t for t in TERRAIN_NAMES if bank is not None and t not in bank.terrains]
+    if missing:  # every episode drives all nine terrains
+        raise ValueError(f"--bank {params.bank} has no recordings of {', '.join(missing)}; every episode drives all "
+                         "nine terrains: add a folder of WAV files for each, or render a whole bank with make-bank")
     return parameters
 
 
