@@ -134,11 +134,41 @@ def check_speed(speed_mps: object, max_speed_mps: float) -> float:
 def check_display() -> None:
     """Raise ``RuntimeError`` where PyBullet's GUI cannot open a window: on Linux without an X
     display, where ``pybullet.connect(pybullet.GUI)`` prints "cannot connect to X server" and
-    then never returns."""
-    if sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
+    then never returns, or with a ``DISPLAY`` whose server Xlib cannot open, where it ends the
+    whole process."""
+    if not sys.platform.startswith("linux"):
+        return
+    display = os.environ.get("DISPLAY")
+    if not display:
         raise RuntimeError("PyBullet's GUI (gui=True, render_mode='human') needs a display and DISPLAY is not set; "
                            "on a headless machine use render_mode='rgb_array' (the software camera) or run "
                            "under xvfb-run")
+    if _x_display_reachable(display) is False:  # PyBullet would exit the whole process
+        raise RuntimeError(f"PyBullet's GUI (gui=True, render_mode='human') cannot connect to the X display "
+                           f"DISPLAY={display!r}; start that X server (or fix DISPLAY), run under xvfb-run, or "
+                           "use render_mode='rgb_array' (the software camera)")
+
+
+def _x_display_reachable(display: str) -> bool | None:
+    """Whether Xlib can open ``display`` (None where libX11 is not found: cannot tell)."""
+    import ctypes
+    import ctypes.util
+
+    name = ctypes.util.find_library("X11")
+    if name is None:
+        return None
+    try:
+        x11 = ctypes.CDLL(name)
+    except OSError:
+        return None
+    x11.XOpenDisplay.restype = ctypes.c_void_p
+    x11.XOpenDisplay.argtypes = [ctypes.c_char_p]
+    x11.XCloseDisplay.argtypes = [ctypes.c_void_p]
+    handle = x11.XOpenDisplay(display.encode())
+    if not handle:
+        return False
+    x11.XCloseDisplay(handle)
+    return True
 
 
 def _max_pool(heights: np.ndarray, stride: int) -> np.ndarray:

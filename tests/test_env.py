@@ -319,6 +319,14 @@ def test_human_rendering_without_a_display_is_refused_not_a_hang(monkeypatch):
     monkeypatch.setattr("sys.platform", "linux")
     with pytest.raises(RuntimeError, match="needs a display and DISPLAY is not set.*render_mode='rgb_array'"):
         SpeedAdaptEnv(course=SHORT, belief_source="oracle", render_mode="human")
+    # DISPLAY set, but no X server there: PyBullet would end the whole Python process.
+    import ctypes.util
+
+    if ctypes.util.find_library("X11") is None:
+        pytest.skip("libX11 is not installed: the display cannot be probed")
+    monkeypatch.setenv("DISPLAY", ":97")
+    with pytest.raises(RuntimeError, match=r"cannot connect to the X display DISPLAY=':97'.*xvfb-run"):
+        SpeedAdaptEnv(course=SHORT, belief_source="oracle", render_mode="human")
 
 
 def test_async_vector_env_under_fork_with_the_shipped_classifier(tmp_path):
