@@ -395,3 +395,17 @@ def test_demand_mistakes_fail_clearly(tmp_path, street_hum_demand):
     (folder / "STRAFFIC" / "ch01.wav").write_bytes((folder / "STRAFFIC" / "ch01.wav").read_bytes()[:-2000])
     with pytest.raises(ValueError, match="demand_sha256 differ"):
         generate(tmp_path / "ds", params)
+
+
+def test_realised_drive_figures_add_up_to_the_manifest(dataset, capsys):
+    from terrain_gym.benchmarks.dataset_realised import main, measure
+
+    m = measure(dataset)
+    manifest = read_manifest(dataset)
+    clip_s = manifest["clip_samples"] / 44_100
+    counts = {c: sum(e["class_clips"].get(c, 0) for e in manifest["episodes"]) for c in m["pure_s_per_class"]}
+    for c, seconds in m["pure_s_per_class"].items():
+        assert seconds == pytest.approx(counts[c] * clip_s, abs=0.06), c  # rounded to 0.1 s
+    assert m["segments"] == 9 * len(manifest["episodes"]) and 0 <= m["segments_off_plan"] <= m["segments"]
+    assert 0.0 <= m["full_scale_fraction"] < 1e-3
+    assert main([str(dataset)]) == 0 and "class segments" in capsys.readouterr().out

@@ -78,7 +78,7 @@ def check_distinct_courses(seed: int, n_episodes: int) -> None:
     An episode's surfaces (every patch's parameters and profile) follow from its 31-bit course
     seed, so two episodes with one seed would drive the same locations, perhaps in two splits.
     Among n episodes that happens with probability about n^2 / 2^32: one in 1,000 for 2,000
-    episodes (about 100 hours), one in eleven for 20,000; the generator then refuses the seed.
+    episodes (30 hours at 54 s an episode), one in 100 for 100 hours, one in eleven for 20,000; the generator then refuses the seed.
     """
     first: dict[int, int] = {}
     for index in range(n_episodes):
