@@ -111,7 +111,7 @@ def test_cost_tables_are_checked_on_loading(tmp_path):
 
 
 def test_environment_arguments_that_would_be_ignored_or_fail_later(tmp_path):
-    for kwargs, message in ((dict(snr_db=10.0), "snr_db= sets the SNR of one noise category; noise='none'"),
+    for kwargs, message in ((dict(snr_db=10.0), r"snr_db= \(the CLI's --snr\) sets the SNR of one noise category; noise='none'"),
                             (dict(noise="aware", snr_db=10.0), "noise='aware' takes none"),
                             (dict(course_seed=-1), "course_seed must be a whole number >= 0"),
                             (dict(return_audio="no"), "return_audio must be True or False"),

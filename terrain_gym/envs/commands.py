@@ -51,11 +51,11 @@ def _cmd_record(args: argparse.Namespace) -> int:
 
     if args.frame_every < 0:
         raise ValueError(f"--frame-every must be a number of steps >= 0 (0: no camera frames), got {args.frame_every}")
-    check_writable_folder(args.out, "--out")  # now, not after the episode
     env = gym.make(SPEED_ADAPT_ENV_ID, course=args.course, course_seed=args.course_seed, belief_source=args.belief_source,
                         noise=args.noise, snr_db=args.snr, microphone=args.mic, return_audio=True,
                         render_mode="rgb_array" if args.frame_every > 0 else None)
     try:
+        check_writable_folder(args.out, "--out")  # after the arguments' checks, before the episode
         with tqdm(desc="recording", unit="step", disable=args.quiet, leave=False) as bar:
             log = run_episode(env, constant_speed(args.speed, env.unwrapped.max_speed_mps), seed=args.seed, keep_audio=True,
                               frame_every=args.frame_every, on_step=lambda n: bar.update(1))
