@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
 
@@ -41,6 +41,7 @@ def _cmd_drive(args: argparse.Namespace) -> int:
         raise ValueError(f"--speed {args.speed} m/s: a drive from start to finish needs at least 0.05 m/s "
                          "(standing still, the robot would never arrive)")
     course = make_course(args.course, seed=args.seed)
+    check_writable_folder(args.out, "--out")  # now, not after the drive
     print(f"course {course.name}: {len(course.patches)} patches, {course.path_length_m:.1f} m; "
           f"target speed {args.speed} m/s")
     with tqdm(total=100, desc="driving", unit="%", disable=args.quiet, leave=False) as bar:
@@ -66,6 +67,8 @@ def _cmd_drive(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     from terrain_gym.bench import run_benchmarks, write_results
 
+    if args.json:
+        check_writable_file(args.json, "--json")  # now, not after minutes of benchmarks
     results = run_benchmarks(quick=args.quick, only=args.only)
     if args.json:
         write_results(args.json, results)
@@ -79,6 +82,8 @@ def _cmd_audio(args: argparse.Namespace) -> int:
     from terrain_gym.audio.wavio import write_wav
 
     check_writable_file(args.out, "--out")
+    if Path(args.out).suffix.lower() != ".wav":
+        raise ValueError(f"--out {args.out!r}: audio writes a 16-bit WAV file; give a name ending in .wav")
     bank = load_bank(args.bank) if args.bank else None
     clip = record_terrain(args.terrain, args.speed, args.seconds, microphone=args.mic, seed=args.seed,
                           bank=bank, noise=None if args.noise == "none" else args.noise, snr_db=args.snr,
@@ -102,6 +107,14 @@ def _cmd_figures(args: argparse.Namespace) -> int:
     from terrain_gym.plots import spectrogram_figure
 
     out = Path(args.out)
+    if args.demand is not None and args.kind != "noise-spectra":  # it would be ignored silently
+        raise ValueError(f"--demand gives the noise of figures noise-spectra; {args.kind} draws no noise: drop it")
+    bank = None
+    if args.kind == "noise-spectra":
+        from terrain_gym.audio.noise import NoiseBank
+
+        bank = NoiseBank.evaluation(args.seed, args.demand)  # the grid's (or a DEMAND folder's): fails now
+    check_writable_folder(out, "--out")  # now, not after rendering nine terrains
     # One seed for every terrain: one microphone (also when drawn at random).
     clips = _terrain_clips(args)
     if args.kind == "spectrograms":
@@ -111,7 +124,7 @@ def _cmd_figures(args: argparse.Namespace) -> int:
                            title=f"{microphone.summary()}; {args.speed} m/s (Hamming 2048, 50 % overlap, lower 512 bins)")
         print(f"wrote {path}")
     elif args.kind == "noise-spectra":
-        _noise_spectra(args, [clip.audio for clip in clips.values()], out)
+        _noise_spectra(args, [clip.audio for clip in clips.values()], out, bank)
     return 0
 
 
@@ -126,15 +139,14 @@ def _terrain_clips(args: argparse.Namespace) -> dict[str, TerrainClip]:
             for name in tqdm(TERRAIN_NAMES, desc="rendering", disable=args.quiet, leave=False)}
 
 
-def _noise_spectra(args: argparse.Namespace, clips: list[np.ndarray], out: Path) -> None:
+def _noise_spectra(args: argparse.Namespace, clips: list[np.ndarray], out: Path, bank: Any) -> None:
     """``figures noise-spectra``: each noise stand-in against the robot's sound (``clips``, one per
     terrain), and the SNR in each band when it is mixed in at 0 dB over the whole spectrum."""
-    from terrain_gym.audio.noise import (NOISE_BANDS_HZ, NOISE_CATEGORIES, NoiseBank, band_power_fractions,
+    from terrain_gym.audio.noise import (NOISE_BANDS_HZ, NOISE_CATEGORIES, band_power_fractions,
                                          band_snr_from_fractions, normalised_psd_db)
     from terrain_gym.fileio import write_json
     from terrain_gym.plots import noise_spectra_figure
 
-    bank = NoiseBank.evaluation(args.seed, args.demand)  # the evaluation grid's (or a DEMAND folder's)
     rng = np.random.default_rng([args.seed, 0x5EC])
     noises = {cat: bank.segment(cat, len(clips[0]), rng) for cat in NOISE_CATEGORIES}
     spectra = [normalised_psd_db(c) for c in clips]

@@ -94,12 +94,24 @@ def test_cli_errors_are_one_line_with_nonzero_exit(argv, message, capsys, tmp_pa
     assert err.startswith("terrain-gym: error:") and message in err and "\n" not in err
 
 
-def test_cli_unwritable_output_folder(tmp_path, capsys):
+def test_cli_unwritable_output_folder(tmp_path, capsys, monkeypatch):
+    import terrain_gym.bench
+    import terrain_gym.drive
+
     blocker = tmp_path / "file"
     blocker.write_text("x")
+    # Refused before the work: the drive and the benchmarks would fail the test if they ran.
+    monkeypatch.setattr(terrain_gym.drive, "drive_course", None)
+    monkeypatch.setattr(terrain_gym.bench, "run_benchmarks", None)
     code = main(["drive", "--course", "all_terrains", "--speed", "1.2", "--out", str(blocker / "sub"), "--quiet"])
     assert code == 1
     assert "cannot write to folder" in capsys.readouterr().err
+    assert main(["drive", "--course", "all_terrains", "--speed", "1.2", "--out", str(blocker), "--quiet"]) == 1
+    assert "is a file; give a folder" in capsys.readouterr().err
+    assert main(["figures", "spectrograms", "--out", str(blocker), "--quiet"]) == 1
+    assert "is a file; give a folder" in capsys.readouterr().err
+    assert main(["bench", "--quick", "--json", str(tmp_path)]) == 1
+    assert "is a folder; give the path of a file" in capsys.readouterr().err
 
 
 def test_bench_quick_writes_json(tmp_path):
@@ -195,6 +207,12 @@ def test_cli_refuses_numbers_that_would_hang_crash_or_do_nothing(tmp_path, capsy
         (["record", "--noise", "street", "--out", str(tmp_path / "r")], r"needs a finite snr_db in dB \(the CLI's --snr\)"),
         (["record", "--snr", "5", "--out", str(tmp_path / "r")], r"snr_db= \(the CLI's --snr\) sets the SNR"),
         (["audio", "--terrain", "cobble", "--snr", "5", "--out", str(tmp_path / "a.wav")], r"an SNR \(--snr, snr_db=\) needs a noise"),
+        (["audio", "--terrain", "wood", "--noise", "foo", "--out", str(tmp_path / "a.wav")], "unknown noise category 'foo'"),
+        (["audio", "--terrain", "wood", "--out", str(tmp_path / "a.mp3")], "audio writes a 16-bit WAV file; give a name ending in .wav"),
+        (["figures", "spectrograms", "--demand", str(tmp_path), "--out", str(tmp_path / "f")], "spectrograms draws no noise"),
+        # Checked before nine terrains are rendered.
+        (["figures", "noise-spectra", "--demand", str(tmp_path / "none"), "--out", str(tmp_path / "f")],
+         "DEMAND folder .*none does not exist"),
         # A missing input file is bad input (2), as in evaluate-classifier, not a failure (1).
         (["record", "--belief-source", str(tmp_path / "no.pt"), "--out", str(tmp_path / "r")],
          "classifier checkpoint .*no.pt' does not exist"),
