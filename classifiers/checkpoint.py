@@ -20,6 +20,7 @@ import torch
 
 from classifiers.dcnn import DCNN, DCNNConfig
 from classifiers.frontend import FrontEnd, FrontEndConfig
+from classifiers.shipped import resolve_checkpoint
 from terrain_gym import __version__
 from terrain_gym.fileio import atomic_path
 from terrain_gym.terrains import TERRAIN_NAMES
@@ -108,7 +109,7 @@ def load_checkpoint(
     CheckpointError
         For a missing, truncated or foreign file, or a class list or sample rate that differs.
     """
-    p = Path(path)
+    p = resolve_checkpoint(path)  # a shipped model's name works here too
     if p.is_dir():
         raise CheckpointError(f"checkpoint {str(p)!r} is a folder; give the .pt file (e.g. one written by "
                               "train-classifier --out)")
@@ -126,6 +127,8 @@ def load_checkpoint(
         raise CheckpointError(f"{p}: not a terrain-gym DCNN checkpoint (format {found!r}, expected {FORMAT!r})")
     missing = [k for k in ("classes", "frontend_config", "model_config", "model_state", "frontend_state")
                if not isinstance(payload.get(k), (dict, list, tuple))]
+    missing += [k for k, kind in (("code_version", str), ("data_manifest_id", str), ("extra", dict))
+                if not isinstance(payload.get(k), kind)]
     if missing:
         raise CheckpointError(f"{p}: a damaged checkpoint: {', '.join(missing)} missing or not readable; "
                               "retrain or copy it again")

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from classifiers.checkpoint import load_checkpoint
-from classifiers.shipped import SHIPPED, SHIPPED_DATA, resolve_checkpoint
+from classifiers.shipped import SHIPPED_DATA, is_shipped, resolve_checkpoint
 from classifiers.train import WindowSet, check_min_speed, metrics_from_confusion, window_clips
 from terrain_gym.arguments import check_seed
 from terrain_gym.dataset.episodes import assign_splits
@@ -168,7 +168,7 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
     test = WindowSet(data, split, window, min_speed_mps)
     predicted = _predictions(loaded.model, loaded.frontend, test)
     every, inside = _confusions(test, predicted)
-    seen = _episodes_seen_in_training(loaded.meta["extra"], checkpoint in SHIPPED, manifest, split)
+    seen = _episodes_seen_in_training(loaded.meta["extra"], is_shipped(resolve_checkpoint(checkpoint)), manifest, split)
     result: dict[str, Any] = {"checkpoint": str(checkpoint), "data": str(data), "split": split or "all",
                               "episodes_seen_in_training": seen,
                               # with no test split, every split's clips are evaluated: which ones

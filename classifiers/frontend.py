@@ -26,6 +26,8 @@ from typing import Callable, Iterable
 import torch
 from torch import nn
 
+from terrain_gym.arguments import check_whole
+
 LOG_FLOOR = 1e-10
 """Added to |X| before the logarithm (-200 dB): a digital-silence bin would otherwise be -inf."""
 
@@ -52,6 +54,8 @@ class FrontEndConfig:
     normalisation: str = "peak_db"  # see the module docstring
 
     def __post_init__(self) -> None:
+        for name in ("sample_rate", "clip_samples", "n_fft", "hop", "n_bins"):
+            check_whole(getattr(self, name), f"FrontEndConfig.{name}", 1)  # a hop of 0 divides by zero
         if self.normalisation not in NORMALISATIONS:
             raise ValueError(f"normalisation must be one of {NORMALISATIONS}, got {self.normalisation!r}")
         if self.clip_samples < self.n_fft:

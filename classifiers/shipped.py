@@ -42,3 +42,22 @@ def resolve_checkpoint(spec: str | os.PathLike[str]) -> Path:
     if isinstance(spec, str) and spec in SHIPPED:
         return shipped_checkpoint(spec)
     return Path(spec)
+
+
+def is_shipped(path: str | os.PathLike[str]) -> bool:
+    """Whether the file at ``path`` is one of the shipped checkpoints (or a copy of one), however
+    it was named: by name, by its path in the package or in a checkout, or copied elsewhere."""
+    import hashlib
+
+    target = Path(path)
+    if not target.is_file():
+        return False
+    for kind in SHIPPED:
+        try:
+            shipped = shipped_checkpoint(kind)
+        except FileNotFoundError:
+            continue
+        if shipped.stat().st_size == target.stat().st_size and (
+                hashlib.sha256(shipped.read_bytes()).digest() == hashlib.sha256(target.read_bytes()).digest()):
+            return True
+    return False

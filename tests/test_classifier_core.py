@@ -171,13 +171,14 @@ def test_checkpoint_mismatches_are_refused(model_and_frontend, tmp_path):
     assert "weights_only" not in str(caught.value)  # torch's advice would mislead here
     # The right format tag, damaged content: refused by name, not a TypeError from deep inside.
     payload = torch.load(path, weights_only=True)
-    for key, value in (("frontend_config", None), ("model_state", "x")):
+    for key, value in (("frontend_config", None), ("model_state", "x"), ("code_version", None), ("extra", [1])):
         torch.save({**payload, key: value}, tmp_path / "damaged.pt")
         with pytest.raises(CheckpointError, match=f"a damaged checkpoint: {key} missing"):
             load_checkpoint(tmp_path / "damaged.pt")
-    torch.save({**payload, "frontend_config": {**payload["frontend_config"], "bogus": 1}}, tmp_path / "damaged.pt")
-    with pytest.raises(CheckpointError, match="its front-end settings do not load"):
-        load_checkpoint(tmp_path / "damaged.pt")
+    for bad in ({"bogus": 1}, {"hop": 0}, {"sample_rate": "44100"}):  # a hop of 0 divided by zero
+        torch.save({**payload, "frontend_config": {**payload["frontend_config"], **bad}}, tmp_path / "damaged.pt")
+        with pytest.raises(CheckpointError, match="its front-end settings do not load"):
+            load_checkpoint(tmp_path / "damaged.pt")
     with pytest.raises(CheckpointError, match="is a folder; give the .pt file"):
         load_checkpoint(tmp_path)
     foreign = tmp_path / "other.pt"
@@ -196,6 +197,20 @@ def test_shipped_model_names_resolve_to_their_files_and_other_values_to_paths():
         assert resolve_checkpoint(name) == shipped_checkpoint(name) and resolve_checkpoint(name).is_file()
     assert resolve_checkpoint("./clean") == Path("clean")  # a file of that name, spelt as a path
     assert resolve_checkpoint(Path("x/m.pt")) == Path("x/m.pt")
+    assert load_checkpoint("clean").model.config.lstm  # load_checkpoint takes the names too
+
+
+def test_a_shipped_checkpoint_is_known_by_its_content_however_it_is_named(model_and_frontend, tmp_path):
+    import shutil
+
+    from classifiers.shipped import is_shipped, shipped_checkpoint
+
+    copy = tmp_path / "mine.pt"
+    shutil.copy(shipped_checkpoint("noise-aware"), copy)
+    assert is_shipped(shipped_checkpoint("clean")) and is_shipped(copy)
+    model, fe = model_and_frontend
+    save_checkpoint(tmp_path / "own.pt", model, fe)
+    assert not is_shipped(tmp_path / "own.pt") and not is_shipped(tmp_path / "missing.pt")
 
 
 def test_batch_inference_and_the_mean_refuse_bad_audio(model_and_frontend):
