@@ -21,7 +21,7 @@ def load_belief_source(spec: str | os.PathLike[str] = "clean",
     if not path.is_file():
         raise FileNotFoundError(
             f"classifier checkpoint {str(path)!r} does not exist; use "
-            f"{', '.join(repr(k) for k in SHIPPED)} (the shipped models) or the path of a "
-            "`terrain-gym train-classifier` checkpoint")
+            f"{', '.join(repr(k) for k in SHIPPED)} (the shipped models), the path of a "
+            "`terrain-gym train-classifier` checkpoint, or (in the environment) 'oracle' or a callable")
     loaded = load_checkpoint(path, classes=classes)
     return StreamingClassifier(loaded.model, loaded.frontend, classes=classes)

@@ -59,6 +59,15 @@ def plain(value: Any, where: str = "extra") -> Any:
                     "lists, dicts or tensors")
 
 
+def _non_finite_weights(model: DCNN, frontend: FrontEnd) -> str | None:
+    """What of the model's and front end's weights holds NaN or infinite values, if any."""
+    for part, module in (("model", model), ("front-end", frontend)):
+        for name, tensor in module.state_dict().items():
+            if tensor.is_floating_point() and not torch.isfinite(tensor).all():
+                return f"the {part} weights {name!r} hold NaN or infinite values"
+    return None
+
+
 def save_checkpoint(
     path: str | os.PathLike[str], model: DCNN, frontend: FrontEnd, *,
     classes: tuple[str, ...] = TERRAIN_NAMES, data_manifest_id: str = "", extra: dict[str, Any] | None = None,
@@ -76,6 +85,10 @@ def save_checkpoint(
         raise ValueError(f"classes must be {model.config.n_classes} names, one per output of the model, "
                          f"got {classes!r}")
     model.config.check_input(frontend.config)
+    bad = _non_finite_weights(model, frontend)
+    if bad:  # loading would refuse the file
+        raise ValueError(f"{bad} (a diverged training run?); not saved, so the file there stays as it was; "
+                         "retrain, e.g. with a lower --lr or --clip-grad-norm")
     payload = {
         "format": FORMAT,
         "code_version": __version__,
@@ -154,11 +167,10 @@ def load_checkpoint(
         model.config.check_input(fe_config)
     except (TypeError, ValueError, RuntimeError, KeyError) as err:
         raise CheckpointError(f"{p}: the weights do not fit the stored configuration ({err})") from None
-    for part, module in (("model", model), ("front-end", frontend)):
-        for name, tensor in module.state_dict().items():
-            if tensor.is_floating_point() and not torch.isfinite(tensor).all():  # would give NaN beliefs
-                raise CheckpointError(f"{p}: the {part} weights {name!r} hold NaN or infinite values (a diverged "
-                                      "training run?); retrain, e.g. with a lower --lr or --clip-grad-norm")
+    bad = _non_finite_weights(model, frontend)
+    if bad:  # would give NaN beliefs
+        raise CheckpointError(f"{p}: {bad} (a diverged training run?); retrain, e.g. with a lower --lr or "
+                              "--clip-grad-norm")
     meta = {k: payload[k] for k in ("code_version", "classes", "model_config", "frontend_config",
                                      "data_manifest_id", "extra")}
     return Loaded(model.eval(), frontend.eval(), meta)

@@ -271,4 +271,6 @@ def write_figures(result: dict[str, Any], folder: str | Path) -> list[Path]:
         ax.legend(fontsize=7, ncol=2)
         ax.set_title("accuracy against SNR per noise category")
         save(fig, "snr_curves.png")
+    else:  # an earlier run's curves into the same folder would pass for this checkpoint's
+        (Path(folder) / "snr_curves.png").unlink(missing_ok=True)
     return written

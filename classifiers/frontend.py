@@ -90,8 +90,16 @@ def log_spectrogram(audio: torch.Tensor, config: FrontEndConfig = FrontEndConfig
     ``window`` may pass a precomputed Hamming window (the front end keeps one: streaming
     classification calls this once per 200 ms clip).
     """
-    if audio.shape[-1] != config.clip_samples:
-        raise ValueError(f"expected clips of {config.clip_samples} samples, got {audio.shape[-1]}")
+    if not (isinstance(audio, torch.Tensor) and audio.is_floating_point()):
+        kind = (f"a {audio.dtype} tensor" if isinstance(audio, torch.Tensor)
+                else f"{type(audio).__module__}.{type(audio).__name__}")
+        raise TypeError(f"the front end takes a floating-point torch.Tensor of audio in [-1, 1], shape "
+                        f"(..., clip_samples), got {kind}; convert it, e.g. torch.from_numpy(x).float() "
+                        "(16-bit samples: divide by 32768)")
+    if audio.ndim == 0 or audio.shape[-1] != config.clip_samples:
+        raise ValueError(f"expected clips of {config.clip_samples} samples, got shape {tuple(audio.shape)}")
+    if audio.numel() == 0:  # an empty batch: torch's FFT fails on it
+        return audio.new_empty((*audio.shape[:-1], config.n_bins, config.n_frames))
     if window is None or window.dtype != audio.dtype or window.device != audio.device:
         window = torch.hamming_window(config.n_fft, periodic=False, dtype=audio.dtype, device=audio.device)
     frames = audio.unfold(-1, config.n_fft, config.hop)  # (..., n_frames, n_fft)
@@ -133,12 +141,6 @@ class FrontEnd(nn.Module):
 
     def normalised(self, audio: torch.Tensor, augment: Callable[[torch.Tensor], torch.Tensor] | None = None) -> torch.Tensor:
         """Max-normalised log spectrogram; ``augment`` (training) acts on the dB values first."""
-        if not (isinstance(audio, torch.Tensor) and audio.is_floating_point()):
-            kind = (f"a {audio.dtype} tensor" if isinstance(audio, torch.Tensor)
-                    else f"{type(audio).__module__}.{type(audio).__name__}")
-            raise TypeError(f"FrontEnd takes a floating-point torch.Tensor of audio in [-1, 1], shape "
-                            f"(..., clip_samples), got {kind}; convert it, e.g. torch.from_numpy(x).float() "
-                            "(16-bit samples: divide by 32768)")
         return self.normalise_log(log_spectrogram(audio, self.config, self.window), augment)
 
     def from_log_spectrogram(self, spec: torch.Tensor,

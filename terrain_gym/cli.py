@@ -280,7 +280,7 @@ def _cmd_evaluate_classifier(args: argparse.Namespace) -> int:
     result = evaluate_checkpoint(args.checkpoint, args.data, snr_grid=args.snr_grid, seed=args.seed,
                                  min_speed_mps=args.min_speed, demand=args.demand)
     print(f"accuracy {100 * result['accuracy']:.2f} %, macro precision {100 * result['macro_precision']:.2f} %, "
-          f"macro recall {100 * result['macro_recall']:.2f} % on {result['n']} clips ({result['split']}; "
+          f"macro recall {100 * result['macro_recall']:.2f} % on {result['n']} windows ({result['split']}; "
           f"{result['excluded_slow']} slower than {result['min_speed_mps']:g} m/s left out)")
     if result["episodes_seen_in_training"]:
         seen = result["episodes_seen_in_training"]

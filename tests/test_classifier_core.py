@@ -226,8 +226,10 @@ def test_batch_inference_and_the_mean_refuse_bad_audio(model_and_frontend):
     assert torch.equal(fe.mean_spectrum, before)  # the saved mean is untouched
     for audio, kind in ((torch.zeros((2, n), dtype=torch.int16), "a torch.int16 tensor"),
                         (np.zeros((2, n), dtype=np.float32), "numpy.ndarray")):
-        with pytest.raises(TypeError, match=f"FrontEnd takes a floating-point torch.Tensor .*got {kind}; .*from_numpy"):
-            fe(audio)
+        for call in (fe, lambda x: log_spectrogram(x, fe.config)):  # log_spectrogram too (a torch error)
+            with pytest.raises(TypeError, match=f"front end takes a floating-point torch.Tensor .*got {kind}; .*from_numpy"):
+                call(audio)
+    assert fe(torch.zeros((0, n))).shape == (0, 512, 7)  # an empty batch (torch's FFT fails on one)
 
 
 def test_checkpoint_extras_of_other_types_are_stored_readably_or_refused(model_and_frontend, tmp_path):
@@ -258,8 +260,18 @@ def test_nan_weights_and_a_front_end_of_another_size_are_refused(model_and_front
         with pytest.raises(ValueError, match=r"front end makes 512 x 3 spectrograms .* model takes 512 x 7"):
             make()
     path = tmp_path / "nan.pt"
-    fe.mean_spectrum[3] = float("nan")  # e.g. a diverged run's
     save_checkpoint(path, model, fe)
+    payload = torch.load(path, weights_only=True)
+    kept = fe.mean_spectrum[3].item()
+    fe.mean_spectrum[3] = float("nan")  # e.g. a diverged run's
+    try:  # saving refuses what loading would refuse, and leaves the file there as it was
+        with pytest.raises(ValueError, match="front-end weights 'mean_spectrum' hold NaN.*not saved"):
+            save_checkpoint(path, model, fe)
+    finally:
+        fe.mean_spectrum[3] = kept
+    assert torch.equal(load_checkpoint(path).frontend.mean_spectrum, fe.mean_spectrum)
+    payload["frontend_state"]["mean_spectrum"][3] = float("nan")  # a file damaged some other way
+    torch.save(payload, path)
     with pytest.raises(CheckpointError, match="front-end weights 'mean_spectrum' hold NaN"):
         load_checkpoint(path)
 

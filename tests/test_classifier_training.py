@@ -267,7 +267,12 @@ def test_cli_evaluate_writes_json_figures_and_snr_grid(trained, small_dataset, t
     assert set(result["noise_sources"].values()) == {"synthetic"}
     for name in ("confusion_matrix.png", "per_class_recall.png", "snr_curves.png"):
         assert (tmp_path / "fig" / name).read_bytes()[:4] == b"\x89PNG"
-    assert "accuracy" in capsys.readouterr().out
+    said = capsys.readouterr().out
+    assert "accuracy" in said and f"on {result['n']} windows" in said
+    # Again into the same folder without the grid: the first run's curves do not stay behind.
+    assert main(["evaluate-classifier", "--checkpoint", str(out), "--data", str(small_dataset),
+                 "--figures", str(tmp_path / "fig")]) == 0
+    assert sorted(p.name for p in (tmp_path / "fig").iterdir()) == ["confusion_matrix.png", "per_class_recall.png"]
 
 
 def test_cli_train_rejects_a_clip_length_mismatch(small_dataset, tmp_path, capsys):

@@ -254,6 +254,7 @@ def test_bad_input_is_refused_clearly(tmp_path):
         ({"noise": "street"}, "needs a finite snr_db"),
         ({"course": "moon"}, "unknown course 'moon'; choose 'random', one of: all_terrains"),
         ({"microphone": "lavalier"}, "choose one of: shotgun, phone, random"),
+        ({"belief_source": 5}, "belief_source is 5; use 'clean', 'noise-aware', 'mic-robust', 'oracle'"),
     ):
         with pytest.raises(ValueError, match=message.replace("(", r"\(")):
             SpeedAdaptEnv(**{"belief_source": "oracle", **kwargs})

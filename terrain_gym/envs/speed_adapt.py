@@ -539,8 +539,8 @@ def _single_torch_thread_if_forked() -> None:
 def _make_belief_source(spec: BeliefSpec):
     if spec == "oracle":
         return None
-    if spec is None:
-        raise ValueError("belief_source is None; use 'clean', 'noise-aware', 'mic-robust', 'oracle', "
+    if spec is None or not (callable(spec) or isinstance(spec, (str, os.PathLike))):
+        raise ValueError(f"belief_source is {spec!r}; use 'clean', 'noise-aware', 'mic-robust', 'oracle', "
                          "a checkpoint path or a callable")
     if callable(spec) and not isinstance(spec, (str, Path)):
         classes = getattr(spec, "classes", TERRAIN_NAMES)
