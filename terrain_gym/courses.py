@@ -135,11 +135,11 @@ def _parse_segment(item: Any, position: int) -> Segment:
         terrain_index(terrain)
     except ValueError as err:
         raise ValueError(f"{where}: {err}") from None
-    try:
-        length = float(raw["length_m"])
-        turn = float(raw.get("turn_deg", 0.0))
-    except (TypeError, ValueError):
-        raise ValueError(f"{where}: length_m and turn_deg must be numbers, got {dict(raw)!r}") from None
+    numbers = (raw["length_m"], raw.get("turn_deg", 0.0))
+    if any(isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) for v in numbers):
+        # float() would read True as 1 m and "2" as 2 m
+        raise ValueError(f"{where}: length_m and turn_deg must be numbers, got {dict(raw)!r}")
+    length, turn = float(numbers[0]), float(numbers[1])
     if not math.isfinite(length) or not MIN_SEGMENT_M <= length <= MAX_SEGMENT_M:
         raise ValueError(
             f"{where}: length_m={raw['length_m']!r} must be a finite number in "
@@ -200,10 +200,13 @@ def course_definition(course: str | Path | Sequence[Any]) -> tuple[str, tuple[Se
             data = json.loads(path.read_text())
         except FileNotFoundError:
             raise ValueError(f"course file {str(path)!r} does not exist") from None
-        except json.JSONDecodeError as err:
+        except (json.JSONDecodeError, UnicodeDecodeError) as err:
             raise ValueError(f"course file {str(path)!r} is not valid JSON: {err}") from None
         if isinstance(data, Mapping):
-            data = data.get("segments", data)
+            if not isinstance(data.get("segments"), list):  # its keys would be read as segments
+                raise ValueError(f"course file {str(path)!r}: an object needs a \"segments\" list, got keys "
+                                 f"{sorted(data)}; or give the list of segments itself")
+            data = data["segments"]
         return path.stem, parse_segments(data)
     if isinstance(course, str):
         if course not in NAMED_COURSES:

@@ -67,6 +67,8 @@ def test_unknown_terrain_is_named_with_the_choices():
         ([("asphalt", -2.0)], "length_m"),
         ([("asphalt", math.nan)], "length_m"),
         ([("asphalt", "long")], "must be numbers"),
+        ([("asphalt", "2")], "must be numbers"),  # float() would read it as 2 m
+        ([{"terrain": "wood", "length_m": True}], "must be numbers"),  # and this as 1 m
         ([("asphalt", 3.0), ("wood", 3.0, 45)], "turn_deg"),
         ([("asphalt", 3.0, 90)], "first segment cannot turn"),
         ([(3, 3.0)], "terrain must be a string"),
@@ -91,6 +93,12 @@ def test_unknown_course_name_and_bad_json(tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
     with pytest.raises(ValueError, match="not valid JSON"):
+        make_course(str(bad))
+    bad.write_bytes(b"\xff\xfe")  # not UTF-8: the file is named too
+    with pytest.raises(ValueError, match="course file .*bad.json' is not valid JSON"):
+        make_course(str(bad))
+    bad.write_text(json.dumps({"segs": []}))  # the keys were read as segments
+    with pytest.raises(ValueError, match=r"an object needs a \"segments\" list, got keys \['segs'\]"):
         make_course(str(bad))
     good = tmp_path / "mine.json"
     good.write_text(json.dumps({"segments": [{"terrain": "wood", "length_m": 2.0}]}))
