@@ -4,14 +4,17 @@
 the two wheels' sound from the trace (control stream plus two wheel voices, procedural or the
 shipped sample bank), fed in 1 s chunks as the dataset generator renders. Beside them:
 ``*_200ms`` the same in the environment's 200 ms clips, and ``audio_pipeline_*`` the whole
-renderer (wheels, motors, shotgun chain) in 200 ms clips. Physics runs before timing starts;
-each figure is the best of three runs.
+renderer (wheels, motors, shotgun chain) in 200 ms clips; ``noise_synthesis_realtime_factor_slowest``
+the slowest of the seven synthetic noise stand-ins. Physics runs before timing starts; each
+figure is the best of three runs (two for the noise).
 """
 
 from __future__ import annotations
 
 import time
 from typing import Callable
+
+import numpy as np
 
 from terrain_gym.audio.bankgen import load_bank
 from terrain_gym.audio.controls import ControlStream
@@ -67,4 +70,10 @@ def run(quick: bool) -> dict[str, float]:
         out[f"audio_{name}_realtime_factor"] = _best_factor(_wheels(renderer, second), seconds)
         out[f"audio_{name}_realtime_factor_200ms"] = _best_factor(_wheels(renderer, clips), seconds)
         out[f"audio_pipeline_{name}_realtime_factor"] = _best_factor(_pipeline(renderer, clips), seconds)
+    # The slowest ambient-noise stand-in: 10 s of each synthesised (was a timed unit test, < 0.3 s).
+    from terrain_gym.audio.noise import NOISE_CATEGORIES, synthesize
+
+    out["noise_synthesis_realtime_factor_slowest"] = min(
+        _best_factor(lambda: synthesize(cat, 10 * 44_100, np.random.default_rng(0)), 10.0, repeats=2)
+        for cat in NOISE_CATEGORIES)
     return out

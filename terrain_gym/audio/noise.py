@@ -1011,8 +1011,17 @@ def _demand_files(folder: str | os.PathLike[str], channel: str = "ch01") -> dict
     return found
 
 
+MIN_DEMAND_S = 0.2
+"""The shortest DEMAND recording taken (DEMAND's own last 5 min): a noise segment loops the
+recording, so a few samples would make a tone instead of the scene; 0.2 s repeats at 5 Hz at
+worst (cf. the sample bank's 50 ms ``MIN_RECORDING_S``, whose grains are not looped)."""
+
+
 def _read_recording(path: Path, sample_rate: int, max_seconds: float | None) -> np.ndarray:
     x = read_audio(path, sample_rate)
+    if x.size < MIN_DEMAND_S * sample_rate:
+        raise ValueError(f"{path}: {x.size / sample_rate:.3f} s is too short for a DEMAND recording (at least "
+                         f"{MIN_DEMAND_S:g} s; looped, it would be a tone, not the scene); use the full recording")
     if max_seconds is not None:
         x = x[: max(1, int(max_seconds * sample_rate))]
     return np.ascontiguousarray(x, dtype=np.float32)
