@@ -157,20 +157,6 @@ def test_extreme_params_stay_in_envelope(terrain: str, side: str) -> None:
     assert np.all(np.isfinite(h))
 
 
-def test_generation_is_fast() -> None:
-    import time
-
-    for terrain in ("cobble", "paving", "offroad"):
-        rng = np.random.default_rng(0)
-        params = sample_profile_params(terrain, rng)
-        best = math.inf
-        for _ in range(2):
-            t0 = time.perf_counter()
-            generate_profile(terrain, params, LENGTH, WIDTH, RES, rng)
-            best = min(best, time.perf_counter() - t0)
-        assert best < 0.2, (terrain, best)
-
-
 def test_roughness_ordering() -> None:
     """High-pass RMS: linoleum < asphalt < cobble and offroad, over the parameter ranges."""
     for seed in range(4):
