@@ -51,7 +51,11 @@ def test_robot_and_microphone_settings_are_checked():
     for bad, message in ((dict(wheel_distance_m=(0.0, 0.4)), r"wheel_distance_m\[0\] must be a number in \(0, 10\]"),
                          (dict(highpass_hz=25_000.0), r"highpass_hz must be a number in \(0, 22050\]"),
                          (dict(highpass_hz=15_000.0, lowpass_hz=200.0), "lowpass_hz must be a number in \\(15000"),
-                         (dict(agc_attack_s=0.0), "agc_attack_s"), (dict(ambient_gain_db=200.0), "ambient_gain_db")):
+                         (dict(agc_attack_s=0.0), "agc_attack_s"), (dict(ambient_gain_db=200.0), "ambient_gain_db"),
+                         (dict(agc="no"), "agc must be True or False"),  # bool("no") switched it on
+                         (dict(highpass_hz=22_050.0), "highpass_hz must be below 22050 Hz"),  # scipy's Wn error
+                         (dict(wheel_distance_m=(0.2,)), r"wheel_distance_m must be two numbers"),
+                         (dict(wheel_distance_m=0.2), r"wheel_distance_m must be two numbers")):
         with pytest.raises(ValueError, match=f"MicrophoneSpec 'shotgun': {message}"):
             dataclasses.replace(SHOTGUN, **bad)
 

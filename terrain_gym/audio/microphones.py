@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import butter, sosfilt
 
-from terrain_gym.arguments import check_number, check_seed
+from terrain_gym.arguments import check_bool, check_number, check_seed
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.tables import NoiseTable
 
@@ -61,6 +61,12 @@ class MicrophoneSpec:
     def __post_init__(self) -> None:
         def check(name: str, value: object, low: float, high: float, open_low: bool = False) -> None:
             check_number(value, f"MicrophoneSpec {self.name!r}: {name}", low, high, open_low=open_low)
+        for name in ("wheel_distance_m", "wheel_axis_gain_db"):
+            value = getattr(self, name)
+            if not (isinstance(value, (tuple, list)) and len(value) == 2):
+                raise ValueError(f"MicrophoneSpec {self.name!r}: {name} must be two numbers (left, right wheel), "
+                                 f"got {value!r}")
+        check_bool(self.agc, f"MicrophoneSpec {self.name!r}: agc", numpy=True)  # bool("no") is True
         for w in range(2):  # a 0 m distance divides by zero; beyond 10 m the robot is not what it hears
             check(f"wheel_distance_m[{w}]", self.wheel_distance_m[w], 0.0, 10.0, open_low=True)
             check(f"wheel_axis_gain_db[{w}]", self.wheel_axis_gain_db[w], -60.0, 20.0)
@@ -68,6 +74,9 @@ class MicrophoneSpec:
         check("ambient_gain_db", self.ambient_gain_db, -60.0, 20.0)
         nyquist = SAMPLE_RATE / 2
         check("highpass_hz", self.highpass_hz, 0.0, nyquist, open_low=True)
+        if self.highpass_hz >= nyquist:  # the filter design needs a corner below Nyquist
+            raise ValueError(f"MicrophoneSpec {self.name!r}: highpass_hz must be below {nyquist:g} Hz (Nyquist), "
+                             f"got {self.highpass_hz!r}")
         check("lowpass_hz", self.lowpass_hz, self.highpass_hz, 1e6, open_low=True)  # above the high-pass
         if isinstance(self.lowpass_order, bool) or not isinstance(self.lowpass_order, int) or not 1 <= self.lowpass_order <= 8:
             raise ValueError(f"MicrophoneSpec {self.name!r}: lowpass_order must be a whole number in [1, 8], "
