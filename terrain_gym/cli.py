@@ -183,6 +183,7 @@ def _cmd_make_bank(args: argparse.Namespace) -> int:
 
     check_bank_request(args.seconds, args.locations, args.seed)
     check_bank_folder(args.out, args.overwrite, "--overwrite")  # before the rendering, not after it
+    check_writable_folder(args.out, "--out")
     with tqdm(total=len(TERRAIN_NAMES) * args.locations, desc="rendering", disable=args.quiet, leave=False) as bar:
         bank = render_bank(seconds=args.seconds, locations=args.locations, seed=args.seed, on_progress=bar.update)
     bank.save(args.out, overwrite=args.overwrite)

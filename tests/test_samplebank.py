@@ -244,6 +244,22 @@ def test_save_load_round_trip(tmp_path: Path) -> None:
     smaller = SampleBank({"wood": [Recording(Path("w.wav"), band_noise(0.1, 100, 5000), 0.5, 34)]})
     smaller.save(tmp_path / "out", overwrite=True)
     assert SampleBank.load(tmp_path / "out").terrains == ("wood",)
+    # A save that fails part-way (a full disk, say) leaves the old bank whole and no staging folder.
+    import terrain_gym.audio.samplebank as samplebank
+
+    def full(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(samplebank, "write_json", full)  # after every WAV is written
+        with pytest.raises(OSError, match="No space left"):
+            bank.save(tmp_path / "out", overwrite=True)
+    assert SampleBank.load(tmp_path / "out").terrains == ("wood",)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+    (tmp_path / "out" / "cobble").write_text("x")  # a file where a terrain folder goes: refused first
+    with pytest.raises(ValueError, match="cobble there are files, where the bank's terrain folders go"):
+        bank.save(tmp_path / "out", overwrite=True)
+    assert SampleBank.load(tmp_path / "out").terrains == ("wood",)
 
 
 # ------------------------------------------------------------------------------ player

@@ -67,6 +67,7 @@ import json
 import math
 import os
 import shutil
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -148,6 +149,10 @@ def check_bank_folder(folder: str | os.PathLike[str], overwrite: bool, flag: str
         raise ValueError(f"{root}: exists and is not a folder; choose another target")
     if root.is_dir() and any(root.iterdir()) and not overwrite:
         raise ValueError(f"{root}: folder is not empty; pass {flag} to replace its bank, or choose an empty folder")
+    blocking = [name for name in TERRAIN_NAMES if (root / name).exists() and not (root / name).is_dir()]
+    if blocking:  # the bank's terrain folders would go there
+        raise ValueError(f"{root}: {', '.join(blocking)} there are files, where the bank's terrain folders go; "
+                         "move them or choose another target")
 
 class SampleBank:
     """Recordings of wheel audio per terrain class, at one sample rate.
@@ -347,8 +352,9 @@ class SampleBank:
             Target folder; created if missing.
         overwrite : bool
             When false, a folder that already holds anything is refused. When true, the
-            ``.wav`` files in its terrain subfolders and its ``bank.json`` are deleted first
-            (other files are left alone).
+            ``.wav`` files in its terrain subfolders and its ``bank.json`` are replaced (other
+            files are left alone), once the new bank is written whole in a staging folder
+            beside it: a failed save leaves the old bank as it was.
 
         Raises
         ------
@@ -359,7 +365,21 @@ class SampleBank:
         check_bank_folder(root, overwrite)
         if not self._recordings:  # load() would refuse the folder
             raise ValueError("the bank is empty; add recordings of at least one terrain before saving it")
-        if root.is_dir() and any(root.iterdir()):
+        # Written into a staging folder beside it first: a failure there (a full disk) leaves the
+        # old bank whole; then the old files go and the new ones are renamed in, bank.json last.
+        root.parent.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=f".{root.name}.staging-", dir=root.parent))
+        try:
+            self._write(staging)
+            self._replace(root, staging)
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)
+
+    @staticmethod
+    def _replace(root: Path, staging: Path) -> None:
+        """Move the bank written in ``staging`` into ``root``, deleting ``root``'s old bank."""
+        root.mkdir(exist_ok=True)
+        if any(root.iterdir()):
             for name in TERRAIN_NAMES:
                 sub = root / name
                 if sub.is_dir():
@@ -369,6 +389,13 @@ class SampleBank:
                     if not any(sub.iterdir()):
                         shutil.rmtree(sub)
             (root / BANK_JSON).unlink(missing_ok=True)
+        for wav in sorted(staging.glob("*/*.wav")):
+            (root / wav.parent.name).mkdir(exist_ok=True)
+            os.replace(wav, root / wav.parent.name / wav.name)
+        os.replace(staging / BANK_JSON, root / BANK_JSON)
+
+    def _write(self, root: Path) -> None:
+        """The bank's WAV files and ``bank.json`` into the empty folder ``root``."""
         entries: dict[str, dict[str, float]] = {}
         for terrain, recs in self._recordings.items():
             used: set[str] = set()
