@@ -138,6 +138,13 @@ def test_a_trace_with_nan_is_refused_before_it_reaches_the_audio(campus_trace):
     assert np.array_equal(np.concatenate([first, rest]), AcousticRenderer(course, seed=3).render(trace))
 
 
+def test_a_trace_of_another_course_is_refused(campus_trace):
+    _, trace = campus_trace  # campus starts on asphalt, paving, cobble
+    for other in ([("asphalt", 2.0)], [("wood", 5.0), ("paving", 5.0), ("cobble", 5.0)]):  # IndexError; silently
+        with pytest.raises(ValueError, match="the trace was not driven on course .*render it with the course"):
+            AcousticRenderer(make_course(other, seed=4), seed=3).render(trace)
+
+
 def test_saved_path_heights_render_the_same_samples_without_profiles(campus_trace):
     course, trace = campus_trace
     heights = path_heights(course, trace)

@@ -21,6 +21,7 @@ from terrain_gym.audio.controls import ControlBlock, ControlStream, hold, upsamp
 from terrain_gym.audio.microphones import MicrophoneChain, MicrophoneSpec, microphone_spec
 from terrain_gym.audio.procedural import CourseAcoustics, MotorVoice, WheelVoice
 from terrain_gym.courses import Course
+from terrain_gym.terrains import terrain_index
 from terrain_gym.trace import N_WHEELS, ContactTrace
 
 
@@ -126,6 +127,7 @@ class AcousticRenderer:
         self._controls = ControlStream(physics_hz=physics_hz)
         self._delays = [_Delay(self.spec.wheel_delay_samples(w)) for w in range(N_WHEELS)]
         self._motor_delay = _Delay(self.spec.motor_delay_samples())
+        self._patch_terrains = np.array([terrain_index(p.terrain) for p in course.patches], dtype=np.int64)
 
     @property
     def sample_rate(self) -> int:
@@ -146,6 +148,7 @@ class AcousticRenderer:
         Wheels are scaled by 1/r and delayed by r/c for their distance; motors likewise.
         """
         trace.check_finite()  # before any state changes: NaN would reach every later sample
+        self._check_course(trace)
         block = self._controls.push(trace)
         if block is None:
             return np.zeros(0, dtype=np.float32)
@@ -155,6 +158,17 @@ class AcousticRenderer:
         if self.sources in ("all", "motors"):
             out += self.spec.motor_gain * self._motor_delay.run(self.motors.render(block))
         return out
+
+    def _check_course(self, trace: ContactTrace) -> None:
+        """Refuse a trace driven on another course: its patches must be this course's, with the
+        terrains the trace records (else an IndexError, or another course's sound, silently)."""
+        patch = np.asarray(trace.patch_index, dtype=np.int64)
+        on = patch >= 0
+        if np.any(patch[on] >= len(self._patch_terrains)) or np.any(
+                self._patch_terrains[patch[on]] != np.asarray(trace.terrain_index)[on]):
+            raise ValueError(f"the trace was not driven on course {self.course.name!r} ({len(self._patch_terrains)} "
+                             "patches): its patches or their terrains differ; render it with the course it "
+                             "was recorded on")
 
     def kept_path_heights(self) -> np.ndarray | None:
         """With ``keep_path_heights``, the profile heights the wheels read since the last reset,
