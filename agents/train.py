@@ -154,15 +154,15 @@ def _atomic_checkpoints(save_freq: int, folder: Path):
         def _on_step(self) -> bool:
             if self.n_calls % self.save_freq == 0:
                 path = Path(self._checkpoint_path(extension="zip"))
-                off_policy = isinstance(self.model, OffPolicyAlgorithm)
-                if off_policy:  # the buffer first: a kill before the zip leaves the previous pair whole
-                    with atomic_path(_buffer_path(path), suffix=".pkl") as tmp:
+                buffer = _buffer_path(path) if isinstance(self.model, OffPolicyAlgorithm) else None
+                if buffer:  # the buffer first: a kill before the zip leaves the previous pair whole
+                    with atomic_path(buffer, suffix=".pkl") as tmp:
                         self.model.save_replay_buffer(tmp)
                 with atomic_path(path, suffix=".zip") as tmp:
                     self.model.save(tmp)
-                if off_policy:
+                if buffer:
                     for old in folder.glob("model_replay_buffer_*_steps.pkl"):
-                        if old != _buffer_path(path):
+                        if old != buffer:
                             old.unlink(missing_ok=True)
             return True
     return AtomicCheckpoint(save_freq=save_freq, save_path=str(folder), name_prefix="model")
@@ -187,8 +187,8 @@ def _checkpoint_algo(path: Path) -> str | None:
 def _latest_checkpoint(folder: Path, algo: str) -> Path | None:
     """The newest readable ``model_N_steps.zip`` in ``folder`` (a damaged one is named and
     skipped); raises ``ValueError`` if it holds another algorithm's checkpoints."""
-    found = [p for p in folder.glob("model_*_steps.zip") if p.stem.split("_")[1].isdigit()]
-    for path in sorted(found, key=lambda p: int(p.stem.split("_")[1]), reverse=True):
+    steps = {p: p.stem.split("_")[1] for p in folder.glob("model_*_steps.zip")}
+    for path in sorted((p for p, n in steps.items() if n.isdigit()), key=lambda p: int(steps[p]), reverse=True):
         try:
             theirs = _checkpoint_algo(path)
         except ValueError as err:

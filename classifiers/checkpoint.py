@@ -12,7 +12,6 @@ from __future__ import annotations
 import errno
 import io
 import os
-from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -22,7 +21,7 @@ from classifiers.dcnn import DCNN, DCNNConfig
 from classifiers.frontend import FrontEnd, FrontEndConfig
 from classifiers.shipped import resolve_checkpoint
 from terrain_gym import __version__
-from terrain_gym.fileio import atomic_path
+from terrain_gym.fileio import write_bytes
 from terrain_gym.terrains import TERRAIN_NAMES
 
 FORMAT = "terrain-gym-dcnn/1"
@@ -103,8 +102,7 @@ def save_checkpoint(
     encoded = io.BytesIO()  # serialised in memory, written by Python: a full disk is then ENOSPC,
     torch.save(payload, encoded)  # not torch's "[enforce fail at inline_container.cc] unexpected pos"
     try:
-        with atomic_path(path, suffix=".pt") as tmp:
-            tmp.write_bytes(encoded.getbuffer())
+        write_bytes(path, encoded.getbuffer(), suffix=".pt")
     except OSError as err:
         if err.errno == errno.ENOSPC:
             raise OSError(errno.ENOSPC, f"disk full while writing checkpoint {str(path)!r}: free some space and "

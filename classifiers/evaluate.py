@@ -158,7 +158,8 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
                              f"{', '.join(NOISE_CATEGORIES)}; got {categories!r}")
     check_seed(seed, "--seed")
     check_min_speed(min_speed_mps)
-    loaded = load_checkpoint(resolve_checkpoint(checkpoint))
+    path = resolve_checkpoint(checkpoint)
+    loaded = load_checkpoint(path)
     manifest = read_manifest(data)
     if int(manifest["clip_samples"]) != loaded.frontend.config.clip_samples:
         raise ValueError(f"{checkpoint} classifies {loaded.frontend.config.clip_samples}-sample clips; "
@@ -168,7 +169,7 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
     test = WindowSet(data, split, window, min_speed_mps)
     predicted = _predictions(loaded.model, loaded.frontend, test)
     every, inside = _confusions(test, predicted)
-    seen = _episodes_seen_in_training(loaded.meta["extra"], is_shipped(resolve_checkpoint(checkpoint)), manifest, split)
+    seen = _episodes_seen_in_training(loaded.meta["extra"], is_shipped(path), manifest, split)
     result: dict[str, Any] = {"checkpoint": str(checkpoint), "data": str(data), "split": split or "all",
                               "episodes_seen_in_training": seen,
                               # with no test split, every split's clips are evaluated: which ones

@@ -52,12 +52,14 @@ def is_shipped(path: str | os.PathLike[str]) -> bool:
     target = Path(path)
     if not target.is_file():
         return False
+    digest = None
     for kind in SHIPPED:
         try:
             shipped = shipped_checkpoint(kind)
         except FileNotFoundError:
             continue
-        if shipped.stat().st_size == target.stat().st_size and (
-                hashlib.sha256(shipped.read_bytes()).digest() == hashlib.sha256(target.read_bytes()).digest()):
-            return True
+        if shipped.stat().st_size == target.stat().st_size:  # the cheap test first
+            digest = digest or hashlib.sha256(target.read_bytes()).digest()
+            if hashlib.sha256(shipped.read_bytes()).digest() == digest:
+                return True
     return False

@@ -480,10 +480,9 @@ def _check_init_architecture(cfg: TrainConfig, theirs: DCNNConfig, window: int) 
     would be trained and recorded under settings it does not have), naming what differs."""
     asked = DCNNConfig.variant(cfg.model, n_frames=theirs.n_frames, window=max(window, 1), channels=cfg.channels,
                                fc_units=cfg.fc_units, lstm_units=cfg.lstm_units)
-    flags = {"window": "--window", "channels": "channels=", "fc_units": "fc_units=", "lstm_units": "lstm_units="}
-    differ = [f"{flags[k]}{'' if flags[k].endswith('=') else ' '}{getattr(asked, k)} (the checkpoint: {getattr(theirs, k)})"
-              for k in flags
-              if getattr(asked, k) != getattr(theirs, k)]
+    flags = {"window": "--window ", "channels": "channels=", "fc_units": "fc_units=", "lstm_units": "lstm_units="}
+    differ = [f"{flag}{getattr(asked, k)} (the checkpoint: {getattr(theirs, k)})"
+              for k, flag in flags.items() if getattr(asked, k) != getattr(theirs, k)]
     if (asked.gsp, asked.lstm) != (theirs.gsp, theirs.lstm):
         name = next(n for n, f in VARIANTS.items() if (f["gsp"], f["lstm"]) == (theirs.gsp, theirs.lstm))
         differ.insert(0, f"--model {cfg.model} (the checkpoint: {name})")
@@ -539,6 +538,7 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
     state = {"epoch": 0, "iteration": 0, "best_accuracy": -1.0, "stale": 0, "history": []}
     # evaluation finds test episodes that were this data's training episodes (same seed)
     data_info = {"data_seed": int(manifest["parameters"]["seed"]), "data_episodes": len(manifest["episodes"])}
+    data_id = manifest_id(cfg.data)
     if resume:
         previous = load_checkpoint(last_path)
         differ = settings_differ(previous.meta["extra"].get("train_config") or {}, cfg)
@@ -546,9 +546,9 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
             raise ValueError(f"{last_path} was written by a run with other settings ({'; '.join(differ)}); "
                              "rerun with those or drop --resume")
         theirs = previous.meta["data_manifest_id"]
-        if theirs and theirs != manifest_id(cfg.data):  # the same --data path, other data in it
+        if theirs and theirs != data_id:  # the same --data path, other data in it
             raise ValueError(f"{last_path} was trained on another dataset (manifest id {theirs}) than the one now in "
-                             f"{cfg.data} ({manifest_id(cfg.data)}); resume on that dataset, or drop --resume")
+                             f"{cfg.data} ({data_id}); resume on that dataset, or drop --resume")
         model.load_state_dict(previous.model.state_dict())
         frontend.load_state_dict(previous.frontend.state_dict())
         optimizer.load_state_dict(previous.meta["extra"]["optimizer"])
@@ -570,7 +570,6 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
     augment = (lambda s: augment_log_spectrogram(s, generator, augment_config)) if cfg.augment else None
     window_weight = (None if cfg.boundary_weight == 1.0 else  # 1: the plain mean, as in the paper
                      torch.from_numpy(np.where(train_set.within_terrain, 1.0, cfg.boundary_weight).astype(np.float32)))
-    data_id = manifest_id(cfg.data)
     while state["epoch"] < cfg.epochs and state["stale"] < cfg.patience:
         model.train()
         order = epoch_order(len(train_set), cfg.run_length, rng)[:per_epoch]

@@ -48,6 +48,7 @@ def belief_correct(belief: np.ndarray, truth: np.ndarray | int) -> np.ndarray:
     b = np.asarray(belief, dtype=np.float64)
     t = np.asarray(truth)
     on = t >= 0
-    mine = np.take_along_axis(b, np.where(on, t, 0)[..., None], axis=-1)[..., 0]
-    others = np.where(np.arange(b.shape[-1]) == np.where(on, t, 0)[..., None], -np.inf, b).max(axis=-1)
+    k = np.where(on, t, 0)[..., None]  # off course: any class, masked out below
+    mine = np.take_along_axis(b, k, axis=-1)[..., 0]
+    others = np.where(np.arange(b.shape[-1]) == k, -np.inf, b).max(axis=-1)
     return on & (mine > others)

@@ -46,6 +46,13 @@ def atomic_path(path: str | os.PathLike[str], suffix: str = "") -> Iterator[Path
         raise
 
 
+def write_bytes(path: str | os.PathLike[str], data: bytes | memoryview, suffix: str = "") -> None:
+    """Write ``data`` atomically. Callers encode in memory first (WAV, torch): Python's write
+    then reports a full disk as ``OSError`` ENOSPC, where the encoders' own file writers do not."""
+    with atomic_path(path, suffix=suffix) as tmp:
+        tmp.write_bytes(data)
+
+
 def check_writable_file(path: str | os.PathLike[str], option: str) -> None:
     """Raise ``OSError`` naming ``option`` now if ``path`` could not be written later: a folder
     in its place, or a folder for it that cannot be created or written. Commands call it before

@@ -12,7 +12,7 @@ import soundfile as sf
 from scipy.signal import resample_poly
 
 from terrain_gym.audio import SAMPLE_RATE
-from terrain_gym.fileio import atomic_path
+from terrain_gym.fileio import write_bytes
 
 SILENCE_RMS = 1e-6
 """A file whose RMS is below this (about -120 dBFS) is refused as silent."""
@@ -100,8 +100,7 @@ def _write_pcm16(path: str | os.PathLike[str], x: np.ndarray, sample_rate: int) 
     ``OSError`` (ENOSPC) as every other write does, not libsndfile's bare "System error."."""
     encoded = io.BytesIO()
     sf.write(encoded, x, int(sample_rate), subtype="PCM_16", format="WAV")
-    with atomic_path(path, suffix=".wav") as tmp:
-        tmp.write_bytes(encoded.getbuffer())
+    write_bytes(path, encoded.getbuffer(), suffix=".wav")
 
 
 def check_sample_rate(sample_rate: object) -> None:

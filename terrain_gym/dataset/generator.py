@@ -392,14 +392,13 @@ def _check_inputs(params: GenerateParams, workers: int, backend: str) -> dict[st
 def _check_parameters(root: Path, params: dict[str, Any]) -> None:
     path = root / "parameters.json"
     if path.is_file():
+        remedy = "it records the run's parameters, so restore it, or delete the folder and generate afresh"
         try:
             stored = json.loads(path.read_text())
         except (json.JSONDecodeError, UnicodeDecodeError) as err:
-            stored = err
+            raise DatasetError(f"{path} is damaged: not valid JSON ({err}); {remedy}") from None
         if not isinstance(stored, dict):
-            problem = f"not valid JSON ({stored})" if isinstance(stored, Exception) else "not a JSON object"
-            raise DatasetError(f"{path} is damaged: {problem}; it records the run's parameters, so restore it, "
-                               "or delete the folder and generate afresh")
+            raise DatasetError(f"{path} is damaged: not a JSON object; {remedy}")
         diff = sorted(k for k in set(stored) | set(params) if stored.get(k) != params.get(k))
         if diff:
             raise ValueError(
