@@ -25,7 +25,8 @@ SMALL = dict(channels=32, fc_units=64, lstm_units=32)  # narrow layers: seconds 
 @pytest.fixture(scope="module")
 def small_dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("cls") / "data"
-    generate(root, GenerateParams(hours=0.05, seed=11, seconds_per_class=1.5))  # 14 episodes, 12 for training
+    # 14 episodes, 12 for training; two workers, since the bytes are the same (tested) and it is the suite's longest set-up
+    generate(root, GenerateParams(hours=0.05, seed=11, seconds_per_class=1.5), workers=2)
     return root
 
 
@@ -38,8 +39,9 @@ def test_poly_learning_rate():
 @pytest.fixture(scope="module")
 def trained(small_dataset, tmp_path_factory):
     out = tmp_path_factory.mktemp("model") / "m2.pt"
-    # M2 at the paper's learning rate; small batches give enough SGD steps in seconds.
-    cfg = TrainConfig(data=str(small_dataset), out=str(out), model="m2", epochs=40, patience=40, batch_size=32,
+    # M2 at the paper's learning rate; small batches give enough SGD steps in seconds (20 epochs: val 0.70,
+    # test 0.51 in session 23, 40 gave 0.74 / 0.60 in twice the time; chance is 0.11).
+    cfg = TrainConfig(data=str(small_dataset), out=str(out), model="m2", epochs=20, patience=20, batch_size=32,
                       lr=0.01, augment=False, seed=0)
     return out, train(cfg, progress=False, log=lambda s: None)
 

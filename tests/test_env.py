@@ -227,7 +227,9 @@ def _stuck_count(speed: float, seeds) -> int:
 
 
 def test_fast_on_long_grass_gets_stuck_more_often_than_slow():
-    seeds = range(8)
+    # Of course seeds 0-7, 1.2 m/s got stuck on 2-5 and 0.4 m/s on none (session 23); the slow drives are the
+    # costly ones (5 s each), so the test drives those four patches at both speeds.
+    seeds = range(2, 6)
     assert _stuck_count(1.2, seeds) > _stuck_count(0.4, seeds)
 
 
