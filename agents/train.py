@@ -168,6 +168,47 @@ def _atomic_checkpoints(save_freq: int, folder: Path):
     return AtomicCheckpoint(save_freq=save_freq, save_path=str(folder), name_prefix="model")
 
 
+def _atomic_best(path: Path):
+    """Saves the model to ``path`` atomically each time ``EvalCallback`` finds a new best (its own
+    ``best_model_save_path`` writes in place: a kill while saving left a truncated best model)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from terrain_gym.fileio import atomic_path
+
+    class AtomicBest(BaseCallback):
+        def _on_step(self) -> bool:
+            with atomic_path(path, suffix=".zip") as tmp:
+                self.model.save(tmp)
+            return True
+    return AtomicBest()
+
+
+# What a resumed run must share with the interrupted one: what the policy observes and is
+# rewarded for (oracle and belief have the same spaces, so SB3 cannot tell them apart), and the
+# settings SB3 takes from the checkpoint, which would be ignored silently.
+RESUME_FIXED = ("obs_mode", "obs_kwargs", "env_kwargs")
+RESUME_FIXED_CONFIG = ("gamma", "n_steps", "buffer_size")
+
+
+def _check_resumed_card(path: Path, card: dict[str, Any]) -> None:
+    """Refuse ``--resume`` with settings other than those of the run card at ``path`` (runs of
+    versions before the card resume unchecked)."""
+    if not path.is_file():
+        return
+    try:
+        old = json.loads(path.read_text())
+        differ = [(k, old[k], card[k]) for k in RESUME_FIXED if old[k] != card[k]]
+        differ += [(k, old["config"][k], card["config"][k]) for k in RESUME_FIXED_CONFIG
+                   if old["config"][k] != card["config"][k]]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise ValueError(f"--resume: the run card {path} is damaged ({type(err).__name__}: {err}); restore it, "
+                         "or delete it to resume unchecked") from None
+    if differ:
+        said = "; ".join(f"{k}: the run has {a!r}, this command {b!r}" for k, a, b in differ)
+        raise ValueError(f"--resume: these settings differ from the interrupted run's ({path}): {said}. Resume "
+                         "with the run's settings, or train into a new --out")
+
+
 def _checkpoint_algo(path: Path) -> str | None:
     """The algorithm of an SB3 checkpoint by its hyperparameters (PPO clips, SAC has a target
     network's ``tau``); raises ``ValueError`` if the zip is truncated or corrupt."""
@@ -262,6 +303,9 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
     # worker processes) and leaves no empty --out folder behind.
     eval_env = _vec_env(AgentConfig(**{**asdict(cfg), "vec_env": "dummy"}), 1, cfg.seed + 10_000)
     try:
+        card = _card(cfg, eval_env)
+        if latest is not None:
+            _check_resumed_card(out / "run.json", card)
         check_writable_folder(out, "--out")
         ckpt_dir.mkdir(exist_ok=True)
         envs = _vec_env(cfg, cfg.n_envs, cfg.seed)
@@ -295,12 +339,12 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
         _progress_callback(cfg.timesteps, model.num_timesteps, enabled=progress),
         _atomic_checkpoints(period, ckpt_dir),
         EvalCallback(eval_env, n_eval_episodes=cfg.eval_episodes, eval_freq=max(1, cfg.eval_every // cfg.n_envs),
-                     best_model_save_path=str(out / "best"), log_path=str(out / "eval"), deterministic=True),
+                     callback_on_new_best=_atomic_best(out / "best" / "best_model.zip"), log_path=str(out / "eval"),
+                     deterministic=True),
     ])
     remaining = cfg.timesteps - model.num_timesteps
     start = time.perf_counter()
     try:
-        card = _card(cfg, eval_env)
         write_json(out / "run.json", card)  # now, not at the end: checkpoints and DIR/best need it
         if remaining > 0:
             # The evaluation env is a DummyVecEnv on purpose (in-process, see above); the same

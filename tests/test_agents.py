@@ -155,6 +155,19 @@ def test_train_agent_resumes_from_the_newest_readable_checkpoint(tmp_path, short
     assert sorted(p.name for p in ckpts.iterdir()) == sorted([*names, "model_128_steps.zip"])  # the damaged one rewritten
     with pytest.raises(ValueError, match=r"model_128_steps.zip is a PPO checkpoint; resume it with --algo ppo"):
         train_agent(AgentConfig(algo="sac", timesteps=160, **kw), resume=True, progress=False)
+    # Oracle and belief observe the same 14 numbers: the run card, not SB3, tells them apart.
+    with pytest.raises(ValueError, match=r"settings differ from the interrupted run's .*run.json\): obs_mode: the "
+                                         r"run has 'oracle', this command 'belief'; gamma: the run has 0.95, this "
+                                         r"command 0.9\. Resume with the run's settings"):
+        train_agent(AgentConfig(timesteps=160, **{**kw, "obs_mode": "belief", "gamma": 0.9}), resume=True,
+                    progress=False)
+    with pytest.raises(ValueError, match=r"env_kwargs: the run has .*'oracle'"):
+        train_agent(AgentConfig(timesteps=160, **{**kw, "env_kwargs": {"course": short_course}}), resume=True,
+                    progress=False)
+    (out / "run.json").write_text('{"obs_mode": ')
+    with pytest.raises(ValueError, match=r"the run card .*run.json is damaged .*delete it to resume unchecked"):
+        train_agent(AgentConfig(timesteps=160, **kw), resume=True, progress=False)
+    (out / "run.json").unlink()  # a run of a version before the card: SB3's space check still holds
     with pytest.raises(ValueError, match=r"does not fit these environments .*--obs-mode"):
         train_agent(AgentConfig(timesteps=160, **{**kw, "obs_mode": "blind"}), resume=True, progress=False)
     for path in ckpts.iterdir():
@@ -276,6 +289,7 @@ def test_checkpoints_and_the_best_model_find_the_run_card(tmp_path, short_course
                       env_kwargs={"course": short_course, "belief_source": "oracle"})
     train_agent(cfg, progress=False)
     assert json.loads((out / "model.json").read_text())["timesteps"] == 64  # 40 steps: two whole rollouts of 32
+    assert [p.name for p in (out / "best").iterdir()] == ["best_model.zip"]  # written atomically, no temporary left
     (out / "model.zip").unlink()
     (out / "model.json").unlink()  # what a run stopped before its end leaves: the run card only
     best = out / "best" / "best_model.zip"
