@@ -304,10 +304,12 @@ def _cmd_evaluate_classifier(args: argparse.Namespace) -> int:
                  + ("-" if row[p + "accuracy"] is None else f"{100 * row[p + 'accuracy']:.1f} %")
                  for p in ("", "within_terrain_")]
         print(f"  {group:<10} {cells[0]:<24} {cells[1]}")
-    print("by the clips at the window's end on its label's terrain (1: a patch boundary just crossed)")
-    for k, row in result["by_trailing_clips"].items():
-        print(f"  {k} of {len(result['by_trailing_clips'])}     {row['n']:>5} windows, "
-              + ("-" if row["accuracy"] is None else f"{100 * row['accuracy']:.1f} %"))
+    trailing = result["by_trailing_clips"]
+    if len(trailing) > 1:  # a one-clip model's windows all end "1 of 1": nothing to tell
+        print("by the clips at the window's end on its label's terrain (1: a patch boundary just crossed)")
+        for k, row in trailing.items():
+            print(f"  {k} of {len(trailing)}     {row['n']:>5} windows, "
+                  + ("-" if row["accuracy"] is None else f"{100 * row['accuracy']:.1f} %"))
     if "snr_mean" in result:
         from classifiers.evaluate import snr_table_markdown
 

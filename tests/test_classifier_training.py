@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from dataclasses import asdict
 
@@ -271,6 +272,7 @@ def test_cli_evaluate_writes_json_figures_and_snr_grid(trained, small_dataset, t
         assert (tmp_path / "fig" / name).read_bytes()[:4] == b"\x89PNG"
     said = capsys.readouterr().out
     assert "accuracy" in said and f"on {result['n']} windows" in said
+    assert "window's end" not in said  # an M2's windows are one clip: no delay after a boundary to tell
     # Again into the same folder without the grid: the first run's curves do not stay behind.
     assert main(["evaluate-classifier", "--checkpoint", str(out), "--data", str(small_dataset),
                  "--figures", str(tmp_path / "fig")]) == 0
@@ -462,7 +464,9 @@ def test_bad_numbers_and_a_dataset_without_test_split_are_told(small_dataset, tm
     assert main(["generate", "--out", str(one), "--hours", "0.003", "--seconds-per-class", "1", "--quiet"]) == 0
     assert "no validation or test episode" in capsys.readouterr().out
     assert main(["evaluate-classifier", "--data", str(one)]) == 0
-    assert "has no test split, so all its clips were evaluated, those of its train split too" in capsys.readouterr().out
+    said = capsys.readouterr().out
+    assert "has no test split, so all its clips were evaluated, those of its train split too" in said
+    assert re.search(r"^  1 of 5 +\d+ windows", said, re.M)  # the shipped W = 5 model's delay after a boundary
 
 
 def test_paths_in_the_settings_and_windows_that_cannot_be_made(small_dataset, tmp_path):
