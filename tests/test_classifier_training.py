@@ -466,7 +466,7 @@ def test_bad_numbers_and_a_dataset_without_test_split_are_told(small_dataset, tm
     assert main(["evaluate-classifier", "--data", str(one)]) == 0
     said = capsys.readouterr().out
     assert "has no test split, so all its clips were evaluated, those of its train split too" in said
-    assert re.search(r"^  1 of 5 +\d+ windows", said, re.M)  # the shipped W = 5 model's delay after a boundary
+    assert re.search(r"^  1 of 5 +\d+ windows", said, re.MULTILINE)  # the shipped W = 5 model's delay after a boundary
 
 
 def test_paths_in_the_settings_and_windows_that_cannot_be_made(small_dataset, tmp_path):
