@@ -31,13 +31,26 @@ class BeliefSource(Protocol):
     def __call__(self, clip: np.ndarray) -> np.ndarray: ...
 
 
+BELIEF_SUM_TOLERANCE = 1e-2
+"""How far from 1 a belief's sum may be: a bfloat16 softmax over nine classes is off by up to
+0.003 (float16: 0.0004, float32: 1e-7; measured over 5,000 random vectors), while unnormalised
+scores or logits are off by far more."""
+
+
 def check_belief(belief: np.ndarray, classes: tuple[str, ...] = TERRAIN_NAMES) -> np.ndarray:
-    """Return ``belief`` as float64 after checking it is a probability vector over ``classes``."""
+    """Return ``belief`` as float64 after checking it is a probability vector over ``classes``.
+
+    A sum within :data:`BELIEF_SUM_TOLERANCE` of 1 is accepted; one off by more than 1e-6 (a
+    half-precision softmax) is renormalised, so float32 beliefs pass unchanged."""
     b = np.asarray(belief, dtype=np.float64)
     if b.shape != (len(classes),):
         raise ValueError(f"a belief must have shape ({len(classes)},), got {b.shape}")
-    if not np.all(np.isfinite(b)) or np.any(b < -1e-9) or abs(b.sum() - 1.0) > 1e-5:
-        raise ValueError(f"a belief must be finite, non-negative and sum to 1, got {b}")
+    total = float(b.sum())
+    if not np.all(np.isfinite(b)) or np.any(b < -1e-9) or abs(total - 1.0) > BELIEF_SUM_TOLERANCE:
+        raise ValueError(f"a belief must be finite, non-negative and sum to 1 (within {BELIEF_SUM_TOLERANCE:g}), "
+                         f"got {b} (sum {total:.6g}); apply a softmax to scores or logits")
+    if abs(total - 1.0) > 1e-6:
+        b = np.clip(b, 0.0, None) / total
     return b
 
 

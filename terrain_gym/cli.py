@@ -530,7 +530,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="run the benchmarks under benchmarks/ and report figures")
     bench.add_argument("--json", metavar="PATH", help="write all figures into this JSON file")
     bench.add_argument("--quick", action="store_true", help="short runs (for smoke tests)")
-    bench.add_argument("--only", nargs="*", metavar="NAME", help="run only benchmarks whose name contains NAME")
+    bench.add_argument("--only", nargs="+", metavar="NAME", help="run only benchmarks whose name contains NAME")
     bench.set_defaults(func=_cmd_bench)
     return parser
 

@@ -193,8 +193,12 @@ def random_segments(
 
 
 def course_definition(course: str | Path | Sequence[Any]) -> tuple[str, tuple[Segment, ...]]:
-    """Resolve ``course`` (a named course, a JSON file of segments, or segments) to segments."""
-    if isinstance(course, Path) or (isinstance(course, str) and course.endswith(".json")):
+    """Resolve ``course`` (a named course, a JSON file of segments, or segments) to segments.
+
+    A string is a named course if there is one of that name, else a file if it ends in ``.json``
+    or names an existing file (of any suffix)."""
+    if isinstance(course, Path) or (isinstance(course, str) and course not in NAMED_COURSES
+                                    and (course.endswith(".json") or Path(course).is_file())):
         path = Path(course)
         try:
             data = json.loads(path.read_text())

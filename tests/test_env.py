@@ -516,3 +516,48 @@ def test_a_tied_belief_is_not_correct():
     env.reset(seed=0)
     assert env.step(speed_action(0.6))[4]["belief_correct"] is False
     env.close()
+
+
+def test_a_bad_course_is_refused_when_the_environment_is_made(tmp_path):
+    unknown = tmp_path / "unknown.json"
+    unknown.write_text('[["lava", 3.0]]')
+    for course, message in (([("lava", 3.0)], "unknown terrain 'lava'"), ([("asphalt", 0.01)], "segment 0"),
+                            ([], "at least one segment"), (str(unknown), "unknown terrain 'lava'")):
+        with pytest.raises(ValueError, match=message):  # at gym.make, not at the first reset (or in a worker)
+            gym.make("TerrainGym/SpeedAdapt-v1", course=course, belief_source="oracle")
+    # A course file is read as JSON whatever its suffix.
+    plain = tmp_path / "course.txt"
+    plain.write_text('[["asphalt", 1.5], ["cobble", 1.5]]')
+    env = gym.make("TerrainGym/SpeedAdapt-v1", course=str(plain), belief_source="oracle")
+    env.reset(seed=0)
+    assert env.unwrapped.course.name.startswith("course-s")
+    env.close()
+
+
+def test_stepping_an_ended_episode_is_refused_until_reset():
+    env = SpeedAdaptEnv(course=[Segment("asphalt", 1.0)], belief_source="oracle")
+    env.reset(seed=0)
+    terminated = False
+    while not terminated:
+        _, _, terminated, _, info = env.step(speed_action(1.2))
+    assert info["finished"]
+    with pytest.raises(RuntimeError, match=r"the episode has ended \(finished: terminated=True\); call reset\(\)"):
+        env.step(speed_action(1.2))  # it drove on past the course's end (and repeated a stuck penalty)
+    env.reset(seed=0)
+    env.step(speed_action(1.2))
+    env.close()
+
+
+def test_a_half_precision_belief_is_renormalised_and_scores_are_refused():
+    torch = pytest.importorskip("torch")
+    scores = torch.randn(9, generator=torch.Generator().manual_seed(0)) * 3
+    half = torch.softmax(scores, 0).to(torch.bfloat16).float().numpy()
+    env = SpeedAdaptEnv(course=SHORT, belief_source=lambda clip: half)
+    env.reset(seed=0)
+    belief = env.step(speed_action(0.6))[4]["belief"]
+    assert abs(half.sum() - 1) > 1e-6 and belief.sum() == pytest.approx(1.0, abs=1e-12)
+    np.testing.assert_allclose(belief, half / half.sum())
+    env = SpeedAdaptEnv(course=SHORT, belief_source=lambda clip: scores.numpy())
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"(?s)sum to 1 \(within 0.01\), got .* \(sum -6.97138\); apply a softmax"):
+        env.step(speed_action(0.6))

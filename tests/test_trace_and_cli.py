@@ -184,6 +184,9 @@ def test_cli_refuses_a_negative_seed_and_a_demand_folder_without_the_category(tm
         with pytest.raises(SystemExit) as caught:
             main(argv)
         assert caught.value.code == 2 and "must be a whole number >= 0" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as caught:  # a bare --only ran every benchmark
+        main(["bench", "--only"])
+    assert caught.value.code == 2 and "--only: expected at least one argument" in capsys.readouterr().err
     out = tmp_path / "x.wav"
     assert main(["audio", "--terrain", "cobble", "--noise", "domestic", "--snr", "0", "--demand", str(street_hum_demand),
                  "--out", str(out)]) == 2

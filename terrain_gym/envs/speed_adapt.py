@@ -18,7 +18,7 @@ from terrain_gym.audio.microphones import MICROPHONE_CHOICES, MicrophoneSpec, se
 from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, check_snr_db, mix_at_snr
 from terrain_gym.audio.renderer import AcousticRenderer
 from terrain_gym.beliefs import belief_correct, check_belief
-from terrain_gym.courses import NAMED_COURSES, Course, make_course
+from terrain_gym.courses import NAMED_COURSES, Course, course_definition, make_course
 from terrain_gym.envs.costs import PHYSICS_ONLY_WEIGHTS, STEP_S, CostTable, RewardWeights, StuckDetector
 from terrain_gym.envs.measure import StepMeasurement, VibrationSensor, measure_step
 from terrain_gym.envs.spectra import BANDS, log_spectrogram, n_frames
@@ -102,7 +102,8 @@ class SpeedAdaptEnv(gym.Env):
 
     Terminated when the robot reaches the end of the path, gets stuck (over 3 s, asked for at
     least 0.1 m/s but slower than half the commanded speed) or leaves the course for 1 s; truncated by the
-    ``max_episode_steps`` of the registration (1500 steps, 300 s).
+    ``max_episode_steps`` of the registration (1500 steps, 300 s). A terminated episode
+    refuses ``step()`` until ``reset()``.
 
     ## Arguments
 
@@ -219,6 +220,8 @@ class SpeedAdaptEnv(gym.Env):
         if isinstance(course, str) and course != "random" and course not in NAMED_COURSES and not Path(course).is_file():
             raise ValueError(f"unknown course {course!r}; choose 'random', one of: {', '.join(NAMED_COURSES)}, "
                              "or the path of a JSON course file")
+        if not (isinstance(course, str) and course == "random"):
+            course_definition(course)  # a bad terrain, length or file fails here, not at the first reset()
         self.course_spec = course
         self.course_seed = course_seed
         self.obs_mode = obs_mode
@@ -255,6 +258,7 @@ class SpeedAdaptEnv(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self._sim: TerrainSimulator | None = None
         self._failed_step: str | None = None  # what broke a step halfway; reset() clears it
+        self._ended = ""  # why the episode terminated ("finished", "stuck", "off course"); reset() clears it
         self._course: Course | None = None
         # One bank per environment, from a fixed seed: episodes differ by the segments drawn. A
         # DEMAND folder is read now, so that a bad one fails here; stand-ins are synthesised lazily.
@@ -298,6 +302,7 @@ class SpeedAdaptEnv(gym.Env):
                              "gym.make('TerrainGym/SpeedAdapt-v1', course_seed=5)")
         super().reset(seed=seed)
         self._failed_step = None
+        self._ended = ""
         rng = self.np_random
         course_seed = self.course_seed if self.course_seed is not None else int(rng.integers(2**31))
         audio_seed = int(rng.integers(2**31))
@@ -335,6 +340,8 @@ class SpeedAdaptEnv(gym.Env):
         if self._failed_step:
             raise RuntimeError(f"the last step failed halfway ({self._failed_step}), so this episode cannot go on; "
                                "call reset() before step()")
+        if self._ended:  # stepping on would repeat the stuck penalty or drive past the course's end
+            raise RuntimeError(f"the episode has ended ({self._ended}: terminated=True); call reset() before step()")
         speed = self.action_to_speed(action)
         sim = self._sim
         sim.set_target_speed(speed)
@@ -376,6 +383,8 @@ class SpeedAdaptEnv(gym.Env):
         terms = self._reward_terms(m, gained, speed, truth, stuck, limit)
         reward = float(sum(terms.values()))
         terminated = bool(finished or stuck or off_course)
+        if terminated:
+            self._ended = "finished" if finished else "stuck" if stuck else "off course"
         pos = sim.base_pose()[0]
         info: dict[str, Any] = {
             "reward_terms": terms,
