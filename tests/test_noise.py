@@ -390,6 +390,8 @@ def test_load_demand_all_layouts(tmp_path: Path) -> None:
     ch02 = load_demand(d, channel="ch02", max_seconds=0.1)
     assert rms(ch02["domestic"][0]) * math.sqrt(2) == pytest.approx(0.1, rel=0.05)
     assert ch02["domestic"][0].size == int(0.1 * FS)
+    whole = load_demand(d, channel="ch02")["domestic"][0]  # only the kept part is resampled, to the same samples
+    np.testing.assert_array_equal(ch02["domestic"][0], whole[: int(0.1 * FS)])
     # another output rate
     assert abs(load_demand(d, sample_rate=16_000)["nature"][0].size - 4000) <= 1
 
@@ -410,6 +412,15 @@ def test_load_demand_errors(tmp_path: Path) -> None:
     write(tiny / "STRAFFIC" / "ch01.wav", 10 / 48_000, 48_000, 1, 0.5)
     with pytest.raises(ValueError, match=r"STRAFFIC.ch01\.wav: 0.000 s is too short for a DEMAND recording"):
         load_demand(tiny)
+    with pytest.raises(ValueError, match=r"too short for a DEMAND recording"):
+        load_demand(tiny, max_seconds=0.05)  # the whole file's length, not the part kept
+    late = tmp_path / "late"  # NaN after the first 50 ms: the checks read the whole file, not the part kept
+    samples = 0.5 * np.sin(np.arange(24_000) * 0.3)
+    samples[12_000] = np.nan
+    (late / "STRAFFIC").mkdir(parents=True)
+    sf.write(str(late / "STRAFFIC" / "ch01.wav"), samples, 48_000, subtype="FLOAT")
+    with pytest.raises(ValueError, match=r"STRAFFIC.ch01\.wav: the file contains NaN"):
+        load_demand(late, max_seconds=0.05)
     corrupt = tmp_path / "corrupt"
     (corrupt / "PCAFETER").mkdir(parents=True)
     (corrupt / "PCAFETER" / "ch01.wav").write_bytes(b"RIFF\x00\x00garbage" * 10)

@@ -40,12 +40,13 @@ from pathlib import Path
 from types import MappingProxyType
 
 import numpy as np
+import soundfile as sf
 from scipy import fft as sp_fft
 from scipy import signal as sps
 
 from terrain_gym.arguments import check_seed
 from terrain_gym.audio import SAMPLE_RATE
-from terrain_gym.audio.wavio import SILENCE_RMS, read_audio
+from terrain_gym.audio.wavio import SILENCE_RMS, check_max_seconds, read_audio
 from terrain_gym.fileio import sha256_of
 
 __all__ = [
@@ -1018,19 +1019,19 @@ worst (cf. the sample bank's 50 ms ``MIN_RECORDING_S``, whose grains are not loo
 
 
 def _read_recording(path: Path, sample_rate: int, max_seconds: float | None) -> np.ndarray:
-    x = read_audio(path, sample_rate)
-    if x.size < MIN_DEMAND_S * sample_rate:
-        raise ValueError(f"{path}: {x.size / sample_rate:.3f} s is too short for a DEMAND recording (at least "
-                         f"{MIN_DEMAND_S:g} s; looped, it would be a tone, not the scene); use the full recording")
-    if max_seconds is not None:
-        x = x[: max(1, int(max_seconds * sample_rate))]
+    x = read_audio(path, sample_rate, max_seconds=max_seconds)
+    info = sf.info(str(path))  # the whole file's length (x may be its first max_seconds)
+    if info.frames < MIN_DEMAND_S * info.samplerate:
+        raise ValueError(f"{path}: {info.frames / info.samplerate:.3f} s is too short for a DEMAND recording (at "
+                         f"least {MIN_DEMAND_S:g} s; looped, it would be a tone, not the scene); use the full recording")
     return np.ascontiguousarray(x, dtype=np.float32)
 
 
 def check_demand_covers(folder: str | os.PathLike[str], category: str) -> None:
     """Raise ``ValueError`` if the DEMAND ``folder`` holds no recording of ``category`` (one that
     DEMAND has: white has none), instead of letting the synthetic stand-in take its place
-    silently; reading the recordings' first 50 ms also refuses a corrupt one now."""
+    silently; decoding every recording (resampling only its first 50 ms, a second or so less per
+    5-minute recording) also refuses a corrupt, silent or short one now."""
     found = load_demand(folder, max_seconds=0.05)
     if DEMAND_CATEGORIES[_check_category(category)] and category not in found:
         raise ValueError(
@@ -1049,9 +1050,7 @@ def demand_checksums(folder: str | os.PathLike[str], channel: str = "ch01") -> d
 def _read_demand(folder: str | os.PathLike[str], sample_rate: int, channel: str,
                  max_seconds: float | None) -> dict[str, np.ndarray]:
     """Every DEMAND recording found in ``folder``: recording name -> samples."""
-    if max_seconds is not None and not (isinstance(max_seconds, (int, float)) and not isinstance(max_seconds, bool)
-                                        and math.isfinite(max_seconds) and max_seconds > 0):
-        raise ValueError(f"max_seconds must be a positive number of seconds (or None: whole recordings), got {max_seconds!r}")
+    check_max_seconds(max_seconds)  # before the folder is searched
     return {rec: _read_recording(path, sample_rate, max_seconds)
             for rec, path in _demand_files(folder, channel).items()}
 

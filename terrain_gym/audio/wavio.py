@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import math
 import os
 from fractions import Fraction
 from pathlib import Path
@@ -26,12 +27,21 @@ def resample(x: np.ndarray, from_rate: int, to_rate: int = SAMPLE_RATE) -> np.nd
     return resample_poly(x, ratio.numerator, ratio.denominator).astype(np.float32)
 
 
+def check_max_seconds(max_seconds: object) -> None:
+    """Refuse a ``max_seconds`` that is not a positive number of seconds or ``None``."""
+    if max_seconds is not None and not (isinstance(max_seconds, (int, float)) and not isinstance(max_seconds, bool)
+                                        and math.isfinite(max_seconds) and max_seconds > 0):
+        raise ValueError(f"max_seconds must be a positive number of seconds (or None: whole recordings), got {max_seconds!r}")
+
+
 def read_audio(path: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
-               allow_silent: bool = False) -> np.ndarray:
+               allow_silent: bool = False, max_seconds: float | None = None) -> np.ndarray:
     """Read a sound file of any rate, bit depth and channel count as mono float32 at ``sample_rate``.
 
     Channels are averaged; the result has shape ``(n,)``, with values in [-1, 1] for integer
-    formats (floating-point files are returned as stored, which may exceed 1).
+    formats (floating-point files are returned as stored, which may exceed 1). With
+    ``max_seconds`` only the first that many seconds are resampled and returned; the checks
+    below still see the whole file.
 
     Raises
     ------
@@ -40,6 +50,7 @@ def read_audio(path: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
         (RMS below :data:`SILENCE_RMS`) and ``allow_silent`` is false.
     """
     check_sample_rate(sample_rate)
+    check_max_seconds(max_seconds)
     p = Path(path)
     try:
         data, rate = sf.read(str(p), dtype="float32", always_2d=True)
@@ -52,6 +63,10 @@ def read_audio(path: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
         raise ValueError(f"{p}: the file contains NaN or infinite samples")
     if not allow_silent and float(np.sqrt(np.mean(mono.astype(np.float64) ** 2))) < SILENCE_RMS:
         raise ValueError(f"{p}: the file is silent (RMS below -120 dBFS)")
+    if max_seconds is not None:  # resampling is most of the time: a 5 min 48 kHz file reads in 0.1 s, resamples in 1.2
+        keep = int(max_seconds * sample_rate)
+        margin = int(rate) // 20  # 50 ms past the end: the polyphase filter's reach, so the kept part is unchanged
+        return resample(mono[: int(max_seconds * rate) + margin], int(rate), sample_rate)[: max(1, keep)]
     return resample(mono, int(rate), sample_rate)
 
 
