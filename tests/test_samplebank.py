@@ -169,6 +169,13 @@ def _make_silent(root: Path) -> str:
     return "quiet.wav"
 
 
+def _make_antiphase(root: Path) -> str:
+    write(root / "cobble" / "a.wav", band_noise(0.1, 100, 5000))
+    x = band_noise(0.1, 100, 5000, seed=2)
+    write(root / "cobble" / "antiphase.wav", np.stack([x, -x], axis=1))  # mixed to mono: 16-bit residue only
+    return "antiphase.wav"
+
+
 def _make_missing(root: Path) -> str:
     return str(root)  # never created
 
@@ -180,6 +187,7 @@ def _make_missing(root: Path) -> str:
     (_make_no_wavs, "no .wav files"),
     (_make_corrupt, "not a readable sound file"),
     (_make_silent, "silent"),
+    (_make_antiphase, "channels cancel when averaged to mono"),
     (_bad_json("{not json"), "not valid JSON"),
     (_bad_json('{"default_speed_mps": -0.5}'), "> 0"),
     (_bad_json('{"default_normal_force_n": 0}'), "> 0"),
@@ -190,7 +198,7 @@ def _make_missing(root: Path) -> str:
     (_bad_json('{"files": {"cobble/a.wav": {"speed": 0.5}}}'), "unknown keys"),
     (_bad_json('{"default_speed": 0.5}'), "unknown keys"),
     (_bad_json('[1, 2]'), "JSON object"),
-], ids=["missing", "empty", "unknown-terrain", "no-wavs", "corrupt", "silent", "json-syntax",
+], ids=["missing", "empty", "unknown-terrain", "no-wavs", "corrupt", "silent", "antiphase", "json-syntax",
         "json-neg-speed", "json-zero-force", "json-nan", "json-string", "json-inf",
         "json-no-such-file", "json-bad-entry-key", "json-bad-top-key", "json-not-object"])
 def test_bad_banks_fail_naming_the_culprit(tmp_path: Path, make, extra: str) -> None:

@@ -27,6 +27,12 @@ def resample(x: np.ndarray, from_rate: int, to_rate: int = SAMPLE_RATE) -> np.nd
     return resample_poly(x, ratio.numerator, ratio.denominator).astype(np.float32)
 
 
+CANCELLING_CHANNELS = 0.01
+"""A multichannel file whose mono mix is 40 dB below its loudest channel is refused: its
+channels cancel (antiphase), so averaging leaves only residue. Real stereo recordings mix
+within a few dB of their channels."""
+
+
 def check_max_seconds(max_seconds: object) -> None:
     """Refuse a ``max_seconds`` that is not a positive number of seconds or ``None``."""
     if max_seconds is not None and not (isinstance(max_seconds, (int, float)) and not isinstance(max_seconds, bool)
@@ -46,8 +52,9 @@ def read_audio(path: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
     Raises
     ------
     ValueError
-        Naming the file, when it cannot be decoded, holds no samples, or is silent
-        (RMS below :data:`SILENCE_RMS`) and ``allow_silent`` is false.
+        Naming the file, when it cannot be decoded, holds no samples, is silent (RMS below
+        :data:`SILENCE_RMS`) and ``allow_silent`` is false, or its channels cancel when averaged
+        (:data:`CANCELLING_CHANNELS`).
     """
     check_sample_rate(sample_rate)
     check_max_seconds(max_seconds)
@@ -61,8 +68,15 @@ def read_audio(path: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
     mono = data.mean(axis=1, dtype=np.float32)
     if not np.all(np.isfinite(mono)):
         raise ValueError(f"{p}: the file contains NaN or infinite samples")
-    if not allow_silent and float(np.sqrt(np.mean(mono.astype(np.float64) ** 2))) < SILENCE_RMS:
+    mono_rms = float(np.sqrt(np.mean(mono.astype(np.float64) ** 2)))
+    if not allow_silent and mono_rms < SILENCE_RMS:
         raise ValueError(f"{p}: the file is silent (RMS below -120 dBFS)")
+    if data.shape[1] > 1:
+        loudest = float(np.sqrt(np.mean(data.astype(np.float64) ** 2, axis=0)).max())
+        if mono_rms < CANCELLING_CHANNELS * loudest:
+            raise ValueError(f"{p}: its {data.shape[1]} channels cancel when averaged to mono (the mix is "
+                             f"{20 * math.log10(max(mono_rms, 1e-30) / loudest):.0f} dB below its loudest channel: "
+                             "one is in antiphase); export one channel, or invert the other")
     if max_seconds is not None:  # resampling is most of the time: a 5 min 48 kHz file reads in 0.1 s, resamples in 1.2
         keep = int(max_seconds * sample_rate)
         margin = int(rate) // 20  # 50 ms past the end: the polyphase filter's reach, so the kept part is unchanged
