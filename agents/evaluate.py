@@ -140,41 +140,70 @@ def format_table(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def robustness_figure(result: dict[str, Any], path: str | Path) -> int:
-    """Return and belief accuracy against SNR, one line per noise category and classifier;
-    returns the number of lines drawn per panel."""
+def robustness_figure(result: dict[str, Any], path: str | Path) -> dict[str, int]:
+    """Return and belief accuracy per condition: the SNRs on a categorical axis after "clean",
+    one line per noise category (colour) and classifier (line style and marker), and the phone
+    microphone as unconnected points at the right; returns the curves and phone points drawn
+    per panel."""
+    from matplotlib.lines import Line2D
+
     from terrain_gym.plots import _pyplot, save_figure
 
     plt = _pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4), dpi=120)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.6), dpi=120)
     rows = result["conditions"]
-    styles = dict(zip(CLASSIFIERS, (("-", "solid"), ("--", "dashed"), (":", "dotted"))))
-    for clf, (style, _) in styles.items():
+    styles = dict(zip(CLASSIFIERS, (("-", "o"), ("--", "s"), (":", "^"))))
+    labels = ["clean", *(f"{snr:g} dB" for snr in SNRS_DB), "phone mic"]
+    phone_x = len(labels) - 1
+    drawn = {"curves": 0, "phone": 0}
+    used_classifiers, used_categories = [], []
+    for j, (clf, (style, marker)) in enumerate(styles.items()):
         clean = rows.get(f"{clf}/clean")
         for k, cat in enumerate(NOISE_CATEGORIES):
-            pts = [(snr, rows[f"{clf}/{cat}@{snr:g}dB"]) for snr in SNRS_DB if f"{clf}/{cat}@{snr:g}dB" in rows]
+            pts = [(1 + i, rows[f"{clf}/{cat}@{snr:g}dB"]) for i, snr in enumerate(SNRS_DB)
+                   if f"{clf}/{cat}@{snr:g}dB" in rows]
             if not pts:
                 continue
-            xs = [p[0] for p in pts] + ([30.0] if clean else [])
+            pts = ([(0, clean)] if clean else []) + pts
             for ax, key in zip(axes, ("return", "belief_accuracy")):
-                ys = [p[1][key] for p in pts] + ([clean[key]] if clean else [])
-                ax.plot(xs, ys, style, color=f"C{k}", marker="o", markersize=3,
-                        label=f"{cat} ({clf})" if ax is axes[0] else None)
+                xs, ys = [x for x, _ in pts], [r[key] for _, r in pts]
+                ax.plot(xs, ys, marker=marker, color=f"C{k}", markersize=4, linestyle="none")
+                for i in range(len(xs) - 1):  # lines join neighbouring conditions only: none across an SNR not run
+                    if xs[i + 1] - xs[i] == 1:
+                        ax.plot(xs[i:i + 2], ys[i:i + 2], style, color=f"C{k}")
+            drawn["curves"] += 1
+            used_classifiers += [clf] if clf not in used_classifiers else []
+            used_categories += [cat] if cat not in used_categories else []
+        phone = rows.get(f"{clf}/clean/phone")
+        if phone:
+            for ax, key in zip(axes, ("return", "belief_accuracy")):
+                ax.plot([phone_x + 0.15 * (j - 1)], [phone[key]], marker=marker, color="black", markersize=6,
+                        linestyle="none")  # side by side: two classifiers' phone points can coincide
+            drawn["phone"] += 1
+            used_classifiers += [clf] if clf not in used_classifiers else []
     for ax, label in zip(axes, ("mean return", "belief accuracy")):
-        ax.set_xlabel("SNR (dB; 30 = clean)")
+        ax.set_xticks(range(len(labels)), labels)
+        ax.set_xlim(-0.4, len(labels) - 0.6)
+        ax.set_xlabel("condition (ambient noise at an SNR, or the phone microphone without noise)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-    if axes[0].get_legend_handles_labels()[0]:
-        axes[0].legend(fontsize=6, ncol=2)
+    if used_classifiers:
+        # Two keys: colour is the noise, line and marker the classifier (drawn black for the phone).
+        axes[0].legend(handles=[Line2D([], [], color=f"C{NOISE_CATEGORIES.index(c)}", lw=2, label=c)
+                                for c in used_categories], title="noise", fontsize=7, title_fontsize=7,
+                       loc="lower left")
+        axes[1].legend(handles=[Line2D([], [], color="black", linestyle=styles[c][0], marker=styles[c][1],
+                                       label=f"{c} classifier") for c in used_classifiers],
+                       handlelength=4, fontsize=7, loc="lower left")
     else:
         for ax in axes:
-            ax.text(0.5, 0.5, "no noisy conditions evaluated\n(use --grid quick or full,\nor name noisy --conditions)", ha="center",
-                    va="center", transform=ax.transAxes)
-    lines = len(axes[0].lines)
-    fig.suptitle(f"closed-loop robustness of {result['policy']} ("
-                 + ", ".join(f"{word}: {clf}" for clf, (_, word) in styles.items()) + " classifier)")
+            ax.text(0.5, 0.5, "no noisy or phone conditions evaluated\n(use --grid quick or full,\nor name them in "
+                    "--conditions)", ha="center", va="center", transform=ax.transAxes)
+    episodes = result.get("episodes")
+    fig.suptitle(f"closed-loop robustness of {result['policy']}"
+                 + (f" (each point: the mean of {episodes} episode{'s' if episodes != 1 else ''})" if episodes else ""))
     save_figure(fig, path)
-    return lines
+    return drawn
 
 
 def write_agent_figures(result: dict[str, Any], logs: dict[str, EpisodeLog], folder: str | Path) -> list[Path]:

@@ -236,41 +236,57 @@ def write_figures(result: dict[str, Any], folder: str | Path) -> list[Path]:
         save_figure(fig, written[-1])
     names = [n.replace("_", " ") for n in TERRAIN_NAMES]
     conf = np.array(result["confusion"], dtype=float)
-    norm = conf / np.maximum(conf.sum(axis=1, keepdims=True), 1)
-    fig, ax = plt.subplots(figsize=(7, 6), dpi=120)
-    im = ax.imshow(norm, cmap="Blues", vmin=0, vmax=1)
+    rows = conf.sum(axis=1)
+    percent = 100 * conf / np.maximum(rows[:, None], 1)
+    # Which model on which windows: the three shipped models' figures looked alike.
+    what = (f"{Path(str(result.get('checkpoint', 'model'))).name} on {result.get('split', 'all')} windows of "
+            f"{Path(str(result.get('data', 'data'))).name} (n = {result['n']:,})")
+    fig, ax = plt.subplots(figsize=(7.5, 6.5), dpi=120)
+    im = ax.imshow(percent, cmap="Blues", vmin=0, vmax=100)
     for i in range(len(names)):
         for j in range(len(names)):
-            if conf[i, j]:
-                ax.text(j, i, f"{100 * norm[i, j]:.0f}", ha="center", va="center", fontsize=7,
-                        color="white" if norm[i, j] > 0.5 else "black")
+            if conf[i, j]:  # "<1": a few windows, not none (an empty cell is none)
+                cell = f"{percent[i, j]:.0f}" if percent[i, j] >= 0.5 else "<1"
+                ax.text(j, i, cell, ha="center", va="center", fontsize=7,
+                        color="white" if percent[i, j] > 50 else "black")
     ax.set_xticks(range(len(names)), names, rotation=45, ha="right", fontsize=8)
-    ax.set_yticks(range(len(names)), names, fontsize=8)
+    ax.set_yticks(range(len(names)), [f"{n} ({int(r):,})" for n, r in zip(names, rows)], fontsize=8)
     ax.set_xlabel("predicted")
-    ax.set_ylabel("true")
-    ax.set_title(f"confusion (% of true class), accuracy {100 * result['accuracy']:.2f} %")
-    fig.colorbar(im, ax=ax, shrink=0.8)
+    ax.set_ylabel("true (windows)")
+    ax.set_title(f"confusion, accuracy {100 * result['accuracy']:.2f} %\n{what}", fontsize=9)
+    fig.colorbar(im, ax=ax, shrink=0.8, label="% of the true class's windows")
     save(fig, "confusion_matrix.png")
 
-    recall = [result["per_class_recall"][n] or 0.0 for n in TERRAIN_NAMES]
-    fig, ax = plt.subplots(figsize=(7, 3.5), dpi=120)
-    ax.bar(names, [100 * r for r in recall], color="#4477aa")
+    recall = [result["per_class_recall"][n] for n in TERRAIN_NAMES]
+    fig, ax = plt.subplots(figsize=(7.5, 3.8), dpi=120)
+    bars = ax.bar(names, [100 * (r or 0.0) for r in recall], color="#4477aa")
+    for bar, r in zip(bars, recall):  # a class without windows has no recall: "n/a", not a 0 % bar
+        ax.text(bar.get_x() + bar.get_width() / 2, 100 * (r or 0.0) + 1, "n/a" if r is None else f"{100 * r:.1f}",
+                ha="center", va="bottom", fontsize=7)
+    known = [r for r in recall if r is not None]
+    if known:
+        ax.axhline(100 * np.mean(known), color="black", lw=0.8, ls="--", label=f"mean {100 * np.mean(known):.1f} %")
+        ax.legend(fontsize=7, loc="lower right")
     ax.set_ylabel("recall (%)")
-    ax.set_ylim(0, 100)
-    ax.tick_params(axis="x", rotation=45, labelsize=8)
-    ax.set_title("per-class recall")
+    ax.set_ylim(0, 108)
+    ax.set_xticks(range(len(names)), names, rotation=45, ha="right", rotation_mode="anchor", fontsize=8)
+    ax.set_title(f"per-class recall\n{what}", fontsize=9)
     save(fig, "per_class_recall.png")
 
     if "snr_grid" in result:
-        fig, ax = plt.subplots(figsize=(7, 4), dpi=120)
+        fig, ax = plt.subplots(figsize=(7.5, 4.5), dpi=120)
         xs = ["clean"] + [f"{s:g}" for s in SNR_GRID_DB]
-        for cat, row in result["snr_grid"].items():
-            ax.plot(range(len(xs)), [100 * row[x] for x in xs], marker="o", label=cat)
+        for k, (cat, row) in enumerate(result["snr_grid"].items()):
+            ax.plot(range(len(xs)), [100 * row[x] for x in xs], marker="os^vDP*"[k % 7], markersize=4, label=cat)
+        means = [100 * result["accuracy"]] + [100 * result["snr_mean"][x] for x in xs[1:]]
+        ax.plot(range(len(xs)), means, color="black", lw=2.0, label="mean of the categories")
+        ax.axhline(100 / len(TERRAIN_NAMES), color="grey", lw=0.8, ls=":", label="chance (1 in 9)")
         ax.set_xticks(range(len(xs)), [x if x == "clean" else f"{x} dB" for x in xs])
-        ax.set_ylabel("accuracy (%)")
+        ax.set_xlabel("signal-to-noise ratio of the mix")
+        ax.set_ylabel("accuracy (%, all windows)")
         ax.set_ylim(0, 100)
         ax.legend(fontsize=7, ncol=2)
-        ax.set_title("accuracy against SNR per noise category")
+        ax.set_title(f"accuracy against SNR per noise category\n{what}", fontsize=9)
         save(fig, "snr_curves.png")
     else:  # an earlier run's curves into the same folder would pass for this checkpoint's
         (Path(folder) / "snr_curves.png").unlink(missing_ok=True)

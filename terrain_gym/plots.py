@@ -32,7 +32,8 @@ def save_figure(fig, path: str | os.PathLike[str]) -> None:
         if fmt not in supported:
             raise ValueError(f"cannot write a figure as {suffix!r} ({path}); use one of: "
                              f"{', '.join('.' + k for k in sorted(supported))}")
-        fig.tight_layout()
+        if fig.get_layout_engine() is None:  # a figure made with layout="constrained" lays itself out
+            fig.tight_layout()
         with atomic_path(path, suffix=suffix or ".png") as tmp:
             fig.savefig(tmp, format=fmt)
     finally:
@@ -57,20 +58,47 @@ def draw_course(ax, course: Course) -> None:
         ax.add_patch(Rectangle((p.x_min, p.y_min), w, h, facecolor=TERRAIN_COLOURS[p.terrain_index],
                                alpha=0.45, edgecolor="white", linewidth=1.0))
         cx, cy = p.center_xy
-        ax.text(cx, cy + 0.32 * h, p.terrain.replace("_", " "), ha="center", va="center", fontsize=6,
-                rotation=90 if h > w else 0)
+        name = p.terrain.replace("_", " ").replace("grass medium high", "grass\nmedium high")
+        # Beside the path (which runs along the patch's middle), inside the patch.
+        at = (cx + 0.3 * w, cy) if h > w else (cx, cy + 0.3 * h)
+        ax.text(*at, name, ha="center", va="center", fontsize=6, rotation=90 if h > w else 0, linespacing=0.9)
     ax.plot(course.path_xy[:, 0], course.path_xy[:, 1], "--", color="white", linewidth=0.8)
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
 
 
+def course_figure(course: Course, rows: int = 1, dpi: int = 120):
+    """A figure of ``rows`` course maps stacked, sized to the course's shape: a straight course
+    (30 x 1.6 m) is a wide strip, so a fixed figure left most of it blank. Returns ``fig, axes``."""
+    plt = _pyplot()
+    lo = np.min([[p.x_min, p.y_min] for p in course.patches], axis=0)
+    hi = np.max([[p.x_min + p.size_xy[0], p.y_min + p.size_xy[1]] for p in course.patches], axis=0)
+    dx, dy = np.maximum(hi - lo, 0.1)
+    width = 14.0 if dx > 8 * dy else 10.0  # long strips get more inches, so their patches stay legible
+    map_in = float(np.clip(0.85 * width * dy / dx, 0.9, 6.0))  # the map's height at equal aspect
+    fig, axes = plt.subplots(rows, 1, figsize=(width, rows * (map_in + 1.5)), dpi=dpi, squeeze=False)
+    return fig, axes[:, 0]
+
+
+def map_key_axes(ax):
+    """An axes 0.12 inch tall, 0.5 inch below a course map and as wide as it, for its colour bar
+    or legend (a colour bar beside a 30 x 1.6 m strip was many times taller than the map)."""
+    from mpl_toolkits.axes_grid1 import make_axes_locatable
+
+    return make_axes_locatable(ax).append_axes("bottom", size=0.12, pad=0.5)
+
+
+def map_colorbar(fig, mappable, ax, label: str) -> None:
+    """A horizontal colour bar under a course map (:func:`map_key_axes`)."""
+    fig.colorbar(mappable, cax=map_key_axes(ax), label=label, orientation="horizontal")
+
+
 def trajectory_figure(course: Course, trace: ContactTrace, path: str | os.PathLike[str], title: str = "") -> None:
     """Write a PNG: course map with the trajectory coloured by measured speed."""
-    plt = _pyplot()
     from matplotlib.collections import LineCollection
 
-    fig, ax = plt.subplots(figsize=(10, 4.5), dpi=130)
+    fig, (ax,) = course_figure(course, dpi=130)
     draw_course(ax, course)
     xy = trace.base_position_m[:, :2]
     speed = np.linalg.norm(trace.base_linear_velocity_mps[:, :2], axis=1)
@@ -79,10 +107,10 @@ def trajectory_figure(course: Course, trace: ContactTrace, path: str | os.PathLi
     speed = np.convolve(speed, np.ones(k) / k, mode="same")
     if len(xy) > 1:
         segs = np.stack([xy[:-1], xy[1:]], axis=1)
-        lc = LineCollection(segs, cmap="viridis", linewidth=2.5)
+        lc = LineCollection(segs, cmap="viridis", linewidth=2.5, capstyle="round")
         lc.set_array(speed[1:])
         ax.add_collection(lc)
-        fig.colorbar(lc, ax=ax, label="speed (m/s)", shrink=0.8)
+        map_colorbar(fig, lc, ax, "speed (m/s)")
     ax.autoscale_view()
     ax.set_title(title or f"{course.name}: trajectory coloured by speed")
     save_figure(fig, path)
@@ -101,16 +129,28 @@ def spectrogram_figure(clips: dict[str, np.ndarray], path: str | os.PathLike[str
     names = list(clips)
     cols = 3
     rows = int(np.ceil(len(names) / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 2.8 * rows), dpi=110, squeeze=False)
-    for ax, name in zip(axes.ravel(), names):
+    fig, axes = plt.subplots(rows, cols, figsize=(4.4 * cols, 2.8 * rows), dpi=110, squeeze=False, sharex=True,
+                             sharey=True, layout="constrained")
+    spectra = {}
+    for name in names:
         f, t, z = stft(clips[name], fs=sample_rate, window="hamming", nperseg=2048, noverlap=1024,
                        boundary=None, padded=False)
-        db = 20 * np.log10(np.abs(z[:512]) + 1e-9)
-        ax.pcolormesh(t, f[:512] / 1000, db, shading="auto", cmap="magma", vmin=db.max() - 80, vmax=db.max())
+        spectra[name] = (t, f[:512] / 1000, 20 * np.log10(np.abs(z[:512]) + 1e-9))
+    # One colour scale for all panels, so that their loudness compares (each to its own peak
+    # made a quiet floor look as loud as cobble).
+    top = max(db.max() for _, _, db in spectra.values())
+    image = None
+    for k, (ax, name) in enumerate(zip(axes.ravel(), names)):
+        t, f_khz, db = spectra[name]
+        image = ax.pcolormesh(t, f_khz, db, shading="auto", cmap="magma", vmin=top - 80, vmax=top)
         ax.set_title(name.replace("_", " "), fontsize=9)
-        ax.set_xlabel("time (s)", fontsize=8)
-        ax.set_ylabel("frequency (kHz)", fontsize=8)
+        if k // cols == rows - 1 or k + cols >= len(names):
+            ax.set_xlabel("time (s)", fontsize=8)
+        if k % cols == 0:
+            ax.set_ylabel("frequency (kHz)", fontsize=8)
         ax.tick_params(labelsize=7)
+    if image is not None:
+        fig.colorbar(image, ax=axes, shrink=0.6, label="|X| (dB, 2048-sample frames; one scale for all panels)")
     _save_grid(fig, axes, len(names), title, path)
 
 
@@ -131,12 +171,21 @@ def noise_spectra_figure(freq_hz: np.ndarray, robot_db: np.ndarray, noise_db: di
         ax.semilogx(freq_hz[keep], noise_db[name][keep], color="tab:red", lw=1.0, label="noise at 0 dB SNR")
         for (lo, hi), snr in zip(bands, band_snr[name]):
             ax.axvspan(max(lo, 20.0), hi, color="tab:blue" if snr >= 0 else "tab:orange", alpha=0.08)
-            ax.text(np.sqrt(max(lo, 20.0) * hi), 0.97, f"{snr:+.0f}", transform=ax.get_xaxis_transform(),
-                    ha="center", va="top", fontsize=7)
+            ax.text(np.sqrt(max(lo, 20.0) * hi), 0.97, f"{round(snr) + 0:+d}", transform=ax.get_xaxis_transform(),
+                    ha="center", va="top", fontsize=7)  # round(-0.4) + 0 is 0, printed "+0" (not "-0")
         ax.axvline(11025.0, color="grey", lw=0.8, ls="--")  # the front end keeps the bins below
         ax.set_title(name, fontsize=9)
         ax.set_xlabel("frequency (Hz)", fontsize=8)
         ax.tick_params(labelsize=7)
-    axes[0, 0].set_ylabel("power (dB of the total)", fontsize=8)
-    axes[0, 0].legend(fontsize=6, loc="lower left")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("power (dB of the total)", fontsize=8)
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles = axes[0, 0].get_legend_handles_labels()[0] + [
+        Patch(color="tab:blue", alpha=0.25, label="band SNR >= 0 dB (number: the band's SNR, dB)"),
+        Patch(color="tab:orange", alpha=0.25, label="band SNR < 0 dB"),
+        Line2D([], [], color="grey", lw=0.8, ls="--", label="11 kHz: the classifier's front end keeps below"),
+    ]
+    axes[0, 0].legend(handles=handles, fontsize=6, loc="lower left")
     _save_grid(fig, axes, len(names), title, path)

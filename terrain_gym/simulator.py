@@ -334,7 +334,7 @@ class TerrainSimulator:
                 )
             c.changeDynamics(body, -1, **dynamics)
             self._patch_body[body] = patch.index
-            if c.getConnectionInfo()["connectionMethod"] == pybullet.GUI:
+            if self.camera:  # the GUI's and the software camera's frames show the terrain (visual only)
                 c.changeVisualShape(body, -1, rgbaColor=_terrain_colour(patch.terrain_index))
 
     def _spawn_robot(self) -> None:

@@ -37,9 +37,11 @@ TERRAIN_NAMES: tuple[str, ...] = (
 """The nine classes in the paper's order; a class's index is its position here."""
 
 TERRAIN_COLOURS: tuple[str, ...] = (
-    "#404045", "#73bf59", "#408c33", "#b3ad9e", "#8c8073", "#997a52", "#b8854d", "#cccbb3", "#734d80",
+    "#404045", "#8fd175", "#1b7a3a", "#d6604d", "#8073ac", "#e08214", "#8c510a", "#4393c3", "#de77ae",
 )
-"""Display colour of each class (figures and the PyBullet GUI)."""
+"""Display colour of each class (figures, the PyBullet GUI and camera frames): hues far apart
+(ColorBrewer's diverging schemes), so that confusable classes (paving and linoleum, offroad and
+wood: the earthy tones of 0.18.0 and before) stay apart in a stacked belief plot."""
 
 OFF_COURSE = -1
 """Terrain index recorded for a point outside every patch."""

@@ -103,9 +103,12 @@ def test_robustness_figure_draws_every_shipped_classifier(tmp_path):
     from agents.evaluate import CLASSIFIERS, robustness_figure
 
     row = {"return": 1.0, "belief_accuracy": 0.9}
-    conditions = {f"{clf}/{what}": row for clf in CLASSIFIERS for what in ("clean", "street@0dB", "street@-10dB")}
-    assert robustness_figure({"policy": "ppo", "conditions": conditions}, tmp_path / "r.png") == len(CLASSIFIERS) == 3
-    assert robustness_figure({"policy": "ppo", "conditions": {"mic-robust/clean": row}}, tmp_path / "none.png") == 0
+    conditions = {f"{clf}/{what}": row for clf in CLASSIFIERS
+                  for what in ("clean", "street@0dB", "street@-10dB", "clean/phone")}
+    drawn = robustness_figure({"policy": "ppo", "episodes": 2, "conditions": conditions}, tmp_path / "r.png")
+    assert drawn == {"curves": len(CLASSIFIERS), "phone": len(CLASSIFIERS)} and len(CLASSIFIERS) == 3
+    none = robustness_figure({"policy": "ppo", "conditions": {"mic-robust/clean": row}}, tmp_path / "none.png")
+    assert none == {"curves": 0, "phone": 0}
     assert (tmp_path / "r.png").stat().st_size > 1000 and (tmp_path / "none.png").is_file()
 
 

@@ -7,30 +7,36 @@ import os
 import numpy as np
 
 from terrain_gym.envs.rollout import EpisodeLog
-from terrain_gym.plots import _pyplot, draw_course, save_figure
+from terrain_gym.plots import _pyplot, course_figure, draw_course, map_colorbar, map_key_axes, save_figure
 from terrain_gym.terrains import TERRAIN_COLOURS, TERRAIN_NAMES
 
 
 def trajectory_map(log: EpisodeLog, path: str | os.PathLike[str], title: str = "") -> None:
     """Course map twice: the path coloured by speed, and by belief correctness (paper fig. 14)."""
-    plt = _pyplot()
     from matplotlib.collections import LineCollection
     from matplotlib.colors import ListedColormap
+    from matplotlib.patches import Patch
 
-    fig, axes = plt.subplots(2, 1, figsize=(10, 8), dpi=120)
+    fig, axes = course_figure(log.course, rows=2)
     xy = log.position_m
     segs = np.stack([xy[:-1], xy[1:]], axis=1) if len(xy) > 1 else np.zeros((0, 2, 2))
+    wrong_right = ("#d62728", "#2ca02c")
     for ax, values, cmap, label in (
         (axes[0], log.speed_mps[1:], "viridis", "speed (m/s)"),
-        (axes[1], log.belief_correct[1:].astype(float), ListedColormap(["#d62728", "#2ca02c"]), "belief correct"),
+        (axes[1], log.belief_correct[1:].astype(float), ListedColormap(wrong_right), "belief correct"),
     ):
         draw_course(ax, log.course)
-        lc = LineCollection(segs, cmap=cmap, linewidth=3.0)
+        lc = LineCollection(segs, cmap=cmap, linewidth=3.0, capstyle="round")
         lc.set_array(values)
-        if label == "belief correct":
-            lc.set_clim(0.0, 1.0)
         ax.add_collection(lc)
-        fig.colorbar(lc, ax=ax, label=label, shrink=0.8)
+        if label == "belief correct":  # yes or no: a legend, not a colour scale
+            lc.set_clim(0.0, 1.0)
+            key = map_key_axes(ax)
+            key.axis("off")
+            key.legend(handles=[Patch(color=c, label=n) for c, n in zip(wrong_right, ("wrong", "correct"))],
+                       loc="center", ncol=2, fontsize=8, frameon=False)
+        else:
+            map_colorbar(fig, lc, ax, label)
         ax.autoscale_view()
     axes[0].set_title(title or f"{log.course.name}: speed")
     acc = log.metrics()["belief_accuracy"]
