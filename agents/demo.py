@@ -52,7 +52,8 @@ def run_demo(out: str | Path = "runs/demo", policy: str = "ppo", classifier: str
         env.close()
     write_wav(folder / "demo.wav", np.concatenate(log.audio))
     trajectory_map(log, folder / "trajectory.png", title=f"demo: {policy} policy, {classifier} DCNN-ST on campus")
-    belief_timeline(log, folder / "belief_timeline.png")
+    belief_timeline(log, folder / "belief_timeline.png",
+                    title=f"demo: {policy} policy, {classifier} DCNN-ST: belief against the true terrain")
     summary = {"policy": policy, "classifier": classifier, "course": log.course.name, "seed": seed,
                "steps": log.n_steps, **log.metrics(), "terrains": per_terrain_summary(log),
                "files": ["demo.wav", "trajectory.png", "belief_timeline.png", "summary.json"]}

@@ -63,8 +63,10 @@ def _cmd_record(args: argparse.Namespace) -> int:
         env.close()
     out = Path(args.out)
     write_wav(out / "episode.wav", np.concatenate(log.audio))
-    trajectory_map(log, out / "trajectory.png")
-    belief_timeline(log, out / "belief_timeline.png")
+    what = (f"{args.speed:g} m/s constant, {Path(args.belief_source).name} beliefs, {args.mic} microphone"
+            + ("" if args.noise == "none" else f", {args.noise} noise" + ("" if args.snr is None else f" at {args.snr:g} dB")))
+    trajectory_map(log, out / "trajectory.png", title=f"{log.course.name}: speed ({what})")
+    belief_timeline(log, out / "belief_timeline.png", title=f"belief against the true terrain ({what})")
     if log.frames:
         import matplotlib.image
 
