@@ -192,16 +192,31 @@ def _cmd_make_bank(args: argparse.Namespace) -> int:
 
 
 def _dataset_progress(desc: str, quiet: bool):
+    """A context manager and the ``on_progress`` callback of ``generate`` / ``render-traces``: the
+    bar starts at the first progress report, after the inputs' checks (a refused command printed
+    an empty bar on stderr before its one-line error)."""
+    import contextlib
+
     from tqdm import tqdm
 
-    bar = tqdm(desc=desc, unit="episode", disable=quiet)
+    bars: list = []
 
     def update(done: int, total: int) -> None:
-        bar.total = total
-        bar.n = done
-        bar.refresh()
+        if not bars:
+            bars.append(tqdm(desc=desc, unit="episode", disable=quiet, total=total))
+        bars[0].total = total
+        bars[0].n = done
+        bars[0].refresh()
 
-    return bar, update
+    @contextlib.contextmanager
+    def bar():
+        try:
+            yield
+        finally:
+            for b in bars:
+                b.close()
+
+    return bar(), update
 
 
 def _summarise_dataset(manifest: dict) -> str:

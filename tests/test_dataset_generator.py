@@ -330,8 +330,17 @@ def test_a_bad_input_leaves_no_folder_behind_and_no_file_is_overwritten(dataset,
     with pytest.raises(ValueError, match=r"is not empty \(manifest.json\) and holds no dataset run"):
         generate(mine, PARAMS)
     assert (mine / "manifest.json").read_text() == "my notes" and sorted(p.name for p in mine.iterdir()) == ["manifest.json"]
-    with pytest.raises(ValueError, match="delete the folder to start afresh"):
+    with pytest.raises(ValueError, match=r"other parameters \(this differs: seed\).*delete the folder to start afresh"):
         generate(dataset, replace(PARAMS, seed=8))
+
+
+def test_a_refused_generate_says_one_line(tmp_path, capsys):
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("mine")
+    assert main(["generate", "--out", str(mine), "--hours", "0.01"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "holds no dataset run" in err and "generating" not in err  # no empty bar before it
 
 
 def test_ray_backend_gives_the_same_bytes(dataset, tmp_path, monkeypatch):
@@ -393,7 +402,7 @@ def test_demand_mistakes_fail_clearly(tmp_path, street_hum_demand):
     params = replace(PARAMS, hours=0.004, noise="street", snr_db=0.0, demand=str(folder))
     generate(tmp_path / "ds", params)
     (folder / "STRAFFIC" / "ch01.wav").write_bytes((folder / "STRAFFIC" / "ch01.wav").read_bytes()[:-2000])
-    with pytest.raises(ValueError, match="demand_sha256 differ"):
+    with pytest.raises(ValueError, match=r"this differs: demand_sha256\)"):
         generate(tmp_path / "ds", params)
 
 

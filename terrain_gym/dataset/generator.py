@@ -402,7 +402,7 @@ def _check_parameters(root: Path, params: dict[str, Any]) -> None:
         diff = sorted(k for k in set(stored) | set(params) if stored.get(k) != params.get(k))
         if diff:
             raise ValueError(
-                f"{root} holds a dataset generated with other parameters ({', '.join(diff)} differ); "
+                f"{root} holds a dataset generated with other parameters ({'these differ' if len(diff) > 1 else 'this differs'}: {', '.join(diff)}); "
                 "use another --out folder, the same parameters to resume, or delete the folder to start afresh"
             )
     else:
