@@ -7,7 +7,14 @@ import os
 import numpy as np
 
 from terrain_gym.envs.rollout import EpisodeLog
-from terrain_gym.plots import _pyplot, course_figure, draw_course, map_colorbar, map_key_axes, save_figure
+from terrain_gym.plots import (
+    _pyplot,
+    course_figure,
+    draw_course,
+    map_colorbar,
+    map_key_axes,
+    save_figure,
+)
 from terrain_gym.terrains import TERRAIN_COLOURS, TERRAIN_NAMES
 
 
