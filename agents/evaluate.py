@@ -156,7 +156,7 @@ def robustness_figure(result: dict[str, Any], path: str | Path) -> dict[str, int
     labels = ["clean", *(f"{snr:g} dB" for snr in SNRS_DB), "phone mic"]
     phone_x = len(labels) - 1
     drawn = {"curves": 0, "phone": 0}
-    used_classifiers, used_categories = [], []
+    used_classifiers, used_categories = set(), set()
     for j, (clf, (style, marker)) in enumerate(styles.items()):
         clean = rows.get(f"{clf}/clean")
         for k, cat in enumerate(NOISE_CATEGORIES):
@@ -172,15 +172,15 @@ def robustness_figure(result: dict[str, Any], path: str | Path) -> dict[str, int
                     if xs[i + 1] - xs[i] == 1:
                         ax.plot(xs[i:i + 2], ys[i:i + 2], style, color=f"C{k}")
             drawn["curves"] += 1
-            used_classifiers += [clf] if clf not in used_classifiers else []
-            used_categories += [cat] if cat not in used_categories else []
+            used_classifiers.add(clf)
+            used_categories.add(cat)
         phone = rows.get(f"{clf}/clean/phone")
         if phone:
             for ax, key in zip(axes, ("return", "belief_accuracy")):
                 ax.plot([phone_x + 0.15 * (j - 1)], [phone[key]], marker=marker, color="black", markersize=6,
                         linestyle="none")  # side by side: two classifiers' phone points can coincide
             drawn["phone"] += 1
-            used_classifiers += [clf] if clf not in used_classifiers else []
+            used_classifiers.add(clf)
     for ax, label in zip(axes, ("mean return", "belief accuracy")):
         ax.set_xticks(range(len(labels)), labels)
         ax.set_xlim(-0.4, len(labels) - 0.6)
@@ -190,10 +190,10 @@ def robustness_figure(result: dict[str, Any], path: str | Path) -> dict[str, int
     if used_classifiers:
         # Two keys: colour is the noise, line and marker the classifier (drawn black for the phone).
         axes[0].legend(handles=[Line2D([], [], color=f"C{NOISE_CATEGORIES.index(c)}", lw=2, label=c)
-                                for c in used_categories], title="noise", fontsize=7, title_fontsize=7,
+                                for c in NOISE_CATEGORIES if c in used_categories], title="noise", fontsize=7, title_fontsize=7,
                        loc="lower left")
         axes[1].legend(handles=[Line2D([], [], color="black", linestyle=styles[c][0], marker=styles[c][1],
-                                       label=f"{c} classifier") for c in used_classifiers],
+                                       label=f"{c} classifier") for c in CLASSIFIERS if c in used_classifiers],
                        handlelength=4, fontsize=7, loc="lower left")
     else:
         for ax in axes:

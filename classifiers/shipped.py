@@ -47,7 +47,7 @@ def resolve_checkpoint(spec: str | os.PathLike[str]) -> Path:
 def is_shipped(path: str | os.PathLike[str]) -> bool:
     """Whether the file at ``path`` is one of the shipped checkpoints (or a copy of one), however
     it was named: by name, by its path in the package or in a checkout, or copied elsewhere."""
-    import hashlib
+    from terrain_gym.fileio import sha256_of
 
     target = Path(path)
     if not target.is_file():
@@ -59,7 +59,7 @@ def is_shipped(path: str | os.PathLike[str]) -> bool:
         except FileNotFoundError:
             continue
         if shipped.stat().st_size == target.stat().st_size:  # the cheap test first
-            digest = digest or hashlib.sha256(target.read_bytes()).digest()
-            if hashlib.sha256(shipped.read_bytes()).digest() == digest:
+            digest = digest or sha256_of(target)
+            if sha256_of(shipped) == digest:
                 return True
     return False

@@ -73,7 +73,7 @@ def course_figure(course: Course, rows: int = 1, dpi: int = 120):
     (30 x 1.6 m) is a wide strip, so a fixed figure left most of it blank. Returns ``fig, axes``."""
     plt = _pyplot()
     lo = np.min([[p.x_min, p.y_min] for p in course.patches], axis=0)
-    hi = np.max([[p.x_min + p.size_xy[0], p.y_min + p.size_xy[1]] for p in course.patches], axis=0)
+    hi = np.max([[p.x_max, p.y_max] for p in course.patches], axis=0)
     dx, dy = np.maximum(hi - lo, 0.1)
     width = 14.0 if dx > 8 * dy else 10.0  # long strips get more inches, so their patches stay legible
     map_in = float(np.clip(0.85 * width * dy / dx, 0.9, 6.0))  # the map's height at equal aspect
@@ -144,7 +144,7 @@ def spectrogram_figure(clips: dict[str, np.ndarray], path: str | os.PathLike[str
         t, f_khz, db = spectra[name]
         image = ax.pcolormesh(t, f_khz, db, shading="auto", cmap="magma", vmin=top - 80, vmax=top)
         ax.set_title(name.replace("_", " "), fontsize=9)
-        if k // cols == rows - 1 or k + cols >= len(names):
+        if k + cols >= len(names):  # no panel below it
             ax.set_xlabel("time (s)", fontsize=8)
         if k % cols == 0:
             ax.set_ylabel("frequency (kHz)", fontsize=8)
