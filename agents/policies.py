@@ -111,17 +111,14 @@ def sb3_policy(path: str | os.PathLike[str]) -> Policy:
 
 
 def shipped_policy_path() -> Path:
-    from importlib.resources import as_file
-
-    from terrain_gym.resources import assets_path
+    from terrain_gym.resources import assets_path, on_disk
 
     try:
         node = assets_path("policies", "ppo_belief.zip")
     except FileNotFoundError:
         raise FileNotFoundError("the shipped PPO policy (assets/policies/ppo_belief.zip) is not in this build; "
                                 "train one with `terrain-gym train-agent`") from None
-    with as_file(node) as path:
-        return Path(path)
+    return on_disk(node)
 
 
 def load_policy(spec: str, table: CostTable | None = None,

@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import os
-from importlib.resources import as_file
 from pathlib import Path
 
-from terrain_gym.resources import assets_path
+from terrain_gym.resources import assets_path, on_disk
 
 SHIPPED = {
     "clean": "dcnn_st_clean.pt",
@@ -31,8 +30,7 @@ def shipped_checkpoint(kind: str = "clean") -> Path:
             f"the {kind} DCNN-ST checkpoint is not shipped in this build (assets/models/{SHIPPED[kind]}); "
             "pass --checkpoint PATH, or train one with `terrain-gym train-classifier`"
         ) from None
-    with as_file(node) as path:  # a real file inside an installed package
-        return Path(path)
+    return on_disk(node)
 
 
 def resolve_checkpoint(spec: str | os.PathLike[str]) -> Path:

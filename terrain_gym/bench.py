@@ -20,7 +20,12 @@ from terrain_gym.fileio import write_json
 
 def discover() -> dict[str, Callable[[bool], dict[str, Any]]]:
     """Map benchmark module names to their ``run`` functions, sorted by name."""
-    import terrain_gym.benchmarks as package
+    try:
+        import terrain_gym.benchmarks as package
+    except ModuleNotFoundError:  # benchmarks/ is mapped in as terrain_gym.benchmarks by the installation
+        from terrain_gym.resources import checkout_shadow_error
+
+        raise checkout_shadow_error("benchmarks") from None
 
     found = {}
     for info in sorted(pkgutil.iter_modules(package.__path__), key=lambda i: i.name):

@@ -376,6 +376,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="terrain-gym",
         description="Acoustic terrain sensing on a simulated Pioneer P3-DX.",
     )
+    from terrain_gym import __version__
+
+    parser.add_argument("--version", action="version", version=f"terrain-gym {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     drive = sub.add_parser("drive", help="drive a course at a constant speed; print per-terrain physics")

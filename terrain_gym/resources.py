@@ -9,6 +9,20 @@ from pathlib import Path
 from typing import Iterator
 
 
+def checkout_shadow_error(what: str) -> FileNotFoundError:
+    """The error for a mapped-in sub-package (``terrain_gym.assets``, ``terrain_gym.benchmarks``)
+    that is missing because a source checkout's bare ``terrain_gym/`` folder was imported
+    (``python -m terrain_gym.cli`` from the checkout's root) instead of the installed package."""
+    import terrain_gym
+
+    return FileNotFoundError(
+        f"terrain_gym was imported from {Path(terrain_gym.__file__).parent}, which has no {what} "
+        "(the checkout's folder shadows the installed package when Python runs from the checkout's "
+        "root); use the terrain-gym command, or run Python from another folder, to load the installed "
+        "package (pip install . or pip install -e . installs it)"
+    )
+
+
 def assets_path(*parts: str) -> Traversable:
     """Return a traversable for a file under the shipped ``assets/`` folder.
 
@@ -21,23 +35,31 @@ def assets_path(*parts: str) -> Traversable:
     try:
         node = resources.files("terrain_gym.assets")
     except ModuleNotFoundError:
-        # The assets/ folder is mapped in as terrain_gym.assets by the installation; a source
-        # checkout's terrain_gym/ imported directly (python -m from the checkout) has no such
-        # sub-package.
-        import terrain_gym
-
-        raise FileNotFoundError(
-            f"terrain_gym was imported from {Path(terrain_gym.__file__).parent}, which has no assets "
-            "(the checkout's folder shadows the installed package when Python runs from the checkout's "
-            "root); use the terrain-gym command, or run Python from another folder, to load the installed "
-            "package (pip install . or pip install -e . installs it)"
-        ) from None
+        raise checkout_shadow_error("assets") from None
     for part in parts:
         node = node.joinpath(part)
     if not node.is_file() and not node.is_dir():
         raise FileNotFoundError(
             f"asset {'/'.join(parts)!r} is not in the installed terrain_gym package; "
             "reinstall terrain-gym (pip install .) so its package data is present"
+        )
+    return node
+
+
+def on_disk(node: Traversable) -> Path:
+    """The filesystem path of a shipped asset (``node`` from :func:`assets_path`), for callers
+    that keep the path beyond a context (a checkpoint, a policy file).
+
+    Raises
+    ------
+    FileNotFoundError
+        If the package is imported from somewhere that is not a folder (a zip file), where
+        :func:`importlib.resources.as_file` would give a temporary copy, deleted on return.
+    """
+    if not isinstance(node, Path):
+        raise FileNotFoundError(
+            f"the shipped file {node.name!r} is inside {node!s}, not on disk (terrain_gym imported from a "
+            "zip file?); install terrain-gym into a folder (pip install .) to use the shipped files"
         )
     return node
 

@@ -94,6 +94,18 @@ def test_cli_errors_are_one_line_with_nonzero_exit(argv, message, capsys, tmp_pa
     assert err.startswith("terrain-gym: error:") and message in err and "\n" not in err
 
 
+def test_cli_version_is_the_package_version(capsys):
+    from importlib.metadata import version
+
+    import terrain_gym
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--version"])
+    assert exit_info.value.code == 0
+    assert capsys.readouterr().out.strip() == f"terrain-gym {terrain_gym.__version__}"
+    assert version("terrain-gym") == terrain_gym.__version__  # pyproject reads it from there
+
+
 def test_cli_unwritable_output_folder(tmp_path, capsys, monkeypatch):
     import terrain_gym.bench
     import terrain_gym.drive
@@ -145,6 +157,42 @@ def test_assets_ship_in_the_package():
         assets_path("robots", "missing.urdf")
     g = robot_geometry()
     assert (g.wheel_radius_m, g.track_m, g.total_mass_kg) == (0.0975, 0.33, 9.0)
+
+
+def test_shipped_files_kept_as_paths_are_real_files_or_refused(tmp_path, monkeypatch):
+    # A checkpoint or policy path outlives the call: it must be the installed file itself, not
+    # a temporary copy that importlib.resources.as_file deletes on leaving its context.
+    import zipfile
+
+    import classifiers.shipped as shipped_module
+    from agents.policies import shipped_policy_path
+    from classifiers.shipped import shipped_checkpoint
+
+    for path in (shipped_checkpoint("clean"), shipped_policy_path()):
+        assert path.is_file() and path.stat().st_size > 100_000
+    archive = tmp_path / "site.zip"
+    with zipfile.ZipFile(archive, "w") as zf:
+        zf.writestr("models/dcnn_st_clean.pt", b"weights")
+    monkeypatch.setattr(shipped_module, "assets_path", lambda *parts: zipfile.Path(archive, "/".join(parts)))
+    with pytest.raises(FileNotFoundError, match="not on disk.*zip file.*pip install"):
+        shipped_checkpoint("clean")
+
+
+def test_bench_from_a_checkout_without_the_mapped_benchmarks_says_how(monkeypatch):
+    import builtins
+
+    from terrain_gym import bench
+
+    real_import = builtins.__import__
+
+    def no_benchmarks(name, *args, **kwargs):
+        if name.startswith("terrain_gym.benchmarks"):
+            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_benchmarks)
+    with pytest.raises(FileNotFoundError, match="benchmarks.*shadows the installed package.*terrain-gym command"):
+        bench.discover()
 
 
 def test_every_source_package_is_listed_for_the_wheel():
