@@ -235,9 +235,10 @@ def _summarise_dataset(manifest: dict) -> str:
 def _cmd_generate(args: argparse.Namespace) -> int:
     from terrain_gym.dataset.generator import GenerateParams, generate
 
+    spread = {} if args.snr_std is None else {"snr_std_db": args.snr_std}  # unset: the sampler's default
     params = GenerateParams(hours=args.hours, clip_ms=args.clip_ms, seed=args.seed, mic=args.mic, noise=args.noise,
-                            snr_db=args.snr, snr_std_db=args.snr_std, seconds_per_class=args.seconds_per_class,
-                            bank=args.bank, demand=args.demand, sources=args.sources)
+                            snr_db=args.snr, seconds_per_class=args.seconds_per_class, bank=args.bank,
+                            demand=args.demand, sources=args.sources, **spread)
     bar, update = _dataset_progress("generating", args.quiet)
     with bar:
         manifest = generate(args.out, params, workers=args.workers, backend=args.backend, on_progress=update)
@@ -252,7 +253,8 @@ def _cmd_render_traces(args: argparse.Namespace) -> int:
 
     bar, update = _dataset_progress("rendering", args.quiet)
     with bar:
-        manifest = render_traces(args.data, args.out, mic=args.mic, noise=args.noise, snr_db=args.snr, bank=args.bank,
+        manifest = render_traces(args.data, args.out, mic=args.mic, noise=args.noise, snr_db=args.snr,
+                                 snr_std_db=args.snr_std, bank=args.bank,
                                  workers=args.workers, backend=args.backend, on_progress=update, demand=args.demand,
                                  hard_link=not args.copy_traces, sources=args.sources)
     print(_summarise_dataset(manifest))
@@ -439,7 +441,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="microphone: shotgun, phone, or random (a new placement and chain per episode)")
     gen.add_argument("--noise", default="none", help="none, aware (the paper's noise-aware sampler) or a category")
     gen.add_argument("--snr", type=float, default=None, help="SNR in dB (fixed category), or the sampler's mean (aware)")
-    gen.add_argument("--snr-std", type=float, default=10.0, help="the sampler's SNR standard deviation, dB (aware)")
+    gen.add_argument("--snr-std", type=float, default=None,
+                     help="the sampler's SNR standard deviation, dB (--noise aware only; default 10)")
     gen.add_argument("--seconds-per-class", type=float, default=6.0, help="driving time per class and episode, s")
     gen.add_argument("--bank", default=None,
                      help="render from this sample-bank folder instead of the procedural model; \"default\": the shipped bank")
@@ -453,7 +456,10 @@ def build_parser() -> argparse.ArgumentParser:
     rt.add_argument("--out", required=True, help="folder of the new dataset")
     rt.add_argument("--mic", default=None, help="microphone: shotgun, phone or random (default: the dataset's)")
     rt.add_argument("--noise", default=None, help="noise: none, aware or a category (default: the dataset's)")
-    rt.add_argument("--snr", type=float, default=None, help="SNR in dB")
+    rt.add_argument("--snr", type=float, default=None,
+                    help="SNR in dB (fixed category), or the sampler's mean (aware); default: the dataset's")
+    rt.add_argument("--snr-std", type=float, default=None,
+                    help="the sampler's SNR standard deviation, dB (--noise aware only; default: the dataset's)")
     rt.add_argument("--bank", default=None, help="sample-bank folder; \"default\": the shipped bank")
     rt.add_argument("--demand", default=None, metavar="FOLDER", help=DEMAND_HELP + " (default: the dataset's)")
     rt.add_argument("--sources", default=None, choices=SOURCES, help=SOURCES_HELP + " (default: the dataset's)")

@@ -207,6 +207,15 @@ def test_render_traces_reproduces_and_changes_only_the_sound(dataset, tmp_path):
     a, b = read_shard(phone / episode["shard"]), read_shard(dataset / episode["shard"])
     assert np.array_equal(a["terrain"], b["terrain"]) and not np.array_equal(a["audio"], b["audio"])
     assert np.all(a["snr_db"] == 0.0) and np.all(a["noise"] == 5)
+    # Back to clean audio: the source's SNR is dropped with its noise, not recorded beside "none";
+    # an SNR given with no noise is refused, before any folder is made.
+    clean = render_traces(phone, tmp_path / "clean", noise="none")["parameters"]
+    assert (clean["noise"], clean["snr_db"]) == ("none", None)
+    with pytest.raises(ValueError, match="--noise none mixes in none: drop --snr"):
+        render_traces(dataset, tmp_path / "snr_only", snr_db=0.0)
+    with pytest.raises(ValueError, match="--snr-std 3 is the noise-aware sampler's spread.*street the SNR is fixed"):
+        render_traces(phone, tmp_path / "spread", snr_std_db=3.0)
+    assert not (tmp_path / "snr_only").exists() and not (tmp_path / "spread").exists()
 
 
 def test_render_traces_of_a_dataset_without_path_heights(dataset, tmp_path):
@@ -313,6 +322,8 @@ def test_a_bad_input_leaves_no_folder_behind_and_no_file_is_overwritten(dataset,
         (dict(noise="aware", snr_std_db=-3.0), r"--snr-std must be"),
         (dict(seed=-1), r"--seed must be a whole number >= 0"),
         (dict(noise="none", snr_db=float("nan")), r"--snr must be"),
+        (dict(noise="none", snr_db=0.0), r"--snr 0 sets the level of the noise, but --noise none mixes in none"),
+        (dict(noise="white", snr_db=0.0, snr_std_db=3.0), r"--snr-std 3 .* with --noise white the SNR is fixed"),
     ):
         with pytest.raises(ValueError, match=message):
             generate(out, replace(PARAMS, **bad))

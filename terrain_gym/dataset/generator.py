@@ -67,6 +67,10 @@ LOCATIONS_PER_EPISODE = 1000
 RENDER_CHUNK_STEPS = 240  # 1 s: long chunks render fastest (see benchmarks/bench_audio.py)
 
 
+DEFAULT_SNR_STD_DB = 10.0
+"""The noise-aware sampler's SNR spread: SNR ~ N(mean, 10 dB) (paper section 3.3)."""
+
+
 @dataclass(frozen=True)
 class GenerateParams:
     """Everything that determines a generated dataset (stored in its manifest).
@@ -98,7 +102,7 @@ class GenerateParams:
     mic: str = "shotgun"
     noise: str = "none"
     snr_db: float | None = None
-    snr_std_db: float = 10.0
+    snr_std_db: float = DEFAULT_SNR_STD_DB
     seconds_per_class: float = 6.0
     bank: str | None = None
     demand: str | None = None
@@ -116,6 +120,13 @@ class GenerateParams:
             raise ValueError(f"--noise {self.noise} needs a finite --snr in dB")
         if self.snr_db is not None:
             check_snr_db(self.snr_db)
+            if self.noise == "none":  # it would be recorded in the manifest and mean nothing
+                raise ValueError(f"--snr {self.snr_db:g} sets the level of the noise, but --noise none mixes "
+                                 "in none: drop --snr, or name a --noise (aware or a category)")
+        if self.snr_std_db != DEFAULT_SNR_STD_DB and self.noise != "aware":
+            raise ValueError(f"--snr-std {self.snr_std_db:g} is the noise-aware sampler's spread; with --noise "
+                             f"{self.noise} the SNR is {'fixed' if self.noise != 'none' else 'not used'}: "
+                             "drop --snr-std, or use --noise aware")
         if not (math.isfinite(self.snr_std_db) and 0.0 <= self.snr_std_db <= SNR_STD_MAX_DB):
             raise ValueError(f"--snr-std must be a number of dB in [0, {SNR_STD_MAX_DB:g}], got {self.snr_std_db}")
         check_seed(self.seed, "--seed")
@@ -552,11 +563,13 @@ def render_traces(
     demand: str | None = None,
     hard_link: bool = True,
     sources: str | None = None,
+    snr_std_db: float | None = None,
 ) -> dict[str, Any]:
     """Re-render every episode of the dataset in ``source`` into ``root`` from its saved contact
     traces, with another microphone, noise, sample bank, DEMAND folder or sources; returns the new
-    verified manifest. Unset arguments keep the source's settings (``noise="none"`` also drops
-    its DEMAND folder).
+    verified manifest. Unset arguments keep the source's settings, except those the new noise
+    does not use: ``noise="none"`` drops the source's DEMAND folder and SNR, a noise other than
+    ``aware`` the sampler's SNR spread.
 
     The saved traces and path heights, unchanged, are hard links to the source's where the file
     system allows (``hard_link``; they are over a third of a dataset's bytes), else copies.
@@ -571,10 +584,15 @@ def render_traces(
             "sources")
     merged = {k: old[k] for k in keys if k in old}  # datasets before 0.11.0 have no "demand", 0.14.0 no "sources"
     changes = (("mic", mic), ("noise", noise), ("snr_db", snr_db), ("bank", bank), ("demand", demand),
-               ("sources", sources))
+               ("sources", sources), ("snr_std_db", snr_std_db))
     merged.update({k: v for k, v in changes if v is not None})
-    if merged["noise"] == "none" and demand is None:
-        merged["demand"] = None  # clean audio mixes no noise, real or synthetic
+    if merged["noise"] == "none":  # clean audio mixes no noise, real or synthetic, at no SNR
+        if demand is None:
+            merged["demand"] = None
+        if snr_db is None:
+            merged["snr_db"] = None
+    if merged["noise"] != "aware" and snr_std_db is None:
+        merged["snr_std_db"] = DEFAULT_SNR_STD_DB
     params = GenerateParams(**merged)
     out = Path(root)
     parameters = {**_check_inputs(params, workers, backend), "rendered_from": str(src.resolve())}

@@ -35,7 +35,7 @@ SHARD_FIELDS: Mapping[str, Any] = {
     "speed_mps": np.float32,    # (n_clips,): mean ground speed of the two wheels
     "force_n": np.float32,      # (n_clips,): mean normal force per wheel
     "noise": np.int16,          # (n_clips,): ambient noise category index, -1 when clean
-    "snr_db": np.float32,       # (n_clips,): SNR of the added noise, +inf when clean
+    "snr_db": np.float32,       # (n_clips,): SNR of the added noise at the capsule (README), +inf when clean
     "location": np.int32,       # (n_clips,): global location (patch) index, see manifest
     "episode": np.int32,        # (n_clips,): episode index
     "split": np.int8,           # (n_clips,): 0 train, 1 val, 2 test (the episode's split)
@@ -50,7 +50,7 @@ LABEL_FIELDS: Mapping[str, Any] = {
     "force_n": np.float32,       # (n, 2): wheel normal force
     "location": np.int32,        # (n, 2): global location index under each wheel; -1 off course
     "noise": np.int16,           # (n,): noise category index, -1 clean
-    "snr_db": np.float32,        # (n,): SNR of the added noise, +inf clean
+    "snr_db": np.float32,        # (n,): SNR of the added noise at the capsule, +inf clean
 }
 """Arrays of an episode's label track (one row per 10 ms frame)."""
 
