@@ -162,8 +162,10 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
     loaded = load_checkpoint(path)
     manifest = read_manifest(data)
     if int(manifest["clip_samples"]) != loaded.frontend.config.clip_samples:
-        raise ValueError(f"{checkpoint} classifies {loaded.frontend.config.clip_samples}-sample clips; "
-                         f"{data} holds {manifest['clip_samples']}-sample clips")
+        fe, data_ms = loaded.frontend.config, 1000.0 * int(manifest["clip_samples"]) / loaded.frontend.config.sample_rate
+        raise ValueError(f"{checkpoint} classifies {fe.clip_ms:g} ms clips ({fe.clip_samples} samples); {data} holds "
+                         f"{data_ms:g} ms clips ({manifest['clip_samples']} samples): evaluate it on data generated "
+                         f"with --clip-ms {fe.clip_ms:g}, or train a model on these with train-classifier")
     split = "test" if manifest["splits"].get("test") else None
     window = loaded.model.config.window if loaded.model.config.lstm else 1
     test = WindowSet(data, split, window, min_speed_mps)

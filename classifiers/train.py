@@ -610,6 +610,9 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
         save_checkpoint(last_path, model, frontend, data_manifest_id=data_id,
                         extra={**extra, "optimizer": optimizer.state_dict(), "state": state})
     best = load_checkpoint(cfg.out)
-    return {"best_val_accuracy": state["best_accuracy"], "epochs": state["epoch"], "history": state["history"],
+    # The saved model is that of the first epoch reaching the best accuracy (only a better one replaces it).
+    best_epoch = next((e["epoch"] for e in state["history"] if e["val_accuracy"] == state["best_accuracy"]), None)
+    return {"best_val_accuracy": state["best_accuracy"], "epochs": state["epoch"], "best_epoch": best_epoch,
+            "history": state["history"],
             "val": best.meta["extra"]["val"], "train_windows": len(train_set), "val_windows": len(val_set),
             "train_class_counts": train_set.class_counts().tolist(), "excluded_slow": train_set.excluded_slow}

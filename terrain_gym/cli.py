@@ -267,8 +267,10 @@ def _cmd_train_classifier(args: argparse.Namespace) -> int:
     from terrain_gym.dataset.shards import read_manifest
 
     manifest = read_manifest(args.data)
-    if int(manifest["parameters"]["clip_ms"]) != args.clip_ms:
-        raise ValueError(f"--clip-ms {args.clip_ms} does not match the dataset's {manifest['parameters']['clip_ms']} ms clips")
+    data_ms = int(manifest["parameters"]["clip_ms"])
+    if args.clip_ms is not None and args.clip_ms != data_ms:  # unset: the dataset's clip length
+        raise ValueError(f"--clip-ms {args.clip_ms} does not match the dataset's {data_ms} ms clips: drop --clip-ms "
+                         f"to train on them, or generate data with --clip-ms {args.clip_ms}")
     cfg = TrainConfig(data=args.data, out=args.out, model=args.model, window=args.window, epochs=args.epochs,
                       patience=args.patience, noise_aware=args.noise_aware, init=args.init, seed=args.seed,
                       max_windows=args.max_windows, augment=not args.no_augment, batch_size=args.batch_size,
@@ -282,8 +284,9 @@ def _cmd_train_classifier(args: argparse.Namespace) -> int:
     result = train(cfg, resume=args.resume, progress=not args.quiet)
     used = result["train_windows"]
     sampled = f", {args.max_windows} drawn an epoch" if args.max_windows and args.max_windows < used else ""
-    print(f"wrote {args.out}: best validation accuracy {100 * result['best_val_accuracy']:.2f} % after "
-          f"{result['epochs']} epochs ({used} training windows{sampled})")
+    ran = f"{result['epochs']} epoch{'s' if result['epochs'] != 1 else ''}"
+    print(f"wrote {args.out}: best validation accuracy {100 * result['best_val_accuracy']:.2f} % at epoch "
+          f"{result['best_epoch']} of {ran} ({used} training windows{sampled})")
     return 0
 
 
@@ -472,7 +475,8 @@ def build_parser() -> argparse.ArgumentParser:
     tc = sub.add_parser("train-classifier", help="train DCNN-ST (or M1-M3) on a generated dataset")
     tc.add_argument("--data", required=True, help="generated dataset folder")
     tc.add_argument("--model", default="m4", choices=["m1", "m2", "m3", "m4"], help="m4 = DCNN-ST")
-    tc.add_argument("--clip-ms", type=int, default=200, help="clip length (must match the dataset)")
+    tc.add_argument("--clip-ms", type=int, default=None,
+                    help="clip length, ms; default: the dataset's (a value is checked against it)")
     tc.add_argument("--window", type=int, default=5, help="LSTM window W in clips (m3, m4)")
     tc.add_argument("--out", required=True, help="checkpoint to write (best validation accuracy)")
     tc.add_argument("--epochs", type=int, default=30, help="at most this many epochs")

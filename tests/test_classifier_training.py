@@ -282,7 +282,21 @@ def test_cli_evaluate_writes_json_figures_and_snr_grid(trained, small_dataset, t
 def test_cli_train_rejects_a_clip_length_mismatch(small_dataset, tmp_path, capsys):
     assert main(["train-classifier", "--data", str(small_dataset), "--clip-ms", "300", "--out",
                  str(tmp_path / "m.pt")]) == 2
-    assert "does not match" in capsys.readouterr().err
+    assert "does not match the dataset's 200 ms clips: drop --clip-ms" in capsys.readouterr().err
+
+
+def test_evaluating_a_checkpoint_of_another_clip_length_says_the_lengths_in_ms(small_dataset, tmp_path):
+    from classifiers.checkpoint import save_checkpoint
+    from classifiers.dcnn import DCNN, DCNNConfig
+    from classifiers.frontend import FrontEnd, FrontEndConfig
+
+    frontend = FrontEnd(FrontEndConfig(clip_samples=13_230))
+    frontend.fit_mean([torch.zeros(1, 13_230)])
+    path = tmp_path / "m300.pt"
+    save_checkpoint(path, DCNN(DCNNConfig.variant("m4", n_frames=frontend.config.n_frames)), frontend, data_manifest_id="x")
+    with pytest.raises(ValueError, match=r"classifies 300 ms clips \(13230 samples\); .* holds 200 ms clips "
+                                         r"\(8820 samples\): evaluate it on data generated with --clip-ms 300"):
+        evaluate_checkpoint(path, small_dataset)
 
 
 NOISY = dict(data="d", out="x.pt", noise_aware=True, init="clean.pt", snr_mean_db=0.0, snr_std_db=10.0)
