@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import errno
 import json
+import re
+import shlex
 import shutil
 import signal
 import subprocess
@@ -171,13 +173,16 @@ def test_corrupted_shard_is_detected_and_named(dataset, tmp_path):
     data = bytearray(shard.read_bytes())
     data[len(data) // 2] ^= 0xFF
     shard.write_bytes(bytes(data))
-    with pytest.raises(DatasetError, match=shard.name):
+    with pytest.raises(DatasetError, match=shard.name) as error:
         verify_dataset(copy)
     verify_dataset(copy, folders=("traces",))  # the traces are intact
-    # Rerunning the generator notices, redoes that episode only, and restores the same bytes.
+    # The command the error gives reruns the generator, which notices, redoes that episode only,
+    # and restores the same bytes.
+    command = re.search(r"rerun `(terrain-gym generate [^`]+)` to restore it", str(error.value)).group(1)
+    assert f"--out {copy}" in command and "--seed 7" in command and "--seconds-per-class 1.5" in command
     records = {i: copy / "episodes" / f"episode_{i:05d}.json" for i in range(3)}
     before = {i: path.stat().st_mtime_ns for i, path in records.items()}
-    generate(copy, PARAMS)
+    assert main([*shlex.split(command)[1:], "--quiet"]) == 0
     assert _files(copy) == _files(dataset)
     assert [records[i].stat().st_mtime_ns == before[i] for i in range(3)] == [True, False, True]
     # render-traces checks the files it reads: a corrupt path-heights file is named.
@@ -185,6 +190,28 @@ def test_corrupted_shard_is_detected_and_named(dataset, tmp_path):
     heights.write_bytes(heights.read_bytes()[:-8])
     with pytest.raises(DatasetError, match=heights.name):
         render_traces(copy, tmp_path / "out")
+
+
+def test_an_unfinished_run_or_a_file_given_as_the_dataset_says_what_to_do(dataset, tmp_path):
+    import shutil
+
+    copy = tmp_path / "stopped"
+    shutil.copytree(dataset, copy)
+    (copy / "manifest.json").unlink()  # as if stopped after its last episode
+    with pytest.raises(DatasetError, match="holds an unfinished dataset run; rerun `terrain-gym generate") as error:
+        read_manifest(copy)
+    assert main([*shlex.split(re.search(r"`([^`]+)`", str(error.value)).group(1))[1:], "--quiet"]) == 0
+    assert _files(copy) == _files(dataset)
+    for path in (dataset / "manifest.json", dataset / read_manifest(dataset)["episodes"][0]["shard"]):
+        with pytest.raises(DatasetError, match="is a file: give the dataset's folder"):
+            read_manifest(path)
+    # A re-rendered dataset's command is render-traces from its source.
+    rendered = tmp_path / "phone"
+    render_traces(dataset, rendered, mic="phone")
+    (rendered / "manifest.json").unlink()
+    with pytest.raises(DatasetError, match=rf"rerun `terrain-gym render-traces --data {dataset.resolve()} "
+                                           rf"--out {rendered} --mic phone --noise none` to finish it"):
+        read_manifest(rendered)
 
 
 def test_render_traces_reproduces_and_changes_only_the_sound(dataset, tmp_path):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ast
 import json
+import re
 import weakref
 from pathlib import Path
 from typing import Any
@@ -26,7 +27,8 @@ def clip_id(episode: int, clip: int) -> int:
 
 
 def make_dataset(root: Path, episodes: list[dict[str, Any]], seed: int = 0) -> Path:
-    """Write shards and a manifest; each episode dict has split, terrain (list), pure (list).
+    """Write shards and a manifest; each episode dict has split, terrain (list), pure (list)
+    and optionally speed (list, m/s; else drawn in [0.1, 1)).
 
     Each clip's ``location`` is a unique id (``clip_id``) so tests can track clips.
     """
@@ -39,11 +41,14 @@ def make_dataset(root: Path, episodes: list[dict[str, Any]], seed: int = 0) -> P
         audio = rng.integers(-32768, 32768, size=(n, CLIP_SAMPLES), dtype=np.int16)
         if n:
             audio[0, :2] = (-32768, 32767)
+        speed = rng.uniform(0.1, 1.0, n)  # drawn either way: the other fields stay as they were
+        if "speed" in spec:
+            speed = np.asarray(spec["speed"], dtype=np.float64)
         arrays = {
             "audio": audio,
             "terrain": terrain,
             "pure": pure,
-            "speed_mps": rng.uniform(0.1, 1.0, n),
+            "speed_mps": speed,
             "force_n": rng.uniform(40, 50, n),
             "noise": np.full(n, -1),
             "snr_db": np.full(n, np.inf),
@@ -102,6 +107,11 @@ def expected_ids(root: Path, split: str, pure_only: bool) -> list[int]:
 
 def ids_of(dataset: Any) -> list[int]:
     return [int(s["location"]) for s in dataset]
+
+
+def loader_ids(loader: Any) -> list[int]:
+    """The clip ids of one pass over a loader, in batch order."""
+    return torch.cat([b["location"] for b in loader]).tolist()
 
 
 # -- coverage -------------------------------------------------------------------------------
@@ -179,6 +189,45 @@ def test_transform_is_applied(dataset_root: Path) -> None:
     assert len(out) == 3 and set(out[0]) == {"rms"}
 
 
+def test_make_loader_passes_dataloader_arguments(dataset_root: Path) -> None:
+    loader = make_loader(dataset_root, "train", batch_size=8, pure_only=False, drop_last=True,
+                         pin_memory=False, timeout=0, persistent_workers=False)
+    assert [len(b["terrain"]) for b in loader] == [8, 8, 8]  # 30 clips, the last 6 dropped
+    assert loader.drop_last and not loader.dataset.pure_only
+    # shuffle is the dataset's: False gives the manifest order (DataLoader's would refuse True)
+    loader = make_loader(dataset_root, "train", batch_size=8, shuffle=False,
+                         collate_fn=lambda samples: [int(s["location"]) for s in samples])
+    assert [i for batch in loader for i in batch] == expected_ids(dataset_root, "train", True)
+    assert make_loader(dataset_root, "train", shuffle=True).dataset.shuffle
+    loader = make_loader(dataset_root, "train", batch_size=4, num_workers=2, prefetch_factor=3,
+                         seed=1)
+    assert loader.prefetch_factor == 3
+    assert sorted(loader_ids(loader)) == sorted(expected_ids(dataset_root, "train", True))
+
+
+def test_make_loader_refuses_clashing_or_unknown_arguments(dataset_root: Path) -> None:
+    with pytest.raises(ValueError, match=r"persistent_workers=True .*every epoch would repeat"):
+        make_loader(dataset_root, "train", num_workers=2, persistent_workers=True)
+    for name, value in (("sampler", [0, 1]), ("batch_sampler", [[0, 1]])):
+        with pytest.raises(ValueError, match=rf"{name}= does not apply.*shuffle=, seed="):
+            make_loader(dataset_root, "train", **{name: value})
+    with pytest.raises(TypeError, match=r"unexpected keyword argument 'pin_memroy'; did you mean "
+                                        r"'pin_memory'\?.*min_speed_mps.*drop_last"):
+        make_loader(dataset_root, "train", pin_memroy=True)
+    with pytest.raises(TypeError, match=r"unexpected keyword argument 'dataset'"):
+        make_loader(dataset_root, "train", dataset=None)
+    with pytest.raises(TypeError, match="ClipLoader takes a ClipShardDataset"):
+        loader_mod.ClipLoader([1, 2, 3])  # type: ignore[arg-type]
+
+
+def test_len_of_loader_points_to_count(dataset_root: Path) -> None:
+    loader = make_loader(dataset_root, "train", batch_size=4)
+    with pytest.raises(TypeError, match=r"len\(\) of a ClipLoader is not defined.*"
+                                        r"loader\.dataset\.count\(\)"):
+        len(loader)
+    assert loader.dataset.count() == len(loader_ids(loader)) == 26
+
+
 # -- seeding --------------------------------------------------------------------------------
 
 
@@ -197,6 +246,59 @@ def test_shuffle_is_seeded_per_epoch(dataset_root: Path, monkeypatch: pytest.Mon
     assert ids_of(b) == second
     assert ids_of(ClipShardDataset(dataset_root, "train", seed=8)) != first
     assert first != expected_ids(dataset_root, "train", pure_only=True)  # actually shuffled
+
+
+@pytest.mark.parametrize("num_workers", [0, 2])
+def test_loader_advances_epoch_each_iteration(dataset_root: Path, num_workers: int) -> None:
+    """``for epoch in range(n): for batch in loader:`` without set_epoch: a new order each time."""
+    loader = make_loader(dataset_root, "train", batch_size=4, num_workers=num_workers, seed=3)
+    first, second = loader_ids(loader), loader_ids(loader)
+    assert loader.dataset.epoch == 1
+    assert first != second and sorted(first) == sorted(second)
+    assert sorted(first) == sorted(expected_ids(dataset_root, "train", pure_only=True))
+    # A fresh loader told epoch 1 (workers copy the dataset at each start) gives that second pass.
+    fresh = make_loader(dataset_root, "train", batch_size=4, num_workers=num_workers, seed=3)
+    fresh.dataset.set_epoch(1)
+    assert loader_ids(fresh) == second
+    if num_workers == 0:  # one stream: the batches are the bare dataset's epochs, in order
+        bare = ClipShardDataset(dataset_root, "train", seed=3)
+        assert first == ids_of(bare)
+        bare.set_epoch(1)
+        assert second == ids_of(bare)
+
+
+def test_loader_uses_the_epoch_the_user_set(dataset_root: Path) -> None:
+    bare = ClipShardDataset(dataset_root, "train", seed=3)
+    order = {}
+    for epoch in (0, 3, 4, 5):
+        bare.set_epoch(epoch)
+        order[epoch] = ids_of(bare)
+    assert len({tuple(o) for o in order.values()}) == 4
+    loader = make_loader(dataset_root, "train", batch_size=5, seed=3)
+    loader.dataset.set_epoch(3)  # before the first iteration: it starts there
+    assert loader_ids(loader) == order[3]
+    assert loader_ids(loader) == order[4]  # then advances
+    loader.dataset.set_epoch(3)  # set since the previous iteration: used as given
+    assert loader_ids(loader) == order[3]
+    assert loader_ids(loader) == order[4]
+    assert loader_ids(loader) == order[5]
+    for _ in range(2):  # set_epoch before every epoch, as before: the same epoch repeats
+        loader.dataset.set_epoch(0)
+        assert loader_ids(loader) == order[0]
+    # Iterating the bare dataset never advances its epoch.
+    assert ids_of(loader.dataset) == ids_of(loader.dataset) == order[0]
+
+
+def test_set_epoch_takes_whole_numbers_only(dataset_root: Path) -> None:
+    ds = ClipShardDataset(dataset_root, "train")
+    for bad in (1.7, 2.0, True, -1, "2", None):
+        with pytest.raises(ValueError, match=r"epoch must be a whole number >= 0, got"):
+            ds.set_epoch(bad)  # type: ignore[arg-type]
+    assert ds.epoch == 0  # a refused epoch changes nothing
+    ds.set_epoch(np.int64(2))
+    assert ds.epoch == 2 and type(ds.epoch) is int
+    ds.set_epoch(0)
+    assert ds.epoch == 0
 
 
 def test_shuffle_mixes_clips_across_buffered_shards(dataset_root: Path) -> None:
@@ -297,6 +399,19 @@ def test_not_a_dataset(tmp_path: Path) -> None:
         ClipShardDataset(tmp_path)
 
 
+def test_file_as_root_named(dataset_root: Path, tmp_path: Path) -> None:
+    shard = dataset_root / "shards" / "episode_00000.npz"
+    with pytest.raises(DatasetError, match=rf"episode_00000\.npz: is a file, not a dataset folder; "
+                                           rf"give the dataset's folder, '{re.escape(str(dataset_root))}', the one "
+                                           r"holding manifest\.json"):
+        make_loader(shard)
+    other = tmp_path / "notes.txt"
+    other.write_text("x")
+    with pytest.raises(DatasetError, match=r"notes\.txt: is a file, not a dataset folder; give "
+                                           r"the dataset's folder, the one holding manifest\.json"):
+        ClipShardDataset(other)
+
+
 def test_missing_shard_named(tmp_path: Path) -> None:
     root = make_dataset(tmp_path, [{"split": "train", "terrain": [1]} for _ in range(2)])
     (root / "shards" / "episode_00000.npz").unlink()
@@ -311,6 +426,71 @@ def test_wrong_clip_length_named(tmp_path: Path) -> None:
     (root / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(DatasetError, match=r"episode_00000\.npz.*13230"):
         list(ClipShardDataset(root))
+
+
+# -- minimum speed --------------------------------------------------------------------------
+
+
+@pytest.fixture
+def speed_root(tmp_path: Path) -> Path:
+    """Known speeds: with min_speed_mps=0.1, the pure clips kept are (0, 2), (0, 3), (1, 0)
+    and (1, 3) (0.1 itself is kept, as in train-classifier), terrains 1, 1, 1, 4; the impure
+    fast clip (1, 1) of terrain 2 comes back with pure_only=False."""
+    return make_dataset(tmp_path, [
+        {"split": "train", "terrain": [0, 0, 1, 1, 2], "speed": [0.0, 0.05, 0.1, 0.5, 0.09]},
+        {"split": "train", "terrain": [1, 2, 3, 4], "pure": [True, False, True, True],
+         "speed": [0.2, 0.5, 0.0, 0.1]},
+        {"split": "val", "terrain": [5, 6], "speed": [0.0, 0.3]},
+    ])
+
+
+def test_min_speed_skips_slow_clips(speed_root: Path) -> None:
+    kept = [clip_id(0, 2), clip_id(0, 3), clip_id(1, 0), clip_id(1, 3)]
+    for shuffle in (False, True):
+        ds = ClipShardDataset(speed_root, "train", shuffle=shuffle, min_speed_mps=0.1)
+        got = ids_of(ds)
+        assert (got if not shuffle else sorted(got)) == kept
+        assert all(float(s["speed_mps"]) >= 0.1 for s in ds)
+    ds = ClipShardDataset(speed_root, "train", min_speed_mps=0.1)
+    assert ds.count() == 4
+    np.testing.assert_array_equal(ds.class_counts(), [0, 3, 0, 0, 1, 0, 0, 0, 0])
+    ds = ClipShardDataset(speed_root, "train", min_speed_mps=0.1, pure_only=False)
+    assert sorted(ids_of(ds)) == sorted(kept + [clip_id(1, 1)]) and ds.count() == 5
+    np.testing.assert_array_equal(ds.class_counts(), [0, 3, 1, 0, 1, 0, 0, 0, 0])
+    assert ClipShardDataset(speed_root, "train").count() == 8  # 0 (the default) keeps all
+    assert ClipShardDataset(speed_root, "val", min_speed_mps=0.25).count() == 1
+    loader = make_loader(speed_root, "train", batch_size=3, min_speed_mps=0.1, shuffle=False)
+    assert loader_ids(loader) == kept
+    w = class_weights(speed_root, "train", min_speed_mps=0.1)
+    np.testing.assert_allclose(w.numpy()[[1, 4]], [4 / (2 * 3), 4 / (2 * 1)], rtol=1e-6)
+    assert float(w.sum()) == pytest.approx(4 / 6 + 2)
+    assert float(class_weights(speed_root, "train")[0]) > 0  # the slow class-0 clips count at 0
+
+
+def test_min_speed_reads_speed_only_when_needed(speed_root: Path,
+                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    read: list[tuple[str, ...]] = []
+    real = loader_mod._read_columns
+
+    def recording(path: Path, names: Any) -> dict[str, np.ndarray]:
+        read.append(tuple(names))
+        return real(path, names)
+
+    monkeypatch.setattr(loader_mod, "_read_columns", recording)
+    assert ClipShardDataset(speed_root, "train").count() == 8
+    assert ClipShardDataset(speed_root, "train", min_speed_mps=0.1).count() == 4
+    assert read == [("pure", "terrain")] * 2 + [("pure", "terrain", "speed_mps")] * 2
+
+
+def test_min_speed_checked(speed_root: Path) -> None:
+    for bad in (-0.1, float("nan"), float("inf"), True, "0.1", None):
+        with pytest.raises(ValueError, match=r"min_speed_mps must be a finite number >= 0, got"):
+            ClipShardDataset(speed_root, min_speed_mps=bad)
+    with pytest.raises(ValueError, match="min_speed_mps must be"):
+        make_loader(speed_root, min_speed_mps=-1)
+    with pytest.raises(ValueError, match="min_speed_mps must be"):
+        class_weights(speed_root, min_speed_mps=float("nan"))
+    assert ClipShardDataset(speed_root, min_speed_mps=1).count() == 0  # an int is a speed too
 
 
 # -- class weights --------------------------------------------------------------------------

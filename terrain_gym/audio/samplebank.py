@@ -69,11 +69,13 @@ import os
 import shutil
 import tempfile
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
+import soundfile as sf
 
 from terrain_gym.arguments import check_bool, check_seed
 from terrain_gym.audio import SAMPLE_RATE
@@ -292,12 +294,24 @@ class SampleBank:
         default_f = meta.get("default_normal_force_n", DEFAULT_NORMAL_FORCE_N)
         per_file: dict[str, dict[str, float]] = meta.get("files", {})
         recordings: dict[str, list[Recording]] = {}
+        upsampled: dict[str, int] = {}
         for rel, (terrain, path) in files.items():
             entry = per_file.get(rel, {})
             audio = read_audio(path, sample_rate)  # ValueError naming the file
+            if (rate := sf.info(str(path)).samplerate) < sample_rate:
+                upsampled[rel] = rate
             recordings.setdefault(terrain, []).append(Recording(
                 path, audio, entry.get("speed_mps", default_v),
                 entry.get("normal_force_n", default_f)))
+        if upsampled:
+            # Accepted (documented), but the band above the file's Nyquist is silent: the DCNN's
+            # front end reads up to 11 kHz, so a bank of 16 kHz files sounds unlike the procedural model.
+            low = min(upsampled.values())
+            warnings.warn(
+                f"sample bank {str(root)!r}: {len(upsampled)} of {len(files)} recordings are below {sample_rate} Hz "
+                f"(e.g. {next(iter(upsampled))} at {upsampled[next(iter(upsampled))]} Hz); upsampled, they hold "
+                f"nothing above {low / 2:g} Hz. Record or export at {sample_rate} Hz for the full band",
+                stacklevel=2)
         return cls(recordings, sample_rate)
 
     @staticmethod

@@ -2,22 +2,33 @@
 
 A dataset folder (see :mod:`terrain_gym.dataset.shards`) holds one uncompressed ``.npz``
 shard per episode. :class:`ClipShardDataset` is a :class:`torch.utils.data.IterableDataset`
-that reads those shards one after another, keeping at most ``shuffle_buffer_shards`` of them
-in memory, and yields one clip at a time; :func:`make_loader` wraps it in a
-:class:`~torch.utils.data.DataLoader` whose default collate stacks the clips into batches::
+that reads those shards one after another and yields one clip at a time; :func:`make_loader`
+wraps it in a :class:`ClipLoader`, a :class:`~torch.utils.data.DataLoader` whose default
+collate stacks the clips into batches and whose every iteration is a new epoch::
 
-    loader = make_loader("data/", split="train", batch_size=256, num_workers=2)
-    weights = class_weights("data/", split="train")
+    loader = make_loader("data/", split="train", batch_size=256, num_workers=2, min_speed_mps=0.1)
+    weights = class_weights("data/", split="train", min_speed_mps=0.1)
     for epoch in range(n_epochs):
-        loader.dataset.set_epoch(epoch)      # a new shard permutation and clip shuffle
-        for batch in loader:
+        for batch in loader:                 # epochs 0, 1, 2, ...: a new order each time
             batch["audio"]                   # (B, clip_samples) float32 in [-1, 1)
             batch["terrain"]                 # (B,) int64 class index
+
+Epochs advance by themselves: the loader's first iteration uses epoch 0 (or the epoch given to
+``loader.dataset.set_epoch``), each later iteration the next epoch, unless ``set_epoch`` was
+called since the previous iteration: then that epoch is used. ``set_epoch`` is optional, and
+calling it before every epoch gives the same orders as letting the loader advance. Iterating the
+bare dataset does not advance its epoch: it repeats the order until ``set_epoch`` is called.
 
 Shuffling draws only from a :class:`numpy.random.Generator` seeded by
 ``(seed, epoch, worker id)``, never from global random state, so an epoch's order is
 reproducible. Under a multi-worker DataLoader each worker streams a disjoint, fixed subset of
 the shards (``shards[worker_id::num_workers]``), so every clip is seen exactly once per epoch.
+Each worker keeps its own shuffle buffer of at most ``shuffle_buffer_shards`` shards (so up to
+``num_workers * shuffle_buffer_shards`` shards are in memory), and with ``num_workers > 0``
+each batch holds the clips of one worker's shards; the workers' batches take turns.
+
+``len(loader)`` is not defined: the clips per epoch are known only by reading the shards.
+``loader.dataset.count()`` gives them (reading only the label columns, once).
 
 This module imports torch; :mod:`terrain_gym.dataset` does not import it, so the rest of the
 package stays importable without torch. It never imports ``classifiers`` or ``agents``.
@@ -25,18 +36,20 @@ package stays importable without torch. It never imports ``classifiers`` or ``ag
 
 from __future__ import annotations
 
+import difflib
+import inspect
 import os
 import zipfile
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
-from terrain_gym.arguments import check_bool, check_seed, check_whole
+from terrain_gym.arguments import check_bool, check_number, check_seed, check_whole
 from terrain_gym.dataset.shards import (
     SPLITS,
     DatasetError,
@@ -46,7 +59,10 @@ from terrain_gym.dataset.shards import (
 )
 from terrain_gym.terrains import TERRAIN_NAMES
 
-__all__ = ["ClipShardDataset", "class_weights", "make_loader"]
+if TYPE_CHECKING:  # DataLoader's iterator type is private to torch
+    from torch.utils.data.dataloader import _BaseDataLoaderIter
+
+__all__ = ["ClipLoader", "ClipShardDataset", "class_weights", "make_loader"]
 
 AUDIO_SCALE = np.float32(1.0 / 32768.0)
 """int16 full scale to float: ``audio / 32768`` (a power of two, so the scaling is exact)."""
@@ -127,6 +143,10 @@ class ClipShardDataset(IterableDataset):
         Check each shard's SHA-256 against the manifest before reading it.
     transform
         Optional callable applied to every sample dict before it is yielded.
+    min_speed_mps
+        Skip clips whose ``speed_mps`` is below this (m/s; a finite number >= 0, 0 keeps all).
+        ``terrain-gym train-classifier`` and ``evaluate-classifier`` leave out clips slower than
+        ``--min-speed`` (0.1 by default): give the same value to select the same clips.
 
     Yields
     ------
@@ -155,6 +175,7 @@ class ClipShardDataset(IterableDataset):
         shuffle_buffer_shards: int = 4,
         verify_checksums: bool = True,
         transform: Callable[[Sample], Any] | None = None,
+        min_speed_mps: float = 0.0,
     ) -> None:
         super().__init__()
         if split not in SPLITS:
@@ -163,9 +184,17 @@ class ClipShardDataset(IterableDataset):
             check_bool(value, name, numpy=True)
         check_whole(shuffle_buffer_shards, "shuffle_buffer_shards", numpy=True)
         check_seed(seed)
+        check_number(min_speed_mps, "min_speed_mps")
         self.root = Path(root)
         if self.root.is_file() and self.root.name == "manifest.json":
             raise DatasetError(f"{self.root}: give the dataset's folder, {str(self.root.parent)!r}, not its manifest")
+        if self.root.is_file():
+            # A shard lies at DIR/shards/episode_*.npz: name the dataset holding it, if any.
+            holder = next((p for p in list(self.root.parents)[:2] if (p / "manifest.json").is_file()), None)
+            which = f", {str(holder)!r}," if holder is not None else ","
+            raise DatasetError(f"{self.root}: is a file, not a dataset folder; give the dataset's "
+                               f"folder{which} the one holding manifest.json (written by "
+                               "`terrain-gym generate --out DIR`)")
         if not self.root.is_dir():
             raise DatasetError(f"{self.root}: no such folder; pass the folder written by "
                                "`terrain-gym generate --out DIR`")
@@ -197,6 +226,7 @@ class ClipShardDataset(IterableDataset):
         self.shuffle_buffer_shards = int(shuffle_buffer_shards)
         self.verify_checksums = bool(verify_checksums)
         self.transform = transform
+        self.min_speed_mps = float(min_speed_mps)
         self.shards: list[tuple[Path, str]] = shards
         classes = manifest.get("classes")
         self.classes: tuple[str, ...] = tuple(classes) if classes else TERRAIN_NAMES
@@ -205,6 +235,7 @@ class ClipShardDataset(IterableDataset):
         if "clip_ms" in params and "sample_rate" in params:
             self.clip_samples = round(params["clip_ms"] * params["sample_rate"] / 1000.0)
         self._epoch = 0
+        self._epoch_sets = 0  # set_epoch calls so far: ClipLoader tells from it whether to advance
         self._count: int | None = None
         self._class_counts: np.ndarray | None = None
 
@@ -212,32 +243,54 @@ class ClipShardDataset(IterableDataset):
 
     @property
     def epoch(self) -> int:
-        """The epoch whose order the next iteration produces."""
+        """The epoch whose order the next iteration of the bare dataset produces.
+
+        A :class:`ClipLoader` advances it by one before each iteration after its first, unless
+        :meth:`set_epoch` was called since its previous iteration.
+        """
         return self._epoch
 
     def set_epoch(self, epoch: int) -> None:
         """Select the epoch: with shuffle, each epoch has its own shard and clip order.
 
-        Call it before iterating each epoch (also through a DataLoader: its workers copy the
-        dataset when an iteration starts); otherwise every epoch repeats the same order.
+        Optional under :func:`make_loader` (a :class:`ClipLoader`): it advances the epoch at each
+        iteration itself, and an epoch set here is the one its next iteration uses (also with
+        workers: they copy the dataset when an iteration starts). Iterating the bare dataset
+        repeats one order until this is called.
+
+        Raises
+        ------
+        ValueError
+            Unless ``epoch`` is a whole number >= 0 (an int or a numpy integer; not a bool).
         """
-        if int(epoch) < 0:
-            raise ValueError(f"epoch must be a non-negative integer, got {epoch}")
-        self._epoch = int(epoch)
+        self._epoch = check_whole(epoch, "epoch", minimum=0, numpy=True)
+        self._epoch_sets += 1
+
+    def _selected(self, path: Path, columns: dict[str, np.ndarray]) -> np.ndarray:
+        """The rows to yield: pure ones with ``pure_only``, at least ``min_speed_mps`` fast."""
+        pure = columns["pure"].astype(bool)
+        if pure.ndim != 1:
+            raise DatasetError(f"{path}: 'pure' has shape {pure.shape}, expected (n_clips,); "
+                               "the shard is malformed, regenerate it")
+        keep = pure if self.pure_only else np.ones(len(pure), dtype=bool)
+        if self.min_speed_mps > 0:
+            keep = keep & (np.asarray(columns["speed_mps"]) >= self.min_speed_mps)
+        return np.flatnonzero(keep)
 
     def _scan(self) -> None:
-        """Read the ``pure`` and ``terrain`` columns of every shard (no audio, no checksum)."""
+        """Read the ``pure`` and ``terrain`` columns of every shard, and ``speed_mps`` with a
+        ``min_speed_mps`` (no audio, no checksum)."""
         total = 0
         counts = np.zeros(len(self.classes), dtype=np.int64)
+        names = ("pure", "terrain", "speed_mps") if self.min_speed_mps > 0 else ("pure", "terrain")
         for path, _ in self.shards:
-            cols = _read_columns(path, ("pure", "terrain"))
-            pure = cols["pure"].astype(bool)
-            terrain = cols["terrain"].astype(np.int64)
-            if pure.shape != terrain.shape or pure.ndim != 1:
-                raise DatasetError(f"{path}: 'pure' {pure.shape} and 'terrain' {terrain.shape} "
-                                   "differ in length; the shard is malformed, regenerate it")
-            if self.pure_only:
-                terrain = terrain[pure]
+            cols = _read_columns(path, names)
+            shapes = {n: np.shape(cols[n]) for n in names}
+            if len(set(shapes.values())) != 1:
+                have = ", ".join(f"{n!r} {shape}" for n, shape in shapes.items())
+                raise DatasetError(f"{path}: {have} differ in length; the shard is malformed, "
+                                   "regenerate it")
+            terrain = cols["terrain"].astype(np.int64)[self._selected(path, cols)]
             self._check_terrain(path, terrain)
             total += len(terrain)
             counts += np.bincount(terrain, minlength=len(self.classes))
@@ -246,7 +299,8 @@ class ClipShardDataset(IterableDataset):
     def count(self) -> int:
         """Number of clips one epoch yields (over all workers); computed once, then cached.
 
-        Reads only the shards' ``pure`` and ``terrain`` arrays, not their audio.
+        Reads only the shards' ``pure`` and ``terrain`` arrays (and ``speed_mps`` with a
+        ``min_speed_mps``), not their audio. ``len()`` of a loader is not defined: use this.
         """
         if self._count is None:
             self._scan()
@@ -284,8 +338,7 @@ class ClipShardDataset(IterableDataset):
         if any(v != n for v in lengths.values()):
             raise DatasetError(f"{path}: fields differ in length ({lengths}, audio {n}); "
                                "the shard is malformed, regenerate it")
-        pure = arrays["pure"].astype(bool)
-        rows = np.flatnonzero(pure) if self.pure_only else np.arange(n)
+        rows = self._selected(path, arrays)
         self._check_terrain(path, arrays["terrain"][rows].astype(np.int64))
         if rng is not None:
             rows = rng.permutation(rows)
@@ -346,42 +399,138 @@ class ClipShardDataset(IterableDataset):
             del sample
 
 
+class ClipLoader(DataLoader):
+    """A :class:`~torch.utils.data.DataLoader` over a :class:`ClipShardDataset` that advances
+    the dataset's epoch itself, so that every pass over it has a new order.
+
+    Its first iteration uses the dataset's epoch (0, or the one given to ``set_epoch``); each
+    later iteration uses the next epoch, unless ``loader.dataset.set_epoch`` was called since
+    the previous iteration: then that epoch. The epoch is set before the workers start (they
+    copy the dataset then), so this holds for any ``num_workers``; ``persistent_workers=True``
+    is refused, since persistent workers would keep their first epoch's copy. Other arguments
+    are :class:`~torch.utils.data.DataLoader`'s.
+
+    Raises
+    ------
+    TypeError
+        When ``dataset`` is not a :class:`ClipShardDataset`.
+    ValueError
+        For ``persistent_workers=True``, or a ``sampler`` or ``batch_sampler`` (the dataset
+        orders its clips itself).
+    """
+
+    def __init__(self, dataset: ClipShardDataset, **kwargs: Any) -> None:
+        if not isinstance(dataset, ClipShardDataset):
+            raise TypeError(f"ClipLoader takes a ClipShardDataset, got {type(dataset).__name__}; "
+                            "use torch.utils.data.DataLoader for other datasets")
+        if kwargs.get("persistent_workers"):
+            raise ValueError("persistent_workers=True is not supported: persistent workers keep "
+                             "the dataset copied at the first epoch, so every epoch would repeat "
+                             "its order; leave it out (workers then restart at each epoch, with "
+                             "that epoch's order)")
+        for name in ("sampler", "batch_sampler"):
+            if kwargs.get(name) is not None:
+                raise ValueError(f"{name}= does not apply: the dataset streams and orders its "
+                                 "clips itself; leave it out, and choose the order with the "
+                                 "dataset's shuffle=, seed= and shuffle_buffer_shards=")
+        super().__init__(dataset, **kwargs)
+        self._epoch_sets_seen: int | None = None  # the dataset's set_epoch count at the last iteration
+
+    def __iter__(self) -> _BaseDataLoaderIter:
+        dataset = self.dataset
+        assert isinstance(dataset, ClipShardDataset)
+        if self._epoch_sets_seen is not None and dataset._epoch_sets == self._epoch_sets_seen:
+            dataset._epoch += 1  # no set_epoch since the previous iteration: the next epoch
+        self._epoch_sets_seen = dataset._epoch_sets
+        return super().__iter__()
+
+    def __len__(self) -> int:
+        raise TypeError("len() of a ClipLoader is not defined: its ClipShardDataset streams shards "
+                        "without knowing their clips in advance; loader.dataset.count() gives the "
+                        "clips per epoch")
+
+
+_DATASET_ARGUMENTS = tuple(n for n in inspect.signature(ClipShardDataset.__init__).parameters
+                           if n not in ("self", "root", "split"))
+"""Keyword arguments of :func:`make_loader` that go to :class:`ClipShardDataset`."""
+
+_LOADER_ARGUMENTS = tuple(n for n in inspect.signature(DataLoader.__init__).parameters
+                          if n not in ("self", "dataset", "batch_size", "num_workers")
+                          and n not in _DATASET_ARGUMENTS)
+"""Keyword arguments of :func:`make_loader` that go to :class:`~torch.utils.data.DataLoader`
+(``shuffle``, a dataset argument, is not among them)."""
+
+
 def make_loader(
     root: str | os.PathLike[str],
     split: str = "train",
     batch_size: int = 256,
     num_workers: int = 0,
-    **dataset_kwargs: Any,
-) -> DataLoader:
-    """A DataLoader over :class:`ClipShardDataset` with the default collate.
+    **kwargs: Any,
+) -> ClipLoader:
+    """A :class:`ClipLoader` (a DataLoader) over :class:`ClipShardDataset`, default collate.
+
+    Every iteration of the loader is a new epoch: the first uses epoch 0, each later one the
+    next epoch, unless ``loader.dataset.set_epoch(epoch)`` was called since the previous
+    iteration (then that epoch is used), so ``for epoch in range(n): for batch in loader:``
+    shuffles anew each epoch, with or without ``set_epoch``.
 
     Parameters
     ----------
     root, split
         The dataset folder and split.
     batch_size
-        Clips per batch; the last batch of an epoch may be smaller (``drop_last=False``).
+        Clips per batch; the last batch of an epoch may be smaller (unless ``drop_last=True``).
+        With ``num_workers > 0`` each batch comes from one worker's shards, and each worker's
+        last batch may be smaller.
     num_workers
-        Worker processes; each streams a disjoint subset of the shards. Workers are not
-        persistent: call ``loader.dataset.set_epoch(epoch)`` before each epoch.
-    **dataset_kwargs
-        Passed to :class:`ClipShardDataset` (``pure_only``, ``shuffle``, ``seed``, ...).
+        Worker processes; each streams a disjoint subset of the shards and keeps its own
+        shuffle buffer of ``shuffle_buffer_shards`` shards (so up to ``num_workers *
+        shuffle_buffer_shards`` shards are in memory). Workers are not persistent: they
+        restart, with the current epoch, at each iteration.
+    **kwargs
+        Arguments of :class:`ClipShardDataset` (``pure_only``, ``shuffle``, ``seed``,
+        ``shuffle_buffer_shards``, ``verify_checksums``, ``transform``, ``min_speed_mps``) go
+        to the dataset; the others to :class:`~torch.utils.data.DataLoader` (``pin_memory``,
+        ``drop_last``, ``prefetch_factor``, ``collate_fn``, ``worker_init_fn``, ...).
 
     Returns
     -------
-    torch.utils.data.DataLoader
+    ClipLoader
         Batches are dicts of stacked tensors: ``audio`` (B, clip_samples) float32,
         ``terrain`` (B,) int64, and the other fields of :class:`ClipShardDataset`, (B,) each.
+        ``len(loader)`` is not defined (the dataset is an IterableDataset); the clips per
+        epoch are ``loader.dataset.count()``.
+
+    Raises
+    ------
+    TypeError
+        For a keyword argument that neither the dataset nor DataLoader takes, naming it.
+    ValueError
+        For ``persistent_workers=True`` (workers would keep a stale epoch), a ``sampler`` or
+        ``batch_sampler`` (the dataset orders its clips itself), or invalid dataset arguments.
+    DatasetError
+        As :class:`ClipShardDataset` raises it.
     """
-    dataset = ClipShardDataset(root, split=split, **dataset_kwargs)
-    return DataLoader(dataset, batch_size=batch_size, num_workers=num_workers,
-                      persistent_workers=False, drop_last=False)
+    unknown = [name for name in kwargs if name not in _DATASET_ARGUMENTS + _LOADER_ARGUMENTS]
+    if unknown:
+        name = unknown[0]
+        close = difflib.get_close_matches(name, _DATASET_ARGUMENTS + _LOADER_ARGUMENTS, n=1)
+        hint = f"did you mean {close[0]!r}? " if close else ""
+        raise TypeError(f"make_loader() got an unexpected keyword argument {name!r}; {hint}it takes "
+                        f"the dataset's ({', '.join(_DATASET_ARGUMENTS)}) and DataLoader's "
+                        f"({', '.join(_LOADER_ARGUMENTS)})")
+    dataset = ClipShardDataset(root, split=split,
+                               **{k: v for k, v in kwargs.items() if k in _DATASET_ARGUMENTS})
+    loader_kwargs = {k: v for k, v in kwargs.items() if k in _LOADER_ARGUMENTS}
+    return ClipLoader(dataset, batch_size=batch_size, num_workers=num_workers, **loader_kwargs)
 
 
 def class_weights(
     root: str | os.PathLike[str],
     split: str = "train",
     pure_only: bool = True,
+    min_speed_mps: float = 0.0,
 ) -> torch.Tensor:
     """Inverse-frequency class weights for imbalanced training (e.g. ``CrossEntropyLoss``).
 
@@ -395,6 +544,8 @@ def class_weights(
         The dataset folder and split.
     pure_only
         Count only pure clips (match the loader's ``pure_only``).
+    min_speed_mps
+        Count only clips at least this fast, m/s (match the loader's ``min_speed_mps``).
 
     Returns
     -------
@@ -402,7 +553,7 @@ def class_weights(
         Shape (n_classes,) float32 (nine classes, in the manifest's order).
     """
     dataset = ClipShardDataset(root, split=split, pure_only=pure_only, shuffle=False,
-                               verify_checksums=False)
+                               verify_checksums=False, min_speed_mps=min_speed_mps)
     counts = dataset.class_counts().astype(np.float64)
     present = counts > 0
     weights = np.zeros_like(counts)

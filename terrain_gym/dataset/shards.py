@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -75,6 +76,46 @@ def write_npz(path: str | os.PathLike[str], arrays: Mapping[str, np.ndarray], fi
         np.savez(handle, **typed)
 
 
+def rerun_command(root: str | os.PathLike[str]) -> str | None:
+    """The command that resumes or repairs the dataset run in ``root``, from its
+    ``parameters.json`` (``None`` without a readable one): ``generate`` with the run's parameters,
+    or ``render-traces`` from the dataset it re-rendered. A rerun keeps the intact episodes and
+    redoes the rest, so it also restores a missing or corrupt file (the worker count does not
+    change the output, so it is left out)."""
+    try:
+        p = json.loads((Path(root) / "parameters.json").read_text())
+        if not isinstance(p, dict):
+            return None
+        if "rendered_from" in p:  # render-traces keeps the source's other settings
+            words = ["render-traces", "--data", p["rendered_from"], "--out", str(root), "--mic", p["mic"],
+                     "--noise", p["noise"]]
+        else:
+            words = ["generate", "--out", str(root), "--hours", str(p["hours"]), "--clip-ms", str(p["clip_ms"]),
+                     "--seed", str(p["seed"]), "--mic", p["mic"], "--noise", p["noise"]]
+            if p.get("seconds_per_class", 6.0) != 6.0:
+                words += ["--seconds-per-class", str(p["seconds_per_class"])]
+        if p.get("snr_db") is not None:
+            words += ["--snr", str(p["snr_db"])]
+        if p["noise"] == "aware":
+            words += ["--snr-std", str(p["snr_std_db"])]
+        for key, flag in (("bank", "--bank"), ("demand", "--demand")):
+            if p.get(key) is not None:
+                words += [flag, str(p[key])]
+        if p.get("sources", "all") != "all":
+            words += ["--sources", p["sources"]]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return "terrain-gym " + " ".join(shlex.quote(w) for w in words)
+
+
+def _rerun_hint(root: Path, what: str) -> str:
+    """``rerun `COMMAND` to <what>`` when the run's command is known, else the generic advice."""
+    command = rerun_command(root)
+    if command is None:
+        return f"rerun the command that made the dataset to {what}"
+    return f"rerun `{command}` to {what}"
+
+
 def read_shard(path: str | os.PathLike[str], expected_sha256: str | None = None) -> dict[str, np.ndarray]:
     """Read one shard; with ``expected_sha256``, refuse a file whose checksum differs.
 
@@ -88,8 +129,8 @@ def read_shard(path: str | os.PathLike[str], expected_sha256: str | None = None)
         actual = sha256_of(p)
         if actual != expected_sha256:
             raise DatasetError(
-                f"{p}: checksum mismatch (expected {expected_sha256[:12]}..., got {actual[:12]}...): "
-                "the shard is corrupt; regenerate it with the same command (completed shards are kept)"
+                f"{p}: checksum mismatch (expected {expected_sha256[:12]}..., got {actual[:12]}...): the shard "
+                f"is corrupt; {_rerun_hint(p.parent.parent, 'restore it (intact episodes are kept)')}"
             )
     try:
         with np.load(p) as data:
@@ -109,8 +150,14 @@ def stack_clips(audio: list[np.ndarray], keys: np.ndarray) -> np.ndarray:
 
 def read_manifest(root: str | os.PathLike[str]) -> dict[str, Any]:
     """Read and check a dataset's ``manifest.json``."""
-    path = Path(root) / "manifest.json"
+    folder = Path(root)
+    if folder.is_file():
+        raise DatasetError(f"{root} is a file: give the dataset's folder (the one holding manifest.json)")
+    path = folder / "manifest.json"
     if not path.is_file():
+        if (folder / "parameters.json").is_file():  # a run that stopped before writing its manifest
+            raise DatasetError(f"{path} does not exist: {root} holds an unfinished dataset run; "
+                               + _rerun_hint(folder, "finish it (its finished episodes are kept)"))
         raise DatasetError(f"{path} does not exist: {root} is not a generated dataset "
                            "(make one with `terrain-gym generate --out DIR`)")
     try:
@@ -131,10 +178,10 @@ def verify_dataset(root: str | os.PathLike[str], folders: tuple[str, ...] | None
             continue
         path = Path(root) / rel
         if not path.is_file():
-            raise DatasetError(f"{path}: listed in the manifest but missing; rerun the generator to restore it")
+            raise DatasetError(f"{path}: listed in the manifest but missing; {_rerun_hint(Path(root), 'restore it')}")
         if sha256_of(path) != info["sha256"]:
-            raise DatasetError(f"{path}: checksum mismatch: the file is corrupt; delete it and rerun the "
-                               "generator with the same command to restore it")
+            raise DatasetError(f"{path}: checksum mismatch: the file is corrupt; "
+                               + _rerun_hint(Path(root), "restore it (intact episodes are kept)"))
     return manifest
 
 
