@@ -470,7 +470,10 @@ def metrics_from_confusion(confusion: np.ndarray) -> dict[str, Any]:
         "macro_precision": float(np.nanmean(np.where(present, np.nan_to_num(precision), np.nan))),
         "macro_recall": float(np.nanmean(recall)),
         "per_class_recall": {TERRAIN_NAMES[k]: (None if np.isnan(recall[k]) else float(recall[k])) for k in range(len(recall))},
+        # JSON writes keys sorted, so a reader needs the class order and the axes spelled out.
+        "classes": list(TERRAIN_NAMES),
         "confusion": confusion.tolist(),
+        "confusion_axes": "rows: true class, columns: predicted class (window counts, in the order of classes)",
         "n": int(confusion.sum()),
     }
 

@@ -19,6 +19,7 @@ from classifiers.shipped import shipped_checkpoint
 from terrain_gym.cli import main
 from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, measure_snr_db, mix_at_snr
 from terrain_gym.dataset.generator import GenerateParams, generate
+from terrain_gym.terrains import TERRAIN_NAMES
 
 SMALL = dict(channels=32, fc_units=64, lstm_units=32)  # narrow layers: seconds on two CPU cores
 
@@ -54,6 +55,13 @@ def test_tiny_training_run_learns_well_above_chance(trained, small_dataset):
     assert test["split"] == "test" and test["accuracy"] > 0.3
     assert test["episodes_seen_in_training"] == []  # its own data's test split: held out
     assert np.array(test["confusion"]).sum() == test["n"]
+    # Rows are the true classes, in the order of "classes": row sums count each class's windows.
+    assert test["classes"] == list(TERRAIN_NAMES) and test["confusion_axes"].startswith("rows: true class")
+    for k, name in enumerate(test["classes"]):
+        row = np.array(test["confusion"][k])
+        if row.sum():
+            assert test["per_class_recall"][name] == pytest.approx(row[k] / row.sum())
+    assert result["best_epoch"] == max(result["history"], key=lambda e: e["val_accuracy"])["epoch"]
     inside = test["within_terrain"]
     assert 0 < inside["n"] <= test["n"] and np.array(inside["confusion"]).sum() == inside["n"]
     # The speed groups partition the windows, and their hits add up to the overall accuracy.
