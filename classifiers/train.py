@@ -256,7 +256,13 @@ class WindowSet:
             if self.excluded_slow:
                 raise DatasetError(f"{root}: split {split!r}: all its {self.excluded_slow} pure clips are slower than "
                                    f"the minimum speed {min_speed_mps} m/s (--min-speed); lower it")
-            raise DatasetError(f"{root}: split {split!r} holds no pure clips; generate more data")
+            episodes = len(shard_paths(root, split))
+            if not episodes:  # the splits take a tenth each for val and test, one each from three episodes on
+                total = len(shard_paths(root))
+                raise DatasetError(f"{root}: split {split!r} has no episodes (the dataset has {total}; val and test "
+                                   "get one each from three episodes on): generate more data, a larger --hours")
+            raise DatasetError(f"{root}: split {split!r} holds no pure clips in its {episodes} episodes; "
+                               "generate more data")
         longest = max(len(a) for a in self.audio)
         if window > longest:  # every window would repeat the episode's first clip to fill itself
             raise ValueError(f"--window {window} is longer than the longest episode of split {split!r} "

@@ -293,6 +293,18 @@ def test_cli_train_rejects_a_clip_length_mismatch(small_dataset, tmp_path, capsy
     assert "does not match the dataset's 200 ms clips: drop --clip-ms" in capsys.readouterr().err
 
 
+def test_a_split_without_episodes_says_how_many_the_splits_need(small_dataset, tmp_path):
+    copy = tmp_path / "train_only"
+    shutil.copytree(small_dataset, copy)
+    manifest = json.loads((copy / "manifest.json").read_text())
+    for episode in manifest["episodes"]:
+        episode["split"] = "train"  # as a two-episode dataset has it
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ValueError, match=r"split 'val' has no episodes \(the dataset has \d+; val and test get one "
+                                         r"each from three episodes on\): generate more data, a larger --hours"):
+        WindowSet(copy, "val", 5, 0.1)
+
+
 def test_evaluating_a_checkpoint_of_another_clip_length_says_the_lengths_in_ms(small_dataset, tmp_path):
     from classifiers.checkpoint import save_checkpoint
     from classifiers.dcnn import DCNN, DCNNConfig
