@@ -10,13 +10,15 @@ resistance, ``stepSimulation``, then take one snapshot of contacts, wheel states
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import functools
 import math
 import os
 import sys
 import types
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 import pybullet
@@ -171,6 +173,30 @@ def _x_display_reachable(display: str) -> bool | None:
     return True
 
 
+@contextlib.contextmanager
+def _c_stdout_silenced() -> Iterator[None]:
+    """Send file descriptor 1 to the null device meanwhile: PyBullet's C code prints "argv[0]="
+    on stdout at each connection, which would mix into a command's piped output (JSON, tables).
+    A no-op where stdout is not a real file (pytest's capture, notebooks) or libc is not found."""
+    try:
+        fd = sys.stdout.fileno()
+        libc = ctypes.CDLL(None)
+    except (AttributeError, OSError, ValueError):
+        yield
+        return
+    sys.stdout.flush()
+    libc.fflush(None)  # the C library's own buffered output, before it is redirected
+    saved, null = os.dup(fd), os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, fd)
+        yield
+    finally:
+        libc.fflush(None)  # what PyBullet printed, into the null device
+        os.dup2(saved, fd)
+        os.close(saved)
+        os.close(null)
+
+
 def _max_pool(heights: np.ndarray, stride: int) -> np.ndarray:
     """Physics grid from a profile: the maximum over each ``stride`` cell, on grid nodes.
 
@@ -212,9 +238,11 @@ class TerrainSimulator:
         self.course = course
         self.config = config or SimConfig()
         self.geometry = robot_geometry()
-        self._client: BulletClient | None = BulletClient(
-            connection_mode=pybullet.GUI if gui else pybullet.DIRECT
-        )
+        if gui:  # the GUI's start-up messages (OpenGL, X) are its diagnostics: left on
+            self._client: BulletClient | None = BulletClient(connection_mode=pybullet.GUI)
+        else:
+            with _c_stdout_silenced():
+                self._client = BulletClient(connection_mode=pybullet.DIRECT)
         self.camera = camera or gui
         if not self.camera:
             # The software renderer is a statically linked plugin; unloading it stops PyBullet
