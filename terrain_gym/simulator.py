@@ -176,15 +176,17 @@ def _x_display_reachable(display: str) -> bool | None:
 @contextlib.contextmanager
 def _c_stdout_silenced() -> Iterator[None]:
     """Send file descriptor 1 to the null device meanwhile: PyBullet's C code prints "argv[0]="
-    on stdout at each connection, which would mix into a command's piped output (JSON, tables).
-    A no-op where stdout is not a real file (pytest's capture, notebooks) or libc is not found."""
+    on it at each connection, which would mix into a command's piped output (JSON, tables).
+    A no-op where descriptor 1 is closed or the C library is not found."""
+    fd = 1  # the C library's stdout, whatever sys.stdout is
     try:
-        fd = sys.stdout.fileno()
+        os.fstat(fd)
         libc = ctypes.CDLL(None)
-    except (AttributeError, OSError, ValueError):
+    except OSError:
         yield
         return
-    sys.stdout.flush()
+    if sys.stdout is not None:
+        sys.stdout.flush()
     libc.fflush(None)  # the C library's own buffered output, before it is redirected
     saved, null = os.dup(fd), os.open(os.devnull, os.O_WRONLY)
     try:
