@@ -21,7 +21,9 @@ class BeliefSource(Protocol):
 
     ``classes`` names the classes of the returned vectors; ``reset()`` starts a new episode
     (forgets earlier clips); calling with one clip (float32 ``(n_samples,)`` at 44.1 kHz)
-    returns probabilities of shape ``(len(classes),)`` that sum to 1.
+    returns probabilities of shape ``(len(classes),)`` that sum to 1 (a numpy array or anything
+    ``numpy.asarray`` takes). An environment keeps the object it is given, so a source with
+    state (earlier clips, an LSTM's) serves one environment: give each its own instance.
     """
 
     classes: tuple[str, ...]
@@ -42,9 +44,15 @@ def check_belief(belief: np.ndarray, classes: tuple[str, ...] = TERRAIN_NAMES) -
 
     A sum within :data:`BELIEF_SUM_TOLERANCE` of 1 is accepted; one off by more than 1e-6 (a
     half-precision softmax) is renormalised, so float32 beliefs pass unchanged."""
-    b = np.asarray(belief, dtype=np.float64)
+    try:
+        b = np.asarray(belief, dtype=np.float64)
+    except (TypeError, ValueError, RuntimeError) as err:  # a dict, a tensor that requires grad, ...
+        raise ValueError(f"a belief must be an array of {len(classes)} probabilities, got {type(belief).__name__} "
+                         f"({err}); return a numpy array (from torch: compute under torch.no_grad(), then "
+                         ".cpu().numpy())") from None
     if b.shape != (len(classes),):
-        raise ValueError(f"a belief must have shape ({len(classes)},), got {b.shape}")
+        hint = " (a batch of one, as predict_proba gives: return belief[0])" if b.shape == (1, len(classes)) else ""
+        raise ValueError(f"a belief must have shape ({len(classes)},), got {b.shape}{hint}")
     total = float(b.sum())
     if not np.all(np.isfinite(b)) or np.any(b < -1e-9) or abs(total - 1.0) > BELIEF_SUM_TOLERANCE:
         raise ValueError(f"a belief must be finite, non-negative and sum to 1 (within {BELIEF_SUM_TOLERANCE:g}), "

@@ -504,6 +504,56 @@ def test_a_bad_belief_ends_the_episode_until_reset():
         SpeedAdaptEnv(obs_mode="audio", n_audio_clips=0, belief_source="oracle")
 
 
+def test_a_belief_that_is_no_array_or_a_failing_reset_stops_the_episode_by_name():
+    import torch
+
+    class Source(EnergyBelief):
+        give = "ok"
+        fail_reset = False
+
+        def __call__(self, clip):
+            clip /= max(float(np.abs(clip).max()), 1e-9)  # normalised in place: the env's clip is a copy
+            belief = super().__call__(clip)
+            if self.give == "grad":  # a tensor still attached to its graph: np.asarray refuses it
+                return torch.tensor(belief, requires_grad=True)
+            return {"asphalt": 1.0} if self.give == "dict" else belief[None] if self.give == "batch" else belief
+
+        def reset(self):
+            if self.fail_reset:
+                raise OSError("model server gone")
+            super().reset()
+
+    source = Source()
+    env = SpeedAdaptEnv(course=SHORT, belief_source=source, return_audio=True)
+    env.reset(seed=0)
+    info = env.step(speed_action(0.6))[4]
+    assert float(np.abs(info["audio"]).max()) < 0.99  # not the source's normalised copy
+    for give, message in (("grad", r"got Tensor .*torch.no_grad\(\)"), ("dict", r"got dict"),
+                          ("batch", r"got \(1, 9\) \(a batch of one, as predict_proba gives: return belief\[0\]\)")):
+        source.give = give
+        with pytest.raises(ValueError, match=rf"returned a bad belief: a belief must .*{message}"):
+            env.step(speed_action(0.6))
+        source.give = "ok"
+        with pytest.raises(RuntimeError, match="the last step failed halfway"):  # not stepped on
+            env.step(speed_action(0.6))
+        env.reset(seed=0)
+    source.fail_reset = True
+    with pytest.raises(RuntimeError, match=r"its reset\(\) raised OSError: model server gone; the episode cannot start"):
+        env.reset(seed=0)
+    with pytest.raises(RuntimeError, match=r"the last reset\(\) failed halfway .*call reset\(\) before step"):
+        env.step(speed_action(0.6))
+    source.fail_reset = False
+    env.reset(seed=0)
+    assert env.step(speed_action(0.6))[4]["reward_terms"]["progress"] < 0.3  # one step's worth
+    env.close()
+
+    class NoReset(EnergyBelief):
+        reset = None
+
+    with pytest.raises(ValueError, match="the belief source's reset is None, not a method"):
+        SpeedAdaptEnv(course=SHORT, belief_source=NoReset())
+
+
 def test_a_tied_belief_is_not_correct():
     from terrain_gym.beliefs import belief_correct
 

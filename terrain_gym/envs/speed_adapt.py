@@ -119,9 +119,14 @@ class SpeedAdaptEnv(gym.Env):
     - ``belief_source``: ``clean`` / ``noise-aware`` / ``mic-robust`` (the shipped DCNN-ST), a
       checkpoint path, ``oracle`` (the true terrain; no audio is rendered unless needed), or any callable that
       maps a clip (float32, 8820 samples at 44.1 kHz) to nine probabilities (a
-      :class:`terrain_gym.beliefs.BeliefSource`; its ``reset()`` is called every episode).
-    - ``noise``: ``none``, ``aware`` (the paper's noise-aware distribution per clip) or one of
-      the seven categories (then ``snr_db`` is required); ``demand``: a DEMAND folder whose
+      :class:`terrain_gym.beliefs.BeliefSource`; its ``reset()`` is called every episode, it
+      gets a copy of each clip, and the observation's belief is uniform until its first answer).
+      The environment keeps the object it is given: give each environment of a vector env its
+      own instance of a stateful source (one shared object would see every environment's clips).
+    - ``noise``: ``none``, ``aware`` (the paper's noise-aware distribution, a new category and
+      SNR for every 200 ms clip) or one of the seven categories (then ``snr_db`` is required; the
+      SNR is set at the microphone's capsule, so the shotgun, which rejects about 10 dB of the
+      diffuse noise, records a higher one); ``demand``: a DEMAND folder whose
       recordings replace the synthetic stand-ins of the categories it holds (read once, when
       the environment is made; white stays synthetic); ``microphone``: ``shotgun`` | ``phone`` |
       ``random`` (a new placement and chain every episode, drawn from its audio seed; the
@@ -257,7 +262,7 @@ class SpeedAdaptEnv(gym.Env):
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self._sim: TerrainSimulator | None = None
-        self._failed_step: str | None = None  # what broke a step halfway; reset() clears it
+        self._failed_step: str | None = None  # what broke a step or reset halfway; a good reset() clears it
         self._ended = ""  # why the episode terminated ("finished", "stuck", "off course"); reset() clears it
         self._course: Course | None = None
         # One bank per environment, from a fixed seed: episodes differ by the segments drawn. A
@@ -320,7 +325,12 @@ class SpeedAdaptEnv(gym.Env):
                                            physics_hz=self.sim_config.physics_hz)
                           if self.needs_audio else None)
         if self.belief_source is not None and hasattr(self.belief_source, "reset"):
-            self.belief_source.reset()
+            try:
+                self.belief_source.reset()
+            except Exception as err:  # the episode would start on the source's stale state
+                self._failed_step = f"the last reset() failed halfway (the belief source's reset(): {type(err).__name__})"
+                raise RuntimeError(f"belief_source {self.belief_source!r}: its reset() raised {type(err).__name__}: "
+                                   f"{err}; the episode cannot start: fix it, then call reset() again") from err
         self._vibration = VibrationSensor(self.sim_config.physics_hz)
         self._command = 0.0
         self._progress_m = self._sim.progress_m()
@@ -338,7 +348,7 @@ class SpeedAdaptEnv(gym.Env):
         if self._sim is None:
             raise RuntimeError("call reset() before step()")
         if self._failed_step:
-            raise RuntimeError(f"the last step failed halfway ({self._failed_step}), so this episode cannot go on; "
+            raise RuntimeError(f"{self._failed_step}, so this episode cannot go on; "
                                "call reset() before step()")
         if self._ended:  # stepping on would repeat the stuck penalty or drive past the course's end
             raise RuntimeError(f"the episode has ended ({self._ended}: terminated=True); call reset() before step()")
@@ -355,15 +365,16 @@ class SpeedAdaptEnv(gym.Env):
                 self._belief = np.eye(len(TERRAIN_NAMES))[truth]
         else:
             try:  # past the physics: a failure here leaves the episode half-stepped
-                belief = self.belief_source(clip)
+                # A copy: a source that normalises its input in place must not change info["audio"].
+                belief = self.belief_source(None if clip is None else clip.copy())
             except Exception as err:
-                self._failed_step = f"the belief source: {type(err).__name__}"
+                self._failed_step = f"the last step failed halfway (the belief source: {type(err).__name__})"
                 raise RuntimeError(f"belief_source {self.belief_source!r} raised {type(err).__name__}: {err}; "
                                    "call reset() before the next step") from err
             try:
                 self._belief = check_belief(belief)
             except ValueError as err:
-                self._failed_step = "the belief source: a bad belief"
+                self._failed_step = "the last step failed halfway (the belief source: a bad belief)"
                 raise ValueError(f"belief_source {self.belief_source!r} returned a bad belief: {err}; "
                                  "call reset() before the next step") from None
         if clip is not None and self.obs_mode == "audio":
@@ -552,6 +563,9 @@ def _make_belief_source(spec: BeliefSpec):
         raise ValueError(f"belief_source is {spec!r}; use 'clean', 'noise-aware', 'mic-robust', 'oracle', "
                          "a checkpoint path or a callable")
     if callable(spec) and not isinstance(spec, (str, Path)):
+        if hasattr(spec, "reset") and not callable(spec.reset):
+            raise ValueError(f"the belief source's reset is {spec.reset!r}, not a method; the environment calls "
+                             "reset() at every episode start: make it a method, or remove the attribute")
         classes = getattr(spec, "classes", TERRAIN_NAMES)
         if tuple(classes) != TERRAIN_NAMES:
             raise ValueError(f"the belief source is for classes {tuple(classes)}, but the environment uses {TERRAIN_NAMES}")
