@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
+import re
 from pathlib import Path
+from typing import Any
 
 from terrain_gym.arguments import seed_arg
 
@@ -25,6 +28,68 @@ def _cmd_train_agent(args: argparse.Namespace) -> int:
     return 0
 
 
+_FACTORY_SPEC = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")  # module:attribute
+
+
+def _import_factory(option: str, spec: str) -> Any:
+    """The callable that ``module:attribute`` names (``attribute`` may be dotted: ``Class.create``),
+    imported from the Python path; ``option`` (``--classifier NAME=SPEC``) names it in the errors."""
+    module_name, _, attribute = spec.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as err:
+        if isinstance(err, ModuleNotFoundError) and err.name and (module_name + ".").startswith(err.name + "."):
+            # The module itself is missing (not one that it imports).
+            raise ValueError(f"{option}: no module {err.name!r} on the Python path; run from the folder that holds "
+                             "it with PYTHONPATH=. (the terrain-gym command does not search the working folder), "
+                             "or install it") from None
+        raise ValueError(f"{option}: importing {module_name!r} failed ({type(err).__name__}: {err}); fix its "
+                         "imports or install what it imports") from err
+    obj: Any = module
+    for i, part in enumerate(attribute.split(".")):
+        if not hasattr(obj, part):
+            where = ".".join([module_name, *attribute.split(".")[:i]])
+            found = sorted(n for n in dir(obj) if not n.startswith("_") and callable(getattr(obj, n)))
+            raise ValueError(f"{option}: {where!r} has no attribute {part!r}; name a zero-argument factory of a "
+                             f"belief source in it" + (f", e.g. one of: {', '.join(found[:10])}" if found else ""))
+        obj = getattr(obj, part)
+    if not callable(obj):
+        raise ValueError(  # noqa: TRY004 - bad input is a ValueError (the CLI's exit 2)
+            f"{option}: {spec!r} is {type(obj).__name__} {str(obj)[:60]!r}, not a callable; name a "
+            "zero-argument factory of a belief source (a function or class)")
+    return obj
+
+
+def parse_classifiers(items: list[str] | None) -> dict[str, Any] | None:
+    """``--classifier NAME=SPEC`` options as ``evaluate_agent``'s ``classifiers`` (None when none given).
+
+    SPEC is a shipped name, ``oracle`` or an existing checkpoint file (kept as the string), else
+    ``module:attribute`` (imported: a zero-argument factory of a belief source), else a
+    checkpoint path (``evaluate_agent`` says that it does not exist).
+    """
+    from agents.evaluate import check_classifier_name
+    from classifiers.shipped import SHIPPED
+
+    if not items:
+        return None
+    out: dict[str, Any] = {}
+    for item in items:
+        name, eq, spec = item.partition("=")
+        if not eq or not spec:
+            raise ValueError(f"--classifier {item!r} is not NAME=SPEC; e.g. --classifier mine=my_module:make_source "
+                             "or --classifier clean=clean")
+        option = f"--classifier {item}"
+        check_classifier_name(name)
+        if name in out:
+            raise ValueError(f"{option}: the name {name!r} is given twice; give each --classifier its own NAME")
+        # A shipped name or an existing file first: a path like C:x.pt must not be taken for module:attribute.
+        if spec in SHIPPED or spec == "oracle" or Path(spec).is_file() or not _FACTORY_SPEC.fullmatch(spec):
+            out[name] = spec
+        else:
+            out[name] = _import_factory(option, spec)
+    return out
+
+
 def _cmd_evaluate_agent(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -36,11 +101,12 @@ def _cmd_evaluate_agent(args: argparse.Namespace) -> int:
     if args.figures:
         check_writable_folder(args.figures, "--figures")
     names = [n.strip() for n in args.conditions.split(",") if n.strip()] if args.conditions else None
-    total = len(select_conditions(args.grid, names)) * args.episodes
+    classifiers = parse_classifiers(args.classifier)  # imported before the bar: a bad spec fails at once
+    total = len(select_conditions(args.grid, names, classifiers)) * args.episodes
     with tqdm(total=total, desc="evaluating", unit="episode", disable=args.quiet) as bar:
         result, logs = evaluate_agent(args.policy, episodes=args.episodes, seed=args.seed, grid=args.grid,
                                       course=args.course, on_episode=lambda: bar.update(1), conditions=names,
-                                      demand=args.demand)
+                                      demand=args.demand, classifiers=classifiers)
     print(format_table(result))
     if args.json:
         write_json(args.json, result)
@@ -86,10 +152,17 @@ def add_agent_commands(sub) -> None:
                     help="slow, fast, oracle_rule, belief_rule, blind_rule, ppo (shipped) or a model .zip")
     ev.add_argument("--episodes", type=int, default=5, help="episodes per condition")
     ev.add_argument("--seed", type=seed_arg, default=100_000, help="seed of the first evaluation course")
-    ev.add_argument("--grid", default="full", help="full, quick or clean")
+    ev.add_argument("--grid", default="full",
+                    help="full, quick or clean (the clean condition of the shipped clean model, or of each "
+                    "--classifier)")
     ev.add_argument("--course", default="random", help="'random' (held-out random courses) or a named course")
     ev.add_argument("--conditions", default=None,
                     help="comma-separated condition names of the grid to keep, e.g. 'noise-aware/clean,noise-aware/street@0dB'")
+    ev.add_argument("--classifier", action="append", default=None, metavar="NAME=SPEC",
+                    help="repeatable: the grid's classifiers are exactly these (default: clean, noise-aware, "
+                    "mic-robust), named NAME in the conditions (NAME/street@0dB); SPEC: a shipped name, oracle, "
+                    "a checkpoint path, or module:attribute naming a zero-argument factory of a belief source, "
+                    "importable from the Python path (e.g. PYTHONPATH=.), e.g. mine=my_classifier:make_source")
     ev.add_argument("--demand", default=None, metavar="FOLDER", help=DEMAND_HELP)
     ev.add_argument("--json", default=None, help="write the table here")
     ev.add_argument("--figures", default=None, help="folder for the trajectory map, belief timeline, robustness curves")

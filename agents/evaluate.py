@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import math
+import os
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -16,6 +18,45 @@ from terrain_gym.envs.rollout import EpisodeLog, run_episode
 SNRS_DB = (20.0, 10.0, 0.0, -10.0)
 CLASSIFIERS = tuple(SHIPPED)  # clean, noise-aware, mic-robust
 EVAL_SEED = 100_000  # evaluation courses come from seeds no training run draws (held-out courses)
+SHIPPED_STYLES = (("-", "o"), ("--", "s"), (":", "^"))  # the robustness figure's line and marker of CLASSIFIERS
+OTHER_STYLES = (("-.", "D"), ("-", "v"), ("--", "P"), (":", "X"), ("-.", "*"), ("-", "h"), ("--", "<"), (":", ">"))
+"""The robustness figure's line styles and markers of other classifiers, taken in turn (cycling
+past the end); the shipped classifiers keep theirs, so a classifier looks the same in every figure."""
+
+
+def check_classifier_name(name: object) -> str:
+    """Return ``name`` after checking it can name a classifier's conditions (``mine/street@0dB``).
+
+    Raises
+    ------
+    ValueError
+        For a non-string, an empty name, one with surrounding spaces (``--conditions`` strips
+        them), or one holding ``/`` or ``,`` (they separate the parts of a condition's name and
+        the names of ``--conditions``).
+    """
+    if not isinstance(name, str) or not name or name != name.strip() or "/" in name or "," in name:
+        raise ValueError(f"classifier name {name!r} cannot name conditions (they are called like "
+                         "'mine/street@0dB'); use a non-empty string without '/', ',' or surrounding spaces, "
+                         "e.g. 'mine'")
+    return name
+
+
+def check_classifier_names(names: Sequence[str] | Mapping[str, Any]) -> tuple[str, ...]:
+    """Return the classifier names (a sequence, or a mapping's keys) as a tuple after checking
+    each with :func:`check_classifier_name`, that there is one at least and none twice."""
+    if isinstance(names, str):  # its characters would be taken for names
+        raise ValueError(  # noqa: TRY004 - bad input is a ValueError (the CLI's exit 2)
+            f"classifiers is the string {names!r}; give a list of names or a mapping of names "
+            "to classifiers, e.g. {'clean': 'clean', 'mine': make_my_source}")
+    out = tuple(check_classifier_name(n) for n in names)
+    if not out:
+        raise ValueError("classifiers is empty; give one at least, e.g. {'clean': 'clean', 'mine': make_my_source}, "
+                         "or None for the shipped three")
+    twice = sorted({n for n in out if out.count(n) > 1})
+    if twice:
+        raise ValueError(f"classifier name(s) {', '.join(map(repr, twice))} given twice; give each classifier "
+                         "its own name")
+    return out
 
 
 @dataclass(frozen=True)
@@ -28,6 +69,7 @@ class Condition:
     microphone: str = "shotgun"
 
     def __post_init__(self) -> None:
+        check_classifier_name(self.classifier)
         if self.noise != "none" and not (isinstance(self.snr_db, (int, float)) and math.isfinite(self.snr_db)):
             raise ValueError(f"Condition(noise={self.noise!r}) needs a finite snr_db in dB, got {self.snr_db!r}")
 
@@ -38,27 +80,42 @@ class Condition:
         return f"{self.classifier}/{what}{mic}"
 
 
-def condition_grid(grid: str = "full") -> list[Condition]:
-    """``full``: clean, 7 categories x 20/10/0/-10 dB, the phone mic, for each shipped classifier;
-    ``quick``: clean, street at 0 dB and the phone mic for each; ``clean``: the clean condition."""
-    if grid == "clean":
+def condition_grid(grid: str = "full", classifiers: Sequence[str] | Mapping[str, Any] | None = None
+                   ) -> list[Condition]:
+    """The conditions of a grid, classifier by classifier.
+
+    Parameters
+    ----------
+    grid : str
+        ``full``: clean, 7 categories x 20/10/0/-10 dB and the phone mic, for each classifier;
+        ``quick``: clean, street at 0 dB and the phone mic for each; ``clean``: the clean
+        condition of each named classifier, or (``classifiers=None``) of the shipped clean model alone.
+    classifiers : sequence of str or mapping, optional
+        The classifiers' names (a mapping: its keys), in this order; None: the shipped three
+        (:data:`CLASSIFIERS`).
+    """
+    if grid not in ("full", "quick", "clean"):
+        raise ValueError(f"unknown --grid {grid!r}; choose full, quick or clean")
+    if classifiers is None and grid == "clean":
         return [Condition()]
     conds = []
-    for clf in CLASSIFIERS:
+    for clf in CLASSIFIERS if classifiers is None else check_classifier_names(classifiers):
         conds.append(Condition(clf))
+        if grid == "clean":
+            continue
         if grid == "full":
             conds += [Condition(clf, cat, snr) for cat in NOISE_CATEGORIES for snr in SNRS_DB]
-        elif grid == "quick":
-            conds.append(Condition(clf, "street", 0.0))
         else:
-            raise ValueError(f"unknown --grid {grid!r}; choose full, quick or clean")
+            conds.append(Condition(clf, "street", 0.0))
         conds.append(Condition(clf, microphone="phone"))
     return conds
 
 
-def select_conditions(grid: str, names: Sequence[str] | None = None) -> list[Condition]:
-    """The grid's conditions, or only those named (in the grid's order)."""
-    conds = condition_grid(grid)
+def select_conditions(grid: str, names: Sequence[str] | None = None,
+                      classifiers: Sequence[str] | Mapping[str, Any] | None = None) -> list[Condition]:
+    """The grid's conditions (of ``classifiers``, as :func:`condition_grid` takes them), or only
+    those named (in the grid's order)."""
+    conds = condition_grid(grid, classifiers)
     if isinstance(names, str):  # one string: comma-separated names, as --conditions takes them
         names = [n.strip() for n in names.split(",") if n.strip()]
     if not names:
@@ -76,6 +133,70 @@ def _mean(values: list[float]) -> float:
     return float(np.mean(finite)) if finite else float("nan")
 
 
+def _qualified_name(obj: Any) -> str:
+    """``module:qualname`` of a function or class; of its type for another callable (an instance)."""
+    if not hasattr(obj, "__qualname__"):
+        obj = type(obj)
+    return f"{getattr(obj, '__module__', '?')}:{obj.__qualname__}"
+
+
+def describe_classifiers(classifiers: Mapping[str, Any]) -> dict[str, str]:
+    """What each classifier is, for the JSON: its shipped name (or ``oracle``), its checkpoint
+    path, or its factory's qualified name (``module:qualname``), after checking every one.
+
+    Raises
+    ------
+    ValueError
+        For a value that is neither a string, a path nor a callable, or bad names.
+    FileNotFoundError
+        For a string that is no shipped name and no file: refused before any episode is run.
+    """
+    if not isinstance(classifiers, Mapping):
+        raise ValueError(  # noqa: TRY004 - bad input is a ValueError (the CLI's exit 2)
+            f"classifiers must map names to classifiers, e.g. {{'clean': 'clean', 'mine': "
+            f"make_my_source}}, got {type(classifiers).__name__}")
+    check_classifier_names(classifiers)
+    out = {}
+    for name, value in classifiers.items():
+        if isinstance(value, (str, os.PathLike)):
+            spec = os.fspath(value)
+            if spec not in SHIPPED and spec != "oracle" and not Path(spec).is_file():
+                raise FileNotFoundError(
+                    f"classifier {name!r} is {spec!r}: no shipped classifier ({', '.join(SHIPPED)}, or 'oracle') "
+                    "and no checkpoint file; give one of those, the path of a `terrain-gym train-classifier` "
+                    "checkpoint, or a zero-argument factory of a belief source (on the command line: "
+                    "module:attribute)")
+            out[name] = spec
+        elif callable(value):
+            out[name] = _qualified_name(value)
+        else:
+            raise ValueError(  # noqa: TRY004 - bad input is a ValueError (the CLI's exit 2)
+                f"classifier {name!r} is {type(value).__name__} {value!r}; give a shipped name "
+                f"({', '.join(SHIPPED)}), a checkpoint path, or a zero-argument factory returning a belief source")
+    return out
+
+
+def _new_belief_source(name: str, factory: Callable[[], Any], what: str) -> Any:
+    """A fresh belief source from a classifier's factory, checked as the environment will check it."""
+    from terrain_gym.envs.speed_adapt import _make_belief_source
+
+    try:
+        source = factory()
+    except TypeError as err:  # most likely a belief source itself, which wants a clip
+        raise ValueError(f"classifier {name!r}: {what} was called with no arguments, as a factory, and raised "
+                         f"TypeError: {err}; give a zero-argument factory of the belief source (its class, or "
+                         "lambda: MySource(...)), not a belief source itself") from err
+    if isinstance(source, (str, os.PathLike)) or not callable(source):
+        raise ValueError(  # noqa: TRY004 - bad input is a ValueError (the CLI's exit 2)
+            f"classifier {name!r}: its factory {what} returned {type(source).__name__} "
+            f"{str(source)[:60]!r}, not a belief source; it must return a callable taking one clip "
+            "(float32, (8820,) at 44.1 kHz) and returning nine probabilities (terrain_gym.beliefs.BeliefSource)")
+    try:
+        return _make_belief_source(source)  # its classes and reset(): the environment's checks, made here
+    except ValueError as err:
+        raise ValueError(f"classifier {name!r} (from {what}): {err}") from None
+
+
 def evaluate_agent(
     policy_spec: str,
     episodes: int = 5,
@@ -85,11 +206,41 @@ def evaluate_agent(
     on_episode: Callable[[], None] | None = None,
     conditions: Sequence[str] | None = None,
     demand: str | Path | None = None,
+    classifiers: Mapping[str, Any] | None = None,
 ) -> tuple[dict[str, Any], dict[str, EpisodeLog]]:
-    """Evaluate a policy over the condition grid; return the JSON-ready table and, per condition,
-    the log of its first episode (for the figures). ``conditions`` keeps only the grid's
-    conditions of those names (e.g. ``noise-aware/street@0dB``); ``demand``, a DEMAND folder,
-    gives the noisy conditions its recordings instead of the synthetic stand-ins."""
+    """Evaluate a policy over the condition grid.
+
+    Parameters
+    ----------
+    policy_spec : str
+        A baseline's name, ``ppo`` (shipped) or a model .zip.
+    episodes, seed, grid, course
+        Episodes per condition, the seed of the first, the grid (:func:`condition_grid`), the course.
+    on_episode : callable, optional
+        Called after each episode (a progress bar).
+    conditions : sequence of str, optional
+        Keep only the grid's conditions of these names (e.g. ``noise-aware/street@0dB``).
+    demand : path, optional
+        A DEMAND folder: the noisy conditions mix its recordings instead of the synthetic stand-ins.
+    classifiers : mapping, optional
+        The grid's classifiers by name, in this order (they name the conditions: ``mine/street@0dB``);
+        None: the shipped three. A value is what the environment's ``belief_source`` takes as a
+        string or path (a shipped name, ``oracle``, a checkpoint path), or a zero-argument factory
+        returning a belief source (:class:`terrain_gym.beliefs.BeliefSource`), e.g.
+        ``{"clean": "clean", "mine": MySource}``. Any callable value is taken for a factory and
+        called once per condition: each condition's environment gets a fresh source, because a
+        stateful one must not carry state (or a clip history) from one condition into the next;
+        a belief source itself is refused (pass its class, or ``lambda: source``).
+
+    Returns
+    -------
+    result : dict
+        The JSON-ready table: ``conditions`` (a row per condition, with its ``classifier``) and
+        ``classifiers``, what each evaluated classifier was (its shipped name, checkpoint path,
+        or factory's ``module:qualname``).
+    logs : dict
+        Per condition, the log of its first episode (for the figures).
+    """
     import gymnasium as gym
 
     from agents.policies import load_policy
@@ -100,14 +251,27 @@ def evaluate_agent(
     if demand is not None and not Path(demand).is_dir():
         raise ValueError(f"--demand {str(demand)!r} is not a folder; point it at a DEMAND folder, or leave it out "
                          "for the synthetic stand-ins")
-    selected = select_conditions(grid, conditions)
+    what = {} if classifiers is None else describe_classifiers(classifiers)  # refused before any episode
+    selected = select_conditions(grid, conditions, classifiers)
     policy, obs_mode = load_policy(policy_spec)
     obs_kwargs = getattr(policy, "obs_kwargs", {})  # a saved model's n_audio_clips (its card's); the rules have none
+    used = list(dict.fromkeys(c.classifier for c in selected))
+    # Any callable is a factory (describe_classifiers refused the rest): one source shared by the conditions
+    # would carry its state from one into the next, and a source given by mistake fails at its call with no clip.
+    factories = {} if classifiers is None else {
+        clf: classifiers[clf] for clf in used if not isinstance(classifiers[clf], (str, os.PathLike))}
+    # Each factory's first source is made now: a broken factory fails before any episode, not hours in.
+    ready = {clf: _new_belief_source(clf, f, what[clf]) for clf, f in factories.items()}
     table: dict[str, Any] = {}
     first: dict[str, EpisodeLog] = {}
     for cond in selected:
-        env = gym.make(SPEED_ADAPT_ENV_ID, course=course, obs_mode=obs_mode, belief_source=cond.classifier, noise=cond.noise,
-                       snr_db=cond.snr_db, microphone=cond.microphone,
+        clf = cond.classifier
+        if clf in factories:
+            belief_source = ready.pop(clf) if clf in ready else _new_belief_source(clf, factories[clf], what[clf])
+        else:
+            belief_source = clf if classifiers is None else classifiers[clf]
+        env = gym.make(SPEED_ADAPT_ENV_ID, course=course, obs_mode=obs_mode, belief_source=belief_source,
+                       noise=cond.noise, snr_db=cond.snr_db, microphone=cond.microphone,
                        demand=None if cond.noise == "none" else demand, **obs_kwargs)
         try:
             metrics = []
@@ -126,6 +290,7 @@ def evaluate_agent(
     headline = selected[0].name  # the grid's clean condition, unless --conditions left it out
     result = {"policy": policy_spec, "obs_mode": obs_mode, "episodes": episodes, "seed": seed, "grid": grid,
               "course": course, "demand": None if demand is None else str(demand),
+              "classifiers": {clf: what.get(clf, clf) for clf in used},  # the shipped three: by name
               "mean_return": table[headline]["return"], "mean_return_condition": headline, "conditions": table}
     return result, first
 
@@ -140,11 +305,23 @@ def format_table(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def classifier_styles(classifiers: Sequence[str]) -> dict[str, tuple[str, str]]:
+    """Line style and marker of each classifier in the robustness figure: the shipped ones'
+    (:data:`SHIPPED_STYLES`), the others' from :data:`OTHER_STYLES` in turn, cycling."""
+    others = [c for c in classifiers if c not in CLASSIFIERS]
+    return {c: SHIPPED_STYLES[CLASSIFIERS.index(c)] if c in CLASSIFIERS
+            else OTHER_STYLES[others.index(c) % len(OTHER_STYLES)] for c in classifiers}
+
+
 def robustness_figure(result: dict[str, Any], path: str | Path) -> dict[str, int]:
     """Return and belief accuracy per condition: the SNRs on a categorical axis after "clean",
     one line per noise category (colour) and classifier (line style and marker), and the phone
     microphone as unconnected points at the right; returns the curves and phone points drawn
-    per panel."""
+    per panel.
+
+    Every classifier of ``result["conditions"]`` is drawn (each row's ``classifier``, else the
+    part of its name before ``/``), in the order of first appearance, with the styles of
+    :func:`classifier_styles`; the legend names each one drawn."""
     from matplotlib.lines import Line2D
 
     from terrain_gym.plots import _pyplot, save_figure
@@ -152,12 +329,18 @@ def robustness_figure(result: dict[str, Any], path: str | Path) -> dict[str, int
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.6), dpi=120)
     rows = result["conditions"]
-    styles = dict(zip(CLASSIFIERS, (("-", "o"), ("--", "s"), (":", "^"))))
+    order = list(dict.fromkeys(row.get("classifier", name.split("/")[0]) for name, row in rows.items()))
+    styles = classifier_styles(order)
+    # Phone points side by side (two classifiers' can coincide): the shipped in their slots 0-2, the others after.
+    others = [c for c in order if c not in CLASSIFIERS]
+    slots = {c: CLASSIFIERS.index(c) if c in CLASSIFIERS else len(CLASSIFIERS) + others.index(c) for c in order}
+    n_slots = len(CLASSIFIERS) + len(others)
+    step = min(0.15, 0.75 / n_slots)  # all within the phone column (+-0.4)
     labels = ["clean", *(f"{snr:g} dB" for snr in SNRS_DB), "phone mic"]
     phone_x = len(labels) - 1
     drawn = {"curves": 0, "phone": 0}
     used_classifiers, used_categories = set(), set()
-    for j, (clf, (style, marker)) in enumerate(styles.items()):
+    for clf, (style, marker) in styles.items():
         clean = rows.get(f"{clf}/clean")
         for k, cat in enumerate(NOISE_CATEGORIES):
             pts = [(1 + i, rows[f"{clf}/{cat}@{snr:g}dB"]) for i, snr in enumerate(SNRS_DB)
@@ -177,8 +360,8 @@ def robustness_figure(result: dict[str, Any], path: str | Path) -> dict[str, int
         phone = rows.get(f"{clf}/clean/phone")
         if phone:
             for ax, key in zip(axes, ("return", "belief_accuracy")):
-                ax.plot([phone_x + 0.15 * (j - 1)], [phone[key]], marker=marker, color="black", markersize=6,
-                        linestyle="none")  # side by side: two classifiers' phone points can coincide
+                ax.plot([phone_x + step * (slots[clf] - (n_slots - 1) / 2)], [phone[key]], marker=marker,
+                        color="black", markersize=6, linestyle="none")
             drawn["phone"] += 1
             used_classifiers.add(clf)
     for ax, label in zip(axes, ("mean return", "belief accuracy")):
@@ -193,7 +376,7 @@ def robustness_figure(result: dict[str, Any], path: str | Path) -> dict[str, int
                                 for c in NOISE_CATEGORIES if c in used_categories], title="noise", fontsize=7, title_fontsize=7,
                        loc="lower left")
         axes[1].legend(handles=[Line2D([], [], color="black", linestyle=styles[c][0], marker=styles[c][1],
-                                       label=f"{c} classifier") for c in CLASSIFIERS if c in used_classifiers],
+                                       label=f"{c} classifier") for c in order if c in used_classifiers],
                        handlelength=4, fontsize=7, loc="lower left")
     else:
         for ax in axes:

@@ -1,0 +1,236 @@
+"""Agents: a user's own classifier (belief source) beside the shipped DCNN-ST through evaluate-agent."""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+from typing import ClassVar
+
+import numpy as np
+import pytest
+
+from agents.evaluate import (
+    check_classifier_name,
+    condition_grid,
+    evaluate_agent,
+    robustness_figure,
+    select_conditions,
+)
+from terrain_gym.cli import main
+from terrain_gym.terrains import TERRAIN_NAMES
+
+ASPHALT = TERRAIN_NAMES.index("asphalt")
+
+
+class AlwaysAsphalt:
+    """A user's belief source: always asphalt (nearly sure); records each instance, its resets and calls."""
+
+    classes = TERRAIN_NAMES
+    made: ClassVar[list[AlwaysAsphalt]] = []
+
+    def __init__(self) -> None:
+        self.resets = 0
+        self.calls = 0
+        AlwaysAsphalt.made.append(self)
+
+    def reset(self) -> None:
+        self.resets += 1
+
+    def __call__(self, clip: np.ndarray) -> np.ndarray:
+        assert clip.shape == (8820,) and clip.dtype == np.float32
+        self.calls += 1
+        belief = np.full(len(TERRAIN_NAMES), 0.02)
+        belief[ASPHALT] = 1.0 - 0.02 * (len(TERRAIN_NAMES) - 1)
+        return belief
+
+
+class WrongClasses(AlwaysAsphalt):
+    classes = ("asphalt", "grass")
+
+
+@pytest.fixture
+def made():
+    AlwaysAsphalt.made.clear()
+    yield AlwaysAsphalt.made
+    AlwaysAsphalt.made.clear()
+
+
+@pytest.fixture
+def short_course(tmp_path):
+    path = tmp_path / "short.json"
+    path.write_text(json.dumps([["asphalt", 2.0], ["cobble", 2.0], ["grass_medium_high", 2.0]]))
+    return str(path)
+
+
+def test_a_user_factory_is_evaluated_beside_the_shipped_model(short_course, made):
+    # The slow rule ignores beliefs: both rows drive the same course the same way, only the beliefs differ.
+    result, logs = evaluate_agent("slow", episodes=1, grid="clean", course=short_course,
+                                  classifiers={"clean": "clean", "mine": AlwaysAsphalt})
+    assert list(result["conditions"]) == ["clean/clean", "mine/clean"]
+    assert result["classifiers"] == {"clean": "clean", "mine": f"{__name__}:AlwaysAsphalt"}
+    mine, clean = result["conditions"]["mine/clean"], result["conditions"]["clean/clean"]
+    assert mine["classifier"] == "mine" and mine["return"] == clean["return"]
+    log = logs["mine/clean"]
+    on = log.terrain_index >= 0
+    share = float(np.mean(log.terrain_index[on] == ASPHALT))
+    assert 0.1 < share < 0.9  # the course is not all asphalt: the accuracy below tells the beliefs apart
+    assert mine["belief_accuracy"] == pytest.approx(share, abs=1e-12)
+    assert mine["belief_accuracy"] < clean["belief_accuracy"]
+    assert len(made) == 1 and made[0].resets == 1 and made[0].calls > 0
+    assert json.loads(json.dumps(result)) == result  # JSON-ready, the factory recorded by name
+    # Without classifiers, the grid is the shipped one, as before.
+    assert [c.name for c in condition_grid("clean")] == ["clean/clean"]
+    assert [c.classifier for c in condition_grid("quick")][::3] == ["clean", "noise-aware", "mic-robust"]
+
+
+def test_each_condition_gets_a_fresh_source(short_course, made):
+    names = ["mine/clean", "mine/clean/phone"]
+    assert [c.name for c in select_conditions("quick", names, ["mine"])] == names
+    result, _ = evaluate_agent("slow", episodes=1, grid="quick", course=short_course, conditions=names,
+                               classifiers={"mine": AlwaysAsphalt})
+    assert list(result["conditions"]) == names
+    assert len(made) == 2 and made[0] is not made[1]  # one per condition, none made to spare
+    assert [s.resets for s in made] == [1, 1] and all(s.calls > 0 for s in made)
+
+
+def test_bad_classifiers_are_refused_before_any_episode(short_course, tmp_path, made):
+    for bad in ("", "a/b", "a,b", " mine", 3):
+        with pytest.raises(ValueError, match="cannot name conditions.*without '/', ','"):
+            check_classifier_name(bad)
+        with pytest.raises(ValueError, match="cannot name conditions"):
+            evaluate_agent("slow", episodes=1, grid="clean", course=short_course, classifiers={bad: "clean"})
+    with pytest.raises(ValueError, match="'mine' given twice"):
+        condition_grid("clean", ["mine", "mine"])
+    with pytest.raises(ValueError, match="classifiers is empty"):
+        condition_grid("quick", [])
+    with pytest.raises(ValueError, match="classifiers is the string 'mine'"):
+        select_conditions("clean", None, "mine")
+    with pytest.raises(ValueError, match="unknown condition.*choose from: mine/clean, mine/street@0dB"):
+        select_conditions("quick", ["clean/clean"], ["mine"])
+    cases = (
+        ({"mine": lambda: 3}, ValueError, "classifier 'mine': its factory .*<lambda> returned int '3', not a belief"),
+        ({"mine": lambda: "clean"}, ValueError, "returned str 'clean', not a belief source"),
+        ({"mine": AlwaysAsphalt()}, ValueError, "called with no arguments, as a factory.*not a belief source itself"),
+        ({"mine": WrongClasses}, ValueError, r"'mine' \(from .*WrongClasses\): .* for classes \('asphalt', 'grass'\)"),
+        ({"mine": 3}, ValueError, "classifier 'mine' is int 3; give a shipped name"),
+        ({"mine": str(tmp_path / "nope.pt")}, FileNotFoundError, "'mine' is '.*nope.pt': .* and no checkpoint file"),
+        (["mine"], ValueError, "classifiers must map names to classifiers"),
+    )
+    for classifiers, error, message in cases:
+        with pytest.raises(error, match=message):
+            evaluate_agent("slow", episodes=1, grid="clean", course=short_course, classifiers=classifiers)
+
+
+USER_MODULE = '''
+import numpy as np
+
+from terrain_gym.terrains import TERRAIN_NAMES
+
+THRESHOLD = 0.5
+
+
+class Fixed:
+    classes = TERRAIN_NAMES
+
+    def __call__(self, clip):
+        return np.full(len(TERRAIN_NAMES), 1 / len(TERRAIN_NAMES))
+
+
+def make():
+    return Fixed()
+'''
+
+
+@pytest.fixture
+def user_module(tmp_path, monkeypatch):
+    """``user_clf_module`` on the Python path, as a researcher's own module would be."""
+    folder = tmp_path / "userpkg"
+    folder.mkdir()
+    (folder / "user_clf_module.py").write_text(USER_MODULE)
+    monkeypatch.syspath_prepend(str(folder))
+    monkeypatch.delitem(sys.modules, "user_clf_module", raising=False)  # and forgotten after the test
+    return "user_clf_module"
+
+
+def test_the_cli_takes_a_factory_by_module_and_attribute(short_course, user_module, tmp_path, capsys):
+    out = tmp_path / "eval.json"
+    code = main(["evaluate-agent", "--policy", "slow", "--episodes", "1", "--grid", "clean", "--course", short_course,
+                 "--classifier", f"mine={user_module}:make", "--classifier", "clean=clean", "--json", str(out)])
+    assert code == 0
+    captured = capsys.readouterr()
+    assert "2/2" in captured.err  # the progress bar counts the grid of these classifiers
+    table = [line.split()[0] for line in captured.out.splitlines()[2:4]]
+    assert table == ["mine/clean", "clean/clean"]  # in the order given (the JSON sorts its keys)
+    result = json.loads(out.read_text())
+    assert sorted(result["conditions"]) == ["clean/clean", "mine/clean"]
+    assert result["classifiers"] == {"mine": f"{user_module}:make", "clean": "clean"}
+    # A uniform belief is never correct (a tie), whatever the terrain.
+    assert result["conditions"]["mine/clean"]["belief_accuracy"] == 0.0
+    # --conditions selects among the new names.
+    code = main(["evaluate-agent", "--policy", "slow", "--episodes", "1", "--grid", "quick", "--course", short_course,
+                 "--classifier", f"mine={user_module}:Fixed", "--conditions", "mine/clean", "--json", str(out),
+                 "--quiet"])
+    assert code == 0 and list(json.loads(out.read_text())["conditions"]) == ["mine/clean"]
+
+
+def test_bad_classifier_specs_are_named_by_the_cli(short_course, user_module, tmp_path, capsys):
+    base = ["evaluate-agent", "--policy", "slow", "--episodes", "1", "--grid", "clean", "--course", short_course,
+            "--quiet"]
+    for specs, message in (
+        (["mine=no_such_module_xyz:make"], r"mine=no_such_module_xyz:make: no module .* Python path; .*PYTHONPATH=\."),
+        ([f"mine={user_module}:nope"], r"'user_clf_module' has no attribute 'nope'; .* e.g. one of: Fixed, make"),
+        ([f"mine={user_module}:Fixed.nope"], r"'user_clf_module.Fixed' has no attribute 'nope'"),
+        ([f"mine={user_module}:THRESHOLD"], r"'user_clf_module:THRESHOLD' is float '0.5', not a callable"),
+        (["mine"], r"--classifier 'mine' is not NAME=SPEC"),
+        (["mine="], r"--classifier 'mine=' is not NAME=SPEC"),
+        (["a/b=clean"], r"classifier name 'a/b' cannot name conditions"),
+        (["mine=clean", "mine=noise-aware"], r"the name 'mine' is given twice"),
+        ([f"mine={tmp_path / 'nope.pt'}"], r"classifier 'mine' is '.*nope.pt': no shipped classifier"),
+        (["mine=nope"], r"classifier 'mine' is 'nope': no shipped classifier .* module:attribute"),
+    ):
+        args = [a for spec in specs for a in ("--classifier", spec)]
+        assert main([*base, *args]) == 2, specs
+        assert re.search(message, capsys.readouterr().err), specs
+
+
+def test_the_robustness_figure_draws_every_classifier(tmp_path, monkeypatch):
+    from terrain_gym import plots
+
+    figures = []
+    save = plots.save_figure
+
+    def keep(fig, path):
+        figures.append([[(tuple(line.get_xdata()), line.get_color(), line.get_marker()) for line in ax.get_lines()]
+                        for ax in fig.axes])
+        legend = fig.axes[1].get_legend()
+        figures[-1].append([t.get_text() for t in legend.get_texts()] if legend else [])
+        save(fig, path)
+
+    monkeypatch.setattr(plots, "save_figure", keep)
+    row = {"return": 1.0, "belief_accuracy": 0.9}
+
+    def rows(clf, named=True):
+        return {f"{clf}/{what}": {**row, **({"classifier": clf} if named else {})}
+                for what in ("clean", "street@0dB", "street@-10dB", "clean/phone")}
+
+    # Only the user's classifier: drawn (the styles were keyed by the shipped names, which dropped it).
+    assert robustness_figure({"policy": "slow", "conditions": rows("mine")}, tmp_path / "mine.png") == \
+        {"curves": 1, "phone": 1}
+    assert figures[-1][-1] == ["mine classifier"]
+    # Beside the shipped ones, in the order of first appearance; a row without "classifier" goes by its name.
+    conditions = {**rows("clean"), **rows("mine"), **rows("theirs", named=False), **rows("mic-robust")}
+    drawn = robustness_figure({"policy": "slow", "episodes": 1, "conditions": conditions}, tmp_path / "all.png")
+    assert drawn == {"curves": 4, "phone": 4}
+    assert figures[-1][-1] == ["clean classifier", "mine classifier", "theirs classifier", "mic-robust classifier"]
+    phone_x = 5
+    markers = {m for xs, colour, m in figures[-1][0] if colour == "black"}
+    assert markers == {"o", "^", "D", "v"}  # a marker each: the shipped keep theirs, the others take new ones
+    offsets = sorted(xs[0] - phone_x for xs, colour, _ in figures[-1][0] if colour == "black")
+    assert len(set(offsets)) == 4 and all(abs(o) < 0.4 for o in offsets)  # side by side, within the phone column
+    # The shipped three alone: their phone points where they always were.
+    shipped = {**rows("clean"), **rows("noise-aware"), **rows("mic-robust")}
+    robustness_figure({"policy": "slow", "conditions": shipped}, tmp_path / "shipped.png")
+    offsets = sorted(xs[0] - phone_x for xs, colour, _ in figures[-1][0] if colour == "black")
+    assert offsets == pytest.approx([-0.15, 0.0, 0.15])
+    assert (tmp_path / "all.png").stat().st_size > 1000
