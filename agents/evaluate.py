@@ -178,7 +178,7 @@ def describe_classifiers(classifiers: Mapping[str, Any]) -> dict[str, str]:
 
 def _new_belief_source(name: str, factory: Callable[[], Any], what: str) -> Any:
     """A fresh belief source from a classifier's factory, checked as the environment will check it."""
-    from terrain_gym.envs.speed_adapt import _make_belief_source
+    from terrain_gym.envs.speed_adapt import make_belief_source
 
     try:
         source = factory()
@@ -192,7 +192,7 @@ def _new_belief_source(name: str, factory: Callable[[], Any], what: str) -> Any:
             f"{str(source)[:60]!r}, not a belief source; it must return a callable taking one clip "
             "(float32, (8820,) at 44.1 kHz) and returning nine probabilities (terrain_gym.beliefs.BeliefSource)")
     try:
-        return _make_belief_source(source)  # its classes and reset(): the environment's checks, made here
+        return make_belief_source(source)  # its classes and reset(): the environment's checks, made here
     except ValueError as err:
         raise ValueError(f"classifier {name!r} (from {what}): {err}") from None
 

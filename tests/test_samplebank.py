@@ -101,8 +101,8 @@ def test_load_any_rate_depth_and_channels(tmp_path: Path) -> None:
     (tmp_path / "carpet" / "notes.txt").write_text("ignored")
 
     # Accepted, but the upsampled file is silent above its Nyquist frequency: said once.
-    with pytest.warns(UserWarning, match=r"1 of 3 recordings are below 44100 Hz \(e.g. carpet/mono16k.wav at "
-                                         r"16000 Hz\); upsampled, they hold nothing above 8000 Hz") as said:
+    with pytest.warns(UserWarning, match=r"1 of 3 recordings are below 44100 Hz \(the lowest: carpet/mono16k.wav at "
+                                         r"16000 Hz\); upsampled, each holds nothing above half its rate \(8000 Hz") as said:
         bank = SampleBank.load(tmp_path)
     assert len(said) == 1
     assert bank.sample_rate == SR

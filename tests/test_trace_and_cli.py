@@ -150,7 +150,7 @@ def test_a_checkout_without_its_assets_says_how_to_load_the_installed_package(mo
         assets_path("robots", "p3dx.urdf")
 
 
-def test_a_simulator_prints_nothing_on_stdout():
+def test_a_simulator_prints_nothing_on_stdout(tmp_path):
     # PyBullet's C code prints "argv[0]=" on stdout when a client connects; a command's piped
     # output (tables, JSON) must not carry it. A subprocess: pytest's capture hides fd 1 here.
     import subprocess
@@ -159,7 +159,9 @@ def test_a_simulator_prints_nothing_on_stdout():
     code = ("from terrain_gym.courses import make_course; from terrain_gym.simulator import TerrainSimulator; "
             "sim = TerrainSimulator(make_course('all_terrains'), camera=False); sim.step(10); sim.close(); "
             "print('only this')")
-    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    # From another folder: in the checkout's root, `python -c` would import its bare terrain_gym/.
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True,
+                         cwd=tmp_path)
     assert run.stdout == "only this\n"
 
 

@@ -306,11 +306,11 @@ class SampleBank:
         if upsampled:
             # Accepted (documented), but the band above the file's Nyquist is silent: the DCNN's
             # front end reads up to 11 kHz, so a bank of 16 kHz files sounds unlike the procedural model.
-            low = min(upsampled.values())
+            lowest = min(upsampled, key=upsampled.__getitem__)
             warnings.warn(
                 f"sample bank {str(root)!r}: {len(upsampled)} of {len(files)} recordings are below {sample_rate} Hz "
-                f"(e.g. {next(iter(upsampled))} at {upsampled[next(iter(upsampled))]} Hz); upsampled, they hold "
-                f"nothing above {low / 2:g} Hz. Record or export at {sample_rate} Hz for the full band",
+                f"(the lowest: {lowest} at {upsampled[lowest]} Hz); upsampled, each holds nothing above half its "
+                f"rate ({upsampled[lowest] / 2:g} Hz there). Record or export at {sample_rate} Hz for the full band",
                 stacklevel=2)
         return cls(recordings, sample_rate)
 

@@ -91,9 +91,8 @@ def rerun_command(root: str | os.PathLike[str]) -> str | None:
                      "--noise", p["noise"]]
         else:
             words = ["generate", "--out", str(root), "--hours", str(p["hours"]), "--clip-ms", str(p["clip_ms"]),
-                     "--seed", str(p["seed"]), "--mic", p["mic"], "--noise", p["noise"]]
-            if p.get("seconds_per_class", 6.0) != 6.0:
-                words += ["--seconds-per-class", str(p["seconds_per_class"])]
+                     "--seed", str(p["seed"]), "--mic", p["mic"], "--noise", p["noise"],
+                     "--seconds-per-class", str(p["seconds_per_class"])]
         if p.get("snr_db") is not None:
             words += ["--snr", str(p["snr_db"])]
         if p["noise"] == "aware":

@@ -247,7 +247,7 @@ class SpeedAdaptEnv(gym.Env):
         if reward_mode != "physics":
             self.cost_table  # load now: a bad table fails at construction, not at the first step
         _single_torch_thread_if_forked()
-        self.belief_source = _make_belief_source(belief_source)
+        self.belief_source = make_belief_source(belief_source)
         self._oracle_beliefs = belief_source == "oracle"
         self.needs_audio = (not self._oracle_beliefs) or obs_mode == "audio" or self.return_audio
         self.max_speed_mps = self.sim_config.max_speed_mps
@@ -556,7 +556,9 @@ def _single_torch_thread_if_forked() -> None:
         torch.set_num_threads(1)
 
 
-def _make_belief_source(spec: BeliefSpec):
+def make_belief_source(spec: BeliefSpec):
+    """The belief source ``spec`` names (None for ``oracle``), checked as the environment checks
+    it: a shipped name or checkpoint path is loaded; a callable's ``classes`` and ``reset``."""
     if spec == "oracle":
         return None
     if spec is None or not (callable(spec) or isinstance(spec, (str, os.PathLike))):
