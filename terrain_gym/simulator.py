@@ -18,7 +18,8 @@ import os
 import sys
 import types
 from dataclasses import dataclass, field
-from typing import Any, Iterator
+from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 import pybullet
