@@ -17,8 +17,8 @@ import math
 import os
 import sys
 import types
-from dataclasses import dataclass, field
 from collections.abc import Iterator
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
