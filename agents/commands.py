@@ -67,8 +67,7 @@ def parse_classifiers(items: list[str] | None) -> dict[str, Any] | None:
     ``module:attribute`` (imported: a zero-argument factory of a belief source), else a
     checkpoint path (``evaluate_agent`` says that it does not exist).
     """
-    from agents.evaluate import check_classifier_name
-    from classifiers.shipped import SHIPPED
+    from agents.evaluate import check_classifier_name, names_a_model
 
     if not items:
         return None
@@ -83,7 +82,7 @@ def parse_classifiers(items: list[str] | None) -> dict[str, Any] | None:
         if name in out:
             raise ValueError(f"{option}: the name {name!r} is given twice; give each --classifier its own NAME")
         # A shipped name or an existing file first: a path like C:x.pt must not be taken for module:attribute.
-        if spec in SHIPPED or spec == "oracle" or Path(spec).is_file() or not _FACTORY_SPEC.fullmatch(spec):
+        if names_a_model(spec) or not _FACTORY_SPEC.fullmatch(spec):
             out[name] = spec
         else:
             out[name] = _import_factory(option, spec)

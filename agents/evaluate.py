@@ -41,6 +41,12 @@ def check_classifier_name(name: object) -> str:
     return name
 
 
+def names_a_model(spec: str) -> bool:
+    """Whether the string ``spec`` is a classifier as it stands: a shipped model's name,
+    ``oracle``, or an existing (checkpoint) file."""
+    return spec in SHIPPED or spec == "oracle" or Path(spec).is_file()
+
+
 def check_classifier_names(names: Sequence[str] | Mapping[str, Any]) -> tuple[str, ...]:
     """Return the classifier names (a sequence, or a mapping's keys) as a tuple after checking
     each with :func:`check_classifier_name`, that there is one at least and none twice."""
@@ -160,7 +166,7 @@ def describe_classifiers(classifiers: Mapping[str, Any]) -> dict[str, str]:
     for name, value in classifiers.items():
         if isinstance(value, (str, os.PathLike)):
             spec = os.fspath(value)
-            if spec not in SHIPPED and spec != "oracle" and not Path(spec).is_file():
+            if not names_a_model(spec):
                 raise FileNotFoundError(
                     f"classifier {name!r} is {spec!r}: no shipped classifier ({', '.join(SHIPPED)}, or 'oracle') "
                     "and no checkpoint file; give one of those, the path of a `terrain-gym train-classifier` "
