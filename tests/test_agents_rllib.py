@@ -7,7 +7,7 @@ import pytest
 pytest.importorskip("ray.rllib", reason="the ray extra (ray[rllib]) is not installed")
 
 
-def test_tiny_rllib_ppo_run_completes_and_improves():
+def test_tiny_rllib_ppo_run_completes_and_improves(ray_instance_to_itself):
     from agents.rllib_backend import train_rllib
 
     easy = {"course": [["asphalt", 3.0], ["linoleum", 3.0]], "belief_source": "oracle", "obs_mode": "oracle"}

@@ -381,7 +381,7 @@ def test_a_refused_generate_says_one_line(tmp_path, capsys):
     assert err.count("\n") == 1 and "holds no dataset run" in err and "generating" not in err  # no empty bar before it
 
 
-def test_ray_backend_gives_the_same_bytes(dataset, tmp_path, monkeypatch):
+def test_ray_backend_gives_the_same_bytes(dataset, tmp_path, monkeypatch, ray_instance_to_itself):
     pytest.importorskip("ray", reason="the ray extra is not installed (CI installs it)")
     # Ray puts the driver's working directory on its workers' sys.path; from a source checkout
     # with a non-editable install that would shadow the installed package (README, Ray).
