@@ -210,8 +210,15 @@ def course_definition(course: str | Path | Sequence[Any]) -> tuple[str, tuple[Se
             if not isinstance(data.get("segments"), list):  # its keys would be read as segments
                 raise ValueError(f"course file {str(path)!r}: an object needs a \"segments\" list, got keys "
                                  f"{sorted(data)}; or give the list of segments itself")
+            if set(data) != {"segments"}:  # a "name" or "seed" there would be ignored silently
+                raise ValueError(f"course file {str(path)!r}: an object holds only \"segments\", got also "
+                                 f"{sorted(set(data) - {'segments'})}; the course is named after the file, and "
+                                 "its seed is make_course's seed (the environment's course_seed)")
             data = data["segments"]
-        return path.stem, parse_segments(data)
+        try:
+            return path.stem, parse_segments(data)
+        except ValueError as err:
+            raise ValueError(f"course file {str(path)!r}: {err}") from None
     if isinstance(course, str):
         if course not in NAMED_COURSES:
             raise ValueError(
@@ -405,18 +412,22 @@ def make_course(
     seed: int | None = 0,
     width_m: float = 1.6,
     n_random_segments: int = 9,
+    name: str | None = None,
 ) -> Course:
     """Build a named course, a JSON-defined one, explicit segments, or ``"random"``.
 
     The seed draws each patch's parameters and surface, and for ``"random"`` the layout too.
+    ``name`` names a course given as segments (default ``"custom"``; a named course and a file
+    take their own name, the file's stem); its location ids are ``"{name}-s{seed}/{patch}"``.
     """
     if seed is not None:
         check_seed(seed)
     rng = np.random.default_rng(seed)
     if isinstance(course, str) and course == "random":
-        segments = random_segments(rng, n_segments=n_random_segments)
-        name = f"random-s{seed}"
+        own_name, segments = "random", random_segments(rng, n_segments=n_random_segments)
     else:
-        name, segments = course_definition(course)
-        name = f"{name}-s{seed}"
+        own_name, segments = course_definition(course)
+    if name is not None and own_name != "custom":
+        raise ValueError(f"name={name!r} names a course given as segments; course {course!r} has its own name")
+    name = f"{own_name if name is None else name}-s{seed}"
     return Course(segments, rng, name=name, width_m=width_m)

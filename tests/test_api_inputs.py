@@ -55,9 +55,20 @@ def test_robot_and_microphone_settings_are_checked():
                          (dict(agc="no"), "agc must be True or False"),  # bool("no") switched it on
                          (dict(highpass_hz=22_050.0), "highpass_hz must be below 22050 Hz"),  # scipy's Wn error
                          (dict(wheel_distance_m=(0.2,)), r"wheel_distance_m must be two numbers"),
-                         (dict(wheel_distance_m=0.2), r"wheel_distance_m must be two numbers")):
+                         (dict(wheel_distance_m=0.2), r"wheel_distance_m must be two numbers"),
+                         (dict(wheel_distance_m=np.array([0.2, 0.3, 0.4])), r"wheel_distance_m must be two numbers"),
+                         # A corner above 0.99 x Nyquist is designed there, under this high-pass: near silence before.
+                         (dict(highpass_hz=21_900.0, lowpass_hz=22_000.0),
+                          r"a lowpass_hz at or above 21829.5 Hz \(0.99 x Nyquist\) is designed at 21829.5 Hz, which must "
+                          r"lie above highpass_hz, got 21900.0")):
         with pytest.raises(ValueError, match=f"MicrophoneSpec 'shotgun': {message}"):
             dataclasses.replace(SHOTGUN, **bad)
+    # What a parameter sweep makes: numpy pairs and integers, stored as the plain numbers they are.
+    swept = dataclasses.replace(SHOTGUN, wheel_distance_m=np.array([0.2, 0.3]), wheel_axis_gain_db=np.zeros(2),
+                                lowpass_order=np.int64(4))
+    assert swept.wheel_distance_m == (0.2, 0.3) and swept.wheel_axis_gain_db == (0.0, 0.0)
+    assert type(swept.lowpass_order) is int and swept.lowpass_order == 4 and hash(swept)
+    assert dataclasses.replace(SHOTGUN, lowpass_hz=30_000.0).lowpass_corner_hz == pytest.approx(21_829.5)
 
 
 def test_the_microphone_chain_refuses_bad_chunks_without_losing_its_state():

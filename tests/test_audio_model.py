@@ -9,6 +9,7 @@ from scipy.signal import welch
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.clips import record_terrain
 from terrain_gym.audio.controls import CONTROL_HOP, lerp, path_heights
+from terrain_gym.audio.microphones import seeded_microphone
 from terrain_gym.audio.procedural import MotorVoice, WheelVoice, parallel_sos, resonator
 from terrain_gym.audio.renderer import AcousticRenderer
 from terrain_gym.courses import make_course
@@ -339,6 +340,9 @@ def test_unknown_microphone_and_bad_clip_requests():
     course = make_course([("wood", 3.0)])
     with pytest.raises(ValueError, match="unknown microphone 'lapel'.*shotgun.*phone"):
         AcousticRenderer(course, "lapel")
+    # "random" draws from the renderer's seed, as the dataset generator and the environment draw it.
+    assert AcousticRenderer(course, "random", seed=7).spec == seeded_microphone("random", 7)
+    assert AcousticRenderer(course, "random", seed=8).spec != AcousticRenderer(course, "random", seed=7).spec
     with pytest.raises(ValueError, match="the renderer's seed must be a whole number >= 0, got -1"):
         AcousticRenderer(course, seed=-1)
     with pytest.raises(ValueError, match="unknown terrain"):

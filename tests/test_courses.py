@@ -100,9 +100,26 @@ def test_unknown_course_name_and_bad_json(tmp_path):
     bad.write_text(json.dumps({"segs": []}))  # the keys were read as segments
     with pytest.raises(ValueError, match=r"an object needs a \"segments\" list, got keys \['segs'\]"):
         make_course(str(bad))
+    bad.write_text(json.dumps({"segments": [{"terrain": "wood", "length_m": 2.0}], "name": "x", "seed": 3}))
+    with pytest.raises(ValueError, match=r"bad.json': an object holds only \"segments\", got also \['name', 'seed'\]"):
+        make_course(str(bad))
+    for empty in ([], {"segments": []}):  # the file is named with what is wrong in it
+        bad.write_text(json.dumps(empty))
+        with pytest.raises(ValueError, match="course file .*bad.json': a course definition needs at least one"):
+            make_course(str(bad))
     good = tmp_path / "mine.json"
     good.write_text(json.dumps({"segments": [{"terrain": "wood", "length_m": 2.0}]}))
     assert [p.terrain for p in make_course(str(good)).patches] == ["wood"]
+
+
+def test_segments_can_be_named_and_named_courses_keep_their_name(tmp_path):
+    mine = make_course([("wood", 2.0)], seed=4, name="lab")
+    assert mine.name == "lab-s4" and make_course([("wood", 2.0)], seed=4).name == "custom-s4"
+    assert [p.params for p in mine.patches] == [p.params for p in make_course([("wood", 2.0)], seed=4).patches]
+    (tmp_path / "hall.json").write_text(json.dumps([["wood", 2.0]]))
+    for named in ("campus", "random", str(tmp_path / "hall.json")):
+        with pytest.raises(ValueError, match="names a course given as segments; course .* has its own name"):
+            make_course(named, name="lab")
 
 
 def test_patches_tile_the_course_without_gaps_or_overlaps():

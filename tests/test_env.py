@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import pickle
 import signal
@@ -233,6 +234,23 @@ def test_fast_on_long_grass_gets_stuck_more_often_than_slow():
     assert _stuck_count(1.2, seeds) > _stuck_count(0.4, seeds)
 
 
+def test_a_course_is_read_once_when_the_environment_is_made(tmp_path, monkeypatch):
+    (tmp_path / "mine.json").write_text('[["cobble", 1.5]]')
+    monkeypatch.chdir(tmp_path)
+    env = SpeedAdaptEnv(course="mine.json", belief_source="oracle", course_seed=2)
+    (tmp_path / "mine.json").write_text('[["carpet", 8.0]]')  # an edit after make changes nothing,
+    monkeypatch.chdir(tmp_path.parent)  # nor does another working folder (this raised at reset)
+    env.reset(seed=0)
+    assert [p.terrain for p in env.course.patches] == ["cobble"] and env.course.name == "mine-s2"
+    env.close()
+    env = SpeedAdaptEnv(course=(s for s in [("wood", 1.5)]), belief_source="oracle")  # an iterator is kept
+    env.reset(seed=0)
+    assert [p.terrain for p in env.course.patches] == ["wood"]
+    env.close()
+    with pytest.raises(ValueError, match="course file 'nope.json' does not exist"):  # not "unknown course"
+        SpeedAdaptEnv(course="nope.json", belief_source="oracle")
+
+
 def test_bad_input_is_refused_clearly(tmp_path):
     env = SpeedAdaptEnv(course=SHORT, belief_source="oracle")
     with pytest.raises(RuntimeError, match="reset"):
@@ -279,6 +297,12 @@ def test_random_microphone_is_drawn_per_episode_from_its_seed():
     mic_s, audio_s = first_clip(shotgun, 3)
     shotgun.close()
     assert mic_s.name == "shotgun" and not np.array_equal(audio_a, audio_s)
+    # A microphone of one's own: every episode hears through it (this was refused as "unknown").
+    mine = dataclasses.replace(mic_a, name="mine")
+    own = SpeedAdaptEnv(course=SHORT, belief_source="oracle", return_audio=True, microphone=mine)
+    mic_o, audio_o = first_clip(own, 3)
+    own.close()
+    assert mic_o is mine and np.array_equal(audio_o, audio_a)  # the same spec and seed: the same sound
 
 
 def test_a_checkpoint_for_other_classes_is_refused(tmp_path):

@@ -117,6 +117,13 @@ def test_load_any_rate_depth_and_channels(tmp_path: Path) -> None:
     assert rms(bank.recordings("cobble")[0].audio) == pytest.approx(0.75 * rms(stereo), rel=0.03)
     assert rms(bank.recordings("carpet")[0].audio) == pytest.approx(rms(mono16), rel=0.03)
     assert rms(bank.recordings("wood")[0].audio) == pytest.approx(0.3, rel=0.05)
+    # A WAV beside the terrain folders is read by nothing: said, not skipped without a word.
+    write(tmp_path / "cobble.wav", stereo, 48_000)
+    with pytest.warns(UserWarning) as said:  # beside the 16 kHz file's warning
+        assert SampleBank.load(tmp_path).terrains == bank.terrains
+    assert [str(w.message).split(": ", 1)[1] for w in said if "top level" in str(w.message)] == [
+        "1 WAV file(s) at its top level are not read (cobble.wav); move each into the folder of its terrain, "
+        "<bank>/<terrain>/"]
 
 
 def test_bank_json_metadata_and_defaults(tmp_path: Path) -> None:
@@ -228,6 +235,22 @@ def test_bank_constructor_validates() -> None:
     with pytest.raises(ValueError, match=r"a.wav: 3 samples .* too short; a recording must last at least 0.05 s"):
         SampleBank({"cobble": [Recording(Path("a.wav"), audio[:3], 0.5, 34.0)]})
     SampleBank({"cobble": [Recording(Path("a.wav"), audio[: int(0.05 * SR)], 0.5, 34.0)]})
+
+
+def test_the_renderer_refuses_a_bank_at_another_rate_or_without_a_terrain_of_the_course() -> None:
+    from terrain_gym.audio.renderer import AcousticRenderer
+    from terrain_gym.courses import make_course
+
+    course = make_course([("cobble", 1.0), ("asphalt", 1.0), ("wood", 1.0)], seed=0)
+    # Before, both were accepted: 16 kHz grains played 2.76x fast (a 1 kHz tone at 2.8 kHz), and a
+    # missing terrain stopped the render when a wheel reached it.
+    slow = SampleBank({"cobble": [Recording(Path("a.wav"), band_noise(0.5, 200, 4000, rate=16_000), 0.5, 34.0)]},
+                      16_000)
+    with pytest.raises(ValueError, match=r"holds 16000 Hz audio and the renderer plays 44100 Hz.*SampleBank.load"):
+        AcousticRenderer(make_course([("cobble", 1.0)], seed=0), bank=slow)
+    with pytest.raises(ValueError, match="no recordings of asphalt, which the course drives; it has: cobble, wood, carpet"):
+        AcousticRenderer(course, bank=memory_bank())
+    AcousticRenderer(course, bank=memory_bank(("cobble", "asphalt", "wood")))
 
 
 # ------------------------------------------------------------------------------ saving

@@ -36,6 +36,7 @@ from terrain_gym.audio.tables import NoiseTable
 
 SPEED_OF_SOUND_MPS = 343.0
 REFERENCE_DISTANCE_M = 0.15
+LOWPASS_LIMIT = 0.99  # of Nyquist: the highest low-pass corner the chain designs
 
 
 @dataclass(frozen=True)
@@ -63,9 +64,14 @@ class MicrophoneSpec:
             check_number(value, f"MicrophoneSpec {self.name!r}: {name}", low, high, open_low=open_low)
         for name in ("wheel_distance_m", "wheel_axis_gain_db"):
             value = getattr(self, name)
+            if isinstance(value, np.ndarray) and value.shape == (2,):  # what a parameter sweep makes
+                value = tuple(value.tolist())
+                object.__setattr__(self, name, value)
             if not (isinstance(value, (tuple, list)) and len(value) == 2):
                 raise ValueError(f"MicrophoneSpec {self.name!r}: {name} must be two numbers (left, right wheel), "
                                  f"got {value!r}")
+        if isinstance(self.lowpass_order, np.integer):
+            object.__setattr__(self, "lowpass_order", int(self.lowpass_order))
         check_bool(self.agc, f"MicrophoneSpec {self.name!r}: agc", numpy=True)  # bool("no") is True
         for w in range(2):  # a 0 m distance divides by zero; beyond 10 m the robot is not what it hears
             check(f"wheel_distance_m[{w}]", self.wheel_distance_m[w], 0.0, 10.0, open_low=True)
@@ -78,6 +84,10 @@ class MicrophoneSpec:
             raise ValueError(f"MicrophoneSpec {self.name!r}: highpass_hz must be below {nyquist:g} Hz (Nyquist), "
                              f"got {self.highpass_hz!r}")
         check("lowpass_hz", self.lowpass_hz, self.highpass_hz, 1e6, open_low=True)  # above the high-pass
+        if self.lowpass_corner_hz <= self.highpass_hz:  # the chain would pass next to nothing
+            raise ValueError(f"MicrophoneSpec {self.name!r}: a lowpass_hz at or above {self.lowpass_corner_hz:g} Hz "
+                             f"(0.99 x Nyquist) is designed at {self.lowpass_corner_hz:g} Hz, which must lie above "
+                             f"highpass_hz, got {self.highpass_hz!r}; lower the high-pass")
         if isinstance(self.lowpass_order, bool) or not isinstance(self.lowpass_order, int) or not 1 <= self.lowpass_order <= 8:
             raise ValueError(f"MicrophoneSpec {self.name!r}: lowpass_order must be a whole number in [1, 8], "
                              f"got {self.lowpass_order!r}")
@@ -87,6 +97,12 @@ class MicrophoneSpec:
         check("agc_max_gain_db", self.agc_max_gain_db, 0.0, 80.0)
         check("clip_drive", self.clip_drive, 0.0, 100.0)
         check("self_noise_dbfs", self.self_noise_dbfs, -200.0, 0.0)
+
+    @property
+    def lowpass_corner_hz(self) -> float:
+        """The low-pass corner the chain is designed with: ``lowpass_hz``, at most 0.99 x Nyquist
+        (a digital filter's corner must lie below Nyquist)."""
+        return min(float(self.lowpass_hz), LOWPASS_LIMIT * SAMPLE_RATE / 2)
 
     def wheel_gain(self, wheel: int) -> float:
         return (REFERENCE_DISTANCE_M / self.wheel_distance_m[wheel]) * 10 ** (self.wheel_axis_gain_db[wheel] / 20)
@@ -190,7 +206,7 @@ class MicrophoneChain:
         nyquist = SAMPLE_RATE / 2
         self._sos = np.concatenate([
             butter(2, spec.highpass_hz / nyquist, btype="highpass", output="sos"),
-            butter(spec.lowpass_order, min(spec.lowpass_hz / nyquist, 0.99), btype="lowpass", output="sos"),
+            butter(spec.lowpass_order, min(spec.lowpass_hz / nyquist, LOWPASS_LIMIT), btype="lowpass", output="sos"),
         ])
         self._noise = NoiseTable(check_seed(seed, "the microphone chain's seed") + 7919)
         self.reset()

@@ -18,7 +18,7 @@ from terrain_gym.arguments import check_seed
 from terrain_gym.audio import SAMPLE_RATE, SOURCES, WHEEL_SOURCES
 from terrain_gym.audio.acoustics import RobotAcoustics
 from terrain_gym.audio.controls import ControlBlock, ControlStream, hold, upsample
-from terrain_gym.audio.microphones import MicrophoneChain, MicrophoneSpec, microphone_spec
+from terrain_gym.audio.microphones import MicrophoneChain, MicrophoneSpec, seeded_microphone
 from terrain_gym.audio.procedural import CourseAcoustics, MotorVoice, WheelVoice
 from terrain_gym.courses import Course
 from terrain_gym.terrains import terrain_index
@@ -68,13 +68,31 @@ class _Delay:
         return joined[: len(x)]
 
 
+def _check_bank(bank: object, course: Course) -> None:
+    """Refuse a bank the renderer would play wrongly or fail on part-way: one loaded at another
+    rate (its grains would play at that rate over 44.1 kHz, off pitch) or one lacking a terrain
+    of the course (a wheel reaching it would stop the render)."""
+    rate = getattr(bank, "sample_rate", None)
+    if rate != SAMPLE_RATE:
+        raise ValueError(f"the sample bank holds {rate} Hz audio and the renderer plays {SAMPLE_RATE} Hz, so its "
+                         f"recordings would sound off pitch; load it at the default rate, SampleBank.load(folder) "
+                         f"or load_bank(folder), which resamples every file to {SAMPLE_RATE} Hz")
+    have = tuple(getattr(bank, "terrains", ()))
+    missing = [t for t in dict.fromkeys(p.terrain for p in course.patches) if t not in have]
+    if missing:
+        raise ValueError(f"the sample bank has no recordings of {', '.join(missing)}, which the course drives; it "
+                         f"has: {', '.join(have) or 'none'}. Add a folder of WAV files for each to the bank, or "
+                         "drive a course without them")
+
+
 class AcousticRenderer:
     """Render a robot's contact trace as the sound a microphone records.
 
     Parameters
     ----------
     course : the course the trace comes from (profiles and per-patch acoustics).
-    microphone : ``"shotgun"`` or ``"phone"`` (see :mod:`terrain_gym.audio.microphones`), or a spec.
+    microphone : ``"shotgun"``, ``"phone"`` or ``"random"`` (drawn from ``seed``, as the dataset
+        generator and the environment draw it; see :mod:`terrain_gym.audio.microphones`), or a spec.
     seed : seed of every random part of the sound (voices, wheel wear, self-noise).
     bank : a :class:`~terrain_gym.audio.samplebank.SampleBank` to render from recordings
         instead of the procedural model (the motors stay procedural).
@@ -109,8 +127,11 @@ class AcousticRenderer:
             raise ValueError(f"unknown sources {sources!r}; choose one of: {', '.join(SOURCES)}")
         self.sources = sources
         self.course = course
-        self.spec = microphone if isinstance(microphone, MicrophoneSpec) else microphone_spec(microphone)
+        if bank is not None:
+            _check_bank(bank, course)
         self.seed = check_seed(seed, "the renderer's seed")
+        # "random" draws from the seed, as the dataset generator and the environment draw it.
+        self.spec = microphone if isinstance(microphone, MicrophoneSpec) else seeded_microphone(microphone, self.seed)
         self.robot = robot or RobotAcoustics()
         if wheel_wear is None:
             wheel_wear = float(np.random.default_rng([self.seed, 0xEA7]).uniform(0.0, 0.6))

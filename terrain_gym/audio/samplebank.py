@@ -28,7 +28,8 @@ wheel rolling on that terrain, and an optional ``bank.json`` with per-file metad
 - Subfolder names must be terrain names from :data:`terrain_gym.terrains.TERRAIN_NAMES`;
   not every terrain needs a folder. Files are read with :func:`terrain_gym.audio.wavio.read_audio`,
   so any sample rate, bit depth and channel count is accepted (downmixed, resampled).
-- Hidden entries (names starting with ``.``) and non-WAV files are ignored.
+- Hidden entries (names starting with ``.``) and non-WAV files (``.flac`` too) are ignored; WAV
+  files at the bank's top level draw a warning and are not read.
 
 Granular synthesis
 ------------------
@@ -277,6 +278,11 @@ class SampleBank:
             raise ValueError(f"sample bank folder {str(root)!r} has no terrain subfolders; "
                              f"create <bank>/<terrain>/*.wav with terrain one of: "
                              f"{', '.join(TERRAIN_NAMES)}")
+        stray = sorted(p.name for p in root.iterdir() if p.is_file() and p.suffix.lower() == ".wav")
+        if stray:  # read by nothing: a bank's recordings live in its terrain folders
+            warnings.warn(f"sample bank {str(root)!r}: {len(stray)} WAV file(s) at its top level are not read "
+                          f"({', '.join(stray[:3])}{', ...' if len(stray) > 3 else ''}); move each into the "
+                          f"folder of its terrain, <bank>/<terrain>/", stacklevel=2)
         files: dict[str, tuple[str, Path]] = {}
         for sub in subdirs:
             if sub.name not in TERRAIN_NAMES:

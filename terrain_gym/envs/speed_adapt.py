@@ -18,7 +18,7 @@ from terrain_gym.audio.microphones import MICROPHONE_CHOICES, MicrophoneSpec, se
 from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, check_snr_db, mix_at_snr
 from terrain_gym.audio.renderer import AcousticRenderer
 from terrain_gym.beliefs import belief_correct, check_belief
-from terrain_gym.courses import NAMED_COURSES, Course, course_definition, make_course
+from terrain_gym.courses import NAMED_COURSES, Course, Segment, course_definition, make_course
 from terrain_gym.envs.costs import PHYSICS_ONLY_WEIGHTS, STEP_S, CostTable, RewardWeights, StuckDetector
 from terrain_gym.envs.measure import StepMeasurement, VibrationSensor, measure_step
 from terrain_gym.envs.spectra import BANDS, log_spectrogram, n_frames
@@ -130,7 +130,8 @@ class SpeedAdaptEnv(gym.Env):
       recordings replace the synthetic stand-ins of the categories it holds (read once, when
       the environment is made; white stays synthetic); ``microphone``: ``shotgun`` | ``phone`` |
       ``random`` (a new placement and chain every episode, drawn from its audio seed; the
-      episode's microphone is ``episode_microphone``).
+      episode's microphone is ``episode_microphone``), or a
+      :class:`~terrain_gym.audio.microphones.MicrophoneSpec` of your own.
     - ``return_audio``: put the clip in ``info["audio"]``.
     - ``render_mode``: ``rgb_array`` (PyBullet's software camera, no display) or ``human``
       (PyBullet's GUI).
@@ -203,7 +204,8 @@ class SpeedAdaptEnv(gym.Env):
         _check_choice("obs_mode", obs_mode, OBS_MODES)
         _check_choice("reward_mode", reward_mode, REWARD_MODES)
         _check_choice("noise", noise, NOISE_MODES)
-        _check_choice("microphone", microphone, MICROPHONE_CHOICES)
+        if not isinstance(microphone, MicrophoneSpec):  # a user's own microphone is a spec
+            _check_choice("microphone", microphone, MICROPHONE_CHOICES)
         if render_mode is not None:
             _check_choice("render_mode", render_mode, tuple(self.metadata["render_modes"]))
         if render_mode == "human":
@@ -222,12 +224,15 @@ class SpeedAdaptEnv(gym.Env):
             raise ValueError(f"sim_config must be a terrain_gym.simulator.SimConfig, got {type(sim_config).__name__}")
         if cost_table is not None and not isinstance(cost_table, (CostTable, str, Path)):
             raise ValueError(f"cost_table must be a CostTable or the path of one, got {type(cost_table).__name__}")
-        if isinstance(course, str) and course != "random" and course not in NAMED_COURSES and not Path(course).is_file():
+        if (isinstance(course, str) and course != "random" and course not in NAMED_COURSES
+                and not course.endswith(".json") and not Path(course).is_file()):
             raise ValueError(f"unknown course {course!r}; choose 'random', one of: {', '.join(NAMED_COURSES)}, "
                              "or the path of a JSON course file")
-        if not (isinstance(course, str) and course == "random"):
-            course_definition(course)  # a bad terrain, length or file fails here, not at the first reset()
         self.course_spec = course
+        # Resolved once: a course file is read here (a later edit, or a change of working folder,
+        # does not change the environment), and segments given as an iterator are kept.
+        self._course_definition: tuple[str, tuple[Segment, ...]] | None = (
+            None if isinstance(course, str) and course == "random" else course_definition(course))
         self.course_seed = course_seed
         self.obs_mode = obs_mode
         self.reward_mode = reward_mode
@@ -314,13 +319,18 @@ class SpeedAdaptEnv(gym.Env):
         self._episode_rng = np.random.default_rng(int(rng.integers(2**31)))
         if self._course is None or self._course_key != (course_seed,) or self._sim is None:
             self._close_sim()
-            self._course = make_course(self.course_spec, seed=course_seed)
+            if self._course_definition is None:
+                self._course = make_course("random", seed=course_seed)
+            else:
+                name, segments = self._course_definition
+                self._course = make_course(segments, seed=course_seed, name=name)
             self._course_key = (course_seed,)
             self._sim = TerrainSimulator(self._course, self.sim_config, gui=self.render_mode == "human",
                                          camera=self.render_mode == "rgb_array")
         else:
             self._sim.reset()
-        self.episode_microphone = seeded_microphone(self.microphone, audio_seed)
+        self.episode_microphone = (self.microphone if isinstance(self.microphone, MicrophoneSpec)
+                                   else seeded_microphone(self.microphone, audio_seed))
         self._renderer = (AcousticRenderer(self._course, self.episode_microphone, seed=audio_seed,
                                            physics_hz=self.sim_config.physics_hz)
                           if self.needs_audio else None)
