@@ -318,6 +318,12 @@ def test_a_checkpoint_for_other_classes_is_refused(tmp_path):
     save_checkpoint(tmp_path / "other.pt", DCNN(DCNNConfig.variant("m4")), fe, classes=other)
     with pytest.raises(CheckpointError, match="for classes"):
         SpeedAdaptEnv(belief_source=tmp_path / "other.pt")
+    # A callable source's classes: another set, and one name as a string (read as six letters before).
+    for classes, message in ((other, r"the belief source is for classes \('class_0'"),
+                             ("cobble", "the belief source's classes is the string 'cobble'; give the tuple")):
+        source = type("Mine", (), {"classes": classes, "__call__": lambda self, clip: np.full(9, 1 / 9)})()
+        with pytest.raises(ValueError, match=message):
+            SpeedAdaptEnv(course=SHORT, belief_source=source)
 
 
 def test_rgb_render_pickle_and_info():

@@ -579,6 +579,9 @@ def make_belief_source(spec: BeliefSpec):
             raise ValueError(f"the belief source's reset is {spec.reset!r}, not a method; the environment calls "
                              "reset() at every episode start: make it a method, or remove the attribute")
         classes = getattr(spec, "classes", TERRAIN_NAMES)
+        if isinstance(classes, str):  # tuple("cobble") would be read as six one-letter classes
+            raise ValueError(f"the belief source's classes is the string {classes!r}; give the tuple of class "
+                             f"names, terrain_gym.terrains.TERRAIN_NAMES {TERRAIN_NAMES}")
         if tuple(classes) != TERRAIN_NAMES:
             raise ValueError(f"the belief source is for classes {tuple(classes)}, but the environment uses {TERRAIN_NAMES}")
         return spec
