@@ -59,8 +59,8 @@ def test_robot_and_microphone_settings_are_checked():
                          (dict(wheel_distance_m=np.array([0.2, 0.3, 0.4])), r"wheel_distance_m must be two numbers"),
                          # A corner above 0.99 x Nyquist is designed there, under this high-pass: near silence before.
                          (dict(highpass_hz=21_900.0, lowpass_hz=22_000.0),
-                          r"a lowpass_hz at or above 21829.5 Hz \(0.99 x Nyquist\) is designed at 21829.5 Hz, which must "
-                          r"lie above highpass_hz, got 21900.0")):
+                          (r"a lowpass_hz at or above 21829.5 Hz \(0.99 x Nyquist\) is designed at 21829.5 Hz, which "
+                           r"must lie above highpass_hz, got 21900.0"))):
         with pytest.raises(ValueError, match=f"MicrophoneSpec 'shotgun': {message}"):
             dataclasses.replace(SHOTGUN, **bad)
     # What a parameter sweep makes: numpy pairs and integers, stored as the plain numbers they are.

@@ -122,8 +122,8 @@ def test_load_any_rate_depth_and_channels(tmp_path: Path) -> None:
     with pytest.warns(UserWarning) as said:  # beside the 16 kHz file's warning
         assert SampleBank.load(tmp_path).terrains == bank.terrains
     assert [str(w.message).split(": ", 1)[1] for w in said if "top level" in str(w.message)] == [
-        "1 WAV file(s) at its top level are not read (cobble.wav); move each into the folder of its terrain, "
-        "<bank>/<terrain>/"]
+        ("1 WAV file(s) at its top level are not read (cobble.wav); move each into the folder of its terrain, "
+         "<bank>/<terrain>/")]
 
 
 def test_bank_json_metadata_and_defaults(tmp_path: Path) -> None:
