@@ -251,6 +251,8 @@ def test_the_renderer_refuses_a_bank_at_another_rate_or_without_a_terrain_of_the
     with pytest.raises(ValueError, match="no recordings of asphalt, which the course drives; it has: cobble, wood, carpet"):
         AcousticRenderer(course, bank=memory_bank())
     AcousticRenderer(course, bank=memory_bank(("cobble", "asphalt", "wood")))
+    with pytest.raises(ValueError, match="bank must be a SampleBank, e.g. load_bank\\(folder\\).*got str"):
+        AcousticRenderer(course, bank="my_bank")
 
 
 # ------------------------------------------------------------------------------ saving

@@ -72,12 +72,17 @@ def _check_bank(bank: object, course: Course) -> None:
     """Refuse a bank the renderer would play wrongly or fail on part-way: one loaded at another
     rate (its grains would play at that rate over 44.1 kHz, off pitch) or one lacking a terrain
     of the course (a wheel reaching it would stop the render)."""
-    rate = getattr(bank, "sample_rate", None)
+    from terrain_gym.audio.samplebank import SampleBank
+
+    if not isinstance(bank, SampleBank):
+        raise ValueError(f"bank must be a SampleBank, e.g. load_bank(folder) or SampleBank.load(folder), got "
+                         f"{type(bank).__name__}")
+    rate = bank.sample_rate
     if rate != SAMPLE_RATE:
         raise ValueError(f"the sample bank holds {rate} Hz audio and the renderer plays {SAMPLE_RATE} Hz, so its "
                          f"recordings would sound off pitch; load it at the default rate, SampleBank.load(folder) "
                          f"or load_bank(folder), which resamples every file to {SAMPLE_RATE} Hz")
-    have = tuple(getattr(bank, "terrains", ()))
+    have = bank.terrains
     missing = [t for t in dict.fromkeys(p.terrain for p in course.patches) if t not in have]
     if missing:
         raise ValueError(f"the sample bank has no recordings of {', '.join(missing)}, which the course drives; it "
