@@ -7,6 +7,7 @@ work whatever the observation mode.
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 from typing import Any, Callable
@@ -83,6 +84,22 @@ def blind_rule(table: CostTable, weights: RewardWeights = RewardWeights()) -> Po
     return constant_speed(best_blind_speed(table, weights), MAX_SPEED_MPS)
 
 
+def saved_model_algo(path: Path) -> str | None:
+    """The algorithm of a saved SB3 model by its hyperparameters (PPO clips, SAC has a target
+    network's ``tau``); raises ``ValueError`` if the zip is truncated or corrupt."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as z:
+            bad = z.testzip()  # every member's CRC
+            if bad is not None:
+                raise ValueError(f"member {bad} fails its checksum")
+            data = json.loads(z.read("data"))
+    except (zipfile.BadZipFile, KeyError, OSError, json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ValueError(str(err) or type(err).__name__) from None
+    return "ppo" if "clip_range" in data else "sac" if "tau" in data else None
+
+
 def sb3_policy(path: str | os.PathLike[str]) -> Policy:
     """A saved stable-baselines3 model (PPO or SAC ``.zip``), acting deterministically."""
     from stable_baselines3 import PPO, SAC
@@ -93,8 +110,12 @@ def sb3_policy(path: str | os.PathLike[str]) -> Policy:
     if not p.is_file():
         raise FileNotFoundError(f"policy {str(p)!r} does not exist; give a baseline "
                                 f"({', '.join(BASELINES)}), 'ppo' (the shipped policy) or a saved model .zip")
+    try:
+        known = saved_model_algo(p)
+    except ValueError as err:  # SB3's own error would say "not a PPO or SAC model"
+        raise ValueError(f"{p} is truncated or corrupt ({err}); copy it again, or use another model") from None
     errors = []
-    for algo in (PPO, SAC):
+    for algo in [{"ppo": PPO, "sac": SAC}[known]] if known else (PPO, SAC):
         try:
             model = algo.load(p, device="cpu")
             break
@@ -149,14 +170,16 @@ def _card_of(path: Path) -> dict[str, Any] | None:
     """The card of a saved model: ``NAME.json`` beside it (``train-agent``'s ``DIR/model.json``),
     else, for ``DIR/checkpoints/*.zip`` and ``DIR/best/*.zip``, the run card ``DIR/run.json``
     that ``train-agent`` writes when training starts."""
-    import json
-
     candidates = [path.with_suffix(".json")]
     if path.parent.name in ("checkpoints", "best"):
         candidates.append(path.parent.parent / "run.json")
     for card in candidates:
         if card.is_file():
-            data = json.loads(card.read_text())
+            try:
+                data = json.loads(card.read_text())
+            except (json.JSONDecodeError, UnicodeDecodeError) as err:
+                raise ValueError(f"the card {card} of {path} is not valid JSON ({err}); restore it, or write "
+                                 f"'{{\"obs_mode\": \"MODE\"}}' (one of: {', '.join(OBS_MODES)}) into it") from None
             if not isinstance(data, dict) or data.get("obs_mode") not in OBS_MODES:
                 raise ValueError(f"the card {card} of {path} names no observation mode; write "
                                  f"'{{\"obs_mode\": \"MODE\"}}' (one of: {', '.join(OBS_MODES)}) into it")

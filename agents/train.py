@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from agents.policies import saved_model_algo
 from terrain_gym import __version__
 from terrain_gym.arguments import check_seed, check_whole
 from terrain_gym.envs import SPEED_ADAPT_ENV_ID
@@ -85,6 +87,10 @@ def check_env_kwargs(env_kwargs: object) -> None:
     if unknown:
         raise ValueError(f"--env-kwargs: SpeedAdapt-v1 takes no argument {', '.join(map(repr, unknown))}"
                          f"{' (obs_mode is --obs-mode)' if 'obs_mode' in unknown else ''}; it takes: {', '.join(sorted(allowed))}")
+    steps = env_kwargs.get("max_episode_steps")
+    if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int) or steps < 1):
+        raise ValueError(f"--env-kwargs: max_episode_steps must be a whole number >= 1 (gym.make's time limit), "
+                         f"got {steps!r}")  # gymnasium's own check is a bare AssertionError
 
 
 def make_env_fn(obs_mode: str, env_kwargs: dict[str, Any], rank: int, seed: int):
@@ -140,30 +146,37 @@ def _buffer_path(checkpoint: Path) -> Path:
     return checkpoint.with_name(checkpoint.name.replace("model_", "model_replay_buffer_", 1)).with_suffix(".pkl")
 
 
-def _atomic_checkpoints(save_freq: int, folder: Path):
-    """SB3's ``CheckpointCallback``, each ``model_N_steps.zip`` written to a temporary file and
-    renamed: a run killed while saving leaves no truncated newest checkpoint for ``--resume``.
+def _save_checkpoint(model, folder: Path) -> Path:
+    """Write ``folder/model_N_steps.zip`` (SB3's ``CheckpointCallback`` name) to a temporary file
+    and rename it: a run killed while saving leaves no truncated newest checkpoint for ``--resume``.
     An off-policy algorithm's (SAC's) replay buffer is saved beside it the same way, only the
     newest kept (SAC's default buffer pickles to 100+ MB)."""
-    from stable_baselines3.common.callbacks import CheckpointCallback
     from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
     from terrain_gym.fileio import atomic_path
 
+    path = folder / f"model_{model.num_timesteps}_steps.zip"
+    buffer = _buffer_path(path) if isinstance(model, OffPolicyAlgorithm) else None
+    if buffer:  # the buffer first: a kill before the zip leaves the previous pair whole
+        with atomic_path(buffer, suffix=".pkl") as tmp:
+            model.save_replay_buffer(tmp)
+    with atomic_path(path, suffix=".zip") as tmp:
+        model.save(tmp)
+    if buffer:
+        for old in folder.glob("model_replay_buffer_*_steps.pkl"):
+            if old != buffer:
+                old.unlink(missing_ok=True)
+    return path
+
+
+def _atomic_checkpoints(save_freq: int, folder: Path):
+    """SB3's ``CheckpointCallback``, each checkpoint written by :func:`_save_checkpoint`."""
+    from stable_baselines3.common.callbacks import CheckpointCallback
+
     class AtomicCheckpoint(CheckpointCallback):
         def _on_step(self) -> bool:
             if self.n_calls % self.save_freq == 0:
-                path = Path(self._checkpoint_path(extension="zip"))
-                buffer = _buffer_path(path) if isinstance(self.model, OffPolicyAlgorithm) else None
-                if buffer:  # the buffer first: a kill before the zip leaves the previous pair whole
-                    with atomic_path(buffer, suffix=".pkl") as tmp:
-                        self.model.save_replay_buffer(tmp)
-                with atomic_path(path, suffix=".zip") as tmp:
-                    self.model.save(tmp)
-                if buffer:
-                    for old in folder.glob("model_replay_buffer_*_steps.pkl"):
-                        if old != buffer:
-                            old.unlink(missing_ok=True)
+                _save_checkpoint(self.model, folder)
             return True
     return AtomicCheckpoint(save_freq=save_freq, save_path=str(folder), name_prefix="model")
 
@@ -209,29 +222,13 @@ def _check_resumed_card(path: Path, card: dict[str, Any]) -> None:
                          "with the run's settings, or train into a new --out")
 
 
-def _checkpoint_algo(path: Path) -> str | None:
-    """The algorithm of an SB3 checkpoint by its hyperparameters (PPO clips, SAC has a target
-    network's ``tau``); raises ``ValueError`` if the zip is truncated or corrupt."""
-    import zipfile
-
-    try:
-        with zipfile.ZipFile(path) as z:
-            bad = z.testzip()  # every member's CRC
-            if bad is not None:
-                raise ValueError(f"member {bad} fails its checksum")
-            data = json.loads(z.read("data"))
-    except (zipfile.BadZipFile, KeyError, OSError, json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise ValueError(str(err) or type(err).__name__) from None
-    return "ppo" if "clip_range" in data else "sac" if "tau" in data else None
-
-
 def _latest_checkpoint(folder: Path, algo: str) -> Path | None:
     """The newest readable ``model_N_steps.zip`` in ``folder`` (a damaged one is named and
     skipped); raises ``ValueError`` if it holds another algorithm's checkpoints."""
     steps = {p: p.stem.split("_")[1] for p in folder.glob("model_*_steps.zip")}
     for path in sorted((p for p, n in steps.items() if n.isdigit()), key=lambda p: int(steps[p]), reverse=True):
         try:
-            theirs = _checkpoint_algo(path)
+            theirs = saved_model_algo(path)
         except ValueError as err:
             print(f"--resume: skipping {path}: truncated or corrupt ({err})")
             continue
@@ -294,6 +291,10 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
 
     out = Path(cfg.out)
     ckpt_dir = out / "checkpoints"
+    held = [name for name in ("run.json", "model.zip", "checkpoints") if (out / name).exists()]
+    if not resume and held:  # a new run there would mix with the old one's checkpoints and card
+        raise ValueError(f"--out {out} holds a run already ({', '.join(held)}): add --resume to continue it, or "
+                         "give another --out (or delete that folder) to start a new run")
     latest = _latest_checkpoint(ckpt_dir, cfg.algo) if resume else None
     if resume and latest is None:
         raise FileNotFoundError(f"--resume: no readable checkpoint in {ckpt_dir}; start without --resume")
@@ -353,9 +354,19 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
                 warnings.filterwarnings("ignore", message="Training and eval env are not of the same type")
                 model.learn(total_timesteps=remaining, callback=callbacks,
                             reset_num_timesteps=latest is None, tb_log_name=cfg.algo)
+    except KeyboardInterrupt:
+        # The weights of the last update, as a periodic checkpoint holds them: an interrupted run
+        # loses only the steps collected since that update.
+        saved = _save_checkpoint(model, ckpt_dir)
+        print(f"interrupted at {model.num_timesteps} steps; saved {saved}. Continue with the same command and "
+              "--resume", file=sys.stderr)
+        raise
     finally:
-        envs.close()
-        eval_env.close()
+        for vec in (envs, eval_env):
+            try:
+                vec.close()
+            except (EOFError, BrokenPipeError, ConnectionResetError):  # its workers died of the same Ctrl-C
+                pass
     path = out / "model.zip"
     tmp = out / "model.tmp.zip"
     model.save(tmp)

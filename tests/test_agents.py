@@ -179,6 +179,55 @@ def test_train_agent_resumes_from_the_newest_readable_checkpoint(tmp_path, short
         train_agent(AgentConfig(timesteps=160, **kw), resume=True, progress=False)
 
 
+def test_ctrl_c_saves_a_checkpoint_and_a_run_folder_is_not_trained_into_afresh(tmp_path, short_course, capsys,
+                                                                              monkeypatch):
+    from agents.train import AgentConfig, check_env_kwargs, train_agent
+
+    out = tmp_path / "ppo"
+    kw = dict(obs_mode="oracle", n_envs=1, out=str(out), env_kwargs={"course": short_course, "belief_source": "oracle"},
+              n_steps=32, eval_every=10**9, checkpoint_every=10**6, vec_env="dummy")
+    step, calls = SpeedAdaptEnv.step, []
+
+    def interrupted(self, action):  # Ctrl-C at the 45th step, after the first update (32 steps)
+        calls.append(1)
+        if len(calls) == 45:
+            raise KeyboardInterrupt
+        return step(self, action)
+
+    monkeypatch.setattr(SpeedAdaptEnv, "step", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        train_agent(AgentConfig(timesteps=96, **kw), progress=False)
+    err = capsys.readouterr().err
+    assert re.search(r"interrupted at 44 steps; saved .*model_44_steps.zip\. Continue with the same command and "
+                     r"--resume", err), err
+    monkeypatch.setattr(SpeedAdaptEnv, "step", step)
+    # Before, a new run in a run's folder mixed with the old checkpoints and rewrote its card.
+    with pytest.raises(ValueError, match=r"holds a run already \(run.json, checkpoints\): add --resume to continue"):
+        train_agent(AgentConfig(timesteps=96, **kw), progress=False)
+    train_agent(AgentConfig(timesteps=96, **kw), resume=True, progress=False)
+    assert re.search(r"resuming from .*model_44_steps.zip \(44 steps done\)", capsys.readouterr().out)
+    assert json.loads((out / "model.json").read_text())["timesteps"] >= 96
+    for bad in (0, -3, 2.5, True):  # gymnasium's own check is a bare AssertionError
+        with pytest.raises(ValueError, match=r"max_episode_steps must be a whole number >= 1 .*got"):
+            check_env_kwargs({"max_episode_steps": bad})
+
+
+def test_a_damaged_policy_or_card_is_named_as_such(tmp_path):
+    from agents.policies import sb3_policy, shipped_policy_path
+
+    whole = shipped_policy_path().read_bytes()
+    flipped = bytearray(whole)
+    flipped[len(whole) // 2] ^= 0xFF
+    for name, data in (("trunc.zip", whole[:3000]), ("flipped.zip", bytes(flipped))):
+        (tmp_path / name).write_bytes(data)  # both were "not a stable-baselines3 PPO or SAC model"
+        with pytest.raises(ValueError, match=rf"{name} is truncated or corrupt \(.+\); copy it again"):
+            sb3_policy(tmp_path / name)
+    (tmp_path / "good.zip").write_bytes(whole)
+    (tmp_path / "good.json").write_text('{"obs_mode": ')
+    with pytest.raises(ValueError, match=r"the card .*good.json of .*good.zip is not valid JSON .*write '\{\"obs_mode\""):
+        load_policy(str(tmp_path / "good.zip"))
+
+
 def test_demo_runs_from_the_installed_package_and_writes_every_file(tmp_path):
     import terrain_gym
     from agents.policies import shipped_policy_path
