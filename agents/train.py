@@ -291,10 +291,11 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
 
     out = Path(cfg.out)
     ckpt_dir = out / "checkpoints"
-    held = [name for name in ("run.json", "model.zip", "checkpoints") if (out / name).exists()]
+    held = [str(p.relative_to(out)) for p in [out / "model.zip", *sorted(ckpt_dir.glob("model_*_steps.zip"))[:1]]
+            if p.exists()]
     if not resume and held:  # a new run there would mix with the old one's checkpoints and card
-        raise ValueError(f"--out {out} holds a run already ({', '.join(held)}): add --resume to continue it, or "
-                         "give another --out (or delete that folder) to start a new run")
+        raise ValueError(f"--out {out} holds a run already ({', '.join(held)}, ...): add --resume to continue it, "
+                         "or give another --out (or delete that folder) to start a new run")
     latest = _latest_checkpoint(ckpt_dir, cfg.algo) if resume else None
     if resume and latest is None:
         raise FileNotFoundError(f"--resume: no readable checkpoint in {ckpt_dir}; start without --resume")

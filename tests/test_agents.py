@@ -202,7 +202,7 @@ def test_ctrl_c_saves_a_checkpoint_and_a_run_folder_is_not_trained_into_afresh(t
                      r"--resume", err), err
     monkeypatch.setattr(SpeedAdaptEnv, "step", step)
     # Before, a new run in a run's folder mixed with the old checkpoints and rewrote its card.
-    with pytest.raises(ValueError, match=r"holds a run already \(run.json, checkpoints\): add --resume to continue"):
+    with pytest.raises(ValueError, match=r"holds a run already \(checkpoints/model_44_steps.zip, ...\): add --resume"):
         train_agent(AgentConfig(timesteps=96, **kw), progress=False)
     train_agent(AgentConfig(timesteps=96, **kw), resume=True, progress=False)
     assert re.search(r"resuming from .*model_44_steps.zip \(44 steps done\)", capsys.readouterr().out)
