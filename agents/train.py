@@ -239,6 +239,26 @@ def _latest_checkpoint(folder: Path, algo: str) -> Path | None:
     return None
 
 
+def _finished_model(out: Path, checkpoint: Path | None, algo: str) -> Path | None:
+    """What ``--resume`` continues from: ``out/model.zip`` when a finished run left it at least
+    as far as the newest checkpoint (SB3 checkpoints mid-rollout, before that rollout's update,
+    so a checkpoint of as many steps holds older weights), else ``checkpoint``."""
+    final, card = out / "model.zip", out / "model.json"
+    if not (final.is_file() and card.is_file()):
+        return checkpoint
+    try:
+        steps = json.loads(card.read_text())["timesteps"]
+        theirs = saved_model_algo(final)
+    except (ValueError, KeyError, TypeError, UnicodeDecodeError) as err:  # JSONDecodeError is a ValueError
+        print(f"--resume: not resuming from {final}: it or its card {card} is unreadable ({err})")
+        return checkpoint
+    if theirs != algo or not isinstance(steps, int):
+        return checkpoint
+    if checkpoint is None or steps >= int(checkpoint.stem.split("_")[1]):
+        return final
+    return checkpoint
+
+
 def _load_replay_buffer(model, checkpoint: Path) -> None:
     """Give a resumed off-policy model the replay buffer saved with ``checkpoint``, or say that it
     resumes without one (an empty buffer: SAC would train on its first few new steps)."""
@@ -281,7 +301,7 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
     """Train and write ``DIR/model.zip`` with its card ``DIR/model.json``; returns the model path.
 
     With ``resume`` the newest ``DIR/checkpoints/model_N_steps.zip`` is loaded (SAC's with its
-    replay buffer) and training continues to ``timesteps`` in total (a run stopped at any point
+    replay buffer), or a finished run's ``DIR/model.zip`` when it is at least as far on and training continues to ``timesteps`` in total (a run stopped at any point
     loses at most one period). The run card ``DIR/run.json`` is written when training starts,
     so that checkpoints and ``DIR/best`` have one (``agents.policies.load_policy`` reads it).
     """
@@ -296,7 +316,8 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
     if not resume and held:  # a new run there would mix with the old one's checkpoints and card
         raise ValueError(f"--out {out} holds a run already ({', '.join(held)}, ...): add --resume to continue it, "
                          "or give another --out (or delete that folder) to start a new run")
-    latest = _latest_checkpoint(ckpt_dir, cfg.algo) if resume else None
+    newest_checkpoint = _latest_checkpoint(ckpt_dir, cfg.algo) if resume else None
+    latest = _finished_model(out, newest_checkpoint, cfg.algo) if resume else None
     if resume and latest is None:
         raise FileNotFoundError(f"--resume: no readable checkpoint in {ckpt_dir}; start without --resume")
     torch.set_num_threads(1)  # the environments use the other cores
@@ -324,7 +345,7 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
             raise ValueError(f"--resume: {latest} does not fit these environments ({err}); resume with the run's "
                              "--obs-mode and --env-kwargs (DIR/run.json records them)") from None
         print(f"resuming from {latest} ({model.num_timesteps} steps done)")
-        _load_replay_buffer(model, latest)
+        _load_replay_buffer(model, newest_checkpoint or latest)  # model.zip has none: the newest checkpoint's
     else:
         kwargs: dict[str, Any] = dict(seed=cfg.seed, device="cpu", verbose=0, tensorboard_log=str(out / "tb"))
         if cfg.algo == "ppo":

@@ -148,6 +148,7 @@ def test_train_agent_resumes_from_the_newest_readable_checkpoint(tmp_path, short
     ckpts = out / "checkpoints"
     names = ["model_32_steps.zip", "model_64_steps.zip", "model_96_steps.zip"]
     assert sorted(p.name for p in ckpts.iterdir()) == names  # written atomically: no temporary file left
+    (out / "model.zip").unlink()  # a killed run leaves none (a finished one is resumed from it, below)
     newest = ckpts / names[-1]
     newest.write_bytes(newest.read_bytes()[:1000])  # what a kill in the middle of a plain save leaves
     train_agent(AgentConfig(timesteps=128, **kw), resume=True, progress=False)
@@ -156,7 +157,12 @@ def test_train_agent_resumes_from_the_newest_readable_checkpoint(tmp_path, short
     assert re.search(r"resuming from .*model_64_steps.zip \(64 steps done\)", said), said
     assert json.loads((out / "model.json").read_text())["timesteps"] == 128
     assert sorted(p.name for p in ckpts.iterdir()) == sorted([*names, "model_128_steps.zip"])  # the damaged one rewritten
-    with pytest.raises(ValueError, match=r"model_128_steps.zip is a PPO checkpoint; resume it with --algo ppo"):
+    # A finished run extended with --resume goes on from its model.zip: the checkpoint of 128 steps
+    # was written before the last rollout's update (it resumed from there before session 25).
+    train_agent(AgentConfig(timesteps=160, **kw), resume=True, progress=False)
+    assert re.search(r"resuming from .*ppo/model.zip \(128 steps done\)", capsys.readouterr().out)
+    assert json.loads((out / "model.json").read_text())["timesteps"] == 160
+    with pytest.raises(ValueError, match=r"model_160_steps.zip is a PPO checkpoint; resume it with --algo ppo"):
         train_agent(AgentConfig(algo="sac", timesteps=160, **kw), resume=True, progress=False)
     # Oracle and belief observe the same 14 numbers: the run card, not SB3, tells them apart.
     with pytest.raises(ValueError, match=r"settings differ from the interrupted run's .*run.json\): obs_mode: the "
@@ -173,6 +179,7 @@ def test_train_agent_resumes_from_the_newest_readable_checkpoint(tmp_path, short
     (out / "run.json").unlink()  # a run of a version before the card: SB3's space check still holds
     with pytest.raises(ValueError, match=r"does not fit these environments .*--obs-mode"):
         train_agent(AgentConfig(timesteps=160, **{**kw, "obs_mode": "blind"}), resume=True, progress=False)
+    (out / "model.zip").unlink()
     for path in ckpts.iterdir():
         path.write_bytes(b"")
     with pytest.raises(FileNotFoundError, match="no readable checkpoint in"):
@@ -326,6 +333,7 @@ def test_sac_checkpoints_keep_the_newest_replay_buffer_for_resume(tmp_path, shor
     assert sorted(p.name for p in ckpts.glob("*.pkl")) == ["model_replay_buffer_96_steps.pkl"]
     # A damaged newest checkpoint is skipped; the one loaded (64 steps) has no buffer left, and that is said.
     (ckpts / "model_96_steps.zip").write_bytes(b"")
+    (out / "model.zip").unlink()  # a killed run leaves none
     train_agent(AgentConfig(timesteps=96, **kw), resume=True, progress=False)
     said = capsys.readouterr().out
     assert re.search(r"resuming from .*model_64_steps.zip", said), said
