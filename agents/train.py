@@ -222,10 +222,15 @@ def _check_resumed_card(path: Path, card: dict[str, Any]) -> None:
                          "with the run's settings, or train into a new --out")
 
 
+def _checkpoint_steps(path: Path) -> str:
+    """The N of ``model_N_steps.zip`` (a string: a stray name's is not a number)."""
+    return path.stem.split("_")[1]
+
+
 def _latest_checkpoint(folder: Path, algo: str) -> Path | None:
     """The newest readable ``model_N_steps.zip`` in ``folder`` (a damaged one is named and
     skipped); raises ``ValueError`` if it holds another algorithm's checkpoints."""
-    steps = {p: p.stem.split("_")[1] for p in folder.glob("model_*_steps.zip")}
+    steps = {p: _checkpoint_steps(p) for p in folder.glob("model_*_steps.zip")}
     for path in sorted((p for p, n in steps.items() if n.isdigit()), key=lambda p: int(steps[p]), reverse=True):
         try:
             theirs = saved_model_algo(path)
@@ -254,7 +259,7 @@ def _finished_model(out: Path, checkpoint: Path | None, algo: str) -> Path | Non
         return checkpoint
     if theirs != algo or not isinstance(steps, int):
         return checkpoint
-    if checkpoint is None or steps >= int(checkpoint.stem.split("_")[1]):
+    if checkpoint is None or steps >= int(_checkpoint_steps(checkpoint)):
         return final
     return checkpoint
 
