@@ -143,7 +143,8 @@ def add_agent_commands(sub) -> None:
     tr.add_argument("--eval-every", type=int, default=5_000, help="steps between evaluations")
     tr.add_argument("--checkpoint-every", type=int, default=5_000, help="steps between checkpoints")
     tr.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
-    tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.add_argument("--quiet", action="store_true",
+                    help="no progress bar and no evaluation lines (DIR/eval/evaluations.npz holds them)")
     tr.set_defaults(func=_cmd_train_agent)
 
     ev = sub.add_parser("evaluate-agent", help="closed-loop evaluation of a policy over noise, mic and classifier")

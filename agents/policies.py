@@ -18,7 +18,7 @@ from terrain_gym.beliefs import check_belief
 from terrain_gym.envs.costs import STEP_S, CostTable, RewardWeights
 from terrain_gym.envs.rollout import Policy, constant_speed
 from terrain_gym.envs.spectra import BANDS, n_frames
-from terrain_gym.envs.speed_adapt import OBS_MODES, SAMPLE_RATE, SCALARS
+from terrain_gym.envs.speed_adapt import OBS_MODES, SAMPLE_RATE, SCALARS, observation_layout
 from terrain_gym.terrains import TERRAIN_NAMES
 
 SLOW_MPS = 0.3  # a cautious walking pace: under the vibration limit on every terrain (cost table)
@@ -166,10 +166,11 @@ def load_policy(spec: str, table: CostTable | None = None,
     return policy, obs_mode
 
 
-def _card_of(path: Path) -> dict[str, Any] | None:
-    """The card of a saved model: ``NAME.json`` beside it (``train-agent``'s ``DIR/model.json``),
-    else, for ``DIR/checkpoints/*.zip`` and ``DIR/best/*.zip``, the run card ``DIR/run.json``
-    that ``train-agent`` writes when training starts."""
+def _card_of(path: Path) -> tuple[Path, dict[str, Any]] | None:
+    """Where a saved model's card lies, and what it holds: ``NAME.json`` beside it
+    (``train-agent``'s ``DIR/model.json``), else, for ``DIR/checkpoints/*.zip`` and
+    ``DIR/best/*.zip``, the run card ``DIR/run.json`` that ``train-agent`` writes when training
+    starts."""
     candidates = [path.with_suffix(".json")]
     if path.parent.name in ("checkpoints", "best"):
         candidates.append(path.parent.parent / "run.json")
@@ -183,7 +184,7 @@ def _card_of(path: Path) -> dict[str, Any] | None:
             if not isinstance(data, dict) or data.get("obs_mode") not in OBS_MODES:
                 raise ValueError(f"the card {card} of {path} names no observation mode; write "
                                  f"'{{\"obs_mode\": \"MODE\"}}' (one of: {', '.join(OBS_MODES)}) into it")
-            return data
+            return card, data
     return None
 
 
@@ -191,9 +192,10 @@ def _obs_settings(path: Path, model) -> tuple[str, dict[str, Any]]:
     """The observation mode a saved model was trained with and the environment arguments that
     shaped its observation (``n_audio_clips``), from its card; without a card, from the
     observation size where that is unambiguous."""
-    card = _card_of(path)
+    found = _card_of(path)
     size, scalars = int(np.prod(model.observation_space.shape)), len(SCALARS)
-    if card is not None:
+    if found is not None:
+        card_path, card = found
         obs_mode = str(card["obs_mode"])
         # Older cards have no obs_kwargs: their config holds the run's --env-kwargs.
         kwargs = card.get("obs_kwargs", card.get("config", {}).get("env_kwargs", {}))
@@ -206,6 +208,12 @@ def _obs_settings(path: Path, model) -> tuple[str, dict[str, Any]]:
         obs_mode, obs_kwargs = ("blind" if size == scalars else "audio"), {}
     if obs_mode == "audio":  # where no card says, the size tells the clips
         obs_kwargs.setdefault("n_audio_clips", (size - scalars) // (n_frames(round(STEP_S * SAMPLE_RATE)) * BANDS))
+    expected = max(s.stop for s in observation_layout(obs_mode, **obs_kwargs).values())
+    if found is not None and expected != size:  # else SB3 fails later, once the environment is built
+        said = ", ".join(f"{k} {v!r}" for k, v in {"obs_mode": obs_mode, **obs_kwargs}.items())
+        raise ValueError(f"the card {card_path} of {path} says {said}: {expected} observations, but the model "
+                         f"takes {size}: the card is another model's. Restore this model's own card, or correct the "
+                         "card's obs_mode (and obs_kwargs)")
     return obs_mode, obs_kwargs
 
 

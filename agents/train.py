@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 import time
@@ -123,13 +124,16 @@ def _vec_env(cfg: AgentConfig, n: int, seed: int):
 
 
 def _progress_callback(total: int, done: int, enabled: bool):
-    """A tqdm bar over environment steps (SB3's own bar needs ``rich``)."""
+    """A tqdm bar over environment steps (SB3's own bar needs ``rich``), to where training stops:
+    ``total`` rounded up to whole PPO rollouts, or to a step of every SAC environment."""
     from stable_baselines3.common.callbacks import BaseCallback
     from tqdm import tqdm
 
     class Progress(BaseCallback):
         def _on_training_start(self) -> None:
-            self.bar = tqdm(total=total, initial=done, desc="training", unit="step", disable=not enabled)
+            per = getattr(self.model, "n_steps", 1) * self.model.n_envs
+            end = done + math.ceil(max(0, total - done) / per) * per
+            self.bar = tqdm(total=end, initial=done, desc="training", unit="step", disable=not enabled)
 
         def _on_step(self) -> bool:
             self.bar.update(self.model.num_timesteps - self.bar.n)
@@ -210,7 +214,7 @@ def _check_resumed_card(path: Path, card: dict[str, Any]) -> None:
         return
     try:
         old = json.loads(path.read_text())
-        differ = [(k, old[k], card[k]) for k in RESUME_FIXED if old[k] != card[k]]
+        differ = [(k, old[k], card[k]) for k in RESUME_FIXED if not _same_setting(old[k], card[k])]
         differ += [(k, old["config"][k], card["config"][k]) for k in RESUME_FIXED_CONFIG
                    if old["config"][k] != card["config"][k]]
     except (OSError, ValueError, KeyError, TypeError) as err:
@@ -220,6 +224,16 @@ def _check_resumed_card(path: Path, card: dict[str, Any]) -> None:
         said = "; ".join(f"{k}: the run has {a!r}, this command {b!r}" for k, a, b in differ)
         raise ValueError(f"--resume: these settings differ from the interrupted run's ({path}): {said}. Resume "
                          "with the run's settings, or train into a new --out")
+
+
+def _same_setting(old: Any, new: Any) -> bool:
+    """Whether a run card's setting equals this command's: as JSON values (``2`` and ``2.0`` are
+    one), where cards before 0.20.0 held each environment argument as its ``str``."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        return old.keys() == new.keys() and all(_same_setting(old[k], new[k]) for k in old)
+    if isinstance(old, str) and not isinstance(new, str):
+        return old == str(new)
+    return old == new
 
 
 def _checkpoint_steps(path: Path) -> str:
@@ -297,9 +311,15 @@ def _card(cfg: AgentConfig, eval_env) -> dict[str, Any]:
     return {
         "algo": cfg.algo, "env_id": SPEED_ADAPT_ENV_ID, "terrain_gym_version": __version__,
         "obs_mode": cfg.obs_mode, "obs_kwargs": {k: eval_env.get_attr(k)[0] for k in OBS_KWARGS}, "seed": cfg.seed,
-        "n_envs": cfg.n_envs, "env_kwargs": {k: str(v) for k, v in cfg.env_kwargs.items()},
-        "config": json.loads(json.dumps(asdict(cfg), default=str)),
+        "n_envs": cfg.n_envs, "env_kwargs": _as_json(cfg.env_kwargs),  # pasteable into --env-kwargs
+        "config": _as_json(asdict(cfg)),
     }
+
+
+def _as_json(value: Any) -> Any:
+    """``value`` as JSON holds it; what JSON cannot hold (a belief source object, a
+    ``MicrophoneSpec``) as its ``str``."""
+    return json.loads(json.dumps(value, default=str))
 
 
 def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -> Path:
@@ -368,7 +388,7 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
         _atomic_checkpoints(period, ckpt_dir),
         EvalCallback(eval_env, n_eval_episodes=cfg.eval_episodes, eval_freq=max(1, cfg.eval_every // cfg.n_envs),
                      callback_on_new_best=_atomic_best(out / "best" / "best_model.zip"), log_path=str(out / "eval"),
-                     deterministic=True),
+                     deterministic=True, verbose=int(progress)),  # --quiet: DIR/eval/evaluations.npz only
     ])
     remaining = cfg.timesteps - model.num_timesteps
     start = time.perf_counter()

@@ -33,7 +33,7 @@ def atomic_path(path: str | os.PathLike[str], suffix: str = "") -> Iterator[Path
         # 255-byte limit gets a shortened (still recognisable) prefix.
         fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{target.name[:120]}.", suffix=suffix + ".tmp")
     except OSError as err:
-        raise OSError(f"cannot write to folder {str(folder)!r}: {err.strerror or err}") from err
+        raise OSError(f"cannot write to folder {str(folder)!r}: {_why(folder, err)}") from err
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -82,8 +82,19 @@ def _check_folder(folder: Path, option: str, what: str = "folder") -> None:
         os.close(fd)
         os.unlink(probe)
     except OSError as err:
-        raise OSError(f"{option}: cannot write to {what} {str(folder)!r} ({err.strerror or err}); "
+        raise OSError(f"{option}: cannot write to {what} {str(folder)!r} ({_why(folder, err)}); "
                       f"choose a writable {option}") from None
+
+
+def _why(folder: Path, err: OSError) -> str:
+    """What stopped ``folder`` from being made or written: a file where a folder must be, named
+    (mkdir says only "File exists" or "Not a directory"), else the system's reason."""
+    for above in (folder, *folder.parents):
+        if above.exists() or above.is_symlink():
+            if not above.is_dir():
+                return f"{str(above)!r} is a file, not a folder"
+            break
+    return err.strerror or str(err)
 
 
 def _umask() -> int:

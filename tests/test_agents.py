@@ -173,6 +173,8 @@ def test_train_agent_resumes_from_the_newest_readable_checkpoint(tmp_path, short
     with pytest.raises(ValueError, match=r"env_kwargs: the run has .*'oracle'"):
         train_agent(AgentConfig(timesteps=160, **{**kw, "env_kwargs": {"course": short_course}}), resume=True,
                     progress=False)
+    card = json.loads((out / "run.json").read_text())
+    assert card["env_kwargs"] == kw["env_kwargs"]  # JSON values: pasteable into --env-kwargs
     (out / "run.json").write_text('{"obs_mode": ')
     with pytest.raises(ValueError, match=r"the run card .*run.json is damaged .*delete it to resume unchecked"):
         train_agent(AgentConfig(timesteps=160, **kw), resume=True, progress=False)
@@ -184,6 +186,17 @@ def test_train_agent_resumes_from_the_newest_readable_checkpoint(tmp_path, short
         path.write_bytes(b"")
     with pytest.raises(FileNotFoundError, match="no readable checkpoint in"):
         train_agent(AgentConfig(timesteps=160, **kw), resume=True, progress=False)
+
+
+def test_a_resumed_run_compares_environment_arguments_as_json_values():
+    from agents.train import _same_setting
+
+    assert _same_setting({"weights": {"slip": 2}}, {"weights": {"slip": 2.0}})  # was refused: '2' != '2.0'
+    assert not _same_setting({"weights": {"slip": 2}}, {"weights": {"slip": 3}})
+    assert not _same_setting({"snr_db": 0}, {"snr_db": 0, "noise": "street"})
+    # Cards before 0.20.0 held each argument as its str: a run of theirs resumes with the same arguments.
+    assert _same_setting({"weights": "{'slip': 2}", "snr_db": "0"}, {"weights": {"slip": 2}, "snr_db": 0})
+    assert not _same_setting({"snr_db": "0"}, {"snr_db": 10})
 
 
 def test_ctrl_c_saves_a_checkpoint_and_a_run_folder_is_not_trained_into_afresh(tmp_path, short_course, capsys,
@@ -233,6 +246,18 @@ def test_a_damaged_policy_or_card_is_named_as_such(tmp_path):
     (tmp_path / "good.json").write_text('{"obs_mode": ')
     with pytest.raises(ValueError, match=r"the card .*good.json of .*good.zip is not valid JSON .*write '\{\"obs_mode\""):
         load_policy(str(tmp_path / "good.zip"))
+    # Another model's card: the belief policy's 14 observations against a blind card's 5 (this was
+    # SB3's "Unexpected observation shape", raised only after the environment had been built).
+    (tmp_path / "good.json").write_text('{"obs_mode": "blind"}')
+    with pytest.raises(ValueError, match=r"the card .*good.json of .*good.zip says obs_mode 'blind': 5 observations, "
+                                         r"but the model takes 14: the card is another model's"):
+        load_policy(str(tmp_path / "good.zip"))
+    (tmp_path / "good.json").write_text('{"obs_mode": "audio", "obs_kwargs": {"n_audio_clips": 2}}')
+    with pytest.raises(ValueError, match=r"says obs_mode 'audio', n_audio_clips 2: \d+ observations, but the model "
+                                         r"takes 14"):
+        load_policy(str(tmp_path / "good.zip"))
+    (tmp_path / "good.json").write_text('{"obs_mode": "oracle"}')  # the same size: only the card can tell
+    assert load_policy(str(tmp_path / "good.zip"))[1] == "oracle"
 
 
 def test_demo_runs_from_the_installed_package_and_writes_every_file(tmp_path):
@@ -340,7 +365,7 @@ def test_sac_checkpoints_keep_the_newest_replay_buffer_for_resume(tmp_path, shor
     assert "model_replay_buffer_64_steps.pkl is missing; the run resumes without its replay buffer" in said, said
 
 
-def test_checkpoints_and_the_best_model_find_the_run_card(tmp_path, short_course):
+def test_checkpoints_and_the_best_model_find_the_run_card(tmp_path, short_course, capsys):
     from agents.train import AgentConfig, train_agent
 
     out = tmp_path / "oracle"
@@ -348,6 +373,8 @@ def test_checkpoints_and_the_best_model_find_the_run_card(tmp_path, short_course
                       eval_episodes=1, checkpoint_every=32, vec_env="dummy",
                       env_kwargs={"course": short_course, "belief_source": "oracle"})
     train_agent(cfg, progress=False)
+    assert "Eval num_timesteps" not in capsys.readouterr().out  # --quiet: EvalCallback's lines too (before 0.20.0)
+    assert (out / "eval" / "evaluations.npz").is_file()  # where they are kept
     assert json.loads((out / "model.json").read_text())["timesteps"] == 64  # 40 steps: two whole rollouts of 32
     assert [p.name for p in (out / "best").iterdir()] == ["best_model.zip"]  # written atomically, no temporary left
     (out / "model.zip").unlink()
@@ -389,3 +416,20 @@ def test_demo_checks_its_out_folder_before_the_episode(tmp_path, monkeypatch, ca
     for out, message in ((blocker / "demo", "--out: cannot write to folder"), (blocker, "is a file; give a folder")):
         assert main(["demo", "--out", str(out), "--quiet"]) == 1
         assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("n_steps, n_envs, done, end", [(256, 2, 0, 1024), (256, 2, 512, 1024), (None, 3, 0, 1002),
+                                                        (256, 1, 1200, 1200)])
+def test_the_training_bar_counts_to_where_training_stops(n_steps, n_envs, done, end):
+    from types import SimpleNamespace
+
+    from agents.train import _progress_callback
+
+    # PPO completes whole rollouts of n_steps x envs (1000 steps asked: 1024), SAC steps every environment at once.
+    model = SimpleNamespace(n_envs=n_envs, num_timesteps=done, get_env=lambda: None, logger=None,
+                            **({"n_steps": n_steps} if n_steps else {}))
+    callback = _progress_callback(1000, done, enabled=False)
+    callback.init_callback(model)
+    callback.on_training_start({}, {})
+    assert callback.bar.total == end
+    callback.on_training_end()

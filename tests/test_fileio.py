@@ -57,7 +57,7 @@ def test_copy_file_copies_when_asked_or_when_links_fail(tmp_path, monkeypatch):
 
 def test_output_paths_are_checked_before_the_work(tmp_path, capsys):
     from terrain_gym.cli import main
-    from terrain_gym.fileio import check_writable_file, check_writable_folder
+    from terrain_gym.fileio import check_writable_file, check_writable_folder, write_json
 
     folder, afile = tmp_path / "folder", tmp_path / "afile"
     folder.mkdir()
@@ -66,8 +66,13 @@ def test_output_paths_are_checked_before_the_work(tmp_path, capsys):
         check_writable_file(folder, "--json")
     with pytest.raises(OSError, match="--figures '.*afile' is a file; give a folder"):
         check_writable_folder(afile, "--figures")
-    with pytest.raises(OSError, match="--out: cannot write to folder '.*afile"):
-        check_writable_file(afile / "x.json", "--out")  # its folder would be a file
+    # Its folder, or one above it, would be a file: named as such (mkdir said only "File exists").
+    with pytest.raises(OSError, match=r"--out: cannot write to folder '.*afile' \('.*afile' is a file, not a folder\)"):
+        check_writable_file(afile / "x.json", "--out")
+    with pytest.raises(OSError, match=r"cannot write to folder '.*afile/sub' \('.*afile' is a file, not a folder\)"):
+        check_writable_file(afile / "sub" / "x.json", "--out")
+    with pytest.raises(OSError, match=r"cannot write to folder '.*afile': '.*afile' is a file, not a folder"):
+        write_json(afile / "x.json", {})
     check_writable_file(tmp_path / "new" / "r.json", "--json")  # a missing folder is made
     check_writable_folder(tmp_path / "figs", "--figures")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "figs", "folder", "new"]

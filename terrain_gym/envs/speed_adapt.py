@@ -258,7 +258,7 @@ class SpeedAdaptEnv(gym.Env):
         self.max_speed_mps = self.sim_config.max_speed_mps
         self._steps_per_clip = int(round(STEP_S * self.sim_config.physics_hz))
         self._clip_samples = int(round(STEP_S * SAMPLE_RATE))
-        self.observation_layout = self._layout()
+        self.observation_layout = observation_layout(self.obs_mode, self.n_audio_clips)
         size = max(s.stop for s in self.observation_layout.values())
         low = np.zeros(size, dtype=np.float32)
         high = np.zeros(size, dtype=np.float32)
@@ -275,21 +275,6 @@ class SpeedAdaptEnv(gym.Env):
         self._noise_bank: NoiseBank | None = (None if noise == "none"
                                               else NoiseBank.create(np.random.default_rng(0x5EED), 10.0, demand,
                                                                     cache=True))  # DEMAND read once per process
-
-    # -- spaces ---------------------------------------------------------------------------------
-    def _layout(self) -> dict[str, slice]:
-        layout, at = {}, 0
-        if self.obs_mode in ("belief", "oracle"):
-            layout["belief"] = slice(0, len(TERRAIN_NAMES))
-            at = len(TERRAIN_NAMES)
-        if self.obs_mode == "audio":
-            n = self.n_audio_clips * n_frames(int(round(STEP_S * SAMPLE_RATE))) * BANDS
-            layout["audio"] = slice(0, n)
-            at = n
-        for name in SCALARS:
-            layout[name] = slice(at, at + 1)
-            at += 1
-        return layout
 
     def action_to_speed(self, action: np.ndarray) -> float:
         """Target speed (m/s) of an action; raises ``ValueError`` for non-finite input."""
@@ -541,6 +526,23 @@ class SpeedAdaptEnv(gym.Env):
     def course(self) -> Course | None:
         """The current episode's course (``None`` before the first reset)."""
         return self._course
+
+
+def observation_layout(obs_mode: str, n_audio_clips: int = 3) -> dict[str, slice]:
+    """Where each part of a ``obs_mode`` observation lies in the flat vector (the environment's
+    ``observation_layout``); its size is the largest ``stop``."""
+    layout, at = {}, 0
+    if obs_mode in ("belief", "oracle"):
+        layout["belief"] = slice(0, len(TERRAIN_NAMES))
+        at = len(TERRAIN_NAMES)
+    if obs_mode == "audio":
+        n = n_audio_clips * n_frames(int(round(STEP_S * SAMPLE_RATE))) * BANDS
+        layout["audio"] = slice(0, n)
+        at = n
+    for name in SCALARS:
+        layout[name] = slice(at, at + 1)
+        at += 1
+    return layout
 
 
 def speed_adapt_v0(**kwargs: Any) -> SpeedAdaptEnv:
