@@ -125,15 +125,50 @@ def test_cost_tables_are_checked_on_loading(tmp_path):
         CostTable.load().expected(float("nan"))
 
 
+def test_sim_config_and_v0_weights_given_in_part_keep_the_rest():
+    import gymnasium as gym
+
+    from terrain_gym.envs.costs import PHYSICS_ONLY_WEIGHTS
+    from terrain_gym.envs.speed_adapt import ENV_SIM_CONFIG
+
+    # A dict of SimConfig fields replaces those of the environment's physics, not of SimConfig()'s.
+    env = SpeedAdaptEnv(belief_source="oracle", sim_config={"solver_iterations": 30})
+    assert env.sim_config == dataclasses.replace(ENV_SIM_CONFIG, solver_iterations=30)
+    assert env.sim_config.slip_sinkage and env.sim_config.max_acceleration_mps2 == 3.0
+    # -v0 has no speed zones: None (the signature's default) and a dict of weights kept them back
+    # as v1's before 0.20.0.
+    for weights in (None, {"slip": 7.0}):
+        env = gym.make("TerrainGym/SpeedAdapt-v0", belief_source="oracle", weights=weights)
+        assert env.unwrapped.weights.speed_limits_mps == ()
+        assert env.unwrapped.weights.slip == (7.0 if weights else PHYSICS_ONLY_WEIGHTS.slip)
+        env.close()
+    assert gym.make("TerrainGym/SpeedAdapt-v1", belief_source="oracle",
+                    weights={"slip": 5.0}).unwrapped.weights.speed_limits_mps  # v1 keeps its zones
+
+
 def test_environment_arguments_that_would_be_ignored_or_fail_later(tmp_path):
     for kwargs, message in ((dict(snr_db=10.0), r"snr_db= \(the CLI's --snr\) sets the SNR of one noise category; noise='none'"),
                             (dict(noise="aware", snr_db=10.0), "noise='aware' takes none"),
                             (dict(course_seed=-1), "course_seed must be a whole number >= 0"),
                             (dict(return_audio="no"), "return_audio must be True or False"),
-                            (dict(sim_config={}), "sim_config must be a terrain_gym.simulator.SimConfig"),
+                            (dict(sim_config=[]), "sim_config must be a terrain_gym.simulator.SimConfig or a dict"),
+                            (dict(sim_config={"solver": 20}), r"sim_config: SimConfig has no field 'solver'; it "
+                                                              r"has: .*solver_iterations"),
+                            (dict(noise="street", snr_db="5"), r"snr_db \(the CLI's --snr\) must be a number of dB"),
+                            (dict(noise="street", snr_db=True), r"must be a number of dB .*got True"),
+                            (dict(n_audio_clips=True), "n_audio_clips must be a whole number of clips"),
                             (dict(cost_table={}), "cost_table must be a CostTable or the path of one")):
         with pytest.raises(ValueError, match=message):
             SpeedAdaptEnv(belief_source="oracle", **kwargs)
+    class MyBeliefs:  # passed as the class: its reset() failed at the first episode, "missing 'self'"
+        def __call__(self, clip):
+            return np.full(9, 1 / 9)
+
+        def reset(self):
+            pass
+    with pytest.raises(ValueError, match=r"belief_source is the class MyBeliefs; pass an instance of it, "
+                                         r"belief_source=MyBeliefs\(\)"):
+        SpeedAdaptEnv(belief_source=MyBeliefs)
     env = SpeedAdaptEnv(course=[("asphalt", 2.0)], belief_source="oracle")
     with pytest.raises(ValueError, match="keep_audio needs an environment made with return_audio=True"):
         run_episode(env, constant_speed(0.5), seed=0, keep_audio=True)

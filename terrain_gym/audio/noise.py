@@ -1358,8 +1358,8 @@ noise-aware sampler): wider ones put draws past mix_at_snr's +-200 dB."""
 
 def check_snr_db(value: object, what: str = "--snr") -> float:
     """Return a requested SNR as a float, or raise ``ValueError`` naming ``what`` and the range."""
-    try:
-        snr = float(value)  # type: ignore[arg-type]
+    try:  # a string or a bool is a mistake, not a number ("5" was taken as 5 dB, True as 1 dB)
+        snr = math.nan if isinstance(value, (str, bytes, bool, np.bool_)) else float(value)  # type: ignore[arg-type]
     except (TypeError, ValueError):
         snr = math.nan
     if not (math.isfinite(snr) and SNR_RANGE_DB[0] <= snr <= SNR_RANGE_DB[1]):

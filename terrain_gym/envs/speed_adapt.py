@@ -69,7 +69,9 @@ class SpeedAdaptEnv(gym.Env):
     gives the slice of every part:
 
     - ``belief`` (9, in [0, 1]; modes ``belief`` and ``oracle``): the belief source's
-      probabilities (``belief``) or the true terrain one-hot (``oracle``); absent in ``blind``;
+      probabilities (``belief``) or the true terrain one-hot (``oracle``); absent in ``blind``.
+      Both are uniform at ``reset()``, before the first clip, and ``oracle``'s is uniform while
+      the robot is off the course;
     - ``audio`` (mode ``audio`` only, ``n_audio_clips x 7 x 32`` in [-1, 0]): log band energies
       of the last clips, newest last (dB below each clip's peak / 80);
     - ``speed_mps`` (in [-2, 2]): measured forward speed, m/s; ``command_mps`` ([0, 1.2]): last
@@ -110,7 +112,7 @@ class SpeedAdaptEnv(gym.Env):
     ``gymnasium.make("TerrainGym/SpeedAdapt-v1", course="random", course_seed=None,
     obs_mode="belief", reward_mode="physics", belief_source="clean", noise="none",
     snr_db=None, microphone="shotgun", return_audio=False, render_mode=None, n_audio_clips=3,
-    weights=None, cost_table=None, demand=None)``
+    weights=None, cost_table=None, sim_config=None, demand=None)``
 
     - ``course``: ``random``, a named course (``all_terrains``, ``campus``, ...), a JSON file,
       or a list of :class:`~terrain_gym.courses.Segment`.
@@ -132,6 +134,12 @@ class SpeedAdaptEnv(gym.Env):
       ``random`` (a new placement and chain every episode, drawn from its audio seed; the
       episode's microphone is ``episode_microphone``), or a
       :class:`~terrain_gym.audio.microphones.MicrophoneSpec` of your own.
+    - ``weights``: a :class:`~terrain_gym.envs.costs.RewardWeights`, or a dict of its fields
+      that replace the id's defaults (``-v0``: no speed zones); ``cost_table``: the calibrated
+      costs of ``reward_mode`` ``belief`` and ``oracle`` (a ``CostTable`` or its path).
+    - ``sim_config``: the physics, a :class:`~terrain_gym.simulator.SimConfig` taken as it is
+      (build it with ``dataclasses.replace(ENV_SIM_CONFIG, ...)`` to keep the environment's
+      slip-sinkage and 3 m/s^2 ramp), or a dict of its fields that replace ``ENV_SIM_CONFIG``'s.
     - ``return_audio``: put the clip in ``info["audio"]``.
     - ``render_mode``: ``rgb_array`` (PyBullet's software camera, no display) or ``human``
       (PyBullet's GUI).
@@ -173,6 +181,16 @@ class SpeedAdaptEnv(gym.Env):
     - v1, terrain-gym 0.13.0: the ``noise-aware`` belief source is the same recipe fine-tuned for
       80 epochs instead of 50 (92.3 % instead of 91.4 % at 0 dB), which changes its beliefs;
       everything else is unchanged.
+    - v1, terrain-gym 0.14.0 to 0.19.0: physics, audio, the shipped classifiers, rewards and
+      spaces are unchanged. ``info["belief_correct"]`` counts a tie (the uniform belief) as
+      wrong (arg-max credited it to the first class); a terminated episode refuses ``step()``
+      until ``reset()``; a course file is read once, when the environment is made; a
+      ``MicrophoneSpec`` of your own is taken.
+    - v1, terrain-gym 0.20.0: ``sim_config`` takes a dict of ``SimConfig`` fields that replace
+      those of the environment's physics (``ENV_SIM_CONFIG``); ``-v0`` builds ``weights=None``
+      and a dict of fields on the physics-only weights (a dict gave back v1's speed zones); a
+      belief source's class (not an instance), a string ``snr_db`` and a bool
+      ``n_audio_clips`` are refused when the environment is made.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": int(round(1.0 / STEP_S))}
@@ -210,7 +228,7 @@ class SpeedAdaptEnv(gym.Env):
             _check_choice("render_mode", render_mode, tuple(self.metadata["render_modes"]))
         if render_mode == "human":
             check_display()  # now, not as a hang in the first reset()
-        if noise not in ("none", "aware") and (snr_db is None or not math.isfinite(float(snr_db))):
+        if noise not in ("none", "aware") and snr_db is None:
             raise ValueError(f"noise={noise!r} needs a finite snr_db in dB (the CLI's --snr), e.g. snr_db=10")
         if demand is not None and noise == "none":
             raise ValueError("demand= gives the ambient noise: set noise to a category or 'aware', or drop demand")
@@ -220,8 +238,6 @@ class SpeedAdaptEnv(gym.Env):
         if course_seed is not None:
             check_seed(course_seed, "course_seed")
         check_bool(return_audio, "return_audio", numpy=True)
-        if sim_config is not None and not isinstance(sim_config, SimConfig):
-            raise ValueError(f"sim_config must be a terrain_gym.simulator.SimConfig, got {type(sim_config).__name__}")
         if cost_table is not None and not isinstance(cost_table, (CostTable, str, Path)):
             raise ValueError(f"cost_table must be a CostTable or the path of one, got {type(cost_table).__name__}")
         if (isinstance(course, str) and course != "random" and course not in NAMED_COURSES
@@ -242,12 +258,13 @@ class SpeedAdaptEnv(gym.Env):
         self.episode_microphone: MicrophoneSpec | None = None  # the drawn one with "random"; set by reset()
         self.return_audio = bool(return_audio)
         self.render_mode = render_mode
-        if not (isinstance(n_audio_clips, (int, np.integer)) and 1 <= n_audio_clips <= 50):
+        if isinstance(n_audio_clips, (bool, np.bool_)) or not (isinstance(n_audio_clips, (int, np.integer))
+                                                               and 1 <= n_audio_clips <= 50):
             raise ValueError(f"n_audio_clips must be a whole number of clips in [1, 50], got {n_audio_clips!r}")
         self.n_audio_clips = int(n_audio_clips)
         self.weights = _reward_weights(weights)
         self._speed_limits = self.weights.speed_limit_per_class()
-        self.sim_config = sim_config or ENV_SIM_CONFIG
+        self.sim_config = _sim_config(sim_config)
         self._cost_table = cost_table
         if reward_mode != "physics":
             self.cost_table  # load now: a bad table fails at construction, not at the first step
@@ -547,7 +564,8 @@ def observation_layout(obs_mode: str, n_audio_clips: int = 3) -> dict[str, slice
 
 def speed_adapt_v0(**kwargs: Any) -> SpeedAdaptEnv:
     """``TerrainGym/SpeedAdapt-v0``: the environment with the physics-only reward (no speed zones)."""
-    kwargs.setdefault("weights", PHYSICS_ONLY_WEIGHTS)
+    # None and a dict of fields build on the physics-only weights (a dict gave v1's zones back).
+    kwargs["weights"] = _reward_weights(kwargs.get("weights"), base=PHYSICS_ONLY_WEIGHTS)
     return SpeedAdaptEnv(**kwargs)
 
 
@@ -576,6 +594,9 @@ def make_belief_source(spec: BeliefSpec):
     if spec is None or not (callable(spec) or isinstance(spec, (str, os.PathLike))):
         raise ValueError(f"belief_source is {spec!r}; use 'clean', 'noise-aware', 'mic-robust', 'oracle', "
                          "a checkpoint path or a callable")
+    if isinstance(spec, type):  # the class: its reset() would fail at the first episode, missing self
+        raise ValueError(f"belief_source is the class {spec.__name__}; pass an instance of it, "
+                         f"belief_source={spec.__name__}()")
     if callable(spec) and not isinstance(spec, (str, Path)):
         if hasattr(spec, "reset") and not callable(spec.reset):
             raise ValueError(f"the belief source's reset is {spec.reset!r}, not a method; the environment calls "
@@ -592,21 +613,39 @@ def make_belief_source(spec: BeliefSpec):
     return load_belief_source(spec)
 
 
-def _reward_weights(weights: object) -> RewardWeights:
-    """``RewardWeights`` from None (the defaults), an instance, or a dict of its fields (what
-    ``--env-kwargs`` JSON gives)."""
+def _reward_weights(weights: object, base: RewardWeights = RewardWeights()) -> RewardWeights:
+    """``RewardWeights`` from None (``base``: the id's defaults), an instance, or a dict of its
+    fields (what ``--env-kwargs`` JSON gives) that replace those of ``base``."""
     if weights is None:
-        return RewardWeights()
+        return base
     if isinstance(weights, RewardWeights):
         return weights
     if isinstance(weights, dict):
-        names = {f.name for f in dataclasses.fields(RewardWeights)}
-        unknown = sorted(set(weights) - names)
-        if unknown:
-            raise ValueError(f"weights: RewardWeights has no field {', '.join(map(repr, unknown))}; "
-                             f"it has: {', '.join(sorted(names))}")
-        fields = dict(weights)
+        fields = _fields_of(RewardWeights, weights, "weights")
         if "speed_limits_mps" in fields:  # JSON gives lists of [terrain, m/s] pairs
             fields["speed_limits_mps"] = tuple(tuple(pair) for pair in fields["speed_limits_mps"])
-        return RewardWeights(**fields)
+        return dataclasses.replace(base, **fields)
     raise ValueError(f"weights must be a RewardWeights or a dict of its fields, got {type(weights).__name__}")
+
+
+def _sim_config(config: object) -> SimConfig:
+    """The physics: the environment's own (``ENV_SIM_CONFIG``) for None, a dict of ``SimConfig``
+    fields that replace its values, or a whole ``SimConfig`` taken as it is."""
+    if config is None:
+        return ENV_SIM_CONFIG
+    if isinstance(config, SimConfig):
+        return config
+    if isinstance(config, dict):
+        return dataclasses.replace(ENV_SIM_CONFIG, **_fields_of(SimConfig, config, "sim_config"))
+    raise ValueError(f"sim_config must be a terrain_gym.simulator.SimConfig or a dict of its fields, "
+                     f"got {type(config).__name__}")
+
+
+def _fields_of(cls: type, given: dict[str, Any], name: str) -> dict[str, Any]:
+    """``given`` as fields of the dataclass ``cls``; an unknown name is refused with the list."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(given) - names)
+    if unknown:
+        raise ValueError(f"{name}: {cls.__name__} has no field {', '.join(map(repr, unknown))}; "
+                         f"it has: {', '.join(sorted(names))}")
+    return dict(given)
