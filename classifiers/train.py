@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
 import time
 from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
@@ -33,7 +34,7 @@ from classifiers.frontend import FrontEnd, FrontEndConfig, log_spectrogram
 from classifiers.shipped import resolve_checkpoint
 from classifiers.stem_mix import STEM_MIX_PROBABILITY, StemMix
 from terrain_gym.arguments import check_seed
-from terrain_gym.fileio import check_writable_file
+from terrain_gym.fileio import check_writable_file, interrupts_deferred
 from terrain_gym.dataset.shards import DatasetError, read_manifest, read_shard, shard_paths, stack_clips
 from terrain_gym.terrains import TERRAIN_NAMES
 
@@ -500,12 +501,20 @@ def _check_init_architecture(cfg: TrainConfig, theirs: DCNNConfig, window: int) 
                          "pass the checkpoint's settings, or train from scratch without --init")
 
 
+def last_checkpoint_path(out: str | os.PathLike[str]) -> Path:
+    """The file an interrupted run of ``--out out`` resumes from: ``NAME.last.pt`` for
+    ``NAME.pt``, else ``out`` + ``.last.pt`` (``m_lr0.01`` and ``m_lr0.05`` had shared
+    ``m_lr0.last.pt``)."""
+    out = Path(out)
+    return out.with_name((out.name[:-3] if out.name.endswith(".pt") else out.name) + ".last.pt")
+
+
 def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = print,
           progress: bool = True) -> dict[str, Any]:
     """Train (or fine-tune, or resume) a model; returns the best validation metrics and history."""
     from tqdm import tqdm
 
-    last_path = Path(cfg.out).with_suffix(".last.pt")
+    last_path = last_checkpoint_path(cfg.out)
     if resume and not last_path.is_file():  # as train-agent: a mistyped --out is not a new run
         raise FileNotFoundError(f"--resume: no {last_path} to resume from; start without --resume")
     check_writable_file(cfg.out, "--out")  # now, not after the first epoch
@@ -562,8 +571,14 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
         frontend.load_state_dict(previous.frontend.state_dict())
         optimizer.load_state_dict(previous.meta["extra"]["optimizer"])
         state = previous.meta["extra"]["state"]
-        rng = np.random.default_rng([cfg.seed, 0x7A1, state["epoch"]])
-        generator.manual_seed(cfg.seed + 1000 * state["epoch"])
+        saved_rng = previous.meta["extra"].get("rng_state")
+        if saved_rng is not None:  # where the interrupted run's random streams stood: it goes on as uninterrupted
+            rng.bit_generator.state = saved_rng["numpy"]
+            generator.set_state(saved_rng["torch_generator"])
+            torch.set_rng_state(saved_rng["torch"])
+        else:  # a .last.pt before 0.20.0 kept no streams: new ones for the epochs left
+            rng = np.random.default_rng([cfg.seed, 0x7A1, state["epoch"]])
+            generator.manual_seed(cfg.seed + 1000 * state["epoch"])
         log(f"resuming after epoch {state['epoch']} (best val accuracy {state['best_accuracy']:.4f})")
     if not cfg.noise_aware and not stems:
         train_set.cache_log_spectrograms(frontend.config)
@@ -611,13 +626,17 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
         state["history"].append(entry)
         log(f"epoch {entry['epoch']}: loss {entry['loss']:.4f}, val accuracy {val['accuracy']:.4f} ({entry['seconds']} s)")
         extra = {"train_config": asdict(cfg), "val": val, "history": state["history"], **data_info}
-        if val["accuracy"] > state["best_accuracy"]:
-            state["best_accuracy"], state["stale"] = val["accuracy"], 0
-            save_checkpoint(cfg.out, model, frontend, data_manifest_id=data_id, extra=extra)
-        else:
-            state["stale"] += 1
-        save_checkpoint(last_path, model, frontend, data_manifest_id=data_id,
-                        extra={**extra, "optimizer": optimizer.state_dict(), "state": state})
+        with interrupts_deferred():  # Ctrl-C between the two saves left a best model with no .last.pt to resume
+            if val["accuracy"] > state["best_accuracy"]:
+                state["best_accuracy"], state["stale"] = val["accuracy"], 0
+                save_checkpoint(cfg.out, model, frontend, data_manifest_id=data_id, extra=extra)
+            else:
+                state["stale"] += 1
+            save_checkpoint(last_path, model, frontend, data_manifest_id=data_id,
+                            extra={**extra, "optimizer": optimizer.state_dict(), "state": state,
+                                   "rng_state": {"numpy": rng.bit_generator.state,
+                                                 "torch_generator": generator.get_state(),
+                                                 "torch": torch.get_rng_state()}})
     best = load_checkpoint(cfg.out)
     # The saved model is that of the first epoch reaching the best accuracy (only a better one replaces it).
     best_epoch = next((e["epoch"] for e in state["history"] if e["val_accuracy"] == state["best_accuracy"]), None)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import re
 import shutil
+from pathlib import Path
 from dataclasses import asdict
 
 import numpy as np
@@ -166,6 +167,15 @@ def test_training_on_runs_learns_and_fine_tunes_with_noise(trained, small_datase
     assert aware["epochs"] == 1
 
 
+def test_each_out_name_has_its_own_resume_file():
+    from classifiers.train import last_checkpoint_path
+
+    assert last_checkpoint_path("runs/m.pt") == Path("runs/m.last.pt")
+    # Names with a dot and no .pt: with_suffix gave both m_lr0.last.pt, and one run's resume state was lost.
+    assert last_checkpoint_path("lr/m_lr0.01") == Path("lr/m_lr0.01.last.pt")
+    assert last_checkpoint_path("lr/m_lr0.05") == Path("lr/m_lr0.05.last.pt")
+
+
 def test_resume_continues_and_refuses_other_settings(small_dataset, tmp_path):
     out = tmp_path / "m.pt"
     base = dict(data=str(small_dataset), out=str(out), model="m4", batch_size=64, seed=1, max_windows=128, **SMALL)
@@ -185,6 +195,13 @@ def test_resume_continues_and_refuses_other_settings(small_dataset, tmp_path):
     assert lines[0].startswith("resuming after epoch 1")
     assert [line.split(":")[0] for line in lines if line.startswith("epoch")] == ["epoch 2"]  # epoch 1 not redone
     assert resumed["epochs"] == 2 and resumed["history"][0] == saved[0]
+    # ... and goes on as the uninterrupted run does (since 0.20.0 .last.pt keeps the random streams).
+    whole = train(TrainConfig(epochs=2, **{**base, "out": str(tmp_path / "whole.pt")}), progress=False,
+                  log=lambda s: None)
+    assert [(e["loss"], e["val_accuracy"]) for e in whole["history"]] == \
+        [(e["loss"], e["val_accuracy"]) for e in resumed["history"]]
+    theirs, ours = load_checkpoint(tmp_path / "whole.last.pt").model, load_checkpoint(out.with_suffix(".last.pt")).model
+    assert all(torch.equal(a, b) for a, b in zip(theirs.state_dict().values(), ours.state_dict().values()))
     # A finished run resumed with the same settings is a no-op...
     lines.clear()
     assert train(TrainConfig(epochs=2, **base), resume=True, progress=False, log=lines.append)["epochs"] == 2

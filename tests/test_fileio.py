@@ -99,3 +99,28 @@ def test_a_full_disk_while_writing_a_wav_is_an_enospc_oserror(tmp_path, monkeypa
             write(tmp_path / "x.wav", audio)
         assert err.value.errno == errno.ENOSPC
     assert not list(tmp_path.iterdir())  # no partial or temporary file left
+
+
+def test_ctrl_c_waits_for_files_written_together():
+    import os
+    import signal
+    import threading
+
+    from terrain_gym.fileio import interrupts_deferred
+
+    if threading.current_thread() is not threading.main_thread():
+        pytest.skip("signals reach the main thread only")
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    written = []
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with interrupts_deferred():
+                os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C between the two files
+                written.append("best")
+                written.append("last")
+        assert written == ["best", "last"]
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        with interrupts_deferred():  # no Ctrl-C: nothing raised
+            written.append("again")
+    finally:
+        signal.signal(signal.SIGINT, before)
