@@ -18,6 +18,9 @@ def load_belief_source(spec: str | os.PathLike[str] = "clean",
     ``FileNotFoundError`` for a missing file.
     """
     path = resolve_checkpoint(spec)
+    if path.is_dir():
+        raise ValueError(f"classifier checkpoint {str(path)!r} is a folder; give the checkpoint file in it "
+                         "(`terrain-gym train-classifier --out MODEL.pt` writes MODEL.pt)")
     if not path.is_file():
         raise FileNotFoundError(
             f"classifier checkpoint {str(path)!r} does not exist; use "

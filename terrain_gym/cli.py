@@ -463,7 +463,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="SNR in dB (fixed category), or the sampler's mean (aware); default: the dataset's")
     rt.add_argument("--snr-std", type=float, default=None,
                     help="the sampler's SNR standard deviation, dB (--noise aware only; default: the dataset's)")
-    rt.add_argument("--bank", default=None, help="sample-bank folder; \"default\": the shipped bank")
+    rt.add_argument("--bank", default=None, help="sample-bank folder; \"default\": the shipped bank; \"none\": the "
+                    "procedural model (default: the dataset's)")
     rt.add_argument("--demand", default=None, metavar="FOLDER", help=DEMAND_HELP + " (default: the dataset's)")
     rt.add_argument("--sources", default=None, choices=SOURCES, help=SOURCES_HELP + " (default: the dataset's)")
     rt.add_argument("--copy-traces", action="store_true",

@@ -334,6 +334,14 @@ def test_evaluating_a_checkpoint_of_another_clip_length_says_the_lengths_in_ms(s
     with pytest.raises(ValueError, match=r"classifies 300 ms clips \(13230 samples\); .* holds 200 ms clips "
                                          r"\(8820 samples\): evaluate it on data generated with --clip-ms 300"):
         evaluate_checkpoint(path, small_dataset)
+    # The environment refuses it when it is made (it failed at the first step); so it does a folder.
+    from terrain_gym.envs.speed_adapt import SpeedAdaptEnv
+
+    with pytest.raises(ValueError, match=r"m300.pt' classifies 300 ms clips \(13230 samples\), but the environment "
+                                         r"gives it one 200 ms clip \(8820 samples at 44100 Hz\) per step"):
+        SpeedAdaptEnv(belief_source=str(path))
+    with pytest.raises(ValueError, match=r"is a folder; give the checkpoint file in it"):
+        SpeedAdaptEnv(belief_source=str(tmp_path))
 
 
 NOISY = dict(data="d", out="x.pt", noise_aware=True, init="clean.pt", snr_mean_db=0.0, snr_std_db=10.0)

@@ -266,13 +266,28 @@ def test_render_traces_of_a_dataset_without_path_heights(dataset, tmp_path):
             assert (tmp_path / "again" / rel).read_bytes() == content, rel
 
 
-def test_sample_bank_datasets_save_the_same_path_heights(dataset, tmp_path):
+def test_sample_bank_datasets_save_the_same_path_heights(dataset, tmp_path, monkeypatch):
     # Sample-bank wheels read no profile, so the generator looks the heights up itself.
     with as_file(assets_path(*DEFAULT_BANK_PARTS)) as bank:
-        manifest = generate(tmp_path / "bank", replace(PARAMS, bank=str(bank)))
+        shutil.copytree(bank, tmp_path / "mybank")
+    monkeypatch.chdir(tmp_path)
+    manifest = generate(tmp_path / "bank", replace(PARAMS, bank="mybank"))  # a relative folder
     for episode in manifest["episodes"]:
         assert (tmp_path / "bank" / episode["heights"]).read_bytes() == (dataset / episode["heights"]).read_bytes()
         assert (tmp_path / "bank" / episode["shard"]).read_bytes() != (dataset / episode["shard"]).read_bytes()
+    # The bank is stored as an absolute path (as typed, it named no folder from elsewhere) with
+    # the checksums of its files: a bank edited before a resume is refused, not mixed in.
+    parameters = manifest["parameters"]
+    assert parameters["bank"] == str(tmp_path / "mybank")
+    assert "cobble/location0.wav" in parameters["bank_sha256"] and "bank.json" in parameters["bank_sha256"]
+    shutil.copyfile(tmp_path / "mybank" / "cobble" / "location1.wav", tmp_path / "mybank" / "cobble" / "location0.wav")
+    with pytest.raises(ValueError, match=r"other parameters \(bank_sha256: the dataset's"):
+        generate(tmp_path / "bank", replace(PARAMS, bank="mybank"))
+    # render-traces --bank none goes back to the procedural model: the procedural dataset's bytes.
+    again = render_traces(tmp_path / "bank", tmp_path / "procedural", bank="none")
+    assert again["parameters"]["bank"] is None and "bank_sha256" not in again["parameters"]
+    for episode in again["episodes"]:
+        assert (tmp_path / "procedural" / episode["shard"]).read_bytes() == (dataset / episode["shard"]).read_bytes()
 
 
 def test_random_microphone_per_episode_is_recorded_and_reproduced(dataset, tmp_path):
@@ -368,8 +383,23 @@ def test_a_bad_input_leaves_no_folder_behind_and_no_file_is_overwritten(dataset,
     with pytest.raises(ValueError, match=r"is not empty \(manifest.json\) and holds no dataset run"):
         generate(mine, PARAMS)
     assert (mine / "manifest.json").read_text() == "my notes" and sorted(p.name for p in mine.iterdir()) == ["manifest.json"]
-    with pytest.raises(ValueError, match=r"other parameters \(this differs: seed\).*delete the folder to start afresh"):
+    with pytest.raises(ValueError, match=r"other parameters \(seed: the dataset's 7, this run's 8\).*delete the folder "
+                                         r"to start afresh"):
         generate(dataset, replace(PARAMS, seed=8))
+    # A dataset begun by another version: the refusal and the repair hint name it (their advice,
+    # "the same parameters", could not be followed with this version).
+    from terrain_gym.dataset.shards import _rerun_hint
+
+    text = (dataset / "parameters.json").read_text()
+    (dataset / "parameters.json").write_text(json.dumps({**json.loads(text), "generator_version": "0.19.0"}))
+    try:
+        with pytest.raises(ValueError, match=r"generator_version: the dataset's '0.19.0', this run's '0\.\d+\.\d+'\); "
+                                             r"terrain-gym 0.19.0 began it and only that version resumes or repairs "
+                                             r"it \(pip install terrain-gym==0.19.0\)"):
+            generate(dataset, PARAMS)
+        assert _rerun_hint(dataset, "restore it").startswith("with terrain-gym 0.19.0 installed (the version that made")
+    finally:
+        (dataset / "parameters.json").write_text(text)  # the module's dataset, as it was
 
 
 def test_a_refused_generate_says_one_line(tmp_path, capsys):
@@ -439,8 +469,12 @@ def test_demand_mistakes_fail_clearly(tmp_path, street_hum_demand):
     shutil.copytree(street_hum_demand, folder)
     params = replace(PARAMS, hours=0.004, noise="street", snr_db=0.0, demand=str(folder))
     generate(tmp_path / "ds", params)
-    (folder / "STRAFFIC" / "ch01.wav").write_bytes((folder / "STRAFFIC" / "ch01.wav").read_bytes()[:-2000])
-    with pytest.raises(ValueError, match=r"this differs: demand_sha256\)"):
+    import soundfile as sf
+
+    recording = folder / "STRAFFIC" / "ch01.wav"
+    audio, rate = sf.read(recording)
+    sf.write(recording, audio[:-1000] * 0.5, rate)  # another recording, whole (a cut one is refused as truncated)
+    with pytest.raises(ValueError, match=r"\(demand_sha256: the dataset's \{'STRAFFIC': '\w+\.\.\., this run's \{'STRAFFIC'"):
         generate(tmp_path / "ds", params)
 
 

@@ -415,8 +415,14 @@ def test_file_as_root_named(dataset_root: Path, tmp_path: Path) -> None:
 def test_missing_shard_named(tmp_path: Path) -> None:
     root = make_dataset(tmp_path, [{"split": "train", "terrain": [1]} for _ in range(2)])
     (root / "shards" / "episode_00000.npz").unlink()
-    with pytest.raises(DatasetError, match=r"episode_00000\.npz.*missing"):
+    with pytest.raises(DatasetError, match=r"episode_00000\.npz: listed in the manifest but missing; rerun the "
+                                           r"command that made the dataset to restore it"):
         ClipShardDataset(root)
+    # Read directly (train-classifier, evaluate-classifier, baselines): a bare "[Errno 2]" before.
+    from terrain_gym.dataset.shards import read_shard
+
+    with pytest.raises(DatasetError, match=r"episode_00000\.npz: listed in the manifest but missing"):
+        read_shard(root / "shards" / "episode_00000.npz", "0" * 64)
 
 
 def test_wrong_clip_length_named(tmp_path: Path) -> None:

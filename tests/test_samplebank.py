@@ -187,6 +187,13 @@ def _make_antiphase(root: Path) -> str:
     return "antiphase.wav"
 
 
+def _make_truncated(root: Path) -> str:
+    write(root / "cobble" / "cut.wav", band_noise(0.5, 100, 5000))
+    whole = (root / "cobble" / "cut.wav").read_bytes()
+    (root / "cobble" / "cut.wav").write_bytes(whole[: len(whole) // 2])  # was read as half the recording, silently
+    return "cut.wav"
+
+
 def _make_missing(root: Path) -> str:
     return str(root)  # never created
 
@@ -197,6 +204,7 @@ def _make_missing(root: Path) -> str:
     (_make_unknown_terrain, "mowed_grass"),  # the valid names are listed
     (_make_no_wavs, "no .wav files"),
     (_make_corrupt, "not a readable sound file"),
+    (_make_truncated, "the file is truncated: its header declares 44,100 bytes of samples, it holds 22,028"),
     (_make_silent, "silent"),
     (_make_antiphase, "channels cancel when averaged to mono"),
     (_bad_json("{not json"), "not valid JSON"),
@@ -209,7 +217,7 @@ def _make_missing(root: Path) -> str:
     (_bad_json('{"files": {"cobble/a.wav": {"speed": 0.5}}}'), "unknown keys"),
     (_bad_json('{"default_speed": 0.5}'), "unknown keys"),
     (_bad_json('[1, 2]'), "JSON object"),
-], ids=["missing", "empty", "unknown-terrain", "no-wavs", "corrupt", "silent", "antiphase", "json-syntax",
+], ids=["missing", "empty", "unknown-terrain", "no-wavs", "corrupt", "truncated", "silent", "antiphase", "json-syntax",
         "json-neg-speed", "json-zero-force", "json-nan", "json-string", "json-inf",
         "json-no-such-file", "json-bad-entry-key", "json-bad-top-key", "json-not-object"])
 def test_bad_banks_fail_naming_the_culprit(tmp_path: Path, make, extra: str) -> None:

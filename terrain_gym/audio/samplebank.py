@@ -81,7 +81,7 @@ import soundfile as sf
 from terrain_gym.arguments import check_bool, check_seed
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.wavio import read_audio, write_wav
-from terrain_gym.fileio import write_json
+from terrain_gym.fileio import sha256_of, write_json
 from terrain_gym.terrains import OFF_COURSE, TERRAIN_NAMES, terrain_index
 
 DEFAULT_SPEED_MPS = 0.5
@@ -141,6 +141,24 @@ def _positive(value: Any, what: str, where: str) -> float:
         raise ValueError(f"{where}: {what} must be finite and > 0, got {value!r}")
     return out
 
+
+
+def _terrain_wavs(folder: Path) -> list[Path]:
+    """The recordings a bank reads from one terrain folder: its ``.wav`` files, hidden ones not."""
+    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() == ".wav"
+                  and not p.name.startswith("."))
+
+
+def bank_checksums(folder: str | os.PathLike[str]) -> dict[str, str]:
+    """The SHA-256 of each file :meth:`SampleBank.load` reads in ``folder`` (its terrain folders'
+    WAV files and ``bank.json``): ``terrain/name.wav`` -> hex digest. A dataset stores them, so a
+    resumed run with other recordings in the folder is noticed."""
+    root = Path(folder)
+    files = {f"{sub.name}/{wav.name}": wav for sub in sorted(root.iterdir())
+             if sub.is_dir() and sub.name in TERRAIN_NAMES for wav in _terrain_wavs(sub)}
+    if (root / BANK_JSON).is_file():
+        files[BANK_JSON] = root / BANK_JSON
+    return {rel: sha256_of(path) for rel, path in files.items()}
 
 
 def check_bank_folder(folder: str | os.PathLike[str], overwrite: bool, flag: str = "overwrite=True") -> None:
@@ -288,8 +306,7 @@ class SampleBank:
             if sub.name not in TERRAIN_NAMES:
                 raise ValueError(f"{sub}: folder name {sub.name!r} is not a terrain; rename it "
                                  f"to one of: {', '.join(TERRAIN_NAMES)}")
-            wavs = sorted(p for p in sub.iterdir() if p.is_file()
-                          and p.suffix.lower() == ".wav" and not p.name.startswith("."))
+            wavs = _terrain_wavs(sub)
             if not wavs:
                 raise ValueError(f"{sub}: terrain folder holds no .wav files; add recordings "
                                  f"or remove the folder")

@@ -59,6 +59,7 @@ def read_audio(path: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
     check_sample_rate(sample_rate)
     check_max_seconds(max_seconds)
     p = Path(path)
+    _check_not_truncated(p)
     try:
         data, rate = sf.read(str(p), dtype="float32", always_2d=True)
     except (sf.LibsndfileError, RuntimeError, TypeError) as err:
@@ -82,6 +83,33 @@ def read_audio(path: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
         margin = int(rate) // 20  # 50 ms past the end: the polyphase filter's reach, so the kept part is unchanged
         return resample(mono[: int(max_seconds * rate) + margin], int(rate), sample_rate)[: max(1, keep)]
     return resample(mono, int(rate), sample_rate)
+
+
+def _check_not_truncated(path: Path) -> None:
+    """Refuse a RIFF WAV whose data chunk declares more bytes than the file holds: a copy cut
+    short, which libsndfile reads without a word as far as it goes. A size of 0 or 0xFFFFFFFF
+    (a stream's header, written before its length was known) is not checked."""
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(12)
+            if len(head) < 12 or head[:4] != b"RIFF" or head[8:12] != b"WAVE":
+                return  # not a RIFF WAV: libsndfile judges it
+            size = os.fstat(handle.fileno()).st_size
+            at = 12
+            while at + 8 <= size:
+                handle.seek(at)
+                chunk = handle.read(8)
+                declared = int.from_bytes(chunk[4:8], "little")
+                if chunk[:4] == b"data":
+                    held = size - at - 8
+                    if declared not in (0, 0xFFFFFFFF) and declared > held:
+                        raise ValueError(f"{path}: the file is truncated: its header declares {declared:,} bytes of "
+                                         f"samples, it holds {held:,} ({held / declared:.0%}); copy it again, or "
+                                         "re-export it")
+                    return
+                at += 8 + declared + (declared & 1)  # chunks are padded to an even length
+    except OSError:
+        return  # unreadable: sf.read names it
 
 
 def write_wav(path: str | os.PathLike[str], audio: np.ndarray, sample_rate: int = SAMPLE_RATE) -> None:

@@ -39,7 +39,9 @@ from terrain_gym.audio.noise import (
     load_demand,
     mix_at_snr,
 )
+from terrain_gym.audio.bankgen import SHIPPED_BANK
 from terrain_gym.audio.renderer import AcousticRenderer
+from terrain_gym.audio.samplebank import bank_checksums
 from terrain_gym.audio.wavio import quantize_int16, write_wav_int16
 from terrain_gym.courses import Course, Segment
 from terrain_gym.dataset.episodes import EpisodePlan, assign_splits, check_distinct_courses, plan_episode
@@ -141,6 +143,12 @@ class GenerateParams:
                              "nothing: use --noise none")
         if not 1.0 <= self.seconds_per_class <= 600.0:
             raise ValueError(f"--seconds-per-class must be in [1, 600], got {self.seconds_per_class}")
+        # Folders as absolute paths: a relative one, stored as typed, named another folder (or
+        # none) when the dataset was resumed or re-rendered from elsewhere.
+        for name in ("bank", "demand"):
+            value = getattr(self, name)
+            if value is not None and not (name == "bank" and value == SHIPPED_BANK):
+                object.__setattr__(self, name, str(Path(value).resolve()))
 
     @property
     def clip_samples(self) -> int:
@@ -151,8 +159,11 @@ class GenerateParams:
         return max(1, math.ceil(self.hours * 3600.0 / (len(TERRAIN_NAMES) * self.seconds_per_class)))
 
     def as_dict(self) -> dict[str, Any]:
-        """The manifest's parameters; with ``demand``, the checksums of its recordings too."""
+        """The manifest's parameters; with ``demand`` or a ``bank`` folder, the checksums of their
+        recordings too (the shipped bank is fixed by ``generator_version``)."""
         extra = {"demand_sha256": demand_checksums(self.demand)} if self.demand is not None else {}
+        if self.bank not in (None, SHIPPED_BANK) and Path(self.bank).is_dir():  # a missing one is named later
+            extra["bank_sha256"] = bank_checksums(self.bank)
         return {**asdict(self), **extra, "sample_rate": SAMPLE_RATE, "physics_hz": SimConfig().physics_hz,
                 "generator_version": __version__}
 
@@ -400,6 +411,12 @@ def _check_inputs(params: GenerateParams, workers: int, backend: str) -> dict[st
     return parameters
 
 
+def _shown(value: Any) -> str:
+    """A parameter's value for a message: its repr, cut at 60 characters (checksum lists are long)."""
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def _check_parameters(root: Path, params: dict[str, Any]) -> None:
     path = root / "parameters.json"
     if path.is_file():
@@ -412,10 +429,14 @@ def _check_parameters(root: Path, params: dict[str, Any]) -> None:
             raise DatasetError(f"{path} is damaged: not a JSON object; {remedy}")
         diff = sorted(k for k in set(stored) | set(params) if stored.get(k) != params.get(k))
         if diff:
-            raise ValueError(
-                f"{root} holds a dataset generated with other parameters ({'these differ' if len(diff) > 1 else 'this differs'}: {', '.join(diff)}); "
-                "use another --out folder, the same parameters to resume, or delete the folder to start afresh"
-            )
+            said = "; ".join(f"{k}: the dataset's {_shown(stored.get(k))}, this run's {_shown(params.get(k))}"
+                             for k in diff)
+            theirs = stored.get("generator_version")
+            remedy = ("use another --out folder, the same parameters to resume, or delete the folder to start afresh"
+                      if "generator_version" not in diff else
+                      f"terrain-gym {theirs} began it and only that version resumes or repairs it (pip install "
+                      f"terrain-gym=={theirs}); else use another --out folder, or delete this one to start afresh")
+            raise ValueError(f"{root} holds a dataset generated with other parameters ({said}); {remedy}")
     else:
         foreign = sorted(p.name for p in root.iterdir() if not p.name.startswith("."))  # a .gitkeep is no clash
         if foreign:
@@ -586,6 +607,8 @@ def render_traces(
     changes = (("mic", mic), ("noise", noise), ("snr_db", snr_db), ("bank", bank), ("demand", demand),
                ("sources", sources), ("snr_std_db", snr_std_db))
     merged.update({k: v for k, v in changes if v is not None})
+    if bank == "none":  # back to the procedural model (as --noise none drops the noise)
+        merged["bank"] = None
     if merged["noise"] == "none":  # clean audio mixes no noise, real or synthetic, at no SNR
         if demand is None:
             merged["demand"] = None

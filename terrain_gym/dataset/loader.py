@@ -53,6 +53,7 @@ from terrain_gym.arguments import check_bool, check_number, check_seed, check_wh
 from terrain_gym.dataset.shards import (
     SPLITS,
     DatasetError,
+    missing_file,
     read_manifest,
     read_shard,
     shard_paths,
@@ -217,8 +218,7 @@ class ClipShardDataset(IterableDataset):
                 "val and test take a tenth each, at least one episode each from three episodes on)")
         for path, _ in shards:
             if not path.is_file():
-                raise DatasetError(f"{path}: listed in the manifest but missing; rerun the "
-                                   "generator with the same command to restore it")
+                raise missing_file(path, self.root)
         self.split = split
         self.pure_only = bool(pure_only)
         self.shuffle = bool(shuffle)

@@ -24,6 +24,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from terrain_gym import __version__
 from terrain_gym.fileio import atomic_path, sha256_of
 
 FORMAT = "terrain-gym-dataset/1"
@@ -112,7 +113,24 @@ def _rerun_hint(root: Path, what: str) -> str:
     command = rerun_command(root)
     if command is None:
         return f"rerun the command that made the dataset to {what}"
+    theirs = _made_by(root)
+    if theirs is not None and theirs != __version__:  # another version refuses to resume it
+        return f"with terrain-gym {theirs} installed (the version that made it; this is {__version__}), rerun `{command}` to {what}"
     return f"rerun `{command}` to {what}"
+
+
+def _made_by(root: Path) -> str | None:
+    """The terrain-gym version that began the run in ``root`` (``parameters.json``), if known."""
+    try:
+        version = json.loads((Path(root) / "parameters.json").read_text()).get("generator_version")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return version if isinstance(version, str) else None
+
+
+def missing_file(path: Path, root: Path) -> DatasetError:
+    """The error for a file of the dataset at ``root`` that its manifest lists but is gone."""
+    return DatasetError(f"{path}: listed in the manifest but missing; {_rerun_hint(root, 'restore it')}")
 
 
 def read_shard(path: str | os.PathLike[str], expected_sha256: str | None = None) -> dict[str, np.ndarray]:
@@ -124,6 +142,8 @@ def read_shard(path: str | os.PathLike[str], expected_sha256: str | None = None)
         Naming the shard, when it is unreadable, lacks fields, or fails its checksum.
     """
     p = Path(path)
+    if not p.is_file():  # was a bare "[Errno 2] No such file or directory" from the checksum's open
+        raise missing_file(p, p.parent.parent)
     if expected_sha256 is not None:
         actual = sha256_of(p)
         if actual != expected_sha256:
@@ -177,7 +197,7 @@ def verify_dataset(root: str | os.PathLike[str], folders: tuple[str, ...] | None
             continue
         path = Path(root) / rel
         if not path.is_file():
-            raise DatasetError(f"{path}: listed in the manifest but missing; {_rerun_hint(Path(root), 'restore it')}")
+            raise missing_file(path, Path(root))
         if sha256_of(path) != info["sha256"]:
             raise DatasetError(f"{path}: checksum mismatch: the file is corrupt; "
                                + _rerun_hint(Path(root), "restore it (intact episodes are kept)"))

@@ -607,10 +607,21 @@ def make_belief_source(spec: BeliefSpec):
                              f"names, terrain_gym.terrains.TERRAIN_NAMES {TERRAIN_NAMES}")
         if tuple(classes) != TERRAIN_NAMES:
             raise ValueError(f"the belief source is for classes {tuple(classes)}, but the environment uses {TERRAIN_NAMES}")
-        return spec
+        return _check_clip_length(spec, spec)
     from classifiers.belief_source import load_belief_source  # lazy: terrain_gym does not need classifiers
 
-    return load_belief_source(spec)
+    return _check_clip_length(load_belief_source(spec), spec)
+
+
+def _check_clip_length(source: Any, spec: object) -> Any:
+    """``source``, unless it declares a ``clip_samples`` other than the environment's 200 ms clip
+    (a classifier of 300 ms clips failed at the first step)."""
+    theirs, ours = getattr(source, "clip_samples", None), int(round(STEP_S * SAMPLE_RATE))
+    if isinstance(theirs, (int, np.integer)) and theirs != ours:
+        raise ValueError(f"belief_source {spec!r} classifies {1000 * theirs / SAMPLE_RATE:g} ms clips ({theirs} "
+                         f"samples), but the environment gives it one {1000 * STEP_S:g} ms clip ({ours} samples at "
+                         f"{SAMPLE_RATE} Hz) per step; use a classifier trained on --clip-ms {1000 * STEP_S:g} data")
+    return source
 
 
 def _reward_weights(weights: object, base: RewardWeights = RewardWeights()) -> RewardWeights:
