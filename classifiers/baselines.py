@@ -497,6 +497,19 @@ def _read_labels(path: os.PathLike[str]) -> tuple[np.ndarray, np.ndarray, np.nda
         return data["terrain"].astype(np.int64), data["pure"].astype(bool), data["location"].astype(np.int64)
 
 
+def _split_labels(root: str | os.PathLike[str], split: str, required: bool = True) -> tuple[list, list, int]:
+    """The shards of ``split``, their labels and the count of pure clips; raises ``ValueError``
+    for a split without pure clips when ``required``."""
+    shards = shard_paths(root, split)
+    labels = [_read_labels(path) for path, _ in shards]
+    n_pure = sum(int(p.sum()) for _, p, _ in labels)
+    if n_pure == 0 and required:
+        what = f"{len(shards)} shard(s) but no pure clips" if shards else "no episodes"
+        raise ValueError(f"split {split!r} of {root} is empty: it has {what}; generate a larger dataset "
+                         "(more hours) so that every split gets episodes")
+    return shards, labels, n_pure
+
+
 def _extract(root: str | os.PathLike[str], split: str, names: Sequence[str], max_clips: int | None,
              seed: int, progress: bool, required: bool = True,
              ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, int]:
@@ -512,15 +525,9 @@ def _extract(root: str | os.PathLike[str], split: str, names: Sequence[str], max
     check_seed(seed, "--seed")
     manifest = read_manifest(root)
     sample_rate = int(manifest.get("parameters", {}).get("sample_rate", SAMPLE_RATE))
-    shards = shard_paths(root, split)
-    labels = [_read_labels(path) for path, _ in shards]
-    n_pure = sum(int(p.sum()) for _, p, _ in labels)
+    shards, labels, n_pure = _split_labels(root, split, required)
     if n_pure == 0:
-        if not required:
-            return {n: np.zeros((0, FEATURE_DIMS[n])) for n in names}, np.zeros(0, np.int64), np.zeros(0, np.int64), 0
-        what = f"{len(shards)} shard(s) but no pure clips" if shards else "no episodes"
-        raise ValueError(f"split {split!r} of {root} is empty: it has {what}; generate a larger dataset "
-                         "(more hours) so that every split gets episodes")
+        return {n: np.zeros((0, FEATURE_DIMS[n])) for n in names}, np.zeros(0, np.int64), np.zeros(0, np.int64), 0
     selected = [p for _, p, _ in labels]
     if max_clips is not None and max_clips < n_pure:
         terrain = np.concatenate([t[p] for t, p, _ in labels])
@@ -706,6 +713,8 @@ def run_baselines(
     names = _check_names("feature set", feature_sets, FEATURE_SETS)
     clfs = _check_names("classifier", classifiers, CLASSIFIERS)
     read_manifest(root)  # a clear error for a folder that is not a dataset, before any work
+    for split in ("train", "test"):  # an empty one was told only after the training features
+        _split_labels(root, split)
     t0 = time.perf_counter()
     X_tr, y_tr, g_tr, clip = _extract(root, "train", names, max_clips_per_split, seed, progress)
     notes: list[str] = []

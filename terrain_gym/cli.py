@@ -281,6 +281,7 @@ def _cmd_train_classifier(args: argparse.Namespace) -> int:
                       treble_rolloff=args.treble_rolloff, ego_noise=args.ego_noise, ego_noise_db=tuple(args.ego_noise_db),
                       wheel_balance=args.wheel_balance, wheel_balance_db=tuple(args.wheel_balance_db),
                       stem_share=args.stem_share)
+    _note_unusual_data(args.data, manifest["parameters"])
     result = train(cfg, resume=args.resume, progress=not args.quiet)
     used = result["train_windows"]
     sampled = f", {args.max_windows} drawn an epoch" if args.max_windows and args.max_windows < used else ""
@@ -290,14 +291,32 @@ def _cmd_train_classifier(args: argparse.Namespace) -> int:
     return 0
 
 
+def _note_unusual_data(data: str, parameters: dict[str, Any], snr_grid: bool = False) -> None:
+    """Say so when a dataset is not an ordinary recording: a stem (one sound source alone), or,
+    under ``--snr-grid``, audio that holds noise already (its "clean" column is not clean)."""
+    sources = parameters.get("sources", "all")
+    if sources != "all":
+        print(f"note: {data} is a stem, the {sources} alone (generated with --sources {sources}), not a recording "
+              "of the robot: it is made to be mixed back in (train-classifier --ego-noise, --wheel-balance)")
+    if snr_grid and parameters.get("noise", "none") != "none":
+        at = "" if parameters.get("snr_db") is None else f" at {parameters['snr_db']:g} dB"
+        print(f"note: {data} holds {parameters['noise']} noise{at} already, so the grid's clean column is that "
+              "noise and each SNR is mixed on top of it; for the paper's tables use clean data (--noise none)")
+
+
 def _cmd_evaluate_classifier(args: argparse.Namespace) -> int:
     from classifiers.evaluate import evaluate_checkpoint, write_figures
+    from terrain_gym.dataset.shards import DatasetError, read_manifest
     from terrain_gym.fileio import write_json
 
     if args.json:
         check_writable_file(args.json, "--json")
     if args.figures:
         check_writable_folder(args.figures, "--figures")
+    try:
+        _note_unusual_data(args.data, read_manifest(args.data).get("parameters", {}), args.snr_grid)
+    except DatasetError:  # not a dataset: evaluation names it, after the checkpoint
+        pass
     result = evaluate_checkpoint(args.checkpoint, args.data, snr_grid=args.snr_grid, seed=args.seed,
                                  min_speed_mps=args.min_speed, demand=args.demand)
     print(f"accuracy {100 * result['accuracy']:.2f} %, macro precision {100 * result['macro_precision']:.2f} %, "
@@ -305,8 +324,9 @@ def _cmd_evaluate_classifier(args: argparse.Namespace) -> int:
           f"{result['excluded_slow']} slower than {result['min_speed_mps']:g} m/s left out)")
     if result["episodes_seen_in_training"]:
         seen = result["episodes_seen_in_training"]
+        were = "was a training or validation episode" if len(seen) == 1 else "were training or validation episodes"
         print(f"note: {len(seen)} of the evaluated episodes of {args.data} ({', '.join(map(str, seen[:8]))}"
-              f"{', ...' if len(seen) > 8 else ''}) were training or validation episodes of the model's data: the same "
+              f"{', ...' if len(seen) > 8 else ''}) {were} of the model's data: the same "
               "seed makes the same episodes, and their split depends on the episode count. These figures are not on "
               "held-out locations; generate with another --seed for those")
     if result["split"] == "all" and set(result["splits_evaluated"]) & {"train", "val"}:
@@ -443,7 +463,8 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--mic", default="shotgun",
                      help="microphone: shotgun, phone, or random (a new placement and chain per episode)")
     gen.add_argument("--noise", default="none", help="none, aware (the paper's noise-aware sampler) or a category")
-    gen.add_argument("--snr", type=float, default=None, help="SNR in dB (fixed category), or the sampler's mean (aware)")
+    gen.add_argument("--snr", type=float, default=None,
+                     help="SNR in dB (fixed category), or the sampler's mean (aware; default 10)")
     gen.add_argument("--snr-std", type=float, default=None,
                      help="the sampler's SNR standard deviation, dB (--noise aware only; default 10)")
     gen.add_argument("--seconds-per-class", type=float, default=6.0, help="driving time per class and episode, s")
@@ -561,7 +582,22 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--quick", action="store_true", help="short runs (for smoke tests)")
     bench.add_argument("--only", nargs="+", metavar="NAME", help="run only benchmarks whose name contains NAME")
     bench.set_defaults(func=_cmd_bench)
+    for command in sub.choices.values():
+        command.formatter_class = DefaultsHelpFormatter
     return parser
+
+
+class DefaultsHelpFormatter(argparse.HelpFormatter):
+    """``--help`` with each option's default, where it has one its help does not already give
+    (argparse's ``ArgumentDefaultsHelpFormatter`` also prints ``None`` and ``False``)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        if (action.default in (None, False, argparse.SUPPRESS) or "default" in text.lower()
+                or not action.option_strings):
+            return text
+        shown = " ".join(map(str, action.default)) if isinstance(action.default, (list, tuple)) else str(action.default)
+        return f"{text} (default: {shown.replace('%', '%%')})"  # the help is a %-format string
 
 
 def main(argv: Sequence[str] | None = None) -> int:

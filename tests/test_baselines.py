@@ -234,8 +234,14 @@ def test_bad_names_and_datasets_raise_clear_errors(dataset: Path, tmp_path: Path
     with pytest.raises(ValueError, match=r"unknown split 'training'.*train, val, test"):
         extract_features(dataset, "training", "ginna")
     no_test = derived_dataset(dataset, tmp_path / "no_test", {"test": None})
-    with pytest.raises(ValueError, match="split 'test' .* is empty"):
-        run_baselines(no_test, feature_sets=["ginna"], classifiers=["knn"], progress=False)
+    import classifiers.baselines as baselines
+
+    def no_extraction(*args, **kwargs):  # told before any features are extracted (the training split's were)
+        raise AssertionError("features extracted before the empty test split was told")
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(baselines, "_extract", no_extraction)
+        with pytest.raises(ValueError, match="split 'test' .* is empty"):
+            run_baselines(no_test, feature_sets=["ginna"], classifiers=["knn"], progress=False)
     one_class = derived_dataset(dataset, tmp_path / "one_class", {}, one_class=4)
     with pytest.raises(ValueError, match="at least 2"):
         run_baselines(one_class, feature_sets=["ginna"], classifiers=["knn"], progress=False)

@@ -322,6 +322,9 @@ def test_bad_requests_fail_clearly(dataset, tmp_path, monkeypatch):
         GenerateParams(hours=1, noise="street")
     with pytest.raises(ValueError, match="multiple of 10"):
         GenerateParams(hours=1, clip_ms=205)
+    with pytest.raises(ValueError, match=r"--clip-ms 20000 is longer than each patch is driven \(--seconds-per-class "
+                                         r"6 s\), so no clip would lie on one terrain"):
+        GenerateParams(hours=1, clip_ms=20000)  # was made, with no pure clip, and training said "generate more"
     for damage in ('{"seed": ', "[1, 2]"):  # a truncated record of the run's parameters, and a foreign one
         damaged = tmp_path / "damaged"
         damaged.mkdir(exist_ok=True)

@@ -297,3 +297,23 @@ def test_cli_refuses_numbers_that_would_hang_crash_or_do_nothing(tmp_path, capsy
     assert main(["audio", "--terrain", "cobble", "--seconds", "0.5", "--noise", "white", "--snr", "-40",
                  "--out", str(tmp_path / "loud.wav")]) == 0
     assert "over full scale and are clipped in the WAV" in capsys.readouterr().out
+
+
+def test_unusual_datasets_are_noted_before_training_or_evaluation(capsys):
+    from terrain_gym.cli import _note_unusual_data
+
+    _note_unusual_data("d", {"sources": "all", "noise": "street", "snr_db": 0.0})  # a noisy recording: fine
+    assert capsys.readouterr().out == ""
+    _note_unusual_data("d", {"sources": "motors", "noise": "none"})  # trained and evaluated silently before
+    assert "note: d is a stem, the motors alone (generated with --sources motors)" in capsys.readouterr().out
+    _note_unusual_data("d", {"sources": "all", "noise": "street", "snr_db": 0.0}, snr_grid=True)
+    assert "holds street noise at 0 dB already, so the grid's clean column is that noise" in capsys.readouterr().out
+
+
+def test_help_shows_the_defaults_its_text_does_not(capsys):
+    with pytest.raises(SystemExit):
+        main(["train-classifier", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "at most this many epochs (default: 30)" in text and "(default: 0.01)" in text
+    assert "default: None" not in text and "default: False" not in text
+    assert "clip length, ms; default: the dataset's" in text  # said in its own words: not twice

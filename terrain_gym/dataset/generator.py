@@ -143,6 +143,10 @@ class GenerateParams:
                              "nothing: use --noise none")
         if not 1.0 <= self.seconds_per_class <= 600.0:
             raise ValueError(f"--seconds-per-class must be in [1, 600], got {self.seconds_per_class}")
+        if self.clip_ms > 1000 * self.seconds_per_class:  # training then said "generate more data"
+            raise ValueError(f"--clip-ms {self.clip_ms} is longer than each patch is driven (--seconds-per-class "
+                             f"{self.seconds_per_class:g} s), so no clip would lie on one terrain; use a shorter "
+                             "--clip-ms or a larger --seconds-per-class")
         # Folders as absolute paths: a relative one, stored as typed, named another folder (or
         # none) when the dataset was resumed or re-rendered from elsewhere.
         for name in ("bank", "demand"):
