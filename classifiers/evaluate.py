@@ -16,10 +16,10 @@ import torch
 
 from classifiers.checkpoint import load_checkpoint
 from classifiers.shipped import SHIPPED_DATA, is_shipped, resolve_checkpoint
-from classifiers.train import WindowSet, check_min_speed, metrics_from_confusion, window_clips
+from classifiers.train import WindowSet, check_min_speed, metrics_from_confusion
 from terrain_gym.arguments import check_seed
 from terrain_gym.dataset.episodes import assign_splits
-from terrain_gym.dataset.shards import read_manifest
+from terrain_gym.dataset.shards import read_manifest, window_clips
 from terrain_gym.terrains import TERRAIN_NAMES
 
 SNR_GRID_DB: tuple[float, ...] = (30.0, 20.0, 10.0, 0.0, -10.0)

@@ -35,7 +35,8 @@ from classifiers.shipped import resolve_checkpoint
 from classifiers.stem_mix import STEM_MIX_PROBABILITY, StemMix
 from terrain_gym.arguments import check_seed
 from terrain_gym.fileio import check_writable_file, interrupts_deferred
-from terrain_gym.dataset.shards import DatasetError, read_manifest, read_shard, shard_paths, stack_clips
+from terrain_gym.dataset.shards import (DatasetError, read_manifest, read_shard, shard_paths, stack_clips,
+                                        window_clips)
 from terrain_gym.terrains import TERRAIN_NAMES
 
 
@@ -212,12 +213,6 @@ def check_min_speed(min_speed_mps: object) -> None:
     """Raise ``ValueError`` unless ``min_speed_mps`` (``--min-speed``) is a speed >= 0."""
     if not (isinstance(min_speed_mps, (int, float)) and math.isfinite(min_speed_mps) and min_speed_mps >= 0):
         raise ValueError(f"--min-speed must be a speed in m/s, 0 or more, got {min_speed_mps}")
-
-
-def window_clips(ends: np.ndarray, window: int) -> np.ndarray:
-    """The clips ``(n, window)`` of the windows ending at clips ``ends``; a window that would start
-    before its episode repeats the first clip."""
-    return np.clip(ends[:, None] + np.arange(-window + 1, 1)[None, :], 0, None)
 
 
 class WindowSet:

@@ -110,6 +110,20 @@ def test_windows_within_one_terrain_are_those_of_pure_moving_clips_of_one_class(
     assert set(np.unique(data.trailing_clips)) <= {1, 2, 3, 4, 5} and (data.trailing_clips < 5).any()
 
 
+def test_the_loader_streams_the_windows_train_classifier_trains_on(small_dataset):
+    from terrain_gym.dataset.loader import make_loader
+
+    windows = WindowSet(small_dataset, "val", 5, 0.1)
+    audio, labels = windows.batch(np.arange(len(windows)))
+    loader = make_loader(small_dataset, "val", batch_size=10_000, window=5, shuffle=False, min_speed_mps=0.1)
+    batch = next(iter(loader))
+    assert batch["audio"].shape == audio.shape  # (windows, 5, clip samples), in episode and clip order
+    assert torch.equal(batch["audio"], audio) and torch.equal(batch["terrain"], labels)
+    assert torch.equal(batch["within_terrain"], torch.from_numpy(windows.within_terrain))
+    with pytest.raises(ValueError, match="window must be a whole number >= 1"):
+        make_loader(small_dataset, "val", window=0)
+
+
 def test_runs_of_windows_share_clip_features_exactly(small_dataset):
     import torch
 

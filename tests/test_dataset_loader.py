@@ -130,6 +130,20 @@ def test_every_pure_clip_exactly_once(dataset_root: Path, shuffle: bool) -> None
     assert sorted(ids_of(ds)) == sorted(want)
 
 
+def test_windows_end_at_every_pure_clip_once_and_hold_their_episodes_clips(dataset_root: Path) -> None:
+    clips = {(int(s["episode"]), float(s["start_s"])): s["audio"] for s in ClipShardDataset(dataset_root, "train",
+                                                                                            pure_only=False, shuffle=False)}
+    ds = ClipShardDataset(dataset_root, "train", shuffle=True, window=3, shuffle_buffer_shards=2)
+    got = ids_of(ds)
+    assert sorted(got) == sorted(expected_ids(dataset_root, "train", pure_only=True))  # one window per pure clip
+    for sample in ds:
+        episode, end = int(sample["episode"]), float(sample["start_s"])
+        starts = sorted(t for e, t in clips if e == episode and t <= end)[-3:]
+        starts = [starts[0]] * (3 - len(starts)) + starts  # an episode's first clips repeat its first
+        assert sample["audio"].shape == (3, sample["audio"].shape[1])
+        assert all(torch.equal(sample["audio"][k], clips[(episode, t)]) for k, t in enumerate(starts))
+
+
 def test_pure_only_false_keeps_impure_clips(dataset_root: Path) -> None:
     ds = ClipShardDataset(dataset_root, "train", pure_only=False, shuffle=True)
     got = ids_of(ds)

@@ -57,6 +57,7 @@ from terrain_gym.dataset.shards import (
     read_manifest,
     read_shard,
     shard_paths,
+    window_clips,
 )
 from terrain_gym.terrains import TERRAIN_NAMES
 
@@ -148,11 +149,19 @@ class ClipShardDataset(IterableDataset):
         Skip clips whose ``speed_mps`` is below this (m/s; a finite number >= 0, 0 keeps all).
         ``terrain-gym train-classifier`` and ``evaluate-classifier`` leave out clips slower than
         ``--min-speed`` (0.1 by default): give the same value to select the same clips.
+    window
+        Clips per sample: 1 yields single clips; W > 1 yields the window of W consecutive clips
+        of one episode that ends at each selected clip (for sequence models such as DCNN-ST's
+        LSTM; ``train-classifier --window``'s windows, a window that would start before its
+        episode repeats the first clip). The scalar fields are those of the window's last clip,
+        its label.
 
     Yields
     ------
     dict[str, torch.Tensor]
-        ``audio``: (clip_samples,) float32, int16 / 32768, in [-1, 1); ``terrain``: () int64;
+        ``audio``: (clip_samples,) float32, int16 / 32768, in [-1, 1) (``(window,
+        clip_samples)`` with a ``window``, oldest clip first, and ``within_terrain``: () bool,
+        whether all its clips are selectable clips of the last one's class); ``terrain``: () int64;
         ``pure``: () bool; ``speed_mps``, ``force_n``, ``snr_db``: () float32 (``snr_db`` is
         +inf when clean); ``noise`` (-1 when clean), ``location``, ``episode``: () int64;
         ``start_s``: () float64, the clip's start in its episode's recording.
@@ -177,6 +186,7 @@ class ClipShardDataset(IterableDataset):
         verify_checksums: bool = True,
         transform: Callable[[Sample], Any] | None = None,
         min_speed_mps: float = 0.0,
+        window: int = 1,
     ) -> None:
         super().__init__()
         if split not in SPLITS:
@@ -186,6 +196,7 @@ class ClipShardDataset(IterableDataset):
         check_whole(shuffle_buffer_shards, "shuffle_buffer_shards", numpy=True)
         check_seed(seed)
         check_number(min_speed_mps, "min_speed_mps")
+        self.window = check_whole(window, "window", minimum=1, numpy=True)
         self.root = Path(root)
         if self.root.is_file() and self.root.name == "manifest.json":
             raise DatasetError(f"{self.root}: give the dataset's folder, {str(self.root.parent)!r}, not its manifest")
@@ -347,9 +358,18 @@ class ClipShardDataset(IterableDataset):
         return _LoadedShard(path=path, audio=audio, columns=columns, rows=rows.astype(np.int64))
 
     def _sample(self, shard: _LoadedShard, row: int) -> Any:
-        sample: Sample = {
-            "audio": torch.from_numpy(np.multiply(shard.audio[row], AUDIO_SCALE, dtype=np.float32)),
-        }
+        if self.window == 1:
+            sample: Sample = {
+                "audio": torch.from_numpy(np.multiply(shard.audio[row], AUDIO_SCALE, dtype=np.float32)),
+            }
+        else:
+            clips = window_clips(np.array([row]), self.window)[0]
+            cols = shard.columns
+            usable = cols["pure"][clips] & (cols["speed_mps"][clips] >= self.min_speed_mps)
+            sample = {
+                "audio": torch.from_numpy(np.multiply(shard.audio[clips], AUDIO_SCALE, dtype=np.float32)),
+                "within_terrain": (usable & (cols["terrain"][clips] == cols["terrain"][row])).all(),
+            }
         for name, column in shard.columns.items():
             sample[name] = column[row]
         return self.transform(sample) if self.transform is not None else sample
@@ -490,14 +510,15 @@ def make_loader(
         restart, with the current epoch, at each iteration.
     **kwargs
         Arguments of :class:`ClipShardDataset` (``pure_only``, ``shuffle``, ``seed``,
-        ``shuffle_buffer_shards``, ``verify_checksums``, ``transform``, ``min_speed_mps``) go
-        to the dataset; the others to :class:`~torch.utils.data.DataLoader` (``pin_memory``,
+        ``shuffle_buffer_shards``, ``verify_checksums``, ``transform``, ``min_speed_mps``,
+        ``window``) go to the dataset; the others to :class:`~torch.utils.data.DataLoader` (``pin_memory``,
         ``drop_last``, ``prefetch_factor``, ``collate_fn``, ``worker_init_fn``, ...).
 
     Returns
     -------
     ClipLoader
-        Batches are dicts of stacked tensors: ``audio`` (B, clip_samples) float32,
+        Batches are dicts of stacked tensors: ``audio`` (B, clip_samples) float32 (with a
+        ``window``: (B, window, clip_samples), and ``within_terrain`` (B,) bool),
         ``terrain`` (B,) int64, and the other fields of :class:`ClipShardDataset`, (B,) each.
         ``len(loader)`` is not defined (the dataset is an IterableDataset); the clips per
         epoch are ``loader.dataset.count()``.

@@ -162,6 +162,12 @@ def read_shard(path: str | os.PathLike[str], expected_sha256: str | None = None)
     return arrays
 
 
+def window_clips(ends: np.ndarray, window: int) -> np.ndarray:
+    """The clips ``(n, window)`` of the windows ending at clips ``ends``; a window that would start
+    before its episode repeats the first clip."""
+    return np.clip(np.asarray(ends)[:, None] + np.arange(-window + 1, 1)[None, :], 0, None)
+
+
 def stack_clips(audio: list[np.ndarray], keys: np.ndarray) -> np.ndarray:
     """The int16 clips ``audio[episode][clip]`` of ``keys`` ``(U, 2)`` as float32 in [-1, 1), ``(U, samples)``."""
     return np.stack([audio[e][c] for e, c in keys]) / np.float32(32768.0)
