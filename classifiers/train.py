@@ -501,7 +501,7 @@ def last_checkpoint_path(out: str | os.PathLike[str]) -> Path:
     ``NAME.pt``, else ``out`` + ``.last.pt`` (``m_lr0.01`` and ``m_lr0.05`` had shared
     ``m_lr0.last.pt``)."""
     out = Path(out)
-    return out.with_name((out.name[:-3] if out.name.endswith(".pt") else out.name) + ".last.pt")
+    return out.with_name(out.name.removesuffix(".pt") + ".last.pt")
 
 
 def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = print,

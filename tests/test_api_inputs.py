@@ -152,8 +152,8 @@ def test_environment_arguments_that_would_be_ignored_or_fail_later(tmp_path):
                             (dict(course_seed=-1), "course_seed must be a whole number >= 0"),
                             (dict(return_audio="no"), "return_audio must be True or False"),
                             (dict(sim_config=[]), "sim_config must be a terrain_gym.simulator.SimConfig or a dict"),
-                            (dict(sim_config={"solver": 20}), r"sim_config: SimConfig has no field 'solver'; it "
-                                                              r"has: .*solver_iterations"),
+                            (dict(sim_config={"solver": 20}),
+                             r"sim_config: SimConfig has no field 'solver'; it has: .*solver_iterations"),
                             (dict(noise="street", snr_db="5"), r"snr_db \(the CLI's --snr\) must be a number of dB"),
                             (dict(noise="street", snr_db=True), r"must be a number of dB .*got True"),
                             (dict(n_audio_clips=True), "n_audio_clips must be a whole number of clips"),

@@ -616,7 +616,7 @@ def make_belief_source(spec: BeliefSpec):
 def _check_clip_length(source: Any, spec: object) -> Any:
     """``source``, unless it declares a ``clip_samples`` other than the environment's 200 ms clip
     (a classifier of 300 ms clips failed at the first step)."""
-    theirs, ours = getattr(source, "clip_samples", None), int(round(STEP_S * SAMPLE_RATE))
+    theirs, ours = getattr(source, "clip_samples", None), round(STEP_S * SAMPLE_RATE)
     if isinstance(theirs, (int, np.integer)) and theirs != ours:
         raise ValueError(f"belief_source {spec!r} classifies {1000 * theirs / SAMPLE_RATE:g} ms clips ({theirs} "
                          f"samples), but the environment gives it one {1000 * STEP_S:g} ms clip ({ours} samples at "
@@ -624,9 +624,11 @@ def _check_clip_length(source: Any, spec: object) -> Any:
     return source
 
 
-def _reward_weights(weights: object, base: RewardWeights = RewardWeights()) -> RewardWeights:
-    """``RewardWeights`` from None (``base``: the id's defaults), an instance, or a dict of its
-    fields (what ``--env-kwargs`` JSON gives) that replace those of ``base``."""
+def _reward_weights(weights: object, base: RewardWeights | None = None) -> RewardWeights:
+    """``RewardWeights`` from None (``base``: the id's defaults, ``RewardWeights()`` unless
+    given), an instance, or a dict of its fields (what ``--env-kwargs`` JSON gives) that
+    replace those of ``base``."""
+    base = base or RewardWeights()
     if weights is None:
         return base
     if isinstance(weights, RewardWeights):
