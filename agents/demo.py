@@ -62,11 +62,19 @@ def run_demo(out: str | Path = "runs/demo", policy: str = "ppo", classifier: str
 
 
 def format_summary(summary: dict[str, Any]) -> str:
+    from terrain_gym.envs.costs import RewardWeights
+
+    zones = dict(zip(TERRAIN_NAMES, RewardWeights().speed_limit_per_class()))  # the demo's environment's
     lines = [f"{'terrain':18s} {'steps':>6s} {'speed m/s':>10s} {'belief ok':>10s} {'vib m/s2':>9s} {'slip m/s':>9s} "
              f"{'over zone':>10s}"]
     for r in summary["terrains"]:
+        over = f"{100 * r['over_speed_limit']:9.1f}%" if np.isfinite(zones[r["terrain"]]) else f"{'-':>10s}"
         lines.append(f"{r['terrain']:18s} {r['steps']:6d} {r['mean_speed_mps']:10.2f} {100 * r['belief_accuracy']:9.1f}% "
-                     f"{r['vibration_mps2']:9.2f} {r['slip_mps']:9.3f} {100 * r['over_speed_limit']:9.1f}%")
+                     f"{r['vibration_mps2']:9.2f} {r['slip_mps']:9.3f} {over}")
+    limits = sorted({v for v in zones.values() if np.isfinite(v)})
+    if limits:  # a share of the steps, by any margin: a mean speed at the limit is over about a third of them
+        lines.append(f"over zone: the share of a terrain's steps measured above its speed zone "
+                     f"({', '.join(f'{v:g}' for v in limits)} m/s indoors), by any margin; - where it has none")
     done = "finished" if summary["completed"] else ("stuck" if summary["stuck"] else "did not finish")
     lines.append(f"{summary['course']}: {done} in {summary['steps'] * 0.2:.1f} s, return {summary['return']:.2f}, "
                  f"mean speed {summary['mean_speed_mps']:.2f} m/s, belief accuracy {100 * summary['belief_accuracy']:.1f} %")

@@ -301,13 +301,20 @@ def evaluate_agent(
     return result, first
 
 
+TABLE_COLUMNS = (  # result key, heading (with its unit), scale, decimals; the JSON keeps fractions
+    ("return", "return", 1.0, 3), ("completion_time_s", "time (s)", 1.0, 1), ("mean_speed_mps", "speed (m/s)", 1.0, 3),
+    ("vibration_over_limit", "vib. over %", 100.0, 1), ("over_speed_limit", "zone over %", 100.0, 1),
+    ("mean_slip_mps", "slip (m/s)", 1.0, 3), ("stuck", "stuck %", 100.0, 1), ("belief_accuracy", "belief %", 100.0, 1),
+)
+
+
 def format_table(result: dict[str, Any]) -> str:
-    cols = ("return", "completion_time_s", "mean_speed_mps", "vibration_over_limit", "over_speed_limit",
-            "mean_slip_mps", "stuck", "belief_accuracy")
-    head = f"{'condition':34s}" + "".join(f"{c[:14]:>15s}" for c in cols)
+    """The conditions' table as ``evaluate-agent`` prints it: shares as percentages (of the
+    steps; ``stuck``: of the episodes), headings with their units (names were cut at 14)."""
+    head = f"{'condition':34s}" + "".join(f"{heading:>13s}" for _, heading, _, _ in TABLE_COLUMNS)
     lines = [head, "-" * len(head)]
     for name, row in result["conditions"].items():
-        lines.append(f"{name:34s}" + "".join(f"{row[c]:15.3f}" for c in cols))
+        lines.append(f"{name:34s}" + "".join(f"{scale * row[key]:13.{digits}f}" for key, _, scale, digits in TABLE_COLUMNS))
     return "\n".join(lines)
 
 
@@ -353,16 +360,20 @@ def robustness_figure(result: dict[str, Any], path: str | Path) -> dict[str, int
                    if f"{clf}/{cat}@{snr:g}dB" in rows]
             if not pts:
                 continue
-            pts = ([(0, clean)] if clean else []) + pts
             for ax, key in zip(axes, ("return", "belief_accuracy")):
-                xs, ys = [x for x, _ in pts], [r[key] for _, r in pts]
-                ax.plot(xs, ys, marker=marker, color=f"C{k}", markersize=4, linestyle="none")
+                ax.plot([x for x, _ in pts], [r[key] for _, r in pts], marker=marker, color=f"C{k}", markersize=4,
+                        linestyle="none")
+                joined = ([(0, clean)] if clean else []) + pts  # each curve starts at the clean point
+                xs, ys = [x for x, _ in joined], [r[key] for _, r in joined]
                 for i in range(len(xs) - 1):  # lines join neighbouring conditions only: none across an SNR not run
                     if xs[i + 1] - xs[i] == 1:
                         ax.plot(xs[i:i + 2], ys[i:i + 2], style, color=f"C{k}")
             drawn["curves"] += 1
             used_classifiers.add(clf)
             used_categories.add(cat)
+        if clean and clf in used_classifiers:  # once, in black: no noise (it took the last category's colour)
+            for ax, key in zip(axes, ("return", "belief_accuracy")):
+                ax.plot([0], [clean[key]], marker=marker, color="black", markersize=6, linestyle="none")
         phone = rows.get(f"{clf}/clean/phone")
         if phone:
             for ax, key in zip(axes, ("return", "belief_accuracy")):
@@ -378,12 +389,14 @@ def robustness_figure(result: dict[str, Any], path: str | Path) -> dict[str, int
         ax.grid(alpha=0.3)
     if used_classifiers:
         # Two keys: colour is the noise, line and marker the classifier (drawn black for the phone).
+        # "best": where the fewest points lie (a fixed corner hid the clean column's).
         axes[0].legend(handles=[Line2D([], [], color=f"C{NOISE_CATEGORIES.index(c)}", lw=2, label=c)
-                                for c in NOISE_CATEGORIES if c in used_categories], title="noise", fontsize=7, title_fontsize=7,
-                       loc="lower left")
+                                for c in NOISE_CATEGORIES if c in used_categories]
+                       + [Line2D([], [], color="black", lw=2, label="none (clean, phone)")],
+                       title="noise", fontsize=7, title_fontsize=7, loc="best")
         axes[1].legend(handles=[Line2D([], [], color="black", linestyle=styles[c][0], marker=styles[c][1],
                                        label=f"{c} classifier") for c in order if c in used_classifiers],
-                       handlelength=4, fontsize=7, loc="lower left")
+                       handlelength=4, fontsize=7, loc="best")
     else:
         for ax in axes:
             ax.text(0.5, 0.5, "no noisy or phone conditions evaluated\n(use --grid quick or full,\nor name them in "

@@ -264,10 +264,12 @@ def write_figures(result: dict[str, Any], folder: str | Path) -> list[Path]:
     bars = ax.bar(names, [100 * (r or 0.0) for r in recall], color="#4477aa")
     for bar, r in zip(bars, recall):  # a class without windows has no recall: "n/a", not a 0 % bar
         ax.text(bar.get_x() + bar.get_width() / 2, 100 * (r or 0.0) + 1, "n/a" if r is None else f"{100 * r:.1f}",
-                ha="center", va="bottom", fontsize=7)
+                ha="center", va="bottom", fontsize=7, zorder=3,  # over the mean line, which struck them through
+                bbox={"facecolor": "white", "edgecolor": "none", "pad": 0.6})
     known = [r for r in recall if r is not None]
     if known:
-        ax.axhline(100 * np.mean(known), color="black", lw=0.8, ls="--", label=f"mean {100 * np.mean(known):.1f} %")
+        ax.axhline(100 * np.mean(known), color="black", lw=0.8, ls="--", label=f"mean {100 * np.mean(known):.1f} %",
+                   zorder=2)
         ax.legend(fontsize=7, loc="lower right")
     ax.set_ylabel("recall (%)")
     ax.set_ylim(0, 108)

@@ -574,7 +574,7 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
         else:  # a .last.pt before 0.20.0 kept no streams: new ones for the epochs left
             rng = np.random.default_rng([cfg.seed, 0x7A1, state["epoch"]])
             generator.manual_seed(cfg.seed + 1000 * state["epoch"])
-        log(f"resuming after epoch {state['epoch']} (best val accuracy {state['best_accuracy']:.4f})")
+        log(f"resuming after epoch {state['epoch']} (best val accuracy {100 * state['best_accuracy']:.2f} %)")
     if not cfg.noise_aware and not stems:
         train_set.cache_log_spectrograms(frontend.config)
     val_set.cache_log_spectrograms(frontend.config)
@@ -619,7 +619,8 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
         entry = {"epoch": state["epoch"], "loss": total_loss / iters_per_epoch, "val_accuracy": val["accuracy"],
                  "seconds": round(time.perf_counter() - started, 1)}
         state["history"].append(entry)
-        log(f"epoch {entry['epoch']}: loss {entry['loss']:.4f}, val accuracy {val['accuracy']:.4f} ({entry['seconds']} s)")
+        log(f"epoch {entry['epoch']}: loss {entry['loss']:.4f}, val accuracy {100 * val['accuracy']:.2f} % "
+            f"({entry['seconds']} s)")
         extra = {"train_config": asdict(cfg), "val": val, "history": state["history"], **data_info}
         with interrupts_deferred():  # Ctrl-C between the two saves left a best model with no .last.pt to resume
             if val["accuracy"] > state["best_accuracy"]:

@@ -159,7 +159,7 @@ def _noise_spectra(args: argparse.Namespace, clips: list[np.ndarray], out: Path,
                                                  for c in clip_fractions], axis=0)]
                 for cat, z in noises.items()}
     noise_db = {cat: normalised_psd_db(z)[1] for cat, z in noises.items()}
-    names = [f"{lo / 1000:.3g}-{hi / 1000:.3g} kHz" for lo, hi in NOISE_BANDS_HZ]
+    names = [f"{lo / 1000:.2g}-{hi / 1000:.2g} kHz" for lo, hi in NOISE_BANDS_HZ]  # 0.02-0.5, ..., 11-22 (as the README)
     print(f"SNR (dB) in each band at 0 dB over the whole spectrum ({bank.describe()}):")
     print(f"  {'noise':<16}" + "".join(f"{n:>13}" for n in names))
     for cat, row in band_snr.items():
@@ -325,8 +325,8 @@ def _cmd_evaluate_classifier(args: argparse.Namespace) -> int:
     if result["episodes_seen_in_training"]:
         seen = result["episodes_seen_in_training"]
         were = "was a training or validation episode" if len(seen) == 1 else "were training or validation episodes"
-        print(f"note: {len(seen)} of the evaluated episodes of {args.data} ({', '.join(map(str, seen[:8]))}"
-              f"{', ...' if len(seen) > 8 else ''}) {were} of the model's data: the same "
+        which = f"episode{'s' if len(seen) > 1 else ''} {', '.join(map(str, seen[:8]))}{', ...' if len(seen) > 8 else ''}"
+        print(f"note: {len(seen)} of the evaluated episodes of {args.data} ({which}) {were} of the model's data: the same "
               "seed makes the same episodes, and their split depends on the episode count. These figures are not on "
               "held-out locations; generate with another --seed for those")
     if result["split"] == "all" and set(result["splits_evaluated"]) & {"train", "val"}:
@@ -564,7 +564,8 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--data", required=True, help="generated dataset folder")
     bl.add_argument("--features", nargs="*", default=None, help="feature sets (default: all)")
     bl.add_argument("--classifiers", nargs="*", default=None, help="classifiers (default: all)")
-    bl.add_argument("--max-clips", type=int, default=None, help="clips per split (class-balanced subset)")
+    bl.add_argument("--max-clips", type=int, default=None, help="clips per split, a class-balanced subset (train and val each: pooled, the training "
+                    "set holds up to twice as many)")
     bl.add_argument("--json", default=None, help="write the table here")
     bl.add_argument("--seed", type=seed_arg, default=0, help="seed")
     bl.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -593,8 +594,9 @@ class DefaultsHelpFormatter(argparse.HelpFormatter):
 
     def _get_help_string(self, action: argparse.Action) -> str | None:
         text = action.help or ""
-        if (action.default in (None, False, argparse.SUPPRESS) or "default" in text.lower()
-                or not action.option_strings):
+        # By identity: 0 == False, and a default of 0 (--seed) is a default to show.
+        if (action.default is None or action.default is False or action.default == argparse.SUPPRESS
+                or "default" in text.lower() or not action.option_strings):
             return text
         shown = " ".join(map(str, action.default)) if isinstance(action.default, (list, tuple)) else str(action.default)
         return f"{text} (default: {shown.replace('%', '%%')})"  # the help is a %-format string

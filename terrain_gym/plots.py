@@ -89,6 +89,11 @@ def map_key_axes(ax):
     return make_axes_locatable(ax).append_axes("bottom", size=0.12, pad=0.5)
 
 
+SPEED_SCALE_MPS = (0.0, 1.2)
+"""The colour scale of every map coloured by speed: standstill to the P3-DX's top speed, so maps
+compare by colour (each spanned its own run's speeds: a constant 0.6 m/s drive's dips showed dark)."""
+
+
 def map_colorbar(fig, mappable, ax, label: str) -> None:
     """A horizontal colour bar under a course map (:func:`map_key_axes`)."""
     fig.colorbar(mappable, cax=map_key_axes(ax), label=label, orientation="horizontal")
@@ -109,6 +114,7 @@ def trajectory_figure(course: Course, trace: ContactTrace, path: str | os.PathLi
         segs = np.stack([xy[:-1], xy[1:]], axis=1)
         lc = LineCollection(segs, cmap="viridis", linewidth=2.5, capstyle="round")
         lc.set_array(speed[1:])
+        lc.set_clim(*SPEED_SCALE_MPS)
         ax.add_collection(lc)
         map_colorbar(fig, lc, ax, "speed (m/s)")
     ax.autoscale_view()
@@ -171,8 +177,10 @@ def noise_spectra_figure(freq_hz: np.ndarray, robot_db: np.ndarray, noise_db: di
         ax.semilogx(freq_hz[keep], noise_db[name][keep], color="tab:red", lw=1.0, label="noise at 0 dB SNR")
         for (lo, hi), snr in zip(bands, band_snr[name]):
             ax.axvspan(max(lo, 20.0), hi, color="tab:blue" if snr >= 0 else "tab:orange", alpha=0.08)
-            ax.text(np.sqrt(max(lo, 20.0) * hi), 0.97, f"{round(snr) + 0:+d}", transform=ax.get_xaxis_transform(),
-                    ha="center", va="top", fontsize=7)  # round(-0.4) + 0 is 0, printed "+0" (not "-0")
+            # Whole dB, but a tenth within half a dB of 0: -0.45 was printed "+0" on an orange (negative) band.
+            said = f"{snr:+.1f}" if abs(snr) < 0.5 else f"{round(snr):+d}"
+            ax.text(np.sqrt(max(lo, 20.0) * hi), 0.97, said, transform=ax.get_xaxis_transform(),
+                    ha="center", va="top", fontsize=7)
         ax.axvline(11025.0, color="grey", lw=0.8, ls="--")  # the front end keeps the bins below
         ax.set_title(name, fontsize=9)
         ax.set_xlabel("frequency (Hz)", fontsize=8)

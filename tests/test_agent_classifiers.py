@@ -224,13 +224,16 @@ def test_the_robustness_figure_draws_every_classifier(tmp_path, monkeypatch):
     assert drawn == {"curves": 4, "phone": 4}
     assert figures[-1][-1] == ["clean classifier", "mine classifier", "theirs classifier", "mic-robust classifier"]
     phone_x = 5
-    markers = {m for xs, colour, m in figures[-1][0] if colour == "black"}
-    assert markers == {"o", "^", "D", "v"}  # a marker each: the shipped keep theirs, the others take new ones
-    offsets = sorted(xs[0] - phone_x for xs, colour, _ in figures[-1][0] if colour == "black")
+    phones = [(xs, m) for xs, colour, m in figures[-1][0] if colour == "black" and xs[0] > 1]
+    assert {m for _, m in phones} == {"o", "^", "D", "v"}  # a marker each: the shipped keep theirs, the others new
+    offsets = sorted(xs[0] - phone_x for xs, _ in phones)
     assert len(set(offsets)) == 4 and all(abs(o) < 0.4 for o in offsets)  # side by side, within the phone column
+    # The clean point: once per classifier, black (no noise); it took the last category's colour before 0.20.0.
+    cleans = [(colour, m) for xs, colour, m in figures[-1][0] if xs == (0,) and m not in ("None", "")]
+    assert sorted(m for _, m in cleans) == sorted(["o", "^", "D", "v"]) and {c for c, _ in cleans} == {"black"}
     # The shipped three alone: their phone points where they always were.
     shipped = {**rows("clean"), **rows("noise-aware"), **rows("mic-robust")}
     robustness_figure({"policy": "slow", "conditions": shipped}, tmp_path / "shipped.png")
-    offsets = sorted(xs[0] - phone_x for xs, colour, _ in figures[-1][0] if colour == "black")
+    offsets = sorted(xs[0] - phone_x for xs, colour, _ in figures[-1][0] if colour == "black" and xs[0] > 1)
     assert offsets == pytest.approx([-0.15, 0.0, 0.15])
     assert (tmp_path / "all.png").stat().st_size > 1000

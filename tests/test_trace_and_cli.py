@@ -315,5 +315,6 @@ def test_help_shows_the_defaults_its_text_does_not(capsys):
         main(["train-classifier", "--help"])
     text = " ".join(capsys.readouterr().out.split())
     assert "at most this many epochs (default: 30)" in text and "(default: 0.01)" in text
+    assert "--seed SEED seed (default: 0)" in text  # 0 == False: a 0 default was hidden
     assert "default: None" not in text and "default: False" not in text
     assert "clip length, ms; default: the dataset's" in text  # said in its own words: not twice

@@ -8,6 +8,7 @@ import numpy as np
 
 from terrain_gym.envs.rollout import EpisodeLog
 from terrain_gym.plots import (
+    SPEED_SCALE_MPS,
     _pyplot,
     course_figure,
     draw_course,
@@ -43,6 +44,7 @@ def trajectory_map(log: EpisodeLog, path: str | os.PathLike[str], title: str = "
             key.legend(handles=[Patch(color=c, label=n) for c, n in zip(wrong_right, ("wrong", "correct"))],
                        loc="center", ncol=2, fontsize=8, frameon=False)
         else:
+            lc.set_clim(*SPEED_SCALE_MPS)
             map_colorbar(fig, lc, ax, label)
         ax.autoscale_view()
     axes[0].set_title(title or f"{log.course.name}: speed")
@@ -67,6 +69,9 @@ def belief_timeline(log: EpisodeLog, path: str | os.PathLike[str], title: str = 
     axes[1].set_ylabel("true")
     axes[2].plot(t, log.speed_mps, label="measured")
     axes[2].plot(t, log.command_mps, "--", label="commanded")
+    if log.speed_limit_mps is not None and np.isfinite(log.speed_limit_mps).any():  # the zones driven through
+        axes[2].plot(t, np.where(np.isfinite(log.speed_limit_mps), log.speed_limit_mps, np.nan), color="tab:red",
+                     lw=1.0, ls=":", label="speed zone limit")
     axes[2].set_ylabel("speed (m/s)")
     axes[2].set_xlabel("time (s)")
     axes[2].legend(fontsize=7)

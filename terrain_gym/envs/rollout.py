@@ -37,6 +37,7 @@ class EpisodeLog:
     truncated: bool
     audio: list[np.ndarray] = field(default_factory=list)
     frames: list[np.ndarray] = field(default_factory=list)
+    speed_limit_mps: np.ndarray | None = None  # the speed zone under the robot, inf outside zones
 
     @property
     def n_steps(self) -> int:
@@ -51,7 +52,8 @@ class EpisodeLog:
         on = self.terrain_index >= 0
         return {
             "return": float(self.reward.sum()),
-            "completion_time_s": float(self.time_s[-1]) if self.finished else float("nan"),
+            # Rounded to the microsecond: the simulator's clock sums 1/240 s steps (76.6000000000125).
+            "completion_time_s": round(float(self.time_s[-1]), 6) if self.finished else float("nan"),
             "completed": float(self.finished),
             "mean_speed_mps": float(self.speed_mps.mean()),
             "vibration_over_limit": float(self.vibration_over_limit.mean()),
@@ -116,6 +118,7 @@ def run_episode(env, policy: Policy, seed: int | None = None, keep_audio: bool =
         truncated=bool(truncated),
         audio=audio,
         frames=frames,
+        speed_limit_mps=col("speed_limit_mps"),
     )
 
 
