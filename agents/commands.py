@@ -93,7 +93,7 @@ def _cmd_evaluate_agent(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from agents.evaluate import evaluate_agent, format_table, select_conditions, write_agent_figures
-    from terrain_gym.fileio import check_writable_file, check_writable_folder, write_json
+    from terrain_gym.fileio import check_writable_file, check_writable_folder, interrupts_deferred, write_json
 
     if args.json:
         check_writable_file(args.json, "--json")
@@ -107,12 +107,13 @@ def _cmd_evaluate_agent(args: argparse.Namespace) -> int:
                                       course=args.course, on_episode=lambda: bar.update(1), conditions=names,
                                       demand=args.demand, classifiers=classifiers)
     print(format_table(result))
-    if args.json:
-        write_json(args.json, result)
-        print(f"wrote {args.json}")
-    if args.figures:
-        for p in write_agent_figures(result, logs, args.figures):
-            print(f"wrote {p}")
+    with interrupts_deferred():  # Ctrl-C here left this run's JSON beside the last run's figures
+        if args.json:
+            write_json(args.json, result)
+            print(f"wrote {args.json}")
+        if args.figures:
+            for p in write_agent_figures(result, logs, args.figures):
+                print(f"wrote {p}")
     return 0
 
 

@@ -38,7 +38,7 @@ def run_demo(out: str | Path = "runs/demo", policy: str = "ppo", classifier: str
     from terrain_gym.envs import CAMPUS_ENV_ID
     from terrain_gym.envs.figures import belief_timeline, trajectory_map
     from terrain_gym.envs.rollout import run_episode
-    from terrain_gym.fileio import check_writable_folder, write_json
+    from terrain_gym.fileio import check_writable_folder, interrupts_deferred, write_json
 
     folder = Path(out)
     check_writable_folder(folder, "--out")  # now, not after the whole episode
@@ -50,14 +50,15 @@ def run_demo(out: str | Path = "runs/demo", policy: str = "ppo", classifier: str
             log = run_episode(env, pol, seed=seed, keep_audio=True, on_step=lambda n: bar.update(1))
     finally:
         env.close()
-    write_wav(folder / "demo.wav", np.concatenate(log.audio))
-    trajectory_map(log, folder / "trajectory.png", title=f"demo: {policy} policy, {classifier} DCNN-ST on campus")
-    belief_timeline(log, folder / "belief_timeline.png",
-                    title=f"demo: {policy} policy, {classifier} DCNN-ST: belief against the true terrain")
     summary = {"policy": policy, "classifier": classifier, "course": log.course.name, "seed": seed,
                "steps": log.n_steps, **log.metrics(), "terrains": per_terrain_summary(log),
                "files": ["demo.wav", "trajectory.png", "belief_timeline.png", "summary.json"]}
-    write_json(folder / "summary.json", summary)
+    with interrupts_deferred():  # all four of this episode's files, or Ctrl-C left a mix with the last run's
+        write_wav(folder / "demo.wav", np.concatenate(log.audio))
+        trajectory_map(log, folder / "trajectory.png", title=f"demo: {policy} policy, {classifier} DCNN-ST on campus")
+        belief_timeline(log, folder / "belief_timeline.png",
+                        title=f"demo: {policy} policy, {classifier} DCNN-ST: belief against the true terrain")
+        write_json(folder / "summary.json", summary)
     return summary
 
 

@@ -8,9 +8,12 @@ import os
 import sys
 import time
 import warnings
+import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from agents.policies import saved_model_algo
 from terrain_gym import __version__
@@ -278,6 +281,27 @@ def _finished_model(out: Path, checkpoint: Path | None, algo: str) -> Path | Non
     return checkpoint
 
 
+def _continue_evaluations(evaluation, path: Path, steps_done: int) -> None:
+    """Give a resumed run's ``EvalCallback`` the interrupted run's evaluations up to the steps it
+    resumes from, and their best mean return: a fresh one rewrote ``evaluations.npz`` from empty
+    and replaced ``DIR/best`` at its first evaluation, however it scored."""
+    if not path.is_file():
+        return
+    try:
+        with np.load(path) as old:
+            keep = old["timesteps"] <= steps_done  # none from after the checkpoint resumed from
+            evaluation.evaluations_timesteps = old["timesteps"][keep].tolist()
+            evaluation.evaluations_results = old["results"][keep].tolist()
+            evaluation.evaluations_length = old["ep_lengths"][keep].tolist()
+            if "successes" in old.files:
+                evaluation.evaluations_successes = old["successes"][keep].tolist()
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile) as err:
+        print(f"--resume: {path} is unreadable ({type(err).__name__}); the evaluations start afresh")
+        return
+    if evaluation.evaluations_results:
+        evaluation.best_mean_reward = max(float(np.mean(r)) for r in evaluation.evaluations_results)
+
+
 def _load_replay_buffer(model, checkpoint: Path) -> None:
     """Give a resumed off-policy model the replay buffer saved with ``checkpoint``, or say that it
     resumes without one (an empty buffer: SAC would train on its first few new steps)."""
@@ -383,12 +407,16 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
             kwargs.update(gamma=cfg.gamma, buffer_size=cfg.buffer_size)
         model = algo("MlpPolicy", envs, **kwargs)
     period = max(1, cfg.checkpoint_every // cfg.n_envs)
+    evaluation = EvalCallback(eval_env, n_eval_episodes=cfg.eval_episodes, eval_freq=max(1, cfg.eval_every // cfg.n_envs),
+                              callback_on_new_best=_atomic_best(out / "best" / "best_model.zip"),
+                              log_path=str(out / "eval"), deterministic=True,
+                              verbose=int(progress))  # --quiet: DIR/eval/evaluations.npz only
+    if resume:
+        _continue_evaluations(evaluation, out / "eval" / "evaluations.npz", model.num_timesteps)
     callbacks = CallbackList([
         _progress_callback(cfg.timesteps, model.num_timesteps, enabled=progress),
         _atomic_checkpoints(period, ckpt_dir),
-        EvalCallback(eval_env, n_eval_episodes=cfg.eval_episodes, eval_freq=max(1, cfg.eval_every // cfg.n_envs),
-                     callback_on_new_best=_atomic_best(out / "best" / "best_model.zip"), log_path=str(out / "eval"),
-                     deterministic=True, verbose=int(progress)),  # --quiet: DIR/eval/evaluations.npz only
+        evaluation,
     ])
     remaining = cfg.timesteps - model.num_timesteps
     start = time.perf_counter()

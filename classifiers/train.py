@@ -512,6 +512,9 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
     last_path = last_checkpoint_path(cfg.out)
     if resume and not last_path.is_file():  # as train-agent: a mistyped --out is not a new run
         raise FileNotFoundError(f"--resume: no {last_path} to resume from; start without --resume")
+    if not resume and last_path.is_file():  # as train-agent: a new run there overwrote an interrupted one's state
+        raise ValueError(f"--out {cfg.out} holds a run already ({last_path.name}): add --resume to continue it (a "
+                         f"finished run resumes as done), or delete {last_path} (or give another --out) to train afresh")
     check_writable_file(cfg.out, "--out")  # now, not after the first epoch
     manifest = read_manifest(cfg.data)
     stems = [StemMix(cfg.data, stem, "train", level_db, option, cfg.stem_share)  # a bad stem fails first

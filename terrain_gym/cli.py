@@ -8,6 +8,8 @@ included) or 1 (other failure: an unwritable output, a full disk).
 from __future__ import annotations
 
 import argparse
+import errno
+import os
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Sequence
@@ -307,7 +309,7 @@ def _note_unusual_data(data: str, parameters: dict[str, Any], snr_grid: bool = F
 def _cmd_evaluate_classifier(args: argparse.Namespace) -> int:
     from classifiers.evaluate import evaluate_checkpoint, write_figures
     from terrain_gym.dataset.shards import DatasetError, read_manifest
-    from terrain_gym.fileio import write_json
+    from terrain_gym.fileio import interrupts_deferred, write_json
 
     if args.json:
         check_writable_file(args.json, "--json")
@@ -357,12 +359,13 @@ def _cmd_evaluate_classifier(args: argparse.Namespace) -> int:
         print(snr_table_markdown(result))
         print("windows within one terrain:")
         print(snr_table_markdown(result, within_terrain=True))
-    if args.json:
-        write_json(args.json, result)
-        print(f"wrote {args.json}")
-    if args.figures:
-        for path in write_figures(result, args.figures):
-            print(f"wrote {path}")
+    with interrupts_deferred():  # Ctrl-C here left this run's JSON beside the last run's figures
+        if args.json:
+            write_json(args.json, result)
+            print(f"wrote {args.json}")
+        if args.figures:
+            for path in write_figures(result, args.figures):
+                print(f"wrote {path}")
     return 0
 
 
@@ -612,11 +615,26 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"terrain-gym: error: {err}", file=sys.stderr)
         return 2
     except (OSError, RuntimeError) as err:
+        # The system's bare "[Errno 28] No space left on device" (the writers that know their file say more).
+        if isinstance(err, OSError) and err.errno == errno.ENOSPC and err.strerror == os.strerror(errno.ENOSPC):
+            where = f" while writing {err.filename!r}" if err.filename else ""
+            err = OSError(f"no space left on the device{where}: free some space and rerun the same command")
         print(f"terrain-gym: error: {err}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print("terrain-gym: interrupted", file=sys.stderr)
+        print(f"terrain-gym: interrupted{INTERRUPTED_HINTS.get(args.command, '')}", file=sys.stderr)
         return 130
+
+
+INTERRUPTED_HINTS = {  # what a rerun does, for the commands that go on where they stopped or cannot
+    "generate": "; rerun the same command to continue (finished episodes are kept)",
+    "render-traces": "; rerun the same command to continue (finished episodes are kept)",
+    "train-classifier": "; rerun the same command with --resume to continue from the last finished epoch",
+    "evaluate-agent": "; it cannot resume: a rerun starts again (--conditions runs a part of the grid)",
+    "evaluate-classifier": "; it cannot resume: a rerun starts again",
+    "baselines": "; it cannot resume: a rerun starts again",
+    "calibrate": "; it cannot resume: a rerun starts again",
+}
 
 
 if __name__ == "__main__":

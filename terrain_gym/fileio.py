@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import glob
 import hashlib
 import json
 import os
@@ -31,9 +32,12 @@ def atomic_path(path: str | os.PathLike[str], suffix: str = "") -> Iterator[Path
     folder = target.parent if str(target.parent) else Path(".")
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        # The temporary name adds about 20 characters: a target name near the file system's
-        # 255-byte limit gets a shortened (still recognisable) prefix.
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{target.name[:120]}.", suffix=suffix + ".tmp")
+        # The temporary name adds about 30 characters: a target name near the file system's
+        # 255-byte limit gets a shortened (still recognisable) prefix. It carries the writer's
+        # process id, so that a later write of the same file removes what a killed one left.
+        stem = target.name[:120]
+        _remove_stale_temporaries(folder, stem)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{stem}.{os.getpid()}.", suffix=suffix + ".tmp")
     except OSError as err:
         raise OSError(f"cannot write to folder {str(folder)!r}: {_why(folder, err)}") from err
     os.close(fd)
@@ -65,6 +69,25 @@ def interrupts_deferred() -> Iterator[None]:
         signal.signal(signal.SIGINT, signal.default_int_handler)
     if caught:
         raise KeyboardInterrupt
+
+
+def _remove_stale_temporaries(folder: Path, stem: str) -> None:
+    """Delete the temporary files of ``stem`` in ``folder`` whose writer process is gone (a run
+    killed while writing: nothing else removed them, and a resumed run's output kept them)."""
+    for path in folder.glob(f".{glob.escape(stem)}.*.tmp"):
+        pid = path.name[len(stem) + 2:].split(".", 1)[0]
+        if pid.isdigit() and not _process_alive(int(pid)):
+            path.unlink(missing_ok=True)
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)  # signal 0: asks only whether the process exists
+    except (ProcessLookupError, OverflowError):  # none with that id (or no such id at all)
+        return False
+    except PermissionError:  # another user's
+        return True
+    return True
 
 
 def write_bytes(path: str | os.PathLike[str], data: bytes | memoryview, suffix: str = "") -> None:

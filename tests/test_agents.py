@@ -433,3 +433,22 @@ def test_the_training_bar_counts_to_where_training_stops(n_steps, n_envs, done, 
     callback.on_training_start({}, {})
     assert callback.bar.total == end
     callback.on_training_end()
+
+
+def test_a_resumed_run_keeps_its_evaluations_and_their_best(tmp_path, capsys):
+    from types import SimpleNamespace
+
+    from agents.train import _continue_evaluations
+
+    path = tmp_path / "evaluations.npz"
+    np.savez(path, timesteps=[512, 1024, 1536], results=[[0.5, 0.7], [2.0, 1.0], [3.0, 3.0]],
+             ep_lengths=[[10, 12], [11, 11], [9, 9]])
+    fresh = SimpleNamespace(evaluations_timesteps=[], evaluations_results=[], evaluations_length=[],
+                            evaluations_successes=[], best_mean_reward=-np.inf)
+    _continue_evaluations(fresh, path, steps_done=1100)  # resumed from a checkpoint of 1100 steps
+    assert fresh.evaluations_timesteps == [512, 1024]  # the one after the checkpoint is dropped
+    assert fresh.evaluations_results == [[0.5, 0.7], [2.0, 1.0]] and fresh.evaluations_length == [[10, 12], [11, 11]]
+    assert fresh.best_mean_reward == 1.5  # DIR/best is replaced only by a better evaluation (it was by any)
+    path.write_bytes(b"not an npz")
+    _continue_evaluations(fresh, path, steps_done=1100)
+    assert "evaluations.npz is unreadable" in capsys.readouterr().out

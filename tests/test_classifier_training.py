@@ -225,6 +225,11 @@ def test_resume_continues_and_refuses_other_settings(small_dataset, tmp_path):
     # Other data at the same --data path: the checkpoint's manifest id tells.
     other = tmp_path / "other"
     shutil.copytree(small_dataset, other)
+    # A new run into a run's --out is refused (before 0.20.0 it overwrote the interrupted run's state).
+    with pytest.raises(ValueError, match=r"--out .*m.pt holds a run already \(m.last.pt\): add --resume to continue "
+                                         r"it .* or delete .*m.last.pt .* to train afresh"):
+        train(TrainConfig(epochs=1, **{**base, "data": str(other)}), progress=False, log=lambda s: None)
+    out.with_suffix(".last.pt").unlink()  # as the message says
     train(TrainConfig(epochs=1, **{**base, "data": str(other)}), progress=False, log=lambda s: None)
     (other / "manifest.json").write_text((other / "manifest.json").read_text() + "\n")  # as if regenerated
     with pytest.raises(ValueError, match=r"m.last.pt was trained on another dataset \(manifest id \w+\) than the one now in"):
@@ -256,7 +261,8 @@ def test_noise_aware_fine_tuning_needs_clean_weights(trained, small_dataset, tmp
     for kwargs, message in ((dict(model="m4"), r"--model m4 \(the checkpoint: m2\); --window 5 \(the checkpoint: 1\)"),
                             (SMALL, r"channels=32 \(the checkpoint: 128\); fc_units=64 .*lstm_units=32")):
         with pytest.raises(ValueError, match=r"--init .*m2.pt is another architecture than asked: " + message):
-            train(TrainConfig(**{"data": str(small_dataset), "out": str(out), "model": "m2", "init": str(clean),
+            train(TrainConfig(**{"data": str(small_dataset), "out": str(tmp_path / "new.pt"), "model": "m2",
+                                 "init": str(clean),
                                  "epochs": 1, **kwargs}), progress=False, log=lambda s: None)
 
 

@@ -124,3 +124,21 @@ def test_ctrl_c_waits_for_files_written_together():
             written.append("again")
     finally:
         signal.signal(signal.SIGINT, before)
+
+
+def test_a_killed_writers_temporary_file_is_removed_by_the_next_write(tmp_path):
+    import subprocess
+    import sys
+
+    from terrain_gym.fileio import write_json
+
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    dead = int(gone.stdout)  # a process that has exited: what a killed writer is
+    stale = tmp_path / f".r.json.{dead}.abc123.tmp"
+    stale.write_text('{"half": ')
+    mine = tmp_path / f".r.json.{os.getpid()}.def456.tmp"  # a live writer's (this process): kept
+    mine.write_text("{}")
+    other = tmp_path / ".s.json.1.abc.tmp"  # another file's: not this write's to judge
+    other.write_text("{}")
+    write_json(tmp_path / "r.json", {"a": 1})
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["r.json", mine.name, other.name])
