@@ -93,7 +93,12 @@ def _cmd_evaluate_agent(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from agents.evaluate import evaluate_agent, format_table, select_conditions, write_agent_figures
-    from terrain_gym.fileio import check_writable_file, check_writable_folder, interrupts_deferred, write_json
+    from terrain_gym.fileio import (
+        check_writable_file,
+        check_writable_folder,
+        interrupts_deferred,
+        write_json,
+    )
 
     if args.json:
         check_writable_file(args.json, "--json")

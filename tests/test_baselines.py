@@ -234,7 +234,7 @@ def test_bad_names_and_datasets_raise_clear_errors(dataset: Path, tmp_path: Path
     with pytest.raises(ValueError, match=r"unknown split 'training'.*train, val, test"):
         extract_features(dataset, "training", "ginna")
     no_test = derived_dataset(dataset, tmp_path / "no_test", {"test": None})
-    import classifiers.baselines as baselines
+    from classifiers import baselines
 
     def no_extraction(*args, **kwargs):  # told before any features are extracted (the training split's were)
         raise AssertionError("features extracted before the empty test split was told")

@@ -132,7 +132,8 @@ def test_a_killed_writers_temporary_file_is_removed_by_the_next_write(tmp_path):
 
     from terrain_gym.fileio import write_json
 
-    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True,
+                          check=True)
     dead = int(gone.stdout)  # a process that has exited: what a killed writer is
     stale = tmp_path / f".r.json.{dead}.abc123.tmp"
     stale.write_text('{"half": ')
