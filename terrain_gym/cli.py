@@ -567,8 +567,9 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--data", required=True, help="generated dataset folder")
     bl.add_argument("--features", nargs="*", default=None, help="feature sets (default: all)")
     bl.add_argument("--classifiers", nargs="*", default=None, help="classifiers (default: all)")
-    bl.add_argument("--max-clips", type=int, default=None, help="clips per split, a class-balanced subset (train and val each: pooled, the training "
-                    "set holds up to twice as many)")
+    bl.add_argument("--max-clips", type=int, default=None,
+                    help="clips per split, a class-balanced subset (train and val each: pooled, the training set "
+                         "holds up to twice as many)")
     bl.add_argument("--json", default=None, help="write the table here")
     bl.add_argument("--seed", type=seed_arg, default=0, help="seed")
     bl.add_argument("--quiet", action="store_true", help="no progress bars")

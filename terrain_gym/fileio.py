@@ -7,6 +7,7 @@ import glob
 import hashlib
 import json
 import os
+import re
 import shutil
 import signal
 import tempfile
@@ -74,9 +75,12 @@ def interrupts_deferred() -> Iterator[None]:
 def _remove_stale_temporaries(folder: Path, stem: str) -> None:
     """Delete the temporary files of ``stem`` in ``folder`` whose writer process is gone (a run
     killed while writing: nothing else removed them, and a resumed run's output kept them)."""
+    # .STEM.PID.XXXXXXXX[.SUFFIX].tmp, XXXXXXXX mkstemp's (or copy_file's) 8 characters: strict, so
+    # that the temporary of another file whose name begins with STEM ("r.json.5") never matches.
+    ours = re.compile(rf"\.{re.escape(stem)}\.(\d+)\.[a-z0-9_]{{8}}(\.[^.]+)*\.tmp")
     for path in folder.glob(f".{glob.escape(stem)}.*.tmp"):
-        pid = path.name[len(stem) + 2:].split(".", 1)[0]
-        if pid.isdigit() and not _process_alive(int(pid)):
+        match = ours.fullmatch(path.name)
+        if match and not _process_alive(int(match.group(1))):
             path.unlink(missing_ok=True)
 
 

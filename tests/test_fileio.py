@@ -135,11 +135,13 @@ def test_a_killed_writers_temporary_file_is_removed_by_the_next_write(tmp_path):
     gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True,
                           check=True)
     dead = int(gone.stdout)  # a process that has exited: what a killed writer is
-    stale = tmp_path / f".r.json.{dead}.abc123.tmp"
+    stale = tmp_path / f".r.json.{dead}.abc12345.tmp"
     stale.write_text('{"half": ')
-    mine = tmp_path / f".r.json.{os.getpid()}.def456.tmp"  # a live writer's (this process): kept
+    mine = tmp_path / f".r.json.{os.getpid()}.def45678.tmp"  # a live writer's (this process): kept
     mine.write_text("{}")
-    other = tmp_path / ".s.json.1.abc.tmp"  # another file's: not this write's to judge
+    other = tmp_path / f".s.json.{dead}.abc12345.tmp"  # another file's: not this write's to judge
     other.write_text("{}")
+    longer = tmp_path / f".r.json.5.{dead}.abc12345.tmp"  # the temporary of "r.json.5", whose name begins alike
+    longer.write_text("{}")
     write_json(tmp_path / "r.json", {"a": 1})
-    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["r.json", mine.name, other.name])
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["r.json", mine.name, other.name, longer.name])
