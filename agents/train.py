@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -425,7 +426,11 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
         if remaining > 0:
             # The evaluation env is a DummyVecEnv on purpose (in-process, see above); the same
             # environments inside, so SB3's warning about the wrapper types does not apply.
-            with warnings.catch_warnings():
+            # EvalCallback prints; through tqdm.write those lines go above the bar, not onto it.
+            from tqdm.contrib import DummyTqdmFile
+
+            printed = contextlib.redirect_stdout(DummyTqdmFile(sys.stdout)) if progress else contextlib.nullcontext()
+            with warnings.catch_warnings(), printed:
                 warnings.filterwarnings("ignore", message="Training and eval env are not of the same type")
                 model.learn(total_timesteps=remaining, callback=callbacks,
                             reset_num_timesteps=latest is None, tb_log_name=cfg.algo)
