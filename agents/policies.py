@@ -17,8 +17,7 @@ import numpy as np
 from terrain_gym.beliefs import check_belief
 from terrain_gym.envs.costs import STEP_S, CostTable, RewardWeights
 from terrain_gym.envs.rollout import Policy, constant_speed
-from terrain_gym.envs.spectra import BANDS, n_frames
-from terrain_gym.envs.speed_adapt import OBS_MODES, SAMPLE_RATE, SCALARS, observation_layout
+from terrain_gym.envs.speed_adapt import OBS_MODES, SCALARS, observation_layout
 from terrain_gym.terrains import TERRAIN_NAMES
 
 SLOW_MPS = 0.3  # a cautious walking pace: under the vibration limit on every terrain (cost table)
@@ -207,7 +206,7 @@ def _obs_settings(path: Path, model) -> tuple[str, dict[str, Any]]:
     else:
         obs_mode, obs_kwargs = ("blind" if size == scalars else "audio"), {}
     if obs_mode == "audio":  # where no card says, the size tells the clips
-        obs_kwargs.setdefault("n_audio_clips", (size - scalars) // (n_frames(round(STEP_S * SAMPLE_RATE)) * BANDS))
+        obs_kwargs.setdefault("n_audio_clips", (size - scalars) // observation_layout("audio", 1)["audio"].stop)
     expected = max(s.stop for s in observation_layout(obs_mode, **obs_kwargs).values())
     if found is not None and expected != size:  # else SB3 fails later, once the environment is built
         said = ", ".join(f"{k} {v!r}" for k, v in {"obs_mode": obs_mode, **obs_kwargs}.items())

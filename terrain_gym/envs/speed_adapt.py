@@ -35,6 +35,7 @@ REWARD_MODES = ("physics", "belief", "oracle")
 SCALARS = ("speed_mps", "command_mps", "vibration_mps2", "slip_mps", "progress")
 NOISE_MODES = ("none", "aware", *NOISE_CATEGORIES)
 SAMPLE_RATE = 44_100
+CLIP_SAMPLES = round(STEP_S * SAMPLE_RATE)  # one step's clip: 8,820 samples
 # Finite bounds well beyond what the robot reaches (observations are clipped into them).
 OBS_BOUNDS = {"belief": (0.0, 1.0), "audio": (-1.0, 0.0), "progress": (0.0, 1.0), "speed_mps": (-2.0, 2.0),
               "vibration_mps2": (0.0, 50.0), "slip_mps": (0.0, 10.0)}
@@ -274,7 +275,7 @@ class SpeedAdaptEnv(gym.Env):
         self.needs_audio = (not self._oracle_beliefs) or obs_mode == "audio" or self.return_audio
         self.max_speed_mps = self.sim_config.max_speed_mps
         self._steps_per_clip = int(round(STEP_S * self.sim_config.physics_hz))
-        self._clip_samples = int(round(STEP_S * SAMPLE_RATE))
+        self._clip_samples = CLIP_SAMPLES
         self.observation_layout = observation_layout(self.obs_mode, self.n_audio_clips)
         size = max(s.stop for s in self.observation_layout.values())
         low = np.zeros(size, dtype=np.float32)
@@ -553,7 +554,7 @@ def observation_layout(obs_mode: str, n_audio_clips: int = 3) -> dict[str, slice
         layout["belief"] = slice(0, len(TERRAIN_NAMES))
         at = len(TERRAIN_NAMES)
     if obs_mode == "audio":
-        n = n_audio_clips * n_frames(int(round(STEP_S * SAMPLE_RATE))) * BANDS
+        n = n_audio_clips * n_frames(CLIP_SAMPLES) * BANDS
         layout["audio"] = slice(0, n)
         at = n
     for name in SCALARS:
@@ -616,7 +617,7 @@ def make_belief_source(spec: BeliefSpec):
 def _check_clip_length(source: Any, spec: object) -> Any:
     """``source``, unless it declares a ``clip_samples`` other than the environment's 200 ms clip
     (a classifier of 300 ms clips failed at the first step)."""
-    theirs, ours = getattr(source, "clip_samples", None), round(STEP_S * SAMPLE_RATE)
+    theirs, ours = getattr(source, "clip_samples", None), CLIP_SAMPLES
     if isinstance(theirs, (int, np.integer)) and theirs != ours:
         raise ValueError(f"belief_source {spec!r} classifies {1000 * theirs / SAMPLE_RATE:g} ms clips ({theirs} "
                          f"samples), but the environment gives it one {1000 * STEP_S:g} ms clip ({ours} samples at "
