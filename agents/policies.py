@@ -131,10 +131,12 @@ def sb3_policy(path: str | os.PathLike[str]) -> Policy:
 
 
 def shipped_policy_path() -> Path:
-    from terrain_gym.resources import assets_path, on_disk
+    from terrain_gym.resources import CheckoutShadowError, assets_path, on_disk
 
     try:
         node = assets_path("policies", "ppo_belief.zip")
+    except CheckoutShadowError:  # the checkout imported: installing does not help, running elsewhere does
+        raise
     except FileNotFoundError:
         raise FileNotFoundError("the shipped PPO policy (assets/policies/ppo_belief.zip) is not in this build; "
                                 "train one with `terrain-gym train-agent`") from None

@@ -5,7 +5,6 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import os
 import sys
 import time
 import warnings
@@ -20,7 +19,7 @@ from agents.policies import saved_model_algo
 from terrain_gym import __version__
 from terrain_gym.arguments import check_seed, check_whole
 from terrain_gym.envs import SPEED_ADAPT_ENV_ID
-from terrain_gym.fileio import check_writable_folder, write_json
+from terrain_gym.fileio import atomic_path, check_writable_folder, interrupts_deferred, write_json
 
 ALGOS = ("ppo", "sac")
 
@@ -161,8 +160,6 @@ def _save_checkpoint(model, folder: Path) -> Path:
     newest kept (SAC's default buffer pickles to 100+ MB)."""
     from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
-    from terrain_gym.fileio import atomic_path
-
     path = folder / f"model_{model.num_timesteps}_steps.zip"
     buffer = _buffer_path(path) if isinstance(model, OffPolicyAlgorithm) else None
     if buffer:  # the buffer first: a kill before the zip leaves the previous pair whole
@@ -193,8 +190,6 @@ def _atomic_best(path: Path):
     """Saves the model to ``path`` atomically each time ``EvalCallback`` finds a new best (its own
     ``best_model_save_path`` writes in place: a kill while saving left a truncated best model)."""
     from stable_baselines3.common.callbacks import BaseCallback
-
-    from terrain_gym.fileio import atomic_path
 
     class AtomicBest(BaseCallback):
         def _on_step(self) -> bool:
@@ -448,9 +443,9 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
             except (EOFError, BrokenPipeError, ConnectionResetError):  # its workers died of the same Ctrl-C
                 pass
     path = out / "model.zip"
-    tmp = out / "model.tmp.zip"
-    model.save(tmp)
-    os.replace(tmp, path)
-    write_json(out / "model.json", {**card, "timesteps": int(model.num_timesteps),  # the steps done (rounded up)
-                                    "train_seconds_this_run": round(time.perf_counter() - start, 1)})
+    with interrupts_deferred():  # Ctrl-C between the two: a model.zip beside an older run's card
+        with atomic_path(path, suffix=".zip") as tmp:
+            model.save(tmp)
+        write_json(out / "model.json", {**card, "timesteps": int(model.num_timesteps),  # the steps done (rounded up)
+                                        "train_seconds_this_run": round(time.perf_counter() - start, 1)})
     return path

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from terrain_gym.resources import assets_path, on_disk
+from terrain_gym.resources import CheckoutShadowError, assets_path, on_disk
 
 SHIPPED = {
     "clean": "dcnn_st_clean.pt",
@@ -25,6 +25,8 @@ def shipped_checkpoint(kind: str = "clean") -> Path:
         raise ValueError(f"unknown shipped model {kind!r}; choose one of: {', '.join(SHIPPED)}")
     try:
         node = assets_path("models", SHIPPED[kind])
+    except CheckoutShadowError:  # the checkout imported: installing does not help, running elsewhere does
+        raise
     except FileNotFoundError:
         raise FileNotFoundError(
             f"the {kind} DCNN-ST checkpoint is not shipped in this build (assets/models/{SHIPPED[kind]}); "

@@ -190,7 +190,10 @@ class StreamingClassifier:
         if not np.isfinite(audio).all():
             raise ValueError("the clip contains NaN or infinite samples")
         spec = self._frontend(audio)  # (bins, frames)
-        self._window.append(self._head.project(self._clip_features(spec)))
+        projected = self._head.project(self._clip_features(spec))
+        if not self._window:  # an episode's first clip fills the window, as in training (shards.window_clips)
+            self._window.extend([projected] * (self._window.maxlen - 1))
+        self._window.append(projected)
         logits = self._head.logits(self._window).astype(np.float64)
         p = np.exp(logits - logits.max())
         return p / p.sum()
@@ -200,8 +203,9 @@ class StreamingClassifier:
 def batch_beliefs(model: DCNN, frontend: FrontEnd, clips: np.ndarray) -> np.ndarray:
     """Beliefs for consecutive clips of one recording, shape ``(n, n_classes)``.
 
-    Clip ``i`` is classified from clips ``max(0, i - W + 1) .. i``, as the streaming classifier
-    does after a reset.
+    Clip ``i`` is classified from clips ``i - W + 1 .. i``, a window that would start before the
+    first clip repeating the first clip (as the streaming classifier does after a reset, and as
+    training windows do at an episode's start).
     """
     model.config.check_input(frontend.config)
     n_samples = frontend.config.clip_samples
@@ -215,10 +219,6 @@ def batch_beliefs(model: DCNN, frontend: FrontEnd, clips: np.ndarray) -> np.ndar
     audio = torch.as_tensor(array)
     features = model.clip_features(frontend(audio))  # (n, fc_units)
     window = model.config.window if model.config.lstm else 1
-    first = min(window - 1, len(features))
-    out = [model.head(features[: i + 1][None]) for i in range(first)]  # shorter windows at the start
-    if len(features) > first:
-        # Every later clip has a full window: all of them in one LSTM call.
-        full = features.unfold(0, window, 1).transpose(1, 2)  # (n - W + 1, W, fc_units)
-        out.append(model.head(full))
-    return torch.softmax(torch.cat(out), dim=-1).double().numpy()
+    padded = torch.cat([features[:1].expand(window - 1, -1), features])  # the first clip repeated before it
+    windows = padded.unfold(0, window, 1).transpose(1, 2)  # (n, W, fc_units): all of them in one LSTM call
+    return torch.softmax(model.head(windows), dim=-1).double().numpy()

@@ -80,11 +80,12 @@ def _remove_stale_temporaries(folder: Path, stem: str) -> None:
     ours = re.compile(rf"\.{re.escape(stem)}\.(\d+)\.[a-z0-9_]{{8}}(\.[^.]+)*\.tmp")
     for path in folder.glob(f".{glob.escape(stem)}.*.tmp"):
         match = ours.fullmatch(path.name)
-        if match and not _process_alive(int(match.group(1))):
+        if match and not process_alive(int(match.group(1))):
             path.unlink(missing_ok=True)
 
 
-def _process_alive(pid: int) -> bool:
+def process_alive(pid: int) -> bool:
+    """Whether a process with id ``pid`` exists (another user's counts)."""
     try:
         os.kill(pid, 0)  # signal 0: asks only whether the process exists
     except (ProcessLookupError, OverflowError):  # none with that id (or no such id at all)

@@ -9,13 +9,18 @@ from pathlib import Path
 from typing import Iterator
 
 
-def checkout_shadow_error(what: str) -> FileNotFoundError:
+class CheckoutShadowError(FileNotFoundError):
+    """A shipped file is missing because a source checkout's folder was imported, not the
+    installed package: callers that say "not in this build" for a missing file pass it on."""
+
+
+def checkout_shadow_error(what: str) -> CheckoutShadowError:
     """The error for a mapped-in sub-package (``terrain_gym.assets``, ``terrain_gym.benchmarks``)
     that is missing because a source checkout's bare ``terrain_gym/`` folder was imported
     (``python -m terrain_gym.cli`` from the checkout's root) instead of the installed package."""
     import terrain_gym
 
-    return FileNotFoundError(
+    return CheckoutShadowError(
         f"terrain_gym was imported from {Path(terrain_gym.__file__).parent}, which has no {what} "
         "(the checkout's folder shadows the installed package when Python runs from the checkout's "
         "root); use the terrain-gym command, or run Python from another folder, to load the installed "

@@ -307,6 +307,43 @@ def test_save_load_round_trip(tmp_path: Path) -> None:
     assert SampleBank.load(tmp_path / "out").terrains == ("wood",)
 
 
+def test_save_sweeps_a_killed_saves_staging_and_finishes_through_ctrl_c(tmp_path: Path) -> None:
+    import os
+    import signal
+    import threading
+
+    import terrain_gym.audio.samplebank as samplebank
+
+    bank = SampleBank({"wood": [Recording(Path("w.wav"), band_noise(0.1, 100, 5000), 0.5, 34)]})
+    dead = tmp_path / ".out.staging-999999999-abcd1234"  # no such process: a save killed mid-way
+    alive = tmp_path / f".out.staging-{os.getpid()}-abcd1234"  # a save still running: kept
+    other = tmp_path / ".outer.staging-999999999-abcd1234"  # another bank's: kept
+    for folder in (dead, alive, other):
+        (folder / "wood").mkdir(parents=True)
+    bank.save(tmp_path / "out")
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["out", alive.name, other.name])
+
+    # Ctrl-C while the new files move in: the move finishes, then the interrupt is raised.
+    replace = samplebank.SampleBank._replace
+
+    def interrupted(root, staging):
+        os.kill(os.getpid(), signal.SIGINT)
+        replace(root, staging)
+
+    if threading.current_thread() is not threading.main_thread():
+        pytest.skip("signals reach the main thread only")
+    smaller = SampleBank({"cobble": [Recording(Path("c.wav"), band_noise(0.2, 100, 5000), 0.5, 34)]})
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(samplebank.SampleBank, "_replace", staticmethod(interrupted))
+            with pytest.raises(KeyboardInterrupt):
+                smaller.save(tmp_path / "out", overwrite=True)
+    finally:
+        signal.signal(signal.SIGINT, before)
+    assert SampleBank.load(tmp_path / "out").terrains == ("cobble",)
+
+
 # ------------------------------------------------------------------------------ player
 
 

@@ -106,6 +106,18 @@ def test_cli_version_is_the_package_version(capsys):
     assert version("terrain-gym") == terrain_gym.__version__  # pyproject reads it from there
 
 
+def test_python_m_terrain_gym_is_the_command(tmp_path):
+    import subprocess
+    import sys
+
+    import terrain_gym
+
+    done = subprocess.run([sys.executable, "-m", "terrain_gym", "--version"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == f"terrain-gym {terrain_gym.__version__}"
+
+
 def test_cli_unwritable_output_folder(tmp_path, capsys, monkeypatch):
     import terrain_gym.bench
     import terrain_gym.drive
@@ -148,6 +160,13 @@ def test_a_checkout_without_its_assets_says_how_to_load_the_installed_package(mo
     monkeypatch.setattr(resources_module.resources, "files", missing)
     with pytest.raises(FileNotFoundError, match="shadows the installed package.*terrain-gym command"):
         assets_path("robots", "p3dx.urdf")
+    # The shipped models' loaders pass it on, not "not shipped in this build" (reinstalling would not help).
+    from agents.policies import shipped_policy_path
+    from classifiers.shipped import shipped_checkpoint
+
+    for load in (shipped_checkpoint, shipped_policy_path):
+        with pytest.raises(FileNotFoundError, match="shadows the installed package"):
+            load()
 
 
 def test_a_simulator_prints_nothing_on_stdout(tmp_path):

@@ -64,9 +64,11 @@ overlap-add tail. Chunking the controls arbitrarily therefore gives bit-identica
 
 from __future__ import annotations
 
+import glob
 import json
 import math
 import os
+import re
 import shutil
 import tempfile
 import time
@@ -81,7 +83,7 @@ import soundfile as sf
 from terrain_gym.arguments import check_bool, check_seed
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.wavio import read_audio, write_wav
-from terrain_gym.fileio import sha256_of, write_json
+from terrain_gym.fileio import interrupts_deferred, process_alive, sha256_of, write_json
 from terrain_gym.terrains import OFF_COURSE, TERRAIN_NAMES, terrain_index
 
 DEFAULT_SPEED_MPS = 0.5
@@ -405,10 +407,12 @@ class SampleBank:
         # Written into a staging folder beside it first: a failure there (a full disk) leaves the
         # old bank whole; then the old files go and the new ones are renamed in, bank.json last.
         root.parent.mkdir(parents=True, exist_ok=True)
-        staging = Path(tempfile.mkdtemp(prefix=f".{root.name}.staging-", dir=root.parent))
+        _remove_stale_staging(root)
+        staging = Path(tempfile.mkdtemp(prefix=f".{root.name}.staging-{os.getpid()}-", dir=root.parent))
         try:
             self._write(staging)
-            self._replace(root, staging)
+            with interrupts_deferred():  # Ctrl-C while the files move would leave half a bank
+                self._replace(root, staging)
         finally:
             shutil.rmtree(staging, ignore_errors=True)
 
@@ -448,6 +452,16 @@ class SampleBank:
         write_json(root / BANK_JSON, {"files": entries,
                                       "default_speed_mps": DEFAULT_SPEED_MPS,
                                       "default_normal_force_n": DEFAULT_NORMAL_FORCE_N})
+
+
+def _remove_stale_staging(root: Path) -> None:
+    """Delete the staging folders that a killed :meth:`SampleBank.save` into ``root`` left
+    beside it (``.NAME.staging-PID-XXXXXXXX``, its process gone): nothing else removes them."""
+    ours = re.compile(rf"\.{re.escape(root.name)}\.staging-(\d+)-[a-z0-9_]{{8}}")
+    for path in root.parent.glob(f".{glob.escape(root.name)}.staging-*"):
+        match = ours.fullmatch(path.name)
+        if match and path.is_dir() and not path.is_symlink() and not process_alive(int(match.group(1))):
+            shutil.rmtree(path, ignore_errors=True)
 
 
 # ---------------------------------------------------------------------- counter-based random
