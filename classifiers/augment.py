@@ -1,9 +1,12 @@
 """The paper's training augmentations (section 3.1), on log spectrograms, seeded.
 
 Applied to ``S_log`` (dB) before the max normalisation: random volume gain (a constant dB
-offset), random equalisation (a smooth random curve over frequency), frequency offsets (a
-shift of a few bins), time offsets (a shift of one frame) and time stretching (resampling the
-time axis by 0.9-1.1, which also covers tempo changes). Optionally a random treble roll-off
+offset; the default ``peak_db`` normalisation subtracts the clip's maximum, so it takes the
+gain out again: the gain changes only ``ratio``-normalised features), random equalisation (a
+smooth random curve over frequency), frequency offsets (a shift of a few bins), time offsets
+(a shift of one frame; both shifts repeat the edge bin or frame into the gap, as the paper's
+affine shift does, since 0.21.0: before, they wrapped around) and time stretching (resampling
+the time axis by 0.9-1.1, which also covers tempo changes). Optionally a random treble roll-off
 (``rolloff_probability``): a Butterworth low-pass's response, the equalisation of a duller
 microphone chain (a phone's capsule and anti-aliasing filter), which the +-3 dB curve cannot
 reach.
@@ -66,10 +69,11 @@ def augment_log_spectrogram(spec: torch.Tensor, generator: torch.Generator,
     shifts = torch.round(u(b) * config.freq_shift_bins).long()
     tshifts = torch.round(u(b) * config.time_shift_frames).long()
     stretch = 1.0 + config.stretch * u(b)
-    # Circular shifts (torch.roll per clip), as one gather: out[i, f, t] <- out[i, f - s_i, t - r_i].
-    fidx = (torch.arange(bins)[None, :] - shifts[:, None]) % bins  # (B, bins)
+    # Shifts as one gather, out[i, f, t] <- out[i, f - s_i, t - r_i], the edge bin or frame repeated
+    # into the gap: the paper's affine shift (3.1), not a roll (which put 11 kHz at DC, the last frame first).
+    fidx = (torch.arange(bins)[None, :] - shifts[:, None]).clamp(0, bins - 1)  # (B, bins)
     out = out.gather(1, fidx[:, :, None].expand(b, bins, frames))
-    tidx = (torch.arange(frames)[None, :] - tshifts[:, None]) % frames  # (B, frames)
+    tidx = (torch.arange(frames)[None, :] - tshifts[:, None]).clamp(0, frames - 1)  # (B, frames)
     # Stretch: read the frames at t / factor (linear interpolation, clamped at the ends).
     base = torch.arange(frames, dtype=torch.float32)
     t = ((base[None, :] - (frames - 1) / 2) / stretch[:, None] + (frames - 1) / 2).clamp(0, frames - 1)

@@ -71,7 +71,8 @@ import numpy as np
 from terrain_gym.arguments import check_seed
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.wavio import check_sample_rate
-from terrain_gym.dataset.shards import SPLITS, read_manifest, read_shard, shard_paths
+from terrain_gym.dataset.shards import (DEFAULT_MIN_SPEED_MPS, SPLITS, check_min_speed, read_manifest, read_shard,
+                                        shard_paths)
 from terrain_gym.terrains import TERRAIN_NAMES
 
 __all__ = [
@@ -492,28 +493,40 @@ def _balanced_pick(terrain: np.ndarray, max_clips: int, rng: np.random.Generator
     return mask
 
 
-def _read_labels(path: os.PathLike[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _read_labels(path: os.PathLike[str], min_speed_mps: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Terrain, the mask of the clips used (pure, moving at least ``min_speed_mps``), location,
+    and the count of pure clips left out as slower."""
     with np.load(path) as data:  # npz members load lazily: labels without the audio
-        return data["terrain"].astype(np.int64), data["pure"].astype(bool), data["location"].astype(np.int64)
+        pure = data["pure"].astype(bool)
+        used = pure & (data["speed_mps"] >= min_speed_mps)
+        return (data["terrain"].astype(np.int64), used, data["location"].astype(np.int64),
+                int(pure.sum() - used.sum()))
 
 
-def _split_labels(root: str | os.PathLike[str], split: str, required: bool = True) -> tuple[list, list, int]:
-    """The shards of ``split``, their labels and the count of pure clips; raises ``ValueError``
-    for a split without pure clips when ``required``."""
+def _split_labels(root: str | os.PathLike[str], split: str, required: bool = True,
+                  min_speed_mps: float = DEFAULT_MIN_SPEED_MPS) -> tuple[list, list, int, int]:
+    """The shards of ``split``, their labels, the count of clips used (pure and moving) and of
+    the pure ones left out as slower than ``min_speed_mps``; raises ``ValueError`` for a split
+    without clips to use when ``required``."""
     shards = shard_paths(root, split)
-    labels = [_read_labels(path) for path, _ in shards]
-    n_pure = sum(int(p.sum()) for _, p, _ in labels)
-    if n_pure == 0 and required:
+    labels = [_read_labels(path, min_speed_mps) for path, _ in shards]
+    n_used = sum(int(p.sum()) for _, p, _, _ in labels)
+    n_slow = sum(slow for *_, slow in labels)
+    if n_used == 0 and required:
+        if n_slow:
+            raise ValueError(f"split {split!r} of {root} has no clip moving at {min_speed_mps:g} m/s or faster "
+                             f"({n_slow} pure clips are slower); lower --min-speed")
         what = f"{len(shards)} shard(s) but no pure clips" if shards else "no episodes"
         raise ValueError(f"split {split!r} of {root} is empty: it has {what}; generate a larger dataset "
                          "(more hours) so that every split gets episodes")
-    return shards, labels, n_pure
+    return shards, labels, n_used, n_slow
 
 
 def _extract(root: str | os.PathLike[str], split: str, names: Sequence[str], max_clips: int | None,
-             seed: int, progress: bool, required: bool = True,
+             seed: int, progress: bool, required: bool = True, min_speed_mps: float = DEFAULT_MIN_SPEED_MPS,
              ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, int]:
-    """Features of every name for the pure clips of ``split``: ({name: X}, y, location, clip samples).
+    """Features of every name for the pure clips of ``split`` moving at ``min_speed_mps`` or
+    faster: ({name: X}, y, location, clip samples).
 
     Two passes, one shard at a time: labels first (to pick a class-balanced subset when
     ``max_clips`` is given), then the audio of each shard, analysed in chunks and dropped.
@@ -525,23 +538,23 @@ def _extract(root: str | os.PathLike[str], split: str, names: Sequence[str], max
     check_seed(seed, "--seed")
     manifest = read_manifest(root)
     sample_rate = int(manifest.get("parameters", {}).get("sample_rate", SAMPLE_RATE))
-    shards, labels, n_pure = _split_labels(root, split, required)
+    shards, labels, n_pure, _ = _split_labels(root, split, required, min_speed_mps)
     if n_pure == 0:
         return {n: np.zeros((0, FEATURE_DIMS[n])) for n in names}, np.zeros(0, np.int64), np.zeros(0, np.int64), 0
-    selected = [p for _, p, _ in labels]
+    selected = [p for _, p, _, _ in labels]
     if max_clips is not None and max_clips < n_pure:
-        terrain = np.concatenate([t[p] for t, p, _ in labels])
+        terrain = np.concatenate([t[p] for t, p, _, _ in labels])
         mask = _balanced_pick(terrain, max_clips, np.random.default_rng([seed, SPLITS.index(split)]))
         bounds = np.cumsum([0] + [int(p.sum()) for p in selected])
         selected = []
-        for (t, p, _), lo, hi in zip(labels, bounds[:-1], bounds[1:]):
+        for (t, p, _, _), lo, hi in zip(labels, bounds[:-1], bounds[1:]):
             keep = np.zeros_like(p)
             keep[np.flatnonzero(p)] = mask[lo:hi]
             selected.append(keep)
     feats: dict[str, list[np.ndarray]] = {n: [] for n in names}
     ys, locs, clip_samples = [], [], 0
     from tqdm.auto import tqdm
-    for (path, sha), keep, (t, _, loc) in tqdm(list(zip(shards, selected, labels)), desc=f"features {split}",
+    for (path, sha), keep, (t, _, loc, _) in tqdm(list(zip(shards, selected, labels)), desc=f"features {split}",
                                                unit="shard", disable=not progress, leave=False):
         if not keep.any():
             continue
@@ -561,15 +574,18 @@ def _extract(root: str | os.PathLike[str], split: str, names: Sequence[str], max
 
 
 def extract_features(root: str | os.PathLike[str], split: str, feature_set: str, max_clips: int | None = None,
-                     *, seed: int = 0, progress: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """Features ``X`` (n, d) float64 and terrain labels ``y`` (n,) int64 of the pure clips of ``split``.
+                     *, seed: int = 0, progress: bool = False,
+                     min_speed_mps: float = DEFAULT_MIN_SPEED_MPS) -> tuple[np.ndarray, np.ndarray]:
+    """Features ``X`` (n, d) float64 and terrain labels ``y`` (n,) int64 of the pure clips of
+    ``split`` moving at ``min_speed_mps`` or faster (DCNN-ST's default, 0.1 m/s; 0 keeps all).
 
     Reads one shard at a time. With ``max_clips``, a class-balanced subset (seeded by
     ``seed``) of at most that many clips. Raises ``ValueError`` for an unknown split or feature
     set (naming the choices) and for a split with no pure clips.
     """
     (name,) = _check_names("feature set", [feature_set], FEATURE_SETS)
-    X, y, _, _ = _extract(root, split, [name], max_clips, seed, progress)
+    check_min_speed(min_speed_mps)
+    X, y, _, _ = _extract(root, split, [name], max_clips, seed, progress, min_speed_mps=min_speed_mps)
     return X[name], y
 
 
@@ -610,6 +626,8 @@ class BaselineTable:
     with_std: bool
     extract_s: float
     notes: list[str] = field(default_factory=list)
+    min_speed_mps: float = DEFAULT_MIN_SPEED_MPS  # clips slower than this were left out,
+    excluded_slow: int = 0  # this many of the pure ones (before any --max-clips subset)
 
     def get(self, feature_set: str, classifier: str) -> BaselineResult:
         for r in self.results:
@@ -620,6 +638,16 @@ class BaselineTable:
     def best(self) -> BaselineResult:
         """The most accurate cell."""
         return max(self.results, key=lambda r: r.accuracy)
+
+    def as_dict(self) -> dict[str, Any]:
+        """The table for JSON: what it ran on, then one row per cell (:meth:`as_rows`)."""
+        return {"n_train": self.n_train, "n_test": self.n_test, "clip_ms": self.clip_ms,
+                "min_speed_mps": self.min_speed_mps, "excluded_slow": self.excluded_slow, "cv": self.cv,
+                "features": "standardised" if self.with_std else "centred", "extract_s": round(self.extract_s, 2),
+                "notes": list(self.notes), "best": {"feature_set": self.best().feature_set,
+                                                    "classifier": self.best().classifier,
+                                                    "accuracy": self.best().accuracy},
+                "results": self.as_rows()}
 
     def as_rows(self) -> list[dict[str, Any]]:
         """One plain dict per cell (for JSON or CSV)."""
@@ -652,6 +680,8 @@ class BaselineTable:
                      f"(paper's best baseline: Cepstral + SVM linear 89.93 %)")
         lines.append(f"model selection: {self.cv}; features {'standardised' if self.with_std else 'centred'}; "
                      f"feature extraction {self.extract_s:.1f} s")
+        lines.append(f"clips: pure ones moving at {self.min_speed_mps:g} m/s or faster, as DCNN-ST's "
+                     f"({self.excluded_slow} slower left out; --min-speed)")
         lines += [f"note: {n}" for n in self.notes]
         if details:
             lines.append(f"{'features':<14}{'classifier':<12}{'acc %':>7}{'prec %':>8}{'rec %':>7}{'cv %':>7}"
@@ -693,11 +723,13 @@ def run_baselines(
     *,
     with_std: bool = True,
     use_val: bool = True,
+    min_speed_mps: float = DEFAULT_MIN_SPEED_MPS,
 ) -> BaselineTable:
     """Fit and score every (feature set, classifier) on the dataset at ``root``.
 
-    Uses the pure clips only: train (+ val with ``use_val``) for the grid search and the final
-    fit, test for the scores. ``max_clips_per_split`` caps each split with a class-balanced
+    Uses the pure clips moving at ``min_speed_mps`` or faster only, the clips DCNN-ST trains and
+    is scored on (0 keeps the slow ones, mostly motor hum): train (+ val with ``use_val``) for
+    the grid search and the final fit, test for the scores. ``max_clips_per_split`` caps each split with a class-balanced
     subset. ``feature_sets`` / ``classifiers`` default to all of ``FEATURE_SETS`` /
     ``CLASSIFIERS``. Raises ``ValueError`` for unknown names (listing the choices), an empty
     train or test split, or a training pool with fewer than two classes.
@@ -712,19 +744,24 @@ def run_baselines(
 
     names = _check_names("feature set", feature_sets, FEATURE_SETS)
     clfs = _check_names("classifier", classifiers, CLASSIFIERS)
+    check_min_speed(min_speed_mps)
     read_manifest(root)  # a clear error for a folder that is not a dataset, before any work
-    for split in ("train", "test"):  # an empty one was told only after the training features
-        _split_labels(root, split)
+    excluded_slow = 0  # an empty split was told only after the training features: now, before any work
+    for split in ("train", "val", "test") if use_val else ("train", "test"):
+        excluded_slow += _split_labels(root, split, split != "val", min_speed_mps)[3]
     t0 = time.perf_counter()
-    X_tr, y_tr, g_tr, clip = _extract(root, "train", names, max_clips_per_split, seed, progress)
+    X_tr, y_tr, g_tr, clip = _extract(root, "train", names, max_clips_per_split, seed, progress,
+                                      min_speed_mps=min_speed_mps)
     notes: list[str] = []
     if use_val:
-        X_va, y_va, g_va, _ = _extract(root, "val", names, max_clips_per_split, seed, progress, required=False)
+        X_va, y_va, g_va, _ = _extract(root, "val", names, max_clips_per_split, seed, progress, required=False,
+                                       min_speed_mps=min_speed_mps)
         if len(y_va) == 0:
             notes.append("val split empty: trained on train only")
         X_tr = {n: np.concatenate([X_tr[n], X_va[n]]) for n in names}
         y_tr, g_tr = np.concatenate([y_tr, y_va]), np.concatenate([g_tr, g_va])
-    X_te, y_te, _, _ = _extract(root, "test", names, max_clips_per_split, seed, progress)
+    X_te, y_te, _, _ = _extract(root, "test", names, max_clips_per_split, seed, progress,
+                                min_speed_mps=min_speed_mps)
     extract_s = time.perf_counter() - t0
     classes = np.unique(y_tr)
     if len(classes) < 2:
@@ -756,7 +793,10 @@ def run_baselines(
         fit_s = time.perf_counter() - start
         n_warn += sum(issubclass(w.category, ConvergenceWarning) for w in caught)
         pred = search.predict(X_te[fs])
-        prec, rec, _, _ = precision_recall_fscore_support(y_te, pred, average="macro", zero_division=0)
+        # Macro over the test set's classes, as DCNN-ST's metrics_from_confusion (sklearn's default
+        # would also count a class only predicted, at 0).
+        prec, rec, _, _ = precision_recall_fscore_support(y_te, pred, labels=np.unique(y_te), average="macro",
+                                                          zero_division=0)
         results.append(BaselineResult(
             feature_set=fs, classifier=cname, accuracy=float(accuracy_score(y_te, pred)),
             precision_macro=float(prec), recall_macro=float(rec), fit_s=fit_s,
@@ -766,4 +806,5 @@ def run_baselines(
         notes.append(f"{n_warn} liblinear convergence warning(s) (max_iter=5000) during the grid searches")
     return BaselineTable(results=results, feature_sets=names, classifiers=clfs, n_train=len(y_tr),
                          n_test=len(y_te), clip_ms=1000.0 * clip / sample_rate, cv=cv_text, with_std=with_std,
-                         extract_s=extract_s, notes=notes)
+                         extract_s=extract_s, notes=notes, min_speed_mps=float(min_speed_mps),
+                         excluded_slow=excluded_slow)

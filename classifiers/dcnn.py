@@ -153,8 +153,8 @@ class DCNN(nn.Module):
             self.classifier = nn.Linear(config.lstm_units, config.n_classes)
         else:
             self.classifier = nn.Linear(config.fc_units, config.n_classes)
-        # The inner-product layers get the same Xavier filler as the convolutions (the paper
-        # initialises every layer so); torch's default is sqrt(6) times smaller per layer, which
+        # The inner-product layers get the same Xavier filler as the convolutions (the paper names it
+        # for the convolution and CCCP layers only, and no filler for the rest); torch's default is sqrt(6) times smaller per layer, which
         # left the initial logits at std 0.04 and training at chance for the first epochs
         # (measured). ReLU gain where a ReLU follows; gain 1 for the GSP combination (linear
         # into fc11's input) and the classifier.

@@ -16,10 +16,10 @@ import torch
 
 from classifiers.checkpoint import load_checkpoint
 from classifiers.shipped import SHIPPED_DATA, is_shipped, resolve_checkpoint
-from classifiers.train import WindowSet, check_min_speed, metrics_from_confusion
+from classifiers.train import WindowSet, metrics_from_confusion
 from terrain_gym.arguments import check_seed
 from terrain_gym.dataset.episodes import assign_splits
-from terrain_gym.dataset.shards import read_manifest, window_clips
+from terrain_gym.dataset.shards import DEFAULT_MIN_SPEED_MPS, check_min_speed, read_manifest, window_clips
 from terrain_gym.terrains import TERRAIN_NAMES
 
 SNR_GRID_DB: tuple[float, ...] = (30.0, 20.0, 10.0, 0.0, -10.0)
@@ -137,7 +137,7 @@ def _episodes_seen_in_training(extra: dict[str, Any], shipped: bool, manifest: d
 
 def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool = False,
                         categories: tuple[str, ...] | None = None, seed: int = 0,
-                        min_speed_mps: float = 0.1, demand: str | Path | None = None) -> dict[str, Any]:
+                        min_speed_mps: float = DEFAULT_MIN_SPEED_MPS, demand: str | Path | None = None) -> dict[str, Any]:
     """Metrics of ``checkpoint`` on the test split of ``data`` (all of it if no test split).
 
     The SNR grid mixes in the synthetic stand-ins, or the recordings of the DEMAND folder
@@ -203,21 +203,26 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
             result["snr_grid" + suffix] = table
             result["snr_mean" + suffix] = {f"{snr:g}": float(np.mean([table[c][f"{snr:g}"] for c in cats]))
                                            for snr in SNR_GRID_DB}
+            # The paper's last column (tables 5 and 6): each category's mean over the noisy SNRs, clean left out.
+            result["snr_mean_by_category" + suffix] = {c: float(np.mean([table[c][f"{snr:g}"] for snr in SNR_GRID_DB]))
+                                                       for c in cats}
     return result
 
 
 def snr_table_markdown(result: dict[str, Any], within_terrain: bool = False) -> str:
     """The SNR grid as a markdown table (accuracy in %, one row per noise category, and the
-    mean), over all test windows or (``within_terrain``) those of one terrain."""
+    mean), over all test windows or (``within_terrain``) those of one terrain. As the paper's
+    tables 5 and 6, the last column is a row's mean over the noisy SNRs (clean left out)."""
     suffix = "_within_terrain" if within_terrain else ""
     clean = result["within_terrain"]["accuracy"] if within_terrain else result["accuracy"]
     cols = ["clean"] + [f"{s:g}" for s in SNR_GRID_DB]
-    lines = ["| noise | " + " | ".join(c if c == "clean" else f"{c} dB" for c in cols) + " |",
-             "|---|" + "---|" * len(cols)]
+    lines = ["| noise | " + " | ".join(c if c == "clean" else f"{c} dB" for c in cols) + " | mean |",
+             "|---|" + "---|" * (len(cols) + 1)]
     for cat, row in result["snr_grid" + suffix].items():
-        lines.append(f"| {cat} | " + " | ".join(f"{100 * row[c]:.1f}" for c in cols) + " |")
+        noisy = np.mean([row[c] for c in cols[1:]])
+        lines.append(f"| {cat} | " + " | ".join(f"{100 * row[c]:.1f}" for c in cols) + f" | {100 * noisy:.1f} |")
     mean = [100 * clean] + [100 * result["snr_mean" + suffix][c] for c in cols[1:]]
-    lines.append("| **mean** | " + " | ".join(f"{m:.1f}" for m in mean) + " |")
+    lines.append("| **mean** | " + " | ".join(f"{m:.1f}" for m in mean) + f" | {np.mean(mean[1:]):.1f} |")
     return "\n".join(lines)
 
 
@@ -270,11 +275,11 @@ def write_figures(result: dict[str, Any], folder: str | Path) -> list[Path]:
     if known:
         ax.axhline(100 * np.mean(known), color="black", lw=0.8, ls="--", label=f"mean {100 * np.mean(known):.1f} %",
                    zorder=2)
-        ax.legend(fontsize=7, loc="lower right")
+        ax.legend(fontsize=7, loc="lower right", bbox_to_anchor=(1.0, 1.0), frameon=False)  # above the bars and labels
     ax.set_ylabel("recall (%)")
     ax.set_ylim(0, 108)
     ax.set_xticks(range(len(names)), names, rotation=45, ha="right", rotation_mode="anchor", fontsize=8)
-    ax.set_title(f"per-class recall\n{what}", fontsize=9)
+    ax.set_title(f"per-class recall\n{what}", fontsize=9, loc="left")
     save(fig, "per_class_recall.png")
 
     if "snr_grid" in result:

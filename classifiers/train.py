@@ -35,8 +35,8 @@ from classifiers.shipped import resolve_checkpoint
 from classifiers.stem_mix import STEM_MIX_PROBABILITY, StemMix
 from terrain_gym.arguments import check_seed
 from terrain_gym.fileio import check_writable_file, interrupts_deferred
-from terrain_gym.dataset.shards import (DatasetError, read_manifest, read_shard, shard_paths, stack_clips,
-                                        window_clips)
+from terrain_gym.dataset.shards import (DEFAULT_MIN_SPEED_MPS, DatasetError, check_min_speed, read_manifest,
+                                        read_shard, shard_paths, stack_clips, window_clips)
 from terrain_gym.terrains import TERRAIN_NAMES
 
 
@@ -71,6 +71,9 @@ class TrainConfig:
     augment : the paper's spectrogram augmentations on training windows.
     noise_aware, init : noise-aware fine-tuning from the clean checkpoint ``init`` at lr / 10.
     snr_mean_db, snr_std_db : the noise-aware sampler's SNR distribution.
+    noise_alpha : its Dirichlet concentrations, one per category of ``NOISE_CATEGORIES`` (None:
+        1.0 each, the uniform base distribution). With a fresh ``mu`` per draw, category ``k`` is
+        drawn ``alpha_k / sum(alpha)`` of the time: (2, 1, 1, 1, 1, 1, 1) trains on white noise twice as often.
     demand : a DEMAND folder whose recordings the noise-aware sampler uses instead of the
         synthetic stand-ins (white, and any category the folder lacks, stay synthetic); None:
         the stand-ins.
@@ -135,6 +138,7 @@ class TrainConfig:
     init: str | None = None
     snr_mean_db: float = 10.0
     snr_std_db: float = 10.0
+    noise_alpha: tuple[float, ...] | None = None
     demand: str | None = None
     noise_scene: str = "window"
     max_windows: int | None = None
@@ -142,7 +146,7 @@ class TrainConfig:
     fc_units: int = 256
     lstm_units: int = 128
     seed: int = 0
-    min_speed_mps: float = 0.1
+    min_speed_mps: float = DEFAULT_MIN_SPEED_MPS
     clip_grad_norm: float | None = None
     warmup_iters: int = 0
     normalisation: str = "peak_db"
@@ -175,16 +179,16 @@ class TrainConfig:
         if self.noise_aware:
             if not self.init:
                 raise ValueError("--noise-aware fine-tunes a clean model: give it with --init CHECKPOINT")
-            from terrain_gym.audio.noise import NoiseAwareSampler
-
             # A bad SNR distribution fails here, not after the data are loaded.
             try:
-                NoiseAwareSampler(snr_mean_db=self.snr_mean_db, snr_std_db=self.snr_std_db)
+                _sampler(self)
             except ValueError as err:
-                raise ValueError(f"{err} (snr_mean_db and snr_std_db: the CLI's --snr-mean and --snr-std)") from None
-        elif self.demand is not None:
-            raise ValueError("--demand gives the noise of noise-aware training: add --noise-aware "
-                             "(and --init CHECKPOINT), or drop --demand")
+                raise ValueError(f"{err} (snr_mean_db, snr_std_db and alpha: the CLI's --snr-mean, --snr-std and "
+                                 "--noise-alpha)") from None
+        elif self.demand is not None or self.noise_alpha is not None:
+            option = "--demand" if self.demand is not None else "--noise-alpha"
+            raise ValueError(f"{option} sets the noise of noise-aware training: add --noise-aware "
+                             f"(and --init CHECKPOINT), or drop {option}")
         if self.noise_scene not in NOISE_SCENES:
             raise ValueError(f"--noise-scene must be one of {', '.join(NOISE_SCENES)}, got {self.noise_scene!r}")
         if self.window < 1:
@@ -207,12 +211,6 @@ class TrainConfig:
             raise ValueError("--treble-rolloff is one of the augmentations: drop --no-augment, or drop --treble-rolloff")
         if not 1 <= self.run_length <= self.batch_size:
             raise ValueError(f"--run-length must be in [1, --batch-size {self.batch_size}], got {self.run_length}")
-
-
-def check_min_speed(min_speed_mps: object) -> None:
-    """Raise ``ValueError`` unless ``min_speed_mps`` (``--min-speed``) is a speed >= 0."""
-    if not (isinstance(min_speed_mps, (int, float)) and math.isfinite(min_speed_mps) and min_speed_mps >= 0):
-        raise ValueError(f"--min-speed must be a speed in m/s, 0 or more, got {min_speed_mps}")
 
 
 class WindowSet:
@@ -353,6 +351,14 @@ def manifest_id(root: str | Path) -> str:
     return hashlib.sha256((Path(root) / "manifest.json").read_bytes()).hexdigest()[:16]
 
 
+def _sampler(cfg: TrainConfig) -> Any:
+    """The noise-aware sampler of ``cfg`` (its SNR distribution and Dirichlet concentrations)."""
+    from terrain_gym.audio.noise import NoiseAwareSampler
+
+    alpha = {} if cfg.noise_alpha is None else {"alpha": tuple(cfg.noise_alpha)}
+    return NoiseAwareSampler(snr_mean_db=cfg.snr_mean_db, snr_std_db=cfg.snr_std_db, **alpha)
+
+
 def _corrupt(audio: torch.Tensor, rng: np.random.Generator, cfg: TrainConfig, bank: Any,
              scenes: np.ndarray | None = None) -> torch.Tensor:
     """Noise-aware corruption of the clips of ``audio`` (``(..., samples)``). ``scenes`` gives
@@ -360,9 +366,9 @@ def _corrupt(audio: torch.Tensor, rng: np.random.Generator, cfg: TrainConfig, ba
     share one draw of the sampler and a contiguous noise segment, each clip mixed at the drawn
     SNR as the evaluation does. With ``cfg.noise_scene == "clip"`` or no ``scenes`` every clip is
     its own scene. All-zero clips stay silent."""
-    from terrain_gym.audio.noise import NoiseAwareSampler, mix_at_snr
+    from terrain_gym.audio.noise import mix_at_snr
 
-    sampler = NoiseAwareSampler(snr_mean_db=cfg.snr_mean_db, snr_std_db=cfg.snr_std_db)
+    sampler = _sampler(cfg)
     flat = audio.reshape(-1, audio.shape[-1]).numpy()
     n_samples = flat.shape[1]
     if scenes is None or cfg.noise_scene == "clip":
@@ -581,11 +587,14 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
     if not cfg.noise_aware and not stems:
         train_set.cache_log_spectrograms(frontend.config)
     val_set.cache_log_spectrograms(frontend.config)
-    noise_bank = None
+    noise_bank = val_noise_bank = None
     if cfg.noise_aware:
         from terrain_gym.audio.noise import NoiseBank
 
         noise_bank = NoiseBank.create(np.random.default_rng([cfg.seed, 0xB4]), 30.0, cfg.demand)
+        # Validation's own stand-ins (seeded apart; before 0.21.0 it heard the training noise), so that the
+        # epoch kept is chosen on noise the model has not trained on (DEMAND recordings are shared by both).
+        val_noise_bank = NoiseBank.create(np.random.default_rng([cfg.seed, 0xB5]), 30.0, cfg.demand)
         log(f"training noise: {noise_bank.describe()}")
     augment_config = AugmentConfig(rolloff_probability=cfg.treble_rolloff,
                                    bin_hz=frontend.config.sample_rate / frontend.config.n_fft)
@@ -614,17 +623,18 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
             state["iteration"] += 1
             total_loss += loss.item()
             bar.set_postfix(loss=f"{loss.item():.3f}")
-        if noise_bank is not None:
-            val = _noisy_validation(model, frontend, val_set, cfg, noise_bank)
+        if val_noise_bank is not None:
+            val = _noisy_validation(model, frontend, val_set, cfg, val_noise_bank)
         else:
             val = evaluate(model, frontend, val_set)
         state["epoch"] += 1
         entry = {"epoch": state["epoch"], "loss": total_loss / iters_per_epoch, "val_accuracy": val["accuracy"],
                  "seconds": round(time.perf_counter() - started, 1)}
         state["history"].append(entry)
-        log(f"epoch {entry['epoch']}: loss {entry['loss']:.4f}, val accuracy {100 * val['accuracy']:.2f} % "
-            f"({entry['seconds']} s)")
-        extra = {"train_config": asdict(cfg), "val": val, "history": state["history"], **data_info}
+        log(f"epoch {entry['epoch']}: loss {entry['loss']:.4f}, {'noisy ' if cfg.noise_aware else ''}val accuracy "
+            f"{100 * val['accuracy']:.2f} % ({entry['seconds']} s)")
+        # lr0: the rate used (a noise-aware run's lr / 10), beside train_config's --lr.
+        extra = {"train_config": asdict(cfg), "lr0": lr0, "val": val, "history": state["history"], **data_info}
         with interrupts_deferred():  # Ctrl-C between the two saves left a best model with no .last.pt to resume
             if val["accuracy"] > state["best_accuracy"]:
                 state["best_accuracy"], state["stale"] = val["accuracy"], 0
@@ -639,7 +649,8 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
     best = load_checkpoint(cfg.out)
     # The saved model is that of the first epoch reaching the best accuracy (only a better one replaces it).
     best_epoch = next((e["epoch"] for e in state["history"] if e["val_accuracy"] == state["best_accuracy"]), None)
-    return {"best_val_accuracy": state["best_accuracy"], "epochs": state["epoch"], "best_epoch": best_epoch,
+    return {"best_val_accuracy": state["best_accuracy"], "val_noisy": cfg.noise_aware, "lr0": lr0,
+            "epochs": state["epoch"], "best_epoch": best_epoch,
             "history": state["history"],
             "val": best.meta["extra"]["val"], "train_windows": len(train_set), "val_windows": len(val_set),
             "train_class_counts": train_set.class_counts().tolist(), "excluded_slow": train_set.excluded_slow}

@@ -11,6 +11,7 @@ import argparse
 import errno
 import os
 import sys
+import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Sequence
 
@@ -86,13 +87,15 @@ def _cmd_audio(args: argparse.Namespace) -> int:
     check_writable_file(args.out, "--out")
     if Path(args.out).suffix.lower() != ".wav":
         raise ValueError(f"--out {args.out!r}: audio writes a 16-bit WAV file; give a name ending in .wav")
-    bank = load_bank(args.bank) if args.bank else None
+    if args.bank is not None and not args.bank.strip():  # "" would load the working folder
+        raise ValueError("--bank is empty: give a folder, default (the shipped bank) or none (the procedural wheels)")
+    bank = load_bank(args.bank) if args.bank not in (None, "none") else None
     clip = record_terrain(args.terrain, args.speed, args.seconds, microphone=args.mic, seed=args.seed,
                           bank=bank, noise=None if args.noise == "none" else args.noise, snr_db=args.snr,
                           demand=args.demand)
     peak = float(np.abs(clip.audio).max())
     write_wav(args.out, clip.audio)
-    source = f"sample bank {args.bank}" if args.bank else "procedural model"
+    source = f"sample bank {args.bank}" if bank is not None else "procedural model"
     noise = "clean" if args.noise == "none" else f"{args.noise} noise at {args.snr} dB SNR"
     noise += f" (DEMAND folder {args.demand})" if args.demand else ""
     print(f"wrote {args.out}: {len(clip.audio) / 44100:.2f} s of {args.terrain} at {args.speed} m/s, "
@@ -279,6 +282,7 @@ def _cmd_train_classifier(args: argparse.Namespace) -> int:
                       lr=args.lr, min_speed_mps=args.min_speed, clip_grad_norm=args.clip_grad_norm,
                       warmup_iters=args.warmup, normalisation=args.normalisation, threads=args.threads,
                       snr_mean_db=args.snr_mean, snr_std_db=args.snr_std, run_length=args.run_length,
+                      noise_alpha=None if args.noise_alpha is None else tuple(args.noise_alpha),
                       noise_scene=args.noise_scene, demand=args.demand, boundary_weight=args.boundary_weight,
                       treble_rolloff=args.treble_rolloff, ego_noise=args.ego_noise, ego_noise_db=tuple(args.ego_noise_db),
                       wheel_balance=args.wheel_balance, wheel_balance_db=tuple(args.wheel_balance_db),
@@ -288,8 +292,9 @@ def _cmd_train_classifier(args: argparse.Namespace) -> int:
     used = result["train_windows"]
     sampled = f", {args.max_windows} drawn an epoch" if args.max_windows and args.max_windows < used else ""
     ran = f"{result['epochs']} epoch{'s' if result['epochs'] != 1 else ''}"
-    print(f"wrote {args.out}: best validation accuracy {100 * result['best_val_accuracy']:.2f} % at epoch "
-          f"{result['best_epoch']} of {ran} ({used} training windows{sampled})")
+    noisy = " (under the noise-aware sampler's noise)" if result["val_noisy"] else ""
+    print(f"wrote {args.out}: best validation accuracy {100 * result['best_val_accuracy']:.2f} %{noisy} at epoch "
+          f"{result['best_epoch']} of {ran} ({used} training windows{sampled}; learning rate {result['lr0']:g}, poly)")
     return 0
 
 
@@ -376,10 +381,11 @@ def _cmd_baselines(args: argparse.Namespace) -> int:
     if args.json:
         check_writable_file(args.json, "--json")
     table = run_baselines(args.data, feature_sets=args.features, classifiers=args.classifiers,
-                          max_clips_per_split=args.max_clips, seed=args.seed, progress=not args.quiet)
+                          max_clips_per_split=args.max_clips, seed=args.seed, progress=not args.quiet,
+                          min_speed_mps=args.min_speed)
     print(table.format())
     if args.json:
-        write_json(args.json, table.as_rows())
+        write_json(args.json, table.as_dict())
         print(f"wrote {args.json}")
     return 0
 
@@ -429,7 +435,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="ambient noise: none, white, domestic, nature, office, public, street, transportation")
     audio.add_argument("--snr", type=float, default=None, help="signal-to-noise ratio in dB (with --noise)")
     audio.add_argument("--bank", default=None,
-                       help="render from this sample-bank folder instead of the procedural model; \"default\": the shipped bank")
+                       help="render from this sample-bank folder instead of the procedural model; \"default\": the "
+                            "shipped bank; \"none\": the procedural model (the default)")
     audio.add_argument("--demand", default=None, metavar="FOLDER", help=DEMAND_HELP + " (needs --noise)")
     audio.add_argument("--seed", type=seed_arg, default=0, help="seed of the location and the sound")
     audio.add_argument("--out", default="clip.wav", help="output WAV (16-bit, 44.1 kHz)")
@@ -472,7 +479,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="the sampler's SNR standard deviation, dB (--noise aware only; default 10)")
     gen.add_argument("--seconds-per-class", type=float, default=6.0, help="driving time per class and episode, s")
     gen.add_argument("--bank", default=None,
-                     help="render from this sample-bank folder instead of the procedural model; \"default\": the shipped bank")
+                     help="render from this sample-bank folder instead of the procedural model; \"default\": the shipped "
+                          "bank; \"none\": the procedural model (the default)")
     gen.add_argument("--demand", default=None, metavar="FOLDER", help=DEMAND_HELP + " (needs --noise)")
     gen.add_argument("--sources", default="all", choices=SOURCES, help=SOURCES_HELP)
     _add_worker_options(gen)
@@ -514,6 +522,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "noise-aware or mic-robust for a shipped model")
     tc.add_argument("--snr-mean", type=float, default=10.0, help="noise-aware sampler: mean SNR, dB")
     tc.add_argument("--snr-std", type=float, default=10.0, help="noise-aware sampler: SNR standard deviation, dB")
+    tc.add_argument("--noise-alpha", type=float, nargs=7, default=None, metavar="A",
+                    help="noise-aware sampler: Dirichlet concentrations of white, domestic, nature, office, public, "
+                         "street, transportation; each category is drawn A / sum(A) of the time (default: 1 each)")
     tc.add_argument("--noise-scene", default="window", choices=["window", "clip"],
                     help="noise-aware sampler: one draw per window or run of windows (default), or per clip (0.7.0)")
     tc.add_argument("--demand", default=None, metavar="FOLDER", help=DEMAND_HELP)
@@ -570,7 +581,9 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--max-clips", type=int, default=None,
                     help="clips per split, a class-balanced subset (train and val each: pooled, the training set "
                          "holds up to twice as many)")
-    bl.add_argument("--json", default=None, help="write the table here")
+    bl.add_argument("--min-speed", type=float, default=0.1,
+                    help="leave out clips slower than this, m/s (as train- and evaluate-classifier do; 0: keep all)")
+    bl.add_argument("--json", default=None, help="write the table here (what it ran on, and one row per cell)")
     bl.add_argument("--seed", type=seed_arg, default=0, help="seed")
     bl.add_argument("--quiet", action="store_true", help="no progress bars")
     bl.set_defaults(func=_cmd_baselines)
@@ -606,10 +619,32 @@ class DefaultsHelpFormatter(argparse.HelpFormatter):
         return f"{text} (default: {shown.replace('%', '%%')})"  # the help is a %-format string
 
 
+_OUR_PACKAGES = tuple(str(Path(__file__).resolve().parent.parent / name) + os.sep
+                      for name in ("terrain_gym", "classifiers", "agents"))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     func: Callable[[argparse.Namespace], int] = args.func
+    with warnings.catch_warnings():  # restores showwarning afterwards (main is called from tests too)
+        warnings.showwarning = _warnings_as_notes(warnings.showwarning)
+        return _run(func, args)
+
+
+def _warnings_as_notes(show: Callable[..., None]) -> Callable[..., None]:
+    """Our own warnings as one ``note:`` line, as the commands' other notes (not Python's
+    "path.py:81: UserWarning:" and a line of source); other libraries' passed on to ``show``."""
+    def shown(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+              file: Any = None, line: str | None = None) -> None:
+        if str(Path(filename).resolve()).startswith(_OUR_PACKAGES):
+            print(f"terrain-gym: note: {message}", file=sys.stderr if file is None else file)
+        else:
+            show(message, category, filename, lineno, file, line)
+    return shown
+
+
+def _run(func: Callable[[argparse.Namespace], int], args: argparse.Namespace) -> int:
     try:
         return func(args)
     except (ValueError, KeyError, FileNotFoundError) as err:  # bad input: a missing file is one too

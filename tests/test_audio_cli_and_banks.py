@@ -37,6 +37,23 @@ def test_shipped_default_bank_is_what_make_bank_renders_with_its_defaults():
             assert np.max(np.abs(old.audio - new.audio)) < 1e-3, f"{terrain}/{old.path.name} differs from make-bank's"
 
 
+def test_cli_says_a_banks_warnings_as_notes_and_refuses_an_empty_bank(tmp_path, capsys):
+    bank = tmp_path / "bank"
+    (bank / "wood").mkdir(parents=True)
+    noise = (0.1 * np.random.default_rng(0).standard_normal(22050)).astype(np.float32)
+    sf.write(bank / "wood" / "a.wav", noise, 44100)
+    sf.write(bank / "stray.wav", noise, 44100)  # read by nothing: a warning of SampleBank.load
+    assert main(["audio", "--terrain", "wood", "--bank", str(bank), "--seconds", "0.3", "--out",
+                 str(tmp_path / "a.wav")]) == 0
+    err = capsys.readouterr().err
+    assert "terrain-gym: note: sample bank" in err and "stray.wav" in err and "UserWarning" not in err
+    assert main(["audio", "--terrain", "wood", "--bank", "", "--out", str(tmp_path / "b.wav")]) == 2
+    assert "--bank is empty: give a folder, default (the shipped bank) or none" in capsys.readouterr().err
+    assert main(["audio", "--terrain", "wood", "--bank", "none", "--seconds", "0.3", "--out",
+                 str(tmp_path / "c.wav")]) == 0
+    assert "procedural model" in capsys.readouterr().out
+
+
 def test_renderer_with_bank_is_chunk_exact_and_follows_the_course():
     course = make_course([("carpet", 2.0), ("cobble", 3.0)], seed=1)
     with TerrainSimulator(course) as sim:

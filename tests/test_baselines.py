@@ -217,6 +217,28 @@ def test_every_combination_runs_and_the_best_beats_chance(dataset: Path) -> None
     assert table.get("cepstral", "linear_svm").paper_accuracy == PAPER_TABLE1["Cepstral"]["linear_svm"][0] == 89.93
 
 
+def test_clips_slower_than_min_speed_are_left_out_as_dcnn_st_does(dataset: Path, tmp_path: Path) -> None:
+    # The clips DCNN-ST trains and is scored on (WindowSet's), not also the slow ones (mostly motor hum).
+    from classifiers.train import WindowSet
+
+    everything = extract_features(dataset, "test", "ginna", min_speed_mps=0.0)[1]
+    moving = extract_features(dataset, "test", "ginna")[1]
+    windows = WindowSet(dataset, "test", 1, 0.1)
+    assert len(moving) == len(windows) < len(everything)
+    table = run_baselines(dataset, feature_sets=["ginna"], classifiers=["knn"], progress=False)
+    slow = sum(int((d["pure"] & (d["speed_mps"] < 0.1)).sum())
+               for d in (read_shard(dataset / ep["shard"]) for ep in read_manifest(dataset)["episodes"]))
+    assert table.n_test == len(moving) and table.excluded_slow == slow > 0
+    assert f"{slow} slower left out" in table.format()
+    record = json.loads(json.dumps(table.as_dict()))  # what --json writes: the run's facts and every cell
+    assert record["min_speed_mps"] == 0.1 and record["excluded_slow"] == slow and record["n_test"] == len(moving)
+    assert record["results"][0]["accuracy"] == record["best"]["accuracy"] == table.results[0].accuracy
+    with pytest.raises(ValueError, match=r"no clip moving at 9 m/s or faster .* lower --min-speed"):
+        run_baselines(dataset, feature_sets=["ginna"], classifiers=["knn"], progress=False, min_speed_mps=9)
+    with pytest.raises(ValueError, match="--min-speed must be a speed in m/s"):
+        extract_features(dataset, "test", "ginna", min_speed_mps=float("nan"))
+
+
 def test_a_subset_of_names_and_literal_zero_mean(dataset: Path) -> None:
     table = run_baselines(dataset, feature_sets=["ginna"], classifiers="knn", max_clips_per_split=30,
                           progress=False, with_std=False, use_val=False)

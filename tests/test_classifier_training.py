@@ -253,10 +253,22 @@ def test_noise_aware_fine_tuning_needs_clean_weights(trained, small_dataset, tmp
         TrainConfig(data=str(small_dataset), out="x.pt", noise_aware=True)
     out = tmp_path / "aware.pt"
     clean, _ = trained
-    result = train(TrainConfig(data=str(small_dataset), out=str(out), model="m2", noise_aware=True, init=str(clean),
-                               epochs=1, batch_size=64, max_windows=64), progress=False, log=lambda s: None)
-    assert result["epochs"] == 1
-    assert load_checkpoint(out).meta["extra"]["train_config"]["noise_aware"] is True
+    import classifiers.train as train_module
+
+    banks = {}
+    with pytest.MonkeyPatch.context() as mp:  # which noise training and validation hear
+        for name, position in (("_training_logits", 7), ("_noisy_validation", 4)):
+            def spy(*args, _real=getattr(train_module, name), _name=name, _at=position):
+                banks[_name] = args[_at]
+                return _real(*args)
+            mp.setattr(train_module, name, spy)
+        result = train(TrainConfig(data=str(small_dataset), out=str(out), model="m2", noise_aware=True, init=str(clean),
+                                   epochs=1, batch_size=64, max_windows=64), progress=False, log=lambda s: None)
+    assert result["epochs"] == 1 and result["val_noisy"] and result["lr0"] == pytest.approx(0.001)  # lr / 10
+    heard = {name: bank.recordings("street")[0] for name, bank in banks.items()}
+    assert not np.array_equal(heard["_training_logits"], heard["_noisy_validation"])  # validation: noise of its own
+    extra = load_checkpoint(out).meta["extra"]
+    assert extra["train_config"]["noise_aware"] is True and extra["lr0"] == pytest.approx(0.001)
     # The flags must ask for the checkpoint's architecture: it would be trained and recorded as another.
     for kwargs, message in ((dict(model="m4"), r"--model m4 \(the checkpoint: m2\); --window 5 \(the checkpoint: 1\)"),
                             (SMALL, r"channels=32 \(the checkpoint: 128\); fc_units=64 .*lstm_units=32")):
@@ -267,7 +279,7 @@ def test_noise_aware_fine_tuning_needs_clean_weights(trained, small_dataset, tmp
 
 
 def test_noise_aware_fine_tuning_on_a_demand_folder(trained, small_dataset, street_hum_demand, tmp_path):
-    with pytest.raises(ValueError, match="--demand gives the noise of noise-aware training: add --noise-aware"):
+    with pytest.raises(ValueError, match="--demand sets the noise of noise-aware training: add --noise-aware"):
         TrainConfig(data=str(small_dataset), out="x.pt", demand=str(street_hum_demand))
     out, lines = tmp_path / "aware.pt", []
     clean, _ = trained
@@ -297,8 +309,22 @@ def test_noise_aware_snr_distribution_is_checked_before_training(small_dataset, 
     # The CLI passes --snr-mean / --snr-std through to the sampler's settings.
     assert main(["train-classifier", "--data", str(small_dataset), "--out", "x.pt", "--noise-aware", "--init", "clean.pt",
                  "--snr-mean", "0", "--snr-std", "-3"]) == 2
-    assert "snr_std_db must be >= 0 dB, got -3.0 (snr_mean_db and snr_std_db: the CLI's --snr-mean and --snr-std)" \
-        in capsys.readouterr().err
+    assert "snr_std_db must be >= 0 dB, got -3.0 (snr_mean_db, snr_std_db and alpha: the CLI's --snr-mean, --snr-std " \
+        "and --noise-alpha)" in capsys.readouterr().err
+    # The Dirichlet concentrations (SPEC's alpha): one per category, used by the sampler, noise-aware only.
+    from classifiers.train import _sampler
+
+    weighted = TrainConfig(data="d", out="x.pt", noise_aware=True, init="clean.pt", noise_alpha=(2, 1, 1, 1, 1, 1, 1))
+    assert _sampler(weighted).alpha == (2, 1, 1, 1, 1, 1, 1)
+    categories, _ = _sampler(weighted).sample_many(4000, np.random.default_rng(0))
+    assert 0.22 < float(np.mean(categories == "white")) < 0.28  # 2 / 8 of the draws, against 1 / 7 at alpha 1
+    with pytest.raises(ValueError, match="alpha has 2 entries but there are 7 categories.*--noise-alpha"):
+        TrainConfig(data="d", out="x.pt", noise_aware=True, init="clean.pt", noise_alpha=(1, 2))
+    with pytest.raises(ValueError, match="--noise-alpha sets the noise of noise-aware training: add --noise-aware"):
+        TrainConfig(data="d", out="x.pt", noise_alpha=(1,) * 7)
+    assert main(["train-classifier", "--data", str(small_dataset), "--out", "x.pt", "--noise-aware", "--init",
+                 "clean.pt", "--noise-alpha", "1", "1", "1", "1", "1", "1", "0"]) == 2
+    assert "alpha entries must be positive" in capsys.readouterr().err
 
 
 def test_cli_evaluate_writes_json_figures_and_snr_grid(trained, small_dataset, tmp_path, capsys):
@@ -312,11 +338,15 @@ def test_cli_evaluate_writes_json_figures_and_snr_grid(trained, small_dataset, t
     assert set(result["snr_grid"]["street"]) == {"clean", "30", "20", "10", "0", "-10"}
     assert result["snr_grid_within_terrain"]["street"]["clean"] == result["within_terrain"]["accuracy"]
     assert set(result["snr_mean_within_terrain"]) == {"30", "20", "10", "0", "-10"}
+    street = result["snr_grid"]["street"]  # the paper's last column: the mean over the noisy SNRs
+    noisy_mean = np.mean([street[k] for k in ("30", "20", "10", "0", "-10")])
+    assert result["snr_mean_by_category"]["street"] == pytest.approx(noisy_mean)
     assert set(result["noise_sources"].values()) == {"synthetic"}
     for name in ("confusion_matrix.png", "per_class_recall.png", "snr_curves.png"):
         assert (tmp_path / "fig" / name).read_bytes()[:4] == b"\x89PNG"
     said = capsys.readouterr().out
     assert "accuracy" in said and f"on {result['n']} windows" in said
+    assert "| -10 dB | mean |" in said and f"| {100 * noisy_mean:.1f} |\n" in said  # the street row's end
     assert "window's end" not in said  # an M2's windows are one clip: no delay after a boundary to tell
     # Again into the same folder without the grid: the first run's curves do not stay behind.
     assert main(["evaluate-classifier", "--checkpoint", str(out), "--data", str(small_dataset),
@@ -416,6 +446,23 @@ def test_noise_scene_is_checked_and_older_runs_resume_with_per_clip_draws():
     del saved["noise_scene"]  # a run of 0.7.0 or earlier drew noise per clip
     assert settings_differ(saved, TrainConfig(**{**NOISY, "noise_scene": "clip"})) == []
     assert settings_differ(saved, TrainConfig(**NOISY)) == ["noise_scene: that run 'clip', this one 'window'"]
+
+
+def test_offsets_shift_the_spectrogram_with_its_edges_repeated_not_wrapped():
+    from classifiers.augment import AugmentConfig, augment_log_spectrogram
+
+    spec = torch.full((256, 512, 7), -60.0)
+    spec[:, 511, :] = 0.0  # a spike in the top bin (11 kHz)
+    spec[:, 100, 6] = 10.0  # and one in the last frame
+    only_shifts = AugmentConfig(gain_db=0.0, eq_db=0.0, stretch=0.0)
+    out = augment_log_spectrogram(spec, torch.Generator().manual_seed(3), only_shifts)
+    assert torch.equal(out[:, :500, :], torch.where(out[:, :500, :] == 10.0, 10.0, -60.0))  # 11 kHz never near DC
+    top = (out[:, 505:, 0] == 0.0).sum(dim=1)  # a shift down repeats the top bin into the gap
+    assert (top == 1).any() and (top > 1).any() and (top == 0).any()  # (a shift up moves it out)
+    last = out[:, 96:105, :].amax(dim=1)  # the spike's bin after a frequency offset of at most 4
+    assert (last[:, :5] < 10.0).all()  # the last frame never moves to the first (nor earlier than one back)
+    assert ((last[:, 5] == 10.0) & (last[:, 6] == 10.0)).any()  # a shift back: the last frame repeated
+    assert (last[:, 6] < 10.0).any() and ((last[:, 5] < 10.0) & (last[:, 6] == 10.0)).any()  # on; none
 
 
 def test_treble_rolloff_is_a_butterworth_gain_drawn_after_the_papers_augmentations():

@@ -268,10 +268,17 @@ def test_render_traces_of_a_dataset_without_path_heights(dataset, tmp_path):
 
 def test_sample_bank_datasets_save_the_same_path_heights(dataset, tmp_path, monkeypatch):
     # Sample-bank wheels read no profile, so the generator looks the heights up itself.
+    import terrain_gym.audio.bankgen as bankgen
+    import terrain_gym.dataset.generator as generator
+
     with as_file(assets_path(*DEFAULT_BANK_PARTS)) as bank:
         shutil.copytree(bank, tmp_path / "mybank")
     monkeypatch.chdir(tmp_path)
+    loads = []
+    monkeypatch.setattr(bankgen, "load_bank", lambda folder: loads.append(folder) or bankgen.SampleBank.load(folder))
+    monkeypatch.setattr(generator, "_BANKS", {})
     manifest = generate(tmp_path / "bank", replace(PARAMS, bank="mybank"))  # a relative folder
+    assert len(manifest["episodes"]) > 1 and len(loads) == 1  # loaded once (one process), not per episode
     for episode in manifest["episodes"]:
         assert (tmp_path / "bank" / episode["heights"]).read_bytes() == (dataset / episode["heights"]).read_bytes()
         assert (tmp_path / "bank" / episode["shard"]).read_bytes() != (dataset / episode["shard"]).read_bytes()
@@ -281,8 +288,25 @@ def test_sample_bank_datasets_save_the_same_path_heights(dataset, tmp_path, monk
     assert parameters["bank"] == str(tmp_path / "mybank")
     assert "cobble/location0.wav" in parameters["bank_sha256"] and "bank.json" in parameters["bank_sha256"]
     shutil.copyfile(tmp_path / "mybank" / "cobble" / "location1.wav", tmp_path / "mybank" / "cobble" / "location0.wav")
-    with pytest.raises(ValueError, match=r"other parameters \(bank_sha256: the dataset's"):
+    with pytest.raises(ValueError, match=r"other parameters \(bank_sha256: changed cobble/location0.wav since the "
+                                         r"dataset began\)"):
         generate(tmp_path / "bank", replace(PARAMS, bank="mybank"))
+    # Edited while a run renders: the episodes mix two banks, so no manifest is written, and the error says why.
+    def edit_after_the_first(*args, _real=generator.run_episode):
+        record = _real(*args)
+        if record["id"] == 0:
+            shutil.copyfile(tmp_path / "mybank" / "wood" / "location1.wav", tmp_path / "mybank" / "wood" / "location0.wav")
+        return record
+    monkeypatch.setattr(generator, "run_episode", edit_after_the_first)
+    with pytest.raises(DatasetError, match=r"mybank changed while .*mixed was rendered \(changed wood/location0.wav\)"
+                                           r".*no manifest was written: delete the folder and run again"):
+        generate(tmp_path / "mixed", replace(PARAMS, bank="mybank"))
+    assert not (tmp_path / "mixed" / "manifest.json").exists() and len(loads) == 3  # reloaded after the edit
+    # A bank folder moved since: render-traces says where the path came from and what to give.
+    shutil.move(tmp_path / "mybank", tmp_path / "moved")
+    with pytest.raises(ValueError, match=r"bank was rendered with the sample bank .*mybank, which is not there any "
+                                         r"more: give it with --bank FOLDER \(where it is now\), or --bank none"):
+        render_traces(tmp_path / "bank", tmp_path / "phone", mic="phone")
     # render-traces --bank none goes back to the procedural model: the procedural dataset's bytes.
     again = render_traces(tmp_path / "bank", tmp_path / "procedural", bank="none")
     assert again["parameters"]["bank"] is None and "bank_sha256" not in again["parameters"]
@@ -305,6 +329,11 @@ def test_random_microphone_per_episode_is_recorded_and_reproduced(dataset, tmp_p
     assert "microphone" not in read_manifest(dataset)["episodes"][0]  # named microphones: in the parameters
     with pytest.raises(ValueError, match="unknown --mic 'lapel'; choose one of: shotgun, phone, random"):
         GenerateParams(hours=1, mic="lapel")
+    # --bank none is the procedural model, as in render-traces; an empty one (the working folder) is refused.
+    assert GenerateParams(hours=1, bank="none").bank is None
+    for name in ("bank", "demand"):
+        with pytest.raises(ValueError, match=f"--{name} is empty: give a folder"):
+            GenerateParams(hours=1, noise="aware", **{name: " "})
 
 
 def test_noise_aware_generation_labels_every_clip(tmp_path):

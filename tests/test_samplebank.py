@@ -126,6 +126,20 @@ def test_load_any_rate_depth_and_channels(tmp_path: Path) -> None:
          "<bank>/<terrain>/")]
 
 
+def test_names_typed_in_bank_json_match_decomposed_file_names_and_a_byte_order_mark_is_read(tmp_path: Path) -> None:
+    import json
+    import unicodedata
+
+    decomposed = unicodedata.normalize("NFD", "Küche.wav")  # as macOS stores the name
+    write(tmp_path / "wood" / decomposed, band_noise(0.2, 100, 5000), SR)
+    entry = {"files": {unicodedata.normalize("NFC", "wood/Küche.wav"): {"speed_mps": 0.8}}}  # as typed
+    (tmp_path / "bank.json").write_text(json.dumps(entry, ensure_ascii=False), encoding="utf-8-sig")  # with a BOM
+    (rec,) = SampleBank.load(tmp_path).recordings("wood")
+    assert rec.speed_mps == 0.8
+    with pytest.raises(ValueError, match=r"the sample bank folder is empty \(''\)"):
+        SampleBank.load("")  # Path("") would be the working folder
+
+
 def test_bank_json_metadata_and_defaults(tmp_path: Path) -> None:
     write(tmp_path / "cobble" / "a.wav", band_noise(0.2, 100, 5000))
     write(tmp_path / "cobble" / "b.wav", band_noise(0.2, 100, 5000, seed=1))

@@ -72,6 +72,7 @@ import re
 import shutil
 import tempfile
 import time
+import unicodedata
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -151,16 +152,27 @@ def _terrain_wavs(folder: Path) -> list[Path]:
                   and not p.name.startswith("."))
 
 
-def bank_checksums(folder: str | os.PathLike[str]) -> dict[str, str]:
-    """The SHA-256 of each file :meth:`SampleBank.load` reads in ``folder`` (its terrain folders'
-    WAV files and ``bank.json``): ``terrain/name.wav`` -> hex digest. A dataset stores them, so a
-    resumed run with other recordings in the folder is noticed."""
+def _bank_files(folder: str | os.PathLike[str]) -> dict[str, Path]:
+    """The files :meth:`SampleBank.load` reads in ``folder``: ``terrain/name.wav`` (and ``bank.json``) -> path."""
     root = Path(folder)
     files = {f"{sub.name}/{wav.name}": wav for sub in sorted(root.iterdir())
              if sub.is_dir() and sub.name in TERRAIN_NAMES for wav in _terrain_wavs(sub)}
     if (root / BANK_JSON).is_file():
         files[BANK_JSON] = root / BANK_JSON
-    return {rel: sha256_of(path) for rel, path in files.items()}
+    return files
+
+
+def bank_checksums(folder: str | os.PathLike[str]) -> dict[str, str]:
+    """The SHA-256 of each file :meth:`SampleBank.load` reads in ``folder`` (its terrain folders'
+    WAV files and ``bank.json``): ``terrain/name.wav`` -> hex digest. A dataset stores them, so a
+    resumed run with other recordings in the folder is noticed."""
+    return {rel: sha256_of(path) for rel, path in _bank_files(folder).items()}
+
+
+def bank_signature(folder: str | os.PathLike[str]) -> tuple[tuple[str, int, int], ...]:
+    """What a bank's files look like without reading them: each one's name, size and change time
+    (nanoseconds). Equal signatures: the same files, as far as a cache of the loaded bank cares."""
+    return tuple((rel, (st := path.stat()).st_size, st.st_mtime_ns) for rel, path in _bank_files(folder).items())
 
 
 def check_bank_folder(folder: str | os.PathLike[str], overwrite: bool, flag: str = "overwrite=True") -> None:
@@ -286,6 +298,9 @@ class SampleBank:
             subfolders; a subfolder is not a terrain name; a terrain folder holds no ``.wav``
             file; a file is corrupt, empty or silent; ``bank.json`` is malformed.
         """
+        if isinstance(folder, str) and not folder.strip():  # Path("") is the working folder
+            raise ValueError("the sample bank folder is empty (''); pass the folder that holds one subfolder "
+                             "of WAV files per terrain")
         root = Path(folder)
         if not root.exists():
             raise ValueError(f"sample bank folder {str(root)!r} does not exist; pass the folder "
@@ -312,8 +327,8 @@ class SampleBank:
             if not wavs:
                 raise ValueError(f"{sub}: terrain folder holds no .wav files; add recordings "
                                  f"or remove the folder")
-            for wav in wavs:
-                files[f"{sub.name}/{wav.name}"] = (sub.name, wav)
+            for wav in wavs:  # names in NFC: macOS stores them decomposed, bank.json holds them as typed
+                files[unicodedata.normalize("NFC", f"{sub.name}/{wav.name}")] = (sub.name, wav)
         meta = cls._read_meta(root / BANK_JSON, set(files))
         default_v = meta.get("default_speed_mps", DEFAULT_SPEED_MPS)
         default_f = meta.get("default_normal_force_n", DEFAULT_NORMAL_FORCE_N)
@@ -346,7 +361,7 @@ class SampleBank:
             return {}
         fix = "fix it or delete it to use the defaults"
         try:
-            data = json.loads(path.read_text())
+            data = json.loads(path.read_text(encoding="utf-8-sig"))  # -sig: an editor's byte-order mark too
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
             raise ValueError(f"{path}: not valid JSON ({err}); {fix}") from None
         if not isinstance(data, dict):
@@ -363,8 +378,9 @@ class SampleBank:
         if not isinstance(files, dict):
             raise ValueError(f"{path}: 'files' must map '<terrain>/<file>.wav' to objects; {fix}")
         out["files"] = {}
-        for rel, entry in files.items():
-            where = f"{path} entry {rel!r}"
+        for typed, entry in files.items():
+            where = f"{path} entry {typed!r}"
+            rel = unicodedata.normalize("NFC", typed) if isinstance(typed, str) else typed
             if rel not in known_files:
                 raise ValueError(f"{where}: no such WAV file in the bank (keys are paths like "
                                  f"'cobble/a.wav' relative to {path.parent}); remove the entry "

@@ -19,7 +19,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from multiprocessing import get_context
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
 
@@ -41,7 +41,7 @@ from terrain_gym.audio.noise import (
 )
 from terrain_gym.audio.bankgen import SHIPPED_BANK
 from terrain_gym.audio.renderer import AcousticRenderer
-from terrain_gym.audio.samplebank import bank_checksums
+from terrain_gym.audio.samplebank import bank_checksums, bank_signature
 from terrain_gym.audio.wavio import quantize_int16, write_wav_int16
 from terrain_gym.courses import Course, Segment
 from terrain_gym.dataset.episodes import EpisodePlan, assign_splits, check_distinct_courses, plan_episode
@@ -147,6 +147,12 @@ class GenerateParams:
             raise ValueError(f"--clip-ms {self.clip_ms} is longer than each patch is driven (--seconds-per-class "
                              f"{self.seconds_per_class:g} s), so no clip would lie on one terrain; use a shorter "
                              "--clip-ms or a larger --seconds-per-class")
+        for name in ("bank", "demand"):
+            if isinstance(getattr(self, name), str) and not getattr(self, name).strip():  # "" is the working folder
+                raise ValueError(f"--{name} is empty: give a folder" + (", default (the shipped bank) or none (the "
+                                                                         "procedural wheels)" if name == "bank" else ""))
+        if self.bank == "none":  # as render-traces --bank none: the procedural wheels
+            object.__setattr__(self, "bank", None)
         # Folders as absolute paths: a relative one, stored as typed, named another folder (or
         # none) when the dataset was resumed or re-rendered from elsewhere.
         for name in ("bank", "demand"):
@@ -369,12 +375,30 @@ def _microphone_record(params: GenerateParams, seed: int) -> dict[str, Any]:
     return {"microphone": asdict(seeded_microphone(params.mic, seed))} if params.mic == RANDOM_MICROPHONE else {}
 
 
+_BANKS: dict[str, tuple[Any, object]] = {}  # this process's loaded banks: folder -> (signature, bank)
+
+
 def _load_bank(path: str | None) -> object | None:
+    """The bank of ``--bank`` (None: procedural wheels), loaded once per process: a worker renders
+    many episodes, and a bank of long 48 kHz recordings took seconds to read and resample each
+    time (measured, session 27). Reloaded if its files' sizes or times change."""
     if path is None:
         return None
     from terrain_gym.audio.bankgen import load_bank
 
-    return load_bank(path)
+    signature = bank_signature(path) if path != SHIPPED_BANK and Path(path).is_dir() else None
+    cached = _BANKS.get(path)
+    if cached is None or cached[0] != signature:
+        _BANKS[path] = (signature, load_bank(path))
+    return _BANKS[path][1]
+
+
+def _changed_files(before: Mapping[str, str], after: Mapping[str, str]) -> str:
+    """Which files of two checksum lists differ: "changed a.wav; added b.wav; removed c.wav"."""
+    parts = [(what, sorted(names)) for what, names in (
+        ("changed", [k for k in before if k in after and before[k] != after[k]]),
+        ("added", [k for k in after if k not in before]), ("removed", [k for k in before if k not in after]))]
+    return "; ".join(f"{what} {', '.join(names[:5])}{', ...' if len(names) > 5 else ''}" for what, names in parts if names)
 
 
 # -- the whole dataset -------------------------------------------------------------------------------
@@ -433,7 +457,9 @@ def _check_parameters(root: Path, params: dict[str, Any]) -> None:
             raise DatasetError(f"{path} is damaged: not a JSON object; {remedy}")
         diff = sorted(k for k in set(stored) | set(params) if stored.get(k) != params.get(k))
         if diff:
-            said = "; ".join(f"{k}: the dataset's {_shown(stored.get(k))}, this run's {_shown(params.get(k))}"
+            said = "; ".join(f"{k}: {_changed_files(stored[k], params[k])} since the dataset began"
+                             if isinstance(stored.get(k), dict) and isinstance(params.get(k), dict) else
+                             f"{k}: the dataset's {_shown(stored.get(k))}, this run's {_shown(params.get(k))}"
                              for k in diff)
             theirs = stored.get("generator_version")
             remedy = ("use another --out folder, the same parameters to resume, or delete the folder to start afresh"
@@ -522,8 +548,22 @@ def _run_episodes(
                 on_progress(len(records), len(jobs))
     except OSError as err:
         raise _disk_full_message(err, out, len(records)) from None
+    _check_bank_unchanged(out, parameters)
     write_json(out / "manifest.json", build_manifest(out, parameters, list(records.values())))
     return verify_dataset(out)
+
+
+def _check_bank_unchanged(out: Path, parameters: Mapping[str, Any]) -> None:
+    """Raise ``DatasetError`` if the ``--bank`` folder's files changed while the episodes were
+    rendered (the manifest would record the first bank for episodes rendered with two)."""
+    if "bank_sha256" not in parameters:
+        return
+    now = bank_checksums(parameters["bank"]) if Path(parameters["bank"]).is_dir() else {}
+    if now != parameters["bank_sha256"]:
+        raise DatasetError(f"the sample bank {parameters['bank']} changed while {out} was rendered "
+                           f"({_changed_files(parameters['bank_sha256'], now)}), so its episodes mix two banks "
+                           "and no manifest was written: delete the folder and run again, leaving the bank as it is "
+                           "until the run ends (or copy it first and give the copy)")
 
 
 def _execute(function: Callable[..., dict[str, Any]], jobs: list[tuple[Any, ...]], workers: int,
@@ -620,6 +660,12 @@ def render_traces(
             merged["snr_db"] = None
     if merged["noise"] != "aware" and snr_std_db is None:
         merged["snr_std_db"] = DEFAULT_SNR_STD_DB
+    for name, given, fallback in (("bank", bank, ", or --bank none for the procedural wheels"), ("demand", demand, "")):
+        kept = merged.get(name)
+        if given is None and kept not in (None, SHIPPED_BANK) and not Path(kept).is_dir():
+            raise ValueError(f"{source} was rendered with the {'sample bank' if name == 'bank' else 'DEMAND folder'} "
+                             f"{kept}, which is not there any more: give it with --{name} FOLDER (where it is now)"
+                             f"{fallback}")
     params = GenerateParams(**merged)
     out = Path(root)
     parameters = {**_check_inputs(params, workers, backend), "rendered_from": str(src.resolve())}

@@ -17,6 +17,7 @@ complete; the manifest's SHA-256 checksums detect later corruption.
 from __future__ import annotations
 
 import json
+import math
 import os
 import shlex
 from pathlib import Path
@@ -160,6 +161,18 @@ def read_shard(path: str | os.PathLike[str], expected_sha256: str | None = None)
     if missing:
         raise DatasetError(f"{p}: not a terrain-gym shard, missing {sorted(missing)}")
     return arrays
+
+
+DEFAULT_MIN_SPEED_MPS = 0.1
+"""``--min-speed`` of the classifier commands: slower clips are left out (the acoustic model's
+rolling sound has faded in fully at 0.1 m/s; below it they are mostly the motors' hum)."""
+
+
+def check_min_speed(min_speed_mps: object) -> None:
+    """Raise ``ValueError`` unless ``min_speed_mps`` (``--min-speed``) is a speed >= 0."""
+    if not (isinstance(min_speed_mps, (int, float)) and not isinstance(min_speed_mps, bool)
+            and math.isfinite(min_speed_mps) and min_speed_mps >= 0):
+        raise ValueError(f"--min-speed must be a speed in m/s, 0 or more, got {min_speed_mps}")
 
 
 def window_clips(ends: np.ndarray, window: int) -> np.ndarray:
