@@ -71,8 +71,14 @@ import numpy as np
 from terrain_gym.arguments import check_seed
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.wavio import check_sample_rate
-from terrain_gym.dataset.shards import (DEFAULT_MIN_SPEED_MPS, SPLITS, check_min_speed, read_manifest, read_shard,
-                                        shard_paths)
+from terrain_gym.dataset.shards import (
+    DEFAULT_MIN_SPEED_MPS,
+    SPLITS,
+    check_min_speed,
+    read_manifest,
+    read_shard,
+    shard_paths,
+)
 from terrain_gym.terrains import TERRAIN_NAMES
 
 __all__ = [
@@ -498,7 +504,7 @@ def _read_labels(path: os.PathLike[str], min_speed_mps: float) -> tuple[np.ndarr
     and the count of pure clips left out as slower."""
     with np.load(path) as data:  # npz members load lazily: labels without the audio
         pure = data["pure"].astype(bool)
-        used = pure & (data["speed_mps"] >= min_speed_mps)
+        used = pure & (data["speed_mps"] >= min_speed_mps) if min_speed_mps > 0 else pure  # 0 keeps all (the loader's)
         return (data["terrain"].astype(np.int64), used, data["location"].astype(np.int64),
                 int(pure.sum() - used.sum()))
 
@@ -680,8 +686,9 @@ class BaselineTable:
                      f"(paper's best baseline: Cepstral + SVM linear 89.93 %)")
         lines.append(f"model selection: {self.cv}; features {'standardised' if self.with_std else 'centred'}; "
                      f"feature extraction {self.extract_s:.1f} s")
-        lines.append(f"clips: pure ones moving at {self.min_speed_mps:g} m/s or faster, as DCNN-ST's "
-                     f"({self.excluded_slow} slower left out; --min-speed)")
+        lines.append(f"clips: the pure ones moving at {self.min_speed_mps:g} m/s or faster ({self.excluded_slow} "
+                     "slower left out; --min-speed)" if self.min_speed_mps > 0 else
+                     "clips: every pure one, the slow ones too (--min-speed 0)")
         lines += [f"note: {n}" for n in self.notes]
         if details:
             lines.append(f"{'features':<14}{'classifier':<12}{'acc %':>7}{'prec %':>8}{'rec %':>7}{'cv %':>7}"

@@ -19,7 +19,12 @@ from classifiers.shipped import SHIPPED_DATA, is_shipped, resolve_checkpoint
 from classifiers.train import WindowSet, metrics_from_confusion
 from terrain_gym.arguments import check_seed
 from terrain_gym.dataset.episodes import assign_splits
-from terrain_gym.dataset.shards import DEFAULT_MIN_SPEED_MPS, check_min_speed, read_manifest, window_clips
+from terrain_gym.dataset.shards import (
+    DEFAULT_MIN_SPEED_MPS,
+    check_min_speed,
+    read_manifest,
+    window_clips,
+)
 from terrain_gym.terrains import TERRAIN_NAMES
 
 SNR_GRID_DB: tuple[float, ...] = (30.0, 20.0, 10.0, 0.0, -10.0)

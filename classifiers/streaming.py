@@ -190,10 +190,7 @@ class StreamingClassifier:
         if not np.isfinite(audio).all():
             raise ValueError("the clip contains NaN or infinite samples")
         spec = self._frontend(audio)  # (bins, frames)
-        projected = self._head.project(self._clip_features(spec))
-        if not self._window:  # an episode's first clip fills the window, as in training (shards.window_clips)
-            self._window.extend([projected] * (self._window.maxlen - 1))
-        self._window.append(projected)
+        self._window.append(self._head.project(self._clip_features(spec)))
         logits = self._head.logits(self._window).astype(np.float64)
         p = np.exp(logits - logits.max())
         return p / p.sum()
@@ -203,9 +200,11 @@ class StreamingClassifier:
 def batch_beliefs(model: DCNN, frontend: FrontEnd, clips: np.ndarray) -> np.ndarray:
     """Beliefs for consecutive clips of one recording, shape ``(n, n_classes)``.
 
-    Clip ``i`` is classified from clips ``i - W + 1 .. i``, a window that would start before the
-    first clip repeating the first clip (as the streaming classifier does after a reset, and as
-    training windows do at an episode's start).
+    Clip ``i`` is classified from clips ``max(0, i - W + 1) .. i``, as the streaming classifier
+    does after a reset. (Training pads a window that would start before its episode with the
+    first clip instead; in closed loop the shorter windows were right more often on an episode's
+    first two clips, 58 / 92 % against 53 / 87 % over 60 random courses at 0.6 m/s, session 27, and the
+    shipped policy was trained on them, so they stay.)
     """
     model.config.check_input(frontend.config)
     n_samples = frontend.config.clip_samples
@@ -219,6 +218,10 @@ def batch_beliefs(model: DCNN, frontend: FrontEnd, clips: np.ndarray) -> np.ndar
     audio = torch.as_tensor(array)
     features = model.clip_features(frontend(audio))  # (n, fc_units)
     window = model.config.window if model.config.lstm else 1
-    padded = torch.cat([features[:1].expand(window - 1, -1), features])  # the first clip repeated before it
-    windows = padded.unfold(0, window, 1).transpose(1, 2)  # (n, W, fc_units): all of them in one LSTM call
-    return torch.softmax(model.head(windows), dim=-1).double().numpy()
+    first = min(window - 1, len(features))
+    out = [model.head(features[: i + 1][None]) for i in range(first)]  # shorter windows at the start
+    if len(features) > first:
+        # Every later clip has a full window: all of them in one LSTM call.
+        full = features.unfold(0, window, 1).transpose(1, 2)  # (n - W + 1, W, fc_units)
+        out.append(model.head(full))
+    return torch.softmax(torch.cat(out), dim=-1).double().numpy()

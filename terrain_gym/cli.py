@@ -224,6 +224,12 @@ def _dataset_progress(desc: str, quiet: bool):
     return bar(), update
 
 
+CLIPPED_NOTE_SHARE = 1e-4
+"""A dataset whose audio reaches full scale more often than this is noted: the procedural
+model's loudest impacts clip about 6 samples in 100,000 at the shotgun (measured, session 27),
+as a real recorder set for the usual level does now and then."""
+
+
 def _summarise_dataset(manifest: dict) -> str:
     counts = manifest["class_clips"]
     lines = [f"{'split':<6} {'episodes':>8} {'hours':>7} " + " ".join(f"{c[:8]:>8}" for c in manifest["classes"])]
@@ -234,6 +240,13 @@ def _summarise_dataset(manifest: dict) -> str:
     if not (manifest["splits"]["val"] and manifest["splits"]["test"]):
         lines.append("note: no validation or test episode (the splits need three episodes or more): "
                      "train-classifier cannot validate on this data; generate more --hours")
+    clipped = sum(e.get("clipped_samples", 0) for e in manifest["episodes"])  # older datasets: not counted
+    share = clipped / max(1.0, manifest["duration_s"]["total"] * manifest["parameters"].get("sample_rate", 44100))
+    if share > CLIPPED_NOTE_SHARE:
+        worst = max(manifest["episodes"], key=lambda e: e.get("clipped_samples", 0))
+        lines.append(f"note: {clipped} samples ({100 * share:.3g} % of the audio) reached full scale and were clipped "
+                     f"({worst['clipped_samples']} in {worst['name']}): lower the sample bank's level, or the noise "
+                     "(a higher --snr)")
     return "\n".join(lines)
 
 

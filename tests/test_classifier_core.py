@@ -14,7 +14,6 @@ from classifiers.frontend import (PEAK_DB_SCALE, FrontEnd, FrontEndConfig, log_s
                                  normalise_to_peak_db)
 from classifiers.streaming import StreamingClassifier, batch_beliefs
 from terrain_gym.beliefs import BeliefSource, check_belief
-from terrain_gym.dataset.shards import window_clips
 from terrain_gym.terrains import TERRAIN_NAMES
 
 
@@ -113,12 +112,6 @@ def test_streaming_agrees_with_batch_and_resets(variant, normalisation):
     assert isinstance(stream, BeliefSource)
     streamed = np.stack([check_belief(stream(c)) for c in clips])
     assert np.abs(batch - streamed).max() < 1e-5
-    # Both see the windows training sees (shards.window_clips): at the start, the first clip repeated.
-    with torch.inference_mode():
-        features = model.clip_features(fe.eval()(torch.as_tensor(clips)))
-        window = model.config.window if model.config.lstm else 1
-        trained = torch.softmax(model.head(features[window_clips(np.arange(len(clips)), window)]), -1)
-    assert np.abs(batch - trained.double().numpy()).max() < 1e-5
     # After reset the LSTM window starts again: the first belief equals the first of a fresh run.
     stream.reset()
     assert np.abs(stream(clips[5]) - batch_beliefs(model, fe, clips[5:6])[0]).max() < 1e-5

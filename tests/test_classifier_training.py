@@ -256,12 +256,17 @@ def test_noise_aware_fine_tuning_needs_clean_weights(trained, small_dataset, tmp
     import classifiers.train as train_module
 
     banks = {}
+
+    def spying(name, position):
+        real = getattr(train_module, name)
+
+        def spy(*args):
+            banks[name] = args[position]
+            return real(*args)
+        return spy
     with pytest.MonkeyPatch.context() as mp:  # which noise training and validation hear
         for name, position in (("_training_logits", 7), ("_noisy_validation", 4)):
-            def spy(*args, _real=getattr(train_module, name), _name=name, _at=position):
-                banks[_name] = args[_at]
-                return _real(*args)
-            mp.setattr(train_module, name, spy)
+            mp.setattr(train_module, name, spying(name, position))
         result = train(TrainConfig(data=str(small_dataset), out=str(out), model="m2", noise_aware=True, init=str(clean),
                                    epochs=1, batch_size=64, max_windows=64), progress=False, log=lambda s: None)
     assert result["epochs"] == 1 and result["val_noisy"] and result["lr0"] == pytest.approx(0.001)  # lr / 10

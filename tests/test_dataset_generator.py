@@ -266,10 +266,33 @@ def test_render_traces_of_a_dataset_without_path_heights(dataset, tmp_path):
             assert (tmp_path / "again" / rel).read_bytes() == content, rel
 
 
+def test_clipped_audio_is_counted_and_said(dataset, tmp_path):
+    import soundfile
+
+    from terrain_gym.cli import CLIPPED_NOTE_SHARE, _summarise_dataset
+
+    # The procedural model's loudest impacts reach full scale now and then: counted, too rare to note.
+    counts = [e["clipped_samples"] for e in read_manifest(dataset)["episodes"]]
+    assert all(isinstance(n, int) and n >= 0 for n in counts)
+    assert sum(counts) < CLIPPED_NOTE_SHARE * 44100 * read_manifest(dataset)["duration_s"]["total"]
+    assert "clipped" not in _summarise_dataset(read_manifest(dataset))
+    with as_file(assets_path(*DEFAULT_BANK_PARTS)) as bank:  # the shipped bank 30 dB too loud, as float WAVs
+        for wav in Path(bank).glob("*/*.wav"):
+            (tmp_path / "loud" / wav.parent.name).mkdir(parents=True, exist_ok=True)
+            audio, rate = soundfile.read(wav, dtype="float32")
+            soundfile.write(tmp_path / "loud" / wav.parent.name / wav.name, audio * 31.6, rate, subtype="FLOAT")
+    with pytest.warns(UserWarning, match="beyond full scale"):
+        manifest = generate(tmp_path / "ds", replace(PARAMS, hours=0.004, bank=str(tmp_path / "loud")))
+    clipped = sum(e["clipped_samples"] for e in manifest["episodes"])
+    assert clipped > 0
+    assert f"note: {clipped} samples (" in _summarise_dataset(manifest) and "lower the sample bank's level" in \
+        _summarise_dataset(manifest)
+
+
 def test_sample_bank_datasets_save_the_same_path_heights(dataset, tmp_path, monkeypatch):
     # Sample-bank wheels read no profile, so the generator looks the heights up itself.
-    import terrain_gym.audio.bankgen as bankgen
-    import terrain_gym.dataset.generator as generator
+    from terrain_gym.audio import bankgen
+    from terrain_gym.dataset import generator
 
     with as_file(assets_path(*DEFAULT_BANK_PARTS)) as bank:
         shutil.copytree(bank, tmp_path / "mybank")

@@ -305,6 +305,38 @@ def test_random_microphone_is_drawn_per_episode_from_its_seed():
     assert mic_o is mine and np.array_equal(audio_o, audio_a)  # the same spec and seed: the same sound
 
 
+def test_sample_bank_wheels_in_the_environment(tmp_path):
+    # As generate --bank renders a dataset: a classifier trained on a bank's audio hears its wheels in closed loop.
+    from terrain_gym.audio.bankgen import load_bank
+
+    def first_clip(env):
+        env.reset(seed=3)
+        audio = env.step(speed_action(0.5))[4]["audio"]
+        env.close()
+        return audio
+
+    banked = SpeedAdaptEnv(course=SHORT, belief_source="oracle", return_audio=True, bank="default")
+    audio_bank = first_clip(banked)
+    procedural = first_clip(SpeedAdaptEnv(course=SHORT, belief_source="oracle", return_audio=True))
+    assert np.all(np.isfinite(audio_bank)) and np.abs(audio_bank).max() > 0 and not np.array_equal(audio_bank, procedural)
+    bank = load_bank()
+    as_object = SpeedAdaptEnv(course=SHORT, belief_source="oracle", return_audio=True, bank=bank)
+    assert as_object.bank is bank and np.array_equal(first_clip(as_object), audio_bank)
+    again = pickle.loads(pickle.dumps(banked))  # a vector env's worker gets the same wheels
+    assert np.array_equal(first_clip(again), audio_bank)
+    assert SpeedAdaptEnv(course=SHORT, bank="none").bank is None
+    # A bank that lacks a terrain the course drives is refused when the environment is made.
+    partial = type(bank)({t: list(bank.recordings(t)) for t in bank.terrains if t != SHORT[0].terrain})
+    with pytest.raises(ValueError, match=f"no recordings of {SHORT[0].terrain}, which the course drives"):
+        SpeedAdaptEnv(course=SHORT, bank=partial)
+    with pytest.raises(ValueError, match="which random courses drive"):
+        SpeedAdaptEnv(bank=partial)
+    with pytest.raises(ValueError, match="bank must be a sample-bank folder, 'default' .* got int"):
+        SpeedAdaptEnv(course=SHORT, bank=3)
+    with pytest.raises(ValueError, match="does not exist"):
+        SpeedAdaptEnv(course=SHORT, bank=str(tmp_path / "missing"))
+
+
 def test_a_checkpoint_for_other_classes_is_refused(tmp_path):
     torch = pytest.importorskip("torch")
     from classifiers.checkpoint import CheckpointError, save_checkpoint

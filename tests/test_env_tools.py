@@ -86,8 +86,10 @@ def test_record_writes_audio_frames_and_figures(tmp_path, monkeypatch, capsys):
         assert (out / name).stat().st_size > 1000
     # Again into the same folder with fewer frames: the first run's extra frames are gone.
     assert main(["record", "--course", str(course), "--speed", "0.8", "--belief-source", "oracle",
-                 "--frame-every", "8", "--out", str(out), "--quiet"]) == 0
+                 "--frame-every", "8", "--out", str(out), "--quiet", "--bank", "default"]) == 0
     assert len(list((out / "frames").glob("frame_*.png"))) == (summary["steps"] + 7) // 8
+    banked, _ = soundfile.read(out / "episode.wav")  # the same drive, the wheels played from the shipped bank
+    assert len(banked) == len(audio) and not np.allclose(banked, audio)
     assert main(["record", "--course", "moon", "--out", str(out)]) == 2
     blocker = tmp_path / "file"
     blocker.write_text("x")

@@ -140,6 +140,23 @@ def test_names_typed_in_bank_json_match_decomposed_file_names_and_a_byte_order_m
         SampleBank.load("")  # Path("") would be the working folder
 
 
+def test_integer_samples_a_fractional_rate_and_audio_beyond_full_scale(tmp_path: Path) -> None:
+    noise = band_noise(0.2, 100, 5000)
+    with pytest.raises(ValueError, match=r"audio must be float samples in \[-1, 1\], got int16; scale integer samples "
+                                         r"first \(int16: audio / 32768\)"):
+        SampleBank({"wood": [Recording(Path("w.wav"), (noise * 32767).astype(np.int16), 0.5, 34)]})
+    for rate in (44100.7, "44100", True, 10):
+        with pytest.raises(ValueError, match="sample_rate must be a whole number of Hz"):
+            SampleBank({"wood": [Recording(Path("w.wav"), noise, 0.5, 34)]}, sample_rate=rate)
+    # A float WAV may hold samples beyond full scale: loaded, and said (a 16-bit render clips them).
+    write(tmp_path / "wood" / "loud.wav", noise * 40, SR, "FLOAT")
+    write(tmp_path / "wood" / "quiet.wav", noise, SR, "FLOAT")
+    with pytest.warns(UserWarning, match=r"1 of 2 recordings go beyond full scale \(the loudest: wood/loud.wav, peak "
+                                         r"\+\d+\.\d dBFS\); renders of them clip"):
+        bank = SampleBank.load(tmp_path)
+    assert np.abs(bank.recordings("wood")[0].audio).max() > 1.0
+
+
 def test_bank_json_metadata_and_defaults(tmp_path: Path) -> None:
     write(tmp_path / "cobble" / "a.wav", band_noise(0.2, 100, 5000))
     write(tmp_path / "cobble" / "b.wav", band_noise(0.2, 100, 5000, seed=1))
@@ -326,7 +343,7 @@ def test_save_sweeps_a_killed_saves_staging_and_finishes_through_ctrl_c(tmp_path
     import signal
     import threading
 
-    import terrain_gym.audio.samplebank as samplebank
+    from terrain_gym.audio import samplebank
 
     bank = SampleBank({"wood": [Recording(Path("w.wav"), band_noise(0.1, 100, 5000), 0.5, 34)]})
     dead = tmp_path / ".out.staging-999999999-abcd1234"  # no such process: a save killed mid-way

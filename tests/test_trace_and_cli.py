@@ -113,7 +113,7 @@ def test_python_m_terrain_gym_is_the_command(tmp_path):
     import terrain_gym
 
     done = subprocess.run([sys.executable, "-m", "terrain_gym", "--version"], cwd=tmp_path,
-                          capture_output=True, text=True, timeout=120)
+                          capture_output=True, text=True, timeout=120, check=False)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == f"terrain-gym {terrain_gym.__version__}"
 

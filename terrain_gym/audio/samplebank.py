@@ -208,8 +208,9 @@ class SampleBank:
 
     def __init__(self, recordings: Mapping[str, Sequence[Recording]],
                  sample_rate: int = SAMPLE_RATE) -> None:
-        if int(sample_rate) <= 0:
-            raise ValueError(f"sample_rate must be > 0 Hz, got {sample_rate!r}")
+        if (isinstance(sample_rate, bool) or not isinstance(sample_rate, (int, np.integer))
+                or not 1000 <= sample_rate <= 768_000):  # 44100.7 was cut to 44100, "44100" taken as it was
+            raise ValueError(f"sample_rate must be a whole number of Hz in [1000, 768000], got {sample_rate!r}")
         self._sample_rate = int(sample_rate)
         by_terrain: dict[str, list[Recording]] = {}
         for name, recs in recordings.items():
@@ -219,8 +220,11 @@ class SampleBank:
                 raise ValueError(f"terrain {name!r} has no recordings; drop it or add one")
             checked = []
             for rec in recs:
-                audio = np.asarray(rec.audio, dtype=np.float32)
                 where = f"{rec.path}"
+                if np.asarray(rec.audio).dtype.kind not in "f":  # int16 samples as floats peaked at 32767
+                    raise ValueError(f"{where}: audio must be float samples in [-1, 1], got {np.asarray(rec.audio).dtype}; "
+                                     "scale integer samples first (int16: audio / 32768)")
+                audio = np.asarray(rec.audio, dtype=np.float32)
                 if audio.ndim != 1 or audio.size == 0:
                     raise ValueError(f"{where}: audio must be a non-empty mono array of shape "
                                      f"(n,), got shape {audio.shape}")
@@ -335,14 +339,22 @@ class SampleBank:
         per_file: dict[str, dict[str, float]] = meta.get("files", {})
         recordings: dict[str, list[Recording]] = {}
         upsampled: dict[str, int] = {}
+        loud: dict[str, float] = {}  # peaks beyond full scale (float WAVs hold them)
         for rel, (terrain, path) in files.items():
             entry = per_file.get(rel, {})
             audio = read_audio(path, sample_rate)  # ValueError naming the file
+            if (peak := float(np.abs(audio).max())) > 1.0:
+                loud[rel] = peak
             if (rate := sf.info(str(path)).samplerate) < sample_rate:
                 upsampled[rel] = rate
             recordings.setdefault(terrain, []).append(Recording(
                 path, audio, entry.get("speed_mps", default_v),
                 entry.get("normal_force_n", default_f)))
+        if loud:  # a float WAV may hold samples beyond full scale; a 16-bit render clips them
+            worst = max(loud, key=loud.__getitem__)
+            warnings.warn(f"sample bank {str(root)!r}: {len(loud)} of {len(files)} recordings go beyond full scale "
+                          f"(the loudest: {worst}, peak {20 * math.log10(loud[worst]):+.1f} dBFS); renders of them "
+                          "clip in 16-bit audio: scale them into [-1, 1]", stacklevel=2)
         if upsampled:
             # Accepted (documented), but the band above the file's Nyquist is silent: the DCNN's
             # front end reads up to 11 kHz, so a bank of 16 kHz files sounds unlike the procedural model.

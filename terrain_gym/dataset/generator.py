@@ -347,6 +347,7 @@ def _write_episode(root: Path, name: str, samples: np.ndarray, labels: dict, tab
     record["n_clips"] = int(len(table["terrain"]))
     record["n_pure_clips"] = int(np.count_nonzero(table["pure"]))
     record["duration_s"] = len(samples) / SAMPLE_RATE
+    record["clipped_samples"] = int(np.count_nonzero(np.abs(samples.astype(np.int32)) >= 32767))  # at full scale
     record["class_clips"] = {TERRAIN_NAMES[k]: int(np.count_nonzero(table["pure"] & (table["terrain"] == k)))
                              for k in range(len(TERRAIN_NAMES))}
     write_json(root / "episodes" / f"{name}.json", record)

@@ -52,7 +52,7 @@ def _cmd_record(args: argparse.Namespace) -> int:
     if args.frame_every < 0:
         raise ValueError(f"--frame-every must be a number of steps >= 0 (0: no camera frames), got {args.frame_every}")
     env = gym.make(SPEED_ADAPT_ENV_ID, course=args.course, course_seed=args.course_seed, belief_source=args.belief_source,
-                        noise=args.noise, snr_db=args.snr, microphone=args.mic, return_audio=True,
+                        noise=args.noise, snr_db=args.snr, microphone=args.mic, bank=args.bank, return_audio=True,
                         render_mode="rgb_array" if args.frame_every > 0 else None)
     try:
         check_writable_folder(args.out, "--out")  # after the arguments' checks, before the episode
@@ -104,6 +104,8 @@ def add_env_commands(sub) -> None:
     rec.add_argument("--noise", default="none", help="none, aware or a noise category")
     rec.add_argument("--snr", type=float, default=None, help="SNR in dB for a noise category")
     rec.add_argument("--mic", default="shotgun", help="microphone: shotgun, phone or random (drawn from the seed)")
+    rec.add_argument("--bank", default=None, help="play the wheels from this sample-bank folder (\"default\": the "
+                     "shipped bank) instead of the procedural model")
     rec.add_argument("--frame-every", type=int, default=5, help="keep a camera frame every N steps (0: none)")
     rec.add_argument("--out", default="runs/record", help="output folder")
     rec.add_argument("--quiet", action="store_true", help="no progress bar")

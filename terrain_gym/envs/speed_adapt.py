@@ -113,7 +113,7 @@ class SpeedAdaptEnv(gym.Env):
     ``gymnasium.make("TerrainGym/SpeedAdapt-v1", course="random", course_seed=None,
     obs_mode="belief", reward_mode="physics", belief_source="clean", noise="none",
     snr_db=None, microphone="shotgun", return_audio=False, render_mode=None, n_audio_clips=3,
-    weights=None, cost_table=None, sim_config=None, demand=None)``
+    weights=None, cost_table=None, sim_config=None, demand=None, bank=None)``
 
     - ``course``: ``random``, a named course (``all_terrains``, ``campus``, ...), a JSON file,
       or a list of :class:`~terrain_gym.courses.Segment`.
@@ -134,7 +134,12 @@ class SpeedAdaptEnv(gym.Env):
       the environment is made; white stays synthetic); ``microphone``: ``shotgun`` | ``phone`` |
       ``random`` (a new placement and chain every episode, drawn from its audio seed; the
       episode's microphone is ``episode_microphone``), or a
-      :class:`~terrain_gym.audio.microphones.MicrophoneSpec` of your own.
+      :class:`~terrain_gym.audio.microphones.MicrophoneSpec` of your own; ``bank``: the wheels
+      played from a sample bank instead of the procedural model (a bank folder, ``"default"``
+      for the shipped one, or a :class:`~terrain_gym.audio.samplebank.SampleBank`; read once,
+      when the environment is made; it must hold every terrain the course drives, all nine for
+      random courses), as ``generate --bank`` renders a dataset, so that a classifier trained on
+      a bank's audio hears the same wheels in closed loop.
     - ``weights``: a :class:`~terrain_gym.envs.costs.RewardWeights`, or a dict of its fields
       that replace the id's defaults (``-v0``: no speed zones); ``cost_table``: the calibrated
       costs of ``reward_mode`` ``belief`` and ``oracle`` (a ``CostTable`` or its path).
@@ -192,6 +197,8 @@ class SpeedAdaptEnv(gym.Env):
       and a dict of fields on the physics-only weights (a dict gave back v1's speed zones); a
       belief source's class (not an instance), a string ``snr_db`` and a bool
       ``n_audio_clips`` are refused when the environment is made.
+    - v1, terrain-gym 0.21.0: ``bank``, sample-bank wheels; the default (procedural) audio,
+      beliefs, physics, rewards and spaces are unchanged.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": int(round(1.0 / STEP_S))}
@@ -213,12 +220,13 @@ class SpeedAdaptEnv(gym.Env):
         cost_table: CostTable | str | Path | None = None,
         sim_config: SimConfig | None = None,
         demand: str | Path | None = None,
+        bank: Any = None,
     ) -> None:
         self._init_args = dict(
             course=course, course_seed=course_seed, obs_mode=obs_mode, reward_mode=reward_mode,
             belief_source=belief_source, noise=noise, snr_db=snr_db, microphone=microphone,
             return_audio=return_audio, render_mode=render_mode, n_audio_clips=n_audio_clips,
-            weights=weights, cost_table=cost_table, sim_config=sim_config, demand=demand,
+            weights=weights, cost_table=cost_table, sim_config=sim_config, demand=demand, bank=bank,
         )
         _check_choice("obs_mode", obs_mode, OBS_MODES)
         _check_choice("reward_mode", reward_mode, REWARD_MODES)
@@ -251,6 +259,7 @@ class SpeedAdaptEnv(gym.Env):
         self._course_definition: tuple[str, tuple[Segment, ...]] | None = (
             None if isinstance(course, str) and course == "random" else course_definition(course))
         self.course_seed = course_seed
+        self.bank = _environment_bank(bank, self._course_definition)
         self.obs_mode = obs_mode
         self.reward_mode = reward_mode
         self.noise = noise
@@ -335,7 +344,7 @@ class SpeedAdaptEnv(gym.Env):
         self.episode_microphone = (self.microphone if isinstance(self.microphone, MicrophoneSpec)
                                    else seeded_microphone(self.microphone, audio_seed))
         self._renderer = (AcousticRenderer(self._course, self.episode_microphone, seed=audio_seed,
-                                           physics_hz=self.sim_config.physics_hz)
+                                           physics_hz=self.sim_config.physics_hz, bank=self.bank)
                           if self.needs_audio else None)
         if self.belief_source is not None and hasattr(self.belief_source, "reset"):
             try:
@@ -663,3 +672,26 @@ def _fields_of(cls: type, given: dict[str, Any], name: str) -> dict[str, Any]:
         raise ValueError(f"{name}: {cls.__name__} has no field {', '.join(map(repr, unknown))}; "
                          f"it has: {', '.join(sorted(names))}")
     return dict(given)
+
+
+def _environment_bank(bank: Any, course: tuple[str, tuple[Segment, ...]] | None) -> Any:
+    """The environment's ``bank=`` loaded (None: the procedural wheels), checked to hold every
+    terrain of ``course`` (all nine for random courses, ``course`` None) now, not at a reset."""
+    if bank is None or (isinstance(bank, str) and bank == "none"):
+        return None
+    from terrain_gym.audio.samplebank import SampleBank
+
+    if isinstance(bank, (str, Path)):
+        from terrain_gym.audio.bankgen import load_bank
+
+        bank = load_bank(str(bank))  # ValueError naming the folder or file; "default": the shipped bank
+    elif not isinstance(bank, SampleBank):
+        raise ValueError(f"bank must be a sample-bank folder, 'default' (the shipped bank), 'none' or a SampleBank, "
+                         f"got {type(bank).__name__}")
+    needed = TERRAIN_NAMES if course is None else tuple(dict.fromkeys(seg.terrain for seg in course[1]))
+    missing = [t for t in needed if t not in bank.terrains]
+    if missing:
+        raise ValueError(f"the sample bank has no recordings of {', '.join(missing)}, which "
+                         f"{'random courses drive' if course is None else 'the course drives'}; add a folder of WAV "
+                         "files for each, or render a whole bank with `terrain-gym make-bank`")
+    return bank
