@@ -289,7 +289,7 @@ def test_train_agent_refuses_bad_settings_before_it_starts(tmp_path, capsys):
         (["--gamma", "2"], r"--gamma must be a discount in \(0, 1\]"),
         (["--env-kwargs", "[1]"], "--env-kwargs must be a JSON object"),
         (["--env-kwargs", "{bad"], "--env-kwargs is not valid JSON"),
-        (["--env-kwargs", '{"bogus": 1}'], "takes no argument 'bogus'; it takes: belief_source"),
+        (["--env-kwargs", '{"bogus": 1}'], "takes no argument 'bogus'; it takes: bank, belief_source"),
     ):
         assert main(["train-agent", "--timesteps", "10", "--out", str(out), *extra]) == 2
         assert re.search(message, capsys.readouterr().err), extra

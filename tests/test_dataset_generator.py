@@ -529,7 +529,7 @@ def test_demand_mistakes_fail_clearly(tmp_path, street_hum_demand):
     recording = folder / "STRAFFIC" / "ch01.wav"
     audio, rate = sf.read(recording)
     sf.write(recording, audio[:-1000] * 0.5, rate)  # another recording, whole (a cut one is refused as truncated)
-    with pytest.raises(ValueError, match=r"\(demand_sha256: the dataset's \{'STRAFFIC': '\w+\.\.\., this run's \{'STRAFFIC'"):
+    with pytest.raises(ValueError, match=r"\(demand_sha256: changed STRAFFIC since the dataset began\)"):
         generate(tmp_path / "ds", params)
 
 

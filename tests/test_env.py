@@ -352,7 +352,8 @@ def test_a_checkpoint_for_other_classes_is_refused(tmp_path):
         SpeedAdaptEnv(belief_source=tmp_path / "other.pt")
     # A callable source's classes: another set, and one name as a string (read as six letters before).
     for classes, message in ((other, r"the belief source is for classes \('class_0'"),
-                             ("cobble", "the belief source's classes is the string 'cobble'; give the tuple")):
+                             ("cobble", "the belief source's classes is the string 'cobble'; give the tuple"),
+                             (None, "the belief source's classes is None, not a sequence of class names")):
         source = type("Mine", (), {"classes": classes, "__call__": lambda self, clip: np.full(9, 1 / 9)})()
         with pytest.raises(ValueError, match=message):
             SpeedAdaptEnv(course=SHORT, belief_source=source)

@@ -124,6 +124,11 @@ def test_load_any_rate_depth_and_channels(tmp_path: Path) -> None:
     assert [str(w.message).split(": ", 1)[1] for w in said if "top level" in str(w.message)] == [
         ("1 WAV file(s) at its top level are not read (cobble.wav); move each into the folder of its terrain, "
          "<bank>/<terrain>/")]
+    write(tmp_path / "wood" / "take2" / "b.wav", stereo, 48_000)  # one level too deep: said too
+    with pytest.warns(UserWarning) as said:
+        assert SampleBank.load(tmp_path).terrains == bank.terrains
+    assert any("1 WAV file(s) in folders inside a terrain folder are not read (wood/take2/b.wav); move each up"
+               in str(w.message) for w in said)
 
 
 def test_names_typed_in_bank_json_match_decomposed_file_names_and_a_byte_order_mark_is_read(tmp_path: Path) -> None:

@@ -323,6 +323,12 @@ class SampleBank:
                           f"({', '.join(stray[:3])}{', ...' if len(stray) > 3 else ''}); move each into the "
                           f"folder of its terrain, <bank>/<terrain>/", stacklevel=2)
         files: dict[str, tuple[str, Path]] = {}
+        nested = sorted(str(w.relative_to(root)) for sub in subdirs if sub.name in TERRAIN_NAMES
+                        for w in sub.rglob("*.wav") if w.parent != sub and w.is_file())
+        if nested:  # read by nothing either: a terrain's recordings lie in its folder itself
+            warnings.warn(f"sample bank {str(root)!r}: {len(nested)} WAV file(s) in folders inside a terrain folder "
+                          f"are not read ({', '.join(nested[:3])}{', ...' if len(nested) > 3 else ''}); move each up "
+                          "into <bank>/<terrain>/", stacklevel=2)
         for sub in subdirs:
             if sub.name not in TERRAIN_NAMES:
                 raise ValueError(f"{sub}: folder name {sub.name!r} is not a terrain; rename it "

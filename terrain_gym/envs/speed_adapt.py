@@ -615,8 +615,13 @@ def make_belief_source(spec: BeliefSpec):
         if isinstance(classes, str):  # tuple("cobble") would be read as six one-letter classes
             raise ValueError(f"the belief source's classes is the string {classes!r}; give the tuple of class "
                              f"names, terrain_gym.terrains.TERRAIN_NAMES {TERRAIN_NAMES}")
-        if tuple(classes) != TERRAIN_NAMES:
-            raise ValueError(f"the belief source is for classes {tuple(classes)}, but the environment uses {TERRAIN_NAMES}")
+        try:
+            named = tuple(classes)
+        except TypeError:  # None, a number: "'NoneType' object is not iterable" named neither
+            raise ValueError(f"the belief source's classes is {classes!r}, not a sequence of class names; give "
+                             f"terrain_gym.terrains.TERRAIN_NAMES {TERRAIN_NAMES}, or leave the attribute out") from None
+        if named != TERRAIN_NAMES:
+            raise ValueError(f"the belief source is for classes {named}, but the environment uses {TERRAIN_NAMES}")
         return _check_clip_length(spec, spec)
     from classifiers.belief_source import load_belief_source  # lazy: terrain_gym does not need classifiers
 
