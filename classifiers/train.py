@@ -235,7 +235,8 @@ class WindowSet:
         for e, (path, sha) in enumerate(shard_paths(root, split)):
             shard = read_shard(path, sha)
             self.audio.append(shard["audio"])
-            moving = shard["speed_mps"] >= min_speed_mps
+            # 0 keeps every clip, as the loader's min_speed_mps=0 (a stopped robot's mean speed is a hair below 0)
+            moving = shard["speed_mps"] >= min_speed_mps if min_speed_mps > 0 else np.ones(len(shard["pure"]), bool)
             self.excluded_slow += int(np.sum(shard["pure"] & ~moving))
             usable = shard["pure"] & moving
             ends = np.flatnonzero(usable)

@@ -84,6 +84,20 @@ def _remove_stale_temporaries(folder: Path, stem: str) -> None:
             path.unlink(missing_ok=True)
 
 
+def remove_stale_temporaries(folder: str | os.PathLike[str]) -> int:
+    """Delete every temporary file in ``folder`` left by a writer process that is gone (any
+    file's: a run killed while writing a file that a resumed run then did not rewrite, an
+    episode finished meanwhile); returns how many. Another live process's are kept."""
+    ours = re.compile(r"\..+\.(\d+)\.[a-z0-9_]{8}(\.[^.]+)*\.tmp")
+    removed = 0
+    for path in Path(folder).glob(".*.tmp"):
+        match = ours.fullmatch(path.name)
+        if match and int(match.group(1)) != os.getpid() and not process_alive(int(match.group(1))):
+            path.unlink(missing_ok=True)
+            removed += 1
+    return removed
+
+
 def process_alive(pid: int) -> bool:
     """Whether a process with id ``pid`` exists (another user's counts)."""
     try:

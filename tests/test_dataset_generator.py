@@ -110,11 +110,14 @@ def test_killed_run_resumes_to_the_same_result(dataset, tmp_path):
     assert first.exists(), "no episode finished within 300 s"
     assert not (root / "manifest.json").exists(), "killed before the end: no manifest yet"
     finished = first.stat().st_mtime_ns
+    # A temporary that a killed writer left beside a file no rerun rewrites (its episode finished): swept at the end.
+    stale = root / "shards" / ".episode_00000.npz.999999999.abcd1234.npz.tmp"
+    stale.write_bytes(b"half a shard")
     assert main(["generate", "--out", str(root), "--hours", str(PARAMS.hours), "--seed", str(PARAMS.seed),
                  "--seconds-per-class", str(PARAMS.seconds_per_class), "--quiet"]) == 0
     assert first.stat().st_mtime_ns == finished, "the finished episode was redone, not skipped"
     produced = {k: v for k, v in _files(root).items() if not k.startswith(".")}
-    assert produced == _files(dataset)
+    assert produced == _files(dataset) and not stale.exists()
 
 
 def test_locations_never_cross_splits(dataset):
@@ -148,6 +151,23 @@ def test_two_episodes_with_one_course_seed_are_refused(tmp_path, monkeypatch):
         generate(tmp_path / "x", PARAMS)
     assert not (tmp_path / "x" / "episodes").exists()  # refused before any episode ran
     assert assign_splits(50, 0).count("test") == 5 and assign_splits(50, 0).count("val") == 5
+    # Among very many episodes another seed would collide too: the message says what limits it.
+    with pytest.raises(ValueError, match=r"among 100000 episodes about 90% of seeds collide .* up to about 300 hours"):
+        episodes.check_distinct_courses(7, 100_000)  # episodes 0 and 2 collide: stops at once
+
+
+def test_a_run_that_would_not_fit_on_the_disk_is_noted(tmp_path, monkeypatch, capsys):
+    import shutil
+    from collections import namedtuple
+
+    from terrain_gym.cli import main
+
+    usage = namedtuple("usage", "total used free")
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: usage(10**9, 10**9 - 10**6, 10**6))  # 1 MB free
+    assert main(["generate", "--out", str(tmp_path / "d"), "--hours", "0.003", "--seconds-per-class", "1"]) == 0
+    said = capsys.readouterr()
+    assert "generating 2 episodes into" in said.out and "GB" in said.out  # the plan, before it runs
+    assert "terrain-gym: note: the 2 episodes to run need about" in said.err and "GB are free" in said.err
 
 
 def test_classes_are_balanced(dataset):
@@ -210,7 +230,8 @@ def test_an_unfinished_run_or_a_file_given_as_the_dataset_says_what_to_do(datase
     render_traces(dataset, rendered, mic="phone")
     (rendered / "manifest.json").unlink()
     with pytest.raises(DatasetError, match=rf"rerun `terrain-gym render-traces --data {dataset.resolve()} "
-                                           rf"--out {rendered} --mic phone --noise none` to finish it"):
+                                           rf"--out {rendered} --mic phone --noise none --bank none --sources all` "
+                                           "to finish it"):
         read_manifest(rendered)
 
 
@@ -333,6 +354,14 @@ def test_sample_bank_datasets_save_the_same_path_heights(dataset, tmp_path, monk
     # render-traces --bank none goes back to the procedural model: the procedural dataset's bytes.
     again = render_traces(tmp_path / "bank", tmp_path / "procedural", bank="none")
     assert again["parameters"]["bank"] is None and "bank_sha256" not in again["parameters"]
+    # Its rerun command names --bank none: without it, render-traces would take the source's bank and refuse.
+    from terrain_gym.cli import main
+    from terrain_gym.dataset.shards import rerun_command
+
+    (tmp_path / "procedural" / "manifest.json").unlink()
+    command = rerun_command(tmp_path / "procedural")
+    assert "--bank none" in command
+    assert main([*shlex.split(command)[1:], "--quiet"]) == 0 and read_manifest(tmp_path / "procedural") == again
     for episode in again["episodes"]:
         assert (tmp_path / "procedural" / episode["shard"]).read_bytes() == (dataset / episode["shard"]).read_bytes()
 
@@ -474,6 +503,15 @@ def test_ray_backend_gives_the_same_bytes(dataset, tmp_path, monkeypatch, ray_in
     root = tmp_path / "ray"
     generate(root, PARAMS, workers=2, backend="ray")
     assert _files(root) == _files(dataset)
+    # A task's own error comes back as it was raised (a full disk's errno too), not as Ray's wrapper of it.
+    import errno
+    import shutil
+
+    from terrain_gym.dataset.ray_backend import run_on_ray
+
+    with pytest.raises(OSError) as raised:
+        list(run_on_ray(shutil.rmtree, [(str(tmp_path / "missing"),)], 1))
+    assert type(raised.value) is FileNotFoundError and raised.value.errno == errno.ENOENT
 
 
 def _hum_fraction(wav: Path) -> float:
@@ -545,3 +583,17 @@ def test_realised_drive_figures_add_up_to_the_manifest(dataset, capsys):
     assert m["segments"] == 9 * len(manifest["episodes"]) and 0 <= m["segments_off_plan"] <= m["segments"]
     assert 0.0 <= m["full_scale_fraction"] < 1e-3
     assert main([str(dataset)]) == 0 and "class segments" in capsys.readouterr().out
+
+
+def test_a_failed_episode_stops_the_worker_pool_without_running_the_queued_ones():
+    # One job fails at once (time.sleep(-1): ValueError); leaving the pool used to wait for all
+    # the others (hours of episodes before a full disk was told). Queued jobs are now cancelled.
+    import time
+
+    from terrain_gym.dataset.generator import _execute
+
+    jobs = [(-1,)] + [(2.0,)] * 60  # 60 s of sleeps over two workers: at least 60 s if all ran
+    start = time.perf_counter()
+    with pytest.raises(ValueError, match="non-negative"):
+        list(_execute(time.sleep, jobs, workers=2, backend="local"))
+    assert time.perf_counter() - start < 40  # spawn and the two jobs in flight: about 5 s

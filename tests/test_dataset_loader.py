@@ -508,6 +508,10 @@ def test_min_speed_checked(speed_root: Path) -> None:
             ClipShardDataset(speed_root, min_speed_mps=bad)
     with pytest.raises(ValueError, match="min_speed_mps must be"):
         make_loader(speed_root, min_speed_mps=-1)
+    # A selection of no clip: said when the loader is made (every epoch yielded no batch, silently).
+    with pytest.raises(DatasetError, match=r"no clip of split 'val' .* is selected \(pure_only=True, "
+                                           r"min_speed_mps=5\): lower min_speed_mps"):
+        make_loader(speed_root, "val", min_speed_mps=5.0)
     with pytest.raises(ValueError, match="min_speed_mps must be"):
         class_weights(speed_root, min_speed_mps=float("nan"))
     assert ClipShardDataset(speed_root, min_speed_mps=1).count() == 0  # an int is a speed too

@@ -9,6 +9,7 @@ controller's ramp), and some segments hold a stop in the middle.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,10 +85,15 @@ def check_distinct_courses(seed: int, n_episodes: int) -> None:
     for index in range(n_episodes):
         course_seed = plan_episode(seed, index).seed
         if course_seed in first:
+            share = 1.0 - math.exp(-n_episodes**2 / 2**32)  # of the seeds that collide among this many
+            remedy = (f"choose another --seed{f' (about {share:.0%} of seeds collide among {n_episodes} episodes)' if share > 0.05 else ''}"
+                      if share <= 0.5 else
+                      f"among {n_episodes} episodes about {share:.0%} of seeds collide (31-bit course seeds): a dataset "
+                      "keeps its locations distinct up to about 300 hours (20,000 episodes); generate fewer --hours")
             raise ValueError(
                 f"episodes {first[course_seed]} and {index} of --seed {seed} draw the same course seed "
                 f"({course_seed}), so they would drive the same surfaces (one location in two episodes, "
-                "perhaps in two splits); choose another --seed"
+                f"perhaps in two splits); {remedy}"
             )
         first[course_seed] = index
 

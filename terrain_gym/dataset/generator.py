@@ -55,7 +55,7 @@ from terrain_gym.dataset.shards import (
     verify_dataset,
     write_npz,
 )
-from terrain_gym.fileio import check_writable_folder, copy_file, sha256_of, write_json
+from terrain_gym.fileio import check_writable_folder, copy_file, remove_stale_temporaries, sha256_of, write_json
 from terrain_gym.simulator import SimConfig, TerrainSimulator
 from terrain_gym.terrains import TERRAIN_NAMES
 from terrain_gym.trace import ContactTrace
@@ -505,6 +505,44 @@ def build_manifest(root: Path, params: GenerateParams | dict[str, Any], records:
     }
 
 
+BYTES_PER_AUDIO_SECOND = 290_000
+"""What a dataset takes on disk per second of audio: the WAV, its shard, label track, contact
+trace and path heights (1.04 GB for 0.65 h, measured, session 27; re-rendered datasets link
+their traces, so they take about two thirds)."""
+
+
+DRIVEN_PER_PLANNED = 1.1
+"""Audio seconds per planned second of an episode: the accelerations and stops between segments
+add about a tenth (2,343 s for 40 episodes of 54 s planned, session 27)."""
+
+
+def estimated_audio_seconds(n_episodes: int, seconds_per_class: float) -> float:
+    """About how much audio ``n_episodes`` episodes hold (each drives every class for about
+    ``seconds_per_class``)."""
+    return n_episodes * len(TERRAIN_NAMES) * seconds_per_class * DRIVEN_PER_PLANNED
+
+
+def _note_free_space(out: Path, parameters: Mapping[str, Any], remaining: int) -> None:
+    """Warn when the episodes still to run would need more than the free space where ``out`` is:
+    a note, not a refusal (compressing file systems, space freed meanwhile); a full disk stops
+    the run later with what to do."""
+    import shutil
+    import warnings
+
+    need = estimated_audio_seconds(remaining, parameters["seconds_per_class"]) * BYTES_PER_AUDIO_SECOND
+    folder = out
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    try:
+        free = shutil.disk_usage(folder).free
+    except OSError:
+        return
+    if need > free:
+        warnings.warn(f"the {remaining} episodes to run need about {need / 1e9:.3g} GB, and {free / 1e9:.3g} GB are free "
+                      f"where {out} is: free some space first, or generate fewer --hours (a full disk stops the run, "
+                      "keeping the finished episodes)", stacklevel=3)
+
+
 def _disk_full_message(err: OSError, root: Path, done: int) -> OSError:
     if err.errno == errno.ENOSPC:
         return OSError(f"disk full while writing to {root}: free some space and rerun the same command; "
@@ -539,6 +577,7 @@ def _run_episodes(
     """Skip the episodes already finished intact, run the others' jobs, then write and verify
     the manifest (the resume logic shared by ``generate`` and ``render_traces``)."""
     records = {i: r for i in jobs if (r := _episode_done(out, i)) is not None}
+    _note_free_space(out, parameters, len(jobs) - len(records))
     if on_progress:
         on_progress(len(records), len(jobs))
     try:
@@ -550,6 +589,8 @@ def _run_episodes(
     except OSError as err:
         raise _disk_full_message(err, out, len(records)) from None
     _check_bank_unchanged(out, parameters)
+    for sub in ("shards", "recordings", "traces", "episodes", "."):  # a killed run's, where no rewrite swept them
+        remove_stale_temporaries(out / sub)
     write_json(out / "manifest.json", build_manifest(out, parameters, list(records.values())))
     return verify_dataset(out)
 
@@ -583,8 +624,12 @@ def _execute(function: Callable[..., dict[str, Any]], jobs: list[tuple[Any, ...]
         # spawn: no PyBullet or BLAS state is inherited from the parent process.
         with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
             futures = [pool.submit(function, *job) for job in jobs]
-            for future in as_completed(futures):
-                yield future.result()
+            try:
+                for future in as_completed(futures):
+                    yield future.result()
+            except BaseException:  # one episode failed (a full disk) or Ctrl-C: the queued ones are not started
+                pool.shutdown(wait=True, cancel_futures=True)  # (leaving the block waited for every one)
+                raise
 
 
 def rerender_episode(source: str, root: str, params: GenerateParams, record: dict[str, Any],

@@ -543,6 +543,9 @@ def make_loader(
                         f"({', '.join(_LOADER_ARGUMENTS)})")
     dataset = ClipShardDataset(root, split=split,
                                **{k: v for k, v in kwargs.items() if k in _DATASET_ARGUMENTS})
+    if dataset.count() == 0:  # every epoch would yield no batch, silently (labels only: no audio is read)
+        raise DatasetError(f"no clip of split {split!r} of {root} is selected (pure_only={dataset.pure_only}, "
+                           f"min_speed_mps={dataset.min_speed_mps:g}): lower min_speed_mps, or pass pure_only=False")
     loader_kwargs = {k: v for k, v in kwargs.items() if k in _LOADER_ARGUMENTS}
     return ClipLoader(dataset, batch_size=batch_size, num_workers=num_workers, **loader_kwargs)
 

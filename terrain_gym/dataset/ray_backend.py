@@ -23,9 +23,18 @@ def run_on_ray(function: Callable[..., dict[str, Any]], jobs: list[tuple[Any, ..
     try:
         remote = ray.remote(num_cpus=1)(function)
         pending = [remote.remote(*job) for job in jobs]
-        while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            yield ray.get(done[0])
+        try:
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                try:
+                    yield ray.get(done[0])
+                except ray.exceptions.RayTaskError as err:  # the task's own error (a full disk's errno too),
+                    if isinstance(err.cause, Exception):  # not Ray's traceback of it
+                        raise err.cause from None
+                    raise
+        finally:  # a failed or interrupted run stops the tasks not yet finished
+            for ref in pending:
+                ray.cancel(ref)
     finally:
         if started_here:
             ray.shutdown()

@@ -99,11 +99,14 @@ def rerun_command(root: str | os.PathLike[str]) -> str | None:
             words += ["--snr", str(p["snr_db"])]
         if p["noise"] == "aware":
             words += ["--snr-std", str(p["snr_std_db"])]
+        rendered = "rendered_from" in p  # render-traces takes an unset option from the source: say every one
         for key, flag in (("bank", "--bank"), ("demand", "--demand")):
             if p.get(key) is not None:
                 words += [flag, str(p[key])]
-        if p.get("sources", "all") != "all":
-            words += ["--sources", p["sources"]]
+            elif rendered and key == "bank":
+                words += [flag, "none"]
+        if p.get("sources", "all") != "all" or rendered:
+            words += ["--sources", p.get("sources", "all")]
     except (OSError, ValueError, KeyError, TypeError):
         return None
     return "terrain-gym " + " ".join(shlex.quote(w) for w in words)
