@@ -297,8 +297,20 @@ def evaluate_agent(
     result = {"policy": policy_spec, "obs_mode": obs_mode, "episodes": episodes, "seed": seed, "grid": grid,
               "course": course, "demand": None if demand is None else str(demand),
               "classifiers": {clf: what.get(clf, clf) for clf in used},  # the shipped three: by name
-              "mean_return": table[headline]["return"], "mean_return_condition": headline, "conditions": table}
+              "mean_return": table[headline]["return"], "mean_return_condition": headline, "conditions": table,
+              "machine": _machine()}
     return result, first
+
+
+def _machine() -> dict[str, Any]:
+    """Where the figures were measured: the same seeds give the same returns on one machine and
+    torch build, not across them (torch's float results differ by CPU; the closed loop grows them)."""
+    import torch
+
+    from terrain_gym import __version__
+    from terrain_gym.bench import machine_info
+
+    return {**machine_info(), "torch": torch.__version__, "terrain_gym": __version__}
 
 
 TABLE_COLUMNS = (  # result key, heading (with its unit), scale, decimals; the JSON keeps fractions

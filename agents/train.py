@@ -391,6 +391,9 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
                              "--obs-mode and --env-kwargs (DIR/run.json records them)") from None
         print(f"resuming from {latest} ({model.num_timesteps} steps done)")
         _load_replay_buffer(model, newest_checkpoint or latest)  # model.zip has none: the newest checkpoint's
+        # New environment seeds from the steps done (learn() resets the environments with them): seeded as
+        # at the start, a resumed run drove the run's first courses again (seed + rank for rank < K).
+        envs.seed(cfg.seed + int(model.num_timesteps))
     else:
         kwargs: dict[str, Any] = dict(seed=cfg.seed, device="cpu", verbose=0, tensorboard_log=str(out / "tb"))
         if cfg.algo == "ppo":
@@ -415,6 +418,12 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
         evaluation,
     ])
     remaining = cfg.timesteps - model.num_timesteps
+    if remaining <= 0 and latest == out / "model.zip":  # a finished run: rewriting it would lose its card's time
+        for vec in (envs, eval_env):
+            vec.close()
+        print(f"nothing to train: {out} holds a finished run of {model.num_timesteps} steps (--timesteps "
+              f"{cfg.timesteps}); give a larger --timesteps with --resume to train it on")
+        return latest
     start = time.perf_counter()
     try:
         write_json(out / "run.json", card)  # now, not at the end: checkpoints and DIR/best need it

@@ -151,7 +151,13 @@ def test_train_agent_resumes_from_the_newest_readable_checkpoint(tmp_path, short
     (out / "model.zip").unlink()  # a killed run leaves none (a finished one is resumed from it, below)
     newest = ckpts / names[-1]
     newest.write_bytes(newest.read_bytes()[:1000])  # what a kill in the middle of a plain save leaves
-    train_agent(AgentConfig(timesteps=128, **kw), resume=True, progress=False)
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    seeded, real_seed = [], DummyVecEnv.seed
+    with pytest.MonkeyPatch.context() as mp:  # the resumed run's environments get new seeds (not its first courses)
+        mp.setattr(DummyVecEnv, "seed", lambda self, seed=None: seeded.append(seed) or real_seed(self, seed))
+        train_agent(AgentConfig(timesteps=128, **kw), resume=True, progress=False)
+    assert seeded[-1] == 0 + 64  # --seed 0 plus the steps done, after SB3's own seeding on load
     said = capsys.readouterr().out
     assert re.search(r"skipping .*model_96_steps.zip: truncated or corrupt", said), said
     assert re.search(r"resuming from .*model_64_steps.zip \(64 steps done\)", said), said
@@ -162,6 +168,9 @@ def test_train_agent_resumes_from_the_newest_readable_checkpoint(tmp_path, short
     train_agent(AgentConfig(timesteps=160, **kw), resume=True, progress=False)
     assert re.search(r"resuming from .*ppo/model.zip \(128 steps done\)", capsys.readouterr().out)
     assert json.loads((out / "model.json").read_text())["timesteps"] == 160
+    card = (out / "model.json").read_bytes()
+    assert train_agent(AgentConfig(timesteps=160, **kw), resume=True, progress=False) == out / "model.zip"
+    assert "nothing to train: " in capsys.readouterr().out and (out / "model.json").read_bytes() == card  # kept
     with pytest.raises(ValueError, match=r"model_160_steps.zip is a PPO checkpoint; resume it with --algo ppo"):
         train_agent(AgentConfig(algo="sac", timesteps=160, **kw), resume=True, progress=False)
     # Oracle and belief observe the same 14 numbers: the run card, not SB3, tells them apart.

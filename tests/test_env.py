@@ -227,6 +227,16 @@ def _stuck_count(speed: float, seeds) -> int:
     return stuck
 
 
+def test_run_episode_stops_at_max_steps():
+    # A bare SpeedAdaptEnv has no time limit: a crawling policy ran for ever before (MAX_EPISODE_STEPS now).
+    env = SpeedAdaptEnv(course=SHORT, belief_source="oracle")
+    log = run_episode(env, constant_speed(0.05), seed=0, max_steps=3)
+    assert len(log.speed_mps) == 3
+    with pytest.raises(ValueError, match="max_steps must be a whole number of steps >= 1"):
+        run_episode(env, constant_speed(0.05), seed=0, max_steps=0)
+    env.close()
+
+
 def test_fast_on_long_grass_gets_stuck_more_often_than_slow():
     # Of course seeds 0-7, 1.2 m/s got stuck on 2-5 and 0.4 m/s on none (session 23); the slow drives are the
     # costly ones (5 s each), so the test drives those four patches at both speeds.
@@ -263,6 +273,9 @@ def test_bad_input_is_refused_clearly(tmp_path):
     for bad in (None, "0.5", [object()], True, np.array([True])):  # np.float64: None NaN, "0.5" 0.5, True 1
         with pytest.raises(ValueError, match=r"the action must be numbers .*got (NoneType|str|list|bool|ndarray)"):
             env.step(bad)
+    torch = pytest.importorskip("torch")  # a policy's output still attached to its graph: the fix is named
+    with pytest.raises(ValueError, match=r"cannot be read as numbers .*action.detach\(\).cpu\(\).numpy\(\)"):
+        env.step(torch.tensor([0.2], requires_grad=True))
     with pytest.raises(ValueError, match=r"takes no options, got \['course_seed'\].*gym.make"):
         env.reset(seed=0, options={"course_seed": 5})
     env.reset(seed=0, options={})  # what vector envs pass when there are none

@@ -65,12 +65,22 @@ class EpisodeLog:
 
 
 def run_episode(env, policy: Policy, seed: int | None = None, keep_audio: bool = False,
-                frame_every: int = 0, on_step: Callable[[int], None] | None = None) -> EpisodeLog:
+                frame_every: int = 0, on_step: Callable[[int], None] | None = None,
+                max_steps: int | None = None) -> EpisodeLog:
     """Run ``policy`` in ``env`` (a Gymnasium env, wrapped or not) until the episode ends.
 
     ``keep_audio`` keeps ``info["audio"]`` (the env needs ``return_audio=True``);
     ``frame_every`` > 0 keeps ``env.render()`` every that many steps (``render_mode="rgb_array"``).
+    ``max_steps`` stops the episode after that many steps; left out, an environment made
+    without ``gym.make``'s time limit (a bare ``SpeedAdaptEnv``) stops after the registered
+    ``MAX_EPISODE_STEPS``, where a policy crawling under the stuck detector's speed never ended.
     """
+    if max_steps is None and getattr(getattr(env, "spec", None), "max_episode_steps", None) is None:
+        from terrain_gym.envs import MAX_EPISODE_STEPS
+
+        max_steps = MAX_EPISODE_STEPS
+    if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1):
+        raise ValueError(f"max_steps must be a whole number of steps >= 1 (or None), got {max_steps!r}")
     if keep_audio and not getattr(env.unwrapped, "return_audio", False):  # else no audio, silently
         raise ValueError("keep_audio needs an environment made with return_audio=True")
     if frame_every and getattr(env, "render_mode", None) != "rgb_array":
@@ -82,7 +92,7 @@ def run_episode(env, policy: Policy, seed: int | None = None, keep_audio: bool =
     info = {}
     terminated = truncated = False
     step = 0
-    while not (terminated or truncated):
+    while not (terminated or truncated) and (max_steps is None or step < max_steps):
         action = policy(obs, info)
         obs, reward, terminated, truncated, info = env.step(action)
         info = dict(info, reward=reward)

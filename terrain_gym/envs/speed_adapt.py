@@ -304,8 +304,13 @@ class SpeedAdaptEnv(gym.Env):
                                                                     cache=True))  # DEMAND read once per process
 
     def action_to_speed(self, action: np.ndarray) -> float:
-        """Target speed (m/s) of an action; raises ``ValueError`` for non-finite input."""
-        raw = np.asarray(action)
+        """Target speed (m/s) of an action, one number in [-1, 1] (of any shape holding one);
+        raises ``ValueError`` for non-finite input."""
+        try:
+            raw = np.asarray(action)
+        except RuntimeError as err:  # torch: "Can't call numpy() on Tensor that requires grad"
+            raise ValueError(f"the action cannot be read as numbers ({err}); pass action.detach().cpu().numpy() "
+                             "for a torch tensor") from None
         if raw.dtype.kind not in "iuf":  # None, strings, objects (NaN as float), bools (True: full speed)
             raise ValueError(f"the action must be numbers (an array of shape (1,), the target speed in "
                              f"[-1, 1]), got {type(action).__name__} {action!r}")
@@ -439,7 +444,7 @@ class SpeedAdaptEnv(gym.Env):
                         "in_contact": trace.in_contact.mean(axis=0).tolist()},
             "position_m": (float(pos[0]), float(pos[1])),
             "progress_m": progress_m,
-            "time_s": sim.time_s,
+            "time_s": round(sim.time_s, 6),  # the sum of 1/240 s physics steps drifted (30.199999999998607)
             "finished": bool(finished),
             "stuck": bool(stuck),
             "off_course": bool(off_course),
