@@ -147,6 +147,20 @@ def _progress_callback(total: int, done: int, enabled: bool):
     return Progress()
 
 
+RESUME_SEED_FLOOR = 2**20  # above the held-out courses (EVAL_SEED 100,000 up) and any run's own seed + 10,000
+
+
+def resume_seed(seed: int, steps_done: int, n_envs: int) -> int:
+    """The environments' seed for a run resumed after ``steps_done`` steps.
+
+    A hash of the run's seed and the steps done, in ``[2**20, 2**31 - n_envs)``: new courses for
+    every resume, none of them the run's first ones (``seed + rank``), its evaluation
+    environment's (``seed + 10,000``) or ``evaluate-agent``'s held-out ones (100,000 up).
+    """
+    state = int(np.random.SeedSequence([seed, steps_done]).generate_state(1, np.uint64)[0])
+    return RESUME_SEED_FLOOR + state % (2**31 - n_envs - RESUME_SEED_FLOOR)
+
+
 def _buffer_path(checkpoint: Path) -> Path:
     """The replay buffer saved with ``model_N_steps.zip``: ``model_replay_buffer_N_steps.pkl``
     (SB3's ``CheckpointCallback`` name)."""
@@ -393,7 +407,7 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
         _load_replay_buffer(model, newest_checkpoint or latest)  # model.zip has none: the newest checkpoint's
         # New environment seeds from the steps done (learn() resets the environments with them): seeded as
         # at the start, a resumed run drove the run's first courses again (seed + rank for rank < K).
-        envs.seed(cfg.seed + int(model.num_timesteps))
+        envs.seed(resume_seed(cfg.seed, int(model.num_timesteps), cfg.n_envs))
     else:
         kwargs: dict[str, Any] = dict(seed=cfg.seed, device="cpu", verbose=0, tensorboard_log=str(out / "tb"))
         if cfg.algo == "ppo":

@@ -75,6 +75,7 @@ from terrain_gym.dataset.shards import (
     DEFAULT_MIN_SPEED_MPS,
     SPLITS,
     check_min_speed,
+    moving_clips,
     read_manifest,
     read_shard,
     shard_paths,
@@ -504,7 +505,7 @@ def _read_labels(path: os.PathLike[str], min_speed_mps: float) -> tuple[np.ndarr
     and the count of pure clips left out as slower."""
     with np.load(path) as data:  # npz members load lazily: labels without the audio
         pure = data["pure"].astype(bool)
-        used = pure & (data["speed_mps"] >= min_speed_mps) if min_speed_mps > 0 else pure  # 0 keeps all (the loader's)
+        used = pure & moving_clips(data["speed_mps"], min_speed_mps)  # the loader's rule
         return (data["terrain"].astype(np.int64), used, data["location"].astype(np.int64),
                 int(pure.sum() - used.sum()))
 

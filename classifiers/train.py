@@ -35,8 +35,8 @@ from classifiers.shipped import resolve_checkpoint
 from classifiers.stem_mix import STEM_MIX_PROBABILITY, StemMix
 from terrain_gym.arguments import check_seed
 from terrain_gym.fileio import check_writable_file, interrupts_deferred
-from terrain_gym.dataset.shards import (DEFAULT_MIN_SPEED_MPS, DatasetError, check_min_speed, read_manifest,
-                                        read_shard, shard_paths, stack_clips, window_clips)
+from terrain_gym.dataset.shards import (DEFAULT_MIN_SPEED_MPS, DatasetError, check_min_speed, moving_clips,
+                                        read_manifest, read_shard, shard_paths, stack_clips, window_clips)
 from terrain_gym.terrains import TERRAIN_NAMES
 
 
@@ -235,8 +235,7 @@ class WindowSet:
         for e, (path, sha) in enumerate(shard_paths(root, split)):
             shard = read_shard(path, sha)
             self.audio.append(shard["audio"])
-            # 0 keeps every clip, as the loader's min_speed_mps=0 (a stopped robot's mean speed is a hair below 0)
-            moving = shard["speed_mps"] >= min_speed_mps if min_speed_mps > 0 else np.ones(len(shard["pure"]), bool)
+            moving = moving_clips(shard["speed_mps"], min_speed_mps)
             self.excluded_slow += int(np.sum(shard["pure"] & ~moving))
             usable = shard["pure"] & moving
             ends = np.flatnonzero(usable)

@@ -19,6 +19,7 @@ import numpy as np
 
 from terrain_gym.audio import SOURCES  # a constant of the light package module, not the audio code
 from terrain_gym.arguments import seed_arg
+from terrain_gym.dataset.shards import DEFAULT_MIN_SPEED_MPS  # numpy and the package's file helpers only
 from terrain_gym.fileio import check_writable_file, check_writable_folder
 
 if TYPE_CHECKING:  # the commands import their modules lazily, so that --help stays fast
@@ -551,7 +552,7 @@ def build_parser() -> argparse.ArgumentParser:
     tc.add_argument("--max-windows", type=int, default=None, help="training windows per epoch (quick runs)")
     tc.add_argument("--no-augment", action="store_true", help="train without the spectrogram augmentations")
     tc.add_argument("--seed", type=seed_arg, default=0, help="seed")
-    tc.add_argument("--min-speed", type=float, default=0.1,
+    tc.add_argument("--min-speed", type=float, default=DEFAULT_MIN_SPEED_MPS,
                     help="leave out clips slower than this, m/s (the acoustic model's rolling threshold: silent)")
     tc.add_argument("--clip-grad-norm", type=float, default=None, help="clip the gradient's L2 norm (stabiliser)")
     tc.add_argument("--warmup", type=int, default=0, help="linear learning-rate warmup, iterations")
@@ -589,7 +590,7 @@ def build_parser() -> argparse.ArgumentParser:
     ec.add_argument("--snr-grid", action="store_true", help="also evaluate 7 noise categories x 30..-10 dB")
     ec.add_argument("--seed", type=seed_arg, default=0, help="seed of the noise")
     ec.add_argument("--demand", default=None, metavar="FOLDER", help=DEMAND_HELP)
-    ec.add_argument("--min-speed", type=float, default=0.1,
+    ec.add_argument("--min-speed", type=float, default=DEFAULT_MIN_SPEED_MPS,
                     help="leave out clips slower than this, m/s (silent in the acoustic model; 0: keep all)")
     ec.set_defaults(func=_cmd_evaluate_classifier)
 
@@ -600,7 +601,7 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--max-clips", type=int, default=None,
                     help="clips per split, a class-balanced subset (train and val each: pooled, the training set "
                          "holds up to twice as many)")
-    bl.add_argument("--min-speed", type=float, default=0.1,
+    bl.add_argument("--min-speed", type=float, default=DEFAULT_MIN_SPEED_MPS,
                     help="leave out clips slower than this, m/s (as train- and evaluate-classifier do; 0: keep all)")
     bl.add_argument("--json", default=None, help="write the table here (what it ran on, and one row per cell)")
     bl.add_argument("--seed", type=seed_arg, default=0, help="seed")

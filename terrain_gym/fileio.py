@@ -37,7 +37,7 @@ def atomic_path(path: str | os.PathLike[str], suffix: str = "") -> Iterator[Path
         # 255-byte limit gets a shortened (still recognisable) prefix. It carries the writer's
         # process id, so that a later write of the same file removes what a killed one left.
         stem = target.name[:120]
-        _remove_stale_temporaries(folder, stem)
+        remove_stale_temporaries(folder, stem)
         fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{stem}.{os.getpid()}.", suffix=suffix + ".tmp")
     except OSError as err:
         raise OSError(f"cannot write to folder {str(folder)!r}: {_why(folder, err)}") from err
@@ -72,27 +72,19 @@ def interrupts_deferred() -> Iterator[None]:
         raise KeyboardInterrupt
 
 
-def _remove_stale_temporaries(folder: Path, stem: str) -> None:
-    """Delete the temporary files of ``stem`` in ``folder`` whose writer process is gone (a run
-    killed while writing: nothing else removed them, and a resumed run's output kept them)."""
+def remove_stale_temporaries(folder: str | os.PathLike[str], stem: str | None = None) -> int:
+    """Delete the temporary files in ``folder`` whose writer process is gone, those of the file
+    ``stem`` or (``None``) of any file: a run killed while writing left them, and a resumed run
+    that did not rewrite the file (an episode finished meanwhile) kept them. Returns how many;
+    a live process's, this one's included, are kept."""
     # .STEM.PID.XXXXXXXX[.SUFFIX].tmp, XXXXXXXX mkstemp's (or copy_file's) 8 characters: strict, so
     # that the temporary of another file whose name begins with STEM ("r.json.5") never matches.
-    ours = re.compile(rf"\.{re.escape(stem)}\.(\d+)\.[a-z0-9_]{{8}}(\.[^.]+)*\.tmp")
-    for path in folder.glob(f".{glob.escape(stem)}.*.tmp"):
+    name = ".+" if stem is None else re.escape(stem)
+    ours = re.compile(rf"\.{name}\.(\d+)\.[a-z0-9_]{{8}}(\.[^.]+)*\.tmp")
+    removed = 0
+    for path in Path(folder).glob(".*.tmp" if stem is None else f".{glob.escape(stem)}.*.tmp"):
         match = ours.fullmatch(path.name)
         if match and not process_alive(int(match.group(1))):
-            path.unlink(missing_ok=True)
-
-
-def remove_stale_temporaries(folder: str | os.PathLike[str]) -> int:
-    """Delete every temporary file in ``folder`` left by a writer process that is gone (any
-    file's: a run killed while writing a file that a resumed run then did not rewrite, an
-    episode finished meanwhile); returns how many. Another live process's are kept."""
-    ours = re.compile(r"\..+\.(\d+)\.[a-z0-9_]{8}(\.[^.]+)*\.tmp")
-    removed = 0
-    for path in Path(folder).glob(".*.tmp"):
-        match = ours.fullmatch(path.name)
-        if match and int(match.group(1)) != os.getpid() and not process_alive(int(match.group(1))):
             path.unlink(missing_ok=True)
             removed += 1
     return removed

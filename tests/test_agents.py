@@ -138,8 +138,20 @@ def test_tiny_ppo_beats_constant_slow(tmp_path):
     assert (tmp_path / "ppo" / "checkpoints").is_dir() and list((tmp_path / "ppo" / "tb").rglob("events*"))
 
 
+def test_resume_seeds_avoid_the_runs_own_and_the_held_out_courses():
+    from agents.evaluate import EVAL_SEED
+    from agents.train import resume_seed
+
+    for seed in (0, 7, 10**6):
+        seeds = {resume_seed(seed, steps, 4) for steps in range(5000, 200_001, 5000)}
+        assert len(seeds) == 40  # a new seed for every resume
+        for s in seeds:  # the run's first courses, its evaluation environment's, evaluate-agent's held-out ones
+            assert not (seed <= s < seed + 4 or s == seed + 10_000 or EVAL_SEED <= s < 2**20) and s + 4 <= 2**31
+    assert resume_seed(0, 5000, 4) == resume_seed(0, 5000, 4)  # reproducible
+
+
 def test_train_agent_resumes_from_the_newest_readable_checkpoint(tmp_path, short_course, capsys):
-    from agents.train import AgentConfig, train_agent
+    from agents.train import AgentConfig, resume_seed, train_agent
 
     out = tmp_path / "ppo"
     kw = dict(obs_mode="oracle", n_envs=1, out=str(out), env_kwargs={"course": short_course, "belief_source": "oracle"},
@@ -157,7 +169,7 @@ def test_train_agent_resumes_from_the_newest_readable_checkpoint(tmp_path, short
     with pytest.MonkeyPatch.context() as mp:  # the resumed run's environments get new seeds (not its first courses)
         mp.setattr(DummyVecEnv, "seed", lambda self, seed=None: seeded.append(seed) or real_seed(self, seed))
         train_agent(AgentConfig(timesteps=128, **kw), resume=True, progress=False)
-    assert seeded[-1] == 0 + 64  # --seed 0 plus the steps done, after SB3's own seeding on load
+    assert seeded[-1] == resume_seed(0, 64, 1)  # from --seed 0 and the steps done, after SB3's own seeding on load
     said = capsys.readouterr().out
     assert re.search(r"skipping .*model_96_steps.zip: truncated or corrupt", said), said
     assert re.search(r"resuming from .*model_64_steps.zip \(64 steps done\)", said), said

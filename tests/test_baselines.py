@@ -235,7 +235,7 @@ def test_clips_slower_than_min_speed_are_left_out_as_dcnn_st_does(dataset: Path,
     assert record["results"][0]["accuracy"] == record["best"]["accuracy"] == table.results[0].accuracy
     with pytest.raises(ValueError, match=r"no clip moving at 9 m/s or faster .* lower --min-speed"):
         run_baselines(dataset, feature_sets=["ginna"], classifiers=["knn"], progress=False, min_speed_mps=9)
-    with pytest.raises(ValueError, match="--min-speed must be a speed in m/s"):
+    with pytest.raises(ValueError, match="--min-speed must be a finite number >= 0"):
         extract_features(dataset, "test", "ginna", min_speed_mps=float("nan"))
 
 

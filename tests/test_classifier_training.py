@@ -584,11 +584,11 @@ def test_bad_numbers_and_a_dataset_without_test_split_are_told(small_dataset, tm
                          (dict(poly_power=-2.0), "poly_power must be a finite number >= 0"),  # a growing rate
                          (dict(momentum=float("nan")), r"momentum must be in \[0, 1\)"),
                          (dict(weight_decay=-1.0), "weight_decay must be a finite number >= 0"),
-                         (dict(min_speed_mps=float("nan")), "--min-speed must be a speed"),
+                         (dict(min_speed_mps=float("nan")), "--min-speed must be a finite number >= 0"),
                          (dict(seed=-1), "--seed must be a whole number >= 0")):
         with pytest.raises(ValueError, match=message):
             TrainConfig(data=str(small_dataset), out=str(tmp_path / "m.pt"), **bad)
-    with pytest.raises(ValueError, match="--min-speed must be a speed"):
+    with pytest.raises(ValueError, match="--min-speed must be a finite number >= 0"):
         evaluate_checkpoint(shipped_checkpoint("clean"), small_dataset, min_speed_mps=float("nan"))
     # One episode: all train. The generator says the splits are empty; evaluating says it scored training clips.
     one = tmp_path / "one"

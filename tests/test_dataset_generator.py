@@ -420,7 +420,7 @@ def test_bad_requests_fail_clearly(dataset, tmp_path, monkeypatch):
         shutil.rmtree(partial / gone)
         meta["files"] = {k: v for k, v in meta["files"].items() if not k.startswith(gone + "/")}
     (partial / "bank.json").write_text(json.dumps(meta))
-    with pytest.raises(ValueError, match=r"--bank .*partial_bank has no recordings of wood, linoleum; every episode"):
+    with pytest.raises(ValueError, match=r"--bank .*partial_bank: the sample bank has no recordings of wood, linoleum, which every episode"):
         generate(tmp_path / "banked", replace(PARAMS, bank=str(partial)))
     assert not (tmp_path / "banked").exists()  # refused before the folder was touched
     blocker = tmp_path / "file"

@@ -515,6 +515,10 @@ def test_min_speed_checked(speed_root: Path) -> None:
     with pytest.raises(ValueError, match="min_speed_mps must be"):
         class_weights(speed_root, min_speed_mps=float("nan"))
     assert ClipShardDataset(speed_root, min_speed_mps=1).count() == 0  # an int is a speed too
+    from terrain_gym.dataset.shards import moving_clips
+
+    speeds = np.array([-1e-9, 0.05, 0.1, 0.2])  # a stopped robot's mean speed can be a hair below zero
+    assert moving_clips(speeds, 0.0).all() and moving_clips(speeds, 0.1).tolist() == [False, False, True, True]
 
 
 # -- class weights --------------------------------------------------------------------------

@@ -19,9 +19,9 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import terrain_gym  # noqa: F401  (registers the environments)
 from terrain_gym.courses import Segment
-from terrain_gym.envs import ENV_IDS, LEGACY_ENV_IDS
+from terrain_gym.envs import ENV_IDS, LEGACY_ENV_IDS, SPEED_ADAPT_ENV_ID
 from terrain_gym.envs.costs import RewardWeights
-from terrain_gym.envs.rollout import constant_speed, run_episode
+from terrain_gym.envs.rollout import _has_time_limit, constant_speed, run_episode
 from terrain_gym.envs.speed_adapt import OBS_MODES, REWARD_MODES, SpeedAdaptEnv
 from terrain_gym.terrains import TERRAIN_NAMES
 
@@ -231,7 +231,10 @@ def test_run_episode_stops_at_max_steps():
     # A bare SpeedAdaptEnv has no time limit: a crawling policy ran for ever before (MAX_EPISODE_STEPS now).
     env = SpeedAdaptEnv(course=SHORT, belief_source="oracle")
     log = run_episode(env, constant_speed(0.05), seed=0, max_steps=3)
-    assert len(log.speed_mps) == 3
+    assert len(log.speed_mps) == 3 and log.truncated and not log.finished  # cut short, as a TimeLimit says
+    made = gym.make(SPEED_ADAPT_ENV_ID, course=SHORT, belief_source="oracle")
+    assert _has_time_limit(made) and not _has_time_limit(made.unwrapped)  # .unwrapped keeps spec, not the limit
+    made.close()
     with pytest.raises(ValueError, match="max_steps must be a whole number of steps >= 1"):
         run_episode(env, constant_speed(0.05), seed=0, max_steps=0)
     env.close()
@@ -276,6 +279,13 @@ def test_bad_input_is_refused_clearly(tmp_path):
     torch = pytest.importorskip("torch")  # a policy's output still attached to its graph: the fix is named
     with pytest.raises(ValueError, match=r"cannot be read as numbers .*action.detach\(\).cpu\(\).numpy\(\)"):
         env.step(torch.tensor([0.2], requires_grad=True))
+
+    class OnDevice:  # what a CUDA tensor does in np.asarray (this machine has none)
+        def __array__(self, *args, **kwargs):
+            raise TypeError("can't convert cuda:0 device type tensor to numpy")
+
+    with pytest.raises(ValueError, match=r"cannot be read as numbers \(can't convert cuda:0.*\.cpu\(\)"):
+        env.step(OnDevice())
     with pytest.raises(ValueError, match=r"takes no options, got \['course_seed'\].*gym.make"):
         env.reset(seed=0, options={"course_seed": 5})
     env.reset(seed=0, options={})  # what vector envs pass when there are none

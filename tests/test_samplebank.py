@@ -16,6 +16,7 @@ from terrain_gym.audio.samplebank import (
     GranularPlayer,
     Recording,
     SampleBank,
+    bank_signature,
     benchmark_realtime_factor,
 )
 
@@ -124,10 +125,10 @@ def test_load_any_rate_depth_and_channels(tmp_path: Path) -> None:
     assert [str(w.message).split(": ", 1)[1] for w in said if "top level" in str(w.message)] == [
         ("1 WAV file(s) at its top level are not read (cobble.wav); move each into the folder of its terrain, "
          "<bank>/<terrain>/")]
-    write(tmp_path / "wood" / "take2" / "b.wav", stereo, 48_000)  # one level too deep: said too
+    write(tmp_path / "wood" / "take2" / "b.WAV", stereo, 48_000)  # one level too deep: said too (any case)
     with pytest.warns(UserWarning) as said:
         assert SampleBank.load(tmp_path).terrains == bank.terrains
-    assert any("1 WAV file(s) in folders inside a terrain folder are not read (wood/take2/b.wav); move each up"
+    assert any("1 WAV file(s) in folders inside a terrain folder are not read (wood/take2/b.WAV); move each up"
                in str(w.message) for w in said)
 
 
@@ -141,6 +142,15 @@ def test_names_typed_in_bank_json_match_decomposed_file_names_and_a_byte_order_m
     (tmp_path / "bank.json").write_text(json.dumps(entry, ensure_ascii=False), encoding="utf-8-sig")  # with a BOM
     (rec,) = SampleBank.load(tmp_path).recordings("wood")
     assert rec.speed_mps == 0.8
+    twice = {"files": {**entry["files"], decomposed.join(["wood/", ""]): {"speed_mps": 0.5}}}  # both forms typed
+    (tmp_path / "bank.json").write_text(json.dumps(twice, ensure_ascii=False), encoding="utf-8")
+    with pytest.raises(ValueError, match=r"names the same file as another entry \(the same name in another Unicode"):
+        SampleBank.load(tmp_path)
+    (tmp_path / "bank.json").unlink()
+    write(tmp_path / "wood" / unicodedata.normalize("NFC", "Küche.wav"), band_noise(0.2, 100, 5000), SR)
+    with pytest.raises(ValueError, match=r"are one name in two Unicode forms \(composed and decomposed\); rename"):
+        SampleBank.load(tmp_path)  # Linux keeps both files: one recording would have been dropped
+    (tmp_path / "wood" / decomposed).unlink()
     with pytest.raises(ValueError, match=r"the sample bank folder is empty \(''\)"):
         SampleBank.load("")  # Path("") would be the working folder
 
@@ -341,6 +351,22 @@ def test_save_load_round_trip(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="cobble there are files, where the bank's terrain folders go"):
         bank.save(tmp_path / "out", overwrite=True)
     assert SampleBank.load(tmp_path / "out").terrains == ("wood",)
+
+
+def test_bank_signature_sees_a_recording_replaced_with_its_size_and_modification_time(tmp_path: Path) -> None:
+    import os
+    import shutil
+
+    SampleBank({"wood": [Recording(Path("w.wav"), band_noise(0.1, 100, 5000, seed=1), 0.5, 34)]}).save(tmp_path / "a")
+    SampleBank({"wood": [Recording(Path("w.wav"), band_noise(0.1, 100, 5000, seed=2), 0.5, 34)]}).save(tmp_path / "b")
+    before = bank_signature(tmp_path / "a")
+    assert bank_signature(tmp_path / "a") == before  # nothing changed
+    wav = tmp_path / "a" / "wood" / "w.wav"
+    stat = wav.stat()
+    shutil.copyfile(tmp_path / "b" / "wood" / "w.wav", wav)  # as `cp -p` does: same size, same mtime
+    os.utime(wav, ns=(stat.st_atime_ns, stat.st_mtime_ns))
+    assert wav.stat().st_size == stat.st_size and wav.stat().st_mtime_ns == stat.st_mtime_ns
+    assert bank_signature(tmp_path / "a") != before  # the cached bank is not served for other audio
 
 
 def test_save_sweeps_a_killed_saves_staging_and_finishes_through_ctrl_c(tmp_path: Path) -> None:

@@ -82,12 +82,8 @@ def _check_bank(bank: object, course: Course) -> None:
         raise ValueError(f"the sample bank holds {rate} Hz audio and the renderer plays {SAMPLE_RATE} Hz, so its "
                          f"recordings would sound off pitch; load it at the default rate, SampleBank.load(folder) "
                          f"or load_bank(folder), which resamples every file to {SAMPLE_RATE} Hz")
-    have = bank.terrains
-    missing = [t for t in dict.fromkeys(p.terrain for p in course.patches) if t not in have]
-    if missing:
-        raise ValueError(f"the sample bank has no recordings of {', '.join(missing)}, which the course drives; it "
-                         f"has: {', '.join(have) or 'none'}. Add a folder of WAV files for each to the bank, or "
-                         "drive a course without them")
+    bank.check_covers((p.terrain for p in course.patches), "the course drives",
+                      "Add a folder of WAV files for each to the bank, or drive a course without them")
 
 
 class AcousticRenderer:

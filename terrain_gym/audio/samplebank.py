@@ -76,7 +76,7 @@ import unicodedata
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 import soundfile as sf
@@ -169,10 +169,14 @@ def bank_checksums(folder: str | os.PathLike[str]) -> dict[str, str]:
     return {rel: sha256_of(path) for rel, path in _bank_files(folder).items()}
 
 
-def bank_signature(folder: str | os.PathLike[str]) -> tuple[tuple[str, int, int], ...]:
-    """What a bank's files look like without reading them: each one's name, size and change time
-    (nanoseconds). Equal signatures: the same files, as far as a cache of the loaded bank cares."""
-    return tuple((rel, (st := path.stat()).st_size, st.st_mtime_ns) for rel, path in _bank_files(folder).items())
+def bank_signature(folder: str | os.PathLike[str]) -> tuple[tuple[str, int, int, int, int], ...]:
+    """What a bank's files look like without reading them: each one's name, size, inode,
+    modification and status-change time (nanoseconds). Equal signatures: the same files, as far
+    as a cache of the loaded bank cares. The status-change time and inode are there because
+    ``cp -p``, ``rsync -a`` and ``tar`` keep a replaced file's modification time (and a
+    recording of the same length has the same size); no copy can set them back."""
+    return tuple((rel, (st := path.stat()).st_size, st.st_ino, st.st_mtime_ns, st.st_ctime_ns)
+                 for rel, path in _bank_files(folder).items())
 
 
 def check_bank_folder(folder: str | os.PathLike[str], overwrite: bool, flag: str = "overwrite=True") -> None:
@@ -272,6 +276,17 @@ class SampleBank:
             raise ValueError(self._missing_message(terrain))
         return list(self._recordings[terrain])
 
+    def check_covers(self, terrains: Iterable[str], driven_by: str,
+                     remedy: str = "Add a folder of WAV files for each, or render a whole bank with "
+                                   "`terrain-gym make-bank`") -> None:
+        """Raise ``ValueError`` unless the bank has recordings of every one of ``terrains``; the
+        message names the missing ones, says that ``driven_by`` ("the course drives") and ends
+        with ``remedy``."""
+        missing = [t for t in dict.fromkeys(terrains) if t not in self._recordings]
+        if missing:
+            raise ValueError(f"the sample bank has no recordings of {', '.join(missing)}, which {driven_by}; it has: "
+                             f"{', '.join(self.terrains) or 'none'}. {remedy}")
+
     def _missing_message(self, terrain: str) -> str:
         have = ", ".join(self.terrains) or "none"
         return (f"the sample bank has no recordings of terrain {terrain!r}; it has: {have}. "
@@ -324,7 +339,7 @@ class SampleBank:
                           f"folder of its terrain, <bank>/<terrain>/", stacklevel=2)
         files: dict[str, tuple[str, Path]] = {}
         nested = sorted(str(w.relative_to(root)) for sub in subdirs if sub.name in TERRAIN_NAMES
-                        for w in sub.rglob("*.wav") if w.parent != sub and w.is_file())
+                        for w in sub.rglob("*") if w.parent != sub and w.is_file() and w.suffix.lower() == ".wav")
         if nested:  # read by nothing either: a terrain's recordings lie in its folder itself
             warnings.warn(f"sample bank {str(root)!r}: {len(nested)} WAV file(s) in folders inside a terrain folder "
                           f"are not read ({', '.join(nested[:3])}{', ...' if len(nested) > 3 else ''}); move each up "
@@ -338,7 +353,11 @@ class SampleBank:
                 raise ValueError(f"{sub}: terrain folder holds no .wav files; add recordings "
                                  f"or remove the folder")
             for wav in wavs:  # names in NFC: macOS stores them decomposed, bank.json holds them as typed
-                files[unicodedata.normalize("NFC", f"{sub.name}/{wav.name}")] = (sub.name, wav)
+                rel = unicodedata.normalize("NFC", f"{sub.name}/{wav.name}")
+                if rel in files:  # Linux keeps both forms of one name apart: one would be lost
+                    raise ValueError(f"{sub}: {files[rel][1].name!r} and {wav.name!r} are one name in two Unicode "
+                                     "forms (composed and decomposed); rename one of them")
+                files[rel] = (sub.name, wav)
         meta = cls._read_meta(root / BANK_JSON, set(files))
         default_v = meta.get("default_speed_mps", DEFAULT_SPEED_MPS)
         default_f = meta.get("default_normal_force_n", DEFAULT_NORMAL_FORCE_N)
@@ -409,6 +428,9 @@ class SampleBank:
             bad = sorted(set(entry) - set(_FILE_KEYS))
             if bad:
                 raise ValueError(f"{where}: unknown keys {bad}; allowed: {', '.join(_FILE_KEYS)}")
+            if rel in out["files"]:  # the same file typed twice, in two Unicode forms: one entry would be lost
+                raise ValueError(f"{where}: names the same file as another entry (the same name in another "
+                                 "Unicode form); keep one of the two")
             out["files"][rel] = {k: _positive(v, k, where) for k, v in entry.items()}
         return out
 

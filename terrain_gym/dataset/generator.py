@@ -433,10 +433,11 @@ def _check_inputs(params: GenerateParams, workers: int, backend: str) -> dict[st
         else:
             load_demand(params.demand, max_seconds=0.05)
     bank = _load_bank(params.bank)  # a bad bank fails now, not in a worker
-    missing = [t for t in TERRAIN_NAMES if bank is not None and t not in bank.terrains]
-    if missing:  # every episode drives all nine terrains
-        raise ValueError(f"--bank {params.bank} has no recordings of {', '.join(missing)}; every episode drives all "
-                         "nine terrains: add a folder of WAV files for each, or render a whole bank with make-bank")
+    if bank is not None:
+        try:
+            bank.check_covers(TERRAIN_NAMES, "every episode drives (all nine terrains)")
+        except ValueError as err:
+            raise ValueError(f"--bank {params.bank}: {err}") from None
     return parameters
 
 
@@ -507,8 +508,8 @@ def build_manifest(root: Path, params: GenerateParams | dict[str, Any], records:
 
 BYTES_PER_AUDIO_SECOND = 290_000
 """What a dataset takes on disk per second of audio: the WAV, its shard, label track, contact
-trace and path heights (1.04 GB for 0.65 h, measured, session 27; re-rendered datasets link
-their traces, so they take about two thirds)."""
+trace and path heights (1.04 GB an hour, measured, session 27; re-rendered datasets link
+their traces, so they take about two thirds: ``_note_free_space`` asks for the whole)."""
 
 
 DRIVEN_PER_PLANNED = 1.1

@@ -54,6 +54,7 @@ from terrain_gym.dataset.shards import (
     SPLITS,
     DatasetError,
     missing_file,
+    moving_clips,
     read_manifest,
     read_shard,
     shard_paths,
@@ -284,8 +285,8 @@ class ClipShardDataset(IterableDataset):
             raise DatasetError(f"{path}: 'pure' has shape {pure.shape}, expected (n_clips,); "
                                "the shard is malformed, regenerate it")
         keep = pure if self.pure_only else np.ones(len(pure), dtype=bool)
-        if self.min_speed_mps > 0:
-            keep = keep & (np.asarray(columns["speed_mps"]) >= self.min_speed_mps)
+        if self.min_speed_mps > 0:  # the speed column is read only then (_scan)
+            keep = keep & moving_clips(columns["speed_mps"], self.min_speed_mps)
         return np.flatnonzero(keep)
 
     def _scan(self) -> None:
@@ -365,7 +366,7 @@ class ClipShardDataset(IterableDataset):
         else:
             clips = window_clips(np.array([row]), self.window)[0]
             cols = shard.columns
-            usable = cols["pure"][clips] & (cols["speed_mps"][clips] >= self.min_speed_mps)
+            usable = cols["pure"][clips] & moving_clips(cols["speed_mps"][clips], self.min_speed_mps)
             sample = {
                 "audio": torch.from_numpy(np.multiply(shard.audio[clips], AUDIO_SCALE, dtype=np.float32)),
                 "within_terrain": (usable & (cols["terrain"][clips] == cols["terrain"][row])).all(),
@@ -531,7 +532,8 @@ def make_loader(
         For ``persistent_workers=True`` (workers would keep a stale epoch), a ``sampler`` or
         ``batch_sampler`` (the dataset orders its clips itself), or invalid dataset arguments.
     DatasetError
-        As :class:`ClipShardDataset` raises it.
+        As :class:`ClipShardDataset` raises it, and when the selection holds no clip (every
+        epoch would be empty), naming the settings to change.
     """
     unknown = [name for name in kwargs if name not in _DATASET_ARGUMENTS + _LOADER_ARGUMENTS]
     if unknown:
@@ -544,8 +546,10 @@ def make_loader(
     dataset = ClipShardDataset(root, split=split,
                                **{k: v for k, v in kwargs.items() if k in _DATASET_ARGUMENTS})
     if dataset.count() == 0:  # every epoch would yield no batch, silently (labels only: no audio is read)
+        remedies = [*(["lower min_speed_mps"] if dataset.min_speed_mps > 0 else []),
+                    *(["pass pure_only=False"] if dataset.pure_only else []), "or choose another split"]
         raise DatasetError(f"no clip of split {split!r} of {root} is selected (pure_only={dataset.pure_only}, "
-                           f"min_speed_mps={dataset.min_speed_mps:g}): lower min_speed_mps, or pass pure_only=False")
+                           f"min_speed_mps={dataset.min_speed_mps:g}): {', '.join(remedies)}")
     loader_kwargs = {k: v for k, v in kwargs.items() if k in _LOADER_ARGUMENTS}
     return ClipLoader(dataset, batch_size=batch_size, num_workers=num_workers, **loader_kwargs)
 

@@ -26,6 +26,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from terrain_gym import __version__
+from terrain_gym.arguments import check_number
 from terrain_gym.fileio import atomic_path, sha256_of
 
 FORMAT = "terrain-gym-dataset/1"
@@ -173,9 +174,14 @@ rolling sound has faded in fully at 0.1 m/s; below it they are mostly the motors
 
 def check_min_speed(min_speed_mps: object) -> None:
     """Raise ``ValueError`` unless ``min_speed_mps`` (``--min-speed``) is a speed >= 0."""
-    if not (isinstance(min_speed_mps, (int, float)) and not isinstance(min_speed_mps, bool)
-            and math.isfinite(min_speed_mps) and min_speed_mps >= 0):
-        raise ValueError(f"--min-speed must be a speed in m/s, 0 or more, got {min_speed_mps}")
+    check_number(min_speed_mps, "--min-speed")
+
+
+def moving_clips(speed_mps: np.ndarray, min_speed_mps: float) -> np.ndarray:
+    """Which clips count as rolling: mean ground speed at least ``min_speed_mps``; every clip at
+    0 (a stopped robot's mean speed can be a hair below zero)."""
+    speed = np.asarray(speed_mps)
+    return speed >= min_speed_mps if min_speed_mps > 0 else np.ones(speed.shape, dtype=bool)
 
 
 def window_clips(ends: np.ndarray, window: int) -> np.ndarray:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
+import gymnasium as gym
 import numpy as np
 
 from terrain_gym.beliefs import belief_correct
@@ -64,6 +65,15 @@ class EpisodeLog:
         }
 
 
+def _has_time_limit(env) -> bool:
+    """Whether a ``gymnasium.wrappers.TimeLimit`` wraps ``env`` (``gym.make``'s, for a registered limit)."""
+    while isinstance(env, gym.Wrapper):
+        if isinstance(env, gym.wrappers.TimeLimit):
+            return True
+        env = env.env
+    return False
+
+
 def run_episode(env, policy: Policy, seed: int | None = None, keep_audio: bool = False,
                 frame_every: int = 0, on_step: Callable[[int], None] | None = None,
                 max_steps: int | None = None) -> EpisodeLog:
@@ -71,11 +81,12 @@ def run_episode(env, policy: Policy, seed: int | None = None, keep_audio: bool =
 
     ``keep_audio`` keeps ``info["audio"]`` (the env needs ``return_audio=True``);
     ``frame_every`` > 0 keeps ``env.render()`` every that many steps (``render_mode="rgb_array"``).
-    ``max_steps`` stops the episode after that many steps; left out, an environment made
-    without ``gym.make``'s time limit (a bare ``SpeedAdaptEnv``) stops after the registered
-    ``MAX_EPISODE_STEPS``, where a policy crawling under the stuck detector's speed never ended.
+    ``max_steps`` stops the episode after that many steps (the log then says ``truncated``);
+    left out, an environment without a ``TimeLimit`` wrapper (a bare ``SpeedAdaptEnv``, or
+    ``gym.make(...).unwrapped``) stops after the registered ``MAX_EPISODE_STEPS``, where a
+    policy crawling under the stuck detector's speed never ended.
     """
-    if max_steps is None and getattr(getattr(env, "spec", None), "max_episode_steps", None) is None:
+    if max_steps is None and not _has_time_limit(env):
         from terrain_gym.envs import MAX_EPISODE_STEPS
 
         max_steps = MAX_EPISODE_STEPS
@@ -106,6 +117,7 @@ def run_episode(env, policy: Policy, seed: int | None = None, keep_audio: bool =
         step += 1
         if on_step is not None:
             on_step(step)
+    truncated = truncated or not terminated  # the loop ended on max_steps: cut short, as a TimeLimit says
     last = rows[-1]
     col = lambda key, dtype=float: np.array([r[key] for r in rows], dtype=dtype)  # noqa: E731
     return EpisodeLog(

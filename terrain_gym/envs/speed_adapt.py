@@ -308,7 +308,7 @@ class SpeedAdaptEnv(gym.Env):
         raises ``ValueError`` for non-finite input."""
         try:
             raw = np.asarray(action)
-        except RuntimeError as err:  # torch: "Can't call numpy() on Tensor that requires grad"
+        except (RuntimeError, TypeError) as err:  # torch: "Can't call numpy() on Tensor that requires grad", a CUDA tensor
             raise ValueError(f"the action cannot be read as numbers ({err}); pass action.detach().cpu().numpy() "
                              "for a torch tensor") from None
         if raw.dtype.kind not in "iuf":  # None, strings, objects (NaN as float), bools (True: full speed)
@@ -698,10 +698,8 @@ def _environment_bank(bank: Any, course: tuple[str, tuple[Segment, ...]] | None)
     elif not isinstance(bank, SampleBank):
         raise ValueError(f"bank must be a sample-bank folder, 'default' (the shipped bank), 'none' or a SampleBank, "
                          f"got {type(bank).__name__}")
-    needed = TERRAIN_NAMES if course is None else tuple(dict.fromkeys(seg.terrain for seg in course[1]))
-    missing = [t for t in needed if t not in bank.terrains]
-    if missing:
-        raise ValueError(f"the sample bank has no recordings of {', '.join(missing)}, which "
-                         f"{'random courses drive' if course is None else 'the course drives'}; add a folder of WAV "
-                         "files for each, or render a whole bank with `terrain-gym make-bank`")
+    if course is None:
+        bank.check_covers(TERRAIN_NAMES, "random courses drive")
+    else:
+        bank.check_covers((seg.terrain for seg in course[1]), "the course drives")
     return bank
