@@ -17,7 +17,6 @@ complete; the manifest's SHA-256 checksums detect later corruption.
 from __future__ import annotations
 
 import json
-import math
 import os
 import shlex
 from pathlib import Path
