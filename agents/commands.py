@@ -23,8 +23,11 @@ def _cmd_train_agent(args: argparse.Namespace) -> int:
     cfg = AgentConfig(algo=args.algo, obs_mode=args.obs_mode, timesteps=args.timesteps, n_envs=args.envs,
                       seed=args.seed, out=args.out, env_kwargs=env_kwargs, eval_every=args.eval_every,
                       checkpoint_every=args.checkpoint_every, gamma=args.gamma)
+    card = Path(args.out) / "model.json"
+    before = card.stat().st_mtime_ns if card.is_file() else None
     path = train_agent(cfg, resume=args.resume, progress=not args.quiet)
-    print(f"wrote {path} and {path.with_suffix('.json')}; TensorBoard logs in {Path(args.out) / 'tb'}")
+    if before is None or card.stat().st_mtime_ns != before:  # a finished run resumed writes nothing (it says so)
+        print(f"wrote {path} and {path.with_suffix('.json')}; TensorBoard logs in {Path(args.out) / 'tb'}")
     return 0
 
 

@@ -383,15 +383,18 @@ def robustness_figure(result: dict[str, Any], path: str | Path) -> dict[str, int
             drawn["curves"] += 1
             used_classifiers.add(clf)
             used_categories.add(cat)
-        if clean and clf in used_classifiers:  # once, in black: no noise (it took the last category's colour)
-            for ax, key in zip(axes, ("return", "belief_accuracy")):
-                ax.plot([0], [clean[key]], marker=marker, color="black", markersize=6, linestyle="none")
         phone = rows.get(f"{clf}/clean/phone")
         if phone:
             for ax, key in zip(axes, ("return", "belief_accuracy")):
                 ax.plot([phone_x + step * (slots[clf] - (n_slots - 1) / 2)], [phone[key]], marker=marker,
                         color="black", markersize=6, linestyle="none")
             drawn["phone"] += 1
+            used_classifiers.add(clf)
+    for clf, (_, marker) in styles.items():  # in black: no noise; every classifier's once anything else is drawn
+        clean = rows.get(f"{clf}/clean")  # (a classifier run clean only is the others' reference)
+        if clean and used_classifiers:
+            for ax, key in zip(axes, ("return", "belief_accuracy")):
+                ax.plot([0], [clean[key]], marker=marker, color="black", markersize=6, linestyle="none")
             used_classifiers.add(clf)
     for ax, label in zip(axes, ("mean return", "belief accuracy")):
         ax.set_xticks(range(len(labels)), labels)

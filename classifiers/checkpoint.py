@@ -12,6 +12,8 @@ from __future__ import annotations
 import errno
 import io
 import os
+import zipfile
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -110,6 +112,16 @@ def save_checkpoint(
         raise
 
 
+def _damaged_record(path: Path) -> str | None:
+    """The first record of ``torch.save``'s zip archive whose bytes fail their stored CRC-32, if
+    any; None also for a file that is no zip archive (``torch.load`` then names the problem)."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            return archive.testzip()
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError):
+        return None
+
+
 def load_checkpoint(
     path: str | os.PathLike[str], classes: tuple[str, ...] | None = TERRAIN_NAMES, sample_rate: int | None = 44_100,
 ) -> Loaded:
@@ -127,6 +139,10 @@ def load_checkpoint(
     if not p.is_file():
         raise CheckpointError(f"checkpoint {str(p)!r} does not exist; give the path of a .pt file written by "
                               "train-classifier, or a shipped model's name: clean, noise-aware or mic-robust")
+    damaged = _damaged_record(p)
+    if damaged is not None:  # torch.load reads a record's bytes without its checksum: the weights would be wrong
+        raise CheckpointError(f"{p}: a damaged checkpoint: its record {damaged!r} fails its CRC check (the file's "
+                              "bytes changed after it was written); retrain or copy it again")
     try:
         payload = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises several types for damaged files

@@ -19,6 +19,7 @@ import hashlib
 import math
 import os
 import time
+import zipfile
 from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -336,7 +337,15 @@ def settings_differ(saved: dict[str, Any], cfg: TrainConfig) -> list[str]:
     defaults = {f.name: f.default for f in fields(TrainConfig) if f.default is not MISSING}
     saved = {**defaults, **_SAVED_BEFORE_FIELD, **saved}
     return [f"{name}: that run {saved.get(name)!r}, this one {value!r}"
-            for name, value in plain(asdict(cfg)).items() if saved.get(name) != value and name not in CHANGEABLE_ON_RESUME]
+            for name, value in plain(asdict(cfg)).items()
+            if name not in CHANGEABLE_ON_RESUME and name not in PLACES and saved.get(name) != value]
+
+
+PLACES = frozenset({"data", "out"})
+"""Settings that name places, not compared as text on resume: ``--out`` is the run resumed
+(its ``.last.pt`` was found there, however the path is spelled) and ``--data`` is compared by
+the checkpoint's manifest id, so "data/small/", "../data/small" and a moved copy are the same
+data, and other data at the same path is not."""
 
 
 def poly_lr(lr0: float, iteration: int, max_iterations: int, power: float, warmup: int = 0) -> float:
@@ -510,6 +519,15 @@ def last_checkpoint_path(out: str | os.PathLike[str]) -> Path:
     return out.with_name(out.name.removesuffix(".pt") + ".last.pt")
 
 
+def _is_torch_file(path: Path) -> bool:
+    """Whether ``path`` is a file ``torch.save`` wrote (a zip archive holding ``data.pkl``)."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            return any(name.endswith("/data.pkl") or name == "data.pkl" for name in archive.namelist())
+    except (zipfile.BadZipFile, OSError):
+        return False
+
+
 def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = print,
           progress: bool = True) -> dict[str, Any]:
     """Train (or fine-tune, or resume) a model; returns the best validation metrics and history."""
@@ -522,6 +540,9 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
         raise ValueError(f"--out {cfg.out} holds a run already ({last_path.name}): add --resume to continue it (a "
                          f"finished run resumes as done), or delete {last_path} (or give another --out) to train afresh")
     check_writable_file(cfg.out, "--out")  # now, not after the first epoch
+    if Path(cfg.out).is_file() and not _is_torch_file(Path(cfg.out)):  # a checkpoint is replaced; nothing else
+        raise ValueError(f"--out {cfg.out} is a file and not a checkpoint, which training would overwrite; "
+                         "give another --out (a .pt path), or delete that file first")
     manifest = read_manifest(cfg.data)
     stems = [StemMix(cfg.data, stem, "train", level_db, option, cfg.stem_share)  # a bad stem fails first
              for option, stem, level_db in (("--ego-noise", cfg.ego_noise, cfg.ego_noise_db),
@@ -568,7 +589,11 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
             raise ValueError(f"{last_path} was written by a run with other settings ({'; '.join(differ)}); "
                              "rerun with those or drop --resume")
         theirs = previous.meta["data_manifest_id"]
-        if theirs and theirs != data_id:  # the same --data path, other data in it
+        saved_data = (previous.meta["extra"].get("train_config") or {}).get("data")
+        if not theirs and saved_data is not None and Path(saved_data).resolve() != Path(cfg.data).resolve():
+            raise ValueError(f"{last_path} was trained on {saved_data}, not {cfg.data} (it records no manifest id to "
+                             "compare the data by); resume with that --data, or drop --resume")
+        if theirs and theirs != data_id:  # other data (at the same --data path or another)
             raise ValueError(f"{last_path} was trained on another dataset (manifest id {theirs}) than the one now in "
                              f"{cfg.data} ({data_id}); resume on that dataset, or drop --resume")
         model.load_state_dict(previous.model.state_dict())

@@ -103,8 +103,9 @@ def _cmd_audio(args: argparse.Namespace) -> int:
           f"{noise}, {source}; peak {20 * np.log10(max(peak, 1e-9)):.1f} dBFS; {clip.microphone.summary()}")
     clipped = int(np.count_nonzero(np.abs(clip.audio) > 1.0))
     if clipped:
+        remedy = ("a quieter sample bank" if args.noise == "none" else "a higher --snr (or a quieter sample bank)")
         print(f"note: {clipped} samples ({100 * clipped / clip.audio.size:.2g} %) were over full scale and are "
-              "clipped in the WAV; a higher --snr (or a quieter sample bank) keeps the sound undistorted")
+              f"clipped in the WAV; {remedy} keeps the sound undistorted")
     return 0
 
 
@@ -246,8 +247,8 @@ def _summarise_dataset(manifest: dict) -> str:
     if share > CLIPPED_NOTE_SHARE:
         worst = max(manifest["episodes"], key=lambda e: e.get("clipped_samples", 0))
         lines.append(f"note: {clipped} samples ({100 * share:.3g} % of the audio) reached full scale and were clipped "
-                     f"({worst['clipped_samples']} in {worst['name']}): lower the sample bank's level, or the noise "
-                     "(a higher --snr)")
+                     f"({worst['clipped_samples']} in {worst['name']}): lower the sample bank's level"
+                     + (", or the noise (a higher --snr)" if manifest["parameters"].get("noise", "none") != "none" else ""))
     return "\n".join(lines)
 
 
@@ -264,11 +265,13 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         seconds = estimated_audio_seconds(params.n_episodes, params.seconds_per_class)
         print(f"generating {params.n_episodes} episode{'s' if params.n_episodes != 1 else ''} into {args.out}: about "
               f"{seconds / 3600:.3g} h of audio, {seconds * BYTES_PER_AUDIO_SECOND / 1e9:.3g} GB", flush=True)
+        _note_resumed(args.out)
     bar, update = _dataset_progress("generating", args.quiet)
     with bar:
         manifest = generate(args.out, params, workers=args.workers, backend=args.backend, on_progress=update)
     print(_summarise_dataset(manifest))
-    print(f"wrote {args.out}: {manifest['duration_s']['total'] / 3600:.3f} h in {len(manifest['episodes'])} episodes "
+    n = len(manifest["episodes"])
+    print(f"wrote {args.out}: {manifest['duration_s']['total'] / 3600:.3f} h in {n} episode{'s' if n != 1 else ''} "
           f"(pure clips per class and split above); manifest verified")
     return 0
 
@@ -276,6 +279,8 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 def _cmd_render_traces(args: argparse.Namespace) -> int:
     from terrain_gym.dataset.generator import render_traces
 
+    if not args.quiet:
+        _note_resumed(args.out)
     bar, update = _dataset_progress("rendering", args.quiet)
     with bar:
         manifest = render_traces(args.data, args.out, mic=args.mic, noise=args.noise, snr_db=args.snr,
@@ -283,8 +288,15 @@ def _cmd_render_traces(args: argparse.Namespace) -> int:
                                  workers=args.workers, backend=args.backend, on_progress=update, demand=args.demand,
                                  hard_link=not args.copy_traces, sources=args.sources)
     print(_summarise_dataset(manifest))
-    print(f"wrote {args.out}: re-rendered {len(manifest['episodes'])} episodes from {args.data}; manifest verified")
+    n = len(manifest["episodes"])
+    print(f"wrote {args.out}: re-rendered {n} episode{'s' if n != 1 else ''} from {args.data}; manifest verified")
     return 0
+
+
+def _note_resumed(out: str) -> None:
+    """Say that a run goes on in ``out`` (its ``parameters.json`` is there): the bar starts at the finished episodes."""
+    if (Path(out) / "parameters.json").is_file():
+        print(f"resuming the run in {out}: its finished episodes are verified and kept, the others run", flush=True)
 
 
 def _cmd_train_classifier(args: argparse.Namespace) -> int:
@@ -678,18 +690,17 @@ def _run(func: Callable[[argparse.Namespace], int], args: argparse.Namespace) ->
         print(f"terrain-gym: error: {err}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print(f"terrain-gym: interrupted{INTERRUPTED_HINTS.get(args.command, '')}", file=sys.stderr)
+        print(f"terrain-gym: interrupted{INTERRUPTED_HINTS.get(args.command, CANNOT_RESUME)}", file=sys.stderr)
         return 130
 
 
-INTERRUPTED_HINTS = {  # what a rerun does, for the commands that go on where they stopped or cannot
+CANNOT_RESUME = "; it cannot resume: a rerun starts again"
+INTERRUPTED_HINTS = {  # what a rerun does, for the commands that go on where they stopped (the others: CANNOT_RESUME)
     "generate": "; rerun the same command to continue (finished episodes are kept)",
     "render-traces": "; rerun the same command to continue (finished episodes are kept)",
     "train-classifier": "; rerun the same command with --resume to continue from the last finished epoch",
-    "evaluate-agent": "; it cannot resume: a rerun starts again (--conditions runs a part of the grid)",
-    "evaluate-classifier": "; it cannot resume: a rerun starts again",
-    "baselines": "; it cannot resume: a rerun starts again",
-    "calibrate": "; it cannot resume: a rerun starts again",
+    "train-agent": "; rerun the same command with --resume to continue from the newest checkpoint",
+    "evaluate-agent": f"{CANNOT_RESUME} (--conditions runs a part of the grid)",
 }
 
 

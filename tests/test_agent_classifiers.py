@@ -223,6 +223,12 @@ def test_the_robustness_figure_draws_every_classifier(tmp_path, monkeypatch):
     drawn = robustness_figure({"policy": "slow", "episodes": 1, "conditions": conditions}, tmp_path / "all.png")
     assert drawn == {"curves": 4, "phone": 4}
     assert figures[-1][-1] == ["clean classifier", "mine classifier", "theirs classifier", "mic-robust classifier"]
+    # A classifier run clean only (the reference) is drawn beside one run under noise (0.21.0 left it out).
+    robustness_figure({"policy": "slow", "conditions": {"clean/clean": row, "noise-aware/clean": row,
+                                                        "noise-aware/street@0dB": row}}, tmp_path / "ref.png")
+    assert figures[-1][-1] == ["clean classifier", "noise-aware classifier"]
+    assert sorted(m for xs, colour, m in figures[-1][0] if colour == "black" and xs == (0,)) == ["o", "s"]
+    robustness_figure({"policy": "slow", "conditions": conditions}, tmp_path / "all.png")
     phone_x = 5
     phones = [(xs, m) for xs, colour, m in figures[-1][0] if colour == "black" and xs[0] > 1]
     assert {m for _, m in phones} == {"o", "^", "D", "v"}  # a marker each: the shipped keep theirs, the others new

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import re
 from pathlib import Path
 
@@ -148,6 +149,31 @@ def test_resume_seeds_avoid_the_runs_own_and_the_held_out_courses():
         for s in seeds:  # the run's first courses, its evaluation environment's, evaluate-agent's held-out ones
             assert not (seed <= s < seed + 4 or s == seed + 10_000 or EVAL_SEED <= s < 2**20) and s + 4 <= 2**31
     assert resume_seed(0, 5000, 4) == resume_seed(0, 5000, 4)  # reproducible
+
+
+def test_train_agent_says_wrote_only_when_it_wrote(tmp_path, capsys, monkeypatch):
+    import agents.train
+
+    out = tmp_path / "ppo"
+    out.mkdir()
+    (out / "model.json").write_text("{}")
+
+    def finished(cfg, resume, progress):  # a finished run resumed: nothing trained, nothing written
+        print("nothing to train: ...")
+        return out / "model.zip"
+
+    monkeypatch.setattr(agents.train, "train_agent", finished)
+    assert main(["train-agent", "--out", str(out), "--resume", "--quiet"]) == 0
+    assert capsys.readouterr().out == "nothing to train: ...\n"  # 0.21.0 went on: "wrote .../model.zip and ..."
+
+    def trained(cfg, resume, progress):
+        (out / "model.json").write_text('{"timesteps": 1}')
+        os.utime(out / "model.json", ns=(1, 1))  # another time stamp, whatever the file system's resolution
+        return out / "model.zip"
+
+    monkeypatch.setattr(agents.train, "train_agent", trained)
+    assert main(["train-agent", "--out", str(out), "--quiet"]) == 0
+    assert capsys.readouterr().out.startswith(f"wrote {out / 'model.zip'} and {out / 'model.json'}")
 
 
 def test_train_agent_resumes_from_the_newest_readable_checkpoint(tmp_path, short_course, capsys):

@@ -164,6 +164,12 @@ def test_checkpoint_mismatches_are_refused(model_and_frontend, tmp_path):
     truncated.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     with pytest.raises(CheckpointError, match=r"not a readable checkpoint, truncated, corrupt .*\); retrain"):
         load_checkpoint(truncated)
+    damaged = tmp_path / "flipped.pt"  # bytes changed inside the weights: torch.load read them without a word
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2: len(data) // 2 + 64] = bytes(64)
+    damaged.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match=r"flipped.pt: a damaged checkpoint: its record .* fails its CRC check"):
+        load_checkpoint(damaged)
     text = tmp_path / "notes.pt"
     text.write_text("hello")
     with pytest.raises(CheckpointError, match="not a readable checkpoint") as caught:

@@ -222,9 +222,15 @@ def test_resume_continues_and_refuses_other_settings(small_dataset, tmp_path):
     assert not [line for line in lines if line.startswith("epoch")]
     with pytest.raises(ValueError, match=r"other settings \(epochs: that run 2, this one 3\)"):
         train(TrainConfig(epochs=3, **base), resume=True, progress=False, log=lambda s: None)
-    # Other data at the same --data path: the checkpoint's manifest id tells.
+    # The same data spelled otherwise, or moved: one dataset (0.22.0; compared as text before, refused).
+    import os
+
     other = tmp_path / "other"
     shutil.copytree(small_dataset, other)
+    for spelled in (str(other) + "/", os.path.relpath(other)):
+        assert train(TrainConfig(epochs=2, **{**base, "data": spelled}), resume=True, progress=False,
+                     log=lambda s: None)["epochs"] == 2
+    # Other data at the same --data path: the checkpoint's manifest id tells.
     # A new run into a run's --out is refused (before 0.20.0 it overwrote the interrupted run's state).
     with pytest.raises(ValueError, match=r"--out .*m.pt holds a run already \(m.last.pt\): add --resume to continue "
                                          r"it .* or delete .*m.last.pt .* to train afresh"):
@@ -236,6 +242,9 @@ def test_resume_continues_and_refuses_other_settings(small_dataset, tmp_path):
         train(TrainConfig(epochs=1, **{**base, "data": str(other)}), resume=True, progress=False, log=lambda s: None)
     # --out is checked before the data are read (a bad one failed after the first epoch).
     (tmp_path / "file").write_text("x")
+    with pytest.raises(ValueError, match=r"--out .*file is a file and not a checkpoint, which training would overwrite"):
+        train(TrainConfig(epochs=1, **{**base, "out": str(tmp_path / "file")}), progress=False, log=lambda s: None)
+    assert (tmp_path / "file").read_text() == "x"  # kept (0.21.0 overwrote it, a dataset's manifest.json too)
     with pytest.raises(OSError, match="--out"):
         train(TrainConfig(epochs=1, **{**base, "data": str(tmp_path / "missing"), "out": str(tmp_path / "file" / "m.pt")}),
               progress=False, log=lambda s: None)

@@ -168,6 +168,9 @@ def test_a_run_that_would_not_fit_on_the_disk_is_noted(tmp_path, monkeypatch, ca
     said = capsys.readouterr()
     assert "generating 2 episodes into" in said.out and "GB" in said.out  # the plan, before it runs
     assert "terrain-gym: note: the 2 episodes to run need about" in said.err and "GB are free" in said.err
+    assert "resuming" not in said.out and re.search(r"wrote .*d: [\d.]+ h in 2 episodes \(pure", said.out)
+    assert main(["generate", "--out", str(tmp_path / "d"), "--hours", "0.003", "--seconds-per-class", "1"]) == 0
+    assert f"resuming the run in {tmp_path / 'd'}: its finished episodes are verified and kept" in capsys.readouterr().out
 
 
 def test_classes_are_balanced(dataset):
@@ -220,6 +223,13 @@ def test_an_unfinished_run_or_a_file_given_as_the_dataset_says_what_to_do(datase
     (copy / "manifest.json").unlink()  # as if stopped after its last episode
     with pytest.raises(DatasetError, match="holds an unfinished dataset run; rerun `terrain-gym generate") as error:
         read_manifest(copy)
+    assert main([*shlex.split(re.search(r"`([^`]+)`", str(error.value)).group(1))[1:], "--quiet"]) == 0
+    assert _files(copy) == _files(dataset)
+    # Another file written over the manifest (a checkpoint, say), or a truncated one: named, with the command.
+    for damaged, said in ((b"PK\x03\x04\x80\xff binary", "not a text file"), (b'{"format": ', "not valid JSON")):
+        (copy / "manifest.json").write_bytes(damaged)
+        with pytest.raises(DatasetError, match=rf"manifest.json: {said} .*; rerun `terrain-gym generate") as error:
+            read_manifest(copy)
     assert main([*shlex.split(re.search(r"`([^`]+)`", str(error.value)).group(1))[1:], "--quiet"]) == 0
     assert _files(copy) == _files(dataset)
     for path in (dataset / "manifest.json", dataset / read_manifest(dataset)["episodes"][0]["shard"]):
@@ -306,8 +316,9 @@ def test_clipped_audio_is_counted_and_said(dataset, tmp_path):
         manifest = generate(tmp_path / "ds", replace(PARAMS, hours=0.004, bank=str(tmp_path / "loud")))
     clipped = sum(e["clipped_samples"] for e in manifest["episodes"])
     assert clipped > 0
-    assert f"note: {clipped} samples (" in _summarise_dataset(manifest) and "lower the sample bank's level" in \
-        _summarise_dataset(manifest)
+    said = _summarise_dataset(manifest)
+    assert f"note: {clipped} samples (" in said and "lower the sample bank's level" in said
+    assert ("--snr" in said) == (manifest["parameters"]["noise"] != "none")  # no noise to lower in a clean dataset
 
 
 def test_sample_bank_datasets_save_the_same_path_heights(dataset, tmp_path, monkeypatch):

@@ -233,6 +233,13 @@ def _make_antiphase(root: Path) -> str:
     return "antiphase.wav"
 
 
+def _make_exact_antiphase(root: Path) -> str:
+    write(root / "cobble" / "a.wav", band_noise(0.1, 100, 5000))
+    x = band_noise(0.1, 100, 5000, seed=2)
+    write(root / "cobble" / "exact.wav", np.stack([x, -x], axis=1), subtype="FLOAT")  # mixes to exact zeros
+    return "exact.wav"
+
+
 def _make_truncated(root: Path) -> str:
     write(root / "cobble" / "cut.wav", band_noise(0.5, 100, 5000))
     whole = (root / "cobble" / "cut.wav").read_bytes()
@@ -253,6 +260,7 @@ def _make_missing(root: Path) -> str:
     (_make_truncated, "the file is truncated: its header declares 44,100 bytes of samples, it holds 22,028"),
     (_make_silent, "silent"),
     (_make_antiphase, "channels cancel when averaged to mono"),
+    (_make_exact_antiphase, "channels cancel when averaged to mono"),  # not "silent" (0.21.0)
     (_bad_json("{not json"), "not valid JSON"),
     (_bad_json('{"default_speed_mps": -0.5}'), "> 0"),
     (_bad_json('{"default_normal_force_n": 0}'), "> 0"),
@@ -263,7 +271,8 @@ def _make_missing(root: Path) -> str:
     (_bad_json('{"files": {"cobble/a.wav": {"speed": 0.5}}}'), "unknown keys"),
     (_bad_json('{"default_speed": 0.5}'), "unknown keys"),
     (_bad_json('[1, 2]'), "JSON object"),
-], ids=["missing", "empty", "unknown-terrain", "no-wavs", "corrupt", "truncated", "silent", "antiphase", "json-syntax",
+], ids=["missing", "empty", "unknown-terrain", "no-wavs", "corrupt", "truncated", "silent", "antiphase", "exact-antiphase",
+        "json-syntax",
         "json-neg-speed", "json-zero-force", "json-nan", "json-string", "json-inf",
         "json-no-such-file", "json-bad-entry-key", "json-bad-top-key", "json-not-object"])
 def test_bad_banks_fail_naming_the_culprit(tmp_path: Path, make, extra: str) -> None:

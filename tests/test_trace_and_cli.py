@@ -94,6 +94,24 @@ def test_cli_errors_are_one_line_with_nonzero_exit(argv, message, capsys, tmp_pa
     assert err.startswith("terrain-gym: error:") and message in err and "\n" not in err
 
 
+@pytest.mark.parametrize("command, said", [
+    ("generate", "rerun the same command to continue (finished episodes are kept)"),
+    ("train-agent", "rerun the same command with --resume to continue from the newest checkpoint"),
+    ("demo", "it cannot resume: a rerun starts again"),  # 0.21.0 said nothing of it for these two
+    ("figures", "it cannot resume: a rerun starts again"),
+])
+def test_ctrl_c_says_whether_a_rerun_continues(command, said, capsys):
+    import argparse
+
+    from terrain_gym.cli import _run
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    assert _run(interrupted, argparse.Namespace(command=command)) == 130
+    assert capsys.readouterr().err == f"terrain-gym: interrupted; {said}\n"
+
+
 def test_cli_version_is_the_package_version(capsys):
     from importlib.metadata import version
 

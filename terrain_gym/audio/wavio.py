@@ -70,14 +70,14 @@ def read_audio(path: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
     if not np.all(np.isfinite(mono)):
         raise ValueError(f"{p}: the file contains NaN or infinite samples")
     mono_rms = float(np.sqrt(np.mean(mono.astype(np.float64) ** 2)))
-    if not allow_silent and mono_rms < SILENCE_RMS:
-        raise ValueError(f"{p}: the file is silent (RMS below -120 dBFS)")
-    if data.shape[1] > 1:
+    if data.shape[1] > 1:  # first: channels in exact antiphase mix to silence, and that is what to say
         loudest = float(np.sqrt(np.mean(data.astype(np.float64) ** 2, axis=0)).max())
-        if mono_rms < CANCELLING_CHANNELS * loudest:
+        if loudest >= SILENCE_RMS and mono_rms < CANCELLING_CHANNELS * loudest:
             raise ValueError(f"{p}: its {data.shape[1]} channels cancel when averaged to mono (the mix is "
                              f"{20 * math.log10(max(mono_rms, 1e-30) / loudest):.0f} dB below its loudest channel: "
                              "one is in antiphase); export one channel, or invert the other")
+    if not allow_silent and mono_rms < SILENCE_RMS:
+        raise ValueError(f"{p}: the file is silent (RMS below -120 dBFS)")
     if max_seconds is not None:  # resampling is most of the time: a 5 min 48 kHz file reads in 0.1 s, resamples in 1.2
         keep = int(max_seconds * sample_rate)
         margin = int(rate) // 20  # 50 ms past the end: the polyphase filter's reach, so the kept part is unchanged

@@ -443,7 +443,7 @@ def _check_inputs(params: GenerateParams, workers: int, backend: str) -> dict[st
 
 def _shown(value: Any) -> str:
     """A parameter's value for a message: its repr, cut at 60 characters (checksum lists are long)."""
-    text = repr(value)
+    text = "none" if value is None else repr(value)  # render-traces leaves --snr, --bank unset: "None" read as a bug
     return text if len(text) <= 60 else text[:57] + "..."
 
 

@@ -207,11 +207,15 @@ def read_manifest(root: str | os.PathLike[str]) -> dict[str, Any]:
         raise DatasetError(f"{path} does not exist: {root} is not a generated dataset "
                            "(make one with `terrain-gym generate --out DIR`)")
     try:
-        manifest = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise DatasetError(f"{path}: not valid JSON ({err})") from None
-    if manifest.get("format") != FORMAT:
-        raise DatasetError(f"{path}: format {manifest.get('format')!r}, expected {FORMAT!r}")
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:  # truncated, or another file written over it
+        why = f"not valid JSON ({err})" if isinstance(err, json.JSONDecodeError) else f"not a text file ({err.reason})"
+        raise DatasetError(f"{path}: {why}; "
+                           + _rerun_hint(folder, "rebuild it (the dataset's other files are verified and kept)")) from None
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+        found = manifest.get("format") if isinstance(manifest, dict) else type(manifest).__name__
+        raise DatasetError(f"{path}: format {found!r}, expected {FORMAT!r}; "
+                           + _rerun_hint(folder, "rebuild it (the dataset's other files are verified and kept)"))
     return manifest
 
 
