@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import inspect
 import json
 import re
 from pathlib import Path
@@ -52,7 +53,10 @@ def _import_factory(option: str, spec: str) -> Any:
     for i, part in enumerate(attribute.split(".")):
         if not hasattr(obj, part):
             where = ".".join([module_name, *attribute.split(".")[:i]])
-            found = sorted(n for n in dir(obj) if not n.startswith("_") and callable(getattr(obj, n)))
+            # Functions and classes defined there (a factory is one of them), not instances or imported names.
+            found = sorted(n for n in dir(obj) if not n.startswith("_")
+                           and (inspect.isfunction(v := getattr(obj, n)) or inspect.isclass(v))
+                           and getattr(v, "__module__", None) == module.__name__)
             raise ValueError(f"{option}: {where!r} has no attribute {part!r}; name a zero-argument factory of a "
                              f"belief source in it" + (f", e.g. one of: {', '.join(found[:10])}" if found else ""))
         obj = getattr(obj, part)
@@ -164,7 +168,8 @@ def add_agent_commands(sub) -> None:
     ev.add_argument("--grid", default="full",
                     help="full, quick or clean (the clean condition of the shipped clean model, or of each "
                     "--classifier)")
-    ev.add_argument("--course", default="random", help="'random' (held-out random courses) or a named course")
+    ev.add_argument("--course", default="random",
+                    help="'random' (held-out random courses), a named course or a JSON file of segments")
     ev.add_argument("--conditions", default=None,
                     help="comma-separated condition names of the grid to keep, e.g. 'noise-aware/clean,noise-aware/street@0dB'")
     ev.add_argument("--classifier", action="append", default=None, metavar="NAME=SPEC",

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+import inspect
 import math
 import os
 from collections.abc import Callable, Mapping, Sequence
@@ -188,8 +190,13 @@ def _new_belief_source(name: str, factory: Callable[[], Any], what: str) -> Any:
 
     try:
         source = factory()
-    except TypeError as err:  # most likely a belief source itself, which wants a clip
-        raise ValueError(f"classifier {name!r}: {what} was called with no arguments, as a factory, and raised "
+    except TypeError as err:  # a belief source itself, which wants a clip, or a class that wants arguments
+        if inspect.isclass(factory):
+            raise ValueError(f"classifier {name!r}: the class {what} was called with no arguments, as a factory, and "
+                             f"raised TypeError: {err}; give a zero-argument factory, e.g. a function returning "
+                             f"{factory.__name__}(...) with its arguments") from err
+        given = what if inspect.isroutine(factory) or isinstance(factory, functools.partial) else f"an instance of {what}"
+        raise ValueError(f"classifier {name!r}: {given} was called with no arguments, as a factory, and raised "
                          f"TypeError: {err}; give a zero-argument factory of the belief source (its class, or "
                          "lambda: MySource(...)), not a belief source itself") from err
     if isinstance(source, (str, os.PathLike)) or not callable(source):
@@ -282,7 +289,11 @@ def evaluate_agent(
         try:
             metrics = []
             for e in range(episodes):
-                log = run_episode(env, policy, seed=seed + e)
+                try:
+                    log = run_episode(env, policy, seed=seed + e)
+                except (ValueError, RuntimeError) as err:  # a user's classifier's bad belief, say: where it happened
+                    raise type(err)(f"condition {cond.name} (classifier {clf}), episode {e + 1} of {episodes} "
+                                    f"(course seed {seed + e}): {err}") from err
                 metrics.append(log.metrics())
                 first.setdefault(cond.name, log)
                 if on_episode is not None:

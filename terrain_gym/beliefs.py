@@ -44,21 +44,34 @@ def check_belief(belief: np.ndarray, classes: tuple[str, ...] = TERRAIN_NAMES) -
 
     A sum within :data:`BELIEF_SUM_TOLERANCE` of 1 is accepted; one off by more than 1e-6 (a
     half-precision softmax) is renormalised, so float32 beliefs pass unchanged."""
+    if belief is None or isinstance(belief, (int, float, complex, str, bytes, dict, set)):
+        raise ValueError(f"a belief must be an array of {len(classes)} probabilities, got {type(belief).__name__} "
+                         f"{belief!r:.60}" + ("; does the source's __call__ return its belief?" if belief is None else ""))
+    complex_array = isinstance(belief, np.ndarray) and np.iscomplexobj(belief)
+    if complex_array or isinstance(belief, np.ma.MaskedArray):  # numpy would drop the imaginary part, the mask
+        raise ValueError(f"a belief must be a plain real array of {len(classes)} probabilities, got "
+                         f"{'a complex' if complex_array else 'a masked'} array; return its real "
+                         "probabilities (np.asarray(..., dtype=float))")
     try:
         b = np.asarray(belief, dtype=np.float64)
-    except (TypeError, ValueError, RuntimeError) as err:  # a dict, a tensor that requires grad, ...
+    except (TypeError, ValueError, RuntimeError) as err:  # a tensor that requires grad, a bfloat16 one, ...
         raise ValueError(f"a belief must be an array of {len(classes)} probabilities, got {type(belief).__name__} "
                          f"({err}); return a numpy array (from torch: compute under torch.no_grad(), then "
-                         ".cpu().numpy())") from None
+                         ".float().cpu().numpy(), which also reads bfloat16)") from None
     if b.shape != (len(classes),):
         hint = " (a batch of one, as predict_proba gives: return belief[0])" if b.shape == (1, len(classes)) else ""
         raise ValueError(f"a belief must have shape ({len(classes)},), got {b.shape}{hint}")
     total = float(b.sum())
-    if not np.all(np.isfinite(b)) or np.any(b < -1e-9) or abs(total - 1.0) > BELIEF_SUM_TOLERANCE:
-        raise ValueError(f"a belief must be finite, non-negative and sum to 1 (within {BELIEF_SUM_TOLERANCE:g}), "
-                         f"got {b} (sum {total:.6g}); apply a softmax to scores or logits")
-    if abs(total - 1.0) > 1e-6:
-        b = np.clip(b, 0.0, None) / total
+    shown = np.array2string(b, precision=4, max_line_width=10**6)  # one line: the message is one
+    if not np.all(np.isfinite(b)):
+        raise ValueError(f"a belief must be finite, got {shown}: the classifier produced NaN or inf (diverged "
+                         "weights, or a division by zero on a silent clip)")
+    if np.any(b < -1e-9) or abs(total - 1.0) > BELIEF_SUM_TOLERANCE:
+        raise ValueError(f"a belief must be non-negative and sum to 1 (within {BELIEF_SUM_TOLERANCE:g}), "
+                         f"got {shown} (sum {total:.6g}); apply a softmax to scores or logits")
+    if abs(total - 1.0) > 1e-6 or np.any(b < 0.0):  # a half-precision softmax; rounding just below zero
+        b = np.clip(b, 0.0, None)
+        b /= b.sum()
     return b
 
 

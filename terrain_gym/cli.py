@@ -308,7 +308,11 @@ def _cmd_train_classifier(args: argparse.Namespace) -> int:
     if args.clip_ms is not None and args.clip_ms != data_ms:  # unset: the dataset's clip length
         raise ValueError(f"--clip-ms {args.clip_ms} does not match the dataset's {data_ms} ms clips: drop --clip-ms "
                          f"to train on them, or generate data with --clip-ms {args.clip_ms}")
-    cfg = TrainConfig(data=args.data, out=args.out, model=args.model, window=args.window, epochs=args.epochs,
+    if args.window is not None and args.window != 1 and args.model in ("m1", "m2"):  # it was ignored without a word
+        raise ValueError(f"--window {args.window}: {args.model} has no LSTM and classifies one clip at a time; drop "
+                         "--window, or train m3 or m4 (the LSTM over W clips)")
+    cfg = TrainConfig(data=args.data, out=args.out, model=args.model, epochs=args.epochs,
+                      window=5 if args.window is None else args.window,  # TrainConfig's default, as before
                       patience=args.patience, noise_aware=args.noise_aware, init=args.init, seed=args.seed,
                       max_windows=args.max_windows, augment=not args.no_augment, batch_size=args.batch_size,
                       lr=args.lr, min_speed_mps=args.min_speed, clip_grad_norm=args.clip_grad_norm,
@@ -542,7 +546,7 @@ def build_parser() -> argparse.ArgumentParser:
     tc.add_argument("--model", default="m4", choices=["m1", "m2", "m3", "m4"], help="m4 = DCNN-ST")
     tc.add_argument("--clip-ms", type=int, default=None,
                     help="clip length, ms; default: the dataset's (a value is checked against it)")
-    tc.add_argument("--window", type=int, default=5, help="LSTM window W in clips (m3, m4)")
+    tc.add_argument("--window", type=int, default=None, help="LSTM window W in clips (m3, m4; default 5)")
     tc.add_argument("--out", required=True, help="checkpoint to write (best validation accuracy)")
     tc.add_argument("--epochs", type=int, default=30, help="at most this many epochs")
     tc.add_argument("--patience", type=int, default=5, help="early stopping: epochs without a better val accuracy")

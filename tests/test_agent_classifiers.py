@@ -94,6 +94,23 @@ def test_each_condition_gets_a_fresh_source(short_course, made):
     assert [s.resets for s in made] == [1, 1] and all(s.calls > 0 for s in made)
 
 
+class NeedsArguments(AlwaysAsphalt):
+    def __init__(self, weights: str) -> None:
+        super().__init__()
+
+
+class TurnsNaN(AlwaysAsphalt):
+    def __call__(self, clip: np.ndarray) -> np.ndarray:
+        return np.full(len(TERRAIN_NAMES), np.nan) if self.calls >= 3 else super().__call__(clip)
+
+
+def test_a_bad_belief_mid_run_names_the_condition_and_episode(short_course, made):
+    with pytest.raises(ValueError, match=r"condition nan/clean \(classifier nan\), episode 1 of 2 \(course seed 5\): "
+                                         r"belief_source .* returned a bad belief: a belief must be finite"):
+        evaluate_agent("slow", episodes=2, grid="clean", course=short_course, seed=5, conditions=["nan/clean"],
+                       classifiers={"nan": TurnsNaN})
+
+
 def test_bad_classifiers_are_refused_before_any_episode(short_course, tmp_path, made):
     for bad in ("", "a/b", "a,b", " mine", 3):
         with pytest.raises(ValueError, match="cannot name conditions.*without '/', ','"):
@@ -111,7 +128,10 @@ def test_bad_classifiers_are_refused_before_any_episode(short_course, tmp_path, 
     cases = (
         ({"mine": lambda: 3}, ValueError, "classifier 'mine': its factory .*<lambda> returned int '3', not a belief"),
         ({"mine": lambda: "clean"}, ValueError, "returned str 'clean', not a belief source"),
-        ({"mine": AlwaysAsphalt()}, ValueError, "called with no arguments, as a factory.*not a belief source itself"),
+        ({"mine": AlwaysAsphalt()}, ValueError,
+         r"'mine': an instance of .*AlwaysAsphalt was called with no arguments, as a factory.*not a belief source itself"),
+        ({"mine": NeedsArguments}, ValueError,
+         r"'mine': the class .*NeedsArguments was called with no arguments.* a function returning NeedsArguments\(\.\.\.\)"),
         ({"mine": WrongClasses}, ValueError, r"'mine' \(from .*WrongClasses\): .* for classes \('asphalt', 'grass'\)"),
         ({"mine": 3}, ValueError, "classifier 'mine' is int 3; give a shipped name"),
         ({"mine": str(tmp_path / "nope.pt")}, FileNotFoundError, "'mine' is '.*nope.pt': .* and no checkpoint file"),
@@ -139,6 +159,9 @@ class Fixed:
 
 def make():
     return Fixed()
+
+
+fixed = Fixed()  # an instance: not offered as a factory (nor np, imported)
 '''
 
 
@@ -179,7 +202,7 @@ def test_bad_classifier_specs_are_named_by_the_cli(short_course, user_module, tm
             "--quiet"]
     for specs, message in (
         (["mine=no_such_module_xyz:make"], r"mine=no_such_module_xyz:make: no module .* Python path; .*PYTHONPATH=\."),
-        ([f"mine={user_module}:nope"], r"'user_clf_module' has no attribute 'nope'; .* e.g. one of: Fixed, make"),
+        ([f"mine={user_module}:nope"], r"'user_clf_module' has no attribute 'nope'; .* e.g. one of: Fixed, make$"),
         ([f"mine={user_module}:Fixed.nope"], r"'user_clf_module.Fixed' has no attribute 'nope'"),
         ([f"mine={user_module}:THRESHOLD"], r"'user_clf_module:THRESHOLD' is float '0.5', not a callable"),
         (["mine"], r"--classifier 'mine' is not NAME=SPEC"),

@@ -380,7 +380,7 @@ def test_bad_settings_of_the_agent_api_are_named(tmp_path, short_course):
     with pytest.raises(ValueError, match="is a folder; give the model .zip"):
         load_policy(str(tmp_path))
     rule = belief_rule(CostTable.load())
-    with pytest.raises(ValueError, match="a belief must be finite, non-negative and sum to 1"):
+    with pytest.raises(ValueError, match="a belief must be non-negative and sum to 1"):
         rule(None, {"belief": np.full(len(TERRAIN_NAMES), 10 / 9)})  # would ask for 8.8 in [-1, 1] units
 
 

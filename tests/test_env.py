@@ -298,6 +298,7 @@ def test_bad_input_is_refused_clearly(tmp_path):
         ({"course": "moon"}, "unknown course 'moon'; choose 'random', one of: all_terrains"),
         ({"microphone": "lavalier"}, "choose one of: shotgun, phone, random"),
         ({"belief_source": 5}, "belief_source is 5; use 'clean', 'noise-aware', 'mic-robust', 'oracle'"),
+        ({"belief_source": np.full(9, 1 / 9)}, "belief_source is a numpy array"),  # a belief, not a source of beliefs
     ):
         with pytest.raises(ValueError, match=message.replace("(", r"\(")):
             SpeedAdaptEnv(**{"belief_source": "oracle", **kwargs})
@@ -697,3 +698,25 @@ def test_a_half_precision_belief_is_renormalised_and_scores_are_refused():
     env.reset(seed=0)
     with pytest.raises(ValueError, match=r"(?s)sum to 1 \(within 0.01\), got .* \(sum -6.97138\); apply a softmax"):
         env.step(speed_action(0.6))
+
+
+def test_beliefs_numpy_would_misread_are_refused_by_what_they_are():
+    from terrain_gym.beliefs import check_belief
+
+    torch = pytest.importorskip("torch")
+    uniform = np.full(9, 1 / 9)
+    with pytest.raises(ValueError, match=r"got NoneType None; does the source's __call__ return its belief\?"):
+        check_belief(None)  # a missing return: 0.21.0 said "shape (9,), got ()"
+    with pytest.raises(ValueError, match=r"got float 1.0$"):
+        check_belief(1.0)
+    with pytest.raises(ValueError, match="got a complex array"):  # numpy dropped the imaginary part
+        check_belief(uniform + 0.1j)
+    with pytest.raises(ValueError, match="got a masked array"):  # numpy read the masked entry's raw value
+        check_belief(np.ma.masked_array(uniform, mask=[True] + [False] * 8))
+    with pytest.raises(ValueError, match=r"\.float\(\)\.cpu\(\)\.numpy\(\), which also reads bfloat16"):
+        check_belief(torch.full((9,), 1 / 9, dtype=torch.bfloat16))  # .cpu().numpy() alone fails on bfloat16
+    with pytest.raises(ValueError, match=r"must be finite, got \[ *nan .*\]: the classifier produced NaN"):
+        check_belief(np.r_[np.nan, uniform[1:]])  # not "apply a softmax", which cannot mend NaN
+    rounded = np.r_[-1e-10, 2 / 9 + 1e-10, uniform[2:]]  # sums to 1, a hair below zero
+    assert check_belief(rounded).min() == 0.0 and check_belief(rounded).sum() == pytest.approx(1.0, abs=1e-12)
+    np.testing.assert_array_equal(check_belief(uniform.astype(np.float32)), uniform.astype(np.float32))  # unchanged

@@ -280,7 +280,7 @@ class SpeedAdaptEnv(gym.Env):
             self.cost_table  # load now: a bad table fails at construction, not at the first step
         _single_torch_thread_if_forked()
         self.belief_source = make_belief_source(belief_source)
-        self._oracle_beliefs = belief_source == "oracle"
+        self._oracle_beliefs = isinstance(belief_source, str) and belief_source == "oracle"
         self.needs_audio = (not self._oracle_beliefs) or obs_mode == "audio" or self.return_audio
         self.max_speed_mps = self.sim_config.max_speed_mps
         self._steps_per_clip = int(round(STEP_S * self.sim_config.physics_hz))
@@ -604,10 +604,11 @@ def _single_torch_thread_if_forked() -> None:
 def make_belief_source(spec: BeliefSpec):
     """The belief source ``spec`` names (None for ``oracle``), checked as the environment checks
     it: a shipped name or checkpoint path is loaded; a callable's ``classes`` and ``reset``."""
-    if spec == "oracle":
+    if isinstance(spec, str) and spec == "oracle":  # (an array's == would be elementwise)
         return None
     if spec is None or not (callable(spec) or isinstance(spec, (str, os.PathLike))):
-        raise ValueError(f"belief_source is {spec!r}; use 'clean', 'noise-aware', 'mic-robust', 'oracle', "
+        shown = "a numpy array (a belief, not a source of beliefs)" if isinstance(spec, np.ndarray) else repr(spec)
+        raise ValueError(f"belief_source is {shown}; use 'clean', 'noise-aware', 'mic-robust', 'oracle', "
                          "a checkpoint path or a callable")
     if isinstance(spec, type):  # the class: its reset() would fail at the first episode, missing self
         raise ValueError(f"belief_source is the class {spec.__name__}; pass an instance of it, "
