@@ -464,6 +464,14 @@ def speed_root(tmp_path: Path) -> Path:
     ])
 
 
+def test_a_stopped_clip_counts_as_rolling_in_a_window_at_min_speed_0(tmp_path: Path) -> None:
+    # A stopped robot's mean speed can be a hair below zero: at 0 every clip is kept, in windows too.
+    root = make_dataset(tmp_path, [{"split": "train", "terrain": [1, 1], "speed": [-1e-9, 0.5]}])
+    within = {m: [bool(s["within_terrain"]) for s in ClipShardDataset(root, "train", window=2, min_speed_mps=m)]
+              for m in (0.0, 0.1)}
+    assert within == {0.0: [True, True], 0.1: [False]}  # the window ending at clip 1 holds the stopped clip 0
+
+
 def test_min_speed_skips_slow_clips(speed_root: Path) -> None:
     kept = [clip_id(0, 2), clip_id(0, 3), clip_id(1, 0), clip_id(1, 3)]
     for shuffle in (False, True):

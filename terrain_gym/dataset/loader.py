@@ -366,7 +366,9 @@ class ClipShardDataset(IterableDataset):
         else:
             clips = window_clips(np.array([row]), self.window)[0]
             cols = shard.columns
-            usable = cols["pure"][clips] & moving_clips(cols["speed_mps"][clips], self.min_speed_mps)
+            usable = cols["pure"][clips]  # torch tensors here: moving_clips's rule, in torch
+            if self.min_speed_mps > 0:
+                usable = usable & (cols["speed_mps"][clips] >= self.min_speed_mps)
             sample = {
                 "audio": torch.from_numpy(np.multiply(shard.audio[clips], AUDIO_SCALE, dtype=np.float32)),
                 "within_terrain": (usable & (cols["terrain"][clips] == cols["terrain"][row])).all(),
