@@ -8,6 +8,7 @@ shape works, so environments never import a classifier.
 
 from __future__ import annotations
 
+import math
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -61,18 +62,23 @@ def check_belief(belief: np.ndarray, classes: tuple[str, ...] = TERRAIN_NAMES) -
     if b.shape != (len(classes),):
         hint = " (a batch of one, as predict_proba gives: return belief[0])" if b.shape == (1, len(classes)) else ""
         raise ValueError(f"a belief must have shape ({len(classes)},), got {b.shape}{hint}")
-    total = float(b.sum())
-    shown = np.array2string(b, precision=4, max_line_width=10**6)  # one line: the message is one
-    if not np.all(np.isfinite(b)):
-        raise ValueError(f"a belief must be finite, got {shown}: the classifier produced NaN or inf (diverged "
-                         "weights, or a division by zero on a silent clip)")
-    if np.any(b < -1e-9) or abs(total - 1.0) > BELIEF_SUM_TOLERANCE:
+    total = float(b.sum())  # NaN or inf in it if any entry is (this runs every step: few numpy calls)
+    if not math.isfinite(total):
+        raise ValueError(f"a belief must be finite, got {_one_line(b)}: the classifier produced NaN or inf "
+                         "(diverged weights, or a division by zero on a silent clip)")
+    lowest = float(b.min())
+    if lowest < -1e-9 or abs(total - 1.0) > BELIEF_SUM_TOLERANCE:
         raise ValueError(f"a belief must be non-negative and sum to 1 (within {BELIEF_SUM_TOLERANCE:g}), "
-                         f"got {shown} (sum {total:.6g}); apply a softmax to scores or logits")
-    if abs(total - 1.0) > 1e-6 or np.any(b < 0.0):  # a half-precision softmax; rounding just below zero
+                         f"got {_one_line(b)} (sum {total:.6g}); apply a softmax to scores or logits")
+    if abs(total - 1.0) > 1e-6 or lowest < 0.0:  # a half-precision softmax; rounding just below zero
         b = np.clip(b, 0.0, None)
         b /= b.sum()
     return b
+
+
+def _one_line(b: np.ndarray) -> str:
+    """``b`` for an error message, on one line (numpy wraps long arrays), 4 decimals."""
+    return np.array2string(b, precision=4, max_line_width=10**6)
 
 
 def belief_correct(belief: np.ndarray, truth: np.ndarray | int) -> np.ndarray:
