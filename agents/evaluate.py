@@ -292,8 +292,13 @@ def evaluate_agent(
                 try:
                     log = run_episode(env, policy, seed=seed + e)
                 except (ValueError, RuntimeError) as err:  # a user's classifier's bad belief, say: where it happened
-                    raise type(err)(f"condition {cond.name} (classifier {clf}), episode {e + 1} of {episodes} "
-                                    f"(course seed {seed + e}): {err}") from err
+                    message = (f"condition {cond.name} (classifier {clf}), episode {e + 1} of {episodes} "
+                               f"(course seed {seed + e}): {err}")
+                    try:
+                        wrapped = type(err)(message)
+                    except Exception:  # noqa: BLE001 - a type wanting more than a message (UnicodeDecodeError)
+                        wrapped = (ValueError if isinstance(err, ValueError) else RuntimeError)(message)
+                    raise wrapped from err
                 metrics.append(log.metrics())
                 first.setdefault(cond.name, log)
                 if on_episode is not None:

@@ -155,10 +155,16 @@ def resume_seed(seed: int, steps_done: int, n_envs: int) -> int:
 
     A hash of the run's seed and the steps done, in ``[2**20, 2**31 - n_envs)``: new courses for
     every resume, none of them the run's first ones (``seed + rank``), its evaluation
-    environment's (``seed + 10,000``) or ``evaluate-agent``'s held-out ones (100,000 up).
+    environment's (``seed + 10,000``; both redrawn if hit, for a ``--seed`` that high) or
+    ``evaluate-agent``'s held-out ones (100,000 up, below 2**20).
     """
-    state = int(np.random.SeedSequence([seed, steps_done]).generate_state(1, np.uint64)[0])
-    return RESUME_SEED_FLOOR + state % (2**31 - n_envs - RESUME_SEED_FLOOR)
+    for attempt in range(100):  # another draw in the rare case of a --seed itself at 2**20 or above
+        state = int(np.random.SeedSequence([seed, steps_done, attempt]).generate_state(1, np.uint64)[0])
+        drawn = RESUME_SEED_FLOOR + state % (2**31 - n_envs - RESUME_SEED_FLOOR)
+        # The resumed environments drive drawn .. drawn + n_envs - 1: none may be a seed of the run's own.
+        if not (seed - n_envs < drawn < seed + n_envs or seed + 10_000 - n_envs < drawn <= seed + 10_000):
+            return drawn
+    raise AssertionError("unreachable: 100 draws among 2**31 seeds all hit a run's own")
 
 
 def _buffer_path(checkpoint: Path) -> Path:

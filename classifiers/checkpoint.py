@@ -118,7 +118,7 @@ def _damaged_record(path: Path) -> str | None:
     try:
         with zipfile.ZipFile(path) as archive:
             return archive.testzip()
-    except (zipfile.BadZipFile, OSError, EOFError, ValueError):
+    except Exception:  # noqa: BLE001 - not readable as a zip (compressed, encrypted, cut): torch.load names it
         return None
 
 

@@ -540,7 +540,8 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
         raise ValueError(f"--out {cfg.out} holds a run already ({last_path.name}): add --resume to continue it (a "
                          f"finished run resumes as done), or delete {last_path} (or give another --out) to train afresh")
     check_writable_file(cfg.out, "--out")  # now, not after the first epoch
-    if Path(cfg.out).is_file() and not _is_torch_file(Path(cfg.out)):  # a checkpoint is replaced; nothing else
+    out_file = Path(cfg.out)
+    if out_file.is_file() and out_file.stat().st_size > 0 and not _is_torch_file(out_file):  # a checkpoint or an empty file is replaced
         raise ValueError(f"--out {cfg.out} is a file and not a checkpoint, which training would overwrite; "
                          "give another --out (a .pt path), or delete that file first")
     manifest = read_manifest(cfg.data)

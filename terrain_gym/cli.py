@@ -103,9 +103,10 @@ def _cmd_audio(args: argparse.Namespace) -> int:
           f"{noise}, {source}; peak {20 * np.log10(max(peak, 1e-9)):.1f} dBFS; {clip.microphone.summary()}")
     clipped = int(np.count_nonzero(np.abs(clip.audio) > 1.0))
     if clipped:
-        remedy = ("a quieter sample bank" if args.noise == "none" else "a higher --snr (or a quieter sample bank)")
+        remedies = [*(["a higher --snr"] if args.noise != "none" else []), *(["a quieter sample bank"] if bank else [])]
         print(f"note: {clipped} samples ({100 * clipped / clip.audio.size:.2g} %) were over full scale and are "
-              f"clipped in the WAV; {remedy} keeps the sound undistorted")
+              "clipped in the WAV" + (f"; {' or '.join(remedies)} keeps the sound undistorted" if remedies else
+                                      " (the procedural model's loudest impacts, rare)"))
     return 0
 
 
@@ -210,6 +211,8 @@ def _dataset_progress(desc: str, quiet: bool):
 
     def update(done: int, total: int) -> None:
         if not bars:
+            if done and not quiet:  # the first report counts the episodes a rerun found finished and intact
+                print(f"resuming: {done} of {total} episodes were finished before, verified and kept", flush=True)
             bars.append(tqdm(desc=desc, unit="episode", disable=quiet, total=total))
         bars[0].total = total
         bars[0].n = done
@@ -265,7 +268,6 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         seconds = estimated_audio_seconds(params.n_episodes, params.seconds_per_class)
         print(f"generating {params.n_episodes} episode{'s' if params.n_episodes != 1 else ''} into {args.out}: about "
               f"{seconds / 3600:.3g} h of audio, {seconds * BYTES_PER_AUDIO_SECOND / 1e9:.3g} GB", flush=True)
-        _note_resumed(args.out)
     bar, update = _dataset_progress("generating", args.quiet)
     with bar:
         manifest = generate(args.out, params, workers=args.workers, backend=args.backend, on_progress=update)
@@ -279,8 +281,6 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 def _cmd_render_traces(args: argparse.Namespace) -> int:
     from terrain_gym.dataset.generator import render_traces
 
-    if not args.quiet:
-        _note_resumed(args.out)
     bar, update = _dataset_progress("rendering", args.quiet)
     with bar:
         manifest = render_traces(args.data, args.out, mic=args.mic, noise=args.noise, snr_db=args.snr,
@@ -293,24 +293,19 @@ def _cmd_render_traces(args: argparse.Namespace) -> int:
     return 0
 
 
-def _note_resumed(out: str) -> None:
-    """Say that a run goes on in ``out`` (its ``parameters.json`` is there): the bar starts at the finished episodes."""
-    if (Path(out) / "parameters.json").is_file():
-        print(f"resuming the run in {out}: its finished episodes are verified and kept, the others run", flush=True)
-
-
 def _cmd_train_classifier(args: argparse.Namespace) -> int:
     from classifiers.train import TrainConfig, train
     from terrain_gym.dataset.shards import read_manifest
 
+    if args.window is not None and args.window != 1 and args.model in ("m1", "m2"):  # ignored without a word before
+        # A note, not a refusal: one command line serves all four models (README), and runs resume with it.
+        print(f"terrain-gym: note: --window {args.window} is not used by {args.model}, which has no LSTM and "
+              "classifies one clip at a time (m3 and m4 take W clips)", file=sys.stderr)
     manifest = read_manifest(args.data)
     data_ms = int(manifest["parameters"]["clip_ms"])
     if args.clip_ms is not None and args.clip_ms != data_ms:  # unset: the dataset's clip length
         raise ValueError(f"--clip-ms {args.clip_ms} does not match the dataset's {data_ms} ms clips: drop --clip-ms "
                          f"to train on them, or generate data with --clip-ms {args.clip_ms}")
-    if args.window is not None and args.window != 1 and args.model in ("m1", "m2"):  # it was ignored without a word
-        raise ValueError(f"--window {args.window}: {args.model} has no LSTM and classifies one clip at a time; drop "
-                         "--window, or train m3 or m4 (the LSTM over W clips)")
     cfg = TrainConfig(data=args.data, out=args.out, model=args.model, epochs=args.epochs,
                       window=5 if args.window is None else args.window,  # TrainConfig's default, as before
                       patience=args.patience, noise_aware=args.noise_aware, init=args.init, seed=args.seed,
@@ -703,7 +698,8 @@ INTERRUPTED_HINTS = {  # what a rerun does, for the commands that go on where th
     "generate": "; rerun the same command to continue (finished episodes are kept)",
     "render-traces": "; rerun the same command to continue (finished episodes are kept)",
     "train-classifier": "; rerun the same command with --resume to continue from the last finished epoch",
-    "train-agent": "; rerun the same command with --resume to continue from the newest checkpoint",
+    "train-agent": "; rerun the same command with --resume to continue from the newest checkpoint (without "
+                   "--resume if it stopped before writing one)",
     "evaluate-agent": f"{CANNOT_RESUME} (--conditions runs a part of the grid)",
 }
 

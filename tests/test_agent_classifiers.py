@@ -111,6 +111,18 @@ def test_a_bad_belief_mid_run_names_the_condition_and_episode(short_course, made
                        classifiers={"nan": TurnsNaN})
 
 
+def test_an_error_that_takes_more_than_a_message_keeps_its_context(short_course, monkeypatch):
+    import agents.evaluate
+
+    def decode_fails(*args, **kwargs):  # UnicodeDecodeError(str) alone raised TypeError, losing the error
+        raise UnicodeDecodeError("utf-8", b"\x80", 0, 1, "invalid start byte")
+
+    monkeypatch.setattr(agents.evaluate, "run_episode", decode_fails)
+    with pytest.raises(ValueError, match=r"condition slow/clean .*episode 1 of 1 .*: 'utf-8' codec can't decode"):
+        evaluate_agent("slow", episodes=1, grid="clean", course=short_course, conditions=["slow/clean"],
+                       classifiers={"slow": "oracle"})
+
+
 def test_bad_classifiers_are_refused_before_any_episode(short_course, tmp_path, made):
     for bad in ("", "a/b", "a,b", " mine", 3):
         with pytest.raises(ValueError, match="cannot name conditions.*without '/', ','"):

@@ -143,7 +143,7 @@ def test_resume_seeds_avoid_the_runs_own_and_the_held_out_courses():
     from agents.evaluate import EVAL_SEED
     from agents.train import resume_seed
 
-    for seed in (0, 7, 10**6):
+    for seed in (0, 7, 10**6, 2**30):  # 2**30: the run's own seeds inside the hashed range
         seeds = {resume_seed(seed, steps, 4) for steps in range(5000, 200_001, 5000)}
         assert len(seeds) == 40  # a new seed for every resume
         for s in seeds:  # the run's first courses, its evaluation environment's, evaluate-agent's held-out ones

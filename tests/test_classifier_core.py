@@ -170,6 +170,16 @@ def test_checkpoint_mismatches_are_refused(model_and_frontend, tmp_path):
     damaged.write_bytes(bytes(data))
     with pytest.raises(CheckpointError, match=r"flipped.pt: a damaged checkpoint: its record .* fails its CRC check"):
         load_checkpoint(damaged)
+    import zipfile
+
+    squeezed = tmp_path / "deflated.pt"  # a zip torch did not write (compressed), damaged: still a CheckpointError
+    with zipfile.ZipFile(squeezed, "w", zipfile.ZIP_DEFLATED) as archive:
+        archive.writestr("m/data.pkl", bytes(range(256)) * 64)
+    data = bytearray(squeezed.read_bytes())
+    data[100:140] = bytes(40)
+    squeezed.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match="deflated.pt"):
+        load_checkpoint(squeezed)
     text = tmp_path / "notes.pt"
     text.write_text("hello")
     with pytest.raises(CheckpointError, match="not a readable checkpoint") as caught:

@@ -372,10 +372,11 @@ def test_cli_train_rejects_a_clip_length_mismatch(small_dataset, tmp_path, capsy
     assert main(["train-classifier", "--data", str(small_dataset), "--clip-ms", "300", "--out",
                  str(tmp_path / "m.pt")]) == 2
     assert "does not match the dataset's 200 ms clips: drop --clip-ms" in capsys.readouterr().err
-    # --window with a model without an LSTM: refused (0.21.0 ignored it); --window 1 says what m2 does anyway.
-    assert main(["train-classifier", "--data", str(small_dataset), "--model", "m2", "--window", "5", "--out",
-                 str(tmp_path / "m.pt")]) == 2
-    assert "--window 5: m2 has no LSTM and classifies one clip at a time; drop --window" in capsys.readouterr().err
+    # --window with a model without an LSTM: noted (0.21.0 ignored it without a word), first.
+    assert main(["train-classifier", "--data", str(small_dataset), "--model", "m2", "--window", "3", "--clip-ms", "300",
+                 "--out", str(tmp_path / "m.pt")]) == 2
+    said = capsys.readouterr().err
+    assert said.startswith("terrain-gym: note: --window 3 is not used by m2, which has no LSTM") and "--clip-ms 300" in said
 
 
 def test_a_split_without_episodes_says_how_many_the_splits_need(small_dataset, tmp_path):

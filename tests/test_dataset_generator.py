@@ -170,7 +170,9 @@ def test_a_run_that_would_not_fit_on_the_disk_is_noted(tmp_path, monkeypatch, ca
     assert "terrain-gym: note: the 2 episodes to run need about" in said.err and "GB are free" in said.err
     assert "resuming" not in said.out and re.search(r"wrote .*d: [\d.]+ h in 2 episodes \(pure", said.out)
     assert main(["generate", "--out", str(tmp_path / "d"), "--hours", "0.003", "--seconds-per-class", "1"]) == 0
-    assert f"resuming the run in {tmp_path / 'd'}: its finished episodes are verified and kept" in capsys.readouterr().out
+    assert "resuming: 2 of 2 episodes were finished before, verified and kept" in capsys.readouterr().out
+    assert main(["generate", "--out", str(tmp_path / "d"), "--hours", "0.003", "--seconds-per-class", "2"]) == 2
+    assert "resuming" not in capsys.readouterr().out  # refused (other parameters) before any resume is announced
 
 
 def test_classes_are_balanced(dataset):

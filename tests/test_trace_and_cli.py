@@ -96,7 +96,8 @@ def test_cli_errors_are_one_line_with_nonzero_exit(argv, message, capsys, tmp_pa
 
 @pytest.mark.parametrize("command, said", [
     ("generate", "rerun the same command to continue (finished episodes are kept)"),
-    ("train-agent", "rerun the same command with --resume to continue from the newest checkpoint"),
+    ("train-agent", "rerun the same command with --resume to continue from the newest checkpoint (without --resume "
+                    "if it stopped before writing one)"),
     ("demo", "it cannot resume: a rerun starts again"),  # 0.21.0 said nothing of it for these two
     ("figures", "it cannot resume: a rerun starts again"),
 ])
