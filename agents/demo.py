@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 from typing import Any
 
@@ -41,15 +42,22 @@ def run_demo(out: str | Path = "runs/demo", policy: str = "ppo", classifier: str
     from terrain_gym.fileio import check_writable_folder, interrupts_deferred, write_json
 
     folder = Path(out)
+    created = not folder.exists()
     check_writable_folder(folder, "--out")  # now, not after the whole episode
-    pol, obs_mode = load_policy(policy)
-    env = gym.make(CAMPUS_ENV_ID, obs_mode=obs_mode, belief_source=classifier, return_audio=True,
-                   **getattr(pol, "obs_kwargs", {}))  # a saved model's n_audio_clips (its card's)
     try:
-        with tqdm(desc="demo", unit="step", disable=not progress, leave=False) as bar:
-            log = run_episode(env, pol, seed=seed, keep_audio=True, on_step=lambda n: bar.update(1))
-    finally:
-        env.close()
+        pol, obs_mode = load_policy(policy)
+        env = gym.make(CAMPUS_ENV_ID, obs_mode=obs_mode, belief_source=classifier, return_audio=True,
+                       **getattr(pol, "obs_kwargs", {}))  # a saved model's n_audio_clips (its card's)
+        try:
+            with tqdm(desc="demo", unit="step", disable=not progress, leave=False) as bar:
+                log = run_episode(env, pol, seed=seed, keep_audio=True, on_step=lambda n: bar.update(1))
+        finally:
+            env.close()
+    except BaseException:  # Ctrl-C or a bad --policy: no empty --out folder left behind
+        if created:
+            with contextlib.suppress(OSError):
+                folder.rmdir()  # only if still empty
+        raise
     summary = {"policy": policy, "classifier": classifier, "course": log.course.name, "seed": seed,
                "steps": log.n_steps, **log.metrics(), "terrains": per_terrain_summary(log),
                "files": ["demo.wav", "trajectory.png", "belief_timeline.png", "summary.json"]}

@@ -454,6 +454,23 @@ def test_evaluate_agent_observes_as_the_policy_was_trained(tmp_path, short_cours
     assert load_policy(str(path))[0].obs_kwargs == {"n_audio_clips": 1}  # no card: an audio size tells the clips
 
 
+def test_an_interrupted_demo_leaves_no_empty_out_folder(tmp_path, monkeypatch):
+    from agents.demo import run_demo
+    from terrain_gym.envs import rollout
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(rollout, "run_episode", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        run_demo(tmp_path / "new" / "demo", progress=False)
+    assert not (tmp_path / "new" / "demo").exists()  # 0.21.0 left it, empty
+    (tmp_path / "kept").mkdir()
+    with pytest.raises(KeyboardInterrupt):
+        run_demo(tmp_path / "kept", progress=False)
+    assert (tmp_path / "kept").is_dir()  # a folder that was there stays
+
+
 def test_demo_checks_its_out_folder_before_the_episode(tmp_path, monkeypatch, capsys):
     from terrain_gym.envs import rollout
 
