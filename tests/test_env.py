@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -720,3 +721,25 @@ def test_beliefs_numpy_would_misread_are_refused_by_what_they_are():
     rounded = np.r_[-1e-10, 2 / 9 + 1e-10, uniform[2:]]  # sums to 1, a hair below zero
     assert check_belief(rounded).min() == 0.0 and check_belief(rounded).sum() == pytest.approx(1.0, abs=1e-12)
     np.testing.assert_array_equal(check_belief(uniform.astype(np.float32)), uniform.astype(np.float32))  # unchanged
+
+
+def test_one_stateful_source_in_two_open_environments_is_warned():
+    class Stateful:
+        def reset(self):
+            pass
+
+        def __call__(self, clip):
+            return np.full(9, 1 / 9)
+
+    source = Stateful()
+    first = SpeedAdaptEnv(course=SHORT, belief_source=source)
+    with pytest.warns(UserWarning, match=r"one belief source object \(Stateful\) now serves 2 open environments"):
+        second = SpeedAdaptEnv(course=SHORT, belief_source=source)
+    second.close()
+    first.close()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        again = SpeedAdaptEnv(course=SHORT, belief_source=source)  # the others closed: no warning
+        plain = [SpeedAdaptEnv(course=SHORT, belief_source=lambda clip: np.full(9, 1 / 9)) for _ in range(2)]
+    for env in (again, *plain):  # a function without reset() holds no state to share
+        env.close()

@@ -6,6 +6,8 @@ import dataclasses
 import math
 import os
 import sys
+import warnings
+import weakref
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -280,6 +282,7 @@ class SpeedAdaptEnv(gym.Env):
             self.cost_table  # load now: a bad table fails at construction, not at the first step
         _single_torch_thread_if_forked()
         self.belief_source = make_belief_source(belief_source)
+        _note_shared_source(self)
         self._oracle_beliefs = isinstance(belief_source, str) and belief_source == "oracle"
         self.needs_audio = (not self._oracle_beliefs) or obs_mode == "audio" or self.return_audio
         self.max_speed_mps = self.sim_config.max_speed_mps
@@ -536,6 +539,7 @@ class SpeedAdaptEnv(gym.Env):
 
     def close(self) -> None:
         self._close_sim()
+        _SOURCE_USERS.get(id(self.belief_source), weakref.WeakSet()).discard(self)
         super().close()
 
     def __getstate__(self) -> dict[str, Any]:
@@ -599,6 +603,26 @@ def _single_torch_thread_if_forked() -> None:
     torch = sys.modules.get("torch")
     if torch is not None and os.getpid() != _IMPORTED_IN_PID:
         torch.set_num_threads(1)
+
+
+_SOURCE_USERS: dict[int, weakref.WeakSet] = {}
+"""The open environments of each stateful belief source object (by id; they keep it alive)."""
+
+
+def _note_shared_source(env: SpeedAdaptEnv) -> None:
+    """Warn when a stateful belief source (one with ``reset``) is given to a second open
+    environment: each one's reset() would clear the other's state and each would hear the
+    other's clips (``make_vec(..., belief_source=obj)`` or one object in every env function)."""
+    source = env.belief_source
+    if source is None or not callable(getattr(source, "reset", None)):
+        return  # the oracle, or a plain function: nothing to share
+    users = _SOURCE_USERS.setdefault(id(source), weakref.WeakSet())
+    if len(users):
+        warnings.warn(f"one belief source object ({type(source).__name__}) now serves {len(users) + 1} open "
+                      "environments: each reset() clears the others' state and each hears the others' clips; give "
+                      "each environment its own (e.g. belief_source=MyBeliefs() inside each env function)",
+                      stacklevel=3)
+    users.add(env)
 
 
 def make_belief_source(spec: BeliefSpec):
