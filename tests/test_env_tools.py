@@ -51,6 +51,11 @@ def test_calibrate_measures_speed_dependent_costs(tmp_path):
     assert vib[k] == pytest.approx(np.interp(0.7, (0.3, 1.1), again.vibration_mps2[k]))
     with pytest.raises(ValueError, match="at least two speeds"):
         calibrate(speeds_mps=(0.5,))
+    # Refused before any drive (0.21.0: duplicates ran the whole calibration, then failed; the length as a segment's).
+    with pytest.raises(ValueError, match=r"speeds \(--speeds\) must differ, got 0.4 m/s more than once"):
+        calibrate(speeds_mps=(0.4, 0.4, 0.8), seeds=(0,))
+    with pytest.raises(ValueError, match=r"patch length length_m \(--length\) must be a number in \[0.6, 100\]"):
+        calibrate(speeds_mps=(0.4, 0.8), seeds=(0,), length_m=0.0)
 
 
 def test_shipped_cost_table_and_bad_tables(tmp_path):

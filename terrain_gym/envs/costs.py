@@ -18,7 +18,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from terrain_gym.arguments import check_number
-from terrain_gym.courses import Segment, make_course
+from terrain_gym.courses import MAX_SEGMENT_M, MIN_SEGMENT_M, Segment, make_course
 from terrain_gym.envs.measure import VibrationSensor, measure_step
 from terrain_gym.fileio import write_json
 from terrain_gym.resources import assets_path
@@ -267,6 +267,11 @@ def calibrate(
     speeds = np.asarray(sorted(float(v) for v in speeds_mps))
     if speeds.size < 2 or speeds[0] <= 0 or speeds[-1] > config.max_speed_mps:
         raise ValueError(f"calibrate needs at least two speeds in (0, {config.max_speed_mps}] m/s, got {speeds_mps}")
+    if np.unique(speeds).size < speeds.size:  # the table needs increasing speeds: refused at the end before, all run
+        twice = sorted({float(v) for v in speeds if np.count_nonzero(speeds == v) > 1})
+        raise ValueError(f"calibrate's speeds (--speeds) must differ, got {', '.join(f'{v:g}' for v in twice)} m/s "
+                         "more than once; give each speed once")
+    check_number(length_m, "calibrate's patch length length_m (--length)", MIN_SEGMENT_M, MAX_SEGMENT_M)
     if not seeds:
         raise ValueError("calibrate needs at least one seed")
     shape = (len(TERRAIN_NAMES), len(speeds))
