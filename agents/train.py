@@ -147,7 +147,8 @@ def _progress_callback(total: int, done: int, enabled: bool):
     return Progress()
 
 
-RESUME_SEED_FLOOR = 2**20  # above the held-out courses (EVAL_SEED 100,000 up) and any run's own seed + 10,000
+EVAL_ENV_SEED_OFFSET = 10_000  # the in-training evaluation environment drives the courses of --seed + this
+RESUME_SEED_FLOOR = 2**20  # above the held-out courses (EVAL_SEED 100,000 up) and a run's own evaluation courses
 
 
 def resume_seed(seed: int, steps_done: int, n_envs: int) -> int:
@@ -162,7 +163,8 @@ def resume_seed(seed: int, steps_done: int, n_envs: int) -> int:
         state = int(np.random.SeedSequence([seed, steps_done, attempt]).generate_state(1, np.uint64)[0])
         drawn = RESUME_SEED_FLOOR + state % (2**31 - n_envs - RESUME_SEED_FLOOR)
         # The resumed environments drive drawn .. drawn + n_envs - 1: none may be a seed of the run's own.
-        if not (seed - n_envs < drawn < seed + n_envs or seed + 10_000 - n_envs < drawn <= seed + 10_000):
+        evaluation = seed + EVAL_ENV_SEED_OFFSET
+        if not (seed - n_envs < drawn < seed + n_envs or evaluation - n_envs < drawn <= evaluation):
             return drawn
     raise AssertionError("unreachable: 100 draws among 2**31 seeds all hit a run's own")
 
@@ -389,7 +391,7 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
     # The evaluation environment first, in this process and before anything is written: a bad
     # --obs-mode or environment argument raises its own error here (not a broken pipe from the
     # worker processes) and leaves no empty --out folder behind.
-    eval_env = _vec_env(AgentConfig(**{**asdict(cfg), "vec_env": "dummy"}), 1, cfg.seed + 10_000)
+    eval_env = _vec_env(AgentConfig(**{**asdict(cfg), "vec_env": "dummy"}), 1, cfg.seed + EVAL_ENV_SEED_OFFSET)
     try:
         card = _card(cfg, eval_env)
         if latest is not None:

@@ -112,6 +112,16 @@ def save_checkpoint(
         raise
 
 
+def is_torch_file(path: Path) -> bool:
+    """Whether ``path`` is a file ``torch.save`` wrote (a zip archive holding ``data.pkl``): a
+    checkpoint, perhaps another program's, that may be replaced; any other file is the user's."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            return any(name.endswith("/data.pkl") or name == "data.pkl" for name in archive.namelist())
+    except (zipfile.BadZipFile, OSError):
+        return False
+
+
 def _damaged_record(path: Path) -> str | None:
     """The first record of ``torch.save``'s zip archive whose bytes fail their stored CRC-32, if
     any; None also for a file that is no zip archive (``torch.load`` then names the problem)."""

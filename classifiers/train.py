@@ -19,7 +19,6 @@ import hashlib
 import math
 import os
 import time
-import zipfile
 from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -29,7 +28,7 @@ import torch
 from torch import nn
 
 from classifiers.augment import AugmentConfig, augment_log_spectrogram
-from classifiers.checkpoint import load_checkpoint, plain, save_checkpoint
+from classifiers.checkpoint import is_torch_file, load_checkpoint, plain, save_checkpoint
 from classifiers.dcnn import DCNN, VARIANTS, DCNNConfig
 from classifiers.frontend import FrontEnd, FrontEndConfig, log_spectrogram
 from classifiers.shipped import resolve_checkpoint
@@ -519,15 +518,6 @@ def last_checkpoint_path(out: str | os.PathLike[str]) -> Path:
     return out.with_name(out.name.removesuffix(".pt") + ".last.pt")
 
 
-def _is_torch_file(path: Path) -> bool:
-    """Whether ``path`` is a file ``torch.save`` wrote (a zip archive holding ``data.pkl``)."""
-    try:
-        with zipfile.ZipFile(path) as archive:
-            return any(name.endswith("/data.pkl") or name == "data.pkl" for name in archive.namelist())
-    except (zipfile.BadZipFile, OSError):
-        return False
-
-
 def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = print,
           progress: bool = True) -> dict[str, Any]:
     """Train (or fine-tune, or resume) a model; returns the best validation metrics and history."""
@@ -541,7 +531,7 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
                          f"finished run resumes as done), or delete {last_path} (or give another --out) to train afresh")
     check_writable_file(cfg.out, "--out")  # now, not after the first epoch
     out_file = Path(cfg.out)
-    if out_file.is_file() and out_file.stat().st_size > 0 and not _is_torch_file(out_file):  # a checkpoint or an empty file is replaced
+    if out_file.is_file() and out_file.stat().st_size > 0 and not is_torch_file(out_file):  # a checkpoint or an empty file is replaced
         raise ValueError(f"--out {cfg.out} is a file and not a checkpoint, which training would overwrite; "
                          "give another --out (a .pt path), or delete that file first")
     manifest = read_manifest(cfg.data)

@@ -81,16 +81,15 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_audio(args: argparse.Namespace) -> int:
-    from terrain_gym.audio.bankgen import load_bank
+    from terrain_gym.audio.bankgen import bank_option, load_bank
     from terrain_gym.audio.clips import record_terrain
     from terrain_gym.audio.wavio import write_wav
 
     check_writable_file(args.out, "--out")
     if Path(args.out).suffix.lower() != ".wav":
         raise ValueError(f"--out {args.out!r}: audio writes a 16-bit WAV file; give a name ending in .wav")
-    if args.bank is not None and not args.bank.strip():  # "" would load the working folder
-        raise ValueError("--bank is empty: give a folder, default (the shipped bank) or none (the procedural wheels)")
-    bank = load_bank(args.bank) if args.bank not in (None, "none") else None
+    spec = bank_option(args.bank)  # None for the procedural wheels ("none"); "" refused
+    bank = load_bank(spec) if spec is not None else None
     clip = record_terrain(args.terrain, args.speed, args.seconds, microphone=args.mic, seed=args.seed,
                           bank=bank, noise=None if args.noise == "none" else args.noise, snr_db=args.snr,
                           demand=args.demand)

@@ -82,12 +82,20 @@ def remove_stale_temporaries(folder: str | os.PathLike[str], stem: str | None = 
     name = ".+" if stem is None else re.escape(stem)
     ours = re.compile(rf"\.{name}\.(\d+)\.[a-z0-9_]{{8}}(\.[^.]+)*\.tmp")
     removed = 0
-    for path in Path(folder).glob(".*.tmp" if stem is None else f".{glob.escape(stem)}.*.tmp"):
-        match = ours.fullmatch(path.name)
-        if match and not process_alive(int(match.group(1))):
-            path.unlink(missing_ok=True)
-            removed += 1
+    for path in orphans(folder, ".*.tmp" if stem is None else f".{glob.escape(stem)}.*.tmp", ours):
+        path.unlink(missing_ok=True)
+        removed += 1
     return removed
+
+
+def orphans(folder: str | os.PathLike[str], pattern: str, name: re.Pattern[str]) -> Iterator[Path]:
+    """The entries of ``folder`` matching the glob ``pattern`` whose name ``name`` matches whole,
+    its first group the id of the process that made them, when that process is gone: what a
+    killed writer left (its temporary files, a staging folder)."""
+    for path in Path(folder).glob(pattern):
+        match = name.fullmatch(path.name)
+        if match and not process_alive(int(match.group(1))):
+            yield path
 
 
 def process_alive(pid: int) -> bool:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -73,6 +74,21 @@ def render_bank(seconds: float = 1.5, locations: int = 2, seed: int = 0,
 SHIPPED_BANK = "default"
 """The name that stands for the shipped bank wherever a bank folder is asked for (``--bank
 default``); a folder of that name in the working folder is ``./default``."""
+
+PROCEDURAL = "none"
+"""The ``--bank`` value (and ``bank=``) that asks for the procedural wheels, as leaving it out does."""
+
+
+def bank_option(value: Any, option: str = "--bank") -> Any:
+    """A bank option as the code keeps it: None for the procedural wheels (None or ``"none"``),
+    else the value (a folder, ``"default"``, a ``SampleBank``); an empty string, which would
+    name the working folder, is refused naming ``option``."""
+    if value is None or (isinstance(value, str) and value == PROCEDURAL):
+        return None
+    if isinstance(value, str) and not value.strip():
+        raise ValueError(f"{option} is empty: give a folder, {SHIPPED_BANK} (the shipped bank) or {PROCEDURAL} "
+                         "(the procedural wheels)")
+    return value
 
 
 def load_bank(folder: str | os.PathLike[str] | None = None) -> SampleBank:

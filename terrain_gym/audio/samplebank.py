@@ -84,7 +84,7 @@ import soundfile as sf
 from terrain_gym.arguments import check_bool, check_seed
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.wavio import read_audio, write_wav
-from terrain_gym.fileio import interrupts_deferred, process_alive, sha256_of, write_json
+from terrain_gym.fileio import interrupts_deferred, orphans, sha256_of, write_json
 from terrain_gym.terrains import OFF_COURSE, TERRAIN_NAMES, terrain_index
 
 DEFAULT_SPEED_MPS = 0.5
@@ -514,9 +514,8 @@ def _remove_stale_staging(root: Path) -> None:
     """Delete the staging folders that a killed :meth:`SampleBank.save` into ``root`` left
     beside it (``.NAME.staging-PID-XXXXXXXX``, its process gone): nothing else removes them."""
     ours = re.compile(rf"\.{re.escape(root.name)}\.staging-(\d+)-[a-z0-9_]{{8}}")
-    for path in root.parent.glob(f".{glob.escape(root.name)}.staging-*"):
-        match = ours.fullmatch(path.name)
-        if match and path.is_dir() and not path.is_symlink() and not process_alive(int(match.group(1))):
+    for path in orphans(root.parent, f".{glob.escape(root.name)}.staging-*", ours):
+        if path.is_dir() and not path.is_symlink():
             shutil.rmtree(path, ignore_errors=True)
 
 

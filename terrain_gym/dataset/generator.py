@@ -39,7 +39,7 @@ from terrain_gym.audio.noise import (
     load_demand,
     mix_at_snr,
 )
-from terrain_gym.audio.bankgen import SHIPPED_BANK
+from terrain_gym.audio.bankgen import SHIPPED_BANK, bank_option
 from terrain_gym.audio.renderer import AcousticRenderer
 from terrain_gym.audio.samplebank import bank_checksums, bank_signature
 from terrain_gym.audio.wavio import quantize_int16, write_wav_int16
@@ -147,12 +147,9 @@ class GenerateParams:
             raise ValueError(f"--clip-ms {self.clip_ms} is longer than each patch is driven (--seconds-per-class "
                              f"{self.seconds_per_class:g} s), so no clip would lie on one terrain; use a shorter "
                              "--clip-ms or a larger --seconds-per-class")
-        for name in ("bank", "demand"):
-            if isinstance(getattr(self, name), str) and not getattr(self, name).strip():  # "" is the working folder
-                raise ValueError(f"--{name} is empty: give a folder" + (", default (the shipped bank) or none (the "
-                                                                         "procedural wheels)" if name == "bank" else ""))
-        if self.bank == "none":  # as render-traces --bank none: the procedural wheels
-            object.__setattr__(self, "bank", None)
+        if isinstance(self.demand, str) and not self.demand.strip():  # "" is the working folder
+            raise ValueError("--demand is empty: give a folder")
+        object.__setattr__(self, "bank", bank_option(self.bank))  # "none": the procedural wheels; "" refused
         # Folders as absolute paths: a relative one, stored as typed, named another folder (or
         # none) when the dataset was resumed or re-rendered from elsewhere.
         for name in ("bank", "demand"):

@@ -539,7 +539,11 @@ class SpeedAdaptEnv(gym.Env):
 
     def close(self) -> None:
         self._close_sim()
-        _SOURCE_USERS.get(id(self.belief_source), weakref.WeakSet()).discard(self)
+        users = _SOURCE_USERS.get(id(self.belief_source))
+        if users is not None:
+            users.discard(self)
+            if not users:  # no open environment holds the source: its id may be another object's later
+                del _SOURCE_USERS[id(self.belief_source)]
         super().close()
 
     def __getstate__(self) -> dict[str, Any]:
@@ -712,13 +716,13 @@ def _fields_of(cls: type, given: dict[str, Any], name: str) -> dict[str, Any]:
 def _environment_bank(bank: Any, course: tuple[str, tuple[Segment, ...]] | None) -> Any:
     """The environment's ``bank=`` loaded (None: the procedural wheels), checked to hold every
     terrain of ``course`` (all nine for random courses, ``course`` None) now, not at a reset."""
-    if bank is None or (isinstance(bank, str) and bank == "none"):
-        return None
+    from terrain_gym.audio.bankgen import bank_option, load_bank
     from terrain_gym.audio.samplebank import SampleBank
 
+    bank = bank_option(bank, "bank")  # "none": the procedural wheels; "" refused
+    if bank is None:
+        return None
     if isinstance(bank, (str, Path)):
-        from terrain_gym.audio.bankgen import load_bank
-
         bank = load_bank(str(bank))  # ValueError naming the folder or file; "default": the shipped bank
     elif not isinstance(bank, SampleBank):
         raise ValueError(f"bank must be a sample-bank folder, 'default' (the shipped bank), 'none' or a SampleBank, "
