@@ -220,8 +220,6 @@ def test_make_loader_passes_dataloader_arguments(dataset_root: Path) -> None:
 
 
 def test_make_loader_refuses_clashing_or_unknown_arguments(dataset_root: Path) -> None:
-    with pytest.raises(ValueError, match=r"persistent_workers=True .*every epoch would repeat"):
-        make_loader(dataset_root, "train", num_workers=2, persistent_workers=True)
     for name, value in (("sampler", [0, 1]), ("batch_sampler", [[0, 1]])):
         with pytest.raises(ValueError, match=rf"{name}= does not apply.*shuffle=, seed="):
             make_loader(dataset_root, "train", **{name: value})
@@ -279,6 +277,22 @@ def test_loader_advances_epoch_each_iteration(dataset_root: Path, num_workers: i
         assert first == ids_of(bare)
         bare.set_epoch(1)
         assert second == ids_of(bare)
+
+
+def test_persistent_workers_follow_the_epoch(dataset_root: Path) -> None:
+    # Persistent workers keep their copy of the dataset between epochs; the epoch lives in shared
+    # memory, so they still see it (a plain DataLoader repeated epoch 0's order before 0.23.0).
+    plain = make_loader(dataset_root, "train", batch_size=4, num_workers=2, seed=3)
+    persistent = make_loader(dataset_root, "train", batch_size=4, num_workers=2, seed=3,
+                             persistent_workers=True)
+    orders = [loader_ids(plain) for _ in range(3)]
+    assert len({tuple(o) for o in orders}) == 3
+    assert [loader_ids(persistent) for _ in range(3)] == orders
+    bare = ClipShardDataset(dataset_root, "train", seed=3)
+    torch_loader = torch.utils.data.DataLoader(bare, batch_size=4, num_workers=2, persistent_workers=True)
+    for epoch in (2, 0, 1):
+        bare.set_epoch(epoch)
+        assert loader_ids(torch_loader) == orders[epoch]
 
 
 def test_loader_uses_the_epoch_the_user_set(dataset_root: Path) -> None:

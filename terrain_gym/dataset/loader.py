@@ -17,7 +17,9 @@ Epochs advance by themselves: the loader's first iteration uses epoch 0 (or the 
 ``loader.dataset.set_epoch``), each later iteration the next epoch, unless ``set_epoch`` was
 called since the previous iteration: then that epoch is used. ``set_epoch`` is optional, and
 calling it before every epoch gives the same orders as letting the loader advance. Iterating the
-bare dataset does not advance its epoch: it repeats the order until ``set_epoch`` is called.
+bare dataset, or a plain DataLoader over it, does not advance its epoch: it repeats the order
+until ``set_epoch`` is called (the ``DistributedSampler`` convention). The epoch is kept in shared
+memory, so DataLoader workers, persistent ones too, start each iteration with the current epoch.
 
 Shuffling draws only from a :class:`numpy.random.Generator` seeded by
 ``(seed, epoch, worker id)``, never from global random state, so an epoch's order is
@@ -246,7 +248,9 @@ class ClipShardDataset(IterableDataset):
         self.clip_samples: int | None = None
         if "clip_ms" in params and "sample_rate" in params:
             self.clip_samples = round(params["clip_ms"] * params["sample_rate"] / 1000.0)
-        self._epoch = 0
+        # The epoch lives in shared memory, so that DataLoader workers, persistent ones too, read
+        # the epoch set in the main process when their next iteration starts.
+        self._shared_epoch = torch.zeros((), dtype=torch.int64).share_memory_()
         self._epoch_sets = 0  # set_epoch calls so far: ClipLoader tells from it whether to advance
         self._count: int | None = None
         self._class_counts: np.ndarray | None = None
@@ -262,13 +266,22 @@ class ClipShardDataset(IterableDataset):
         """
         return self._epoch
 
+    @property
+    def _epoch(self) -> int:
+        return int(self._shared_epoch)
+
+    @_epoch.setter
+    def _epoch(self, value: int) -> None:
+        self._shared_epoch.fill_(value)
+
     def set_epoch(self, epoch: int) -> None:
         """Select the epoch: with shuffle, each epoch has its own shard and clip order.
 
         Optional under :func:`make_loader` (a :class:`ClipLoader`): it advances the epoch at each
-        iteration itself, and an epoch set here is the one its next iteration uses (also with
-        workers: they copy the dataset when an iteration starts). Iterating the bare dataset
-        repeats one order until this is called.
+        iteration itself, and an epoch set here is the one its next iteration uses. Under a plain
+        :class:`~torch.utils.data.DataLoader`, and iterating the bare dataset, the epoch changes
+        only here: call it before each epoch, as with ``DistributedSampler``. Workers, persistent
+        ones too, read the epoch from shared memory when an iteration starts.
 
         Raises
         ------
@@ -428,29 +441,22 @@ class ClipLoader(DataLoader):
 
     Its first iteration uses the dataset's epoch (0, or the one given to ``set_epoch``); each
     later iteration uses the next epoch, unless ``loader.dataset.set_epoch`` was called since
-    the previous iteration: then that epoch. The epoch is set before the workers start (they
-    copy the dataset then), so this holds for any ``num_workers``; ``persistent_workers=True``
-    is refused, since persistent workers would keep their first epoch's copy. Other arguments
-    are :class:`~torch.utils.data.DataLoader`'s.
+    the previous iteration: then that epoch. The workers read the epoch from shared memory when
+    an iteration starts, so this holds for any ``num_workers``, with ``persistent_workers=True``
+    too. Other arguments are :class:`~torch.utils.data.DataLoader`'s.
 
     Raises
     ------
     TypeError
         When ``dataset`` is not a :class:`ClipShardDataset`.
     ValueError
-        For ``persistent_workers=True``, or a ``sampler`` or ``batch_sampler`` (the dataset
-        orders its clips itself).
+        For a ``sampler`` or ``batch_sampler`` (the dataset orders its clips itself).
     """
 
     def __init__(self, dataset: ClipShardDataset, **kwargs: Any) -> None:
         if not isinstance(dataset, ClipShardDataset):
             raise TypeError(f"ClipLoader takes a ClipShardDataset, got {type(dataset).__name__}; "
                             "use torch.utils.data.DataLoader for other datasets")
-        if kwargs.get("persistent_workers"):
-            raise ValueError("persistent_workers=True is not supported: persistent workers keep "
-                             "the dataset copied at the first epoch, so every epoch would repeat "
-                             "its order; leave it out (workers then restart at each epoch, with "
-                             "that epoch's order)")
         for name in ("sampler", "batch_sampler"):
             if kwargs.get(name) is not None:
                 raise ValueError(f"{name}= does not apply: the dataset streams and orders its "
@@ -509,8 +515,8 @@ def make_loader(
     num_workers
         Worker processes; each streams a disjoint subset of the shards and keeps its own
         shuffle buffer of ``shuffle_buffer_shards`` shards (so up to ``num_workers *
-        shuffle_buffer_shards`` shards are in memory). Workers are not persistent: they
-        restart, with the current epoch, at each iteration.
+        shuffle_buffer_shards`` shards are in memory). ``persistent_workers=True`` keeps them
+        between epochs; each epoch's order is the same either way.
     **kwargs
         Arguments of :class:`ClipShardDataset` (``pure_only``, ``shuffle``, ``seed``,
         ``shuffle_buffer_shards``, ``verify_checksums``, ``transform``, ``min_speed_mps``,
@@ -531,8 +537,8 @@ def make_loader(
     TypeError
         For a keyword argument that neither the dataset nor DataLoader takes, naming it.
     ValueError
-        For ``persistent_workers=True`` (workers would keep a stale epoch), a ``sampler`` or
-        ``batch_sampler`` (the dataset orders its clips itself), or invalid dataset arguments.
+        For a ``sampler`` or ``batch_sampler`` (the dataset orders its clips itself), or invalid
+        dataset arguments.
     DatasetError
         As :class:`ClipShardDataset` raises it, and when the selection holds no clip (every
         epoch would be empty), naming the settings to change.
