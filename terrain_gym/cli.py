@@ -264,7 +264,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
     from terrain_gym.dataset.generator import BYTES_PER_AUDIO_SECOND, estimated_audio_seconds
 
     if not args.quiet:
-        seconds = estimated_audio_seconds(params.n_episodes, params.seconds_per_class)
+        seconds = estimated_audio_seconds(params.seed, range(params.n_episodes), params.seconds_per_class)
         print(f"generating {params.n_episodes} episode{'s' if params.n_episodes != 1 else ''} into {args.out}: about "
               f"{seconds / 3600:.3g} h of audio, {seconds * BYTES_PER_AUDIO_SECOND / 1e9:.3g} GB", flush=True)
     bar, update = _dataset_progress("generating", args.quiet)

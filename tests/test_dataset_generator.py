@@ -55,6 +55,28 @@ def test_layout_and_manifest(dataset):
     assert manifest["generator_version"]
 
 
+def test_records_give_the_patches_and_the_time_stood_on_each(dataset):
+    from terrain_gym.courses import Segment
+    from terrain_gym.dataset.episodes import EpisodePlan
+    from terrain_gym.dataset.generator import _drive_record, drive_episode, label_track
+
+    for episode in read_manifest(dataset)["episodes"]:
+        bounds = np.array(episode["patch_bounds_m"])
+        assert bounds[0, 0] == 0.0 and np.allclose(bounds[1:, 0], bounds[:-1, 1])  # patches abut along x
+        planned = np.array([s["length_m"] for s in episode["segments"]])
+        assert np.all(np.abs(bounds[:, 1] - bounds[:, 0] - planned) <= 0.0101)  # snapped to the 2 cm grid
+        stood = np.array(episode["stood_s"])
+        assert stood[0] < 0.1 and np.all(stood[1:][np.array(episode["stops_s"][1:]) == 0] == 0)  # only the start
+    # A stop with room to brake is held; one on a short slow patch after a fast one is not.
+    for lengths, speeds, stops, held in (((3.0, 3.0), (0.5, 0.5), (0.0, 1.0), True),
+                                         ((3.0, 0.6, 2.0), (1.2, 0.1, 0.5), (0.0, 1.5, 0.0), False)):
+        segments = tuple(Segment(t, length) for t, length in zip(("asphalt", "wood", "carpet"), lengths))
+        plan = EpisodePlan(index=0, seed=5, segments=segments, speeds_mps=speeds, stops_s=stops)
+        course, trace = drive_episode(plan)
+        record = _drive_record(course, label_track(trace, 0, int(trace.time_s[-1] * 44100)), 0)
+        assert record["stood_s"][1] == (pytest.approx(1.0, abs=0.15) if held else 0.0), record
+
+
 def test_labels_align_with_audio_and_the_course(dataset):
     manifest = read_manifest(dataset)
     episode = manifest["episodes"][0]
@@ -215,6 +237,52 @@ def test_corrupted_shard_is_detected_and_named(dataset, tmp_path):
     heights.write_bytes(heights.read_bytes()[:-8])
     with pytest.raises(DatasetError, match=heights.name):
         render_traces(copy, tmp_path / "out")
+
+
+def test_an_edited_manifest_is_told_from_a_corrupt_file_and_rebuilt(dataset, tmp_path):
+    from terrain_gym.dataset.loader import ClipShardDataset
+
+    def edited(name, edit):
+        copy = tmp_path / name
+        shutil.copytree(dataset, copy)
+        manifest = json.loads((copy / "manifest.json").read_text())
+        edit(manifest)
+        (copy / "manifest.json").write_text(json.dumps(manifest))
+        return copy
+
+    def rebuilt(copy, error):  # the command the error names rebuilds the manifest byte for byte
+        command = re.search(r"rerun `(terrain-gym generate [^`]+)` to rebuild the manifest", str(error.value)).group(1)
+        assert main([*shlex.split(command)[1:], "--quiet"]) == 0
+        assert _files(copy) == _files(dataset)
+
+    shard = read_manifest(dataset)["episodes"][1]["shard"]
+    copy = edited("sha", lambda m: m["files"][shard].update(sha256="0" * 64))
+    with pytest.raises(DatasetError, match=r"matches its episode record \(episodes/episode_00001\.json\) but "
+                                           r"not manifest\.json, so the manifest was edited") as error:
+        verify_dataset(copy)
+    rebuilt(copy, error)
+    # An episode moved to another split in the splits table, or in the episodes list, only.
+    first = read_manifest(dataset)["episodes"][0]
+    ident, split = first["id"], first["split"]
+    other = next(s for s in ("train", "val", "test") if s != split)
+    for name, edit in (("table", lambda m: (m["splits"][split].remove(ident), m["splits"][other].append(ident))),
+                       ("record", lambda m: m["episodes"][0].update(split=other))):
+        copy = edited(name, edit)
+        with pytest.raises(DatasetError, match=rf"episode {ident} is in split .* the splits table lists it "
+                                               r"under .*: the manifest was edited") as error:
+            ClipShardDataset(copy, other)
+        rebuilt(copy, error)
+    # Both moved alike: the shard's own split column tells.
+    copy = edited("both", lambda m: (m["splits"][split].remove(ident), m["splits"][other].append(ident),
+                                     m["episodes"][0].update(split=other)))
+    with pytest.raises(DatasetError, match=rf"its clips are of split {split}, but the manifest puts the "
+                                           rf"episode in '{other}'") as error:
+        ClipShardDataset(copy, other).count()
+    rebuilt(copy, error)
+    copy = edited("classes", lambda m: m["classes"].pop())
+    with pytest.raises(DatasetError, match=r"outside 0\.\.7, the manifest's 8 classes: the shard or the "
+                                           r"manifest's 'classes' was altered; rerun `terrain-gym generate"):
+        ClipShardDataset(copy, "train").count()
 
 
 def test_an_unfinished_run_or_a_file_given_as_the_dataset_says_what_to_do(dataset, tmp_path):

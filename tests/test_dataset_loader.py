@@ -521,7 +521,7 @@ def test_min_speed_reads_speed_only_when_needed(speed_root: Path,
     monkeypatch.setattr(loader_mod, "_read_columns", recording)
     assert ClipShardDataset(speed_root, "train").count() == 8
     assert ClipShardDataset(speed_root, "train", min_speed_mps=0.1).count() == 4
-    assert read == [("pure", "terrain")] * 2 + [("pure", "terrain", "speed_mps")] * 2
+    assert read == [("pure", "terrain", "split")] * 2 + [("pure", "terrain", "split", "speed_mps")] * 2
 
 
 def test_min_speed_checked(speed_root: Path) -> None:

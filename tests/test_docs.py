@@ -15,10 +15,11 @@ DOCS = ["README.md", "assets/models/MODEL_CARD.md", "assets/policies/POLICY_CARD
         "docs/benchmark_history.md"]
 REPO_DIRS = ("assets/", "docs/", "benchmarks/", "classifiers/", "agents/", "terrain_gym/", "tests/", ".ci/")
 
-FENCE = re.compile(r"^(```|~~~).*?^\1", re.S | re.M)
+FENCE = re.compile(r"^(```|~~~).*?^\1", re.DOTALL | re.MULTILINE)
 LINK = re.compile(r"\]\(([^)\s]+)\)")
 CODE_SPAN = re.compile(r"`([^`\n]+)`")
-REPO_PATH = re.compile(r"(?<![\w/.])((?:%s)[^\s,;:)'\"]*[^\s,;:)'\".])" % "|".join(re.escape(d) for d in REPO_DIRS))
+DIRS = "|".join(re.escape(d) for d in REPO_DIRS)
+REPO_PATH = re.compile(rf"(?<![\w/.])((?:{DIRS})[^\s,;:)'\"]*[^\s,;:)'\".])")
 
 
 def github_slug(heading: str) -> str:

@@ -363,9 +363,24 @@ def run_episode(root: str, params: GenerateParams, index: int, split: str) -> di
         "segments": [asdict(s) for s in plan.segments], "speeds_mps": list(plan.speeds_mps),
         "stops_s": list(plan.stops_s),
         "locations": [index * LOCATIONS_PER_EPISODE + p.index for p in course.patches],
-        **_microphone_record(params, plan.seed),
+        **_drive_record(course, labels, index), **_microphone_record(params, plan.seed),
     }
     return _write_episode(Path(root), episode_name(index), samples, labels, table, trace, heights, record)
+
+
+STANDING_MPS = 0.01
+"""Ground speed below which a label frame counts as standing still (``stood_s``)."""
+
+
+def _drive_record(course: Course, labels: dict[str, np.ndarray], episode: int) -> dict[str, Any]:
+    """What the drive realised, per patch: its rectangle (``x_min, x_max, y_min, y_max``, m; the
+    segments' ``length_m`` is the plan, which the course snaps to its 2 cm grid) and the time both
+    wheels stood on it (a planned stop needs room to brake, so a short segment may hold none)."""
+    standing = np.abs(labels["speed_mps"]).max(axis=1) < STANDING_MPS
+    stood = [np.count_nonzero(standing & (labels["location"] == episode * LOCATIONS_PER_EPISODE + p.index).all(axis=1))
+             for p in course.patches]
+    return {"patch_bounds_m": [[round(float(v), 6) for v in (p.x_min, p.x_max, p.y_min, p.y_max)] for p in course.patches],
+            "stood_s": [round(n * LABEL_FRAME_S, 2) for n in stood]}
 
 
 def _microphone_record(params: GenerateParams, seed: int) -> dict[str, Any]:
@@ -509,25 +524,30 @@ trace and path heights (1.04 GB an hour, measured, session 27; re-rendered datas
 their traces, so they take about two thirds: ``_note_free_space`` asks for the whole)."""
 
 
-DRIVEN_PER_PLANNED = 1.1
-"""Audio seconds per planned second of an episode: the accelerations and stops between segments
-add about a tenth (2,343 s for 40 episodes of 54 s planned, session 27)."""
+DRIVEN_PER_NOMINAL = 1.03
+"""Audio seconds per planned second of an episode (its segments' length over speed, and its
+stops): the accelerations between segments add a little (seed 0's 294 episodes: 4.86 h for
+4.70 h planned). Short ``--seconds-per-class`` drive less than planned, since a stop needs room
+to brake (at 1 s a class, seed 3's 8 episodes: 121 s for 151 s planned), so this overestimates
+them, the safe side for the free-space note."""
 
 
-def estimated_audio_seconds(n_episodes: int, seconds_per_class: float) -> float:
-    """About how much audio ``n_episodes`` episodes hold (each drives every class for about
-    ``seconds_per_class``)."""
-    return n_episodes * len(TERRAIN_NAMES) * seconds_per_class * DRIVEN_PER_PLANNED
+def estimated_audio_seconds(seed: int, episodes: Iterable[int], seconds_per_class: float) -> float:
+    """About how much audio the ``episodes`` of a dataset of ``seed`` hold, from their plans."""
+    return DRIVEN_PER_NOMINAL * sum(plan_episode(seed, i, seconds_per_class).nominal_s for i in episodes)
 
 
-def _note_free_space(out: Path, parameters: Mapping[str, Any], remaining: int) -> None:
+def _note_free_space(out: Path, parameters: Mapping[str, Any], remaining: list[int]) -> None:
     """Warn when the episodes still to run would need more than the free space where ``out`` is:
     a note, not a refusal (compressing file systems, space freed meanwhile); a full disk stops
     the run later with what to do."""
     import shutil
     import warnings
 
-    need = estimated_audio_seconds(remaining, parameters["seconds_per_class"]) * BYTES_PER_AUDIO_SECOND
+    if not remaining:
+        return
+    seconds = estimated_audio_seconds(parameters["seed"], remaining, parameters["seconds_per_class"])
+    need = seconds * BYTES_PER_AUDIO_SECOND
     folder = out
     while not folder.exists() and folder != folder.parent:
         folder = folder.parent
@@ -536,7 +556,7 @@ def _note_free_space(out: Path, parameters: Mapping[str, Any], remaining: int) -
     except OSError:
         return
     if need > free:
-        warnings.warn(f"the {remaining} episodes to run need about {need / 1e9:.3g} GB, and {free / 1e9:.3g} GB are free "
+        warnings.warn(f"the {len(remaining)} episodes to run need about {need / 1e9:.3g} GB, and {free / 1e9:.3g} GB are free "
                       f"where {out} is: free some space first, or generate fewer --hours (a full disk stops the run, "
                       "keeping the finished episodes)", stacklevel=3)
 
@@ -575,7 +595,7 @@ def _run_episodes(
     """Skip the episodes already finished intact, run the others' jobs, then write and verify
     the manifest (the resume logic shared by ``generate`` and ``render_traces``)."""
     records = {i: r for i in jobs if (r := _episode_done(out, i)) is not None}
-    _note_free_space(out, parameters, len(jobs) - len(records))
+    _note_free_space(out, parameters, [i for i in jobs if i not in records])
     if on_progress:
         on_progress(len(records), len(jobs))
     try:
@@ -654,7 +674,7 @@ def rerender_episode(source: str, root: str, params: GenerateParams, record: dic
     heights_out = heights if stored is None else (src / record["heights"], record["files"][record["heights"]])
     table["split"] = np.full(len(table["terrain"]), SPLITS.index(record["split"]))
     keep = {k: record[k] for k in ("id", "name", "split", "seed", "segments", "speeds_mps", "stops_s", "locations")}
-    keep.update(_microphone_record(params, record["seed"]))
+    keep.update(_drive_record(course, labels, record["id"]), **_microphone_record(params, record["seed"]))
     return _write_episode(Path(root), name, samples, labels, table, (trace_file, record["files"][record["trace"]]),
                           heights_out, keep, hard_link)
 

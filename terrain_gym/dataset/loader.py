@@ -59,6 +59,7 @@ from terrain_gym.dataset.shards import (
     moving_clips,
     read_manifest,
     read_shard,
+    rebuild_hint,
     shard_paths,
     window_clips,
 )
@@ -221,8 +222,9 @@ class ClipShardDataset(IterableDataset):
         try:
             shards = shard_paths(self.root, split)
         except KeyError as err:
-            raise DatasetError(f"{self.root / 'manifest.json'}: no checksum entry for shard {err}; "
-                               "the manifest is inconsistent, rerun the generator") from None
+            raise DatasetError(f"{self.root / 'manifest.json'}: no checksum entry for shard {err}; the "
+                               "manifest is inconsistent; "
+                               + rebuild_hint(self.root)) from None
         if not shards:
             present = {s: sum(1 for e in episodes if e.get("split") == s) for s in SPLITS}
             have = ", ".join(f"{s}: {n}" for s, n in present.items())
@@ -303,11 +305,11 @@ class ClipShardDataset(IterableDataset):
         return np.flatnonzero(keep)
 
     def _scan(self) -> None:
-        """Read the ``pure`` and ``terrain`` columns of every shard, and ``speed_mps`` with a
-        ``min_speed_mps`` (no audio, no checksum)."""
+        """Read the ``pure``, ``terrain`` and ``split`` columns of every shard, and ``speed_mps``
+        with a ``min_speed_mps`` (no audio, no checksum)."""
         total = 0
         counts = np.zeros(len(self.classes), dtype=np.int64)
-        names = ("pure", "terrain", "speed_mps") if self.min_speed_mps > 0 else ("pure", "terrain")
+        names = ("pure", "terrain", "split", *(("speed_mps",) if self.min_speed_mps > 0 else ()))
         for path, _ in self.shards:
             cols = _read_columns(path, names)
             shapes = {n: np.shape(cols[n]) for n in names}
@@ -317,6 +319,7 @@ class ClipShardDataset(IterableDataset):
                                    "regenerate it")
             terrain = cols["terrain"].astype(np.int64)[self._selected(path, cols)]
             self._check_terrain(path, terrain)
+            self._check_split(path, cols["split"])
             total += len(terrain)
             counts += np.bincount(terrain, minlength=len(self.classes))
         self._count, self._class_counts = total, counts
@@ -324,7 +327,7 @@ class ClipShardDataset(IterableDataset):
     def count(self) -> int:
         """Number of clips one epoch yields (over all workers); computed once, then cached.
 
-        Reads only the shards' ``pure`` and ``terrain`` arrays (and ``speed_mps`` with a
+        Reads only the shards' ``pure``, ``terrain`` and ``split`` arrays (and ``speed_mps`` with a
         ``min_speed_mps``), not their audio. ``len()`` of a loader is not defined: use this.
         """
         if self._count is None:
@@ -345,7 +348,16 @@ class ClipShardDataset(IterableDataset):
         bad = terrain[(terrain < 0) | (terrain >= len(self.classes))]
         if bad.size:
             raise DatasetError(f"{path}: terrain labels {sorted(set(bad.tolist()))[:5]} outside "
-                               f"0..{len(self.classes) - 1}; the shard is malformed, regenerate it")
+                               f"0..{len(self.classes) - 1}, the manifest's {len(self.classes)} classes: the "
+                               "shard or the manifest's 'classes' was altered; " + rebuild_hint(self.root))
+
+    def _check_split(self, path: Path, column: np.ndarray) -> None:
+        split = np.unique(column)
+        if split.size and not np.array_equal(split, [SPLITS.index(self.split)]):
+            found = ", ".join(SPLITS[i] if 0 <= i < len(SPLITS) else str(i) for i in split.tolist())
+            raise DatasetError(f"{path}: its clips are of split {found}, but the manifest puts the episode "
+                               f"in {self.split!r}: the manifest was edited (an episode's split is fixed when "
+                               "it is generated, so that no location is in two splits); " + rebuild_hint(self.root))
 
     def _load(self, path: Path, sha256: str, rng: np.random.Generator | None) -> _LoadedShard:
         """Read one shard, check it, and pick (and with ``rng`` shuffle) its rows to yield."""
@@ -365,6 +377,7 @@ class ClipShardDataset(IterableDataset):
                                "the shard is malformed, regenerate it")
         rows = self._selected(path, arrays)
         self._check_terrain(path, arrays["terrain"][rows].astype(np.int64))
+        self._check_split(path, arrays["split"])
         if rng is not None:
             rows = rng.permutation(rows)
         columns = {k: torch.from_numpy(np.ascontiguousarray(arrays[k])).to(dt)

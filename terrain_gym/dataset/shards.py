@@ -132,9 +132,36 @@ def _made_by(root: Path) -> str | None:
     return version if isinstance(version, str) else None
 
 
+def rebuild_hint(root: str | os.PathLike[str]) -> str:
+    """``rerun `COMMAND` to rebuild ...``: the advice for a manifest that disagrees with its files."""
+    return _rerun_hint(Path(root), "rebuild the manifest from the episode records and restore "
+                                   "any damaged file (intact episodes are kept)")
+
+
 def missing_file(path: Path, root: Path) -> DatasetError:
     """The error for a file of the dataset at ``root`` that its manifest lists but is gone."""
     return DatasetError(f"{path}: listed in the manifest but missing; {_rerun_hint(root, 'restore it')}")
+
+
+def checksum_mismatch(path: Path, root: Path, expected: str, actual: str) -> DatasetError:
+    """The error for a file of the dataset at ``root`` whose SHA-256 is not its manifest's.
+
+    The episode's record (``episodes/episode_NNNNN.json``, written with the files) tells which
+    side changed: a file that still matches its record means the manifest was edited.
+    """
+    rel = path.relative_to(root).as_posix() if path.is_relative_to(root) else path.name
+    record = root / "episodes" / (path.name.split(".", 1)[0] + ".json")
+    try:
+        recorded = json.loads(record.read_text(encoding="utf-8"))["files"][rel]["sha256"]
+    except (OSError, ValueError, KeyError, TypeError):
+        recorded = None
+    seen = f"(expected {expected[:12]}..., got {actual[:12]}...)"
+    if recorded == actual:
+        return DatasetError(f"{path}: checksum mismatch {seen}: the file matches its episode record "
+                            f"({record.relative_to(root).as_posix()}) but not manifest.json, so the manifest "
+                            f"was edited; {rebuild_hint(root)}")
+    return DatasetError(f"{path}: checksum mismatch {seen}: the file is corrupt; "
+                        f"{_rerun_hint(root, 'restore it (intact episodes are kept)')}")
 
 
 def read_shard(path: str | os.PathLike[str], expected_sha256: str | None = None) -> dict[str, np.ndarray]:
@@ -151,10 +178,7 @@ def read_shard(path: str | os.PathLike[str], expected_sha256: str | None = None)
     if expected_sha256 is not None:
         actual = sha256_of(p)
         if actual != expected_sha256:
-            raise DatasetError(
-                f"{p}: checksum mismatch (expected {expected_sha256[:12]}..., got {actual[:12]}...): the shard "
-                f"is corrupt; {_rerun_hint(p.parent.parent, 'restore it (intact episodes are kept)')}"
-            )
+            raise checksum_mismatch(p, p.parent.parent, expected_sha256, actual)
     try:
         with np.load(p) as data:
             arrays = {k: data[k] for k in data.files}
@@ -216,7 +240,26 @@ def read_manifest(root: str | os.PathLike[str]) -> dict[str, Any]:
         found = manifest.get("format") if isinstance(manifest, dict) else type(manifest).__name__
         raise DatasetError(f"{path}: format {found!r}, expected {FORMAT!r}; "
                            + _rerun_hint(folder, "rebuild it (the dataset's other files are verified and kept)"))
+    _check_splits(manifest, path)
     return manifest
+
+
+def _check_splits(manifest: dict[str, Any], path: Path) -> None:
+    """Refuse a manifest whose ``splits`` table and episodes' ``split`` disagree (an edited one:
+    the loader reads the episodes', so an episode moved in one of them only would go unnoticed)."""
+    episodes, table = manifest.get("episodes"), manifest.get("splits")
+    if not isinstance(episodes, list) or not isinstance(table, dict):
+        return
+    listed = {int(i): s for s in SPLITS for i in table.get(s, ()) if isinstance(i, int)}
+    for episode in episodes:
+        if not isinstance(episode, dict) or "id" not in episode:
+            continue
+        ident, split = episode["id"], episode.get("split")
+        if listed.get(ident) != split:
+            raise DatasetError(
+                f"{path}: episode {ident} is in split {split!r} but the splits table lists it under "
+                f"{listed.get(ident)!r}: the manifest was edited (an episode's split is fixed when it is "
+                "generated, so that no location is in two splits); " + rebuild_hint(path.parent))
 
 
 def verify_dataset(root: str | os.PathLike[str], folders: tuple[str, ...] | None = None) -> dict[str, Any]:
@@ -229,9 +272,9 @@ def verify_dataset(root: str | os.PathLike[str], folders: tuple[str, ...] | None
         path = Path(root) / rel
         if not path.is_file():
             raise missing_file(path, Path(root))
-        if sha256_of(path) != info["sha256"]:
-            raise DatasetError(f"{path}: checksum mismatch: the file is corrupt; "
-                               + _rerun_hint(Path(root), "restore it (intact episodes are kept)"))
+        actual = sha256_of(path)
+        if actual != info["sha256"]:
+            raise checksum_mismatch(path, Path(root), info["sha256"], actual)
     return manifest
 
 
