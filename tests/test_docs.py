@@ -73,3 +73,72 @@ def test_repository_files_named_in_code_spans_exist(doc):
     missing = sorted({p for span in CODE_SPAN.findall(FENCE.sub("", text)) for p in REPO_PATH.findall(span)
                       if not (ROOT / p).exists() and not any(c in p for c in "*{<")})
     assert not missing, f"{doc} names files that are not in the repository: {missing}"
+
+
+def documented_commands(text: str) -> list[str]:
+    """Every ``terrain-gym ...`` command line of a document: in code blocks (continuations
+    joined, comments dropped) and in code spans."""
+    commands = []
+    for lang, block in re.findall(r"^```(\w*)\n(.*?)^```", text, re.DOTALL | re.MULTILINE):
+        if lang == "python":
+            continue
+        for line in block.replace("\\\n", " ").splitlines():
+            commands += [part.strip() for part in line.split("&&") if part.strip().startswith("terrain-gym ")]
+    for span in re.findall(r"`((?:[^`\n]|\n(?![ \t]*\n))+)`", FENCE.sub("", text)):  # spans may wrap
+        span = re.sub(r"\s+", " ", re.sub(r"\n\s*(?:[-*] |> )?", " ", span))
+        commands += [part.strip() for part in span.split("&&") if part.strip().startswith("terrain-gym ")]
+    return commands
+
+
+PLACEHOLDER = re.compile(r"[A-Z][A-Z0-9_]*|.*[|\[\]<>.]{2,}.*|.*\|.*")
+"""A documented value that stands for the user's (DIR, N, full|quick|clean, ...): not checked."""
+
+
+def parse_error(command: str) -> str | None:
+    """What the CLI would refuse in a documented command: an unknown subcommand or option, or a
+    value outside an option's choices; None when it takes them. Documents give partial commands
+    and placeholders, so required options and value types are not checked."""
+    import argparse
+    import shlex
+
+    from terrain_gym.cli import build_parser
+
+    parser = build_parser()
+    commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices
+    words = [w for w in shlex.split(command, comments=True)[1:] if w not in ("[", "]")]
+    if not words or words[0].startswith("-"):
+        unknown = [w.split("=")[0] for w in words if w.startswith("--") and w.split("=")[0] not in parser._option_string_actions]
+        return f"unknown option {unknown[0]}" if unknown else None
+    if words[0] not in commands:
+        return f"unknown command {words[0]!r}"
+    options = commands[words[0]]._option_string_actions
+    for i, word in enumerate(words[1:], start=1):
+        name = word.strip("[]").split("=")[0]
+        if not name.startswith("-") or re.fullmatch(r"-\d.*", name):
+            continue
+        if name not in options:
+            return f"{words[0]} has no option {name}"
+        action = options[name]
+        value = word.split("=", 1)[1] if "=" in word else (words[i + 1] if i + 1 < len(words) else None)
+        if action.choices is not None and value is not None and action.nargs in (None, "?"):
+            value = value.strip("[]")
+            if not PLACEHOLDER.fullmatch(value) and value not in action.choices:
+                return f"{words[0]} {name} {value!r} is not one of {sorted(map(str, action.choices))}"
+    return None
+
+
+@pytest.mark.parametrize("doc", DOCS)
+def test_documented_commands_parse(doc):
+    text = (ROOT / doc).read_text(encoding="utf-8")
+    commands = documented_commands(text)
+    bad = [f"{c!r}: {why}" for c in commands if (why := parse_error(c)) is not None]
+    assert not bad, f"{doc}: commands the CLI refuses:\n" + "\n".join(bad)
+
+
+def test_the_command_check_catches_what_it_should():
+    assert parse_error("terrain-gym generate --out DIR --hours H --workers N") is None
+    assert parse_error("terrain-gym genrate --out d") == "unknown command 'genrate'"
+    assert parse_error("terrain-gym generate --microphone phone") == "generate has no option --microphone"
+    assert "is not one of" in parse_error("terrain-gym train-classifier --data d --model m9")
+    assert documented_commands("Run `terrain-gym drive --course\n  campus`.\n```bash\nterrain-gym demo \\\n  --seed 1  # c\n```\n") == [
+        "terrain-gym demo    --seed 1  # c", "terrain-gym drive --course campus"]
