@@ -295,6 +295,16 @@ def test_persistent_workers_follow_the_epoch(dataset_root: Path) -> None:
         assert loader_ids(torch_loader) == orders[epoch]
 
 
+def test_without_shared_memory_persistent_workers_are_refused(dataset_root: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    def refuse(self):
+        raise RuntimeError("unable to open shared memory object")
+
+    monkeypatch.setattr(torch.Tensor, "share_memory_", refuse)
+    assert loader_ids(make_loader(dataset_root, "train", batch_size=4, seed=3))  # the rest works
+    with pytest.raises(ValueError, match=r"persistent_workers=True needs shared memory.*leave it out"):
+        make_loader(dataset_root, "train", num_workers=2, persistent_workers=True)
+
+
 def test_loader_uses_the_epoch_the_user_set(dataset_root: Path) -> None:
     bare = ClipShardDataset(dataset_root, "train", seed=3)
     order = {}

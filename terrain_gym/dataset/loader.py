@@ -252,7 +252,11 @@ class ClipShardDataset(IterableDataset):
             self.clip_samples = round(params["clip_ms"] * params["sample_rate"] / 1000.0)
         # The epoch lives in shared memory, so that DataLoader workers, persistent ones too, read
         # the epoch set in the main process when their next iteration starts.
-        self._shared_epoch = torch.zeros((), dtype=torch.int64).share_memory_()
+        self._shared_epoch = torch.zeros((), dtype=torch.int64)
+        try:
+            self._shared_epoch.share_memory_()
+        except RuntimeError:  # no shared memory here (a locked-down container): ClipLoader refuses persistent workers
+            pass
         self._epoch_sets = 0  # set_epoch calls so far: ClipLoader tells from it whether to advance
         self._count: int | None = None
         self._class_counts: np.ndarray | None = None
@@ -470,6 +474,10 @@ class ClipLoader(DataLoader):
         if not isinstance(dataset, ClipShardDataset):
             raise TypeError(f"ClipLoader takes a ClipShardDataset, got {type(dataset).__name__}; "
                             "use torch.utils.data.DataLoader for other datasets")
+        if kwargs.get("persistent_workers") and kwargs.get("num_workers") and not dataset._shared_epoch.is_shared():
+            raise ValueError("persistent_workers=True needs shared memory, which this system refused, for the "
+                             "workers to follow the epoch (they would repeat the first epoch's order); leave it "
+                             "out (workers then restart at each epoch, with that epoch's order)")
         for name in ("sampler", "batch_sampler"):
             if kwargs.get(name) is not None:
                 raise ValueError(f"{name}= does not apply: the dataset streams and orders its "
