@@ -385,6 +385,7 @@ def test_a_split_without_episodes_says_how_many_the_splits_need(small_dataset, t
     manifest = json.loads((copy / "manifest.json").read_text())
     for episode in manifest["episodes"]:
         episode["split"] = "train"  # as a two-episode dataset has it
+    manifest["splits"] = {"train": [e["id"] for e in manifest["episodes"]], "val": [], "test": []}
     (copy / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(ValueError, match=r"split 'val' has no episodes \(the dataset has \d+; val and test get one "
                                          r"each from three episodes on\): generate more data, a larger --hours"):
