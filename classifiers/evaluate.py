@@ -22,6 +22,7 @@ from terrain_gym.dataset.episodes import assign_splits
 from terrain_gym.dataset.shards import (
     DEFAULT_MIN_SPEED_MPS,
     check_min_speed,
+    clip_samples_of,
     read_manifest,
     window_clips,
 )
@@ -133,10 +134,11 @@ def _episodes_seen_in_training(extra: dict[str, Any], shipped: bool, manifest: d
     the training data's seed puts some of that data's training episodes in its test split."""
     info = SHIPPED_DATA if shipped and "data_seed" not in extra else extra
     seed, count = info.get("data_seed"), info.get("data_episodes")
-    if seed is None or count is None or int(manifest["parameters"]["seed"]) != int(seed):
+    data_seed = manifest["parameters"].get("seed")
+    if seed is None or count is None or data_seed is None or int(data_seed) != int(seed):
         return []
     held_out = {i for i, s in enumerate(assign_splits(int(count), int(seed))) if s == "test"}
-    evaluated = manifest["splits"][split] if split else [e["id"] for e in manifest["episodes"]]
+    evaluated = [e["id"] for e in manifest["episodes"] if split is None or e["split"] == split]
     return sorted(int(i) for i in evaluated if int(i) < int(count) and int(i) not in held_out)
 
 
@@ -166,10 +168,10 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
     path = resolve_checkpoint(checkpoint)
     loaded = load_checkpoint(path)
     manifest = read_manifest(data)
-    if int(manifest["clip_samples"]) != loaded.frontend.config.clip_samples:
-        fe, data_ms = loaded.frontend.config, 1000.0 * int(manifest["clip_samples"]) / loaded.frontend.config.sample_rate
+    if clip_samples_of(manifest) != loaded.frontend.config.clip_samples:
+        fe, data_ms = loaded.frontend.config, 1000.0 * clip_samples_of(manifest) / loaded.frontend.config.sample_rate
         raise ValueError(f"{checkpoint} classifies {fe.clip_ms:g} ms clips ({fe.clip_samples} samples); {data} holds "
-                         f"{data_ms:g} ms clips ({manifest['clip_samples']} samples): evaluate it on data generated "
+                         f"{data_ms:g} ms clips ({clip_samples_of(manifest)} samples): evaluate it on data generated "
                          f"with --clip-ms {fe.clip_ms:g}, or train a model on these with train-classifier")
     split = "test" if manifest["splits"].get("test") else None
     window = loaded.model.config.window if loaded.model.config.lstm else 1

@@ -35,8 +35,8 @@ from classifiers.shipped import resolve_checkpoint
 from classifiers.stem_mix import STEM_MIX_PROBABILITY, StemMix
 from terrain_gym.arguments import check_seed
 from terrain_gym.fileio import check_writable_file, interrupts_deferred
-from terrain_gym.dataset.shards import (DEFAULT_MIN_SPEED_MPS, DatasetError, check_min_speed, moving_clips,
-                                        read_manifest, read_shard, shard_paths, stack_clips, window_clips)
+from terrain_gym.dataset.shards import (DEFAULT_MIN_SPEED_MPS, DatasetError, check_min_speed, clip_samples_of,
+                                        moving_clips, read_manifest, read_shard, shard_paths, stack_clips, window_clips)
 from terrain_gym.terrains import TERRAIN_NAMES
 
 
@@ -538,7 +538,7 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
     stems = [StemMix(cfg.data, stem, "train", level_db, option, cfg.stem_share)  # a bad stem fails first
              for option, stem, level_db in (("--ego-noise", cfg.ego_noise, cfg.ego_noise_db),
                                             ("--wheel-balance", cfg.wheel_balance, cfg.wheel_balance_db)) if stem]
-    clip_samples = int(manifest["clip_samples"])
+    clip_samples = clip_samples_of(manifest)
     window = cfg.window if cfg.model in ("m3", "m4") else 1
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -571,7 +571,8 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
     max_iters = cfg.epochs * iters_per_epoch
     state = {"epoch": 0, "iteration": 0, "best_accuracy": -1.0, "stale": 0, "history": []}
     # evaluation finds test episodes that were this data's training episodes (same seed)
-    data_info = {"data_seed": int(manifest["parameters"]["seed"]), "data_episodes": len(manifest["episodes"])}
+    seed = manifest["parameters"].get("seed")
+    data_info = {"data_seed": None if seed is None else int(seed), "data_episodes": len(manifest["episodes"])}
     data_id = manifest_id(cfg.data)
     if resume:
         previous = load_checkpoint(last_path)

@@ -306,7 +306,7 @@ def _cmd_train_classifier(args: argparse.Namespace) -> int:
         raise ValueError(f"--clip-ms {args.clip_ms} does not match the dataset's {data_ms} ms clips: drop --clip-ms "
                          f"to train on them, or generate data with --clip-ms {args.clip_ms}")
     cfg = TrainConfig(data=args.data, out=args.out, model=args.model, epochs=args.epochs,
-                      window=5 if args.window is None else args.window,  # TrainConfig's default, as before
+                      window=TrainConfig.window if args.window is None else args.window,
                       patience=args.patience, noise_aware=args.noise_aware, init=args.init, seed=args.seed,
                       max_windows=args.max_windows, augment=not args.no_augment, batch_size=args.batch_size,
                       lr=args.lr, min_speed_mps=args.min_speed, clip_grad_norm=args.clip_grad_norm,
@@ -677,7 +677,7 @@ def _warnings_as_notes(show: Callable[..., None]) -> Callable[..., None]:
 def _run(func: Callable[[argparse.Namespace], int], args: argparse.Namespace) -> int:
     try:
         return func(args)
-    except (ValueError, KeyError, FileNotFoundError) as err:  # bad input: a missing file is one too
+    except (ValueError, FileNotFoundError) as err:  # bad input: a missing file is one too (a KeyError is a bug: its traceback shows)
         print(f"terrain-gym: error: {err}", file=sys.stderr)
         return 2
     except (OSError, RuntimeError) as err:

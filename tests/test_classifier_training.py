@@ -653,7 +653,7 @@ def test_evaluation_names_test_episodes_that_the_model_trained_on():
 
     def manifest(n, seed):
         splits = assign_splits(n, seed)
-        return {"parameters": {"seed": seed}, "episodes": [{"id": i} for i in range(n)],
+        return {"parameters": {"seed": seed}, "episodes": [{"id": i, "split": s} for i, s in enumerate(splits)],
                 "splits": {s: [i for i, x in enumerate(splits) if x == s] for s in ("train", "val", "test")}}
 
     assert assign_splits(294, 0)[0] == "train" and assign_splits(6, 0)[0] == "test"

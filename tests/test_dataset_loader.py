@@ -437,6 +437,26 @@ def test_not_a_dataset(tmp_path: Path) -> None:
         ClipShardDataset(tmp_path)
 
 
+def test_a_manifest_lacking_an_entry_is_named(dataset_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    import shutil
+
+    from terrain_gym.cli import main
+
+    for name, edit, said in (("files", lambda m: m.pop("files"), "lacks 'files' (a JSON object)"),
+                             ("clip_ms", lambda m: m["parameters"].pop("clip_ms"), "lacks parameters 'clip_ms'"),
+                             ("episode", lambda m: m["episodes"][0].pop("shard"), "lacks episodes[0] 'id', 'split' and 'shard'")):
+        copy = tmp_path / name
+        shutil.copytree(dataset_root, copy)
+        manifest = json.loads((copy / "manifest.json").read_text())
+        edit(manifest)
+        (copy / "manifest.json").write_text(json.dumps(manifest))
+        with pytest.raises(DatasetError, match=re.escape(said) + r".*damaged or was edited; rerun"):
+            ClipShardDataset(copy)
+        # The commands say so too (a KeyError was printed as the bare key, "error: 'files'").
+        assert main(["baselines", "--data", str(copy)]) == 2
+        assert said in capsys.readouterr().err
+
+
 def test_file_as_root_named(dataset_root: Path, tmp_path: Path) -> None:
     shard = dataset_root / "shards" / "episode_00000.npz"
     with pytest.raises(DatasetError, match=rf"episode_00000\.npz: is a file, not a dataset folder; "

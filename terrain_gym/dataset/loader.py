@@ -214,11 +214,8 @@ class ClipShardDataset(IterableDataset):
         if not self.root.is_dir():
             raise DatasetError(f"{self.root}: no such folder; pass the folder written by "
                                "`terrain-gym generate --out DIR`")
-        manifest = read_manifest(self.root)
-        episodes = manifest.get("episodes")
-        if not isinstance(episodes, list) or "files" not in manifest:
-            raise DatasetError(f"{self.root / 'manifest.json'}: lacks its 'episodes' or 'files' "
-                               "list; the dataset is incomplete, rerun the generator")
+        manifest = read_manifest(self.root)  # its entries are checked there
+        episodes = manifest["episodes"]
         try:
             shards = shard_paths(self.root, split)
         except KeyError as err:

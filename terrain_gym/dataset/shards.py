@@ -26,6 +26,7 @@ import numpy as np
 
 from terrain_gym import __version__
 from terrain_gym.arguments import check_number
+from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.fileio import atomic_path, sha256_of
 
 FORMAT = "terrain-gym-dataset/1"
@@ -240,8 +241,42 @@ def read_manifest(root: str | os.PathLike[str]) -> dict[str, Any]:
         found = manifest.get("format") if isinstance(manifest, dict) else type(manifest).__name__
         raise DatasetError(f"{path}: format {found!r}, expected {FORMAT!r}; "
                            + _rerun_hint(folder, "rebuild it (the dataset's other files are verified and kept)"))
+    _check_structure(manifest, path)
     _check_splits(manifest, path)
     return manifest
+
+
+_MANIFEST_KEYS = {"parameters": dict, "episodes": list, "files": dict}
+"""The manifest's entries that every reader needs, and their JSON types (a generated manifest
+has more; a hand-made one for the loader needs only these, with the parameters' ``clip_ms``)."""
+
+
+def _check_structure(manifest: dict[str, Any], path: Path) -> None:
+    """Refuse a manifest lacking an entry the commands read (one edited or written by hand), so
+    that none of them fails later on a bare ``KeyError``."""
+    wanted = [(f"{k!r}", t) for k, t in _MANIFEST_KEYS.items() if not isinstance(manifest.get(k), t)]
+    params, episodes = manifest.get("parameters"), manifest.get("episodes")
+    if isinstance(params, dict):
+        wanted += [("parameters 'clip_ms'", int)] if not isinstance(params.get("clip_ms"), int) else []
+    if isinstance(episodes, list):
+        for i, episode in enumerate(episodes):
+            if not isinstance(episode, dict) or not all(k in episode for k in ("id", "split", "shard")):
+                wanted.append((f"episodes[{i}] 'id', 'split' and 'shard'", dict))
+                break
+    if wanted:
+        what, kind = wanted[0]
+        raise DatasetError(f"{path}: lacks {what} (a JSON {'number' if kind is int else 'list' if kind is list else 'object'}"
+                           f"{f'; {len(wanted) - 1} more entries are missing or malformed' if len(wanted) > 1 else ''}): "
+                           "the manifest is damaged or was edited; " + rebuild_hint(path.parent))
+
+
+def clip_samples_of(manifest: Mapping[str, Any]) -> int:
+    """Samples per clip of a dataset: the manifest's ``clip_samples``, else from its parameters'
+    ``clip_ms`` and ``sample_rate`` (a hand-made manifest may give only those)."""
+    if "clip_samples" in manifest:
+        return int(manifest["clip_samples"])
+    params = manifest["parameters"]
+    return round(params["clip_ms"] * params.get("sample_rate", SAMPLE_RATE) / 1000.0)
 
 
 def _check_splits(manifest: dict[str, Any], path: Path) -> None:
