@@ -24,6 +24,8 @@ from terrain_gym.fileio import check_writable_file, check_writable_folder
 
 if TYPE_CHECKING:  # the commands import their modules lazily, so that --help stays fast
     from terrain_gym.audio.clips import TerrainClip
+    from classifiers.train import TrainConfig
+    from terrain_gym.dataset.generator import GenerateParams
 
 SOURCES_HELP = ("the sound sources: all, or the wheels, the motors or one wheel alone (a stem of the same drives, clip "
                 "for clip; train-classifier --ego-noise takes a motors stem, --wheel-balance a left- or right-wheel one)")
@@ -254,14 +256,20 @@ def _summarise_dataset(manifest: dict) -> str:
     return "\n".join(lines)
 
 
-def _cmd_generate(args: argparse.Namespace) -> int:
-    from terrain_gym.dataset.generator import GenerateParams, generate
+def generate_params(args: argparse.Namespace) -> GenerateParams:
+    """The :class:`GenerateParams` of a parsed ``generate`` command line."""
+    from terrain_gym.dataset.generator import GenerateParams
 
     spread = {} if args.snr_std is None else {"snr_std_db": args.snr_std}  # unset: the sampler's default
-    params = GenerateParams(hours=args.hours, clip_ms=args.clip_ms, seed=args.seed, mic=args.mic, noise=args.noise,
-                            snr_db=args.snr, seconds_per_class=args.seconds_per_class, bank=args.bank,
-                            demand=args.demand, sources=args.sources, **spread)
-    from terrain_gym.dataset.generator import BYTES_PER_AUDIO_SECOND, estimated_audio_seconds
+    return GenerateParams(hours=args.hours, clip_ms=args.clip_ms, seed=args.seed, mic=args.mic, noise=args.noise,
+                          snr_db=args.snr, seconds_per_class=args.seconds_per_class, bank=args.bank,
+                          demand=args.demand, sources=args.sources, **spread)
+
+
+def _cmd_generate(args: argparse.Namespace) -> int:
+    from terrain_gym.dataset.generator import BYTES_PER_AUDIO_SECOND, estimated_audio_seconds, generate
+
+    params = generate_params(args)
 
     if not args.quiet:
         seconds = estimated_audio_seconds(params.seed, range(params.n_episodes), params.seconds_per_class)
@@ -292,8 +300,27 @@ def _cmd_render_traces(args: argparse.Namespace) -> int:
     return 0
 
 
+def train_config(args: argparse.Namespace) -> TrainConfig:
+    """The :class:`classifiers.train.TrainConfig` of a parsed ``train-classifier`` command line
+    (the parser cannot take its defaults from it: importing it imports torch, which slows ``--help``)."""
+    from classifiers.train import TrainConfig
+
+    return TrainConfig(data=args.data, out=args.out, model=args.model, epochs=args.epochs,
+                       window=TrainConfig.window if args.window is None else args.window,
+                       patience=args.patience, noise_aware=args.noise_aware, init=args.init, seed=args.seed,
+                       max_windows=args.max_windows, augment=not args.no_augment, batch_size=args.batch_size,
+                       lr=args.lr, min_speed_mps=args.min_speed, clip_grad_norm=args.clip_grad_norm,
+                       warmup_iters=args.warmup, normalisation=args.normalisation, threads=args.threads,
+                       snr_mean_db=args.snr_mean, snr_std_db=args.snr_std, run_length=args.run_length,
+                       noise_alpha=None if args.noise_alpha is None else tuple(args.noise_alpha),
+                       noise_scene=args.noise_scene, demand=args.demand, boundary_weight=args.boundary_weight,
+                       treble_rolloff=args.treble_rolloff, ego_noise=args.ego_noise, ego_noise_db=tuple(args.ego_noise_db),
+                       wheel_balance=args.wheel_balance, wheel_balance_db=tuple(args.wheel_balance_db),
+                       stem_share=args.stem_share)
+
+
 def _cmd_train_classifier(args: argparse.Namespace) -> int:
-    from classifiers.train import TrainConfig, train
+    from classifiers.train import train
     from terrain_gym.dataset.shards import read_manifest
 
     if args.window is not None and args.window != 1 and args.model in ("m1", "m2"):  # ignored without a word before
@@ -305,18 +332,7 @@ def _cmd_train_classifier(args: argparse.Namespace) -> int:
     if args.clip_ms is not None and args.clip_ms != data_ms:  # unset: the dataset's clip length
         raise ValueError(f"--clip-ms {args.clip_ms} does not match the dataset's {data_ms} ms clips: drop --clip-ms "
                          f"to train on them, or generate data with --clip-ms {args.clip_ms}")
-    cfg = TrainConfig(data=args.data, out=args.out, model=args.model, epochs=args.epochs,
-                      window=TrainConfig.window if args.window is None else args.window,
-                      patience=args.patience, noise_aware=args.noise_aware, init=args.init, seed=args.seed,
-                      max_windows=args.max_windows, augment=not args.no_augment, batch_size=args.batch_size,
-                      lr=args.lr, min_speed_mps=args.min_speed, clip_grad_norm=args.clip_grad_norm,
-                      warmup_iters=args.warmup, normalisation=args.normalisation, threads=args.threads,
-                      snr_mean_db=args.snr_mean, snr_std_db=args.snr_std, run_length=args.run_length,
-                      noise_alpha=None if args.noise_alpha is None else tuple(args.noise_alpha),
-                      noise_scene=args.noise_scene, demand=args.demand, boundary_weight=args.boundary_weight,
-                      treble_rolloff=args.treble_rolloff, ego_noise=args.ego_noise, ego_noise_db=tuple(args.ego_noise_db),
-                      wheel_balance=args.wheel_balance, wheel_balance_db=tuple(args.wheel_balance_db),
-                      stem_share=args.stem_share)
+    cfg = train_config(args)
     _note_unusual_data(args.data, manifest["parameters"])
     result = train(cfg, resume=args.resume, progress=not args.quiet)
     used = result["train_windows"]

@@ -247,3 +247,22 @@ def test_power_shares_of_silence_and_unmatched_bands_are_refused():
         power_fraction_below(tone, sample_rate=0)
     with pytest.raises(ValueError, match="need one share per band for both, got 2 .* and 1"):
         band_snr_from_fractions([0.5, 0.5], [1.0])
+
+
+def test_terrain_gym_imports_neither_classifiers_nor_agents_and_the_cli_not_torch():
+    # The layering rule (README, "Layout"): beliefs come in through terrain_gym.beliefs, and the
+    # commands import the upper layers when they run; `terrain-gym --help` needs no torch.
+    import subprocess
+    import sys
+
+    script = (
+        "import importlib, pkgutil, sys, terrain_gym\n"
+        "import terrain_gym.cli\n"
+        "torch = 'torch' in sys.modules\n"
+        "for m in pkgutil.walk_packages(terrain_gym.__path__, 'terrain_gym.'):\n"
+        "    if not m.name.endswith('__main__'):\n"
+        "        importlib.import_module(m.name)\n"
+        "print(torch, sorted({k.split('.')[0] for k in sys.modules} & {'classifiers', 'agents'}))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout
+    assert out.split("\n")[-2] == "False []", out

@@ -663,3 +663,12 @@ def test_evaluation_names_test_episodes_that_the_model_trained_on():
     own = {"data_seed": 0, "data_episodes": 6}
     assert _episodes_seen_in_training(own, False, manifest(6, 0), "test") == []  # its own test split
     assert _episodes_seen_in_training(own, False, manifest(6, 0), None) == [1, 2, 3, 4, 5]  # all of it
+
+
+def test_train_classifier_defaults_are_train_configs():
+    # The parser writes out TrainConfig's defaults (it cannot import it: torch would slow --help);
+    # a default changed on one side only would make the CLI train otherwise than the API.
+    from terrain_gym.cli import build_parser, train_config
+
+    args = build_parser().parse_args(["train-classifier", "--data", "d", "--out", "m.pt"])
+    assert train_config(args) == TrainConfig(data="d", out="m.pt")

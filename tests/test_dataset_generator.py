@@ -447,6 +447,24 @@ def test_sample_bank_datasets_save_the_same_path_heights(dataset, tmp_path, monk
         assert (tmp_path / "procedural" / episode["shard"]).read_bytes() == (dataset / episode["shard"]).read_bytes()
 
 
+def test_the_rerun_command_carries_every_generate_parameter(tmp_path):
+    import dataclasses
+
+    from terrain_gym.cli import build_parser, generate_params
+    from terrain_gym.dataset.shards import rerun_command
+
+    # Every field away from its default: a field added to GenerateParams without a flag in the
+    # rerun command would make the rerun a run with other parameters (refused, or worse).
+    cases = [GenerateParams(hours=0.5, clip_ms=300, seed=9, mic="phone", noise="aware", snr_db=5.0, snr_std_db=3.0,
+                            seconds_per_class=4.0, bank=str(tmp_path / "bank"), demand=str(tmp_path / "demand")),
+             GenerateParams(hours=0.5, sources="motors")]  # a stem mixes no noise
+    defaults = {f.name: f.default for f in dataclasses.fields(GenerateParams) if f.default is not dataclasses.MISSING}
+    assert all(any(getattr(p, name) != value for p in cases) for name, value in defaults.items())
+    for params in cases:
+        write_json(tmp_path / "parameters.json", dataclasses.asdict(params))
+        assert generate_params(build_parser().parse_args(shlex.split(rerun_command(tmp_path))[1:])) == params
+
+
 def test_random_microphone_per_episode_is_recorded_and_reproduced(dataset, tmp_path):
     # Re-rendering a random-microphone dataset with --mic random draws the same microphones
     # (they come from the episode seeds) and so the same bytes; episodes differ in microphone.

@@ -16,7 +16,7 @@ import json
 import math
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
@@ -709,8 +709,7 @@ def render_traces(
     old = manifest["parameters"]
     if Path(root).resolve() == src.resolve():
         raise ValueError("render-traces writes a new dataset: give an --out folder other than --data")
-    keys = ("hours", "clip_ms", "seed", "mic", "noise", "snr_db", "snr_std_db", "seconds_per_class", "bank", "demand",
-            "sources")
+    keys = [f.name for f in fields(GenerateParams)]  # a field added later is kept from the source too
     merged = {k: old[k] for k in keys if k in old}  # datasets before 0.11.0 have no "demand", 0.14.0 no "sources"
     changes = (("mic", mic), ("noise", noise), ("snr_db", snr_db), ("bank", bank), ("demand", demand),
                ("sources", sources), ("snr_std_db", snr_std_db))
