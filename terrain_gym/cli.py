@@ -23,8 +23,8 @@ from terrain_gym.dataset.shards import DEFAULT_MIN_SPEED_MPS  # numpy and the pa
 from terrain_gym.fileio import check_writable_file, check_writable_folder
 
 if TYPE_CHECKING:  # the commands import their modules lazily, so that --help stays fast
-    from terrain_gym.audio.clips import TerrainClip
     from classifiers.train import TrainConfig
+    from terrain_gym.audio.clips import TerrainClip
     from terrain_gym.dataset.generator import GenerateParams
 
 SOURCES_HELP = ("the sound sources: all, or the wheels, the motors or one wheel alone (a stem of the same drives, clip "
