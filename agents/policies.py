@@ -17,20 +17,15 @@ import numpy as np
 from terrain_gym.beliefs import check_belief
 from terrain_gym.envs.costs import STEP_S, CostTable, RewardWeights
 from terrain_gym.envs.rollout import Policy, constant_speed
-from terrain_gym.envs.speed_adapt import OBS_MODES, SCALARS, observation_layout
+from terrain_gym.envs.speed_adapt import ENV_MAX_SPEED_MPS, OBS_MODES, SCALARS, observation_layout, speed_to_action
 from terrain_gym.terrains import TERRAIN_NAMES
 
 SLOW_MPS = 0.3  # a cautious walking pace: under the vibration limit on every terrain (cost table)
-FAST_MPS = 1.2  # the P3-DX's top speed
+MAX_SPEED_MPS = FAST_MPS = ENV_MAX_SPEED_MPS  # the P3-DX's top speed, the environments' by default
 BASELINES = ("slow", "fast", "oracle_rule", "belief_rule", "blind_rule")
-MAX_SPEED_MPS = 1.2
 # The environment arguments that shape the observation (besides obs_mode): evaluation and the
 # demo build their environments with the policy's (from its card), none of its training noise.
 OBS_KWARGS = ("n_audio_clips",)
-
-
-def _action(speed_mps: float) -> np.ndarray:
-    return np.array([2.0 * speed_mps / MAX_SPEED_MPS - 1.0], dtype=np.float32)
 
 
 def target_speeds(table: CostTable, weights: RewardWeights = RewardWeights()) -> np.ndarray:
@@ -45,7 +40,7 @@ def oracle_rule(table: CostTable, weights: RewardWeights = RewardWeights()) -> P
 
     def policy(obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         k = info.get("terrain_index", -1)
-        return _action(float(speeds[k]) if k >= 0 else start)
+        return speed_to_action(float(speeds[k]) if k >= 0 else start)
     return policy
 
 
@@ -57,8 +52,8 @@ def belief_rule(table: CostTable, weights: RewardWeights = RewardWeights()) -> P
     def policy(obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         belief = info.get("belief")
         if belief is None:
-            return _action(start)
-        return _action(float(np.dot(check_belief(belief, tuple(table.classes)), speeds)))
+            return speed_to_action(start)
+        return speed_to_action(float(np.dot(check_belief(belief, tuple(table.classes)), speeds)))
     return policy
 
 

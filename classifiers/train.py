@@ -272,15 +272,14 @@ class WindowSet:
     def __len__(self) -> int:
         return len(self.index)
 
-    def batch(self, rows: np.ndarray, full_windows: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+    def batch(self, rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """Audio ``(B, W, samples)`` float32 and labels ``(B,)``; windows that would start before
         the episode repeat its first clip (only at the very start of an episode)."""
+        e, clips, labels = self._windows(rows)
         out = np.empty((len(rows), self.window, self.clip_samples), dtype=np.float32)
-        for j, r in enumerate(rows):
-            e, i = self.index[r]
-            clips = np.clip(np.arange(i - self.window + 1, i + 1), 0, None)
-            out[j] = self.audio[e][clips] / 32768.0
-        return torch.from_numpy(out), torch.from_numpy(self.window_labels[rows])
+        for j, (ej, cj) in enumerate(zip(e, clips)):
+            out[j] = self.audio[ej][cj] / np.float32(32768.0)
+        return torch.from_numpy(out), labels
 
     def cache_log_spectrograms(self, config: FrontEndConfig) -> None:
         """Compute every clip's log spectrogram once (clean training: the STFT is deterministic

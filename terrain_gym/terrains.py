@@ -233,14 +233,6 @@ def sample_patch_params(terrain: str, rng: np.random.Generator) -> PatchParams:
     return PatchParams(terrain=terrain, profile=tuple(sorted(profile.items())), **physics)
 
 
-def nominal_patch_params(terrain: str) -> PatchParams:
-    """The mid-range parameters of ``terrain`` (for documentation and calibration)."""
-    spec = TERRAINS[TERRAIN_NAMES[terrain_index(terrain)]]
-    physics = {key: 0.5 * (spec.physics[key].low + spec.physics[key].high) for key in PHYSICS_PARAMS}
-    profile = {k: 0.5 * (r.low + r.high) for k, r in sorted(spec.profile.items())}
-    return PatchParams(terrain=terrain, profile=tuple(profile.items()), **physics)
-
-
 @dataclass(frozen=True)
 class Sinkage:
     """Slip sinkage of a soft terrain: a spinning wheel digs a rut it must then climb out of.

@@ -743,3 +743,17 @@ def test_one_stateful_source_in_two_open_environments_is_warned():
         plain = [SpeedAdaptEnv(course=SHORT, belief_source=lambda clip: np.full(9, 1 / 9)) for _ in range(2)]
     for env in (again, *plain):  # a function without reset() holds no state to share
         env.close()
+
+
+def test_speed_to_action_inverts_action_to_speed_at_any_top_speed():
+    from terrain_gym.envs.speed_adapt import SpeedAdaptEnv, speed_to_action
+
+    np.testing.assert_array_equal(speed_to_action(0.7), speed_action(0.7))  # the documented mapping
+    for top in (1.2, 2.0):
+        env = SpeedAdaptEnv(belief_source="oracle", sim_config={"max_speed_mps": top})
+        try:
+            assert env.max_speed_mps == top
+            for v in (0.0, 0.35, 0.9, top):
+                assert env.action_to_speed(speed_to_action(v, env.max_speed_mps)) == pytest.approx(v, abs=1e-6)
+        finally:
+            env.close()

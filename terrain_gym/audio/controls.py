@@ -152,11 +152,6 @@ class ControlStream:
         self._last_point: np.ndarray | None = None
         self._next_point = 0
 
-    @property
-    def next_sample(self) -> int:
-        """Absolute index of the first sample the next block will render."""
-        return max(self._next_point - 1, 0) * CONTROL_HOP
-
     def push(self, trace: ContactTrace) -> ControlBlock | None:
         """Add trace rows; return the control points they complete (``None`` if none yet)."""
         if len(trace) == 0:

@@ -9,6 +9,7 @@ import gymnasium as gym
 import numpy as np
 
 from terrain_gym.beliefs import belief_correct
+from terrain_gym.envs.speed_adapt import ENV_MAX_SPEED_MPS, speed_to_action
 from terrain_gym.terrains import TERRAIN_NAMES
 
 Policy = Callable[[np.ndarray, dict[str, Any]], np.ndarray]
@@ -144,11 +145,12 @@ def run_episode(env, policy: Policy, seed: int | None = None, keep_audio: bool =
     )
 
 
-def constant_speed(speed_mps: float, max_speed_mps: float = 1.2) -> Policy:
-    """The policy that always asks for ``speed_mps``."""
+def constant_speed(speed_mps: float, max_speed_mps: float = ENV_MAX_SPEED_MPS) -> Policy:
+    """The policy that always asks for ``speed_mps`` (of an environment whose top speed is
+    ``max_speed_mps``: ``env.unwrapped.max_speed_mps``)."""
     if not max_speed_mps > 0:  # the action scale divides by it
         raise ValueError(f"max_speed_mps must be positive, got {max_speed_mps}")
     if not 0.0 <= speed_mps <= max_speed_mps:
         raise ValueError(f"speed {speed_mps} m/s is outside [0, {max_speed_mps}] m/s")
-    action = np.array([2.0 * speed_mps / max_speed_mps - 1.0], dtype=np.float32)
+    action = speed_to_action(speed_mps, max_speed_mps)
     return lambda obs, info: action

@@ -32,6 +32,16 @@ ENV_SIM_CONFIG = SimConfig(slip_sinkage=True, max_acceleration_mps2=3.0)
 a hard start the motors can deliver (about 4.5 m/s^2 at their torque limit) but linoleum's
 grip (mu about 0.3, about 2.5 m/s^2 on the drive wheels) cannot: it slips."""
 
+ENV_MAX_SPEED_MPS = ENV_SIM_CONFIG.max_speed_mps
+"""The environment's top speed by default (the P3-DX's 1.2 m/s): action +1 asks for it."""
+
+
+def speed_to_action(speed_mps: float, max_speed_mps: float = ENV_MAX_SPEED_MPS) -> np.ndarray:
+    """The action, shape ``(1,)`` float32, that asks for ``speed_mps`` in an environment whose top
+    speed is ``max_speed_mps`` (``env.unwrapped.max_speed_mps``): the inverse of
+    :meth:`SpeedAdaptEnv.action_to_speed`."""
+    return np.array([2.0 * speed_mps / max_speed_mps - 1.0], dtype=np.float32)
+
 OBS_MODES = ("belief", "oracle", "blind", "audio")
 REWARD_MODES = ("physics", "belief", "oracle")
 SCALARS = ("speed_mps", "command_mps", "vibration_mps2", "slip_mps", "progress")
@@ -62,8 +72,9 @@ class SpeedAdaptEnv(gym.Env):
 
     ## Action space
 
-    ``Box(-1, 1, (1,), float32)``: the target speed, mapped linearly onto ``[0, 1.2]`` m/s
-    (``speed = (a + 1) / 2 * 1.2``). Actions outside the box are clipped; a non-finite action
+    ``Box(-1, 1, (1,), float32)``: the target speed, mapped linearly onto ``[0, max_speed_mps]``
+    (``speed = (a + 1) / 2 * max_speed_mps``; 1.2 m/s unless ``sim_config`` says otherwise;
+    :func:`speed_to_action` is the inverse). Actions outside the box are clipped; a non-finite action
     raises ``ValueError``. The controller ramps to the target at up to 3 m/s^2.
 
     ## Observation space
