@@ -10,7 +10,7 @@ import re
 from pathlib import Path
 from typing import Any
 
-from terrain_gym.arguments import seed_arg
+from terrain_gym.arguments import DEMAND_HELP, seed_arg
 
 
 def _cmd_train_agent(args: argparse.Namespace) -> int:
@@ -140,8 +140,6 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def add_agent_commands(sub) -> None:
-    from terrain_gym.cli import DEMAND_HELP  # the parser's module: loaded by the time it calls this
-
     tr = sub.add_parser("train-agent", help="train a PPO or SAC speed policy (stable-baselines3)")
     tr.add_argument("--algo", default="ppo", help="ppo or sac")
     tr.add_argument("--obs-mode", default="belief", help="belief, oracle, blind or audio")

@@ -8,6 +8,11 @@ import operator
 
 import numpy as np
 
+SOURCES_HELP = ("the sound sources: all, or the wheels, the motors or one wheel alone (a stem of the same drives, clip "
+                "for clip; train-classifier --ego-noise takes a motors stem, --wheel-balance a left- or right-wheel one)")
+DEMAND_HELP = "a DEMAND folder (any layout): its recordings replace the synthetic stand-ins; white stays synthetic"
+"""Help texts of options that several subcommands share (``terrain_gym.cli``, ``agents.commands``)."""
+
 
 def check_seed(value: object, what: str = "seed") -> int:
     """Return ``value`` as a seed: a whole number >= 0 (an int or a numpy integer, what numpy's

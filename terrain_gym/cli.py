@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any, Callable, Sequence
 import numpy as np
 
 from terrain_gym.audio import SOURCES  # a constant of the light package module, not the audio code
-from terrain_gym.arguments import seed_arg
+from terrain_gym.arguments import DEMAND_HELP, SOURCES_HELP, seed_arg
 from terrain_gym.dataset.shards import DEFAULT_MIN_SPEED_MPS  # numpy and the package's file helpers only
 from terrain_gym.fileio import check_writable_file, check_writable_folder
 
@@ -27,9 +27,6 @@ if TYPE_CHECKING:  # the commands import their modules lazily, so that --help st
     from terrain_gym.audio.clips import TerrainClip
     from terrain_gym.dataset.generator import GenerateParams
 
-SOURCES_HELP = ("the sound sources: all, or the wheels, the motors or one wheel alone (a stem of the same drives, clip "
-                "for clip; train-classifier --ego-noise takes a motors stem, --wheel-balance a left- or right-wheel one)")
-DEMAND_HELP = "a DEMAND folder (any layout): its recordings replace the synthetic stand-ins; white stays synthetic"
 
 
 def _cmd_drive(args: argparse.Namespace) -> int:

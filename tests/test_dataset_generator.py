@@ -417,12 +417,12 @@ def test_sample_bank_datasets_save_the_same_path_heights(dataset, tmp_path, monk
                                          r"dataset began\)"):
         generate(tmp_path / "bank", replace(PARAMS, bank="mybank"))
     # Edited while a run renders: the episodes mix two banks, so no manifest is written, and the error says why.
-    def edit_after_the_first(*args, _real=generator.run_episode):
+    def edit_after_the_first(*args, _real=generator.generate_episode):
         record = _real(*args)
         if record["id"] == 0:
             shutil.copyfile(tmp_path / "mybank" / "wood" / "location1.wav", tmp_path / "mybank" / "wood" / "location0.wav")
         return record
-    monkeypatch.setattr(generator, "run_episode", edit_after_the_first)
+    monkeypatch.setattr(generator, "generate_episode", edit_after_the_first)
     with pytest.raises(DatasetError, match=r"mybank changed while .*mixed was rendered \(changed wood/location0.wav\)"
                                            r".*no manifest was written: delete the folder and run again"):
         generate(tmp_path / "mixed", replace(PARAMS, bank="mybank"))

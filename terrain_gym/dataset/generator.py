@@ -351,7 +351,7 @@ def _write_episode(root: Path, name: str, samples: np.ndarray, labels: dict, tab
     return record
 
 
-def run_episode(root: str, params: GenerateParams, index: int, split: str) -> dict[str, Any]:
+def generate_episode(root: str, params: GenerateParams, index: int, split: str) -> dict[str, Any]:
     """Generate episode ``index`` into ``root`` (physics, audio, files); returns its record."""
     plan = plan_episode(params.seed, index, params.seconds_per_class)
     course, trace = drive_episode(plan)
@@ -585,7 +585,7 @@ def generate(
     _check_parameters(out, parameters)
     splits = assign_splits(n, params.seed)
     jobs = {i: (str(out), params, i, splits[i]) for i in range(n)}
-    return _run_episodes(out, parameters, run_episode, jobs, workers, backend, on_progress)
+    return _run_episodes(out, parameters, generate_episode, jobs, workers, backend, on_progress)
 
 
 def _run_episodes(
