@@ -365,9 +365,9 @@ def robustness_figure(result: dict[str, Any], path: str | Path) -> dict[str, int
     :func:`classifier_styles`; the legend names each one drawn."""
     from matplotlib.lines import Line2D
 
-    from terrain_gym.plots import _pyplot, save_figure
+    from terrain_gym.plots import pyplot, save_figure
 
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.6), dpi=120)
     rows = result["conditions"]
     order = list(dict.fromkeys(row.get("classifier", name.split("/")[0]) for name, row in rows.items()))

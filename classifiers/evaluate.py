@@ -235,12 +235,9 @@ def snr_table_markdown(result: dict[str, Any], within_terrain: bool = False) -> 
 
 def write_figures(result: dict[str, Any], folder: str | Path) -> list[Path]:
     """Confusion matrix, per-class recall and (with an SNR grid) accuracy-vs-SNR curves as PNGs."""
-    import matplotlib
+    from terrain_gym.plots import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from terrain_gym.plots import save_figure
+    plt = pyplot()
 
     out = Path(folder)
     written: list[Path] = []

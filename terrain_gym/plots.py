@@ -13,7 +13,8 @@ from terrain_gym.terrains import TERRAIN_COLOURS
 from terrain_gym.trace import ContactTrace
 
 
-def _pyplot():
+def pyplot():
+    """``matplotlib.pyplot`` on the file-only Agg backend (figures are written, never shown)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -37,7 +38,7 @@ def save_figure(fig, path: str | os.PathLike[str]) -> None:
         with atomic_path(path, suffix=suffix or ".png") as tmp:
             fig.savefig(tmp, format=fmt)
     finally:
-        _pyplot().close(fig)
+        pyplot().close(fig)
 
 
 def _save_grid(fig, axes, used: int, title: str, path: str | os.PathLike[str]) -> None:
@@ -71,7 +72,7 @@ def draw_course(ax, course: Course) -> None:
 def course_figure(course: Course, rows: int = 1, dpi: int = 120):
     """A figure of ``rows`` course maps stacked, sized to the course's shape: a straight course
     (30 x 1.6 m) is a wide strip, so a fixed figure left most of it blank. Returns ``fig, axes``."""
-    plt = _pyplot()
+    plt = pyplot()
     lo = np.min([[p.x_min, p.y_min] for p in course.patches], axis=0)
     hi = np.max([[p.x_max, p.y_max] for p in course.patches], axis=0)
     dx, dy = np.maximum(hi - lo, 0.1)
@@ -131,7 +132,7 @@ def spectrogram_figure(clips: dict[str, np.ndarray], path: str | os.PathLike[str
     """
     from scipy.signal import stft
 
-    plt = _pyplot()
+    plt = pyplot()
     names = list(clips)
     cols = 3
     rows = int(np.ceil(len(names) / cols))
@@ -166,7 +167,7 @@ def noise_spectra_figure(freq_hz: np.ndarray, robot_db: np.ndarray, noise_db: di
     """Write a PNG with one panel per noise: its spectrum against the robot's, both scaled to
     unit power (so drawn at 0 dB SNR), the band SNRs written over their bands and the front
     end's 11 kHz limit dashed."""
-    plt = _pyplot()
+    plt = pyplot()
     names = list(noise_db)
     cols = 4
     rows = int(np.ceil(len(names) / cols))

@@ -19,7 +19,7 @@ from terrain_gym.envs.costs import CostTable
 from terrain_gym.envs.rollout import constant_speed, run_episode
 from terrain_gym.envs.speed_adapt import SpeedAdaptEnv
 from terrain_gym.fileio import copy_file, write_json
-from terrain_gym.plots import _pyplot, save_figure
+from terrain_gym.plots import pyplot, save_figure
 
 SHOTGUN = MICROPHONES["shotgun"]
 
@@ -180,7 +180,7 @@ def test_environment_arguments_that_would_be_ignored_or_fail_later(tmp_path):
 
 
 def test_figures_are_written_in_the_format_their_suffix_names_and_closed(tmp_path):
-    plt = _pyplot()
+    plt = pyplot()
     open_before = len(plt.get_fignums())
     fig, ax = plt.subplots()
     ax.plot([0, 1])

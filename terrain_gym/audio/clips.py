@@ -73,9 +73,9 @@ def record_terrain(
         raise ValueError(f"seconds must be in [0.01, 600], got {seconds}")
     check_seed(seed)
     if noise is not None:  # an unknown name first: adding the SNR would not help
-        from terrain_gym.audio.noise import _check_category
+        from terrain_gym.audio.noise import check_category
 
-        _check_category(noise)
+        check_category(noise)
     if noise is not None and (snr_db is None or not math.isfinite(snr_db)):
         raise ValueError("a noise (--noise, noise=) needs a finite SNR in dB (--snr, snr_db=)")
     if noise is not None:

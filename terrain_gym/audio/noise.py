@@ -54,6 +54,7 @@ __all__ = [
     "DEMAND_RECORDINGS",
     "SNR_RANGE_DB",
     "SNR_STD_MAX_DB",
+    "check_category",
     "check_demand_covers",
     "check_snr_db",
     "NOISE_BANDS_HZ",
@@ -843,7 +844,8 @@ _GENERATORS: Mapping[str, Callable[[int, np.random.Generator, float], np.ndarray
     })
 
 
-def _check_category(category: str, allowed: Sequence[str] = NOISE_CATEGORIES) -> str:
+def check_category(category: str, allowed: Sequence[str] = NOISE_CATEGORIES) -> str:
+    """``category`` if it is one of ``allowed`` (the seven noise categories), else ``ValueError``."""
     if not isinstance(category, str) or category not in allowed:
         raise ValueError(f"unknown noise category {category!r}; allowed: {', '.join(allowed)}")
     return category
@@ -914,7 +916,7 @@ def synthesize(category: str, n_samples: int, rng: np.random.Generator,
     - nature: wind gusts (0.1-1 Hz modulation) below 150 Hz carry the power; quiet water
       (0.5-5 kHz flow and Minnaert bubbles, -28 dB) and bird chirps sweeping within 2-6 kHz.
     """
-    _check_category(category)
+    check_category(category)
     n = _check_count(n_samples)
     _check_rng(rng)
     fs = _check_rate(sample_rate)
@@ -1033,7 +1035,7 @@ def check_demand_covers(folder: str | os.PathLike[str], category: str) -> None:
     silently; decoding every recording (resampling only its first 50 ms, a second or so less per
     5-minute recording) also refuses a corrupt, silent or short one now."""
     found = load_demand(folder, max_seconds=0.05)
-    if DEMAND_CATEGORIES[_check_category(category)] and category not in found:
+    if DEMAND_CATEGORIES[check_category(category)] and category not in found:
         raise ValueError(
             f"--demand {folder} holds no {category} recording ({', '.join(DEMAND_CATEGORIES[category])}), so its "
             "noise would be the synthetic stand-in; add one, or drop --demand to use the stand-in knowingly"
@@ -1153,7 +1155,7 @@ class NoiseBank:
         src: dict[str, str] = {}
         names: dict[str, tuple[str, ...]] = {}
         for cat, recs in recordings.items():
-            _check_category(cat)
+            check_category(cat)
             arrs = tuple(np.ascontiguousarray(_as_audio(r, f"recording {i} of {cat!r}"),
                                               dtype=np.float32)
                          for i, r in enumerate(recs))
@@ -1237,7 +1239,7 @@ class NoiseBank:
         if not (isinstance(seconds, (int, float)) and math.isfinite(seconds) and seconds > 0):
             raise ValueError(f"seconds must be a positive finite number, got {seconds!r}")
         n = max(1, round(seconds * self.sample_rate))
-        cats = [_check_category(c) for c in categories]
+        cats = [check_category(c) for c in categories]
         seeds = rng.integers(0, 2**63 - 1, size=len(NOISE_CATEGORIES))  # one per category slot
         for c in cats:
             self._pending[c] = (int(seeds[NOISE_CATEGORIES.index(c)]), n)
@@ -1261,7 +1263,7 @@ class NoiseBank:
 
     def recordings(self, category: str) -> tuple[np.ndarray, ...]:
         """The recordings of ``category`` (float32, shape ``(n_i,)``), synthesising if pending."""
-        _check_category(category)
+        check_category(category)
         if category not in self._recordings:
             if category not in self._pending:
                 held = ", ".join(self.categories) or "nothing (an empty bank: give it recordings, or use NoiseBank.synthetic)"
@@ -1291,7 +1293,7 @@ class NoiseBank:
         -------
         np.ndarray, float32, shape (n_samples,)
         """
-        _check_category(category)
+        check_category(category)
         n = _check_count(n_samples)
         _check_rng(rng)
         recs = self.recordings(category)
@@ -1506,7 +1508,7 @@ class NoiseAwareSampler:
         if not cats:
             raise ValueError("categories is empty; pass None for all seven or a non-empty subset")
         for c in cats:
-            _check_category(c)
+            check_category(c)
         if len(set(cats)) != len(cats):
             raise ValueError(f"categories contains duplicates: {cats}")
         try:

@@ -9,7 +9,7 @@ import numpy as np
 from terrain_gym.envs.rollout import EpisodeLog
 from terrain_gym.plots import (
     SPEED_SCALE_MPS,
-    _pyplot,
+    pyplot,
     course_figure,
     draw_course,
     map_colorbar,
@@ -55,7 +55,7 @@ def trajectory_map(log: EpisodeLog, path: str | os.PathLike[str], title: str = "
 
 def belief_timeline(log: EpisodeLog, path: str | os.PathLike[str], title: str = "") -> None:
     """Belief over time (stacked probabilities) above the true terrain, with speed."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(3, 1, figsize=(11, 6), dpi=120, sharex=True,
                              gridspec_kw={"height_ratios": [3, 0.6, 1.5]})
     t = log.time_s
