@@ -16,7 +16,8 @@ import torch
 
 from classifiers.checkpoint import load_checkpoint
 from classifiers.shipped import SHIPPED_DATA, is_shipped, resolve_checkpoint
-from classifiers.train import WindowSet, metrics_from_confusion
+from classifiers.metrics import confusion_of, metrics_from_confusion, predict_windows
+from classifiers.train import WindowSet
 from terrain_gym.arguments import check_seed
 from terrain_gym.dataset.episodes import assign_splits
 from terrain_gym.dataset.shards import (
@@ -24,7 +25,6 @@ from terrain_gym.dataset.shards import (
     check_min_speed,
     clip_samples_of,
     read_manifest,
-    window_clips,
 )
 from terrain_gym.terrains import TERRAIN_NAMES
 
@@ -39,41 +39,11 @@ under 0.1 m/s, the stopped robot's slightly negative mean speeds included), wher
 model 0.2 faded the wheels in (0.10-0.15 m/s), slow, and the rest."""
 
 
-@torch.inference_mode()
-def _predictions(model, frontend, data: WindowSet, corrupt=None, batch_size: int = 1024) -> np.ndarray:
-    """Predicted classes of ``data``'s windows, in ``data.index`` order. Each clip of an
-    episode is corrupted (if ``corrupt``) and run through the convolutional part once; every
-    window then reuses those features, as the streaming classifier does (the same logits as
-    classifying each window's clips afresh, five times cheaper at W = 5)."""
-    predicted = np.empty(len(data), dtype=np.int64)
-    window = data.window
-    for e, audio in enumerate(data.audio):
-        mine = np.flatnonzero(data.index[:, 0] == e)
-        if len(mine) == 0:
-            continue
-        ends = data.index[mine, 1]
-        clips = torch.from_numpy(audio[: ends.max() + 1] / np.float32(32768.0))
-        if corrupt is not None:
-            clips = corrupt(clips)
-        features = torch.cat([model.clip_features(frontend(clips[s : s + batch_size]))
-                              for s in range(0, len(clips), batch_size)])
-        rows = window_clips(ends, window)  # (windows, W)
-        predicted[mine] = model.head(features[torch.from_numpy(rows)]).argmax(-1).numpy()
-    return predicted
-
-
-def _confusion_of(truth: np.ndarray, predicted: np.ndarray) -> np.ndarray:
-    n = len(TERRAIN_NAMES)
-    confusion = np.zeros((n, n), dtype=np.int64)
-    np.add.at(confusion, (truth, predicted), 1)
-    return confusion
-
-
 def _confusions(data: WindowSet, predicted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Confusion matrices over all of ``data``'s windows and over its windows within one terrain
     (see :class:`~classifiers.train.WindowSet`)."""
     truth, inside = data.window_labels, data.within_terrain
-    return _confusion_of(truth, predicted), _confusion_of(truth[inside], predicted[inside])
+    return confusion_of(truth, predicted), confusion_of(truth[inside], predicted[inside])
 
 
 def accuracy_by_speed(data: WindowSet, predicted: np.ndarray) -> dict[str, dict[str, Any]]:
@@ -176,7 +146,7 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
     split = "test" if manifest["splits"].get("test") else None
     window = loaded.model.config.window if loaded.model.config.lstm else 1
     test = WindowSet(data, split, window, min_speed_mps)
-    predicted = _predictions(loaded.model, loaded.frontend, test)
+    predicted = predict_windows(loaded.model, loaded.frontend, test)
     every, inside = _confusions(test, predicted)
     seen = _episodes_seen_in_training(loaded.meta["extra"], is_shipped(path), manifest, split)
     result: dict[str, Any] = {"checkpoint": str(checkpoint), "data": str(data), "split": split or "all",
@@ -202,7 +172,7 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
             grid[cat], grid_within[cat] = {}, {}
             for snr in SNR_GRID_DB:
                 corrupt = snr_grid_corruptor(bank, cat, snr, seed)
-                conf = _confusions(test, _predictions(loaded.model, loaded.frontend, test, corrupt))
+                conf = _confusions(test, predict_windows(loaded.model, loaded.frontend, test, corrupt))
                 grid[cat][f"{snr:g}"], grid_within[cat][f"{snr:g}"] = (metrics_from_confusion(c)["accuracy"] for c in conf)
             grid[cat]["clean"] = result["accuracy"]
             grid_within[cat]["clean"] = result["within_terrain"]["accuracy"]

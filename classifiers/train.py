@@ -31,6 +31,7 @@ from classifiers.augment import AugmentConfig, augment_log_spectrogram
 from classifiers.checkpoint import is_torch_file, load_checkpoint, plain, save_checkpoint
 from classifiers.dcnn import DCNN, VARIANTS, DCNNConfig
 from classifiers.frontend import FrontEnd, FrontEndConfig, log_spectrogram
+from classifiers.metrics import confusion_of, metrics_from_confusion, predict_windows
 from classifiers.shipped import resolve_checkpoint
 from classifiers.stem_mix import STEM_MIX_PROBABILITY, StemMix
 from terrain_gym.arguments import check_seed
@@ -445,21 +446,18 @@ def _training_logits(model: DCNN, frontend: FrontEnd, data: WindowSet, rows: np.
 def _noisy_validation(model: DCNN, frontend: FrontEnd, data: WindowSet, cfg: TrainConfig, bank: Any) -> dict[str, Any]:
     """Noise-aware runs select and stop on validation clips corrupted by the same sampler (the
     same draws every epoch): on clean validation the least adapted epoch would win."""
-    from classifiers.evaluate import _confusion_of, _predictions
-
     rng = np.random.default_rng([cfg.seed, 0x5A1])
     model.eval()
-    predicted = _predictions(model, frontend, data,  # each call: one episode's clips
+    predicted = predict_windows(model, frontend, data,  # each call: one episode's clips
                              lambda a: _corrupt(a, rng, cfg, bank, np.arange(len(a)) // VALIDATION_SCENE_CLIPS))
-    return metrics_from_confusion(_confusion_of(data.window_labels, predicted))
+    return metrics_from_confusion(confusion_of(data.window_labels, predicted))
 
 
 @torch.no_grad()
 def evaluate(model: DCNN, frontend: FrontEnd, data: WindowSet, batch_size: int = 256) -> dict[str, Any]:
     """Accuracy, macro precision and recall, per-class recall and the confusion matrix."""
     model.eval()
-    n = len(TERRAIN_NAMES)
-    confusion = np.zeros((n, n), dtype=np.int64)
+    truth, predicted = [], []
     cached = getattr(data, "log_specs", None) is not None
     for start in range(0, len(data), batch_size):
         rows = np.arange(start, min(start + batch_size, len(data)))
@@ -469,28 +467,11 @@ def evaluate(model: DCNN, frontend: FrontEnd, data: WindowSet, batch_size: int =
         else:
             audio, labels = data.batch(rows)
             logits = model(frontend(audio)).logits
-        np.add.at(confusion, (labels.numpy(), logits.argmax(-1).numpy()), 1)
-    return metrics_from_confusion(confusion)
-
-
-def metrics_from_confusion(confusion: np.ndarray) -> dict[str, Any]:
-    true = confusion.sum(axis=1)
-    predicted = confusion.sum(axis=0)
-    diag = np.diag(confusion)
-    recall = np.where(true > 0, diag / np.maximum(true, 1), np.nan)
-    precision = np.where(predicted > 0, diag / np.maximum(predicted, 1), np.nan)
-    present = true > 0
-    return {
-        "accuracy": float(diag.sum() / max(confusion.sum(), 1)),
-        "macro_precision": float(np.nanmean(np.where(present, np.nan_to_num(precision), np.nan))),
-        "macro_recall": float(np.nanmean(recall)),
-        "per_class_recall": {TERRAIN_NAMES[k]: (None if np.isnan(recall[k]) else float(recall[k])) for k in range(len(recall))},
-        # JSON writes keys sorted, so a reader needs the class order and the axes spelled out.
-        "classes": list(TERRAIN_NAMES),
-        "confusion": confusion.tolist(),
-        "confusion_axes": "rows: true class, columns: predicted class (window counts, in the order of classes)",
-        "n": int(confusion.sum()),
-    }
+        truth.append(labels.numpy())
+        predicted.append(logits.argmax(-1).numpy())
+    empty = np.zeros(0, dtype=np.int64)
+    return metrics_from_confusion(confusion_of(np.concatenate(truth) if truth else empty,
+                                               np.concatenate(predicted) if predicted else empty))
 
 
 def _check_init_architecture(cfg: TrainConfig, theirs: DCNNConfig, window: int) -> None:

@@ -142,3 +142,22 @@ def test_the_command_check_catches_what_it_should():
     assert "is not one of" in parse_error("terrain-gym train-classifier --data d --model m9")
     assert documented_commands("Run `terrain-gym drive --course\n  campus`.\n```bash\nterrain-gym demo \\\n  --seed 1  # c\n```\n") == [
         "terrain-gym demo    --seed 1  # c", "terrain-gym drive --course campus"]
+
+
+def test_the_documented_experiments_still_import_and_parse():
+    # The model card cites docs/experiments/*.py; a refactor that renames what they import breaks
+    # them silently, since nothing else runs them. `--help` imports each and builds its parser.
+    import subprocess
+    import sys
+
+    scripts = sorted((ROOT / "docs" / "experiments").glob("*.py"))
+    assert scripts
+    runner = ("import runpy, sys\n"
+              "for path in sys.argv[1:]:\n"
+              "    sys.argv = [path, '--help']\n"
+              "    try:\n"
+              "        runpy.run_path(path, run_name='__main__')\n"
+              "    except SystemExit as stop:\n"
+              "        assert stop.code in (0, None), (path, stop.code)\n")
+    done = subprocess.run([sys.executable, "-c", runner, *map(str, scripts)], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]

@@ -17,7 +17,7 @@ import collections
 import numpy as np
 
 from classifiers.checkpoint import load_checkpoint
-from classifiers.evaluate import _predictions
+from classifiers.metrics import predict_windows
 from classifiers.train import WindowSet
 from terrain_gym.audio.acoustics import ACOUSTIC_PARAMS, ACOUSTIC_RANGES, AcousticPatchParams, sample_acoustic_params
 from terrain_gym.courses import Course, Segment
@@ -54,7 +54,7 @@ def main() -> None:
     args = parser.parse_args()
     loaded = load_checkpoint(args.checkpoint)
     test = WindowSet(args.data, "test", loaded.model.config.window, 0.1)
-    predicted = _predictions(loaded.model, loaded.frontend, test)
+    predicted = predict_windows(loaded.model, loaded.frontend, test)
     clip_locations = [read_shard(path, sha)["location"] for path, sha in shard_paths(args.data, "test")]
     locations = np.array([clip_locations[e][i] for e, i in test.index])
     params = location_params(args.data)

@@ -17,7 +17,7 @@ import scipy.signal as sps
 import torch
 
 from classifiers.checkpoint import load_checkpoint
-from classifiers.evaluate import _predictions
+from classifiers.metrics import predict_windows
 from classifiers.train import WindowSet
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.noise import mix_at_snr, synthesize
@@ -49,7 +49,7 @@ def main() -> None:
     loaded = load_checkpoint(args.checkpoint)
     test = WindowSet(args.data, "test", loaded.model.config.window, 0.1)
     truth = test.window_labels
-    clean = _predictions(loaded.model, loaded.frontend, test)
+    clean = predict_windows(loaded.model, loaded.frontend, test)
     print(f"clean {np.mean(clean == truth):.3f} ({len(truth)} windows); columns: 10, 0, -10 dB")
     for spec in args.noises:
         noise = band_noise(spec, np.random.default_rng(7))
@@ -63,7 +63,7 @@ def main() -> None:
                 mixed = [mix_at_snr(c, noise[s : s + len(c)], snr)[0] for c, s in zip(flat, starts)]
                 return torch.from_numpy(np.stack(mixed).astype(np.float32)).reshape(audio.shape)
 
-            row.append(np.mean(_predictions(loaded.model, loaded.frontend, test, corrupt) == truth))
+            row.append(np.mean(predict_windows(loaded.model, loaded.frontend, test, corrupt) == truth))
         print(spec, " ".join(f"{a:.3f}" for a in row), flush=True)
 
 

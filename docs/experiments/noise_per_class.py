@@ -15,7 +15,8 @@ import argparse
 import numpy as np
 
 from classifiers.checkpoint import load_checkpoint
-from classifiers.evaluate import _predictions, snr_grid_corruptor
+from classifiers.evaluate import snr_grid_corruptor
+from classifiers.metrics import predict_windows
 from classifiers.train import WindowSet
 from terrain_gym.audio.noise import NoiseBank
 from terrain_gym.terrains import TERRAIN_NAMES
@@ -32,7 +33,7 @@ def main() -> None:
     loaded = load_checkpoint(args.checkpoint)
     test = WindowSet(args.data, "test", loaded.model.config.window, 0.1)
     corrupt = snr_grid_corruptor(NoiseBank.evaluation(args.seed), args.noise, args.snr, args.seed)
-    predicted = _predictions(loaded.model, loaded.frontend, test, corrupt)
+    predicted = predict_windows(loaded.model, loaded.frontend, test, corrupt)
     truth = test.window_labels
     print(f"{args.noise} at {args.snr:g} dB: accuracy {100 * (predicted == truth).mean():.1f} %")
     for k, name in enumerate(TERRAIN_NAMES):
