@@ -186,6 +186,50 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
     return result
 
 
+def format_report(result: dict[str, Any], data: str | Path) -> str:
+    """The text ``evaluate-classifier`` prints for an :func:`evaluate_checkpoint` result on ``data``:
+    the metrics, notes on evaluated episodes that are not held out, per-class recall, accuracy by
+    speed and after a boundary, and with the SNR grid the paper's tables."""
+    lines: list[str] = []
+    lines.append(f"accuracy {100 * result['accuracy']:.2f} %, macro precision {100 * result['macro_precision']:.2f} %, "
+                 f"macro recall {100 * result['macro_recall']:.2f} % on {result['n']} windows ({result['split']}; "
+                 f"{result['excluded_slow']} slower than {result['min_speed_mps']:g} m/s left out)")
+    if result["episodes_seen_in_training"]:
+        seen = result["episodes_seen_in_training"]
+        were = "was a training or validation episode" if len(seen) == 1 else "were training or validation episodes"
+        which = f"episode{'s' if len(seen) > 1 else ''} {', '.join(map(str, seen[:8]))}{', ...' if len(seen) > 8 else ''}"
+        lines.append(f"note: {len(seen)} of the evaluated episodes of {data} ({which}) {were} of the model's data: the same "
+                     "seed makes the same episodes, and their split depends on the episode count. These figures are not on "
+                     "held-out locations; generate with another --seed for those")
+    if result["split"] == "all" and set(result["splits_evaluated"]) & {"train", "val"}:
+        lines.append(f"note: {data} has no test split, so all its clips were evaluated, those of its "
+                     f"{' and '.join(s for s in result['splits_evaluated'] if s != 'test')} split too: not held-out "
+                     "locations for a model trained on this data")
+    inside = result["within_terrain"]
+    lines.append(f"accuracy {100 * inside['accuracy']:.2f} % on the {inside['n']} windows within one terrain (the paper's "
+                 "recordings: no boundary or slow clip inside the window)")
+    for name, recall in result["per_class_recall"].items():
+        lines.append(f"  {name:<18} recall {'-' if recall is None else f'{100 * recall:.1f} %'}")
+    lines.append("by the slowest clip of the window (m/s): all windows / within one terrain")
+    for group, row in result["by_speed"].items():
+        cells = [f"{row[p + 'n']:>5} windows, "
+                 + ("-" if row[p + "accuracy"] is None else f"{100 * row[p + 'accuracy']:.1f} %")
+                 for p in ("", "within_terrain_")]
+        lines.append(f"  {group:<10} {cells[0]:<24} {cells[1]}")
+    trailing = result["by_trailing_clips"]
+    if len(trailing) > 1:  # a one-clip model's windows all end "1 of 1": nothing to tell
+        lines.append("by the clips at the window's end on its label's terrain (1: a patch boundary just crossed)")
+        for k, row in trailing.items():
+            lines.append(f"  {k} of {len(trailing)}     {row['n']:>5} windows, "
+                         + ("-" if row["accuracy"] is None else f"{100 * row['accuracy']:.1f} %"))
+    if "snr_mean" in result:
+        lines.append("mean accuracy over categories: " + ", ".join(f"{k} dB {100 * v:.1f} %" for k, v in result["snr_mean"].items()))
+        lines.append(snr_table_markdown(result))
+        lines.append("windows within one terrain:")
+        lines.append(snr_table_markdown(result, within_terrain=True))
+    return "\n".join(lines)
+
+
 def snr_table_markdown(result: dict[str, Any], within_terrain: bool = False) -> str:
     """The SNR grid as a markdown table (accuracy in %, one row per noise category, and the
     mean), over all test windows or (``within_terrain``) those of one terrain. As the paper's

@@ -355,7 +355,7 @@ def _note_unusual_data(data: str, parameters: dict[str, Any], snr_grid: bool = F
 
 
 def _cmd_evaluate_classifier(args: argparse.Namespace) -> int:
-    from classifiers.evaluate import evaluate_checkpoint, write_figures
+    from classifiers.evaluate import evaluate_checkpoint, format_report, write_figures
     from terrain_gym.dataset.shards import DatasetError, read_manifest
     from terrain_gym.fileio import interrupts_deferred, write_json
 
@@ -369,44 +369,7 @@ def _cmd_evaluate_classifier(args: argparse.Namespace) -> int:
         pass
     result = evaluate_checkpoint(args.checkpoint, args.data, snr_grid=args.snr_grid, seed=args.seed,
                                  min_speed_mps=args.min_speed, demand=args.demand)
-    print(f"accuracy {100 * result['accuracy']:.2f} %, macro precision {100 * result['macro_precision']:.2f} %, "
-          f"macro recall {100 * result['macro_recall']:.2f} % on {result['n']} windows ({result['split']}; "
-          f"{result['excluded_slow']} slower than {result['min_speed_mps']:g} m/s left out)")
-    if result["episodes_seen_in_training"]:
-        seen = result["episodes_seen_in_training"]
-        were = "was a training or validation episode" if len(seen) == 1 else "were training or validation episodes"
-        which = f"episode{'s' if len(seen) > 1 else ''} {', '.join(map(str, seen[:8]))}{', ...' if len(seen) > 8 else ''}"
-        print(f"note: {len(seen)} of the evaluated episodes of {args.data} ({which}) {were} of the model's data: the same "
-              "seed makes the same episodes, and their split depends on the episode count. These figures are not on "
-              "held-out locations; generate with another --seed for those")
-    if result["split"] == "all" and set(result["splits_evaluated"]) & {"train", "val"}:
-        print(f"note: {args.data} has no test split, so all its clips were evaluated, those of its "
-              f"{' and '.join(s for s in result['splits_evaluated'] if s != 'test')} split too: not held-out "
-              "locations for a model trained on this data")
-    inside = result["within_terrain"]
-    print(f"accuracy {100 * inside['accuracy']:.2f} % on the {inside['n']} windows within one terrain (the paper's "
-          "recordings: no boundary or slow clip inside the window)")
-    for name, recall in result["per_class_recall"].items():
-        print(f"  {name:<18} recall {'-' if recall is None else f'{100 * recall:.1f} %'}")
-    print("by the slowest clip of the window (m/s): all windows / within one terrain")
-    for group, row in result["by_speed"].items():
-        cells = [f"{row[p + 'n']:>5} windows, "
-                 + ("-" if row[p + "accuracy"] is None else f"{100 * row[p + 'accuracy']:.1f} %")
-                 for p in ("", "within_terrain_")]
-        print(f"  {group:<10} {cells[0]:<24} {cells[1]}")
-    trailing = result["by_trailing_clips"]
-    if len(trailing) > 1:  # a one-clip model's windows all end "1 of 1": nothing to tell
-        print("by the clips at the window's end on its label's terrain (1: a patch boundary just crossed)")
-        for k, row in trailing.items():
-            print(f"  {k} of {len(trailing)}     {row['n']:>5} windows, "
-                  + ("-" if row["accuracy"] is None else f"{100 * row['accuracy']:.1f} %"))
-    if "snr_mean" in result:
-        from classifiers.evaluate import snr_table_markdown
-
-        print("mean accuracy over categories: " + ", ".join(f"{k} dB {100 * v:.1f} %" for k, v in result["snr_mean"].items()))
-        print(snr_table_markdown(result))
-        print("windows within one terrain:")
-        print(snr_table_markdown(result, within_terrain=True))
+    print(format_report(result, args.data))
     with interrupts_deferred():  # Ctrl-C here left this run's JSON beside the last run's figures
         if args.json:
             write_json(args.json, result)
