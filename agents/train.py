@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import contextlib
+import inspect
 import json
 import math
+import re
 import sys
 import time
 import warnings
@@ -122,7 +124,14 @@ def _vec_env(cfg: AgentConfig, n: int, seed: int):
 
     fns = [make_env_fn(cfg.obs_mode, cfg.env_kwargs, i, seed) for i in range(n)]
     if cfg.vec_env == "subproc" and n > 1:
-        return SubprocVecEnv(fns, start_method="forkserver")
+        try:
+            return SubprocVecEnv(fns, start_method="forkserver")
+        except (ConnectionError, EOFError) as err:  # the workers died while starting
+            raise RuntimeError(
+                f"the {n} environment worker processes failed to start ({type(err).__name__}; their own errors "
+                "are printed above). Called from a script, train_agent must sit under `if __name__ == "
+                "\"__main__\":`, since each worker imports the script again; or pass vec_env=\"dummy\" (one "
+                "process)") from err
     return DummyVecEnv(fns)
 
 
@@ -359,9 +368,23 @@ def _card(cfg: AgentConfig, eval_env) -> dict[str, Any]:
 
 
 def _as_json(value: Any) -> Any:
-    """``value`` as JSON holds it; what JSON cannot hold (a belief source object, a
-    ``MicrophoneSpec``) as its ``str``."""
-    return json.loads(json.dumps(value, default=str))
+    """``value`` as JSON holds it; what JSON cannot hold as :func:`_describe` names it."""
+    return json.loads(json.dumps(value, default=_describe))
+
+
+def _describe(obj: Any) -> str:
+    """A stable name for an environment argument JSON cannot hold: a function or class as
+    ``module:qualname`` (the form ``--env-kwargs`` takes for a belief source), an object whose
+    ``str`` holds its memory address as its class's name and ``instance``, anything else (a
+    ``MicrophoneSpec``) as its ``str``. A resumed run compares these, so they must not change
+    between processes (``str`` of a function did: ``<function f at 0x7f...>``)."""
+    if isinstance(obj, type) or inspect.isroutine(obj):
+        return f"{getattr(obj, '__module__', '?')}:{getattr(obj, '__qualname__', getattr(obj, '__name__', '?'))}"
+    text = str(obj)
+    if re.search(r" at 0x[0-9a-fA-F]+", text):
+        kind = type(obj)
+        return f"{kind.__module__}:{kind.__qualname__} instance"
+    return text
 
 
 def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -> Path:
@@ -392,6 +415,7 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
     # --obs-mode or environment argument raises its own error here (not a broken pipe from the
     # worker processes) and leaves no empty --out folder behind.
     eval_env = _vec_env(AgentConfig(**{**asdict(cfg), "vec_env": "dummy"}), 1, cfg.seed + EVAL_ENV_SEED_OFFSET)
+    made = [d for d in (out, ckpt_dir) if not d.exists()]
     try:
         card = _card(cfg, eval_env)
         if latest is not None:
@@ -401,6 +425,9 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
         envs = _vec_env(cfg, cfg.n_envs, cfg.seed)
     except BaseException:
         eval_env.close()
+        for folder in reversed(made):  # workers that failed to start leave no empty folders behind
+            with contextlib.suppress(OSError):
+                folder.rmdir()
         raise
     algo = {"ppo": PPO, "sac": SAC}[cfg.algo]
     if latest is not None:

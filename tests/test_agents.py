@@ -246,6 +246,46 @@ def test_a_resumed_run_compares_environment_arguments_as_json_values():
     assert not _same_setting({"snr_db": "0"}, {"snr_db": 10})
 
 
+def test_a_python_object_among_the_environment_arguments_resumes(tmp_path):
+    # A belief source given as a function was stored as "<function f at 0x7f...>", which no later
+    # process reproduces, so --resume of such a run was always refused.
+    import subprocess
+    import sys
+
+    from agents.train import _as_json, _check_resumed_card
+    from terrain_gym.beliefs import check_belief
+
+    card = {"obs_mode": "belief", "obs_kwargs": {}, "env_kwargs": _as_json({"belief_source": check_belief}),
+            "config": {"gamma": 0.99, "n_steps": 64, "buffer_size": 1000}}
+    assert card["env_kwargs"] == {"belief_source": "terrain_gym.beliefs:check_belief"}
+    (tmp_path / "run.json").write_text(json.dumps(card))
+    other = subprocess.run([sys.executable, "-c", "import json; from agents.train import _as_json; "
+                            "from terrain_gym.beliefs import check_belief as u; "
+                            "print(json.dumps(_as_json({'belief_source': u, 'mic': object()})))"],
+                           capture_output=True, text=True, check=True).stdout
+    env_kwargs = json.loads(other)
+    assert env_kwargs["mic"] == "builtins:object instance"
+    _check_resumed_card(tmp_path / "run.json", {**card, "env_kwargs": {"belief_source": env_kwargs["belief_source"]}})
+    with pytest.raises(ValueError, match="settings differ"):
+        _check_resumed_card(tmp_path / "run.json", {**card, "env_kwargs": _as_json({"belief_source": print})})
+
+
+def test_a_script_without_a_main_guard_is_told_what_to_do(tmp_path):
+    # Each forkserver worker imports the calling script again; without the guard they fail to start
+    # and the parent saw a bare ConnectionResetError, with an empty run folder left behind.
+    import subprocess
+    import sys
+
+    script = tmp_path / "train_me.py"
+    script.write_text("from agents.train import AgentConfig, train_agent\n"
+                      f"train_agent(AgentConfig(out={str(tmp_path / 'run')!r}, timesteps=64, n_envs=2, "
+                      "eval_every=10_000, checkpoint_every=10_000), progress=False)\n")
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert done.returncode != 0
+    assert "must sit under `if __name__ == \"__main__\":`" in done.stderr.splitlines()[-1]
+    assert not (tmp_path / "run").exists()
+
+
 def test_ctrl_c_saves_a_checkpoint_and_a_run_folder_is_not_trained_into_afresh(tmp_path, short_course, capsys,
                                                                               monkeypatch):
     from agents.train import AgentConfig, check_env_kwargs, train_agent
