@@ -176,11 +176,18 @@ def test_speed_zone_charges_speed_over_the_indoor_limit(reward_mode):
 
 
 def test_reward_weights_refuse_a_bad_speed_zone():
-    with pytest.raises(ValueError, match="terrains from asphalt"):
+    with pytest.raises(ValueError, match=r"\(terrain, m/s\) pairs or a \{terrain: m/s\} mapping.*terrains: asphalt.*"
+                                         r"got \('kitchen', 0.5\) in it"):
         RewardWeights(speed_limits_mps=(("kitchen", 0.5),))
-    with pytest.raises(ValueError, match="positive number of m/s"):
-        RewardWeights(speed_limits_mps=(("wood", -1.0),))
+    for bad in (5, [5], "wood"):  # a TypeError traceback, or "got 'w'", before 0.23.0
+        with pytest.raises(ValueError, match=r"speed_limits_mps takes \(terrain, m/s\) pairs"):
+            RewardWeights(speed_limits_mps=bad)
+    for value in (-1.0, "fast", None, True, float("nan")):  # "fast" was "could not convert string to float"
+        with pytest.raises(ValueError, match=r"the speed limit on wood must be a positive number of m/s"):
+            RewardWeights(speed_limits_mps=(("wood", value),))
     assert np.isinf(RewardWeights().speed_limit_per_class()).sum() == 6
+    # JSON's natural mapping works too, and the pairs come out as tuples of floats.
+    assert RewardWeights(speed_limits_mps={"wood": 0.3, "carpet": 1}).speed_limits_mps == (("wood", 0.3), ("carpet", 1.0))
 
 
 def test_oracle_belief_equals_true_terrain():

@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 import os
 from collections import deque
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -94,12 +95,22 @@ class RewardWeights:
         for name in ("progress", "time", "vibration_limit_mps2", "vibration", "slip", "energy", "stuck", "zone"):
             # a NaN weight makes every reward NaN, a string fails mid-episode
             check_number(getattr(self, name), f"RewardWeights.{name}")
-        for item in self.speed_limits_mps:
-            if len(item) != 2 or item[0] not in TERRAIN_NAMES:
-                raise ValueError(f"speed_limits_mps holds (terrain, m/s) pairs with terrains from "
-                                 f"{', '.join(TERRAIN_NAMES)}; got {item!r}")
-            if not (math.isfinite(float(item[1])) and float(item[1]) > 0.0):
-                raise ValueError(f"the speed limit on {item[0]} must be a positive number of m/s, got {item[1]!r}")
+        limits = self.speed_limits_mps
+        if isinstance(limits, Mapping):  # {"wood": 0.5}, JSON's natural form
+            limits = tuple(limits.items())
+        forms = ("(terrain, m/s) pairs or a {terrain: m/s} mapping, e.g. [[\"wood\", 0.5]] or {\"wood\": 0.5} "
+                 f"(terrains: {', '.join(TERRAIN_NAMES)})")
+        if isinstance(limits, (str, bytes)) or not isinstance(limits, Iterable):
+            raise ValueError(f"speed_limits_mps takes {forms}; got {limits!r}")
+        pairs = []
+        for item in limits:
+            if isinstance(item, (str, bytes)) or not isinstance(item, Sequence) or len(item) != 2 or item[0] not in TERRAIN_NAMES:
+                raise ValueError(f"speed_limits_mps takes {forms}; got {item!r} in it")
+            value = item[1]
+            if isinstance(value, bool) or not isinstance(value, numbers.Real) or not (math.isfinite(value) and value > 0):
+                raise ValueError(f"the speed limit on {item[0]} must be a positive number of m/s, got {value!r}")
+            pairs.append((item[0], float(value)))
+        object.__setattr__(self, "speed_limits_mps", tuple(pairs))
 
     def speed_limit_per_class(self, classes: Sequence[str] = TERRAIN_NAMES) -> np.ndarray:
         """Each class's zone speed limit, m/s (``inf`` where there is none)."""
