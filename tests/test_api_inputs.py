@@ -147,14 +147,14 @@ def test_sim_config_and_v0_weights_given_in_part_keep_the_rest():
 
 
 def test_environment_arguments_that_would_be_ignored_or_fail_later(tmp_path):
-    for kwargs, message in ((dict(snr_db=10.0), r"snr_db= \(the CLI's --snr\) sets the SNR of one noise category; noise='none'"),
+    for kwargs, message in ((dict(snr_db=10.0), r"snr_db= \(record's --snr, \"snr_db\" in --env-kwargs\) sets the SNR of one noise category; noise='none'"),
                             (dict(noise="aware", snr_db=10.0), "noise='aware' takes none"),
                             (dict(course_seed=-1), "course_seed must be a whole number >= 0"),
                             (dict(return_audio="no"), "return_audio must be True or False"),
                             (dict(sim_config=[]), "sim_config must be a terrain_gym.simulator.SimConfig or a dict"),
                             (dict(sim_config={"solver": 20}),
                              r"sim_config: SimConfig has no field 'solver'; it has: .*solver_iterations"),
-                            (dict(noise="street", snr_db="5"), r"snr_db \(the CLI's --snr\) must be a number of dB"),
+                            (dict(noise="street", snr_db="5"), r"snr_db \(record's --snr, \"snr_db\" in --env-kwargs\) must be a number of dB"),
                             (dict(noise="street", snr_db=True), r"must be a number of dB .*got True"),
                             (dict(n_audio_clips=True), "n_audio_clips must be a whole number of clips"),
                             (dict(cost_table={}), "cost_table must be a CostTable or the path of one")):
@@ -266,3 +266,12 @@ def test_terrain_gym_imports_neither_classifiers_nor_agents_and_the_cli_not_torc
     )
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout
     assert out.split("\n")[-2] == "False []", out
+
+
+def test_a_cost_table_the_reward_never_reads_is_warned_about():
+    from terrain_gym.envs.speed_adapt import SpeedAdaptEnv
+
+    with pytest.warns(UserWarning, match=r"cost_table='nofile\.json' is not used: reward_mode='physics'"):
+        SpeedAdaptEnv(belief_source="oracle", cost_table="nofile.json").close()  # accepted silently before
+    with pytest.raises((FileNotFoundError, ValueError), match="nofile"):
+        SpeedAdaptEnv(belief_source="oracle", reward_mode="belief", cost_table="nofile.json")

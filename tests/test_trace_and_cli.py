@@ -308,8 +308,8 @@ def test_cli_refuses_numbers_that_would_hang_crash_or_do_nothing(tmp_path, capsy
         (["train-agent", "--checkpoint-every", "0", "--out", str(tmp_path / "ta")], "--checkpoint-every must be a whole number >= 1"),
         (["record", "--frame-every", "-1", "--out", str(tmp_path / "r")], "--frame-every must be a number of steps >= 0"),
         # The environment's checks name the command line's flag beside the keyword.
-        (["record", "--noise", "street", "--out", str(tmp_path / "r")], r"needs a finite snr_db in dB \(the CLI's --snr\)"),
-        (["record", "--snr", "5", "--out", str(tmp_path / "r")], r"snr_db= \(the CLI's --snr\) sets the SNR"),
+        (["record", "--noise", "street", "--out", str(tmp_path / "r")], r"needs a finite snr_db in dB \(record's --snr, \"snr_db\" in --env-kwargs\)"),
+        (["record", "--snr", "5", "--out", str(tmp_path / "r")], r"snr_db= \(record's --snr, \"snr_db\" in --env-kwargs\) sets the SNR"),
         (["audio", "--terrain", "cobble", "--snr", "5", "--out", str(tmp_path / "a.wav")], r"an SNR \(--snr, snr_db=\) needs a noise"),
         (["audio", "--terrain", "wood", "--noise", "foo", "--out", str(tmp_path / "a.wav")], "unknown noise category 'foo'"),
         (["audio", "--terrain", "wood", "--out", str(tmp_path / "a.mp3")], "audio writes a 16-bit WAV file; give a name ending in .wav"),

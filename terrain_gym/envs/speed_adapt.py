@@ -251,11 +251,11 @@ class SpeedAdaptEnv(gym.Env):
         if render_mode == "human":
             check_display()  # now, not as a hang in the first reset()
         if noise not in ("none", "aware") and snr_db is None:
-            raise ValueError(f"noise={noise!r} needs a finite snr_db in dB (the CLI's --snr), e.g. snr_db=10")
+            raise ValueError(f"noise={noise!r} needs a finite snr_db in dB (record's --snr, \"snr_db\" in --env-kwargs), e.g. snr_db=10")
         if demand is not None and noise == "none":
             raise ValueError("demand= gives the ambient noise: set noise to a category or 'aware', or drop demand")
         if snr_db is not None and noise in ("none", "aware"):  # it would be ignored silently
-            raise ValueError(f"snr_db= (the CLI's --snr) sets the SNR of one noise category; noise={noise!r} takes "
+            raise ValueError(f"snr_db= (record's --snr, \"snr_db\" in --env-kwargs) sets the SNR of one noise category; noise={noise!r} takes "
                              "none ('aware' draws its own SNR for every clip): drop snr_db or name a category")
         if course_seed is not None:
             check_seed(course_seed, "course_seed")
@@ -276,7 +276,7 @@ class SpeedAdaptEnv(gym.Env):
         self.obs_mode = obs_mode
         self.reward_mode = reward_mode
         self.noise = noise
-        self.snr_db = None if snr_db is None else check_snr_db(snr_db, "snr_db (the CLI's --snr)")
+        self.snr_db = None if snr_db is None else check_snr_db(snr_db, "snr_db (record's --snr, \"snr_db\" in --env-kwargs)")
         self.microphone = microphone
         self.episode_microphone: MicrophoneSpec | None = None  # the drawn one with "random"; set by reset()
         self.return_audio = bool(return_audio)
@@ -291,6 +291,10 @@ class SpeedAdaptEnv(gym.Env):
         self._cost_table = cost_table
         if reward_mode != "physics":
             self.cost_table  # load now: a bad table fails at construction, not at the first step
+        elif cost_table is not None:  # it was accepted and never read, a missing file too
+            warnings.warn(f"cost_table={cost_table!r} is not used: reward_mode='physics' charges the measured "
+                          "costs; the table gives the expected ones of reward_mode 'belief' and 'oracle'",
+                          stacklevel=2)
         _single_torch_thread_if_forked()
         self.belief_source = make_belief_source(belief_source)
         _note_shared_source(self)
