@@ -153,7 +153,9 @@ def add_agent_commands(sub) -> None:
     tr.add_argument("--gamma", type=float, default=0.95, help="discount factor")
     tr.add_argument("--eval-every", type=int, default=5_000, help="steps between evaluations")
     tr.add_argument("--checkpoint-every", type=int, default=5_000, help="steps between checkpoints")
-    tr.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
+    tr.add_argument("--resume", action="store_true",
+                    help="continue the run in --out from its newest checkpoint, or from its finished model.zip when "
+                         "that is further on (train on to --timesteps in all)")
     tr.add_argument("--quiet", action="store_true",
                     help="no progress bar and no evaluation lines (DIR/eval/evaluations.npz holds them)")
     tr.set_defaults(func=_cmd_train_agent)

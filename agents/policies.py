@@ -104,6 +104,8 @@ def sb3_policy(path: str | os.PathLike[str]) -> Policy:
     if not p.is_file():
         raise FileNotFoundError(f"policy {str(p)!r} does not exist; give a baseline "
                                 f"({', '.join(BASELINES)}), 'ppo' (the shipped policy) or a saved model .zip")
+    if p.suffix.lower() == ".json" and p.with_suffix(".zip").is_file():  # was called a corrupt zip
+        raise ValueError(f"{p} is the policy's card; give the model beside it, {str(p.with_suffix('.zip'))!r}")
     try:
         known = saved_model_algo(p)
     except ValueError as err:  # SB3's own error would say "not a PPO or SAC model"

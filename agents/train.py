@@ -491,7 +491,8 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
         # The weights of the last update, as a periodic checkpoint holds them: an interrupted run
         # loses only the steps collected since that update.
         saved = _save_checkpoint(model, ckpt_dir)
-        print(f"interrupted at {model.num_timesteps} steps; saved {saved}. Continue with the same command and "
+        print(("\n" if progress else "")  # off the progress bar's line
+              + f"interrupted at {model.num_timesteps} steps; saved {saved}. Continue with the same command and "
               "--resume", file=sys.stderr)
         raise
     finally:

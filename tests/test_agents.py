@@ -419,6 +419,10 @@ def test_bad_settings_of_the_agent_api_are_named(tmp_path, short_course):
         evaluate_agent("slow", episodes=1, grid="clean", course=short_course, demand=tmp_path / "nope")
     with pytest.raises(ValueError, match="is a folder; give the model .zip"):
         load_policy(str(tmp_path))
+    (tmp_path / "model.zip").write_bytes(b"PK")  # a card given for its model: named, not "corrupt"
+    (tmp_path / "model.json").write_text("{}")
+    with pytest.raises(ValueError, match=r"model\.json is the policy's card; give the model beside it, '.*model\.zip'"):
+        load_policy(str(tmp_path / "model.json"))
     rule = belief_rule(CostTable.load())
     with pytest.raises(ValueError, match="a belief must be non-negative and sum to 1"):
         rule(None, {"belief": np.full(len(TERRAIN_NAMES), 10 / 9)})  # would ask for 8.8 in [-1, 1] units
