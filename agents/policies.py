@@ -17,7 +17,13 @@ import numpy as np
 from terrain_gym.beliefs import check_belief
 from terrain_gym.envs.costs import STEP_S, CostTable, RewardWeights
 from terrain_gym.envs.rollout import Policy, constant_speed
-from terrain_gym.envs.speed_adapt import ENV_MAX_SPEED_MPS, OBS_MODES, SCALARS, observation_layout, speed_to_action
+from terrain_gym.envs.speed_adapt import (
+    ENV_MAX_SPEED_MPS,
+    OBS_MODES,
+    SCALARS,
+    observation_layout,
+    speed_to_action,
+)
 from terrain_gym.terrains import TERRAIN_NAMES
 
 SLOW_MPS = 0.3  # a cautious walking pace: under the vibration limit on every terrain (cost table)

@@ -15,8 +15,8 @@ import numpy as np
 import torch
 
 from classifiers.checkpoint import load_checkpoint
-from classifiers.shipped import SHIPPED_DATA, is_shipped, resolve_checkpoint
 from classifiers.metrics import confusion_of, metrics_from_confusion, predict_windows
+from classifiers.shipped import SHIPPED_DATA, is_shipped, resolve_checkpoint
 from classifiers.train import WindowSet
 from terrain_gym.arguments import check_seed
 from terrain_gym.dataset.episodes import assign_splits

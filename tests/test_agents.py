@@ -259,10 +259,9 @@ def test_a_python_object_among_the_environment_arguments_resumes(tmp_path):
             "config": {"gamma": 0.99, "n_steps": 64, "buffer_size": 1000}}
     assert card["env_kwargs"] == {"belief_source": "terrain_gym.beliefs:check_belief"}
     (tmp_path / "run.json").write_text(json.dumps(card))
-    other = subprocess.run([sys.executable, "-c", "import json; from agents.train import _as_json; "
-                            "from terrain_gym.beliefs import check_belief as u; "
-                            "print(json.dumps(_as_json({'belief_source': u, 'mic': object()})))"],
-                           capture_output=True, text=True, check=True).stdout
+    script = ("import json; from agents.train import _as_json; from terrain_gym.beliefs import check_belief as u; "
+              "print(json.dumps(_as_json({'belief_source': u, 'mic': object()})))")
+    other = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout
     env_kwargs = json.loads(other)
     assert env_kwargs["mic"] == "builtins:object instance"
     _check_resumed_card(tmp_path / "run.json", {**card, "env_kwargs": {"belief_source": env_kwargs["belief_source"]}})
@@ -280,7 +279,7 @@ def test_a_script_without_a_main_guard_is_told_what_to_do(tmp_path):
     script.write_text("from agents.train import AgentConfig, train_agent\n"
                       f"train_agent(AgentConfig(out={str(tmp_path / 'run')!r}, timesteps=64, n_envs=2, "
                       "eval_every=10_000, checkpoint_every=10_000), progress=False)\n")
-    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=600, cwd=tmp_path, check=False)
     assert done.returncode != 0
     assert "must sit under `if __name__ == \"__main__\":`" in done.stderr.splitlines()[-1]
     assert not (tmp_path / "run").exists()

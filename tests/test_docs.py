@@ -159,5 +159,5 @@ def test_the_documented_experiments_still_import_and_parse():
               "        runpy.run_path(path, run_name='__main__')\n"
               "    except SystemExit as stop:\n"
               "        assert stop.code in (0, None), (path, stop.code)\n")
-    done = subprocess.run([sys.executable, "-c", runner, *map(str, scripts)], capture_output=True, text=True)
+    done = subprocess.run([sys.executable, "-c", runner, *map(str, scripts)], capture_output=True, text=True, check=False)
     assert done.returncode == 0, done.stderr[-2000:]

@@ -9,11 +9,11 @@ import numpy as np
 from terrain_gym.envs.rollout import EpisodeLog
 from terrain_gym.plots import (
     SPEED_SCALE_MPS,
-    pyplot,
     course_figure,
     draw_course,
     map_colorbar,
     map_key_axes,
+    pyplot,
     save_figure,
 )
 from terrain_gym.terrains import TERRAIN_COLOURS, TERRAIN_NAMES
