@@ -134,16 +134,11 @@ def sb3_policy(path: str | os.PathLike[str]) -> Policy:
 
 
 def shipped_policy_path() -> Path:
-    from terrain_gym.resources import CheckoutShadowError, assets_path, on_disk
+    from terrain_gym.resources import shipped_file
 
-    try:
-        node = assets_path("policies", "ppo_belief.zip")
-    except CheckoutShadowError:  # the checkout imported: installing does not help, running elsewhere does
-        raise
-    except FileNotFoundError:
-        raise FileNotFoundError("the shipped PPO policy (assets/policies/ppo_belief.zip) is not in this build; "
-                                "train one with `terrain-gym train-agent`") from None
-    return on_disk(node)
+    return shipped_file("policies", "ppo_belief.zip", missing=(
+        "the shipped PPO policy (assets/policies/ppo_belief.zip) is not in this build; train one with "
+        "`terrain-gym train-agent`"))
 
 
 def load_policy(spec: str, table: CostTable | None = None,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from terrain_gym.resources import CheckoutShadowError, assets_path, on_disk
+from terrain_gym.resources import shipped_file
 
 SHIPPED = {
     "clean": "dcnn_st_clean.pt",
@@ -23,16 +23,9 @@ def shipped_checkpoint(kind: str = "clean") -> Path:
     """Filesystem path of a shipped checkpoint (``clean``, ``noise-aware`` or ``mic-robust``)."""
     if kind not in SHIPPED:
         raise ValueError(f"unknown shipped model {kind!r}; choose one of: {', '.join(SHIPPED)}")
-    try:
-        node = assets_path("models", SHIPPED[kind])
-    except CheckoutShadowError:  # the checkout imported: installing does not help, running elsewhere does
-        raise
-    except FileNotFoundError:
-        raise FileNotFoundError(
-            f"the {kind} DCNN-ST checkpoint is not shipped in this build (assets/models/{SHIPPED[kind]}); "
-            "pass --checkpoint PATH, or train one with `terrain-gym train-classifier`"
-        ) from None
-    return on_disk(node)
+    return shipped_file("models", SHIPPED[kind], missing=(
+        f"the {kind} DCNN-ST checkpoint is not shipped in this build (assets/models/{SHIPPED[kind]}); "
+        "pass --checkpoint PATH, or train one with `terrain-gym train-classifier`"))
 
 
 def resolve_checkpoint(spec: str | os.PathLike[str]) -> Path:

@@ -69,6 +69,20 @@ def on_disk(node: Traversable) -> Path:
     return node
 
 
+def shipped_file(*parts: str, missing: str) -> Path:
+    """The filesystem path of a shipped file under ``assets/`` (a checkpoint, the policy), kept
+    beyond any context; ``missing`` is the message when this build lacks it (a build without the
+    trained files). A checkout shadowing the installed package raises its own error, since
+    installing does not help there and running elsewhere does."""
+    try:
+        node = assets_path(*parts)
+    except CheckoutShadowError:
+        raise
+    except FileNotFoundError:
+        raise FileNotFoundError(missing) from None
+    return on_disk(node)
+
+
 @contextlib.contextmanager
 def asset_file(*parts: str) -> Iterator[Path]:
     """Context manager giving a real filesystem path for an asset (for PyBullet's loaders)."""

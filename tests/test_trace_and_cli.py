@@ -217,7 +217,7 @@ def test_shipped_files_kept_as_paths_are_real_files_or_refused(tmp_path, monkeyp
     # a temporary copy that importlib.resources.as_file deletes on leaving its context.
     import zipfile
 
-    import classifiers.shipped as shipped_module
+    import terrain_gym.resources as resources_module
     from agents.policies import shipped_policy_path
     from classifiers.shipped import shipped_checkpoint
 
@@ -226,7 +226,7 @@ def test_shipped_files_kept_as_paths_are_real_files_or_refused(tmp_path, monkeyp
     archive = tmp_path / "site.zip"
     with zipfile.ZipFile(archive, "w") as zf:
         zf.writestr("models/dcnn_st_clean.pt", b"weights")
-    monkeypatch.setattr(shipped_module, "assets_path", lambda *parts: zipfile.Path(archive, "/".join(parts)))
+    monkeypatch.setattr(resources_module, "assets_path", lambda *parts: zipfile.Path(archive, "/".join(parts)))
     with pytest.raises(FileNotFoundError, match="not on disk.*zip file.*pip install"):
         shipped_checkpoint("clean")
 
