@@ -35,15 +35,25 @@ def test_shipped_checkpoint_is_in_the_package_and_loads(kind):
     assert loaded.meta["extra"]["train_config"]["noise_aware"] == (kind == "noise-aware")
 
 
-def test_wheel_package_data_lists_the_models_and_figures():
-    data = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]
-    globs = data["terrain_gym.assets"]
-    files = [p.relative_to(ROOT / "assets").as_posix() for p in (ROOT / "assets" / "models").rglob("*")
-             if p.is_file() and p.suffix in (".pt", ".png", ".md")]
-    assert any(f.endswith(".pt") for f in files) and any(f.endswith(".png") for f in files)
-    unlisted = [f for f in files if not any(fnmatch.fnmatch(f, g) or fnmatch.fnmatch(f, g.replace("**/", ""))
-                                            for g in globs)]
-    assert not unlisted, f"add to pyproject.toml package-data: {unlisted}"
+def test_the_wheel_ships_every_file_and_folder_under_assets():
+    # package-data lists file types: a file of another type was left out of the wheel without a
+    # word (an .npz beside the checkpoints), and an unlisted folder drew setuptools warnings.
+    setup = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    globs, excluded = setup["package-data"]["terrain_gym.assets"], setup["exclude-package-data"]["terrain_gym.assets"]
+
+    def matches(rel: str, patterns: list[str]) -> bool:
+        return any(fnmatch.fnmatch(rel, g) or fnmatch.fnmatch(rel, g.replace("**/", "")) for g in patterns)
+
+    assets = ROOT / "assets"
+    files = [p.relative_to(assets).as_posix() for p in assets.rglob("*")
+             if p.is_file() and "__pycache__" not in p.parts and p.suffix != ".py"]
+    assert any(f.endswith(".pt") for f in files) and any(f.endswith(".wav") for f in files)
+    unlisted = [f for f in files if not matches(f, excluded) and not matches(f, globs)]
+    assert not unlisted, f"add their types to pyproject.toml package-data (or delete them): {unlisted}"
+    folders = {"terrain_gym.assets." + ".".join(Path(f).parts[:k]) for f in files if not matches(f, excluded)
+               for k in range(1, len(Path(f).parts))}
+    missing = sorted(folders - set(setup["packages"]))
+    assert not missing, f"add to pyproject.toml packages: {missing}"
 
 
 @pytest.fixture(scope="module")
