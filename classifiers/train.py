@@ -498,12 +498,9 @@ def last_checkpoint_path(out: str | os.PathLike[str]) -> Path:
     return out.with_name(out.name.removesuffix(".pt") + ".last.pt")
 
 
-def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = print,
-          progress: bool = True) -> dict[str, Any]:
-    """Train (or fine-tune, or resume) a model; returns the best validation metrics and history."""
-    from tqdm import tqdm
-
-    last_path = last_checkpoint_path(cfg.out)
+def _check_out(cfg: TrainConfig, resume: bool, last_path: Path) -> None:
+    """Refuse an ``--out`` that this run must not write: one holding another run (without
+    ``--resume``), none to resume (with it), an unwritable path, or a file that is not a checkpoint."""
     if resume and not last_path.is_file():  # as train-agent: a mistyped --out is not a new run
         raise FileNotFoundError(f"--resume: no {last_path} to resume from; start without --resume")
     if not resume and last_path.is_file():  # as train-agent: a new run there overwrote an interrupted one's state
@@ -514,6 +511,32 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
     if out_file.is_file() and out_file.stat().st_size > 0 and not is_torch_file(out_file):  # a checkpoint or an empty file is replaced
         raise ValueError(f"--out {cfg.out} is a file and not a checkpoint, which training would overwrite; "
                          "give another --out (a .pt path), or delete that file first")
+
+
+def _check_resumable(previous: Any, cfg: TrainConfig, last_path: Path, data_id: str) -> None:
+    """Refuse to resume the run saved in ``previous`` (its ``.last.pt``) with other settings or on
+    other data: the data compared by manifest id, or by path for checkpoints that record none."""
+    differ = settings_differ(previous.meta["extra"].get("train_config") or {}, cfg)
+    if differ:
+        raise ValueError(f"{last_path} was written by a run with other settings ({'; '.join(differ)}); "
+                         "rerun with those or drop --resume")
+    theirs = previous.meta["data_manifest_id"]
+    saved_data = (previous.meta["extra"].get("train_config") or {}).get("data")
+    if not theirs and saved_data is not None and Path(saved_data).resolve() != Path(cfg.data).resolve():
+        raise ValueError(f"{last_path} was trained on {saved_data}, not {cfg.data} (it records no manifest id to "
+                         "compare the data by); resume with that --data, or drop --resume")
+    if theirs and theirs != data_id:  # other data (at the same --data path or another)
+        raise ValueError(f"{last_path} was trained on another dataset (manifest id {theirs}) than the one now in "
+                         f"{cfg.data} ({data_id}); resume on that dataset, or drop --resume")
+
+
+def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = print,
+          progress: bool = True) -> dict[str, Any]:
+    """Train (or fine-tune, or resume) a model; returns the best validation metrics and history."""
+    from tqdm import tqdm
+
+    last_path = last_checkpoint_path(cfg.out)
+    _check_out(cfg, resume, last_path)
     manifest = read_manifest(cfg.data)
     stems = [StemMix(cfg.data, stem, "train", level_db, option, cfg.stem_share)  # a bad stem fails first
              for option, stem, level_db in (("--ego-noise", cfg.ego_noise, cfg.ego_noise_db),
@@ -556,18 +579,7 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
     data_id = manifest_id(cfg.data)
     if resume:
         previous = load_checkpoint(last_path)
-        differ = settings_differ(previous.meta["extra"].get("train_config") or {}, cfg)
-        if differ:
-            raise ValueError(f"{last_path} was written by a run with other settings ({'; '.join(differ)}); "
-                             "rerun with those or drop --resume")
-        theirs = previous.meta["data_manifest_id"]
-        saved_data = (previous.meta["extra"].get("train_config") or {}).get("data")
-        if not theirs and saved_data is not None and Path(saved_data).resolve() != Path(cfg.data).resolve():
-            raise ValueError(f"{last_path} was trained on {saved_data}, not {cfg.data} (it records no manifest id to "
-                             "compare the data by); resume with that --data, or drop --resume")
-        if theirs and theirs != data_id:  # other data (at the same --data path or another)
-            raise ValueError(f"{last_path} was trained on another dataset (manifest id {theirs}) than the one now in "
-                             f"{cfg.data} ({data_id}); resume on that dataset, or drop --resume")
+        _check_resumable(previous, cfg, last_path, data_id)
         model.load_state_dict(previous.model.state_dict())
         frontend.load_state_dict(previous.frontend.state_dict())
         optimizer.load_state_dict(previous.meta["extra"]["optimizer"])
