@@ -8,6 +8,8 @@ same beliefs for a whole recording at once; the two agree (tested to 1e-5).
 
 from __future__ import annotations
 
+import os
+import warnings
 from collections import deque
 from typing import Sequence
 
@@ -18,6 +20,7 @@ from torch import nn
 
 from classifiers.dcnn import DCNN
 from classifiers.frontend import LOG_FLOOR, PEAK_DB_FLOOR, PEAK_DB_SCALE, FrontEnd
+from terrain_gym.audio.wavio import SILENCE_RMS
 from terrain_gym.terrains import TERRAIN_NAMES
 
 
@@ -184,9 +187,13 @@ class StreamingClassifier:
         self._window.clear()
 
     def __call__(self, clip: np.ndarray) -> np.ndarray:
+        """The belief after ``clip``: float samples in [-1, 1], mono, at the model's rate
+        (44.1 kHz; nothing here can check the rate: :func:`recording_beliefs` resamples)."""
+        _check_not_integer(clip)
         audio = np.asarray(clip, dtype=np.float32)
         if audio.shape != (self.clip_samples,):
-            raise ValueError(f"expected one clip of shape ({self.clip_samples},), got {tuple(audio.shape)}")
+            raise ValueError(f"expected one clip of shape ({self.clip_samples},), got {tuple(audio.shape)}"
+                             f"{_shape_hint(audio.shape, self.clip_samples)}")
         if not np.isfinite(audio).all():
             raise ValueError("the clip contains NaN or infinite samples")
         spec = self._frontend(audio)  # (bins, frames)
@@ -196,9 +203,82 @@ class StreamingClassifier:
         return p / p.sum()
 
 
+def _check_not_integer(audio: object) -> None:
+    """Refuse integer samples (16-bit PCM read as such): the models take floats in [-1, 1]."""
+    kind = np.asarray(audio).dtype.kind if not isinstance(audio, np.ndarray) else audio.dtype.kind
+    if kind in "iu":
+        raise ValueError("the audio holds integer samples: give floats in [-1, 1] (divide 16-bit samples by "
+                         "32768, or read the file with terrain_gym.audio.wavio.read_audio)")
+
+
+def _shape_hint(shape: tuple[int, ...], clip_samples: int) -> str:
+    """What to do with audio of ``shape`` instead of clips of ``clip_samples``: a hint or ''."""
+    if len(shape) == 1 and shape[0] > clip_samples:
+        return (f": a recording is cut into clips with x[: len(x) // {clip_samples} * {clip_samples}]"
+                f".reshape(-1, {clip_samples}), or given whole to classifiers.streaming.recording_beliefs")
+    if (len(shape) == 1 and shape[0] < clip_samples) or (len(shape) == 2 and shape[0] == 0):
+        return f": a clip is {clip_samples} samples (200 ms at 44.1 kHz), and shorter audio makes none"
+    if len(shape) == 3 or (len(shape) == 2 and shape[-1] <= 8):  # (samples, channels), (clips, samples, channels)
+        return ": mix the channels to mono first (x.mean(axis=-1) for (samples, channels)), or give the " \
+               "recording to classifiers.streaming.recording_beliefs"
+    return ""
+
+
+def recording_beliefs(audio: np.ndarray | str | os.PathLike[str], sample_rate: int | None = None,
+                      checkpoint: str | os.PathLike[str] = "clean") -> np.ndarray:
+    """Beliefs for every whole clip of a recording, shape ``(n_clips, n_classes)``: clip ``k`` is
+    its samples from ``k`` clip lengths on (200 ms for the shipped models), classified as
+    :func:`batch_beliefs` does.
+
+    Parameters
+    ----------
+    audio : a sound file's path (any format libsndfile reads, any rate and channel count: read with
+        :func:`terrain_gym.audio.wavio.read_audio`, which mixes to mono and resamples), or an array
+        of float samples in [-1, 1], ``(n,)`` mono or ``(n, channels)``.
+    sample_rate : the array's rate in Hz (required for an array: nothing else can tell it, and a
+        wrong rate gives confident wrong beliefs); a file's own rate is read from it.
+    checkpoint : a shipped model's name (``clean``, ``noise-aware``, ``mic-robust``) or a path.
+
+    Raises
+    ------
+    ValueError
+        For an array without ``sample_rate``, integer samples, NaN, audio shorter than one clip, or
+        a file :func:`~terrain_gym.audio.wavio.read_audio` refuses; the checkpoint's own errors.
+    """
+    from classifiers.checkpoint import load_checkpoint
+    from classifiers.shipped import resolve_checkpoint
+    from terrain_gym.audio.wavio import check_sample_rate, read_audio, resample
+
+    loaded = load_checkpoint(resolve_checkpoint(checkpoint))
+    rate, clip = loaded.frontend.config.sample_rate, loaded.frontend.config.clip_samples
+    if isinstance(audio, (str, os.PathLike)):
+        mono = read_audio(audio, rate)
+    else:
+        if sample_rate is None:
+            raise ValueError(f"give the array's sample_rate (the model takes {rate} Hz; audio at another rate is "
+                             "resampled here, and without the rate it would be classified as if it were at it)")
+        check_sample_rate(sample_rate)
+        _check_not_integer(audio)
+        array = np.asarray(audio, dtype=np.float32)
+        if array.ndim == 2:  # (samples, channels)
+            array = array.mean(axis=1, dtype=np.float32) if array.shape[1] <= 8 else None
+        if array is None or array.ndim != 1:
+            raise ValueError(f"expected audio of shape (n,) or (n, channels), got {tuple(np.shape(audio))}")
+        if not np.all(np.isfinite(array)):
+            raise ValueError("the audio contains NaN or infinite samples")
+        mono = array if int(sample_rate) == rate else resample(array, int(sample_rate), rate)
+    n = len(mono) // clip
+    if n == 0:
+        raise ValueError(f"the recording is {len(mono) / rate * 1000:.0f} ms long, shorter than one "
+                         f"{clip / rate * 1000:.0f} ms clip: no belief to give")
+    return batch_beliefs(loaded.model, loaded.frontend, mono[: n * clip].reshape(n, clip))
+
+
 @torch.inference_mode()
 def batch_beliefs(model: DCNN, frontend: FrontEnd, clips: np.ndarray) -> np.ndarray:
-    """Beliefs for consecutive clips of one recording, shape ``(n, n_classes)``.
+    """Beliefs for consecutive clips of one recording, shape ``(n, n_classes)``: float samples in
+    [-1, 1], mono, at the model's rate (44.1 kHz; :func:`recording_beliefs` takes any file or rate).
+    A digitally silent clip draws a warning: its belief means nothing.
 
     Clip ``i`` is classified from clips ``max(0, i - W + 1) .. i``, as the streaming classifier
     does after a reset. (Training pads a window that would start before its episode with the
@@ -208,11 +288,18 @@ def batch_beliefs(model: DCNN, frontend: FrontEnd, clips: np.ndarray) -> np.ndar
     """
     model.config.check_input(frontend.config)
     n_samples = frontend.config.clip_samples
+    _check_not_integer(clips)
     array = np.asarray(clips, dtype=np.float32)
     if array.ndim != 2 or array.shape[0] < 1 or array.shape[1] != n_samples:
-        raise ValueError(f"expected consecutive clips of shape (n >= 1, {n_samples}), got {tuple(array.shape)}")
+        raise ValueError(f"expected consecutive clips of shape (n >= 1, {n_samples}), got {tuple(array.shape)}"
+                         f"{_shape_hint(array.shape, n_samples)}")
     if not np.all(np.isfinite(array)):
         raise ValueError("the clips contain NaN or infinite samples")
+    energy = np.einsum("ij,ij->i", array, array)  # 1.5 ms for 1,000 clips (float64 squares took 18)
+    silent = int(np.count_nonzero(energy < n_samples * SILENCE_RMS**2))
+    if silent:  # peak normalisation of a flat spectrum leaves the mean spectrum's negative: "asphalt", confidently
+        warnings.warn(f"{silent} of {len(array)} clips are digitally silent (RMS below -120 dBFS): their beliefs "
+                      "mean nothing (a dropout or gap in the recording reads as a confident class)", stacklevel=2)
     model.eval()
     frontend.eval()
     audio = torch.as_tensor(array)

@@ -248,6 +248,50 @@ def test_batch_inference_and_the_mean_refuse_bad_audio(model_and_frontend):
     assert fe(torch.zeros((0, n))).shape == (0, 512, 7)  # an empty batch (torch's FFT fails on one)
 
 
+def test_beliefs_of_audio_that_is_not_a_clip_say_what_to_do(model_and_frontend):
+    model, fe = model_and_frontend
+    n = fe.config.clip_samples
+    stream = StreamingClassifier(model, fe)
+    for audio, hint in ((np.zeros(3 * n, np.float32), r"reshape\(-1, 8820\), or given whole to .*recording_beliefs"),
+                        (np.zeros((0, n), np.float32), r"a clip is 8820 samples .*shorter audio makes none"),
+                        (np.zeros((3, n, 2), np.float32), r"mix the channels to mono first")):
+        with pytest.raises(ValueError, match=hint):
+            batch_beliefs(model, fe, audio)
+    with pytest.raises(ValueError, match=r"mix the channels to mono first"):
+        stream(np.zeros((n, 2), np.float32))
+    for call in (lambda a: batch_beliefs(model, fe, a[None]), stream):  # 16-bit samples were taken as they came
+        with pytest.raises(ValueError, match=r"integer samples: give floats in \[-1, 1\] \(divide 16-bit samples by 32768"):
+            call(np.zeros(n, np.int16))
+    with pytest.warns(UserWarning, match=r"2 of 3 clips are digitally silent"):  # they read as a confident class
+        batch_beliefs(model, fe, np.concatenate([np.zeros((2, n), np.float32), np.full((1, n), 0.01, np.float32)]))
+
+
+def test_recording_beliefs_take_a_file_or_an_array_at_its_own_rate(tmp_path):
+    import scipy.signal as sps
+    import soundfile as sf
+
+    from classifiers.streaming import recording_beliefs
+    from terrain_gym.audio.clips import record_terrain
+
+    audio = record_terrain("cobble", 0.6, 1.0, seed=1).audio  # 5 clips at 44.1 kHz
+    sf.write(tmp_path / "c.wav", audio, 44100, subtype="FLOAT")
+    clips = audio[: 5 * 8820].reshape(5, 8820)
+    from classifiers.checkpoint import load_checkpoint
+    from classifiers.shipped import shipped_checkpoint
+
+    loaded = load_checkpoint(shipped_checkpoint("clean"))
+    np.testing.assert_allclose(recording_beliefs(tmp_path / "c.wav"), batch_beliefs(loaded.model, loaded.frontend, clips),
+                               atol=1e-6)
+    stereo48 = np.repeat(sps.resample_poly(audio, 160, 147).astype(np.float32)[:, None], 2, axis=1)
+    beliefs = recording_beliefs(stereo48, 48_000)
+    assert beliefs.shape == (5, 9) and np.all(beliefs.argmax(1) == TERRAIN_NAMES.index("cobble"))
+    for args, message in (((audio,), r"give the array's sample_rate \(the model takes 44100 Hz"),
+                          ((audio[:4000], 44100), r"91 ms long, shorter than one 200 ms clip"),
+                          (((audio * 32768).astype(np.int16), 44100), "integer samples")):
+        with pytest.raises(ValueError, match=message):
+            recording_beliefs(*args)
+
+
 def test_checkpoint_extras_of_other_types_are_stored_readably_or_refused(model_and_frontend, tmp_path):
     from pathlib import Path
 
