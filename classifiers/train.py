@@ -480,6 +480,8 @@ def _check_init_architecture(cfg: TrainConfig, theirs: DCNNConfig, window: int) 
     asked = DCNNConfig.variant(cfg.model, n_frames=theirs.n_frames, window=max(window, 1), channels=cfg.channels,
                                fc_units=cfg.fc_units, lstm_units=cfg.lstm_units)
     flags = {"window": "--window ", "channels": "channels=", "fc_units": "fc_units=", "lstm_units": "lstm_units="}
+    if not asked.lstm:  # m1 and m2 take one clip whatever --window says: the model's difference says it all
+        flags.pop("window")
     differ = [f"{flag}{getattr(asked, k)} (the checkpoint: {getattr(theirs, k)})"
               for k, flag in flags.items() if getattr(asked, k) != getattr(theirs, k)]
     if (asked.gsp, asked.lstm) != (theirs.gsp, theirs.lstm):

@@ -338,6 +338,9 @@ def _cmd_train_classifier(args: argparse.Namespace) -> int:
     noisy = " (under the noise-aware sampler's noise)" if result["val_noisy"] else ""
     print(f"wrote {args.out}: best validation accuracy {100 * result['best_val_accuracy']:.2f} %{noisy} at epoch "
           f"{result['best_epoch']} of {ran} ({used} training windows{sampled}; learning rate {result['lr0']:g}, poly)")
+    if result["epochs"] < cfg.epochs:  # the schedule was cut short: say so, and how to run it out
+        print(f"stopped early after epoch {result['epochs']} of {cfg.epochs}: validation accuracy did not rise for "
+              f"--patience {cfg.patience} epochs; the same command with --resume and a larger --patience trains on")
     return 0
 
 

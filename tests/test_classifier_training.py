@@ -290,6 +290,10 @@ def test_noise_aware_fine_tuning_needs_clean_weights(trained, small_dataset, tmp
             train(TrainConfig(**{"data": str(small_dataset), "out": str(tmp_path / "new.pt"), "model": "m2",
                                  "init": str(clean),
                                  "epochs": 1, **kwargs}), progress=False, log=lambda s: None)
+    # m2 from the shipped m4: the models differ; a --window the user never gave is not named.
+    with pytest.raises(ValueError, match=r"another architecture than asked: --model m2 \(the checkpoint: m4\); pass"):
+        train(TrainConfig(data=str(small_dataset), out=str(tmp_path / "new.pt"), model="m2", init="clean", epochs=1),
+              progress=False, log=lambda s: None)
 
 
 def test_noise_aware_fine_tuning_on_a_demand_folder(trained, small_dataset, street_hum_demand, tmp_path):
@@ -672,3 +676,19 @@ def test_train_classifier_defaults_are_train_configs():
 
     args = build_parser().parse_args(["train-classifier", "--data", "d", "--out", "m.pt"])
     assert train_config(args) == TrainConfig(data="d", out="m.pt")
+
+
+def test_train_classifier_says_when_it_stopped_early(small_dataset, tmp_path, capsys, monkeypatch):
+    import classifiers.train as train_module
+
+    def stopped(cfg, resume=False, progress=True):  # the CLI's report of a run that early stopping ended
+        return {"train_windows": 100, "epochs": 3, "val_noisy": False, "best_val_accuracy": 0.9, "best_epoch": 1,
+                "lr0": 0.01}
+
+    monkeypatch.setattr(train_module, "train", stopped)
+    assert main(["train-classifier", "--data", str(small_dataset), "--out", str(tmp_path / "m.pt"), "--epochs", "20",
+                 "--patience", "2"]) == 0
+    said = capsys.readouterr().out
+    assert "at epoch 1 of 3 epochs" in said
+    assert ("stopped early after epoch 3 of 20: validation accuracy did not rise for --patience 2 epochs; the same "
+            "command with --resume and a larger --patience trains on") in said
