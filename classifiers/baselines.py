@@ -683,8 +683,10 @@ class BaselineTable:
                 cells.append(f"{cell:>{width}}")
             lines.append(f"{_ROW_LABELS.get(fs, fs):<16}" + "".join(cells))
         b = self.best()
-        lines.append(f"best: {b.feature_set} + {b.classifier} {100 * b.accuracy:.2f} % "
-                     f"(paper's best baseline: Cepstral + SVM linear 89.93 %)")
+        tied = ", ".join(f"{r.feature_set} + {r.classifier}" for r in self.results
+                         if r is not b and r.accuracy == b.accuracy)
+        lines.append(f"best: {b.feature_set} + {b.classifier} {100 * b.accuracy:.2f} %"
+                     f"{f' (tied with {tied})' if tied else ''} (paper's best baseline: Cepstral + SVM linear 89.93 %)")
         lines.append(f"model selection: {self.cv}; features {'standardised' if self.with_std else 'centred'}; "
                      f"feature extraction {self.extract_s:.1f} s")
         lines.append(f"clips: the pure ones moving at {self.min_speed_mps:g} m/s or faster ({self.excluded_slow} "

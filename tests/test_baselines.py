@@ -240,10 +240,15 @@ def test_clips_slower_than_min_speed_are_left_out_as_dcnn_st_does(dataset: Path,
 
 
 def test_a_subset_of_names_and_literal_zero_mean(dataset: Path) -> None:
+    import dataclasses
+
     table = run_baselines(dataset, feature_sets=["ginna"], classifiers="knn", max_clips_per_split=30,
                           progress=False, with_std=False, use_val=False)
     assert [(r.feature_set, r.classifier) for r in table.results] == [("ginna", "knn")]
     assert table.n_train == 30 and not table.with_std and "centred" in table.format()
+    # A tie for the best cell is said (only the first in table order was named).
+    tied = dataclasses.replace(table, results=[*table.results, dataclasses.replace(table.results[0], classifier="svm_rbf")])
+    assert "(tied with ginna + svm_rbf)" in tied.format() and "tied" not in table.format()
 
 
 def test_bad_names_and_datasets_raise_clear_errors(dataset: Path, tmp_path: Path) -> None:
