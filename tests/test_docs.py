@@ -144,7 +144,7 @@ def test_the_command_check_catches_what_it_should():
         "terrain-gym demo    --seed 1  # c", "terrain-gym drive --course campus"]
 
 
-def test_the_documented_experiments_still_import_and_parse():
+def test_the_documented_experiments_still_import_and_parse(tmp_path):
     # The model card cites docs/experiments/*.py; a refactor that renames what they import breaks
     # them silently, since nothing else runs them. `--help` imports each and builds its parser.
     import subprocess
@@ -154,10 +154,14 @@ def test_the_documented_experiments_still_import_and_parse():
     assert scripts
     runner = ("import runpy, sys\n"
               "for path in sys.argv[1:]:\n"
-              "    sys.argv = [path, '--help']\n"
+              "    sys.argv = [path, '--help']  # each has an argparse parser: --help exits before any work\n"
               "    try:\n"
               "        runpy.run_path(path, run_name='__main__')\n"
               "    except SystemExit as stop:\n"
-              "        assert stop.code in (0, None), (path, stop.code)\n")
-    done = subprocess.run([sys.executable, "-c", runner, *map(str, scripts)], capture_output=True, text=True, check=False)
+              "        assert stop.code in (0, None), (path, stop.code)\n"
+              "    else:\n"
+              "        raise AssertionError(f'{path} ran its work instead of answering --help')\n")
+    # From outside the checkout: there its terrain_gym/ folder would shadow a non-editable install.
+    done = subprocess.run([sys.executable, "-c", runner, *map(str, scripts)], capture_output=True, text=True,
+                          check=False, cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-2000:]

@@ -10,6 +10,8 @@ at a given SNR hits the wheels harder by ``10 log10(wheel share)`` dB than the n
 
 from __future__ import annotations
 
+import argparse
+
 import numpy as np
 import scipy.signal as sps
 
@@ -22,6 +24,7 @@ from terrain_gym.terrains import TERRAIN_NAMES
 
 
 def main() -> None:
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()  # no options: --help says what it does
     course = make_course("all_terrains", seed=0)
     with TerrainSimulator(course) as sim:
         sim.set_target_speed(0.6)
