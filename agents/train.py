@@ -129,9 +129,9 @@ def _vec_env(cfg: AgentConfig, n: int, seed: int):
         except (ConnectionError, EOFError) as err:  # the workers died while starting
             raise RuntimeError(
                 f"the {n} environment worker processes failed to start ({type(err).__name__}; their own errors "
-                "are printed above). Called from a script, train_agent must sit under `if __name__ == "
-                "\"__main__\":`, since each worker imports the script again; or pass vec_env=\"dummy\" (one "
-                "process)") from err
+                "are printed above). The usual cause: called from a script, train_agent must sit under `if "
+                "__name__ == \"__main__\":`, since each worker imports the script again; vec_env=\"dummy\" runs "
+                "the environments in this process") from err
     return DummyVecEnv(fns)
 
 
@@ -374,12 +374,17 @@ def _as_json(value: Any) -> Any:
 
 def _describe(obj: Any) -> str:
     """A stable name for an environment argument JSON cannot hold: a function or class as
-    ``module:qualname`` (the form ``--env-kwargs`` takes for a belief source), an object whose
-    ``str`` holds its memory address as its class's name and ``instance``, anything else (a
+    ``module:qualname`` (the form ``--env-kwargs`` takes for a belief source; a lambda with its
+    file and line), an object whose ``str`` holds its memory address as its class's name and
+    ``instance`` (so a resume compares such objects by class only), anything else (a
     ``MicrophoneSpec``) as its ``str``. A resumed run compares these, so they must not change
     between processes (``str`` of a function did: ``<function f at 0x7f...>``)."""
     if isinstance(obj, type) or inspect.isroutine(obj):
-        return f"{getattr(obj, '__module__', '?')}:{getattr(obj, '__qualname__', getattr(obj, '__name__', '?'))}"
+        name = f"{getattr(obj, '__module__', '?')}:{getattr(obj, '__qualname__', getattr(obj, '__name__', '?'))}"
+        code = getattr(obj, "__code__", None)
+        if "<lambda>" in name and code is not None:  # lambdas share a name: their line tells them apart
+            name += f"@{Path(code.co_filename).name}:{code.co_firstlineno}"
+        return name
     text = str(obj)
     if re.search(r" at 0x[0-9a-fA-F]+", text):
         kind = type(obj)

@@ -143,7 +143,8 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
         raise ValueError(f"{checkpoint} classifies {fe.clip_ms:g} ms clips ({fe.clip_samples} samples); {data} holds "
                          f"{data_ms:g} ms clips ({clip_samples_of(manifest)} samples): evaluate it on data generated "
                          f"with --clip-ms {fe.clip_ms:g}, or train a model on these with train-classifier")
-    split = "test" if manifest["splits"].get("test") else None
+    present = sorted({e["split"] for e in manifest["episodes"]})  # the episodes', as the loader reads them
+    split = "test" if "test" in present else None
     window = loaded.model.config.window if loaded.model.config.lstm else 1
     test = WindowSet(data, split, window, min_speed_mps)
     predicted = predict_windows(loaded.model, loaded.frontend, test)
@@ -152,7 +153,7 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
     result: dict[str, Any] = {"checkpoint": str(checkpoint), "data": str(data), "split": split or "all",
                               "episodes_seen_in_training": seen,
                               # with no test split, every split's clips are evaluated: which ones
-                              "splits_evaluated": ["test"] if split else sorted(k for k, v in manifest["splits"].items() if v),
+                              "splits_evaluated": ["test"] if split else present,
                               "min_speed_mps": min_speed_mps, "excluded_slow": test.excluded_slow,
                               **metrics_from_confusion(every),
                               # The paper's recordings were each made on one terrain: its windows never

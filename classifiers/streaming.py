@@ -263,7 +263,8 @@ def recording_beliefs(audio: np.ndarray | str | os.PathLike[str], sample_rate: i
         if array.ndim == 2:  # (samples, channels)
             array = array.mean(axis=1, dtype=np.float32) if array.shape[1] <= 8 else None
         if array is None or array.ndim != 1:
-            raise ValueError(f"expected audio of shape (n,) or (n, channels), got {tuple(np.shape(audio))}")
+            raise ValueError(f"expected audio of shape (n,) or (n, channels) with samples first and at most 8 "
+                             f"channels, got {tuple(np.shape(audio))} (a (channels, n) array: pass its .T)")
         if not np.all(np.isfinite(array)):
             raise ValueError("the audio contains NaN or infinite samples")
         mono = array if int(sample_rate) == rate else resample(array, int(sample_rate), rate)

@@ -267,6 +267,10 @@ def test_a_python_object_among_the_environment_arguments_resumes(tmp_path):
     _check_resumed_card(tmp_path / "run.json", {**card, "env_kwargs": {"belief_source": env_kwargs["belief_source"]}})
     with pytest.raises(ValueError, match="settings differ"):
         _check_resumed_card(tmp_path / "run.json", {**card, "env_kwargs": _as_json({"belief_source": print})})
+    one, two = (lambda clip: 1), (lambda clip: 2)  # lambdas share a qualname: told apart by their line
+    assert _as_json([one])[0].endswith(f"<lambda>@test_agents.py:{one.__code__.co_firstlineno}")
+    assert _as_json([one]) == _as_json([one]) and (_as_json([one]) != _as_json([two])) == (
+        one.__code__.co_firstlineno != two.__code__.co_firstlineno)
 
 
 def test_a_script_without_a_main_guard_is_told_what_to_do(tmp_path):

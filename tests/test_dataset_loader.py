@@ -293,6 +293,15 @@ def test_persistent_workers_follow_the_epoch(dataset_root: Path) -> None:
     for epoch in (2, 0, 1):
         bare.set_epoch(epoch)
         assert loader_ids(torch_loader) == orders[epoch]
+    # A deepcopy gets an epoch of its own, shared too: it was a plain tensor, and its persistent
+    # workers were refused as if the system had no shared memory.
+    import copy
+
+    twin = copy.deepcopy(bare)
+    assert twin._shared_epoch.is_shared() and twin.epoch == bare.epoch
+    twin.set_epoch(0)
+    assert bare.epoch == 1 and loader_ids(loader_mod.ClipLoader(twin, batch_size=4, num_workers=2,
+                                                                persistent_workers=True)) == orders[0]
 
 
 def test_without_shared_memory_persistent_workers_are_refused(dataset_root: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -301,7 +310,7 @@ def test_without_shared_memory_persistent_workers_are_refused(dataset_root: Path
 
     monkeypatch.setattr(torch.Tensor, "share_memory_", refuse)
     assert loader_ids(make_loader(dataset_root, "train", batch_size=4, seed=3))  # the rest works
-    with pytest.raises(ValueError, match=r"persistent_workers=True needs shared memory.*leave it out"):
+    with pytest.raises(ValueError, match=r"persistent_workers=True needs the dataset.s epoch in shared memory.*leave it out"):
         make_loader(dataset_root, "train", num_workers=2, persistent_workers=True)
 
 
@@ -444,6 +453,8 @@ def test_a_manifest_lacking_an_entry_is_named(dataset_root: Path, tmp_path: Path
 
     for name, edit, said in (("files", lambda m: m.pop("files"), "lacks 'files' (a JSON object)"),
                              ("clip_ms", lambda m: m["parameters"].pop("clip_ms"), "lacks parameters 'clip_ms'"),
+                             ("clip_ms_text", lambda m: m["parameters"].update(clip_ms="200"),
+                              "has a malformed parameters 'clip_ms' (a whole number)"),
                              ("episode", lambda m: m["episodes"][0].pop("shard"), "lacks episodes[0] 'id', 'split' and 'shard'")):
         copy = tmp_path / name
         shutil.copytree(dataset_root, copy)
@@ -455,6 +466,37 @@ def test_a_manifest_lacking_an_entry_is_named(dataset_root: Path, tmp_path: Path
         # The commands say so too (a KeyError was printed as the bare key, "error: 'files'").
         assert main(["baselines", "--data", str(copy)]) == 2
         assert said in capsys.readouterr().err
+
+
+def test_a_whole_float_clip_length_and_an_episode_in_two_splits(dataset_root: Path, tmp_path: Path) -> None:
+    import shutil
+
+    from terrain_gym.dataset.generator import GenerateParams
+
+    assert GenerateParams(hours=0.1, clip_ms=200.0).clip_ms == 200 and isinstance(GenerateParams(hours=0.1, clip_ms=200.0).clip_ms, int)
+    with pytest.raises(ValueError, match="--clip-ms must be a whole number of ms"):
+        GenerateParams(hours=0.1, clip_ms=200.5)
+    copy = tmp_path / "copy"
+    shutil.copytree(dataset_root, copy)
+    manifest = json.loads((copy / "manifest.json").read_text())
+    manifest["parameters"]["clip_ms"] = 200.0  # read back as a number (it had been refused as missing)
+    manifest["splits"] = {"train": [0, 1], "val": [1], "test": []}
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(DatasetError, match=r"lists episode 1 under 'train' and 'val'"):
+        ClipShardDataset(copy)
+    manifest.pop("splits")
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    assert ClipShardDataset(copy).count() > 0
+
+
+def test_the_classifier_commands_take_a_hand_made_manifest(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    # A manifest with only what read_manifest requires (no splits table, no clip_samples): what a
+    # user converting their own recordings writes. evaluate-classifier read the splits table.
+    from terrain_gym.cli import main
+
+    root = make_dataset(tmp_path / "own", [{"split": "test", "terrain": [4] * 6, "speed": [0.5] * 6}])
+    assert main(["evaluate-classifier", "--data", str(root)]) == 0
+    assert "on 6 windows (test;" in capsys.readouterr().out
 
 
 def test_file_as_root_named(dataset_root: Path, tmp_path: Path) -> None:

@@ -15,7 +15,7 @@ DOCS = ["README.md", "assets/models/MODEL_CARD.md", "assets/policies/POLICY_CARD
         "docs/benchmark_history.md"]
 REPO_DIRS = ("assets/", "docs/", "benchmarks/", "classifiers/", "agents/", "terrain_gym/", "tests/", ".ci/")
 
-FENCE = re.compile(r"^(```|~~~).*?^\1", re.DOTALL | re.MULTILINE)
+FENCE = re.compile(r"^[ \t]*(```|~~~).*?^[ \t]*\1", re.DOTALL | re.MULTILINE)  # fences in list items are indented
 LINK = re.compile(r"\]\(([^)\s]+)\)")
 CODE_SPAN = re.compile(r"`([^`\n]+)`")
 DIRS = "|".join(re.escape(d) for d in REPO_DIRS)
@@ -78,16 +78,24 @@ def test_repository_files_named_in_code_spans_exist(doc):
 def documented_commands(text: str) -> list[str]:
     """Every ``terrain-gym ...`` command line of a document: in code blocks (continuations
     joined, comments dropped) and in code spans."""
+    def found(line: str) -> list[str]:  # ENV=... prefixes and `python -m terrain_gym(.cli)` count too
+        parts = (COMMAND.match(part.strip()) for part in line.split("&&"))
+        return [f"terrain-gym {m.group(1)}" for m in parts if m]
+
     commands = []
-    for lang, block in re.findall(r"^```(\w*)\n(.*?)^```", text, re.DOTALL | re.MULTILINE):
+    for lang, block in re.findall(r"^[ \t]*```(\w*)\n(.*?)^[ \t]*```", text, re.DOTALL | re.MULTILINE):
         if lang == "python":
             continue
         for line in block.replace("\\\n", " ").splitlines():
-            commands += [part.strip() for part in line.split("&&") if part.strip().startswith("terrain-gym ")]
+            commands += found(line)
     for span in re.findall(r"`((?:[^`\n]|\n(?![ \t]*\n))+)`", FENCE.sub("", text)):  # spans may wrap
-        span = re.sub(r"\s+", " ", re.sub(r"\n\s*(?:[-*] |> )?", " ", span))
-        commands += [part.strip() for part in span.split("&&") if part.strip().startswith("terrain-gym ")]
+        commands += found(re.sub(r"\s+", " ", re.sub(r"\n\s*(?:[-*] |> )?", " ", span)))
     return commands
+
+
+COMMAND = re.compile(r"(?:\w+=\S+\s+)*(?:terrain-gym|python -m terrain_gym(?:\.cli)?)\s+(.*)")
+"""A command line of the CLI, as documents write it: ``terrain-gym ...``, ``PYTHONPATH=. terrain-gym ...``,
+``python -m terrain_gym.cli ...``; group 1 is its arguments."""
 
 
 PLACEHOLDER = re.compile(r"[A-Z][A-Z0-9_]*|.*[|\[\]<>.]{2,}.*|.*\|.*")
@@ -142,6 +150,8 @@ def test_the_command_check_catches_what_it_should():
     assert "is not one of" in parse_error("terrain-gym train-classifier --data d --model m9")
     assert documented_commands("Run `terrain-gym drive --course\n  campus`.\n```bash\nterrain-gym demo \\\n  --seed 1  # c\n```\n") == [
         "terrain-gym demo    --seed 1  # c", "terrain-gym drive --course campus"]
+    assert documented_commands("`PYTHONPATH=. terrain-gym bench` and `python -m terrain_gym.cli drive`\n") == [
+        "terrain-gym bench", "terrain-gym drive"]
 
 
 def test_the_documented_experiments_still_import_and_parse(tmp_path):

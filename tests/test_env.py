@@ -186,8 +186,20 @@ def test_reward_weights_refuse_a_bad_speed_zone():
         with pytest.raises(ValueError, match=r"the speed limit on wood must be a positive number of m/s"):
             RewardWeights(speed_limits_mps=(("wood", value),))
     assert np.isinf(RewardWeights().speed_limit_per_class()).sum() == 6
-    # JSON's natural mapping works too, and the pairs come out as tuples of floats.
+    # JSON's natural mapping works too, and the pairs come out as tuples of floats in the classes' order.
     assert RewardWeights(speed_limits_mps={"wood": 0.3, "carpet": 1}).speed_limits_mps == (("wood", 0.3), ("carpet", 1.0))
+    assert RewardWeights(speed_limits_mps=[["carpet", 1], ["wood", 0.3]]) == RewardWeights(speed_limits_mps={"wood": 0.3, "carpet": 1})
+    with pytest.raises(ValueError, match="gives wood twice"):
+        RewardWeights(speed_limits_mps=[["wood", 0.3], ["wood", 0.5]])
+    # ... and through the environment's weights= (what --env-kwargs gives), which had split a dict's keys.
+    from terrain_gym.envs.speed_adapt import SpeedAdaptEnv
+
+    for given in ({"wood": 0.3}, [["wood", 0.3]]):
+        env = SpeedAdaptEnv(belief_source="oracle", weights={"speed_limits_mps": given})
+        assert env.weights.speed_limits_mps == (("wood", 0.3),)
+        env.close()
+    with pytest.raises(ValueError, match=r"speed_limits_mps takes \(terrain, m/s\) pairs"):
+        SpeedAdaptEnv(belief_source="oracle", weights={"speed_limits_mps": 0.5})
 
 
 def test_oracle_belief_equals_true_terrain():

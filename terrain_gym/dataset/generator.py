@@ -14,6 +14,7 @@ from __future__ import annotations
 import errno
 import json
 import math
+import numbers
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, fields
@@ -113,8 +114,12 @@ class GenerateParams:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.hours) and self.hours > 0):
             raise ValueError(f"--hours must be a positive number, got {self.hours}")
-        if self.clip_ms <= 0 or self.clip_ms % 10:
+        ms = self.clip_ms
+        if isinstance(ms, bool) or not isinstance(ms, numbers.Real) or not float(ms).is_integer() or ms <= 0:
+            raise ValueError(f"--clip-ms must be a whole number of ms, a positive multiple of 10, got {ms!r}")
+        if self.clip_ms % 10:
             raise ValueError(f"--clip-ms must be a positive multiple of 10 ms, got {self.clip_ms}")
+        object.__setattr__(self, "clip_ms", int(self.clip_ms))  # 200.0 was written as such and read back refused
         allowed = ("none", "aware", *NOISE_CATEGORIES)
         if self.noise not in allowed:
             raise ValueError(f"unknown --noise {self.noise!r}; choose one of: {', '.join(allowed)}")

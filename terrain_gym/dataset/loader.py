@@ -250,13 +250,26 @@ class ClipShardDataset(IterableDataset):
         # The epoch lives in shared memory, so that DataLoader workers, persistent ones too, read
         # the epoch set in the main process when their next iteration starts.
         self._shared_epoch = torch.zeros((), dtype=torch.int64)
-        try:
-            self._shared_epoch.share_memory_()
-        except RuntimeError:  # no shared memory here (a locked-down container): ClipLoader refuses persistent workers
-            pass
+        self._share_epoch()
         self._epoch_sets = 0  # set_epoch calls so far: ClipLoader tells from it whether to advance
         self._count: int | None = None
         self._class_counts: np.ndarray | None = None
+
+    def _share_epoch(self) -> bool:
+        """Put the epoch in shared memory (if not there yet); False where the system refuses it
+        (a locked-down container: ClipLoader then refuses persistent workers)."""
+        if not self._shared_epoch.is_shared():
+            try:
+                self._shared_epoch.share_memory_()
+            except RuntimeError:
+                return False
+        return True
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # A DataLoader worker's copy keeps the shared epoch (torch pickles it by handle); a deepcopy
+        # or a plain pickle round trip gets its own, which is shared anew here.
+        self.__dict__.update(state)
+        self._share_epoch()
 
     # -- epochs and sizes ------------------------------------------------------------------
 
@@ -471,10 +484,10 @@ class ClipLoader(DataLoader):
         if not isinstance(dataset, ClipShardDataset):
             raise TypeError(f"ClipLoader takes a ClipShardDataset, got {type(dataset).__name__}; "
                             "use torch.utils.data.DataLoader for other datasets")
-        if kwargs.get("persistent_workers") and kwargs.get("num_workers") and not dataset._shared_epoch.is_shared():
-            raise ValueError("persistent_workers=True needs shared memory, which this system refused, for the "
-                             "workers to follow the epoch (they would repeat the first epoch's order); leave it "
-                             "out (workers then restart at each epoch, with that epoch's order)")
+        if kwargs.get("persistent_workers") and kwargs.get("num_workers") and not dataset._share_epoch():
+            raise ValueError("persistent_workers=True needs the dataset's epoch in shared memory, which this system "
+                             "refused, for the workers to follow the epoch (they would repeat the first epoch's "
+                             "order); leave it out (workers then restart at each epoch, with that epoch's order)")
         for name in ("sampler", "batch_sampler"):
             if kwargs.get(name) is not None:
                 raise ValueError(f"{name}= does not apply: the dataset streams and orders its "

@@ -254,19 +254,22 @@ has more; a hand-made one for the loader needs only these, with the parameters' 
 def _check_structure(manifest: dict[str, Any], path: Path) -> None:
     """Refuse a manifest lacking an entry the commands read (one edited or written by hand), so
     that none of them fails later on a bare ``KeyError``."""
-    wanted = [(f"{k!r}", t) for k, t in _MANIFEST_KEYS.items() if not isinstance(manifest.get(k), t)]
+    kinds = {int: "a whole number", list: "a JSON list", dict: "a JSON object"}
+    wrong = [(f"{k!r}", kinds[t], k in manifest) for k, t in _MANIFEST_KEYS.items() if not isinstance(manifest.get(k), t)]
     params, episodes = manifest.get("parameters"), manifest.get("episodes")
     if isinstance(params, dict):
-        wanted += [("parameters 'clip_ms'", int)] if not isinstance(params.get("clip_ms"), int) else []
+        ms = params.get("clip_ms")
+        if isinstance(ms, bool) or not (isinstance(ms, int) or (isinstance(ms, float) and ms.is_integer() and ms > 0)):
+            wrong.append(("parameters 'clip_ms'", kinds[int], "clip_ms" in params))
     if isinstance(episodes, list):
         for i, episode in enumerate(episodes):
             if not isinstance(episode, dict) or not all(k in episode for k in ("id", "split", "shard")):
-                wanted.append((f"episodes[{i}] 'id', 'split' and 'shard'", dict))
+                wrong.append((f"episodes[{i}] 'id', 'split' and 'shard'", "entries", False))
                 break
-    if wanted:
-        what, kind = wanted[0]
-        raise DatasetError(f"{path}: lacks {what} (a JSON {'number' if kind is int else 'list' if kind is list else 'object'}"
-                           f"{f'; {len(wanted) - 1} more entries are missing or malformed' if len(wanted) > 1 else ''}): "
+    if wrong:
+        what, kind, present = wrong[0]
+        more = f"; {len(wrong) - 1} more entries are missing or malformed" if len(wrong) > 1 else ""
+        raise DatasetError(f"{path}: {'has a malformed' if present else 'lacks'} {what} ({kind}{more}): "
                            "the manifest is damaged or was edited; " + rebuild_hint(path.parent))
 
 
@@ -285,7 +288,12 @@ def _check_splits(manifest: dict[str, Any], path: Path) -> None:
     episodes, table = manifest.get("episodes"), manifest.get("splits")
     if not isinstance(episodes, list) or not isinstance(table, dict):
         return
-    listed = {int(i): s for s in SPLITS for i in table.get(s, ()) if isinstance(i, int)}
+    listed: dict[int, str] = {}
+    for s in SPLITS:
+        for i in table.get(s, ()):
+            if isinstance(i, int) and listed.setdefault(i, s) != s:  # one episode in two splits
+                raise DatasetError(f"{path}: the splits table lists episode {i} under {listed[i]!r} and {s!r}: the "
+                                   "manifest was edited; " + rebuild_hint(path.parent))
     for episode in episodes:
         if not isinstance(episode, dict) or "id" not in episode:
             continue

@@ -109,7 +109,11 @@ class RewardWeights:
             value = item[1]
             if isinstance(value, bool) or not isinstance(value, numbers.Real) or not (math.isfinite(value) and value > 0):
                 raise ValueError(f"the speed limit on {item[0]} must be a positive number of m/s, got {value!r}")
+            if any(item[0] == name for name, _ in pairs):  # dict() would keep the last one silently
+                raise ValueError(f"speed_limits_mps gives {item[0]} twice; give each terrain one limit")
             pairs.append((item[0], float(value)))
+        # In the classes' order: the same zones compare (and hash) equal however they were listed.
+        pairs.sort(key=lambda pair: TERRAIN_NAMES.index(pair[0]))
         object.__setattr__(self, "speed_limits_mps", tuple(pairs))
 
     def speed_limit_per_class(self, classes: Sequence[str] = TERRAIN_NAMES) -> np.ndarray:

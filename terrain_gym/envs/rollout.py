@@ -9,7 +9,6 @@ import gymnasium as gym
 import numpy as np
 
 from terrain_gym.beliefs import belief_correct
-from terrain_gym.envs.speed_adapt import ENV_MAX_SPEED_MPS, speed_to_action
 from terrain_gym.terrains import TERRAIN_NAMES
 
 Policy = Callable[[np.ndarray, dict[str, Any]], np.ndarray]
@@ -145,9 +144,14 @@ def run_episode(env, policy: Policy, seed: int | None = None, keep_audio: bool =
     )
 
 
-def constant_speed(speed_mps: float, max_speed_mps: float = ENV_MAX_SPEED_MPS) -> Policy:
+def constant_speed(speed_mps: float, max_speed_mps: float | None = None) -> Policy:
     """The policy that always asks for ``speed_mps`` (of an environment whose top speed is
-    ``max_speed_mps``: ``env.unwrapped.max_speed_mps``)."""
+    ``max_speed_mps``: ``env.unwrapped.max_speed_mps``; by default the environments' 1.2 m/s)."""
+    # Imported here: the environment module brings PyBullet, about 1 s that importing this one need not cost.
+    from terrain_gym.envs.speed_adapt import ENV_MAX_SPEED_MPS, speed_to_action
+
+    if max_speed_mps is None:
+        max_speed_mps = ENV_MAX_SPEED_MPS
     if not max_speed_mps > 0:  # the action scale divides by it
         raise ValueError(f"max_speed_mps must be positive, got {max_speed_mps}")
     if not 0.0 <= speed_mps <= max_speed_mps:

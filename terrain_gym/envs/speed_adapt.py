@@ -698,9 +698,7 @@ def _reward_weights(weights: object, base: RewardWeights | None = None) -> Rewar
     if isinstance(weights, RewardWeights):
         return weights
     if isinstance(weights, dict):
-        fields = _fields_of(RewardWeights, weights, "weights")
-        if "speed_limits_mps" in fields:  # JSON gives lists of [terrain, m/s] pairs
-            fields["speed_limits_mps"] = tuple(tuple(pair) for pair in fields["speed_limits_mps"])
+        fields = _fields_of(RewardWeights, weights, "weights")  # RewardWeights reads JSON's lists and objects
         return dataclasses.replace(base, **fields)
     raise ValueError(f"weights must be a RewardWeights or a dict of its fields, got {type(weights).__name__}")
 
