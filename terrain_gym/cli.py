@@ -17,8 +17,8 @@ from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
 
-from terrain_gym.audio import SOURCES  # a constant of the light package module, not the audio code
 from terrain_gym.arguments import DEMAND_HELP, SOURCES_HELP, seed_arg
+from terrain_gym.audio import SOURCES  # a constant of the light package module, not the audio code
 from terrain_gym.dataset.shards import DEFAULT_MIN_SPEED_MPS  # numpy and the package's file helpers only
 from terrain_gym.fileio import check_writable_file, check_writable_folder
 
