@@ -151,7 +151,10 @@ def _parse_segment(item: Any, position: int) -> Segment:
 
 
 def parse_segments(definition: Iterable[Any]) -> tuple[Segment, ...]:
-    """Validate a course definition (segments, mappings or tuples) and return its segments."""
+    """Validate a course definition (segments, mappings or tuples, or a course file's object form
+    ``{"segments": [...]}``) and return its segments."""
+    if isinstance(definition, Mapping) and set(definition) == {"segments"}:  # its keys were read as segments
+        definition = definition["segments"]
     if isinstance(definition, (str, bytes)) or not isinstance(definition, Iterable):
         raise ValueError(f"a course definition must be a list of segments, got {definition!r}")
     segments = tuple(_parse_segment(item, i) for i, item in enumerate(definition))
@@ -204,6 +207,9 @@ def course_definition(course: str | Path | Sequence[Any]) -> tuple[str, tuple[Se
             data = json.loads(path.read_text())
         except FileNotFoundError:
             raise ValueError(f"course file {str(path)!r} does not exist") from None
+        except OSError as err:  # a folder, an unreadable file: was a bare "[Errno 21] Is a directory", exit 1
+            raise ValueError(f"course file {str(path)!r} cannot be read ({err.strerror or err}); give a JSON file "
+                             "of segments") from None
         except (json.JSONDecodeError, UnicodeDecodeError) as err:
             raise ValueError(f"course file {str(path)!r} is not valid JSON: {err}") from None
         if isinstance(data, Mapping):

@@ -33,7 +33,7 @@ from terrain_gym.controller import (
 )
 from terrain_gym.courses import GRID_M, PROFILE_RESOLUTION_M, Course
 from terrain_gym.resources import asset_file
-from terrain_gym.robot import URDF_PARTS, WHEEL_JOINTS, robot_geometry
+from terrain_gym.robot import URDF_PARTS, WHEEL_JOINTS, RobotGeometry, robot_geometry
 from terrain_gym.terrains import OFF_COURSE, SINKAGE, TERRAIN_COLOURS
 from terrain_gym.trace import N_WHEELS, ContactTrace, TraceBuffer
 
@@ -120,6 +120,8 @@ class SimConfig:
 
 def check_speed(speed_mps: object, max_speed_mps: float) -> float:
     """Return ``speed_mps`` as a float, or raise ``ValueError`` saying what a speed must be."""
+    if isinstance(speed_mps, (bool, np.bool_, str, bytes)):  # True was 1.0 m/s, "0.5" 0.5 m/s
+        raise ValueError(f"speed must be a number in m/s, got {speed_mps!r}")
     try:
         value = float(speed_mps)  # type: ignore[arg-type]
     except (TypeError, ValueError):
@@ -238,9 +240,15 @@ class TerrainSimulator:
                  camera: bool = True) -> None:
         if gui:
             check_display()
+        if not isinstance(course, Course):  # a name or segments: an AttributeError deep inside before
+            raise TypeError(f"TerrainSimulator takes a built Course (e.g. make_course({course!r})), got "
+                            f"{type(course).__name__}")
+        if config is not None and not isinstance(config, SimConfig):
+            raise TypeError(f"config must be a SimConfig (e.g. SimConfig(physics_hz=240)), got {type(config).__name__}")
         self.course = course
         self.config = config or SimConfig()
         self.geometry = robot_geometry()
+        check_drivable(course, self.geometry)
         if gui:  # the GUI's start-up messages (OpenGL, X) are its diagnostics: left on
             self._client: BulletClient | None = BulletClient(connection_mode=pybullet.GUI)
         else:
@@ -636,6 +644,18 @@ class TerrainSimulator:
         """True once the robot's front is within 0.1 m of the path's end."""
         front = 0.5 * self.geometry.length_m + self.geometry.axle_ahead_m
         return self.progress_m() >= self.course.path_length_m - front - 0.1
+
+
+def check_drivable(course: Course, geometry: RobotGeometry | None = None) -> None:
+    """Refuse a course too short to drive: the robot spawns with its chassis 0.05 m into it and
+    is done when its front is 0.1 m from the end (:attr:`TerrainSimulator.finished`), so a course
+    needs 0.15 m plus the chassis length and the axle's offset for that, and 0.1 m more to drive."""
+    g = geometry or robot_geometry()
+    shortest = 0.15 + g.length_m + g.axle_ahead_m + 0.1
+    if course.path_length_m < shortest:  # drive's trace was empty (an IndexError), record a one-step episode
+        raise ValueError(f"course {course.name!r} is {course.path_length_m:.2f} m long: the robot spawns "
+                         f"{0.05 + 0.5 * g.length_m:.2f} m into a course and stops {0.1 + 0.5 * g.length_m + g.axle_ahead_m:.2f} m "
+                         f"before its end, so a course needs at least {shortest:.2f} m; lengthen its segments")
 
 
 def _inside(bounds: tuple[float, float, float, float], x: float, y: float) -> bool:

@@ -225,3 +225,35 @@ def test_bad_settings_and_step_counts_are_refused():
     sim.close()
     with pytest.raises(RuntimeError, match="closed"):
         sim.set_target_speed(0.3)
+
+
+def test_a_course_too_short_or_wrong_arguments_are_refused_by_name(tmp_path):
+    # A one-segment course of the shortest segment (0.6 m) spawned the robot finished: drive's
+    # trace was empty and it died on an IndexError; record wrote a one-step episode.
+    import json
+
+    import gymnasium as gym
+
+    short = make_course([("asphalt", 0.6)], seed=0)
+    with pytest.raises(ValueError, match=r"is 0\.60 m long: .* so a course needs at least 0\.7\d m; lengthen"):
+        TerrainSimulator(short)
+    with pytest.raises(TypeError, match=r"TerrainSimulator takes a built Course \(e\.g\. make_course\('campus'\)\)"):
+        TerrainSimulator("campus")
+    with pytest.raises(TypeError, match=r"config must be a SimConfig"):
+        TerrainSimulator(make_course("campus"), config={"physics_hz": 240})
+    with TerrainSimulator(make_course([("asphalt", 2.0)], seed=0), camera=False) as sim:
+        for bad in (True, "0.5"):  # taken as 1.0 and 0.5 m/s before
+            with pytest.raises(ValueError, match="speed must be a number in m/s"):
+                sim.set_target_speed(bad)
+    # The environment checks a course's layout when it is made (an overlap waited for reset),
+    # naming the file; the file's object form works from Python too; a folder is not a file.
+    overlap = tmp_path / "overlap.json"
+    overlap.write_text(json.dumps([["asphalt", 2.0], ["wood", 0.6, 90], ["cobble", 0.6, 90], ["carpet", 3.0, 90]]))
+    for course, message in ((overlap, r"course file '.*overlap\.json': malformed course: segment 3 \(carpet\) overlaps"),
+                            ([("asphalt", 0.6)], r"course: course 'custom' is 0\.60 m long")):
+        with pytest.raises(ValueError, match=message):
+            gym.make("TerrainGym/SpeedAdapt-v1", course=course, belief_source="oracle")
+    assert len(make_course({"segments": [("asphalt", 2.0), ("wood", 1.0)]}).patches) == 2
+    (tmp_path / "folder.json").mkdir()
+    with pytest.raises(ValueError, match=r"course file '.*folder\.json' cannot be read"):
+        make_course(tmp_path / "folder.json")

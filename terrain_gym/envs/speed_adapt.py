@@ -24,7 +24,7 @@ from terrain_gym.courses import NAMED_COURSES, Course, Segment, course_definitio
 from terrain_gym.envs.costs import PHYSICS_ONLY_WEIGHTS, STEP_S, CostTable, RewardWeights, StuckDetector
 from terrain_gym.envs.measure import StepMeasurement, VibrationSensor, measure_step
 from terrain_gym.envs.spectra import BANDS, log_spectrogram, n_frames
-from terrain_gym.simulator import SimConfig, TerrainSimulator, check_display
+from terrain_gym.simulator import SimConfig, TerrainSimulator, check_display, check_drivable
 from terrain_gym.terrains import TERRAIN_NAMES
 
 ENV_SIM_CONFIG = SimConfig(slip_sinkage=True, max_acceleration_mps2=3.0)
@@ -271,6 +271,13 @@ class SpeedAdaptEnv(gym.Env):
         # does not change the environment), and segments given as an iterator are kept.
         self._course_definition: tuple[str, tuple[Segment, ...]] | None = (
             None if isinstance(course, str) and course == "random" else course_definition(course))
+        if self._course_definition is not None:  # its layout (overlaps, length) now, not at the first reset
+            name, segments = self._course_definition
+            try:
+                check_drivable(Course(segments, np.random.default_rng(0), name=name))
+            except ValueError as err:
+                where = f"course file {str(course)!r}" if isinstance(course, (str, Path)) and name != course else "course"
+                raise ValueError(f"{where}: {err}") from None
         self.course_seed = course_seed
         self.bank = _environment_bank(bank, self._course_definition)
         self.obs_mode = obs_mode
