@@ -76,6 +76,18 @@ def test_shipped_cost_table_and_bad_tables(tmp_path):
         CostTable.load(tmp_path / "missing.json")
 
 
+def test_an_interrupted_record_leaves_no_empty_out_folder(tmp_path, monkeypatch, capsys):
+    import terrain_gym.envs.rollout as rollout
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(rollout, "run_episode", interrupted)
+    out = tmp_path / "rec"
+    assert main(["record", "--course", "all_terrains", "--belief-source", "oracle", "--out", str(out), "--quiet"]) == 130
+    assert not out.exists() and "interrupted" in capsys.readouterr().err
+
+
 def test_record_writes_audio_frames_and_figures(tmp_path, monkeypatch, capsys):
     course = tmp_path / "c.json"
     course.write_text(json.dumps([["asphalt", 1.5], ["cobble", 1.5]]))
