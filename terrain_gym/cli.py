@@ -37,13 +37,14 @@ def _cmd_drive(args: argparse.Namespace) -> int:
     from terrain_gym.fileio import write_json
     from terrain_gym.plots import trajectory_figure
 
-    from terrain_gym.simulator import SimConfig, check_speed
+    from terrain_gym.simulator import SimConfig, check_drivable, check_speed
 
     check_speed(args.speed, SimConfig().max_speed_mps)
     if args.speed < 0.05:  # the rolling sound's floor (RobotAcoustics.rolling_threshold_mps)
         raise ValueError(f"--speed {args.speed} m/s: a drive from start to finish needs at least 0.05 m/s "
                          "(standing still, the robot would never arrive)")
     course = make_course(args.course, seed=args.seed)
+    check_drivable(course)  # before --out is made
     check_writable_folder(args.out, "--out")  # now, not after the drive
     print(f"course {course.name}: {len(course.patches)} patches, {course.path_length_m:.1f} m; "
           f"target speed {args.speed} m/s")
@@ -61,9 +62,11 @@ def _cmd_drive(args: argparse.Namespace) -> int:
         "course": course.name, "speed_mps": args.speed, "seed": args.seed,
         "terrains": [s.as_dict() for s in stats],
     })
+    written = [out / "trajectory.png", out / "drive_summary.json"]
     if args.save_trace:
         trace.save(out / "trace.npz")
-    print(f"wrote {out / 'trajectory.png'} and {out / 'drive_summary.json'}")
+        written.append(out / "trace.npz")
+    print(f"wrote {', '.join(map(str, written[:-1]))} and {written[-1]}")
     return 0
 
 

@@ -237,6 +237,11 @@ def test_a_course_too_short_or_wrong_arguments_are_refused_by_name(tmp_path):
     short = make_course([("asphalt", 0.6)], seed=0)
     with pytest.raises(ValueError, match=r"is 0\.60 m long: .* so a course needs at least 0\.7\d m; lengthen"):
         TerrainSimulator(short)
+    from terrain_gym.cli import main
+
+    (tmp_path / "short.json").write_text(json.dumps([["asphalt", 0.6]]))
+    assert main(["drive", "--course", str(tmp_path / "short.json"), "--out", str(tmp_path / "d"), "--quiet"]) == 2
+    assert not (tmp_path / "d").exists()  # refused before --out was made
     with pytest.raises(TypeError, match=r"TerrainSimulator takes a built Course \(e\.g\. make_course\('campus'\)\)"):
         TerrainSimulator("campus")
     with pytest.raises(TypeError, match=r"config must be a SimConfig"):

@@ -73,6 +73,7 @@ def test_cli_drive_writes_figure_and_summary(tmp_path, capsys):
     printed = capsys.readouterr().out
     for name in ("asphalt", "carpet", "acc_z RMS", "effort Nm"):
         assert name in printed
+    assert f"drive_summary.json and {out / 'trace.npz'}" in printed  # the saved trace was left out of "wrote"
     png = (out / "trajectory.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     summary = json.loads((out / "drive_summary.json").read_text())
