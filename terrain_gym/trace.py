@@ -9,7 +9,9 @@ contact point (to sample the surface profile there) and the terrain and patch un
 from __future__ import annotations
 
 import os
+import zipfile
 from dataclasses import dataclass, fields
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -129,6 +131,9 @@ class ContactTrace:
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> "ContactTrace":
         """Read a trace written by :meth:`save`; a file of another kind raises ``ValueError``."""
+        if Path(path).is_file() and not zipfile.is_zipfile(path):  # numpy would say "pickled data: allow_pickle"
+            raise ValueError(f"{path}: not a contact trace (not an .npz archive; traces are written by "
+                             "ContactTrace.save, `terrain-gym drive --save-trace` and the dataset generator)")
         try:
             data = np.load(path)
         except (OSError, ValueError) as err:

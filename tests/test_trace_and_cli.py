@@ -34,9 +34,11 @@ def test_load_refuses_a_foreign_file(tmp_path):
     with pytest.raises(ValueError, match="missing arrays"):
         ContactTrace.load(other)
     junk = tmp_path / "junk.npz"
-    junk.write_bytes(b"not a zip")
-    with pytest.raises(ValueError, match="cannot read"):
+    junk.write_bytes(b"not a zip")  # numpy's own message spoke of pickled data and allow_pickle
+    with pytest.raises(ValueError, match=r"junk\.npz: not a contact trace \(not an \.npz archive"):
         ContactTrace.load(junk)
+    with pytest.raises(ValueError, match="cannot read a contact trace"):  # a missing file: numpy's error, named
+        ContactTrace.load(tmp_path / "nowhere.npz")
 
 
 def test_trace_fields_are_physically_consistent(all_terrains_drive):
