@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 from pathlib import Path
 from typing import Any
 
@@ -39,12 +38,11 @@ def run_demo(out: str | Path = "runs/demo", policy: str = "ppo", classifier: str
     from terrain_gym.envs import CAMPUS_ENV_ID
     from terrain_gym.envs.figures import belief_timeline, trajectory_map
     from terrain_gym.envs.rollout import run_episode
-    from terrain_gym.fileio import check_writable_folder, interrupts_deferred, write_json
+    from terrain_gym.fileio import check_writable_folder, interrupts_deferred, no_empty_folders_left, write_json
 
     folder = Path(out)
-    created = not folder.exists()
-    check_writable_folder(folder, "--out")  # now, not after the whole episode
-    try:
+    with no_empty_folders_left(folder):  # Ctrl-C or a bad --policy: no empty --out folder left behind
+        check_writable_folder(folder, "--out")  # now, not after the whole episode
         pol, obs_mode = load_policy(policy)
         env = gym.make(CAMPUS_ENV_ID, obs_mode=obs_mode, belief_source=classifier, return_audio=True,
                        **getattr(pol, "obs_kwargs", {}))  # a saved model's n_audio_clips (its card's)
@@ -53,11 +51,6 @@ def run_demo(out: str | Path = "runs/demo", policy: str = "ppo", classifier: str
                 log = run_episode(env, pol, seed=seed, keep_audio=True, on_step=lambda n: bar.update(1))
         finally:
             env.close()
-    except BaseException:  # Ctrl-C or a bad --policy: no empty --out folder left behind
-        if created:
-            with contextlib.suppress(OSError):
-                folder.rmdir()  # only if still empty
-        raise
     summary = {"policy": policy, "classifier": classifier, "course": log.course.name, "seed": seed,
                "steps": log.n_steps, **log.metrics(), "terrains": per_terrain_summary(log),
                "files": ["demo.wav", "trajectory.png", "belief_timeline.png", "summary.json"]}

@@ -21,7 +21,7 @@ from agents.policies import saved_model_algo
 from terrain_gym import __version__
 from terrain_gym.arguments import check_seed, check_whole
 from terrain_gym.envs import SPEED_ADAPT_ENV_ID
-from terrain_gym.fileio import atomic_path, check_writable_folder, interrupts_deferred, write_json
+from terrain_gym.fileio import atomic_path, check_writable_folder, interrupts_deferred, no_empty_folders_left, write_json
 
 ALGOS = ("ppo", "sac")
 
@@ -420,19 +420,16 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
     # --obs-mode or environment argument raises its own error here (not a broken pipe from the
     # worker processes) and leaves no empty --out folder behind.
     eval_env = _vec_env(AgentConfig(**{**asdict(cfg), "vec_env": "dummy"}), 1, cfg.seed + EVAL_ENV_SEED_OFFSET)
-    made = [d for d in (out, ckpt_dir) if not d.exists()]
     try:
-        card = _card(cfg, eval_env)
-        if latest is not None:
-            _check_resumed_card(out / "run.json", card)
-        check_writable_folder(out, "--out")
-        ckpt_dir.mkdir(exist_ok=True)
-        envs = _vec_env(cfg, cfg.n_envs, cfg.seed)
+        with no_empty_folders_left(out, ckpt_dir):  # workers that failed to start leave none behind
+            card = _card(cfg, eval_env)
+            if latest is not None:
+                _check_resumed_card(out / "run.json", card)
+            check_writable_folder(out, "--out")
+            ckpt_dir.mkdir(exist_ok=True)
+            envs = _vec_env(cfg, cfg.n_envs, cfg.seed)
     except BaseException:
         eval_env.close()
-        for folder in reversed(made):  # workers that failed to start leave no empty folders behind
-            with contextlib.suppress(OSError):
-                folder.rmdir()
         raise
     algo = {"ppo": PPO, "sac": SAC}[cfg.algo]
     if latest is not None:

@@ -138,10 +138,11 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
     path = resolve_checkpoint(checkpoint)
     loaded = load_checkpoint(path)
     manifest = read_manifest(data)
-    if clip_samples_of(manifest) != loaded.frontend.config.clip_samples:
-        fe, data_ms = loaded.frontend.config, 1000.0 * clip_samples_of(manifest) / loaded.frontend.config.sample_rate
+    data_clip = clip_samples_of(manifest)
+    if data_clip != loaded.frontend.config.clip_samples:
+        fe, data_ms = loaded.frontend.config, 1000.0 * data_clip / loaded.frontend.config.sample_rate
         raise ValueError(f"{checkpoint} classifies {fe.clip_ms:g} ms clips ({fe.clip_samples} samples); {data} holds "
-                         f"{data_ms:g} ms clips ({clip_samples_of(manifest)} samples): evaluate it on data generated "
+                         f"{data_ms:g} ms clips ({data_clip} samples): evaluate it on data generated "
                          f"with --clip-ms {fe.clip_ms:g}, or train a model on these with train-classifier")
     present = sorted({e["split"] for e in manifest["episodes"]})  # the episodes', as the loader reads them
     split = "test" if "test" in present else None

@@ -205,8 +205,7 @@ class StreamingClassifier:
 
 def _check_not_integer(audio: object) -> None:
     """Refuse integer samples (16-bit PCM read as such): the models take floats in [-1, 1]."""
-    kind = np.asarray(audio).dtype.kind if not isinstance(audio, np.ndarray) else audio.dtype.kind
-    if kind in "iu":
+    if np.asarray(audio).dtype.kind in "iu":  # no copy for an array (the streaming path's)
         raise ValueError("the audio holds integer samples: give floats in [-1, 1] (divide 16-bit samples by "
                          "32768, or read the file with terrain_gym.audio.wavio.read_audio)")
 

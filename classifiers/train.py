@@ -457,7 +457,7 @@ def _noisy_validation(model: DCNN, frontend: FrontEnd, data: WindowSet, cfg: Tra
 def evaluate(model: DCNN, frontend: FrontEnd, data: WindowSet, batch_size: int = 256) -> dict[str, Any]:
     """Accuracy, macro precision and recall, per-class recall and the confusion matrix."""
     model.eval()
-    truth, predicted = [], []
+    truth, predicted = [np.zeros(0, dtype=np.int64)], [np.zeros(0, dtype=np.int64)]  # so that no window concatenates
     cached = getattr(data, "log_specs", None) is not None
     for start in range(0, len(data), batch_size):
         rows = np.arange(start, min(start + batch_size, len(data)))
@@ -469,9 +469,7 @@ def evaluate(model: DCNN, frontend: FrontEnd, data: WindowSet, batch_size: int =
             logits = model(frontend(audio)).logits
         truth.append(labels.numpy())
         predicted.append(logits.argmax(-1).numpy())
-    empty = np.zeros(0, dtype=np.int64)
-    return metrics_from_confusion(confusion_of(np.concatenate(truth) if truth else empty,
-                                               np.concatenate(predicted) if predicted else empty))
+    return metrics_from_confusion(confusion_of(np.concatenate(truth), np.concatenate(predicted)))
 
 
 def _check_init_architecture(cfg: TrainConfig, theirs: DCNNConfig, window: int) -> None:

@@ -72,6 +72,21 @@ def interrupts_deferred() -> Iterator[None]:
         raise KeyboardInterrupt
 
 
+@contextlib.contextmanager
+def no_empty_folders_left(*folders: str | os.PathLike[str]) -> Iterator[None]:
+    """On an exception (Ctrl-C too) inside, remove those of ``folders`` that did not exist on
+    entry and are still empty, the last first (give a parent before its children): a command
+    that fails or is interrupted leaves no empty output folder behind."""
+    made = [Path(f) for f in folders if not Path(f).exists()]
+    try:
+        yield
+    except BaseException:
+        for folder in reversed(made):
+            with contextlib.suppress(OSError):
+                folder.rmdir()  # only if still empty
+        raise
+
+
 def remove_stale_temporaries(folder: str | os.PathLike[str], stem: str | None = None) -> int:
     """Delete the temporary files in ``folder`` whose writer process is gone, those of the file
     ``stem`` or (``None``) of any file: a run killed while writing left them, and a resumed run

@@ -383,8 +383,8 @@ class TerrainSimulator:
         heading = np.arctan2(nxt[1] - start[1], nxt[0] - start[0])
         d = np.array([math.cos(heading), math.sin(heading)])
         n = np.array([-d[1], d[0]])
-        # Rear of the chassis 0.05 m inside the course.
-        base_xy = start + (0.05 + 0.5 * g.length_m) * d
+        # Rear of the chassis SPAWN_INSET_M inside the course.
+        base_xy = start + _spawn_progress_m(g) * d
         offsets = [(a, b) for a in np.linspace(-0.5, 0.5, 5) * g.length_m
                    for b in np.linspace(-0.5, 0.5, 5) * (g.track_m + 0.05)]
         footprint = np.array([base_xy + a * d + b * n for a, b in offsets])
@@ -642,19 +642,35 @@ class TerrainSimulator:
     @property
     def finished(self) -> bool:
         """True once the robot's front is within 0.1 m of the path's end."""
-        front = 0.5 * self.geometry.length_m + self.geometry.axle_ahead_m
-        return self.progress_m() >= self.course.path_length_m - front - 0.1
+        return self.progress_m() >= self.course.path_length_m - _finish_distance_m(self.geometry)
+
+
+SPAWN_INSET_M = 0.05
+"""How far inside the course the chassis' rear is when the robot spawns."""
+FINISH_MARGIN_M = 0.1
+"""The robot has finished when its front is this close to the path's end."""
+MIN_DRIVE_M = 0.1
+"""The least a course must leave to drive between the spawn and the finish (:func:`check_drivable`)."""
+
+
+def _spawn_progress_m(g: RobotGeometry) -> float:
+    """Where along the path the chassis' centre (the progress point) is at the spawn."""
+    return SPAWN_INSET_M + 0.5 * g.length_m
+
+
+def _finish_distance_m(g: RobotGeometry) -> float:
+    """How far before the path's end the progress point is when the robot has finished."""
+    return FINISH_MARGIN_M + 0.5 * g.length_m + g.axle_ahead_m
 
 
 def check_drivable(course: Course, geometry: RobotGeometry | None = None) -> None:
-    """Refuse a course too short to drive: the robot spawns with its chassis 0.05 m into it and
-    is done when its front is 0.1 m from the end (:attr:`TerrainSimulator.finished`), so a course
-    needs 0.15 m plus the chassis length and the axle's offset for that, and 0.1 m more to drive."""
+    """Refuse a course too short to drive: one shorter than the spawn's progress, the finish
+    distance (:attr:`TerrainSimulator.finished`) and :data:`MIN_DRIVE_M` together."""
     g = geometry or robot_geometry()
-    shortest = 0.15 + g.length_m + g.axle_ahead_m + 0.1
+    shortest = _spawn_progress_m(g) + _finish_distance_m(g) + MIN_DRIVE_M
     if course.path_length_m < shortest:  # drive's trace was empty (an IndexError), record a one-step episode
         raise ValueError(f"course {course.name!r} is {course.path_length_m:.2f} m long: the robot spawns "
-                         f"{0.05 + 0.5 * g.length_m:.2f} m into a course and stops {0.1 + 0.5 * g.length_m + g.axle_ahead_m:.2f} m "
+                         f"{_spawn_progress_m(g):.2f} m into a course and stops {_finish_distance_m(g):.2f} m "
                          f"before its end, so a course needs at least {shortest:.2f} m; lengthen its segments")
 
 

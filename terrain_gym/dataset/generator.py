@@ -367,10 +367,15 @@ def generate_episode(root: str, params: GenerateParams, index: int, split: str) 
         "id": index, "name": episode_name(index), "split": split, "seed": plan.seed,
         "segments": [asdict(s) for s in plan.segments], "speeds_mps": list(plan.speeds_mps),
         "stops_s": list(plan.stops_s),
-        "locations": [index * LOCATIONS_PER_EPISODE + p.index for p in course.patches],
+        "locations": _locations(course, index),
         **_drive_record(course, labels, index), **_microphone_record(params, plan.seed),
     }
     return _write_episode(Path(root), episode_name(index), samples, labels, table, trace, heights, record)
+
+
+def _locations(course: Course, episode: int) -> list[int]:
+    """The global location ids of an episode's patches (what the labels' ``location`` holds)."""
+    return [episode * LOCATIONS_PER_EPISODE + p.index for p in course.patches]
 
 
 STANDING_MPS = 0.01
@@ -382,8 +387,7 @@ def _drive_record(course: Course, labels: dict[str, np.ndarray], episode: int) -
     segments' ``length_m`` is the plan, which the course snaps to its 2 cm grid) and the time both
     wheels stood on it (a planned stop needs room to brake, so a short segment may hold none)."""
     standing = np.abs(labels["speed_mps"]).max(axis=1) < STANDING_MPS
-    stood = [np.count_nonzero(standing & (labels["location"] == episode * LOCATIONS_PER_EPISODE + p.index).all(axis=1))
-             for p in course.patches]
+    stood = [np.count_nonzero(standing & (labels["location"] == loc).all(axis=1)) for loc in _locations(course, episode)]
     return {"patch_bounds_m": [[round(float(v), 6) for v in (p.x_min, p.x_max, p.y_min, p.y_max)] for p in course.patches],
             "stood_s": [round(n * LABEL_FRAME_S, 2) for n in stood]}
 

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 from pathlib import Path
 
 import numpy as np
 
 from terrain_gym.arguments import seed_arg
-from terrain_gym.fileio import check_writable_file, check_writable_folder
+from terrain_gym.fileio import check_writable_file, check_writable_folder, no_empty_folders_left
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
@@ -55,17 +54,12 @@ def _cmd_record(args: argparse.Namespace) -> int:
     env = gym.make(SPEED_ADAPT_ENV_ID, course=args.course, course_seed=args.course_seed, belief_source=args.belief_source,
                         noise=args.noise, snr_db=args.snr, microphone=args.mic, bank=args.bank, return_audio=True,
                         render_mode="rgb_array" if args.frame_every > 0 else None)
-    created = not Path(args.out).exists()
     try:
-        check_writable_folder(args.out, "--out")  # after the arguments' checks, before the episode
-        with tqdm(desc="recording", unit="step", disable=args.quiet, leave=False) as bar:
-            log = run_episode(env, constant_speed(args.speed, env.unwrapped.max_speed_mps), seed=args.seed, keep_audio=True,
-                              frame_every=args.frame_every, on_step=lambda n: bar.update(1))
-    except BaseException:  # Ctrl-C or a failed episode: no empty --out folder left behind (as the demo)
-        if created:
-            with contextlib.suppress(OSError):
-                Path(args.out).rmdir()  # only if still empty
-        raise
+        with no_empty_folders_left(args.out):  # Ctrl-C or a failed episode: no empty --out folder left behind
+            check_writable_folder(args.out, "--out")  # after the arguments' checks, before the episode
+            with tqdm(desc="recording", unit="step", disable=args.quiet, leave=False) as bar:
+                log = run_episode(env, constant_speed(args.speed, env.unwrapped.max_speed_mps), seed=args.seed,
+                                  keep_audio=True, frame_every=args.frame_every, on_step=lambda n: bar.update(1))
     finally:
         env.close()
     out = Path(args.out)

@@ -42,6 +42,9 @@ def speed_to_action(speed_mps: float, max_speed_mps: float = ENV_MAX_SPEED_MPS) 
     :meth:`SpeedAdaptEnv.action_to_speed`."""
     return np.array([2.0 * speed_mps / max_speed_mps - 1.0], dtype=np.float32)
 
+_SNR_OPTION = '(record\'s --snr, "snr_db" in --env-kwargs)'
+"""Where the commands take ``snr_db``, for its messages (train-agent has no --snr of its own)."""
+
 OBS_MODES = ("belief", "oracle", "blind", "audio")
 REWARD_MODES = ("physics", "belief", "oracle")
 SCALARS = ("speed_mps", "command_mps", "vibration_mps2", "slip_mps", "progress")
@@ -251,11 +254,11 @@ class SpeedAdaptEnv(gym.Env):
         if render_mode == "human":
             check_display()  # now, not as a hang in the first reset()
         if noise not in ("none", "aware") and snr_db is None:
-            raise ValueError(f"noise={noise!r} needs a finite snr_db in dB (record's --snr, \"snr_db\" in --env-kwargs), e.g. snr_db=10")
+            raise ValueError(f"noise={noise!r} needs a finite snr_db in dB {_SNR_OPTION}, e.g. snr_db=10")
         if demand is not None and noise == "none":
             raise ValueError("demand= gives the ambient noise: set noise to a category or 'aware', or drop demand")
         if snr_db is not None and noise in ("none", "aware"):  # it would be ignored silently
-            raise ValueError(f"snr_db= (record's --snr, \"snr_db\" in --env-kwargs) sets the SNR of one noise category; noise={noise!r} takes "
+            raise ValueError(f"snr_db= {_SNR_OPTION} sets the SNR of one noise category; noise={noise!r} takes "
                              "none ('aware' draws its own SNR for every clip): drop snr_db or name a category")
         if course_seed is not None:
             check_seed(course_seed, "course_seed")
@@ -276,14 +279,15 @@ class SpeedAdaptEnv(gym.Env):
             try:
                 check_drivable(Course(segments, np.random.default_rng(0), name=name))
             except ValueError as err:
-                where = f"course file {str(course)!r}" if isinstance(course, (str, Path)) and name != course else "course"
+                is_file = isinstance(course, Path) or (isinstance(course, str) and course not in NAMED_COURSES)
+                where = f"course file {str(course)!r}" if is_file else "course"
                 raise ValueError(f"{where}: {err}") from None
         self.course_seed = course_seed
         self.bank = _environment_bank(bank, self._course_definition)
         self.obs_mode = obs_mode
         self.reward_mode = reward_mode
         self.noise = noise
-        self.snr_db = None if snr_db is None else check_snr_db(snr_db, "snr_db (record's --snr, \"snr_db\" in --env-kwargs)")
+        self.snr_db = None if snr_db is None else check_snr_db(snr_db, f"snr_db {_SNR_OPTION}")
         self.microphone = microphone
         self.episode_microphone: MicrophoneSpec | None = None  # the drawn one with "random"; set by reset()
         self.return_audio = bool(return_audio)
