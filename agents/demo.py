@@ -38,7 +38,12 @@ def run_demo(out: str | Path = "runs/demo", policy: str = "ppo", classifier: str
     from terrain_gym.envs import CAMPUS_ENV_ID
     from terrain_gym.envs.figures import belief_timeline, trajectory_map
     from terrain_gym.envs.rollout import run_episode
-    from terrain_gym.fileio import check_writable_folder, interrupts_deferred, no_empty_folders_left, write_json
+    from terrain_gym.fileio import (
+        check_writable_folder,
+        interrupts_deferred,
+        no_empty_folders_left,
+        write_json,
+    )
 
     folder = Path(out)
     with no_empty_folders_left(folder):  # Ctrl-C or a bad --policy: no empty --out folder left behind

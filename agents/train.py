@@ -21,7 +21,13 @@ from agents.policies import saved_model_algo
 from terrain_gym import __version__
 from terrain_gym.arguments import check_seed, check_whole
 from terrain_gym.envs import SPEED_ADAPT_ENV_ID
-from terrain_gym.fileio import atomic_path, check_writable_folder, interrupts_deferred, no_empty_folders_left, write_json
+from terrain_gym.fileio import (
+    atomic_path,
+    check_writable_folder,
+    interrupts_deferred,
+    no_empty_folders_left,
+    write_json,
+)
 
 ALGOS = ("ppo", "sac")
 
