@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+import soundfile as sf
 
 from terrain_gym.audio.acoustics import RobotAcoustics
 from terrain_gym.audio.clips import record_terrain
@@ -104,6 +105,13 @@ def test_noise_settings_and_wav_helpers_refuse_nonsense(tmp_path, street_hum_dem
     with pytest.raises(ValueError, match="sample_rate must be a whole number of Hz"):
         read_audio(tmp_path / "ok.wav", sample_rate=0)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ok.wav"]  # nothing half-written
+    # write_wav stores what quantize_int16 gives, as the dataset generator's recordings do
+    # (libsndfile's own conversion floored 32768 x: one step apart on half of random samples)
+    audio = np.random.default_rng(0).uniform(-1.2, 1.2, 1000).astype(np.float32)
+    write_wav(tmp_path / "ok.wav", audio)
+    stored, _ = sf.read(str(tmp_path / "ok.wav"), dtype="int16")
+    np.testing.assert_array_equal(stored, quantize_int16(audio))
+    assert stored.max() == 32767 and stored.min() == -32768  # clipped beyond full scale
     for kwargs, message in ((dict(seconds=0.001), r"seconds must be in \[0.01, 600\]"),
                             (dict(seed=-1), "seed must be a whole number >= 0")):
         with pytest.raises(ValueError, match=message):

@@ -530,6 +530,32 @@ def test_playback_rate_follows_speed() -> None:
     assert centroid(same) == pytest.approx(centroid(band_noise(1.0, 800, 2500)), rel=0.1)
 
 
+def test_faster_playback_folds_nothing_back_below_nyquist() -> None:
+    """Played faster than recorded, treble goes beyond Nyquist and must leave, not fold back:
+    12-20 kHz played at 2x to 3.8x lands at 24-76 kHz, all of it above 22.05 kHz (before
+    0.24.0 it came out at full level, folded into 0.1-11 kHz). What stays under Nyquist
+    keeps its level, in every octave of rates."""
+    treble, middle = band_noise(1.0, 12_000, 20_000), band_noise(1.0, 1_000, 4_000)
+    for name, audio in (("treble", treble), ("middle", middle)):
+        bank = SampleBank({"cobble": [Recording(Path("n.wav"), audio, 0.5, 34)]})
+        at_own = GranularPlayer(bank, seed=2).render(0, *controls(SR, speed=0.5))
+        for speed in (0.6, 1.0, 1.2, 1.9):  # rates 1.2, 2, 2.4, 3.8: three octaves of copies
+            out = GranularPlayer(bank, seed=2).render(0, *controls(SR, speed=speed))
+            level = rms(out) / rms(at_own) / np.sqrt(speed / 0.5)  # the gain law taken out
+            if name == "treble":
+                assert level < 0.01, (speed, level)
+            else:
+                assert level == pytest.approx(1.0, abs=0.05), (speed, level)
+    # the copies follow the rate when it changes mid-render, chunk-exactly (see above)
+    speed = np.linspace(0.3, 1.9, SR)
+    force, terrain = np.full(SR, 34.0), np.full(SR, 4, dtype=np.int64)
+    player = GranularPlayer(SampleBank({"cobble": [Recording(Path("n.wav"), treble, 0.5, 34)]}), seed=3)
+    whole = render_chunks(player, [SR], speed, force, terrain)
+    np.testing.assert_array_equal(render_chunks(player, [997] * (SR // 997) + [SR % 997], speed, force, terrain), whole)
+    late = whole[int(0.4 * SR):]  # rate above 1.2x: silent but for the roll-off's edge
+    assert rms(late) < 0.01 * rms(whole[: int(0.05 * SR)])
+
+
 def test_gain_follows_force_and_speed() -> None:
     bank = SampleBank({"cobble": [Recording(Path("n.wav"), band_noise(1.0, 300, 3000), 0.5, 34)]})
     n = SR

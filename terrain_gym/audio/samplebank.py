@@ -42,7 +42,12 @@ windows sum to one) and takes every parameter from the controls at its start sam
   and kept while it stays the same, so consecutive grains continue one texture;
 - playback rate ``r = |v| / v_rec``, clamped to ``[min_rate, max_rate]`` (0.1x to 4x by
   default); the source is resampled by linear interpolation, so pitch and spectral content move
-  with speed;
+  with speed. Above 1x a grain reads a copy of the recording low-passed for its octave of rates
+  (``r`` in ``(2**(k-1), 2**k]`` reads copy ``k``, cut at ``sample_rate / 2**(k+1)``), so that
+  nothing folds back below Nyquist: played at 2.4x, a recording's treble above 4.6 kHz would
+  land at up to 2.4 times its frequency, and beyond 22.05 kHz fold into the band a classifier
+  reads (white noise: 39 % of the output's power in 0.1-11 kHz was such alias before 0.24.0). Every
+  copy keeps what lands below a quarter of the sample rate (11 kHz), at any rate;
 - gain ``sqrt((F / F_rec) * (|v| / v_rec))`` (the rolling gain law: acoustic power proportional
   to the mechanical power ``F v`` fed into the contact), zero below ``min_speed_mps`` and for
   terrain ``-1`` (off the course / no contact);
@@ -569,7 +574,9 @@ class GranularPlayer:
         are masked, yet short against the grain, so slower texture continues.
     min_rate, max_rate : float
         Clamp of the playback rate ``|v| / v_rec`` (0.1x to 4x by default: beyond 4x a 40 ms
-        grain would read 160 ms of source and smear transients).
+        grain would read 160 ms of source and smear transients). The player holds
+        ``1 + ceil(log2(max_rate))`` copies of the bank (three by default): the recordings and
+        one anti-aliased copy per octave of rates above 1x.
     min_speed_mps : float
         Below this ground speed (m/s) a grain is silent (0.1 m/s: the slowest speed the paper
         recorded; a wheel rolling slower makes no usable sound).
@@ -618,7 +625,8 @@ class GranularPlayer:
         # All recordings in one flat array, each followed by a cyclic copy of its start long
         # enough for the farthest read of one grain (+4: interpolation partner and rounding).
         pad = int(math.ceil(self._max_rate * (self._len - 1))) + 4
-        chunks: list[np.ndarray] = []
+        levels = 1 + _rate_level(self._max_rate)
+        chunks: list[list[np.ndarray]] = [[] for _ in range(levels)]  # per level, per recording
         self._recs: list[tuple[int, int, float, float, float]] = []  # base, len, v, F, offset
         self._terrain_recs: dict[int, tuple[int, int]] = {}  # class -> (first, count)
         base = 0
@@ -629,12 +637,14 @@ class GranularPlayer:
             self._terrain_recs[t] = (len(self._recs), len(recs))
             for rec in recs:
                 n = rec.audio.size
-                chunks.append(np.resize(rec.audio, n + pad))  # np.resize repeats cyclically
+                for level in range(levels):  # np.resize repeats cyclically
+                    chunks[level].append(np.resize(_octave_copy(rec.audio, level), n + pad))
                 # A random start per recording, so different seeds read different parts.
                 offset = _uniform(self._key, len(self._recs), _STREAM_OFFSET) * n
                 self._recs.append((base, n, rec.speed_mps, rec.normal_force_n, offset))
                 base += n + pad
-        flat = np.concatenate(chunks).astype(np.float32)
+        self._level_size = base  # copy k of recording i starts at base_i + k * _level_size
+        flat = np.concatenate([c for level in chunks for c in level]).astype(np.float32)
         # Interleave each sample with its forward difference: one complex64 gather fetches both
         # ends of a linear interpolation.
         self._table = np.empty(flat.size, dtype=np.complex64)
@@ -843,8 +853,9 @@ class GranularPlayer:
                 jitter = (2.0 * _uniform(key, k, _STREAM_JITTER) - 1.0) * self._jitter
                 pos = (offset + dist * _DIST_QUANTUM / v_rec + jitter) % length
                 whole = math.floor(pos)
-                params.append((pos - whole, min(max(ratio, lo), hi),
-                               math.sqrt(f / f_rec * ratio), base + whole))
+                rate = min(max(ratio, lo), hi)
+                params.append((pos - whole, rate, math.sqrt(f / f_rec * ratio),
+                               base + _rate_level(rate) * self._level_size + whole))
             else:
                 params.append((0.0, 0.0, 0.0, 0))
             dist += seg[j + lead]
@@ -875,6 +886,28 @@ class GranularPlayer:
         y += ends.real  # linear interpolation a + frac * (b - a)
         y *= self._window[None, :] * p[:, 2].astype(np.float32)[:, None]
         return y
+
+
+def _rate_level(rate: float) -> int:
+    """The anti-aliased copy a grain at playback ``rate`` reads: 0 (the recording) up to 1x,
+    ``k`` for rates in ``(2**(k-1), 2**k]``."""
+    return 0 if rate <= 1.0 else math.ceil(math.log2(rate))
+
+
+def _octave_copy(audio: np.ndarray, level: int) -> np.ndarray:
+    """``audio`` low-passed for the rates of ``level`` (:func:`_rate_level`): flat up to
+    ``sample_rate / 2**(level+1)``, which those rates raise to Nyquist at most, and a
+    raised-cosine roll-off to zero at 1.1 times that, whose little alias lands above 0.45 of
+    the sample rate (19.8 kHz), outside the band a classifier reads. Zero-phase and cyclic (a
+    product of spectra over the whole recording), since the player loops the recording."""
+    if level == 0:
+        return audio
+    n = audio.size
+    spectrum = np.fft.rfft(audio.astype(np.float64))
+    cut = 0.5 / 2 ** level  # cycles per sample
+    roll = np.clip((np.fft.rfftfreq(n) - cut) / (0.1 * cut), 0.0, 1.0)
+    spectrum *= 0.5 + 0.5 * np.cos(np.pi * roll)
+    return np.fft.irfft(spectrum, n).astype(np.float32)
 
 
 # ---------------------------------------------------------------------- benchmark helper

@@ -126,11 +126,14 @@ def write_wav(path: str | os.PathLike[str], audio: np.ndarray, sample_rate: int 
         raise ValueError(f"write_wav expects mono audio of shape (n,), got {x.shape}")
     if not np.all(np.isfinite(x)):
         raise ValueError("audio contains NaN or infinite samples; refusing to write it")
-    _write_pcm16(path, np.clip(x, -1.0, 1.0), sample_rate)
+    # quantize_int16, as the dataset generator's files: libsndfile's own conversion floors
+    # (32768 x), a half-step offset, and stored 54 % of random samples one step apart from them.
+    _write_pcm16(path, quantize_int16(x), sample_rate)
 
 
 def quantize_int16(audio: np.ndarray) -> np.ndarray:
-    """Float audio in [-1, 1] to int16 (``round(x * 32767)``, clipped): what a 16-bit WAV holds."""
+    """Float audio in [-1, 1] to int16 (``round(x * 32767)``, clipped): what every 16-bit WAV
+    this package writes holds (:func:`write_wav` and the dataset generator's recordings)."""
     raw = np.asarray(audio)
     if raw.dtype.kind != "f":
         raise ValueError(f"quantize_int16 expects float audio in [-1, 1], got {raw.dtype} samples")
