@@ -44,6 +44,9 @@ class AgentConfig:
     eval_every, eval_episodes : evaluation callback period (total steps) and episodes, on
         held-out seeds of the same environment.
     checkpoint_every : total steps between checkpoints (``DIR/checkpoints``, for ``--resume``).
+    keep_checkpoints : how many of the newest checkpoints stay (0: every one). Three: a resume
+        falls back on an older one when the newest is damaged, and a long run does not fill the
+        disk (SAC's are 3 MB each: 10 M steps would leave 2,000 of them, 6 GB).
     buffer_size : SAC's replay buffer, in transitions (SB3's default); saved with each checkpoint.
     timesteps : steps to train, rounded up: PPO ends on a whole rollout of ``n_steps x n_envs``
         steps, SAC steps all ``n_envs`` environments at once; the card records the steps done.
@@ -61,6 +64,7 @@ class AgentConfig:
     eval_every: int = 5_000
     eval_episodes: int = 3
     checkpoint_every: int = 5_000
+    keep_checkpoints: int = 3
     vec_env: str = "subproc"  # subproc (one process per env) or dummy (in-process)
     buffer_size: int = 1_000_000
 
@@ -76,6 +80,8 @@ class AgentConfig:
         if self.algo == "ppo" and self.n_steps * self.n_envs < 2:  # PPO's advantage normalisation needs two
             raise ValueError(f"PPO needs n_steps x --envs >= 2 steps a rollout, got {self.n_steps} x {self.n_envs}")
         check_seed(self.seed, "--seed")
+        if isinstance(self.keep_checkpoints, bool) or not isinstance(self.keep_checkpoints, int) or self.keep_checkpoints < 0:
+            raise ValueError(f"--keep-checkpoints must be a whole number >= 0 (0 keeps every one), got {self.keep_checkpoints!r}")
         if self.vec_env not in ("subproc", "dummy"):
             raise ValueError(f"unknown vec_env {self.vec_env!r}; choose subproc or dummy")
         if not (isinstance(self.gamma, (int, float)) and 0.0 < self.gamma <= 1.0):
@@ -190,11 +196,12 @@ def _buffer_path(checkpoint: Path) -> Path:
     return checkpoint.with_name(checkpoint.name.replace("model_", "model_replay_buffer_", 1)).with_suffix(".pkl")
 
 
-def _save_checkpoint(model, folder: Path) -> Path:
+def _save_checkpoint(model, folder: Path, keep: int) -> Path:
     """Write ``folder/model_N_steps.zip`` (SB3's ``CheckpointCallback`` name) to a temporary file
     and rename it: a run killed while saving leaves no truncated newest checkpoint for ``--resume``.
     An off-policy algorithm's (SAC's) replay buffer is saved beside it the same way, only the
-    newest kept (SAC's default buffer pickles to 100+ MB)."""
+    newest kept (SAC's default buffer pickles to 100+ MB); of the checkpoints, the newest ``keep``
+    stay (0: all)."""
     from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
     path = folder / f"model_{model.num_timesteps}_steps.zip"
@@ -208,17 +215,23 @@ def _save_checkpoint(model, folder: Path) -> Path:
         for old in folder.glob("model_replay_buffer_*_steps.pkl"):
             if old != buffer:
                 old.unlink(missing_ok=True)
+    if keep:
+        steps = {p: _checkpoint_steps(p) for p in folder.glob("model_*_steps.zip")}
+        numbered = sorted((p for p, n in steps.items() if n.isdigit()), key=lambda p: int(steps[p]))
+        for old in numbered[:-keep]:
+            if old != path:
+                old.unlink(missing_ok=True)
     return path
 
 
-def _atomic_checkpoints(save_freq: int, folder: Path):
+def _atomic_checkpoints(save_freq: int, folder: Path, keep: int):
     """SB3's ``CheckpointCallback``, each checkpoint written by :func:`_save_checkpoint`."""
     from stable_baselines3.common.callbacks import CheckpointCallback
 
     class AtomicCheckpoint(CheckpointCallback):
         def _on_step(self) -> bool:
             if self.n_calls % self.save_freq == 0:
-                _save_checkpoint(self.model, folder)
+                _save_checkpoint(self.model, folder, keep)
             return True
     return AtomicCheckpoint(save_freq=save_freq, save_path=str(folder), name_prefix="model")
 
@@ -471,7 +484,7 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
         _continue_evaluations(evaluation, out / "eval" / "evaluations.npz", model.num_timesteps)
     callbacks = CallbackList([
         _progress_callback(cfg.timesteps, model.num_timesteps, enabled=progress),
-        _atomic_checkpoints(period, ckpt_dir),
+        _atomic_checkpoints(period, ckpt_dir, cfg.keep_checkpoints),
         evaluation,
     ])
     remaining = cfg.timesteps - model.num_timesteps
@@ -498,7 +511,7 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
     except KeyboardInterrupt:
         # The weights of the last update, as a periodic checkpoint holds them: an interrupted run
         # loses only the steps collected since that update.
-        saved = _save_checkpoint(model, ckpt_dir)
+        saved = _save_checkpoint(model, ckpt_dir, cfg.keep_checkpoints)
         print(("\n" if progress else "")  # off the progress bar's line
               + f"interrupted at {model.num_timesteps} steps; saved {saved}. Continue with the same command and "
               "--resume", file=sys.stderr)

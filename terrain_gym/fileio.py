@@ -37,7 +37,8 @@ def atomic_path(path: str | os.PathLike[str], suffix: str = "") -> Iterator[Path
         # 255-byte limit gets a shortened (still recognisable) prefix. It carries the writer's
         # process id, so that a later write of the same file removes what a killed one left.
         stem = target.name[:120]
-        remove_stale_temporaries(folder, stem)
+        if not getattr(_sweeps, "deferred", False):
+            remove_stale_temporaries(folder, stem)
         fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{stem}.{os.getpid()}.", suffix=suffix + ".tmp")
     except OSError as err:
         raise OSError(f"cannot write to folder {str(folder)!r}: {_why(folder, err)}") from err
@@ -51,6 +52,24 @@ def atomic_path(path: str | os.PathLike[str], suffix: str = "") -> Iterator[Path
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
+
+
+_sweeps = threading.local()
+
+
+@contextlib.contextmanager
+def stale_sweeps_deferred() -> Iterator[None]:
+    """Inside the block, :func:`atomic_path` does not look for a killed writer's temporaries of
+    the file it writes. That look lists the whole folder, about 1 us an entry (10 ms a write
+    beside 10,000 files), so a writer of many files into one folder sweeps the folders with
+    :func:`remove_stale_temporaries` itself, once at its start and once at its end (the dataset
+    generator's episodes)."""
+    before = getattr(_sweeps, "deferred", False)
+    _sweeps.deferred = True
+    try:
+        yield
+    finally:
+        _sweeps.deferred = before
 
 
 @contextlib.contextmanager

@@ -119,8 +119,9 @@ def test_evaluation_is_deterministic(short_course):
     assert a == b
 
 
-@pytest.mark.slow
 def test_tiny_ppo_beats_constant_slow(tmp_path):
+    # The default run's one check that SB3 PPO learns (about 16 s): 1,024 steps give returns of
+    # 1.2-1.5 on two courses against -0.6 for the slow rule, over training seeds 0-2.
     from agents.train import AgentConfig, train_agent
 
     easy = [["asphalt", 3.0], ["linoleum", 3.0]]
@@ -200,7 +201,9 @@ def test_train_agent_resumes_from_the_newest_readable_checkpoint(tmp_path, short
     assert re.search(r"skipping .*model_96_steps.zip: truncated or corrupt", said), said
     assert re.search(r"resuming from .*model_64_steps.zip \(64 steps done\)", said), said
     assert json.loads((out / "model.json").read_text())["timesteps"] == 128
-    assert sorted(p.name for p in ckpts.iterdir()) == sorted([*names, "model_128_steps.zip"])  # the damaged one rewritten
+    # The damaged one rewritten; the oldest removed, as the newest three stay (keep_checkpoints).
+    assert sorted(p.name for p in ckpts.iterdir()) == sorted([*names[1:], "model_128_steps.zip"])
+    assert newest.stat().st_size > 1000
     # A finished run extended with --resume goes on from its model.zip: the checkpoint of 128 steps
     # was written before the last rollout's update (it resumed from there before session 25).
     train_agent(AgentConfig(timesteps=160, **kw), resume=True, progress=False)
@@ -444,6 +447,8 @@ def test_sac_checkpoints_keep_the_newest_replay_buffer_for_resume(tmp_path, shor
     # Only the newest buffer is kept (SAC's default one pickles to 100+ MB), and no temporary file.
     assert sorted(p.name for p in ckpts.iterdir()) == \
         ["model_32_steps.zip", "model_64_steps.zip", "model_replay_buffer_64_steps.pkl"]
+    with pytest.raises(ValueError, match=r"--keep-checkpoints must be a whole number >= 0 \(0 keeps every one\), got -1"):
+        AgentConfig(timesteps=64, **{**kw, "keep_checkpoints": -1})
     train_agent(AgentConfig(timesteps=96, **kw), resume=True, progress=False)
     said = capsys.readouterr().out
     # SB3 calls the callback before it stores the step's transition: the buffer of step 64 holds 63.

@@ -185,6 +185,14 @@ def test_environment_arguments_that_would_be_ignored_or_fail_later(tmp_path):
     with pytest.raises(ValueError, match="max_speed_mps must be positive"):
         constant_speed(0.0, max_speed_mps=0.0)
     env.close()
+    # Without keep_audio the log keeps no clip, and the policy still hears each one in its info.
+    env = SpeedAdaptEnv(course=[("asphalt", 2.0)], belief_source="oracle", return_audio=True)
+    heard = []
+    drive = constant_speed(0.5)
+    log = run_episode(env, lambda obs, info: heard.append(info.get("audio")) or drive(obs, info), seed=0, max_steps=4)
+    assert heard[0] is None and all(clip.shape == (8820,) for clip in heard[1:]) and len(heard) == 4
+    assert log.audio == []
+    env.close()
 
 
 def test_figures_are_written_in_the_format_their_suffix_names_and_closed(tmp_path):

@@ -19,7 +19,11 @@ import numpy as np
 import pytest
 
 from terrain_gym.audio.bankgen import DEFAULT_BANK_PARTS
+from terrain_gym.audio.microphones import seeded_microphone
+from terrain_gym.audio.renderer import AcousticRenderer
+from terrain_gym.audio.wavio import quantize_int16
 from terrain_gym.cli import main
+from terrain_gym.courses import Course, Segment
 from terrain_gym.dataset.episodes import assign_splits, check_distinct_courses, plan_episode
 from terrain_gym.dataset.generator import GenerateParams, build_manifest, generate, render_traces
 from terrain_gym.dataset.shards import DatasetError, read_manifest, read_shard, verify_dataset
@@ -88,6 +92,15 @@ def test_labels_align_with_audio_and_the_course(dataset):
         t, terrain = labels["time_s"], labels["terrain"]
     trace = ContactTrace.load(dataset / episode["trace"])
     assert len(t) == len(audio) // 441
+    # 10 ms frames, each labelled at its centre: frame i covers samples [441 i, 441 (i + 1)).
+    np.testing.assert_allclose(t, (np.arange(len(t)) + 0.5) * 0.01, rtol=0, atol=1e-9)
+    # The recording is the saved trace rendered from its first sample, not shifted against the
+    # trace that the labels come from: render it again here, in one piece.
+    assert manifest["parameters"]["noise"] == "none"
+    course = Course([Segment(**s) for s in episode["segments"]], np.random.default_rng(episode["seed"]),
+                    name=episode["name"])
+    mic = seeded_microphone(manifest["parameters"]["mic"], episode["seed"])
+    assert np.array_equal(audio, quantize_int16(AcousticRenderer(course, mic, seed=episode["seed"]).render(trace)))
     # The label at time t is the terrain under the wheel at time t (the trace row of t).
     rows = np.searchsorted(trace.time_s, t - 1e-9)
     assert np.array_equal(terrain, trace.terrain_index[rows])
@@ -111,6 +124,22 @@ def test_same_bytes_with_two_workers(dataset, tmp_path):
     other = tmp_path / "two_workers"
     generate(other, PARAMS, workers=2)
     assert _files(other) == _files(dataset)
+    # Workers finish in any order, and with three alike episodes the first usually finishes
+    # first: the manifest must not depend on the order the records come in.
+    records = [json.loads(p.read_text()) for p in sorted((dataset / "episodes").glob("*.json"))]
+    parameters = read_manifest(dataset)["parameters"]
+    write_json(tmp_path / "reversed.json", build_manifest(dataset, parameters, records[::-1]))
+    assert (tmp_path / "reversed.json").read_bytes() == (dataset / "manifest.json").read_bytes()
+
+
+def test_noise_and_a_bank_give_the_same_bytes_with_two_workers(dataset, tmp_path):
+    # Each worker process keeps its own noise recordings and sample bank (read once per
+    # process): the bytes must not depend on which process rendered an episode.
+    one = render_traces(dataset, tmp_path / "one", noise="aware", bank="default", workers=1)
+    two = render_traces(dataset, tmp_path / "two", noise="aware", bank="default", workers=2)
+    assert one == two and _files(tmp_path / "one") == _files(tmp_path / "two")
+    noise = np.concatenate([read_shard(tmp_path / "one" / e["shard"])["noise"] for e in one["episodes"]])
+    assert len(set(noise.tolist())) > 1  # noise-aware: categories drawn per clip
 
 
 def test_killed_run_resumes_to_the_same_result(dataset, tmp_path):
@@ -684,15 +713,21 @@ def test_realised_drive_figures_add_up_to_the_manifest(dataset, capsys):
     assert main([str(dataset)]) == 0 and "class segments" in capsys.readouterr().out
 
 
-def test_a_failed_episode_stops_the_worker_pool_without_running_the_queued_ones():
-    # One job fails at once (time.sleep(-1): ValueError); leaving the pool used to wait for all
-    # the others (hours of episodes before a full disk was told). Queued jobs are now cancelled.
-    import time
+def _mark_then_sleep(folder: str, index: int, seconds: float) -> None:
+    """A job for the worker-pool test: leaves a mark that it started, then sleeps (a negative
+    time fails at once, as time.sleep does)."""
+    Path(folder, str(index)).touch()
+    time.sleep(seconds)
 
+
+def test_a_failed_episode_stops_the_worker_pool_without_running_the_queued_ones(tmp_path):
+    # One job fails at once (time.sleep(-1): ValueError); leaving the pool used to wait for all
+    # the others (hours of episodes before a full disk was told). Queued jobs are now cancelled:
+    # counted by the marks the jobs leave, not timed, so that a slow machine passes too.
     from terrain_gym.dataset.generator import _execute
 
-    jobs = [(-1,)] + [(2.0,)] * 60  # 60 s of sleeps over two workers: at least 60 s if all ran
-    start = time.perf_counter()
+    jobs = [(str(tmp_path), 0, -1.0)] + [(str(tmp_path), i, 1.0) for i in range(1, 61)]
     with pytest.raises(ValueError, match="non-negative"):
-        list(_execute(time.sleep, jobs, workers=2, backend="local"))
-    assert time.perf_counter() - start < 40  # spawn and the two jobs in flight: about 5 s
+        list(_execute(_mark_then_sleep, jobs, workers=2, backend="local"))
+    started = len(list(tmp_path.iterdir()))
+    assert 1 <= started <= 10, f"{started} of 61 jobs ran after the first failed"  # the pool's queue holds a few

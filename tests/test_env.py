@@ -124,6 +124,10 @@ def test_reward_terms_follow_their_definitions(reward_mode):
         assert set(terms) == {"progress", "time", "vibration", "slip", "energy", "stuck", "zone"}
         assert reward == pytest.approx(sum(terms.values()), abs=1e-12)
         truth = info["terrain_index"]
+        # The zone is the true terrain's, whatever the belief says (tested with a belief that is not the truth).
+        zone = limits[truth] if truth >= 0 else np.inf
+        assert info["speed_limit_mps"] == zone
+        assert info["over_speed_limit"] == (info["speed_mps"] > zone)
         if reward_mode == "physics":
             vibration = max(0.0, info["vibration_mps2"] - w.vibration_limit_mps2)
             slip = info["slip_mps"]
@@ -151,10 +155,20 @@ def test_reward_terms_follow_their_definitions(reward_mode):
     env.close()
 
 
+def heard_as_asphalt(clip: np.ndarray) -> np.ndarray:
+    """A belief source that is always wrong on a floor: asphalt, an outdoor class without a zone."""
+    return np.eye(len(TERRAIN_NAMES))[TERRAIN_NAMES.index("asphalt")]
+
+
+@pytest.mark.parametrize("belief_source", ["oracle", heard_as_asphalt])
 @pytest.mark.parametrize("reward_mode", REWARD_MODES)
-def test_speed_zone_charges_speed_over_the_indoor_limit(reward_mode):
+def test_speed_zone_charges_speed_over_the_indoor_limit(reward_mode, belief_source):
+    # The zone is the floor's, the one under the robot, whatever the belief says; the belief
+    # only enters the zone term in belief mode (expected over the belief: none for asphalt).
+    wrong = belief_source != "oracle"
+
     def zone_cost(env_id: str, speed: float) -> tuple[float, bool]:
-        env = gym.make(env_id, course=[Segment("linoleum", 6.0)], course_seed=0, belief_source="oracle",
+        env = gym.make(env_id, course=[Segment("linoleum", 6.0)], course_seed=0, belief_source=belief_source,
                        reward_mode=reward_mode)
         env.reset(seed=0)
         costs, over = [], False
@@ -170,7 +184,11 @@ def test_speed_zone_charges_speed_over_the_indoor_limit(reward_mode):
         return float(np.mean(costs)), over
 
     cost, over = zone_cost(ENV_IDS[0], 1.0)
-    assert over and cost == pytest.approx(2.0 * 0.5 * 0.2, rel=0.1)  # zone weight x 0.5 m/s over x 200 ms
+    assert over
+    if wrong and reward_mode == "belief":
+        assert cost == 0.0  # the belief's zone: asphalt has none
+    else:
+        assert cost == pytest.approx(2.0 * 0.5 * 0.2, rel=0.1)  # zone weight x 0.5 m/s over x 200 ms
     assert zone_cost(ENV_IDS[0], 0.45) == (0.0, False)
     assert zone_cost(LEGACY_ENV_IDS[0], 1.0)[0] == 0.0  # -v0: physics costs only
 
@@ -776,3 +794,35 @@ def test_speed_to_action_inverts_action_to_speed_at_any_top_speed():
                 assert env.action_to_speed(speed_to_action(v, env.max_speed_mps)) == pytest.approx(v, abs=1e-6)
         finally:
             env.close()
+
+
+def test_the_clips_are_one_continuous_recording():
+    # Each step's clip continues the last one: the renderer's delays, filters and controls carry
+    # over, so the clips joined are the episode's trace rendered in one piece (the first clip
+    # front-padded to 200 ms, as the environment does).
+    import copy
+
+    from terrain_gym.trace import ContactTrace
+
+    env = SpeedAdaptEnv(course=SHORT, belief_source="oracle", microphone="shotgun", return_audio=True)
+    env.reset(seed=0)
+    fresh = copy.deepcopy(env._renderer)  # as reset left it
+    traces, sizes = [], []
+    render = env._renderer.render_capsule
+
+    def spy(trace):
+        out = render(trace)
+        traces.append(trace)
+        sizes.append(out.size)
+        return out
+
+    env._renderer.render_capsule = spy
+    clips = [env.step(speed_action(v))[4]["audio"] for v in (0.6, 0.9, 1.2, 0.3, 0.8, 1.0)]
+    env.close()
+    n = clips[0].size
+    assert sizes[1:] == [n] * (len(clips) - 1)  # only the first clip is short of 200 ms
+    capsule = fresh.render_capsule(ContactTrace.concatenate(traces))
+    assert capsule.size == sum(sizes)
+    first = np.pad(capsule[: sizes[0]], (n - sizes[0], 0))[-n:]
+    expected = fresh.microphone(np.concatenate([first, capsule[sizes[0]:]])).astype(np.float32)
+    np.testing.assert_array_equal(np.concatenate(clips), expected)

@@ -143,5 +143,11 @@ def test_a_killed_writers_temporary_file_is_removed_by_the_next_write(tmp_path):
     other.write_text("{}")
     longer = tmp_path / f".r.json.5.{dead}.abc12345.tmp"  # the temporary of "r.json.5", whose name begins alike
     longer.write_text("{}")
+    # A writer of many files that sweeps its folders itself defers the look (it lists the folder).
+    from terrain_gym.fileio import stale_sweeps_deferred
+
+    with stale_sweeps_deferred():
+        write_json(tmp_path / "r.json", {"a": 0})
+    assert stale.exists()
     write_json(tmp_path / "r.json", {"a": 1})
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["r.json", mine.name, other.name, longer.name])

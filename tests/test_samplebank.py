@@ -556,6 +556,15 @@ def test_faster_playback_folds_nothing_back_below_nyquist() -> None:
     assert rms(late) < 0.01 * rms(whole[: int(0.05 * SR)])
 
 
+def test_players_of_one_bank_share_its_table() -> None:
+    # The environment makes two players at every reset: the bank's copies are made once.
+    bank = memory_bank()
+    a, b = GranularPlayer(bank, seed=1), GranularPlayer(bank, seed=2)
+    assert a._table is b._table and not a._table.flags.writeable
+    assert GranularPlayer(bank, seed=1, max_rate=8.0)._table is not a._table  # one more copy, another pad
+    assert GranularPlayer(memory_bank(), seed=1)._table is not a._table  # another bank
+
+
 def test_gain_follows_force_and_speed() -> None:
     bank = SampleBank({"cobble": [Recording(Path("n.wav"), band_noise(1.0, 300, 3000), 0.5, 34)]})
     n = SR

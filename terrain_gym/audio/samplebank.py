@@ -79,6 +79,7 @@ import tempfile
 import time
 import unicodedata
 import warnings
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
@@ -622,36 +623,19 @@ class GranularPlayer:
         j = np.arange(self._len, dtype=np.float64)
         self._window = (0.5 - 0.5 * np.cos(2.0 * np.pi * j / self._len)).astype(np.float32)
         self._ramp = np.arange(self._len, dtype=np.float32)
-        # All recordings in one flat array, each followed by a cyclic copy of its start long
-        # enough for the farthest read of one grain (+4: interpolation partner and rounding).
+        # All recordings in one flat table (see _bank_table), shared by the players of one bank.
         pad = int(math.ceil(self._max_rate * (self._len - 1))) + 4
-        levels = 1 + _rate_level(self._max_rate)
-        chunks: list[list[np.ndarray]] = [[] for _ in range(levels)]  # per level, per recording
+        self._table, layout, self._level_size = _bank_table(bank, pad, 1 + _rate_level(self._max_rate))
         self._recs: list[tuple[int, int, float, float, float]] = []  # base, len, v, F, offset
         self._terrain_recs: dict[int, tuple[int, int]] = {}  # class -> (first, count)
-        base = 0
-        for t, name in enumerate(TERRAIN_NAMES):
-            if name not in bank:
-                continue
-            recs = bank.recordings(name)
+        for t, recs in layout:
             self._terrain_recs[t] = (len(self._recs), len(recs))
-            for rec in recs:
+            for base, rec in recs:
                 n = rec.audio.size
-                for level in range(levels):  # np.resize repeats cyclically
-                    chunks[level].append(np.resize(_octave_copy(rec.audio, level), n + pad))
                 # A random start per recording, so different seeds read different parts.
                 offset = _uniform(self._key, len(self._recs), _STREAM_OFFSET) * n
                 self._recs.append((base, n, rec.speed_mps, rec.normal_force_n, offset))
-                base += n + pad
-        self._level_size = base  # copy k of recording i starts at base_i + k * _level_size
-        flat = np.concatenate([c for level in chunks for c in level]).astype(np.float32)
-        # Interleave each sample with its forward difference: one complex64 gather fetches both
-        # ends of a linear interpolation.
-        self._table = np.empty(flat.size, dtype=np.complex64)
-        self._table.real = flat
-        self._table.imag[:-1] = flat[1:] - flat[:-1]
-        self._table.imag[-1] = 0.0
-        self._index_dtype = np.int32 if flat.size < 2**31 - 1 else np.int64
+        self._index_dtype = np.int32 if self._table.size < 2**31 - 1 else np.int64
         self.reset()
 
     # -------------------------------------------------------------------------- properties
@@ -888,26 +872,69 @@ class GranularPlayer:
         return y
 
 
+_TABLES: weakref.WeakKeyDictionary[SampleBank, dict[tuple[int, int], tuple[np.ndarray, list, int]]] = \
+    weakref.WeakKeyDictionary()
+
+
+def _bank_table(bank: SampleBank, pad: int, levels: int
+                ) -> tuple[np.ndarray, list[tuple[int, list[tuple[int, Recording]]]], int]:
+    """The players' read-only table of ``bank``: its recordings one after another, each followed
+    by a cyclic copy of its start ``pad`` samples long (the farthest read of one grain), then the
+    same for each anti-aliased copy (:func:`_octave_copy`) up to ``levels``; each sample
+    interleaved with its forward difference (one complex64 gather fetches both ends of a linear
+    interpolation). Returns the table, ``(class index, [(base, recording), ...])`` per terrain,
+    and the size of one level. Kept per bank and settings, as long as the bank lives: the
+    environment makes a renderer, with a player per wheel, at every reset, and the copies take
+    about 90 ms to make for the default bank."""
+    cached = _TABLES.setdefault(bank, {})
+    if (pad, levels) in cached:
+        return cached[(pad, levels)]
+    layout: list[tuple[int, list[tuple[int, Recording]]]] = []
+    chunks: list[list[np.ndarray]] = [[] for _ in range(levels)]  # per level, per recording
+    base = 0
+    for t, name in enumerate(TERRAIN_NAMES):
+        if name not in bank:
+            continue
+        recs = []
+        for rec in bank.recordings(name):
+            for level, copy in enumerate(_octave_copies(rec.audio, levels)):
+                chunks[level].append(np.resize(copy, rec.audio.size + pad))  # np.resize repeats cyclically
+            recs.append((base, rec))
+            base += rec.audio.size + pad
+        layout.append((t, recs))
+    flat = np.concatenate([c for level in chunks for c in level]).astype(np.float32)
+    table = np.empty(flat.size, dtype=np.complex64)
+    table.real = flat
+    table.imag[:-1] = flat[1:] - flat[:-1]
+    table.imag[-1] = 0.0
+    table.flags.writeable = False
+    cached[(pad, levels)] = (table, layout, base)
+    return table, layout, base
+
+
 def _rate_level(rate: float) -> int:
     """The anti-aliased copy a grain at playback ``rate`` reads: 0 (the recording) up to 1x,
     ``k`` for rates in ``(2**(k-1), 2**k]``."""
     return 0 if rate <= 1.0 else math.ceil(math.log2(rate))
 
 
-def _octave_copy(audio: np.ndarray, level: int) -> np.ndarray:
-    """``audio`` low-passed for the rates of ``level`` (:func:`_rate_level`): flat up to
-    ``sample_rate / 2**(level+1)``, which those rates raise to Nyquist at most, and a
-    raised-cosine roll-off to zero at 1.1 times that, whose little alias lands above 0.45 of
-    the sample rate (19.8 kHz), outside the band a classifier reads. Zero-phase and cyclic (a
-    product of spectra over the whole recording), since the player loops the recording."""
-    if level == 0:
-        return audio
-    n = audio.size
-    spectrum = np.fft.rfft(audio.astype(np.float64))
-    cut = 0.5 / 2 ** level  # cycles per sample
-    roll = np.clip((np.fft.rfftfreq(n) - cut) / (0.1 * cut), 0.0, 1.0)
-    spectrum *= 0.5 + 0.5 * np.cos(np.pi * roll)
-    return np.fft.irfft(spectrum, n).astype(np.float32)
+def _octave_copies(audio: np.ndarray, levels: int) -> list[np.ndarray]:
+    """``audio`` and its copies low-passed for the rates of levels 1 to ``levels - 1``
+    (:func:`_rate_level`): copy ``k`` flat up to ``sample_rate / 2**(k+1)``, which those rates
+    raise to Nyquist at most, and a raised-cosine roll-off to zero at 1.1 times that, whose
+    little alias lands above 0.45 of the sample rate (19.8 kHz), outside the band a classifier
+    reads. Zero-phase and cyclic (a product of spectra over the whole recording), since the
+    player loops the recording."""
+    copies = [audio]
+    if levels > 1:
+        n = audio.size
+        spectrum = np.fft.rfft(audio.astype(np.float64))
+        f = np.fft.rfftfreq(n)  # cycles per sample
+        for level in range(1, levels):
+            cut = 0.5 / 2 ** level
+            roll = np.clip((f - cut) / (0.1 * cut), 0.0, 1.0)
+            copies.append(np.fft.irfft(spectrum * (0.5 + 0.5 * np.cos(np.pi * roll)), n).astype(np.float32))
+    return copies
 
 
 # ---------------------------------------------------------------------- benchmark helper

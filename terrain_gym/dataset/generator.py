@@ -56,7 +56,14 @@ from terrain_gym.dataset.shards import (
     verify_dataset,
     write_npz,
 )
-from terrain_gym.fileio import check_writable_folder, copy_file, remove_stale_temporaries, sha256_of, write_json
+from terrain_gym.fileio import (
+    check_writable_folder,
+    copy_file,
+    remove_stale_temporaries,
+    sha256_of,
+    stale_sweeps_deferred,
+    write_json,
+)
 from terrain_gym.simulator import SimConfig, TerrainSimulator
 from terrain_gym.terrains import TERRAIN_NAMES
 from terrain_gym.trace import ContactTrace
@@ -322,38 +329,41 @@ def _write_episode(root: Path, name: str, samples: np.ndarray, labels: dict, tab
     path and the verified ``{"sha256", "bytes"}`` entry of a saved one to hard-link (with
     ``hard_link``, where the file system allows) or copy.
     """
-    files = {
-        "shard": f"shards/{name}.npz",
-        "recording": f"recordings/{name}.wav",
-        "labels": f"recordings/{name}.labels.npz",
-        "trace": f"traces/{name}.trace.npz",
-        "heights": f"traces/{name}.heights.npz",
-    }
-    write_npz(root / files["shard"], table, SHARD_FIELDS)
-    write_wav_int16(root / files["recording"], samples)
-    write_npz(root / files["labels"], labels, LABEL_FIELDS)
-    known_files = {}  # links or copies of verified files keep their checksums
+    # Many files into folders of one per episode: the folders are swept at the run's start and end
+    # instead of at every write (fileio.stale_sweeps_deferred).
+    with stale_sweeps_deferred():
+        files = {
+            "shard": f"shards/{name}.npz",
+            "recording": f"recordings/{name}.wav",
+            "labels": f"recordings/{name}.labels.npz",
+            "trace": f"traces/{name}.trace.npz",
+            "heights": f"traces/{name}.heights.npz",
+        }
+        write_npz(root / files["shard"], table, SHARD_FIELDS)
+        write_wav_int16(root / files["recording"], samples)
+        write_npz(root / files["labels"], labels, LABEL_FIELDS)
+        known_files = {}  # links or copies of verified files keep their checksums
 
-    def put(key: str, item: Any, save: Callable[[Path], None]) -> None:
-        if isinstance(item, tuple):  # (a saved file, its verified entry): link or copy it
-            copy_file(item[0], root / files[key], hard_link=hard_link)
-            known_files[files[key]] = item[1]
-        else:
-            save(root / files[key])
+        def put(key: str, item: Any, save: Callable[[Path], None]) -> None:
+            if isinstance(item, tuple):  # (a saved file, its verified entry): link or copy it
+                copy_file(item[0], root / files[key], hard_link=hard_link)
+                known_files[files[key]] = item[1]
+            else:
+                save(root / files[key])
 
-    put("trace", trace, lambda path: trace.save(path))
-    put("heights", heights, lambda path: write_npz(path, {"height_m": heights}, PATH_FIELDS))
-    record.update({k: v for k, v in files.items()})
-    record["files"] = {rel: known_files.get(rel) or {"sha256": sha256_of(root / rel), "bytes": (root / rel).stat().st_size}
-                       for rel in files.values()}
-    record["n_clips"] = int(len(table["terrain"]))
-    record["n_pure_clips"] = int(np.count_nonzero(table["pure"]))
-    record["duration_s"] = len(samples) / SAMPLE_RATE
-    record["clipped_samples"] = int(np.count_nonzero(np.abs(samples.astype(np.int32)) >= 32767))  # at full scale
-    record["class_clips"] = {TERRAIN_NAMES[k]: int(np.count_nonzero(table["pure"] & (table["terrain"] == k)))
-                             for k in range(len(TERRAIN_NAMES))}
-    write_json(root / "episodes" / f"{name}.json", record)
-    return record
+        put("trace", trace, lambda path: trace.save(path))
+        put("heights", heights, lambda path: write_npz(path, {"height_m": heights}, PATH_FIELDS))
+        record.update({k: v for k, v in files.items()})
+        record["files"] = {rel: known_files.get(rel) or {"sha256": sha256_of(root / rel), "bytes": (root / rel).stat().st_size}
+                           for rel in files.values()}
+        record["n_clips"] = int(len(table["terrain"]))
+        record["n_pure_clips"] = int(np.count_nonzero(table["pure"]))
+        record["duration_s"] = len(samples) / SAMPLE_RATE
+        record["clipped_samples"] = int(np.count_nonzero(np.abs(samples.astype(np.int32)) >= 32767))  # at full scale
+        record["class_clips"] = {TERRAIN_NAMES[k]: int(np.count_nonzero(table["pure"] & (table["terrain"] == k)))
+                                 for k in range(len(TERRAIN_NAMES))}
+        write_json(root / "episodes" / f"{name}.json", record)
+        return record
 
 
 def generate_episode(root: str, params: GenerateParams, index: int, split: str) -> dict[str, Any]:
@@ -605,6 +615,7 @@ def _run_episodes(
     the manifest (the resume logic shared by ``generate`` and ``render_traces``)."""
     records = {i: r for i in jobs if (r := _episode_done(out, i)) is not None}
     _note_free_space(out, parameters, [i for i in jobs if i not in records])
+    _sweep_stale_temporaries(out)  # a killed run's; episodes' writes do not look (stale_sweeps_deferred)
     if on_progress:
         on_progress(len(records), len(jobs))
     try:
@@ -616,10 +627,14 @@ def _run_episodes(
     except OSError as err:
         raise _disk_full_message(err, out, len(records)) from None
     _check_bank_unchanged(out, parameters)
-    for sub in ("shards", "recordings", "traces", "episodes", "."):  # a killed run's, where no rewrite swept them
-        remove_stale_temporaries(out / sub)
+    _sweep_stale_temporaries(out)  # what a worker killed during this run left
     write_json(out / "manifest.json", build_manifest(out, parameters, list(records.values())))
     return verify_dataset(out)
+
+
+def _sweep_stale_temporaries(out: Path) -> None:
+    for sub in ("shards", "recordings", "traces", "episodes", "."):
+        remove_stale_temporaries(out / sub)
 
 
 def _check_bank_unchanged(out: Path, parameters: Mapping[str, Any]) -> None:

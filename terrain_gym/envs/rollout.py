@@ -107,7 +107,9 @@ def run_episode(env, policy: Policy, seed: int | None = None, keep_audio: bool =
         action = policy(obs, info)
         obs, reward, terminated, truncated, info = env.step(action)
         info = dict(info, reward=reward)
-        rows.append(info)
+        # The row without the clip (35 KB a step: 52 MB over a 1,500-step episode); the policy
+        # still gets it in info, and keep_audio keeps it in the log.
+        rows.append({k: v for k, v in info.items() if k != "audio"})
         if keep_audio and info.get("audio") is not None:
             audio.append(info["audio"])
         if frame_every and step % frame_every == 0:
