@@ -137,7 +137,11 @@ def _vec_env(cfg: AgentConfig, n: int, seed: int):
     fns = [make_env_fn(cfg.obs_mode, cfg.env_kwargs, i, seed) for i in range(n)]
     if cfg.vec_env == "subproc" and n > 1:
         try:
-            return SubprocVecEnv(fns, start_method="forkserver")
+            # forkserver where the platform has it (no PyBullet or torch state inherited), else spawn (Windows)
+            import multiprocessing
+
+            method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+            return SubprocVecEnv(fns, start_method=method)
         except (ConnectionError, EOFError) as err:  # the workers died while starting
             raise RuntimeError(
                 f"the {n} environment worker processes failed to start ({type(err).__name__}; their own errors "

@@ -60,6 +60,22 @@ def plain(value: Any, where: str = "extra") -> Any:
                     "lists, dicts or tensors")
 
 
+def _check_shapes(config: DCNNConfig, state: Any) -> None:
+    """Raise ``ValueError`` unless ``state`` holds the weights of the model ``config`` describes,
+    shape for shape, before that model is built: a 5 KB file whose configuration declares 15,000
+    channels would have allocated gigabytes of weights only to refuse them."""
+    with torch.device("meta"):  # shapes only: no memory, no initialisation
+        expected = {k: tuple(v.shape) for k, v in DCNN(config).state_dict().items()}
+    if not isinstance(state, dict):
+        raise ValueError(f"model_state is {type(state).__name__}, not a state dict")
+    given = {k: tuple(v.shape) for k, v in state.items() if isinstance(v, torch.Tensor)}
+    wrong = sorted(k for k in expected.keys() | given.keys() if expected.get(k) != given.get(k))
+    if wrong:
+        k = wrong[0]
+        raise ValueError(f"{len(wrong)} weights differ from the configuration's, first {k!r}: "
+                         f"{given.get(k, 'missing')} where {expected.get(k, 'none')} is configured")
+
+
 def _non_finite_weights(model: DCNN, frontend: FrontEnd) -> str | None:
     """What of the model's and front end's weights holds NaN or infinite values, if any."""
     for part, module in (("model", model), ("front-end", frontend)):
@@ -184,7 +200,9 @@ def load_checkpoint(
     if sample_rate is not None and fe_config.sample_rate != sample_rate:
         raise CheckpointError(f"{p}: the checkpoint expects {fe_config.sample_rate} Hz audio, not {sample_rate!r} Hz")
     try:
-        model = DCNN(DCNNConfig(**payload["model_config"]))
+        config = DCNNConfig(**payload["model_config"])
+        _check_shapes(config, payload["model_state"])
+        model = DCNN(config)
         model.load_state_dict(payload["model_state"])
         frontend = FrontEnd(fe_config)
         frontend.load_state_dict(payload["frontend_state"])

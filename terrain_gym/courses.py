@@ -222,7 +222,7 @@ def course_definition(course: str | Path | Sequence[Any]) -> tuple[str, tuple[Se
                                  "its seed is make_course's seed (the environment's course_seed)")
             data = data["segments"]
         try:
-            return path.stem, parse_segments(data)
+            return path.stem, _within_reach(parse_segments(data))
         except ValueError as err:
             raise ValueError(f"course file {str(path)!r}: {err}") from None
     if isinstance(course, str):
@@ -232,7 +232,22 @@ def course_definition(course: str | Path | Sequence[Any]) -> tuple[str, tuple[Se
                 "'random', or a .json file of segments"
             )
         return course, NAMED_COURSES[course]
-    return "custom", parse_segments(course)
+    return "custom", _within_reach(parse_segments(course))
+
+
+MAX_COURSE_M = 1_000.0
+"""Longest course a course file or a definition may lay (m). The simulator builds the whole
+ground at once, about 6 MB of memory a metre (PyBullet's 2 cm heightfields and the 5 mm
+profiles: two 50 m patches took 745 MB): 1 km is about 6 GB, where a 2 KB file of 100 m
+segments had asked for tens of gigabytes."""
+
+
+def _within_reach(segments: tuple[Segment, ...]) -> tuple[Segment, ...]:
+    total = sum(s.length_m for s in segments)
+    if total > MAX_COURSE_M:
+        raise ValueError(f"the course is {total:,.0f} m long, beyond the {MAX_COURSE_M:,.0f} m a course may lay "
+                         f"(its ground takes about 6 MB of memory a metre); split it into several courses")
+    return segments
 
 
 def _snap(value: float) -> float:

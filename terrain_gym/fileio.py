@@ -134,6 +134,8 @@ def orphans(folder: str | os.PathLike[str], pattern: str, name: re.Pattern[str])
 
 def process_alive(pid: int) -> bool:
     """Whether a process with id ``pid`` exists (another user's counts)."""
+    if _WINDOWS:  # there os.kill(pid, 0) sends Ctrl-C to the console, or fails with WinError 87
+        return _windows_process_alive(pid)
     try:
         os.kill(pid, 0)  # signal 0: asks only whether the process exists
     except (ProcessLookupError, OverflowError):  # none with that id (or no such id at all)
@@ -141,6 +143,22 @@ def process_alive(pid: int) -> bool:
     except PermissionError:  # another user's
         return True
     return True
+
+
+_WINDOWS = os.name == "nt"
+
+
+def _windows_process_alive(pid: int) -> bool:
+    import _winapi  # CPython's own module on Windows
+
+    try:
+        handle = _winapi.OpenProcess(0x00100000, False, pid)  # SYNCHRONIZE: enough to wait on it
+    except OSError as err:
+        return getattr(err, "winerror", None) == 5  # access denied: it exists (another user's); else none
+    try:
+        return _winapi.WaitForSingleObject(handle, 0) == 0x102  # WAIT_TIMEOUT: still running
+    finally:
+        _winapi.CloseHandle(handle)
 
 
 def write_bytes(path: str | os.PathLike[str], data: bytes | memoryview, suffix: str = "") -> None:

@@ -184,8 +184,10 @@ def _c_stdout_silenced() -> Iterator[None]:
     fd = 1  # the C library's stdout, whatever sys.stdout is
     try:
         os.fstat(fd)
-        libc = ctypes.CDLL(None)
-    except OSError:
+        # CDLL(None), the process's own symbols, is POSIX only (a TypeError on Windows, where the
+        # C runtime is ucrtbase)
+        libc = ctypes.CDLL("ucrtbase") if os.name == "nt" else ctypes.CDLL(None)
+    except (OSError, TypeError):
         yield
         return
     if sys.stdout is not None:

@@ -104,6 +104,11 @@ def test_noise_settings_and_wav_helpers_refuse_nonsense(tmp_path, street_hum_dem
     write_wav(tmp_path / "ok.wav", np.full(100, 0.1, dtype=np.float32))
     with pytest.raises(ValueError, match="sample_rate must be a whole number of Hz"):
         read_audio(tmp_path / "ok.wav", sample_rate=0)
+    # A header at 1 kHz (or 1 Hz: a 4 KB file became 800 MB) is refused before it is read and resampled.
+    sf.write(str(tmp_path / "low.wav"), np.full(4000, 0.1), 1000, subtype="PCM_16")
+    with pytest.raises(ValueError, match=r"low.wav: recorded at 1000 Hz, below the 8,000 Hz that this package reads"):
+        read_audio(tmp_path / "low.wav")
+    (tmp_path / "low.wav").unlink()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ok.wav"]  # nothing half-written
     # write_wav stores what quantize_int16 gives, as the dataset generator's recordings do
     # (libsndfile's own conversion floored 32768 x: one step apart on half of random samples)

@@ -195,6 +195,17 @@ def test_checkpoint_mismatches_are_refused(model_and_frontend, tmp_path):
         torch.save({**payload, "frontend_config": {**payload["frontend_config"], **bad}}, tmp_path / "damaged.pt")
         with pytest.raises(CheckpointError, match="its front-end settings do not load"):
             load_checkpoint(tmp_path / "damaged.pt")
+    # A configuration declaring a huge model is refused by its weights' shapes, before the model is built
+    # (15,000 channels: gigabytes of weights allocated, then refused; peak memory rose with channels squared).
+    huge = {**payload, "model_config": {**payload["model_config"], "channels": 15_000}}
+    torch.save(huge, tmp_path / "huge.pt")
+    with pytest.raises(CheckpointError, match=r"the weights do not fit the stored configuration \(\d+ weights differ "
+                                              r"from the configuration's, first .*where \(15000,.*is configured\)"):
+        load_checkpoint(tmp_path / "huge.pt")
+    torch.save({**payload, "model_state": {k: v for k, v in payload["model_state"].items() if "lstm" not in k}},
+               tmp_path / "short.pt")
+    with pytest.raises(CheckpointError, match=r"weights differ from the configuration's, first '.*lstm.*': missing"):
+        load_checkpoint(tmp_path / "short.pt")
     with pytest.raises(CheckpointError, match="is a folder; give the .pt file"):
         load_checkpoint(tmp_path)
     foreign = tmp_path / "other.pt"

@@ -110,6 +110,13 @@ def test_unknown_course_name_and_bad_json(tmp_path):
     good = tmp_path / "mine.json"
     good.write_text(json.dumps({"segments": [{"terrain": "wood", "length_m": 2.0}]}))
     assert [p.terrain for p in make_course(str(good)).patches] == ["wood"]
+    # A 2 KB file of 100 m segments asked for tens of gigabytes at the first reset (6 MB a metre).
+    bad.write_text(json.dumps([{"terrain": "wood", "length_m": 100.0, "turn_deg": 0}] * 11))
+    with pytest.raises(ValueError, match=r"bad.json': the course is 1,100 m long, beyond the 1,000 m a course may lay"):
+        make_course(str(bad))
+    with pytest.raises(ValueError, match=r"^the course is 1,100 m long, .*split it into several courses"):
+        make_course([("wood", 100.0)] * 11)
+    assert len(make_course([("wood", 100.0)] * 10, seed=0).patches) == 10  # up to 1 km (its ground is made at reset)
 
 
 def test_segments_can_be_named_and_named_courses_keep_their_name(tmp_path):

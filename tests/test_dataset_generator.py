@@ -731,3 +731,28 @@ def test_a_failed_episode_stops_the_worker_pool_without_running_the_queued_ones(
         list(_execute(_mark_then_sleep, jobs, workers=2, backend="local"))
     started = len(list(tmp_path.iterdir()))
     assert 1 <= started <= 10, f"{started} of 61 jobs ran after the first failed"  # the pool's queue holds a few
+
+
+@pytest.mark.parametrize("edit", ["name", "heights", "files"])
+def test_a_manifest_naming_files_outside_its_folder_is_refused_before_anything_is_written(dataset, tmp_path, edit):
+    # render-traces writes by the episodes' names and links the files their paths name: a crafted
+    # dataset had it overwrite a user's escape.json beside the output and link a private file in.
+    evil = tmp_path / "evil"
+    shutil.copytree(dataset, evil)
+    manifest = json.loads((evil / "manifest.json").read_text())
+    episode = manifest["episodes"][0]
+    victim = tmp_path / "victim"
+    victim.mkdir()
+    (victim / "escape.json").write_text("mine")
+    if edit == "name":
+        episode["name"] = "../../victim/escape"
+    elif edit == "heights":
+        episode["heights"] = str(victim / "private.heights.npz")
+    else:
+        manifest["files"]["../victim/escape.json"] = {"sha256": "0" * 64, "bytes": 4}
+    (evil / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(DatasetError, match=r"manifest.json: its (episodes\[0\] '(name|heights)'|files entry '\.\./victim"
+                                           r"/escape.json') names .*, outside the dataset folder .*do not use it"):
+        render_traces(evil, tmp_path / "out" / "rendered", mic="phone")
+    assert not (tmp_path / "out").exists() and sorted(p.name for p in victim.iterdir()) == ["escape.json"]
+    assert (victim / "escape.json").read_text() == "mine"

@@ -151,3 +151,51 @@ def test_a_killed_writers_temporary_file_is_removed_by_the_next_write(tmp_path):
     assert stale.exists()
     write_json(tmp_path / "r.json", {"a": 1})
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["r.json", mine.name, other.name, longer.name])
+
+
+def test_windows_process_checks_send_no_signal(monkeypatch):
+    # On Windows os.kill(pid, 0) is GenerateConsoleCtrlEvent: Ctrl-C to the whole console for a
+    # live process, WinError 87 (the folder could never be written again) for a gone one.
+    import sys
+    import types
+
+    from terrain_gym import fileio
+
+    running, gone, others = 101, 102, 103
+    calls = []
+
+    class WindowsError_(OSError):  # OSError takes a winerror only on Windows
+        def __init__(self, winerror: int) -> None:
+            super().__init__(winerror)
+            self.winerror = winerror
+
+    def open_process(access, inherit, pid):
+        calls.append(pid)
+        if pid == gone:
+            raise WindowsError_(87)  # ERROR_INVALID_PARAMETER: no such process
+        if pid == others:
+            raise WindowsError_(5)  # ERROR_ACCESS_DENIED: another user's
+        return pid
+
+    fake = types.SimpleNamespace(OpenProcess=open_process, CloseHandle=lambda handle: None,
+                                 WaitForSingleObject=lambda handle, ms: 0x102)
+    monkeypatch.setitem(sys.modules, "_winapi", fake)
+    monkeypatch.setattr(fileio, "_WINDOWS", True)
+    monkeypatch.setattr(fileio.os, "kill", lambda *a: pytest.fail("os.kill called on Windows"))
+    assert [fileio.process_alive(p) for p in (running, gone, others)] == [True, False, True]
+    fake.WaitForSingleObject = lambda handle, ms: 0  # signalled: it has exited
+    assert fileio.process_alive(running) is False and calls == [running, gone, others, running]
+
+
+def test_the_simulator_starts_where_the_c_library_cannot_be_named(monkeypatch):
+    # ctypes.CDLL(None) raises TypeError on Windows: every headless start crashed there.
+    import ctypes
+
+    from terrain_gym.simulator import _c_stdout_silenced
+
+    def no_libc(name, *args, **kwargs):
+        raise TypeError("argument of type 'NoneType' is not iterable")
+
+    monkeypatch.setattr(ctypes, "CDLL", no_libc)
+    with _c_stdout_silenced():
+        pass

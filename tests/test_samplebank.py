@@ -360,6 +360,15 @@ def test_save_load_round_trip(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="cobble there are files, where the bank's terrain folders go"):
         bank.save(tmp_path / "out", overwrite=True)
     assert SampleBank.load(tmp_path / "out").terrains == ("wood",)
+    # A terrain folder that links elsewhere: replacing its WAVs deleted the recordings there.
+    (tmp_path / "out" / "cobble").unlink()
+    mine = tmp_path / "my_recordings"
+    write(mine / "take.wav", band_noise(0.1, 100, 5000))
+    (tmp_path / "out" / "cobble").symlink_to(mine, target_is_directory=True)
+    with pytest.raises(ValueError, match=r"out: cobble there is a link to another folder \(.*my_recordings\), whose "
+                                         r"WAV files saving a bank over it would delete"):
+        bank.save(tmp_path / "out", overwrite=True)
+    assert [p.name for p in mine.iterdir()] == ["take.wav"]
 
 
 def test_bank_signature_sees_a_recording_replaced_with_its_size_and_modification_time(tmp_path: Path) -> None:

@@ -198,6 +198,11 @@ def check_bank_folder(folder: str | os.PathLike[str], overwrite: bool, flag: str
     if blocking:  # the bank's terrain folders would go there
         raise ValueError(f"{root}: {', '.join(blocking)} there are files, where the bank's terrain folders go; "
                          "move them or choose another target")
+    linked = [name for name in TERRAIN_NAMES if (root / name).is_symlink()]
+    if linked:  # replacing its WAVs would delete the recordings in the folder it links to
+        raise ValueError(f"{root}: {', '.join(linked)} there {'is a link' if len(linked) == 1 else 'are links'} to "
+                         f"another folder ({(root / linked[0]).readlink()}), whose WAV files saving a bank over it "
+                         "would delete; remove the link or choose another target")
 
 class SampleBank:
     """Recordings of wheel audio per terrain class, at one sample rate.

@@ -40,6 +40,11 @@ def check_max_seconds(max_seconds: object) -> None:
         raise ValueError(f"max_seconds must be a positive number of seconds (or None: whole recordings), got {max_seconds!r}")
 
 
+MIN_READ_RATE = 8_000
+"""The lowest sample rate :func:`read_audio` takes (telephone audio's): a WAV header declaring
+1 Hz made a 4 KB file 44,100 times its size when resampled to 44.1 kHz."""
+
+
 def read_audio(path: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
                allow_silent: bool = False, max_seconds: float | None = None) -> np.ndarray:
     """Read a sound file of any rate, bit depth and channel count as mono float32 at ``sample_rate``.
@@ -52,7 +57,8 @@ def read_audio(path: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
     Raises
     ------
     ValueError
-        Naming the file, when it cannot be decoded, holds no samples, is silent (RMS below
+        Naming the file, when it cannot be decoded, is recorded below :data:`MIN_READ_RATE`,
+        holds no samples, is silent (RMS below
         :data:`SILENCE_RMS`) and ``allow_silent`` is false, or its channels cancel when averaged
         (:data:`CANCELLING_CHANNELS`).
     """
@@ -61,6 +67,11 @@ def read_audio(path: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
     p = Path(path)
     _check_not_truncated(p)
     try:
+        declared = sf.info(str(p)).samplerate
+        if declared < MIN_READ_RATE:  # checked before reading: resampled, a few KB became gigabytes
+            raise ValueError(f"{p}: recorded at {declared} Hz, below the {MIN_READ_RATE:,} Hz "
+                             "that this package reads (it would hold nothing of a wheel's sound above half that); "
+                             "record or export it at 44.1 kHz")
         data, rate = sf.read(str(p), dtype="float32", always_2d=True)
     except (sf.LibsndfileError, RuntimeError, TypeError) as err:
         raise ValueError(f"{p}: not a readable sound file ({err}); re-export it as WAV") from None

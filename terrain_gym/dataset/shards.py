@@ -19,7 +19,8 @@ from __future__ import annotations
 import json
 import os
 import shlex
-from pathlib import Path
+import subprocess
+from pathlib import Path, PurePosixPath
 from typing import Any, Mapping
 
 import numpy as np
@@ -110,6 +111,8 @@ def rerun_command(root: str | os.PathLike[str]) -> str | None:
             words += ["--sources", p.get("sources", "all")]
     except (OSError, ValueError, KeyError, TypeError):
         return None
+    if os.name == "nt":  # cmd.exe keeps POSIX single quotes as part of the word
+        return "terrain-gym " + subprocess.list2cmdline(words)
     return "terrain-gym " + " ".join(shlex.quote(w) for w in words)
 
 
@@ -242,8 +245,12 @@ def read_manifest(root: str | os.PathLike[str]) -> dict[str, Any]:
         raise DatasetError(f"{path}: format {found!r}, expected {FORMAT!r}; "
                            + _rerun_hint(folder, "rebuild it (the dataset's other files are verified and kept)"))
     _check_structure(manifest, path)
+    _check_paths(manifest, path)
     _check_splits(manifest, path)
     return manifest
+
+
+_EPISODE_PATHS = ("shard", "recording", "labels", "trace", "heights")
 
 
 _MANIFEST_KEYS = {"parameters": dict, "episodes": list, "files": dict}
@@ -271,6 +278,32 @@ def _check_structure(manifest: dict[str, Any], path: Path) -> None:
         more = f"; {len(wrong) - 1} more entries are missing or malformed" if len(wrong) > 1 else ""
         raise DatasetError(f"{path}: {'has a malformed' if present else 'lacks'} {what} ({kind}{more}): "
                            "the manifest is damaged or was edited; " + rebuild_hint(path.parent))
+
+
+def _outside(relative: object) -> bool:
+    """Whether a manifest's path would lead out of the dataset folder: not a string, absolute, a
+    drive or backslashes (Windows), or a ``..`` part."""
+    if not isinstance(relative, str) or not relative or "\\" in relative or ":" in relative:
+        return True
+    parts = PurePosixPath(relative)
+    return parts.is_absolute() or ".." in parts.parts
+
+
+def _check_paths(manifest: dict[str, Any], path: Path) -> None:
+    """Refuse a manifest naming a file outside its folder, or an episode name that is no plain
+    file name: ``render-traces`` reads, links and writes by these (a crafted dataset could make
+    it overwrite the user's files beside or above its output folder)."""
+    bad = [(f"files entry {k!r}", k) for k in manifest["files"] if _outside(k)]
+    for i, episode in enumerate(manifest["episodes"]):
+        bad += [(f"episodes[{i}] {k!r}", episode[k]) for k in _EPISODE_PATHS if k in episode and _outside(episode[k])]
+        name = episode.get("name", "episode")
+        if _outside(name) or "/" in name or name == ".":  # a name is a file name, not a path
+            bad.append((f"episodes[{i}] 'name'", name))
+    if bad:
+        what, relative = bad[0]
+        raise DatasetError(f"{path}: its {what} names {relative!r}, outside the dataset folder (a manifest names "
+                           "its files by paths inside it, such as 'shards/episode_00000.npz'): the manifest was "
+                           "edited or was not written by terrain-gym; do not use it, or " + rebuild_hint(path.parent))
 
 
 def clip_samples_of(manifest: Mapping[str, Any]) -> int:
