@@ -59,8 +59,11 @@ class ContactTrace:
     base_linear_acceleration_mps2 : IMU acceleration, the finite difference of the chassis
         velocity over the step (world frame, gravity excluded).
     normal_force_n : total contact normal force on the wheel.
-    slip_velocity_mps : longitudinal slip, ``rolling_speed - ground_speed`` (positive: spinning).
-    lateral_slip_mps : wheel-centre velocity along the axle (side slip).
+    slip_velocity_mps : longitudinal slip, ``rolling_speed - ground_speed`` (positive: the rim
+        ahead of the ground, spinning when driving forward; a stopped wheel on a robot rolling
+        back reads positive too).
+    lateral_slip_mps : wheel-centre velocity along the axle (side slip; positive to the robot's
+        left, its body +y).
     wheel_angular_speed_radps : joint speed; positive drives forward.
     rolling_speed_mps : rim speed ``omega * r``.
     ground_speed_mps : wheel-centre velocity along the wheel's heading.
