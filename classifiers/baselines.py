@@ -68,6 +68,7 @@ from typing import Any
 
 import numpy as np
 
+from terrain_gym import __version__
 from terrain_gym.arguments import check_seed
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.wavio import check_sample_rate
@@ -75,6 +76,7 @@ from terrain_gym.dataset.shards import (
     DEFAULT_MIN_SPEED_MPS,
     SPLITS,
     check_min_speed,
+    manifest_id,
     moving_clips,
     read_manifest,
     read_shard,
@@ -635,6 +637,11 @@ class BaselineTable:
     notes: list[str] = field(default_factory=list)
     min_speed_mps: float = DEFAULT_MIN_SPEED_MPS  # clips slower than this were left out,
     excluded_slow: int = 0  # this many of the pure ones (before any --max-clips subset)
+    # what identifies the run for a rerun: its seed and clip cap, the data's content, the code
+    seed: int | None = None
+    max_clips_per_split: int | None = None
+    data_manifest_id: str | None = None
+    code_version: str | None = None
 
     def get(self, feature_set: str, classifier: str) -> BaselineResult:
         for r in self.results:
@@ -650,6 +657,8 @@ class BaselineTable:
         """The table for JSON: what it ran on, then one row per cell (:meth:`as_rows`)."""
         return {"n_train": self.n_train, "n_test": self.n_test, "clip_ms": self.clip_ms,
                 "min_speed_mps": self.min_speed_mps, "excluded_slow": self.excluded_slow, "cv": self.cv,
+                "seed": self.seed, "max_clips_per_split": self.max_clips_per_split,
+                "data_manifest_id": self.data_manifest_id, "code_version": self.code_version,
                 "features": "standardised" if self.with_std else "centred", "extract_s": round(self.extract_s, 2),
                 "notes": list(self.notes), "best": {"feature_set": self.best().feature_set,
                                                     "classifier": self.best().classifier,
@@ -817,4 +826,5 @@ def run_baselines(
     return BaselineTable(results=results, feature_sets=names, classifiers=clfs, n_train=len(y_tr),
                          n_test=len(y_te), clip_ms=1000.0 * clip / sample_rate, cv=cv_text, with_std=with_std,
                          extract_s=extract_s, notes=notes, min_speed_mps=float(min_speed_mps),
-                         excluded_slow=excluded_slow)
+                         excluded_slow=excluded_slow, seed=seed, max_clips_per_split=max_clips_per_split,
+                         data_manifest_id=manifest_id(root), code_version=__version__)

@@ -45,8 +45,11 @@ def plain(value: Any, where: str = "extra") -> Any:
     tensors, strings, numbers and None are kept. Anything else raises ``TypeError`` naming it."""
     if isinstance(value, np.generic):  # before float: np.float64 is a float subclass, but pickles as numpy
         return value.item()
-    if value is None or isinstance(value, (bool, int, float, str, torch.Tensor)):
+    if value is None or isinstance(value, (bool, torch.Tensor)):
         return value
+    for kind in (int, float, str):  # a subclass (torch.__version__, an IntEnum) pickles as itself
+        if isinstance(value, kind):
+            return kind(value)
     if isinstance(value, os.PathLike):
         return os.fspath(value)
     if isinstance(value, np.ndarray):

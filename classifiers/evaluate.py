@@ -18,14 +18,17 @@ from classifiers.checkpoint import load_checkpoint
 from classifiers.metrics import confusion_of, metrics_from_confusion, predict_windows
 from classifiers.shipped import SHIPPED_DATA, is_shipped, resolve_checkpoint
 from classifiers.train import WindowSet
+from terrain_gym import __version__
 from terrain_gym.arguments import check_seed
 from terrain_gym.dataset.episodes import assign_splits
 from terrain_gym.dataset.shards import (
     DEFAULT_MIN_SPEED_MPS,
     check_min_speed,
     clip_samples_of,
+    manifest_id,
     read_manifest,
 )
+from terrain_gym.fileio import sha256_of
 from terrain_gym.terrains import TERRAIN_NAMES
 
 SNR_GRID_DB: tuple[float, ...] = (30.0, 20.0, 10.0, 0.0, -10.0)
@@ -151,7 +154,10 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
     predicted = predict_windows(loaded.model, loaded.frontend, test)
     every, inside = _confusions(test, predicted)
     seen = _episodes_seen_in_training(loaded.meta["extra"], is_shipped(path), manifest, split)
-    result: dict[str, Any] = {"checkpoint": str(checkpoint), "data": str(data), "split": split or "all",
+    # What identifies this evaluation for a rerun: the checkpoint's and the data's content, the seed, the code.
+    result: dict[str, Any] = {"checkpoint": str(checkpoint), "checkpoint_sha256": sha256_of(path),
+                              "data": str(data), "data_manifest_id": manifest_id(data), "seed": seed,
+                              "code_version": __version__, "split": split or "all",
                               "episodes_seen_in_training": seen,
                               # with no test split, every split's clips are evaluated: which ones
                               "splits_evaluated": ["test"] if split else present,

@@ -15,7 +15,6 @@ the label is that clip's class.
 
 from __future__ import annotations
 
-import hashlib
 import math
 import os
 import time
@@ -35,9 +34,10 @@ from classifiers.metrics import confusion_of, metrics_from_confusion, predict_wi
 from classifiers.shipped import resolve_checkpoint
 from classifiers.stem_mix import STEM_MIX_PROBABILITY, StemMix
 from terrain_gym.arguments import check_seed
-from terrain_gym.fileio import check_writable_file, interrupts_deferred
+from terrain_gym.fileio import check_writable_file, interrupts_deferred, sha256_of
 from terrain_gym.dataset.shards import (DEFAULT_MIN_SPEED_MPS, DatasetError, check_min_speed, clip_samples_of,
-                                        moving_clips, read_manifest, read_shard, shard_paths, stack_clips, window_clips)
+                                        manifest_id, moving_clips, read_manifest, read_shard, shard_paths,
+                                        stack_clips, window_clips)
 from terrain_gym.terrains import TERRAIN_NAMES
 
 
@@ -354,11 +354,6 @@ def poly_lr(lr0: float, iteration: int, max_iterations: int, power: float, warmu
     return lr0 * max(0.0, 1.0 - iteration / max(max_iterations, 1)) ** power
 
 
-def manifest_id(root: str | Path) -> str:
-    """A short id of a dataset: the SHA-256 of its manifest file."""
-    return hashlib.sha256((Path(root) / "manifest.json").read_bytes()).hexdigest()[:16]
-
-
 def _sampler(cfg: TrainConfig) -> Any:
     """The noise-aware sampler of ``cfg`` (its SNR distribution and Dirichlet concentrations)."""
     from terrain_gym.audio.noise import NoiseAwareSampler
@@ -530,6 +525,26 @@ def _check_resumable(previous: Any, cfg: TrainConfig, last_path: Path, data_id: 
                          f"{cfg.data} ({data_id}); resume on that dataset, or drop --resume")
 
 
+def _versions() -> dict[str, str]:
+    import platform
+
+    import scipy
+
+    return {"python": platform.python_version(), "torch": torch.__version__, "numpy": np.__version__,
+            "scipy": scipy.__version__}
+
+
+def _check_threads(previous: Any, cfg: TrainConfig, last_path: Path, threads: int) -> None:
+    """Refuse to resume on another number of torch threads than the run's (``--threads 0`` is
+    the machine's core count): the same run would go on with sums rounded otherwise."""
+    theirs = previous.meta["extra"].get("torch_threads")  # checkpoints before 0.24.0 record none
+    if theirs is not None and theirs != threads:
+        given = f"--threads {cfg.threads}" if cfg.threads else "--threads 0: this machine's cores"
+        raise ValueError(f"{last_path} was trained on {theirs} torch threads, this run has {threads} ({given}); "
+                         f"resume with --threads {theirs}: another count rounds the sums otherwise, and the run "
+                         "would not go on as it would have")
+
+
 def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = print,
           progress: bool = True) -> dict[str, Any]:
     """Train (or fine-tune, or resume) a model; returns the best validation metrics and history."""
@@ -552,9 +567,14 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
     val_set = WindowSet(cfg.data, "val", window, cfg.min_speed_mps)
     fe_config = FrontEndConfig(clip_samples=clip_samples, normalisation=cfg.normalisation)
     lr0 = cfg.lr
+    # What a rerun needs beside the settings: the thread count in force (another rounds the sums
+    # differently: 1e-4 in the weights after 4 epochs), the libraries, the --init file's content.
+    run_info: dict[str, Any] = {"torch_threads": torch.get_num_threads(), "versions": _versions()}
     if cfg.init:
-        start = load_checkpoint(resolve_checkpoint(cfg.init))
+        init_path = resolve_checkpoint(cfg.init)
+        start = load_checkpoint(init_path)
         model, frontend = start.model, start.frontend
+        run_info["init"] = {"sha256": sha256_of(init_path), "code_version": start.meta["code_version"]}
         if frontend.config.clip_samples != fe_config.clip_samples:
             raise ValueError(f"--init {cfg.init} was trained on {frontend.config.clip_ms:.0f} ms clips, the data has "
                              f"{fe_config.clip_ms:.0f} ms")
@@ -580,6 +600,7 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
     if resume:
         previous = load_checkpoint(last_path)
         _check_resumable(previous, cfg, last_path, data_id)
+        _check_threads(previous, cfg, last_path, run_info["torch_threads"])
         model.load_state_dict(previous.model.state_dict())
         frontend.load_state_dict(previous.frontend.state_dict())
         optimizer.load_state_dict(previous.meta["extra"]["optimizer"])
@@ -643,7 +664,8 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
         log(f"epoch {entry['epoch']}: loss {entry['loss']:.4f}, {'noisy ' if cfg.noise_aware else ''}val accuracy "
             f"{100 * val['accuracy']:.2f} % ({entry['seconds']} s)")
         # lr0: the rate used (a noise-aware run's lr / 10), beside train_config's --lr.
-        extra = {"train_config": asdict(cfg), "lr0": lr0, "val": val, "history": state["history"], **data_info}
+        extra = {"train_config": asdict(cfg), "lr0": lr0, "val": val, "history": state["history"], **data_info,
+                 **run_info}
         with interrupts_deferred():  # Ctrl-C between the two saves left a best model with no .last.pt to resume
             if val["accuracy"] > state["best_accuracy"]:
                 state["best_accuracy"], state["stale"] = val["accuracy"], 0

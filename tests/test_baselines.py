@@ -232,6 +232,11 @@ def test_clips_slower_than_min_speed_are_left_out_as_dcnn_st_does(dataset: Path,
     assert f"{slow} slower left out" in table.format()
     record = json.loads(json.dumps(table.as_dict()))  # what --json writes: the run's facts and every cell
     assert record["min_speed_mps"] == 0.1 and record["excluded_slow"] == slow and record["n_test"] == len(moving)
+    from terrain_gym import __version__
+    from terrain_gym.dataset.shards import manifest_id
+
+    assert (record["seed"], record["max_clips_per_split"], record["code_version"]) == (0, None, __version__)
+    assert record["data_manifest_id"] == manifest_id(dataset)  # what identifies the run for a rerun
     assert record["results"][0]["accuracy"] == record["best"]["accuracy"] == table.results[0].accuracy
     with pytest.raises(ValueError, match=r"no clip moving at 9 m/s or faster .* lower --min-speed"):
         run_baselines(dataset, feature_sets=["ginna"], classifiers=["knn"], progress=False, min_speed_mps=9)

@@ -314,6 +314,9 @@ def test_checkpoint_extras_of_other_types_are_stored_readably_or_refused(model_a
     extra = load_checkpoint(path).meta["extra"]
     assert extra["data"] == "/d" and type(extra["acc"]) is float and extra["acc"] == 0.9 and extra["n"] == 3
     assert torch.equal(extra["curve"], torch.arange(3.0, dtype=torch.float64)) and extra["pairs"] == (1, [2.0])
+    # A str subclass (torch.__version__ is one) pickled as itself, which a weights-only load refused.
+    save_checkpoint(path, model, fe, extra={"torch": torch.__version__})
+    assert type(load_checkpoint(path).meta["extra"]["torch"]) is str
     with pytest.raises(TypeError, match=r"checkpoint extra\['f'\]: a builtin_function_or_method cannot be stored"):
         save_checkpoint(tmp_path / "f.pt", model, fe, extra={"f": len})
     with pytest.raises(TypeError, match="takes a DCNN and a FrontEnd, got FrontEnd and DCNN"):

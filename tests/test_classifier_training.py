@@ -55,6 +55,12 @@ def test_tiny_training_run_learns_well_above_chance(trained, small_dataset):
     test = evaluate_checkpoint(out, small_dataset)
     assert test["split"] == "test" and test["accuracy"] > 0.3
     assert test["episodes_seen_in_training"] == []  # its own data's test split: held out
+    # The report says what it evaluated by content: the checkpoint's SHA-256 and the data's manifest id.
+    from terrain_gym.dataset.shards import manifest_id
+    from terrain_gym.fileio import sha256_of
+
+    assert test["checkpoint_sha256"] == sha256_of(out) and test["seed"] == 0
+    assert test["data_manifest_id"] == manifest_id(small_dataset) == load_checkpoint(out).meta["data_manifest_id"]
     assert np.array(test["confusion"]).sum() == test["n"]
     # Rows are the true classes, in the order of "classes": row sums count each class's windows.
     assert test["classes"] == list(TERRAIN_NAMES) and test["confusion_axes"].startswith("rows: true class")
@@ -222,6 +228,18 @@ def test_resume_continues_and_refuses_other_settings(small_dataset, tmp_path):
     assert not [line for line in lines if line.startswith("epoch")]
     with pytest.raises(ValueError, match=r"other settings \(epochs: that run 2, this one 3\)"):
         train(TrainConfig(epochs=3, **base), resume=True, progress=False, log=lambda s: None)
+    # The thread count in force is recorded (--threads 0 is the machine's cores: another machine's
+    # would round otherwise), with the libraries; resuming on another count is refused.
+    payload = torch.load(out.with_suffix(".last.pt"), weights_only=True)
+    assert payload["extra"]["torch_threads"] == torch.get_num_threads()
+    assert payload["extra"]["versions"]["torch"] == str(torch.__version__) and "init" not in payload["extra"]
+    payload["extra"]["torch_threads"] = torch.get_num_threads() + 6
+    torch.save(payload, tmp_path / "moved.last.pt")
+    with pytest.raises(ValueError, match=rf"moved.last.pt was trained on {torch.get_num_threads() + 6} torch threads, "
+                                         rf"this run has {torch.get_num_threads()} \(--threads 0: this machine's cores\); "
+                                         rf"resume with --threads {torch.get_num_threads() + 6}"):
+        train(TrainConfig(epochs=2, **{**base, "out": str(tmp_path / "moved.pt")}), resume=True, progress=False,
+              log=lambda s: None)
     # The same data spelled otherwise, or moved: one dataset (0.22.0; compared as text before, refused).
     import os
 
@@ -283,6 +301,10 @@ def test_noise_aware_fine_tuning_needs_clean_weights(trained, small_dataset, tmp
     assert not np.array_equal(heard["_training_logits"], heard["_noisy_validation"])  # validation: noise of its own
     extra = load_checkpoint(out).meta["extra"]
     assert extra["train_config"]["noise_aware"] is True and extra["lr0"] == pytest.approx(0.001)
+    # The --init file is recorded by its content, not only its path (a later release replaces the file).
+    from terrain_gym.fileio import sha256_of
+
+    assert extra["init"] == {"sha256": sha256_of(clean), "code_version": load_checkpoint(clean).meta["code_version"]}
     # The flags must ask for the checkpoint's architecture: it would be trained and recorded as another.
     for kwargs, message in ((dict(model="m4"), r"--model m4 \(the checkpoint: m2\); --window 5 \(the checkpoint: 1\)"),
                             (SMALL, r"channels=32 \(the checkpoint: 128\); fc_units=64 .*lstm_units=32")):

@@ -16,6 +16,7 @@ complete; the manifest's SHA-256 checksums detect later corruption.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shlex
@@ -304,6 +305,12 @@ def _check_paths(manifest: dict[str, Any], path: Path) -> None:
         raise DatasetError(f"{path}: its {what} names {relative!r}, outside the dataset folder (a manifest names "
                            "its files by paths inside it, such as 'shards/episode_00000.npz'): the manifest was "
                            "edited or was not written by terrain-gym; do not use it, or " + rebuild_hint(path.parent))
+
+
+def manifest_id(root: str | os.PathLike[str]) -> str:
+    """A short id of a dataset: the SHA-256 of its manifest file (first 16 hex digits), as
+    checkpoints and evaluation reports record it."""
+    return hashlib.sha256((Path(root) / "manifest.json").read_bytes()).hexdigest()[:16]
 
 
 def clip_samples_of(manifest: Mapping[str, Any]) -> int:
