@@ -23,6 +23,7 @@ def _cmd_train_agent(args: argparse.Namespace) -> int:
                          '\'{"noise": "street", "snr_db": 0}\'') from None
     cfg = AgentConfig(algo=args.algo, obs_mode=args.obs_mode, timesteps=args.timesteps, n_envs=args.envs,
                       seed=args.seed, out=args.out, env_kwargs=env_kwargs, eval_every=args.eval_every,
+                      eval_episodes=args.eval_episodes,
                       checkpoint_every=args.checkpoint_every, keep_checkpoints=args.keep_checkpoints, gamma=args.gamma)
     card = Path(args.out) / "model.json"
     before = card.stat().st_mtime_ns if card.is_file() else None
@@ -152,6 +153,8 @@ def add_agent_commands(sub) -> None:
     tr.add_argument("--env-kwargs", default=None, help='JSON of environment arguments, e.g. \'{"belief_source": "oracle"}\'')
     tr.add_argument("--gamma", type=float, default=0.95, help="discount factor")
     tr.add_argument("--eval-every", type=int, default=5_000, help="steps between evaluations")
+    tr.add_argument("--eval-episodes", type=int, default=3, metavar="N",
+                    help="held-out courses driven at each evaluation (the next N of the evaluation environment)")
     tr.add_argument("--checkpoint-every", type=int, default=5_000, help="steps between checkpoints")
     tr.add_argument("--keep-checkpoints", type=int, default=3, metavar="N",
                     help="how many of the newest checkpoints stay in DIR/checkpoints (0: every one)")

@@ -74,7 +74,7 @@ class AgentConfig:
         if self.timesteps < 1 or self.n_envs < 1:
             raise ValueError("--timesteps and --envs must be positive")
         for flag, value in (("--eval-every", self.eval_every), ("--checkpoint-every", self.checkpoint_every),
-                            ("eval_episodes", self.eval_episodes), ("--envs", self.n_envs), ("n_steps", self.n_steps),
+                            ("--eval-episodes", self.eval_episodes), ("--envs", self.n_envs), ("n_steps", self.n_steps),
                             ("buffer_size", self.buffer_size)):
             check_whole(value, flag)  # 0 would evaluate or save at every step
         if self.algo == "ppo" and self.n_steps * self.n_envs < 2:  # PPO's advantage normalisation needs two

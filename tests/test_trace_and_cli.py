@@ -309,6 +309,7 @@ def test_cli_refuses_numbers_that_would_hang_crash_or_do_nothing(tmp_path, capsy
         # 0 would evaluate (or save a checkpoint) at every step of the training
         (["train-agent", "--eval-every", "0", "--out", str(tmp_path / "ta")], "--eval-every must be a whole number >= 1"),
         (["train-agent", "--checkpoint-every", "0", "--out", str(tmp_path / "ta")], "--checkpoint-every must be a whole number >= 1"),
+        (["train-agent", "--eval-episodes", "0", "--out", str(tmp_path / "ta")], "--eval-episodes must be a whole number >= 1"),
         (["record", "--frame-every", "-1", "--out", str(tmp_path / "r")], "--frame-every must be a number of steps >= 0"),
         # The environment's checks name the command line's flag beside the keyword.
         (["record", "--noise", "street", "--out", str(tmp_path / "r")], r"needs a finite snr_db in dB \(record's --snr, \"snr_db\" in --env-kwargs\)"),

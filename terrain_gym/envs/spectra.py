@@ -7,7 +7,7 @@ import numpy as np
 FRAME = 2048  # the paper's N_f: Hamming window, 50 % overlap, the lower 512 bins (paper, section 3.1)
 HOP = FRAME // 2
 BINS = 512
-BANDS = 32  # 512 bins pooled into 32 bands of 690 Hz: an MLP's input stays small (7 x 32 a clip)
+BANDS = 32  # 512 bins pooled into 32 bands of 345 Hz: an MLP's input stays small (7 x 32 a clip)
 FLOOR_DB = -80.0  # dynamic range kept below the clip's peak
 
 

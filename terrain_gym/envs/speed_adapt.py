@@ -86,8 +86,8 @@ class SpeedAdaptEnv(gym.Env):
     gives the slice of every part:
 
     - ``belief`` (9, in [0, 1]; modes ``belief`` and ``oracle``): the belief source's
-      probabilities (``belief``) or the true terrain one-hot (``oracle``); absent in ``blind``.
-      Both are uniform at ``reset()``, before the first clip, and ``oracle``'s is uniform while
+      probabilities (``belief``) or the true terrain one-hot (``oracle``); absent in ``blind``
+      and ``audio``. Both are uniform at ``reset()``, before the first clip, and ``oracle``'s is uniform while
       the robot is off the course;
     - ``audio`` (mode ``audio`` only, ``n_audio_clips x 7 x 32`` in [-1, 0]): log band energies
       of the last clips, newest last (dB below each clip's peak / 80);
