@@ -19,6 +19,7 @@ import numpy as np
 
 from terrain_gym.arguments import DEMAND_HELP, SOURCES_HELP, seed_arg
 from terrain_gym.audio import SOURCES  # a constant of the light package module, not the audio code
+from terrain_gym.courses import COURSE_WIDTH_M
 from terrain_gym.dataset.shards import DEFAULT_MIN_SPEED_MPS  # numpy and the package's file helpers only
 from terrain_gym.fileio import check_writable_file, check_writable_folder
 
@@ -32,7 +33,7 @@ if TYPE_CHECKING:  # the commands import their modules lazily, so that --help st
 def _cmd_drive(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from terrain_gym.courses import make_course
+    from terrain_gym.courses import check_course_width, make_course
     from terrain_gym.drive import drive_course, format_stats_table, terrain_stats
     from terrain_gym.fileio import write_json
     from terrain_gym.plots import trajectory_figure
@@ -43,7 +44,7 @@ def _cmd_drive(args: argparse.Namespace) -> int:
     if args.speed < 0.05:  # the rolling sound's floor (RobotAcoustics.rolling_threshold_mps)
         raise ValueError(f"--speed {args.speed} m/s: a drive from start to finish needs at least 0.05 m/s "
                          "(standing still, the robot would never arrive)")
-    course = make_course(args.course, seed=args.seed)
+    course = make_course(args.course, seed=args.seed, width_m=check_course_width(args.course_width, "--course-width"))
     check_drivable(course)  # before --out is made
     check_writable_folder(args.out, "--out")  # now, not after the drive
     print(f"course {course.name}: {len(course.patches)} patches, {course.path_length_m:.1f} m; "
@@ -59,7 +60,7 @@ def _cmd_drive(args: argparse.Namespace) -> int:
     out = Path(args.out)
     trajectory_figure(course, trace, out / "trajectory.png")
     write_json(out / "drive_summary.json", {
-        "course": course.name, "speed_mps": args.speed, "seed": args.seed,
+        "course": course.name, "course_width_m": course.width_m, "speed_mps": args.speed, "seed": args.seed,
         "terrains": [s.as_dict() for s in stats],
     })
     written = [out / "trajectory.png", out / "drive_summary.json"]
@@ -431,6 +432,8 @@ def build_parser() -> argparse.ArgumentParser:
     drive.add_argument("--course", default="all_terrains",
                        help="named course (all_terrains, campus), 'random', or a .json file of segments")
     drive.add_argument("--speed", type=_speed, default=0.6, help="target speed, m/s (0 to 1.2)")
+    drive.add_argument("--course-width", type=float, default=COURSE_WIDTH_M, metavar="M",
+                       help="patch width across the path, m (0.8 to 20)")
     drive.add_argument("--seed", type=seed_arg, default=0, help="seed of the patch parameters and surfaces")
     drive.add_argument("--out", default="runs/drive", help="folder for the figure and the summary")
     drive.add_argument("--save-trace", action="store_true", help="also write the contact trace (trace.npz)")

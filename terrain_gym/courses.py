@@ -32,6 +32,23 @@ from terrain_gym.terrains import (
 GRID_M = 0.02
 """Physics heightfield spacing; segment lengths and the width snap to it so patches tile exactly."""
 
+COURSE_WIDTH_M = 1.6
+"""Patch width across the path, the default everywhere (the generator's datasets are all 1.6 m wide)."""
+
+COURSE_WIDTH_RANGE_M = (0.8, 20.0)
+"""Widths a course may have: the robot is 0.381 m wide, and 20 m keeps a patch's heightfield small."""
+
+
+def check_course_width(width_m: Any, name: str = "width_m") -> float:
+    """``width_m`` as a float, or ``ValueError`` naming ``name`` and the range."""
+    lo, hi = COURSE_WIDTH_RANGE_M
+    if isinstance(width_m, bool) or not isinstance(width_m, (int, float, np.integer, np.floating)) or not (
+            math.isfinite(width_m) and lo <= width_m <= hi):
+        raise ValueError(f"{name} must be a number of metres in [{lo:g}, {hi:g}] (the robot is 0.381 m wide; the "
+                         f"default is {COURSE_WIDTH_M} m), got {width_m!r}")
+    return float(width_m)
+
+
 PROFILE_RESOLUTION_M = 0.005
 """Surface-profile spacing (5 mm): fine enough for plank seams and slab joints in the audio."""
 
@@ -270,10 +287,9 @@ class Course:
         segments: Sequence[Any],
         rng: np.random.Generator,
         name: str = "custom",
-        width_m: float = 1.6,
+        width_m: float = COURSE_WIDTH_M,
     ) -> None:
-        if not (math.isfinite(width_m) and 0.8 <= width_m <= 20.0):
-            raise ValueError(f"width_m={width_m!r} must be in [0.8, 20] m (the robot is 0.381 m wide)")
+        check_course_width(width_m)
         if not isinstance(rng, np.random.Generator):
             raise TypeError(f"rng must be a numpy Generator, e.g. np.random.default_rng(0), got {type(rng).__name__}; "
                             "or use make_course(..., seed=0)")
@@ -431,7 +447,7 @@ class Course:
 def make_course(
     course: str | Path | Sequence[Any] = "all_terrains",
     seed: int | None = 0,
-    width_m: float = 1.6,
+    width_m: float = COURSE_WIDTH_M,
     n_random_segments: int = 9,
     name: str | None = None,
 ) -> Course:

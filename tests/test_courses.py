@@ -129,13 +129,15 @@ def test_segments_can_be_named_and_named_courses_keep_their_name(tmp_path):
             make_course(named, name="lab")
 
 
-def test_patches_tile_the_course_without_gaps_or_overlaps():
-    course = make_course("campus", seed=0)
-    # Random points of the strip within 0.7 m of the centre line (the course is 1.6 m wide), turns
-    # included: each lies inside exactly one patch, and the patches' areas add up to the strip's.
+@pytest.mark.parametrize("width_m", [1.6, 3.0])
+def test_patches_tile_the_course_without_gaps_or_overlaps(width_m):
+    course = make_course("campus", seed=0, width_m=width_m)
+    assert course.width_m == width_m
+    # Random points of the strip within 44 % of the width of the centre line, turns included:
+    # each lies inside exactly one patch, and the patches' areas add up to the strip's.
     rng = np.random.default_rng(0)
     s = rng.uniform(0.0, course.path_length_m, 4000)
-    offsets = rng.uniform(-0.7, 0.7, 4000)
+    offsets = rng.uniform(-0.44 * width_m, 0.44 * width_m, 4000)
     pts = []
     for v, off in zip(s, offsets):
         a, b = (np.asarray(course.polyline.point_at(min(max(u, 0.0), course.path_length_m))) for u in (v - 0.01, v + 0.01))
@@ -152,6 +154,12 @@ def test_patches_tile_the_course_without_gaps_or_overlaps():
     for p in course.patches:
         for value in (p.x_min, p.x_max, p.y_min, p.y_max):
             assert abs(value / GRID_M - round(value / GRID_M)) < 1e-6
+
+
+def test_a_course_width_outside_its_range_is_refused_by_name():
+    for bad in (0.5, 25.0, float("nan"), True, "2"):
+        with pytest.raises(ValueError, match=r"width_m must be a number of metres in \[0.8, 20\].*got"):
+            make_course("campus", width_m=bad)
 
 
 def test_named_courses():

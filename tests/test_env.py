@@ -700,6 +700,8 @@ def test_a_bad_course_is_refused_when_the_environment_is_made(tmp_path):
                             ([], "at least one segment"), (str(unknown), "unknown terrain 'lava'")):
         with pytest.raises(ValueError, match=message):  # at gym.make, not at the first reset (or in a worker)
             gym.make("TerrainGym/SpeedAdapt-v1", course=course, belief_source="oracle")
+    with pytest.raises(ValueError, match=r"course_width_m \(record's --course-width.*\[0.8, 20\].*got 0.5"):
+        gym.make("TerrainGym/SpeedAdapt-v1", course="campus", course_width_m=0.5, belief_source="oracle")
     # A course file is read as JSON whatever its suffix.
     plain = tmp_path / "course.txt"
     plain.write_text('[["asphalt", 1.5], ["cobble", 1.5]]')
@@ -707,6 +709,17 @@ def test_a_bad_course_is_refused_when_the_environment_is_made(tmp_path):
     env.reset(seed=0)
     assert env.unwrapped.course.name.startswith("course-s")
     env.close()
+
+
+def test_course_width_reaches_the_course_and_the_ground():
+    for width, on_course in ((1.6, False), (3.0, True)):
+        env = gym.make("TerrainGym/SpeedAdapt-v1", course=[("asphalt", 2.0)], course_width_m=width, belief_source="oracle")
+        env.reset(seed=0)
+        course = env.unwrapped.course
+        # A point 1.2 m to the side of the start: off a 1.6 m course, on a 3 m one.
+        start = np.asarray(course.polyline.point_at(0.5))
+        assert course.width_m == width and (course.patch_at(start[None] + [[0.0, 1.2]])[0] >= 0) == on_course
+        env.close()
 
 
 def test_stepping_an_ended_episode_is_refused_until_reset():

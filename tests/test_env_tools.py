@@ -93,9 +93,10 @@ def test_record_writes_audio_frames_and_figures(tmp_path, monkeypatch, capsys):
     course.write_text(json.dumps([["asphalt", 1.5], ["cobble", 1.5]]))
     out = tmp_path / "rec"
     assert main(["record", "--course", str(course), "--speed", "0.8", "--belief-source", "oracle",
-                 "--frame-every", "4", "--out", str(out), "--quiet"]) == 0
+                 "--frame-every", "4", "--out", str(out), "--quiet", "--course-width", "2.0"]) == 0
     audio, rate = soundfile.read(out / "episode.wav")
     summary = json.loads((out / "episode.json").read_text())
+    assert summary["course_width_m"] == 2.0
     assert rate == 44_100 and len(audio) == summary["steps"] * 8820
     assert summary["completed"] == 1.0 and summary["belief_accuracy"] == 1.0
     assert len(list((out / "frames").glob("frame_*.png"))) == (summary["steps"] + 3) // 4

@@ -71,7 +71,7 @@ def test_steady_mask_skips_ramp_and_entry(all_terrains_drive):
 def test_cli_drive_writes_figure_and_summary(tmp_path, capsys):
     out = tmp_path / "drive"
     assert main(["drive", "--course", "all_terrains", "--speed", "0.9", "--out", str(out), "--quiet",
-                 "--save-trace"]) == 0
+                 "--save-trace", "--course-width", "2.4"]) == 0
     printed = capsys.readouterr().out
     for name in ("asphalt", "carpet", "acc_z RMS", "effort Nm"):
         assert name in printed
@@ -79,7 +79,7 @@ def test_cli_drive_writes_figure_and_summary(tmp_path, capsys):
     png = (out / "trajectory.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     summary = json.loads((out / "drive_summary.json").read_text())
-    assert len(summary["terrains"]) == 9
+    assert len(summary["terrains"]) == 9 and summary["course_width_m"] == 2.4
     assert ContactTrace.load(out / "trace.npz").time_s.size > 0
 
 

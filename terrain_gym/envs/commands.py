@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from terrain_gym.arguments import seed_arg
+from terrain_gym.courses import COURSE_WIDTH_M
 from terrain_gym.fileio import check_writable_file, check_writable_folder, no_empty_folders_left
 
 
@@ -51,7 +52,8 @@ def _cmd_record(args: argparse.Namespace) -> int:
 
     if args.frame_every < 0:
         raise ValueError(f"--frame-every must be a number of steps >= 0 (0: no camera frames), got {args.frame_every}")
-    env = gym.make(SPEED_ADAPT_ENV_ID, course=args.course, course_seed=args.course_seed, belief_source=args.belief_source,
+    env = gym.make(SPEED_ADAPT_ENV_ID, course=args.course, course_seed=args.course_seed,
+                   course_width_m=args.course_width, belief_source=args.belief_source,
                         noise=args.noise, snr_db=args.snr, microphone=args.mic, bank=args.bank, return_audio=True,
                         render_mode="rgb_array" if args.frame_every > 0 else None)
     try:
@@ -78,7 +80,8 @@ def _cmd_record(args: argparse.Namespace) -> int:
     # A previous, longer recording's frames into the same --out would mix two episodes.
     for stale in sorted((out / "frames").glob("frame_*.png"))[len(log.frames):]:
         stale.unlink()
-    write_json(out / "episode.json", {"course": log.course.name, "speed_mps": args.speed, "seed": args.seed,
+    write_json(out / "episode.json", {"course": log.course.name, "course_width_m": log.course.width_m,
+                                      "speed_mps": args.speed, "seed": args.seed,
                                       "steps": log.n_steps, **log.metrics()})
     print(f"{log.n_steps} steps, return {log.reward.sum():.2f}, belief accuracy {100 * log.metrics()['belief_accuracy']:.1f} %")
     print(f"wrote {out / 'episode.wav'}, trajectory.png, belief_timeline.png, episode.json"
@@ -99,6 +102,8 @@ def add_env_commands(sub) -> None:
     rec = sub.add_parser("record", help="drive one environment episode at a constant speed; write WAV and frames")
     rec.add_argument("--course", default="campus", help="named course, 'random' or a JSON file")
     rec.add_argument("--course-seed", type=seed_arg, default=0, help="seed of the course's patches")
+    rec.add_argument("--course-width", type=float, default=COURSE_WIDTH_M, metavar="M",
+                     help="patch width across the path, m (0.8 to 20)")
     rec.add_argument("--speed", type=float, default=0.6, help="target speed, m/s")
     rec.add_argument("--seed", type=seed_arg, default=0, help="episode seed")
     rec.add_argument("--belief-source", default="clean", help="clean, noise-aware, mic-robust, oracle or a checkpoint path")

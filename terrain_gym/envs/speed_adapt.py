@@ -20,7 +20,8 @@ from terrain_gym.audio.microphones import MICROPHONE_CHOICES, MicrophoneSpec, se
 from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, check_snr_db, mix_at_snr
 from terrain_gym.audio.renderer import AcousticRenderer
 from terrain_gym.beliefs import belief_correct, check_belief
-from terrain_gym.courses import NAMED_COURSES, Course, Segment, course_definition, make_course
+from terrain_gym.courses import (COURSE_WIDTH_M, NAMED_COURSES, Course, Segment, check_course_width, course_definition,
+                                 make_course)
 from terrain_gym.envs.costs import PHYSICS_ONLY_WEIGHTS, STEP_S, CostTable, RewardWeights, StuckDetector
 from terrain_gym.envs.measure import StepMeasurement, VibrationSensor, measure_step
 from terrain_gym.envs.spectra import BANDS, log_spectrogram, n_frames
@@ -43,6 +44,7 @@ def speed_to_action(speed_mps: float, max_speed_mps: float = ENV_MAX_SPEED_MPS) 
     return np.array([2.0 * speed_mps / max_speed_mps - 1.0], dtype=np.float32)
 
 _SNR_OPTION = '(record\'s --snr, "snr_db" in --env-kwargs)'
+_WIDTH_OPTION = '(record\'s --course-width, "course_width_m" in --env-kwargs)'
 """Where the commands take ``snr_db``, for its messages (train-agent has no --snr of its own)."""
 
 OBS_MODES = ("belief", "oracle", "blind", "audio")
@@ -127,12 +129,15 @@ class SpeedAdaptEnv(gym.Env):
     ## Arguments
 
     ``gymnasium.make("TerrainGym/SpeedAdapt-v1", course="random", course_seed=None,
-    obs_mode="belief", reward_mode="physics", belief_source="clean", noise="none",
+    course_width_m=1.6, obs_mode="belief", reward_mode="physics", belief_source="clean", noise="none",
     snr_db=None, microphone="shotgun", return_audio=False, render_mode=None, n_audio_clips=3,
     weights=None, cost_table=None, sim_config=None, demand=None, bank=None)``
 
     - ``course``: ``random``, a named course (``all_terrains``, ``campus``, ...), a JSON file,
       or a list of :class:`~terrain_gym.courses.Segment`.
+    - ``course_width_m``: the patches' width across the path, 0.8 to 20 m (the generator's
+      datasets, and so the shipped classifiers, are 1.6 m wide; off the course a wheel hears and
+      feels no terrain, and on narrow courses the controller has little room).
     - ``obs_mode``: ``belief`` | ``oracle`` | ``blind`` | ``audio``.
     - ``reward_mode``: ``physics`` | ``belief`` | ``oracle``.
     - ``belief_source``: ``clean`` / ``noise-aware`` / ``mic-robust`` (the shipped DCNN-ST), a
@@ -223,6 +228,7 @@ class SpeedAdaptEnv(gym.Env):
         self,
         course: str | Path | Sequence[Any] = "random",
         course_seed: int | None = None,
+        course_width_m: float = COURSE_WIDTH_M,
         obs_mode: str = "belief",
         reward_mode: str = "physics",
         belief_source: BeliefSpec = "clean",
@@ -239,7 +245,7 @@ class SpeedAdaptEnv(gym.Env):
         bank: Any = None,
     ) -> None:
         self._init_args = dict(
-            course=course, course_seed=course_seed, obs_mode=obs_mode, reward_mode=reward_mode,
+            course=course, course_seed=course_seed, course_width_m=course_width_m, obs_mode=obs_mode, reward_mode=reward_mode,
             belief_source=belief_source, noise=noise, snr_db=snr_db, microphone=microphone,
             return_audio=return_audio, render_mode=render_mode, n_audio_clips=n_audio_clips,
             weights=weights, cost_table=cost_table, sim_config=sim_config, demand=demand, bank=bank,
@@ -270,6 +276,7 @@ class SpeedAdaptEnv(gym.Env):
             raise ValueError(f"unknown course {course!r}; choose 'random', one of: {', '.join(NAMED_COURSES)}, "
                              "or the path of a JSON course file")
         self.course_spec = course
+        self.course_width_m = check_course_width(course_width_m, f"course_width_m {_WIDTH_OPTION}")
         # Resolved once: a course file is read here (a later edit, or a change of working folder,
         # does not change the environment), and segments given as an iterator are kept.
         self._course_definition: tuple[str, tuple[Segment, ...]] | None = (
@@ -277,7 +284,7 @@ class SpeedAdaptEnv(gym.Env):
         if self._course_definition is not None:  # its layout (overlaps, length) now, not at the first reset
             name, segments = self._course_definition
             try:
-                check_drivable(Course(segments, np.random.default_rng(0), name=name))
+                check_drivable(Course(segments, np.random.default_rng(0), name=name, width_m=self.course_width_m))
             except ValueError as err:
                 is_file = isinstance(course, Path) or (isinstance(course, str) and course not in NAMED_COURSES)
                 where = f"course file {str(course)!r}" if is_file else "course"
@@ -366,10 +373,11 @@ class SpeedAdaptEnv(gym.Env):
         if self._course is None or self._course_key != (course_seed,) or self._sim is None:
             self._close_sim()
             if self._course_definition is None:
-                self._course = make_course("random", seed=course_seed)
+                self._course = make_course("random", seed=course_seed, width_m=self.course_width_m)
             else:
                 name, segments = self._course_definition
-                self._course = make_course(segments, seed=course_seed, name=name)
+                self._course = make_course(segments, seed=course_seed, name=name,
+                                           width_m=self.course_width_m)
             self._course_key = (course_seed,)
             self._sim = TerrainSimulator(self._course, self.sim_config, gui=self.render_mode == "human",
                                          camera=self.render_mode == "rgb_array")
