@@ -49,7 +49,9 @@ def plain(value: Any, where: str = "extra") -> Any:
         return value
     for kind in (int, float, str):  # a subclass (torch.__version__, an IntEnum) pickles as itself
         if isinstance(value, kind):
-            return kind(value)
+            # kind's own conversion: a subclass's may be overridden (str() of a (str, Enum) member
+            # is "Mode.CLEAN", not its value "clean")
+            return {int: int.__int__, float: float.__float__, str: str.__str__}[kind](value)
     if isinstance(value, os.PathLike):
         return os.fspath(value)
     if isinstance(value, np.ndarray):
@@ -61,6 +63,11 @@ def plain(value: Any, where: str = "extra") -> Any:
         return items if isinstance(value, list) else tuple(items)
     raise TypeError(f"checkpoint {where}: a {type(value).__name__} cannot be stored; use numbers, strings, "
                     "lists, dicts or tensors")
+
+
+MAX_N_FFT = 2**16
+"""The largest front-end window a checkpoint may declare (1.5 s at 44.1 kHz): the window is built
+from the configuration alone, so a 70 KB file declaring 2**32 allocated 16 GB."""
 
 
 def _check_shapes(config: DCNNConfig, state: Any) -> None:
@@ -202,6 +209,9 @@ def load_checkpoint(
                               "retrain or copy it again") from None
     if sample_rate is not None and fe_config.sample_rate != sample_rate:
         raise CheckpointError(f"{p}: the checkpoint expects {fe_config.sample_rate} Hz audio, not {sample_rate!r} Hz")
+    if fe_config.n_fft > MAX_N_FFT:  # the front end's window is n_fft floats, in no state to check its shape by
+        raise CheckpointError(f"{p}: a damaged checkpoint: its front end's n_fft of {fe_config.n_fft:,} is beyond "
+                              f"{MAX_N_FFT:,} (terrain-gym trains with 2,048); retrain or copy it again")
     try:
         config = DCNNConfig(**payload["model_config"])
         _check_shapes(config, payload["model_state"])

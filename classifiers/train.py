@@ -511,7 +511,12 @@ def _check_out(cfg: TrainConfig, resume: bool, last_path: Path) -> None:
 def _check_resumable(previous: Any, cfg: TrainConfig, last_path: Path, data_id: str) -> None:
     """Refuse to resume the run saved in ``previous`` (its ``.last.pt``) with other settings or on
     other data: the data compared by manifest id, or by path for checkpoints that record none."""
-    differ = settings_differ(previous.meta["extra"].get("train_config") or {}, cfg)
+    saved = previous.meta["extra"].get("train_config") or {}
+    if previous.meta["extra"].get("torch_threads") is not None:
+        # The threads are compared by the count in force (_check_threads), not as the flag: a run
+        # of --threads 0 on 8 cores goes on with --threads 8 elsewhere, as that check advises.
+        saved = {**saved, "threads": cfg.threads}
+    differ = settings_differ(saved, cfg)
     if differ:
         raise ValueError(f"{last_path} was written by a run with other settings ({'; '.join(differ)}); "
                          "rerun with those or drop --resume")
@@ -538,6 +543,9 @@ def _check_threads(previous: Any, cfg: TrainConfig, last_path: Path, threads: in
     """Refuse to resume on another number of torch threads than the run's (``--threads 0`` is
     the machine's core count): the same run would go on with sums rounded otherwise."""
     theirs = previous.meta["extra"].get("torch_threads")  # checkpoints before 0.24.0 record none
+    state = previous.meta["extra"].get("state") or {}
+    if state.get("epoch", 0) >= cfg.epochs or state.get("stale", 0) >= cfg.patience:
+        return  # a finished run resumes as done: it trains no further, on any count
     if theirs is not None and theirs != threads:
         given = f"--threads {cfg.threads}" if cfg.threads else "--threads 0: this machine's cores"
         raise ValueError(f"{last_path} was trained on {theirs} torch threads, this run has {threads} ({given}); "
@@ -601,6 +609,12 @@ def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = p
         previous = load_checkpoint(last_path)
         _check_resumable(previous, cfg, last_path, data_id)
         _check_threads(previous, cfg, last_path, run_info["torch_threads"])
+        if cfg.init:  # the file the run started from, as it recorded it: that path may hold another file now
+            kept = previous.meta["extra"].get("init")
+            if kept is None:  # a run before 0.24.0: what it started from is not known
+                run_info.pop("init")
+            else:
+                run_info["init"] = kept
         model.load_state_dict(previous.model.state_dict())
         frontend.load_state_dict(previous.frontend.state_dict())
         optimizer.load_state_dict(previous.meta["extra"]["optimizer"])

@@ -206,6 +206,11 @@ def test_checkpoint_mismatches_are_refused(model_and_frontend, tmp_path):
                tmp_path / "short.pt")
     with pytest.raises(CheckpointError, match=r"weights differ from the configuration's, first '.*lstm.*': missing"):
         load_checkpoint(tmp_path / "short.pt")
+    # ... and so is one declaring a huge front-end window (not a weight: 2**32 samples allocated 16 GB)
+    wide = {**payload, "frontend_config": {**payload["frontend_config"], "n_fft": 2**20, "clip_samples": 2**20}}
+    torch.save(wide, tmp_path / "wide.pt")
+    with pytest.raises(CheckpointError, match=r"its front end's n_fft of 1,048,576 is beyond 65,536"):
+        load_checkpoint(tmp_path / "wide.pt")
     with pytest.raises(CheckpointError, match="is a folder; give the .pt file"):
         load_checkpoint(tmp_path)
     foreign = tmp_path / "other.pt"
@@ -317,6 +322,19 @@ def test_checkpoint_extras_of_other_types_are_stored_readably_or_refused(model_a
     # A str subclass (torch.__version__ is one) pickled as itself, which a weights-only load refused.
     save_checkpoint(path, model, fe, extra={"torch": torch.__version__})
     assert type(load_checkpoint(path).meta["extra"]["torch"]) is str
+    import enum  # a subclass is stored as its value, whatever its own str() or int() says
+
+    class Mode(str, enum.Enum):
+        CLEAN = "clean"
+
+    class Level(enum.IntEnum):
+        LOW = 3
+
+        def __int__(self) -> int:
+            return 99
+
+    save_checkpoint(path, model, fe, extra={"mode": Mode.CLEAN, "level": Level.LOW})
+    assert load_checkpoint(path).meta["extra"] == {"mode": "clean", "level": 3}
     with pytest.raises(TypeError, match=r"checkpoint extra\['f'\]: a builtin_function_or_method cannot be stored"):
         save_checkpoint(tmp_path / "f.pt", model, fe, extra={"f": len})
     with pytest.raises(TypeError, match="takes a DCNN and a FrontEnd, got FrontEnd and DCNN"):

@@ -234,6 +234,7 @@ def test_resume_continues_and_refuses_other_settings(small_dataset, tmp_path):
     assert payload["extra"]["torch_threads"] == torch.get_num_threads()
     assert payload["extra"]["versions"]["torch"] == str(torch.__version__) and "init" not in payload["extra"]
     payload["extra"]["torch_threads"] = torch.get_num_threads() + 6
+    payload["extra"]["state"]["epoch"] = 1  # an epoch left to train (a finished run resumes as done on any count)
     torch.save(payload, tmp_path / "moved.last.pt")
     with pytest.raises(ValueError, match=rf"moved.last.pt was trained on {torch.get_num_threads() + 6} torch threads, "
                                          rf"this run has {torch.get_num_threads()} \(--threads 0: this machine's cores\); "
@@ -273,6 +274,20 @@ def test_resume_continues_and_refuses_other_settings(small_dataset, tmp_path):
     assert settings_differ(saved, TrainConfig(epochs=1, run_length=4, **base)) == ["run_length: that run 1, this one 4"]
     # Patience decides only when to stop: a run that early stopping ended may resume with more.
     assert settings_differ(saved, TrainConfig(epochs=1, patience=50, **base)) == []
+
+
+def test_a_finished_run_resumes_as_done_on_any_thread_count():
+    from types import SimpleNamespace
+
+    from classifiers.train import _check_threads
+
+    run = TrainConfig(data="d", out="m.pt", epochs=2, patience=5)
+    for state in ({"epoch": 2, "stale": 0}, {"epoch": 1, "stale": 5}):  # all epochs done, or stopped early
+        previous = SimpleNamespace(meta={"extra": {"torch_threads": 8, "state": state}})
+        _check_threads(previous, run, Path("m.last.pt"), 4)
+    previous = SimpleNamespace(meta={"extra": {"torch_threads": 8, "state": {"epoch": 1, "stale": 0}}})
+    with pytest.raises(ValueError, match="trained on 8 torch threads, this run has 4"):
+        _check_threads(previous, run, Path("m.last.pt"), 4)
 
 
 def test_noise_aware_fine_tuning_needs_clean_weights(trained, small_dataset, tmp_path):
@@ -714,3 +729,23 @@ def test_train_classifier_says_when_it_stopped_early(small_dataset, tmp_path, ca
     assert "at epoch 1 of 3 epochs" in said
     assert ("stopped early after epoch 3 of 20: validation accuracy did not rise for --patience 2 epochs; the same "
             "command with --resume and a larger --patience trains on") in said
+
+
+def test_resume_on_another_machine_follows_the_thread_advice():
+    # A run of --threads 0 on 8 cores, resumed with --threads 0 on 4: refused, and told to pass
+    # --threads 8. That advice must be taken (the flag's 0 differed from 8: "other settings").
+    from types import SimpleNamespace
+
+    from classifiers.train import _check_resumable, _check_threads
+
+    run = TrainConfig(data="d", out="m.pt", epochs=2)
+    state = {"epoch": 1, "stale": 0}
+    previous = SimpleNamespace(meta={"data_manifest_id": "x", "extra": {"train_config": asdict(run),
+                                                                        "torch_threads": 8, "state": state}})
+    with pytest.raises(ValueError, match=r"trained on 8 torch threads, this run has 4 .*resume with --threads 8"):
+        _check_threads(previous, run, Path("m.last.pt"), 4)
+    advised = TrainConfig(data="d", out="m.pt", epochs=2, threads=8)
+    _check_resumable(previous, advised, Path("m.last.pt"), "x")
+    _check_threads(previous, advised, Path("m.last.pt"), 8)
+    with pytest.raises(ValueError, match=r"other settings \(epochs: that run 2, this one 3\)"):  # still compared
+        _check_resumable(previous, TrainConfig(data="d", out="m.pt", epochs=3, threads=8), Path("m.last.pt"), "x")

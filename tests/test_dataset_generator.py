@@ -756,3 +756,13 @@ def test_a_manifest_naming_files_outside_its_folder_is_refused_before_anything_i
         render_traces(evil, tmp_path / "out" / "rendered", mic="phone")
     assert not (tmp_path / "out").exists() and sorted(p.name for p in victim.iterdir()) == ["escape.json"]
     assert (victim / "escape.json").read_text() == "mine"
+
+
+def test_the_windows_rerun_command_quotes_cmd_exe_operators():
+    # cmd.exe splits a line at an unquoted &, | or >: "D:\R&D\data" (a legal folder name) ran
+    # "terrain-gym generate --out D:\R" and then a command "D\data".
+    from terrain_gym.dataset.shards import cmd_exe_words
+
+    assert cmd_exe_words(["generate", "--out", r"D:\R&D\data", "--mic", "phone"]) == \
+        r'generate --out "D:\R&D\data" --mic phone'
+    assert cmd_exe_words([r"D:\R&D\\", "a b", "x|y", "(1)", ""]) == r'"D:\R&D\\\\" "a b" "x|y" "(1)" ""'

@@ -371,6 +371,31 @@ def test_save_load_round_trip(tmp_path: Path) -> None:
     assert [p.name for p in mine.iterdir()] == ["take.wav"]
 
 
+def test_a_windows_junction_is_refused_as_a_link(tmp_path: Path, monkeypatch) -> None:
+    # On Windows a junction (mklink /J, no administrator rights needed) is no symlink to
+    # is_symlink(), and saving over it deleted the WAV files of the folder it joins.
+    import os
+
+    bank = SampleBank({"wood": [Recording(Path("a.wav"), band_noise(0.1, 100, 5000), 0.5, 34)]})
+    joined = tmp_path / "out" / "cobble"
+    write(joined / "take.wav", band_noise(0.1, 100, 5000))
+    real_lstat = os.lstat
+
+    class Junction:  # what os.lstat gives for a junction on Windows: a reparse point
+        def __init__(self, st):
+            self._st, self.st_file_attributes = st, 0x10 | 0x400
+
+        def __getattr__(self, name):
+            return getattr(self._st, name)
+
+    monkeypatch.setattr(os, "lstat", lambda p, *a, **k: Junction(real_lstat(p, *a, **k))
+                        if os.fspath(p) == os.fspath(joined) else real_lstat(p, *a, **k))
+    monkeypatch.delattr(Path, "is_junction", raising=False)
+    with pytest.raises(ValueError, match=r"out: cobble there is a link to another folder"):
+        bank.save(tmp_path / "out", overwrite=True)
+    assert [p.name for p in joined.iterdir()] == ["take.wav"]
+
+
 def test_bank_signature_sees_a_recording_replaced_with_its_size_and_modification_time(tmp_path: Path) -> None:
     import os
     import shutil

@@ -198,11 +198,27 @@ def check_bank_folder(folder: str | os.PathLike[str], overwrite: bool, flag: str
     if blocking:  # the bank's terrain folders would go there
         raise ValueError(f"{root}: {', '.join(blocking)} there are files, where the bank's terrain folders go; "
                          "move them or choose another target")
-    linked = [name for name in TERRAIN_NAMES if (root / name).is_symlink()]
+    linked = [name for name in TERRAIN_NAMES if _is_link(root / name)]
     if linked:  # replacing its WAVs would delete the recordings in the folder it links to
         raise ValueError(f"{root}: {', '.join(linked)} there {'is a link' if len(linked) == 1 else 'are links'} to "
-                         f"another folder ({(root / linked[0]).readlink()}), whose WAV files saving a bank over it "
-                         "would delete; remove the link or choose another target")
+                         f"another folder ({os.path.realpath(root / linked[0])}), whose WAV files saving a bank over "
+                         "it would delete; remove the link or choose another target")
+
+
+def _is_link(path: Path) -> bool:
+    """Whether ``path`` is a symbolic link or a Windows directory junction (``mklink /J``, which
+    needs no administrator rights, unlike a symbolic link there): ``is_symlink`` is false for a
+    junction, and its folder's files are the target's."""
+    if path.is_symlink():
+        return True
+    is_junction = getattr(path, "is_junction", None)  # Python 3.12
+    if is_junction is not None:
+        return bool(is_junction())
+    try:
+        attributes = getattr(os.lstat(path), "st_file_attributes", 0)  # Windows only
+    except OSError:
+        return False
+    return bool(attributes & 0x400)  # FILE_ATTRIBUTE_REPARSE_POINT
 
 class SampleBank:
     """Recordings of wheel audio per terrain class, at one sample rate.
@@ -581,7 +597,7 @@ class GranularPlayer:
     min_rate, max_rate : float
         Clamp of the playback rate ``|v| / v_rec`` (0.1x to 4x by default: beyond 4x a 40 ms
         grain would read 160 ms of source and smear transients). The player holds
-        ``1 + ceil(log2(max_rate))`` copies of the bank (three by default): the recordings and
+        ``1 + ceil(log2(max_rate))`` copies of the bank (three by default; one up to 1x): the recordings and
         one anti-aliased copy per octave of rates above 1x.
     min_speed_mps : float
         Below this ground speed (m/s) a grain is silent (0.1 m/s: the slowest speed the paper

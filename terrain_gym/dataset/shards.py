@@ -113,8 +113,23 @@ def rerun_command(root: str | os.PathLike[str]) -> str | None:
     except (OSError, ValueError, KeyError, TypeError):
         return None
     if os.name == "nt":  # cmd.exe keeps POSIX single quotes as part of the word
-        return "terrain-gym " + subprocess.list2cmdline(words)
+        return "terrain-gym " + cmd_exe_words(words)
     return "terrain-gym " + " ".join(shlex.quote(w) for w in words)
+
+
+def cmd_exe_words(words: list[str]) -> str:
+    """``words`` as one cmd.exe command line: quoted for the C runtime's argument parsing
+    (``subprocess.list2cmdline``), and any word holding one of cmd.exe's own operators
+    (``& | < > ^ ( )``, legal in Windows folder names: ``D:\\R&D``) inside double quotes too,
+    where list2cmdline quotes only words with spaces: unquoted, ``&`` ended the command there."""
+    out = []
+    for w in words:
+        q = subprocess.list2cmdline([w])
+        if not q.startswith('"') and any(c in w for c in "&|<>^()"):
+            trail = len(q) - len(q.rstrip("\\"))  # backslashes before the closing quote are doubled
+            q = '"' + q + "\\" * trail + '"'
+        out.append(q)
+    return " ".join(out)
 
 
 def _rerun_hint(root: Path, what: str) -> str:
