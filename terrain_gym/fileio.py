@@ -157,6 +157,8 @@ def _windows_process_alive(pid: int) -> bool:
         return getattr(err, "winerror", None) == 5  # access denied: it exists (another user's); else none
     try:
         return _winapi.WaitForSingleObject(handle, 0) == 0x102  # WAIT_TIMEOUT: still running
+    except OSError:  # WAIT_FAILED: unknown, so taken as running (its files are left alone)
+        return True
     finally:
         _winapi.CloseHandle(handle)
 

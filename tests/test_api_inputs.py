@@ -108,6 +108,9 @@ def test_noise_settings_and_wav_helpers_refuse_nonsense(tmp_path, street_hum_dem
     sf.write(str(tmp_path / "low.wav"), np.full(4000, 0.1), 1000, subtype="PCM_16")
     with pytest.raises(ValueError, match=r"low.wav: recorded at 1000 Hz, below the 8,000 Hz that this package reads"):
         read_audio(tmp_path / "low.wav")
+    assert read_audio(tmp_path / "low.wav", sample_rate=1000).size == 4000  # asked for its own rate: read
+    with pytest.raises(ValueError, match=r"recorded at 1000 Hz, below the 2,000 Hz"):
+        read_audio(tmp_path / "low.wav", sample_rate=2000)
     (tmp_path / "low.wav").unlink()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ok.wav"]  # nothing half-written
     # write_wav stores what quantize_int16 gives, as the dataset generator's recordings do

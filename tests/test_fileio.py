@@ -186,6 +186,12 @@ def test_windows_process_checks_send_no_signal(monkeypatch):
     fake.WaitForSingleObject = lambda handle, ms: 0  # signalled: it has exited
     assert fileio.process_alive(running) is False and calls == [running, gone, others, running]
 
+    def wait_failed(handle, ms):
+        raise WindowsError_(6)  # WAIT_FAILED (ERROR_INVALID_HANDLE): not known to have exited
+
+    fake.WaitForSingleObject = wait_failed
+    assert fileio.process_alive(running) is True
+
 
 def test_the_simulator_starts_where_the_c_library_cannot_be_named(monkeypatch):
     # ctypes.CDLL(None) raises TypeError on Windows: every headless start crashed there.

@@ -41,8 +41,9 @@ def check_max_seconds(max_seconds: object) -> None:
 
 
 MIN_READ_RATE = 8_000
-"""The lowest sample rate :func:`read_audio` takes (telephone audio's): a WAV header declaring
-1 Hz made a 4 KB file 44,100 times its size when resampled to 44.1 kHz."""
+"""The lowest sample rate :func:`read_audio` takes (telephone audio's), unless it is asked for
+that rate or lower: a WAV header declaring 1 Hz made a 4 KB file 44,100 times its size when
+resampled to 44.1 kHz."""
 
 
 def read_audio(path: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
@@ -68,8 +69,9 @@ def read_audio(path: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
     _check_not_truncated(p)
     try:
         declared = sf.info(str(p)).samplerate
-        if declared < MIN_READ_RATE:  # checked before reading: resampled, a few KB became gigabytes
-            raise ValueError(f"{p}: recorded at {declared} Hz, below the {MIN_READ_RATE:,} Hz "
+        floor = min(MIN_READ_RATE, sample_rate)  # a 4 kHz file read at 4 kHz is not resampled at all
+        if declared < floor:  # checked before reading: resampled, a few KB became gigabytes
+            raise ValueError(f"{p}: recorded at {declared} Hz, below the {floor:,} Hz "
                              "that this package reads (it would hold nothing of a wheel's sound above half that); "
                              "record or export it at 44.1 kHz")
         data, rate = sf.read(str(p), dtype="float32", always_2d=True)
