@@ -136,6 +136,8 @@ class DCNN(nn.Module):
             _xavier_uniform_fan_in(cccp)
             layers += [conv, nn.ReLU(), cccp, nn.ReLU()]
             if block % 2 == 1:
+                # Stride 2 (the paper gives the kernel only): 200 ms's 7 frames leave 1, so GSP's three
+                # statistics coincide there (README, "Acoustic terrain classification"); the shipped models were trained so.
                 layers.append(nn.MaxPool1d(kernel_size=2, ceil_mode=True))
             in_ch = c
         self.convolutions = nn.Sequential(*layers)

@@ -288,7 +288,9 @@ def test_a_script_without_a_main_guard_is_told_what_to_do(tmp_path):
                       "eval_every=10_000, checkpoint_every=10_000), progress=False)\n")
     done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=600, cwd=tmp_path, check=False)
     assert done.returncode != 0
-    assert "must sit under `if __name__ == \"__main__\":`" in done.stderr.splitlines()[-1]
+    # The parent's own error (the workers' tracebacks share the pipe, and one may come after it).
+    told = [line for line in done.stderr.splitlines() if line.startswith("RuntimeError: the 2 environment worker")]
+    assert len(told) == 1 and "must sit under `if __name__ == \"__main__\":`" in told[0]
     assert not (tmp_path / "run").exists()
 
 
