@@ -526,6 +526,8 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
                 vec.close()
             except (EOFError, BrokenPipeError, ConnectionResetError):  # its workers died of the same Ctrl-C
                 pass
+        with contextlib.suppress(OSError):  # EvalCallback makes eval/ at the start; no evaluation ran: none
+            (out / "eval").rmdir()  # only if empty
     path = out / "model.zip"
     with interrupts_deferred():  # Ctrl-C between the two: a model.zip beside an older run's card
         with atomic_path(path, suffix=".zip") as tmp:

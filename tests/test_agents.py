@@ -138,6 +138,7 @@ def test_tiny_ppo_beats_constant_slow(tmp_path):
         env.close()
     assert returns["ppo"] > returns["slow"]
     assert (tmp_path / "ppo" / "checkpoints").is_dir() and list((tmp_path / "ppo" / "tb").rglob("events*"))
+    assert not (tmp_path / "ppo" / "eval").exists() and not (tmp_path / "ppo" / "best").exists()  # no evaluation ran
 
 
 def test_resume_seeds_avoid_the_runs_own_and_the_held_out_courses():
