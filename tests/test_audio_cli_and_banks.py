@@ -26,7 +26,8 @@ def test_shipped_default_bank_loads_from_the_package():
 def test_shipped_default_bank_is_what_make_bank_renders_with_its_defaults():
     # The README says `make-bank --out DIR` makes the shipped bank: it must stay true when the
     # acoustic model changes (re-render assets/banks/default then). A tolerance, not bytes:
-    # numpy's CPU-specific kernels may move the last bits.
+    # numpy's CPU-specific kernels may move the last bits, and a sample by one 16-bit step. The
+    # bank was re-rendered by 0.25.0's make-bank (0.9 steps at most from its floats, read back).
     from terrain_gym.audio.bankgen import render_bank
 
     shipped, fresh = load_bank(), render_bank()
@@ -34,7 +35,7 @@ def test_shipped_default_bank_is_what_make_bank_renders_with_its_defaults():
         for old, new in zip(shipped.recordings(terrain), fresh.recordings(terrain), strict=True):
             assert old.path.name == new.path.name
             assert old.normal_force_n == pytest.approx(new.normal_force_n)
-            assert np.max(np.abs(old.audio - new.audio)) < 1e-3, f"{terrain}/{old.path.name} differs from make-bank's"
+            assert np.max(np.abs(old.audio - new.audio)) < 2.5 / 32768, f"{terrain}/{old.path.name} differs from make-bank's"
 
 
 def test_cli_says_a_banks_warnings_as_notes_and_refuses_an_empty_bank(tmp_path, capsys):
