@@ -6,6 +6,7 @@ import contextlib
 import inspect
 import json
 import math
+import os
 import re
 import sys
 import time
@@ -57,7 +58,7 @@ class AgentConfig:
     timesteps: int = 50_000
     n_envs: int = 2
     seed: int = 0
-    out: str = "runs/agent"
+    out: str | os.PathLike[str] = "runs/agent"
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     n_steps: int = 256
     gamma: float = 0.95

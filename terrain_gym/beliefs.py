@@ -27,7 +27,8 @@ class BeliefSource(Protocol):
     state (earlier clips, an LSTM's) serves one environment: give each its own instance.
     """
 
-    classes: tuple[str, ...]
+    @property
+    def classes(self) -> tuple[str, ...]: ...  # read only: a class attribute or a property
 
     def reset(self) -> None: ...
 

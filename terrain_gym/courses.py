@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 from terrain_gym.arguments import check_seed
 from terrain_gym.controller import Polyline
@@ -212,7 +213,7 @@ def random_segments(
     return tuple(segments)
 
 
-def course_definition(course: str | Path | Sequence[Any]) -> tuple[str, tuple[Segment, ...]]:
+def course_definition(course: str | Path | Iterable[Any]) -> tuple[str, tuple[Segment, ...]]:
     """Resolve ``course`` (a named course, a JSON file of segments, or segments) to segments.
 
     A string is a named course if there is one of that name, else a file if it ends in ``.json``
@@ -368,7 +369,7 @@ class Course:
     def path_length_m(self) -> float:
         return self.polyline.length_m
 
-    def patch_at(self, xy: np.ndarray) -> np.ndarray:
+    def patch_at(self, xy: npt.ArrayLike) -> np.ndarray:
         """Index of the patch containing each point, ``-1`` outside the course.
 
         ``xy`` has shape ``(..., 2)``; the result has shape ``(...)``. Points on a shared edge
@@ -381,7 +382,7 @@ class Course:
         last = inside.shape[-1] - 1 - np.argmax(inside[..., ::-1], axis=-1)
         return np.where(inside.any(axis=-1), last, -1)
 
-    def terrain_at(self, xy: np.ndarray) -> np.ndarray:
+    def terrain_at(self, xy: npt.ArrayLike) -> np.ndarray:
         """Class index under each point (shape ``(...)``), :data:`OFF_COURSE` outside."""
         idx = self.patch_at(xy)
         table = np.array([p.terrain_index for p in self.patches] + [OFF_COURSE])
@@ -411,7 +412,7 @@ class Course:
         self._profiles[patch_index] = world
         return world
 
-    def height_at(self, xy: np.ndarray) -> np.ndarray:
+    def height_at(self, xy: npt.ArrayLike) -> np.ndarray:
         """Surface height (m) under each point ``(n, 2)``, bilinear in the patch profile; 0 off the course."""
         pts = np.atleast_2d(np.asarray(xy, dtype=float))
         return self.heights_on(self.patch_at(pts), pts[:, 0], pts[:, 1])
@@ -445,7 +446,7 @@ class Course:
 
 
 def make_course(
-    course: str | Path | Sequence[Any] = "all_terrains",
+    course: str | Path | Iterable[Any] = "all_terrains",
     seed: int | None = 0,
     width_m: float = COURSE_WIDTH_M,
     n_random_segments: int = 9,

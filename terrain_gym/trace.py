@@ -12,7 +12,7 @@ import os
 import zipfile
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -97,7 +97,7 @@ class ContactTrace:
     def __len__(self) -> int:
         return int(self.time_s.shape[0])
 
-    def __getitem__(self, index: slice | np.ndarray) -> "ContactTrace":
+    def __getitem__(self, index: slice | np.ndarray | Sequence[int]) -> "ContactTrace":
         """Rows ``index`` (a slice or a boolean/integer mask) as a new trace."""
         return ContactTrace(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
 
@@ -117,7 +117,7 @@ class ContactTrace:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
     @classmethod
-    def concatenate(cls, traces: list["ContactTrace"]) -> "ContactTrace":
+    def concatenate(cls, traces: Sequence["ContactTrace"]) -> "ContactTrace":
         if not traces:
             return empty_trace()
         return cls(**{name: np.concatenate([getattr(t, name) for t in traces]) for name in TRACE_LAYOUT})

@@ -480,6 +480,8 @@ class ClipLoader(DataLoader):
         For a ``sampler`` or ``batch_sampler`` (the dataset orders its clips itself).
     """
 
+    dataset: ClipShardDataset  # DataLoader's is a Dataset: without this, loader.dataset.count() is untyped
+
     def __init__(self, dataset: ClipShardDataset, **kwargs: Any) -> None:
         if not isinstance(dataset, ClipShardDataset):
             raise TypeError(f"ClipLoader takes a ClipShardDataset, got {type(dataset).__name__}; "

@@ -9,10 +9,11 @@ import sys
 import warnings
 import weakref
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Iterable, Sequence
 
 import gymnasium as gym
 import numpy as np
+import numpy.typing as npt
 from gymnasium import spaces
 
 from terrain_gym.arguments import check_bool, check_seed
@@ -58,7 +59,7 @@ OBS_BOUNDS = {"belief": (0.0, 1.0), "audio": (-1.0, 0.0), "progress": (0.0, 1.0)
               "vibration_mps2": (0.0, 50.0), "slip_mps": (0.0, 10.0)}
 OFF_COURSE_LIMIT_S = 1.0  # a robot with a wheel off the course for 1 s has left it
 
-BeliefSpec = str | Path | Callable[[np.ndarray], np.ndarray] | None
+BeliefSpec = str | Path | Callable[[np.ndarray], npt.ArrayLike] | None
 
 
 class SpeedAdaptEnv(gym.Env):
@@ -226,7 +227,7 @@ class SpeedAdaptEnv(gym.Env):
 
     def __init__(
         self,
-        course: str | Path | Sequence[Any] = "random",
+        course: str | Path | Iterable[Any] = "random",
         course_seed: int | None = None,
         course_width_m: float = COURSE_WIDTH_M,
         obs_mode: str = "belief",
@@ -234,13 +235,13 @@ class SpeedAdaptEnv(gym.Env):
         belief_source: BeliefSpec = "clean",
         noise: str = "none",
         snr_db: float | None = None,
-        microphone: str = "shotgun",
+        microphone: str | MicrophoneSpec = "shotgun",
         return_audio: bool = False,
         render_mode: str | None = None,
         n_audio_clips: int = 3,
-        weights: RewardWeights | None = None,
+        weights: RewardWeights | dict[str, Any] | None = None,
         cost_table: CostTable | str | Path | None = None,
-        sim_config: SimConfig | None = None,
+        sim_config: SimConfig | dict[str, Any] | None = None,
         demand: str | Path | None = None,
         bank: Any = None,
     ) -> None:
@@ -358,7 +359,8 @@ class SpeedAdaptEnv(gym.Env):
         return float((np.clip(a[0], -1.0, 1.0) + 1.0) * 0.5 * self.max_speed_mps)
 
     # -- episode ----------------------------------------------------------------------------------
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def reset(self, *, seed: int | None = None,
+              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         if options:  # a silently ignored option would leave the user believing it took effect
             raise ValueError(f"SpeedAdaptEnv.reset takes no options, got {sorted(options)}; set the course, "
                              "its seed, the noise and the microphone when making the environment, e.g. "
@@ -408,7 +410,7 @@ class SpeedAdaptEnv(gym.Env):
                 "progress_m": self._progress_m}  # where the robot starts along the path (step infos go on from it)
         return self._observation(), info
 
-    def step(self, action: np.ndarray):
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._sim is None:
             raise RuntimeError("call reset() before step()")
         if self._failed_step:
