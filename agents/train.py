@@ -23,10 +23,12 @@ from terrain_gym import __version__
 from terrain_gym.arguments import check_seed, check_whole
 from terrain_gym.envs import SPEED_ADAPT_ENV_ID
 from terrain_gym.fileio import (
+    LOCK_NAME,
     atomic_path,
     check_writable_folder,
     interrupts_deferred,
     no_empty_folders_left,
+    output_lock,
     write_json,
 )
 
@@ -423,7 +425,14 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
     replay buffer), or a finished run's ``DIR/model.zip`` when it is at least as far on and training continues to ``timesteps`` in total (a run stopped at any point
     loses at most one period). The run card ``DIR/run.json`` is written when training starts,
     so that checkpoints and ``DIR/best`` have one (``agents.policies.load_policy`` reads it).
+    ``DIR/.terrain-gym.lock`` is held while it runs: a second run into ``DIR`` is refused.
     """
+    out = Path(cfg.out)
+    with output_lock(out / LOCK_NAME, f"--out {out}"):  # it removes DIR again if it made it and it stays empty
+        return _train_agent(cfg, resume, progress)
+
+
+def _train_agent(cfg: AgentConfig, resume: bool, progress: bool) -> Path:
     import torch
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.callbacks import CallbackList, EvalCallback

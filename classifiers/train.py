@@ -34,7 +34,7 @@ from classifiers.metrics import confusion_of, metrics_from_confusion, predict_wi
 from classifiers.shipped import resolve_checkpoint
 from classifiers.stem_mix import STEM_MIX_PROBABILITY, StemMix
 from terrain_gym.arguments import check_seed
-from terrain_gym.fileio import check_writable_file, interrupts_deferred, sha256_of
+from terrain_gym.fileio import check_writable_file, interrupts_deferred, output_lock, sha256_of
 from terrain_gym.dataset.shards import (DEFAULT_MIN_SPEED_MPS, DatasetError, check_min_speed, clip_samples_of,
                                         manifest_id, moving_clips, read_manifest, read_shard, shard_paths,
                                         stack_clips, window_clips)
@@ -555,10 +555,19 @@ def _check_threads(previous: Any, cfg: TrainConfig, last_path: Path, threads: in
 
 def train(cfg: TrainConfig, resume: bool = False, log: Callable[[str], None] = print,
           progress: bool = True) -> dict[str, Any]:
-    """Train (or fine-tune, or resume) a model; returns the best validation metrics and history."""
+    """Train (or fine-tune, or resume) a model; returns the best validation metrics and history.
+
+    A lock file ``.NAME.last.pt.lock`` beside ``--out`` is held while it runs: a second run of the
+    same ``--out`` (or ``.last.pt``) is refused, not interleaved with this one's checkpoints."""
+    last_path = last_checkpoint_path(cfg.out)
+    with output_lock(last_path.with_name(f".{last_path.name}.lock"), f"--out {cfg.out}"):
+        return _train(cfg, resume, log, progress, last_path)
+
+
+def _train(cfg: TrainConfig, resume: bool, log: Callable[[str], None], progress: bool,
+           last_path: Path) -> dict[str, Any]:
     from tqdm import tqdm
 
-    last_path = last_checkpoint_path(cfg.out)
     _check_out(cfg, resume, last_path)
     manifest = read_manifest(cfg.data)
     stems = [StemMix(cfg.data, stem, "train", level_db, option, cfg.stem_share)  # a bad stem fails first

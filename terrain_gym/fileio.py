@@ -10,8 +10,11 @@ import os
 import re
 import shutil
 import signal
+import socket
+import sys
 import tempfile
 import threading
+import time
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -161,6 +164,129 @@ def _windows_process_alive(pid: int) -> bool:
         return True
     finally:
         _winapi.CloseHandle(handle)
+
+
+LOCK_NAME = ".terrain-gym.lock"
+"""The lock file inside an output folder while a run writes it (generate, render-traces, train-agent)."""
+
+
+class OutputInUse(RuntimeError):
+    """Another run holds the lock of the output that this run would write."""
+
+
+def lock_holder(path: str | os.PathLike[str]) -> dict[str, Any] | None:
+    """Who holds the lock file ``path``: its ``pid``, ``host``, ``started`` and ``command``, or
+    None where there is no lock, or its process, of this host, is gone (a killed run's). A lock
+    of another host counts as held (its process cannot be asked); one without a readable holder
+    as held by ``{}`` (just being written, or damaged)."""
+    try:
+        raw = Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        return None
+    except OSError:
+        return {}
+    return _live_holder(raw)
+
+
+def _live_holder(raw: str) -> dict[str, Any] | None:
+    try:
+        holder = json.loads(raw)
+        pid = int(holder["pid"])
+    except (ValueError, TypeError, KeyError):
+        return {}
+    if holder.get("host") == socket.gethostname() and not process_alive(pid):
+        return None
+    return holder
+
+
+def _held_message(lock: Path, what: str, holder: dict[str, Any]) -> str:
+    if not holder:
+        return (f"{what} is in use: its lock file {lock} names no run (one is starting, or it is damaged); wait a "
+                f"moment and rerun, or, if no run writes there, delete {lock}")
+    theirs = (f"pid {holder['pid']} on {holder.get('host', '?')}, started {holder.get('started', '?')}"
+              + (f": `{holder['command']}`" if holder.get("command") else ""))
+    here = holder.get("host") == socket.gethostname()
+    return (f"{what} is being written by another run ({theirs}); two runs into one output mix their files. Wait "
+            f"for it to end, or give another output; if that {'process' if here else 'run (on another machine)'} "
+            f"is gone, delete {lock} and rerun")
+
+
+@contextlib.contextmanager
+def output_lock(path: str | os.PathLike[str], what: str) -> Iterator[None]:
+    """Hold the lock file ``path`` while the block runs, so that no second run writes the same
+    output at once (``what`` names the output in the message: "--out runs/d").
+
+    The file is made with O_CREAT | O_EXCL and names this process (pid, host, start, command);
+    it is removed when the block ends, on an exception or Ctrl-C too. A lock that a killed run
+    of this host left (its process gone) is taken over; one of a live process, or of another
+    host, raises :class:`OutputInUse` naming that run and the file to delete if it is gone.
+    Folders made for the lock are removed at the end if empty (a refused run leaves none).
+    """
+    lock = Path(path)
+    made = [p for p in (lock.parent, *lock.parent.parents) if not p.exists()]
+    mine = json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+                       "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]) if sys.argv and sys.argv[0] else ""})
+    try:
+        try:
+            lock.parent.mkdir(parents=True, exist_ok=True)
+            _take_lock(lock, mine, what)
+        except OSError as err:  # a file where the folder goes, no permission
+            raise OSError(f"{what}: cannot write to folder {str(lock.parent)!r} ({_why(lock.parent, err)})") from None
+    except BaseException:
+        _remove_empty(made)
+        raise
+    try:
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            if lock.read_text(encoding="utf-8") == mine:  # only ours: a lock deleted by hand and retaken stays
+                lock.unlink()
+        _remove_empty(made)
+
+
+def _take_lock(lock: Path, mine: str, what: str) -> None:
+    for attempt in range(20):
+        try:
+            fd = os.open(lock, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        except FileExistsError:
+            try:
+                raw = lock.read_text(encoding="utf-8")
+            except FileNotFoundError:  # its run just ended
+                continue
+            holder = _live_holder(raw)
+            if holder == {} and attempt < 19:  # made, not yet written: look again
+                time.sleep(0.05)
+                continue
+            if holder is not None:
+                raise OutputInUse(_held_message(lock, what, holder)) from None
+            _break_stale(lock, raw)  # a killed run's, of this host: take it over
+            continue
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            handle.write(mine)
+        return
+    raise OutputInUse(_held_message(lock, what, lock_holder(lock) or {}))
+
+
+def _break_stale(lock: Path, raw: str) -> None:
+    """Remove the stale lock whose text is ``raw``. Moved aside first (a rename: of two runs taking
+    over the same stale lock, one moves it), and put back if what moved is a new run's lock."""
+    aside = lock.with_name(f"{lock.name}.{os.getpid()}.stale")
+    try:
+        os.replace(lock, aside)
+    except FileNotFoundError:  # another run moved it first
+        return
+    try:
+        if aside.read_text(encoding="utf-8") != raw:
+            with contextlib.suppress(OSError):
+                os.link(aside, lock)  # not over a lock made meanwhile
+    finally:
+        aside.unlink(missing_ok=True)
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    for folder in folders:  # the deepest first
+        with contextlib.suppress(OSError):
+            folder.rmdir()
 
 
 def write_bytes(path: str | os.PathLike[str], data: bytes | memoryview, suffix: str = "") -> None:

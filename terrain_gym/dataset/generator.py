@@ -57,8 +57,10 @@ from terrain_gym.dataset.shards import (
     write_npz,
 )
 from terrain_gym.fileio import (
+    LOCK_NAME,
     check_writable_folder,
     copy_file,
+    output_lock,
     remove_stale_temporaries,
     sha256_of,
     stale_sweeps_deferred,
@@ -601,10 +603,11 @@ def generate(
     n = params.n_episodes
     check_distinct_courses(params.seed, n)  # no location shared between episodes, so none between splits
     check_writable_folder(out, "--out", "output folder")
-    _check_parameters(out, parameters)
-    splits = assign_splits(n, params.seed)
-    jobs = {i: (str(out), params, i, splits[i]) for i in range(n)}
-    return _run_episodes(out, parameters, generate_episode, jobs, workers, backend, on_progress)
+    with output_lock(out / LOCK_NAME, f"--out {out}"):  # a second run into it refused, not mixed in
+        _check_parameters(out, parameters)
+        splits = assign_splits(n, params.seed)
+        jobs = {i: (str(out), params, i, splits[i]) for i in range(n)}
+        return _run_episodes(out, parameters, generate_episode, jobs, workers, backend, on_progress)
 
 
 def _run_episodes(
@@ -757,8 +760,9 @@ def render_traces(
     out = Path(root)
     parameters = {**_check_inputs(params, workers, backend), "rendered_from": str(src.resolve())}
     check_writable_folder(out, "--out", "output folder")
-    _check_parameters(out, parameters)
-    jobs = {e["id"]: (str(src), str(out), params, {**e, "files": {rel: manifest["files"][rel] for rel in
-                                                          (e["trace"], e.get("heights")) if rel}}, hard_link)
-            for e in manifest["episodes"]}
-    return _run_episodes(out, parameters, rerender_episode, jobs, workers, backend, on_progress)
+    with output_lock(out / LOCK_NAME, f"--out {out}"):
+        _check_parameters(out, parameters)
+        jobs = {e["id"]: (str(src), str(out), params, {**e, "files": {rel: manifest["files"][rel] for rel in
+                                                              (e["trace"], e.get("heights")) if rel}}, hard_link)
+                for e in manifest["episodes"]}
+        return _run_episodes(out, parameters, rerender_episode, jobs, workers, backend, on_progress)

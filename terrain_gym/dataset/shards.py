@@ -29,7 +29,7 @@ import numpy as np
 from terrain_gym import __version__
 from terrain_gym.arguments import check_number
 from terrain_gym.audio import SAMPLE_RATE
-from terrain_gym.fileio import atomic_path, sha256_of
+from terrain_gym.fileio import LOCK_NAME, atomic_path, lock_holder, sha256_of
 
 FORMAT = "terrain-gym-dataset/1"
 SPLITS = ("train", "val", "test")
@@ -245,6 +245,11 @@ def read_manifest(root: str | os.PathLike[str]) -> dict[str, Any]:
         raise DatasetError(f"{root} is a file: give the dataset's folder (the one holding manifest.json)")
     path = folder / "manifest.json"
     if not path.is_file():
+        holder = lock_holder(folder / LOCK_NAME)
+        if holder is not None:  # "rerun to finish it" would start a second writer
+            who = f" (pid {holder['pid']} on {holder.get('host', '?')}, started {holder.get('started', '?')})" if holder else ""
+            raise DatasetError(f"{path} does not exist yet: {root} is being written by a run now{who}; wait for it "
+                               f"to finish (if that run is gone, delete {folder / LOCK_NAME} and rerun it)")
         if (folder / "parameters.json").is_file():  # a run that stopped before writing its manifest
             raise DatasetError(f"{path} does not exist: {root} holds an unfinished dataset run; "
                                + _rerun_hint(folder, "finish it (its finished episodes are kept)"))

@@ -1,0 +1,132 @@
+"""Two runs into one output at once: the second is refused (a lock file), not mixed in."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+from dataclasses import asdict
+from pathlib import Path
+
+import pytest
+
+from terrain_gym.fileio import LOCK_NAME, OutputInUse, lock_holder, output_lock
+
+DEAD_PID = 999_999_999  # no such process (as in test_fileio)
+
+
+def _hold(lock: Path, pid: int, host: str | None = None) -> None:
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    lock.write_text(json.dumps({"pid": pid, "host": host or socket.gethostname(), "started": "then",
+                                "command": "terrain-gym generate --out d"}))
+
+
+def test_a_held_lock_is_refused_and_a_killed_runs_is_taken_over(tmp_path):
+    lock = tmp_path / "d" / LOCK_NAME
+    with output_lock(lock, "--out d"):
+        assert lock_holder(lock)["pid"] == os.getpid()
+        with pytest.raises(OutputInUse, match=rf"--out d is being written by another run \(pid {os.getpid()} on "
+                                              rf".*if that process is gone, delete {lock}"), \
+                output_lock(lock, "--out d"):
+            pass
+        assert lock_holder(lock)["pid"] == os.getpid()  # the refused one left it alone
+    assert not lock.exists()
+    _hold(lock, DEAD_PID)  # SIGKILL, OOM: a lock of this host whose process is gone
+    assert lock_holder(lock) is None
+    with output_lock(lock, "--out d"):
+        assert lock_holder(lock)["pid"] == os.getpid()
+    assert sorted(p.name for p in lock.parent.iterdir()) == []  # nothing left, the stale one's aside neither
+    _hold(lock, DEAD_PID, host="node-17")  # another machine's: cannot be asked, so held
+    with pytest.raises(OutputInUse, match=r"pid 999999999 on node-17, .*if that run \(on another machine\) is gone"), \
+            output_lock(lock, "--out d"):
+        pass
+    # Folders made for the lock go again when they stay empty.
+    with pytest.raises(KeyError), output_lock(tmp_path / "new" / "deeper" / LOCK_NAME, "--out new/deeper"):
+        raise KeyError
+    assert not (tmp_path / "new").exists()
+
+
+def test_a_lock_held_by_another_process_is_refused(tmp_path):
+    lock = tmp_path / LOCK_NAME
+    script = (f"import sys\nfrom terrain_gym.fileio import output_lock\nwith output_lock({str(lock)!r}, 'x'):\n"
+              "    print('held', flush=True)\n    sys.stdin.read()\n")
+    holder = subprocess.Popen([sys.executable, "-c", script],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(OutputInUse, match=rf"pid {holder.pid} on "), output_lock(lock, "x"):
+            pass
+    finally:
+        holder.communicate("", timeout=60)
+    assert not lock.exists()
+    with output_lock(lock, "x"):  # free again
+        pass
+
+
+def test_generate_and_render_traces_refuse_an_output_being_written(tmp_path, monkeypatch):
+    from terrain_gym.dataset.generator import GenerateParams, generate, render_traces
+    from terrain_gym.dataset.shards import DatasetError, read_manifest
+
+    out = tmp_path / "d"
+    _hold(out / LOCK_NAME, os.getpid())  # a live process: this one stands in for the other run
+    with pytest.raises(OutputInUse, match=rf"--out {out} is being written by another run \(pid {os.getpid()}"):
+        generate(out, GenerateParams(hours=0.003, seconds_per_class=1.0))
+    assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME]  # nothing written: no parameters.json either
+    # A reader is told the run is going on, not to rerun it (a second writer).
+    (out / "parameters.json").write_text("{}")
+    with pytest.raises(DatasetError, match=rf"is being written by a run now \(pid {os.getpid()}.*wait for it to finish"):
+        read_manifest(out)
+    # render-traces takes the same lock (its source, verified first, stands in here).
+    from terrain_gym.dataset import generator
+
+    params = asdict(GenerateParams(hours=0.003, seconds_per_class=1.0))
+    monkeypatch.setattr(generator, "verify_dataset", lambda *a, **k: {"parameters": params, "episodes": [], "files": {}})
+    with pytest.raises(OutputInUse, match=rf"--out {out} is being written by another run"):
+        render_traces(tmp_path / "src", out, mic="phone")
+    assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME, "parameters.json"]
+
+
+def test_train_classifier_refuses_an_out_being_trained(tmp_path):
+    from classifiers.train import TrainConfig, train
+
+    out = tmp_path / "m.pt"
+    _hold(tmp_path / ".m.last.pt.lock", os.getpid())
+    with pytest.raises(OutputInUse, match=rf"--out {out} is being written by another run"):
+        train(TrainConfig(data=str(tmp_path / "no-data"), out=str(out), epochs=1), progress=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".m.last.pt.lock"]
+
+
+def test_train_agent_refuses_an_out_being_trained(tmp_path):
+    from agents.train import AgentConfig, train_agent
+
+    out = tmp_path / "agent"
+    _hold(out / LOCK_NAME, os.getpid())
+    with pytest.raises(OutputInUse, match=rf"--out {out} is being written by another run"):
+        train_agent(AgentConfig(out=str(out), timesteps=64, n_envs=1, vec_env="dummy"), progress=False)
+    assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME]
+
+
+def test_a_second_generate_into_a_folder_being_generated_is_refused(tmp_path, capsys):
+    import time
+
+    from terrain_gym.cli import main
+
+    root = tmp_path / "d"
+    args = ["generate", "--out", str(root), "--hours", "0.02", "--seconds-per-class", "1", "--quiet"]
+    # From tmp_path: `python -m` puts the working folder first on sys.path (see test_killed_run_resumes...).
+    first = subprocess.Popen([sys.executable, "-m", "terrain_gym.cli", *args], cwd=tmp_path,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 300
+        while not (root / "parameters.json").exists() and first.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert first.poll() is None, "the first run ended before the second started"
+        assert main(args) == 1  # without the lock it ran too, into the same files
+        assert f"is being written by another run (pid {first.pid} on " in capsys.readouterr().err
+        assert first.poll() is None and not (root / "manifest.json").exists()
+    finally:
+        _, err = first.communicate(timeout=600)
+    assert first.returncode == 0, err.decode()[-2000:]
+    assert not (root / LOCK_NAME).exists()
