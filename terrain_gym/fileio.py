@@ -145,7 +145,18 @@ def process_alive(pid: int) -> bool:
         return False
     except PermissionError:  # another user's
         return True
-    return True
+    return not _zombie(pid)
+
+
+def _zombie(pid: int) -> bool:
+    """Whether ``pid`` has ended and waits only to be reaped by its parent (Linux's /proc; a killed
+    run whose parent has not waited for it yet writes nothing more, and its lock was refused)."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as handle:
+            state = handle.read().rsplit(b")", 1)[1].split()[0]  # after the command name, which may hold ")"
+    except (OSError, IndexError):  # no /proc (macOS), or gone meanwhile
+        return False
+    return state in (b"Z", b"X")
 
 
 _WINDOWS = os.name == "nt"
@@ -235,13 +246,53 @@ def output_lock(path: str | os.PathLike[str], what: str) -> Iterator[None]:
     except BaseException:
         _remove_empty(made)
         raise
+    owner = os.getpid()
+    restore = _released_on_sigterm(lock, mine, owner)
     try:
         yield
     finally:
-        with contextlib.suppress(OSError):
-            if lock.read_text(encoding="utf-8") == mine:  # only ours: a lock deleted by hand and retaken stays
-                lock.unlink()
+        restore()
+        _release(lock, mine, owner)
         _remove_empty(made)
+
+
+def _release(lock: Path, mine: str, owner: int) -> None:
+    if os.getpid() != owner:  # a forked child (a DataLoader worker) leaves its parent's lock alone
+        return
+    with contextlib.suppress(OSError):
+        if lock.read_text(encoding="utf-8") == mine:  # only ours: a lock deleted by hand and retaken stays
+            lock.unlink()
+
+
+def _released_on_sigterm(lock: Path, mine: str, owner: int) -> Any:
+    """While the lock is held, SIGTERM (``docker stop``, Slurm's time limit or ``scancel``, a
+    Kubernetes eviction) removes it before the process ends as that signal ends it: no ``finally``
+    runs then, and a lock left by a container, pod or node that is gone names another host, so
+    the rerun was refused until the file was deleted by hand. Only where SIGTERM has Python's
+    default action (a program's own handler is left alone), in the main thread; returns the
+    function that puts the previous handler back."""
+    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "SIGTERM"):
+        return lambda: None
+    previous = signal.getsignal(signal.SIGTERM)
+    if previous is not signal.SIG_DFL and not getattr(previous, "releases_output_lock", False):
+        return lambda: None
+
+    def on_sigterm(signum: int, frame: Any) -> None:
+        _release(lock, mine, owner)
+        if callable(previous):  # an enclosing lock's: it releases its own, then ends the process
+            previous(signum, frame)
+            return
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        os.kill(os.getpid(), signal.SIGTERM)  # ended by the signal, as without the handler (status -15 / 143)
+
+    on_sigterm.releases_output_lock = True  # type: ignore[attr-defined]
+    signal.signal(signal.SIGTERM, on_sigterm)
+
+    def restore() -> None:
+        if signal.getsignal(signal.SIGTERM) is on_sigterm:
+            signal.signal(signal.SIGTERM, previous)
+
+    return restore
 
 
 def _take_lock(lock: Path, mine: str, what: str) -> None:
@@ -261,26 +312,43 @@ def _take_lock(lock: Path, mine: str, what: str) -> None:
                 raise OutputInUse(_held_message(lock, what, holder)) from None
             _break_stale(lock, raw)  # a killed run's, of this host: take it over
             continue
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(mine)
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as handle:
+                handle.write(mine)
+        except BaseException:  # a full disk, Ctrl-C: left empty, it would name no run and block every later one
+            with contextlib.suppress(OSError):
+                lock.unlink()
+            raise
         return
     raise OutputInUse(_held_message(lock, what, lock_holder(lock) or {}))
 
 
 def _break_stale(lock: Path, raw: str) -> None:
-    """Remove the stale lock whose text is ``raw``. Moved aside first (a rename: of two runs taking
-    over the same stale lock, one moves it), and put back if what moved is a new run's lock."""
-    aside = lock.with_name(f"{lock.name}.{os.getpid()}.stale")
+    """Remove the stale lock whose text is ``raw``, holding ``LOCK.break`` (made with O_EXCL) while
+    it reads the lock again and deletes it: of two runs taking over the same stale lock one
+    deletes it, and neither deletes a lock that a run made meanwhile. (Moving the lock aside and
+    linking it back lost a new run's lock where the file system has no hard links, or where a
+    third run made one in between, and both runs went on.)"""
+    breaker = lock.with_name(f"{lock.name}.break")
     try:
-        os.replace(lock, aside)
-    except FileNotFoundError:  # another run moved it first
+        fd = os.open(breaker, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+    except FileExistsError:  # another run is taking it over: look again
+        with contextlib.suppress(OSError):
+            if time.time() - breaker.stat().st_mtime > 10:  # its run killed within the microseconds it holds it
+                breaker.unlink()
+        time.sleep(0.05)
         return
+    os.close(fd)
     try:
-        if aside.read_text(encoding="utf-8") != raw:
-            with contextlib.suppress(OSError):
-                os.link(aside, lock)  # not over a lock made meanwhile
+        try:
+            if lock.read_text(encoding="utf-8") != raw:  # taken over already: a live run's now
+                return
+        except FileNotFoundError:
+            return
+        with contextlib.suppress(OSError):  # gone already; on Windows, open in a reader: look again
+            lock.unlink()
     finally:
-        aside.unlink(missing_ok=True)
+        breaker.unlink(missing_ok=True)
 
 
 def _remove_empty(folders: list[Path]) -> None:

@@ -99,6 +99,8 @@ class ContactTrace:
 
     def __getitem__(self, index: slice | np.ndarray | Sequence[int]) -> "ContactTrace":
         """Rows ``index`` (a slice or a boolean/integer mask) as a new trace."""
+        if isinstance(index, tuple):  # numpy reads a tuple as one index per axis, not as rows
+            index = list(index)
         return ContactTrace(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
 
     def check_finite(self) -> None:

@@ -130,3 +130,127 @@ def test_a_second_generate_into_a_folder_being_generated_is_refused(tmp_path, ca
         _, err = first.communicate(timeout=600)
     assert first.returncode == 0, err.decode()[-2000:]
     assert not (root / LOCK_NAME).exists()
+
+
+def test_a_lock_that_cannot_be_written_is_not_left_behind(tmp_path, monkeypatch):
+    # A full disk (or Ctrl-C) between making the lock and writing it left an empty lock, which
+    # names no run: every later run was refused until the file was deleted by hand.
+    import errno
+
+    lock = tmp_path / "d" / LOCK_NAME
+    real = os.fdopen
+
+    class Full:
+        def __init__(self, fd):
+            self.fd = fd
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            os.close(self.fd)
+
+        def write(self, text):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(os, "fdopen", lambda fd, *a, **k: Full(fd))
+    with pytest.raises(OSError, match="No space left on device"), output_lock(lock, "--out d"):
+        pass
+    monkeypatch.setattr(os, "fdopen", real)
+    assert not lock.exists() and not lock.parent.exists()
+    with output_lock(lock, "--out d"):  # the disk freed: the rerun goes on
+        assert lock_holder(lock)["pid"] == os.getpid()
+
+
+def test_two_runs_taking_over_one_stale_lock_leave_one_holder(tmp_path, monkeypatch):
+    # Runs A and B both read the same killed run's lock; A takes it over first, then B goes on
+    # to remove what it read. Moving the lock aside and linking it back lost A's lock where the
+    # file system has no hard links (exFAT, some network mounts), and B took the lock too.
+    from terrain_gym.fileio import _break_stale, _take_lock
+
+    def no_hard_links(src, dst):
+        raise OSError(95, "Operation not supported")
+
+    monkeypatch.setattr(os, "link", no_hard_links)
+    lock = tmp_path / LOCK_NAME
+    _hold(lock, DEAD_PID)
+    raw = lock.read_text()
+    mine_a, mine_b = (json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "run": r}) for r in "AB")
+    _take_lock(lock, mine_a, "--out d")  # A
+    _break_stale(lock, raw)  # B, on the text it read before A's takeover
+    assert lock.read_text() == mine_a
+    with pytest.raises(OutputInUse):
+        _take_lock(lock, mine_b, "--out d")
+    assert sorted(p.name for p in tmp_path.iterdir()) == [LOCK_NAME]
+    # A takeover in progress (its guard file fresh) is waited for; a guard left by a run killed in
+    # those microseconds goes after 10 s, and the stale lock is taken over again.
+    lock.unlink()
+    _hold(lock, DEAD_PID)
+    guard = tmp_path / f"{LOCK_NAME}.break"
+    guard.write_text("")
+    _break_stale(lock, lock.read_text())
+    assert lock_holder(lock) is None and lock.exists()
+    os.utime(guard, (0, 0))
+    with output_lock(lock, "--out d"):
+        assert lock_holder(lock)["pid"] == os.getpid()
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_a_run_ended_by_sigterm_leaves_no_lock(tmp_path):
+    # docker stop, Slurm's time limit or scancel, a Kubernetes eviction: SIGTERM runs no finally,
+    # and the lock left names a container, pod or node that is gone (another host): the rerun
+    # there was refused until the file was deleted by hand.
+    import signal
+
+    if os.name == "nt":
+        pytest.skip("POSIX signals")
+    lock = tmp_path / "d" / LOCK_NAME
+    script = (f"import sys\nfrom terrain_gym.fileio import output_lock\nwith output_lock({str(lock)!r}, 'x'):\n"
+              "    print('held', flush=True)\n    sys.stdin.read()\n")
+    holder = subprocess.Popen([sys.executable, "-c", script],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        holder.send_signal(signal.SIGTERM)
+        assert holder.wait(timeout=60) == -signal.SIGTERM  # still ended by the signal
+    finally:
+        if holder.poll() is None:
+            holder.kill()
+            holder.wait()
+    assert not lock.exists()
+    before = signal.getsignal(signal.SIGTERM)  # here: the handler put back after the block
+    with output_lock(tmp_path / LOCK_NAME, "x"):
+        assert (signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL) == (before is signal.SIG_DFL)
+        child = os.fork()  # a forked worker (a DataLoader's) ended by SIGTERM leaves its parent's lock alone
+        if child == 0:
+            os.kill(os.getpid(), signal.SIGTERM)
+            os._exit(0)
+        os.waitpid(child, 0)
+        assert lock_holder(tmp_path / LOCK_NAME)["pid"] == os.getpid()
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_a_killed_run_not_yet_reaped_is_taken_over(tmp_path):
+    # A run SIGKILLed by a script that has not waited for it yet is a zombie: gone, but os.kill(pid, 0)
+    # still finds it, and its lock was refused as a running one's.
+    import signal
+    import time
+
+    if not Path("/proc/self/stat").exists():
+        pytest.skip("Linux's /proc")
+    lock = tmp_path / LOCK_NAME
+    script = (f"import sys\nfrom terrain_gym.fileio import output_lock\nwith output_lock({str(lock)!r}, 'x'):\n"
+              "    print('held', flush=True)\n    sys.stdin.read()\n")
+    holder = subprocess.Popen([sys.executable, "-c", script],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        os.kill(holder.pid, signal.SIGKILL)
+        deadline = time.monotonic() + 30
+        while b") Z" not in Path(f"/proc/{holder.pid}/stat").read_bytes() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        with output_lock(lock, "x"):
+            assert lock_holder(lock)["pid"] == os.getpid()
+    finally:
+        holder.kill()
+        holder.wait()

@@ -384,16 +384,23 @@ def test_a_windows_junction_is_refused_as_a_link(tmp_path: Path, monkeypatch) ->
     class Junction:  # what os.lstat gives for a junction on Windows: a reparse point
         def __init__(self, st):
             self._st, self.st_file_attributes = st, 0x10 | 0x400
+            self.st_reparse_tag = tag
 
         def __getattr__(self, name):
             return getattr(self._st, name)
 
+    tag = 0xA0000003  # IO_REPARSE_TAG_MOUNT_POINT
     monkeypatch.setattr(os, "lstat", lambda p, *a, **k: Junction(real_lstat(p, *a, **k))
                         if os.fspath(p) == os.fspath(joined) else real_lstat(p, *a, **k))
     monkeypatch.delattr(Path, "is_junction", raising=False)
     with pytest.raises(ValueError, match=r"out: cobble there is a link to another folder"):
         bank.save(tmp_path / "out", overwrite=True)
     assert [p.name for p in joined.iterdir()] == ["take.wav"]
+    # A folder in OneDrive is a reparse point too (Files On-Demand), of a cloud tag: no link, its
+    # bank is replaced (before, on Python 3.11 any reparse point was refused as a link).
+    tag = 0x9000701A  # IO_REPARSE_TAG_CLOUD_7
+    bank.save(tmp_path / "out", overwrite=True)
+    assert (tmp_path / "out" / "wood").is_dir() and not joined.exists()
 
 
 def test_bank_signature_sees_a_recording_replaced_with_its_size_and_modification_time(tmp_path: Path) -> None:

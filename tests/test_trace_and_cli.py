@@ -360,3 +360,13 @@ def test_help_shows_the_defaults_its_text_does_not(capsys):
     assert "--seed SEED seed (default: 0)" in text  # 0 == False: a 0 default was hidden
     assert "default: None" not in text and "default: False" not in text
     assert "clip length, ms; default: the dataset's" in text  # said in its own words: not twice
+
+
+def test_a_trace_takes_rows_given_as_any_sequence():
+    # __getitem__ is typed for a Sequence[int]: a tuple was read by numpy as one index per axis
+    # (IndexError: too many indices), where a list gave the rows.
+    trace = ContactTrace(**{n: np.arange(5 * int(np.prod(s or (1,)))).reshape(5, *s).astype(d)
+                            for n, (s, d) in TRACE_LAYOUT.items()})
+    for rows in ([0, 3], (0, 3), range(0, 4, 3), np.array([0, 3])):
+        assert trace[rows].time_s.tolist() == [0.0, 3.0]
+    assert len(trace[(True, False, False, True, False)]) == 2

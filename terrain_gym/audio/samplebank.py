@@ -215,10 +215,12 @@ def _is_link(path: Path) -> bool:
     if is_junction is not None:
         return bool(is_junction())
     try:
-        attributes = getattr(os.lstat(path), "st_file_attributes", 0)  # Windows only
+        st = os.lstat(path)
     except OSError:
         return False
-    return bool(attributes & 0x400)  # FILE_ATTRIBUTE_REPARSE_POINT
+    # A junction's reparse tag (Windows only; Python 3.12's is_junction asks the same): any reparse
+    # point is not one, OneDrive's folders (IO_REPARSE_TAG_CLOUD_*) and deduplicated files are too.
+    return bool(getattr(st, "st_file_attributes", 0) & 0x400) and getattr(st, "st_reparse_tag", 0) == 0xA0000003
 
 class SampleBank:
     """Recordings of wheel audio per terrain class, at one sample rate.
