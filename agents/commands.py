@@ -115,10 +115,13 @@ def _cmd_evaluate_agent(args: argparse.Namespace) -> int:
     names = [n.strip() for n in args.conditions.split(",") if n.strip()] if args.conditions else None
     classifiers = parse_classifiers(args.classifier)  # imported before the bar: a bad spec fails at once
     total = len(select_conditions(args.grid, names, classifiers)) * args.episodes
+    progress = progress_path(args.json, args.figures)
+    if progress is not None and progress.exists():
+        print(f"continuing the evaluation kept in {progress} (finished conditions are not run again)")
     with tqdm(total=total, desc="evaluating", unit="episode", disable=args.quiet) as bar:
         result, logs = evaluate_agent(args.policy, episodes=args.episodes, seed=args.seed, grid=args.grid,
                                       course=args.course, on_episode=lambda: bar.update(1), conditions=names,
-                                      demand=args.demand, classifiers=classifiers)
+                                      demand=args.demand, classifiers=classifiers, progress=progress)
     print(format_table(result))
     with interrupts_deferred():  # Ctrl-C here left this run's JSON beside the last run's figures
         if args.json:
@@ -127,7 +130,18 @@ def _cmd_evaluate_agent(args: argparse.Namespace) -> int:
         if args.figures:
             for p in write_agent_figures(result, logs, args.figures):
                 print(f"wrote {p}")
+        if progress is not None:
+            progress.unlink(missing_ok=True)  # the outputs hold it all now
     return 0
+
+
+def progress_path(json_path: str | None, figures: str | None) -> Path | None:
+    """Where ``evaluate-agent`` keeps its finished conditions while it runs: beside ``--json``
+    (``NAME.progress.json``), else in ``--figures`` (``progress.json``); with neither, nowhere."""
+    if json_path:
+        path = Path(json_path)
+        return path.with_name(f"{path.stem}.progress.json")
+    return Path(figures) / "progress.json" if figures else None
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import inspect
+import json
 import math
 import os
 from collections.abc import Callable, Mapping, Sequence
@@ -16,6 +18,7 @@ import numpy as np
 from classifiers.shipped import SHIPPED
 from terrain_gym.audio.noise import NOISE_CATEGORIES
 from terrain_gym.envs.rollout import EpisodeLog, run_episode
+from terrain_gym.fileio import write_json
 
 SNRS_DB = (20.0, 10.0, 0.0, -10.0)
 CLASSIFIERS = tuple(SHIPPED)  # clean, noise-aware, mic-robust
@@ -215,11 +218,12 @@ def evaluate_agent(
     episodes: int = 5,
     seed: int = EVAL_SEED,
     grid: str = "full",
-    course: str = "random",
+    course: str | Path | Sequence[Any] = "random",
     on_episode: Callable[[], None] | None = None,
     conditions: Sequence[str] | None = None,
     demand: str | Path | None = None,
     classifiers: Mapping[str, Any] | None = None,
+    progress: str | Path | None = None,
 ) -> tuple[dict[str, Any], dict[str, EpisodeLog]]:
     """Evaluate a policy over the condition grid.
 
@@ -244,6 +248,13 @@ def evaluate_agent(
         called once per condition: each condition's environment gets a fresh source, because a
         stateful one must not carry state (or a clip history) from one condition into the next;
         a belief source itself is refused (pass its class, or ``lambda: source``).
+    progress : path, optional
+        A JSON file that keeps each finished condition's row (written atomically after each):
+        a rerun with the same evaluation (policy and checkpoint files by content, episodes,
+        seed, grid, course, noise folder, classifiers, code version) skips the conditions it
+        holds, so an interrupted evaluation goes on where it stopped and gives the same table.
+        A condition's row depends on nothing but the condition, so runs of other
+        ``conditions`` add to one file. A file of another evaluation is refused.
 
     Returns
     -------
@@ -252,13 +263,13 @@ def evaluate_agent(
         ``classifiers``, what each evaluated classifier was (its shipped name, checkpoint path,
         or factory's ``module:qualname``).
     logs : dict
-        Per condition, the log of its first episode (for the figures).
+        Per condition run now, the log of its first episode (for the figures; with ``progress``,
+        the first selected condition's first episode is driven again when the file held it).
     """
-    import gymnasium as gym
-
     from agents.policies import load_policy
-    from terrain_gym.envs import SPEED_ADAPT_ENV_ID
 
+    if not isinstance(course, (str, os.PathLike)):  # segments: every condition's environment reads them
+        course = list(course)
     if episodes < 1:
         raise ValueError("--episodes must be at least 1")
     if demand is not None and not Path(demand).is_dir():
@@ -277,15 +288,18 @@ def evaluate_agent(
     ready = {clf: _new_belief_source(clf, f, what[clf]) for clf, f in factories.items()}
     table: dict[str, Any] = {}
     first: dict[str, EpisodeLog] = {}
+    key = None if progress is None else _progress_key(policy_spec, obs_mode, episodes, seed, grid, course, demand,
+                                                      {clf: what.get(clf, clf) for clf in used}, classifiers)
+    done = {} if progress is None else read_progress(progress, key)
     for cond in selected:
         clf = cond.classifier
-        if clf in factories:
-            belief_source = ready.pop(clf) if clf in ready else _new_belief_source(clf, factories[clf], what[clf])
-        else:
-            belief_source = clf if classifiers is None else classifiers[clf]
-        env = gym.make(SPEED_ADAPT_ENV_ID, course=course, obs_mode=obs_mode, belief_source=belief_source,
-                       noise=cond.noise, snr_db=cond.snr_db, microphone=cond.microphone,
-                       demand=None if cond.noise == "none" else demand, **obs_kwargs)
+        if cond.name in done:  # finished by an earlier run of this evaluation
+            table[cond.name] = done[cond.name]
+            for _ in range(episodes if on_episode is not None else 0):
+                on_episode()  # type: ignore[misc]
+            continue
+        source = ready.pop(clf) if clf in ready else None
+        env = _condition_env(cond, classifiers, factories, what, course, obs_mode, obs_kwargs, demand, source)
         try:
             metrics = []
             for e in range(episodes):
@@ -309,13 +323,108 @@ def evaluate_agent(
         row.update(classifier=cond.classifier, noise=cond.noise, snr_db=cond.snr_db, microphone=cond.microphone,
                    returns=[m["return"] for m in metrics])
         table[cond.name] = row
-    headline = selected[0].name  # the grid's clean condition, unless --conditions left it out
+        if progress is not None:
+            done[cond.name] = row
+            write_json(progress, {"format": PROGRESS_FORMAT, "evaluation": key, "conditions": done})
+    headline = selected[0].name
+    if progress is not None and headline not in first:  # the figures draw its first episode: drive it again
+        first[headline] = _first_episode(selected[0], classifiers, factories, what, course, obs_mode,
+                                         obs_kwargs, demand, policy, seed)  # the grid's clean condition, unless --conditions left it out
     result = {"policy": policy_spec, "obs_mode": obs_mode, "episodes": episodes, "seed": seed, "grid": grid,
               "course": course, "demand": None if demand is None else str(demand),
               "classifiers": {clf: what.get(clf, clf) for clf in used},  # the shipped three: by name
               "mean_return": table[headline]["return"], "mean_return_condition": headline, "conditions": table,
               "machine": _machine()}
     return result, first
+
+
+def _condition_env(cond: Condition, classifiers: Mapping[str, Any] | None, factories: Mapping[str, Any],
+                   what: Mapping[str, str], course: Any, obs_mode: str, obs_kwargs: Mapping[str, Any],
+                   demand: str | Path | None, source: Any = None) -> Any:
+    """The environment of one condition, with a fresh belief source from a factory (or ``source``)."""
+    import gymnasium as gym
+
+    from terrain_gym.envs import SPEED_ADAPT_ENV_ID
+
+    clf = cond.classifier
+    if clf in factories:
+        belief_source = source if source is not None else _new_belief_source(clf, factories[clf], what[clf])
+    else:
+        belief_source = clf if classifiers is None else classifiers[clf]
+    return gym.make(SPEED_ADAPT_ENV_ID, course=course, obs_mode=obs_mode, belief_source=belief_source,
+                    noise=cond.noise, snr_db=cond.snr_db, microphone=cond.microphone,
+                    demand=None if cond.noise == "none" else demand, **obs_kwargs)
+
+
+def _first_episode(cond: Condition, classifiers: Mapping[str, Any] | None, factories: Mapping[str, Any],
+                   what: Mapping[str, str], course: Any, obs_mode: str, obs_kwargs: Mapping[str, Any],
+                   demand: str | Path | None, policy: Any, seed: int) -> EpisodeLog:
+    env = _condition_env(cond, classifiers, factories, what, course, obs_mode, obs_kwargs, demand)
+    try:
+        return run_episode(env, policy, seed=seed)
+    finally:
+        env.close()
+
+
+PROGRESS_FORMAT = "terrain-gym-evaluate-agent-progress/1"
+
+
+def _file_sha256(spec: Any) -> str | None:
+    """The SHA-256 of ``spec`` when it names a file (a model, a checkpoint, a course), else None."""
+    from terrain_gym.fileio import sha256_of
+
+    if isinstance(spec, (str, os.PathLike)) and Path(spec).is_file():
+        return sha256_of(Path(spec))
+    return None
+
+
+def _progress_key(policy_spec: str, obs_mode: str, episodes: int, seed: int, grid: str, course: Any,
+                  demand: str | Path | None, classifiers: Mapping[str, str], given: Mapping[str, Any] | None
+                  ) -> dict[str, Any]:
+    """What an evaluation's rows depend on: files by content (a model retrained at the same
+    path is another evaluation), the rest by value."""
+    from terrain_gym import __version__
+
+    course_json = os.fspath(course) if isinstance(course, (str, os.PathLike)) else [_plain_segment(s) for s in course]
+    return {
+        "policy": policy_spec, "policy_sha256": _file_sha256(policy_spec), "obs_mode": obs_mode,
+        "episodes": episodes, "seed": seed, "grid": grid, "course": course_json, "course_sha256": _file_sha256(course),
+        "demand": None if demand is None else os.fspath(demand), "classifiers": dict(classifiers),
+        "classifier_sha256": {name: _file_sha256(value) for name, value in (given or {}).items()
+                              if _file_sha256(value) is not None},
+        "code_version": __version__,
+    }
+
+
+def _plain_segment(segment: Any) -> Any:
+    """A course segment (a ``Segment``, a list or tuple of its parts) as JSON takes it."""
+    if dataclasses.is_dataclass(segment) and not isinstance(segment, type):
+        return list(dataclasses.astuple(segment))
+    return [v if isinstance(v, (str, int, float)) else str(v) for v in segment] if isinstance(segment, (list, tuple)) \
+        else str(segment)
+
+
+def read_progress(path: str | Path, key: Mapping[str, Any]) -> dict[str, Any]:
+    """The rows an earlier run of the evaluation ``key`` kept in ``path`` (none if it does not
+    exist), or ``ValueError`` when it holds another evaluation's, naming what differs."""
+    p = Path(path)
+    if not p.exists():
+        return {}
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+        if data.get("format") != PROGRESS_FORMAT:
+            raise ValueError("not an evaluate-agent progress file")
+        theirs, rows = data["evaluation"], data["conditions"]
+        if not isinstance(rows, dict):
+            raise ValueError("its conditions are not a table")  # noqa: TRY004 - caught just below
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
+        raise ValueError(f"{p} is not a readable evaluate-agent progress file ({err}); delete it to start the "
+                         "evaluation afresh") from None
+    differ = [k for k in sorted(set(key) | set(theirs)) if key.get(k) != theirs.get(k)]
+    if differ:
+        raise ValueError(f"{p} holds the progress of another evaluation ({', '.join(differ)} differ); rerun with "
+                         "its settings, or delete it (or give another --json) to start this one afresh")
+    return dict(rows)
 
 
 def _machine() -> dict[str, Any]:

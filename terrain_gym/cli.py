@@ -684,7 +684,9 @@ INTERRUPTED_HINTS = {  # what a rerun does, for the commands that go on where th
     "train-classifier": "; rerun the same command with --resume to continue from the last finished epoch",
     "train-agent": "; rerun the same command with --resume to continue from the newest checkpoint (without "
                    "--resume if it stopped before writing one)",
-    "evaluate-agent": f"{CANNOT_RESUME} (--conditions runs a part of the grid)",
+    "evaluate-agent": "; rerun the same command to continue (with --json or --figures its finished conditions are "
+                      "kept, in NAME.progress.json beside --json or progress.json in --figures; without either "
+                      "it starts again)",
 }
 
 

@@ -119,6 +119,46 @@ def test_evaluation_is_deterministic(short_course):
     assert a == b
 
 
+def test_an_interrupted_evaluation_goes_on_where_it_stopped(short_course, tmp_path, capsys):
+    # The full grid is 450 episodes (about 3 hours): a Ctrl-C had lost them all.
+    from agents.commands import progress_path
+    from terrain_gym.cli import main
+
+    names = ["clean/clean", "clean/street@0dB", "noise-aware/clean"]
+    kw = dict(episodes=1, grid="quick", course=short_course, conditions=names, seed=3)
+    whole, whole_logs = evaluate_agent("slow", **kw)
+    progress = tmp_path / "eval.progress.json"
+    ran = []
+
+    def stop_in_the_second():
+        ran.append(1)
+        if len(ran) == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        evaluate_agent("slow", **kw, progress=progress, on_episode=stop_in_the_second)
+    assert list(json.loads(progress.read_text())["conditions"]) == ["clean/clean"]  # the finished one kept
+    ran.clear()
+    resumed, logs = evaluate_agent("slow", **kw, progress=progress, on_episode=lambda: ran.append(1))
+    assert len(ran) == 3  # the bar still counts every episode; two were driven
+    assert {k: v for k, v in resumed.items() if k != "machine"} == {k: v for k, v in whole.items() if k != "machine"}
+    assert np.array_equal(logs["clean/clean"].reward, whole_logs["clean/clean"].reward)  # the figures' episode, again
+    # Another evaluation's file is refused, naming what differs; a damaged one too.
+    with pytest.raises(ValueError, match=r"holds the progress of another evaluation \(episodes, seed differ\)"):
+        evaluate_agent("slow", **{**kw, "episodes": 2, "seed": 4}, progress=progress)
+    (tmp_path / "bad.progress.json").write_text("{")
+    with pytest.raises(ValueError, match="is not a readable evaluate-agent progress file"):
+        evaluate_agent("slow", **kw, progress=tmp_path / "bad.progress.json")
+    # The command keeps it beside --json (or in --figures) and removes it once the outputs are written.
+    assert progress_path("r/e.json", "f") == Path("r/e.progress.json") and progress_path(None, "f") == Path("f/progress.json")
+    assert progress_path(None, None) is None
+    out = tmp_path / "eval.json"
+    assert main(["evaluate-agent", "--policy", "slow", "--episodes", "1", "--grid", "quick", "--seed", "3",
+                 "--course", short_course, "--conditions", ",".join(names), "--json", str(out), "--quiet"]) == 0
+    assert "continuing the evaluation kept in" in capsys.readouterr().out and not progress.exists()
+    assert json.loads(out.read_text())["conditions"] == json.loads(json.dumps(whole["conditions"]))
+
+
 def test_tiny_ppo_beats_constant_slow(tmp_path):
     # The default run's one check that SB3 PPO learns (about 16 s): 1,024 steps give returns of
     # 1.2-1.5 on two courses against -0.6 for the slow rule, over training seeds 0-2.
