@@ -251,7 +251,8 @@ def evaluate_agent(
     progress : path, optional
         A JSON file that keeps each finished condition's row (written atomically after each):
         a rerun with the same evaluation (policy and checkpoint files by content, episodes,
-        seed, grid, course, noise folder, classifiers, code version) skips the conditions it
+        seed, grid, course, noise folder, classifiers, code version; a factory by its name, so
+        a change to its code is not seen) skips the conditions it
         holds, so an interrupted evaluation goes on where it stopped and gives the same table.
         A condition's row depends on nothing but the condition, so runs of other
         ``conditions`` add to one file. A file of another evaluation is refused.
