@@ -121,7 +121,8 @@ def _cmd_evaluate_agent(args: argparse.Namespace) -> int:
     with tqdm(total=total, desc="evaluating", unit="episode", disable=args.quiet) as bar:
         result, logs = evaluate_agent(args.policy, episodes=args.episodes, seed=args.seed, grid=args.grid,
                                       course=args.course, on_episode=lambda: bar.update(1), conditions=names,
-                                      demand=args.demand, classifiers=classifiers, progress=progress)
+                                      demand=args.demand, classifiers=classifiers, progress=progress,
+                                      first_logs=bool(args.figures))  # no figures: no episode driven only for them
     print(format_table(result))
     with interrupts_deferred():  # Ctrl-C here left this run's JSON beside the last run's figures
         if args.json:

@@ -224,6 +224,7 @@ def evaluate_agent(
     demand: str | Path | None = None,
     classifiers: Mapping[str, Any] | None = None,
     progress: str | Path | None = None,
+    first_logs: bool = True,
 ) -> tuple[dict[str, Any], dict[str, EpisodeLog]]:
     """Evaluate a policy over the condition grid.
 
@@ -256,6 +257,10 @@ def evaluate_agent(
         holds, so an interrupted evaluation goes on where it stopped and gives the same table.
         A condition's row depends on nothing but the condition, so runs of other
         ``conditions`` add to one file. A file of another evaluation is refused.
+    first_logs : bool, default True
+        Return the first episode's log of each condition run now (the figures draw them). False
+        (``evaluate-agent`` without ``--figures``): ``logs`` is empty, and a resumed evaluation
+        does not drive the headline condition's first episode again.
 
     Returns
     -------
@@ -265,7 +270,8 @@ def evaluate_agent(
         or factory's ``module:qualname``).
     logs : dict
         Per condition run now, the log of its first episode (for the figures; with ``progress``,
-        the first selected condition's first episode is driven again when the file held it).
+        the first selected condition's first episode is driven again when the file held it);
+        empty with ``first_logs=False``.
     """
     from agents.policies import load_policy
 
@@ -315,7 +321,8 @@ def evaluate_agent(
                         wrapped = (ValueError if isinstance(err, ValueError) else RuntimeError)(message)
                     raise wrapped from err
                 metrics.append(log.metrics())
-                first.setdefault(cond.name, log)
+                if first_logs:
+                    first.setdefault(cond.name, log)
                 if on_episode is not None:
                     on_episode()
         finally:
@@ -328,7 +335,7 @@ def evaluate_agent(
             done[cond.name] = row
             write_json(progress, {"format": PROGRESS_FORMAT, "evaluation": key, "conditions": done})
     headline = selected[0].name
-    if progress is not None and headline not in first:  # the figures draw its first episode: drive it again
+    if first_logs and progress is not None and headline not in first:  # the figures draw its first episode: drive it again
         first[headline] = _first_episode(selected[0], classifiers, factories, what, course, obs_mode,
                                          obs_kwargs, demand, policy, seed)  # the grid's clean condition, unless --conditions left it out
     result = {"policy": policy_spec, "obs_mode": obs_mode, "episodes": episodes, "seed": seed, "grid": grid,

@@ -119,7 +119,7 @@ def test_evaluation_is_deterministic(short_course):
     assert a == b
 
 
-def test_an_interrupted_evaluation_goes_on_where_it_stopped(short_course, tmp_path, capsys):
+def test_an_interrupted_evaluation_goes_on_where_it_stopped(short_course, tmp_path, capsys, monkeypatch):
     # The full grid is 450 episodes (about 3 hours): a Ctrl-C had lost them all.
     from agents.commands import progress_path
     from terrain_gym.cli import main
@@ -153,6 +153,8 @@ def test_an_interrupted_evaluation_goes_on_where_it_stopped(short_course, tmp_pa
     assert progress_path("r/e.json", "f") == Path("r/e.progress.json") and progress_path(None, "f") == Path("f/progress.json")
     assert progress_path(None, None) is None
     out = tmp_path / "eval.json"
+    # The file holds every condition now, and without --figures no episode is driven for them.
+    monkeypatch.setattr("agents.evaluate.run_episode", lambda *a, **k: pytest.fail("an episode was driven again"))
     assert main(["evaluate-agent", "--policy", "slow", "--episodes", "1", "--grid", "quick", "--seed", "3",
                  "--course", short_course, "--conditions", ",".join(names), "--json", str(out), "--quiet"]) == 0
     assert "continuing the evaluation kept in" in capsys.readouterr().out and not progress.exists()
