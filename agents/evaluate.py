@@ -295,9 +295,12 @@ def evaluate_agent(
     ready = {clf: _new_belief_source(clf, f, what[clf]) for clf, f in factories.items()}
     table: dict[str, Any] = {}
     first: dict[str, EpisodeLog] = {}
-    key = None if progress is None else _progress_key(policy_spec, obs_mode, episodes, seed, grid, course, demand,
-                                                      {clf: what.get(clf, clf) for clf in used}, classifiers)
-    done = {} if progress is None else read_progress(progress, key)
+    key: dict[str, Any] | None = None
+    done: dict[str, Any] = {}
+    if progress is not None:
+        key = _progress_key(policy_spec, obs_mode, episodes, seed, grid, course, demand,
+                            {clf: what.get(clf, clf) for clf in used}, classifiers)
+        done = read_progress(progress, key)
     for cond in selected:
         clf = cond.classifier
         if cond.name in done:  # finished by an earlier run of this evaluation
@@ -327,7 +330,7 @@ def evaluate_agent(
                     on_episode()
         finally:
             env.close()
-        row = {key: _mean([m[key] for m in metrics]) for key in metrics[0]}
+        row: dict[str, Any] = {name: _mean([m[name] for m in metrics]) for name in metrics[0]}
         row.update(classifier=cond.classifier, noise=cond.noise, snr_db=cond.snr_db, microphone=cond.microphone,
                    returns=[m["return"] for m in metrics])
         table[cond.name] = row
@@ -542,7 +545,8 @@ def robustness_figure(result: dict[str, Any], path: str | Path) -> dict[str, int
                                 for c in NOISE_CATEGORIES if c in used_categories]
                        + [Line2D([], [], color="black", lw=2, label="none (clean, phone)")],
                        title="noise", fontsize=7, title_fontsize=7, loc="best")
-        axes[1].legend(handles=[Line2D([], [], color="black", linestyle=styles[c][0], marker=styles[c][1],
+        axes[1].legend(handles=[Line2D([], [], color="black", linestyle=styles[c][0],  # type: ignore[arg-type]  # a named style
+                                       marker=styles[c][1],
                                        label=f"{c} classifier") for c in order if c in used_classifiers],
                        handlelength=4, fontsize=7, loc="best")
     else:

@@ -103,6 +103,7 @@ def saved_model_algo(path: Path) -> str | None:
 def sb3_policy(path: str | os.PathLike[str]) -> Policy:
     """A saved stable-baselines3 model (PPO or SAC ``.zip``), acting deterministically."""
     from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.base_class import BaseAlgorithm
 
     p = Path(path)
     if p.is_dir():
@@ -117,7 +118,8 @@ def sb3_policy(path: str | os.PathLike[str]) -> Policy:
     except ValueError as err:  # SB3's own error would say "not a PPO or SAC model"
         raise ValueError(f"{p} is truncated or corrupt ({err}); copy it again, or use another model") from None
     errors = []
-    for algo in [{"ppo": PPO, "sac": SAC}[known]] if known else (PPO, SAC):
+    algos: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC}
+    for algo in [algos[known]] if known else algos.values():
         try:
             model = algo.load(p, device="cpu")
             break

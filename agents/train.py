@@ -372,10 +372,13 @@ def _load_replay_buffer(model, checkpoint: Path) -> None:
             why = f"{path.name} is unreadable ({type(err).__name__})"
         else:
             buf = model.replay_buffer
-            if buf.n_envs == model.n_envs:
+            if buf is None:  # a file that unpickles to None: nothing to resume with
+                why = f"{path.name} held no replay buffer"
+            elif buf.n_envs == model.n_envs:
                 print(f"resuming with its replay buffer {path} ({buf.size() * buf.n_envs} transitions)")
                 return
-            why = f"{path.name} holds {buf.n_envs} environments' steps, this run has --envs {model.n_envs}"
+            else:
+                why = f"{path.name} holds {buf.n_envs} environments' steps, this run has --envs {model.n_envs}"
         model.replay_buffer = empty
     print(f"--resume: {why}; the run resumes without its replay buffer (it refills from empty)")
 
@@ -435,6 +438,7 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
 def _train_agent(cfg: AgentConfig, resume: bool, progress: bool) -> Path:
     import torch
     from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.base_class import BaseAlgorithm
     from stable_baselines3.common.callbacks import CallbackList, EvalCallback
 
     out = Path(cfg.out)
@@ -464,7 +468,8 @@ def _train_agent(cfg: AgentConfig, resume: bool, progress: bool) -> Path:
     except BaseException:
         eval_env.close()
         raise
-    algo = {"ppo": PPO, "sac": SAC}[cfg.algo]
+    algos: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC}
+    algo = algos[cfg.algo]
     if latest is not None:
         try:
             model = algo.load(latest, env=envs, device="cpu", tensorboard_log=str(out / "tb"))

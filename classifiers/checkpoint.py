@@ -14,7 +14,7 @@ import io
 import os
 import zipfile
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import numpy as np
 import torch
@@ -51,7 +51,8 @@ def plain(value: Any, where: str = "extra") -> Any:
         if isinstance(value, kind):
             # kind's own conversion: a subclass's may be overridden (str() of a (str, Enum) member
             # is "Mode.CLEAN", not its value "clean")
-            return {int: int.__int__, float: float.__float__, str: str.__str__}[kind](value)
+            convert: dict[type, Callable[[Any], Any]] = {int: int.__int__, float: float.__float__, str: str.__str__}
+            return convert[kind](value)
     if isinstance(value, os.PathLike):
         return os.fspath(value)
     if isinstance(value, np.ndarray):

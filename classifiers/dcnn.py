@@ -110,6 +110,7 @@ def _xavier_uniform_fan_in(layer: nn.Conv1d | nn.Linear, gain: float = XAVIER_GA
     n_in = layer.in_channels * layer.kernel_size[0] if isinstance(layer, nn.Conv1d) else layer.in_features
     a = gain * math.sqrt(3.0 / n_in)
     nn.init.uniform_(layer.weight, -a, a)
+    assert layer.bias is not None  # every layer of the DCNN is built with a bias
     nn.init.zeros_(layer.bias)
 
 
@@ -146,9 +147,10 @@ class DCNN(nn.Module):
             flat = c
         else:
             flat = c * _time_after_pools(config.n_frames)
+        fc11, fc12 = nn.Linear(flat, config.fc_units), nn.Linear(config.fc_units, config.fc_units)
         self.fc = nn.Sequential(
-            nn.Linear(flat, config.fc_units), nn.ReLU(), nn.Dropout(config.dropout),   # fc11
-            nn.Linear(config.fc_units, config.fc_units), nn.ReLU(), nn.Dropout(config.dropout),  # fc12
+            fc11, nn.ReLU(), nn.Dropout(config.dropout),
+            fc12, nn.ReLU(), nn.Dropout(config.dropout),
         )
         if config.lstm:
             self.lstm = nn.LSTM(config.fc_units, config.lstm_units, batch_first=True)
@@ -160,8 +162,8 @@ class DCNN(nn.Module):
         # left the initial logits at std 0.04 and training at chance for the first epochs
         # (measured). ReLU gain where a ReLU follows; gain 1 for the GSP combination (linear
         # into fc11's input) and the classifier.
-        _xavier_uniform_fan_in(self.fc[0])
-        _xavier_uniform_fan_in(self.fc[3])
+        _xavier_uniform_fan_in(fc11)
+        _xavier_uniform_fan_in(fc12)
         if config.gsp:
             _xavier_uniform_fan_in(self.gsp_combine, gain=1.0)
         _xavier_uniform_fan_in(self.classifier, gain=1.0)

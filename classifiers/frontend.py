@@ -132,6 +132,10 @@ class FrontEnd(nn.Module):
     :meth:`fit_mean`.
     """
 
+    # Buffers (register_buffer), typed here: nn.Module's __getattr__ types them Tensor | Module.
+    mean_spectrum: torch.Tensor
+    window: torch.Tensor
+
     def __init__(self, config: FrontEndConfig = FrontEndConfig()) -> None:
         super().__init__()
         self.config = config

@@ -94,9 +94,9 @@ class StemMix:
         self.share = float(share)
         self.audio = [read_shard(path, sha)["audio"] for path, sha in shard_paths(stem, split)]
 
-    def mix(self, audio: torch.Tensor, keys: np.ndarray, generator: torch.Generator) -> torch.Tensor:
+    def mix(self, audio: torch.Tensor, keys: np.ndarray, generator: torch.Generator | None) -> torch.Tensor:
         """``audio`` ``(U, samples)`` float32 of the clips ``keys`` ``(U, 2)`` (episode, clip), with
-        the stem's source re-levelled on a ``share`` of them."""
+        the stem's source re-levelled on a ``share`` of them (``generator`` None: torch's global one)."""
         n = len(keys)
         lo, hi = self.level_db
         level = lo + (hi - lo) * torch.rand(n, 1, generator=generator)

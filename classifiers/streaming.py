@@ -75,6 +75,8 @@ class FastClipFeatures:
         i = 0
         while i < len(layers):
             conv, cccp = layers[i], layers[i + 2]
+            assert isinstance(conv, nn.Conv1d) and isinstance(cccp, nn.Conv1d)  # as DCNN builds its blocks
+            assert conv.bias is not None and cccp.bias is not None
             pool = i + 4 < len(layers) and isinstance(layers[i + 4], nn.MaxPool1d)
             w3 = _array(conv.weight.permute(2, 1, 0).reshape(-1, conv.out_channels))  # (3 C_in, C_out)
             w1 = _array(cccp.weight[..., 0].t())  # (C, C)
@@ -84,6 +86,7 @@ class FastClipFeatures:
         if self.gsp:
             self.w_gsp, self.b_gsp = _array(model.gsp_combine.weight).T.copy(), _array(model.gsp_combine.bias)
         fc11, fc12 = model.fc[0], model.fc[3]
+        assert isinstance(fc11, nn.Linear) and isinstance(fc12, nn.Linear)  # DCNN.fc: [fc11, ReLU, Dropout] * 2
         self.w_fc = [(_array(fc.weight).T.copy(), _array(fc.bias)) for fc in (fc11, fc12)]
 
     def __call__(self, spec: np.ndarray) -> np.ndarray:
@@ -132,10 +135,11 @@ class FastWindowHead:
         self.w_out = _array(model.classifier.weight).T.copy()
         self.b_out = _array(model.classifier.bias)
         if self.lstm:
-            lstm = model.lstm
-            self.w_ih = _array(lstm.weight_ih_l0).T.copy()  # (fc_units, 4 H)
-            self.w_hh = _array(lstm.weight_hh_l0).T.copy()  # (H, 4 H)
-            self.bias = _array(lstm.bias_ih_l0 + lstm.bias_hh_l0)
+            # get_parameter: the LSTM registers its weights by name, which types them as attributes Tensor | Module
+            p = model.lstm.get_parameter
+            self.w_ih = _array(p("weight_ih_l0")).T.copy()  # (fc_units, 4 H)
+            self.w_hh = _array(p("weight_hh_l0")).T.copy()  # (H, 4 H)
+            self.bias = _array(p("bias_ih_l0") + p("bias_hh_l0"))
             self.hidden = self.w_hh.shape[0]
 
     def project(self, feature: np.ndarray) -> np.ndarray:
@@ -259,9 +263,9 @@ def recording_beliefs(audio: np.ndarray | str | os.PathLike[str], sample_rate: i
         check_sample_rate(sample_rate)
         _check_not_integer(audio)
         array = np.asarray(audio, dtype=np.float32)
-        if array.ndim == 2:  # (samples, channels)
-            array = array.mean(axis=1, dtype=np.float32) if array.shape[1] <= 8 else None
-        if array is None or array.ndim != 1:
+        if array.ndim == 2 and array.shape[1] <= 8:  # (samples, channels); more channels are refused below
+            array = array.mean(axis=1, dtype=np.float32)
+        if array.ndim != 1:
             raise ValueError(f"expected audio of shape (n,) or (n, channels) with samples first and at most 8 "
                              f"channels, got {tuple(np.shape(audio))} (a (channels, n) array: pass its .T)")
         if not np.all(np.isfinite(array)):

@@ -294,10 +294,16 @@ class WindowSet:
         e, i = self.index[rows, 0], self.index[rows, 1]
         return e, window_clips(i, self.window), torch.from_numpy(self.window_labels[rows])
 
+    def _cached_log_specs(self) -> list[torch.Tensor]:
+        if self.log_specs is None:
+            raise RuntimeError("no cached log spectrograms: call cache_log_spectrograms first")
+        return self.log_specs
+
     def batch_log_spectrograms(self, rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """Like :meth:`batch` from the cache: log spectrograms ``(B, W, bins, frames)`` and labels."""
         e, clips, labels = self._windows(rows)
-        return torch.stack([self.log_specs[ek][torch.from_numpy(ck)] for ek, ck in zip(e, clips)]), labels
+        log_specs = self._cached_log_specs()
+        return torch.stack([log_specs[ek][torch.from_numpy(ck)] for ek, ck in zip(e, clips)]), labels
 
     def shared_clips(self, rows: np.ndarray) -> tuple[np.ndarray, torch.Tensor, torch.Tensor]:
         """The distinct clips of windows ``rows``: their ``(episode, clip)`` keys ``(U, 2)``, each
@@ -313,7 +319,8 @@ class WindowSet:
 
     def clip_log_spectrograms(self, keys: np.ndarray) -> torch.Tensor:
         """Cached log spectrograms ``(U, bins, frames)`` of the clips ``keys``."""
-        return torch.stack([self.log_specs[e][c] for e, c in keys])
+        log_specs = self._cached_log_specs()
+        return torch.stack([log_specs[e][c] for e, c in keys])
 
     def class_counts(self) -> np.ndarray:
         return np.bincount(self.window_labels, minlength=len(TERRAIN_NAMES))
@@ -358,8 +365,9 @@ def _sampler(cfg: TrainConfig) -> Any:
     """The noise-aware sampler of ``cfg`` (its SNR distribution and Dirichlet concentrations)."""
     from terrain_gym.audio.noise import NoiseAwareSampler
 
-    alpha = {} if cfg.noise_alpha is None else {"alpha": tuple(cfg.noise_alpha)}
-    return NoiseAwareSampler(snr_mean_db=cfg.snr_mean_db, snr_std_db=cfg.snr_std_db, **alpha)
+    if cfg.noise_alpha is None:
+        return NoiseAwareSampler(snr_mean_db=cfg.snr_mean_db, snr_std_db=cfg.snr_std_db)
+    return NoiseAwareSampler(snr_mean_db=cfg.snr_mean_db, snr_std_db=cfg.snr_std_db, alpha=tuple(cfg.noise_alpha))
 
 
 def _corrupt(audio: torch.Tensor, rng: np.random.Generator, cfg: TrainConfig, bank: Any,
@@ -413,11 +421,13 @@ def _training_logits(model: DCNN, frontend: FrontEnd, data: WindowSet, rows: np.
 
     def features_of(audio: torch.Tensor, keys: np.ndarray | None, scenes: np.ndarray) -> torch.Tensor:
         for stem in stems:
+            assert keys is not None  # both callers below give the clips' keys whenever there are stems
             audio = stem.mix(audio.reshape(len(keys), -1), keys, generator).reshape(audio.shape)
         if noise_bank is not None:
             audio = _corrupt(audio, rng, cfg, noise_bank, scenes)
         return frontend(audio, augment)
 
+    keys: np.ndarray | None  # each clip's (episode, clip)
     if cfg.run_length > 1:  # each distinct clip once, its features shared by its windows
         keys, shared, labels = data.shared_clips(rows)
         if from_audio:
@@ -609,7 +619,7 @@ def _train(cfg: TrainConfig, resume: bool, log: Callable[[str], None], progress:
     per_epoch = min(len(train_set), cfg.max_windows or len(train_set))
     iters_per_epoch = math.ceil(per_epoch / cfg.batch_size)
     max_iters = cfg.epochs * iters_per_epoch
-    state = {"epoch": 0, "iteration": 0, "best_accuracy": -1.0, "stale": 0, "history": []}
+    state: dict[str, Any] = {"epoch": 0, "iteration": 0, "best_accuracy": -1.0, "stale": 0, "history": []}
     # evaluation finds test episodes that were this data's training episodes (same seed)
     seed = manifest["parameters"].get("seed")
     data_info = {"data_seed": None if seed is None else int(seed), "data_episodes": len(manifest["episodes"])}

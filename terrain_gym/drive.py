@@ -101,7 +101,7 @@ def terrain_stats(trace: ContactTrace, settle_s: float = SETTLE_AFTER_ENTRY_S) -
     overcomes rolling resistance, slopes and bumps), motor power the mean of ``sum tau * omega``,
     and torque ripple the standard deviation of the torque.
     """
-    out = []
+    out: list[TerrainStats] = []
     if len(trace) < 2:
         return out
     dt = float(np.median(np.diff(trace.time_s)))

@@ -165,16 +165,17 @@ _WINDOWS = os.name == "nt"
 def _windows_process_alive(pid: int) -> bool:
     import _winapi  # CPython's own module on Windows
 
+    api: Any = _winapi  # typeshed declares its functions on win32 only; the tests run this with a stand-in anywhere
     try:
-        handle = _winapi.OpenProcess(0x00100000, False, pid)  # SYNCHRONIZE: enough to wait on it
+        handle = api.OpenProcess(0x00100000, False, pid)  # SYNCHRONIZE: enough to wait on it
     except OSError as err:
         return getattr(err, "winerror", None) == 5  # access denied: it exists (another user's); else none
     try:
-        return _winapi.WaitForSingleObject(handle, 0) == 0x102  # WAIT_TIMEOUT: still running
+        return api.WaitForSingleObject(handle, 0) == 0x102  # WAIT_TIMEOUT: still running
     except OSError:  # WAIT_FAILED: unknown, so taken as running (its files are left alone)
         return True
     finally:
-        _winapi.CloseHandle(handle)
+        api.CloseHandle(handle)
 
 
 LOCK_NAME = ".terrain-gym.lock"

@@ -113,7 +113,7 @@ def trajectory_figure(course: Course, trace: ContactTrace, path: str | os.PathLi
     speed = np.convolve(speed, np.ones(k) / k, mode="same")
     if len(xy) > 1:
         segs = np.stack([xy[:-1], xy[1:]], axis=1)
-        lc = LineCollection(segs, cmap="viridis", linewidth=2.5, capstyle="round")
+        lc = LineCollection(segs, cmap="viridis", linewidth=2.5, capstyle="round")  # type: ignore[arg-type]  # the stub wants a sequence; an (n, 2, 2) array is documented
         lc.set_array(speed[1:])
         lc.set_clim(*SPEED_SCALE_MPS)
         ax.add_collection(lc)

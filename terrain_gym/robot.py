@@ -58,7 +58,7 @@ def robot_geometry() -> RobotGeometry:
     _, y_right, _ = _xyz(right.find("origin").get("xyz"))  # type: ignore[union-attr]
     box = links["chassis"].find("collision/geometry/box")
     length, width, _ = _xyz(box.get("size"))  # type: ignore[union-attr]
-    mass = sum(float(m.get("value")) for m in root.iter("mass"))  # type: ignore[arg-type]
+    mass = sum(float(m.attrib["value"]) for m in root.iter("mass"))
     return RobotGeometry(
         wheel_radius_m=radius,
         track_m=abs(y_left - y_right),

@@ -278,9 +278,10 @@ class TerrainSimulator:
 
     def close(self) -> None:
         """Disconnect the PyBullet client (idempotent)."""
-        if getattr(self, "_client", None) is not None:
+        client = getattr(self, "_client", None)
+        if client is not None:
             try:
-                self._client.disconnect()
+                client.disconnect()
             except pybullet.error:
                 pass
             self._client = None

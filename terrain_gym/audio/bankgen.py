@@ -16,13 +16,14 @@ from typing import Any
 import numpy as np
 
 from terrain_gym.arguments import check_seed
-from terrain_gym.audio.controls import ControlStream
+from terrain_gym.audio.controls import ControlBlock, ControlStream
 from terrain_gym.audio.procedural import WheelVoice
 from terrain_gym.audio.samplebank import Recording, SampleBank
 from terrain_gym.courses import Course
 from terrain_gym.resources import assets_path
 from terrain_gym.simulator import SimConfig, TerrainSimulator
 from terrain_gym.terrains import TERRAIN_NAMES
+from terrain_gym.trace import ContactTrace
 
 DEFAULT_BANK_PARTS = ("banks", "default")
 BANK_SPEED_MPS = 0.5
@@ -35,6 +36,12 @@ def check_bank_request(seconds: object, locations: object, seed: object) -> None
     if isinstance(locations, bool) or not isinstance(locations, int) or locations < 1:
         raise ValueError(f"--locations must be at least 1 recording per terrain, got {locations}")
     check_seed(seed, "--seed")
+
+
+def _block(controls: ControlStream, trace: ContactTrace) -> ControlBlock:
+    block = controls.push(trace)
+    assert block is not None  # a second or more of driving (check_bank_request): many control points
+    return block
 
 
 def render_bank(seconds: float = 1.5, locations: int = 2, seed: int = 0,
@@ -55,10 +62,10 @@ def render_bank(seconds: float = 1.5, locations: int = 2, seed: int = 0,
             with TerrainSimulator(course, cfg, camera=False) as sim:
                 sim.set_target_speed(BANK_SPEED_MPS)
                 sim.run_for(lead)
-                voice.render(controls.push(sim.drain_trace()))
+                voice.render(_block(controls, sim.drain_trace()))
                 sim.run_for(seconds)
                 trace = sim.drain_trace()
-            audio = voice.render(controls.push(trace))
+            audio = voice.render(_block(controls, trace))
             force = float(np.mean(trace.normal_force_n[:, 0]))
             recs.append(Recording(Path(f"{terrain}/location{loc}.wav"), audio, BANK_SPEED_MPS, force))
             if on_progress is not None:

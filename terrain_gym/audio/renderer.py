@@ -197,9 +197,10 @@ class AcousticRenderer:
         ``(n_points, 2)``: :func:`~terrain_gym.audio.controls.path_heights` of the trace rendered
         so far, at no extra cost. None for sample-bank wheels (they read no profile) and for a
         stem without both wheels (a silent wheel reads none)."""
-        if len(WHEEL_SOURCES[self.sources]) < 2 or not all(isinstance(v, WheelVoice) and v.keep_heights for v in self.voices):
+        wheels = [v for v in self.voices if isinstance(v, WheelVoice) and v.keep_heights]
+        if len(WHEEL_SOURCES[self.sources]) < 2 or len(wheels) < len(self.voices):
             return None
-        return np.stack([v.kept_heights for v in self.voices], axis=1)
+        return np.stack([v.kept_heights for v in wheels], axis=1)
 
     def microphone(self, capsule: np.ndarray, ambient: np.ndarray | None = None) -> np.ndarray:
         """Record ``capsule`` (plus ``ambient`` noise at the capsule, scaled by the mic's

@@ -42,7 +42,7 @@ from terrain_gym.audio.noise import (
 )
 from terrain_gym.audio.bankgen import SHIPPED_BANK, bank_option
 from terrain_gym.audio.renderer import AcousticRenderer
-from terrain_gym.audio.samplebank import bank_checksums, bank_signature
+from terrain_gym.audio.samplebank import SampleBank, bank_checksums, bank_signature
 from terrain_gym.audio.wavio import quantize_int16, write_wav_int16
 from terrain_gym.courses import Course, Segment
 from terrain_gym.dataset.episodes import EpisodePlan, assign_splits, check_distinct_courses, plan_episode
@@ -238,6 +238,7 @@ def _noise_per_clip(params: GenerateParams, n_clips: int, rng: np.random.Generat
                                     snr_std_db=params.snr_std_db)
         names, snrs = sampler.sample_many(n_clips, rng)
         return np.array([NOISE_CATEGORIES.index(n) for n in names]), np.asarray(snrs, dtype=float)
+    assert params.snr_db is not None  # GenerateParams refuses a category without --snr
     return np.full(n_clips, NOISE_CATEGORIES.index(params.noise)), np.full(n_clips, float(params.snr_db))
 
 
@@ -346,15 +347,15 @@ def _write_episode(root: Path, name: str, samples: np.ndarray, labels: dict, tab
         write_npz(root / files["labels"], labels, LABEL_FIELDS)
         known_files = {}  # links or copies of verified files keep their checksums
 
-        def put(key: str, item: Any, save: Callable[[Path], None]) -> None:
+        def put(key: str, item: Any, save: Callable[[Any, Path], None]) -> None:
             if isinstance(item, tuple):  # (a saved file, its verified entry): link or copy it
                 copy_file(item[0], root / files[key], hard_link=hard_link)
                 known_files[files[key]] = item[1]
             else:
-                save(root / files[key])
+                save(item, root / files[key])
 
-        put("trace", trace, lambda path: trace.save(path))
-        put("heights", heights, lambda path: write_npz(path, {"height_m": heights}, PATH_FIELDS))
+        put("trace", trace, lambda t, path: t.save(path))
+        put("heights", heights, lambda h, path: write_npz(path, {"height_m": h}, PATH_FIELDS))
         record.update({k: v for k, v in files.items()})
         record["files"] = {rel: known_files.get(rel) or {"sha256": sha256_of(root / rel), "bytes": (root / rel).stat().st_size}
                            for rel in files.values()}
@@ -409,10 +410,10 @@ def _microphone_record(params: GenerateParams, seed: int) -> dict[str, Any]:
     return {"microphone": asdict(seeded_microphone(params.mic, seed))} if params.mic == RANDOM_MICROPHONE else {}
 
 
-_BANKS: dict[str, tuple[Any, object]] = {}  # this process's loaded banks: folder -> (signature, bank)
+_BANKS: dict[str, tuple[Any, SampleBank]] = {}  # this process's loaded banks: folder -> (signature, bank)
 
 
-def _load_bank(path: str | None) -> object | None:
+def _load_bank(path: str | None) -> SampleBank | None:
     """The bank of ``--bank`` (None: procedural wheels), loaded once per process: a worker renders
     many episodes, and a bank of long 48 kHz recordings took seconds to read and resample each
     time (measured, session 27). Reloaded if its files' sizes or times change."""

@@ -10,6 +10,8 @@ names the entry point; PyBullet and the audio model load when an environment is 
 
 from __future__ import annotations
 
+from typing import Any
+
 import gymnasium
 
 ENV_IDS = ("TerrainGym/SpeedAdapt-v1", "TerrainGym/SpeedAdaptCampus-v1")
@@ -20,7 +22,7 @@ MAX_EPISODE_STEPS = 1500  # 300 s of 200 ms steps: a 40 m course at 0.15 m/s
 _ENTRY_POINTS = ("terrain_gym.envs.speed_adapt:SpeedAdaptEnv", "terrain_gym.envs.speed_adapt:speed_adapt_v0")
 # Random courses, a new one every episode: what policies train and are tested on; and the
 # campus course with fixed patches: the demo's course.
-_COURSES = ({}, {"course": "campus", "course_seed": 0})
+_COURSES: tuple[dict[str, Any], ...] = ({}, {"course": "campus", "course_seed": 0})
 
 
 def register_envs() -> None:

@@ -60,7 +60,7 @@ def _cmd_record(args: argparse.Namespace) -> int:
         with no_empty_folders_left(args.out):  # Ctrl-C or a failed episode: no empty --out folder left behind
             check_writable_folder(args.out, "--out")  # after the arguments' checks, before the episode
             with tqdm(desc="recording", unit="step", disable=args.quiet, leave=False) as bar:
-                log = run_episode(env, constant_speed(args.speed, env.unwrapped.max_speed_mps), seed=args.seed,
+                log = run_episode(env, constant_speed(args.speed, env.get_wrapper_attr("max_speed_mps")), seed=args.seed,
                                   keep_audio=True, frame_every=args.frame_every, on_step=lambda n: bar.update(1))
     finally:
         env.close()

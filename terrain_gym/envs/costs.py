@@ -102,7 +102,7 @@ class RewardWeights:
                  f"(terrains: {', '.join(TERRAIN_NAMES)})")
         if isinstance(limits, (str, bytes)) or not isinstance(limits, Iterable):
             raise ValueError(f"speed_limits_mps takes {forms}; got {limits!r}")
-        pairs = []
+        pairs: list[tuple[str, float]] = []
         for item in limits:
             if isinstance(item, (str, bytes)) or not isinstance(item, Sequence) or len(item) != 2 or item[0] not in TERRAIN_NAMES:
                 raise ValueError(f"speed_limits_mps takes {forms}; got {item!r} in it")
@@ -248,7 +248,8 @@ def _drive_once(terrain: str, speed: float, seed: int, config: SimConfig,
     k = TERRAIN_NAMES.index(terrain)
     sensor = VibrationSensor(config.physics_hz)
     steps = int(round(STEP_S * config.physics_hz))
-    vib, slip = [], []
+    vib: list[float] = []
+    slip: list[float] = []
     stuck = StuckDetector()
     with TerrainSimulator(course, config, camera=False) as sim:
         sim.set_target_speed(speed)

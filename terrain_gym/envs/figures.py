@@ -34,7 +34,7 @@ def trajectory_map(log: EpisodeLog, path: str | os.PathLike[str], title: str = "
         (axes[1], log.belief_correct[1:].astype(float), ListedColormap(wrong_right), "belief correct"),
     ):
         draw_course(ax, log.course)
-        lc = LineCollection(segs, cmap=cmap, linewidth=3.0, capstyle="round")
+        lc = LineCollection(segs, cmap=cmap, linewidth=3.0, capstyle="round")  # type: ignore[arg-type]  # the stub wants a sequence; an (n, 2, 2) array is documented
         lc.set_array(values)
         ax.add_collection(lc)
         if label == "belief correct":  # yes or no: a legend, not a colour scale

@@ -224,6 +224,8 @@ class SpeedAdaptEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": int(round(1.0 / STEP_S))}
+    observation_space: spaces.Box
+    action_space: spaces.Box
 
     def __init__(
         self,
@@ -334,6 +336,7 @@ class SpeedAdaptEnv(gym.Env):
         self._failed_step: str | None = None  # what broke a step or reset halfway; a good reset() clears it
         self._ended = ""  # why the episode terminated ("finished", "stuck", "off course"); reset() clears it
         self._course: Course | None = None
+        self._course_key: tuple[Any, ...] | None = None  # what the course was made from (reset() remakes it when that changes)
         # One bank per environment, from a fixed seed: episodes differ by the segments drawn. A
         # DEMAND folder is read now, so that a bad one fails here; stand-ins are synthesised lazily.
         self._noise_bank: NoiseBank | None = (None if noise == "none"
@@ -494,7 +497,9 @@ class SpeedAdaptEnv(gym.Env):
         return self._observation(), reward, terminated, False, info
 
     def _render_clip(self, trace) -> tuple[np.ndarray, dict[str, Any]]:
-        capsule = self._renderer.render_capsule(trace)
+        renderer = self._renderer
+        assert renderer is not None  # only an environment that needs audio renders clips; reset() built it
+        capsule = renderer.render_capsule(trace)
         n = self._clip_samples
         if capsule.size != n:  # the renderer emits whole control hops; pad or cut to one clip
             capsule = np.pad(capsule, (n - capsule.size, 0))[-n:] if capsule.size < n else capsule[-n:]
@@ -505,12 +510,14 @@ class SpeedAdaptEnv(gym.Env):
                 draw = NoiseAwareSampler().sample(rng)
                 category, snr = draw.category, draw.snr_db
             else:
+                assert self.snr_db is not None  # __init__ refuses a category without snr_db
                 category, snr = self.noise, self.snr_db
+            assert self._noise_bank is not None  # __init__ makes one for any noise
             segment = self._noise_bank.segment(category, n, rng)
             if float(np.sqrt(np.mean(capsule.astype(np.float64) ** 2))) >= 1e-6:  # SNR of a silent robot is undefined
                 _, ambient = mix_at_snr(capsule, segment, snr)
             info = {"noise": category, "snr_db": float(snr)}
-        return self._renderer.microphone(capsule, ambient).astype(np.float32), info
+        return renderer.microphone(capsule, ambient).astype(np.float32), info
 
     def _reward_terms(self, m: StepMeasurement, gained_m: float, speed: float, truth: int,
                       stuck: bool, limit_mps: float) -> dict[str, float]:
@@ -555,6 +562,7 @@ class SpeedAdaptEnv(gym.Env):
         if "audio" in lay:
             obs[lay["audio"]] = self._spectra.ravel()
         m = self._last
+        assert self._course is not None  # reset() made it
         length = self._course.path_length_m
         values = {"speed_mps": m.speed_mps, "command_mps": self._command, "vibration_mps2": m.vibration_mps2,
                   "slip_mps": m.slip_mps, "progress": min(1.0, max(0.0, self._progress_m / length))}
@@ -563,7 +571,7 @@ class SpeedAdaptEnv(gym.Env):
         return np.clip(obs, self.observation_space.low, self.observation_space.high)
 
     # -- rendering and life cycle -----------------------------------------------------------------
-    def render(self) -> np.ndarray | None:
+    def render(self) -> np.ndarray | None:  # type: ignore[override]  # gymnasium's RenderFrame is an unbound TypeVar
         if self.render_mode != "rgb_array" or self._sim is None:
             return None
         return self._sim.camera_image()
@@ -588,7 +596,7 @@ class SpeedAdaptEnv(gym.Env):
         return {"init_args": self._init_args, "spec": self.spec}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__init__(**state["init_args"])
+        type(self).__init__(self, **state["init_args"])
         self.spec = state.get("spec")  # gym.make's registration (older pickles have none)
 
     @property
