@@ -372,13 +372,11 @@ def _load_replay_buffer(model, checkpoint: Path) -> None:
             why = f"{path.name} is unreadable ({type(err).__name__})"
         else:
             buf = model.replay_buffer
-            if buf is None:  # a file that unpickles to None: nothing to resume with
-                why = f"{path.name} held no replay buffer"
-            elif buf.n_envs == model.n_envs:
+            assert buf is not None  # SB3's load_replay_buffer asserts that it loaded a ReplayBuffer
+            if buf.n_envs == model.n_envs:
                 print(f"resuming with its replay buffer {path} ({buf.size() * buf.n_envs} transitions)")
                 return
-            else:
-                why = f"{path.name} holds {buf.n_envs} environments' steps, this run has --envs {model.n_envs}"
+            why = f"{path.name} holds {buf.n_envs} environments' steps, this run has --envs {model.n_envs}"
         model.replay_buffer = empty
     print(f"--resume: {why}; the run resumes without its replay buffer (it refills from empty)")
 

@@ -131,7 +131,7 @@ class ContactTrace:
         twentieth of the dataset generator's time.
         """
         with atomic_path(path) as tmp, open(tmp, "wb") as handle:
-            np.savez(handle, allow_pickle=False, **self.as_dict())  # numbers only: readers load with allow_pickle=False
+            np.savez(handle, **self.as_dict())  # type: ignore[arg-type]  # numpy's stub reads a name as allow_pickle=
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> "ContactTrace":

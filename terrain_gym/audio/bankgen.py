@@ -40,7 +40,7 @@ def check_bank_request(seconds: object, locations: object, seed: object) -> None
 
 def _block(controls: ControlStream, trace: ContactTrace) -> ControlBlock:
     block = controls.push(trace)
-    assert block is not None  # a second or more of driving (check_bank_request): many control points
+    assert block is not None  # 0.2 s of driving or more (check_bank_request): hundreds of control points
     return block
 
 

@@ -78,7 +78,7 @@ def write_npz(path: str | os.PathLike[str], arrays: Mapping[str, np.ndarray], fi
         raise ValueError(f"{path}: arrays missing {sorted(missing)}, unexpected {sorted(extra)}")
     typed = {k: np.asarray(arrays[k], dtype=fields[k]) for k in fields}
     with atomic_path(path, suffix=".npz") as tmp, open(tmp, "wb") as handle:
-        np.savez(handle, allow_pickle=False, **typed)  # numbers only: readers load with allow_pickle=False
+        np.savez(handle, **typed)  # type: ignore[arg-type]  # numpy's stub reads a name as allow_pickle= (numpy < 2.2 has none)
 
 
 def rerun_command(root: str | os.PathLike[str]) -> str | None:
