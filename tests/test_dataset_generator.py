@@ -623,8 +623,25 @@ def test_a_refused_generate_says_one_line(tmp_path, capsys):
     assert err.count("\n") == 1 and "holds no dataset run" in err and "generating" not in err  # no empty bar before it
 
 
+def test_a_folder_named_ray_is_not_taken_for_ray(monkeypatch, tmp_path):
+    # Ray's session folder /tmp/ray imports as an empty namespace package from /tmp: without
+    # Ray installed, generate --backend ray failed on "module 'ray' has no attribute 'is_initialized'".
+    import types
+
+    from terrain_gym.dataset.ray_backend import import_ray
+
+    (tmp_path / "ray").mkdir()
+    folder = types.ModuleType("ray")
+    folder.__path__ = [str(tmp_path / "ray")]
+    monkeypatch.setitem(sys.modules, "ray", folder)
+    with pytest.raises(RuntimeError, match=r"found the folder .*ray, not the Ray package.*run from another folder"):
+        import_ray()
+
+
 def test_ray_backend_gives_the_same_bytes(dataset, tmp_path, monkeypatch, ray_instance_to_itself):
-    pytest.importorskip("ray", reason="the ray extra is not installed (CI installs it)")
+    ray = pytest.importorskip("ray", reason="the ray extra is not installed (CI installs it)")
+    if not hasattr(ray, "init"):  # a folder named ray (Ray's /tmp/ray, from /tmp) imported as a namespace
+        pytest.skip("the ray extra is not installed ('ray' is a folder on sys.path)")
     # Ray puts the driver's working directory on its workers' sys.path; from a source checkout
     # with a non-editable install that would shadow the installed package (README, Ray).
     monkeypatch.chdir(tmp_path)

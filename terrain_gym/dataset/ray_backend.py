@@ -8,15 +8,29 @@ as local workers do, so the output is byte-identical to the local backend's.
 
 from __future__ import annotations
 
+from types import ModuleType
 from typing import Any, Callable, Iterable
+
+
+def import_ray(install: str = "pip install 'terrain-gym[ray]'") -> ModuleType:
+    """``import ray``, refusing a folder named ``ray`` on ``sys.path`` that imports as an empty
+    namespace package (Ray's own session folder ``/tmp/ray``, for a run started in ``/tmp``):
+    it has no ``ray.init`` and failed later as "module 'ray' has no attribute 'is_initialized'"."""
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError(f"Ray is not installed: {install}") from None
+    if not hasattr(ray, "init"):
+        where = ", ".join(getattr(ray, "__path__", [])) or "?"
+        raise RuntimeError(f"'import ray' found the folder {where}, not the Ray package (a folder named ray in the "
+                           f"working directory, such as Ray's session folder /tmp/ray): run from another folder, "
+                           f"or install Ray ({install})")
+    return ray
 
 
 def run_on_ray(function: Callable[..., dict[str, Any]], jobs: list[tuple[Any, ...]], workers: int) -> Iterable[dict[str, Any]]:
     """Run ``function(*job)`` for every job as Ray tasks; yield results as they finish."""
-    try:
-        import ray
-    except ImportError:
-        raise RuntimeError("--backend ray needs Ray: pip install 'terrain-gym[ray]'") from None
+    ray = import_ray("--backend ray needs it: pip install 'terrain-gym[ray]'")
     started_here = not ray.is_initialized()
     if started_here:
         ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
