@@ -218,16 +218,29 @@ def test_a_run_ended_by_sigterm_leaves_no_lock(tmp_path):
             holder.kill()
             holder.wait()
     assert not lock.exists()
-    before = signal.getsignal(signal.SIGTERM)  # here: the handler put back after the block
-    with output_lock(tmp_path / LOCK_NAME, "x"):
-        assert (signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL) == (before is signal.SIG_DFL)
-        child = os.fork()  # a forked worker (a DataLoader's) ended by SIGTERM leaves its parent's lock alone
-        if child == 0:
-            os.kill(os.getpid(), signal.SIGTERM)
-            os._exit(0)
-        os.waitpid(child, 0)
-        assert lock_holder(tmp_path / LOCK_NAME)["pid"] == os.getpid()
-    assert signal.getsignal(signal.SIGTERM) is before
+    # Here, in this process: from Python's default action (a Ray test before this one on the same
+    # worker leaves ray.init's handler, which the lock leaves alone: that is checked below).
+    before = signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    try:
+        with output_lock(tmp_path / LOCK_NAME, "x"):
+            assert signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL  # the lock's
+            child = os.fork()  # a forked worker (a DataLoader's) ended by SIGTERM leaves its parent's lock alone
+            if child == 0:
+                os.kill(os.getpid(), signal.SIGTERM)
+                os._exit(0)
+            os.waitpid(child, 0)
+            assert lock_holder(tmp_path / LOCK_NAME)["pid"] == os.getpid()
+        assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # put back after the block
+
+        def theirs(signum, frame):  # a program's own handler
+            pass
+
+        signal.signal(signal.SIGTERM, theirs)
+        with output_lock(tmp_path / LOCK_NAME, "x"):
+            assert signal.getsignal(signal.SIGTERM) is theirs  # left alone
+        assert signal.getsignal(signal.SIGTERM) is theirs
+    finally:
+        signal.signal(signal.SIGTERM, before)
 
 
 def test_a_killed_run_not_yet_reaped_is_taken_over(tmp_path):
