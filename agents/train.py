@@ -197,6 +197,22 @@ def resume_seed(seed: int, steps_done: int, n_envs: int) -> int:
     raise AssertionError("unreachable: 100 draws among 2**31 seeds all hit a run's own")
 
 
+def same_courses_evaluation(eval_env, seed: int, **kwargs: Any):
+    """An ``EvalCallback`` whose every evaluation drives the same courses: the evaluation
+    environment is reseeded with ``seed`` before each, so ``DIR/best`` is the model that did best
+    on one set of courses, not the one that met the easiest (SB3's own drives the environment's
+    next courses each time: its returns moved with the courses as well as the weights)."""
+    from stable_baselines3.common.callbacks import EvalCallback
+
+    class SameCoursesEvalCallback(EvalCallback):
+        def _on_step(self) -> bool:
+            if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:  # EvalCallback evaluates now
+                self.eval_env.seed(seed)  # taken by the reset that begins the evaluation
+            return super()._on_step()
+
+    return SameCoursesEvalCallback(eval_env, **kwargs)
+
+
 def _buffer_path(checkpoint: Path) -> Path:
     """The replay buffer saved with ``model_N_steps.zip``: ``model_replay_buffer_N_steps.pkl``
     (SB3's ``CheckpointCallback`` name)."""
@@ -437,7 +453,7 @@ def _train_agent(cfg: AgentConfig, resume: bool, progress: bool) -> Path:
     import torch
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.base_class import BaseAlgorithm
-    from stable_baselines3.common.callbacks import CallbackList, EvalCallback
+    from stable_baselines3.common.callbacks import CallbackList
 
     out = Path(cfg.out)
     ckpt_dir = out / "checkpoints"
@@ -493,10 +509,11 @@ def _train_agent(cfg: AgentConfig, resume: bool, progress: bool) -> Path:
             kwargs.update(gamma=cfg.gamma, buffer_size=cfg.buffer_size)
         model = algo("MlpPolicy", envs, **kwargs)
     period = max(1, cfg.checkpoint_every // cfg.n_envs)
-    evaluation = EvalCallback(eval_env, n_eval_episodes=cfg.eval_episodes, eval_freq=max(1, cfg.eval_every // cfg.n_envs),
-                              callback_on_new_best=_atomic_best(out / "best" / "best_model.zip"),
-                              log_path=str(out / "eval"), deterministic=True,
-                              verbose=int(progress))  # --quiet: DIR/eval/evaluations.npz only
+    evaluation = same_courses_evaluation(eval_env, cfg.seed + EVAL_ENV_SEED_OFFSET, n_eval_episodes=cfg.eval_episodes,
+                                         eval_freq=max(1, cfg.eval_every // cfg.n_envs),
+                                         callback_on_new_best=_atomic_best(out / "best" / "best_model.zip"),
+                                         log_path=str(out / "eval"), deterministic=True,
+                                         verbose=int(progress))  # --quiet: DIR/eval/evaluations.npz only
     if resume:
         _continue_evaluations(evaluation, out / "eval" / "evaluations.npz", model.num_timesteps)
     callbacks = CallbackList([

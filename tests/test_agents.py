@@ -161,6 +161,32 @@ def test_an_interrupted_evaluation_goes_on_where_it_stopped(short_course, tmp_pa
     assert json.loads(out.read_text())["conditions"] == json.loads(json.dumps(whole["conditions"]))
 
 
+@pytest.mark.parametrize("same", [True, False])
+def test_every_in_training_evaluation_drives_the_same_courses(short_course, same, tmp_path):
+    # SB3's EvalCallback drives the evaluation environment's next courses each time: DIR/best was
+    # the model that met the easiest courses as much as the best one. Here the weights do not
+    # change between two evaluations, so only the courses can move the returns.
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import EvalCallback
+    from stable_baselines3.common.logger import configure
+
+    from agents.train import AgentConfig, _vec_env, same_courses_evaluation
+
+    env = _vec_env(AgentConfig(obs_mode="oracle", env_kwargs={"course": short_course}, vec_env="dummy"), 1, 10_007)
+    try:
+        model = PPO("MlpPolicy", env, n_steps=16, batch_size=16, seed=0, device="cpu")
+        model.set_logger(configure(None, []))
+        kw = dict(n_eval_episodes=2, eval_freq=1, deterministic=True, verbose=0, log_path=str(tmp_path))
+        callback = same_courses_evaluation(env, 10_007, **kw) if same else EvalCallback(env, **kw)
+        callback.init_callback(model)
+        for _ in range(2):
+            callback.on_step()
+        first, second = callback.evaluations_results
+        assert (first == second) == same  # SB3's own: other courses, other returns
+    finally:
+        env.close()
+
+
 def test_tiny_ppo_beats_constant_slow(tmp_path):
     # The default run's one check that SB3 PPO learns (about 16 s): 1,024 steps give returns of
     # 1.2-1.5 on two courses against -0.6 for the slow rule, over training seeds 0-2.
