@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from classifiers.shipped import SHIPPED
-from terrain_gym.audio.noise import NOISE_CATEGORIES
+from terrain_gym.audio.noise import NOISE_CATEGORIES, demand_checksums
 from terrain_gym.envs.rollout import EpisodeLog, run_episode
 from terrain_gym.fileio import write_json
 
@@ -251,9 +251,9 @@ def evaluate_agent(
         a belief source itself is refused (pass its class, or ``lambda: source``).
     progress : path, optional
         A JSON file that keeps each finished condition's row (written atomically after each):
-        a rerun with the same evaluation (policy and checkpoint files by content, episodes,
-        seed, grid, course, noise folder, classifiers, code version; a factory by its name, so
-        a change to its code is not seen) skips the conditions it
+        a rerun with the same evaluation (policy, checkpoint and noise files by content, episodes,
+        seed, grid, course, the grid's classifiers, code version, machine and library versions;
+        a factory by its name, so a change to its code is not seen) skips the conditions it
         holds, so an interrupted evaluation goes on where it stopped and gives the same table.
         A condition's row depends on nothing but the condition, so runs of other
         ``conditions`` add to one file. A file of another evaluation is refused.
@@ -298,8 +298,10 @@ def evaluate_agent(
     key: dict[str, Any] | None = None
     done: dict[str, Any] = {}
     if progress is not None:
+        # The grid's classifiers, not only those of the conditions selected: runs over parts add to one file.
         key = _progress_key(policy_spec, obs_mode, episodes, seed, grid, course, demand,
-                            {clf: what.get(clf, clf) for clf in used}, classifiers)
+                            {clf: what.get(clf, clf) for clf in (CLASSIFIERS if classifiers is None else classifiers)},
+                            classifiers)
         done = read_progress(progress, key)
     for cond in selected:
         clf = cond.classifier
@@ -393,17 +395,21 @@ def _progress_key(policy_spec: str, obs_mode: str, episodes: int, seed: int, gri
                   demand: str | Path | None, classifiers: Mapping[str, str], given: Mapping[str, Any] | None
                   ) -> dict[str, Any]:
     """What an evaluation's rows depend on: files by content (a model retrained at the same
-    path is another evaluation), the rest by value."""
+    path is another evaluation; a DEMAND folder's recordings too), the rest by value, and the
+    machine and library versions (the same seeds give the same returns only on one machine and
+    torch build: rows of two would mix in one table)."""
     from terrain_gym import __version__
 
     course_json = os.fspath(course) if isinstance(course, (str, os.PathLike)) else [_plain_segment(s) for s in course]
     return {
         "policy": policy_spec, "policy_sha256": _file_sha256(policy_spec), "obs_mode": obs_mode,
         "episodes": episodes, "seed": seed, "grid": grid, "course": course_json, "course_sha256": _file_sha256(course),
-        "demand": None if demand is None else os.fspath(demand), "classifiers": dict(classifiers),
+        "demand": None if demand is None else os.fspath(demand),
+        "demand_sha256": None if demand is None else demand_checksums(demand), "classifiers": dict(classifiers),
         "classifier_sha256": {name: _file_sha256(value) for name, value in (given or {}).items()
                               if _file_sha256(value) is not None},
         "code_version": __version__,
+        "machine": {k: v for k, v in _machine().items() if k != "cpu_count"},  # the cores do not move a return
     }
 
 

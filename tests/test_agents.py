@@ -149,6 +149,11 @@ def test_an_interrupted_evaluation_goes_on_where_it_stopped(short_course, tmp_pa
     (tmp_path / "bad.progress.json").write_text("{")
     with pytest.raises(ValueError, match="is not a readable evaluate-agent progress file"):
         evaluate_agent("slow", **kw, progress=tmp_path / "bad.progress.json")
+    # Runs over parts of the grid add to one file: its key names the grid's classifiers, not the part's.
+    part = tmp_path / "part.progress.json"
+    evaluate_agent("slow", **{**kw, "conditions": ["clean/clean"]}, progress=part)
+    joined, _ = evaluate_agent("slow", **kw, progress=part)
+    assert joined["conditions"] == whole["conditions"]
     # The command keeps it beside --json (or in --figures) and removes it once the outputs are written.
     assert progress_path("r/e.json", "f") == Path("r/e.progress.json") and progress_path(None, "f") == Path("f/progress.json")
     assert progress_path(None, None) is None
@@ -159,6 +164,27 @@ def test_an_interrupted_evaluation_goes_on_where_it_stopped(short_course, tmp_pa
                  "--course", short_course, "--conditions", ",".join(names), "--json", str(out), "--quiet"]) == 0
     assert "continuing the evaluation kept in" in capsys.readouterr().out and not progress.exists()
     assert json.loads(out.read_text())["conditions"] == json.loads(json.dumps(whole["conditions"]))
+
+
+def test_an_evaluation_is_known_by_its_noise_files_and_machine(street_hum_demand, tmp_path, monkeypatch):
+    # Recordings replaced in a DEMAND folder, or a resume on another machine or torch build, had
+    # reused the rows of the noise, or the machine, they were measured with.
+    import shutil
+
+    import agents.evaluate as evaluation
+
+    demand = tmp_path / "demand"
+    shutil.copytree(street_hum_demand, demand)
+
+    def key():
+        return evaluation._progress_key("slow", "belief", 1, 3, "quick", "random", demand, {"clean": "clean"}, None)
+
+    before = key()
+    assert before["machine"]["torch"] and "cpu_count" not in before["machine"]
+    (demand / "STRAFFIC" / "ch01.wav").write_bytes((street_hum_demand / "STRAFFIC" / "ch01.wav").read_bytes()[:-2] + b"\1\1")
+    assert key()["demand_sha256"] != before["demand_sha256"]
+    monkeypatch.setattr(evaluation, "_machine", lambda: {**before["machine"], "torch": "0.0"})
+    assert key()["machine"] != before["machine"]
 
 
 @pytest.mark.parametrize("same", [True, False])
