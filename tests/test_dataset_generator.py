@@ -635,7 +635,10 @@ def test_a_folder_named_ray_is_not_taken_for_ray(monkeypatch, tmp_path):
     folder.__path__ = [str(tmp_path / "ray")]
     monkeypatch.setitem(sys.modules, "ray", folder)
     with pytest.raises(RuntimeError, match=r"found the folder .*ray, not the Ray package.*run from another folder"):
-        import_ray()
+        import_ray("--backend ray")
+    monkeypatch.setitem(sys.modules, "ray", None)  # not installed
+    with pytest.raises(RuntimeError, match=r"--backend ray needs Ray: pip install 'terrain-gym\[ray\]'"):
+        import_ray("--backend ray")
 
 
 def test_ray_backend_gives_the_same_bytes(dataset, tmp_path, monkeypatch, ray_instance_to_itself):

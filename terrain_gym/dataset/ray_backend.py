@@ -12,25 +12,26 @@ from types import ModuleType
 from typing import Any, Callable, Iterable
 
 
-def import_ray(install: str = "pip install 'terrain-gym[ray]'") -> ModuleType:
-    """``import ray``, refusing a folder named ``ray`` on ``sys.path`` that imports as an empty
-    namespace package (Ray's own session folder ``/tmp/ray``, for a run started in ``/tmp``):
-    it has no ``ray.init`` and failed later as "module 'ray' has no attribute 'is_initialized'"."""
+def import_ray(purpose: str = "this") -> ModuleType:
+    """``import ray`` for ``purpose`` (named in the errors), refusing a folder named ``ray`` on
+    ``sys.path`` that imports as an empty namespace package (Ray's own session folder
+    ``/tmp/ray``, for ``python -m`` started in ``/tmp``): it has no ``ray.init`` and failed later
+    as "module 'ray' has no attribute 'is_initialized'"."""
     try:
         import ray
     except ImportError:
-        raise RuntimeError(f"Ray is not installed: {install}") from None
+        raise RuntimeError(f"{purpose} needs Ray: pip install 'terrain-gym[ray]'") from None
     if not hasattr(ray, "init"):
         where = ", ".join(getattr(ray, "__path__", [])) or "?"
-        raise RuntimeError(f"'import ray' found the folder {where}, not the Ray package (a folder named ray in the "
-                           f"working directory, such as Ray's session folder /tmp/ray): run from another folder, "
-                           f"or install Ray ({install})")
+        raise RuntimeError(f"{purpose} needs Ray, and 'import ray' found the folder {where}, not the Ray package (a "
+                           "folder named ray in the working directory, such as Ray's session folder /tmp/ray): run "
+                           "from another folder, or install Ray: pip install 'terrain-gym[ray]'")
     return ray
 
 
 def run_on_ray(function: Callable[..., dict[str, Any]], jobs: list[tuple[Any, ...]], workers: int) -> Iterable[dict[str, Any]]:
     """Run ``function(*job)`` for every job as Ray tasks; yield results as they finish."""
-    ray = import_ray("--backend ray needs it: pip install 'terrain-gym[ray]'")
+    ray = import_ray("--backend ray")
     started_here = not ray.is_initialized()
     if started_here:
         ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
