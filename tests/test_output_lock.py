@@ -23,6 +23,20 @@ def _hold(lock: Path, pid: int, host: str | None = None) -> None:
                                 "command": "terrain-gym generate --out d"}))
 
 
+def _holding_process(lock: Path) -> subprocess.Popen:
+    """Another process holding ``lock`` (``output_lock``) until its stdin is closed; returned once it holds it."""
+    script = (f"import sys\nfrom terrain_gym.fileio import output_lock\nwith output_lock({str(lock)!r}, 'x'):\n"
+              "    print('held', flush=True)\n    sys.stdin.read()\n")
+    holder = subprocess.Popen([sys.executable, "-c", script],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    assert holder.stdout is not None
+    if holder.stdout.readline().strip() != "held":
+        holder.kill()
+        holder.wait()
+        pytest.fail(f"the process meant to hold {lock} did not take it")
+    return holder
+
+
 def test_a_held_lock_is_refused_and_a_killed_runs_is_taken_over(tmp_path):
     lock = tmp_path / "d" / LOCK_NAME
     with output_lock(lock, "--out d"):
@@ -50,12 +64,8 @@ def test_a_held_lock_is_refused_and_a_killed_runs_is_taken_over(tmp_path):
 
 def test_a_lock_held_by_another_process_is_refused(tmp_path):
     lock = tmp_path / LOCK_NAME
-    script = (f"import sys\nfrom terrain_gym.fileio import output_lock\nwith output_lock({str(lock)!r}, 'x'):\n"
-              "    print('held', flush=True)\n    sys.stdin.read()\n")
-    holder = subprocess.Popen([sys.executable, "-c", script],
-                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    holder = _holding_process(lock)
     try:
-        assert holder.stdout.readline().strip() == "held"
         with pytest.raises(OutputInUse, match=rf"pid {holder.pid} on "), output_lock(lock, "x"):
             pass
     finally:
@@ -205,12 +215,8 @@ def test_a_run_ended_by_sigterm_leaves_no_lock(tmp_path):
     if os.name == "nt":
         pytest.skip("POSIX signals")
     lock = tmp_path / "d" / LOCK_NAME
-    script = (f"import sys\nfrom terrain_gym.fileio import output_lock\nwith output_lock({str(lock)!r}, 'x'):\n"
-              "    print('held', flush=True)\n    sys.stdin.read()\n")
-    holder = subprocess.Popen([sys.executable, "-c", script],
-                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    holder = _holding_process(lock)
     try:
-        assert holder.stdout.readline().strip() == "held"
         holder.send_signal(signal.SIGTERM)
         assert holder.wait(timeout=60) == -signal.SIGTERM  # still ended by the signal
     finally:
@@ -252,12 +258,8 @@ def test_a_killed_run_not_yet_reaped_is_taken_over(tmp_path):
     if not Path("/proc/self/stat").exists():
         pytest.skip("Linux's /proc")
     lock = tmp_path / LOCK_NAME
-    script = (f"import sys\nfrom terrain_gym.fileio import output_lock\nwith output_lock({str(lock)!r}, 'x'):\n"
-              "    print('held', flush=True)\n    sys.stdin.read()\n")
-    holder = subprocess.Popen([sys.executable, "-c", script],
-                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    holder = _holding_process(lock)
     try:
-        assert holder.stdout.readline().strip() == "held"
         os.kill(holder.pid, signal.SIGKILL)
         deadline = time.monotonic() + 30
         while b") Z" not in Path(f"/proc/{holder.pid}/stat").read_bytes() and time.monotonic() < deadline:
