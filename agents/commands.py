@@ -169,7 +169,7 @@ def add_agent_commands(sub) -> None:
     tr.add_argument("--gamma", type=float, default=0.95, help="discount factor")
     tr.add_argument("--eval-every", type=int, default=5_000, help="steps between evaluations")
     tr.add_argument("--eval-episodes", type=int, default=3, metavar="N",
-                    help="held-out courses driven at each evaluation (the next N of the evaluation environment)")
+                    help="held-out courses driven at each evaluation (the same N every time)")
     tr.add_argument("--checkpoint-every", type=int, default=5_000, help="steps between checkpoints")
     tr.add_argument("--keep-checkpoints", type=int, default=3, metavar="N",
                     help="how many of the newest checkpoints stay in DIR/checkpoints (0: every one)")

@@ -406,8 +406,8 @@ def _progress_key(policy_spec: str, obs_mode: str, episodes: int, seed: int, gri
         "episodes": episodes, "seed": seed, "grid": grid, "course": course_json, "course_sha256": _file_sha256(course),
         "demand": None if demand is None else os.fspath(demand),
         "demand_sha256": None if demand is None else demand_checksums(demand), "classifiers": dict(classifiers),
-        "classifier_sha256": {name: _file_sha256(value) for name, value in (given or {}).items()
-                              if _file_sha256(value) is not None},
+        "classifier_sha256": {name: digest for name, value in (given or {}).items()
+                              if (digest := _file_sha256(value)) is not None},
         "code_version": __version__,
         "machine": {k: v for k, v in _machine().items() if k != "cpu_count"},  # the cores do not move a return
     }

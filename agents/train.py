@@ -470,7 +470,8 @@ def _train_agent(cfg: AgentConfig, resume: bool, progress: bool) -> Path:
     # The evaluation environment first, in this process and before anything is written: a bad
     # --obs-mode or environment argument raises its own error here (not a broken pipe from the
     # worker processes) and leaves no empty --out folder behind.
-    eval_env = _vec_env(AgentConfig(**{**asdict(cfg), "vec_env": "dummy"}), 1, cfg.seed + EVAL_ENV_SEED_OFFSET)
+    eval_seed = cfg.seed + EVAL_ENV_SEED_OFFSET  # its courses, the same at every evaluation (same_courses_evaluation)
+    eval_env = _vec_env(AgentConfig(**{**asdict(cfg), "vec_env": "dummy"}), 1, eval_seed)
     try:
         with no_empty_folders_left(out, ckpt_dir):  # workers that failed to start leave none behind
             card = _card(cfg, eval_env)
@@ -509,7 +510,7 @@ def _train_agent(cfg: AgentConfig, resume: bool, progress: bool) -> Path:
             kwargs.update(gamma=cfg.gamma, buffer_size=cfg.buffer_size)
         model = algo("MlpPolicy", envs, **kwargs)
     period = max(1, cfg.checkpoint_every // cfg.n_envs)
-    evaluation = same_courses_evaluation(eval_env, cfg.seed + EVAL_ENV_SEED_OFFSET, n_eval_episodes=cfg.eval_episodes,
+    evaluation = same_courses_evaluation(eval_env, eval_seed, n_eval_episodes=cfg.eval_episodes,
                                          eval_freq=max(1, cfg.eval_every // cfg.n_envs),
                                          callback_on_new_best=_atomic_best(out / "best" / "best_model.zip"),
                                          log_path=str(out / "eval"), deterministic=True,

@@ -39,6 +39,12 @@ class Loaded(NamedTuple):
     meta: dict[str, Any]
 
 
+_BASE_CONVERSIONS: tuple[tuple[type, Callable[[Any], Any]], ...] = (
+    (int, int.__int__), (float, float.__float__), (str, str.__str__))
+"""Each base type's own conversion: a subclass's may be overridden (str() of a (str, Enum) member
+is "Mode.CLEAN", not its value "clean")."""
+
+
 def plain(value: Any, where: str = "extra") -> Any:
     """``value`` in the types a ``weights_only`` load reads back: paths become strings and numpy
     numbers Python numbers (either would make the saved file unreadable); dicts, lists, tuples,
@@ -47,12 +53,9 @@ def plain(value: Any, where: str = "extra") -> Any:
         return value.item()
     if value is None or isinstance(value, (bool, torch.Tensor)):
         return value
-    for kind in (int, float, str):  # a subclass (torch.__version__, an IntEnum) pickles as itself
+    for kind, convert in _BASE_CONVERSIONS:  # a subclass (torch.__version__, an IntEnum) pickles as itself
         if isinstance(value, kind):
-            # kind's own conversion: a subclass's may be overridden (str() of a (str, Enum) member
-            # is "Mode.CLEAN", not its value "clean")
-            convert: dict[type, Callable[[Any], Any]] = {int: int.__int__, float: float.__float__, str: str.__str__}
-            return convert[kind](value)
+            return convert(value)
     if isinstance(value, os.PathLike):
         return os.fspath(value)
     if isinstance(value, np.ndarray):

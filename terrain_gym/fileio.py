@@ -103,9 +103,7 @@ def no_empty_folders_left(*folders: str | os.PathLike[str]) -> Iterator[None]:
     try:
         yield
     except BaseException:
-        for folder in reversed(made):
-            with contextlib.suppress(OSError):
-                folder.rmdir()  # only if still empty
+        _remove_empty(made[::-1])
         raise
 
 
@@ -211,12 +209,16 @@ def _live_holder(raw: str) -> dict[str, Any] | None:
     return holder
 
 
+def describe_holder(holder: dict[str, Any]) -> str:
+    """The run a lock names (:func:`lock_holder`'s dict), for a message: "pid P on HOST, started T"."""
+    return f"pid {holder['pid']} on {holder.get('host', '?')}, started {holder.get('started', '?')}"
+
+
 def _held_message(lock: Path, what: str, holder: dict[str, Any]) -> str:
     if not holder:
         return (f"{what} is in use: its lock file {lock} names no run (one is starting, or it is damaged); wait a "
                 f"moment and rerun, or, if no run writes there, delete {lock}")
-    theirs = (f"pid {holder['pid']} on {holder.get('host', '?')}, started {holder.get('started', '?')}"
-              + (f": `{holder['command']}`" if holder.get("command") else ""))
+    theirs = describe_holder(holder) + (f": `{holder['command']}`" if holder.get("command") else "")
     here = holder.get("host") == socket.gethostname()
     return (f"{what} is being written by another run ({theirs}); two runs into one output mix their files. Wait "
             f"for it to end, or give another output; if that {'process' if here else 'run (on another machine)'} "
@@ -355,7 +357,7 @@ def _break_stale(lock: Path, raw: str) -> None:
 def _remove_empty(folders: list[Path]) -> None:
     for folder in folders:  # the deepest first
         with contextlib.suppress(OSError):
-            folder.rmdir()
+            folder.rmdir()  # only if still empty
 
 
 def write_bytes(path: str | os.PathLike[str], data: bytes | memoryview, suffix: str = "") -> None:

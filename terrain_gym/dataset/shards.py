@@ -16,7 +16,6 @@ complete; the manifest's SHA-256 checksums detect later corruption.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shlex
@@ -29,7 +28,7 @@ import numpy as np
 from terrain_gym import __version__
 from terrain_gym.arguments import check_number
 from terrain_gym.audio import SAMPLE_RATE
-from terrain_gym.fileio import LOCK_NAME, atomic_path, lock_holder, sha256_of
+from terrain_gym.fileio import LOCK_NAME, atomic_path, describe_holder, lock_holder, sha256_of
 
 FORMAT = "terrain-gym-dataset/1"
 SPLITS = ("train", "val", "test")
@@ -247,7 +246,7 @@ def read_manifest(root: str | os.PathLike[str]) -> dict[str, Any]:
     if not path.is_file():
         holder = lock_holder(folder / LOCK_NAME)
         if holder is not None:  # "rerun to finish it" would start a second writer
-            who = f" (pid {holder['pid']} on {holder.get('host', '?')}, started {holder.get('started', '?')})" if holder else ""
+            who = f" ({describe_holder(holder)})" if holder else ""
             raise DatasetError(f"{path} does not exist yet: {root} is being written by a run now{who}; wait for it "
                                f"to finish (if that run is gone, delete {folder / LOCK_NAME} and rerun it)")
         if (folder / "parameters.json").is_file():  # a run that stopped before writing its manifest
@@ -330,7 +329,7 @@ def _check_paths(manifest: dict[str, Any], path: Path) -> None:
 def manifest_id(root: str | os.PathLike[str]) -> str:
     """A short id of a dataset: the SHA-256 of its manifest file (first 16 hex digits), as
     checkpoints and evaluation reports record it."""
-    return hashlib.sha256((Path(root) / "manifest.json").read_bytes()).hexdigest()[:16]
+    return sha256_of(Path(root) / "manifest.json")[:16]
 
 
 def clip_samples_of(manifest: Mapping[str, Any]) -> int:
