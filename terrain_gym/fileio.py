@@ -146,15 +146,35 @@ def process_alive(pid: int) -> bool:
     return not _zombie(pid)
 
 
+def _proc_stat(pid: int) -> list[bytes] | None:
+    """The fields of Linux's ``/proc/PID/stat`` after the command name (which may hold ")"), the
+    state first; None without /proc (macOS, Windows) or when the process is gone."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as handle:
+            fields = handle.read().rsplit(b")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return fields or None
+
+
 def _zombie(pid: int) -> bool:
     """Whether ``pid`` has ended and waits only to be reaped by its parent (Linux's /proc; a killed
     run whose parent has not waited for it yet writes nothing more, and its lock was refused)."""
+    fields = _proc_stat(pid)
+    return fields is not None and fields[0] in (b"Z", b"X")
+
+
+def process_start(pid: int) -> str | None:
+    """Which process ``pid`` is, where the system tells: this boot's id and the process's start
+    time in clock ticks since boot (Linux's /proc; None elsewhere). A pid is reused by another
+    process once its own has ended, after a reboot above all; the pair is not."""
+    fields = _proc_stat(pid)
     try:
-        with open(f"/proc/{pid}/stat", "rb") as handle:
-            state = handle.read().rsplit(b")", 1)[1].split()[0]  # after the command name, which may hold ")"
-    except (OSError, IndexError):  # no /proc (macOS), or gone meanwhile
-        return False
-    return state in (b"Z", b"X")
+        boot = Path("/proc/sys/kernel/random/boot_id").read_text(encoding="ascii").strip()
+        ticks = int(fields[19]) if fields is not None else None  # stat's 22nd field; the state is the 3rd
+    except (OSError, IndexError, ValueError):
+        return None
+    return f"{boot}:{ticks}" if ticks is not None and boot else None
 
 
 _WINDOWS = os.name == "nt"
@@ -186,7 +206,8 @@ class OutputInUse(RuntimeError):
 
 def lock_holder(path: str | os.PathLike[str]) -> dict[str, Any] | None:
     """Who holds the lock file ``path``: its ``pid``, ``host``, ``started`` and ``command``, or
-    None where there is no lock, or its process, of this host, is gone (a killed run's). A lock
+    None where there is no lock, or its process, of this host, is gone (a killed run's; also where
+    its pid is another process's now, which :func:`process_start` tells on Linux). A lock
     of another host counts as held (its process cannot be asked); one without a readable holder
     as held by ``{}`` (just being written, or damaged)."""
     try:
@@ -204,8 +225,12 @@ def _live_holder(raw: str) -> dict[str, Any] | None:
         pid = int(holder["pid"])
     except (ValueError, TypeError, KeyError):
         return {}
-    if holder.get("host") == socket.gethostname() and not process_alive(pid):
-        return None
+    if holder.get("host") == socket.gethostname():
+        if not process_alive(pid):
+            return None
+        theirs = holder.get("process_start")  # locks before 0.27.0 name none: their pid alone decides
+        if isinstance(theirs, str) and process_start(pid) not in (None, theirs):
+            return None  # the pid is another process's now: the run that took the lock is gone
     return holder
 
 
@@ -230,16 +255,18 @@ def output_lock(path: str | os.PathLike[str], what: str) -> Iterator[None]:
     """Hold the lock file ``path`` while the block runs, so that no second run writes the same
     output at once (``what`` names the output in the message: "--out runs/d").
 
-    The file is made with O_CREAT | O_EXCL and names this process (pid, host, start, command);
-    it is removed when the block ends, on an exception or Ctrl-C too. A lock that a killed run
-    of this host left (its process gone) is taken over; one of a live process, or of another
+    The file is made with O_CREAT | O_EXCL and names this process (pid, host, start, command,
+    and :func:`process_start`); it is removed when the block ends, on an exception or Ctrl-C too.
+    A lock that a killed run of this host left (its process gone, or its pid now another
+    process's) is taken over; one of a live process, or of another
     host, raises :class:`OutputInUse` naming that run and the file to delete if it is gone.
     Folders made for the lock are removed at the end if empty (a refused run leaves none).
     """
     lock = Path(path)
     made = [p for p in (lock.parent, *lock.parent.parents) if not p.exists()]
     mine = json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "started": time.strftime("%Y-%m-%d %H:%M:%S"),
-                       "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]) if sys.argv and sys.argv[0] else ""})
+                       "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]) if sys.argv and sys.argv[0] else "",
+                       "process_start": process_start(os.getpid())})
     try:
         try:
             lock.parent.mkdir(parents=True, exist_ok=True)

@@ -12,15 +12,15 @@ from pathlib import Path
 
 import pytest
 
-from terrain_gym.fileio import LOCK_NAME, OutputInUse, lock_holder, output_lock
+from terrain_gym.fileio import LOCK_NAME, OutputInUse, lock_holder, output_lock, process_start
 
 DEAD_PID = 999_999_999  # no such process (as in test_fileio)
 
 
-def _hold(lock: Path, pid: int, host: str | None = None) -> None:
+def _hold(lock: Path, pid: int, host: str | None = None, **more: str) -> None:
     lock.parent.mkdir(parents=True, exist_ok=True)
     lock.write_text(json.dumps({"pid": pid, "host": host or socket.gethostname(), "started": "then",
-                                "command": "terrain-gym generate --out d"}))
+                                "command": "terrain-gym generate --out d", **more}))
 
 
 def _holding_process(lock: Path) -> subprocess.Popen:
@@ -72,6 +72,32 @@ def test_a_lock_held_by_another_process_is_refused(tmp_path):
         holder.communicate("", timeout=60)
     assert not lock.exists()
     with output_lock(lock, "x"):  # free again
+        pass
+
+
+def test_a_lock_whose_pid_another_process_took_since_is_taken_over(tmp_path):
+    # After a reboot (or enough runs) a dead run's pid belongs to another process, and its lock
+    # was refused as a live run's until deleted by hand. The lock names its process's start too.
+    here = process_start(os.getpid())
+    if here is None:
+        pytest.skip("Linux's /proc")
+    assert process_start(os.getpid()) == here and process_start(1) not in (None, here)
+    assert process_start(DEAD_PID) is None
+    lock = tmp_path / LOCK_NAME
+    with output_lock(lock, "x"):
+        assert lock_holder(lock)["process_start"] == here
+    _hold(lock, os.getpid(), process_start="an-earlier-boot:12345")  # this pid, but not this process
+    assert lock_holder(lock) is None
+    with output_lock(lock, "x"):
+        assert lock_holder(lock)["process_start"] == here
+    _hold(lock, os.getpid(), process_start=here)  # the same process: held
+    with pytest.raises(OutputInUse, match=rf"pid {os.getpid()} on "), output_lock(lock, "x"):
+        pass
+    _hold(lock, os.getpid())  # a lock of 0.26.0 or before names no start: its live pid holds it
+    with pytest.raises(OutputInUse, match=rf"pid {os.getpid()} on "), output_lock(lock, "x"):
+        pass
+    _hold(lock, os.getpid(), host="node-17", process_start="an-earlier-boot:12345")  # another host's: held
+    with pytest.raises(OutputInUse, match="on node-17"), output_lock(lock, "x"):
         pass
 
 
