@@ -217,10 +217,14 @@ def _check_not_integer(audio: object) -> None:
 def _shape_hint(shape: tuple[int, ...], clip_samples: int) -> str:
     """What to do with audio of ``shape`` instead of clips of ``clip_samples``: a hint or ''."""
     if len(shape) == 1 and shape[0] > clip_samples:
-        return (f": a recording is cut into clips with x[: len(x) // {clip_samples} * {clip_samples}]"
-                f".reshape(-1, {clip_samples}), or given whole to classifiers.streaming.recording_beliefs")
+        return (f": a recording at 44.1 kHz is cut into clips with x[: len(x) // {clip_samples} * {clip_samples}]"
+                f".reshape(-1, {clip_samples}); one at any other rate is given whole to "
+                "classifiers.streaming.recording_beliefs, which resamples it")
     if (len(shape) == 1 and shape[0] < clip_samples) or (len(shape) == 2 and shape[0] == 0):
         return f": a clip is {clip_samples} samples (200 ms at 44.1 kHz), and shorter audio makes none"
+    if len(shape) == 2 and shape[-1] == clip_samples and shape[0] >= 1:
+        return (": the streaming classifier takes one clip a call (for clip in clips: source(clip)); "
+                "classifiers.streaming.batch_beliefs takes many")
     if len(shape) == 3 or (len(shape) == 2 and shape[-1] <= 8):  # (samples, channels), (clips, samples, channels)
         return ": mix the channels to mono first (x.mean(axis=-1) for (samples, channels)), or give the " \
                "recording to classifiers.streaming.recording_beliefs"

@@ -35,6 +35,10 @@ class BeliefSource(Protocol):
     def __call__(self, clip: np.ndarray) -> np.ndarray: ...
 
 
+BELIEF_NEGATIVE_TOLERANCE = 1e-6
+"""How far below zero a probability may be (and is clipped to 0): a float32 ``1 - sum(others)``
+is off by up to about 5e-7; anything lower is a score, not a rounding."""
+
 BELIEF_SUM_TOLERANCE = 1e-2
 """How far from 1 a belief's sum may be: a bfloat16 softmax over nine classes is off by up to
 0.003 (float16: 0.0004, float32: 1e-7; measured over 5,000 random vectors), while unnormalised
@@ -46,7 +50,10 @@ def check_belief(belief: np.ndarray, classes: tuple[str, ...] = TERRAIN_NAMES) -
 
     A sum within :data:`BELIEF_SUM_TOLERANCE` of 1 is accepted; one off by more than 1e-6 (a
     half-precision softmax) is renormalised, so float32 beliefs pass unchanged."""
-    if belief is None or isinstance(belief, (int, float, complex, str, bytes, dict, set)):
+    if isinstance(belief, dict):
+        raise ValueError(f"a belief must be an array of {len(classes)} probabilities, got dict {belief!r:.60}; "
+                         f"return np.array([belief[name] for name in classes]) with classes {classes}")
+    if belief is None or isinstance(belief, (int, float, complex, str, bytes, set)):
         raise ValueError(f"a belief must be an array of {len(classes)} probabilities, got {type(belief).__name__} "
                          f"{belief!r:.60}" + ("; does the source's __call__ return its belief?" if belief is None else ""))
     complex_array = isinstance(belief, np.ndarray) and np.iscomplexobj(belief)
@@ -68,7 +75,12 @@ def check_belief(belief: np.ndarray, classes: tuple[str, ...] = TERRAIN_NAMES) -
         raise ValueError(f"a belief must be finite, got {_one_line(b)}: the classifier produced NaN or inf "
                          "(diverged weights, or a division by zero on a silent clip)")
     lowest = float(b.min())
-    if lowest < -1e-9 or abs(total - 1.0) > BELIEF_SUM_TOLERANCE:
+    if lowest < -BELIEF_NEGATIVE_TOLERANCE and abs(total - 1.0) <= BELIEF_SUM_TOLERANCE:
+        k = int(b.argmin())
+        raise ValueError(f"a belief must be non-negative, got {_one_line(b)}: {classes[k]} is {lowest:.3g}; "
+                         "probabilities from a softmax never are: apply one to scores or logits, or clip the "
+                         "negative entries to 0 and renormalise")
+    if lowest < -BELIEF_NEGATIVE_TOLERANCE or abs(total - 1.0) > BELIEF_SUM_TOLERANCE:
         raise ValueError(f"a belief must be non-negative and sum to 1 (within {BELIEF_SUM_TOLERANCE:g}), "
                          f"got {_one_line(b)} (sum {total:.6g}); apply a softmax to scores or logits")
     if abs(total - 1.0) > 1e-6 or lowest < 0.0:  # a half-precision softmax; rounding just below zero

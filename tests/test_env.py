@@ -839,3 +839,25 @@ def test_the_clips_are_one_continuous_recording():
     first = np.pad(capsule[: sizes[0]], (n - sizes[0], 0))[-n:]
     expected = fresh.microphone(np.concatenate([first, capsule[sizes[0]:]])).astype(np.float32)
     np.testing.assert_array_equal(np.concatenate(clips), expected)
+
+
+def test_speed_bounds_cover_a_faster_sim_config():
+    # A sim_config faster than 1.2 m/s had its measured speed clipped at the fixed 2 m/s bound.
+    env = gym.make("TerrainGym/SpeedAdaptCampus-v1", belief_source="oracle")
+    sl = env.unwrapped.observation_layout["speed_mps"]
+    assert (env.observation_space.low[sl][0], env.observation_space.high[sl][0]) == (-2.0, 2.0)  # default unchanged
+    env.close()
+    env = gym.make("TerrainGym/SpeedAdaptCampus-v1", belief_source="oracle",
+                   sim_config={"max_speed_mps": 3.0, "max_wheel_torque_nm": 8.0})
+    assert env.observation_space.high[sl][0] == pytest.approx(5.0)
+    env.reset(seed=0)
+    fastest = 0.0
+    for _ in range(8):
+        obs, _, terminated, _, info = env.step(np.ones(1, np.float32))
+        assert obs in env.observation_space
+        assert obs[sl][0] == np.float32(info["speed_mps"])  # the measured speed, not the bound
+        fastest = max(fastest, info["speed_mps"])
+        if terminated:
+            break
+    assert fastest > 2.0
+    env.close()

@@ -58,7 +58,7 @@ def read_audio(path: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
     Raises
     ------
     ValueError
-        Naming the file, when it cannot be decoded, is recorded below :data:`MIN_READ_RATE`,
+        Naming the file, when it does not exist, cannot be decoded, is recorded below :data:`MIN_READ_RATE`,
         holds no samples, is silent (RMS below
         :data:`SILENCE_RMS`) and ``allow_silent`` is false, or its channels cancel when averaged
         (:data:`CANCELLING_CHANNELS`).
@@ -66,6 +66,8 @@ def read_audio(path: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
     check_sample_rate(sample_rate)
     check_max_seconds(max_seconds)
     p = Path(path)
+    if not p.exists():  # libsndfile says "System error", and "re-export it as WAV" misled
+        raise ValueError(f"{p}: no such file; check the path")
     _check_not_truncated(p)
     try:
         declared = sf.info(str(p)).samplerate

@@ -94,7 +94,8 @@ class SpeedAdaptEnv(gym.Env):
       the robot is off the course;
     - ``audio`` (mode ``audio`` only, ``n_audio_clips x 7 x 32`` in [-1, 0]): log band energies
       of the last clips, newest last (dB below each clip's peak / 80);
-    - ``speed_mps`` (in [-2, 2]): measured forward speed, m/s; ``command_mps`` ([0, 1.2]): last
+    - ``speed_mps`` (in [-2, 2], or +-2 x ``max_speed_mps`` / 1.2 for a ``sim_config`` faster than
+      1.2 m/s): measured forward speed, m/s; ``command_mps`` ([0, ``max_speed_mps``]): last
       target speed, m/s; ``vibration_mps2`` ([0, 50]): RMS vertical acceleration from the IMU
       (44 Hz low-pass) over the step, m/s^2; ``slip_mps`` ([0, 10]): mean absolute wheel slip,
       m/s; ``progress`` ([0, 1]): fraction of the path done. Values are clipped into the bounds.
@@ -221,6 +222,13 @@ class SpeedAdaptEnv(gym.Env):
       ``n_audio_clips`` are refused when the environment is made.
     - v1, terrain-gym 0.21.0: ``bank``, sample-bank wheels; the default (procedural) audio,
       beliefs, physics, rewards and spaces are unchanged.
+    - v1, terrain-gym 0.22.0 to 0.27.0: physics, the procedural audio, the shipped classifiers
+      and rewards are unchanged. Beliefs that numpy would misread (None, a number, complex,
+      masked) are refused by what they are, and a stateful belief source given to a second open
+      environment is warned about (0.22.0-0.23.0); the sample bank's octave copies are
+      anti-aliased (0.24.0: ``bank`` audio above 1x changes); ``course_width_m`` (0.25.0); with
+      a ``sim_config`` faster than 1.2 m/s the ``speed_mps`` bounds grow with its top speed
+      (0.27.0: they clipped its speeds at 2 m/s; the default spaces are unchanged).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": int(round(1.0 / STEP_S))}
@@ -330,6 +338,10 @@ class SpeedAdaptEnv(gym.Env):
         high = np.zeros(size, dtype=np.float32)
         for name, sl in self.observation_layout.items():
             low[sl], high[sl] = OBS_BOUNDS.get(name, (0.0, self.max_speed_mps))
+        if self.max_speed_mps > ENV_MAX_SPEED_MPS:  # a faster sim_config: its speeds would be clipped at 2 m/s
+            bound = OBS_BOUNDS["speed_mps"][1] * self.max_speed_mps / ENV_MAX_SPEED_MPS
+            sl = self.observation_layout["speed_mps"]
+            low[sl], high[sl] = -bound, bound
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self._sim: TerrainSimulator | None = None
@@ -398,7 +410,7 @@ class SpeedAdaptEnv(gym.Env):
                 self.belief_source.reset()
             except Exception as err:  # the episode would start on the source's stale state
                 self._failed_step = f"the last reset() failed halfway (the belief source's reset(): {type(err).__name__})"
-                raise RuntimeError(f"belief_source {self.belief_source!r}: its reset() raised {type(err).__name__}: "
+                raise RuntimeError(f"belief_source {_source_name(self.belief_source)}: its reset() raised {type(err).__name__}: "
                                    f"{err}; the episode cannot start: fix it, then call reset() again") from err
         self._vibration = VibrationSensor(self.sim_config.physics_hz)
         self._command = 0.0
@@ -438,13 +450,13 @@ class SpeedAdaptEnv(gym.Env):
                 belief = self.belief_source(None if clip is None else clip.copy())
             except Exception as err:
                 self._failed_step = f"the last step failed halfway (the belief source: {type(err).__name__})"
-                raise RuntimeError(f"belief_source {self.belief_source!r} raised {type(err).__name__}: {err}; "
+                raise RuntimeError(f"belief_source {_source_name(self.belief_source)} raised {type(err).__name__}: {err}; "
                                    "call reset() before the next step") from err
             try:
                 self._belief = check_belief(belief)
             except ValueError as err:
                 self._failed_step = "the last step failed halfway (the belief source: a bad belief)"
-                raise ValueError(f"belief_source {self.belief_source!r} returned a bad belief: {err}; "
+                raise ValueError(f"belief_source {_source_name(self.belief_source)} returned a bad belief: {err}; "
                                  "call reset() before the next step") from None
         if clip is not None and self.obs_mode == "audio":
             self._spectra = np.concatenate([self._spectra[1:], log_spectrogram(clip)[None]])
@@ -699,11 +711,34 @@ def make_belief_source(spec: BeliefSpec):
             raise ValueError(f"the belief source's classes is {classes!r}, not a sequence of class names; give "
                              f"terrain_gym.terrains.TERRAIN_NAMES {TERRAIN_NAMES}, or leave the attribute out") from None
         if named != TERRAIN_NAMES:
-            raise ValueError(f"the belief source is for classes {named}, but the environment uses {TERRAIN_NAMES}")
+            raise ValueError(f"the belief source is for classes {named}, but the environment uses {TERRAIN_NAMES}"
+                             f"{_classes_hint(named)}")
         return _check_clip_length(spec, spec)
     from classifiers.belief_source import load_belief_source  # lazy: terrain_gym does not need classifiers
 
     return _check_clip_length(load_belief_source(spec), spec)
+
+
+def _classes_hint(named: tuple[object, ...]) -> str:
+    """What to do about a belief source whose ``classes`` are not the environment's: '' or a hint."""
+    if len(named) == len(TERRAIN_NAMES) and set(named) == set(TERRAIN_NAMES):
+        return ("; the same names in another order: return the probabilities in the environment's order, "
+                "p[[yours.index(name) for name in TERRAIN_NAMES]], and set classes = "
+                "terrain_gym.terrains.TERRAIN_NAMES")
+    missing = [name for name in TERRAIN_NAMES if name not in named]
+    unknown = [name for name in named if name not in TERRAIN_NAMES]
+    parts = ([f"missing {', '.join(map(repr, missing))}"] if missing else []) + \
+            ([f"unknown {', '.join(map(repr, unknown))}"] if unknown else [])
+    return (f" ({'; '.join(parts)}); a belief source gives one probability for each of the environment's nine "
+            "terrains, in its order: map your model's classes onto them") if parts else ""
+
+
+def _source_name(source: object) -> str:
+    """``repr(source)`` for an error message, on one line: a torch module's repr is its whole architecture."""
+    shown = repr(source)
+    if "\n" in shown or len(shown) > 120:
+        return f"<{type(source).__module__}.{type(source).__qualname__} object>"
+    return shown
 
 
 def _check_clip_length(source: Any, spec: object) -> Any:

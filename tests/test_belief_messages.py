@@ -1,0 +1,95 @@
+"""What a belief source of your own is told when it gets something wrong: the problem and the fix."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+
+from terrain_gym.courses import Segment
+from terrain_gym.envs.speed_adapt import SpeedAdaptEnv
+from terrain_gym.terrains import TERRAIN_NAMES
+
+SHORT = [Segment("asphalt", 1.5), Segment("cobble", 1.5)]
+
+
+def _source(classes=TERRAIN_NAMES, give=lambda clip: np.full(9, 1 / 9)):
+    return type("Mine", (), {"classes": classes, "reset": lambda self: None,
+                             "__call__": lambda self, clip: give(clip)})()
+
+
+def test_float32_complement_a_hair_below_zero_is_clipped_not_refused():
+    from terrain_gym.beliefs import check_belief
+
+    p = np.zeros(9, np.float32)
+    p[:8] = np.float32(1 / 8)
+    p[0] += np.float32(1.2e-7)
+    p[8] = np.float32(1) - p[:8].sum(dtype=np.float32)  # float32 rounding: -1.19e-07
+    assert p[8] < 0
+    b = check_belief(p)
+    assert b.min() == 0.0 and b.sum() == pytest.approx(1.0, abs=1e-12)
+
+
+def test_negative_belief_names_the_class_not_a_softmax_of_probabilities():
+    from terrain_gym.beliefs import check_belief
+
+    with pytest.raises(ValueError, match=r"must be non-negative, got .*: mowed_grass is -0\.2; "):
+        check_belief(np.r_[1.2, -0.2, np.zeros(7)])
+    with pytest.raises(ValueError, match=r"sum to 1 .*\(sum 36\); apply a softmax"):  # scores: as before
+        check_belief(np.arange(9.0))
+
+
+def test_dict_belief_says_how_to_make_the_array():
+    from terrain_gym.beliefs import check_belief
+
+    with pytest.raises(ValueError, match=r"got dict .*return np\.array\(\[belief\[name\] for name in classes\]\)"):
+        check_belief(dict.fromkeys(TERRAIN_NAMES, 1 / 9))
+
+
+def test_classes_in_another_order_or_other_names_say_what_to_do():
+    with pytest.raises(ValueError, match=r"the same names in another order: .*yours\.index\(name\)"):
+        SpeedAdaptEnv(course=SHORT, belief_source=_source(tuple(reversed(TERRAIN_NAMES))))
+    renamed = ("asphalt", "grass", *TERRAIN_NAMES[2:])
+    with pytest.raises(ValueError, match=r"\(missing 'mowed_grass'; unknown 'grass'\); .*map your model's classes"):
+        SpeedAdaptEnv(course=SHORT, belief_source=_source(renamed))
+    with pytest.raises(ValueError, match=r"\(missing 'carpet'\)"):
+        SpeedAdaptEnv(course=SHORT, belief_source=_source(TERRAIN_NAMES[:8]))
+
+
+def test_error_names_a_multiline_repr_source_on_one_line():
+    class Big:
+        classes = TERRAIN_NAMES
+
+        def __repr__(self):
+            return "Big(\n" + "  (layer): Linear()\n" * 30 + ")"
+
+        def reset(self):
+            pass
+
+        def __call__(self, clip):
+            return np.ones(9)
+
+    env = SpeedAdaptEnv(course=SHORT, belief_source=Big())
+    env.reset(seed=0)
+    with pytest.raises(ValueError) as err:
+        env.step(np.zeros(1, np.float32))
+    assert "\n" not in str(err.value) and re.search(r"belief_source <.*Big object> returned a bad belief", str(err.value))
+    env.close()
+
+
+def test_missing_sound_file_is_named_as_missing(tmp_path):
+    from terrain_gym.audio.wavio import read_audio
+
+    with pytest.raises(ValueError, match="nope.wav: no such file; check the path"):
+        read_audio(tmp_path / "nope.wav")
+
+
+def test_streaming_classifier_given_a_batch_points_to_batch_beliefs():
+    from classifiers.belief_source import load_belief_source
+
+    source = load_belief_source("clean")
+    with pytest.raises(ValueError, match=r"got \(3, 8820\): the streaming classifier takes one clip a call.*batch_beliefs"):
+        source(np.zeros((3, 8820), np.float32))
+    with pytest.raises(ValueError, match=r"got \(144000,\): a recording at 44\.1 kHz is cut .*which resamples it"):
+        source(np.zeros(144000, np.float32))
