@@ -192,7 +192,8 @@ class StreamingClassifier:
 
     def __call__(self, clip: np.ndarray) -> np.ndarray:
         """The belief after ``clip``: float samples in [-1, 1], mono, at the model's rate
-        (44.1 kHz; nothing here can check the rate: :func:`recording_beliefs` resamples)."""
+        (44.1 kHz; nothing here can check the rate: :func:`recording_beliefs` resamples). A
+        digitally silent clip draws a warning, as in :func:`batch_beliefs`."""
         _check_not_integer(clip)
         audio = np.asarray(clip, dtype=np.float32)
         if audio.shape != (self.clip_samples,):
@@ -200,6 +201,9 @@ class StreamingClassifier:
                              f"{_shape_hint(audio.shape, self.clip_samples)}")
         if not np.isfinite(audio).all():
             raise ValueError("the clip contains NaN or infinite samples")
+        if float(audio @ audio) < len(audio) * SILENCE_RMS**2:  # as batch_beliefs warns (a few us a clip)
+            warnings.warn("a digitally silent clip (RMS below -120 dBFS): its belief means nothing (a dropout "
+                          "or gap in the audio reads as a confident class)", stacklevel=2)
         spec = self._frontend(audio)  # (bins, frames)
         self._window.append(self._head.project(self._clip_features(spec)))
         logits = self._head.logits(self._window).astype(np.float64)
@@ -249,12 +253,13 @@ def recording_beliefs(audio: np.ndarray | str | os.PathLike[str], sample_rate: i
     Raises
     ------
     ValueError
-        For an array without ``sample_rate``, integer samples, NaN, audio shorter than one clip, or
+        For an array without ``sample_rate`` or at a rate a file would be refused at (below 8 kHz),
+        integer samples, NaN, audio shorter than one clip, or
         a file :func:`~terrain_gym.audio.wavio.read_audio` refuses; the checkpoint's own errors.
     """
     from classifiers.checkpoint import load_checkpoint
     from classifiers.shipped import resolve_checkpoint
-    from terrain_gym.audio.wavio import check_sample_rate, read_audio, resample
+    from terrain_gym.audio.wavio import check_read_rate, check_sample_rate, read_audio, resample
 
     loaded = load_checkpoint(resolve_checkpoint(checkpoint))
     rate, clip = loaded.frontend.config.sample_rate, loaded.frontend.config.clip_samples
@@ -265,6 +270,7 @@ def recording_beliefs(audio: np.ndarray | str | os.PathLike[str], sample_rate: i
             raise ValueError(f"give the array's sample_rate (the model takes {rate} Hz; audio at another rate is "
                              "resampled here, and without the rate it would be classified as if it were at it)")
         check_sample_rate(sample_rate)
+        check_read_rate(int(sample_rate), rate, "the array")  # as a file at that rate is refused
         _check_not_integer(audio)
         array = np.asarray(audio, dtype=np.float32)
         if array.ndim == 2 and array.shape[1] <= 8:  # (samples, channels); more channels are refused below

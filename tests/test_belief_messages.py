@@ -93,3 +93,17 @@ def test_streaming_classifier_given_a_batch_points_to_batch_beliefs():
         source(np.zeros((3, 8820), np.float32))
     with pytest.raises(ValueError, match=r"got \(144000,\): a recording at 44\.1 kHz is cut .*which resamples it"):
         source(np.zeros(144000, np.float32))
+
+
+def test_streaming_classifier_warns_of_a_silent_clip_as_batch_beliefs_does():
+    from classifiers.belief_source import load_belief_source
+
+    source = load_belief_source("clean")
+    with pytest.warns(UserWarning, match="digitally silent clip"):
+        source(np.zeros(8820, np.float32))
+    loud = np.random.default_rng(0).normal(0, 0.1, 8820).astype(np.float32)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        source(loud)  # no warning for audio

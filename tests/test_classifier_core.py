@@ -268,7 +268,7 @@ def test_beliefs_of_audio_that_is_not_a_clip_say_what_to_do(model_and_frontend):
     model, fe = model_and_frontend
     n = fe.config.clip_samples
     stream = StreamingClassifier(model, fe)
-    for audio, hint in ((np.zeros(3 * n, np.float32), r"reshape\(-1, 8820\), or given whole to .*recording_beliefs"),
+    for audio, hint in ((np.zeros(3 * n, np.float32), r"reshape\(-1, 8820\); one at any other rate is given whole to .*recording_beliefs"),
                         (np.zeros((0, n), np.float32), r"a clip is 8820 samples .*shorter audio makes none"),
                         (np.zeros((3, n, 2), np.float32), r"mix the channels to mono first")):
         with pytest.raises(ValueError, match=hint):
@@ -303,7 +303,9 @@ def test_recording_beliefs_take_a_file_or_an_array_at_its_own_rate(tmp_path):
     assert beliefs.shape == (5, 9) and np.all(beliefs.argmax(1) == TERRAIN_NAMES.index("cobble"))
     for args, message in (((audio,), r"give the array's sample_rate \(the model takes 44100 Hz"),
                           ((audio[:4000], 44100), r"91 ms long, shorter than one 200 ms clip"),
-                          (((audio * 32768).astype(np.int16), 44100), "integer samples")):
+                          (((audio * 32768).astype(np.int16), 44100), "integer samples"),
+                          # a file at 4 kHz is refused, and so is an array (it was classified)
+                          ((audio[:40000], 4000), r"the array: recorded at 4000 Hz, below the 8,000 Hz")):
         with pytest.raises(ValueError, match=message):
             recording_beliefs(*args)
 

@@ -71,14 +71,16 @@ def test_records_give_the_patches_and_the_time_stood_on_each(dataset):
         assert np.all(np.abs(bounds[:, 1] - bounds[:, 0] - planned) <= 0.0101)  # snapped to the 2 cm grid
         stood = np.array(episode["stood_s"])
         assert stood[0] < 0.1 and np.all(stood[1:][np.array(episode["stops_s"][1:]) == 0] == 0)  # only the start
-    # A stop with room to brake is held; one on a short slow patch after a fast one is not.
-    for lengths, speeds, stops, held in (((3.0, 3.0), (0.5, 0.5), (0.0, 1.0), True),
-                                         ((3.0, 0.6, 2.0), (1.2, 0.1, 0.5), (0.0, 1.5, 0.0), False)):
+    # A stop with room to brake is held; one on a short slow patch after a fast one is not, and
+    # (since 0.27.0) its timer no longer cuts the next stop short (that one was held for 0 s).
+    for lengths, speeds, stops, stood in (((3.0, 3.0), (0.5, 0.5), (0.0, 1.0), (1.0,)),
+                                          ((3.0, 0.6, 2.0), (1.2, 0.1, 0.5), (0.0, 1.5, 0.0), (0.0, 0.0)),
+                                          ((3.0, 0.6, 3.0), (1.2, 0.1, 0.5), (0.0, 1.5, 1.0), (0.0, 1.0))):
         segments = tuple(Segment(t, length) for t, length in zip(("asphalt", "wood", "carpet"), lengths))
         plan = EpisodePlan(index=0, seed=5, segments=segments, speeds_mps=speeds, stops_s=stops)
         course, trace = drive_episode(plan)
         record = _drive_record(course, label_track(trace, 0, int(trace.time_s[-1] * 44100)), 0)
-        assert record["stood_s"][1] == (pytest.approx(1.0, abs=0.15) if held else 0.0), record
+        assert record["stood_s"][1:] == [pytest.approx(t, abs=0.15) if t else 0.0 for t in stood], record
 
 
 def test_labels_align_with_audio_and_the_course(dataset):

@@ -46,6 +46,17 @@ that rate or lower: a WAV header declaring 1 Hz made a 4 KB file 44,100 times it
 resampled to 44.1 kHz."""
 
 
+def check_read_rate(rate: int, sample_rate: int, what: str) -> None:
+    """Refuse audio recorded at ``rate`` Hz below :data:`MIN_READ_RATE` (or below ``sample_rate``,
+    the rate it is read at, where that is lower: audio read at its own rate is not resampled);
+    ``what`` names it in the message (a file's path, "the array")."""
+    floor = min(MIN_READ_RATE, sample_rate)
+    if rate < floor:
+        raise ValueError(f"{what}: recorded at {rate} Hz, below the {floor:,} Hz "
+                         "that this package reads (it would hold nothing of a wheel's sound above half that); "
+                         "record or export it at 44.1 kHz")
+
+
 def read_audio(path: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
                allow_silent: bool = False, max_seconds: float | None = None) -> np.ndarray:
     """Read a sound file of any rate, bit depth and channel count as mono float32 at ``sample_rate``.
@@ -70,12 +81,7 @@ def read_audio(path: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
         raise ValueError(f"{p}: no such file; check the path")
     _check_not_truncated(p)
     try:
-        declared = sf.info(str(p)).samplerate
-        floor = min(MIN_READ_RATE, sample_rate)  # a 4 kHz file read at 4 kHz is not resampled at all
-        if declared < floor:  # checked before reading: resampled, a few KB became gigabytes
-            raise ValueError(f"{p}: recorded at {declared} Hz, below the {floor:,} Hz "
-                             "that this package reads (it would hold nothing of a wheel's sound above half that); "
-                             "record or export it at 44.1 kHz")
+        check_read_rate(sf.info(str(p)).samplerate, sample_rate, str(p))  # before reading: resampled, a few KB became gigabytes
         data, rate = sf.read(str(p), dtype="float32", always_2d=True)
     except (sf.LibsndfileError, RuntimeError, TypeError) as err:
         raise ValueError(f"{p}: not a readable sound file ({err}); re-export it as WAV") from None

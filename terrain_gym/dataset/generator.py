@@ -205,6 +205,7 @@ def drive_episode(plan: EpisodePlan, config: SimConfig | None = None) -> tuple[C
         decide = max(1, int(round(0.05 * sim.config.physics_hz)))  # speed decisions every 50 ms
         stop_left = [s for s in plan.stops_s]
         stopping_since: float | None = None
+        stopping_on = -1  # the patch whose stop the timer counts
         # The episode ends when the drive axle reaches the end of the course, so the last
         # segment is driven in full (the chassis front overhangs the end).
         end = float(ends[-1]) - 0.02
@@ -216,7 +217,8 @@ def drive_episode(plan: EpisodePlan, config: SimConfig | None = None) -> tuple[C
             target = plan.speeds_mps[k]
             middle = 0.5 * (starts[k] + ends[k])
             if stop_left[k] > 0 and x >= middle:
-                stopping_since = sim.time_s if stopping_since is None else stopping_since
+                if stopping_since is None or stopping_on != k:  # 0.27.0: a stop not held before (the robot
+                    stopping_since, stopping_on = sim.time_s, k  # braked past its patch) cut this one short
                 target = 0.0
                 if sim.time_s - stopping_since >= stop_left[k] + plan.speeds_mps[k] / sim.config.max_acceleration_mps2:
                     stop_left[k], stopping_since = 0.0, None  # braking time + the stop itself
