@@ -11,12 +11,14 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from dataclasses import replace
 from importlib.resources import as_file
 from pathlib import Path
 
 import numpy as np
 import pytest
+import soundfile as sf
 
 from terrain_gym.audio.bankgen import DEFAULT_BANK_PARTS
 from terrain_gym.audio.microphones import seeded_microphone
@@ -25,7 +27,14 @@ from terrain_gym.audio.wavio import quantize_int16
 from terrain_gym.cli import main
 from terrain_gym.courses import Course, Segment
 from terrain_gym.dataset.episodes import assign_splits, check_distinct_courses, plan_episode
-from terrain_gym.dataset.generator import GenerateParams, build_manifest, generate, render_traces
+from terrain_gym.dataset.generator import (
+    GenerateParams,
+    _execute,
+    _load_bank,
+    build_manifest,
+    generate,
+    render_traces,
+)
 from terrain_gym.dataset.shards import DatasetError, read_manifest, read_shard, verify_dataset
 from terrain_gym.fileio import sha256_of, write_json
 from terrain_gym.resources import assets_path
@@ -788,3 +797,29 @@ def test_the_windows_rerun_command_quotes_cmd_exe_operators():
     assert cmd_exe_words(["generate", "--out", r"D:\R&D\data", "--mic", "phone"]) == \
         r'generate --out "D:\R&D\data" --mic phone'
     assert cmd_exe_words([r"D:\R&D\\", "a b", "x|y", "(1)", ""]) == r'"D:\R&D\\\\" "a b" "x|y" "(1)" ""'
+
+
+def test_spawned_workers_do_not_repeat_the_banks_warnings(tmp_path, capfd):
+    bank = tmp_path / "bank"
+    (bank / "cobble").mkdir(parents=True)
+    x = (0.1 * np.random.default_rng(0).standard_normal(22050)).astype(np.float32)
+    sf.write(bank / "cobble" / "a.wav", x, 16000)  # below 44.1 kHz: a warning
+    banks = list(_execute(_load_bank, [(str(bank),), (str(bank),)], 2, "local"))
+    assert [b.terrains for b in banks] == [("cobble",), ("cobble",)]
+    assert "sample bank" not in capfd.readouterr().err
+
+
+def test_render_traces_notes_a_bank_changed_since_the_source(tmp_path):
+    with as_file(assets_path(*DEFAULT_BANK_PARTS)) as shipped:
+        shutil.copytree(shipped, tmp_path / "bank")
+    params = GenerateParams(hours=0.004, seed=7, seconds_per_class=1.5, bank=str(tmp_path / "bank"))
+    generate(tmp_path / "ds", params)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # unchanged: no word
+        render_traces(tmp_path / "ds", tmp_path / "same")
+    wav = tmp_path / "bank" / "cobble" / "location0.wav"
+    audio, rate = sf.read(wav, dtype="float32")
+    sf.write(wav, 0.5 * audio, rate, subtype="PCM_16")
+    with pytest.warns(UserWarning, match=r"the sample bank .*bank changed since .*ds was rendered with it "
+                                         r"\(changed cobble/location0.wav\)"):
+        render_traces(tmp_path / "ds", tmp_path / "new")

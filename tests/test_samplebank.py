@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 import soundfile as sf
+from scipy.signal import butter, sosfilt
 
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.samplebank import (
@@ -19,6 +21,7 @@ from terrain_gym.audio.samplebank import (
     bank_signature,
     benchmark_realtime_factor,
 )
+from terrain_gym.audio.wavio import read_audio
 
 SR = SAMPLE_RATE
 
@@ -630,3 +633,69 @@ def test_gain_follows_force_and_speed() -> None:
 def test_benchmark_helper_runs() -> None:
     factor = benchmark_realtime_factor(seconds=0.2)
     assert np.isfinite(factor) and factor > 0
+
+
+# From a bank user's review (helper-82, 0.27.0).
+
+
+@pytest.mark.parametrize("fmt", ["WAV", "RF64", "W64"])
+def test_a_truncated_wav_of_any_variant_is_refused(tmp_path, fmt):
+    x = (0.1 * np.random.default_rng(0).standard_normal(44100)).astype(np.float32)
+    whole = tmp_path / "whole.wav"
+    sf.write(whole, x, 44100, format=fmt, subtype="PCM_16")
+    assert read_audio(whole).size == 44100  # the whole file reads
+    data = whole.read_bytes()
+    (tmp_path / "bank" / "cobble").mkdir(parents=True)
+    cut = tmp_path / "bank" / "cobble" / "cut.wav"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ValueError, match="the file is truncated: its header declares 88,200 bytes"):
+        read_audio(cut)
+    with pytest.raises(ValueError, match="cut.wav: the file is truncated"):
+        SampleBank.load(tmp_path / "bank")
+
+
+def _normalised(rate: int) -> np.ndarray:
+    """Noise below 15 kHz (a wheel's band), normalised to 0 dBFS as an editor's "normalise" does."""
+    sos = butter(4, [200, 15000], btype="band", fs=rate, output="sos")
+    x = sosfilt(sos, np.random.default_rng(0).standard_normal(3 * rate))
+    return x / np.abs(x).max() * 0.99999
+
+
+@pytest.mark.parametrize("subtype", ["PCM_16", "PCM_24", "FLOAT"])
+def test_a_48k_recording_at_full_scale_is_not_beyond_it(tmp_path, subtype):
+    (tmp_path / "cobble").mkdir()
+    sf.write(tmp_path / "cobble" / "normalised.wav", _normalised(48000), 48000, subtype=subtype)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # any warning fails
+        bank = SampleBank.load(tmp_path)
+    assert bank.terrains == ("cobble",)
+
+
+def test_a_48k_float_recording_beyond_full_scale_is_still_said(tmp_path):
+    (tmp_path / "cobble").mkdir()
+    sf.write(tmp_path / "cobble" / "loud.wav", 2 * _normalised(48000), 48000, subtype="FLOAT")
+    with pytest.warns(UserWarning, match=r"1 of 1 recordings go beyond full scale \(the loudest: cobble/loud.wav, "
+                                         r"peak \+6\.0 dBFS\)"):
+        SampleBank.load(tmp_path)
+
+
+def _one_file_bank(tmp_path):
+    (tmp_path / "cobble").mkdir()
+    sf.write(tmp_path / "cobble" / "a.wav", (0.1 * np.random.default_rng(0).standard_normal(44100)).astype(np.float32),
+             44100)
+    return tmp_path
+
+
+@pytest.mark.parametrize("name", ["Bank.json", "bank.JSON", "banks.json"])
+def test_a_misnamed_bank_json_is_said(tmp_path, name):
+    (_one_file_bank(tmp_path) / name).write_text(json.dumps({"default_speed_mps": 0.2}))
+    with pytest.warns(UserWarning, match=rf"{name} at its top level is not read: only bank.json gives the "
+                                         r"recordings' speeds and forces \(else 0.5 m/s, 34 N\); rename it to bank.json"):
+        bank = SampleBank.load(tmp_path)
+    assert bank.recordings("cobble")[0].speed_mps == 0.5
+
+
+def test_a_bank_json_folder_is_named_as_such(tmp_path):
+    (_one_file_bank(tmp_path) / "bank.json").mkdir()
+    with pytest.raises(ValueError, match=r"bank.json: is a folder; the bank's metadata is a JSON file"):
+        SampleBank.load(tmp_path)

@@ -158,6 +158,17 @@ def _terrain_wavs(folder: Path) -> list[Path]:
                   and not p.name.startswith("."))
 
 
+def _mix_peak(path: Path, audio: np.ndarray, info: Any, sample_rate: int) -> float:
+    """The largest magnitude of ``path``'s mono mix at its own rate (``audio`` is that mix
+    resampled to ``sample_rate``: it is the mix itself where the rates agree)."""
+    if info.samplerate == sample_rate:
+        return float(np.abs(audio).max())
+    peak = 0.0
+    for block in sf.blocks(str(path), blocksize=1 << 16, dtype="float32", always_2d=True):
+        peak = max(peak, float(np.abs(block.mean(axis=1)).max()))
+    return peak
+
+
 def _bank_files(folder: str | os.PathLike[str]) -> dict[str, Path]:
     """The files :meth:`SampleBank.load` reads in ``folder``: ``terrain/name.wav`` (and ``bank.json``) -> path."""
     root = Path(folder)
@@ -361,6 +372,18 @@ class SampleBank:
             raise ValueError(f"sample bank folder {str(root)!r} has no terrain subfolders; "
                              f"create <bank>/<terrain>/*.wav with terrain one of: "
                              f"{', '.join(TERRAIN_NAMES)}")
+        if (root / BANK_JSON).is_dir():  # said "folder name 'bank.json' is not a terrain; rename it"
+            raise ValueError(f"{root / BANK_JSON}: is a folder; the bank's metadata is a JSON file of that name "
+                             "(or none: the defaults); remove the folder")
+        metadata = root / BANK_JSON
+        other_json = sorted(p.name for p in root.iterdir() if p.is_file() and p.suffix.lower() == ".json"
+                            and p.name != BANK_JSON and not p.name.startswith(".")
+                            and not (metadata.is_file() and p.samefile(metadata)))  # macOS: Bank.json is read
+        if other_json:  # Bank.json, bank.JSON, banks.json: read by nothing, so every file took the defaults
+            warnings.warn(f"sample bank {str(root)!r}: {', '.join(other_json[:3])}{', ...' if len(other_json) > 3 else ''} "
+                          f"at its top level {'is' if len(other_json) == 1 else 'are'} not read: only {BANK_JSON} "
+                          f"gives the recordings' speeds and forces (else {DEFAULT_SPEED_MPS:g} m/s, "
+                          f"{DEFAULT_NORMAL_FORCE_N:g} N); rename it to {BANK_JSON}", stacklevel=2)
         stray = sorted(p.name for p in root.iterdir() if p.is_file() and p.suffix.lower() == ".wav")
         if stray:  # read by nothing: a bank's recordings live in its terrain folders
             warnings.warn(f"sample bank {str(root)!r}: {len(stray)} WAV file(s) at its top level are not read "
@@ -397,9 +420,13 @@ class SampleBank:
         for rel, (terrain, path) in files.items():
             entry = per_file.get(rel, {})
             audio = read_audio(path, sample_rate)  # ValueError naming the file
-            if (peak := float(np.abs(audio).max())) > 1.0:
+            info = sf.info(str(path))
+            # Only a float file can hold samples beyond full scale; the peak is the file's own mix,
+            # not the resampled one: a 48 kHz file normalised to 0 dBFS overshoots a hair when
+            # resampled, and "scale them into [-1, 1]" was said of a file already there.
+            if info.subtype in ("FLOAT", "DOUBLE") and (peak := _mix_peak(path, audio, info, sample_rate)) > 1.0:
                 loud[rel] = peak
-            if (rate := sf.info(str(path)).samplerate) < sample_rate:
+            if (rate := info.samplerate) < sample_rate:
                 upsampled[rel] = rate
             recordings.setdefault(terrain, []).append(Recording(
                 path, audio, entry.get("speed_mps", default_v),

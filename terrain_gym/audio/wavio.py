@@ -106,27 +106,56 @@ def read_audio(path: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
     return resample(mono, int(rate), sample_rate)
 
 
+_W64_RIFF = b"riff\x2e\x91\xcf\x11\xa5\xd6\x28\xdb\x04\xc1\x00\x00"
+_W64_DATA = b"data\xf3\xac\xd3\x11\x8c\xd1\x00\xc0\x4f\x8e\xdb\x8a"
+
+
+def _truncated(path: Path, declared: int, held: int) -> ValueError:
+    return ValueError(f"{path}: the file is truncated: its header declares {declared:,} bytes of "
+                      f"samples, it holds {held:,} ({held / declared:.0%}); copy it again, or re-export it")
+
+
 def _check_not_truncated(path: Path) -> None:
-    """Refuse a RIFF WAV whose data chunk declares more bytes than the file holds: a copy cut
-    short, which libsndfile reads without a word as far as it goes. A size of 0 or 0xFFFFFFFF
-    (a stream's header, written before its length was known) is not checked."""
+    """Refuse a WAV whose data chunk declares more bytes than the file holds: a copy cut short,
+    which libsndfile reads without a word as far as it goes. RIFF WAV, RF64 (the 64-bit WAV of
+    EBU Tech 3306 that field recorders write; its sizes are in its ``ds64`` chunk) and Sony Wave64
+    are checked. A size of 0 or 0xFFFFFFFF (a stream's header, written before its length was
+    known) is not checked."""
     try:
         with open(path, "rb") as handle:
-            head = handle.read(12)
-            if len(head) < 12 or head[:4] != b"RIFF" or head[8:12] != b"WAVE":
-                return  # not a RIFF WAV: libsndfile judges it
             size = os.fstat(handle.fileno()).st_size
+            head = handle.read(40)
+            if head[:16] == _W64_RIFF:  # Wave64: 16-byte GUIDs, 64-bit sizes counting the 24-byte header
+                at = 40
+                while at + 24 <= size:
+                    handle.seek(at)
+                    chunk = handle.read(24)
+                    length = int.from_bytes(chunk[16:24], "little")
+                    if chunk[:16] == _W64_DATA:
+                        declared, held = length - 24, size - at - 24
+                        if declared > 0 and declared > held:
+                            raise _truncated(path, declared, held)
+                        return
+                    if length < 24:
+                        return  # malformed: libsndfile judges it
+                    at += (length + 7) // 8 * 8  # chunks are aligned to 8 bytes
+                return
+            if len(head) < 12 or head[:4] not in (b"RIFF", b"RF64") or head[8:12] != b"WAVE":
+                return  # not a WAV: libsndfile judges it
+            ds64_data: int | None = None  # RF64: the data chunk's size, from the ds64 chunk
             at = 12
             while at + 8 <= size:
                 handle.seek(at)
                 chunk = handle.read(8)
                 declared = int.from_bytes(chunk[4:8], "little")
+                if chunk[:4] == b"ds64" and head[:4] == b"RF64" and declared >= 16:
+                    ds64_data = int.from_bytes(handle.read(16)[8:16], "little")
                 if chunk[:4] == b"data":
+                    if declared == 0xFFFFFFFF and ds64_data is not None:
+                        declared = ds64_data
                     held = size - at - 8
                     if declared not in (0, 0xFFFFFFFF) and declared > held:
-                        raise ValueError(f"{path}: the file is truncated: its header declares {declared:,} bytes of "
-                                         f"samples, it holds {held:,} ({held / declared:.0%}); copy it again, or "
-                                         "re-export it")
+                        raise _truncated(path, declared, held)
                     return
                 at += 8 + declared + (declared & 1)  # chunks are padded to an even length
     except OSError:

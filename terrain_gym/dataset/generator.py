@@ -16,6 +16,7 @@ import json
 import math
 import numbers
 import os
+import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, fields
 from multiprocessing import get_context
@@ -656,6 +657,16 @@ def _check_bank_unchanged(out: Path, parameters: Mapping[str, Any]) -> None:
                            "until the run ends (or copy it first and give the copy)")
 
 
+def _quiet_bank_warnings() -> None:
+    """A worker process's start: the bank's warnings (a stray WAV, a file below 44.1 kHz) were
+    printed by the parent, which loaded the bank first (:func:`_check_inputs`), as ``note:``
+    lines; each spawned worker loading it again printed them once more as Python's
+    ``UserWarning`` with a line of source."""
+    import warnings
+
+    warnings.filterwarnings("ignore", message="sample bank ", category=UserWarning)
+
+
 def _execute(function: Callable[..., dict[str, Any]], jobs: list[tuple[Any, ...]], workers: int,
              backend: str) -> Iterable[dict[str, Any]]:
     """Run ``function(*job)`` for each job in this process, local worker processes, or Ray."""
@@ -670,7 +681,8 @@ def _execute(function: Callable[..., dict[str, Any]], jobs: list[tuple[Any, ...]
             yield function(*job)
     else:
         # spawn: no PyBullet or BLAS state is inherited from the parent process.
-        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
+                                 initializer=_quiet_bank_warnings) as pool:
             futures = [pool.submit(function, *job) for job in jobs]
             try:
                 for future in as_completed(futures):
@@ -762,6 +774,14 @@ def render_traces(
     params = GenerateParams(**merged)
     out = Path(root)
     parameters = {**_check_inputs(params, workers, backend), "rendered_from": str(src.resolve())}
+    if (bank is None and "bank_sha256" in old and params.bank == old.get("bank")
+            and parameters.get("bank_sha256") != old["bank_sha256"]):
+        # The folder is kept, not its files: its recordings now are rendered, and the new dataset
+        # records their checksums; with the same settings the shards would differ from the source's.
+        warnings.warn(f"the sample bank {params.bank} changed since {source} was rendered with it "
+                      f"({_changed_files(old['bank_sha256'], parameters.get('bank_sha256', {}))}): the new dataset "
+                      "is rendered from its files as they are now; restore them to render the source's bank",
+                      stacklevel=2)
     check_writable_folder(out, "--out", "output folder")
     with output_lock(out / LOCK_NAME, f"--out {out}"):
         _check_parameters(out, parameters)
