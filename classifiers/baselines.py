@@ -61,9 +61,11 @@ from __future__ import annotations
 import os
 import time
 import warnings
+import zipfile
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -77,10 +79,12 @@ from terrain_gym.dataset.shards import (
     SPLITS,
     check_min_speed,
     manifest_id,
+    missing_file,
     moving_clips,
     read_manifest,
     read_shard,
     shard_paths,
+    unreadable_shard,
 )
 from terrain_gym.terrains import TERRAIN_NAMES
 
@@ -502,14 +506,23 @@ def _balanced_pick(terrain: np.ndarray, max_clips: int, rng: np.random.Generator
     return mask
 
 
-def _read_labels(path: os.PathLike[str], min_speed_mps: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+def _read_labels(path: os.PathLike[str], min_speed_mps: float,
+                 root: str | os.PathLike[str] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Terrain, the mask of the clips used (pure, moving at least ``min_speed_mps``), location,
-    and the count of pure clips left out as slower."""
-    with np.load(path) as data:  # npz members load lazily: labels without the audio
-        pure = data["pure"].astype(bool)
-        used = pure & moving_clips(data["speed_mps"], min_speed_mps)  # the loader's rule
-        return (data["terrain"].astype(np.int64), used, data["location"].astype(np.int64),
-                int(pure.sum() - used.sum()))
+    and the count of pure clips left out as slower. A missing or unreadable shard is named with
+    the command that restores it (``root``: its dataset)."""
+    p = Path(path)
+    folder = Path(root) if root is not None else p.parent.parent
+    if not p.is_file():  # was a bare "[Errno 2] No such file or directory"
+        raise missing_file(p, folder)
+    try:
+        with np.load(p) as data:  # npz members load lazily: labels without the audio
+            pure = data["pure"].astype(bool)
+            used = pure & moving_clips(data["speed_mps"], min_speed_mps)  # the loader's rule
+            return (data["terrain"].astype(np.int64), used, data["location"].astype(np.int64),
+                    int(pure.sum() - used.sum()))
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:  # was a zipfile.BadZipFile traceback
+        raise unreadable_shard(p, folder, err) from None
 
 
 def _split_labels(root: str | os.PathLike[str], split: str, required: bool = True,
@@ -518,7 +531,7 @@ def _split_labels(root: str | os.PathLike[str], split: str, required: bool = Tru
     the pure ones left out as slower than ``min_speed_mps``; raises ``ValueError`` for a split
     without clips to use when ``required``."""
     shards = shard_paths(root, split)
-    labels = [_read_labels(path, min_speed_mps) for path, _ in shards]
+    labels = [_read_labels(path, min_speed_mps, root) for path, _ in shards]
     n_used = sum(int(p.sum()) for _, p, _, _ in labels)
     n_slow = sum(slow for *_, slow in labels)
     if n_used == 0 and required:

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import ast
 import json
+import os
 import re
+import socket
 import weakref
 from pathlib import Path
 from typing import Any
@@ -16,6 +18,7 @@ import torch
 from terrain_gym.dataset import loader as loader_mod
 from terrain_gym.dataset.loader import ClipShardDataset, class_weights, make_loader
 from terrain_gym.dataset.shards import FORMAT, SHARD_FIELDS, DatasetError, sha256_of, write_npz
+from terrain_gym.fileio import LOCK_NAME
 from terrain_gym.terrains import TERRAIN_NAMES
 
 CLIP_SAMPLES = 8820  # 200 ms at 44.1 kHz
@@ -646,3 +649,72 @@ def test_loader_imports_no_upper_layers() -> None:
     names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
     names += [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
     assert not [m for m in names if m.split(".")[0] in {"classifiers", "agents"}]
+
+
+# Messages a dataset user meets (helper-83's review, 0.27.0): damaged shards, sub-folders, typos,
+# a run writing the folder.
+RERUN = r"rerun `terrain-gym generate --out "
+
+
+def _dataset_with_its_command(root: Path, n_episodes: int = 3) -> Path:
+    """``make_dataset`` with a run's parameters.json, so that its messages can name the rerun command."""
+    make_dataset(root, [{"split": "train", "terrain": [ep % 9] * 4} for ep in range(n_episodes)])
+    params = {"hours": 0.06, "clip_ms": 200, "seed": 3, "mic": "shotgun", "noise": "none", "snr_db": None,
+              "snr_std_db": 10.0, "seconds_per_class": 6.0, "bank": None, "demand": None, "sources": "all",
+              "sample_rate": 44100}
+    (root / "parameters.json").write_text(json.dumps(params))
+    return root
+
+
+def truncate(path: Path) -> None:
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+
+
+def test_a_truncated_shard_names_the_command_that_restores_it(tmp_path: Path) -> None:
+    # make_loader counts the clips (labels only, no checksum) first: it said "...; regenerate it".
+    root = _dataset_with_its_command(tmp_path)
+    truncate(root / "shards" / "episode_00001.npz")
+    for call in (lambda: make_loader(root), lambda: class_weights(root),
+                 lambda: list(ClipShardDataset(root, verify_checksums=False))):
+        with pytest.raises(DatasetError, match=r"episode_00001\.npz: not a readable shard .*" + RERUN):
+            call()
+
+
+def test_baselines_name_a_missing_or_truncated_shard(tmp_path: Path) -> None:
+    from classifiers.baselines import _split_labels
+
+    root = _dataset_with_its_command(tmp_path)
+    (root / "shards" / "episode_00000.npz").unlink()  # a bare "[Errno 2] No such file or directory"
+    with pytest.raises(DatasetError, match=r"episode_00000\.npz: listed in the manifest but missing; " + RERUN):
+        _split_labels(root, "train")
+    truncate(root / "shards" / "episode_00002.npz")
+    (root / "shards" / "episode_00000.npz").write_bytes((root / "shards" / "episode_00001.npz").read_bytes())
+    with pytest.raises(DatasetError, match=r"episode_00002\.npz: not a readable shard .*" + RERUN):
+        _split_labels(root, "train")  # a traceback ending in zipfile.BadZipFile
+
+
+def test_a_folder_inside_a_dataset_names_the_dataset(tmp_path: Path) -> None:
+    root = _dataset_with_its_command(tmp_path)
+    with pytest.raises(DatasetError, match=rf"give the dataset's folder, '{root}'"):
+        make_loader(root / "shards")
+
+
+def test_a_typo_in_make_loader_suggests_its_own_arguments(tmp_path: Path) -> None:
+    root = _dataset_with_its_command(tmp_path)
+    with pytest.raises(TypeError, match=r"'batchsize'; did you mean 'batch_size'\?"):
+        make_loader(root, batchsize=8)  # suggested 'batch_sampler', which make_loader refuses
+    with pytest.raises(TypeError, match=r"'num_worker'; did you mean 'num_workers'\?"):
+        make_loader(root, num_worker=2)  # suggested 'in_order'
+
+
+def test_a_run_repairing_the_dataset_is_named_not_rerun(tmp_path: Path) -> None:
+    # A rerun of generate repairing the folder holds its lock with the old manifest in place: the
+    # reader was told to rerun the command, which the lock then refuses. (Not our own pid: a run
+    # verifying its own output at its end must not be told to wait for itself.)
+    root = _dataset_with_its_command(tmp_path)
+    (root / "shards" / "episode_00001.npz").unlink()
+    (root / LOCK_NAME).write_text(json.dumps({"pid": os.getppid(), "host": socket.gethostname(),  # a live process
+                                              "started": "now", "command": "terrain-gym generate"}))
+    with pytest.raises(DatasetError, match=r"episode_00001\.npz: listed in the manifest but missing; .*being "
+                                           r"written by a run now.*wait for it to finish"):
+        make_loader(root)

@@ -61,6 +61,7 @@ from terrain_gym.dataset.shards import (
     read_shard,
     rebuild_hint,
     shard_paths,
+    unreadable_shard,
     window_clips,
 )
 from terrain_gym.terrains import TERRAIN_NAMES
@@ -122,7 +123,7 @@ def _read_columns(path: Path, names: Sequence[str]) -> dict[str, np.ndarray]:
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
         if isinstance(err, DatasetError):
             raise
-        raise DatasetError(f"{path}: not a readable shard ({err}); regenerate it") from None
+        raise unreadable_shard(path, path.parent.parent, err) from None
 
 
 class ClipShardDataset(IterableDataset):
@@ -378,7 +379,7 @@ class ClipShardDataset(IterableDataset):
         try:
             arrays = read_shard(path, sha256 if self.verify_checksums else None)
         except (EOFError, zipfile.BadZipFile) as err:  # CRC errors when checksums are off
-            raise DatasetError(f"{path}: not a readable shard ({err}); regenerate it") from None
+            raise unreadable_shard(path, self.root, err) from None
         audio = arrays["audio"]
         n = len(audio)
         if audio.ndim != 2 or (self.clip_samples is not None and audio.shape[1] != self.clip_samples):
@@ -579,7 +580,9 @@ def make_loader(
     unknown = [name for name in kwargs if name not in _DATASET_ARGUMENTS + _LOADER_ARGUMENTS]
     if unknown:
         name = unknown[0]
-        close = difflib.get_close_matches(name, _DATASET_ARGUMENTS + _LOADER_ARGUMENTS, n=1)
+        offered = ("batch_size", "num_workers", *_DATASET_ARGUMENTS,  # not sampler= or batch_sampler=: refused
+                   *(n for n in _LOADER_ARGUMENTS if n not in ("sampler", "batch_sampler")))
+        close = difflib.get_close_matches(name, offered, n=1)
         hint = f"did you mean {close[0]!r}? " if close else ""
         raise TypeError(f"make_loader() got an unexpected keyword argument {name!r}; {hint}it takes "
                         f"the dataset's ({', '.join(_DATASET_ARGUMENTS)}) and DataLoader's "

@@ -19,7 +19,9 @@ from __future__ import annotations
 import json
 import os
 import shlex
+import socket
 import subprocess
+import zipfile
 from pathlib import Path, PurePosixPath
 from typing import Any, Mapping
 
@@ -131,8 +133,28 @@ def cmd_exe_words(words: list[str]) -> str:
     return " ".join(out)
 
 
+def _writer_now(root: Path) -> str | None:
+    """`` (pid P on HOST, ...)`` when another process's run (``generate``, ``render-traces``) holds
+    the dataset's lock now, ``""`` when its holder is unreadable, else None."""
+    holder = lock_holder(Path(root) / LOCK_NAME)
+    if holder is None or (holder.get("pid") == os.getpid() and holder.get("host") == socket.gethostname()):
+        return None  # none, or this process's own run (its final verification)
+    return f" ({describe_holder(holder)})" if holder else ""
+
+
+def _being_written(root: str | os.PathLike[str], writer: str, then: str = "") -> str:
+    """The advice while a run (``writer``: `` (pid P on HOST, ...)`` or "") writes the dataset at ``root``."""
+    return (f"{root} is being written by a run now{writer}; wait for it to finish{' ' + then if then else ''} "
+            f"(if that run is gone, delete {Path(root) / LOCK_NAME} and rerun it)")
+
+
 def _rerun_hint(root: Path, what: str) -> str:
-    """``rerun `COMMAND` to <what>`` when the run's command is known, else the generic advice."""
+    """``rerun `COMMAND` to <what>`` when the run's command is known, else the generic advice;
+    while a run is writing the folder (a resumed one repairing it), to wait for it instead: a
+    rerun would be refused by its lock."""
+    writer = _writer_now(root)
+    if writer is not None:
+        return _being_written(root, writer, "and read it again")
     command = rerun_command(root)
     if command is None:
         return f"rerun the command that made the dataset to {what}"
@@ -160,6 +182,13 @@ def rebuild_hint(root: str | os.PathLike[str]) -> str:
 def missing_file(path: Path, root: Path) -> DatasetError:
     """The error for a file of the dataset at ``root`` that its manifest lists but is gone."""
     return DatasetError(f"{path}: listed in the manifest but missing; {_rerun_hint(root, 'restore it')}")
+
+
+def unreadable_shard(path: Path, root: Path, err: BaseException) -> DatasetError:
+    """The error for a shard of the dataset at ``root`` that exists but does not parse (truncated,
+    or bytes changed inside an array: the zip's CRC)."""
+    return DatasetError(f"{path}: not a readable shard ({err}): the file is damaged; "
+                        f"{_rerun_hint(root, 'restore it (intact episodes are kept)')}")
 
 
 def checksum_mismatch(path: Path, root: Path, expected: str, actual: str) -> DatasetError:
@@ -201,8 +230,8 @@ def read_shard(path: str | os.PathLike[str], expected_sha256: str | None = None)
     try:
         with np.load(p) as data:
             arrays = {k: data[k] for k in data.files}
-    except (OSError, ValueError) as err:
-        raise DatasetError(f"{p}: not a readable shard ({err}); regenerate it") from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:  # BadZipFile: a CRC error, unchecksummed
+        raise unreadable_shard(p, p.parent.parent, err) from None
     missing = set(SHARD_FIELDS) - set(arrays)
     if missing:
         raise DatasetError(f"{p}: not a terrain-gym shard, missing {sorted(missing)}")
@@ -247,11 +276,13 @@ def read_manifest(root: str | os.PathLike[str]) -> dict[str, Any]:
         holder = lock_holder(folder / LOCK_NAME)
         if holder is not None:  # "rerun to finish it" would start a second writer
             who = f" ({describe_holder(holder)})" if holder else ""
-            raise DatasetError(f"{path} does not exist yet: {root} is being written by a run now{who}; wait for it "
-                               f"to finish (if that run is gone, delete {folder / LOCK_NAME} and rerun it)")
+            raise DatasetError(f"{path} does not exist yet: {_being_written(root, who)}")
         if (folder / "parameters.json").is_file():  # a run that stopped before writing its manifest
             raise DatasetError(f"{path} does not exist: {root} holds an unfinished dataset run; "
                                + _rerun_hint(folder, "finish it (its finished episodes are kept)"))
+        if (folder.parent / "manifest.json").is_file():  # DIR/shards, DIR/recordings: a folder of the dataset
+            raise DatasetError(f"{path} does not exist: {root} is a folder inside the dataset {str(folder.parent)!r}; "
+                               f"give the dataset's folder, {str(folder.parent)!r}, the one holding manifest.json")
         raise DatasetError(f"{path} does not exist: {root} is not a generated dataset "
                            "(make one with `terrain-gym generate --out DIR`)")
     try:
