@@ -100,6 +100,18 @@ def saved_model_algo(path: Path) -> str | None:
     return "ppo" if "clip_range" in data else "sac" if "tau" in data else None
 
 
+def _saved_policy_module(path: Path) -> str | None:
+    """The module of a saved SB3 model's policy class (``stable_baselines3.td3.policies``), if it says."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as z:
+            module = json.loads(z.read("data")).get("policy_class", {}).get("__module__")
+    except (OSError, KeyError, ValueError, AttributeError, zipfile.BadZipFile):  # only for a message
+        return None
+    return module if isinstance(module, str) else None
+
+
 def sb3_policy(path: str | os.PathLike[str]) -> Policy:
     """A saved stable-baselines3 model (PPO or SAC ``.zip``), acting deterministically."""
     from stable_baselines3 import PPO, SAC
@@ -126,7 +138,11 @@ def sb3_policy(path: str | os.PathLike[str]) -> Policy:
         except Exception as err:  # SB3 raises several types for a model of another algorithm
             errors.append(f"{algo.__name__}: {type(err).__name__}")
     else:
-        raise ValueError(f"{p} is not a stable-baselines3 PPO or SAC model ({'; '.join(errors)})")
+        made_by = _saved_policy_module(p)
+        raise ValueError(f"{p} is not a stable-baselines3 PPO or SAC model ({'; '.join(errors)}"
+                         + (f"; its policy is {made_by}'s" if made_by else "") + "): evaluate-agent and the demo "
+                         "drive PPO and SAC models; train one with `terrain-gym train-agent --algo ppo` (or sac), "
+                         "or drive yours with terrain_gym.envs.rollout.run_episode and a callable policy")
 
     def policy(obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         action, _ = model.predict(obs, deterministic=True)
@@ -206,6 +222,15 @@ def _obs_settings(path: Path, model) -> tuple[str, dict[str, Any]]:
                          "DIR/best), and its 14 observations fit --obs-mode belief and oracle alike; write "
                          f"'{{\"obs_mode\": \"oracle\"}}' (or \"belief\") into {path.with_suffix('.json')}")
     else:
+        per_clip = observation_layout("audio", 1)["audio"].stop  # one clip's log band energies
+        clips, rest = divmod(size - scalars, per_clip)
+        if size != scalars and (rest or not 1 <= clips <= 50):  # 50: the environment's most n_audio_clips
+            raise ValueError(
+                f"{path} has no card, and its {size} observations fit no observation mode ({scalars}: blind; "
+                f"{len(TERRAIN_NAMES) + scalars}: belief or oracle; {scalars} + {per_clip} per clip: audio): it was "
+                "trained on other observations (a wrapper's, such as a frame stack, or another environment's), which "
+                "evaluate-agent cannot give it; drive it through its wrapper with terrain_gym.envs.rollout.run_episode, "
+                f"or, if it is a model of this environment, write its card into {path.with_suffix('.json')}")
         obs_mode, obs_kwargs = ("blind" if size == scalars else "audio"), {}
     if obs_mode == "audio":  # where no card says, the size tells the clips
         obs_kwargs.setdefault("n_audio_clips", (size - scalars) // observation_layout("audio", 1)["audio"].stop)
