@@ -21,7 +21,7 @@ from terrain_gym.arguments import DEMAND_HELP, SOURCES_HELP, seed_arg
 from terrain_gym.audio import SOURCES  # a constant of the light package module, not the audio code
 from terrain_gym.courses import COURSE_WIDTH_M
 from terrain_gym.dataset.shards import DEFAULT_MIN_SPEED_MPS  # numpy and the package's file helpers only
-from terrain_gym.fileio import check_writable_file, check_writable_folder
+from terrain_gym.fileio import check_writable_file, check_writable_folder, interrupts_deferred, no_empty_folders_left
 
 if TYPE_CHECKING:  # the commands import their modules lazily, so that --help stays fast
     from classifiers.train import TrainConfig
@@ -46,27 +46,31 @@ def _cmd_drive(args: argparse.Namespace) -> int:
                          "(standing still, the robot would never arrive)")
     course = make_course(args.course, seed=args.seed, width_m=check_course_width(args.course_width, "--course-width"))
     check_drivable(course)  # before --out is made
-    check_writable_folder(args.out, "--out")  # now, not after the drive
-    print(f"course {course.name}: {len(course.patches)} patches, {course.path_length_m:.1f} m; "
-          f"target speed {args.speed} m/s")
-    with tqdm(total=100, desc="driving", unit="%", disable=args.quiet, leave=False) as bar:
-        def progress(fraction: float) -> None:
-            bar.update(int(100 * fraction) - bar.n)
+    with no_empty_folders_left(args.out):  # Ctrl-C or a failed drive (--gui without a display): none left behind
+        check_writable_folder(args.out, "--out")  # now, not after the drive
+        print(f"course {course.name}: {len(course.patches)} patches, {course.path_length_m:.1f} m; "
+              f"target speed {args.speed} m/s")
+        with tqdm(total=100, desc="driving", unit="%", disable=args.quiet, leave=False) as bar:
+            def progress(fraction: float) -> None:
+                bar.update(int(100 * fraction) - bar.n)
 
-        trace = drive_course(course, args.speed, gui=args.gui, on_progress=progress)
+            trace = drive_course(course, args.speed, gui=args.gui, on_progress=progress)
     stats = terrain_stats(trace)
     print(format_stats_table(stats))
     print(f"simulated {trace.time_s[-1]:.1f} s, distance {course.progress(trace.base_position_m[-1, :2]):.1f} m")
     out = Path(args.out)
-    trajectory_figure(course, trace, out / "trajectory.png")
-    write_json(out / "drive_summary.json", {
-        "course": course.name, "course_width_m": course.width_m, "speed_mps": args.speed, "seed": args.seed,
-        "terrains": [s.as_dict() for s in stats],
-    })
-    written = [out / "trajectory.png", out / "drive_summary.json"]
-    if args.save_trace:
-        trace.save(out / "trace.npz")
-        written.append(out / "trace.npz")
+    with interrupts_deferred():  # all of this drive's files, or Ctrl-C left a mix with the last run's
+        trajectory_figure(course, trace, out / "trajectory.png")
+        write_json(out / "drive_summary.json", {
+            "course": course.name, "course_width_m": course.width_m, "speed_mps": args.speed, "seed": args.seed,
+            "terrains": [s.as_dict() for s in stats],
+        })
+        written = [out / "trajectory.png", out / "drive_summary.json"]
+        if args.save_trace:
+            trace.save(out / "trace.npz")
+            written.append(out / "trace.npz")
+        else:  # an earlier drive's trace beside this drive's summary would be taken for this one's
+            (out / "trace.npz").unlink(missing_ok=True)
     print(f"wrote {', '.join(map(str, written[:-1]))} and {written[-1]}")
     return 0
 
@@ -88,16 +92,17 @@ def _cmd_audio(args: argparse.Namespace) -> int:
     from terrain_gym.audio.clips import record_terrain
     from terrain_gym.audio.wavio import write_wav
 
-    check_writable_file(args.out, "--out")
-    if Path(args.out).suffix.lower() != ".wav":
-        raise ValueError(f"--out {args.out!r}: audio writes a 16-bit WAV file; give a name ending in .wav")
-    spec = bank_option(args.bank)  # None for the procedural wheels ("none"); "" refused
-    bank = load_bank(spec) if spec is not None else None
-    clip = record_terrain(args.terrain, args.speed, args.seconds, microphone=args.mic, seed=args.seed,
-                          bank=bank, noise=None if args.noise == "none" else args.noise, snr_db=args.snr,
-                          demand=args.demand)
-    peak = float(np.abs(clip.audio).max())
-    write_wav(args.out, clip.audio)
+    with no_empty_folders_left(Path(args.out).parent):  # a bad --terrain or Ctrl-C: no empty folder left behind
+        check_writable_file(args.out, "--out")
+        if Path(args.out).suffix.lower() != ".wav":
+            raise ValueError(f"--out {args.out!r}: audio writes a 16-bit WAV file; give a name ending in .wav")
+        spec = bank_option(args.bank)  # None for the procedural wheels ("none"); "" refused
+        bank = load_bank(spec) if spec is not None else None
+        clip = record_terrain(args.terrain, args.speed, args.seconds, microphone=args.mic, seed=args.seed,
+                              bank=bank, noise=None if args.noise == "none" else args.noise, snr_db=args.snr,
+                              demand=args.demand)
+        peak = float(np.abs(clip.audio).max())
+        write_wav(args.out, clip.audio)
     source = f"sample bank {args.bank}" if bank is not None else "procedural model"
     noise = "clean" if args.noise == "none" else f"{args.noise} noise at {args.snr} dB SNR"
     noise += f" (DEMAND folder {args.demand})" if args.demand else ""
@@ -124,9 +129,10 @@ def _cmd_figures(args: argparse.Namespace) -> int:
         from terrain_gym.audio.noise import NoiseBank
 
         bank = NoiseBank.evaluation(args.seed, args.demand)  # the grid's (or a DEMAND folder's): fails now
-    check_writable_folder(out, "--out")  # now, not after rendering nine terrains
-    # One seed for every terrain: one microphone (also when drawn at random).
-    clips = _terrain_clips(args)
+    with no_empty_folders_left(out):  # a bad --speed, --seconds or --mic (found rendering) or Ctrl-C: none left
+        check_writable_folder(out, "--out")  # now, not after rendering nine terrains
+        # One seed for every terrain: one microphone (also when drawn at random).
+        clips = _terrain_clips(args)
     if args.kind == "spectrograms":
         path = out / "spectrograms.png"
         microphone = next(iter(clips.values())).microphone
@@ -134,7 +140,8 @@ def _cmd_figures(args: argparse.Namespace) -> int:
                            title=f"{microphone.summary()}; {args.speed} m/s (Hamming 2048, 50 % overlap, lower 512 bins)")
         print(f"wrote {path}")
     elif args.kind == "noise-spectra":
-        _noise_spectra(args, [clip.audio for clip in clips.values()], out, bank)
+        with interrupts_deferred():  # the figure and its table together
+            _noise_spectra(args, [clip.audio for clip in clips.values()], out, bank)
     return 0
 
 
@@ -431,7 +438,7 @@ def build_parser() -> argparse.ArgumentParser:
     drive = sub.add_parser("drive", help="drive a course at a constant speed; print per-terrain physics")
     drive.add_argument("--course", default="all_terrains",
                        help="named course (all_terrains, campus), 'random', or a .json file of segments")
-    drive.add_argument("--speed", type=_speed, default=0.6, help="target speed, m/s (0 to 1.2)")
+    drive.add_argument("--speed", type=_speed, default=0.6, help="target speed, m/s (0.05 to 1.2)")
     drive.add_argument("--course-width", type=float, default=COURSE_WIDTH_M, metavar="M",
                        help="patch width across the path, m (0.8 to 20)")
     drive.add_argument("--seed", type=seed_arg, default=0, help="seed of the patch parameters and surfaces")

@@ -97,9 +97,12 @@ def interrupts_deferred() -> Iterator[None]:
 @contextlib.contextmanager
 def no_empty_folders_left(*folders: str | os.PathLike[str]) -> Iterator[None]:
     """On an exception (Ctrl-C too) inside, remove those of ``folders`` that did not exist on
-    entry and are still empty, the last first (give a parent before its children): a command
-    that fails or is interrupted leaves no empty output folder behind."""
-    made = [Path(f) for f in folders if not Path(f).exists()]
+    entry and are still empty, and the folders above them that did not exist either, the last
+    first (give a parent before its children): a command that fails or is interrupted leaves no
+    empty output folder behind."""
+    made: list[Path] = []  # each missing folder and the missing folders above it (mkdir(parents=True) makes them), the top first
+    for folder in map(Path, folders):
+        made += [p for p in reversed((folder, *folder.parents)) if not p.exists() and p not in made]
     try:
         yield
     except BaseException:

@@ -9,7 +9,12 @@ import numpy as np
 
 from terrain_gym.arguments import seed_arg
 from terrain_gym.courses import COURSE_WIDTH_M
-from terrain_gym.fileio import check_writable_file, check_writable_folder, no_empty_folders_left
+from terrain_gym.fileio import (
+    check_writable_file,
+    check_writable_folder,
+    interrupts_deferred,
+    no_empty_folders_left,
+)
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
@@ -52,6 +57,12 @@ def _cmd_record(args: argparse.Namespace) -> int:
 
     if args.frame_every < 0:
         raise ValueError(f"--frame-every must be a number of steps >= 0 (0: no camera frames), got {args.frame_every}")
+    from terrain_gym.simulator import SimConfig, check_speed
+
+    check_speed(args.speed, SimConfig().max_speed_mps)  # before the environment is made (NaN: "must be finite")
+    if args.speed < 0.05:  # as drive: below it the episode stands still for its 1500 steps (300 s of WAV)
+        raise ValueError(f"--speed {args.speed} m/s: an episode from start to finish needs at least 0.05 m/s "
+                         "(standing still, the robot would never arrive)")
     env = gym.make(SPEED_ADAPT_ENV_ID, course=args.course, course_seed=args.course_seed,
                    course_width_m=args.course_width, belief_source=args.belief_source,
                         noise=args.noise, snr_db=args.snr, microphone=args.mic, bank=args.bank, return_audio=True,
@@ -65,24 +76,25 @@ def _cmd_record(args: argparse.Namespace) -> int:
     finally:
         env.close()
     out = Path(args.out)
-    write_wav(out / "episode.wav", np.concatenate(log.audio))
-    what = (f"{args.speed:g} m/s constant, {Path(args.belief_source).name} beliefs, {args.mic} microphone"
-            + ("" if args.noise == "none" else f", {args.noise} noise" + ("" if args.snr is None else f" at {args.snr:g} dB")))
-    trajectory_map(log, out / "trajectory.png", title=f"{log.course.name}: speed ({what})")
-    belief_timeline(log, out / "belief_timeline.png", title=f"belief against the true terrain ({what})")
-    if log.frames:
-        import matplotlib.image
+    with interrupts_deferred():  # all of this episode's files, or Ctrl-C left a mix with the last run's
+        write_wav(out / "episode.wav", np.concatenate(log.audio))
+        what = (f"{args.speed:g} m/s constant, {Path(args.belief_source).name} beliefs, {args.mic} microphone"
+                + ("" if args.noise == "none" else f", {args.noise} noise" + ("" if args.snr is None else f" at {args.snr:g} dB")))
+        trajectory_map(log, out / "trajectory.png", title=f"{log.course.name}: speed ({what})")
+        belief_timeline(log, out / "belief_timeline.png", title=f"belief against the true terrain ({what})")
+        if log.frames:
+            import matplotlib.image
 
-        (out / "frames").mkdir(parents=True, exist_ok=True)
-        for i, frame in enumerate(log.frames):
-            with atomic_path(out / "frames" / f"frame_{i:04d}.png", suffix=".png") as tmp:
-                matplotlib.image.imsave(tmp, frame, format="png")
-    # A previous, longer recording's frames into the same --out would mix two episodes.
-    for stale in sorted((out / "frames").glob("frame_*.png"))[len(log.frames):]:
-        stale.unlink()
-    write_json(out / "episode.json", {"course": log.course.name, "course_width_m": log.course.width_m,
-                                      "speed_mps": args.speed, "seed": args.seed,
-                                      "steps": log.n_steps, **log.metrics()})
+            (out / "frames").mkdir(parents=True, exist_ok=True)
+            for i, frame in enumerate(log.frames):
+                with atomic_path(out / "frames" / f"frame_{i:04d}.png", suffix=".png") as tmp:
+                    matplotlib.image.imsave(tmp, frame, format="png")
+        # A previous, longer recording's frames into the same --out would mix two episodes.
+        for stale in sorted((out / "frames").glob("frame_*.png"))[len(log.frames):]:
+            stale.unlink()
+        write_json(out / "episode.json", {"course": log.course.name, "course_width_m": log.course.width_m,
+                                          "speed_mps": args.speed, "seed": args.seed,
+                                          "steps": log.n_steps, **log.metrics()})
     print(f"{log.n_steps} steps, return {log.reward.sum():.2f}, belief accuracy {100 * log.metrics()['belief_accuracy']:.1f} %")
     print(f"wrote {out / 'episode.wav'}, trajectory.png, belief_timeline.png, episode.json"
           + (f" and {len(log.frames)} frames" if log.frames else ""))
@@ -104,7 +116,7 @@ def add_env_commands(sub) -> None:
     rec.add_argument("--course-seed", type=seed_arg, default=0, help="seed of the course's patches")
     rec.add_argument("--course-width", type=float, default=COURSE_WIDTH_M, metavar="M",
                      help="patch width across the path, m (0.8 to 20)")
-    rec.add_argument("--speed", type=float, default=0.6, help="target speed, m/s")
+    rec.add_argument("--speed", type=float, default=0.6, help="target speed, m/s (0.05 to 1.2)")
     rec.add_argument("--seed", type=seed_arg, default=0, help="episode seed")
     rec.add_argument("--belief-source", default="clean", help="clean, noise-aware, mic-robust, oracle or a checkpoint path")
     rec.add_argument("--noise", default="none", help="none, aware or a noise category")
