@@ -232,8 +232,10 @@ def course_definition(course: str | Path | Iterable[Any]) -> tuple[str, tuple[Se
             raise ValueError(f"course file {str(path)!r} is not valid JSON: {err}") from None
         if isinstance(data, Mapping):
             if not isinstance(data.get("segments"), list):  # its keys would be read as segments
-                raise ValueError(f"course file {str(path)!r}: an object needs a \"segments\" list, got keys "
-                                 f"{sorted(data)}; or give the list of segments itself")
+                held = (f"its \"segments\" is {data['segments']!r:.40}, not a list" if "segments" in data
+                        else f"got keys {sorted(data)}")  # {"segments": 5} read as if the key were missing
+                raise ValueError(f"course file {str(path)!r}: an object needs a \"segments\" list, {held}; "
+                                 "or give the list of segments itself")
             if set(data) != {"segments"}:  # a "name" or "seed" there would be ignored silently
                 raise ValueError(f"course file {str(path)!r}: an object holds only \"segments\", got also "
                                  f"{sorted(set(data) - {'segments'})}; the course is named after the file, and "
@@ -468,4 +470,9 @@ def make_course(
     if name is not None and own_name != "custom":
         raise ValueError(f"name={name!r} names a course given as segments; course {course!r} has its own name")
     name = f"{own_name if name is None else name}-s{seed}"
-    return Course(segments, rng, name=name, width_m=width_m)
+    try:
+        return Course(segments, rng, name=name, width_m=width_m)
+    except ValueError as err:  # a layout that crosses itself: name the file, as the environment does
+        if isinstance(course, Path) or (isinstance(course, str) and course not in (*NAMED_COURSES, "random")):
+            raise ValueError(f"course file {str(course)!r}: {err}") from None
+        raise

@@ -100,6 +100,12 @@ def test_unknown_course_name_and_bad_json(tmp_path):
     bad.write_text(json.dumps({"segs": []}))  # the keys were read as segments
     with pytest.raises(ValueError, match=r"an object needs a \"segments\" list, got keys \['segs'\]"):
         make_course(str(bad))
+    bad.write_text(json.dumps({"segments": 5}))  # read as if the key were missing
+    with pytest.raises(ValueError, match=r"an object needs a \"segments\" list, its \"segments\" is 5, not a list"):
+        make_course(str(bad))
+    bad.write_text(json.dumps([["asphalt", 2.0], ["wood", 0.6, 90], ["cobble", 0.6, 90], ["carpet", 3.0, 90]]))
+    with pytest.raises(ValueError, match=r"course file '.*bad\.json': malformed course: segment 3"):
+        make_course(str(bad))  # drive's course: the file was not named (the environment named it)
     bad.write_text(json.dumps({"segments": [{"terrain": "wood", "length_m": 2.0}], "name": "x", "seed": 3}))
     with pytest.raises(ValueError, match=r"bad.json': an object holds only \"segments\", got also \['name', 'seed'\]"):
         make_course(str(bad))

@@ -97,6 +97,9 @@ def test_record_writes_audio_frames_and_figures(tmp_path, monkeypatch, capsys):
     audio, rate = soundfile.read(out / "episode.wav")
     summary = json.loads((out / "episode.json").read_text())
     assert summary["course_width_m"] == 2.0
+    assert {k: summary[k] for k in ("belief_source", "microphone", "noise", "snr_db", "bank", "course_seed")} == {
+        "belief_source": "oracle", "microphone": "shotgun", "noise": "none", "snr_db": None, "bank": None,
+        "course_seed": 0}  # what made the recording (0.27.0)
     assert rate == 44_100 and len(audio) == summary["steps"] * 8820
     assert summary["completed"] == 1.0 and summary["belief_accuracy"] == 1.0
     assert len(list((out / "frames").glob("frame_*.png"))) == (summary["steps"] + 3) // 4

@@ -93,8 +93,10 @@ def _cmd_record(args: argparse.Namespace) -> int:
         for stale in sorted((out / "frames").glob("frame_*.png"))[len(log.frames):]:
             stale.unlink()
         write_json(out / "episode.json", {"course": log.course.name, "course_width_m": log.course.width_m,
-                                          "speed_mps": args.speed, "seed": args.seed,
-                                          "steps": log.n_steps, **log.metrics()})
+                                          "speed_mps": args.speed, "seed": args.seed, "course_seed": args.course_seed,
+                                          "belief_source": args.belief_source, "microphone": args.mic,
+                                          "noise": args.noise, "snr_db": args.snr, "bank": args.bank,
+                                          "steps": log.n_steps, **log.metrics()})  # what made the recording, with it
     print(f"{log.n_steps} steps, return {log.reward.sum():.2f}, belief accuracy {100 * log.metrics()['belief_accuracy']:.1f} %")
     print(f"wrote {out / 'episode.wav'}, trajectory.png, belief_timeline.png, episode.json"
           + (f" and {len(log.frames)} frames" if log.frames else ""))
