@@ -225,7 +225,8 @@ def _shape_hint(shape: tuple[int, ...], clip_samples: int) -> str:
                 f".reshape(-1, {clip_samples}); one at any other rate is given whole to "
                 "classifiers.streaming.recording_beliefs, which resamples it")
     if (len(shape) == 1 and shape[0] < clip_samples) or (len(shape) == 2 and shape[0] == 0):
-        return f": a clip is {clip_samples} samples (200 ms at 44.1 kHz), and shorter audio makes none"
+        return (f": a clip is {clip_samples} samples ({clip_samples / 44.1:.0f} ms at 44.1 kHz), and shorter "
+                "audio makes none")
     if len(shape) == 2 and shape[-1] == clip_samples and shape[0] >= 1:
         return (": the streaming classifier takes one clip a call (for clip in clips: source(clip)); "
                 "classifiers.streaming.batch_beliefs takes many")

@@ -513,6 +513,10 @@ def _check_out(cfg: TrainConfig, resume: bool, last_path: Path) -> None:
                          f"finished run resumes as done), or delete {last_path} (or give another --out) to train afresh")
     check_writable_file(cfg.out, "--out")  # now, not after the first epoch
     out_file = Path(cfg.out)
+    init_file = resolve_checkpoint(cfg.init) if cfg.init else None
+    if init_file is not None and not resume and out_file.is_file() and init_file.resolve() == out_file.resolve():
+        raise ValueError(f"--out {cfg.out} is the --init checkpoint, which training would overwrite; give another "
+                         "--out (or copy the checkpoint and --init the copy)")
     if out_file.is_file() and out_file.stat().st_size > 0 and not is_torch_file(out_file):  # a checkpoint or an empty file is replaced
         raise ValueError(f"--out {cfg.out} is a file and not a checkpoint, which training would overwrite; "
                          "give another --out (a .pt path), or delete that file first")

@@ -371,26 +371,28 @@ def _note_unusual_data(data: str, parameters: dict[str, Any], snr_grid: bool = F
 def _cmd_evaluate_classifier(args: argparse.Namespace) -> int:
     from classifiers.evaluate import evaluate_checkpoint, format_report, write_figures
     from terrain_gym.dataset.shards import DatasetError, read_manifest
-    from terrain_gym.fileio import interrupts_deferred, write_json
+    from terrain_gym.fileio import interrupts_deferred, no_empty_folders_left, write_json
 
-    if args.json:
-        check_writable_file(args.json, "--json")
-    if args.figures:
-        check_writable_folder(args.figures, "--figures")
-    try:
-        _note_unusual_data(args.data, read_manifest(args.data).get("parameters", {}), args.snr_grid)
-    except DatasetError:  # not a dataset: evaluation names it, after the checkpoint
-        pass
-    result = evaluate_checkpoint(args.checkpoint, args.data, snr_grid=args.snr_grid, seed=args.seed,
-                                 min_speed_mps=args.min_speed, demand=args.demand)
-    print(format_report(result, args.data))
-    with interrupts_deferred():  # Ctrl-C here left this run's JSON beside the last run's figures
+    outputs = [folder for folder in (args.json and Path(args.json).parent, args.figures) if folder]
+    with no_empty_folders_left(*outputs):  # a bad checkpoint or data, or Ctrl-C: no empty output folders left
         if args.json:
-            write_json(args.json, result)
-            print(f"wrote {args.json}")
+            check_writable_file(args.json, "--json")
         if args.figures:
-            for path in write_figures(result, args.figures):
-                print(f"wrote {path}")
+            check_writable_folder(args.figures, "--figures")
+        try:
+            _note_unusual_data(args.data, read_manifest(args.data).get("parameters", {}), args.snr_grid)
+        except DatasetError:  # not a dataset: evaluation names it, after the checkpoint
+            pass
+        result = evaluate_checkpoint(args.checkpoint, args.data, snr_grid=args.snr_grid, seed=args.seed,
+                                     min_speed_mps=args.min_speed, demand=args.demand)
+        print(format_report(result, args.data))
+        with interrupts_deferred():  # Ctrl-C here left this run's JSON beside the last run's figures
+            if args.json:
+                write_json(args.json, result)
+                print(f"wrote {args.json}")
+            if args.figures:
+                for path in write_figures(result, args.figures):
+                    print(f"wrote {path}")
     return 0
 
 
@@ -680,7 +682,14 @@ def _run(func: Callable[[argparse.Namespace], int], args: argparse.Namespace) ->
         print(f"terrain-gym: error: {err}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print(f"terrain-gym: interrupted{INTERRUPTED_HINTS.get(args.command, CANNOT_RESUME)}", file=sys.stderr)
+        hint = INTERRUPTED_HINTS.get(args.command, CANNOT_RESUME)
+        if args.command == "train-classifier":  # before its first epoch ended there is no .last.pt
+            from classifiers.train import last_checkpoint_path
+
+            if not last_checkpoint_path(args.out).is_file():
+                hint = ("; it stopped before its first epoch ended, so there is nothing to resume: rerun the same "
+                        "command without --resume to start again")
+        print(f"terrain-gym: interrupted{hint}", file=sys.stderr)
         return 130
 
 
