@@ -180,6 +180,33 @@ def process_start(pid: int) -> str | None:
     return f"{boot}:{ticks}" if ticks is not None and boot else None
 
 
+_INIT_PID_NAMESPACE = "pid:[4026531836]"  # the kernel's own (PROC_PID_INIT_INO): a host's, not a container's
+
+
+def pid_namespace() -> str | None:
+    """This process's pid namespace (``pid:[INODE]``, Linux's /proc; None elsewhere). A pid names a
+    process only within its namespace: a container's main process is pid 1 there, while pid 1
+    here is another process (a host's init), alive, whose start time is not the container's."""
+    try:
+        return os.readlink("/proc/self/ns/pid")
+    except (OSError, AttributeError):
+        return None
+
+
+def _pid_taken_since(pid: int, theirs: str, their_namespace: object) -> bool:
+    """Whether the live process ``pid`` of this host is not the one that wrote a lock naming
+    ``theirs`` (its :func:`process_start`) in the pid namespace ``their_namespace``. Only where
+    the pid means the same here: within this process's pid namespace, or, across a reboot,
+    between two of a host's own processes. Else (another namespace's lock, one naming none)
+    unknown, and the live pid holds it."""
+    now = process_start(pid)
+    ours = pid_namespace()
+    if now is None or now == theirs or ours is None or their_namespace != ours:
+        return False
+    same_boot = now.rpartition(":")[0] == theirs.rpartition(":")[0]
+    return same_boot or ours == _INIT_PID_NAMESPACE
+
+
 _WINDOWS = os.name == "nt"
 
 
@@ -232,7 +259,7 @@ def _live_holder(raw: str) -> dict[str, Any] | None:
         if not process_alive(pid):
             return None
         theirs = holder.get("process_start")  # locks before 0.27.0 name none: their pid alone decides
-        if isinstance(theirs, str) and process_start(pid) not in (None, theirs):
+        if isinstance(theirs, str) and _pid_taken_since(pid, theirs, holder.get("pid_namespace")):
             return None  # the pid is another process's now: the run that took the lock is gone
     return holder
 
@@ -269,7 +296,7 @@ def output_lock(path: str | os.PathLike[str], what: str) -> Iterator[None]:
     made = [p for p in (lock.parent, *lock.parent.parents) if not p.exists()]
     mine = json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "started": time.strftime("%Y-%m-%d %H:%M:%S"),
                        "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]) if sys.argv and sys.argv[0] else "",
-                       "process_start": process_start(os.getpid())})
+                       "process_start": process_start(os.getpid()), "pid_namespace": pid_namespace()})
     try:
         try:
             lock.parent.mkdir(parents=True, exist_ok=True)

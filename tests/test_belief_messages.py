@@ -107,3 +107,9 @@ def test_streaming_classifier_warns_of_a_silent_clip_as_batch_beliefs_does():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         source(loud)  # no warning for audio
+
+
+def test_classes_that_are_not_names_are_refused_with_a_value_error():
+    # [["asphalt"], ...]: the hint's set() raised "TypeError: unhashable type: 'list'"
+    with pytest.raises(ValueError, match=r"give the class names as strings"):
+        SpeedAdaptEnv(course=SHORT, belief_source=_source([[name] for name in TERRAIN_NAMES]))

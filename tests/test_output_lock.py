@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from terrain_gym.fileio import LOCK_NAME, OutputInUse, lock_holder, output_lock, process_start
+from terrain_gym.fileio import LOCK_NAME, OutputInUse, lock_holder, output_lock, pid_namespace, process_start
 
 DEAD_PID = 999_999_999  # no such process (as in test_fileio)
 
@@ -81,13 +81,18 @@ def test_a_lock_whose_pid_another_process_took_since_is_taken_over(tmp_path):
     here = process_start(os.getpid())
     if here is None:
         pytest.skip("Linux's /proc")
-    assert process_start(os.getpid()) == here and process_start(1) not in (None, here)
+    assert process_start(os.getpid()) == here  # the same each time it is asked
     assert process_start(DEAD_PID) is None
     lock = tmp_path / LOCK_NAME
     with output_lock(lock, "x"):
         assert lock_holder(lock)["process_start"] == here
-    _hold(lock, os.getpid(), process_start="an-earlier-boot:12345")  # this pid, but not this process
+    boot, _, ticks = here.rpartition(":")
+    _hold(lock, os.getpid(), process_start=f"{boot}:{int(ticks) - 1}",  # this pid, but not this process
+          pid_namespace=pid_namespace())
     assert lock_holder(lock) is None
+    if pid_namespace() == "pid:[4026531836]":  # a host's own process: across a reboot too
+        _hold(lock, os.getpid(), process_start="an-earlier-boot:12345", pid_namespace=pid_namespace())
+        assert lock_holder(lock) is None
     with output_lock(lock, "x"):
         assert lock_holder(lock)["process_start"] == here
     _hold(lock, os.getpid(), process_start=here)  # the same process: held
@@ -295,3 +300,42 @@ def test_a_killed_run_not_yet_reaped_is_taken_over(tmp_path):
     finally:
         holder.kill()
         holder.wait()
+
+
+def test_a_lock_of_another_pid_namespace_is_held_while_its_pid_lives_here(tmp_path):
+    # A container's run (pid 1 in its own pid namespace; with --network host it has this host's
+    # name) and a run here: pid 1 here is another process, alive, whose start time differs. Its
+    # pid cannot be checked from here, so a live pid of that number holds the lock (as before 0.27.0);
+    # the start time decided, and the container's live run's lock was taken over.
+    here = process_start(os.getpid())
+    if here is None or pid_namespace() is None:
+        pytest.skip("Linux's /proc")
+    lock = tmp_path / LOCK_NAME
+    boot = here.rpartition(":")[0]
+    _hold(lock, 1, process_start=f"{boot}:7", pid_namespace="pid:[4026532999]")
+    assert lock_holder(lock) is not None
+    with pytest.raises(OutputInUse, match="pid 1 on "), output_lock(lock, "x"):
+        pass
+    _hold(lock, 1, process_start=f"{boot}:7")  # a lock of 0.27.0's first form, naming no namespace: the same
+    assert lock_holder(lock) is not None
+
+
+def test_a_live_run_in_its_own_pid_namespace_keeps_its_lock(tmp_path):
+    import shutil
+
+    if process_start(os.getpid()) is None or shutil.which("unshare") is None or subprocess.run(
+            ["unshare", "-rpf", "--mount-proc", "true"], capture_output=True).returncode != 0:
+        pytest.skip("needs unshare and unprivileged pid namespaces")
+    lock = tmp_path / LOCK_NAME
+    script = (f"import sys\nfrom terrain_gym.fileio import output_lock\nwith output_lock({str(lock)!r}, 'x'):\n"
+              "    print('held', flush=True)\n    sys.stdin.read()\n")
+    holder = subprocess.Popen(["unshare", "-rpf", "--mount-proc", sys.executable, "-c", script],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+        assert json.loads(lock.read_text())["pid"] == 1  # pid 1 there, as a container's main process
+        with pytest.raises(OutputInUse, match="pid 1 on "), output_lock(lock, "x"):
+            pass
+    finally:
+        holder.communicate("")
+    assert not lock.exists()

@@ -689,6 +689,8 @@ def _one_file_bank(tmp_path):
 @pytest.mark.parametrize("name", ["Bank.json", "bank.JSON", "banks.json"])
 def test_a_misnamed_bank_json_is_said(tmp_path, name):
     (_one_file_bank(tmp_path) / name).write_text(json.dumps({"default_speed_mps": 0.2}))
+    if name != "banks.json" and (tmp_path / "bank.json").exists():
+        pytest.skip("a case-insensitive disk (macOS, Windows) reads it as bank.json, rightly")
     with pytest.warns(UserWarning, match=rf"{name} at its top level is not read: only bank.json gives the "
                                          r"recordings' speeds and forces \(else 0.5 m/s, 34 N\); rename it to bank.json"):
         bank = SampleBank.load(tmp_path)

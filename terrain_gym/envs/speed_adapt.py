@@ -721,6 +721,8 @@ def make_belief_source(spec: BeliefSpec):
 
 def _classes_hint(named: tuple[object, ...]) -> str:
     """What to do about a belief source whose ``classes`` are not the environment's: '' or a hint."""
+    if not all(isinstance(name, str) for name in named):  # a list's, an array's: unhashable, no names to match
+        return "; give the class names as strings, one for each of the environment's nine terrains, in its order"
     if len(named) == len(TERRAIN_NAMES) and set(named) == set(TERRAIN_NAMES):
         return ("; the same names in another order: return the probabilities in the environment's order, "
                 "p[[yours.index(name) for name in TERRAIN_NAMES]], and set classes = "
