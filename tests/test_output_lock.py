@@ -12,7 +12,14 @@ from pathlib import Path
 
 import pytest
 
-from terrain_gym.fileio import LOCK_NAME, OutputInUse, lock_holder, output_lock, pid_namespace, process_start
+from terrain_gym.fileio import (
+    LOCK_NAME,
+    OutputInUse,
+    lock_holder,
+    output_lock,
+    pid_namespace,
+    process_start,
+)
 
 DEAD_PID = 999_999_999  # no such process (as in test_fileio)
 
@@ -324,7 +331,7 @@ def test_a_live_run_in_its_own_pid_namespace_keeps_its_lock(tmp_path):
     import shutil
 
     if process_start(os.getpid()) is None or shutil.which("unshare") is None or subprocess.run(
-            ["unshare", "-rpf", "--mount-proc", "true"], capture_output=True).returncode != 0:
+            ["unshare", "-rpf", "--mount-proc", "true"], capture_output=True, check=False).returncode != 0:
         pytest.skip("needs unshare and unprivileged pid namespaces")
     lock = tmp_path / LOCK_NAME
     script = (f"import sys\nfrom terrain_gym.fileio import output_lock\nwith output_lock({str(lock)!r}, 'x'):\n"
