@@ -292,6 +292,20 @@ def test_terrain_gym_imports_neither_classifiers_nor_agents_and_the_cli_not_torc
     assert out.split("\n")[-2] == "False []", out
 
 
+def test_import_terrain_gym_and_the_cli_help_load_no_scipy_ndimage():
+    # `import terrain_gym` (and so `terrain-gym --help`) stays light: scipy.ndimage, 0.3 s of
+    # a 0.5 s import, loads when a surface is first generated, not at import.
+    import subprocess
+    import sys
+
+    script = (
+        "import sys, terrain_gym, terrain_gym.cli\n"
+        "print('scipy.ndimage' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout
+    assert out.split("\n")[-2] == "False", out
+
+
 def test_a_cost_table_the_reward_never_reads_is_warned_about():
     from terrain_gym.envs.speed_adapt import SpeedAdaptEnv
 
