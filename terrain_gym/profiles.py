@@ -333,7 +333,8 @@ def _noise(
     size_v_m = size_u_m if size_v_m is None else size_v_m
     white = rng.standard_normal(grid.shape)
     sigma = (0.25 * size_u_m / grid.res, 0.25 * size_v_m / grid.res)
-    from scipy.ndimage import gaussian_filter  # here, not at module level: 0.3 s of `import terrain_gym`
+    # Imported here, not at module level: scipy.ndimage is 0.3 s of `import terrain_gym`.
+    from scipy.ndimage import gaussian_filter
 
     field = gaussian_filter(white, sigma=sigma, mode="reflect", truncate=3.0)
     field -= field.mean()
@@ -754,7 +755,7 @@ def step_positions(
     d = np.diff(h)  # difference k sits at (k + 0.5) * res
     win = max(5, int(round(0.04 / res)) | 1)
     win = min(win, d.size if d.size % 2 else d.size - 1)
-    from scipy.ndimage import median_filter
+    from scipy.ndimage import median_filter  # lazily, as gaussian_filter above
 
     r = d - median_filter(d, size=win, mode="nearest") if win >= 3 else d
     sign = np.sign(r)
