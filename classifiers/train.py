@@ -16,7 +16,6 @@ the label is that clip's class.
 from __future__ import annotations
 
 import math
-import os
 import time
 from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
@@ -31,6 +30,7 @@ from classifiers.checkpoint import is_torch_file, load_checkpoint, plain, save_c
 from classifiers.dcnn import DCNN, VARIANTS, DCNNConfig
 from classifiers.frontend import FrontEnd, FrontEndConfig, log_spectrogram
 from classifiers.metrics import confusion_of, metrics_from_confusion, predict_windows
+from classifiers.run_files import last_checkpoint_path
 from classifiers.shipped import resolve_checkpoint
 from classifiers.stem_mix import STEM_MIX_PROBABILITY, StemMix
 from terrain_gym.arguments import check_seed
@@ -493,14 +493,6 @@ def _check_init_architecture(cfg: TrainConfig, theirs: DCNNConfig, window: int) 
     if differ:
         raise ValueError(f"--init {cfg.init} is another architecture than asked: {'; '.join(differ)}; "
                          "pass the checkpoint's settings, or train from scratch without --init")
-
-
-def last_checkpoint_path(out: str | os.PathLike[str]) -> Path:
-    """The file an interrupted run of ``--out out`` resumes from: ``NAME.last.pt`` for
-    ``NAME.pt``, else ``out`` + ``.last.pt`` (``m_lr0.01`` and ``m_lr0.05`` had shared
-    ``m_lr0.last.pt``)."""
-    out = Path(out)
-    return out.with_name(out.name.removesuffix(".pt") + ".last.pt")
 
 
 def _check_out(cfg: TrainConfig, resume: bool, last_path: Path) -> None:

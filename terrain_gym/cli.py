@@ -133,15 +133,16 @@ def _cmd_figures(args: argparse.Namespace) -> int:
         check_writable_folder(out, "--out")  # now, not after rendering nine terrains
         # One seed for every terrain: one microphone (also when drawn at random).
         clips = _terrain_clips(args)
-    if args.kind == "spectrograms":
-        path = out / "spectrograms.png"
-        microphone = next(iter(clips.values())).microphone
-        spectrogram_figure({name: clip.audio for name, clip in clips.items()}, path, SAMPLE_RATE,
-                           title=f"{microphone.summary()}; {args.speed} m/s (Hamming 2048, 50 % overlap, lower 512 bins)")
-        print(f"wrote {path}")
-    elif args.kind == "noise-spectra":
-        with interrupts_deferred():  # the figure and its table together
-            _noise_spectra(args, [clip.audio for clip in clips.values()], out, bank)
+        if args.kind == "spectrograms":  # seconds of drawing: a Ctrl-C here left the empty folder too
+            path = out / "spectrograms.png"
+            microphone = next(iter(clips.values())).microphone
+            spectrogram_figure({name: clip.audio for name, clip in clips.items()}, path, SAMPLE_RATE,
+                               title=f"{microphone.summary()}; {args.speed} m/s (Hamming 2048, 50 % overlap, lower "
+                                     "512 bins)")
+            print(f"wrote {path}")
+        elif args.kind == "noise-spectra":
+            with interrupts_deferred():  # the figure and its table together
+                _noise_spectra(args, [clip.audio for clip in clips.values()], out, bank)
     return 0
 
 
@@ -682,15 +683,27 @@ def _run(func: Callable[[argparse.Namespace], int], args: argparse.Namespace) ->
         print(f"terrain-gym: error: {err}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        hint = INTERRUPTED_HINTS.get(args.command, CANNOT_RESUME)
-        if args.command == "train-classifier":  # before its first epoch ended there is no .last.pt
-            from classifiers.train import last_checkpoint_path
-
-            if not last_checkpoint_path(args.out).is_file():
-                hint = ("; it stopped before its first epoch ended, so there is nothing to resume: rerun the same "
-                        "command without --resume to start again")
-        print(f"terrain-gym: interrupted{hint}", file=sys.stderr)
+        print(f"terrain-gym: interrupted{_interrupted_hint(args)}", file=sys.stderr)
         return 130
+
+
+def _interrupted_hint(args: argparse.Namespace) -> str:
+    """What a rerun of the interrupted command does (:data:`INTERRUPTED_HINTS`)."""
+    hint = INTERRUPTED_HINTS.get(args.command, CANNOT_RESUME)
+    if args.command == "train-classifier":  # before its first epoch ended there is no .last.pt
+        # From classifiers.run_files, not classifiers.train: that imports torch, and a Ctrl-C during
+        # the command's own import of it left torch half-imported (importing it again raised
+        # RuntimeError or SystemError, or crashed Python).
+        from classifiers.run_files import last_checkpoint_path
+
+        try:
+            started = last_checkpoint_path(args.out).is_file()
+        except (OSError, ValueError):  # --out "." or "/" (no file name), an unreadable folder: the general hint
+            return hint
+        if not started:
+            hint = ("; it stopped before its first epoch ended, so there is nothing to resume: rerun the same "
+                    "command without --resume to start again")
+    return hint
 
 
 CANNOT_RESUME = "; it cannot resume: a rerun starts again"

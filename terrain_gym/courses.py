@@ -470,6 +470,7 @@ def make_course(
     if name is not None and own_name != "custom":
         raise ValueError(f"name={name!r} names a course given as segments; course {course!r} has its own name")
     name = f"{own_name if name is None else name}-s{seed}"
+    width_m = check_course_width(width_m)  # an argument's error, not the course file's
     try:
         return Course(segments, rng, name=name, width_m=width_m)
     except ValueError as err:  # a layout that crosses itself: name the file, as the environment does

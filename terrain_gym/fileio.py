@@ -102,12 +102,19 @@ def no_empty_folders_left(*folders: str | os.PathLike[str]) -> Iterator[None]:
     empty output folder behind."""
     made: list[Path] = []  # each missing folder and the missing folders above it (mkdir(parents=True) makes them), the top first
     for folder in map(Path, folders):
-        made += [p for p in reversed((folder, *folder.parents)) if not p.exists() and p not in made]
+        made += [p for p in reversed((folder, *folder.parents)) if not _existed(p) and p not in made]
     try:
         yield
     except BaseException:
         _remove_empty(made[::-1])
         raise
+
+
+def _existed(path: Path) -> bool:
+    """Whether ``path`` is there, or may be: a link whose target is missing is (rmdir removes a
+    Windows directory link itself), and so is a path whose '..' names a folder that is there
+    ("new/../runs" is "runs" once mkdir has made "new"): when in doubt a folder is left, not removed."""
+    return os.path.lexists(path) or os.path.lexists(os.path.abspath(path))
 
 
 def remove_stale_temporaries(folder: str | os.PathLike[str], stem: str | None = None) -> int:

@@ -106,6 +106,8 @@ def test_unknown_course_name_and_bad_json(tmp_path):
     bad.write_text(json.dumps([["asphalt", 2.0], ["wood", 0.6, 90], ["cobble", 0.6, 90], ["carpet", 3.0, 90]]))
     with pytest.raises(ValueError, match=r"course file '.*bad\.json': malformed course: segment 3"):
         make_course(str(bad))  # drive's course: the file was not named (the environment named it)
+    with pytest.raises(ValueError, match=r"^width_m must be"):  # an argument's error is not the file's
+        make_course(str(bad), width_m=50)
     bad.write_text(json.dumps({"segments": [{"terrain": "wood", "length_m": 2.0}], "name": "x", "seed": 3}))
     with pytest.raises(ValueError, match=r"bad.json': an object holds only \"segments\", got also \['name', 'seed'\]"):
         make_course(str(bad))

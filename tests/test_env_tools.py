@@ -97,9 +97,11 @@ def test_record_writes_audio_frames_and_figures(tmp_path, monkeypatch, capsys):
     audio, rate = soundfile.read(out / "episode.wav")
     summary = json.loads((out / "episode.json").read_text())
     assert summary["course_width_m"] == 2.0
-    assert {k: summary[k] for k in ("belief_source", "microphone", "noise", "snr_db", "bank", "course_seed")} == {
+    assert {k: summary[k] for k in ("belief_source", "microphone", "noise", "snr_db", "bank", "demand",
+                                    "course_seed")} == {
         "belief_source": "oracle", "microphone": "shotgun", "noise": "none", "snr_db": None, "bank": None,
-        "course_seed": 0}  # what made the recording (0.27.0)
+        "demand": None, "course_seed": 0}  # what made the recording (0.27.0)
+    assert summary["microphone_drawn"].startswith("shotgun microphone: ")  # --mic random's draw, named
     assert rate == 44_100 and len(audio) == summary["steps"] * 8820
     assert summary["completed"] == 1.0 and summary["belief_accuracy"] == 1.0
     assert len(list((out / "frames").glob("frame_*.png"))) == (summary["steps"] + 3) // 4
@@ -119,3 +121,17 @@ def test_record_writes_audio_frames_and_figures(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(terrain_gym.envs.rollout, "run_episode", None)  # refused before the episode, or this fails
     assert main(["record", "--course", str(course), "--belief-source", "oracle", "--out", str(blocker / "r")]) == 1
     assert "cannot write to folder" in capsys.readouterr().err
+
+
+def test_record_mixes_a_demand_folders_noise(tmp_path):
+    # record had no --demand, though "every command that mixes noise" was said to take one (0.27.0).
+    (tmp_path / "demand" / "STRAFFIC").mkdir(parents=True)
+    noise = 0.1 * np.random.default_rng(0).standard_normal(16_000)
+    soundfile.write(tmp_path / "demand" / "STRAFFIC" / "ch01.wav", noise, 16_000, subtype="PCM_16")
+    course = tmp_path / "c.json"
+    course.write_text(json.dumps([["asphalt", 1.5], ["cobble", 1.5]]))
+    out = tmp_path / "rec"
+    assert main(["record", "--course", str(course), "--belief-source", "oracle", "--noise", "street", "--snr", "0",
+                 "--demand", str(tmp_path / "demand"), "--frame-every", "0", "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "episode.json").read_text())
+    assert summary["demand"] == str(tmp_path / "demand") and summary["noise"] == "street"

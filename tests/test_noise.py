@@ -12,6 +12,7 @@ import soundfile as sf
 from scipy import signal as sps
 
 from terrain_gym.audio import SAMPLE_RATE
+from terrain_gym.audio.clips import record_terrain
 from terrain_gym.audio.noise import (
     DEMAND_CATEGORIES,
     DEMAND_RECORDINGS,
@@ -33,6 +34,7 @@ from terrain_gym.audio.noise import (
     spectral_slope_db_per_octave,
     synthesize,
 )
+from terrain_gym.cli import main
 from terrain_gym.fileio import sha256_of
 
 FS = SAMPLE_RATE
@@ -535,3 +537,36 @@ def test_sampler_rejects_bad_calls() -> None:
         sampler.sample(0)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="NoiseBank"):
         sampler.corrupt(np.ones(10), "bank", np.random.default_rng(0))  # type: ignore[arg-type]
+
+
+# An empty DEMAND folder name and a non-numeric SNR (helper-90's review, 0.27.0).
+@pytest.fixture
+def cwd_demand(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """The working folder holds a DEMAND recording, so "" would find it."""
+    (tmp_path / "STRAFFIC").mkdir()
+    rng = np.random.default_rng(0)
+    sf.write(str(tmp_path / "STRAFFIC" / "ch01.wav"), 0.1 * rng.standard_normal(16_000), 16_000, subtype="PCM_16")
+    monkeypatch.chdir(tmp_path)
+    return tmp_path
+
+
+def test_an_empty_demand_folder_is_refused_not_read_from_the_working_folder(cwd_demand: Path) -> None:
+    for folder in ("", "  "):
+        with pytest.raises(ValueError, match=r"DEMAND folder .* is empty: give a folder"):
+            load_demand(folder)
+        with pytest.raises(ValueError, match=r"is empty: give a folder"):
+            NoiseBank.create(np.random.default_rng(0), 1.0, demand=folder)
+
+
+def test_audio_refuses_an_empty_demand(cwd_demand: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = cwd_demand / "x.wav"
+    rc = main(["audio", "--terrain", "cobble", "--seconds", "0.2", "--noise", "street", "--snr", "0",
+               "--demand", "", "--out", str(out)])
+    assert rc != 0 and not out.exists()
+    assert "is empty: give a folder" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("snr", ["5", [0.0]])
+def test_record_terrain_names_a_non_numeric_snr(snr: object) -> None:
+    with pytest.raises(ValueError, match=r"--snr must be a number of dB in \[-40, 60\], got"):
+        record_terrain("cobble", 0.6, 0.2, noise="street", snr_db=snr)

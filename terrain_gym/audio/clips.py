@@ -76,12 +76,13 @@ def record_terrain(
         from terrain_gym.audio.noise import check_category
 
         check_category(noise)
-    if noise is not None and (snr_db is None or not math.isfinite(snr_db)):
+    if noise is not None and (snr_db is None or (isinstance(snr_db, (int, float, np.integer, np.floating))
+                                                  and not math.isfinite(snr_db))):
         raise ValueError("a noise (--noise, noise=) needs a finite SNR in dB (--snr, snr_db=)")
     if noise is not None:
         from terrain_gym.audio.noise import check_demand_covers, check_snr_db
 
-        check_snr_db(snr_db)
+        check_snr_db(snr_db)  # a string or a list is named here, not a TypeError above
         if demand is not None:
             check_demand_covers(demand, noise)
     if demand is not None and noise is None:

@@ -318,7 +318,8 @@ SPECTRAL_CHECKS: Mapping[str, SpectralCheck] = MappingProxyType({
         "broadband, centroid a few kHz, moderate slope"),
     "nature": SpectralCheck(
         (50.0, 85.0), (-8.5, -6.3),
-        "wind on the microphone below ~150 Hz carries over 99 % of the power (the paper: nature "
+        "wind on the microphone, low-passed at 150 Hz, carries over 99 % of the power below 300 Hz "
+        "(94-95 % below 150 Hz; the paper: nature "
         "noise lies mostly in the low frequencies); quiet water and birds keep the slope "
         "shallower than the engine's"),
     "office": SpectralCheck(
@@ -967,6 +968,8 @@ def _demand_files(folder: str | os.PathLike[str], channel: str = "ch01") -> dict
 
     Names match case-insensitively.
     """
+    if isinstance(folder, str) and not folder.strip():  # Path("") is the working folder, read silently
+        raise ValueError("the DEMAND folder (--demand, demand=) is empty: give a folder")
     root = Path(folder)
     expected = ", ".join(DEMAND_RECORDINGS)
     if not root.is_dir():

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from terrain_gym.arguments import seed_arg
+from terrain_gym.arguments import DEMAND_HELP, seed_arg
 from terrain_gym.courses import COURSE_WIDTH_M
 from terrain_gym.fileio import (
     check_writable_file,
@@ -65,7 +65,8 @@ def _cmd_record(args: argparse.Namespace) -> int:
                          "(standing still, the robot would never arrive)")
     env = gym.make(SPEED_ADAPT_ENV_ID, course=args.course, course_seed=args.course_seed,
                    course_width_m=args.course_width, belief_source=args.belief_source,
-                        noise=args.noise, snr_db=args.snr, microphone=args.mic, bank=args.bank, return_audio=True,
+                        noise=args.noise, snr_db=args.snr, microphone=args.mic, bank=args.bank, demand=args.demand,
+                        return_audio=True,
                         render_mode="rgb_array" if args.frame_every > 0 else None)
     try:
         with no_empty_folders_left(args.out):  # Ctrl-C or a failed episode: no empty --out folder left behind
@@ -73,6 +74,7 @@ def _cmd_record(args: argparse.Namespace) -> int:
             with tqdm(desc="recording", unit="step", disable=args.quiet, leave=False) as bar:
                 log = run_episode(env, constant_speed(args.speed, env.get_wrapper_attr("max_speed_mps")), seed=args.seed,
                                   keep_audio=True, frame_every=args.frame_every, on_step=lambda n: bar.update(1))
+        drawn = env.get_wrapper_attr("episode_microphone")  # with --mic random, the one drawn
     finally:
         env.close()
     out = Path(args.out)
@@ -95,7 +97,8 @@ def _cmd_record(args: argparse.Namespace) -> int:
         write_json(out / "episode.json", {"course": log.course.name, "course_width_m": log.course.width_m,
                                           "speed_mps": args.speed, "seed": args.seed, "course_seed": args.course_seed,
                                           "belief_source": args.belief_source, "microphone": args.mic,
-                                          "noise": args.noise, "snr_db": args.snr, "bank": args.bank,
+                                          "microphone_drawn": None if drawn is None else drawn.summary(),
+                                          "noise": args.noise, "snr_db": args.snr, "bank": args.bank, "demand": args.demand,
                                           "steps": log.n_steps, **log.metrics()})  # what made the recording, with it
     print(f"{log.n_steps} steps, return {log.reward.sum():.2f}, belief accuracy {100 * log.metrics()['belief_accuracy']:.1f} %")
     print(f"wrote {out / 'episode.wav'}, trajectory.png, belief_timeline.png, episode.json"
@@ -126,6 +129,8 @@ def add_env_commands(sub) -> None:
     rec.add_argument("--mic", default="shotgun", help="microphone: shotgun, phone or random (drawn from the seed)")
     rec.add_argument("--bank", default=None, help="play the wheels from this sample-bank folder (\"default\": the "
                      "shipped bank) instead of the procedural model")
+    rec.add_argument("--demand", default=None, metavar="FOLDER",
+                     help=DEMAND_HELP + " (needs --noise)")
     rec.add_argument("--frame-every", type=int, default=5, help="keep a camera frame every N steps (0: none)")
     rec.add_argument("--out", default="runs/record", help="output folder")
     rec.add_argument("--quiet", action="store_true", help="no progress bar")
