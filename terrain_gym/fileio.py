@@ -200,18 +200,30 @@ def pid_namespace() -> str | None:
         return None
 
 
-def _pid_taken_since(pid: int, theirs: str, their_namespace: object) -> bool:
+def _booted_at() -> float | None:
+    """When this machine booted (Unix time, from Linux's /proc/uptime; None elsewhere)."""
+    try:
+        return time.time() - float(Path("/proc/uptime").read_text(encoding="ascii").split()[0])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _pid_taken_since(pid: int, theirs: str, their_namespace: object, written: object) -> bool:
     """Whether the live process ``pid`` of this host is not the one that wrote a lock naming
-    ``theirs`` (its :func:`process_start`) in the pid namespace ``their_namespace``. Only where
-    the pid means the same here: within this process's pid namespace, or, across a reboot,
-    between two of a host's own processes. Else (another namespace's lock, one naming none)
-    unknown, and the live pid holds it."""
+    ``theirs`` (its :func:`process_start`) in the pid namespace ``their_namespace`` at Unix time
+    ``written``. Only where the pid means the same here: within this process's pid namespace,
+    or, across a reboot, between two of a host's own processes, for a lock written before this
+    boot (one of another boot written since was written by another machine of this host name).
+    Else (another namespace's lock, one naming none) unknown, and the live pid holds it."""
     now = process_start(pid)
     ours = pid_namespace()
     if now is None or now == theirs or ours is None or their_namespace != ours:
         return False
-    same_boot = now.rpartition(":")[0] == theirs.rpartition(":")[0]
-    return same_boot or ours == _INIT_PID_NAMESPACE
+    if now.rpartition(":")[0] == theirs.rpartition(":")[0]:  # this boot: another process has the pid now
+        return True
+    booted = _booted_at()
+    return (ours == _INIT_PID_NAMESPACE and booted is not None and isinstance(written, (int, float))
+            and written < booted - 60)  # a minute's margin for clocks set at boot
 
 
 _WINDOWS = os.name == "nt"
@@ -266,7 +278,8 @@ def _live_holder(raw: str) -> dict[str, Any] | None:
         if not process_alive(pid):
             return None
         theirs = holder.get("process_start")  # locks before 0.27.0 name none: their pid alone decides
-        if isinstance(theirs, str) and _pid_taken_since(pid, theirs, holder.get("pid_namespace")):
+        if isinstance(theirs, str) and _pid_taken_since(pid, theirs, holder.get("pid_namespace"),
+                                                        holder.get("written_unix")):
             return None  # the pid is another process's now: the run that took the lock is gone
     return holder
 
@@ -303,7 +316,8 @@ def output_lock(path: str | os.PathLike[str], what: str) -> Iterator[None]:
     made = [p for p in (lock.parent, *lock.parent.parents) if not p.exists()]
     mine = json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "started": time.strftime("%Y-%m-%d %H:%M:%S"),
                        "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]) if sys.argv and sys.argv[0] else "",
-                       "process_start": process_start(os.getpid()), "pid_namespace": pid_namespace()})
+                       "process_start": process_start(os.getpid()), "pid_namespace": pid_namespace(),
+                       "written_unix": round(time.time(), 3)})
     try:
         try:
             lock.parent.mkdir(parents=True, exist_ok=True)

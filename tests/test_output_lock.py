@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from terrain_gym import fileio
 from terrain_gym.fileio import (
     LOCK_NAME,
     OutputInUse,
@@ -24,7 +25,7 @@ from terrain_gym.fileio import (
 DEAD_PID = 999_999_999  # no such process (as in test_fileio)
 
 
-def _hold(lock: Path, pid: int, host: str | None = None, **more: str) -> None:
+def _hold(lock: Path, pid: int, host: str | None = None, **more: object) -> None:
     lock.parent.mkdir(parents=True, exist_ok=True)
     lock.write_text(json.dumps({"pid": pid, "host": host or socket.gethostname(), "started": "then",
                                 "command": "terrain-gym generate --out d", **more}))
@@ -82,7 +83,7 @@ def test_a_lock_held_by_another_process_is_refused(tmp_path):
         pass
 
 
-def test_a_lock_whose_pid_another_process_took_since_is_taken_over(tmp_path):
+def test_a_lock_whose_pid_another_process_took_since_is_taken_over(tmp_path, monkeypatch):
     # After a reboot (or enough runs) a dead run's pid belongs to another process, and its lock
     # was refused as a live run's until deleted by hand. The lock names its process's start too.
     here = process_start(os.getpid())
@@ -97,9 +98,17 @@ def test_a_lock_whose_pid_another_process_took_since_is_taken_over(tmp_path):
     _hold(lock, os.getpid(), process_start=f"{boot}:{int(ticks) - 1}",  # this pid, but not this process
           pid_namespace=pid_namespace())
     assert lock_holder(lock) is None
-    if pid_namespace() == "pid:[4026531836]":  # a host's own process: across a reboot too
-        _hold(lock, os.getpid(), process_start="an-earlier-boot:12345", pid_namespace=pid_namespace())
-        assert lock_holder(lock) is None
+    # Across a reboot, between a host's own processes (its init pid namespace, made ours here): a
+    # lock written before this boot is taken over; one of another boot written since this boot
+    # began is another machine's of this host name (cloned VMs), and one that says no time, held.
+    monkeypatch.setattr(fileio, "_INIT_PID_NAMESPACE", pid_namespace())
+    import time
+
+    for written, held in ((time.time() - 10 * 365 * 86400, False), (time.time(), True), (None, True)):
+        _hold(lock, os.getpid(), process_start="an-earlier-boot:12345", pid_namespace=pid_namespace(),
+              **({} if written is None else {"written_unix": written}))
+        assert (lock_holder(lock) is not None) == held, (written, held)
+    lock.unlink()
     with output_lock(lock, "x"):
         assert lock_holder(lock)["process_start"] == here
     _hold(lock, os.getpid(), process_start=here)  # the same process: held
