@@ -600,7 +600,9 @@ def _train(cfg: TrainConfig, resume: bool, log: Callable[[str], None], progress:
         run_info["init"] = {"sha256": sha256_of(init_path), "code_version": start.meta["code_version"]}
         if frontend.config.clip_samples != fe_config.clip_samples:
             raise ValueError(f"--init {cfg.init} was trained on {frontend.config.clip_ms:.0f} ms clips, the data has "
-                             f"{fe_config.clip_ms:.0f} ms")
+                             f"{fe_config.clip_ms:.0f} ms; give an --init of {fe_config.clip_ms:.0f} ms clips, train "
+                             f"without --init, or use data of {frontend.config.clip_ms:.0f} ms clips (generate "
+                             f"--clip-ms {frontend.config.clip_ms:.0f})")
         _check_init_architecture(cfg, model.config, window)
         if cfg.noise_aware:
             lr0 = cfg.lr / 10.0  # paper 3.3: fine-tuning from the clean weights at a tenth of the rate

@@ -55,22 +55,22 @@ def _cmd_drive(args: argparse.Namespace) -> int:
                 bar.update(int(100 * fraction) - bar.n)
 
             trace = drive_course(course, args.speed, gui=args.gui, on_progress=progress)
-    stats = terrain_stats(trace)
-    print(format_stats_table(stats))
-    print(f"simulated {trace.time_s[-1]:.1f} s, distance {course.progress(trace.base_position_m[-1, :2]):.1f} m")
-    out = Path(args.out)
-    with interrupts_deferred():  # all of this drive's files, or Ctrl-C left a mix with the last run's
-        trajectory_figure(course, trace, out / "trajectory.png")
-        write_json(out / "drive_summary.json", {
-            "course": course.name, "course_width_m": course.width_m, "speed_mps": args.speed, "seed": args.seed,
-            "terrains": [s.as_dict() for s in stats],
-        })
-        written = [out / "trajectory.png", out / "drive_summary.json"]
-        if args.save_trace:
-            trace.save(out / "trace.npz")
-            written.append(out / "trace.npz")
-        else:  # an earlier drive's trace beside this drive's summary would be taken for this one's
-            (out / "trace.npz").unlink(missing_ok=True)
+        stats = terrain_stats(trace)
+        print(format_stats_table(stats))
+        print(f"simulated {trace.time_s[-1]:.1f} s, distance {course.progress(trace.base_position_m[-1, :2]):.1f} m")
+        out = Path(args.out)
+        with interrupts_deferred():  # all of this drive's files, or Ctrl-C left a mix with the last run's
+            trajectory_figure(course, trace, out / "trajectory.png")
+            write_json(out / "drive_summary.json", {
+                "course": course.name, "course_width_m": course.width_m, "speed_mps": args.speed, "seed": args.seed,
+                "terrains": [s.as_dict() for s in stats],
+            })
+            written = [out / "trajectory.png", out / "drive_summary.json"]
+            if args.save_trace:
+                trace.save(out / "trace.npz")
+                written.append(out / "trace.npz")
+            else:  # an earlier drive's trace beside this drive's summary would be taken for this one's
+                (out / "trace.npz").unlink(missing_ok=True)
     print(f"wrote {', '.join(map(str, written[:-1]))} and {written[-1]}")
     return 0
 

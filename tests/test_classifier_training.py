@@ -453,6 +453,13 @@ def test_evaluating_a_checkpoint_of_another_clip_length_says_the_lengths_in_ms(s
         SpeedAdaptEnv(belief_source=str(path))
     with pytest.raises(ValueError, match=r"is a folder; give the checkpoint file in it"):
         SpeedAdaptEnv(belief_source=str(tmp_path))
+    # --init of another clip length: the fixes too (0.27.0; it named only the lengths).
+    from classifiers.train import TrainConfig, train
+
+    with pytest.raises(ValueError, match=r"--init .*m300.pt was trained on 300 ms clips, the data has 200 ms; give an "
+                                         r"--init of 200 ms clips, train without --init, .*--clip-ms 300"):
+        train(TrainConfig(data=str(small_dataset), out=str(tmp_path / "x.pt"), init=str(path), epochs=1),
+              progress=False, log=lambda s: None)
 
 
 NOISY = dict(data="d", out="x.pt", noise_aware=True, init="clean.pt", snr_mean_db=0.0, snr_std_db=10.0)

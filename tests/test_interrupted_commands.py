@@ -72,3 +72,32 @@ def test_no_empty_folders_left_never_counts_a_dangling_link_as_made(tmp_path, mo
     with pytest.raises(KeyboardInterrupt), no_empty_folders_left(link / "out"):
         raise KeyboardInterrupt
     assert link not in removed and link.is_symlink()
+
+
+@pytest.mark.parametrize("command", ["drive", "record"])
+def test_a_first_output_that_fails_leaves_no_empty_out_folder(tmp_path, monkeypatch, command):
+    # The outputs were written after the cleanup block: a failing one (not a deferred Ctrl-C) left --out.
+    import json
+
+    import terrain_gym.audio.wavio
+    import terrain_gym.plots
+
+    def broken(*args, **kwargs):
+        raise OSError("the first output failed")
+
+    monkeypatch.setattr(terrain_gym.plots, "trajectory_figure", broken)  # drive's first output
+    monkeypatch.setattr(terrain_gym.audio.wavio, "write_wav", broken)  # record's
+    course = tmp_path / "c.json"
+    course.write_text(json.dumps([["asphalt", 1.5], ["cobble", 1.5]]))
+    out = tmp_path / "a" / "out"
+    extra = ["--belief-source", "oracle", "--frame-every", "0"] if command == "record" else []
+    assert cli.main([command, "--course", str(course), "--out", str(out), "--quiet", *extra]) == 1
+    assert not (tmp_path / "a").exists()
+
+
+def test_an_empty_sound_file_is_named_as_empty(tmp_path):
+    from terrain_gym.audio.wavio import read_audio
+
+    (tmp_path / "empty.wav").write_bytes(b"")
+    with pytest.raises(ValueError, match=r"empty.wav: the file is empty \(0 bytes\)"):
+        read_audio(tmp_path / "empty.wav")  # was "not a readable sound file (... Format not recognised)"

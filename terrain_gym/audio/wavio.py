@@ -79,6 +79,8 @@ def read_audio(path: str | os.PathLike[str], sample_rate: int = SAMPLE_RATE,
     p = Path(path)
     if not p.exists():  # libsndfile says "System error", and "re-export it as WAV" misled
         raise ValueError(f"{p}: no such file; check the path")
+    if p.is_file() and p.stat().st_size == 0:  # libsndfile: "Format not recognised"
+        raise ValueError(f"{p}: the file is empty (0 bytes): a copy or an export that failed; copy or export it again")
     _check_not_truncated(p)
     try:
         check_read_rate(sf.info(str(p)).samplerate, sample_rate, str(p))  # before reading: resampled, a few KB became gigabytes

@@ -68,38 +68,38 @@ def _cmd_record(args: argparse.Namespace) -> int:
                         noise=args.noise, snr_db=args.snr, microphone=args.mic, bank=args.bank, demand=args.demand,
                         return_audio=True,
                         render_mode="rgb_array" if args.frame_every > 0 else None)
-    try:
-        with no_empty_folders_left(args.out):  # Ctrl-C or a failed episode: no empty --out folder left behind
+    with no_empty_folders_left(args.out):  # Ctrl-C, a failed episode or figure: no empty --out folder left behind
+        try:
             check_writable_folder(args.out, "--out")  # after the arguments' checks, before the episode
             with tqdm(desc="recording", unit="step", disable=args.quiet, leave=False) as bar:
                 log = run_episode(env, constant_speed(args.speed, env.get_wrapper_attr("max_speed_mps")), seed=args.seed,
                                   keep_audio=True, frame_every=args.frame_every, on_step=lambda n: bar.update(1))
-        drawn = env.get_wrapper_attr("episode_microphone")  # with --mic random, the one drawn
-    finally:
-        env.close()
-    out = Path(args.out)
-    with interrupts_deferred():  # all of this episode's files, or Ctrl-C left a mix with the last run's
-        write_wav(out / "episode.wav", np.concatenate(log.audio))
-        what = (f"{args.speed:g} m/s constant, {Path(args.belief_source).name} beliefs, {args.mic} microphone"
-                + ("" if args.noise == "none" else f", {args.noise} noise" + ("" if args.snr is None else f" at {args.snr:g} dB")))
-        trajectory_map(log, out / "trajectory.png", title=f"{log.course.name}: speed ({what})")
-        belief_timeline(log, out / "belief_timeline.png", title=f"belief against the true terrain ({what})")
-        if log.frames:
-            import matplotlib.image
+            drawn = env.get_wrapper_attr("episode_microphone")  # with --mic random, the one drawn
+        finally:
+            env.close()
+        out = Path(args.out)
+        with interrupts_deferred():  # all of this episode's files, or Ctrl-C left a mix with the last run's
+            write_wav(out / "episode.wav", np.concatenate(log.audio))
+            what = (f"{args.speed:g} m/s constant, {Path(args.belief_source).name} beliefs, {args.mic} microphone"
+                    + ("" if args.noise == "none" else f", {args.noise} noise" + ("" if args.snr is None else f" at {args.snr:g} dB")))
+            trajectory_map(log, out / "trajectory.png", title=f"{log.course.name}: speed ({what})")
+            belief_timeline(log, out / "belief_timeline.png", title=f"belief against the true terrain ({what})")
+            if log.frames:
+                import matplotlib.image
 
-            (out / "frames").mkdir(parents=True, exist_ok=True)
-            for i, frame in enumerate(log.frames):
-                with atomic_path(out / "frames" / f"frame_{i:04d}.png", suffix=".png") as tmp:
-                    matplotlib.image.imsave(tmp, frame, format="png")
-        # A previous, longer recording's frames into the same --out would mix two episodes.
-        for stale in sorted((out / "frames").glob("frame_*.png"))[len(log.frames):]:
-            stale.unlink()
-        write_json(out / "episode.json", {"course": log.course.name, "course_width_m": log.course.width_m,
-                                          "speed_mps": args.speed, "seed": args.seed, "course_seed": args.course_seed,
-                                          "belief_source": args.belief_source, "microphone": args.mic,
-                                          "microphone_drawn": None if drawn is None else drawn.summary(),
-                                          "noise": args.noise, "snr_db": args.snr, "bank": args.bank, "demand": args.demand,
-                                          "steps": log.n_steps, **log.metrics()})  # what made the recording, with it
+                (out / "frames").mkdir(parents=True, exist_ok=True)
+                for i, frame in enumerate(log.frames):
+                    with atomic_path(out / "frames" / f"frame_{i:04d}.png", suffix=".png") as tmp:
+                        matplotlib.image.imsave(tmp, frame, format="png")
+            # A previous, longer recording's frames into the same --out would mix two episodes.
+            for stale in sorted((out / "frames").glob("frame_*.png"))[len(log.frames):]:
+                stale.unlink()
+            write_json(out / "episode.json", {"course": log.course.name, "course_width_m": log.course.width_m,
+                                              "speed_mps": args.speed, "seed": args.seed, "course_seed": args.course_seed,
+                                              "belief_source": args.belief_source, "microphone": args.mic,
+                                              "microphone_drawn": None if drawn is None else drawn.summary(),
+                                              "noise": args.noise, "snr_db": args.snr, "bank": args.bank, "demand": args.demand,
+                                              "steps": log.n_steps, **log.metrics()})  # what made the recording, with it
     print(f"{log.n_steps} steps, return {log.reward.sum():.2f}, belief accuracy {100 * log.metrics()['belief_accuracy']:.1f} %")
     print(f"wrote {out / 'episode.wav'}, trajectory.png, belief_timeline.png, episode.json"
           + (f" and {len(log.frames)} frames" if log.frames else ""))
