@@ -61,7 +61,6 @@ from __future__ import annotations
 import os
 import time
 import warnings
-import zipfile
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -81,10 +80,10 @@ from terrain_gym.dataset.shards import (
     manifest_id,
     missing_file,
     moving_clips,
+    read_columns,
     read_manifest,
     read_shard,
     shard_paths,
-    unreadable_shard,
 )
 from terrain_gym.terrains import TERRAIN_NAMES
 
@@ -515,14 +514,11 @@ def _read_labels(path: os.PathLike[str], min_speed_mps: float,
     folder = Path(root) if root is not None else p.parent.parent
     if not p.is_file():  # was a bare "[Errno 2] No such file or directory"
         raise missing_file(p, folder)
-    try:
-        with np.load(p) as data:  # npz members load lazily: labels without the audio
-            pure = data["pure"].astype(bool)
-            used = pure & moving_clips(data["speed_mps"], min_speed_mps)  # the loader's rule
-            return (data["terrain"].astype(np.int64), used, data["location"].astype(np.int64),
-                    int(pure.sum() - used.sum()))
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:  # was a zipfile.BadZipFile traceback
-        raise unreadable_shard(p, folder, err) from None
+    data = read_columns(p, ("pure", "speed_mps", "terrain", "location"), folder)  # was a BadZipFile traceback
+    pure = data["pure"].astype(bool)
+    used = pure & moving_clips(data["speed_mps"], min_speed_mps)  # the loader's rule
+    return (data["terrain"].astype(np.int64), used, data["location"].astype(np.int64),
+            int(pure.sum() - used.sum()))
 
 
 def _split_labels(root: str | os.PathLike[str], split: str, required: bool = True,

@@ -38,12 +38,9 @@ def _cmd_drive(args: argparse.Namespace) -> int:
     from terrain_gym.fileio import write_json
     from terrain_gym.plots import trajectory_figure
 
-    from terrain_gym.simulator import SimConfig, check_drivable, check_speed
+    from terrain_gym.simulator import check_arriving_speed, check_drivable
 
-    check_speed(args.speed, SimConfig().max_speed_mps)
-    if args.speed < 0.05:  # the rolling sound's floor (RobotAcoustics.rolling_threshold_mps)
-        raise ValueError(f"--speed {args.speed} m/s: a drive from start to finish needs at least 0.05 m/s "
-                         "(standing still, the robot would never arrive)")
+    check_arriving_speed(args.speed, "a drive")
     course = make_course(args.course, seed=args.seed, width_m=check_course_width(args.course_width, "--course-width"))
     check_drivable(course)  # before --out is made
     with no_empty_folders_left(args.out):  # Ctrl-C or a failed drive (--gui without a display): none left behind

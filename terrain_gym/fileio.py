@@ -100,14 +100,20 @@ def no_empty_folders_left(*folders: str | os.PathLike[str]) -> Iterator[None]:
     entry and are still empty, and the folders above them that did not exist either, the last
     first (give a parent before its children): a command that fails or is interrupted leaves no
     empty output folder behind."""
-    made: list[Path] = []  # each missing folder and the missing folders above it (mkdir(parents=True) makes them), the top first
+    made: list[Path] = []  # the top first
     for folder in map(Path, folders):
-        made += [p for p in reversed((folder, *folder.parents)) if not _existed(p) and p not in made]
+        made += [p for p in _missing_folders(folder) if p not in made]
     try:
         yield
     except BaseException:
         _remove_empty(made[::-1])
         raise
+
+
+def _missing_folders(folder: Path) -> list[Path]:
+    """``folder`` and the folders above it that are not there (``mkdir(parents=True)`` would make
+    them), the top first; one that may be there (:func:`_existed`) is left out."""
+    return [p for p in reversed((folder, *folder.parents)) if not _existed(p)]
 
 
 def _existed(path: Path) -> bool:
@@ -313,7 +319,7 @@ def output_lock(path: str | os.PathLike[str], what: str) -> Iterator[None]:
     Folders made for the lock are removed at the end if empty (a refused run leaves none).
     """
     lock = Path(path)
-    made = [p for p in (lock.parent, *lock.parent.parents) if not p.exists()]
+    made = _missing_folders(lock.parent)[::-1]  # the deepest first, as _remove_empty takes them
     mine = json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "started": time.strftime("%Y-%m-%d %H:%M:%S"),
                        "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]) if sys.argv and sys.argv[0] else "",
                        "process_start": process_start(os.getpid()), "pid_namespace": pid_namespace(),

@@ -136,6 +136,21 @@ def check_speed(speed_mps: object, max_speed_mps: float) -> float:
     return value
 
 
+MIN_ARRIVING_SPEED_MPS = 0.05
+"""The slowest constant speed a whole drive is taken at (``drive``, ``record``): the rolling
+sound's floor (``RobotAcoustics.rolling_threshold_mps``); standing still the robot never arrives."""
+
+
+def check_arriving_speed(speed_mps: object, what: str) -> float:
+    """:func:`check_speed` for a constant ``--speed`` that must bring the robot to the end of the
+    course (``what`` from start to finish: "a drive", "an episode")."""
+    value = check_speed(speed_mps, SimConfig().max_speed_mps)
+    if value < MIN_ARRIVING_SPEED_MPS:
+        raise ValueError(f"--speed {speed_mps} m/s: {what} from start to finish needs at least "
+                         f"{MIN_ARRIVING_SPEED_MPS} m/s (standing still, the robot would never arrive)")
+    return value
+
+
 def check_display() -> None:
     """Raise ``RuntimeError`` where PyBullet's GUI cannot open a window: on Linux without an X
     display, where ``pybullet.connect(pybullet.GUI)`` prints "cannot connect to X server" and

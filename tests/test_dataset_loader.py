@@ -587,13 +587,13 @@ def test_min_speed_skips_slow_clips(speed_root: Path) -> None:
 def test_min_speed_reads_speed_only_when_needed(speed_root: Path,
                                                 monkeypatch: pytest.MonkeyPatch) -> None:
     read: list[tuple[str, ...]] = []
-    real = loader_mod._read_columns
+    real = loader_mod.read_columns
 
     def recording(path: Path, names: Any) -> dict[str, np.ndarray]:
         read.append(tuple(names))
         return real(path, names)
 
-    monkeypatch.setattr(loader_mod, "_read_columns", recording)
+    monkeypatch.setattr(loader_mod, "read_columns", recording)
     assert ClipShardDataset(speed_root, "train").count() == 8
     assert ClipShardDataset(speed_root, "train", min_speed_mps=0.1).count() == 4
     assert read == [("pure", "terrain", "split")] * 2 + [("pure", "terrain", "split", "speed_mps")] * 2

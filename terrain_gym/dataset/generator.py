@@ -662,8 +662,6 @@ def _quiet_bank_warnings() -> None:
     printed by the parent, which loaded the bank first (:func:`_check_inputs`), as ``note:``
     lines; each spawned worker loading it again printed them once more as Python's
     ``UserWarning`` with a line of source."""
-    import warnings
-
     warnings.filterwarnings("ignore", message="sample bank ", category=UserWarning)
 
 

@@ -42,7 +42,7 @@ import difflib
 import inspect
 import os
 import zipfile
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -57,6 +57,7 @@ from terrain_gym.dataset.shards import (
     DatasetError,
     missing_file,
     moving_clips,
+    read_columns,
     read_manifest,
     read_shard,
     rebuild_hint,
@@ -104,26 +105,6 @@ class _LoadedShard:
     @property
     def remaining(self) -> int:
         return len(self.rows) - self.pos
-
-
-def _read_columns(path: Path, names: Sequence[str]) -> dict[str, np.ndarray]:
-    """Read only ``names`` from a shard (an ``.npz`` reads members lazily); no checksum.
-
-    Raises
-    ------
-    DatasetError
-        Naming the shard, when it is unreadable or lacks one of ``names``.
-    """
-    try:
-        with np.load(path) as data:
-            missing = [n for n in names if n not in data.files]
-            if missing:
-                raise DatasetError(f"{path}: not a terrain-gym shard, missing {missing}")
-            return {n: data[n] for n in names}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
-        if isinstance(err, DatasetError):
-            raise
-        raise unreadable_shard(path, path.parent.parent, err) from None
 
 
 class ClipShardDataset(IterableDataset):
@@ -326,7 +307,7 @@ class ClipShardDataset(IterableDataset):
         counts = np.zeros(len(self.classes), dtype=np.int64)
         names = ("pure", "terrain", "split", *(("speed_mps",) if self.min_speed_mps > 0 else ()))
         for path, _ in self.shards:
-            cols = _read_columns(path, names)
+            cols = read_columns(path, names)
             shapes = {n: np.shape(cols[n]) for n in names}
             if len(set(shapes.values())) != 1:
                 have = ", ".join(f"{n!r} {shape}" for n, shape in shapes.items())

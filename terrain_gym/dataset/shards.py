@@ -23,7 +23,7 @@ import socket
 import subprocess
 import zipfile
 from pathlib import Path, PurePosixPath
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -133,11 +133,12 @@ def cmd_exe_words(words: list[str]) -> str:
     return " ".join(out)
 
 
-def _writer_now(root: Path) -> str | None:
-    """`` (pid P on HOST, ...)`` when another process's run (``generate``, ``render-traces``) holds
-    the dataset's lock now, ``""`` when its holder is unreadable, else None."""
+def _writer_now(root: str | os.PathLike[str], others_only: bool = True) -> str | None:
+    """`` (pid P on HOST, ...)`` when a run (``generate``, ``render-traces``; with ``others_only``,
+    another process's) holds the dataset's lock now, ``""`` when its holder is unreadable, else None."""
     holder = lock_holder(Path(root) / LOCK_NAME)
-    if holder is None or (holder.get("pid") == os.getpid() and holder.get("host") == socket.gethostname()):
+    if holder is None or (others_only and holder.get("pid") == os.getpid()
+                          and holder.get("host") == socket.gethostname()):
         return None  # none, or this process's own run (its final verification)
     return f" ({describe_holder(holder)})" if holder else ""
 
@@ -189,6 +190,28 @@ def unreadable_shard(path: Path, root: Path, err: BaseException) -> DatasetError
     or bytes changed inside an array: the zip's CRC)."""
     return DatasetError(f"{path}: not a readable shard ({err}): the file is damaged; "
                         f"{_rerun_hint(root, 'restore it (intact episodes are kept)')}")
+
+
+def read_columns(path: Path, names: Sequence[str], root: str | os.PathLike[str] | None = None) -> dict[str, np.ndarray]:
+    """Read only ``names`` from a shard (an ``.npz`` reads members lazily: labels without the
+    audio); no checksum.
+
+    Raises
+    ------
+    DatasetError
+        Naming the shard, when it is unreadable (with the command that restores it: ``root`` is
+        its dataset, by default the folder above its ``shards/``) or lacks one of ``names``.
+    """
+    try:
+        with np.load(path) as data:
+            missing = [n for n in names if n not in data.files]
+            if missing:
+                raise DatasetError(f"{path}: not a terrain-gym shard, missing {missing}")
+            return {n: data[n] for n in names}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+        if isinstance(err, DatasetError):
+            raise
+        raise unreadable_shard(path, Path(root) if root is not None else path.parent.parent, err) from None
 
 
 def checksum_mismatch(path: Path, root: Path, expected: str, actual: str) -> DatasetError:
@@ -273,10 +296,9 @@ def read_manifest(root: str | os.PathLike[str]) -> dict[str, Any]:
         raise DatasetError(f"{root} is a file: give the dataset's folder (the one holding manifest.json)")
     path = folder / "manifest.json"
     if not path.is_file():
-        holder = lock_holder(folder / LOCK_NAME)
-        if holder is not None:  # "rerun to finish it" would start a second writer
-            who = f" ({describe_holder(holder)})" if holder else ""
-            raise DatasetError(f"{path} does not exist yet: {_being_written(root, who)}")
+        writer = _writer_now(folder, others_only=False)
+        if writer is not None:  # "rerun to finish it" would start a second writer
+            raise DatasetError(f"{path} does not exist yet: {_being_written(root, writer)}")
         if (folder / "parameters.json").is_file():  # a run that stopped before writing its manifest
             raise DatasetError(f"{path} does not exist: {root} holds an unfinished dataset run; "
                                + _rerun_hint(folder, "finish it (its finished episodes are kept)"))

@@ -57,12 +57,9 @@ def _cmd_record(args: argparse.Namespace) -> int:
 
     if args.frame_every < 0:
         raise ValueError(f"--frame-every must be a number of steps >= 0 (0: no camera frames), got {args.frame_every}")
-    from terrain_gym.simulator import SimConfig, check_speed
+    from terrain_gym.simulator import check_arriving_speed
 
-    check_speed(args.speed, SimConfig().max_speed_mps)  # before the environment is made (NaN: "must be finite")
-    if args.speed < 0.05:  # as drive: below it the episode stands still for its 1500 steps (300 s of WAV)
-        raise ValueError(f"--speed {args.speed} m/s: an episode from start to finish needs at least 0.05 m/s "
-                         "(standing still, the robot would never arrive)")
+    check_arriving_speed(args.speed, "an episode")  # before the environment is made (at 0: 300 s of WAV standing still)
     env = gym.make(SPEED_ADAPT_ENV_ID, course=args.course, course_seed=args.course_seed,
                    course_width_m=args.course_width, belief_source=args.belief_source,
                         noise=args.noise, snr_db=args.snr, microphone=args.mic, bank=args.bank, demand=args.demand,
