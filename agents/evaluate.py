@@ -441,7 +441,19 @@ def read_progress(path: str | Path, key: Mapping[str, Any]) -> dict[str, Any]:
     if differ:
         raise ValueError(f"{p} holds the progress of another evaluation ({', '.join(differ)} differ); rerun with "
                          "its settings, or delete it (or give another --json) to start this one afresh")
-    return dict(rows)
+    return {name: _nan_restored(row) for name, row in rows.items()}
+
+
+def _nan_restored(row: Any) -> Any:
+    """A progress row as it was before JSON: write_json writes a NaN (an unfinished episode's
+    completion time, say) as null, and the table and means need the NaN back."""
+    if not isinstance(row, dict):
+        return row
+    return {k: math.nan if v is None and k not in ROW_LABELS else v for k, v in row.items()}
+
+
+ROW_LABELS = ("classifier", "noise", "snr_db", "microphone")
+"""A result row's keys that name its condition (None is a value there: the clean condition's SNR)."""
 
 
 def _machine() -> dict[str, Any]:

@@ -29,6 +29,7 @@ from terrain_gym.fileio import (
     interrupts_deferred,
     no_empty_folders_left,
     output_lock,
+    strict_json,
     write_json,
 )
 
@@ -412,7 +413,7 @@ def _card(cfg: AgentConfig, eval_env) -> dict[str, Any]:
 
 def _as_json(value: Any) -> Any:
     """``value`` as JSON holds it; what JSON cannot hold as :func:`_describe` names it."""
-    return json.loads(json.dumps(value, default=_describe))
+    return json.loads(json.dumps(strict_json(value), default=_describe))  # NaN as null: as write_json writes it
 
 
 def _describe(obj: Any) -> str:

@@ -6,6 +6,7 @@ import contextlib
 import glob
 import hashlib
 import json
+import math
 import os
 import re
 import shutil
@@ -502,9 +503,27 @@ def _umask() -> int:
 
 
 def write_json(path: str | os.PathLike[str], data: Any) -> None:
-    """Write ``data`` as indented JSON, atomically."""
+    """Write ``data`` as indented JSON, atomically.
+
+    A NaN or infinite number is written as ``null``, as JavaScript's ``JSON.stringify`` does:
+    Python's ``NaN`` is not JSON, and strict parsers (Node's, jq's, serde's) refuse the file.
+    """
     with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=_json_default) + "\n")
+        tmp.write_text(json.dumps(strict_json(data), indent=2, sort_keys=True, allow_nan=False,
+                                  default=_json_default) + "\n")
+
+
+def strict_json(value: Any) -> Any:
+    """``value`` with every non-finite float (numpy's too, inside arrays as well) as None."""
+    if isinstance(value, dict):
+        return {k: strict_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict_json(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return strict_json(value.tolist())
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    return value
 
 
 def _json_default(value: Any) -> Any:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 from pathlib import Path
@@ -665,3 +666,22 @@ def test_a_resumed_run_keeps_its_evaluations_and_their_best(tmp_path, capsys):
     path.write_bytes(b"not an npz")
     _continue_evaluations(fresh, path, steps_done=1100)
     assert "evaluations.npz is unreadable" in capsys.readouterr().out
+
+
+def test_a_progress_file_gives_its_nans_back(tmp_path):
+    # JSON files are strict since 0.28.0: an unfinished episode's NaN completion time is written
+    # as null, and a resumed evaluation's table and means need it as NaN again.
+    from agents.evaluate import PROGRESS_FORMAT, format_table, read_progress
+    from terrain_gym.fileio import write_json
+
+    row = {"return": 1.5, "completion_time_s": math.nan, "mean_speed_mps": 0.4, "vibration_over_limit": 0.0,
+           "over_speed_limit": 0.0, "mean_slip_mps": 0.01, "stuck": 1.0, "belief_accuracy": math.nan,
+           "classifier": "clean", "noise": "none", "snr_db": None, "microphone": "shotgun", "returns": [1.5]}
+    key = {"policy": "slow"}
+    path = tmp_path / "p.progress.json"
+    write_json(path, {"format": PROGRESS_FORMAT, "evaluation": key, "conditions": {"clean/clean": row}})
+    assert "NaN" not in path.read_text()
+    back = read_progress(path, key)["clean/clean"]
+    assert math.isnan(back["completion_time_s"]) and math.isnan(back["belief_accuracy"])
+    assert back["snr_db"] is None and back["return"] == 1.5 and back["returns"] == [1.5]
+    assert "nan" in format_table({"conditions": {"clean/clean": back}})  # a None had raised a TypeError

@@ -205,3 +205,22 @@ def test_the_simulator_starts_where_the_c_library_cannot_be_named(monkeypatch):
     monkeypatch.setattr(ctypes, "CDLL", no_libc)
     with _c_stdout_silenced():
         pass
+
+
+def test_json_files_are_strict_json_with_nan_and_infinity_as_null(tmp_path):
+    # Python wrote NaN as the bare word NaN, which is not JSON: Node's, jq's and serde's parsers
+    # refuse the whole file (0.28.0).
+    import json
+    import math
+
+    import numpy as np
+
+    def no_constants(word):
+        raise AssertionError(f"{word} is not JSON")
+
+    data = {"nan": math.nan, "inf": -math.inf, "f32": np.float32("nan"), "array": np.array([1.5, np.nan, np.inf]),
+            "nested": [{"t": (2.0, float("nan"))}], "ok": 0.25, "n": np.int64(3), "flag": True, "none": None}
+    write_json(tmp_path / "s.json", data)
+    back = json.loads((tmp_path / "s.json").read_text(), parse_constant=no_constants)
+    assert back == {"nan": None, "inf": None, "f32": None, "array": [1.5, None, None], "nested": [{"t": [2.0, None]}],
+                    "ok": 0.25, "n": 3, "flag": True, "none": None}
