@@ -162,6 +162,20 @@ def _damaged_record(path: Path) -> str | None:
         return None
 
 
+def _classes_fix(stored: tuple[str, ...], expected: tuple[str, ...]) -> str:
+    """What to do about a checkpoint whose classes are not those expected (the order counts:
+    output k is the probability of the k-th stored class)."""
+    if len(stored) == len(expected) and set(stored) == set(expected):
+        return ("the same names in another order: load it with classes=None and reorder its probabilities, "
+                f"p[..., {[stored.index(name) for name in expected]}] (output k is the k-th of its classes), "
+                "or retrain with the expected order")
+    missing = [name for name in expected if name not in stored]
+    unknown = [name for name in stored if name not in expected]
+    said = " and ".join(([f"lacks {', '.join(map(repr, missing))}"] if missing else []) +
+                        ([f"has {', '.join(map(repr, unknown))} besides"] if unknown else []))
+    return f"{'it ' + said + ': ' if said else ''}use a checkpoint trained on these classes"
+
+
 def load_checkpoint(
     path: str | os.PathLike[str], classes: tuple[str, ...] | None = TERRAIN_NAMES, sample_rate: int | None = 44_100,
 ) -> Loaded:
@@ -201,10 +215,8 @@ def load_checkpoint(
                               "retrain or copy it again")
     stored = tuple(payload["classes"])
     if classes is not None and stored != tuple(classes):
-        raise CheckpointError(
-            f"{p}: the checkpoint is for classes {list(stored)}, but {list(classes)} are expected; "
-            "use a checkpoint trained on these classes"
-        )
+        raise CheckpointError(f"{p}: the checkpoint is for classes {list(stored)}, but {list(classes)} are "
+                              f"expected; {_classes_fix(stored, tuple(classes))}")
     # Checkpoints written before the normalisation option used the literal S / max S.
     try:
         fe_config = FrontEndConfig(**{"normalisation": "ratio", **payload["frontend_config"]})

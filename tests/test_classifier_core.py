@@ -156,8 +156,13 @@ def test_checkpoint_mismatches_are_refused(model_and_frontend, tmp_path):
     model, fe = model_and_frontend
     path = tmp_path / "m.pt"
     save_checkpoint(path, model, fe)
-    with pytest.raises(CheckpointError, match="for classes"):
+    with pytest.raises(CheckpointError, match=r"for classes .*the same names in another order: load it with "
+                       r"classes=None and reorder its probabilities, p\[\.\.\., \[8, 7, 6, 5, 4, 3, 2, 1, 0\]\]"):
         load_checkpoint(path, classes=tuple(reversed(TERRAIN_NAMES)))
+    # Other names: which are missing and which unknown (0.28.0; the message listed both lists only).
+    with pytest.raises(CheckpointError, match=r"expected; it lacks 'tarmac' and has 'asphalt' besides: use a checkpoint"):
+        load_checkpoint(path, classes=("tarmac", *TERRAIN_NAMES[1:]))
+    assert tuple(load_checkpoint(path, classes=None).meta["classes"]) == TERRAIN_NAMES  # the fix given loads it
     with pytest.raises(CheckpointError, match="44100 Hz audio, not 16000 Hz"):
         load_checkpoint(path, sample_rate=16000)
     truncated = tmp_path / "cut.pt"
