@@ -34,7 +34,7 @@ def _cmd_drive(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from terrain_gym.courses import check_course_width, make_course
-    from terrain_gym.drive import drive_course, format_stats_table, terrain_stats
+    from terrain_gym.drive import drive_course, format_stats_table, left_out_terrains, terrain_stats
     from terrain_gym.fileio import write_json
     from terrain_gym.plots import trajectory_figure
 
@@ -54,13 +54,16 @@ def _cmd_drive(args: argparse.Namespace) -> int:
             trace = drive_course(course, args.speed, gui=args.gui, on_progress=progress)
         stats = terrain_stats(trace)
         print(format_stats_table(stats))
+        left_out = left_out_terrains(course, trace, stats)
+        for name, why in left_out.items():  # a row missing without a word was taken for a bug
+            print(f"not in the table: {name}: {why}")
         print(f"simulated {trace.time_s[-1]:.1f} s, distance {course.progress(trace.base_position_m[-1, :2]):.1f} m")
         out = Path(args.out)
         with interrupts_deferred():  # all of this drive's files, or Ctrl-C left a mix with the last run's
             trajectory_figure(course, trace, out / "trajectory.png")
             write_json(out / "drive_summary.json", {
                 "course": course.name, "course_width_m": course.width_m, "speed_mps": args.speed, "seed": args.seed,
-                "terrains": [s.as_dict() for s in stats],
+                "terrains": [s.as_dict() for s in stats], "left_out": left_out,
             })
             written = [out / "trajectory.png", out / "drive_summary.json"]
             if args.save_trace:

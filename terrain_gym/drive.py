@@ -135,6 +135,31 @@ def terrain_stats(trace: ContactTrace, settle_s: float = SETTLE_AFTER_ENTRY_S) -
     return out
 
 
+def left_out_terrains(course: Course, trace: ContactTrace, stats: list[TerrainStats],
+                      settle_s: float = SETTLE_AFTER_ENTRY_S) -> dict[str, str]:
+    """The course's terrains that :func:`terrain_stats` has no figures for, each with why: a
+    patch too short (or too curved) for a steady stretch, or one the robot never had both wheels on."""
+    shown = {s.terrain for s in stats}
+    dt = float(np.median(np.diff(trace.time_s))) if len(trace) >= 2 else 0.0
+    out: dict[str, str] = {}
+    for k in sorted({patch.terrain_index for patch in course.patches}):
+        if TERRAIN_NAMES[k] in shown:
+            continue
+        both = np.concatenate([[0], np.all(trace.terrain_index == k, axis=1).astype(np.int8), [0]])
+        edges = np.flatnonzero(np.diff(both))
+        longest = float(np.max(edges[1::2] - edges[::2]) * dt) if len(edges) else 0.0
+        if longest <= 0.0:
+            why = "never under both wheels (the drive ended before it, or it is crossed at a turn)"
+        elif longest <= settle_s:
+            why = (f"both wheels on it for at most {longest:.2f} s at a time; its figures need more than {settle_s:g} s "
+                   "after entering it: a longer patch or a lower speed")
+        else:  # long enough, but the controller's speed ramp lasted all the while
+            why = (f"the speed was still ramping while on it ({longest:.2f} s at most); its figures need more than "
+                   f"{settle_s:g} s of steady speed: a longer patch, or one later on the course")
+        out[TERRAIN_NAMES[k]] = why
+    return out
+
+
 def format_stats_table(stats: list[TerrainStats]) -> str:
     """A fixed-width text table of :func:`terrain_stats` output."""
     header = (f"{'terrain':<18} {'time s':>7} {'speed m/s':>9} {'slip m/s':>9} {'slip %':>7} "

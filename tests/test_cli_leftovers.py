@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import threading
 
@@ -132,3 +133,17 @@ def test_a_drive_without_save_trace_removes_an_earlier_drives_trace(tmp_path):
     assert (out / "trace.npz").is_file()
     assert main(["drive", "--course", str(course), "--out", str(out), "--quiet", "--speed", "0.5"]) == 0
     assert not (out / "trace.npz").exists()  # it was the 0.6 m/s drive's, beside the 0.5 m/s summary
+
+
+def test_drive_names_the_terrains_its_table_leaves_out(tmp_path, capsys):
+    # A patch too short for a steady stretch, or driven while the speed ramped, was left out of
+    # the table without a word (0.28.0).
+    course = tmp_path / "short.json"
+    course.write_text(json.dumps([["asphalt", 1.5], ["wood", 0.6], ["cobble", 1.5]]))
+    out = tmp_path / "drive"
+    assert main(["drive", "--course", str(course), "--out", str(out), "--quiet", "--speed", "1.2"]) == 0
+    printed = capsys.readouterr().out
+    assert re.search(r"not in the table: wood: both wheels on it for at most 0\.\d\d s at a time; .*a longer patch", printed)
+    assert re.search(r"not in the table: asphalt: the speed was still ramping while on it", printed)
+    summary = json.loads((out / "drive_summary.json").read_text())
+    assert [row["terrain"] for row in summary["terrains"]] == ["cobble"] and sorted(summary["left_out"]) == ["asphalt", "wood"]
