@@ -671,6 +671,12 @@ def test_ray_backend_gives_the_same_bytes(dataset, tmp_path, monkeypatch, ray_in
     with pytest.raises(OSError) as raised:
         list(run_on_ray(shutil.rmtree, [(str(tmp_path / "missing"),)], 1))
     assert type(raised.value) is FileNotFoundError and raised.value.errno == errno.ENOENT
+    # Each task starts as a local worker process does: the bank's warnings, printed once by the
+    # parent, are not printed again by every Ray worker (0.28.0).
+    from terrain_gym.dataset.generator import _quiet_bank_warnings
+
+    probe = "[f[0] for f in __import__('warnings').filters if f[1] is not None and f[1].pattern == 'sample bank ']"
+    assert list(run_on_ray(eval, [(probe,)], 1, initializer=_quiet_bank_warnings)) == [["ignore"]]
 
 
 def _hum_fraction(wav: Path) -> float:

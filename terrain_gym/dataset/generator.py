@@ -673,7 +673,7 @@ def _execute(function: Callable[..., dict[str, Any]], jobs: list[tuple[Any, ...]
     if backend == "ray":
         from terrain_gym.dataset.ray_backend import run_on_ray
 
-        yield from run_on_ray(function, jobs, workers)
+        yield from run_on_ray(function, jobs, workers, initializer=_quiet_bank_warnings)
     elif workers == 1:
         for job in jobs:
             yield function(*job)

@@ -29,15 +29,26 @@ def import_ray(purpose: str = "this") -> ModuleType:
     return ray
 
 
-def run_on_ray(function: Callable[..., dict[str, Any]], jobs: list[tuple[Any, ...]], workers: int) -> Iterable[dict[str, Any]]:
-    """Run ``function(*job)`` for every job as Ray tasks; yield results as they finish."""
+def _initialized(initializer: Callable[[], None] | None, function: Callable[..., dict[str, Any]],
+                 *job: Any) -> dict[str, Any]:
+    """One Ray task: ``initializer()`` (a Ray worker runs many tasks, and a pool's initializer
+    runs once a process; calling it each task is the same), then ``function(*job)``."""
+    if initializer is not None:
+        initializer()
+    return function(*job)
+
+
+def run_on_ray(function: Callable[..., dict[str, Any]], jobs: list[tuple[Any, ...]], workers: int,
+               initializer: Callable[[], None] | None = None) -> Iterable[dict[str, Any]]:
+    """Run ``function(*job)`` for every job as Ray tasks, ``initializer()`` first in each, as
+    ``ProcessPoolExecutor``'s ``initializer`` runs in each worker; yield results as they finish."""
     ray = import_ray("--backend ray")
     started_here = not ray.is_initialized()
     if started_here:
         ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
     try:
-        remote = ray.remote(num_cpus=1)(function)
-        pending = [remote.remote(*job) for job in jobs]
+        remote = ray.remote(num_cpus=1)(_initialized)
+        pending = [remote.remote(initializer, function, *job) for job in jobs]
         try:
             while pending:
                 done, pending = ray.wait(pending, num_returns=1)
