@@ -536,13 +536,14 @@ def _check_resumable(previous: Any, cfg: TrainConfig, last_path: Path, data_id: 
                          f"{cfg.data} ({data_id}); resume on that dataset, or drop --resume")
 
 
-def _versions() -> dict[str, str]:
-    import platform
-
+def _versions() -> dict[str, Any]:
+    """The machine and libraries of a training run: ``bench.machine_info``'s (as the benchmarks and
+    evaluate-agent record it), with torch's and scipy's versions."""
     import scipy
 
-    return {"python": platform.python_version(), "torch": torch.__version__, "numpy": np.__version__,
-            "scipy": scipy.__version__}
+    from terrain_gym.bench import machine_info
+
+    return {**machine_info(), "torch": torch.__version__, "scipy": scipy.__version__}
 
 
 def _check_threads(previous: Any, cfg: TrainConfig, last_path: Path, threads: int) -> None:

@@ -233,6 +233,9 @@ def test_resume_continues_and_refuses_other_settings(small_dataset, tmp_path):
     payload = torch.load(out.with_suffix(".last.pt"), weights_only=True)
     assert payload["extra"]["torch_threads"] == torch.get_num_threads()
     assert payload["extra"]["versions"]["torch"] == str(torch.__version__) and "init" not in payload["extra"]
+    from terrain_gym.bench import cpu_model
+
+    assert payload["extra"]["versions"]["cpu_model"] == cpu_model()  # the machine, as bench records it (0.28.0)
     payload["extra"]["torch_threads"] = torch.get_num_threads() + 6
     payload["extra"]["state"]["epoch"] = 1  # an epoch left to train (a finished run resumes as done on any count)
     torch.save(payload, tmp_path / "moved.last.pt")
