@@ -675,9 +675,11 @@ class BaselineTable:
                 "results": self.as_rows()}
 
     def as_rows(self) -> list[dict[str, Any]]:
-        """One plain dict per cell (for JSON or CSV)."""
+        """One plain dict per cell (for JSON or CSV); the macro averages under both their names,
+        this JSON's first (``precision_macro``) and ``evaluate-classifier``'s (``macro_precision``)."""
         return [{"feature_set": r.feature_set, "classifier": r.classifier, "accuracy": r.accuracy,
-                 "precision_macro": r.precision_macro, "recall_macro": r.recall_macro, "fit_s": r.fit_s,
+                 "precision_macro": r.precision_macro, "recall_macro": r.recall_macro,
+                 "macro_precision": r.precision_macro, "macro_recall": r.recall_macro, "fit_s": r.fit_s,
                  "cv_accuracy": r.cv_accuracy, "best_params": dict(r.best_params),
                  "paper_accuracy_pct": r.paper_accuracy} for r in self.results]
 

@@ -42,6 +42,17 @@ under 0.1 m/s, the stopped robot's slightly negative mean speeds included), wher
 model 0.2 faded the wheels in (0.10-0.15 m/s), slow, and the rest."""
 
 
+def _mean_or_none(values: list[float | None]) -> float | None:
+    """The mean of ``values``, or None where one is None (an accuracy over no window)."""
+    known = [v for v in values if v is not None]
+    return float(np.mean(known)) if len(known) == len(values) else None
+
+
+def _percent(value: float | None, digits: int = 1) -> str:
+    """An accuracy as a percentage, "-" for None (no window)."""
+    return "-" if value is None else f"{100 * value:.{digits}f}"
+
+
 def _confusions(data: WindowSet, predicted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Confusion matrices over all of ``data``'s windows and over its windows within one terrain
     (see :class:`~classifiers.train.WindowSet`)."""
@@ -186,10 +197,10 @@ def evaluate_checkpoint(checkpoint: str | Path, data: str | Path, snr_grid: bool
             grid_within[cat]["clean"] = result["within_terrain"]["accuracy"]
         for suffix, table in (("", grid), ("_within_terrain", grid_within)):
             result["snr_grid" + suffix] = table
-            result["snr_mean" + suffix] = {f"{snr:g}": float(np.mean([table[c][f"{snr:g}"] for c in cats]))
+            result["snr_mean" + suffix] = {f"{snr:g}": _mean_or_none([table[c][f"{snr:g}"] for c in cats])
                                            for snr in SNR_GRID_DB}
             # The paper's last column (tables 5 and 6): each category's mean over the noisy SNRs, clean left out.
-            result["snr_mean_by_category" + suffix] = {c: float(np.mean([table[c][f"{snr:g}"] for snr in SNR_GRID_DB]))
+            result["snr_mean_by_category" + suffix] = {c: _mean_or_none([table[c][f"{snr:g}"] for snr in SNR_GRID_DB])
                                                        for c in cats}
     return result
 
@@ -214,8 +225,12 @@ def format_report(result: dict[str, Any], data: str | Path) -> str:
                      f"{' and '.join(s for s in result['splits_evaluated'] if s != 'test')} split too: not held-out "
                      "locations for a model trained on this data")
     inside = result["within_terrain"]
-    lines.append(f"accuracy {100 * inside['accuracy']:.2f} % on the {inside['n']} windows within one terrain (the paper's "
-                 "recordings: no boundary or slow clip inside the window)")
+    if inside["n"]:
+        lines.append(f"accuracy {100 * inside['accuracy']:.2f} % on the {inside['n']} windows within one terrain (the "
+                     "paper's recordings: no boundary or slow clip inside the window)")
+    else:  # it said "accuracy 0.00 % on the 0 windows", after two notes "Mean of empty slice"
+        lines.append("no window lies within one terrain (all its clips pure, of one class and at --min-speed or faster), "
+                     "so there is no within-terrain accuracy: the model's window is longer than every run of such clips here")
     for name, recall in result["per_class_recall"].items():
         lines.append(f"  {name:<18} recall {'-' if recall is None else f'{100 * recall:.1f} %'}")
     lines.append("by the slowest clip of the window (m/s): all windows / within one terrain")
@@ -248,10 +263,10 @@ def snr_table_markdown(result: dict[str, Any], within_terrain: bool = False) -> 
     lines = ["| noise | " + " | ".join(c if c == "clean" else f"{c} dB" for c in cols) + " | mean |",
              "|---|" + "---|" * (len(cols) + 1)]
     for cat, row in result["snr_grid" + suffix].items():
-        noisy = np.mean([row[c] for c in cols[1:]])
-        lines.append(f"| {cat} | " + " | ".join(f"{100 * row[c]:.1f}" for c in cols) + f" | {100 * noisy:.1f} |")
-    mean = [100 * clean] + [100 * result["snr_mean" + suffix][c] for c in cols[1:]]
-    lines.append("| **mean** | " + " | ".join(f"{m:.1f}" for m in mean) + f" | {np.mean(mean[1:]):.1f} |")
+        noisy = _mean_or_none([row[c] for c in cols[1:]])
+        lines.append(f"| {cat} | " + " | ".join(_percent(row[c]) for c in cols) + f" | {_percent(noisy)} |")
+    mean = [clean] + [result["snr_mean" + suffix][c] for c in cols[1:]]
+    lines.append("| **mean** | " + " | ".join(_percent(m) for m in mean) + f" | {_percent(_mean_or_none(mean[1:]))} |")
     return "\n".join(lines)
 
 

@@ -50,21 +50,27 @@ def confusion_of(truth: np.ndarray, predicted: np.ndarray) -> np.ndarray:
 
 def metrics_from_confusion(confusion: np.ndarray) -> dict[str, Any]:
     """Accuracy, macro precision and recall over the classes present, per-class recall and the
-    confusion matrix with its axes spelled out (the JSON of ``evaluate-classifier``)."""
+    confusion matrix with its axes spelled out (the JSON of ``evaluate-classifier``).
+
+    Over no window at all (``n == 0``: a window longer than every patch leaves none within one
+    terrain) accuracy and the macro averages are ``None``, as ``by_speed``'s empty groups are:
+    0.0 read as a model that is always wrong, and numpy's "Mean of empty slice" warning reached
+    the command's output as a note."""
     true = confusion.sum(axis=1)
     predicted = confusion.sum(axis=0)
     diag = np.diag(confusion)
     recall = np.where(true > 0, diag / np.maximum(true, 1), np.nan)
-    precision = np.where(predicted > 0, diag / np.maximum(predicted, 1), np.nan)
+    precision = np.where(predicted > 0, diag / np.maximum(predicted, 1), 0.0)  # never predicted: 0
     present = true > 0
+    n = int(confusion.sum())
     return {
-        "accuracy": float(diag.sum() / max(confusion.sum(), 1)),
-        "macro_precision": float(np.nanmean(np.where(present, np.nan_to_num(precision), np.nan))),
-        "macro_recall": float(np.nanmean(recall)),
+        "accuracy": float(diag.sum() / n) if n else None,
+        "macro_precision": float(precision[present].mean()) if present.any() else None,
+        "macro_recall": float(recall[present].mean()) if present.any() else None,
         "per_class_recall": {TERRAIN_NAMES[k]: (None if np.isnan(recall[k]) else float(recall[k])) for k in range(len(recall))},
         # JSON writes keys sorted, so a reader needs the class order and the axes spelled out.
         "classes": list(TERRAIN_NAMES),
         "confusion": confusion.tolist(),
         "confusion_axes": "rows: true class, columns: predicted class (window counts, in the order of classes)",
-        "n": int(confusion.sum()),
+        "n": n,
     }

@@ -397,6 +397,12 @@ def _cmd_evaluate_classifier(args: argparse.Namespace) -> int:
     return 0
 
 
+BASELINE_FEATURES: tuple[str, ...] = ("ginna", "shape", "ginna_shape", "mfcc_chroma", "timbral", "cepstral")
+BASELINE_CLASSIFIERS: tuple[str, ...] = ("linear_svm", "rbf_svm", "knn")
+"""The names ``baselines --features`` and ``--classifiers`` take (``classifiers.baselines.FEATURE_SETS``
+and ``CLASSIFIERS``, tested equal), for ``--help``, which named neither, without importing librosa."""
+
+
 def _cmd_baselines(args: argparse.Namespace) -> int:
     from classifiers.baselines import run_baselines
     from terrain_gym.fileio import write_json
@@ -601,8 +607,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     bl = sub.add_parser("baselines", help="hand-crafted features + SVM/kNN baselines (the paper's table 1)")
     bl.add_argument("--data", required=True, help="generated dataset folder")
-    bl.add_argument("--features", nargs="*", default=None, help="feature sets (default: all)")
-    bl.add_argument("--classifiers", nargs="*", default=None, help="classifiers (default: all)")
+    bl.add_argument("--features", nargs="*", default=None, metavar="NAME",
+                    help=f"feature sets, of: {', '.join(BASELINE_FEATURES)} (default: all)")
+    bl.add_argument("--classifiers", nargs="*", default=None, metavar="NAME",
+                    help=f"classifiers, of: {', '.join(BASELINE_CLASSIFIERS)} (default: all)")
     bl.add_argument("--max-clips", type=int, default=None,
                     help="clips per split, a class-balanced subset (train and val each: pooled, the training set "
                          "holds up to twice as many)")

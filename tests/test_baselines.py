@@ -69,6 +69,19 @@ def derived_dataset(src: Path, dst: Path, keep_split: dict[str, str | None], one
 
 
 # -- features on known signals ---------------------------------------------------------------------
+def test_baselines_help_names_the_feature_sets_and_classifiers(capsys: pytest.CaptureFixture[str]) -> None:
+    # --help said "feature sets (default: all)" and "classifiers (default: all)", and the README
+    # names no classifier: linear_svm, rbf_svm and knn were found only by a refused guess.
+    from terrain_gym import cli
+
+    assert cli.BASELINE_FEATURES == tuple(FEATURE_SETS) and cli.BASELINE_CLASSIFIERS == tuple(CLASSIFIERS)
+    with pytest.raises(SystemExit):
+        cli.main(["baselines", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "feature sets, of: " + ", ".join(FEATURE_SETS) in text
+    assert "classifiers, of: " + ", ".join(CLASSIFIERS) in text
+
+
 def test_every_feature_set_has_its_dimension_and_is_finite() -> None:
     rng = np.random.default_rng(0)
     audio = np.stack([tone(1000), 0.1 * rng.standard_normal(N), np.zeros(N), tone(440, 0.99),
@@ -215,6 +228,9 @@ def test_every_combination_runs_and_the_best_beats_chance(dataset: Path) -> None
     for label in ("SVM linear", "SVM RBF", "k-NN", "Ginna", "Cepstral", "Timbral", "89.93"):
         assert label in text
     assert table.get("cepstral", "linear_svm").paper_accuracy == PAPER_TABLE1["Cepstral"]["linear_svm"][0] == 89.93
+    # The rows also name the macro averages as evaluate-classifier's JSON does (0.28.0).
+    row = table.as_rows()[0]
+    assert (row["macro_precision"], row["macro_recall"]) == (row["precision_macro"], row["recall_macro"])
 
 
 def test_clips_slower_than_min_speed_are_left_out_as_dcnn_st_does(dataset: Path, tmp_path: Path) -> None:

@@ -386,3 +386,45 @@ def test_model_settings_are_checked():
             DCNNConfig(**bad)
     with pytest.raises(ValueError, match="model 'm1' sets gsp=False and lstm=False; choose the model"):
         DCNNConfig.variant("m1", gsp=True)
+
+
+def test_metrics_follow_their_definitions():
+    from sklearn.metrics import precision_score, recall_score
+
+    from classifiers.metrics import confusion_of, metrics_from_confusion
+
+    # 3 classes present; class 2 is never predicted (precision 0), class 5 only predicted (not averaged).
+    truth = np.array([0, 0, 0, 1, 1, 2, 2, 2, 2, 0])
+    predicted = np.array([0, 0, 1, 1, 1, 0, 5, 1, 0, 5])
+    m = metrics_from_confusion(confusion_of(truth, predicted))
+    present = np.unique(truth)
+    assert m["n"] == 10 and m["accuracy"] == pytest.approx(0.4)  # a fraction, not %
+    assert m["macro_precision"] == pytest.approx(precision_score(truth, predicted, labels=present, average="macro",
+                                                                 zero_division=0))
+    assert m["macro_recall"] == pytest.approx(recall_score(truth, predicted, labels=present, average="macro"))
+    assert m["per_class_recall"][TERRAIN_NAMES[0]] == pytest.approx(0.5)
+    assert m["per_class_recall"][TERRAIN_NAMES[2]] == 0.0 and m["per_class_recall"][TERRAIN_NAMES[5]] is None
+    assert m["confusion"][2][5] == 1 and m["confusion"][0][1] == 1  # rows true, columns predicted
+
+
+def test_metrics_over_no_window_are_none_not_zero_and_say_so(recwarn):
+    """A model whose window is longer than every patch has no window within one terrain: that was
+    reported as "accuracy 0.00 % on the 0 windows" after two notes "Mean of empty slice"."""
+    from classifiers.evaluate import SNR_GRID_DB, format_report, snr_table_markdown
+    from classifiers.metrics import metrics_from_confusion
+
+    empty = metrics_from_confusion(np.zeros((9, 9), dtype=np.int64))
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
+    assert empty["n"] == 0 and empty["accuracy"] is None
+    assert empty["macro_precision"] is None and empty["macro_recall"] is None
+    every = metrics_from_confusion(np.diag(np.full(9, 2)))
+    noisy = {f"{s:g}": 0.5 for s in SNR_GRID_DB}
+    result = {**every, "split": "test", "excluded_slow": 0, "min_speed_mps": 0.1, "episodes_seen_in_training": [],
+              "splits_evaluated": ["test"], "within_terrain": empty, "by_speed": {}, "by_trailing_clips": {},
+              "snr_grid": {"white": {"clean": 1.0, **noisy}}, "snr_mean": noisy,
+              "snr_grid_within_terrain": {"white": {"clean": None, **{k: None for k in noisy}}},
+              "snr_mean_within_terrain": {k: None for k in noisy}}
+    report = format_report(result, "data")
+    assert "on the 0 windows" not in report and "no window lies within one terrain" in report
+    assert "| white | - | - | - | - | - | - | - |" in snr_table_markdown(result, within_terrain=True)
+    assert "| white | 100.0 | 50.0 | 50.0 | 50.0 | 50.0 | 50.0 | 50.0 |" in snr_table_markdown(result)
