@@ -8,6 +8,7 @@ import inspect
 import json
 import math
 import os
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,7 +17,12 @@ from typing import Any
 import numpy as np
 
 from classifiers.shipped import SHIPPED
-from terrain_gym.audio.noise import NOISE_CATEGORIES, demand_checksums
+from terrain_gym.audio.noise import (
+    DEMAND_CATEGORIES,
+    NOISE_CATEGORIES,
+    demand_checksums,
+    load_demand,
+)
 from terrain_gym.envs.rollout import EpisodeLog, run_episode
 from terrain_gym.fileio import write_json
 
@@ -239,7 +245,10 @@ def evaluate_agent(
     conditions : sequence of str, optional
         Keep only the grid's conditions of these names (e.g. ``noise-aware/street@0dB``).
     demand : path, optional
-        A DEMAND folder: the noisy conditions mix its recordings instead of the synthetic stand-ins.
+        A DEMAND folder: the noisy conditions mix its recordings instead of the synthetic stand-ins,
+        those of a category it lacks (white always) their stand-in; ``noise_sources`` in the
+        result says which (as in ``evaluate-classifier``'s). Its recordings are decoded before
+        the first episode, so that a bad one fails then.
     classifiers : mapping, optional
         The grid's classifiers by name, in this order (they name the conditions: ``mine/street@0dB``);
         None: the shipped three. A value is what the environment's ``belief_source`` takes as a
@@ -265,9 +274,10 @@ def evaluate_agent(
     Returns
     -------
     result : dict
-        The JSON-ready table: ``conditions`` (a row per condition, with its ``classifier``) and
+        The JSON-ready table: ``conditions`` (a row per condition, with its ``classifier``),
         ``classifiers``, what each evaluated classifier was (its shipped name, checkpoint path,
-        or factory's ``module:qualname``).
+        or factory's ``module:qualname``), and with noisy conditions ``noise_sources``, where each
+        of their categories' noise came from (``demand`` or ``synthetic``).
     logs : dict
         Per condition run now, the log of its first episode (for the figures; with ``progress``,
         the first selected condition's first episode is driven again when the file held it);
@@ -284,6 +294,16 @@ def evaluate_agent(
                          "for the synthetic stand-ins")
     what = {} if classifiers is None else describe_classifiers(classifiers)  # refused before any episode
     selected = select_conditions(grid, conditions, classifiers)
+    noises = [c for c in NOISE_CATEGORIES if any(cond.noise == c for cond in selected)]
+    # The categories the folder holds: the environment refuses a folder without its category (it would
+    # be the stand-in silently), and a grid of them all takes the stand-ins of those it lacks, saying so.
+    held = set(load_demand(demand, max_seconds=0.05)) if demand is not None and noises else set()
+    lacking = [c for c in noises if DEMAND_CATEGORIES[c] and c not in held] if demand is not None else []
+    if lacking:  # said before the first episode, not only in the JSON's noise_sources
+        warnings.warn(f"DEMAND folder {demand} holds no recording of {', '.join(lacking)}: the conditions of "
+                      f"{'it' if len(lacking) == 1 else 'them'} mix the synthetic stand-in (noise_sources in the "
+                      "result says so); add the recordings, or leave those conditions out (--conditions)",
+                      stacklevel=2)
     policy, obs_mode = load_policy(policy_spec)
     obs_kwargs = getattr(policy, "obs_kwargs", {})  # a saved model's n_audio_clips (its card's); the rules have none
     used = list(dict.fromkeys(c.classifier for c in selected))
@@ -311,7 +331,8 @@ def evaluate_agent(
                 on_episode()  # type: ignore[misc]
             continue
         source = ready.pop(clf) if clf in ready else None
-        env = _condition_env(cond, classifiers, factories, what, course, obs_mode, obs_kwargs, demand, source)
+        env = _condition_env(cond, classifiers, factories, what, course, obs_mode, obs_kwargs,
+                             demand if cond.noise in held else None, source)
         try:
             metrics = []
             for e in range(episodes):
@@ -341,20 +362,24 @@ def evaluate_agent(
             write_json(progress, {"format": PROGRESS_FORMAT, "evaluation": key, "conditions": done})
     headline = selected[0].name
     if first_logs and progress is not None and headline not in first:  # the figures draw its first episode: drive it again
-        first[headline] = _first_episode(selected[0], classifiers, factories, what, course, obs_mode,
-                                         obs_kwargs, demand, policy, seed)  # the grid's clean condition, unless --conditions left it out
+        first[headline] = _first_episode(selected[0], classifiers, factories, what, course, obs_mode, obs_kwargs,
+                                         demand if selected[0].noise in held else None,
+                                         policy, seed)  # the grid's clean condition, unless --conditions left it out
     result = {"policy": policy_spec, "obs_mode": obs_mode, "episodes": episodes, "seed": seed, "grid": grid,
               "course": course, "demand": None if demand is None else str(demand),
               "classifiers": {clf: what.get(clf, clf) for clf in used},  # the shipped three: by name
               "mean_return": table[headline]["return"], "mean_return_condition": headline, "conditions": table,
               "machine": _machine()}
+    if noises:
+        result["noise_sources"] = {c: "demand" if c in held else "synthetic" for c in noises}
     return result, first
 
 
 def _condition_env(cond: Condition, classifiers: Mapping[str, Any] | None, factories: Mapping[str, Any],
                    what: Mapping[str, str], course: Any, obs_mode: str, obs_kwargs: Mapping[str, Any],
                    demand: str | Path | None, source: Any = None) -> Any:
-    """The environment of one condition, with a fresh belief source from a factory (or ``source``)."""
+    """The environment of one condition, with a fresh belief source from a factory (or ``source``);
+    ``demand``: the DEMAND folder of its noise (None: the stand-in)."""
     import gymnasium as gym
 
     from terrain_gym.envs import SPEED_ADAPT_ENV_ID
@@ -366,7 +391,7 @@ def _condition_env(cond: Condition, classifiers: Mapping[str, Any] | None, facto
         belief_source = clf if classifiers is None else classifiers[clf]
     return gym.make(SPEED_ADAPT_ENV_ID, course=course, obs_mode=obs_mode, belief_source=belief_source,
                     noise=cond.noise, snr_db=cond.snr_db, microphone=cond.microphone,
-                    demand=None if cond.noise == "none" else demand, **obs_kwargs)
+                    demand=demand, **obs_kwargs)
 
 
 def _first_episode(cond: Condition, classifiers: Mapping[str, Any] | None, factories: Mapping[str, Any],

@@ -5,6 +5,11 @@ from __future__ import annotations
 import argparse
 import math
 import operator
+import re
+import sys
+from collections.abc import Sequence
+from decimal import Decimal
+from typing import Any, NoReturn
 
 import numpy as np
 
@@ -64,3 +69,65 @@ def check_bool(value: object, what: str, *, numpy: bool = False) -> bool:
     if not isinstance(value, (bool, np.bool_) if numpy else bool):
         raise ValueError(f"{what} must be True or False, got {value!r}")
     return bool(value)
+
+
+_PLAIN_NEGATIVE = re.compile(r"-\d+|-\d*\.\d+")
+"""The forms of negative number that argparse takes for values before Python 3.14 (-10, -1.5)."""
+
+
+def _negative_number(word: str) -> bool:
+    """Whether ``word`` is a negative number as ``float()`` reads it (``-1e1``, ``-1_000``, ``-inf``)."""
+    try:
+        float(word)
+    except ValueError:
+        return False
+    return word.startswith("-")
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse's parser, taking a negative number in any form ``float()`` reads (``--snr -1e1``;
+    ``-inf`` too, for the option's own check to refuse by name) for the value of an option that
+    takes one.
+
+    Before Python 3.14 argparse takes only ``-10`` and ``-1.5`` for negative numbers and any other
+    word starting with '-' for an option, so ``--snr -1e1`` failed with "expected one argument":
+    the value is passed on as ``--snr=-1e1``, argparse's own spelling for it. Where that cannot be
+    done (an option of several numbers, an abbreviated option name), the error says how to write
+    the number. The subparsers of ``add_subparsers()`` are of this class too (argparse's default)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        self._takes_one: set[str] = set()  # first: argparse's __init__ adds -h through add_argument
+        self._words: list[str] = []
+        super().__init__(*args, **kwargs)
+
+    def add_argument(self, *args: Any, **kwargs: Any) -> argparse.Action:
+        action = super().add_argument(*args, **kwargs)
+        if action.option_strings and action.nargs in (None, "?"):  # store, append: one value
+            self._takes_one.update(action.option_strings)
+        return action
+
+    def parse_known_args(self, args: Sequence[str] | None = None,  # type: ignore[override]  # one for
+                         namespace: Any = None) -> tuple[Any, list[str]]:  # typeshed's three overloads
+        words = sys.argv[1:] if args is None else list(args)
+        joined: list[str] = []
+        for word in words:
+            if ("--" not in joined and joined and joined[-1] in self._takes_one
+                    and _negative_number(word)):  # after "--", words are positionals
+                joined[-1] = f"{joined[-1]}={word}"
+            else:
+                joined.append(word)
+        self._words = joined
+        return super().parse_known_args(joined, namespace)
+
+    def error(self, message: str) -> NoReturn:
+        misread = [w for w in self._words if _negative_number(w) and not _PLAIN_NEGATIVE.fullmatch(w)
+                   and sys.version_info < (3, 14)]  # 3.14's argparse takes every form for a number
+        if misread:  # the value of an option of several numbers (--ego-noise-db -6e0 16), say
+            try:
+                number = Decimal(misread[0])
+                plain = format(number, "f") if number.is_finite() else ""  # -1e1: -10; -inf has no such form
+            except ArithmeticError:  # decimal.InvalidOperation: a form float() reads and Decimal does not
+                plain = ""
+            message += (f" ({misread[0]} reads as an option here, not as a number"
+                        + (f": write it as {plain}" if _PLAIN_NEGATIVE.fullmatch(plain) else "") + ")")
+        super().error(message)

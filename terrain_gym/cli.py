@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
 
-from terrain_gym.arguments import DEMAND_HELP, SOURCES_HELP, seed_arg
+from terrain_gym.arguments import DEMAND_HELP, SOURCES_HELP, ArgumentParser, seed_arg
 from terrain_gym.audio import SOURCES  # a constant of the light package module, not the audio code
 from terrain_gym.courses import COURSE_WIDTH_M
 from terrain_gym.dataset.shards import DEFAULT_MIN_SPEED_MPS  # numpy and the package's file helpers only
@@ -435,7 +435,7 @@ def _add_worker_options(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(  # takes --snr -1e1, which argparse before Python 3.14 reads as an option
         prog="terrain-gym",
         description="Acoustic terrain sensing on a simulated Pioneer P3-DX.",
     )

@@ -55,6 +55,16 @@ def test_evaluate_agent_mixes_a_demand_folder_into_the_noisy_conditions(short_co
     result, _ = evaluate_agent("slow", episodes=1, grid="quick", course=short_course, conditions=names,
                                demand=street_hum_demand)
     assert result["demand"] == str(street_hum_demand) and list(result["conditions"]) == names
+    assert result["noise_sources"] == {"street": "demand"}
+    # A category the folder lacks (the environment refuses such a folder) keeps its stand-in, and says so.
+    lacking = ["clean/domestic@0dB"]
+    with pytest.warns(UserWarning, match=r"DEMAND folder .* holds no recording of domestic: the conditions of it "
+                                         r"mix the synthetic stand-in \(noise_sources"):
+        result, _ = evaluate_agent("slow", episodes=1, grid="full", course=short_course, conditions=lacking,
+                                   demand=street_hum_demand)
+    assert result["noise_sources"] == {"domestic": "synthetic"}
+    plain, _ = evaluate_agent("slow", episodes=1, grid="full", course=short_course, conditions=lacking)
+    assert result["conditions"] == plain["conditions"]  # the stand-in it had before
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="no DEMAND recordings"):
         evaluate_agent("slow", episodes=1, grid="quick", course=short_course, conditions=names,

@@ -177,6 +177,19 @@ def test_cli_audio_with_noise_and_unknown_category(tmp_path, capsys):
     assert "unknown noise category 'jazz'" in capsys.readouterr().err
 
 
+def test_cli_notes_a_demand_file_named_after_no_recording_once(tmp_path, capsys, street_hum_demand):
+    import shutil
+
+    folder = tmp_path / "demand"
+    shutil.copytree(street_hum_demand, folder)
+    shutil.copy(street_hum_demand / "STRAFFIC" / "ch01.wav", folder / "SCAFFE.wav")  # SCAFE misspelt
+    assert main(["audio", "--terrain", "cobble", "--seconds", "0.5", "--noise", "street", "--snr", "0",
+                 "--demand", str(folder), "--out", str(tmp_path / "d.wav")]) == 0
+    err = capsys.readouterr().err
+    assert err.count("terrain-gym: note: DEMAND folder") == 1, err  # the folder is searched twice: said once
+    assert "SCAFFE.wav (did you mean SCAFE?) is named after no DEMAND recording, so not read" in err
+
+
 def test_cli_audio_mixes_a_demand_recording(tmp_path, capsys, street_hum_demand):
     from terrain_gym.audio.clips import record_terrain
 

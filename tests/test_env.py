@@ -594,6 +594,17 @@ def test_ambient_noise_from_a_demand_folder(street_hum_demand):
         SpeedAdaptEnv(course=SHORT, belief_source="oracle", noise="aware", demand=street_hum_demand / "STRAFFIC")
 
 
+def test_a_demand_folder_without_the_noise_category_is_refused(street_hum_demand):
+    """Its stand-in was mixed silently, where audio and generate refuse such a folder."""
+    with pytest.raises(ValueError, match=r"^demand=.*demand\w* holds no domestic recording \(DKITCHEN, DLIVING, DWASHING\), "
+                                         r"so its noise would be the synthetic stand-in; add one, or drop demand="):
+        SpeedAdaptEnv(course=SHORT, belief_source="oracle", noise="domestic", snr_db=0.0, demand=street_hum_demand)
+    SpeedAdaptEnv(course=SHORT, belief_source="oracle", noise="white", snr_db=0.0, demand=street_hum_demand).close()
+    aware = SpeedAdaptEnv(course=SHORT, belief_source="oracle", noise="aware", demand=street_hum_demand)
+    assert aware._noise_bank.sources["street"] == "demand" and aware._noise_bank.sources["domestic"] == "synthetic"
+    aware.close()
+
+
 def test_a_bad_belief_ends_the_episode_until_reset():
     class Flaky(EnergyBelief):
         bad = False

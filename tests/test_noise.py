@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import shutil
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +26,7 @@ from terrain_gym.audio.noise import (
     NOISE_BANDS_HZ,
     SpectralCheck,
     band_snr_db,
+    check_demand_covers,
     demand_checksums,
     load_demand,
     measure_snr_db,
@@ -406,7 +409,8 @@ def test_load_demand_errors(tmp_path: Path) -> None:
     other = tmp_path / "other"
     write(other / "birds.wav", 0.1, 16_000, 1, 0.5)
     write(other / "KITCHEN" / "ch01.wav", 0.1, 16_000, 1, 0.5)
-    with pytest.raises(ValueError, match=r"other.*expected.*DKITCHEN"):
+    with pytest.raises(ValueError, match=r"other.*expected.*DKITCHEN.*; named after none: "
+                                         r"KITCHEN/ \(did you mean DKITCHEN\?\), birds\.wav$"):
         load_demand(other)
     with pytest.raises(ValueError, match=r"missing.*does not exist.*DKITCHEN"):
         load_demand(tmp_path / "missing")
@@ -428,6 +432,49 @@ def test_load_demand_errors(tmp_path: Path) -> None:
     (corrupt / "PCAFETER" / "ch01.wav").write_bytes(b"RIFF\x00\x00garbage" * 10)
     with pytest.raises(ValueError, match=r"PCAFETER.ch01\.wav"):
         load_demand(corrupt)
+
+
+def test_demand_files_named_after_no_recording_are_warned_about(tmp_path: Path) -> None:
+    """A misspelt name was passed over without a word (only demand_sha256 showed it): each file or
+    folder of WAVs that no DEMAND name matches is named, with the nearest DEMAND name."""
+    d = tmp_path / "d"
+    write(d / "STRAFFIC" / "ch01.wav", 0.3, 16_000, 1, 0.5)
+    write(d / "STRAFFIC" / "ch02.wav", 0.3, 16_000, 1, 0.5)  # another channel: not named
+    write(d / "DKITCHEN_16k" / "DKITCHEN" / "ch01.wav", 0.3, 16_000, 1, 0.5)  # nested: found
+    write(d / "DLIVNG.wav", 0.3, 16_000, 1, 0.5)
+    write(d / "OFICE" / "ch01.wav", 0.3, 16_000, 1, 0.5)
+    write(d / "flat" / "TBUS.wav", 0.3, 16_000, 1, 0.5)
+    write(d / "flat" / "TCR_ch01.wav", 0.3, 16_000, 1, 0.5)
+    write(d / "DEMAND_16k" / "NRIVR" / "ch01.wav", 0.3, 16_000, 1, 0.5)
+    write(d / "._TMETRO.wav", 0.3, 16_000, 1, 0.5)  # macOS's resource fork: hidden, not named
+    write(d / "zzz.wav", 0.3, 16_000, 1, 0.5)
+    with pytest.warns(UserWarning, match=r"DEMAND folder .*d: (.*) are named after no DEMAND recording, so not "
+                                         r"read; rename each to a DEMAND name \(DKITCHEN, .*TMETRO\)") as caught:
+        got = load_demand(d)
+    assert sorted(got) == ["domestic", "street", "transportation"]
+    listed = str(caught[0].message).split(": ", 1)[1].split(" are named")[0]
+    assert listed == ("DLIVNG.wav (did you mean DLIVING?), DEMAND_16k/NRIVR/ (did you mean NRIVER?), "
+                      "flat/TCR_ch01.wav (did you mean TCAR?), OFICE/ (did you mean OOFFICE?), zzz.wav")
+    for name in ("DLIVNG.wav", "flat/TCR_ch01.wav", "zzz.wav"):
+        (d / name).unlink()
+    for name in ("OFICE", "DEMAND_16k"):
+        shutil.rmtree(d / name)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a folder of DEMAND's names alone: no warning
+        assert sorted(load_demand(d)) == ["domestic", "street", "transportation"]
+
+
+def test_a_demand_folder_without_the_category_is_refused_by_the_option_that_named_it(tmp_path: Path) -> None:
+    write(tmp_path / "d" / "STRAFFIC" / "ch01.wav", 0.3, 16_000, 1, 0.5)
+    check_demand_covers(tmp_path / "d", "street")
+    check_demand_covers(tmp_path / "d", "white")  # DEMAND has no white: the stand-in is the only one
+    with pytest.raises(ValueError, match=r"^--demand .*d holds no office recording \(OOFFICE, OHALLWAY, OMEETING\), "
+                                         "so its noise would be the synthetic stand-in; add one, or drop --demand"):
+        check_demand_covers(tmp_path / "d", "office")
+    bank = NoiseBank.create(np.random.default_rng(0), 0.5, tmp_path / "d")
+    check_demand_covers(tmp_path / "d", "street", bank=bank)  # the bank's sources answer
+    with pytest.raises(ValueError, match=r"^demand=.*d holds no office recording .*; add one, or drop demand= to"):
+        check_demand_covers(tmp_path / "d", "office", option="demand=", bank=bank)
 
 
 def test_bank_from_demand_falls_back_to_synthetic(tmp_path: Path) -> None:

@@ -352,6 +352,34 @@ def test_unusual_datasets_are_noted_before_training_or_evaluation(capsys):
     assert "holds street noise at 0 dB already, so the grid's clean column is that noise" in capsys.readouterr().out
 
 
+def test_a_negative_number_in_any_notation_is_an_options_value(tmp_path, capsys):
+    """argparse before Python 3.14 took -1e1 for an option ("--snr: expected one argument"), so that
+    --snr -1e1 needed --snr=-1e1; an option of several numbers cannot take that form: the error
+    says how to write the number."""
+    from terrain_gym.cli import build_parser
+
+    parser = build_parser()
+    for argv, snr in ((["audio", "--terrain", "cobble", "--noise", "white", "--snr", "-1e1"], -10.0),
+                      (["generate", "--out", "d", "--hours", "1", "--noise", "street", "--snr", "-2.5E+1"], -25.0),
+                      (["render-traces", "--data", "d", "--out", "e", "--noise", "street", "--snr", "-1_0"], -10.0),
+                      (["record", "--noise", "street", "--snr", "-1e-1"], -0.1),
+                      (["audio", "--terrain", "cobble", "--snr", "-10"], -10.0),
+                      (["audio", "--terrain", "cobble", "--snr=-1e1"], -10.0)):
+        assert parser.parse_args(argv).snr == snr, argv
+    args = parser.parse_args(["train-classifier", "--data", "d", "--out", "o.pt", "--snr-mean", "-5e0",
+                              "--ego-noise-db", "-6", "1e1"])
+    assert args.snr_mean == -5.0 and args.ego_noise_db == [-6.0, 10.0]
+    assert parser.parse_args(["evaluate-classifier", "--checkpoint", "c.pt", "--data", "d", "--snr-grid"]).snr_grid
+    with pytest.raises(SystemExit) as caught:
+        parser.parse_args(["train-classifier", "--data", "d", "--out", "o.pt", "--ego-noise-db", "-6e0", "16"])
+    err = capsys.readouterr().err
+    assert caught.value.code == 2 and "expected 2 arguments (-6e0 reads as an option here, not as a number: write it as -6)" in err
+    # Taken as a value, a non-finite SNR meets the option's own check, which names it.
+    out = tmp_path / "x.wav"
+    assert main(["audio", "--terrain", "cobble", "--noise", "white", "--snr", "-inf", "--out", str(out)]) == 2
+    assert "needs a finite SNR in dB (--snr, snr_db=)" in capsys.readouterr().err and not out.exists()
+
+
 def test_help_shows_the_defaults_its_text_does_not(capsys):
     with pytest.raises(SystemExit):
         main(["train-classifier", "--help"])

@@ -31,9 +31,11 @@ nominal); sample rates are in Hz.
 
 from __future__ import annotations
 
+import difflib
 import functools
 import math
 import os
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -1010,11 +1012,64 @@ def _demand_files(folder: str | os.PathLike[str], channel: str = "ch01") -> dict
                         best = (key, p)
         if best is not None:
             found[rec] = best[1]
+    passed_over = _named_after_none(root, level1)
     if not found:
         raise ValueError(f"no DEMAND recordings in {root}: expected subfolders or WAV files named "
                          f"after the DEMAND environments ({expected}), e.g. "
-                         f"{root}/DKITCHEN/ch01.wav or {root}/DKITCHEN.wav")
+                         f"{root}/DKITCHEN/ch01.wav or {root}/DKITCHEN.wav"
+                         + (f"; named after none: {_listed(passed_over)}" if passed_over else ""))
+    if passed_over:  # a misspelt DKITCHN.wav was skipped without a word (only demand_sha256 showed it)
+        warnings.warn(f"DEMAND folder {root}: {_listed(passed_over)} {'is' if len(passed_over) == 1 else 'are'} "
+                      f"named after no DEMAND recording, so not read; rename each to a DEMAND name ({expected}), "
+                      f"e.g. {root}/DKITCHEN/ch01.wav or {root}/DKITCHEN.wav, or move it out of the folder",
+                      stacklevel=1)  # this line: shown once, however many of a command's steps search the folder
     return found
+
+
+def _named_after_none(root: Path, level1: Sequence[Path]) -> list[str]:
+    """What :func:`_demand_files` passes over in ``root`` for want of a DEMAND name, each with the
+    nearest DEMAND name where one is close (``"DKITCHN.wav (did you mean DKITCHEN?)"``): WAV files
+    at its top level and in its subfolders of flat files (``wavs/DLIVNG.wav``), and folders of WAVs
+    (``KITCHEN/``, ``DKITCHEN_16k/DKITCHN/``: their files are channels, named ``ch01.wav``...).
+    Hidden files (macOS's ``._DKITCHEN.wav``) are left out."""
+    def named(name: str) -> bool:
+        return any(_matches(name, rec) >= 0 for rec in DEMAND_RECORDINGS)
+
+    def wavs(d: Path) -> list[Path]:
+        return sorted((p for p in d.iterdir() if _is_wav(p) and not p.name.startswith(".")),
+                      key=lambda p: p.name.lower())
+
+    def subdirs(d: Path) -> list[Path]:
+        return sorted((p for p in d.iterdir() if p.is_dir() and not p.name.startswith(".")),
+                      key=lambda p: p.name.lower())
+
+    skipped: list[tuple[Path, str]] = [(p, p.stem) for p in wavs(root) if not named(p.stem)]
+    for d in (d for d in level1 if not d.name.startswith(".")):
+        held = wavs(d)
+        if named(d.name) and held:  # a recording's folder: its files are the channels
+            continue
+        if any(named(p.stem) for p in held):  # a folder of flat files: the odd ones out
+            skipped += [(p, p.stem) for p in held if not named(p.stem)]
+        elif held:  # the channels of an unnamed recording
+            skipped.append((d, d.name))
+        skipped += [(e, e.name) for e in subdirs(d) if not named(e.name) and wavs(e)]
+    near, other = [], []
+    for path, name in skipped:
+        shown = path.relative_to(root).as_posix() + ("/" if path.is_dir() else "")
+        head = name.upper().split("_")[0]  # DKITCHN_ch01: its recording's part
+        close = (difflib.get_close_matches(name.upper(), DEMAND_RECORDINGS, n=1)
+                 or difflib.get_close_matches(head, DEMAND_RECORDINGS, n=1))
+        if close:
+            near.append(f"{shown} (did you mean {close[0]}?)")
+        else:
+            other.append(shown)
+    return near + other  # the likely misspellings first: a list cut short keeps them
+
+
+def _listed(names: Sequence[str], shown: int = 5) -> str:
+    """The first ``shown`` of ``names``, and how many more."""
+    more = len(names) - shown
+    return ", ".join(names[:shown]) + (f" and {more} more" if more > 0 else "")
 
 
 MIN_DEMAND_S = 0.2
@@ -1032,16 +1087,21 @@ def _read_recording(path: Path, sample_rate: int, max_seconds: float | None) -> 
     return np.ascontiguousarray(x, dtype=np.float32)
 
 
-def check_demand_covers(folder: str | os.PathLike[str], category: str) -> None:
+def check_demand_covers(folder: str | os.PathLike[str], category: str, *, option: str = "--demand",
+                        bank: NoiseBank | None = None) -> None:
     """Raise ``ValueError`` if the DEMAND ``folder`` holds no recording of ``category`` (one that
     DEMAND has: white has none), instead of letting the synthetic stand-in take its place
     silently; decoding every recording (resampling only its first 50 ms, a second or so less per
-    5-minute recording) also refuses a corrupt, silent or short one now."""
-    found = load_demand(folder, max_seconds=0.05)
-    if DEMAND_CATEGORIES[check_category(category)] and category not in found:
+    5-minute recording) also refuses a corrupt, silent or short one now. ``option`` names the
+    folder's argument in the message (``--demand``, or the environment's ``demand=``). With
+    ``bank``, one made from ``folder``, its :attr:`~NoiseBank.sources` answer and nothing is read."""
+    held = (load_demand(folder, max_seconds=0.05) if bank is None
+            else [c for c, source in bank.sources.items() if source == "demand"])
+    if DEMAND_CATEGORIES[check_category(category)] and category not in held:
+        given = f"{option}{folder}" if option.endswith("=") else f"{option} {folder}"  # demand=/x, --demand /x
         raise ValueError(
-            f"--demand {folder} holds no {category} recording ({', '.join(DEMAND_CATEGORIES[category])}), so its "
-            "noise would be the synthetic stand-in; add one, or drop --demand to use the stand-in knowingly"
+            f"{given} holds no {category} recording ({', '.join(DEMAND_CATEGORIES[category])}), so its noise "
+            f"would be the synthetic stand-in; add one, or drop {option} to use the stand-in knowingly"
         )
 
 

@@ -658,11 +658,12 @@ def _check_bank_unchanged(out: Path, parameters: Mapping[str, Any]) -> None:
 
 
 def _quiet_bank_warnings() -> None:
-    """A worker process's start: the bank's warnings (a stray WAV, a file below 44.1 kHz) were
-    printed by the parent, which loaded the bank first (:func:`_check_inputs`), as ``note:``
-    lines; each spawned worker loading it again printed them once more as Python's
-    ``UserWarning`` with a line of source."""
+    """A worker process's start: the bank's warnings (a stray WAV, a file below 44.1 kHz) and
+    the DEMAND folder's (a file named after no recording) were printed by the parent, which
+    loaded both first (:func:`_check_inputs`), as ``note:`` lines; each spawned worker loading
+    them again printed them once more as Python's ``UserWarning`` with a line of source."""
     warnings.filterwarnings("ignore", message="sample bank ", category=UserWarning)
+    warnings.filterwarnings("ignore", message="DEMAND folder ", category=UserWarning)
 
 
 def _execute(function: Callable[..., dict[str, Any]], jobs: list[tuple[Any, ...]], workers: int,

@@ -18,7 +18,8 @@ from gymnasium import spaces
 
 from terrain_gym.arguments import check_bool, check_seed
 from terrain_gym.audio.microphones import MICROPHONE_CHOICES, MicrophoneSpec, seeded_microphone
-from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, check_snr_db, mix_at_snr
+from terrain_gym.audio.noise import (NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, check_demand_covers, check_snr_db,
+                                     mix_at_snr)
 from terrain_gym.audio.renderer import AcousticRenderer
 from terrain_gym.beliefs import belief_correct, check_belief
 from terrain_gym.courses import (COURSE_WIDTH_M, NAMED_COURSES, Course, Segment, check_course_width, course_definition,
@@ -154,7 +155,8 @@ class SpeedAdaptEnv(gym.Env):
       SNR is set at the microphone's capsule, so the shotgun, which rejects about 10 dB of the
       diffuse noise, records a higher one); ``demand``: a DEMAND folder whose
       recordings replace the synthetic stand-ins of the categories it holds (read once, when
-      the environment is made; white stays synthetic); ``microphone``: ``shotgun`` | ``phone`` |
+      the environment is made; white stays synthetic; a ``noise`` category it holds no recording
+      of is refused, ``aware`` takes those it holds); ``microphone``: ``shotgun`` | ``phone`` |
       ``random`` (a new placement and chain every episode, drawn from its audio seed; the
       episode's microphone is ``episode_microphone``), or a
       :class:`~terrain_gym.audio.microphones.MicrophoneSpec` of your own; ``bank``: the wheels
@@ -222,13 +224,14 @@ class SpeedAdaptEnv(gym.Env):
       ``n_audio_clips`` are refused when the environment is made.
     - v1, terrain-gym 0.21.0: ``bank``, sample-bank wheels; the default (procedural) audio,
       beliefs, physics, rewards and spaces are unchanged.
-    - v1, terrain-gym 0.22.0 to 0.27.0: physics, the procedural audio, the shipped classifiers
+    - v1, terrain-gym 0.22.0 to 0.28.0: physics, the procedural audio, the shipped classifiers
       and rewards are unchanged. Beliefs that numpy would misread (None, a number, complex,
       masked) are refused by what they are, and a stateful belief source given to a second open
       environment is warned about (0.22.0-0.23.0); the sample bank's octave copies are
       anti-aliased (0.24.0: ``bank`` audio above 1x changes); ``course_width_m`` (0.25.0); with
       a ``sim_config`` faster than 1.2 m/s the ``speed_mps`` bounds grow with its top speed
-      (0.27.0: they clipped its speeds at 2 m/s; the default spaces are unchanged).
+      (0.27.0: they clipped its speeds at 2 m/s; the default spaces are unchanged); a ``demand``
+      folder without the ``noise`` category is refused (0.28.0: its stand-in was mixed silently).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": int(round(1.0 / STEP_S))}
@@ -354,6 +357,10 @@ class SpeedAdaptEnv(gym.Env):
         self._noise_bank: NoiseBank | None = (None if noise == "none"
                                               else NoiseBank.create(np.random.default_rng(0x5EED), 10.0, demand,
                                                                     cache=True))  # DEMAND read once per process
+        if demand is not None and noise in NOISE_CATEGORIES and self._noise_bank is not None:
+            # One category the folder lacks is refused, as audio and generate do, not mixed as the stand-in
+            # silently; "aware" takes the categories it holds, as generate --noise aware does.
+            check_demand_covers(demand, noise, option="demand=", bank=self._noise_bank)
 
     def action_to_speed(self, action: np.ndarray) -> float:
         """Target speed (m/s) of an action, one number in [-1, 1] (of any shape holding one);
