@@ -299,6 +299,10 @@ def evaluate_agent(
     # be the stand-in silently), and a grid of them all takes the stand-ins of those it lacks, saying so.
     held = set(load_demand(demand, max_seconds=0.05)) if demand is not None and noises else set()
     lacking = [c for c in noises if DEMAND_CATEGORIES[c] and c not in held] if demand is not None else []
+    if demand is not None and not noises:  # --grid clean, or --conditions of clean ones: it went unused silently
+        warnings.warn(f"--demand {demand} is not used: no condition selected mixes noise (grid {grid}"
+                      f"{', --conditions' if conditions else ''}); select noisy conditions, or drop --demand",
+                      stacklevel=2)
     if lacking:  # said before the first episode, not only in the JSON's noise_sources
         warnings.warn(f"DEMAND folder {demand} holds no recording of {', '.join(lacking)}: the conditions of "
                       f"{'it' if len(lacking) == 1 else 'them'} mix the synthetic stand-in (noise_sources in the "

@@ -65,6 +65,11 @@ def test_evaluate_agent_mixes_a_demand_folder_into_the_noisy_conditions(short_co
     assert result["noise_sources"] == {"domestic": "synthetic"}
     plain, _ = evaluate_agent("slow", episodes=1, grid="full", course=short_course, conditions=lacking)
     assert result["conditions"] == plain["conditions"]  # the stand-in it had before
+    # A folder that no selected condition uses is said to go unused (0.28.0; it was ignored silently).
+    with pytest.warns(UserWarning, match=r"--demand .* is not used: no condition selected mixes noise \(grid quick, "
+                                         r"--conditions\); select noisy conditions, or drop --demand"):
+        evaluate_agent("slow", episodes=1, grid="quick", course=short_course, conditions=["clean/clean"],
+                       demand=street_hum_demand)
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="no DEMAND recordings"):
         evaluate_agent("slow", episodes=1, grid="quick", course=short_course, conditions=names,
