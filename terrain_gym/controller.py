@@ -28,6 +28,13 @@ class PursuitConfig:
     lookahead_m: float = 0.6
     max_yaw_rate_radps: float = 2.0
 
+    def __post_init__(self) -> None:
+        for name, value in (("lookahead_m", self.lookahead_m), ("max_yaw_rate_radps", self.max_yaw_rate_radps)):
+            # 0 or less steered at the robot's own position or turned it away from the path
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)) or not (
+                    math.isfinite(value) and value > 0):
+                raise ValueError(f"PursuitConfig.{name} must be a positive finite number, got {value!r}")
+
 
 class Polyline:
     """A path as plain-float waypoints, for per-step queries cheaper than small numpy calls.

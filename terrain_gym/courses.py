@@ -222,7 +222,9 @@ def course_definition(course: str | Path | Iterable[Any]) -> tuple[str, tuple[Se
                                     and (course.endswith(".json") or Path(course).is_file())):
         path = Path(course)
         try:
-            data = json.loads(path.read_text())
+            # utf-8-sig: a byte-order mark (Notepad, PowerShell 5's Out-File) was "not valid JSON", and
+            # the locale's encoding read the file on Windows
+            data = json.loads(path.read_text(encoding="utf-8-sig"))
         except FileNotFoundError:
             raise ValueError(f"course file {str(path)!r} does not exist") from None
         except OSError as err:  # a folder, an unreadable file: was a bare "[Errno 21] Is a directory", exit 1

@@ -11,7 +11,7 @@ import numpy as np
 from scipy.signal import butter, sosfiltfilt
 
 from terrain_gym.courses import Course
-from terrain_gym.simulator import SimConfig, TerrainSimulator
+from terrain_gym.simulator import MIN_ARRIVING_SPEED_MPS, SimConfig, TerrainSimulator, check_speed
 from terrain_gym.terrains import TERRAIN_NAMES
 from terrain_gym.trace import ContactTrace
 
@@ -53,19 +53,34 @@ def drive_course(
     """Drive ``course`` at ``speed_mps`` from start to finish and return the contact trace.
 
     Stops when the robot reaches the end or after ``max_time_s`` (default: three times the
-    nominal travel time plus 10 s). ``on_progress`` receives the fraction of the path done.
+    nominal travel time plus 10 s). Without ``max_time_s`` the speed must be at least
+    :data:`~terrain_gym.simulator.MIN_ARRIVING_SPEED_MPS` (0.05 m/s), as ``terrain-gym drive``'s
+    ``--speed``; give ``max_time_s`` to drive slower or stand still. ``on_progress`` receives the
+    fraction of the path done.
     """
     if not isinstance(course, Course):
         raise TypeError(f"drive_course takes a built Course (e.g. make_course({course!r})), got {type(course).__name__}")
-    if max_time_s is not None and not (isinstance(max_time_s, (int, float)) and math.isfinite(max_time_s) and max_time_s > 0):
+    if max_time_s is not None and not (
+            not isinstance(max_time_s, (bool, np.bool_)) and isinstance(max_time_s, (int, float, np.integer, np.floating))
+            and math.isfinite(max_time_s) and max_time_s > 0):
         raise ValueError(f"max_time_s must be a positive number of seconds (or None), got {max_time_s!r}")
+    if max_time_s is None:  # at 0 m/s, 1,630 s of a robot standing on all_terrains, returned as a drive
+        speed = check_speed(speed_mps, (config or SimConfig()).max_speed_mps)
+        if speed < MIN_ARRIVING_SPEED_MPS:
+            raise ValueError(f"drive_course at {speed} m/s: a drive from start to finish needs at least "
+                             f"{MIN_ARRIVING_SPEED_MPS} m/s (the robot would never arrive); give max_time_s= "
+                             "to drive slower or stand still for that long")
     with TerrainSimulator(course, config, gui=gui) as sim:
         sim.set_target_speed(speed_mps)
         limit = max_time_s if max_time_s is not None else 3.0 * course.path_length_m / max(speed_mps, 0.05) + 10.0
         chunk = max(1, int(round(0.25 * sim.config.physics_hz)))
+        # Counted in steps, not against time_s: its sum of 1/240 s steps fell short of 1.0 s, and
+        # max_time_s=1.0 drove 1.25 s (to the next whole chunk after the limit, at best).
+        left = max(1, round(limit * sim.config.physics_hz))
         pieces = []
-        while sim.time_s < limit and not sim.finished:
-            sim.step(chunk)
+        while left > 0 and not sim.finished:
+            sim.step(min(chunk, left))
+            left -= min(chunk, left)
             pieces.append(sim.drain_trace())
             if on_progress is not None:
                 on_progress(min(1.0, sim.progress_m() / course.path_length_m))

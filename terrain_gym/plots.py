@@ -101,8 +101,13 @@ def map_colorbar(fig, mappable, ax, label: str) -> None:
 
 
 def trajectory_figure(course: Course, trace: ContactTrace, path: str | os.PathLike[str], title: str = "") -> None:
-    """Write a PNG: course map with the trajectory coloured by measured speed."""
+    """Write the course map with the trajectory coloured by measured speed, in the format the
+    suffix of ``path`` names (PNG without one)."""
     from matplotlib.collections import LineCollection
+
+    if len(trace) == 0:  # numpy's "a cannot be empty", with the figure left open
+        raise ValueError("trajectory_figure needs a trace of at least one step; this one is empty (drained "
+                         "already, or nothing was stepped since the last drain_trace)")
 
     fig, (ax,) = course_figure(course, dpi=130)
     draw_course(ax, course)

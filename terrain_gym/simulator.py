@@ -71,7 +71,8 @@ class SimConfig:
         half the critical 2*sqrt(k m) for the ~3.4 kg a wheel carries.
     heightfield_stride : physics heightfield spacing in profile samples (4 x 5 mm = 2 cm).
         Each physics height is the maximum of the profile samples of its cell, because a wheel
-        rests on the peaks of a texture finer than the grid.
+        rests on the peaks of a texture finer than the grid. 1, 2 and 4 fit every course (its
+        sides snap to 2 cm); another stride must divide each patch's sides in samples.
     slip_sinkage : let soft terrains bog the robot down (:class:`~terrain_gym.terrains.Sinkage`).
         Off by default so that the dataset generator's recordings stay those of firm driving;
         the environments switch it on.
@@ -98,16 +99,22 @@ class SimConfig:
                     "max_wheel_torque_nm": self.max_wheel_torque_nm, "max_speed_mps": self.max_speed_mps,
                     "max_acceleration_mps2": self.max_acceleration_mps2, "speed_deadband_mps": self.speed_deadband_mps,
                     "tyre_stiffness_n_per_m": self.tyre_stiffness_n_per_m}
-        for name, value in positive.items():
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        for name, value in positive.items():  # True was 1 Hz, 1 N m: a bool is no number here
+            if not (_is_number(value) and math.isfinite(value) and value > 0):
                 raise ValueError(f"SimConfig.{name} must be a positive finite number, got {value!r}")
         for name, value in (("settle_s", self.settle_s), ("spawn_clearance_m", self.spawn_clearance_m),
                             ("tyre_damping_n_s_per_m", self.tyre_damping_n_s_per_m)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+            if not (_is_number(value) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"SimConfig.{name} must be a finite number >= 0, got {value!r}")
         for name, value in (("solver_iterations", self.solver_iterations), ("heightfield_stride", self.heightfield_stride)):
-            if not (isinstance(value, int) and value >= 1):
+            if not (_is_number(value) and isinstance(value, (int, np.integer)) and value >= 1):
                 raise ValueError(f"SimConfig.{name} must be a whole number >= 1, got {value!r}")
+        for name, value in (("cone_friction", self.cone_friction), ("slip_sinkage", self.slip_sinkage)):
+            if not isinstance(value, (bool, np.bool_)):  # "no" was taken as on, or failed in int() at reset
+                raise ValueError(f"SimConfig.{name} must be True or False, got {value!r}")
+        if not isinstance(self.pursuit, PursuitConfig):  # None or a dict: an AttributeError at the first step
+            raise ValueError(f"SimConfig.pursuit must be a PursuitConfig (e.g. PursuitConfig(lookahead_m=0.6)), "
+                             f"got {self.pursuit!r}")
 
     @property
     def dt_s(self) -> float:
@@ -116,6 +123,11 @@ class SimConfig:
     @property
     def control_every(self) -> int:
         return max(1, int(round(self.physics_hz / self.control_hz)))
+
+
+def _is_number(value: object) -> bool:
+    """A real number other than a bool (numpy's scalars included)."""
+    return not isinstance(value, (bool, np.bool_)) and isinstance(value, (int, float, np.integer, np.floating))
 
 
 def check_speed(speed_mps: object, max_speed_mps: float) -> float:
@@ -129,9 +141,11 @@ def check_speed(speed_mps: object, max_speed_mps: float) -> float:
     if not math.isfinite(value):
         raise ValueError(f"speed must be finite, got {speed_mps!r}")
     if not 0.0 <= value <= max_speed_mps:
+        limit = ("the P3-DX's range" if max_speed_mps == SimConfig.max_speed_mps
+                 else "SimConfig.max_speed_mps; the P3-DX's top speed is 1.2 m/s")
         raise ValueError(
             f"speed {value} m/s is outside [0, {max_speed_mps}] m/s "
-            "(the P3-DX's range; reverse driving is not supported)"
+            f"({limit}; reverse driving is not supported)"
         )
     return value
 
@@ -160,11 +174,11 @@ def check_display() -> None:
         return
     display = os.environ.get("DISPLAY")
     if not display:
-        raise RuntimeError("PyBullet's GUI (gui=True, render_mode='human') needs a display and DISPLAY is not set; "
-                           "on a headless machine use render_mode='rgb_array' (the software camera) or run "
-                           "under xvfb-run")
+        raise RuntimeError("PyBullet's GUI (gui=True, render_mode='human', drive --gui) needs a display and DISPLAY "
+                           "is not set; on a headless machine drop it, use render_mode='rgb_array' (the software "
+                           "camera) or run under xvfb-run")
     if _x_display_reachable(display) is False:  # PyBullet would exit the whole process
-        raise RuntimeError(f"PyBullet's GUI (gui=True, render_mode='human') cannot connect to the X display "
+        raise RuntimeError(f"PyBullet's GUI (gui=True, render_mode='human', drive --gui) cannot connect to the X display "
                            f"DISPLAY={display!r}; start that X server (or fix DISPLAY), run under xvfb-run, or "
                            "use render_mode='rgb_array' (the software camera)")
 
@@ -226,10 +240,12 @@ def _max_pool(heights: np.ndarray, stride: int) -> np.ndarray:
     the result takes the maximum of the samples within half a cell of it (edge samples repeated
     beyond the border). Only the nodes' windows are evaluated, not a full-resolution filter.
     """
-    padded = np.pad(heights, stride // 2, mode="edge")
+    half = stride // 2
+    padded = np.pad(heights, half, mode="edge")
     n_x, n_y = ((n - 1) // stride + 1 for n in heights.shape)
-    rows = np.maximum.reduce([padded[j : j + (n_x - 1) * stride + 1 : stride] for j in range(stride + 1)])
-    return np.maximum.reduce([rows[:, j : j + (n_y - 1) * stride + 1 : stride] for j in range(stride + 1)])
+    # 2 * half + 1 samples a node: stride + 1 for the even strides, the sample itself for 1
+    rows = np.maximum.reduce([padded[j : j + (n_x - 1) * stride + 1 : stride] for j in range(2 * half + 1)])
+    return np.maximum.reduce([rows[:, j : j + (n_y - 1) * stride + 1 : stride] for j in range(2 * half + 1)])
 
 
 def _yaw(quat_xyzw: tuple[float, float, float, float]) -> float:
@@ -266,6 +282,7 @@ class TerrainSimulator:
         self.config = config or SimConfig()
         self.geometry = robot_geometry()
         check_drivable(course, self.geometry)
+        _check_stride(course, self.config.heightfield_stride)
         if gui:  # the GUI's start-up messages (OpenGL, X) are its diagnostics: left on
             self._client: BulletClient | None = BulletClient(connection_mode=pybullet.GUI)
         else:
@@ -316,6 +333,9 @@ class TerrainSimulator:
 
     def reset(self) -> None:
         """Rebuild the world from scratch, spawn the robot at the start, settle it.
+
+        The target speed goes back to 0 (call :meth:`set_target_speed` again), the clock to 0 and
+        the recorded snapshots are dropped.
 
         The world is rebuilt (not only the robot moved back) so that a reset simulator and a
         new one run bit-identically: PyBullet keeps warm-start contact caches otherwise.
@@ -449,7 +469,7 @@ class TerrainSimulator:
 
     def run_for(self, seconds: float) -> None:
         """Advance by ``seconds`` of simulated time (rounded to whole physics steps)."""
-        if not (isinstance(seconds, (int, float, np.floating)) and math.isfinite(seconds) and seconds >= 0):
+        if not (_is_number(seconds) and math.isfinite(seconds) and seconds >= 0):  # True was 1 s
             raise ValueError(f"seconds must be a finite time >= 0, got {seconds!r}")
         self.step(int(round(seconds * self.config.physics_hz)))
 
@@ -644,10 +664,17 @@ class TerrainSimulator:
 
     def camera_image(self, width: int = 320, height: int = 240) -> np.ndarray:
         """An RGB frame (``(height, width, 3)`` uint8) from a camera behind and above the robot,
-        drawn by PyBullet's software renderer (no display needed)."""
+        drawn by PyBullet's software renderer (no display needed). ``width`` and ``height`` are
+        pixels, whole numbers from 1 to :data:`MAX_CAMERA_PIXELS` each."""
         if not self.camera:
             raise RuntimeError("this TerrainSimulator was created with camera=False; "
                                "create it with camera=True to take camera images")
+        for name, value in (("width", width), ("height", height)):
+            # a negative or huge size aborted the whole process (std::bad_alloc), 0 divided by zero
+            if not (_is_number(value) and isinstance(value, (int, np.integer)) and 1 <= value <= MAX_CAMERA_PIXELS):
+                raise ValueError(f"camera_image's {name} must be a whole number of pixels from 1 to "
+                                 f"{MAX_CAMERA_PIXELS}, got {value!r}")
+        width, height = int(width), int(height)
         c = self.client
         pos, orn = c.getBasePositionAndOrientation(self._robot)
         yaw = math.degrees(_yaw(orn))
@@ -659,7 +686,13 @@ class TerrainSimulator:
 
     @property
     def finished(self) -> bool:
-        """True once the robot's front is within 0.1 m of the path's end."""
+        """True once the chassis' centre is within 0.355 m of the path's end, along the path
+        (:func:`_finish_distance_m`; its front is then 0.145 m from the end).
+
+        The simulator does not stop the robot there: stepped on, it keeps its target speed and
+        pure pursuit steers it round the path's end point, off the course (``terrain_index`` -1).
+        Check ``finished`` (as :func:`~terrain_gym.drive.drive_course` does), or
+        ``set_target_speed(0)``, to end a drive at the finish."""
         return self.progress_m() >= self.course.path_length_m - _finish_distance_m(self.geometry)
 
 
@@ -669,6 +702,9 @@ FINISH_MARGIN_M = 0.1
 """The robot has finished when its front is this close to the path's end."""
 MIN_DRIVE_M = 0.1
 """The least a course must leave to drive between the spawn and the finish (:func:`check_drivable`)."""
+MAX_CAMERA_PIXELS = 4096
+"""The largest width or height :meth:`TerrainSimulator.camera_image` draws (PyBullet's software
+renderer allocates its buffers whole: a size of 100,000 aborted the process)."""
 
 
 def _spawn_progress_m(g: RobotGeometry) -> float:
@@ -690,6 +726,19 @@ def check_drivable(course: Course, geometry: RobotGeometry | None = None) -> Non
         raise ValueError(f"course {course.name!r} is {course.path_length_m:.2f} m long: the robot spawns "
                          f"{_spawn_progress_m(g):.2f} m into a course and stops {_finish_distance_m(g):.2f} m "
                          f"before its end, so a course needs at least {shortest:.2f} m; lengthen its segments")
+
+
+def _check_stride(course: Course, stride: int) -> None:
+    """Refuse a ``heightfield_stride`` whose grid does not fit a patch: its nodes would stop short
+    of the patch's far edges (a stride of 3 left a 1 m patch's last centimetre without ground)."""
+    for patch in course.patches:
+        samples = [round(side / PROFILE_RESOLUTION_M) for side in patch.size_xy]
+        if any(n % stride for n in samples):
+            spacing = 100 * stride * PROFILE_RESOLUTION_M
+            raise ValueError(f"SimConfig.heightfield_stride={stride} ({spacing:g} cm physics grid) does not fit patch "
+                             f"{patch.index} ({patch.terrain}, {patch.size_xy[0]:.2f} x {patch.size_xy[1]:.2f} m): "
+                             f"its sides must be whole multiples of {spacing:g} cm; use a stride of 1, 2 or 4 (5 mm, "
+                             "1 or 2 cm), which fit every course, or change the course's lengths")
 
 
 def _inside(bounds: tuple[float, float, float, float], x: float, y: float) -> bool:

@@ -118,6 +118,9 @@ def test_unknown_course_name_and_bad_json(tmp_path):
     good = tmp_path / "mine.json"
     good.write_text(json.dumps({"segments": [{"terrain": "wood", "length_m": 2.0}]}))
     assert [p.terrain for p in make_course(str(good)).patches] == ["wood"]
+    # A byte-order mark (Notepad, PowerShell 5's Out-File -Encoding utf8) was "not valid JSON".
+    good.write_bytes(b"\xef\xbb\xbf" + json.dumps([["cobble", 2.0]]).encode())
+    assert [p.terrain for p in make_course(str(good)).patches] == ["cobble"]
     # A 2 KB file of 100 m segments asked for tens of gigabytes at the first reset (6 MB a metre).
     bad.write_text(json.dumps([{"terrain": "wood", "length_m": 100.0, "turn_deg": 0}] * 11))
     with pytest.raises(ValueError, match=r"bad.json': the course is 1,100 m long, beyond the 1,000 m a course may lay"):

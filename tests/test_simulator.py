@@ -262,3 +262,76 @@ def test_a_course_too_short_or_wrong_arguments_are_refused_by_name(tmp_path):
     (tmp_path / "folder.json").mkdir()
     with pytest.raises(ValueError, match=r"course file '.*folder\.json' cannot be read"):
         make_course(tmp_path / "folder.json")
+
+
+def test_settings_of_the_wrong_kind_are_refused_and_numpy_numbers_taken():
+    # True was taken as 1 Hz (the robot flew to 7.7 m), "no" as friction cones on (or failed in
+    # int() at reset), None as the pursuit settings (an AttributeError at the first step).
+    from terrain_gym.controller import PursuitConfig
+
+    for bad, message in (({"physics_hz": True}, "physics_hz must be a positive finite number, got True"),
+                         ({"solver_iterations": True}, "solver_iterations must be a whole number >= 1"),
+                         ({"cone_friction": "no"}, "cone_friction must be True or False, got 'no'"),
+                         ({"slip_sinkage": 1}, "slip_sinkage must be True or False, got 1"),
+                         ({"pursuit": None}, r"pursuit must be a PursuitConfig \(e\.g\. PursuitConfig\(lookahead_m")):
+        with pytest.raises(ValueError, match=f"SimConfig.{message}"):
+            SimConfig(**bad)
+    for bad in ({"lookahead_m": 0.0}, {"max_yaw_rate_radps": -1.0}, {"lookahead_m": math.nan}):
+        with pytest.raises(ValueError, match=f"PursuitConfig.{next(iter(bad))} must be a positive finite number"):
+            PursuitConfig(**bad)
+    # numpy's numbers are numbers (np.int64(20) was "must be a whole number >= 1, got np.int64(20)")
+    cfg = SimConfig(solver_iterations=np.int64(20), heightfield_stride=np.int64(4), physics_hz=np.float32(240.0))
+    with TerrainSimulator(single_patch("asphalt", 2.0), cfg, camera=False) as sim:
+        sim.set_target_speed(0.4)
+        sim.run_for(np.int64(1))
+        assert sim.pending_steps == 240
+        with pytest.raises(ValueError, match="seconds must be a finite time >= 0, got True"):
+            sim.run_for(True)  # 1 s before
+    slower = SimConfig(max_speed_mps=0.5)
+    with TerrainSimulator(single_patch("asphalt", 2.0), slower, camera=False) as sim, pytest.raises(
+            ValueError, match=r"outside \[0, 0\.5\] m/s \(SimConfig\.max_speed_mps"):
+        sim.set_target_speed(0.6)  # "the P3-DX's range" before, which is 1.2 m/s
+
+
+def test_a_heightfield_stride_must_fit_the_patches():
+    # A stride of 1 (the 5 mm profile itself) failed in numpy ("inhomogeneous shape"); one of 3
+    # built a 1 m patch's ground 1 cm short, silently.
+    from scipy.ndimage import maximum_filter
+
+    from terrain_gym.simulator import _max_pool
+
+    heights = np.random.default_rng(1).normal(size=(4 * 6 + 1, 4 * 3 + 1))
+    assert np.array_equal(_max_pool(heights, 1), heights)
+    assert np.array_equal(_max_pool(heights, 2), maximum_filter(heights, size=3, mode="nearest")[::2, ::2])
+    with TerrainSimulator(single_patch("cobble", 1.0), SimConfig(heightfield_stride=1), camera=False) as sim:
+        sim.set_target_speed(0.4)
+        sim.step(120)
+        assert sim.drain_trace().in_contact.all()
+    with pytest.raises(ValueError, match=r"heightfield_stride=3 \(1\.5 cm physics grid\) does not fit patch 0 "
+                                         r"\(cobble, 1\.00 x 1\.60 m\).*use a stride of 1, 2 or 4"):
+        TerrainSimulator(single_patch("cobble", 1.0), SimConfig(heightfield_stride=3))
+    TerrainSimulator(single_patch("cobble", 1.2), SimConfig(heightfield_stride=8), camera=False).close()  # 4 cm fits
+
+
+@pytest.mark.parametrize("size", [(-1, 10), (0, 0), (10, 0), (10.5, 10), (True, 10), ("a", 10), (100_000, 10)])
+def test_camera_image_sizes_are_refused_by_name(size):
+    # (-1, 10) and (100000, 10) aborted the whole process (std::bad_alloc), (0, 0) divided by zero.
+    with TerrainSimulator(single_patch("asphalt", 2.0)) as sim:
+        with pytest.raises(ValueError, match=r"camera_image's (width|height) must be a whole number of pixels from 1 to 4096"):
+            sim.camera_image(*size)
+        assert sim.camera_image(np.int64(8), 6).shape == (6, 8, 3)
+
+
+def test_drive_course_refuses_a_speed_that_never_arrives_and_stops_at_max_time():
+    from terrain_gym.drive import drive_course
+
+    course = single_patch("wood", 2.0)
+    # At 0 m/s it returned 70 s of a robot standing still (1,630 s on all_terrains).
+    with pytest.raises(ValueError, match=r"drive_course at 0\.0 m/s: .* needs at least 0\.05 m/s .* give max_time_s="):
+        drive_course(course, 0.0)
+    assert len(drive_course(course, 0.0, max_time_s=0.5)) == 120  # standing still for a while, when asked
+    # max_time_s=1.0 drove 1.25 s: the sum of 240 steps of 1/240 s is under 1.0
+    assert len(drive_course(course, 0.3, max_time_s=1.0)) == 240
+    assert len(drive_course(course, 0.3, max_time_s=np.float32(0.3))) == 72
+    with pytest.raises(ValueError, match="max_time_s must be a positive number of seconds"):
+        drive_course(course, 0.3, max_time_s=True)

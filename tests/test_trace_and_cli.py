@@ -398,3 +398,14 @@ def test_a_trace_takes_rows_given_as_any_sequence():
     for rows in ([0, 3], (0, 3), range(0, 4, 3), np.array([0, 3])):
         assert trace[rows].time_s.tolist() == [0.0, 3.0]
     assert len(trace[(True, False, False, True, False)]) == 2
+
+
+def test_a_trajectory_figure_of_an_empty_trace_is_refused_by_name(tmp_path):
+    # numpy's "a cannot be empty" before, from inside the speed smoothing, with the figure left open
+    from terrain_gym.courses import make_course
+    from terrain_gym.plots import trajectory_figure
+    from terrain_gym.trace import empty_trace
+
+    with pytest.raises(ValueError, match="trajectory_figure needs a trace of at least one step; this one is empty"):
+        trajectory_figure(make_course("all_terrains"), empty_trace(), tmp_path / "map.png")
+    assert not (tmp_path / "map.png").exists()
