@@ -538,12 +538,13 @@ def _check_resumable(previous: Any, cfg: TrainConfig, last_path: Path, data_id: 
 
 def _versions() -> dict[str, Any]:
     """The machine and libraries of a training run: ``bench.machine_info``'s (as the benchmarks and
-    evaluate-agent record it), with torch's and scipy's versions."""
+    evaluate-agent record it; PyBullet's, which the classifier never uses, left out), with torch's
+    and scipy's versions."""
     import scipy
 
     from terrain_gym.bench import machine_info
 
-    return {**machine_info(), "torch": torch.__version__, "scipy": scipy.__version__}
+    return {**machine_info(physics=False), "torch": torch.__version__, "scipy": scipy.__version__}  # no pybullet banner
 
 
 def _check_threads(previous: Any, cfg: TrainConfig, last_path: Path, threads: int) -> None:

@@ -74,6 +74,9 @@ def check_bool(value: object, what: str, *, numpy: bool = False) -> bool:
 _PLAIN_NEGATIVE = re.compile(r"-\d+|-\d*\.\d+")
 """The forms of negative number that argparse takes for values before Python 3.14 (-10, -1.5)."""
 
+_MISSING_VALUE = re.compile(r"expected (one|at most one|at least one|\d+) arguments?")
+"""argparse's errors for an option short of its values, the error a misread number makes."""
+
 
 def _negative_number(word: str) -> bool:
     """Whether ``word`` is a negative number as ``float()`` reads it (``-1e1``, ``-1_000``, ``-inf``)."""
@@ -96,22 +99,22 @@ class ArgumentParser(argparse.ArgumentParser):
     the number. The subparsers of ``add_subparsers()`` are of this class too (argparse's default)."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
-        self._takes_one: set[str] = set()  # first: argparse's __init__ adds -h through add_argument
         self._words: list[str] = []
         super().__init__(*args, **kwargs)
 
-    def add_argument(self, *args: Any, **kwargs: Any) -> argparse.Action:
-        action = super().add_argument(*args, **kwargs)
-        if action.option_strings and action.nargs in (None, "?"):  # store, append: one value
-            self._takes_one.update(action.option_strings)
-        return action
+    def _takes_one(self) -> set[str]:
+        """The option strings of the options that take one value (store, append; nargs "?"): from
+        the parser's table, which also holds those added through an argument group, a mutually
+        exclusive group or ``parents=`` (none of which calls this class's ``add_argument``)."""
+        return {name for name, action in self._option_string_actions.items() if action.nargs in (None, "?")}
 
     def parse_known_args(self, args: Sequence[str] | None = None,  # type: ignore[override]  # one for
                          namespace: Any = None) -> tuple[Any, list[str]]:  # typeshed's three overloads
         words = sys.argv[1:] if args is None else list(args)
+        takes_one = self._takes_one()
         joined: list[str] = []
         for word in words:
-            if ("--" not in joined and joined and joined[-1] in self._takes_one
+            if ("--" not in joined and joined and joined[-1] in takes_one
                     and _negative_number(word)):  # after "--", words are positionals
                 joined[-1] = f"{joined[-1]}={word}"
             else:
@@ -120,9 +123,12 @@ class ArgumentParser(argparse.ArgumentParser):
         return super().parse_known_args(joined, namespace)
 
     def error(self, message: str) -> NoReturn:
-        misread = [w for w in self._words if _negative_number(w) and not _PLAIN_NEGATIVE.fullmatch(w)
+        # Only where an option lacked its value ("expected one argument", "expected 2 arguments"):
+        # after "--" a word is a positional, and an unknown command or argument is another mistake.
+        words = self._words[:self._words.index("--")] if "--" in self._words else self._words
+        misread = [w for w in words if _negative_number(w) and not _PLAIN_NEGATIVE.fullmatch(w)
                    and sys.version_info < (3, 14)]  # 3.14's argparse takes every form for a number
-        if misread:  # the value of an option of several numbers (--ego-noise-db -6e0 16), say
+        if misread and _MISSING_VALUE.search(message):  # an option of several numbers (--ego-noise-db -6e0 16), say
             try:
                 number = Decimal(misread[0])
                 plain = format(number, "f") if number.is_finite() else ""  # -1e1: -10; -inf has no such form

@@ -68,19 +68,25 @@ def python_speed_mops(seconds: float = 0.2, repeats: int = 3) -> float:
     return round(best, 1)
 
 
-def machine_info() -> dict[str, Any]:
+def machine_info(physics: bool = True) -> dict[str, Any]:
+    """The machine and the libraries the timings depend on; ``physics=False`` leaves PyBullet's
+    API version out (and PyBullet unimported: its import prints "pybullet build time" on the C
+    library's stdout), for a record of code that never simulates (classifier training)."""
     import numpy
-    import pybullet
 
-    return {
+    info = {
         "machine": platform.machine(),
         "processor": platform.processor() or platform.machine(),
         "cpu_model": cpu_model(),
         "cpu_count": os.cpu_count(),
         "python": sys.version.split()[0],
         "numpy": numpy.__version__,
-        "pybullet_api": pybullet.getAPIVersion(),
     }
+    if physics:
+        import pybullet
+
+        info["pybullet_api"] = pybullet.getAPIVersion()
+    return info
 
 
 def run_benchmarks(quick: bool = False, only: list[str] | None = None,

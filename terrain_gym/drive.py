@@ -156,16 +156,18 @@ def left_out_terrains(course: Course, trace: ContactTrace, stats: list[TerrainSt
     patch too short (or too curved) for a steady stretch, or one the robot never had both wheels on."""
     shown = {s.terrain for s in stats}
     dt = float(np.median(np.diff(trace.time_s))) if len(trace) >= 2 else 0.0
+    skip = round(settle_s / dt) if dt > 0 else 0  # the rows steady_mask drops after each entry
     out: dict[str, str] = {}
     for k in sorted({patch.terrain_index for patch in course.patches}):
         if TERRAIN_NAMES[k] in shown:
             continue
         both = np.concatenate([[0], np.all(trace.terrain_index == k, axis=1).astype(np.int8), [0]])
         edges = np.flatnonzero(np.diff(both))
-        longest = float(np.max(edges[1::2] - edges[::2]) * dt) if len(edges) else 0.0
-        if longest <= 0.0:
+        rows = int(np.max(edges[1::2] - edges[::2])) if len(edges) else 0
+        longest = rows * dt
+        if rows == 0:
             why = "never under both wheels (the drive ended before it, or it is crossed at a turn)"
-        elif longest <= settle_s:
+        elif rows <= skip:  # in rows, as steady_mask counts (3 rows of 0.1 s made 0.30000000000000027 s, over 0.3)
             why = (f"both wheels on it for at most {longest:.2f} s at a time; its figures need more than {settle_s:g} s "
                    "after entering it: a longer patch or a lower speed")
         else:  # long enough, but the controller's speed ramp lasted all the while

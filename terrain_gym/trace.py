@@ -97,10 +97,12 @@ class ContactTrace:
     def __len__(self) -> int:
         return int(self.time_s.shape[0])
 
-    def __getitem__(self, index: slice | np.ndarray | Sequence[int]) -> "ContactTrace":
-        """Rows ``index`` (a slice or a boolean/integer mask) as a new trace."""
+    def __getitem__(self, index: int | slice | np.ndarray | Sequence[int]) -> "ContactTrace":
+        """Rows ``index`` (a slice, a boolean/integer mask, or one row's number) as a new trace."""
         if isinstance(index, tuple):  # numpy reads a tuple as one index per axis, not as rows
             index = list(index)
+        elif isinstance(index, (int, np.integer)) and not isinstance(index, (bool, np.bool_)):
+            index = [int(index)]  # a trace of that one row: trace[5] gave scalars, whose len() raised IndexError
         return ContactTrace(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
 
     def check_finite(self) -> None:

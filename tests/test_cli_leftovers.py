@@ -147,3 +147,27 @@ def test_drive_names_the_terrains_its_table_leaves_out(tmp_path, capsys):
     assert re.search(r"not in the table: asphalt: the speed was still ramping while on it", printed)
     summary = json.loads((out / "drive_summary.json").read_text())
     assert [row["terrain"] for row in summary["terrains"]] == ["cobble"] and sorted(summary["left_out"]) == ["asphalt", "wood"]
+
+
+def test_left_out_terrains_count_rows_as_the_table_does():
+    """A run of exactly the settling rows has no steady row: "too short", not "still ramping" (at
+    a constant commanded speed), however the clock's floats sum: 3 rows of 0.1 s came to
+    0.30000000000000027 s, over a 0.3 s settle, where steady_mask counts round(0.3 / 0.1) rows."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from terrain_gym.drive import left_out_terrains, steady_mask
+    from terrain_gym.terrains import TERRAIN_NAMES
+
+    class Trace(SimpleNamespace):
+        def __len__(self) -> int:
+            return len(self.time_s)
+
+    index = np.zeros((30, 2), dtype=np.int64)
+    index[10:13] = 3  # 3 rows with both wheels on terrain 3
+    trace = Trace(time_s=np.arange(30) * 0.1, terrain_index=index, commanded_speed_mps=np.full(30, 0.6))
+    assert not steady_mask(trace, 3, 0.3).any()
+    course = SimpleNamespace(patches=[SimpleNamespace(terrain_index=0), SimpleNamespace(terrain_index=3)])
+    why = left_out_terrains(course, trace, [SimpleNamespace(terrain=TERRAIN_NAMES[0])], settle_s=0.3)
+    assert list(why) == [TERRAIN_NAMES[3]] and why[TERRAIN_NAMES[3]].startswith("both wheels on it for at most 0.30 s")

@@ -135,3 +135,13 @@ def test_record_mixes_a_demand_folders_noise(tmp_path):
                  "--demand", str(tmp_path / "demand"), "--frame-every", "0", "--out", str(out), "--quiet"]) == 0
     summary = json.loads((out / "episode.json").read_text())
     assert summary["demand"] == str(tmp_path / "demand") and summary["noise"] == "street"
+
+
+def test_record_refuses_a_demand_folder_without_its_category_in_the_cli_words(tmp_path, capsys, street_hum_demand):
+    # The environment's refusal named "demand=dem" and "drop demand=" to a user who typed --demand.
+    out = tmp_path / "rec"
+    assert main(["record", "--noise", "domestic", "--snr", "0", "--demand", str(street_hum_demand),
+                 "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert f"--demand {street_hum_demand} holds no domestic recording" in err and "drop --demand" in err
+    assert "demand=" not in err and not out.exists()

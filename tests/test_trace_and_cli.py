@@ -398,6 +398,8 @@ def test_a_trace_takes_rows_given_as_any_sequence():
     for rows in ([0, 3], (0, 3), range(0, 4, 3), np.array([0, 3])):
         assert trace[rows].time_s.tolist() == [0.0, 3.0]
     assert len(trace[(True, False, False, True, False)]) == 2
+    # One row's number: a trace of that row (0.28.0; trace[3] was a trace of scalars whose len() raised).
+    assert len(trace[3]) == 1 and trace[np.int64(-2)].time_s.tolist() == [3.0]
 
 
 def test_a_trajectory_figure_of_an_empty_trace_is_refused_by_name(tmp_path):

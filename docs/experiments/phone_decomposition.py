@@ -91,8 +91,9 @@ def main() -> None:
             out = Path(tmp) / "rendered"
             render_traces(source, out, mic="phone")
             result = evaluate_checkpoint(args.checkpoint, out)
-            print(f"{name:48s} {100 * result['accuracy']:11.1f} % {100 * result['within_terrain']['accuracy']:17.1f} %",
-                  flush=True)
+            within = result["within_terrain"]["accuracy"]  # None: no window within one terrain (0.28.0)
+            print(f"{name:48s} {100 * result['accuracy']:11.1f} % "
+                  + (f"{'-':>17s}  " if within is None else f"{100 * within:17.1f} %"), flush=True)
             shutil.rmtree(out)  # the next variant renders afresh
 
 

@@ -47,6 +47,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 def _cmd_record(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from terrain_gym.audio.noise import NOISE_CATEGORIES, NoiseBank, check_demand_covers
     from terrain_gym.audio.wavio import write_wav
     from terrain_gym.envs.figures import belief_timeline, trajectory_map
     from terrain_gym.envs.rollout import constant_speed, run_episode
@@ -60,6 +61,11 @@ def _cmd_record(args: argparse.Namespace) -> int:
     from terrain_gym.simulator import check_arriving_speed
 
     check_arriving_speed(args.speed, "an episode")  # before the environment is made (at 0: 300 s of WAV standing still)
+    if args.demand is not None and args.noise in NOISE_CATEGORIES:
+        # A folder without the category, refused as audio and generate refuse it, in the CLI's words
+        # (--demand; the environment's say demand=); the folder is read once, the environment's bank reuses it.
+        check_demand_covers(args.demand, args.noise,
+                            bank=NoiseBank.create(np.random.default_rng(0), 1.0, args.demand, cache=True))
     env = gym.make(SPEED_ADAPT_ENV_ID, course=args.course, course_seed=args.course_seed,
                    course_width_m=args.course_width, belief_source=args.belief_source,
                         noise=args.noise, snr_db=args.snr, microphone=args.mic, bank=args.bank, demand=args.demand,
