@@ -464,6 +464,24 @@ def test_demand_files_named_after_no_recording_are_warned_about(tmp_path: Path) 
         assert sorted(load_demand(d)) == ["domestic", "street", "transportation"]
 
 
+def test_demand_sound_files_that_are_not_wav_are_named(tmp_path: Path) -> None:
+    # Only WAVs are read; a DKITCHEN.flac was passed over without a word (0.28.0).
+    import soundfile as sf
+
+    d = tmp_path / "d"
+    write(d / "STRAFFIC" / "ch01.wav", 0.3, 16_000, 1, 0.5)
+    d.joinpath("DKITCHEN").mkdir()
+    sf.write(str(d / "DKITCHEN" / "ch01.flac"), np.zeros(4_800, dtype=np.float32), 16_000)
+    with pytest.warns(UserWarning, match=r"DEMAND folder .*d: DKITCHEN/ch01\.flac is not WAV, so not read \(only "
+                                         r"\.wav files are\); convert to WAV to use it"):
+        assert sorted(load_demand(d)) == ["street"]
+    shutil.rmtree(d / "STRAFFIC")
+    with pytest.raises(ValueError, match=r"no DEMAND recordings in .*; not WAV files, which alone are read: "
+                                         r"DKITCHEN/ch01\.flac"), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        load_demand(d)
+
+
 def test_a_demand_folder_without_the_category_is_refused_by_the_option_that_named_it(tmp_path: Path) -> None:
     write(tmp_path / "d" / "STRAFFIC" / "ch01.wav", 0.3, 16_000, 1, 0.5)
     check_demand_covers(tmp_path / "d", "street")

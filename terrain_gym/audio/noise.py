@@ -1013,17 +1013,30 @@ def _demand_files(folder: str | os.PathLike[str], channel: str = "ch01") -> dict
         if best is not None:
             found[rec] = best[1]
     passed_over = _named_after_none(root, level1)
+    other_audio = [q.relative_to(root).as_posix() for d in (root, *level1, *level2) for q in sorted(d.iterdir())
+                   if q.suffix.lower() in OTHER_AUDIO_SUFFIXES and q.is_file() and not q.name.startswith(".")]
     if not found:
         raise ValueError(f"no DEMAND recordings in {root}: expected subfolders or WAV files named "
                          f"after the DEMAND environments ({expected}), e.g. "
                          f"{root}/DKITCHEN/ch01.wav or {root}/DKITCHEN.wav"
-                         + (f"; named after none: {_listed(passed_over)}" if passed_over else ""))
+                         + (f"; named after none: {_listed(passed_over)}" if passed_over else "")
+                         + (f"; not WAV files, which alone are read: {_listed(other_audio)}" if other_audio else ""))
+    if other_audio:  # a DKITCHEN.flac was passed over without a word
+        warnings.warn(f"DEMAND folder {root}: {_listed(other_audio)} {'is' if len(other_audio) == 1 else 'are'} "
+                      "not WAV, so not read (only .wav files are); convert to WAV to use "
+                      f"{'it' if len(other_audio) == 1 else 'them'}, or move {'it' if len(other_audio) == 1 else 'them'} "
+                      "out of the folder", stacklevel=1)  # this line: shown once a process, as below
     if passed_over:  # a misspelt DKITCHN.wav was skipped without a word (only demand_sha256 showed it)
         warnings.warn(f"DEMAND folder {root}: {_listed(passed_over)} {'is' if len(passed_over) == 1 else 'are'} "
                       f"named after no DEMAND recording, so not read; rename each to a DEMAND name ({expected}), "
                       f"e.g. {root}/DKITCHEN/ch01.wav or {root}/DKITCHEN.wav, or move it out of the folder",
                       stacklevel=1)  # this line: shown once, however many of a command's steps search the folder
     return found
+
+
+OTHER_AUDIO_SUFFIXES = (".flac", ".ogg", ".oga", ".opus", ".mp3", ".m4a", ".aif", ".aiff", ".w64", ".rf64")
+"""Sound files a DEMAND folder may hold that it does not read (its recordings are WAVs, read as
+such): each is named in a warning rather than passed over."""
 
 
 def _named_after_none(root: Path, level1: Sequence[Path]) -> list[str]:
