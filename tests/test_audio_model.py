@@ -8,7 +8,7 @@ from scipy.signal import welch
 
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.clips import record_terrain
-from terrain_gym.audio.controls import CONTROL_HOP, lerp, path_heights
+from terrain_gym.audio.controls import CONTROL_HOP, lerp, path_heights, upsample
 from terrain_gym.audio.microphones import seeded_microphone
 from terrain_gym.audio.procedural import MotorVoice, WheelVoice, parallel_sos, resonator
 from terrain_gym.audio.renderer import AcousticRenderer
@@ -294,6 +294,49 @@ def test_parallel_bank_as_one_cascade_matches_the_sum():
     x[[0, 7000]] = [1.0, -0.5]
     reference = sum(g * lfilter(b, a, x) for b, a, g in sections)
     assert np.abs(sosfilt(parallel_sos(sections), x) - reference).max() < 1e-3 * np.abs(reference).max()
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_upsample_is_bit_for_bit_the_broadcast_interpolation(dtype):
+    # upsample builds whole-length arrays instead of broadcasting; the samples must not change.
+    points = np.random.default_rng(4).standard_normal(300).astype(dtype)
+    frac = np.arange(CONTROL_HOP, dtype=dtype) / dtype(CONTROL_HOP)
+    expected = (points[:-1, None] + (points[1:, None] - points[:-1, None]) * frac).ravel()
+    for _ in range(2):  # the second call reads the cached fractions
+        got = upsample(points)
+        assert got.dtype == expected.dtype and np.array_equal(got, expected)
+    assert upsample(points[:1]).shape == (0,)
+
+
+def test_delay_added_in_place_is_the_delayed_signal_added():
+    from terrain_gym.audio.renderer import _Delay
+
+    rng = np.random.default_rng(6)
+    for samples in (0, 5, 45):
+        joined, added = _Delay(samples), _Delay(samples)
+        for n in (3, 5, 44, 45, 46, 200, 1):  # chunks shorter than, as long as and longer than the delay
+            x, out = rng.standard_normal(n).astype(np.float32), rng.standard_normal(n).astype(np.float32)
+            want = out + np.float32(0.7) * joined.run(x.copy())
+            added.add_to(out, 0.7, x)
+            assert np.array_equal(out, want)
+            assert np.array_equal(added.tail, joined.tail)
+
+
+def test_carried_sosfilt_is_scipys_bit_for_bit(monkeypatch):
+    from scipy.signal import butter, sosfilt
+
+    from terrain_gym.audio import filters
+
+    sos = np.concatenate([butter(2, 0.01, btype="highpass", output="sos"), butter(4, 0.3, output="sos")])
+    x = np.random.default_rng(5).standard_normal(3000).astype(np.float32)
+    want, want_zi = sosfilt(sos, x.astype(np.float64), zi=np.full((3, 2), 0.01))
+    assert filters._KERNEL is not None  # scipy's kernel found (else the fallback below is all there is)
+    for kernel in (filters._KERNEL, None):  # the kernel, and the public function where it is missing
+        monkeypatch.setattr(filters, "_KERNEL", kernel)
+        zi = np.full((3, 2), 0.01)
+        y, z = filters.sosfilt_carried(sos, x, zi)
+        assert np.array_equal(y, want) and np.array_equal(z, want_zi)
+        assert np.array_equal(zi, np.full((3, 2), 0.01))  # the state passed in is left as it was
 
 
 def test_microphones_differ_as_documented():

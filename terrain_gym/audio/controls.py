@@ -14,6 +14,7 @@ piece or in consecutive chunks gives bit-identical control points.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -80,7 +81,7 @@ class ControlBlock:
 def upsample(points: np.ndarray) -> np.ndarray:
     """Linear interpolation of control-point values to samples.
 
-    ``points`` has shape ``(m, ...)``; the result has shape ``((m - 1) * HOP, ...)``, sample
+    ``points`` (floating point) has shape ``(m, ...)``; the result has shape ``((m - 1) * HOP, ...)``, sample
     ``i * HOP + k`` being ``points[i] + (points[i + 1] - points[i]) * k / HOP``, in the
     dtype of ``points`` (pass float32 where float32 precision suffices: it is twice as fast).
     """
@@ -88,10 +89,23 @@ def upsample(points: np.ndarray) -> np.ndarray:
         flat = points.reshape(len(points), -1)
         cols = [upsample(np.ascontiguousarray(flat[:, i])) for i in range(flat.shape[1])]
         return np.stack(cols, axis=1).reshape((-1,) + points.shape[1:])
-    frac = np.arange(CONTROL_HOP, dtype=points.dtype) / points.dtype.type(CONTROL_HOP)
-    start = points[:-1, None]
-    out = start + (points[1:, None] - start) * frac
-    return out.reshape(-1)
+    start = points[:-1]
+    # Whole-length arrays rather than broadcasting (m - 1, 1) by (HOP,) (a short last axis: about
+    # 1.7 times slower); the same products and sums (they commute exactly).
+    out = np.repeat(points[1:] - start, CONTROL_HOP)
+    out *= _tiled_fractions(len(start), points.dtype)
+    out += np.repeat(start, CONTROL_HOP)
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def _tiled_fractions(m: int, dtype: np.dtype) -> np.ndarray:
+    """``k / HOP`` for ``k = 0 .. HOP - 1``, repeated ``m`` times (cached: a renderer's blocks
+    mostly have one length)."""
+    frac = np.arange(CONTROL_HOP, dtype=dtype) / dtype.type(CONTROL_HOP)
+    tiled = np.tile(frac, m)
+    tiled.flags.writeable = False
+    return tiled
 
 
 def lerp(points: np.ndarray, frac: np.ndarray, dtype: type | None = None) -> np.ndarray:
@@ -107,8 +121,10 @@ def lerp(points: np.ndarray, frac: np.ndarray, dtype: type | None = None) -> np.
     start = points[:-1]
     step = points[1:] - start
     out = np.empty((len(start), len(frac)), dtype=dtype or np.result_type(points, frac))
+    scaled = np.empty_like(step, dtype=np.result_type(step, frac))
     for k, f in enumerate(frac):
-        np.add(start, step * f, out=out[:, k])
+        np.multiply(step, f, out=scaled)
+        np.add(start, scaled, out=out[:, k])
     return out.reshape(-1)
 
 
@@ -191,9 +207,10 @@ class ControlStream:
         span = times[later] - times[earlier]
         weight = np.where(span > 0, (t - times[earlier]) / np.where(span > 0, span, 1), 1.0)
         weight = np.clip(weight, 0.0, 1.0)[:, None]
-        lo, hi = rows[earlier, 1:_LABELS], rows[later, 1:_LABELS]
+        at_later = rows.take(later, axis=0)  # take: the rows of rows[later, ...], three times faster
+        lo, hi = rows.take(earlier, axis=0)[:, 1:_LABELS], at_later[:, 1:_LABELS]
         physics = lo + (hi - lo) * weight
-        labels = rows[later, _LABELS:]
+        labels = at_later[:, _LABELS:]
         # Travelled distance: trapezoid over the points, accumulated with the carried total.
         hop_s = CONTROL_HOP / self.sample_rate
         speeds = np.abs(physics[:, 0:2])

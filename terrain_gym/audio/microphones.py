@@ -28,10 +28,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import butter, sosfilt
+from scipy.signal import butter
 
 from terrain_gym.arguments import check_bool, check_number, check_seed
 from terrain_gym.audio import SAMPLE_RATE
+from terrain_gym.audio.filters import sosfilt_carried
 from terrain_gym.audio.tables import NoiseTable
 
 SPEED_OF_SOUND_MPS = 343.0
@@ -231,13 +232,15 @@ class MicrophoneChain:
             raise ValueError("the microphone chain was given NaN or infinite samples")
         if len(x) == 0:
             return np.zeros(0, dtype=np.float32)
-        y, self._zi = sosfilt(self._sos, np.asarray(x, dtype=np.float64), zi=self._zi)
+        y, self._zi = sosfilt_carried(self._sos, x, self._zi)
         spec = self.spec
         if spec.agc:
             y = self._agc(y)
-        if spec.clip_drive > 0:
-            y = np.tanh(spec.clip_drive * y) / spec.clip_drive
-        y = y + 10 ** (spec.self_noise_dbfs / 20) * self._noise.normal(0, self._position, len(y))
+        if spec.clip_drive > 0:  # in place (and below): the same values, fewer arrays
+            y *= spec.clip_drive
+            np.tanh(y, out=y)
+            y /= spec.clip_drive
+        y += 10 ** (spec.self_noise_dbfs / 20) * self._noise.normal(0, self._position, len(y))
         self._position += len(y)
         return y.astype(np.float32)
 
@@ -275,7 +278,7 @@ class MicrophoneChain:
                 wanted = min(target - level_db, most)
                 gain += (attack if wanted < gain else release) * (wanted - gain)
             self._gain_db = gain
-            out[head : head + m * block] = (blocks * 10 ** (gains / 20)[:, None]).ravel()
+            np.multiply(blocks, 10 ** (gains / 20)[:, None], out=out[head : head + m * block].reshape(m, block))
         # 3. the start of a block that a later call finishes
         tail = head + m * block
         if tail < len(y):

@@ -29,11 +29,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.signal import sosfilt, zpk2sos
+from scipy.signal import zpk2sos
 
 from terrain_gym.audio import SAMPLE_RATE
 from terrain_gym.audio.acoustics import AcousticPatchParams, RobotAcoustics, sample_acoustic_params
 from terrain_gym.audio.controls import CONTROL_HOP, ControlBlock, lerp, upsample
+from terrain_gym.audio.filters import sosfilt_carried
 from terrain_gym.audio.tables import NoiseTable
 from terrain_gym.courses import Course
 
@@ -127,8 +128,8 @@ def edge_impacts(
     """
     h = np.concatenate([[previous[0]], height_m])
     s = np.concatenate([[previous[1]], distance_m])
-    ds = np.diff(s)
-    slope = np.where(ds > 1e-7, np.diff(h) / np.maximum(ds, 1e-7), 0.0)
+    ds = s[1:] - s[:-1]  # np.diff without its per-call overhead (short arrays), and below
+    slope = np.where(ds > 1e-7, (h[1:] - h[:-1]) / np.maximum(ds, 1e-7), 0.0)
     on_edge = np.abs(slope) > edge_slope
     before = np.concatenate([[previous[2]], on_edge[:-1]])
     onsets = on_edge & ~before
@@ -144,9 +145,9 @@ def parallel_sos(sections: list[tuple[np.ndarray, np.ndarray, float]]) -> np.nda
     """
     num, den = np.zeros(1), np.ones(1)
     poles = []
-    for b, a, gain in sections:
-        num = np.polyadd(np.polymul(num, a), np.polymul(gain * b, den))
-        den = np.polymul(den, a)
+    for b, a, gain in sections:  # np.convolve: np.polymul without its slow poly1d wrapping, the same arrays here
+        num = np.polyadd(np.convolve(num, a), np.convolve(gain * b, den))
+        den = np.convolve(den, a)
         poles.append(np.roots(a))
     zeros = np.roots(num)
     return zpk2sos(zeros, np.concatenate(poles), num[0])
@@ -159,7 +160,7 @@ class _Filter:
         self.zi = np.zeros((sections, 2))
 
     def run(self, sos: np.ndarray, x: np.ndarray) -> np.ndarray:
-        y, self.zi = sosfilt(sos, x, zi=self.zi)
+        y, self.zi = sosfilt_carried(sos, x, self.zi)
         return y
 
     def clear(self) -> None:
@@ -325,7 +326,7 @@ class WheelVoice:
         rolling = gain_pts > 0
         gain = upsample(gain_pts.astype(np.float32))
         # Runs of constant patch, in control blocks (block j belongs to point j's patch).
-        starts = np.flatnonzero(np.diff(patch_pts[:-1])) + 1
+        starts = np.flatnonzero(patch_pts[1:-1] != patch_pts[:-2]) + 1
         run_start = np.concatenate([[0], starts])
         run_stop = np.concatenate([starts, [len(patch_pts) - 1]])
 
@@ -334,18 +335,23 @@ class WheelVoice:
         pos += 0.37 * w  # the wheels' texture paths differ
         pos /= TEXTURE_STEP_M
         i0 = pos.astype(np.int64)
-        frac = (pos - i0).astype(np.float32)
+        pos -= i0  # in place (as are the steps below): the same values, fewer arrays to allocate and fill
+        frac = pos.astype(np.float32)
         i0 &= TEXTURE_TABLE_LEN - 1  # the length is a power of two: the same as % (also below 0), faster
-        texture = np.empty(n, dtype=np.float32)
+        out = np.empty(n, dtype=np.float32)
         for a, b in zip(run_start, run_stop):
             k = int(patch_pts[a])
             sl = slice(a * hop, b * hop)
             table = self.acoustics.table(k)
             idx = i0[sl]
-            t0 = table[idx]
-            t1 = table[1:][idx]  # table[idx + 1] without building idx + 1
-            texture[sl] = self.acoustics.texture_level[k] * (t0 + (t1 - t0) * frac[sl])
-        out = self.TEXTURE_GAIN * texture * gain
+            t0 = table.take(idx)  # take: the same gather as table[idx], faster
+            t1 = table[1:].take(idx)  # table[idx + 1] without building idx + 1
+            t1 -= t0
+            t1 *= frac[sl]
+            t1 += t0
+            np.multiply(self.acoustics.texture_level[k], t1, out=out[sl])
+        out *= self.TEXTURE_GAIN
+        out *= gain
 
         # Profile under the contact: vertical velocity and edges.
         p0 = block.first_point
@@ -365,7 +371,7 @@ class WheelVoice:
         )
         # Wheel wear: a flat spot thumps once a revolution.
         revs = np.floor(dist / (2.0 * math.pi * self._radius))
-        thump = (np.diff(revs) > 0) & rolling[1:]
+        thump = (revs[1:] - revs[:-1] > 0) & rolling[1:]
         # The excitation is built at a third of the rate, where the resonator bank runs (its
         # modes and contact band lie below 7 kHz); the bank's output is interpolated back.
         d = MODAL_DECIMATION
@@ -470,6 +476,13 @@ class MotorVoice:
             # values as upsampling the turns and scaling the samples, at a pass less.
             index = upsample(turns[:, side] * MOTOR_TABLE_LEN).astype(np.int64)
             index &= MOTOR_TABLE_LEN - 1  # = % (a power of two)
-            motors.append(amp * (self._tone[index] + self._brush[index] * brush_noise))
+            sound = self._brush.take(index)  # take: the same gather as [index], faster
+            sound *= brush_noise  # in place (and below): the same values, fewer arrays
+            sound += self._tone.take(index)
+            sound *= amp
+            motors.append(sound)
         self._next_sample = n0 + n
-        return motors[0] + motors[1] + robot.electronics_hiss_level * hiss
+        out = motors[0]
+        out += motors[1]
+        out += robot.electronics_hiss_level * hiss
+        return out

@@ -67,6 +67,18 @@ class _Delay:
         self.tail = joined[len(joined) - self.samples :]
         return joined[: len(x)]
 
+    def add_to(self, out: np.ndarray, gain: float, x: np.ndarray) -> None:
+        """``out += gain * self.run(x)`` (the same float32 values), without joining the tail and
+        ``x`` into a new array first; ``x`` (the caller's, used once) is scaled in place."""
+        s = self.samples
+        if len(x) <= s:  # a chunk shorter than the delay: all of it comes out later
+            out += gain * self.run(x)
+            return
+        tail, self.tail = self.tail, x[len(x) - s :].copy()
+        x *= gain
+        out[s:] += x[: len(x) - s]
+        out[:s] += gain * tail
+
 
 def _check_bank(bank: object, course: Course) -> None:
     """Refuse a bank the renderer would play wrongly or fail on part-way: one loaded at another
@@ -176,9 +188,9 @@ class AcousticRenderer:
             return np.zeros(0, dtype=np.float32)
         out = np.zeros(block.n_samples, dtype=np.float32)
         for w in WHEEL_SOURCES[self.sources]:
-            out += self.spec.wheel_gain(w) * self._delays[w].run(self.voices[w].render(block))
+            self._delays[w].add_to(out, self.spec.wheel_gain(w), self.voices[w].render(block))
         if self.sources in ("all", "motors"):
-            out += self.spec.motor_gain * self._motor_delay.run(self.motors.render(block))
+            self._motor_delay.add_to(out, self.spec.motor_gain, self.motors.render(block))
         return out
 
     def _check_course(self, trace: ContactTrace) -> None:
