@@ -101,7 +101,13 @@ class ContactTrace:
         """Rows ``index`` (a slice, a boolean/integer mask, or one row's number) as a new trace."""
         if isinstance(index, tuple):  # numpy reads a tuple as one index per axis, not as rows
             index = list(index)
-        elif isinstance(index, (int, np.integer)) and not isinstance(index, (bool, np.bool_)):
+        elif isinstance(index, (bool, np.bool_)) or (isinstance(index, np.ndarray) and index.ndim == 0
+                                                       and index.dtype == np.bool_):
+            # numpy reads a lone bool as a new axis: trace[True] held (1, n, ...) arrays
+            raise TypeError(f"a trace's rows are chosen by a slice, a mask of {len(self)} bools, row numbers "
+                            f"or one row's number, not by the bool {index!r}")
+        elif isinstance(index, (int, np.integer)) or (isinstance(index, np.ndarray) and index.ndim == 0
+                                                      and index.dtype.kind in "iu"):
             index = [int(index)]  # a trace of that one row: trace[5] gave scalars, whose len() raised IndexError
         return ContactTrace(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
 

@@ -308,6 +308,20 @@ def test_upsample_is_bit_for_bit_the_broadcast_interpolation(dtype):
     assert upsample(points[:1]).shape == (0,)
 
 
+def test_upsample_keeps_integers_and_long_blocks_uncached():
+    # Integer points went into float fractions in place (a UFuncTypeError); a block longer than a
+    # few seconds is not cached (one render of a whole trace left 50 MB of fractions behind).
+    from terrain_gym.audio import controls
+
+    ints = np.arange(300)
+    frac = np.arange(CONTROL_HOP) / CONTROL_HOP
+    assert np.array_equal(upsample(ints), (ints[:-1, None] + (ints[1:, None] - ints[:-1, None]) * frac).ravel())
+    controls._tiled_fractions.cache_clear()
+    long = np.random.default_rng(1).standard_normal(controls._CACHED_POINTS + 2)
+    expected = (long[:-1, None] + (long[1:, None] - long[:-1, None]) * frac).ravel()
+    assert np.array_equal(upsample(long), expected) and controls._tiled_fractions.cache_info().currsize == 0
+
+
 def test_delay_added_in_place_is_the_delayed_signal_added():
     from terrain_gym.audio.renderer import _Delay
 
@@ -320,6 +334,14 @@ def test_delay_added_in_place_is_the_delayed_signal_added():
             added.add_to(out, 0.7, x)
             assert np.array_equal(out, want)
             assert np.array_equal(added.tail, joined.tail)
+    # A numpy float64 gain (a spec of numpy numbers) promotes: the product is rounded once, as before.
+    joined, added = _Delay(5), _Delay(5)
+    for n in (3, 50, 50):
+        x, out = rng.standard_normal(n).astype(np.float32), rng.standard_normal(n).astype(np.float32)
+        want = out.copy()
+        want += np.float64(0.7) * joined.run(x.copy())
+        added.add_to(out, np.float64(0.7), x)
+        assert np.array_equal(out, want)
 
 
 def test_carried_sosfilt_is_scipys_bit_for_bit(monkeypatch):
@@ -337,6 +359,11 @@ def test_carried_sosfilt_is_scipys_bit_for_bit(monkeypatch):
         y, z = filters.sosfilt_carried(sos, x, zi)
         assert np.array_equal(y, want) and np.array_equal(z, want_zi)
         assert np.array_equal(zi, np.full((3, 2), 0.01))  # the state passed in is left as it was
+    # A state of the wrong shape goes to the public function, which refuses it: the kernel has no
+    # bounds checks (three sections with a two-section state segfaulted the process).
+    monkeypatch.undo()
+    with pytest.raises(ValueError):
+        filters.sosfilt_carried(sos, x, np.zeros((2, 2)))
 
 
 def test_microphones_differ_as_documented():

@@ -475,6 +475,11 @@ def test_demand_sound_files_that_are_not_wav_are_named(tmp_path: Path) -> None:
     with pytest.warns(UserWarning, match=r"DEMAND folder .*d: DKITCHEN/ch01\.flac is not WAV, so not read \(only "
                                          r"\.wav files are\); convert to WAV to use it"):
         assert sorted(load_demand(d)) == ["street"]
+    # A copy of a recording read from its WAV loses nothing: no warning.
+    sf.write(str(d / "STRAFFIC" / "ch02.flac"), np.zeros(4_800, dtype=np.float32), 16_000)
+    with pytest.warns(UserWarning) as caught:
+        load_demand(d)
+    assert [str(w.message) for w in caught if "STRAFFIC" in str(w.message)] == []
     shutil.rmtree(d / "STRAFFIC")
     with pytest.raises(ValueError, match=r"no DEMAND recordings in .*; not WAV files, which alone are read: "
                                          r"DKITCHEN/ch01\.flac"), warnings.catch_warnings():

@@ -400,6 +400,9 @@ def test_a_trace_takes_rows_given_as_any_sequence():
     assert len(trace[(True, False, False, True, False)]) == 2
     # One row's number: a trace of that row (0.28.0; trace[3] was a trace of scalars whose len() raised).
     assert len(trace[3]) == 1 and trace[np.int64(-2)].time_s.tolist() == [3.0]
+    assert trace[np.array(2)].time_s.tolist() == [2.0]
+    with pytest.raises(TypeError, match="not by the bool True"):  # numpy read it as a new axis
+        trace[True]
 
 
 def test_a_trajectory_figure_of_an_empty_trace_is_refused_by_name(tmp_path):

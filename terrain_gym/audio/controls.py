@@ -81,7 +81,7 @@ class ControlBlock:
 def upsample(points: np.ndarray) -> np.ndarray:
     """Linear interpolation of control-point values to samples.
 
-    ``points`` (floating point) has shape ``(m, ...)``; the result has shape ``((m - 1) * HOP, ...)``, sample
+    ``points`` has shape ``(m, ...)``; the result has shape ``((m - 1) * HOP, ...)``, sample
     ``i * HOP + k`` being ``points[i] + (points[i + 1] - points[i]) * k / HOP``, in the
     dtype of ``points`` (pass float32 where float32 precision suffices: it is twice as fast).
     """
@@ -90,20 +90,34 @@ def upsample(points: np.ndarray) -> np.ndarray:
         cols = [upsample(np.ascontiguousarray(flat[:, i])) for i in range(flat.shape[1])]
         return np.stack(cols, axis=1).reshape((-1,) + points.shape[1:])
     start = points[:-1]
+    if points.dtype.kind != "f":  # integers (float64 fractions) and the rest: the broadcast, as before
+        frac = np.arange(CONTROL_HOP, dtype=points.dtype) / points.dtype.type(CONTROL_HOP)
+        return (start[:, None] + (points[1:, None] - start[:, None]) * frac).reshape(-1)
     # Whole-length arrays rather than broadcasting (m - 1, 1) by (HOP,) (a short last axis: about
     # 1.7 times slower); the same products and sums (they commute exactly).
     out = np.repeat(points[1:] - start, CONTROL_HOP)
-    out *= _tiled_fractions(len(start), points.dtype)
+    m = len(start)
+    out *= _tiled_fractions(m, points.dtype) if m <= _CACHED_POINTS else _fractions(m, points.dtype)
     out += np.repeat(start, CONTROL_HOP)
     return out
 
 
+_CACHED_POINTS = 1 << 13
+"""Blocks of at most this many points (about 3.9 s of audio) have their fractions cached; a
+longer one (a whole trace rendered at once, each of another length) builds them, so that the
+cache does not hold hundreds of megabytes after the render."""
+
+
+def _fractions(m: int, dtype: np.dtype) -> np.ndarray:
+    """``k / HOP`` for ``k = 0 .. HOP - 1``, repeated ``m`` times."""
+    frac = np.arange(CONTROL_HOP, dtype=dtype) / dtype.type(CONTROL_HOP)
+    return np.tile(frac, m)
+
+
 @functools.lru_cache(maxsize=8)
 def _tiled_fractions(m: int, dtype: np.dtype) -> np.ndarray:
-    """``k / HOP`` for ``k = 0 .. HOP - 1``, repeated ``m`` times (cached: a renderer's blocks
-    mostly have one length)."""
-    frac = np.arange(CONTROL_HOP, dtype=dtype) / dtype.type(CONTROL_HOP)
-    tiled = np.tile(frac, m)
+    """:func:`_fractions`, cached (a renderer's blocks mostly have one length) and read-only."""
+    tiled = _fractions(m, dtype)
     tiled.flags.writeable = False
     return tiled
 

@@ -1013,8 +1013,12 @@ def _demand_files(folder: str | os.PathLike[str], channel: str = "ch01") -> dict
         if best is not None:
             found[rec] = best[1]
     passed_over = _named_after_none(root, level1)
-    other_audio = [q.relative_to(root).as_posix() for d in (root, *level1, *level2) for q in sorted(d.iterdir())
-                   if q.suffix.lower() in OTHER_AUDIO_SUFFIXES and q.is_file() and not q.name.startswith(".")]
+    other_audio = [q.relative_to(root).as_posix() for d in (root, *level1, *level2)
+                   if not any(part.startswith(".") for part in d.relative_to(root).parts)  # as _named_after_none
+                   for q in sorted(d.iterdir())
+                   if q.suffix.lower() in OTHER_AUDIO_SUFFIXES and q.is_file() and not q.name.startswith(".")
+                   # a copy or another channel of a recording read from its WAV is no loss
+                   and _recording_of(q, root) not in found]
     if not found:
         raise ValueError(f"no DEMAND recordings in {root}: expected subfolders or WAV files named "
                          f"after the DEMAND environments ({expected}), e.g. "
@@ -1032,6 +1036,17 @@ def _demand_files(folder: str | os.PathLike[str], channel: str = "ch01") -> dict
                       f"e.g. {root}/DKITCHEN/ch01.wav or {root}/DKITCHEN.wav, or move it out of the folder",
                       stacklevel=1)  # this line: shown once, however many of a command's steps search the folder
     return found
+
+
+def _recording_of(path: Path, root: Path) -> str | None:
+    """The DEMAND recording a file in ``root`` belongs to: named by its folder (below ``root``:
+    ``DKITCHEN/ch01.flac``) or by its name (``DKITCHEN_ch01.flac``, ``DKITCHEN.flac``); None for none."""
+    names = ([path.parent.name] if path.parent != root else []) + [path.stem]
+    for name in names:
+        for rec in DEMAND_RECORDINGS:
+            if _matches(name, rec) >= 0:
+                return rec
+    return None
 
 
 OTHER_AUDIO_SUFFIXES = (".flac", ".ogg", ".oga", ".opus", ".mp3", ".m4a", ".aif", ".aiff", ".w64", ".rf64")

@@ -484,5 +484,8 @@ class MotorVoice:
         self._next_sample = n0 + n
         out = motors[0]
         out += motors[1]
-        out += robot.electronics_hiss_level * hiss
+        hiss = robot.electronics_hiss_level * hiss
+        if hiss.dtype != out.dtype:  # a numpy float64 level promotes: the float64 sum, as before
+            return out + hiss
+        out += hiss
         return out

@@ -71,7 +71,10 @@ class _Delay:
         """``out += gain * self.run(x)`` (the same float32 values), without joining the tail and
         ``x`` into a new array first; ``x`` (the caller's, used once) is scaled in place."""
         s = self.samples
-        if len(x) <= s:  # a chunk shorter than the delay: all of it comes out later
+        # A chunk shorter than the delay: all of it comes out later. A gain that promotes x (a
+        # numpy float64 from a spec of numpy numbers, with float32 x): gain * x is float64 and
+        # is rounded once, where it is added; scaling x in place would round it twice.
+        if len(x) <= s or np.result_type(x, gain) != x.dtype:
             out += gain * self.run(x)
             return
         tail, self.tail = self.tail, x[len(x) - s :].copy()
