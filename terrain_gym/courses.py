@@ -461,9 +461,11 @@ def make_course(
     The seed draws each patch's parameters and surface, and for ``"random"`` the layout too.
     ``name`` names a course given as segments (default ``"custom"``; a named course and a file
     take their own name, the file's stem); its location ids are ``"{name}-s{seed}/{patch}"``.
+    ``seed=None`` draws a fresh seed, which the name then holds, so that the course can be rebuilt.
     """
-    if seed is not None:
-        check_seed(seed)
+    if seed is None:  # every such course was named "X-sNone": other courses, one name and one set of location ids
+        seed = int(np.random.default_rng().integers(2**31))
+    check_seed(seed)
     rng = np.random.default_rng(seed)
     if isinstance(course, str) and course == "random":
         own_name, segments = "random", random_segments(rng, n_segments=n_random_segments)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -189,6 +190,12 @@ def test_random_courses_are_seeded():
     assert a != random_segments(np.random.default_rng(4))
     assert all(x.terrain != y.terrain for x, y in zip(a[:-1], a[1:]))
     assert make_course("random", seed=3).name == "random-s3"
+    # seed=None draws a seed and names it (0.28.0: every such course was "random-sNone"), so the
+    # course can be rebuilt from its name.
+    drawn = make_course("random", seed=None)
+    assert re.fullmatch(r"random-s\d+", drawn.name) and drawn.name != make_course("random", seed=None).name
+    again = make_course("random", seed=int(drawn.name.split("-s")[1]))
+    assert again.segments == drawn.segments and again.patches[0].params == drawn.patches[0].params
 
 
 def test_same_seed_same_surfaces_other_seed_differs():
