@@ -57,7 +57,9 @@ def _cmd_drive(args: argparse.Namespace) -> int:
         left_out = left_out_terrains(course, trace, stats)
         for name, why in left_out.items():  # a row missing without a word was taken for a bug
             print(f"not in the table: {name}: {why}")
-        print(f"simulated {trace.time_s[-1]:.1f} s, distance {course.progress(trace.base_position_m[-1, :2]):.1f} m")
+        # Where the robot stopped along the path, spawn offset included: not the distance driven.
+        print(f"simulated {trace.time_s[-1]:.1f} s, stopped {course.progress(trace.base_position_m[-1, :2]):.1f} m "
+              f"along the {course.path_length_m:.1f} m path")
         out = Path(args.out)
         with interrupts_deferred():  # all of this drive's files, or Ctrl-C left a mix with the last run's
             trajectory_figure(course, trace, out / "trajectory.png")

@@ -145,6 +145,8 @@ def test_drive_names_the_terrains_its_table_leaves_out(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert re.search(r"not in the table: wood: both wheels on it for at most 0\.\d\d s at a time; .*a longer patch", printed)
     assert re.search(r"not in the table: asphalt: the speed was still ramping while on it", printed)
+    # Where it stopped along the path (the spawn offset included), not "distance" (0.28.0).
+    assert re.search(r"simulated \d+\.\d s, stopped \d+\.\d m along the 3\.6 m path", printed)
     summary = json.loads((out / "drive_summary.json").read_text())
     assert [row["terrain"] for row in summary["terrains"]] == ["cobble"] and sorted(summary["left_out"]) == ["asphalt", "wood"]
 
