@@ -380,6 +380,11 @@ class Course:
         belong to the later patch (the one the robot is entering).
         """
         pts = np.asarray(xy, dtype=float)
+        if pts.ndim == 0 or pts.shape[-1] != 2:  # x's and y's as rows, (2, n): read as points, silently
+            hint = "; these look like x's and y's as rows: pass their transpose, xy.T" if pts.ndim == 2 \
+                and pts.shape[0] == 2 else ""
+            raise ValueError(f"points must have shape (..., 2), one (x, y) per row, got shape {pts.shape}{hint} "
+                             "(np.column_stack([x, y]) makes them from x's and y's)")
         x, y = pts[..., 0, None], pts[..., 1, None]
         b = self._bounds
         inside = (x >= b[:, 0]) & (x <= b[:, 1]) & (y >= b[:, 2]) & (y <= b[:, 3])

@@ -198,6 +198,17 @@ def test_random_courses_are_seeded():
     assert again.segments == drawn.segments and again.patches[0].params == drawn.patches[0].params
 
 
+def test_points_must_be_rows_of_x_and_y():
+    # x's and y's as rows, shape (2, n), were read as points without a word (0.28.0).
+    course = make_course("all_terrains", seed=0)
+    assert course.terrain_at([1.0, 0.0]) == course.terrain_at([[1.0, 0.0]])[0]
+    with pytest.raises(ValueError, match=r"got shape \(2, 3\); these look like x's and y's as rows: pass their "
+                                         r"transpose, xy\.T"):
+        course.terrain_at([[1.0, 2.0, 3.0], [0.0, 0.0, 0.0]])
+    with pytest.raises(ValueError, match=r"points must have shape \(\.\.\., 2\)"):
+        course.height_at([1.0, 2.0, 3.0])
+
+
 def test_same_seed_same_surfaces_other_seed_differs():
     a, b, c = (make_course("all_terrains", seed=s) for s in (1, 1, 2))
     assert np.array_equal(a.profile(4), b.profile(4))
