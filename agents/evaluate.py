@@ -20,8 +20,8 @@ from classifiers.shipped import SHIPPED
 from terrain_gym.audio.noise import (
     DEMAND_CATEGORIES,
     NOISE_CATEGORIES,
+    NoiseBank,
     demand_checksums,
-    load_demand,
 )
 from terrain_gym.envs.rollout import EpisodeLog, run_episode
 from terrain_gym.fileio import write_json
@@ -297,7 +297,9 @@ def evaluate_agent(
     noises = [c for c in NOISE_CATEGORIES if any(cond.noise == c for cond in selected)]
     # The categories the folder holds: the environment refuses a folder without its category (it would
     # be the stand-in silently), and a grid of them all takes the stand-ins of those it lacks, saying so.
-    held = set(load_demand(demand, max_seconds=0.05)) if demand is not None and noises else set()
+    # The environments' own read-once bank: the folder is decoded here once, not again by them.
+    held = (set(NoiseBank.create(np.random.default_rng(0), 1.0, demand, cache=True).real_categories)
+            if demand is not None and noises else set())
     lacking = [c for c in noises if DEMAND_CATEGORIES[c] and c not in held] if demand is not None else []
     if demand is not None and not noises:  # --grid clean, or --conditions of clean ones: it went unused silently
         warnings.warn(f"--demand {demand} is not used: no condition selected mixes noise (grid {grid}"

@@ -39,12 +39,20 @@ def seed_arg(text: str) -> int:
         raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got {text!r}") from None
 
 
+def is_real(value: object, *, numpy: bool = False) -> bool:
+    """Whether ``value`` is a real number other than a bool (with ``numpy``, numpy's integer and
+    float scalars too): ``True`` is no 1 Hz or 1 s here."""
+    kinds = (int, float, np.integer, np.floating) if numpy else (int, float)
+    return isinstance(value, kinds) and not isinstance(value, (bool, np.bool_))
+
+
 def check_number(value: object, what: str, low: float = 0.0, high: float = math.inf, *,
-                 open_low: bool = False) -> float:
-    """Return ``value`` as a float if it is a finite number (not a bool) in ``[low, high]``
-    (``(low, high]`` with ``open_low``); else raise ``ValueError`` naming ``what`` and the range."""
-    ok = (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-          and (low < value if open_low else low <= value) and value <= high)
+                 open_low: bool = False, numpy: bool = False) -> float:
+    """Return ``value`` as a float if it is a finite number (not a bool; with ``numpy``, a numpy
+    scalar too) in ``[low, high]`` (``(low, high]`` with ``open_low``); else raise ``ValueError``
+    naming ``what`` and the range."""
+    ok = (is_real(value, numpy=numpy) and math.isfinite(value)  # type: ignore[arg-type]
+          and (low < value if open_low else low <= value) and value <= high)  # type: ignore[operator]
     if not ok:
         if high == math.inf and low == 0.0:
             allowed = "a positive finite number" if open_low else "a finite number >= 0"

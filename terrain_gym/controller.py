@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from terrain_gym.arguments import check_number
+
 
 @dataclass(frozen=True)
 class PursuitConfig:
@@ -31,9 +33,7 @@ class PursuitConfig:
     def __post_init__(self) -> None:
         for name, value in (("lookahead_m", self.lookahead_m), ("max_yaw_rate_radps", self.max_yaw_rate_radps)):
             # 0 or less steered at the robot's own position or turned it away from the path
-            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)) or not (
-                    math.isfinite(value) and value > 0):
-                raise ValueError(f"PursuitConfig.{name} must be a positive finite number, got {value!r}")
+            check_number(value, f"PursuitConfig.{name}", open_low=True, numpy=True)
 
 
 class Polyline:

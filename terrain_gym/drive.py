@@ -10,8 +10,9 @@ from typing import Callable
 import numpy as np
 from scipy.signal import butter, sosfiltfilt
 
+from terrain_gym.arguments import is_real
 from terrain_gym.courses import Course
-from terrain_gym.simulator import MIN_ARRIVING_SPEED_MPS, SimConfig, TerrainSimulator, check_speed
+from terrain_gym.simulator import SimConfig, TerrainSimulator, check_arriving_speed
 from terrain_gym.terrains import TERRAIN_NAMES
 from terrain_gym.trace import ContactTrace
 
@@ -60,16 +61,11 @@ def drive_course(
     """
     if not isinstance(course, Course):
         raise TypeError(f"drive_course takes a built Course (e.g. make_course({course!r})), got {type(course).__name__}")
-    if max_time_s is not None and not (
-            not isinstance(max_time_s, (bool, np.bool_)) and isinstance(max_time_s, (int, float, np.integer, np.floating))
-            and math.isfinite(max_time_s) and max_time_s > 0):
+    if max_time_s is not None and not (is_real(max_time_s, numpy=True) and math.isfinite(max_time_s) and max_time_s > 0):
         raise ValueError(f"max_time_s must be a positive number of seconds (or None), got {max_time_s!r}")
     if max_time_s is None:  # at 0 m/s, 1,630 s of a robot standing on all_terrains, returned as a drive
-        speed = check_speed(speed_mps, (config or SimConfig()).max_speed_mps)
-        if speed < MIN_ARRIVING_SPEED_MPS:
-            raise ValueError(f"drive_course at {speed} m/s: a drive from start to finish needs at least "
-                             f"{MIN_ARRIVING_SPEED_MPS} m/s (the robot would never arrive); give max_time_s= "
-                             "to drive slower or stand still for that long")
+        check_arriving_speed(speed_mps, "a drive", "drive_course at", (config or SimConfig()).max_speed_mps,
+                             "; give max_time_s= to drive slower or stand still for that long")
     with TerrainSimulator(course, config, gui=gui) as sim:
         sim.set_target_speed(speed_mps)
         limit = max_time_s if max_time_s is not None else 3.0 * course.path_length_m / max(speed_mps, 0.05) + 10.0
@@ -87,11 +83,16 @@ def drive_course(
         return ContactTrace.concatenate(pieces)
 
 
+def _runs(flags: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Starts and stops (exclusive) of the runs of True in boolean ``flags``."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], flags.astype(np.int8), [0]])))
+    return edges[::2], edges[1::2]
+
+
 def _drop_run_starts(flags: np.ndarray, skip: int) -> np.ndarray:
     """Copy of boolean ``flags`` with the first ``skip`` rows of every run of True cleared."""
     out = np.zeros_like(flags)
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], flags.astype(np.int8), [0]])))
-    for start, stop in zip(edges[::2], edges[1::2]):
+    for start, stop in zip(*_runs(flags)):
         out[start + skip : stop] = True
     return out
 
@@ -161,9 +162,8 @@ def left_out_terrains(course: Course, trace: ContactTrace, stats: list[TerrainSt
     for k in sorted({patch.terrain_index for patch in course.patches}):
         if TERRAIN_NAMES[k] in shown:
             continue
-        both = np.concatenate([[0], np.all(trace.terrain_index == k, axis=1).astype(np.int8), [0]])
-        edges = np.flatnonzero(np.diff(both))
-        rows = int(np.max(edges[1::2] - edges[::2])) if len(edges) else 0
+        starts, stops = _runs(np.all(trace.terrain_index == k, axis=1))
+        rows = int(np.max(stops - starts)) if len(starts) else 0
         longest = rows * dt
         if rows == 0:
             why = "never under both wheels (the drive ended before it, or it is crossed at a turn)"

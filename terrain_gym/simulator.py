@@ -25,6 +25,7 @@ import numpy as np
 import pybullet
 from pybullet_utils.bullet_client import BulletClient
 
+from terrain_gym.arguments import check_bool, check_number, check_whole, is_real
 from terrain_gym.controller import (
     PursuitConfig,
     pursuit_curvature,
@@ -100,18 +101,14 @@ class SimConfig:
                     "max_acceleration_mps2": self.max_acceleration_mps2, "speed_deadband_mps": self.speed_deadband_mps,
                     "tyre_stiffness_n_per_m": self.tyre_stiffness_n_per_m}
         for name, value in positive.items():  # True was 1 Hz, 1 N m: a bool is no number here
-            if not (_is_number(value) and math.isfinite(value) and value > 0):
-                raise ValueError(f"SimConfig.{name} must be a positive finite number, got {value!r}")
+            check_number(value, f"SimConfig.{name}", open_low=True, numpy=True)
         for name, value in (("settle_s", self.settle_s), ("spawn_clearance_m", self.spawn_clearance_m),
                             ("tyre_damping_n_s_per_m", self.tyre_damping_n_s_per_m)):
-            if not (_is_number(value) and math.isfinite(value) and value >= 0):
-                raise ValueError(f"SimConfig.{name} must be a finite number >= 0, got {value!r}")
+            check_number(value, f"SimConfig.{name}", numpy=True)
         for name, value in (("solver_iterations", self.solver_iterations), ("heightfield_stride", self.heightfield_stride)):
-            if not (_is_number(value) and isinstance(value, (int, np.integer)) and value >= 1):
-                raise ValueError(f"SimConfig.{name} must be a whole number >= 1, got {value!r}")
+            check_whole(value, f"SimConfig.{name}", numpy=True)
         for name, value in (("cone_friction", self.cone_friction), ("slip_sinkage", self.slip_sinkage)):
-            if not isinstance(value, (bool, np.bool_)):  # "no" was taken as on, or failed in int() at reset
-                raise ValueError(f"SimConfig.{name} must be True or False, got {value!r}")
+            check_bool(value, f"SimConfig.{name}", numpy=True)  # "no" was taken as on, or failed in int() at reset
         if not isinstance(self.pursuit, PursuitConfig):  # None or a dict: an AttributeError at the first step
             raise ValueError(f"SimConfig.pursuit must be a PursuitConfig (e.g. PursuitConfig(lookahead_m=0.6)), "
                              f"got {self.pursuit!r}")
@@ -123,11 +120,6 @@ class SimConfig:
     @property
     def control_every(self) -> int:
         return max(1, int(round(self.physics_hz / self.control_hz)))
-
-
-def _is_number(value: object) -> bool:
-    """A real number other than a bool (numpy's scalars included)."""
-    return not isinstance(value, (bool, np.bool_)) and isinstance(value, (int, float, np.integer, np.floating))
 
 
 def check_speed(speed_mps: object, max_speed_mps: float) -> float:
@@ -155,13 +147,15 @@ MIN_ARRIVING_SPEED_MPS = 0.05
 sound's floor (``RobotAcoustics.rolling_threshold_mps``); standing still the robot never arrives."""
 
 
-def check_arriving_speed(speed_mps: object, what: str) -> float:
-    """:func:`check_speed` for a constant ``--speed`` that must bring the robot to the end of the
-    course (``what`` from start to finish: "a drive", "an episode")."""
-    value = check_speed(speed_mps, SimConfig().max_speed_mps)
+def check_arriving_speed(speed_mps: object, what: str, given: str = "--speed", max_speed_mps: float | None = None,
+                         fix: str = "") -> float:
+    """:func:`check_speed` for a constant speed that must bring the robot to the end of the
+    course (``what`` from start to finish: "a drive", "an episode"); the message names the speed
+    as ``given`` it (``--speed``), and ends with ``fix``."""
+    value = check_speed(speed_mps, SimConfig().max_speed_mps if max_speed_mps is None else max_speed_mps)
     if value < MIN_ARRIVING_SPEED_MPS:
-        raise ValueError(f"--speed {speed_mps} m/s: {what} from start to finish needs at least "
-                         f"{MIN_ARRIVING_SPEED_MPS} m/s (standing still, the robot would never arrive)")
+        raise ValueError(f"{given} {speed_mps} m/s: {what} from start to finish needs at least "
+                         f"{MIN_ARRIVING_SPEED_MPS} m/s (standing still, the robot would never arrive){fix}")
     return value
 
 
@@ -469,7 +463,7 @@ class TerrainSimulator:
 
     def run_for(self, seconds: float) -> None:
         """Advance by ``seconds`` of simulated time (rounded to whole physics steps)."""
-        if not (_is_number(seconds) and math.isfinite(seconds) and seconds >= 0):  # True was 1 s
+        if not (is_real(seconds, numpy=True) and math.isfinite(seconds) and seconds >= 0):  # type: ignore[arg-type]  # True was 1 s
             raise ValueError(f"seconds must be a finite time >= 0, got {seconds!r}")
         self.step(int(round(seconds * self.config.physics_hz)))
 
@@ -671,7 +665,7 @@ class TerrainSimulator:
                                "create it with camera=True to take camera images")
         for name, value in (("width", width), ("height", height)):
             # a negative or huge size aborted the whole process (std::bad_alloc), 0 divided by zero
-            if not (_is_number(value) and isinstance(value, (int, np.integer)) and 1 <= value <= MAX_CAMERA_PIXELS):
+            if not (is_real(value, numpy=True) and isinstance(value, (int, np.integer)) and 1 <= value <= MAX_CAMERA_PIXELS):
                 raise ValueError(f"camera_image's {name} must be a whole number of pixels from 1 to "
                                  f"{MAX_CAMERA_PIXELS}, got {value!r}")
         width, height = int(width), int(height)

@@ -1038,15 +1038,16 @@ def _demand_files(folder: str | os.PathLike[str], channel: str = "ch01") -> dict
     return found
 
 
+def _recording_named(name: str) -> str | None:
+    """The DEMAND recording a file or folder name names (``DKITCHEN``, ``DKITCHEN_ch01``), or None."""
+    return next((rec for rec in DEMAND_RECORDINGS if _matches(name, rec) >= 0), None)
+
+
 def _recording_of(path: Path, root: Path) -> str | None:
     """The DEMAND recording a file in ``root`` belongs to: named by its folder (below ``root``:
     ``DKITCHEN/ch01.flac``) or by its name (``DKITCHEN_ch01.flac``, ``DKITCHEN.flac``); None for none."""
     names = ([path.parent.name] if path.parent != root else []) + [path.stem]
-    for name in names:
-        for rec in DEMAND_RECORDINGS:
-            if _matches(name, rec) >= 0:
-                return rec
-    return None
+    return next((rec for rec in map(_recording_named, names) if rec is not None), None)
 
 
 OTHER_AUDIO_SUFFIXES = (".flac", ".ogg", ".oga", ".opus", ".mp3", ".m4a", ".aif", ".aiff", ".w64", ".rf64")
@@ -1061,7 +1062,7 @@ def _named_after_none(root: Path, level1: Sequence[Path]) -> list[str]:
     (``KITCHEN/``, ``DKITCHEN_16k/DKITCHN/``: their files are channels, named ``ch01.wav``...).
     Hidden files (macOS's ``._DKITCHEN.wav``) are left out."""
     def named(name: str) -> bool:
-        return any(_matches(name, rec) >= 0 for rec in DEMAND_RECORDINGS)
+        return _recording_named(name) is not None
 
     def wavs(d: Path) -> list[Path]:
         return sorted((p for p in d.iterdir() if _is_wav(p) and not p.name.startswith(".")),
@@ -1123,8 +1124,7 @@ def check_demand_covers(folder: str | os.PathLike[str], category: str, *, option
     5-minute recording) also refuses a corrupt, silent or short one now. ``option`` names the
     folder's argument in the message (``--demand``, or the environment's ``demand=``). With
     ``bank``, one made from ``folder``, its :attr:`~NoiseBank.sources` answer and nothing is read."""
-    held = (load_demand(folder, max_seconds=0.05) if bank is None
-            else [c for c, source in bank.sources.items() if source == "demand"])
+    held = load_demand(folder, max_seconds=0.05) if bank is None else bank.real_categories
     if DEMAND_CATEGORIES[check_category(category)] and category not in held:
         given = f"{option}{folder}" if option.endswith("=") else f"{option} {folder}"  # demand=/x, --demand /x
         raise ValueError(
@@ -1258,6 +1258,11 @@ class NoiseBank:
             names[cat] = tuple(f"{cat}[{i}]" for i in range(len(arrs)))
         self.sources: dict[str, str] = src
         self.recording_names: dict[str, tuple[str, ...]] = names
+
+    @property
+    def real_categories(self) -> list[str]:
+        """The categories whose noise comes from DEMAND recordings (``sources`` ``"demand"``)."""
+        return [c for c, source in self.sources.items() if source == "demand"]
 
     # -- constructors ---------------------------------------------------------------------
 
