@@ -23,6 +23,7 @@ from classifiers.dcnn import DCNN, DCNNConfig
 from classifiers.frontend import FrontEnd, FrontEndConfig
 from classifiers.shipped import resolve_checkpoint
 from terrain_gym import __version__
+from terrain_gym.beliefs import class_differences
 from terrain_gym.fileio import write_bytes
 from terrain_gym.terrains import TERRAIN_NAMES
 
@@ -165,12 +166,11 @@ def _damaged_record(path: Path) -> str | None:
 def _classes_fix(stored: tuple[str, ...], expected: tuple[str, ...]) -> str:
     """What to do about a checkpoint whose classes are not those expected (the order counts:
     output k is the probability of the k-th stored class)."""
-    if len(stored) == len(expected) and set(stored) == set(expected):
+    missing, unknown = class_differences(stored, expected)
+    if not missing and not unknown and len(stored) == len(expected):
         return ("the same names in another order: load it with classes=None and reorder its probabilities, "
                 f"p[..., {[stored.index(name) for name in expected]}] (output k is the k-th of its classes), "
                 "or retrain with the expected order")
-    missing = [name for name in expected if name not in stored]
-    unknown = [name for name in stored if name not in expected]
     said = " and ".join(([f"lacks {', '.join(map(repr, missing))}"] if missing else []) +
                         ([f"has {', '.join(map(repr, unknown))} besides"] if unknown else []))
     return f"{'it ' + said + ': ' if said else ''}use a checkpoint trained on these classes"

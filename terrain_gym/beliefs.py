@@ -45,6 +45,12 @@ BELIEF_SUM_TOLERANCE = 1e-2
 scores or logits are off by far more."""
 
 
+def class_differences(given: tuple[str, ...], expected: tuple[str, ...]) -> tuple[list[str], list[str]]:
+    """The names of ``expected`` that ``given`` lacks, and those ``given`` has besides (both empty
+    and the lengths equal: the same names, perhaps in another order)."""
+    return [name for name in expected if name not in given], [name for name in given if name not in expected]
+
+
 def check_belief(belief: np.ndarray, classes: tuple[str, ...] = TERRAIN_NAMES) -> np.ndarray:
     """Return ``belief`` as float64 after checking it is a probability vector over ``classes``.
 

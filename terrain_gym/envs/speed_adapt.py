@@ -21,7 +21,7 @@ from terrain_gym.audio.microphones import MICROPHONE_CHOICES, MicrophoneSpec, se
 from terrain_gym.audio.noise import (NOISE_CATEGORIES, NoiseAwareSampler, NoiseBank, check_demand_covers, check_snr_db,
                                      mix_at_snr)
 from terrain_gym.audio.renderer import AcousticRenderer
-from terrain_gym.beliefs import belief_correct, check_belief
+from terrain_gym.beliefs import belief_correct, check_belief, class_differences
 from terrain_gym.courses import (COURSE_WIDTH_M, NAMED_COURSES, Course, Segment, check_course_width, course_definition,
                                  make_course)
 from terrain_gym.envs.costs import PHYSICS_ONLY_WEIGHTS, STEP_S, CostTable, RewardWeights, StuckDetector
@@ -730,12 +730,11 @@ def _classes_hint(named: tuple[object, ...]) -> str:
     """What to do about a belief source whose ``classes`` are not the environment's: '' or a hint."""
     if not all(isinstance(name, str) for name in named):  # a list's, an array's: unhashable, no names to match
         return "; give the class names as strings, one for each of the environment's nine terrains, in its order"
-    if len(named) == len(TERRAIN_NAMES) and set(named) == set(TERRAIN_NAMES):
+    missing, unknown = class_differences(named, TERRAIN_NAMES)  # type: ignore[arg-type]  # strings, checked above
+    if not missing and not unknown and len(named) == len(TERRAIN_NAMES):
         return ("; the same names in another order: return the probabilities in the environment's order, "
                 "p[[yours.index(name) for name in TERRAIN_NAMES]], and set classes = "
                 "terrain_gym.terrains.TERRAIN_NAMES")
-    missing = [name for name in TERRAIN_NAMES if name not in named]
-    unknown = [name for name in named if name not in TERRAIN_NAMES]
     parts = ([f"missing {', '.join(map(repr, missing))}"] if missing else []) + \
             ([f"unknown {', '.join(map(repr, unknown))}"] if unknown else [])
     return (f" ({'; '.join(parts)}); a belief source gives one probability for each of the environment's nine "
