@@ -129,10 +129,40 @@ def make_env_fn(obs_mode: str, env_kwargs: dict[str, Any], rank: int, seed: int)
 
         import terrain_gym  # noqa: F401  (registers the environments)
 
-        env = gym.make(SPEED_ADAPT_ENV_ID, obs_mode=obs_mode, **env_kwargs)
+        kwargs = dict(env_kwargs)
+        if isinstance(kwargs.get("belief_source"), str):  # "module:attribute" (the card's form) is imported here
+            kwargs["belief_source"] = imported_belief_source(kwargs["belief_source"])
+        env = gym.make(SPEED_ADAPT_ENV_ID, obs_mode=obs_mode, **kwargs)
         env.reset(seed=seed + rank)
         return Monitor(env)
     return thunk
+
+
+def imported_belief_source(spec: str) -> Any:
+    """The belief source that ``--env-kwargs``' ``belief_source`` names: a shipped name, ``oracle``
+    or an existing checkpoint as it stands; else ``module:attribute`` (the form the card stores a
+    function or class by, :func:`_describe`), imported from the Python path: a function (or any
+    callable) is the source, a class is made into one, a new instance for each environment (so no
+    two environments share a stateful one); ``module:Class instance``, the card's form of an
+    instance, is made the same way."""
+    from agents.commands import _FACTORY_SPEC, _import_factory
+    from agents.evaluate import names_a_model
+
+    name, instance = (spec[:-len(" instance")], True) if spec.endswith(" instance") else (spec, False)
+    if names_a_model(spec) or not _FACTORY_SPEC.fullmatch(name):
+        return spec  # the environment loads it, or says what it takes
+    option = f"--env-kwargs belief_source {spec!r}"
+    obj = _import_factory(option, name)
+    if instance and not isinstance(obj, type):
+        raise ValueError(f"{option}: {name!r} is not a class, so there is no instance of it to make; "
+                         f"give {name!r} itself if it is the belief source")
+    if not isinstance(obj, type):
+        return obj
+    try:
+        return obj()
+    except TypeError as err:  # a constructor that needs arguments
+        raise ValueError(f"{option}: {name}() failed ({err}): a class named here is made without arguments; "
+                         "give one whose constructor needs none, or a module-level instance of it") from None
 
 
 def _vec_env(cfg: AgentConfig, n: int, seed: int):

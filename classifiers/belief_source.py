@@ -17,6 +17,10 @@ def load_belief_source(spec: str | os.PathLike[str] = "clean",
     Raises ``CheckpointError`` (a ``ValueError``) for a checkpoint of other classes, and
     ``FileNotFoundError`` for a missing file.
     """
+    if isinstance(spec, str) and not spec.strip():  # Path("") is ".": it was called a folder
+        raise ValueError(f"classifier {spec!r} is empty; use {', '.join(repr(k) for k in SHIPPED)} (the shipped "
+                         "models), the path of a `terrain-gym train-classifier` checkpoint, or (in the environment) "
+                         "'oracle' or a callable")
     path = resolve_checkpoint(spec)
     if path.is_dir():
         raise ValueError(f"classifier checkpoint {str(path)!r} is a folder; give the checkpoint file in it "

@@ -387,6 +387,43 @@ def test_a_python_object_among_the_environment_arguments_resumes(tmp_path):
         one.__code__.co_firstlineno != two.__code__.co_firstlineno)
 
 
+def test_env_kwargs_take_a_belief_source_by_the_name_its_card_stores(tmp_path, short_course, monkeypatch):
+    # The card stores a function or class belief source as "module:qualname" (an instance as
+    # "module:Class instance"), and README says that is the form --env-kwargs takes; the
+    # environment read it as a checkpoint path ("classifier checkpoint ... does not exist").
+    from agents.train import _as_json, make_env_fn
+
+    (tmp_path / "my_hearing.py").write_text(
+        "import numpy as np\n"
+        "class Uniform:\n    def reset(self): pass\n    def __call__(self, clip): return np.full(9, 1 / 9)\n"
+        "def uniform(clip):\n    return np.full(9, 1 / 9)\n"
+        "class NeedsArgs(Uniform):\n    def __init__(self, k): pass\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import my_hearing
+
+    assert _as_json({"b": my_hearing.uniform, "c": my_hearing.Uniform()}) == {
+        "b": "my_hearing:uniform", "c": "my_hearing:Uniform instance"}
+    made = []
+    for spec in ("my_hearing:Uniform", "my_hearing:Uniform", "my_hearing:Uniform instance", "my_hearing:uniform"):
+        env = make_env_fn("belief", {"belief_source": spec, "course": short_course}, 0, 0)()
+        made.append(env.unwrapped.belief_source)
+        env.reset(seed=0)  # the Monitor's own reset
+        assert env.step(np.zeros(1, dtype=np.float32))[4]["belief"] == pytest.approx(np.full(9, 1 / 9))
+        env.close()
+    assert all(isinstance(source, my_hearing.Uniform) for source in made[:3])
+    assert len({id(source) for source in made[:3]}) == 3  # one instance for each environment
+    assert made[3] is my_hearing.uniform
+    with pytest.raises(ValueError, match="'my_hearing' has no attribute 'Nope'"):
+        make_env_fn("belief", {"belief_source": "my_hearing:Nope", "course": short_course}, 0, 0)()
+    with pytest.raises(ValueError, match=r"NeedsArgs\(\) failed .*made without arguments"):
+        make_env_fn("belief", {"belief_source": "my_hearing:NeedsArgs", "course": short_course}, 0, 0)()
+    with pytest.raises(ValueError, match="'my_hearing:uniform' is not a class"):
+        make_env_fn("belief", {"belief_source": "my_hearing:uniform instance", "course": short_course}, 0, 0)()
+    env = make_env_fn("oracle", {"belief_source": "oracle", "course": short_course}, 0, 0)()  # names stay names
+    assert env.unwrapped.belief_source is None
+    env.close()
+
+
 def test_a_script_without_a_main_guard_is_told_what_to_do(tmp_path):
     # Each forkserver worker imports the calling script again; without the guard they fail to start
     # and the parent saw a bare ConnectionResetError, with an empty run folder left behind.

@@ -113,3 +113,11 @@ def test_classes_that_are_not_names_are_refused_with_a_value_error():
     # [["asphalt"], ...]: the hint's set() raised "TypeError: unhashable type: 'list'"
     with pytest.raises(ValueError, match=r"give the class names as strings"):
         SpeedAdaptEnv(course=SHORT, belief_source=_source([[name] for name in TERRAIN_NAMES]))
+
+
+@pytest.mark.parametrize("spec", ["", " "])
+def test_an_empty_belief_source_name_is_named_as_empty_not_as_a_folder(spec):
+    # Path("") is ".", so belief_source="" (an unset variable, --env-kwargs '{"belief_source": ""}')
+    # was refused as "classifier checkpoint '.' is a folder".
+    with pytest.raises(ValueError, match=r"classifier '\s*' is empty; use 'clean'"):
+        SpeedAdaptEnv(course=SHORT, belief_source=spec)

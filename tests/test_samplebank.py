@@ -701,3 +701,38 @@ def test_a_bank_json_folder_is_named_as_such(tmp_path):
     (_one_file_bank(tmp_path) / "bank.json").mkdir()
     with pytest.raises(ValueError, match=r"bank.json: is a folder; the bank's metadata is a JSON file"):
         SampleBank.load(tmp_path)
+
+
+def test_a_folder_mistaken_for_a_bank_is_named_for_what_it_is(tmp_path):
+    """A dataset's folder as the bank drew "rename manifest.json to bank.json" and "rename
+    'episodes' to a terrain"; the folder above a bank "rename 'my_bank' to a terrain"; one
+    terrain's folder, or its WAV files straight in the folder, "create terrain subfolders"."""
+    (tmp_path / "outer" / "my_bank").mkdir(parents=True)
+    bank = _one_file_bank(tmp_path / "outer" / "my_bank")
+    with pytest.raises(ValueError, match=r"has no terrain subfolders, but '.*my_bank' has: give that folder as the bank"):
+        SampleBank.load(tmp_path / "outer")
+    with pytest.raises(ValueError, match=r"cobble' is one terrain's folder \(cobble/\*\.wav\); give the bank folder "
+                                         r"that holds it, '.*my_bank'"):
+        SampleBank.load(bank / "cobble")
+    flat = tmp_path / "flat"
+    flat.mkdir()
+    write(flat / "a.wav", band_noise(0.1, 100, 5000))
+    with pytest.raises(ValueError, match=r"its WAV files must lie in a subfolder named after their terrain"):
+        SampleBank.load(flat)
+    data = tmp_path / "data"
+    (data / "shards").mkdir(parents=True)
+    (data / "episodes").mkdir()
+    (data / "manifest.json").write_text("{}")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "manifest.json ... rename it to bank.json" first
+        with pytest.raises(ValueError, match=r"is a generated dataset \(manifest.json, shards/\), not a sample bank"):
+            SampleBank.load(data)
+    assert SampleBank.load(bank).terrains == ("cobble",)  # a bank is read as before
+
+
+def test_a_files_entry_at_the_top_of_bank_json_is_shown_where_it_goes(tmp_path):
+    (_one_file_bank(tmp_path) / "bank.json").write_text(json.dumps({"cobble/a.wav": {"speed_mps": 0.3}}))
+    with pytest.raises(ValueError, match=r"unknown keys \['cobble/a.wav'\]; allowed: files, default_speed_mps, "
+                                         r"default_normal_force_n; a file's entry goes under 'files': "
+                                         r"\{\"files\": \{\"cobble/a.wav\": \{\"speed_mps\""):
+        SampleBank.load(tmp_path)

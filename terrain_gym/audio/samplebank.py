@@ -158,6 +158,29 @@ def _terrain_wavs(folder: Path) -> list[Path]:
                   and not p.name.startswith("."))
 
 
+def _check_bank_layout(root: Path, subdirs: list[Path]) -> None:
+    """Refuse, saying what was given, the folders that are mistaken for a bank most often: a
+    generated dataset (``--bank`` for ``--data``: its ``manifest.json`` drew "rename it to
+    bank.json", its ``episodes/`` "rename it to a terrain"), the folder above a bank ("rename
+    'my_bank' to a terrain") and a bank's own terrain folder ("create terrain subfolders")."""
+    if (root / "manifest.json").is_file() and (root / "shards").is_dir():
+        raise ValueError(f"{str(root)!r} is a generated dataset (manifest.json, shards/), not a sample bank; "
+                         "give the folder that holds one subfolder of WAV files per terrain")
+    if any(sub.name in TERRAIN_NAMES for sub in subdirs):
+        return
+    holding = [sub for sub in subdirs if any(d.is_dir() and d.name in TERRAIN_NAMES for d in sub.iterdir())]
+    if holding:  # the bank lies one level down
+        raise ValueError(f"sample bank folder {str(root)!r} has no terrain subfolders, but {str(holding[0])!r} "
+                         "has: give that folder as the bank")
+    if root.name in TERRAIN_NAMES and _terrain_wavs(root):  # one terrain's folder of the bank
+        raise ValueError(f"sample bank folder {str(root)!r} is one terrain's folder ({root.name}/*.wav); give "
+                         f"the bank folder that holds it, {str(root.parent)!r}")
+    if not subdirs and _terrain_wavs(root):  # recordings straight in the folder
+        raise ValueError(f"sample bank folder {str(root)!r} has no terrain subfolders: its WAV files must lie in "
+                         f"a subfolder named after their terrain, <bank>/<terrain>/*.wav, terrain one of: "
+                         f"{', '.join(TERRAIN_NAMES)}")
+
+
 def _mix_peak(path: Path, audio: np.ndarray, info: Any, sample_rate: int) -> float:
     """The largest magnitude of ``path``'s mono mix at its own rate (``audio`` is that mix
     resampled to ``sample_rate``: it is the mix itself where the rates agree)."""
@@ -368,6 +391,7 @@ class SampleBank:
             raise ValueError(f"sample bank {str(root)!r} is not a folder; pass the folder that "
                              f"holds one subfolder of WAV files per terrain")
         subdirs = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
+        _check_bank_layout(root, subdirs)  # a dataset, a bank one level down or up: said as such
         if not subdirs:
             raise ValueError(f"sample bank folder {str(root)!r} has no terrain subfolders; "
                              f"create <bank>/<terrain>/*.wav with terrain one of: "
@@ -462,7 +486,10 @@ class SampleBank:
                              f"{', '.join(_TOP_KEYS)}; {fix}")
         unknown = sorted(set(data) - set(_TOP_KEYS))
         if unknown:
-            raise ValueError(f"{path}: unknown keys {unknown}; allowed: {', '.join(_TOP_KEYS)}")
+            typed = next((k for k in unknown if k.lower().endswith(".wav") or "/" in k), None)
+            where = (f"; a file's entry goes under 'files': {{\"files\": {{{json.dumps(typed)}: {{\"speed_mps\": 0.5, "
+                     f"\"normal_force_n\": 34.0}}}}}}" if typed is not None else "")  # as typed at the top level, it was only "unknown"
+            raise ValueError(f"{path}: unknown keys {unknown}; allowed: {', '.join(_TOP_KEYS)}{where}")
         out: dict[str, Any] = {}
         for key in ("default_speed_mps", "default_normal_force_n"):
             if key in data:
