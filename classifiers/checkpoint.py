@@ -234,7 +234,8 @@ def load_checkpoint(
         model = DCNN(config)
         model.load_state_dict(payload["model_state"])
         frontend = FrontEnd(fe_config)
-        frontend.load_state_dict(payload["frontend_state"])
+        # Checkpoints before 0.29.0 have no feature_scale: theirs is ones, what they were used with.
+        frontend.load_state_dict({"feature_scale": frontend.feature_scale, **payload["frontend_state"]})
         model.config.check_input(fe_config)
     except (TypeError, ValueError, RuntimeError, KeyError) as err:
         raise CheckpointError(f"{p}: the weights do not fit the stored configuration ({err})") from None

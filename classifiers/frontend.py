@@ -134,12 +134,16 @@ class FrontEnd(nn.Module):
 
     # Buffers (register_buffer), typed here: nn.Module's __getattr__ types them Tensor | Module.
     mean_spectrum: torch.Tensor
+    feature_scale: torch.Tensor
     window: torch.Tensor
 
     def __init__(self, config: FrontEndConfig = FrontEndConfig()) -> None:
         super().__init__()
         self.config = config
         self.register_buffer("mean_spectrum", torch.zeros(config.n_bins))
+        # Per-bin gain after the mean subtraction: ones from training, set by a microphone
+        # adaptation (classifiers.adapt); x * 1.0 is x exactly, so an unadapted model is unchanged.
+        self.register_buffer("feature_scale", torch.ones(config.n_bins))
         # Not saved with the model: it follows from the configuration.
         self.register_buffer("window", torch.hamming_window(config.n_fft, periodic=False), persistent=False)
 
@@ -150,7 +154,7 @@ class FrontEnd(nn.Module):
     def from_log_spectrogram(self, spec: torch.Tensor,
                              augment: Callable[[torch.Tensor], torch.Tensor] | None = None) -> torch.Tensor:
         """The model's input from precomputed :func:`log_spectrogram` output (training caches it)."""
-        return self.normalise_log(spec, augment) - self.mean_spectrum[:, None]
+        return self.standardised(self.normalise_log(spec, augment))
 
     def normalise_log(self, spec: torch.Tensor, augment: Callable[[torch.Tensor], torch.Tensor] | None = None) -> torch.Tensor:
         if augment is not None:
@@ -159,8 +163,13 @@ class FrontEnd(nn.Module):
             return normalise_by_max(spec)
         return normalise_to_peak_db(spec)
 
+    def standardised(self, normalised: torch.Tensor) -> torch.Tensor:
+        """The model's input from :meth:`normalised` features: the mean spectrum subtracted, and
+        each bin scaled by ``feature_scale`` (ones unless adapted to another microphone)."""
+        return (normalised - self.mean_spectrum[:, None]) * self.feature_scale[:, None]
+
     def forward(self, audio: torch.Tensor, augment: Callable[[torch.Tensor], torch.Tensor] | None = None) -> torch.Tensor:
-        return self.normalised(audio, augment) - self.mean_spectrum[:, None]
+        return self.standardised(self.normalised(audio, augment))
 
     @torch.no_grad()
     def fit_mean(self, batches: Iterable[torch.Tensor]) -> torch.Tensor:

@@ -37,6 +37,8 @@ class FastFrontEnd:
         self.config = frontend.config
         self.window = _array(frontend.window)
         self.mean = _array(frontend.mean_spectrum)[:, None]
+        scale = _array(frontend.feature_scale)[:, None]
+        self.scale = None if np.all(scale == 1.0) else scale  # an unadapted model skips the product
 
     def __call__(self, audio: np.ndarray) -> np.ndarray:
         """``(clip_samples,)`` float32 -> ``(n_bins, n_frames)``."""
@@ -48,7 +50,7 @@ class FastFrontEnd:
             spec = spec / max(abs(float(spec.max())), 1e-6)
         else:
             spec = np.maximum(spec - spec.max(), np.float32(PEAK_DB_FLOOR)) / np.float32(PEAK_DB_SCALE)
-        return spec - self.mean
+        return spec - self.mean if self.scale is None else (spec - self.mean) * self.scale
 
 
 class FastClipFeatures:

@@ -399,6 +399,23 @@ def _cmd_evaluate_classifier(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_adapt_classifier(args: argparse.Namespace) -> int:
+    from classifiers.adapt import adapt_to_microphone
+
+    with no_empty_folders_left(Path(args.out).parent):  # bad data or Ctrl-C: no empty folder left behind
+        check_writable_file(args.out, "--out")  # now, not after reading two datasets
+        split = None if args.split == "all" else args.split
+        record = adapt_to_microphone(args.checkpoint, args.reference, args.target, args.out, split=split,
+                                     min_speed_mps=args.min_speed)
+    ref, tgt = record["reference"], record["target"]
+    print(f"matched the front end of {args.checkpoint} to {args.target} ({tgt['clips']:,} clips of split "
+          f"{tgt['split']}) against {args.reference} ({ref['clips']:,} clips): feature scale "
+          f"{record['min_scale']:.3f}-{record['max_scale']:.3f}")
+    print(f"wrote {args.out}; score it with: terrain-gym evaluate-classifier --checkpoint {args.out} "
+          f"--data {args.target}")
+    return 0
+
+
 BASELINE_FEATURES: tuple[str, ...] = ("ginna", "shape", "ginna_shape", "mfcc_chroma", "timbral", "cepstral")
 BASELINE_CLASSIFIERS: tuple[str, ...] = ("linear_svm", "rbf_svm", "knn")
 """The names ``baselines --features`` and ``--classifiers`` take (``classifiers.baselines.FEATURE_SETS``
@@ -606,6 +623,21 @@ def build_parser() -> argparse.ArgumentParser:
     ec.add_argument("--min-speed", type=float, default=DEFAULT_MIN_SPEED_MPS,
                     help="leave out clips slower than this, m/s (silent in the acoustic model; 0: keep all)")
     ec.set_defaults(func=_cmd_evaluate_classifier)
+
+    ad = sub.add_parser("adapt-classifier",
+                        help="match a classifier's front end to another microphone from unlabelled drives")
+    ad.add_argument("--checkpoint", default="clean",
+                    help="a .pt path, or clean, noise-aware or mic-robust for a shipped model (default: clean)")
+    ad.add_argument("--reference", required=True, metavar="DIR",
+                    help="drives heard through the microphone the model was trained on (e.g. its training data)")
+    ad.add_argument("--target", required=True, metavar="DIR",
+                    help="drives heard through the new microphone (labels are not read)")
+    ad.add_argument("--out", required=True, help="the adapted checkpoint to write (.pt)")
+    ad.add_argument("--split", choices=("train", "val", "test", "all"), default="train",
+                    help="the split of both datasets to measure (default: train, which evaluation does not score)")
+    ad.add_argument("--min-speed", type=float, default=DEFAULT_MIN_SPEED_MPS,
+                    help="measure only clips at least this fast, m/s (the odometry's speed; no label is read)")
+    ad.set_defaults(func=_cmd_adapt_classifier)
 
     bl = sub.add_parser("baselines", help="hand-crafted features + SVM/kNN baselines (the paper's table 1)")
     bl.add_argument("--data", required=True, help="generated dataset folder")

@@ -1,0 +1,135 @@
+"""Adapting a trained classifier to another microphone from unlabelled audio.
+
+A microphone's fixed frequency response (its band-pass, a duller capsule) adds a constant to
+each bin of the log spectrum, and its dynamics (AGC, soft clipping) change each bin's spread.
+:func:`adapt_to_microphone` measures each bin's mean and standard deviation of the normalised
+log spectrum (:meth:`FrontEnd.normalised <classifiers.frontend.FrontEnd.normalised>`) over audio
+heard through the microphone the model was trained on (``reference``) and through the new one
+(``target``), and sets the front end's mean spectrum and ``feature_scale`` so that the target's
+features have the reference's moments, bin by bin (a diagonal moment matching). The weights do
+not change, and no label is read: only the audio of clips that move (the robot's odometry, as
+training's ``--min-speed`` does), so the target may be any unlabelled drives over mixed terrains.
+
+Measured (session 35, acoustic model 0.4, the shipped clean model; README "Across microphones"):
+it undoes the phone's chain (band-pass, AGC, clipping: 55.2 -> 97.2 %, the shotgun's own 97.2 %)
+but not its placement (the motors and the right wheel louder, which add to the spectrum rather
+than scale it: 38.5 -> 77.5 %).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+
+from classifiers.checkpoint import load_checkpoint, resolve_checkpoint, save_checkpoint
+from classifiers.frontend import FrontEnd
+from terrain_gym.dataset.shards import (
+    DEFAULT_MIN_SPEED_MPS,
+    DatasetError,
+    check_min_speed,
+    clip_samples_of,
+    manifest_id,
+    moving_clips,
+    read_manifest,
+    read_shard,
+    shard_paths,
+)
+
+MIN_STD = 1e-3
+"""A bin whose features spread less than this (feature units, about 0.01 dB) is not rescaled:
+digital silence or a bin the microphone removes entirely would give it an unbounded gain."""
+
+
+class Moments(NamedTuple):
+    """Per-bin mean and standard deviation of normalised log-spectrum features, over ``clips``
+    clips of ``frames`` spectrogram frames in all."""
+
+    mean: torch.Tensor
+    std: torch.Tensor
+    clips: int
+    frames: int
+
+
+@torch.no_grad()
+def feature_moments(frontend: FrontEnd, data: str | os.PathLike[str], split: str | None = "train",
+                    min_speed_mps: float = DEFAULT_MIN_SPEED_MPS, batch_size: int = 512) -> Moments:
+    """Each bin's mean and standard deviation of ``frontend.normalised`` over the clips of
+    ``data``'s ``split`` (None: all) that move at ``min_speed_mps`` or faster. Labels are not read."""
+    manifest = read_manifest(data)
+    if clip_samples_of(manifest) != frontend.config.clip_samples:
+        ms = 1000.0 * clip_samples_of(manifest) / frontend.config.sample_rate
+        raise ValueError(f"{data} holds {ms:g} ms clips; the classifier takes {frontend.config.clip_ms:g} ms clips: "
+                         f"adapt it with data generated with --clip-ms {frontend.config.clip_ms:g}")
+    paths = shard_paths(data, split)
+    if not paths:
+        raise DatasetError(f"{data}: split {split!r} has no episodes; give --split all, or another split")
+    total = torch.zeros(frontend.config.n_bins, dtype=torch.float64)
+    squares, clips, frames = total.clone(), 0, 0
+    for path, sha in paths:
+        shard = read_shard(path, sha)
+        audio = shard["audio"][moving_clips(shard["speed_mps"], min_speed_mps)]
+        for start in range(0, len(audio), batch_size):
+            x = torch.from_numpy(audio[start : start + batch_size] / np.float32(32768.0))
+            features = frontend.normalised(x).to(torch.float64)  # (B, bins, frames)
+            total += features.sum(dim=(0, 2))
+            squares += (features**2).sum(dim=(0, 2))
+            clips += features.shape[0]
+            frames += features.shape[0] * features.shape[2]
+    if clips < 2:
+        raise DatasetError(f"{data}: split {split!r} has {clips} clip(s) moving at {min_speed_mps} m/s or faster; "
+                           "adapting needs more: generate more data, or lower --min-speed")
+    mean = total / frames
+    std = (squares / frames - mean**2).clamp_min(0.0).sqrt()
+    return Moments(mean.float(), std.float(), clips, frames)
+
+
+def match_moments(frontend: FrontEnd, reference: Moments, target: Moments) -> None:
+    """Set ``frontend``'s mean spectrum and feature scale so that features with the ``target``
+    moments reach the model as features with the ``reference`` moments reached it before.
+
+    With the front end's mean ``m`` and scale ``s``, a reference feature ``x_r`` reached the model
+    as ``(x_r - m) s``: mean ``(mu_r - m) s``, spread ``sd_r s``. The new scale ``s sd_r / sd_t``
+    and mean ``mu_t - (mu_r - m) sd_t / sd_r`` give a target feature the same two moments. A bin
+    that barely moves in either (under :data:`MIN_STD`) keeps its scale and is only shifted."""
+    m, s = frontend.mean_spectrum.clone(), frontend.feature_scale.clone()
+    ratio = torch.where((reference.std >= MIN_STD) & (target.std >= MIN_STD),
+                        target.std / reference.std.clamp_min(MIN_STD), torch.ones_like(target.std))
+    frontend.feature_scale.copy_(s / ratio)
+    frontend.mean_spectrum.copy_(target.mean - (reference.mean - m) * ratio)
+
+
+def _describe(moments: Moments, data: str | os.PathLike[str], split: str | None) -> dict[str, Any]:
+    return {"data": os.fspath(data), "data_manifest_id": manifest_id(data), "split": split or "all",
+            "clips": moments.clips, "frames": moments.frames}
+
+
+def adapt_to_microphone(checkpoint: str | os.PathLike[str], reference: str | os.PathLike[str],
+                        target: str | os.PathLike[str], out: str | os.PathLike[str], split: str | None = "train",
+                        min_speed_mps: float = DEFAULT_MIN_SPEED_MPS) -> dict[str, Any]:
+    """Write ``out``: ``checkpoint`` with its front end matched to the microphone of ``target``.
+
+    ``reference``: drives heard through the microphone the model was trained on (its training
+    data, or any dataset generated as it was); ``target``: drives heard through the new one
+    (``render-traces --mic``, or your own drives; labels are not read). Both datasets' ``split``
+    (None: every clip) is measured: give the split the evaluation does not score. Returns what
+    the checkpoint's ``extra["adaptations"]`` adds (a list: an adapted checkpoint can be adapted
+    again, with audio it hears right as the reference)."""
+    check_min_speed(min_speed_mps)
+    if Path(out).resolve() == resolve_checkpoint(checkpoint).resolve():
+        raise ValueError(f"--out {os.fspath(out)!r} is the checkpoint being adapted; give another file name")
+    loaded = load_checkpoint(checkpoint)
+    frontend = loaded.frontend
+    ref = feature_moments(frontend, reference, split, min_speed_mps)
+    tgt = feature_moments(frontend, target, split, min_speed_mps)
+    match_moments(frontend, ref, tgt)
+    record = {"checkpoint": os.fspath(checkpoint), "reference": _describe(ref, reference, split),
+              "target": _describe(tgt, target, split), "min_speed_mps": min_speed_mps,
+              "max_scale": float(frontend.feature_scale.max()), "min_scale": float(frontend.feature_scale.min())}
+    extra = {**loaded.meta["extra"], "adaptations": [*loaded.meta["extra"].get("adaptations", []), record]}
+    save_checkpoint(out, loaded.model, frontend, classes=tuple(loaded.meta["classes"]),
+                    data_manifest_id=loaded.meta["data_manifest_id"], extra=extra)
+    return record

@@ -1,0 +1,126 @@
+"""Adapting a classifier's front end to another microphone (classifiers.adapt, adapt-classifier)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from classifiers.adapt import MIN_STD, Moments, adapt_to_microphone, feature_moments, match_moments
+from classifiers.checkpoint import load_checkpoint, save_checkpoint
+from classifiers.dcnn import DCNN, DCNNConfig
+from classifiers.frontend import FrontEnd, FrontEndConfig
+from classifiers.streaming import StreamingClassifier, batch_beliefs
+from terrain_gym.cli import main
+from terrain_gym.dataset.generator import GenerateParams, generate, render_traces
+from terrain_gym.dataset.shards import read_shard, shard_paths
+
+
+@pytest.fixture(scope="module")
+def shotgun_and_phone(tmp_path_factory):
+    root = tmp_path_factory.mktemp("adapt")
+    shotgun, phone = root / "shotgun", root / "phone"
+    generate(shotgun, GenerateParams(hours=0.02, seed=5, seconds_per_class=1.0))
+    render_traces(shotgun, phone, mic="phone")
+    return shotgun, phone
+
+
+@pytest.fixture(scope="module")
+def checkpoint(shotgun_and_phone, tmp_path_factory):
+    """An untrained M4 whose mean spectrum is the shotgun data's (adapting reads no weights)."""
+    frontend = FrontEnd(FrontEndConfig())
+    audio = [torch.from_numpy(read_shard(p, sha)["audio"] / np.float32(32768.0)) for p, sha in shard_paths(shotgun_and_phone[0])]
+    frontend.fit_mean(audio)
+    path = tmp_path_factory.mktemp("ckpt") / "m4.pt"
+    torch.manual_seed(0)
+    save_checkpoint(path, DCNN(DCNNConfig.variant("m4")), frontend, data_manifest_id="x")
+    return path
+
+
+def test_the_adapted_front_end_gives_the_target_the_references_moments(shotgun_and_phone, checkpoint, tmp_path):
+    shotgun, phone = shotgun_and_phone
+    out = tmp_path / "adapted.pt"
+    record = adapt_to_microphone(checkpoint, shotgun, phone, out)
+    before, after = load_checkpoint(checkpoint).frontend, load_checkpoint(out).frontend
+    ref, tgt = feature_moments(before, shotgun), feature_moments(before, phone)
+    assert record["reference"]["clips"] == ref.clips > 100 and record["target"]["split"] == "train"
+    # The phone's band-pass and AGC move its features: the adaptation has something to do.
+    assert float((ref.mean - tgt.mean).abs().max()) > 0.5
+    # What the model sees: the reference through the old front end, the target through the new one.
+    m0, s0, m1, s1 = before.mean_spectrum, before.feature_scale, after.mean_spectrum, after.feature_scale
+    moving = (ref.std >= MIN_STD) & (tgt.std >= MIN_STD)
+    assert moving.sum() > 400
+    assert torch.allclose((tgt.mean - m1) * s1, (ref.mean - m0) * s0, atol=1e-4)
+    assert torch.allclose((tgt.std * s1)[moving], (ref.std * s0)[moving], rtol=1e-4)
+    assert torch.equal(s0, torch.ones_like(s0)) and not torch.equal(s1, s0)
+    # The weights are the model's, the record is kept, and adapting again appends to it.
+    for a, b in zip(load_checkpoint(checkpoint).model.state_dict().values(), load_checkpoint(out).model.state_dict().values()):
+        assert torch.equal(a, b)
+    again = tmp_path / "again.pt"
+    adapt_to_microphone(out, phone, phone, again)  # the phone heard through its own adaptation: no change
+    twice = load_checkpoint(again)
+    assert len(twice.meta["extra"]["adaptations"]) == 2
+    assert torch.allclose(twice.frontend.feature_scale, s1, rtol=1e-5)
+    assert torch.allclose(twice.frontend.mean_spectrum, m1, atol=1e-5)
+
+
+def test_streaming_and_batch_beliefs_agree_on_an_adapted_checkpoint(shotgun_and_phone, checkpoint, tmp_path):
+    out = tmp_path / "adapted.pt"
+    adapt_to_microphone(checkpoint, *shotgun_and_phone, out)
+    loaded = load_checkpoint(out)
+    clips = read_shard(*shard_paths(shotgun_and_phone[1])[0])["audio"][:12] / np.float32(32768.0)
+    batch = batch_beliefs(loaded.model, loaded.frontend, clips)
+    stream = StreamingClassifier(loaded.model, loaded.frontend)
+    assert np.abs(batch - np.stack([stream(c) for c in clips])).max() < 1e-5
+    # The scale is used: the same clips through the unadapted front end give other beliefs.
+    plain = load_checkpoint(checkpoint)
+    assert np.abs(batch - batch_beliefs(plain.model, plain.frontend, clips)).max() > 1e-3
+
+
+def test_a_checkpoint_from_before_the_feature_scale_loads_as_it_was_used(checkpoint, tmp_path):
+    payload = torch.load(checkpoint, weights_only=True)
+    del payload["frontend_state"]["feature_scale"]  # as 0.28.0 and earlier wrote them
+    old = tmp_path / "old.pt"
+    torch.save(payload, old)
+    loaded, current = load_checkpoint(old), load_checkpoint(checkpoint)
+    assert torch.equal(loaded.frontend.feature_scale, torch.ones(512))
+    clips = np.random.default_rng(1).standard_normal((3, 8820)).astype(np.float32) * 0.1
+    assert np.array_equal(batch_beliefs(loaded.model, loaded.frontend, clips),
+                          batch_beliefs(current.model, current.frontend, clips))
+
+
+def test_a_bin_that_does_not_move_keeps_its_scale():
+    frontend = FrontEnd(FrontEndConfig(n_bins=3))
+    ones = torch.ones(3)
+    ref = Moments(torch.tensor([0.0, 1.0, 2.0]), torch.tensor([1.0, 0.0, 2.0]), 10, 70)
+    tgt = Moments(torch.tensor([1.0, 1.0, 1.0]), torch.tensor([2.0, 0.5, 0.0]), 10, 70)
+    match_moments(frontend, ref, tgt)
+    assert torch.allclose(frontend.feature_scale, torch.tensor([0.5, 1.0, 1.0]))
+    assert torch.all(torch.isfinite(frontend.mean_spectrum)) and torch.equal(frontend.feature_scale > 0, ones > 0)
+
+
+def test_cli_adapt_classifier_writes_the_checkpoint_and_refuses_what_it_cannot_use(shotgun_and_phone, checkpoint,
+                                                                                   tmp_path, capsys):
+    shotgun, phone = shotgun_and_phone
+    out = tmp_path / "cli" / "adapted.pt"
+    assert main(["adapt-classifier", "--checkpoint", str(checkpoint), "--reference", str(shotgun),
+                 "--target", str(phone), "--out", str(out)]) == 0
+    said = capsys.readouterr().out
+    assert "feature scale" in said and f"evaluate-classifier --checkpoint {out}" in said
+    assert load_checkpoint(out).meta["extra"]["adaptations"][0]["target"]["data"] == str(phone)
+    with pytest.raises(ValueError, match="is the checkpoint being adapted; give another file name"):
+        adapt_to_microphone(out, shotgun, phone, out)
+    frontend = FrontEnd(FrontEndConfig(clip_samples=13_230))
+    with pytest.raises(ValueError, match=r"holds 200 ms clips; the classifier takes 300 ms clips: adapt it with data "
+                                         r"generated with --clip-ms 300"):
+        feature_moments(frontend, shotgun)
+    with pytest.raises(ValueError, match="--min-speed"):
+        adapt_to_microphone(checkpoint, shotgun, phone, tmp_path / "x.pt", min_speed_mps=-1.0)
+    # A speed no clip reaches: said, with the fix; nothing written.
+    with pytest.raises(ValueError, match=r"clip\(s\) moving at 50.0 m/s or faster; adapting needs more"):
+        adapt_to_microphone(checkpoint, shotgun, phone, tmp_path / "y.pt", min_speed_mps=50.0)
+    assert not (tmp_path / "y.pt").exists()
+    # On the command line a bad dataset is one line and exit code 2, and no empty folder is left.
+    assert main(["adapt-classifier", "--reference", str(tmp_path), "--target", str(phone),
+                 "--out", str(tmp_path / "new" / "a.pt")]) == 2
+    assert "manifest.json" in capsys.readouterr().err and not (tmp_path / "new").exists()
