@@ -7,8 +7,10 @@ log spectrum (:meth:`FrontEnd.normalised <classifiers.frontend.FrontEnd.normalis
 heard through the microphone the model was trained on (``reference``) and through the new one
 (``target``), and sets the front end's mean spectrum and ``feature_scale`` so that the target's
 features have the reference's moments, bin by bin (a diagonal moment matching). The weights do
-not change, and no label is read: only the audio of clips that move (the robot's odometry, as
-training's ``--min-speed`` does), so the target may be any unlabelled drives over mixed terrains.
+not change, and no label is read: of a generated dataset only the audio of clips that move
+(the robot's odometry, as training's ``--min-speed`` does), of a folder of recordings (your own
+drives through your own microphone) every clip that is not silent. So the target may be any
+unlabelled drives over mixed terrains.
 
 Measured (session 35, acoustic model 0.4, the shipped clean model; README "Across microphones"):
 it undoes the phone's chain (band-pass, AGC, clipping: 55.2 -> 97.2 %, the shotgun's own 97.2 %)
@@ -19,6 +21,7 @@ than scale it: 38.5 -> 77.5 %).
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -27,6 +30,7 @@ import torch
 
 from classifiers.checkpoint import load_checkpoint, resolve_checkpoint, save_checkpoint
 from classifiers.frontend import FrontEnd
+from terrain_gym.audio.wavio import SILENCE_RMS, read_audio
 from terrain_gym.dataset.shards import (
     DEFAULT_MIN_SPEED_MPS,
     DatasetError,
@@ -38,6 +42,7 @@ from terrain_gym.dataset.shards import (
     read_shard,
     shard_paths,
 )
+from terrain_gym.fileio import sha256_of
 
 MIN_STD = 1e-3
 """A bin whose features spread less than this (feature units, about 0.01 dB) is not rescaled:
@@ -54,11 +59,33 @@ class Moments(NamedTuple):
     frames: int
 
 
-@torch.no_grad()
+SOUND_SUFFIXES = (".wav", ".flac", ".ogg", ".aiff", ".aif")
+"""The recordings a folder of your own drives is read from (any rate and channel count)."""
+
+
+def is_dataset(path: str | os.PathLike[str]) -> bool:
+    """Whether ``path`` is a generated dataset's folder, finished or not (else: recordings)."""
+    p = Path(path)
+    return (p / "manifest.json").exists() or (p / "shards").is_dir()
+
+
 def feature_moments(frontend: FrontEnd, data: str | os.PathLike[str], split: str | None = "train",
-                    min_speed_mps: float = DEFAULT_MIN_SPEED_MPS, batch_size: int = 512) -> Moments:
-    """Each bin's mean and standard deviation of ``frontend.normalised`` over the clips of
-    ``data``'s ``split`` (None: all) that move at ``min_speed_mps`` or faster. Labels are not read."""
+                    min_speed_mps: float = DEFAULT_MIN_SPEED_MPS) -> Moments:
+    """Each bin's mean and standard deviation of ``frontend.normalised`` over ``data``: a generated
+    dataset's ``split`` (None: all), its clips that move at ``min_speed_mps`` or faster, or a
+    folder of recordings (every whole clip of every sound file in it and its subfolders, silent
+    clips left out; ``split`` and the speed do not apply). Labels are not read."""
+    if is_dataset(data):
+        return _moments(frontend, _dataset_clips(frontend, data, split, min_speed_mps),
+                        f"{os.fspath(data)}: split {split or 'all'!r} has {{clips}} clip(s) moving at "
+                        f"{min_speed_mps} m/s or faster; adapting needs more: generate more data, or lower --min-speed")
+    return _moments(frontend, _recording_clips(frontend, data),
+                    f"{os.fspath(data)}: its recordings hold {{clips}} whole clip(s) that are not silent; "
+                    "adapting needs more: record longer drives")
+
+
+def _dataset_clips(frontend: FrontEnd, data: str | os.PathLike[str], split: str | None,
+                   min_speed_mps: float) -> Iterator[np.ndarray]:
     manifest = read_manifest(data)
     if clip_samples_of(manifest) != frontend.config.clip_samples:
         ms = 1000.0 * clip_samples_of(manifest) / frontend.config.sample_rate
@@ -67,21 +94,45 @@ def feature_moments(frontend: FrontEnd, data: str | os.PathLike[str], split: str
     paths = shard_paths(data, split)
     if not paths:
         raise DatasetError(f"{data}: split {split!r} has no episodes; give --split all, or another split")
-    total = torch.zeros(frontend.config.n_bins, dtype=torch.float64)
-    squares, clips, frames = total.clone(), 0, 0
     for path, sha in paths:
         shard = read_shard(path, sha)
-        audio = shard["audio"][moving_clips(shard["speed_mps"], min_speed_mps)]
+        yield shard["audio"][moving_clips(shard["speed_mps"], min_speed_mps)] / np.float32(32768.0)
+
+
+def _recording_clips(frontend: FrontEnd, folder: str | os.PathLike[str]) -> Iterator[np.ndarray]:
+    root = Path(folder)
+    if not root.is_dir():
+        raise ValueError(f"{os.fspath(folder)!r} is not a folder: give a generated dataset's folder or a folder of "
+                         "recordings")
+    files = _sound_files(root)
+    if not files:
+        raise ValueError(f"{os.fspath(folder)!r} holds neither a generated dataset (manifest.json) nor recordings "
+                         f"({', '.join(SOUND_SUFFIXES)} files); give one of them")
+    n = frontend.config.clip_samples
+    for path in files:
+        audio = read_audio(path, frontend.config.sample_rate, allow_silent=True)
+        clips = audio[: len(audio) // n * n].reshape(-1, n)
+        yield clips[np.sqrt(np.mean(clips.astype(np.float64) ** 2, axis=1)) >= SILENCE_RMS]
+
+
+def _sound_files(root: Path) -> list[Path]:
+    return sorted(p for p in root.rglob("*") if p.suffix.lower() in SOUND_SUFFIXES and p.is_file()
+                  and not p.name.startswith("."))
+
+
+@torch.no_grad()
+def _moments(frontend: FrontEnd, batches: Iterable[np.ndarray], too_few: str, batch_size: int = 512) -> Moments:
+    total = torch.zeros(frontend.config.n_bins, dtype=torch.float64)
+    squares, clips, frames = total.clone(), 0, 0
+    for audio in batches:
         for start in range(0, len(audio), batch_size):
-            x = torch.from_numpy(audio[start : start + batch_size] / np.float32(32768.0))
-            features = frontend.normalised(x).to(torch.float64)  # (B, bins, frames)
-            total += features.sum(dim=(0, 2))
+            features = frontend.normalised(torch.from_numpy(audio[start : start + batch_size])).to(torch.float64)
+            total += features.sum(dim=(0, 2))  # (B, bins, frames)
             squares += (features**2).sum(dim=(0, 2))
             clips += features.shape[0]
             frames += features.shape[0] * features.shape[2]
     if clips < 2:
-        raise DatasetError(f"{data}: split {split!r} has {clips} clip(s) moving at {min_speed_mps} m/s or faster; "
-                           "adapting needs more: generate more data, or lower --min-speed")
+        raise DatasetError(too_few.format(clips=clips))
     mean = total / frames
     std = (squares / frames - mean**2).clamp_min(0.0).sqrt()
     return Moments(mean.float(), std.float(), clips, frames)
@@ -103,6 +154,9 @@ def match_moments(frontend: FrontEnd, reference: Moments, target: Moments) -> No
 
 
 def _describe(moments: Moments, data: str | os.PathLike[str], split: str | None) -> dict[str, Any]:
+    if not is_dataset(data):  # recordings: named by their content, as a DEMAND folder is
+        files = {p.relative_to(data).as_posix(): sha256_of(p) for p in _sound_files(Path(data))}
+        return {"recordings": os.fspath(data), "sha256": files, "clips": moments.clips, "frames": moments.frames}
     return {"data": os.fspath(data), "data_manifest_id": manifest_id(data), "split": split or "all",
             "clips": moments.clips, "frames": moments.frames}
 
@@ -114,8 +168,9 @@ def adapt_to_microphone(checkpoint: str | os.PathLike[str], reference: str | os.
 
     ``reference``: drives heard through the microphone the model was trained on (its training
     data, or any dataset generated as it was); ``target``: drives heard through the new one
-    (``render-traces --mic``, or your own drives; labels are not read). Both datasets' ``split``
-    (None: every clip) is measured: give the split the evaluation does not score. Returns what
+    (``render-traces --mic``, or a folder of your own recordings; labels are not read). Each is a
+    generated dataset, of which ``split`` (None: every clip) is measured (give the split the
+    evaluation does not score), or a folder of recordings (see :func:`feature_moments`). Returns what
     the checkpoint's ``extra["adaptations"]`` adds (a list: an adapted checkpoint can be adapted
     again, with audio it hears right as the reference)."""
     check_min_speed(min_speed_mps)

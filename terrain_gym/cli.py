@@ -407,12 +407,15 @@ def _cmd_adapt_classifier(args: argparse.Namespace) -> int:
         split = None if args.split == "all" else args.split
         record = adapt_to_microphone(args.checkpoint, args.reference, args.target, args.out, split=split,
                                      min_speed_mps=args.min_speed)
+    def measured(part: dict) -> str:
+        return f"{part['clips']:,} clips" + (f" of split {part['split']}" if "split" in part else " of its recordings")
+
     ref, tgt = record["reference"], record["target"]
-    print(f"matched the front end of {args.checkpoint} to {args.target} ({tgt['clips']:,} clips of split "
-          f"{tgt['split']}) against {args.reference} ({ref['clips']:,} clips): feature scale "
-          f"{record['min_scale']:.3f}-{record['max_scale']:.3f}")
-    print(f"wrote {args.out}; score it with: terrain-gym evaluate-classifier --checkpoint {args.out} "
-          f"--data {args.target}")
+    print(f"matched the front end of {args.checkpoint} to {args.target} ({measured(tgt)}) against {args.reference} "
+          f"({measured(ref)}): feature scale {record['min_scale']:.3f}-{record['max_scale']:.3f}")
+    use = (f"score it with: terrain-gym evaluate-classifier --checkpoint {args.out} --data {args.target}"
+           if "split" in tgt else "use it as the environment's belief_source or recording_beliefs' checkpoint")
+    print(f"wrote {args.out}; {use}")
     return 0
 
 
@@ -629,12 +632,15 @@ def build_parser() -> argparse.ArgumentParser:
     ad.add_argument("--checkpoint", default="clean",
                     help="a .pt path, or clean, noise-aware or mic-robust for a shipped model (default: clean)")
     ad.add_argument("--reference", required=True, metavar="DIR",
-                    help="drives heard through the microphone the model was trained on (e.g. its training data)")
+                    help="drives heard through the microphone the model was trained on (e.g. its training data; "
+                         "a dataset or a folder of recordings)")
     ad.add_argument("--target", required=True, metavar="DIR",
-                    help="drives heard through the new microphone (labels are not read)")
+                    help="drives heard through the new microphone: a generated dataset or a folder of recordings "
+                         "(labels are not read)")
     ad.add_argument("--out", required=True, help="the adapted checkpoint to write (.pt)")
     ad.add_argument("--split", choices=("train", "val", "test", "all"), default="train",
-                    help="the split of both datasets to measure (default: train, which evaluation does not score)")
+                    help="the split of a dataset to measure (default: train, which evaluation does not score; "
+                         "a folder of recordings is read whole)")
     ad.add_argument("--min-speed", type=float, default=DEFAULT_MIN_SPEED_MPS,
                     help="measure only clips at least this fast, m/s (the odometry's speed; no label is read)")
     ad.set_defaults(func=_cmd_adapt_classifier)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import soundfile as sf
 import torch
 
 from classifiers.adapt import MIN_STD, Moments, adapt_to_microphone, feature_moments, match_moments
@@ -11,6 +12,7 @@ from classifiers.checkpoint import load_checkpoint, save_checkpoint
 from classifiers.dcnn import DCNN, DCNNConfig
 from classifiers.frontend import FrontEnd, FrontEndConfig
 from classifiers.streaming import StreamingClassifier, batch_beliefs
+from terrain_gym.audio.wavio import resample
 from terrain_gym.cli import main
 from terrain_gym.dataset.generator import GenerateParams, generate, render_traces
 from terrain_gym.dataset.shards import read_shard, shard_paths
@@ -124,3 +126,40 @@ def test_cli_adapt_classifier_writes_the_checkpoint_and_refuses_what_it_cannot_u
     assert main(["adapt-classifier", "--reference", str(tmp_path), "--target", str(phone),
                  "--out", str(tmp_path / "new" / "a.pt")]) == 2
     assert "manifest.json" in capsys.readouterr().err and not (tmp_path / "new").exists()
+
+
+def test_a_folder_of_recordings_is_a_target_of_its_own(shotgun_and_phone, checkpoint, tmp_path, capsys):
+    shotgun, phone = shotgun_and_phone
+    folder = tmp_path / "my drives"
+    (folder / "day 1").mkdir(parents=True)
+    wavs = sorted((phone / "recordings").glob("*.wav"))
+    for i, wav in enumerate(wavs):  # nested folders, and one at 48 kHz stereo, as a user's own recorder writes
+        audio, rate = sf.read(wav, dtype="float32")
+        if i == 0:
+            sf.write(folder / "day 1" / "first.wav", np.stack([resample(audio, rate, 48_000)] * 2, axis=1), 48_000,
+                     subtype="FLOAT")  # 16 bits would add their own noise floor where the phone is quiet
+        else:
+            sf.write(folder / f"drive {i}.WAV", audio, rate, subtype="PCM_16")
+    (folder / "notes.txt").write_text("not audio")
+    out = tmp_path / "mine.pt"
+    assert main(["adapt-classifier", "--checkpoint", str(checkpoint), "--reference", str(shotgun),
+                 "--target", str(folder), "--out", str(out), "--split", "all", "--min-speed", "0"]) == 0  # the reference's clips
+    said = capsys.readouterr().out
+    assert "clips of its recordings" in said and "belief_source" in said
+    record = load_checkpoint(out).meta["extra"]["adaptations"][0]["target"]
+    assert sorted(record["sha256"]) == sorted(["day 1/first.wav"] + [f"drive {i}.WAV" for i in range(1, len(wavs))])
+    # Every whole clip of every recording, silent ones left out (a stop in the acoustic model is silence).
+    whole = sum(len(sf.read(p)[0]) * 44_100 // sf.info(p).samplerate // 8820 for p in folder.rglob("*.[wW][aA][vV]"))
+    assert 0.5 * whole < record["clips"] <= whole
+    # The same audio as the dataset's every clip, stops included (the phone's AGC lifts its noise
+    # there: a recording's stops are matched too, so the README says to cut them): the same gains.
+    from_dataset = tmp_path / "from_dataset.pt"
+    adapt_to_microphone(checkpoint, shotgun, phone, from_dataset, split=None, min_speed_mps=0.0)
+    a, b = load_checkpoint(out).frontend.feature_scale, load_checkpoint(from_dataset).frontend.feature_scale
+    assert float((a / b - 1).abs().max()) < 0.02
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(ValueError, match=r"holds neither a generated dataset \(manifest.json\) nor recordings"):
+        adapt_to_microphone(checkpoint, shotgun, empty, tmp_path / "z.pt")
+    with pytest.raises(ValueError, match="is not a folder"):
+        adapt_to_microphone(checkpoint, shotgun, folder / "notes.txt", tmp_path / "z.pt")
