@@ -475,9 +475,23 @@ def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -
     so that checkpoints and ``DIR/best`` have one (``agents.policies.load_policy`` reads it).
     ``DIR/.terrain-gym.lock`` is held while it runs: a second run into ``DIR`` is refused.
     """
+    if _imported_by_a_worker():  # before any file: such a worker, outliving the parent, made DIR again
+        raise RuntimeError("train_agent was called by a worker process importing the calling script: it must sit "
+                           "under `if __name__ == \"__main__\":`, since each environment worker imports the script again")
     out = Path(cfg.out)
     with output_lock(out / LOCK_NAME, f"--out {out}"):  # it removes DIR again if it made it and it stays empty
         return _train_agent(cfg, resume, progress)
+
+
+def _imported_by_a_worker() -> bool:
+    """Whether this call comes from the top level of a script that a spawn or forkserver worker is
+    importing (as ``__mp_main__``): the script's own run, repeated in each worker."""
+    frame = inspect.currentframe()
+    while frame is not None:
+        if frame.f_code.co_name == "<module>" and frame.f_globals.get("__name__") == "__mp_main__":
+            return True
+        frame = frame.f_back
+    return False
 
 
 def _train_agent(cfg: AgentConfig, resume: bool, progress: bool) -> Path:

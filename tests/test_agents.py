@@ -439,6 +439,9 @@ def test_a_script_without_a_main_guard_is_told_what_to_do(tmp_path):
     # The parent's own error (the workers' tracebacks share the pipe, and one may come after it).
     told = [line for line in done.stderr.splitlines() if line.startswith("RuntimeError: the 2 environment worker")]
     assert len(told) == 1 and "must sit under `if __name__ == \"__main__\":`" in told[0]
+    # The workers refuse at once, before any file (0.29.0): one that outlived the parent had made
+    # the run folder again after the parent removed it (seen on a loaded machine).
+    assert "train_agent was called by a worker process importing the calling script" in done.stderr
     assert not (tmp_path / "run").exists()
 
 
