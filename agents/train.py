@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import contextlib
+import copy
+import functools
 import inspect
 import json
 import math
@@ -12,7 +14,7 @@ import sys
 import time
 import warnings
 import zipfile
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, is_dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -310,14 +312,17 @@ RESUME_FIXED = ("obs_mode", "obs_kwargs", "env_kwargs")
 RESUME_FIXED_CONFIG = ("gamma", "n_steps", "buffer_size")
 
 
-def _check_resumed_card(path: Path, card: dict[str, Any]) -> None:
+def _check_resumed_card(path: Path, card: dict[str, Any], old_form: dict[str, Any] | None = None) -> None:
     """Refuse ``--resume`` with settings other than those of the run card at ``path`` (runs of
-    versions before the card resume unchecked)."""
+    versions before the card resume unchecked). ``old_form``: this command's ``env_kwargs`` as
+    cards before 0.29.0 stored them (:func:`_old_env_kwargs`); an argument equal in either form
+    is the same."""
     if not path.is_file():
         return
     try:
         old = json.loads(path.read_text())
-        differ = [(k, old[k], card[k]) for k in RESUME_FIXED if not _same_setting(old[k], card[k])]
+        differ = [(k, old[k], card[k]) for k in RESUME_FIXED if not _same_setting(old[k], card[k])
+                  and not (k == "env_kwargs" and old_form is not None and _same_arguments(old[k], card[k], old_form))]
         differ += [(k, old["config"][k], card["config"][k]) for k in RESUME_FIXED_CONFIG
                    if old["config"][k] != card["config"][k]]
     except (OSError, ValueError, KeyError, TypeError) as err:
@@ -337,6 +342,22 @@ def _same_setting(old: Any, new: Any) -> bool:
     if isinstance(old, str) and not isinstance(new, str):
         return old == str(new)
     return old == new
+
+
+def _same_arguments(old: Any, new: dict[str, Any], old_form: dict[str, Any]) -> bool:
+    """Whether a run card's ``env_kwargs`` are this command's, each argument as its new form or
+    its old one (a card before 0.29.0 held a ``RewardWeights``, ``SimConfig`` or
+    ``MicrophoneSpec`` as its ``str``, not a dict of its fields)."""
+    return (isinstance(old, dict) and old.keys() == new.keys()
+            and all(_same_setting(old[k], new[k]) or _same_setting(old[k], old_form.get(k)) for k in old))
+
+
+def _old_env_kwargs(env_kwargs: dict[str, Any], eval_env) -> dict[str, Any]:
+    """``env_kwargs`` as cards before 0.29.0 stored them (a dataclass as its ``str``), with
+    ``weights``, ``sim_config`` and ``microphone`` as the environment took them: a run given such
+    an object resumes given it again or given a dict of its fields."""
+    taken = {k: eval_env.get_attr(k)[0] for k in ("weights", "sim_config", "microphone") if k in env_kwargs}
+    return _as_json({**env_kwargs, **taken}, fields=False)
 
 
 def _checkpoint_steps(path: Path) -> str:
@@ -441,18 +462,24 @@ def _card(cfg: AgentConfig, eval_env) -> dict[str, Any]:
     }
 
 
-def _as_json(value: Any) -> Any:
-    """``value`` as JSON holds it; what JSON cannot hold as :func:`_describe` names it."""
-    return json.loads(json.dumps(strict_json(value), default=_describe))  # NaN as null: as write_json writes it
+def _as_json(value: Any, fields: bool = True) -> Any:
+    """``value`` as JSON holds it; what JSON cannot hold as :func:`_describe` names it (with
+    ``fields`` False a dataclass as its ``str``, as cards before 0.29.0 stored it)."""
+    describe = functools.partial(_describe, fields=fields)
+    return json.loads(json.dumps(strict_json(value), default=describe))  # NaN as null: as write_json writes it
 
 
-def _describe(obj: Any) -> str:
-    """A stable name for an environment argument JSON cannot hold: a function or class as
-    ``module:qualname`` (the form ``--env-kwargs`` takes for a belief source; a lambda with its
-    file and line), an object whose ``str`` holds its memory address as its class's name and
-    ``instance`` (so a resume compares such objects by class only), anything else (a
-    ``MicrophoneSpec``) as its ``str``. A resumed run compares these, so they must not change
-    between processes (``str`` of a function did: ``<function f at 0x7f...>``)."""
+def _describe(obj: Any, fields: bool = True) -> Any:
+    """A stable form for an environment argument JSON cannot hold: a dataclass (a
+    ``RewardWeights``, ``SimConfig``, ``MicrophoneSpec``, a course's ``Segment``) as the dict of its
+    fields (nested ones as dicts, tuples as lists), which ``--env-kwargs`` takes back; a function
+    or class as ``module:qualname`` (the form ``--env-kwargs`` takes for a belief source; a lambda
+    with its file and line), an object whose ``str`` holds its memory address as its class's name
+    and ``instance`` (so a resume compares such objects by class only), anything else as its
+    ``str``. A resumed run compares these, so they must not change between processes (``str`` of a
+    function did: ``<function f at 0x7f...>``)."""
+    if fields and is_dataclass(obj) and not isinstance(obj, type):
+        return strict_json(asdict(obj))
     if isinstance(obj, type) or inspect.isroutine(obj):
         name = f"{getattr(obj, '__module__', '?')}:{getattr(obj, '__qualname__', getattr(obj, '__name__', '?'))}"
         code = getattr(obj, "__code__", None)
@@ -516,12 +543,15 @@ def _train_agent(cfg: AgentConfig, resume: bool, progress: bool) -> Path:
     # --obs-mode or environment argument raises its own error here (not a broken pipe from the
     # worker processes) and leaves no empty --out folder behind.
     eval_seed = cfg.seed + EVAL_ENV_SEED_OFFSET  # its courses, the same at every evaluation (same_courses_evaluation)
-    eval_env = _vec_env(AgentConfig(**{**asdict(cfg), "vec_env": "dummy"}), 1, eval_seed)
+    # A copy of each argument (its own belief source object), not asdict()'s, which made every dataclass
+    # among them a dict of its fields (a SimConfig's or MicrophoneSpec's was refused, a belief source's is).
+    eval_cfg = replace(cfg, vec_env="dummy", env_kwargs=copy.deepcopy(cfg.env_kwargs))
+    eval_env = _vec_env(eval_cfg, 1, eval_seed)
     try:
         with no_empty_folders_left(out, ckpt_dir):  # workers that failed to start leave none behind
             card = _card(cfg, eval_env)
             if latest is not None:
-                _check_resumed_card(out / "run.json", card)
+                _check_resumed_card(out / "run.json", card, _old_env_kwargs(cfg.env_kwargs, eval_env))
             check_writable_folder(out, "--out")
             ckpt_dir.mkdir(exist_ok=True)
             envs = _vec_env(cfg, cfg.n_envs, cfg.seed)

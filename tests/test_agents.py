@@ -360,6 +360,54 @@ def test_a_resumed_run_compares_environment_arguments_as_json_values():
     assert not _same_setting({"snr_db": "0"}, {"snr_db": 10})
 
 
+def test_the_card_stores_dataclass_arguments_as_fields_that_env_kwargs_takes_back(tmp_path, short_course):
+    # A RewardWeights, SimConfig or MicrophoneSpec given from Python was stored as its repr, which
+    # --env-kwargs refused ("weights must be a RewardWeights or a dict of its fields, got str").
+    import dataclasses
+
+    from agents.train import AgentConfig, make_env_fn, train_agent
+    from terrain_gym.audio.microphones import MICROPHONES
+    from terrain_gym.controller import PursuitConfig
+    from terrain_gym.courses import Segment
+    from terrain_gym.envs.costs import RewardWeights
+    from terrain_gym.envs.speed_adapt import ENV_SIM_CONFIG
+
+    weights = RewardWeights(slip=2.5, speed_limits_mps=(("wood", 0.4),))
+    sim = dataclasses.replace(ENV_SIM_CONFIG, max_speed_mps=1.5, pursuit=PursuitConfig(lookahead_m=0.5))
+    mic = dataclasses.replace(MICROPHONES["phone"], name="mine", agc=True)
+    course = [Segment("asphalt", 2.0), Segment("cobble", 2.0)]
+    objects = {"course": course, "belief_source": "oracle", "weights": weights, "sim_config": sim, "microphone": mic}
+    out = tmp_path / "run"
+    kw = dict(obs_mode="oracle", n_envs=1, out=str(out), n_steps=32, eval_every=10**9, checkpoint_every=32,
+              vec_env="dummy")
+    train_agent(AgentConfig(timesteps=32, env_kwargs=objects, **kw), progress=False)
+    card = json.loads((out / "run.json").read_text())
+    assert card["env_kwargs"]["sim_config"]["pursuit"] == dataclasses.asdict(sim.pursuit)  # nested: a dict
+    assert card["env_kwargs"]["microphone"]["wheel_distance_m"] == list(mic.wheel_distance_m)
+    pasted = json.loads(json.dumps(card["env_kwargs"]))  # what README says to give --env-kwargs again
+    env = make_env_fn("oracle", pasted, 0, 0)().unwrapped
+    assert (env.weights, env.sim_config, env.microphone) == (weights, sim, mic)
+    assert env._course_definition[1] == tuple(course)
+    env.close()
+    # The pasted arguments resume the run: the same settings as the objects it was trained with.
+    train_agent(AgentConfig(timesteps=64, env_kwargs=pasted, **kw), resume=True, progress=False)
+    assert json.loads((out / "model.json").read_text())["env_kwargs"] == card["env_kwargs"]
+
+    # A card written before 0.29.0 held each of these objects as its repr: its run still resumes,
+    # given the objects again or the dicts of their fields; other values are refused by name.
+    old = {**card, "env_kwargs": {**card["env_kwargs"], "course": [repr(s) for s in course],
+                                  **{k: repr(objects[k]) for k in ("weights", "sim_config", "microphone")}}}
+    (out / "run.json").write_text(json.dumps(old))
+    train_agent(AgentConfig(timesteps=96, env_kwargs=objects, **kw), resume=True, progress=False)
+    (out / "run.json").write_text(json.dumps(old))  # a resumed run writes the card anew
+    train_agent(AgentConfig(timesteps=128, env_kwargs={**pasted, "course": course}, **kw), resume=True,
+                progress=False)
+    (out / "run.json").write_text(json.dumps(old))
+    with pytest.raises(ValueError, match=r"settings differ .*env_kwargs: the run has .*RewardWeights\(progress=1.0"):
+        train_agent(AgentConfig(timesteps=160, env_kwargs={**objects, "weights": {"slip": 3.0}}, **kw),
+                    resume=True, progress=False)
+
+
 def test_a_python_object_among_the_environment_arguments_resumes(tmp_path):
     # A belief source given as a function was stored as "<function f at 0x7f...>", which no later
     # process reproduces, so --resume of such a run was always refused.

@@ -16,6 +16,7 @@ from terrain_gym.audio.clips import record_terrain
 from terrain_gym.audio.microphones import MICROPHONES, MicrophoneChain
 from terrain_gym.audio.noise import NoiseAwareSampler, NoiseBank, load_demand
 from terrain_gym.audio.wavio import quantize_int16, read_audio, write_wav
+from terrain_gym.controller import PursuitConfig
 from terrain_gym.envs.costs import CostTable
 from terrain_gym.envs.rollout import constant_speed, run_episode
 from terrain_gym.envs.speed_adapt import SpeedAdaptEnv
@@ -151,6 +152,13 @@ def test_sim_config_and_v0_weights_given_in_part_keep_the_rest():
     env = SpeedAdaptEnv(belief_source="oracle", sim_config={"solver_iterations": 30})
     assert env.sim_config == dataclasses.replace(ENV_SIM_CONFIG, solver_iterations=30)
     assert env.sim_config.slip_sinkage and env.sim_config.max_acceleration_mps2 == 3.0
+    # Its pursuit as a dict (JSON's form, a run card's) of PursuitConfig fields replacing the physics' own.
+    env = SpeedAdaptEnv(belief_source="oracle", sim_config={"pursuit": {"lookahead_m": 0.5}})
+    assert env.sim_config == dataclasses.replace(ENV_SIM_CONFIG, pursuit=PursuitConfig(lookahead_m=0.5))
+    # A microphone as a dict of all its MicrophoneSpec fields (lists for its pairs) is that spec.
+    mic = dataclasses.replace(MICROPHONES["phone"], name="mine")
+    fields = {**dataclasses.asdict(mic), "wheel_distance_m": list(mic.wheel_distance_m)}
+    assert SpeedAdaptEnv(belief_source="oracle", microphone=fields).microphone == mic
     # -v0 has no speed zones: None (the signature's default) and a dict of weights kept them back
     # as v1's before 0.20.0.
     for weights in (None, {"slip": 7.0}):
@@ -170,6 +178,14 @@ def test_environment_arguments_that_would_be_ignored_or_fail_later(tmp_path):
                             (dict(sim_config=[]), "sim_config must be a terrain_gym.simulator.SimConfig or a dict"),
                             (dict(sim_config={"solver": 20}),
                              r"sim_config: SimConfig has no field 'solver'; it has: .*solver_iterations"),
+                            (dict(sim_config={"pursuit": {"look": 1}}),
+                             r"sim_config pursuit: PursuitConfig has no field 'look'; it has: lookahead_m"),
+                            (dict(microphone={**dataclasses.asdict(MICROPHONES["phone"]), "gain": 1}),
+                             r"microphone: MicrophoneSpec has no field 'gain'; it has: "),
+                            (dict(microphone={"name": "mine", "highpass_hz": 80.0}),
+                             r"microphone: a MicrophoneSpec needs the fields 'wheel_distance_m', .*'lowpass_hz' too; "
+                             r"give all of its fields, or a name: shotgun"),
+                            (dict(microphone="lapel"), "unknown microphone 'lapel'; choose one of: shotgun"),
                             (dict(noise="street", snr_db="5"), r"snr_db \(record's --snr, \"snr_db\" in --env-kwargs\) must be a number of dB"),
                             (dict(noise="street", snr_db=True), r"must be a number of dB .*got True"),
                             (dict(n_audio_clips=True), "n_audio_clips must be a whole number of clips"),

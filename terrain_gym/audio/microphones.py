@@ -68,6 +68,9 @@ class MicrophoneSpec:
             if isinstance(value, np.ndarray) and value.shape == (2,):  # what a parameter sweep makes
                 value = tuple(value.tolist())
                 object.__setattr__(self, name, value)
+            elif isinstance(value, list) and len(value) == 2:  # JSON's form: as a tuple, the spec compares equal
+                value = tuple(value)
+                object.__setattr__(self, name, value)
             if not (isinstance(value, (tuple, list)) and len(value) == 2):
                 raise ValueError(f"MicrophoneSpec {self.name!r}: {name} must be two numbers (left, right wheel), "
                                  f"got {value!r}")

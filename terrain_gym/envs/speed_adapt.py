@@ -22,6 +22,7 @@ from terrain_gym.audio.noise import (NOISE_CATEGORIES, NoiseAwareSampler, NoiseB
                                      mix_at_snr)
 from terrain_gym.audio.renderer import AcousticRenderer
 from terrain_gym.beliefs import belief_correct, check_belief, class_differences
+from terrain_gym.controller import PursuitConfig
 from terrain_gym.courses import (COURSE_WIDTH_M, NAMED_COURSES, Course, Segment, check_course_width, course_definition,
                                  make_course)
 from terrain_gym.envs.costs import PHYSICS_ONLY_WEIGHTS, STEP_S, CostTable, RewardWeights, StuckDetector
@@ -159,7 +160,8 @@ class SpeedAdaptEnv(gym.Env):
       of is refused, ``aware`` takes those it holds); ``microphone``: ``shotgun`` | ``phone`` |
       ``random`` (a new placement and chain every episode, drawn from its audio seed; the
       episode's microphone is ``episode_microphone``), or a
-      :class:`~terrain_gym.audio.microphones.MicrophoneSpec` of your own; ``bank``: the wheels
+      :class:`~terrain_gym.audio.microphones.MicrophoneSpec` of your own (or a dict of all its
+      fields); ``bank``: the wheels
       played from a sample bank instead of the procedural model (a bank folder, ``"default"``
       for the shipped one, or a :class:`~terrain_gym.audio.samplebank.SampleBank`; read once,
       when the environment is made; it must hold every terrain the course drives, all nine for
@@ -170,7 +172,8 @@ class SpeedAdaptEnv(gym.Env):
       costs of ``reward_mode`` ``belief`` and ``oracle`` (a ``CostTable`` or its path).
     - ``sim_config``: the physics, a :class:`~terrain_gym.simulator.SimConfig` taken as it is
       (build it with ``dataclasses.replace(ENV_SIM_CONFIG, ...)`` to keep the environment's
-      slip-sinkage and 3 m/s^2 ramp), or a dict of its fields that replace ``ENV_SIM_CONFIG``'s.
+      slip-sinkage and 3 m/s^2 ramp), or a dict of its fields that replace ``ENV_SIM_CONFIG``'s
+      (``pursuit`` a dict of ``PursuitConfig`` fields, or a ``PursuitConfig``).
     - ``return_audio``: put the clip in ``info["audio"]``.
     - ``render_mode``: ``rgb_array`` (PyBullet's software camera, no display) or ``human``
       (PyBullet's GUI).
@@ -232,6 +235,9 @@ class SpeedAdaptEnv(gym.Env):
       a ``sim_config`` faster than 1.2 m/s the ``speed_mps`` bounds grow with its top speed
       (0.27.0: they clipped its speeds at 2 m/s; the default spaces are unchanged); a ``demand``
       folder without the ``noise`` category is refused (0.28.0: its stand-in was mixed silently).
+    - v1, terrain-gym 0.29.0: ``microphone`` takes a dict of all ``MicrophoneSpec`` fields and
+      ``sim_config``'s ``pursuit`` a dict of ``PursuitConfig`` fields (the forms a run card
+      stores); nothing else changes.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": int(round(1.0 / STEP_S))}
@@ -248,7 +254,7 @@ class SpeedAdaptEnv(gym.Env):
         belief_source: BeliefSpec = "clean",
         noise: str = "none",
         snr_db: float | None = None,
-        microphone: str | MicrophoneSpec = "shotgun",
+        microphone: str | MicrophoneSpec | dict[str, Any] = "shotgun",
         return_audio: bool = False,
         render_mode: str | None = None,
         n_audio_clips: int = 3,
@@ -267,8 +273,7 @@ class SpeedAdaptEnv(gym.Env):
         _check_choice("obs_mode", obs_mode, OBS_MODES)
         _check_choice("reward_mode", reward_mode, REWARD_MODES)
         _check_choice("noise", noise, NOISE_MODES)
-        if not isinstance(microphone, MicrophoneSpec):  # a user's own microphone is a spec
-            _check_choice("microphone", microphone, MICROPHONE_CHOICES)
+        microphone = _microphone(microphone)  # a user's own microphone is a spec (or a dict of its fields)
         if render_mode is not None:
             _check_choice("render_mode", render_mode, tuple(self.metadata["render_modes"]))
         if render_mode == "human":
@@ -783,9 +788,31 @@ def _sim_config(config: object) -> SimConfig:
     if isinstance(config, SimConfig):
         return config
     if isinstance(config, dict):
-        return dataclasses.replace(ENV_SIM_CONFIG, **_fields_of(SimConfig, config, "sim_config"))
+        fields = _fields_of(SimConfig, config, "sim_config")
+        if isinstance(fields.get("pursuit"), dict):  # JSON's form of the nested PursuitConfig: its fields replaced
+            fields["pursuit"] = dataclasses.replace(ENV_SIM_CONFIG.pursuit, **_fields_of(
+                PursuitConfig, fields["pursuit"], "sim_config pursuit"))
+        return dataclasses.replace(ENV_SIM_CONFIG, **fields)
     raise ValueError(f"sim_config must be a terrain_gym.simulator.SimConfig or a dict of its fields, "
                      f"got {type(config).__name__}")
+
+
+def _microphone(microphone: object) -> str | MicrophoneSpec:
+    """The microphone: a name (``shotgun``, ``phone``, ``random``), a ``MicrophoneSpec`` taken as it
+    is, or a dict of all its fields (what ``--env-kwargs`` JSON and a run card give) made into one."""
+    if isinstance(microphone, MicrophoneSpec):
+        return microphone
+    if isinstance(microphone, dict):
+        fields = _fields_of(MicrophoneSpec, microphone, "microphone")
+        missing = [f.name for f in dataclasses.fields(MicrophoneSpec)
+                   if f.name not in fields and f.default is dataclasses.MISSING]
+        if missing:
+            raise ValueError(f"microphone: a MicrophoneSpec needs the field{'s' * (len(missing) > 1)} "
+                             f"{', '.join(map(repr, missing))} too; give all of its fields, or a name: "
+                             f"{', '.join(MICROPHONE_CHOICES)}")
+        return MicrophoneSpec(**fields)
+    _check_choice("microphone", microphone, MICROPHONE_CHOICES)
+    return microphone  # type: ignore[return-value]  # one of the names, checked
 
 
 def _fields_of(cls: type, given: dict[str, Any], name: str) -> dict[str, Any]:
