@@ -66,7 +66,14 @@ SOUND_SUFFIXES = (".wav", ".flac", ".ogg", ".aiff", ".aif")
 def is_dataset(path: str | os.PathLike[str]) -> bool:
     """Whether ``path`` is a generated dataset's folder, finished or not (else: recordings)."""
     p = Path(path)
-    return (p / "manifest.json").exists() or (p / "shards").is_dir()
+    return (p / "manifest.json").exists() or (p / "parameters.json").is_file() or (p / "shards").is_dir()
+
+
+def _datasets_inside(root: Path) -> list[Path]:
+    """The generated datasets in ``root``'s subfolders (a folder of recordings that holds them
+    would read their recordings, of any microphone, as one)."""
+    return sorted({p.parent for name in ("manifest.json", "parameters.json") for p in root.rglob(name)
+                   if is_dataset(p.parent)})
 
 
 def feature_moments(frontend: FrontEnd, data: str | os.PathLike[str], split: str | None = "train",
@@ -75,13 +82,20 @@ def feature_moments(frontend: FrontEnd, data: str | os.PathLike[str], split: str
     dataset's ``split`` (None: all), its clips that move at ``min_speed_mps`` or faster, or a
     folder of recordings (every whole clip of every sound file in it and its subfolders, silent
     clips left out; ``split`` and the speed do not apply). Labels are not read."""
+    return _moments(frontend, *_open(frontend, data, split, min_speed_mps))
+
+
+def _open(frontend: FrontEnd, data: str | os.PathLike[str], split: str | None,
+          min_speed_mps: float) -> tuple[Iterator[np.ndarray], str]:
+    """``data``'s clips to measure and the message for too few, its folder checked now (before
+    anything is read: a bad --target is said without first reading the whole --reference)."""
     if is_dataset(data):
-        return _moments(frontend, _dataset_clips(frontend, data, split, min_speed_mps),
-                        f"{os.fspath(data)}: split {split or 'all'!r} has {{clips}} clip(s) moving at "
-                        f"{min_speed_mps} m/s or faster; adapting needs more: generate more data, or lower --min-speed")
-    return _moments(frontend, _recording_clips(frontend, data),
-                    f"{os.fspath(data)}: its recordings hold {{clips}} whole clip(s) that are not silent; "
-                    "adapting needs more: record longer drives")
+        too_few = (f"{os.fspath(data)}: split {split or 'all'!r} has {{clips}} clip(s) moving at "
+                   f"{min_speed_mps} m/s or faster; adapting needs more: generate more data, or lower --min-speed")
+        return _dataset_clips(frontend, data, split, min_speed_mps), too_few
+    too_few = (f"{os.fspath(data)}: its recordings hold {{clips}} whole clip(s) that are not silent; "
+               "adapting needs more: record longer drives")
+    return _recording_clips(frontend, _recording_files(data)), too_few
 
 
 def _dataset_clips(frontend: FrontEnd, data: str | os.PathLike[str], split: str | None,
@@ -94,20 +108,37 @@ def _dataset_clips(frontend: FrontEnd, data: str | os.PathLike[str], split: str 
     paths = shard_paths(data, split)
     if not paths:
         raise DatasetError(f"{data}: split {split!r} has no episodes; give --split all, or another split")
+    return _shard_clips(paths, min_speed_mps)
+
+
+def _shard_clips(paths: list[tuple[Path, str]], min_speed_mps: float) -> Iterator[np.ndarray]:
     for path, sha in paths:
         shard = read_shard(path, sha)
         yield shard["audio"][moving_clips(shard["speed_mps"], min_speed_mps)] / np.float32(32768.0)
 
 
-def _recording_clips(frontend: FrontEnd, folder: str | os.PathLike[str]) -> Iterator[np.ndarray]:
+def _recording_files(folder: str | os.PathLike[str]) -> list[Path]:
     root = Path(folder)
     if not root.is_dir():
         raise ValueError(f"{os.fspath(folder)!r} is not a folder: give a generated dataset's folder or a folder of "
                          "recordings")
+    inside = _datasets_inside(root)
+    if inside:
+        names = ", ".join(repr(os.fspath(p)) for p in inside[:3]) + (f" and {len(inside) - 3} more" if len(inside) > 3 else "")
+        raise ValueError(f"{os.fspath(folder)!r} is not a dataset but holds {len(inside)} generated dataset(s) "
+                         f"({names}): read as a folder of recordings it would take all their recordings as one "
+                         "microphone's; give one dataset's folder")
     files = _sound_files(root)
     if not files:
+        if (root.parent / "manifest.json").is_file():  # DIR/shards, DIR/episodes: a folder of a dataset
+            raise ValueError(f"{os.fspath(folder)!r} is a folder inside the dataset {os.fspath(root.parent)!r} and "
+                             f"holds no recordings; give the dataset's folder, {os.fspath(root.parent)!r}")
         raise ValueError(f"{os.fspath(folder)!r} holds neither a generated dataset (manifest.json) nor recordings "
                          f"({', '.join(SOUND_SUFFIXES)} files); give one of them")
+    return files
+
+
+def _recording_clips(frontend: FrontEnd, files: list[Path]) -> Iterator[np.ndarray]:
     n = frontend.config.clip_samples
     for path in files:
         audio = read_audio(path, frontend.config.sample_rate, allow_silent=True)
@@ -153,6 +184,51 @@ def match_moments(frontend: FrontEnd, reference: Moments, target: Moments) -> No
     frontend.mean_spectrum.copy_(target.mean - (reference.mean - m) * ratio)
 
 
+def _check_not_the_same(reference: str | os.PathLike[str], target: str | os.PathLike[str]) -> None:
+    """Refuse one folder (or one dataset, copied) as both: the result would be the checkpoint
+    unchanged, recorded as adapted."""
+    same = Path(reference).resolve() == Path(target).resolve()
+    if not same and is_dataset(reference) and is_dataset(target):
+        try:
+            same = manifest_id(reference) == manifest_id(target)
+        except (DatasetError, OSError, ValueError):  # said when it is read
+            pass
+    if same:
+        raise ValueError(f"--reference {os.fspath(reference)!r} and --target {os.fspath(target)!r} are the same "
+                         "drives: adapting would change nothing; give the new microphone's drives as --target")
+
+
+REFERENCE_OFFSET = 0.25
+"""The root mean square over bins of the reference's mean feature as the model sees it (the
+features spread about 0.8) above which, and above the target's, the reference is refused: audio
+a checkpoint was trained or adapted on is within about 0.1 of its mean spectrum (0.11 for a
+0.03 h shotgun dataset and the shipped clean model), the phone 0.78 off."""
+
+
+def _offset(frontend: FrontEnd, moments: Moments) -> float:
+    """How far ``moments``' mean feature is from the mean the model was trained on, as it sees it."""
+    return float(((moments.mean - frontend.mean_spectrum) * frontend.feature_scale).pow(2).mean().sqrt())
+
+
+def _check_reference(adaptations: list[dict[str, Any]], reference: str | os.PathLike[str],
+                     target: str | os.PathLike[str], ref_offset: float, tgt_offset: float) -> None:
+    """Refuse a reference the checkpoint hears less right than the target: the two swapped, or an
+    adapted checkpoint given the microphone it was adapted away from."""
+    if ref_offset <= max(tgt_offset, REFERENCE_OFFSET):
+        return
+    why = ("are --reference and --target swapped? --reference takes drives heard through the microphone it was "
+           "trained on" if not adaptations else
+           "it is adapted: --reference takes drives heard through the microphone it was last adapted to "
+           f"({_name(adaptations[-1]['target'])}), not the one it was trained on (or are the two swapped?)")
+    raise ValueError(f"--reference {os.fspath(reference)!r} is not audio the checkpoint hears right: its mean spectrum "
+                     f"is {ref_offset:.2f} off the checkpoint's (root mean square over bins, in feature units; "
+                     f"--target's is {tgt_offset:.2f}, audio a model was trained on about 0.1): {why}")
+
+
+def _name(part: dict[str, Any]) -> str:
+    return str(part.get("data", part.get("recordings", "?")))
+
+
 def _describe(moments: Moments, data: str | os.PathLike[str], split: str | None) -> dict[str, Any]:
     if not is_dataset(data):  # recordings: named by their content, as a DEMAND folder is
         files = {p.relative_to(data).as_posix(): sha256_of(p) for p in _sound_files(Path(data))}
@@ -178,12 +254,16 @@ def adapt_to_microphone(checkpoint: str | os.PathLike[str], reference: str | os.
         raise ValueError(f"--out {os.fspath(out)!r} is the checkpoint being adapted; give another file name")
     loaded = load_checkpoint(checkpoint)
     frontend = loaded.frontend
-    ref = feature_moments(frontend, reference, split, min_speed_mps)
-    tgt = feature_moments(frontend, target, split, min_speed_mps)
+    _check_not_the_same(reference, target)
+    opened = _open(frontend, reference, split, min_speed_mps), _open(frontend, target, split, min_speed_mps)
+    ref, tgt = (_moments(frontend, *o) for o in opened)
+    offsets = _offset(frontend, ref), _offset(frontend, tgt)
+    _check_reference(loaded.meta["extra"].get("adaptations", []), reference, target, *offsets)
     match_moments(frontend, ref, tgt)
     record = {"checkpoint": os.fspath(checkpoint), "reference": _describe(ref, reference, split),
               "target": _describe(tgt, target, split), "min_speed_mps": min_speed_mps,
-              "max_scale": float(frontend.feature_scale.max()), "min_scale": float(frontend.feature_scale.min())}
+              "max_scale": float(frontend.feature_scale.max()), "min_scale": float(frontend.feature_scale.min()),
+              "reference_offset": offsets[0], "target_offset": offsets[1]}
     extra = {**loaded.meta["extra"], "adaptations": [*loaded.meta["extra"].get("adaptations", []), record]}
     save_checkpoint(out, loaded.model, frontend, classes=tuple(loaded.meta["classes"]),
                     data_manifest_id=loaded.meta["data_manifest_id"], extra=extra)

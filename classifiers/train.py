@@ -495,6 +495,22 @@ def _check_init_architecture(cfg: TrainConfig, theirs: DCNNConfig, window: int) 
                          "pass the checkpoint's settings, or train from scratch without --init")
 
 
+def _adapted_to(adaptation: dict[str, Any]) -> str:
+    target = adaptation["target"]
+    return str(target.get("data", target.get("recordings")))
+
+
+def _check_adapted_init(cfg: TrainConfig, adaptations: list[dict[str, Any]], data_id: str, resume: bool) -> None:
+    """Refuse to fine-tune an adapted ``--init`` on the very data its adaptation mapped away from:
+    heard through the adapted front end, the model would unlearn the adaptation."""
+    away = [a for a in adaptations if a["reference"].get("data_manifest_id") == data_id]
+    if away and not resume:
+        raise ValueError(f"--init {cfg.init} is adapted from the microphone of --data {cfg.data} to another "
+                         f"({_adapted_to(away[-1])}): trained on {cfg.data} through that front end, the model would "
+                         f"unlearn the adaptation; fine-tune the checkpoint it was adapted from "
+                         f"({away[-1]['checkpoint']}) and adapt the result again (adapt-classifier)")
+
+
 def _check_out(cfg: TrainConfig, resume: bool, last_path: Path) -> None:
     """Refuse an ``--out`` that this run must not write: one holding another run (without
     ``--resume``), none to resume (with it), an unwritable path, or a file that is not a checkpoint."""
@@ -606,6 +622,14 @@ def _train(cfg: TrainConfig, resume: bool, log: Callable[[str], None], progress:
                              f"without --init, or use data of {frontend.config.clip_ms:.0f} ms clips (generate "
                              f"--clip-ms {frontend.config.clip_ms:.0f})")
         _check_init_architecture(cfg, model.config, window)
+        adaptations = start.meta["extra"].get("adaptations")
+        if adaptations:  # its front end is kept, adapted: the record of how goes with it
+            _check_adapted_init(cfg, adaptations, manifest_id(cfg.data), resume)
+            run_info["adaptations"] = adaptations
+            log(f"note: --init {cfg.init} is adapted to another microphone (adapt-classifier, --target "
+                f"{_adapted_to(adaptations[-1])}); training keeps its adapted front end, so --data should be heard "
+                "through that microphone. To fine-tune on the microphone it was trained on, fine-tune the checkpoint "
+                f"it was adapted from ({adaptations[0]['checkpoint']}) and adapt the result again")
         if cfg.noise_aware:
             lr0 = cfg.lr / 10.0  # paper 3.3: fine-tuning from the clean weights at a tenth of the rate
     else:
@@ -634,6 +658,10 @@ def _train(cfg: TrainConfig, resume: bool, log: Callable[[str], None], progress:
                 run_info.pop("init")
             else:
                 run_info["init"] = kept
+            if "adaptations" in previous.meta["extra"]:  # as the run recorded them, as "init" above
+                run_info["adaptations"] = previous.meta["extra"]["adaptations"]
+            else:
+                run_info.pop("adaptations", None)
         model.load_state_dict(previous.model.state_dict())
         frontend.load_state_dict(previous.frontend.state_dict())
         optimizer.load_state_dict(previous.meta["extra"]["optimizer"])

@@ -414,6 +414,7 @@ def _cmd_adapt_classifier(args: argparse.Namespace) -> int:
     print(f"matched the front end of {args.checkpoint} to {args.target} ({measured(tgt)}) against {args.reference} "
           f"({measured(ref)}): feature scale {record['min_scale']:.3f}-{record['max_scale']:.3f}")
     use = (f"score it with: terrain-gym evaluate-classifier --checkpoint {args.out} --data {args.target}"
+           + (" (its test split was among the clips measured)" if tgt["split"] == "all" else "")
            if "split" in tgt else "use it as the environment's belief_source or recording_beliefs' checkpoint")
     print(f"wrote {args.out}; {use}")
     return 0
@@ -633,7 +634,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a .pt path, or clean, noise-aware or mic-robust for a shipped model (default: clean)")
     ad.add_argument("--reference", required=True, metavar="DIR",
                     help="drives heard through the microphone the model was trained on (e.g. its training data; "
-                         "a dataset or a folder of recordings)")
+                         "for an adapted checkpoint, the microphone it was adapted to; a dataset or a folder of "
+                         "recordings)")
     ad.add_argument("--target", required=True, metavar="DIR",
                     help="drives heard through the new microphone: a generated dataset or a folder of recordings "
                          "(labels are not read)")

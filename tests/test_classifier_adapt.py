@@ -58,12 +58,14 @@ def test_the_adapted_front_end_gives_the_target_the_references_moments(shotgun_a
     # The weights are the model's, the record is kept, and adapting again appends to it.
     for a, b in zip(load_checkpoint(checkpoint).model.state_dict().values(), load_checkpoint(out).model.state_dict().values()):
         assert torch.equal(a, b)
-    again = tmp_path / "again.pt"
-    adapt_to_microphone(out, phone, phone, again)  # the phone heard through its own adaptation: no change
-    twice = load_checkpoint(again)
+    # Adapted again, against the microphone it now hears right, it is as if adapted once to the new one.
+    again, once = tmp_path / "again.pt", tmp_path / "once.pt"
+    adapt_to_microphone(out, phone, phone / "recordings", again)
+    adapt_to_microphone(checkpoint, shotgun, phone / "recordings", once)
+    twice, direct = load_checkpoint(again), load_checkpoint(once)
     assert len(twice.meta["extra"]["adaptations"]) == 2
-    assert torch.allclose(twice.frontend.feature_scale, s1, rtol=1e-5)
-    assert torch.allclose(twice.frontend.mean_spectrum, m1, atol=1e-5)
+    assert torch.allclose(twice.frontend.feature_scale, direct.frontend.feature_scale, rtol=1e-5)
+    assert torch.allclose(twice.frontend.mean_spectrum, direct.frontend.mean_spectrum, atol=1e-5)
 
 
 def test_streaming_and_batch_beliefs_agree_on_an_adapted_checkpoint(shotgun_and_phone, checkpoint, tmp_path):
@@ -163,3 +165,58 @@ def test_a_folder_of_recordings_is_a_target_of_its_own(shotgun_and_phone, checkp
         adapt_to_microphone(checkpoint, shotgun, empty, tmp_path / "z.pt")
     with pytest.raises(ValueError, match="is not a folder"):
         adapt_to_microphone(checkpoint, shotgun, folder / "notes.txt", tmp_path / "z.pt")
+
+
+def test_inputs_that_would_give_a_wrong_checkpoint_are_refused(shotgun_and_phone, checkpoint, tmp_path):
+    shotgun, phone = shotgun_and_phone
+    out = tmp_path / "a.pt"
+    # The folder above both datasets, read as recordings, mixed the two microphones' drives.
+    with pytest.raises(ValueError, match=r"is not a dataset but holds 2 generated dataset\(s\).*give one dataset's folder"):
+        adapt_to_microphone(checkpoint, shotgun, shotgun.parent, out)
+    # One folder as both: the checkpoint unchanged, recorded as adapted.
+    with pytest.raises(ValueError, match="are the same drives: adapting would change nothing"):
+        adapt_to_microphone(checkpoint, phone, phone, out)
+    # Swapped: the shotgun mapped onto the phone's moments.
+    with pytest.raises(ValueError, match=r"--reference .* is not audio the checkpoint hears right.*are --reference and "
+                                         r"--target swapped\?"):
+        adapt_to_microphone(checkpoint, phone, shotgun, out)
+    # A folder of a dataset, and a run that never wrote its manifest, are said as such.
+    with pytest.raises(ValueError, match="is a folder inside the dataset"):
+        adapt_to_microphone(checkpoint, shotgun, phone / "shards", out)
+    unfinished = tmp_path / "unfinished"
+    (unfinished / "recordings").mkdir(parents=True)
+    (unfinished / "parameters.json").write_text((phone / "parameters.json").read_text())
+    for wav in (phone / "recordings").glob("*.wav"):
+        (unfinished / "recordings" / wav.name).write_bytes(wav.read_bytes())
+    with pytest.raises(ValueError, match="holds an unfinished dataset run"):
+        adapt_to_microphone(checkpoint, shotgun, unfinished, out)
+    assert not out.exists()
+    # An adapted checkpoint hears the phone right, not the shotgun: the shotgun is not its reference.
+    adapted = tmp_path / "adapted.pt"
+    adapt_to_microphone(checkpoint, shotgun, phone, adapted)
+    with pytest.raises(ValueError, match=r"it is adapted: --reference takes drives heard through the microphone it was "
+                                         r"last adapted to \(.*phone\)"):
+        adapt_to_microphone(adapted, shotgun, phone / "recordings", out)
+    assert not out.exists()
+
+
+def test_fine_tuning_an_adapted_checkpoint_keeps_its_front_end_and_its_record(shotgun_and_phone, checkpoint, tmp_path):
+    from classifiers.train import TrainConfig, train
+
+    shotgun, phone = shotgun_and_phone
+    adapted = tmp_path / "adapted.pt"
+    adapt_to_microphone(checkpoint, shotgun, phone, adapted)
+    said: list[str] = []
+    base = {"model": "m4", "init": str(adapted), "epochs": 1, "patience": 1, "batch_size": 16, "max_windows": 16,
+            "threads": 1}
+    # On the shotgun drives it was adapted away from, the model would unlearn the adaptation.
+    with pytest.raises(ValueError, match=r"is adapted from the microphone of --data .* fine-tune the checkpoint it was "
+                                         r"adapted from"):
+        train(TrainConfig(data=str(shotgun), out=str(tmp_path / "no.pt"), **base), progress=False, log=said.append)
+    # On the phone's own labelled drives: the adapted front end is kept, and so is the record of it.
+    out = tmp_path / "tuned.pt"
+    train(TrainConfig(data=str(phone), out=str(out), **base), progress=False, log=said.append)
+    tuned, start = load_checkpoint(out), load_checkpoint(adapted)
+    assert torch.equal(tuned.frontend.feature_scale, start.frontend.feature_scale)
+    assert tuned.meta["extra"]["adaptations"] == start.meta["extra"]["adaptations"]
+    assert any("training keeps its adapted front end" in line for line in said)
