@@ -345,8 +345,12 @@ def evaluate_agent(
                 try:
                     log = run_episode(env, policy, seed=seed + e)
                 except (ValueError, RuntimeError) as err:  # a user's classifier's bad belief, say: where it happened
+                    # Without the environment's "call reset()": the evaluation stops here and closes the environment
+                    # (imported already, by the environment).
+                    from terrain_gym.envs.speed_adapt import RESET_ADVICE
+
                     message = (f"condition {cond.name} (classifier {clf}), episode {e + 1} of {episodes} "
-                               f"(course seed {seed + e}): {err}")
+                               f"(course seed {seed + e}): {str(err).removesuffix(RESET_ADVICE)}")
                     try:
                         wrapped = type(err)(message)
                     except Exception:  # noqa: BLE001 - a type wanting more than a message (UnicodeDecodeError)

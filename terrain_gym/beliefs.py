@@ -9,6 +9,7 @@ shape works, so environments never import a classifier.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -62,6 +63,11 @@ def check_belief(belief: np.ndarray, classes: tuple[str, ...] = TERRAIN_NAMES) -
     if belief is None or isinstance(belief, (int, float, complex, str, bytes, set)):
         raise ValueError(f"a belief must be an array of {len(classes)} probabilities, got {type(belief).__name__} "
                          f"{belief!r:.60}" + ("; does the source's __call__ return its belief?" if belief is None else ""))
+    if (text := _first_text(belief)) is not None:  # numpy reads "0.1111" as 0.1111, b"0.1" too
+        held = f"a numpy array of dtype {belief.dtype}" if isinstance(belief, np.ndarray) else f"a {type(belief).__name__}"
+        raise ValueError(f"a belief must be an array of {len(classes)} numbers, got {held} holding text "
+                         f"(the first: {text!r:.40}); a belief is the probabilities, not their text: return them "
+                         "as numbers (text read from a file or a reply: np.array([float(s) for s in texts]))")
     complex_array = isinstance(belief, np.ndarray) and np.iscomplexobj(belief)
     if complex_array or isinstance(belief, np.ma.MaskedArray):  # numpy would drop the imaginary part, the mask
         raise ValueError(f"a belief must be a plain real array of {len(classes)} probabilities, got "
@@ -93,6 +99,20 @@ def check_belief(belief: np.ndarray, classes: tuple[str, ...] = TERRAIN_NAMES) -
         b = np.clip(b, 0.0, None)
         b /= b.sum()
     return b
+
+
+def _first_text(belief: object) -> str | bytes | None:
+    """The first string or bytes held in ``belief`` (an array, a list or a tuple, nested or not), or None."""
+    items: Iterable[object]
+    if isinstance(belief, np.ndarray):
+        if belief.dtype.kind in "SU":
+            return (str if belief.dtype.kind == "U" else bytes)(belief.flat[0]) if belief.size else None
+        items = belief.flat if belief.dtype.kind == "O" else ()
+    elif isinstance(belief, (list, tuple)):
+        items = belief
+    else:
+        return belief if isinstance(belief, (str, bytes)) else None
+    return next((t for t in map(_first_text, items) if t is not None), None)
 
 
 def _one_line(b: np.ndarray) -> str:

@@ -104,11 +104,24 @@ class TurnsNaN(AlwaysAsphalt):
         return np.full(len(TERRAIN_NAMES), np.nan) if self.calls >= 3 else super().__call__(clip)
 
 
+class FailsMidway(AlwaysAsphalt):
+    def __call__(self, clip: np.ndarray) -> np.ndarray:
+        return 1 / 0 if self.calls >= 3 else super().__call__(clip)
+
+
 def test_a_bad_belief_mid_run_names_the_condition_and_episode(short_course, made):
     with pytest.raises(ValueError, match=r"condition nan/clean \(classifier nan\), episode 1 of 2 \(course seed 5\): "
-                                         r"belief_source .* returned a bad belief: a belief must be finite"):
+                                         r"belief_source .* returned a bad belief: a belief must be finite") as err:
         evaluate_agent("slow", episodes=2, grid="clean", course=short_course, seed=5, conditions=["nan/clean"],
                        classifiers={"nan": TurnsNaN})
+    # The environment's "call reset() before the next step" is left out: the evaluation drives (and closes) it,
+    # and on the command line there is no reset() to call.
+    assert "reset()" not in str(err.value) and str(err.value).endswith("(diverged weights, or a division by zero on a "
+                                                                       "silent clip)")
+    with pytest.raises(RuntimeError, match=r"condition fails/clean .*: belief_source .* raised ZeroDivisionError: "
+                                           r"division by zero$"):
+        evaluate_agent("slow", episodes=1, grid="clean", course=short_course, conditions=["fails/clean"],
+                       classifiers={"fails": FailsMidway})
 
 
 def test_an_error_that_takes_more_than_a_message_keeps_its_context(short_course, monkeypatch):

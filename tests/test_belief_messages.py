@@ -47,6 +47,32 @@ def test_dict_belief_says_how_to_make_the_array():
         check_belief(dict.fromkeys(TERRAIN_NAMES, 1 / 9))
 
 
+def test_text_is_no_belief_though_numpy_reads_it_as_numbers():
+    from terrain_gym.beliefs import check_belief
+
+    u = 1 / len(TERRAIN_NAMES)
+    for text, held in ((np.array(["0.1111"] * 9), r"a numpy array of dtype <U6"),
+                       (np.array([b"0.1111"] * 9), r"a numpy array of dtype \|S6"),
+                       (["0.1111"] * 9, "a list"), ((*[u] * 8, "0.1111"), "a tuple"), ([["0.1111"] * 9], "a list"),
+                       (np.array([u] * 8 + ["0.1111"], dtype=object), "a numpy array of dtype object")):
+        with pytest.raises(ValueError, match=rf"must be an array of 9 numbers, got {held} holding text \(the first: "
+                                             r"b?'0\.1111'\); a belief is the probabilities, not their text: return "
+                                             r"them as numbers \(.*float\(s\)"):
+            check_belief(text)
+    # Numbers stay taken in every form they were: half, single and double floats, a one-hot of ints or
+    # bools, lists, tuples, numpy scalars and object arrays of numbers.
+    for numbers in (np.full(9, u, np.float16), np.full(9, u, np.float32), np.full(9, u), np.eye(9, dtype=int)[3],
+                    np.eye(9, dtype=bool)[3], [u] * 9, (u,) * 9, [np.float32(u)] * 9, np.array([u] * 9, dtype=object)):
+        b = check_belief(numbers)
+        assert b.dtype == np.float64 and b.shape == (9,) and b.sum() == pytest.approx(1.0)
+    env = SpeedAdaptEnv(course=SHORT, belief_source=_source(give=lambda clip: np.array(["0.1111"] * 9)))
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"returned a bad belief: a belief must be an array of 9 numbers, got a numpy "
+                                         r"array of dtype <U6 holding text .*; call reset\(\) before the next step$"):
+        env.step(np.zeros(1, np.float32))
+    env.close()
+
+
 def test_classes_in_another_order_or_other_names_say_what_to_do():
     with pytest.raises(ValueError, match=r"the same names in another order: .*yours\.index\(name\)"):
         SpeedAdaptEnv(course=SHORT, belief_source=_source(tuple(reversed(TERRAIN_NAMES))))

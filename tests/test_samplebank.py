@@ -301,6 +301,31 @@ def test_bank_constructor_validates() -> None:
     with pytest.raises(ValueError, match=r"a.wav: 3 samples .* too short; a recording must last at least 0.05 s"):
         SampleBank({"cobble": [Recording(Path("a.wav"), audio[:3], 0.5, 34.0)]})
     SampleBank({"cobble": [Recording(Path("a.wav"), audio[: int(0.05 * SR)], 0.5, 34.0)]})
+    # Silent audio, which load() refuses in a file (wavio.SILENCE_RMS), is refused in memory too, by terrain and place.
+    with pytest.raises(ValueError, match=r"^cobble recording 2 of 2 \(b.wav\): the audio is silent \(RMS below -120 dBFS\)"):
+        SampleBank({"cobble": [Recording(Path("a.wav"), audio, 0.5, 34.0),
+                               Recording(Path("b.wav"), np.zeros_like(audio), 0.5, 34.0)]})
+
+
+def test_sound_files_of_other_formats_in_a_terrain_folder_are_said_once(tmp_path: Path) -> None:
+    noise = band_noise(0.1, 100, 5000)
+    write(tmp_path / "cobble" / "a.wav", noise)
+    write(tmp_path / "wood" / "a.wav", noise)
+    for name in ("cobble/x.opus", "wood/a.flac", "wood/b.ogg", "wood/c.aiff", "wood/d.FLAC"):
+        (tmp_path / name).write_bytes(b"audio in a format the bank does not read")
+    (tmp_path / "wood" / "._a.flac").write_bytes(b"macOS's metadata: hidden, not said")
+    (tmp_path / "wood" / "notes.txt").write_text("no audio: not said")
+    with pytest.warns(UserWarning) as said:  # were passed over without a word
+        bank = SampleBank.load(tmp_path)
+    assert bank.terrains == ("cobble", "wood") and len(bank.recordings("wood")) == 1
+    assert [str(w.message).split(": ", 1)[1] for w in said] == [
+        ("5 sound file(s) in its terrain folders are not WAV, so not read (cobble/x.opus, wood/a.flac, wood/b.ogg, ...); "
+         "only .wav files are read: convert them to WAV to use them, or move them out of the bank")]
+    (tmp_path / "carpet").mkdir()
+    (tmp_path / "carpet" / "rug.flac").write_bytes(b"flac")
+    with pytest.raises(ValueError, match=r"carpet: terrain folder holds no .wav files \(rug.flac is not WAV: only "
+                                         r"\.wav files are read, convert to WAV\); add recordings"):
+        SampleBank.load(tmp_path)
 
 
 def test_the_renderer_refuses_a_bank_at_another_rate_or_without_a_terrain_of_the_course() -> None:

@@ -48,7 +48,7 @@ from scipy import signal as sps
 
 from terrain_gym.arguments import check_seed
 from terrain_gym.audio import SAMPLE_RATE
-from terrain_gym.audio.wavio import SILENCE_RMS, check_max_seconds, read_audio
+from terrain_gym.audio.wavio import OTHER_AUDIO_SUFFIXES, SILENCE_RMS, check_max_seconds, read_audio
 from terrain_gym.fileio import sha256_of
 
 __all__ = [
@@ -1048,11 +1048,6 @@ def _recording_of(path: Path, root: Path) -> str | None:
     ``DKITCHEN/ch01.flac``) or by its name (``DKITCHEN_ch01.flac``, ``DKITCHEN.flac``); None for none."""
     names = ([path.parent.name] if path.parent != root else []) + [path.stem]
     return next((rec for rec in map(_recording_named, names) if rec is not None), None)
-
-
-OTHER_AUDIO_SUFFIXES = (".flac", ".ogg", ".oga", ".opus", ".mp3", ".m4a", ".aif", ".aiff", ".w64", ".rf64")
-"""Sound files a DEMAND folder may hold that it does not read (its recordings are WAVs, read as
-such): each is named in a warning rather than passed over."""
 
 
 def _named_after_none(root: Path, level1: Sequence[Path]) -> list[str]:

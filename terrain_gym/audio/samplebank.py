@@ -28,8 +28,9 @@ wheel rolling on that terrain, and an optional ``bank.json`` with per-file metad
 - Subfolder names must be terrain names from :data:`terrain_gym.terrains.TERRAIN_NAMES`;
   not every terrain needs a folder. Files are read with :func:`terrain_gym.audio.wavio.read_audio`,
   so any sample rate, bit depth and channel count is accepted (downmixed, resampled).
-- Hidden entries (names starting with ``.``) and non-WAV files (``.flac`` too) are ignored; WAV
-  files at the bank's top level draw a warning and are not read.
+- Hidden entries (names starting with ``.``) and non-WAV files are ignored; sound files of other
+  formats in a terrain folder (``.flac``, ``.ogg``, ``.aiff``, ...: :data:`~terrain_gym.audio.wavio.OTHER_AUDIO_SUFFIXES`)
+  and WAV files at the bank's top level draw a warning and are not read.
 
 Granular synthesis
 ------------------
@@ -89,7 +90,7 @@ import soundfile as sf
 
 from terrain_gym.arguments import check_bool, check_seed
 from terrain_gym.audio import SAMPLE_RATE
-from terrain_gym.audio.wavio import read_audio, write_wav
+from terrain_gym.audio.wavio import OTHER_AUDIO_SUFFIXES, SILENCE_RMS, read_audio, write_wav
 from terrain_gym.fileio import interrupts_deferred, orphans, sha256_of, write_json
 from terrain_gym.terrains import OFF_COURSE, TERRAIN_NAMES, terrain_index
 
@@ -270,7 +271,8 @@ class SampleBank:
     ------
     ValueError
         For an unknown terrain name, a terrain with no recordings, or a recording whose audio
-        is not a non-empty finite 1-D array or whose speed/force is not finite and positive.
+        is not a non-empty finite 1-D array, is silent (RMS below :data:`~terrain_gym.audio.wavio.SILENCE_RMS`,
+        as :meth:`load` refuses a file) or whose speed/force is not finite and positive.
     """
 
     def __init__(self, recordings: Mapping[str, Sequence[Recording]],
@@ -286,7 +288,7 @@ class SampleBank:
             if not recs:
                 raise ValueError(f"terrain {name!r} has no recordings; drop it or add one")
             checked = []
-            for rec in recs:
+            for i, rec in enumerate(recs):
                 where = f"{rec.path}"
                 if np.asarray(rec.audio).dtype.kind not in "f":  # int16 samples as floats peaked at 32767
                     raise ValueError(f"{where}: audio must be float samples in [-1, 1], got {np.asarray(rec.audio).dtype}; "
@@ -297,6 +299,9 @@ class SampleBank:
                                      f"(n,), got shape {audio.shape}")
                 if not np.all(np.isfinite(audio)):
                     raise ValueError(f"{where}: audio contains NaN or infinite samples")
+                if float(np.sqrt(np.mean(audio.astype(np.float64) ** 2))) < SILENCE_RMS:  # as load() refuses the file
+                    raise ValueError(f"{name} recording {i + 1} of {len(recs)} ({where}): the audio is silent (RMS below "
+                                     f"-120 dBFS); give a recording of the wheel rolling on {name}, or leave it out")
                 if audio.size < MIN_RECORDING_S * self._sample_rate:
                     raise ValueError(f"{where}: {audio.size} samples ({audio.size / self._sample_rate:.3g} s) is "
                                      f"too short; a recording must last at least {MIN_RECORDING_S:g} s "
@@ -420,20 +425,32 @@ class SampleBank:
             warnings.warn(f"sample bank {str(root)!r}: {len(nested)} WAV file(s) in folders inside a terrain folder "
                           f"are not read ({', '.join(nested[:3])}{', ...' if len(nested) > 3 else ''}); move each up "
                           "into <bank>/<terrain>/", stacklevel=2)
+        other_audio: list[str] = []  # a.flac beside a.wav was passed over without a word
         for sub in subdirs:
             if sub.name not in TERRAIN_NAMES:
                 raise ValueError(f"{sub}: folder name {sub.name!r} is not a terrain; rename it "
                                  f"to one of: {', '.join(TERRAIN_NAMES)}")
             wavs = _terrain_wavs(sub)
+            others = sorted(p.name for p in sub.iterdir() if p.suffix.lower() in OTHER_AUDIO_SUFFIXES
+                            and p.is_file() and not p.name.startswith("."))
             if not wavs:
-                raise ValueError(f"{sub}: terrain folder holds no .wav files; add recordings "
+                held = (f" ({', '.join(others[:3])}{', ...' if len(others) > 3 else ''} "
+                        f"{'is' if len(others) == 1 else 'are'} not WAV: only .wav files are read, convert to WAV)"
+                        if others else "")
+                raise ValueError(f"{sub}: terrain folder holds no .wav files{held}; add recordings "
                                  f"or remove the folder")
+            other_audio += (f"{sub.name}/{name}" for name in others)
             for wav in wavs:  # names in NFC: macOS stores them decomposed, bank.json holds them as typed
                 rel = unicodedata.normalize("NFC", f"{sub.name}/{wav.name}")
                 if rel in files:  # Linux keeps both forms of one name apart: one would be lost
                     raise ValueError(f"{sub}: {files[rel][1].name!r} and {wav.name!r} are one name in two Unicode "
                                      "forms (composed and decomposed); rename one of them")
                 files[rel] = (sub.name, wav)
+        if other_audio:
+            warnings.warn(f"sample bank {str(root)!r}: {len(other_audio)} sound file(s) in its terrain folders are not "
+                          f"WAV, so not read ({', '.join(other_audio[:3])}{', ...' if len(other_audio) > 3 else ''}); "
+                          "only .wav files are read: convert them to WAV to use them, or move them out of the bank",
+                          stacklevel=2)
         meta = cls._read_meta(root / BANK_JSON, set(files))
         default_v = meta.get("default_speed_mps", DEFAULT_SPEED_MPS)
         default_f = meta.get("default_normal_force_n", DEFAULT_NORMAL_FORCE_N)

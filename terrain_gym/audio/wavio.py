@@ -18,6 +18,10 @@ from terrain_gym.fileio import write_bytes
 SILENCE_RMS = 1e-6
 """A file whose RMS is below this (about -120 dBFS) is refused as silent."""
 
+OTHER_AUDIO_SUFFIXES = (".flac", ".ogg", ".oga", ".opus", ".mp3", ".m4a", ".aif", ".aiff", ".w64", ".rf64")
+"""Sound files that a folder of recordings may hold but that is not read (a DEMAND folder's and a
+sample bank's recordings are WAVs, read as such): each is named in a warning rather than passed over."""
+
 
 def resample(x: np.ndarray, from_rate: int, to_rate: int = SAMPLE_RATE) -> np.ndarray:
     """Polyphase resampling of ``x`` (shape ``(n,)``) from ``from_rate`` to ``to_rate`` Hz."""

@@ -60,6 +60,9 @@ CLIP_SAMPLES = round(STEP_S * SAMPLE_RATE)  # one step's clip: 8,820 samples
 OBS_BOUNDS = {"belief": (0.0, 1.0), "audio": (-1.0, 0.0), "progress": (0.0, 1.0), "speed_mps": (-2.0, 2.0),
               "vibration_mps2": (0.0, 50.0), "slip_mps": (0.0, 10.0)}
 OFF_COURSE_LIMIT_S = 1.0  # a robot with a wheel off the course for 1 s has left it
+RESET_ADVICE = "; call reset() before the next step"
+"""How the error of a step that failed halfway (in the belief source) ends: advice to whoever calls
+``step()``; a command that drives the environment itself (evaluate-agent) leaves it out."""
 
 BeliefSpec = str | Path | Callable[[np.ndarray], npt.ArrayLike] | None
 
@@ -462,14 +465,14 @@ class SpeedAdaptEnv(gym.Env):
                 belief = self.belief_source(None if clip is None else clip.copy())
             except Exception as err:
                 self._failed_step = f"the last step failed halfway (the belief source: {type(err).__name__})"
-                raise RuntimeError(f"belief_source {_source_name(self.belief_source)} raised {type(err).__name__}: {err}; "
-                                   "call reset() before the next step") from err
+                raise RuntimeError(f"belief_source {_source_name(self.belief_source)} raised {type(err).__name__}: {err}"
+                                   f"{RESET_ADVICE}") from err
             try:
                 self._belief = check_belief(belief)
             except ValueError as err:
                 self._failed_step = "the last step failed halfway (the belief source: a bad belief)"
-                raise ValueError(f"belief_source {_source_name(self.belief_source)} returned a bad belief: {err}; "
-                                 "call reset() before the next step") from None
+                raise ValueError(f"belief_source {_source_name(self.belief_source)} returned a bad belief: {err}"
+                                 f"{RESET_ADVICE}") from None
         if clip is not None and self.obs_mode == "audio":
             self._spectra = np.concatenate([self._spectra[1:], log_spectrogram(clip)[None]])
         self._command = speed
