@@ -354,9 +354,18 @@ def _same_arguments(old: Any, new: dict[str, Any], old_form: dict[str, Any]) -> 
 
 def _old_env_kwargs(env_kwargs: dict[str, Any], eval_env) -> dict[str, Any]:
     """``env_kwargs`` as cards before 0.29.0 stored them (a dataclass as its ``str``), with
-    ``weights``, ``sim_config`` and ``microphone`` as the environment took them: a run given such
-    an object resumes given it again or given a dict of its fields."""
-    taken = {k: eval_env.get_attr(k)[0] for k in ("weights", "sim_config", "microphone") if k in env_kwargs}
+    ``weights``, ``sim_config`` and ``microphone`` as the environment took them and a ``course``'s
+    segments given as dicts as Segments: a run given such an object resumes given it again or
+    given a dict of its fields."""
+    taken: dict[str, Any] = {k: eval_env.get_attr(k)[0] for k in ("weights", "sim_config", "microphone")
+                             if k in env_kwargs}
+    if isinstance(env_kwargs.get("course"), (list, tuple)):  # segments as dicts of their fields: their Segments' str
+        from terrain_gym.courses import Segment
+
+        try:
+            taken["course"] = [Segment(**s) if isinstance(s, dict) else s for s in env_kwargs["course"]]
+        except (TypeError, ValueError):  # not a Segment's fields: the card's value is compared as given
+            pass
     return _as_json({**env_kwargs, **taken}, fields=False)
 
 
@@ -470,15 +479,16 @@ def _as_json(value: Any, fields: bool = True) -> Any:
 
 
 def _describe(obj: Any, fields: bool = True) -> Any:
-    """A stable form for an environment argument JSON cannot hold: a dataclass (a
-    ``RewardWeights``, ``SimConfig``, ``MicrophoneSpec``, a course's ``Segment``) as the dict of its
-    fields (nested ones as dicts, tuples as lists), which ``--env-kwargs`` takes back; a function
+    """A stable form for an environment argument JSON cannot hold: the environment's own
+    dataclasses (a ``RewardWeights``, ``SimConfig``, ``MicrophoneSpec``, a course's ``Segment``:
+    :func:`_fields_kinds`) as the dict of their fields (nested ones as dicts, tuples as lists), which
+    ``--env-kwargs`` takes back; a function
     or class as ``module:qualname`` (the form ``--env-kwargs`` takes for a belief source; a lambda
     with its file and line), an object whose ``str`` holds its memory address as its class's name
     and ``instance`` (so a resume compares such objects by class only), anything else as its
     ``str``. A resumed run compares these, so they must not change between processes (``str`` of a
     function did: ``<function f at 0x7f...>``)."""
-    if fields and is_dataclass(obj) and not isinstance(obj, type):
+    if fields and isinstance(obj, _fields_kinds()) and is_dataclass(obj) and not isinstance(obj, type):
         return strict_json(asdict(obj))
     if isinstance(obj, type) or inspect.isroutine(obj):
         name = f"{getattr(obj, '__module__', '?')}:{getattr(obj, '__qualname__', getattr(obj, '__name__', '?'))}"
@@ -491,6 +501,19 @@ def _describe(obj: Any, fields: bool = True) -> Any:
         kind = type(obj)
         return f"{kind.__module__}:{kind.__qualname__} instance"
     return text
+
+
+def _fields_kinds() -> tuple[type, ...]:
+    """The dataclasses the environment takes back as dicts of their fields (another, a belief
+    source of the user's, keeps its ``str``, which names its class: as a bare dict of fields two
+    classes compared equal on resume, and the environment refused the dict)."""
+    from terrain_gym.audio.microphones import MicrophoneSpec
+    from terrain_gym.controller import PursuitConfig
+    from terrain_gym.courses import Segment
+    from terrain_gym.envs.costs import RewardWeights
+    from terrain_gym.simulator import SimConfig
+
+    return (RewardWeights, SimConfig, PursuitConfig, MicrophoneSpec, Segment)
 
 
 def train_agent(cfg: AgentConfig, resume: bool = False, progress: bool = True) -> Path:

@@ -28,7 +28,12 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
-from classifiers.checkpoint import load_checkpoint, resolve_checkpoint, save_checkpoint
+from classifiers.checkpoint import (
+    is_torch_file,
+    load_checkpoint,
+    resolve_checkpoint,
+    save_checkpoint,
+)
 from classifiers.frontend import FrontEnd
 from terrain_gym.audio.wavio import SILENCE_RMS, read_audio
 from terrain_gym.dataset.shards import (
@@ -252,6 +257,9 @@ def adapt_to_microphone(checkpoint: str | os.PathLike[str], reference: str | os.
     check_min_speed(min_speed_mps)
     if Path(out).resolve() == resolve_checkpoint(checkpoint).resolve():
         raise ValueError(f"--out {os.fspath(out)!r} is the checkpoint being adapted; give another file name")
+    if Path(out).is_file() and Path(out).stat().st_size > 0 and not is_torch_file(Path(out)):  # as train-classifier
+        raise ValueError(f"--out {os.fspath(out)!r} is a file and not a checkpoint, which adapting would overwrite; "
+                         "give another --out (a .pt path), or delete that file first")
     loaded = load_checkpoint(checkpoint)
     frontend = loaded.frontend
     _check_not_the_same(reference, target)

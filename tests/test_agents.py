@@ -360,6 +360,52 @@ def test_a_resumed_run_compares_environment_arguments_as_json_values():
     assert not _same_setting({"snr_db": "0"}, {"snr_db": 10})
 
 
+def test_a_dataclass_belief_source_keeps_its_class_on_the_card():
+    # Only the environment's own dataclasses become dicts of their fields: a user's dataclass belief
+    # source became a bare {"alpha": 0.5}, so two classes of the same fields resumed as the same,
+    # and the card's value was a dict the environment does not take (0.28.0 stored its str).
+    import dataclasses
+
+    from agents.train import _as_json
+
+    @dataclasses.dataclass
+    class Smoothed:
+        alpha: float = 0.5
+
+        def __call__(self, clip):
+            return np.full(9, 1 / 9)
+
+    @dataclasses.dataclass
+    class Other(Smoothed):
+        pass
+
+    assert _as_json({"belief_source": Smoothed()})["belief_source"].endswith("Smoothed(alpha=0.5)")
+    assert _as_json({"belief_source": Smoothed()}) != _as_json({"belief_source": Other()})
+
+
+def test_an_old_cards_course_resumes_given_the_dicts_of_its_segments():
+    # A card before 0.29.0 held a course's Segments as their str; README says such a run resumes
+    # given the objects again or the dicts of their fields (the new card's form): the dicts were refused.
+    from agents.train import _as_json, _old_env_kwargs, _same_arguments
+    from terrain_gym.courses import Segment
+
+    course = [Segment("asphalt", 2.0), Segment("cobble", 2, turn_deg=90.0)]
+    old_card = {"course": [str(s) for s in course], "belief_source": "oracle"}
+    for given in ({"course": course, "belief_source": "oracle"},
+                  {"course": [dataclasses_asdict(s) for s in course], "belief_source": "oracle"}):
+        new = _as_json(given)
+        assert _same_arguments(old_card, new, _old_env_kwargs(given, eval_env=None)), given
+    other = {"course": [dataclasses_asdict(Segment("asphalt", 3.0)), dataclasses_asdict(course[1])],
+             "belief_source": "oracle"}
+    assert not _same_arguments(old_card, _as_json(other), _old_env_kwargs(other, eval_env=None))
+
+
+def dataclasses_asdict(obj):
+    import dataclasses
+
+    return json.loads(json.dumps(dataclasses.asdict(obj)))  # as a card's JSON holds it
+
+
 def test_the_card_stores_dataclass_arguments_as_fields_that_env_kwargs_takes_back(tmp_path, short_course):
     # A RewardWeights, SimConfig or MicrophoneSpec given from Python was stored as its repr, which
     # --env-kwargs refused ("weights must be a RewardWeights or a dict of its fields, got str").

@@ -114,6 +114,13 @@ def test_cli_adapt_classifier_writes_the_checkpoint_and_refuses_what_it_cannot_u
     assert load_checkpoint(out).meta["extra"]["adaptations"][0]["target"]["data"] == str(phone)
     with pytest.raises(ValueError, match="is the checkpoint being adapted; give another file name"):
         adapt_to_microphone(out, shotgun, phone, out)
+    # A file of the user's at --out is not overwritten (train-classifier refuses it too).
+    notes = tmp_path / "notes.txt"
+    notes.write_text("my notes")
+    assert main(["adapt-classifier", "--checkpoint", str(checkpoint), "--reference", str(shotgun),
+                 "--target", str(phone), "--out", str(notes)]) == 2
+    assert "is a file and not a checkpoint" in capsys.readouterr().err and notes.read_text() == "my notes"
+    adapt_to_microphone(checkpoint, shotgun, phone, out)  # a checkpoint there is replaced
     frontend = FrontEnd(FrontEndConfig(clip_samples=13_230))
     with pytest.raises(ValueError, match=r"holds 200 ms clips; the classifier takes 300 ms clips: adapt it with data "
                                          r"generated with --clip-ms 300"):
