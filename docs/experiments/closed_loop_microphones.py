@@ -15,7 +15,7 @@ adapted 65.0 %, the stem-fine-tuned model adapted 85.5 %, the mic-robust model 9
 
 from __future__ import annotations
 
-import sys
+import argparse
 
 import gymnasium as gym
 
@@ -25,9 +25,12 @@ from terrain_gym.envs.rollout import constant_speed, run_episode
 
 
 def main() -> None:
-    pairs = [arg.split("=", 1) for arg in sys.argv[1:]]
-    if not pairs or any(len(p) != 2 for p in pairs):
-        raise SystemExit(__doc__)
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("pairs", nargs="+", metavar="MICROPHONE=BELIEF_SOURCE",
+                        help="a microphone (shotgun, phone, random) and a belief source (a shipped name or a .pt)")
+    pairs = [arg.split("=", 1) for arg in parser.parse_args().pairs]
+    if any(len(p) != 2 for p in pairs):
+        parser.error("give each as MICROPHONE=BELIEF_SOURCE, e.g. phone=clean")
     for microphone, source in pairs:
         accuracies = []
         for seed in (0, 1, 2):
