@@ -23,7 +23,7 @@ from __future__ import annotations
 import os
 from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 import torch
@@ -34,7 +34,7 @@ from classifiers.checkpoint import (
     resolve_checkpoint,
     save_checkpoint,
 )
-from classifiers.frontend import FrontEnd
+from classifiers.frontend import FeatureMoments, FrontEnd
 from terrain_gym.audio.wavio import SILENCE_RMS, read_audio
 from terrain_gym.dataset.shards import (
     DEFAULT_MIN_SPEED_MPS,
@@ -54,14 +54,8 @@ MIN_STD = 1e-3
 digital silence or a bin the microphone removes entirely would give it an unbounded gain."""
 
 
-class Moments(NamedTuple):
-    """Per-bin mean and standard deviation of normalised log-spectrum features, over ``clips``
-    clips of ``frames`` spectrogram frames in all."""
-
-    mean: torch.Tensor
-    std: torch.Tensor
-    clips: int
-    frames: int
+Moments = FeatureMoments
+"""Per-bin mean and standard deviation of the normalised features (:meth:`FrontEnd.feature_moments`)."""
 
 
 SOUND_SUFFIXES = (".wav", ".flac", ".ogg", ".aiff", ".aif")
@@ -87,20 +81,24 @@ def feature_moments(frontend: FrontEnd, data: str | os.PathLike[str], split: str
     dataset's ``split`` (None: all), its clips that move at ``min_speed_mps`` or faster, or a
     folder of recordings (every whole clip of every sound file in it and its subfolders, silent
     clips left out; ``split`` and the speed do not apply). Labels are not read."""
-    return _moments(frontend, *_open(frontend, data, split, min_speed_mps))
+    return _moments(frontend, *_open(frontend, data, split, min_speed_mps)[:2])
 
 
 def _open(frontend: FrontEnd, data: str | os.PathLike[str], split: str | None,
-          min_speed_mps: float) -> tuple[Iterator[np.ndarray], str]:
-    """``data``'s clips to measure and the message for too few, its folder checked now (before
-    anything is read: a bad --target is said without first reading the whole --reference)."""
+          min_speed_mps: float) -> tuple[Iterator[np.ndarray], str, dict[str, Any]]:
+    """``data``'s clips to measure, the message for too few and what the record names it by, its
+    folder checked now (before anything is read: a bad --target is said without first reading
+    the whole --reference)."""
     if is_dataset(data):
         too_few = (f"{os.fspath(data)}: split {split or 'all'!r} has {{clips}} clip(s) moving at "
                    f"{min_speed_mps} m/s or faster; adapting needs more: generate more data, or lower --min-speed")
-        return _dataset_clips(frontend, data, split, min_speed_mps), too_few
+        clips = _dataset_clips(frontend, data, split, min_speed_mps)
+        return clips, too_few, {"data": os.fspath(data), "data_manifest_id": manifest_id(data), "split": split or "all"}
     too_few = (f"{os.fspath(data)}: its recordings hold {{clips}} whole clip(s) that are not silent; "
                "adapting needs more: record longer drives")
-    return _recording_clips(frontend, _recording_files(data)), too_few
+    files = _recording_files(data)  # named by their content, as a DEMAND folder is
+    named = {"recordings": os.fspath(data), "sha256": {p.relative_to(data).as_posix(): sha256_of(p) for p in files}}
+    return _recording_clips(frontend, files), too_few, named
 
 
 def _dataset_clips(frontend: FrontEnd, data: str | os.PathLike[str], split: str | None,
@@ -156,22 +154,12 @@ def _sound_files(root: Path) -> list[Path]:
                   and not p.name.startswith("."))
 
 
-@torch.no_grad()
 def _moments(frontend: FrontEnd, batches: Iterable[np.ndarray], too_few: str, batch_size: int = 512) -> Moments:
-    total = torch.zeros(frontend.config.n_bins, dtype=torch.float64)
-    squares, clips, frames = total.clone(), 0, 0
-    for audio in batches:
-        for start in range(0, len(audio), batch_size):
-            features = frontend.normalised(torch.from_numpy(audio[start : start + batch_size])).to(torch.float64)
-            total += features.sum(dim=(0, 2))  # (B, bins, frames)
-            squares += (features**2).sum(dim=(0, 2))
-            clips += features.shape[0]
-            frames += features.shape[0] * features.shape[2]
-    if clips < 2:
-        raise DatasetError(too_few.format(clips=clips))
-    mean = total / frames
-    std = (squares / frames - mean**2).clamp_min(0.0).sqrt()
-    return Moments(mean.float(), std.float(), clips, frames)
+    moments = frontend.feature_moments(torch.from_numpy(audio[start : start + batch_size])
+                                       for audio in batches for start in range(0, len(audio), batch_size))
+    if moments.clips < 2:
+        raise DatasetError(too_few.format(clips=moments.clips))
+    return moments
 
 
 def match_moments(frontend: FrontEnd, reference: Moments, target: Moments) -> None:
@@ -224,22 +212,15 @@ def _check_reference(adaptations: list[dict[str, Any]], reference: str | os.Path
     why = ("are --reference and --target swapped? --reference takes drives heard through the microphone it was "
            "trained on" if not adaptations else
            "it is adapted: --reference takes drives heard through the microphone it was last adapted to "
-           f"({_name(adaptations[-1]['target'])}), not the one it was trained on (or are the two swapped?)")
+           f"({source_name(adaptations[-1]['target'])}), not the one it was trained on (or are the two swapped?)")
     raise ValueError(f"--reference {os.fspath(reference)!r} is not audio the checkpoint hears right: its mean spectrum "
                      f"is {ref_offset:.2f} off the checkpoint's (root mean square over bins, in feature units; "
                      f"--target's is {tgt_offset:.2f}, audio a model was trained on about 0.1): {why}")
 
 
-def _name(part: dict[str, Any]) -> str:
+def source_name(part: dict[str, Any]) -> str:
+    """The dataset or folder of recordings an adaptation record's ``reference`` or ``target`` names."""
     return str(part.get("data", part.get("recordings", "?")))
-
-
-def _describe(moments: Moments, data: str | os.PathLike[str], split: str | None) -> dict[str, Any]:
-    if not is_dataset(data):  # recordings: named by their content, as a DEMAND folder is
-        files = {p.relative_to(data).as_posix(): sha256_of(p) for p in _sound_files(Path(data))}
-        return {"recordings": os.fspath(data), "sha256": files, "clips": moments.clips, "frames": moments.frames}
-    return {"data": os.fspath(data), "data_manifest_id": manifest_id(data), "split": split or "all",
-            "clips": moments.clips, "frames": moments.frames}
 
 
 def adapt_to_microphone(checkpoint: str | os.PathLike[str], reference: str | os.PathLike[str],
@@ -264,12 +245,14 @@ def adapt_to_microphone(checkpoint: str | os.PathLike[str], reference: str | os.
     frontend = loaded.frontend
     _check_not_the_same(reference, target)
     opened = _open(frontend, reference, split, min_speed_mps), _open(frontend, target, split, min_speed_mps)
-    ref, tgt = (_moments(frontend, *o) for o in opened)
+    ref, tgt = (_moments(frontend, clips, too_few) for clips, too_few, _ in opened)
     offsets = _offset(frontend, ref), _offset(frontend, tgt)
     _check_reference(loaded.meta["extra"].get("adaptations", []), reference, target, *offsets)
     match_moments(frontend, ref, tgt)
-    record = {"checkpoint": os.fspath(checkpoint), "reference": _describe(ref, reference, split),
-              "target": _describe(tgt, target, split), "min_speed_mps": min_speed_mps,
+    (_, _, ref_named), (_, _, tgt_named) = opened
+    record = {"checkpoint": os.fspath(checkpoint),
+              "reference": {**ref_named, "clips": ref.clips, "frames": ref.frames},
+              "target": {**tgt_named, "clips": tgt.clips, "frames": tgt.frames}, "min_speed_mps": min_speed_mps,
               "max_scale": float(frontend.feature_scale.max()), "min_scale": float(frontend.feature_scale.min()),
               "reference_offset": offsets[0], "target_offset": offsets[1]}
     extra = {**loaded.meta["extra"], "adaptations": [*loaded.meta["extra"].get("adaptations", []), record]}

@@ -21,7 +21,7 @@ subtraction of the dataset's mean spectrum, stored as a buffer with the model.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import Callable, Iterable
+from typing import Callable, Iterable, NamedTuple
 
 import torch
 from torch import nn
@@ -124,6 +124,16 @@ def normalise_to_peak_db(spectrogram: torch.Tensor) -> torch.Tensor:
     return rel.clamp_min(PEAK_DB_FLOOR) / PEAK_DB_SCALE
 
 
+class FeatureMoments(NamedTuple):
+    """Per-bin mean and standard deviation of normalised log-spectrum features, over ``clips``
+    clips of ``frames`` spectrogram frames in all (:meth:`FrontEnd.feature_moments`)."""
+
+    mean: torch.Tensor
+    std: torch.Tensor
+    clips: int
+    frames: int
+
+
 class FrontEnd(nn.Module):
     """Spectrogram, max normalisation and mean-spectrum subtraction.
 
@@ -172,17 +182,28 @@ class FrontEnd(nn.Module):
         return self.standardised(self.normalised(audio, augment))
 
     @torch.no_grad()
-    def fit_mean(self, batches: Iterable[torch.Tensor]) -> torch.Tensor:
-        """Set the mean spectrum to the average normalised spectrum over ``batches`` of audio."""
+    def feature_moments(self, batches: Iterable[torch.Tensor]) -> FeatureMoments:
+        """Each bin's mean and standard deviation of :meth:`normalised` over ``batches`` of audio
+        (summed in float64), and how many clips and frames they hold."""
         total = torch.zeros(self.config.n_bins, dtype=torch.float64)
-        count = 0
+        squares, clips, frames = total.clone(), 0, 0
         for audio in batches:
             s = self.normalised(audio.to(torch.float32)).to(torch.float64)  # (B, bins, frames)
             total += s.sum(dim=(0, 2))
-            count += s.shape[0] * s.shape[2]
-        if count == 0:
+            squares += (s**2).sum(dim=(0, 2))
+            clips += s.shape[0]
+            frames += s.shape[0] * s.shape[2]
+        mean = total / max(frames, 1)
+        std = (squares / max(frames, 1) - mean**2).clamp_min(0.0).sqrt()
+        return FeatureMoments(mean.float(), std.float(), clips, frames)
+
+    def fit_mean(self, batches: Iterable[torch.Tensor]) -> torch.Tensor:
+        """Set the mean spectrum to the average normalised spectrum over ``batches`` of audio."""
+        moments = self.feature_moments(batches)
+        if moments.clips == 0:
             raise ValueError("fit_mean needs at least one clip")
-        if not torch.all(torch.isfinite(total)):  # the mean is saved with the model: keep NaN out of it
+        if not torch.all(torch.isfinite(moments.mean)):  # the mean is saved with the model: keep NaN out of it
             raise ValueError("fit_mean: the clips contain NaN or infinite samples; check the training audio")
-        self.mean_spectrum.copy_((total / count).to(self.mean_spectrum.dtype))
+        with torch.no_grad():
+            self.mean_spectrum.copy_(moments.mean.to(self.mean_spectrum.dtype))
         return self.mean_spectrum

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from classifiers.adapt import source_name
 from classifiers.augment import AugmentConfig, augment_log_spectrogram
 from classifiers.checkpoint import is_torch_file, load_checkpoint, plain, save_checkpoint
 from classifiers.dcnn import DCNN, VARIANTS, DCNNConfig
@@ -495,18 +496,13 @@ def _check_init_architecture(cfg: TrainConfig, theirs: DCNNConfig, window: int) 
                          "pass the checkpoint's settings, or train from scratch without --init")
 
 
-def _adapted_to(adaptation: dict[str, Any]) -> str:
-    target = adaptation["target"]
-    return str(target.get("data", target.get("recordings")))
-
-
 def _check_adapted_init(cfg: TrainConfig, adaptations: list[dict[str, Any]], data_id: str, resume: bool) -> None:
     """Refuse to fine-tune an adapted ``--init`` on the very data its adaptation mapped away from:
     heard through the adapted front end, the model would unlearn the adaptation."""
     away = [a for a in adaptations if a["reference"].get("data_manifest_id") == data_id]
     if away and not resume:
         raise ValueError(f"--init {cfg.init} is adapted from the microphone of --data {cfg.data} to another "
-                         f"({_adapted_to(away[-1])}): trained on {cfg.data} through that front end, the model would "
+                         f"({source_name(away[-1]['target'])}): trained on {cfg.data} through that front end, the model would "
                          f"unlearn the adaptation; fine-tune the checkpoint it was adapted from "
                          f"({away[-1]['checkpoint']}) and adapt the result again (adapt-classifier)")
 
@@ -627,7 +623,7 @@ def _train(cfg: TrainConfig, resume: bool, log: Callable[[str], None], progress:
             _check_adapted_init(cfg, adaptations, manifest_id(cfg.data), resume)
             run_info["adaptations"] = adaptations
             log(f"note: --init {cfg.init} is adapted to another microphone (adapt-classifier, --target "
-                f"{_adapted_to(adaptations[-1])}); training keeps its adapted front end, so --data should be heard "
+                f"{source_name(adaptations[-1]['target'])}); training keeps its adapted front end, so --data should be heard "
                 "through that microphone. To fine-tune on the microphone it was trained on, fine-tune the checkpoint "
                 f"it was adapted from ({adaptations[0]['checkpoint']}) and adapt the result again")
         if cfg.noise_aware:
