@@ -217,7 +217,7 @@ def test_every_in_training_evaluation_drives_the_same_courses(short_course, same
     env = _vec_env(AgentConfig(obs_mode="oracle", env_kwargs={"course": short_course}, vec_env="dummy"), 1, 10_007)
     try:
         model = PPO("MlpPolicy", env, n_steps=16, batch_size=16, seed=0, device="cpu")
-        model.set_logger(configure(None, []))
+        model.set_logger(configure(str(tmp_path / "log"), []))  # None: SB3 makes a folder in /tmp
         kw = dict(n_eval_episodes=2, eval_freq=1, deterministic=True, verbose=0, log_path=str(tmp_path))
         callback = same_courses_evaluation(env, 10_007, **kw) if same else EvalCallback(env, **kw)
         callback.init_callback(model)
