@@ -184,11 +184,18 @@ class FrontEnd(nn.Module):
     @torch.no_grad()
     def feature_moments(self, batches: Iterable[torch.Tensor]) -> FeatureMoments:
         """Each bin's mean and standard deviation of :meth:`normalised` over ``batches`` of audio
-        (summed in float64), and how many clips and frames they hold."""
+        (summed in float64), and how many clips and frames they hold.
+
+        Each batch is a floating-point tensor ``(..., clip_samples)``: clips ``(B, clip_samples)``,
+        windows ``(B, W, clip_samples)`` (the loader's ``window=``; each of their clips counts), or
+        one clip; integer samples are refused, as :meth:`forward` refuses them."""
         total = torch.zeros(self.config.n_bins, dtype=torch.float64)
         squares, clips, frames = total.clone(), 0, 0
         for audio in batches:
-            s = self.normalised(audio.to(torch.float32)).to(torch.float64)  # (B, bins, frames)
+            if isinstance(audio, torch.Tensor) and audio.is_floating_point():  # others: log_spectrogram says what to do
+                audio = audio.to(torch.float32)
+            s = self.normalised(audio).to(torch.float64)
+            s = s.reshape(-1, *s.shape[-2:])  # (clips, bins, frames): windows and a lone clip summed (0, 2) wrongly
             total += s.sum(dim=(0, 2))
             squares += (s**2).sum(dim=(0, 2))
             clips += s.shape[0]
@@ -198,7 +205,8 @@ class FrontEnd(nn.Module):
         return FeatureMoments(mean.float(), std.float(), clips, frames)
 
     def fit_mean(self, batches: Iterable[torch.Tensor]) -> torch.Tensor:
-        """Set the mean spectrum to the average normalised spectrum over ``batches`` of audio."""
+        """Set the mean spectrum to the average normalised spectrum over ``batches`` of audio
+        (each ``(..., clip_samples)``, as :meth:`feature_moments` takes them)."""
         moments = self.feature_moments(batches)
         if moments.clips == 0:
             raise ValueError("fit_mean needs at least one clip")

@@ -168,7 +168,10 @@ class StreamingClassifier:
 
     Parameters
     ----------
-    model, frontend : a trained :class:`~classifiers.dcnn.DCNN` and its front end.
+    model, frontend : a trained :class:`~classifiers.dcnn.DCNN` and its front end. Their weights
+        are copied when the classifier is made (it runs them in numpy, as in eval mode: no
+        dropout), so later training of ``model`` does not reach it: make a new one to hear the
+        new weights. Their train/eval modes are left as they are.
     classes : the class names of the model's outputs.
     """
 
@@ -176,8 +179,10 @@ class StreamingClassifier:
         if model.config.n_classes != len(classes):
             raise ValueError(f"the model has {model.config.n_classes} outputs but {len(classes)} class names")
         model.config.check_input(frontend.config)
-        self.model = model.eval()
-        self.frontend = frontend.eval()
+        # Not model.eval(): the numpy copies below never run dropout, and a model still in training
+        # (a closed-loop check between epochs) would have gone on training without it.
+        self.model = model
+        self.frontend = frontend
         self.classes = tuple(classes)
         self._window: deque[np.ndarray] = deque(maxlen=model.config.window if model.config.lstm else 1)
         self._frontend = FastFrontEnd(self.frontend)
@@ -251,7 +256,9 @@ def recording_beliefs(audio: np.ndarray | str | os.PathLike[str], sample_rate: i
         of float samples in [-1, 1], ``(n,)`` mono or ``(n, channels)``.
     sample_rate : the array's rate in Hz (required for an array: nothing else can tell it, and a
         wrong rate gives confident wrong beliefs); a file's own rate is read from it.
-    checkpoint : a shipped model's name (``clean``, ``noise-aware``, ``mic-robust``) or a path.
+    checkpoint : a shipped model's name (``clean``, ``noise-aware``, ``mic-robust``) or a path;
+        the audio is resampled to the checkpoint's rate (44.1 kHz for the shipped models; a model
+        of one's own at another rate is taken too).
 
     Raises
     ------
@@ -264,7 +271,7 @@ def recording_beliefs(audio: np.ndarray | str | os.PathLike[str], sample_rate: i
     from classifiers.shipped import resolve_checkpoint
     from terrain_gym.audio.wavio import check_read_rate, check_sample_rate, read_audio, resample
 
-    loaded = load_checkpoint(resolve_checkpoint(checkpoint))
+    loaded = load_checkpoint(resolve_checkpoint(checkpoint), sample_rate=None)  # any: the audio is resampled to it
     rate, clip = loaded.frontend.config.sample_rate, loaded.frontend.config.clip_samples
     if isinstance(audio, (str, os.PathLike)):
         mono = read_audio(audio, rate)
@@ -301,7 +308,9 @@ def batch_beliefs(model: DCNN, frontend: FrontEnd, clips: np.ndarray) -> np.ndar
     does after a reset. (Training pads a window that would start before its episode with the
     first clip instead; in closed loop the shorter windows were right more often on an episode's
     first two clips, 58 / 92 % against 53 / 87 % over 60 random courses at 0.6 m/s, session 27, and the
-    shipped policy was trained on them, so they stay.)
+    shipped policy was trained on them, so they stay.) The model and front end run in eval mode
+    (no dropout) and are put back in the modes they came in, so a validation call inside a
+    training loop leaves the model training.
     """
     model.config.check_input(frontend.config)
     n_samples = frontend.config.clip_samples
@@ -317,15 +326,20 @@ def batch_beliefs(model: DCNN, frontend: FrontEnd, clips: np.ndarray) -> np.ndar
     if silent:  # peak normalisation of a flat spectrum leaves the mean spectrum's negative: "asphalt", confidently
         warnings.warn(f"{silent} of {len(array)} clips are digitally silent (RMS below -120 dBFS): their beliefs "
                       "mean nothing (a dropout or gap in the recording reads as a confident class)", stacklevel=2)
+    modes = [(m, m.training) for m in (*model.modules(), *frontend.modules())]  # each its own: a frozen part stays so
     model.eval()
     frontend.eval()
-    audio = torch.as_tensor(array)
-    features = model.clip_features(frontend(audio))  # (n, fc_units)
-    window = model.config.window if model.config.lstm else 1
-    first = min(window - 1, len(features))
-    out = [model.head(features[: i + 1][None]) for i in range(first)]  # shorter windows at the start
-    if len(features) > first:
-        # Every later clip has a full window: all of them in one LSTM call.
-        full = features.unfold(0, window, 1).transpose(1, 2)  # (n - W + 1, W, fc_units)
-        out.append(model.head(full))
+    try:
+        audio = torch.as_tensor(array)
+        features = model.clip_features(frontend(audio))  # (n, fc_units)
+        window = model.config.window if model.config.lstm else 1
+        first = min(window - 1, len(features))
+        out = [model.head(features[: i + 1][None]) for i in range(first)]  # shorter windows at the start
+        if len(features) > first:
+            # Every later clip has a full window: all of them in one LSTM call.
+            full = features.unfold(0, window, 1).transpose(1, 2)  # (n - W + 1, W, fc_units)
+            out.append(model.head(full))
+    finally:
+        for module, training in modes:
+            module.training = training
     return torch.softmax(torch.cat(out), dim=-1).double().numpy()

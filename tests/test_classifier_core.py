@@ -121,6 +121,39 @@ def test_streaming_agrees_with_batch_and_resets(variant, normalisation):
         stream(np.full(8820, np.nan, dtype=np.float32))
 
 
+def test_beliefs_leave_the_model_in_the_mode_it_came_in(model_and_frontend):
+    """batch_beliefs and StreamingClassifier set a model in training to eval mode and left it so:
+    a validation call inside a training loop went on training without dropout."""
+    model, fe = model_and_frontend
+    clips = (np.random.default_rng(3).standard_normal((6, 8820)) * 0.05).astype(np.float32)
+    model.eval()
+    reference = batch_beliefs(model, fe, clips)
+    model.train()
+    model.fc[2].eval()  # a part the user froze stays frozen, the rest keeps training
+    fe.train()
+    assert np.array_equal(batch_beliefs(model, fe, clips), reference)  # classified in eval mode (no dropout)
+    assert model.training and fe.training and not model.fc[2].training and model.fc[5].training
+    stream = StreamingClassifier(model, fe)
+    assert model.training and fe.training and not model.fc[2].training
+    assert np.abs(np.stack([stream(c) for c in clips]) - reference).max() < 1e-5  # no dropout there either
+
+
+@pytest.mark.parametrize("shape", [(2, 5, 8820), (8820,)])
+def test_the_mean_spectrum_fits_on_windows_and_on_one_clip(shape):
+    """fit_mean of the loader's window= batches (B, W, samples), or of one clip, failed on a size
+    mismatch: each batch's bins were summed as if it were (B, bins, frames)."""
+    audio = torch.randn(*shape) * 0.1
+    clips = audio.reshape(-1, 8820)
+    want = FrontEnd().fit_mean([clips])
+    fe = FrontEnd()
+    assert torch.allclose(fe.fit_mean([audio]), want, atol=1e-6)
+    moments = fe.feature_moments([audio])
+    assert moments.clips == len(clips) and moments.frames == 7 * len(clips)
+    assert torch.allclose(fe.fit_mean(clips), want, atol=1e-6)  # a tensor of clips: one clip at a time
+    with pytest.raises(TypeError, match="32768"):  # as the front end refuses integer samples
+        fe.fit_mean([(clips * 32768).to(torch.int16)])
+
+
 def test_checkpoint_round_trip_is_exact(model_and_frontend, tmp_path):
     model, fe = model_and_frontend
     path = tmp_path / "m.pt"
@@ -313,6 +346,26 @@ def test_recording_beliefs_take_a_file_or_an_array_at_its_own_rate(tmp_path):
                           ((audio[:40000], 4000), r"the array: recorded at 4000 Hz, below the 8,000 Hz")):
         with pytest.raises(ValueError, match=message):
             recording_beliefs(*args)
+
+
+def test_recording_beliefs_resample_to_a_checkpoint_of_another_rate(tmp_path):
+    """recording_beliefs resamples to the checkpoint's rate, but loaded it as if it had to be
+    44.1 kHz: a model of one's own at 16 kHz was refused ("expects 16000 Hz audio, not 44100 Hz")."""
+    import soundfile as sf
+
+    from classifiers.streaming import recording_beliefs
+
+    config = FrontEndConfig(sample_rate=16_000, clip_samples=3_200, n_fft=1_024, hop=512, n_bins=256)
+    fe = FrontEnd(config)
+    torch.manual_seed(0)
+    model = DCNN(DCNNConfig.variant("m4", n_bins=256, n_frames=config.n_frames)).eval()
+    save_checkpoint(tmp_path / "m16k.pt", model, fe, data_manifest_id="x")
+    audio = (np.random.default_rng(4).standard_normal(16_000) * 0.05).astype(np.float32)  # 1 s: 5 clips of 200 ms
+    want = batch_beliefs(model, fe, audio.reshape(5, 3_200))
+    np.testing.assert_allclose(recording_beliefs(audio, 16_000, checkpoint=tmp_path / "m16k.pt"), want, atol=1e-6)
+    sf.write(tmp_path / "a.wav", audio, 16_000, subtype="FLOAT")
+    np.testing.assert_allclose(recording_beliefs(tmp_path / "a.wav", checkpoint=tmp_path / "m16k.pt"), want, atol=1e-6)
+    assert recording_beliefs(np.repeat(audio, 3), 48_000, checkpoint=tmp_path / "m16k.pt").shape == (5, 9)
 
 
 def test_checkpoint_extras_of_other_types_are_stored_readably_or_refused(model_and_frontend, tmp_path):

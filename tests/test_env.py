@@ -302,6 +302,39 @@ def test_a_course_is_read_once_when_the_environment_is_made(tmp_path, monkeypatc
         SpeedAdaptEnv(course="nope.json", belief_source="oracle")
 
 
+def test_a_copy_keeps_the_course_as_it_was_read(tmp_path):
+    # A course file read at make: a deep copy or a pickle re-read it (an edit changed the copy's
+    # course, a deleted file failed the copy). Segments given as an iterator: the copy and pickle
+    # raised "cannot pickle 'generator' object", a wrapped env.spec was None with a warning, and
+    # gym.make_vec's second environment found the iterator spent ("needs at least one segment").
+    import copy
+
+    (tmp_path / "mine.json").write_text('[["cobble", 1.5]]')
+    env = SpeedAdaptEnv(course=str(tmp_path / "mine.json"), belief_source="oracle", course_seed=2)
+    (tmp_path / "mine.json").write_text('[["carpet", 8.0]]')
+    clone = copy.deepcopy(env)
+    (tmp_path / "mine.json").unlink()
+    for copied in (clone, pickle.loads(pickle.dumps(env))):
+        copied.reset(seed=0)
+        assert [p.terrain for p in copied.course.patches] == ["cobble"] and copied.course.name == "mine-s2"
+        assert copied._init_args["course"] == str(tmp_path / "mine.json")  # the arguments as given
+        copied.close()
+    env.close()
+    made = gym.make(ENV_IDS[0], course=(s for s in [("wood", 1.5)]), belief_source="oracle")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # gymnasium's "An exception occurred ... while copying the environment spec"
+        spec = made.spec
+    assert spec is not None and spec.kwargs["course"] == (("wood", 1.5),)
+    for copied in (copy.deepcopy(made), pickle.loads(pickle.dumps(made)), gym.make(spec)):
+        copied.reset(seed=0)
+        assert [p.terrain for p in copied.unwrapped.course.patches] == ["wood"]
+        copied.close()
+    made.close()
+    with pytest.raises(ValueError, match="empty iterator.*give a list of segments"):  # was "needs at least one segment"
+        gym.make_vec(ENV_IDS[0], num_envs=2, vectorization_mode="sync", course=iter([("wood", 1.5)]),
+                     belief_source="oracle")
+
+
 def test_bad_input_is_refused_clearly(tmp_path):
     env = SpeedAdaptEnv(course=SHORT, belief_source="oracle")
     with pytest.raises(RuntimeError, match="reset"):

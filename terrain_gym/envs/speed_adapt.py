@@ -9,12 +9,13 @@ import sys
 import warnings
 import weakref
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
 from gymnasium import spaces
+from gymnasium.envs.registration import EnvSpec
 
 from terrain_gym.arguments import check_bool, check_seed
 from terrain_gym.audio.microphones import MICROPHONE_CHOICES, MicrophoneSpec, seeded_microphone
@@ -267,6 +268,12 @@ class SpeedAdaptEnv(gym.Env):
         demand: str | Path | None = None,
         bank: Any = None,
     ) -> None:
+        if isinstance(course, Iterator):  # read once, here: copies, pickles and env.spec hold its segments
+            course = tuple(course)
+            if not course:
+                raise ValueError("course is an empty iterator: an iterator's segments can be read once, by one "
+                                 "environment (gym.make_vec makes each of its environments from the same "
+                                 "arguments); give a list of segments")
         self._init_args = dict(
             course=course, course_seed=course_seed, course_width_m=course_width_m, obs_mode=obs_mode, reward_mode=reward_mode,
             belief_source=belief_source, noise=noise, snr_db=snr_db, microphone=microphone,
@@ -300,7 +307,7 @@ class SpeedAdaptEnv(gym.Env):
         self.course_spec = course
         self.course_width_m = check_course_width(course_width_m, f"course_width_m {_WIDTH_OPTION}")
         # Resolved once: a course file is read here (a later edit, or a change of working folder,
-        # does not change the environment), and segments given as an iterator are kept.
+        # does not change the environment); an iterator was read into a tuple above.
         self._course_definition: tuple[str, tuple[Segment, ...]] | None = (
             None if isinstance(course, str) and course == "random" else course_definition(course))
         if self._course_definition is not None:  # its layout (overlaps, length) now, not at the first reset
@@ -620,11 +627,33 @@ class SpeedAdaptEnv(gym.Env):
     def __getstate__(self) -> dict[str, Any]:
         # A PyBullet world does not pickle: a pickled environment is a new one with the same
         # arguments (and needs a reset), which is what vector environments and SB3 expect.
-        return {"init_args": self._init_args, "spec": self.spec}
+        return {"init_args": self._init_args, "spec": self.spec, "course_definition": self._course_definition}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        type(self).__init__(self, **state["init_args"])
+        args, definition = dict(state["init_args"]), state.get("course_definition")  # older pickles have none
+        if definition is not None:  # the course as it was read: a course file, edited or gone since, is not read again
+            args["course"] = definition[1]
+        type(self).__init__(self, **args)
+        if definition is not None:
+            self._course_definition = definition  # with its name (a file's stem, not "custom")
+            self._init_args["course"] = self.course_spec = state["init_args"]["course"]
         self.spec = state.get("spec")  # gym.make's registration (older pickles have none)
+
+    _spec: EnvSpec | None = None
+
+    @property
+    def spec(self) -> EnvSpec | None:
+        """The registration ``gym.make`` made the environment from (``None`` for ``SpeedAdaptEnv(...)``)."""
+        return self._spec
+
+    @spec.setter
+    def spec(self, spec: EnvSpec | None) -> None:
+        if spec is not None and isinstance(spec.kwargs.get("course"), Iterator) and "_init_args" in self.__dict__:
+            # gym.make's kwargs hold the iterator this environment spent: every wrapper's env.spec
+            # deep-copies the spec (a generator does not copy: None and a warning) and gym.make(env.spec)
+            # would lay no segments. The segments it gave stand in for it.
+            spec = dataclasses.replace(spec, kwargs={**spec.kwargs, "course": self._init_args["course"]})
+        self._spec = spec
 
     @property
     def cost_table(self) -> CostTable:
