@@ -345,17 +345,8 @@ def evaluate_agent(
                 try:
                     log = run_episode(env, policy, seed=seed + e)
                 except (ValueError, RuntimeError) as err:  # a user's classifier's bad belief, say: where it happened
-                    # Without the environment's "call reset()": the evaluation stops here and closes the environment
-                    # (imported already, by the environment).
-                    from terrain_gym.envs.speed_adapt import RESET_ADVICE
-
-                    message = (f"condition {cond.name} (classifier {clf}), episode {e + 1} of {episodes} "
-                               f"(course seed {seed + e}): {str(err).removesuffix(RESET_ADVICE)}")
-                    try:
-                        wrapped = type(err)(message)
-                    except Exception:  # noqa: BLE001 - a type wanting more than a message (UnicodeDecodeError)
-                        wrapped = (ValueError if isinstance(err, ValueError) else RuntimeError)(message)
-                    raise wrapped from err
+                    raise _episode_error(err, f"condition {cond.name} (classifier {clf}), episode {e + 1} of "
+                                              f"{episodes} (course seed {seed + e})") from err
                 metrics.append(log.metrics())
                 if first_logs:
                     first.setdefault(cond.name, log)
@@ -410,8 +401,23 @@ def _first_episode(cond: Condition, classifiers: Mapping[str, Any] | None, facto
     env = _condition_env(cond, classifiers, factories, what, course, obs_mode, obs_kwargs, demand)
     try:
         return run_episode(env, policy, seed=seed)
+    except (ValueError, RuntimeError) as err:  # a source that went bad since the run that finished the condition
+        raise _episode_error(err, f"the figures' replay of condition {cond.name} (classifier {cond.classifier}), "
+                                  f"episode 1 (course seed {seed})") from err
     finally:
         env.close()
+
+
+def _episode_error(err: ValueError | RuntimeError, where: str) -> ValueError | RuntimeError:
+    """``err`` of an episode the evaluation drives, of the same type, its message prefixed by ``where``
+    and without the environment's "call reset()": the evaluation stops there and closes the environment."""
+    from terrain_gym.envs.speed_adapt import RESET_ADVICE  # (imported already, by the environment)
+
+    message = f"{where}: {str(err).removesuffix(RESET_ADVICE)}"
+    try:
+        return type(err)(message)
+    except Exception:  # noqa: BLE001 - a type wanting more than a message (UnicodeDecodeError)
+        return (ValueError if isinstance(err, ValueError) else RuntimeError)(message)
 
 
 PROGRESS_FORMAT = "terrain-gym-evaluate-agent-progress/1"

@@ -18,6 +18,7 @@ from dataclasses import asdict, dataclass, field, is_dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from agents.policies import saved_model_algo
@@ -136,8 +137,36 @@ def make_env_fn(obs_mode: str, env_kwargs: dict[str, Any], rank: int, seed: int)
             kwargs["belief_source"] = imported_belief_source(kwargs["belief_source"])
         env = gym.make(SPEED_ADAPT_ENV_ID, obs_mode=obs_mode, **kwargs)
         env.reset(seed=seed + rank)
-        return Monitor(env)
+        return Monitor(_TrainingErrors(env, env_kwargs.get("belief_source")))
     return thunk
+
+
+class _TrainingErrors(gym.Wrapper):
+    """The environment, its belief source's failures said as training says them: SB3 drives the
+    environment, so its "call reset() before the next step" is advice nobody reading the error can
+    take; instead the ``--env-kwargs`` belief source given, what it must return, and how to go on."""
+
+    def __init__(self, env: gym.Env, given: object) -> None:
+        super().__init__(env)
+        self._given = given  # as --env-kwargs (or AgentConfig) gave it: "module:attribute" names the user's own
+
+    def step(self, action: Any) -> Any:
+        try:
+            return self.env.step(action)
+        except (ValueError, RuntimeError) as err:
+            from terrain_gym.envs.speed_adapt import CLIP_SAMPLES, RESET_ADVICE, SAMPLE_RATE
+            from terrain_gym.terrains import TERRAIN_NAMES
+
+            text = str(err)
+            if not text.endswith(RESET_ADVICE):  # not the belief source's: as the environment said it
+                raise
+            named = f"--env-kwargs belief_source {self._given!r}: " if isinstance(self._given, str) else ""
+            needs = (f"; a belief source must return, for each {1000 * CLIP_SAMPLES / SAMPLE_RATE:g} ms clip, "
+                     f"{len(TERRAIN_NAMES)} probabilities summing to 1, in the order of "
+                     "terrain_gym.terrains.TERRAIN_NAMES") if isinstance(err, ValueError) else ""
+            raise type(err)(f"{named}{text.removesuffix(RESET_ADVICE)}{needs}; training stopped: fix the belief "
+                            "source, then rerun the same command (with --resume to continue from the newest "
+                            "checkpoint, if it wrote one)") from err.__cause__  # the source's own error, not the env's
 
 
 def imported_belief_source(spec: str) -> Any:
@@ -641,6 +670,13 @@ def _train_agent(cfg: AgentConfig, resume: bool, progress: bool) -> Path:
                 warnings.filterwarnings("ignore", message="Training and eval env are not of the same type")
                 model.learn(total_timesteps=remaining, callback=callbacks,
                             reset_num_timesteps=latest is None, tb_log_name=cfg.algo)
+    except (EOFError, ConnectionResetError, BrokenPipeError) as err:
+        if not (cfg.vec_env == "subproc" and cfg.n_envs > 1):
+            raise
+        # A worker that raised (a user's belief source, say) dies printing its error; SB3 then read a bare EOFError.
+        raise RuntimeError(f"an environment worker process stopped during training ({type(err).__name__}; its own "
+                           "error, if it printed one, is above); fix that, then rerun the same command (with --resume "
+                           "to continue from the newest checkpoint, if it wrote one)") from None
     except KeyboardInterrupt:
         # The weights of the last update, as a periodic checkpoint holds them: an interrupted run
         # loses only the steps collected since that update.

@@ -178,17 +178,36 @@ def match_moments(frontend: FrontEnd, reference: Moments, target: Moments) -> No
 
 
 def _check_not_the_same(reference: str | os.PathLike[str], target: str | os.PathLike[str]) -> None:
-    """Refuse one folder (or one dataset, copied) as both: the result would be the checkpoint
-    unchanged, recorded as adapted."""
+    """Refuse one folder (or one dataset, copied) as both, or a dataset and its own recordings
+    folder: the result would be the checkpoint unchanged (or matched only to the stops that the
+    recordings keep and the dataset's moving clips leave out), recorded as adapted."""
     same = Path(reference).resolve() == Path(target).resolve()
-    if not same and is_dataset(reference) and is_dataset(target):
-        try:
-            same = manifest_id(reference) == manifest_id(target)
-        except (DatasetError, OSError, ValueError):  # said when it is read
-            pass
+    (ref, ref_own), (tgt, tgt_own) = _dataset_of(reference), _dataset_of(target)
+    if not same and ref is not None and tgt is not None:
+        same = ref == tgt
+        if not same:
+            try:
+                same = manifest_id(ref) == manifest_id(tgt)
+            except (DatasetError, OSError, ValueError):  # said when it is read
+                pass
+    if same and ref_own != tgt_own:  # DS and DS/recordings: one microphone, read twice
+        raise ValueError(f"--reference {os.fspath(reference)!r} and --target {os.fspath(target)!r} are the same "
+                         "drives, a dataset and its own recordings folder, heard through one microphone: there is "
+                         "nothing to adapt to; give the new microphone's drives as --target")
     if same:
         raise ValueError(f"--reference {os.fspath(reference)!r} and --target {os.fspath(target)!r} are the same "
                          "drives: adapting would change nothing; give the new microphone's drives as --target")
+
+
+def _dataset_of(path: str | os.PathLike[str]) -> tuple[Path | None, bool]:
+    """The generated dataset (resolved) whose drives ``path`` holds, and whether ``path`` is its
+    recordings folder (``DS/recordings``: the same drives as ``DS``); (None, False) for neither."""
+    p = Path(path).resolve()
+    if is_dataset(p):
+        return p, False
+    if p.name == "recordings" and is_dataset(p.parent):
+        return p.parent, True
+    return None, False
 
 
 REFERENCE_OFFSET = 0.25

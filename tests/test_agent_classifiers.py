@@ -124,6 +124,32 @@ def test_a_bad_belief_mid_run_names_the_condition_and_episode(short_course, made
                        classifiers={"fails": FailsMidway})
 
 
+class GoesBad(AlwaysAsphalt):
+    """Asphalt beliefs until ``broken`` is set: a user's source edited between a run and its resumption."""
+
+    broken: ClassVar[bool] = False
+
+    def __call__(self, clip: np.ndarray) -> np.ndarray:
+        return np.full(3, 1 / 3) if GoesBad.broken else super().__call__(clip)
+
+
+def test_the_resumed_figures_replay_names_its_episode_without_the_reset_advice(short_course, tmp_path, made,
+                                                                                monkeypatch):
+    # A resumed evaluation drives the headline condition's first episode again for the figures; a bad
+    # belief there ended in the environment's "call reset() before the next step", which no caller of
+    # evaluate-agent can act on, and named no condition.
+    progress = tmp_path / "eval.progress.json"
+    kw = {"episodes": 1, "grid": "clean", "course": short_course, "seed": 7, "conditions": ["mine/clean"],
+          "classifiers": {"mine": GoesBad}, "progress": progress}
+    evaluate_agent("slow", **kw, first_logs=False)  # the condition finished and kept
+    monkeypatch.setattr(GoesBad, "broken", True)
+    with pytest.raises(ValueError, match=r"^the figures' replay of condition mine/clean \(classifier mine\), episode 1 "
+                                         r"\(course seed 7\): belief_source .* returned a bad belief: a belief must "
+                                         r"have shape \(9,\), got \(3,\)") as err:
+        evaluate_agent("slow", **kw)
+    assert "reset()" not in str(err.value)
+
+
 def test_an_error_that_takes_more_than_a_message_keeps_its_context(short_course, monkeypatch):
     import agents.evaluate
 

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
 import re
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -516,6 +518,65 @@ def test_env_kwargs_take_a_belief_source_by_the_name_its_card_stores(tmp_path, s
     env = make_env_fn("oracle", {"belief_source": "oracle", "course": short_course}, 0, 0)()  # names stay names
     assert env.unwrapped.belief_source is None
     env.close()
+
+
+def test_train_agent_names_a_bad_belief_source_without_the_reset_advice(tmp_path, short_course, monkeypatch,
+                                                                          capsys):
+    # SB3 drives the training environments: the environment's "call reset() before the next step" reached
+    # the command line, where there is no reset() to call, and named the source only by its repr.
+    from agents.train import make_env_fn
+
+    (tmp_path / "bad_hearing.py").write_text(
+        "import numpy as np\n"
+        "def three(clip):\n    return np.full(3, 1 / 3)\n"
+        "def fails(clip):\n    return 1 / 0\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    env = make_env_fn("belief", {"belief_source": "bad_hearing:fails", "course": short_course}, 0, 0)()
+    env.reset(seed=0)  # the Monitor's own reset
+    with pytest.raises(RuntimeError, match=r"^--env-kwargs belief_source 'bad_hearing:fails': belief_source .* raised "
+                                           r"ZeroDivisionError: division by zero; training stopped: fix the belief "
+                                           r"source, then rerun") as err:
+        env.step(np.zeros(1, dtype=np.float32))
+    assert isinstance(err.value.__cause__, ZeroDivisionError)  # the source's own traceback, not the environment's
+    env.close()
+    kwargs = json.dumps({"belief_source": "bad_hearing:three", "course": short_course})
+    assert main(["train-agent", "--out", str(tmp_path / "run"), "--envs", "1", "--timesteps", "2", "--quiet",
+                 "--env-kwargs", kwargs]) == 2
+    said = capsys.readouterr().err
+    assert said.startswith("terrain-gym: error: --env-kwargs belief_source 'bad_hearing:three': belief_source "
+                           "<function three at ") and "reset()" not in said
+    assert ("returned a bad belief: a belief must have shape (9,), got (3,); a belief source must return, for each "
+            "200 ms clip, 9 probabilities summing to 1, in the order of terrain_gym.terrains.TERRAIN_NAMES") in said
+    # Python's callers of env.step keep the advice.
+    bare = SpeedAdaptEnv(course=short_course, belief_source=sys.modules["bad_hearing"].three)
+    bare.reset(seed=0)
+    with pytest.raises(ValueError, match=r"call reset\(\) before the next step$"):
+        bare.step(np.zeros(1, dtype=np.float32))
+    bare.close()
+
+
+def test_a_worker_that_died_in_training_is_said_in_words(tmp_path, short_course, monkeypatch):
+    # A subprocess worker that raised dies printing its error; the parent read a bare EOFError traceback.
+    from stable_baselines3 import PPO
+
+    import agents.train
+    from agents.train import AgentConfig, train_agent
+
+    vec_env = agents.train._vec_env
+    monkeypatch.setattr(agents.train, "_vec_env", lambda cfg, n, seed: vec_env(  # no worker processes started here
+        dataclasses.replace(cfg, vec_env="dummy"), n, seed))
+
+    def worker_died(self, *args, **kwargs):
+        raise EOFError
+
+    monkeypatch.setattr(PPO, "learn", worker_died)
+    cfg = AgentConfig(obs_mode="oracle", n_envs=2, out=str(tmp_path / "run"), n_steps=32, eval_every=10**9,
+                      checkpoint_every=10**6, timesteps=64, env_kwargs={"course": short_course, "belief_source": "oracle"})
+    with pytest.raises(RuntimeError, match=r"an environment worker process stopped during training \(EOFError; its "
+                                           r"own error, if it printed one, is above\)"):
+        train_agent(cfg, progress=False)
+    with pytest.raises(EOFError):  # in this process (dummy): not a worker's death
+        train_agent(dataclasses.replace(cfg, vec_env="dummy", out=str(tmp_path / "run2")), progress=False)
 
 
 def test_a_script_without_a_main_guard_is_told_what_to_do(tmp_path):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 import soundfile as sf
@@ -58,10 +60,17 @@ def test_the_adapted_front_end_gives_the_target_the_references_moments(shotgun_a
     # The weights are the model's, the record is kept, and adapting again appends to it.
     for a, b in zip(load_checkpoint(checkpoint).model.state_dict().values(), load_checkpoint(out).model.state_dict().values()):
         assert torch.equal(a, b)
-    # Adapted again, against the microphone it now hears right, it is as if adapted once to the new one.
+    # Adapted again, against the microphone it now hears right, it is as if adapted once to the new one
+    # (a third: the phone's drives through a duller capsule; the phone dataset's own recordings are its
+    # drives again, which adapting refuses as the same drives).
+    third = tmp_path / "duller"
+    third.mkdir()
+    for wav in sorted((phone / "recordings").glob("*.wav")):
+        audio, rate = sf.read(wav, dtype="float32")
+        sf.write(third / wav.name, np.convolve(audio, [0.5, 0.5])[: len(audio)], rate, subtype="FLOAT")
     again, once = tmp_path / "again.pt", tmp_path / "once.pt"
-    adapt_to_microphone(out, phone, phone / "recordings", again)
-    adapt_to_microphone(checkpoint, shotgun, phone / "recordings", once)
+    adapt_to_microphone(out, phone, third, again)
+    adapt_to_microphone(checkpoint, shotgun, third, once)
     twice, direct = load_checkpoint(again), load_checkpoint(once)
     assert len(twice.meta["extra"]["adaptations"]) == 2
     assert torch.allclose(twice.frontend.feature_scale, direct.frontend.feature_scale, rtol=1e-5)
@@ -183,6 +192,13 @@ def test_inputs_that_would_give_a_wrong_checkpoint_are_refused(shotgun_and_phone
     # One folder as both: the checkpoint unchanged, recorded as adapted.
     with pytest.raises(ValueError, match="are the same drives: adapting would change nothing"):
         adapt_to_microphone(checkpoint, phone, phone, out)
+    # A dataset and its own recordings folder: the same drives (and microphone), once as a dataset and once
+    # as recordings; it was taken, and matched the front end to the stops the recordings keep.
+    for ref, tgt in ((shotgun, shotgun / "recordings"), (shotgun / "recordings", shotgun)):
+        with pytest.raises(ValueError, match=rf"^--reference {re.escape(repr(str(ref)))} and --target "
+                                             rf"{re.escape(repr(str(tgt)))} are the same drives, a dataset and its own "
+                                             "recordings folder, heard through one microphone: there is nothing to adapt"):
+            adapt_to_microphone(checkpoint, ref, tgt, out, split=None)
     # Swapped: the shotgun mapped onto the phone's moments.
     with pytest.raises(ValueError, match=r"--reference .* is not audio the checkpoint hears right.*are --reference and "
                                          r"--target swapped\?"):

@@ -63,7 +63,7 @@ OBS_BOUNDS = {"belief": (0.0, 1.0), "audio": (-1.0, 0.0), "progress": (0.0, 1.0)
 OFF_COURSE_LIMIT_S = 1.0  # a robot with a wheel off the course for 1 s has left it
 RESET_ADVICE = "; call reset() before the next step"
 """How the error of a step that failed halfway (in the belief source) ends: advice to whoever calls
-``step()``; a command that drives the environment itself (evaluate-agent) leaves it out."""
+``step()``; what drives the environment itself (evaluate-agent, train-agent's environments) leaves it out."""
 
 BeliefSpec = str | Path | Callable[[np.ndarray], npt.ArrayLike] | None
 
