@@ -559,6 +559,7 @@ def robustness_figure(result: dict[str, Any], path: str | Path) -> dict[str, int
     labels = ["clean", *(f"{snr:g} dB" for snr in SNRS_DB), "phone mic"]
     phone_x = len(labels) - 1
     drawn = {"curves": 0, "phone": 0}
+    scale = {"return": 1.0, "belief_accuracy": 100.0}  # belief accuracy in % of the steps, as the table prints it
     used_classifiers, used_categories = set(), set()
     for clf, (style, marker) in styles.items():
         clean = rows.get(f"{clf}/clean")
@@ -568,10 +569,10 @@ def robustness_figure(result: dict[str, Any], path: str | Path) -> dict[str, int
             if not pts:
                 continue
             for ax, key in zip(axes, ("return", "belief_accuracy")):
-                ax.plot([x for x, _ in pts], [r[key] for _, r in pts], marker=marker, color=f"C{k}", markersize=4,
+                ax.plot([x for x, _ in pts], [scale[key] * r[key] for _, r in pts], marker=marker, color=f"C{k}", markersize=4,
                         linestyle="none")
                 joined = ([(0, clean)] if clean else []) + pts  # each curve starts at the clean point
-                xs, ys = [x for x, _ in joined], [r[key] for _, r in joined]
+                xs, ys = [x for x, _ in joined], [scale[key] * r[key] for _, r in joined]
                 for i in range(len(xs) - 1):  # lines join neighbouring conditions only: none across an SNR not run
                     if xs[i + 1] - xs[i] == 1:
                         ax.plot(xs[i:i + 2], ys[i:i + 2], style, color=f"C{k}")
@@ -581,7 +582,7 @@ def robustness_figure(result: dict[str, Any], path: str | Path) -> dict[str, int
         phone = rows.get(f"{clf}/clean/phone")
         if phone:
             for ax, key in zip(axes, ("return", "belief_accuracy")):
-                ax.plot([phone_x + step * (slots[clf] - (n_slots - 1) / 2)], [phone[key]], marker=marker,
+                ax.plot([phone_x + step * (slots[clf] - (n_slots - 1) / 2)], [scale[key] * phone[key]], marker=marker,
                         color="black", markersize=6, linestyle="none")
             drawn["phone"] += 1
             used_classifiers.add(clf)
@@ -589,10 +590,12 @@ def robustness_figure(result: dict[str, Any], path: str | Path) -> dict[str, int
         clean = rows.get(f"{clf}/clean")  # (a classifier run clean only is the others' reference)
         if clean and used_classifiers:
             for ax, key in zip(axes, ("return", "belief_accuracy")):
-                ax.plot([0], [clean[key]], marker=marker, color="black", markersize=6, linestyle="none")
+                ax.plot([0], [scale[key] * clean[key]], marker=marker, color="black", markersize=6, linestyle="none")
             used_classifiers.add(clf)
-    for ax, label in zip(axes, ("mean return", "belief accuracy")):
+    for ax, label in zip(axes, ("mean return (reward summed over the episode)", "belief accuracy (% of steps)")):
         ax.set_xticks(range(len(labels)), labels)
+        for x in (0.5, phone_x - 0.5):  # "clean" and the phone are no SNRs: set apart from the SNR axis
+            ax.axvline(x, color="grey", lw=0.8)
         ax.set_xlim(-0.4, len(labels) - 0.6)
         ax.set_xlabel("condition (ambient noise at an SNR, or the phone microphone without noise)")
         ax.set_ylabel(label)

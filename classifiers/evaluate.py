@@ -324,13 +324,22 @@ def write_figures(result: dict[str, Any], folder: str | Path) -> list[Path]:
     save(fig, "per_class_recall.png")
 
     if "snr_grid" in result:
+        from terrain_gym.audio.noise import NOISE_CATEGORIES
+
         fig, ax = plt.subplots(figsize=(7.5, 4.5), dpi=120)
         xs = ["clean"] + [f"{s:g}" for s in SNR_GRID_DB]
-        for k, (cat, row) in enumerate(result["snr_grid"].items()):
-            ax.plot(range(len(xs)), [100 * row[x] for x in xs], marker="os^vDP*"[k % 7], markersize=4, label=cat)
+        # Colour and marker by the category, in its order: a result read back from JSON has its keys
+        # sorted, and a subset of the categories shifted the rest, so a category changed colour
+        # between two figures (the robustness figure's colours are the categories' too).
+        for cat in sorted(result["snr_grid"], key=NOISE_CATEGORIES.index):
+            k = NOISE_CATEGORIES.index(cat)
+            ax.plot(range(len(xs)), [100 * result["snr_grid"][cat][x] for x in xs], marker="os^vDP*"[k], markersize=4,
+                    color=f"C{k}", label=cat)
         means = [100 * result["accuracy"]] + [100 * result["snr_mean"][x] for x in xs[1:]]
         ax.plot(range(len(xs)), means, color="black", lw=2.0, label="mean of the categories")
         ax.axhline(100 / len(TERRAIN_NAMES), color="grey", lw=0.8, ls=":", label="chance (1 in 9)")
+        # "clean" is no SNR (no noise mixed in, the same windows for every category): set apart from the SNR axis.
+        ax.axvline(0.5, color="grey", lw=0.8)
         ax.set_xticks(range(len(xs)), [x if x == "clean" else f"{x} dB" for x in xs])
         ax.set_xlabel("signal-to-noise ratio of the mix")
         ax.set_ylabel("accuracy (%, all windows)")
