@@ -611,7 +611,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "(default 0.8)")
     tc.add_argument("--normalisation", default="peak_db", choices=["peak_db", "ratio"],
                     help="max normalisation: |X|/max|X| in dB (default) or the literal S_log/max S_log")
-    tc.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    tc.add_argument("--threads", type=int, default=0, help="torch threads; 0: torch's own count (default: 0)")
     tc.add_argument("--quiet", action="store_true", help="no progress bars")
     tc.set_defaults(func=_cmd_train_classifier)
 

@@ -58,6 +58,15 @@ def test_calibrate_measures_speed_dependent_costs(tmp_path):
         calibrate(speeds_mps=(0.4, 0.8), seeds=(0,), length_m=0.0)
 
 
+def test_calibrate_refuses_a_patch_too_short_to_measure_a_speed():
+    # A 1 m patch is crossed at 1.2 m/s before the measured steps begin: that cell took the 0.2 m/s
+    # figures as a bogged terrain's would, and a safe speed of 1.2 m/s with them, without a word.
+    progress = []
+    with pytest.raises(ValueError, match=r"--length\) 1 m is too short at 1.2 m/s: no step of mowed_grass \(seed 0\)"):
+        calibrate(speeds_mps=(0.2, 1.2), seeds=(0,), length_m=1.0, on_progress=lambda done, total: progress.append(done))
+    assert progress == [1, 2, 3]  # asphalt at both speeds, mowed grass at 0.2 m/s: refused at its first short run
+
+
 def test_shipped_cost_table_and_bad_tables(tmp_path):
     table = CostTable.load()
     assert table.classes == TERRAIN_NAMES and table.speeds_mps[0] < table.speeds_mps[-1]

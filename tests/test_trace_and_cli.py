@@ -388,6 +388,8 @@ def test_help_shows_the_defaults_its_text_does_not(capsys):
     assert "--seed SEED seed (default: 0)" in text  # 0 == False: a 0 default was hidden
     assert "default: None" not in text and "default: False" not in text
     assert "clip length, ms; default: the dataset's" in text  # said in its own words: not twice
+    # A text that names "default" for another reason hid the option's own ("0: torch's default").
+    assert "torch threads; 0: torch's own count (default: 0)" in text
 
 
 def test_a_trace_takes_rows_given_as_any_sequence():

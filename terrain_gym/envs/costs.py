@@ -241,6 +241,11 @@ class CostTable:
         return table
 
 
+CALIBRATE_ENTRY_S = 0.6
+"""calibrate measures a patch's steps from this long after both wheels are on it (past the entry
+bump and the speed ramp) until the drive finishes."""
+
+
 def _drive_once(terrain: str, speed: float, seed: int, config: SimConfig,
                 length_m: float) -> tuple[list[float], list[float], bool]:
     """Constant-speed run over ``length_m`` of ``terrain``: per-step vibration and slip on it."""
@@ -262,7 +267,7 @@ def _drive_once(terrain: str, speed: float, seed: int, config: SimConfig,
                 return vib, slip, True
             if m.terrain == k and all(w == k for w in m.terrain_per_wheel):
                 entered_s = sim.time_s if entered_s is None else entered_s
-                if sim.time_s - entered_s >= 0.6:  # after the entry bump and the speed ramp
+                if sim.time_s - entered_s >= CALIBRATE_ENTRY_S:  # after the entry bump and the speed ramp
                     vib.append(m.vibration_mps2)
                     slip.append(m.slip_mps)
     return vib, slip, False
@@ -298,6 +303,12 @@ def calibrate(
             v_all, s_all, n_stuck = [], [], 0
             for seed in seeds:
                 a, b, was_stuck = _drive_once(terrain, float(v), int(seed), config, length_m)
+                if not a and not was_stuck:  # too short a patch: its cell took the slower speed's figures, silently
+                    raise ValueError(
+                        f"calibrate's patch length length_m (--length) {length_m:g} m is too short at {v:g} m/s: "
+                        f"no step of {terrain} (seed {seed}) was measured, as the steps count from "
+                        f"{CALIBRATE_ENTRY_S:g} s after both wheels are on the patch until the drive's finish; "
+                        "give a longer --length (5 m by default) or slower --speeds")
                 v_all += a
                 s_all += b
                 n_stuck += was_stuck
