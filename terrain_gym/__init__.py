@@ -13,6 +13,6 @@ import terrain_gym.envs  # noqa: F401  (registers the Gymnasium environments)
 from terrain_gym.resources import assets_path
 from terrain_gym.terrains import TERRAIN_NAMES, terrain_index
 
-__version__ = "0.29.0"
+__version__ = "0.30.0"
 
 __all__ = ["TERRAIN_NAMES", "assets_path", "terrain_index", "__version__"]

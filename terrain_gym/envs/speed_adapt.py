@@ -242,6 +242,9 @@ class SpeedAdaptEnv(gym.Env):
     - v1, terrain-gym 0.29.0: ``microphone`` takes a dict of all ``MicrophoneSpec`` fields and
       ``sim_config``'s ``pursuit`` a dict of ``PursuitConfig`` fields (the forms a run card
       stores); nothing else changes.
+    - v1, terrain-gym 0.30.0: a copy or pickle keeps the course as it was read (a course file is
+      not read again), an iterator ``course`` is read into a tuple (``env.spec`` holds it), and an
+      empty iterator is refused; physics, audio, beliefs, rewards and spaces are unchanged.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": int(round(1.0 / STEP_S))}
