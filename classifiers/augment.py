@@ -24,7 +24,8 @@ from terrain_gym.arguments import check_number
 
 @dataclass(frozen=True)
 class AugmentConfig:
-    """Ranges of the augmentations (each drawn uniformly per clip)."""
+    """Ranges of the augmentations (each drawn uniformly per clip). Ours: the paper (3.1) names
+    the augmentations, not their ranges."""
 
     gain_db: float = 6.0          # volume gain within +-6 dB
     eq_db: float = 3.0            # equalisation curve within +-3 dB (4 control points)

@@ -42,7 +42,8 @@ class DCNNConfig:
     fc_units : width of fc11 and fc12; lstm_units : LSTM hidden size.
     gsp, lstm : the variant switches (see :data:`VARIANTS`).
     window : clips the LSTM looks back over (W; the paper's best: 5 for 200 ms clips).
-    dropout : on the inner-product layers.
+    dropout : after fc11 and fc12 (the paper: dropout on the inner-product layers, no rate; 0.5 is
+        that of Hinton et al. 2012, which it cites).
     """
 
     n_classes: int = 9

@@ -618,6 +618,11 @@ def _train(cfg: TrainConfig, resume: bool, log: Callable[[str], None], progress:
                              f"without --init, or use data of {frontend.config.clip_ms:.0f} ms clips (generate "
                              f"--clip-ms {frontend.config.clip_ms:.0f})")
         _check_init_architecture(cfg, model.config, window)
+        if frontend.config.normalisation != cfg.normalisation and not resume:
+            # The --init front end is kept: the flag went unused while train_config recorded it (before 0.30.0).
+            raise ValueError(f"--init {cfg.init} normalises by the maximum as {frontend.config.normalisation!r}, not "
+                             f"--normalisation {cfg.normalisation}: fine-tuning keeps the checkpoint's front end; pass "
+                             f"--normalisation {frontend.config.normalisation}, or train from scratch without --init")
         adaptations = start.meta["extra"].get("adaptations")
         if adaptations:  # its front end is kept, adapted: the record of how goes with it
             _check_adapted_init(cfg, adaptations, manifest_id(cfg.data), resume)

@@ -465,6 +465,24 @@ def test_evaluating_a_checkpoint_of_another_clip_length_says_the_lengths_in_ms(s
               progress=False, log=lambda s: None)
 
 
+def test_a_normalisation_other_than_the_init_checkpoints_is_refused(small_dataset, tmp_path):
+    # Fine-tuning keeps the --init front end: --normalisation went unused, and train_config recorded it as used.
+    from classifiers.checkpoint import save_checkpoint
+    from classifiers.dcnn import DCNN, DCNNConfig
+    from classifiers.frontend import FrontEnd, FrontEndConfig
+    from classifiers.train import TrainConfig, train
+
+    frontend = FrontEnd(FrontEndConfig())  # peak_db, 200 ms
+    frontend.fit_mean([torch.zeros(1, 8_820)])
+    path = tmp_path / "peak.pt"
+    save_checkpoint(path, DCNN(DCNNConfig.variant("m4", n_frames=frontend.config.n_frames)), frontend, data_manifest_id="x")
+    with pytest.raises(ValueError, match=r"--init .*peak.pt normalises by the maximum as 'peak_db', not --normalisation "
+                                         r"ratio: .* pass --normalisation peak_db, or train from scratch without --init"):
+        train(TrainConfig(data=str(small_dataset), out=str(tmp_path / "x.pt"), init=str(path), epochs=1,
+                          normalisation="ratio"), progress=False, log=lambda s: None)
+    assert not (tmp_path / "x.pt").exists()
+
+
 NOISY = dict(data="d", out="x.pt", noise_aware=True, init="clean.pt", snr_mean_db=0.0, snr_std_db=10.0)
 
 
