@@ -411,9 +411,10 @@ def _first_episode(cond: Condition, classifiers: Mapping[str, Any] | None, facto
 def _episode_error(err: ValueError | RuntimeError, where: str) -> ValueError | RuntimeError:
     """``err`` of an episode the evaluation drives, of the same type, its message prefixed by ``where``
     and without the environment's "call reset()": the evaluation stops there and closes the environment."""
-    from terrain_gym.envs.speed_adapt import RESET_ADVICE  # (imported already, by the environment)
+    # (imported already, by the environment)
+    from terrain_gym.envs.speed_adapt import RESET_ADVICE, RESET_AGAIN_ADVICE
 
-    message = f"{where}: {str(err).removesuffix(RESET_ADVICE)}"
+    message = f"{where}: {str(err).removesuffix(RESET_ADVICE).removesuffix(RESET_AGAIN_ADVICE)}"
     try:
         return type(err)(message)
     except Exception:  # noqa: BLE001 - a type wanting more than a message (UnicodeDecodeError)

@@ -135,16 +135,17 @@ def make_env_fn(obs_mode: str, env_kwargs: dict[str, Any], rank: int, seed: int)
         kwargs = dict(env_kwargs)
         if isinstance(kwargs.get("belief_source"), str):  # "module:attribute" (the card's form) is imported here
             kwargs["belief_source"] = imported_belief_source(kwargs["belief_source"])
-        env = gym.make(SPEED_ADAPT_ENV_ID, obs_mode=obs_mode, **kwargs)
-        env.reset(seed=seed + rank)
-        return Monitor(_TrainingErrors(env, env_kwargs.get("belief_source")))
+        env = _TrainingErrors(gym.make(SPEED_ADAPT_ENV_ID, obs_mode=obs_mode, **kwargs), env_kwargs.get("belief_source"))
+        env.reset(seed=seed + rank)  # (through the wrapper: a belief source's failing reset() is said as training says it)
+        return Monitor(env)
     return thunk
 
 
 class _TrainingErrors(gym.Wrapper):
     """The environment, its belief source's failures said as training says them: SB3 drives the
-    environment, so its "call reset() before the next step" is advice nobody reading the error can
-    take; instead the ``--env-kwargs`` belief source given, what it must return, and how to go on."""
+    environment, so its "call reset() before the next step" (and a failed reset's "call reset() again")
+    is advice nobody reading the error can take; instead the ``--env-kwargs`` belief source given,
+    what it must return, and how to go on."""
 
     def __init__(self, env: gym.Env, given: object) -> None:
         super().__init__(env)
@@ -157,16 +158,29 @@ class _TrainingErrors(gym.Wrapper):
             from terrain_gym.envs.speed_adapt import CLIP_SAMPLES, RESET_ADVICE, SAMPLE_RATE
             from terrain_gym.terrains import TERRAIN_NAMES
 
-            text = str(err)
-            if not text.endswith(RESET_ADVICE):  # not the belief source's: as the environment said it
+            if not str(err).endswith(RESET_ADVICE):  # not the belief source's: as the environment said it
                 raise
-            named = f"--env-kwargs belief_source {self._given!r}: " if isinstance(self._given, str) else ""
             needs = (f"; a belief source must return, for each {1000 * CLIP_SAMPLES / SAMPLE_RATE:g} ms clip, "
                      f"{len(TERRAIN_NAMES)} probabilities summing to 1, in the order of "
                      "terrain_gym.terrains.TERRAIN_NAMES") if isinstance(err, ValueError) else ""
-            raise type(err)(f"{named}{text.removesuffix(RESET_ADVICE)}{needs}; training stopped: fix the belief "
-                            "source, then rerun the same command (with --resume to continue from the newest "
-                            "checkpoint, if it wrote one)") from err.__cause__  # the source's own error, not the env's
+            raise self._stopped(err, RESET_ADVICE, needs) from err.__cause__  # the source's own error, not the env's
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
+        try:
+            return self.env.reset(seed=seed, options=options)
+        except RuntimeError as err:  # SB3 resets between episodes: "call reset() again" is no advice here either
+            from terrain_gym.envs.speed_adapt import RESET_AGAIN_ADVICE
+
+            if not str(err).endswith(RESET_AGAIN_ADVICE):  # not the belief source's reset(): as the environment said it
+                raise
+            raise self._stopped(err, RESET_AGAIN_ADVICE) from err.__cause__
+
+    def _stopped(self, err: ValueError | RuntimeError, advice: str, needs: str = "") -> ValueError | RuntimeError:
+        """``err`` of the same type, naming the ``--env-kwargs`` source, without the environment's ``advice``."""
+        named = f"--env-kwargs belief_source {self._given!r}: " if isinstance(self._given, str) else ""
+        return type(err)(f"{named}{str(err).removesuffix(advice)}{needs}; training stopped: fix the belief source, "
+                         "then rerun the same command (with --resume to continue from the newest checkpoint, if it "
+                         "wrote one)")
 
 
 def imported_belief_source(spec: str) -> Any:

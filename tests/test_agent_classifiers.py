@@ -124,6 +124,20 @@ def test_a_bad_belief_mid_run_names_the_condition_and_episode(short_course, made
                        classifiers={"fails": FailsMidway})
 
 
+class ResetFails(AlwaysAsphalt):
+    def reset(self) -> None:
+        raise OSError("model server gone")
+
+
+def test_a_belief_source_whose_reset_fails_is_said_without_the_reset_advice(short_course, made):
+    # The environment's "fix it, then call reset() again" is no advice on the command line either.
+    with pytest.raises(RuntimeError, match=r"^condition bad/clean \(classifier bad\), episode 1 of 1 \(course seed 3\): "
+                                           r"belief_source .*: its reset\(\) raised OSError: model server gone; the "
+                                           r"episode cannot start$"):
+        evaluate_agent("slow", episodes=1, grid="clean", course=short_course, seed=3, conditions=["bad/clean"],
+                       classifiers={"bad": ResetFails})
+
+
 class GoesBad(AlwaysAsphalt):
     """Asphalt beliefs until ``broken`` is set: a user's source edited between a run and its resumption."""
 

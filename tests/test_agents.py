@@ -555,6 +555,30 @@ def test_train_agent_names_a_bad_belief_source_without_the_reset_advice(tmp_path
     bare.close()
 
 
+def test_train_agent_names_a_belief_source_whose_reset_fails_without_the_reset_advice(tmp_path, short_course,
+                                                                                      monkeypatch):
+    # A source's reset() that fails: at the environment's first reset (in make_env_fn) or at one SB3 makes
+    # between episodes, the error ended in the environment's "fix it, then call reset() again".
+    from agents.train import make_env_fn
+
+    (tmp_path / "resetting_hearing.py").write_text(
+        "import numpy as np\n"
+        "class Fails:\n    def reset(self):\n        raise OSError('model server gone')\n"
+        "    def __call__(self, clip):\n        return np.full(9, 1 / 9)\n"
+        "class FailsLater(Fails):\n    resets = 0\n    def reset(self):\n        self.resets += 1\n"
+        "        if self.resets > 1:\n            super().reset()\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    said = (r"^--env-kwargs belief_source 'resetting_hearing:{} instance': belief_source .*: its reset\(\) raised "
+            r"OSError: model server gone; the episode cannot start; training stopped: fix the belief source, then rerun")
+    with pytest.raises(RuntimeError, match=said.format("Fails")) as err:
+        make_env_fn("belief", {"belief_source": "resetting_hearing:Fails instance", "course": short_course}, 0, 0)()
+    assert isinstance(err.value.__cause__, OSError) and "call reset()" not in str(err.value)
+    env = make_env_fn("belief", {"belief_source": "resetting_hearing:FailsLater instance", "course": short_course}, 0, 0)()
+    with pytest.raises(RuntimeError, match=said.format("FailsLater")):
+        env.reset(seed=1)  # as SB3 resets it (through the Monitor)
+    env.close()
+
+
 def test_a_worker_that_died_in_training_is_said_in_words(tmp_path, short_course, monkeypatch):
     # A subprocess worker that raised dies printing its error; the parent read a bare EOFError traceback.
     from stable_baselines3 import PPO

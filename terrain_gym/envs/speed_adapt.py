@@ -64,6 +64,9 @@ OFF_COURSE_LIMIT_S = 1.0  # a robot with a wheel off the course for 1 s has left
 RESET_ADVICE = "; call reset() before the next step"
 """How the error of a step that failed halfway (in the belief source) ends: advice to whoever calls
 ``step()``; what drives the environment itself (evaluate-agent, train-agent's environments) leaves it out."""
+RESET_AGAIN_ADVICE = ": fix it, then call reset() again"
+"""How the error of a reset whose belief source's ``reset()`` failed ends (after "the episode cannot
+start"): advice to whoever calls ``reset()``, left out as :data:`RESET_ADVICE` is."""
 
 BeliefSpec = str | Path | Callable[[np.ndarray], npt.ArrayLike] | None
 
@@ -436,7 +439,7 @@ class SpeedAdaptEnv(gym.Env):
             except Exception as err:  # the episode would start on the source's stale state
                 self._failed_step = f"the last reset() failed halfway (the belief source's reset(): {type(err).__name__})"
                 raise RuntimeError(f"belief_source {_source_name(self.belief_source)}: its reset() raised {type(err).__name__}: "
-                                   f"{err}; the episode cannot start: fix it, then call reset() again") from err
+                                   f"{err}; the episode cannot start{RESET_AGAIN_ADVICE}") from err
         self._vibration = VibrationSensor(self.sim_config.physics_hz)
         self._command = 0.0
         self._progress_m = self._sim.progress_m()
