@@ -141,6 +141,10 @@ def make_env_fn(obs_mode: str, env_kwargs: dict[str, Any], rank: int, seed: int)
     return thunk
 
 
+RERUN_ADVICE = "rerun the same command (with --resume to continue from the newest checkpoint, if it wrote one)"
+"""How a training run stopped by an error goes on (its environments' or their workers')."""
+
+
 class _TrainingErrors(gym.Wrapper):
     """The environment, its belief source's failures said as training says them: SB3 drives the
     environment, so its "call reset() before the next step" (and a failed reset's "call reset() again")
@@ -179,8 +183,7 @@ class _TrainingErrors(gym.Wrapper):
         """``err`` of the same type, naming the ``--env-kwargs`` source, without the environment's ``advice``."""
         named = f"--env-kwargs belief_source {self._given!r}: " if isinstance(self._given, str) else ""
         return type(err)(f"{named}{str(err).removesuffix(advice)}{needs}; training stopped: fix the belief source, "
-                         "then rerun the same command (with --resume to continue from the newest checkpoint, if it "
-                         "wrote one)")
+                         f"then {RERUN_ADVICE}")
 
 
 def imported_belief_source(spec: str) -> Any:
@@ -689,8 +692,7 @@ def _train_agent(cfg: AgentConfig, resume: bool, progress: bool) -> Path:
             raise
         # A worker that raised (a user's belief source, say) dies printing its error; SB3 then read a bare EOFError.
         raise RuntimeError(f"an environment worker process stopped during training ({type(err).__name__}; its own "
-                           "error, if it printed one, is above); fix that, then rerun the same command (with --resume "
-                           "to continue from the newest checkpoint, if it wrote one)") from None
+                           f"error, if it printed one, is above); fix that, then {RERUN_ADVICE}") from None
     except KeyboardInterrupt:
         # The weights of the last update, as a periodic checkpoint holds them: an interrupted run
         # loses only the steps collected since that update.

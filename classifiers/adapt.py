@@ -181,22 +181,24 @@ def _check_not_the_same(reference: str | os.PathLike[str], target: str | os.Path
     """Refuse one folder (or one dataset, copied) as both, or a dataset and its own recordings
     folder: the result would be the checkpoint unchanged (or matched only to the stops that the
     recordings keep and the dataset's moving clips leave out), recorded as adapted."""
-    same = Path(reference).resolve() == Path(target).resolve()
     (ref, ref_own), (tgt, tgt_own) = _dataset_of(reference), _dataset_of(target)
+    same = Path(reference).resolve() == Path(target).resolve()
     if not same and ref is not None and tgt is not None:
-        same = ref == tgt
-        if not same:
-            try:
-                same = manifest_id(ref) == manifest_id(tgt)
-            except (DatasetError, OSError, ValueError):  # said when it is read
-                pass
-    if same and ref_own != tgt_own:  # DS and DS/recordings: one microphone, read twice
-        raise ValueError(f"--reference {os.fspath(reference)!r} and --target {os.fspath(target)!r} are the same "
-                         "drives, a dataset and its own recordings folder, heard through one microphone: there is "
-                         "nothing to adapt to; give the new microphone's drives as --target")
+        same = ref == tgt or _same_manifest(ref, tgt)
     if same:
+        why = (", a dataset and its own recordings folder, heard through one microphone: there is nothing to adapt to"
+               if ref_own != tgt_own else ": adapting would change nothing")  # DS and DS/recordings: read twice
         raise ValueError(f"--reference {os.fspath(reference)!r} and --target {os.fspath(target)!r} are the same "
-                         "drives: adapting would change nothing; give the new microphone's drives as --target")
+                         f"drives{why}; give the new microphone's drives as --target")
+
+
+def _same_manifest(a: Path, b: Path) -> bool:
+    """Whether datasets ``a`` and ``b`` have one manifest (a copy); False where one cannot be read
+    (said when it is read)."""
+    try:
+        return manifest_id(a) == manifest_id(b)
+    except (DatasetError, OSError, ValueError):
+        return False
 
 
 def _dataset_of(path: str | os.PathLike[str]) -> tuple[Path | None, bool]:

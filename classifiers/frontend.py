@@ -212,6 +212,5 @@ class FrontEnd(nn.Module):
             raise ValueError("fit_mean needs at least one clip")
         if not torch.all(torch.isfinite(moments.mean)):  # the mean is saved with the model: keep NaN out of it
             raise ValueError("fit_mean: the clips contain NaN or infinite samples; check the training audio")
-        with torch.no_grad():
-            self.mean_spectrum.copy_(moments.mean.to(self.mean_spectrum.dtype))
+        self.mean_spectrum.copy_(moments.mean.to(self.mean_spectrum.dtype))  # a buffer: no gradient to track
         return self.mean_spectrum

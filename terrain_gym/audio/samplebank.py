@@ -257,6 +257,11 @@ def _is_link(path: Path) -> bool:
     # point is not one, OneDrive's folders (IO_REPARSE_TAG_CLOUD_*) and deduplicated files are too.
     return bool(getattr(st, "st_file_attributes", 0) & 0x400) and getattr(st, "st_reparse_tag", 0) == 0xA0000003
 
+def _first_few(names: Sequence[str]) -> str:
+    """The first three of ``names`` for a message, with ", ..." when there are more."""
+    return ", ".join(names[:3]) + (", ..." if len(names) > 3 else "")
+
+
 class SampleBank:
     """Recordings of wheel audio per terrain class, at one sample rate.
 
@@ -409,21 +414,21 @@ class SampleBank:
                             and p.name != BANK_JSON and not p.name.startswith(".")
                             and not (metadata.is_file() and p.samefile(metadata)))  # macOS: Bank.json is read
         if other_json:  # Bank.json, bank.JSON, banks.json: read by nothing, so every file took the defaults
-            warnings.warn(f"sample bank {str(root)!r}: {', '.join(other_json[:3])}{', ...' if len(other_json) > 3 else ''} "
+            warnings.warn(f"sample bank {str(root)!r}: {_first_few(other_json)} "
                           f"at its top level {'is' if len(other_json) == 1 else 'are'} not read: only {BANK_JSON} "
                           f"gives the recordings' speeds and forces (else {DEFAULT_SPEED_MPS:g} m/s, "
                           f"{DEFAULT_NORMAL_FORCE_N:g} N); rename it to {BANK_JSON}", stacklevel=2)
         stray = sorted(p.name for p in root.iterdir() if p.is_file() and p.suffix.lower() == ".wav")
         if stray:  # read by nothing: a bank's recordings live in its terrain folders
             warnings.warn(f"sample bank {str(root)!r}: {len(stray)} WAV file(s) at its top level are not read "
-                          f"({', '.join(stray[:3])}{', ...' if len(stray) > 3 else ''}); move each into the "
+                          f"({_first_few(stray)}); move each into the "
                           f"folder of its terrain, <bank>/<terrain>/", stacklevel=2)
         files: dict[str, tuple[str, Path]] = {}
         nested = sorted(str(w.relative_to(root)) for sub in subdirs if sub.name in TERRAIN_NAMES
                         for w in sub.rglob("*") if w.parent != sub and w.is_file() and w.suffix.lower() == ".wav")
         if nested:  # read by nothing either: a terrain's recordings lie in its folder itself
             warnings.warn(f"sample bank {str(root)!r}: {len(nested)} WAV file(s) in folders inside a terrain folder "
-                          f"are not read ({', '.join(nested[:3])}{', ...' if len(nested) > 3 else ''}); move each up "
+                          f"are not read ({_first_few(nested)}); move each up "
                           "into <bank>/<terrain>/", stacklevel=2)
         other_audio: list[str] = []  # a.flac beside a.wav was passed over without a word
         for sub in subdirs:
@@ -434,7 +439,7 @@ class SampleBank:
             others = sorted(p.name for p in sub.iterdir() if p.suffix.lower() in OTHER_AUDIO_SUFFIXES
                             and p.is_file() and not p.name.startswith("."))
             if not wavs:
-                held = (f" ({', '.join(others[:3])}{', ...' if len(others) > 3 else ''} "
+                held = (f" ({_first_few(others)} "
                         f"{'is' if len(others) == 1 else 'are'} not WAV: only .wav files are read, convert to WAV)"
                         if others else "")
                 raise ValueError(f"{sub}: terrain folder holds no .wav files{held}; add recordings "
@@ -448,7 +453,7 @@ class SampleBank:
                 files[rel] = (sub.name, wav)
         if other_audio:
             warnings.warn(f"sample bank {str(root)!r}: {len(other_audio)} sound file(s) in its terrain folders are not "
-                          f"WAV, so not read ({', '.join(other_audio[:3])}{', ...' if len(other_audio) > 3 else ''}); "
+                          f"WAV, so not read ({_first_few(other_audio)}); "
                           "only .wav files are read: convert them to WAV to use them, or move them out of the bank",
                           stacklevel=2)
         meta = cls._read_meta(root / BANK_JSON, set(files))
